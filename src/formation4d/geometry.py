@@ -1,0 +1,123 @@
+"""Collision judgement (paper §3.2), vectorised over many pairs, and the spatial broad phase.
+
+* :func:`segment_distance` -- spatial: the minimum distance between two 3D segments, time ignored, derived as
+  the paper does: minimise f(k, y) = |H(k) - Q(y)|^2; if the stationary point has 0 <= k, y <= 1 it is the
+  answer, otherwise the minimum is one of the four endpoint-to-segment distances. Parallel segments (no unique
+  stationary point) and zero-length segments fall through to the endpoint distances, which are exact there.
+* :func:`closest_approach` -- time-aware: two UAVs moving linearly over the *same* time interval; the minimum of
+  |r0 + s dr| for s in [0, 1], in closed form.
+* :func:`candidate_pairs` / :func:`segment_pairs_within` -- a cKDTree broad phase so that only pairs that can be
+  close are tested exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "point_segment_distance",
+    "segment_distance",
+    "closest_approach",
+    "candidate_pairs",
+    "segment_pairs_within",
+]
+
+_EPS = 1e-12
+
+
+def point_segment_distance(p, a, b):
+    """Distance from points ``p`` to segments ``a``-``b`` (all (..., 3)); zero-length segments allowed."""
+    p, a, b = (np.asarray(v, dtype=float) for v in (p, a, b))
+    ab = b - a
+    L2 = np.einsum("...i,...i->...", ab, ab)
+    t = np.einsum("...i,...i->...", p - a, ab) / np.where(L2 > _EPS, L2, 1.0)
+    t = np.clip(np.where(L2 > _EPS, t, 0.0), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
+
+
+def segment_distance(m1, n1, c1, d1):
+    """Minimum distance between segments M1N1 and C1D1 (arrays (..., 3)), the paper's way."""
+    m1, n1, c1, d1 = (np.asarray(v, dtype=float) for v in (m1, n1, c1, d1))
+    u = n1 - m1
+    v = d1 - c1
+    w = m1 - c1
+    a = np.einsum("...i,...i->...", u, u)
+    b = np.einsum("...i,...i->...", u, v)
+    c = np.einsum("...i,...i->...", v, v)
+    d = np.einsum("...i,...i->...", u, w)
+    e = np.einsum("...i,...i->...", v, w)
+    den = a * c - b * b
+    ok = den > 1e-12 * np.maximum(a * c, _EPS)
+    safe_den = np.where(ok, den, 1.0)
+    k = (b * e - c * d) / safe_den  # df/dk = 0 and df/dy = 0
+    y = (a * e - b * d) / safe_den
+    interior = ok & (k >= 0) & (k <= 1) & (y >= 0) & (y <= 1)
+    d_int = np.linalg.norm(w + k[..., None] * u - y[..., None] * v, axis=-1)
+    d_end = np.minimum.reduce(
+        [
+            point_segment_distance(m1, c1, d1),
+            point_segment_distance(n1, c1, d1),
+            point_segment_distance(c1, m1, n1),
+            point_segment_distance(d1, m1, n1),
+        ]
+    )
+    return np.where(interior, np.minimum(d_int, d_end), d_end)
+
+
+def closest_approach(p0, p1, q0, q1):
+    """Closest approach of two points moving linearly p0->p1 and q0->q1 over the same interval.
+
+    Returns ``(distance, s)`` with s in [0, 1] the fraction of the interval at which it occurs.
+    """
+    p0, p1, q0, q1 = (np.asarray(v, dtype=float) for v in (p0, p1, q0, q1))
+    r0 = p0 - q0
+    dr = (p1 - p0) - (q1 - q0)
+    dd = np.einsum("...i,...i->...", dr, dr)
+    s = -np.einsum("...i,...i->...", r0, dr) / np.where(dd > _EPS, dd, 1.0)
+    s = np.clip(np.where(dd > _EPS, s, 0.0), 0.0, 1.0)
+    dist = np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
+    return dist, s
+
+
+def candidate_pairs(points: np.ndarray, radius: float) -> np.ndarray:
+    """All pairs (i < j) of ``points`` (N, D) closer than ``radius``, as an (M, 2) int array."""
+    if len(points) < 2 or not math.isfinite(radius):
+        if len(points) >= 2:
+            i, j = np.triu_indices(len(points), 1)
+            return np.column_stack([i, j])
+        return np.empty((0, 2), dtype=np.int64)
+    return cKDTree(points).query_pairs(radius, output_type="ndarray").astype(np.int64)
+
+
+def segment_pairs_within(a: np.ndarray, b: np.ndarray, radius_m: float, chunk_m: float | None = None):
+    """Pairs (i < j) of segments a[i]-b[i] whose spatial distance is below ``radius_m``.
+
+    Broad phase: each segment is cut into pieces no longer than ``chunk_m`` (default ``radius_m``); a cKDTree
+    over piece midpoints yields every pair of pieces whose midpoints are within ``radius_m + chunk_m``, a
+    superset of the close pairs; :func:`segment_distance` then decides exactly. Returns ``(pairs, distances)``.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = len(a)
+    if n < 2:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    chunk = float(chunk_m or radius_m)
+    lengths = np.linalg.norm(b - a, axis=1)
+    pieces = np.maximum(1, np.ceil(lengths / chunk).astype(np.int64))
+    owner = np.repeat(np.arange(n), pieces)
+    first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+    frac = (np.arange(len(owner)) - first + 0.5) / pieces[owner]
+    mids = a[owner] + frac[:, None] * (b - a)[owner]
+    half = (lengths / pieces)[owner] / 2.0
+    pp = candidate_pairs(mids, radius_m + 2.0 * float(half.max()))
+    i, j = owner[pp[:, 0]], owner[pp[:, 1]]
+    keep = i != j
+    pairs = np.unique(np.sort(np.column_stack([i[keep], j[keep]]), axis=1), axis=0)
+    if len(pairs) == 0:
+        return pairs, np.empty(0)
+    dist = segment_distance(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
+    close = dist < radius_m
+    return pairs[close], dist[close]

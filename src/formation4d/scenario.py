@@ -1,0 +1,156 @@
+"""Scenario files (TOML): formations by shape or CSV, limits and planner settings.
+
+```toml
+name = "demo"
+[limits]
+safe_distance_m = 5.0      # required
+speed_mps = 5.0            # horizontal limit
+climb_speed_mps = 2.5      # vertical limit
+# layer_spacing_m = 5.0    # default: the safe distance
+[planner]
+method = "paper"           # see `formation4d plan --help`
+cost = "distance"          # or "squared"
+[[formations]]             # the first is the start; row k = UAV k
+name = "one-line"
+shape = "line"             # line | circle | triangle | grid | sphere
+n = 10
+spacing_m = 7.0            # line, grid; circle and sphere take radius_m, triangle side_m
+center_m = [0.0, 0.0]
+altitude_m = 20.0
+heading_deg = 0.0
+[[formations]]
+name = "mine"
+csv = "mine.csv"           # relative to the scenario file; header x,y,z
+```
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FormationError, InputError
+from .formations import SHAPES, from_csv
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text"]
+
+_LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m")
+_PLANNER_KEYS = ("method", "cost", "strategy")
+_TOP_KEYS = ("name", "description", "limits", "planner", "formations", "origin")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed scenario: named formations (each (N, 3)) plus settings (``None`` = not given)."""
+
+    name: str
+    formations: tuple
+    formation_names: tuple
+    settings: dict
+    """Keys of [limits] and [planner] that the file sets."""
+    origin: tuple | None = None
+    """(lat_deg, lon_deg, alt_m) if the file sets ``origin``."""
+
+
+def _shape_formation(spec: dict, where: str) -> np.ndarray:
+    shape = spec.get("shape")
+    if shape not in SHAPES:
+        raise InputError(f"{where}: unknown shape {shape!r}, expected one of {', '.join(SHAPES)} or a csv = \"file\"")
+    fn = SHAPES[shape]
+    params = inspect.signature(fn).parameters
+    kwargs = {}
+    for key, value in spec.items():
+        if key in ("shape", "name"):
+            continue
+        if key not in params:
+            allowed = ", ".join(p for p in params)
+            raise InputError(f"{where}: shape {shape} takes no parameter {key!r} (it takes {allowed})")
+        kwargs[key] = value
+    missing = [p.name for p in params.values() if p.default is inspect.Parameter.empty and p.name not in kwargs]
+    if missing:
+        raise InputError(f"{where}: shape {shape} needs {', '.join(missing)}")
+    try:
+        return fn(**kwargs)
+    except FormationError as exc:
+        raise InputError(f"{where}: {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: bad parameters for shape {shape} ({exc})") from None
+
+
+def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = None) -> Scenario:
+    """Parse scenario TOML text; ``source`` names it in messages, ``base_dir`` resolves CSV paths."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{source}: not valid TOML ({exc})") from None
+    unknown = [k for k in data if k not in _TOP_KEYS]
+    if unknown:
+        raise InputError(f"{source}: unknown key {unknown[0]!r} (expected {', '.join(_TOP_KEYS)})")
+    settings = {}
+    for table, keys in (("limits", _LIMIT_KEYS), ("planner", _PLANNER_KEYS)):
+        part = data.get(table, {})
+        if not isinstance(part, dict):
+            raise InputError(f"{source}: [{table}] must be a table")
+        for k, v in part.items():
+            if k not in keys:
+                raise InputError(f"{source}: [{table}] has unknown key {k!r} (expected {', '.join(keys)})")
+            if table == "limits" and not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+                raise InputError(f"{source}: [limits] {k} must be a number, got {v!r}")
+            settings[k] = float(v) if table == "limits" else v
+    specs = data.get("formations")
+    if not isinstance(specs, list) or len(specs) < 2:
+        raise InputError(f"{source}: expected at least two [[formations]] (a start and a target)")
+    forms, names = [], []
+    for k, spec in enumerate(specs):
+        name = str(spec.get("name", f"formation {k}"))
+        where = f"{source}: formations[{k}] ({name})"
+        if "csv" in spec:
+            extra = [key for key in spec if key not in ("csv", "name")]
+            if extra:
+                raise InputError(f"{where}: a csv formation takes no {extra[0]!r}")
+            path = Path(spec["csv"])
+            if not path.is_absolute() and base_dir is not None:
+                path = base_dir / path
+            forms.append(from_csv(path))
+        else:
+            forms.append(_shape_formation(spec, where))
+        names.append(name)
+    origin = data.get("origin")
+    if origin is not None:
+        if not (isinstance(origin, list) and len(origin) in (2, 3) and all(isinstance(v, (int, float)) for v in origin)):
+            raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], got {origin!r}")
+        origin = tuple(float(v) for v in origin) + ((0.0,) if len(origin) == 2 else ())
+    return Scenario(str(data.get("name", Path(source).stem)), tuple(forms), tuple(names), settings, origin)
+
+
+def load_scenario(path) -> Scenario:
+    """Read a scenario TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read ({exc})") from None
+    return parse_scenario(text, str(path), path.parent)
+
+
+def demo_scenario_text() -> str:
+    """The embedded demo scenario file, as text (``formation4d demo`` flies it)."""
+    return resources.files("formation4d").joinpath("data/demo.toml").read_text(encoding="utf-8")
+
+
+def demo_scenario() -> Scenario:
+    """The embedded demo: the paper's 10-UAV one-line -> circle -> triangle experiment, our coordinates."""
+    return parse_scenario(demo_scenario_text(), "demo.toml")

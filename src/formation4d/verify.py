@@ -1,0 +1,306 @@
+"""Independent verification of a plan, from its waypoints alone.
+
+Nothing here reads planner state: the input is the timeline (every UAV's timed waypoints) and the limits. The
+separation check is exact in continuous time: on the shared time grid every UAV moves linearly between two
+consecutive instants, so each interval is cut into sub-intervals in which no UAV moves more than one safe
+distance, a cKDTree over the sub-interval midpoints yields every pair that can come within
+``max(U, d_safe)`` (U = the smallest distance at the midpoint, an upper bound of the minimum there), and the
+closed-form closest approach of each such pair is taken. Pairs left out are provably farther apart than the
+minimum found, so the minimum, its pair and its instant are exact, and every pair closer than the safe distance
+is found. Hovering UAVs (holding at a start or a slot while others move) are included because every UAV is
+on the grid all the time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import closest_approach
+from .timeline import to_grid
+
+__all__ = [
+    "SeparationResult",
+    "FormationCheck",
+    "SpeedCheck",
+    "VerificationReport",
+    "min_separation",
+    "check_formations",
+    "check_speeds",
+    "verify_timeline",
+    "verify_waypoints",
+    "verify",
+    "TOLERANCE_M",
+]
+
+TOLERANCE_M = 1e-6
+"""Distances and positions are compared with this slack (metres): 1 micrometre of float round-off."""
+
+
+@dataclass(frozen=True)
+class SeparationResult:
+    """The exact minimum distance between any two UAVs over the whole timeline."""
+
+    min_distance_m: float
+    """Smallest centre-to-centre distance between any two UAVs at any instant (inf for one UAV)."""
+    pair: tuple[int, int]
+    """The two UAVs (1-based) where it occurs."""
+    t_s: float
+    """The instant it occurs (the earliest, if it is attained at several)."""
+    violations: int
+    """Number of distinct pairs that come closer than the safe distance."""
+    violating_pairs: tuple = ()
+    """Up to 20 violating pairs (1-based) with their distance and instant: ((i, j, d_m, t_s), ...)."""
+
+
+@dataclass(frozen=True)
+class FormationCheck:
+    """Whether one formation's slots are all occupied at one instant."""
+
+    index: int
+    """The formation's position in the sequence (0 = start)."""
+    formed: bool
+    t_s: float | None
+    """The first grid instant (after the previous formation's) at which every slot holds one UAV."""
+    max_error_m: float
+    """At that instant (or at the best instant, if none), the largest UAV-to-slot distance."""
+
+
+@dataclass(frozen=True)
+class SpeedCheck:
+    """The fastest horizontal and vertical speeds flown, against the limits."""
+
+    max_speed_mps: float
+    max_climb_speed_mps: float
+    speed_limit_mps: float | None
+    climb_speed_limit_mps: float | None
+    ok: bool
+    worst: str
+    """Which UAV and leg is the fastest relative to its limit (empty when fine)."""
+
+
+@dataclass(frozen=True)
+class VerificationReport:
+    """Everything the verifier found; ``ok`` is the verdict."""
+
+    safe_distance_m: float
+    separation: SeparationResult
+    formations: tuple[FormationCheck, ...] = ()
+    speeds: SpeedCheck | None = None
+    duration_s: float = 0.0
+    n_uavs: int = 0
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def safe(self) -> bool:
+        return self.separation.violations == 0
+
+    @property
+    def ok(self) -> bool:
+        return (
+            self.safe
+            and all(f.formed for f in self.formations)
+            and (self.speeds is None or self.speeds.ok)
+        )
+
+    def summary(self) -> str:
+        """A few lines a person reads; the first says whether the plan is safe."""
+        s = self.separation
+        lines = []
+        if s.pair[0] > 0:
+            lines.append(
+                f"min separation {s.min_distance_m:.3f} m between UAV {s.pair[0]} and UAV {s.pair[1]} at t = {s.t_s:.3f} s"
+                f" (safe distance {self.safe_distance_m:g} m): "
+                + ("SAFE" if self.safe else f"UNSAFE, {s.violations} pair(s) too close")
+            )
+        else:
+            lines.append("one UAV: no pairs to separate")
+        for f in self.formations:
+            if f.formed:
+                lines.append(f"formation {f.index} formed at t = {f.t_s:.3f} s (max slot error {f.max_error_m:.2e} m)")
+            else:
+                lines.append(f"formation {f.index} NOT formed at any instant (closest: max slot error {f.max_error_m:.3f} m)")
+        if self.speeds is not None:
+            sp = self.speeds
+            lim = lambda v: "none" if v is None else f"{v:g}"  # noqa: E731
+            lines.append(
+                f"max speed {sp.max_speed_mps:.3f} m/s (limit {lim(sp.speed_limit_mps)}), "
+                f"max climb/descent {sp.max_climb_speed_mps:.3f} m/s (limit {lim(sp.climb_speed_limit_mps)})"
+                + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
+            )
+        return "\n".join(lines)
+
+
+def _static_min(points, safe):
+    """Exact minimum and close pairs of points at one instant."""
+    tree = cKDTree(points)
+    d, j = tree.query(points, k=2)
+    i = int(np.argmin(d[:, 1]))
+    pairs = tree.query_pairs(safe - TOLERANCE_M, output_type="ndarray")
+    return float(d[i, 1]), (min(i, int(j[i, 1])), max(i, int(j[i, 1]))), pairs
+
+
+def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: float | None = None) -> SeparationResult:
+    """Exact minimum pairwise distance over the whole timeline (see the module docstring)."""
+    times_s = np.asarray(times_s, dtype=float)
+    pos = np.asarray(positions_m, dtype=float)
+    n = pos.shape[0]
+    if n < 2:
+        return SeparationResult(math.inf, (0, 0), 0.0, 0)
+    safe = float(safe_distance_m)
+    step = float(max_step_m or safe)
+    best = (math.inf, (0, 0), 0.0)
+    viol: dict[tuple[int, int], tuple[float, float]] = {}
+
+    def consider(d, i, j, t):
+        nonlocal best
+        if d < best[0] - 1e-12 or (abs(d - best[0]) <= 1e-12 and t < best[2]):
+            best = (float(d), (int(i), int(j)), float(t))
+
+    def record(pairs, dists, ts):
+        bad = dists < safe - TOLERANCE_M
+        for (i, j), d, t in zip(pairs[bad], dists[bad], ts[bad]):
+            key = (int(i), int(j))
+            if key not in viol or d < viol[key][0]:
+                viol[key] = (float(d), float(t))
+
+    K = len(times_s)
+    if K == 1:
+        d, (i, j), pairs = _static_min(pos[:, 0], safe)
+        consider(d, i, j, times_s[0])
+        if len(pairs):
+            dd = np.linalg.norm(pos[pairs[:, 0], 0] - pos[pairs[:, 1], 0], axis=1)
+            record(pairs, dd, np.full(len(pairs), times_s[0]))
+    for k in range(K - 1):
+        a, b = pos[:, k], pos[:, k + 1]
+        t0, t1 = times_s[k], times_s[k + 1]
+        move = np.linalg.norm(b - a, axis=1)
+        m = max(1, int(math.ceil(float(move.max()) / step)))
+        for q in range(m):
+            f0, f1 = q / m, (q + 1) / m
+            pa = a + f0 * (b - a)
+            pb = a + f1 * (b - a)
+            mid = 0.5 * (pa + pb)
+            half = move / (2 * m)
+            tree = cKDTree(mid)
+            dnn, _ = tree.query(mid, k=2)
+            u = float(dnn[:, 1].min())
+            reach = max(u, safe)
+            pairs = tree.query_pairs(reach + 2 * float(half.max()), output_type="ndarray")
+            if len(pairs) == 0:
+                continue
+            gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
+            pairs = pairs[gap <= reach + half[pairs[:, 0]] + half[pairs[:, 1]] + TOLERANCE_M]
+            dist, s = closest_approach(pa[pairs[:, 0]], pb[pairs[:, 0]], pa[pairs[:, 1]], pb[pairs[:, 1]])
+            ts = t0 + (f0 + s * (f1 - f0)) * (t1 - t0)
+            w = int(np.argmin(dist))
+            i, j = sorted((int(pairs[w, 0]), int(pairs[w, 1])))
+            consider(dist[w], i, j, ts[w])
+            record(np.sort(pairs, axis=1), dist, ts)
+    d, (i, j), t = best
+    worst = sorted(((v[0], k, v[1]) for k, v in viol.items()))[:20]
+    return SeparationResult(
+        d, (i + 1, j + 1), t, len(viol), tuple((k[0] + 1, k[1] + 1, dd, tt) for dd, k, tt in worst)
+    )
+
+
+def check_formations(times_s, positions_m, formations, tol_m: float = 1e-3) -> tuple[FormationCheck, ...]:
+    """For each formation in order, the first grid instant at which every slot holds exactly one UAV."""
+    times_s = np.asarray(times_s, dtype=float)
+    pos = np.asarray(positions_m, dtype=float)
+    out = []
+    k_from = 0
+    for idx, slots in enumerate(formations):
+        slots = np.asarray(slots, dtype=float)
+        tree = cKDTree(slots)
+        found = None
+        best_err = math.inf
+        if len(slots) == pos.shape[0]:
+            for k in range(k_from, len(times_s)):
+                d, j = tree.query(pos[:, k])
+                err = float(d.max())
+                if err <= tol_m and len(np.unique(j)) == len(slots):
+                    found = k
+                    best_err = err
+                    break
+                best_err = min(best_err, err)
+        if found is None:
+            out.append(FormationCheck(idx, False, None, best_err))
+        else:
+            out.append(FormationCheck(idx, True, float(times_s[found]), best_err))
+            k_from = found
+    return tuple(out)
+
+
+def check_speeds(times_s, positions_m, speed_mps=None, climb_speed_mps=None, rel_tol=1e-6) -> SpeedCheck:
+    """Fastest horizontal and vertical speed of any UAV on any leg, against the limits."""
+    times_s = np.asarray(times_s, dtype=float)
+    pos = np.asarray(positions_m, dtype=float)
+    if len(times_s) < 2:
+        return SpeedCheck(0.0, 0.0, speed_mps, climb_speed_mps, True, "")
+    dt = np.diff(times_s)
+    dp = np.diff(pos, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vh = np.linalg.norm(dp[..., :2], axis=2) / dt
+        vz = np.abs(dp[..., 2]) / dt
+    vh = np.nan_to_num(vh, nan=0.0, posinf=math.inf)
+    vz = np.nan_to_num(vz, nan=0.0, posinf=math.inf)
+    ok = True
+    worst = ""
+    ratio_best = 0.0
+    for arr, lim, label in ((vh, speed_mps, "horizontal"), (vz, climb_speed_mps, "vertical")):
+        if lim is None:
+            continue
+        r = arr / lim
+        i, k = np.unravel_index(int(np.argmax(r)), r.shape)
+        if r[i, k] > 1 + rel_tol:
+            ok = False
+            if r[i, k] > ratio_best:
+                ratio_best = float(r[i, k])
+                worst = (
+                    f"UAV {i + 1} {label} {arr[i, k]:.3f} m/s > {lim:g} m/s "
+                    f"between t = {times_s[k]:.3f} s and {times_s[k + 1]:.3f} s"
+                )
+    return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst)
+
+
+def verify_timeline(times_s, positions_m, safe_distance_m, formations=(), speed_mps=None,
+                    climb_speed_mps=None) -> VerificationReport:
+    """Verify a timeline on a shared grid: separation, formations formed, speeds."""
+    sep = min_separation(times_s, positions_m, safe_distance_m)
+    forms = check_formations(times_s, positions_m, formations) if len(formations) else ()
+    speeds = check_speeds(times_s, positions_m, speed_mps, climb_speed_mps)
+    times_s = np.asarray(times_s, dtype=float)
+    return VerificationReport(
+        float(safe_distance_m), sep, forms, speeds,
+        float(times_s[-1] - times_s[0]) if len(times_s) else 0.0, int(np.shape(positions_m)[0]),
+    )
+
+
+def verify_waypoints(per_uav_times, per_uav_points, safe_distance_m, **kw) -> VerificationReport:
+    """Verify per-UAV waypoint lists (as read from ``trajectories.csv``)."""
+    t, p = to_grid(per_uav_times, per_uav_points)
+    return verify_timeline(t, p, safe_distance_m, **kw)
+
+
+def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None,
+           climb_speed_mps=None) -> VerificationReport:
+    """Verify a :class:`~formation4d.plan.Plan` or per-UAV ``[(t_s, xyz_m), ...]`` waypoints.
+
+    For a Plan, limits and formations default to the plan's own; only its waypoints are examined.
+    """
+    wps = getattr(plan_or_waypoints, "waypoints", plan_or_waypoints)
+    lim = getattr(plan_or_waypoints, "limits", None)
+    if lim is not None:
+        safe_distance_m = lim.safe_distance_m if safe_distance_m is None else safe_distance_m
+        speed_mps = lim.speed_mps if speed_mps is None else speed_mps
+        climb_speed_mps = lim.climb_speed_mps if climb_speed_mps is None else climb_speed_mps
+        if formations is None:
+            formations = plan_or_waypoints.formations
+    if safe_distance_m is None:
+        raise TypeError("verify() needs safe_distance_m for bare waypoints")
+    return verify_waypoints([w[0] for w in wps], [w[1] for w in wps], safe_distance_m,
+                            formations=formations or (), speed_mps=speed_mps, climb_speed_mps=climb_speed_mps)
