@@ -1,0 +1,102 @@
+"""Both distance functions against dense-sampling oracles, degenerate cases included."""
+
+import numpy as np
+import pytest
+
+from formation4d.geometry import closest_approach, point_segment_distance, segment_distance, segment_pairs_within
+
+
+def _dense_segment_distance(m1, n1, c1, d1, k=401):
+    s = np.linspace(0, 1, k)
+    a = m1 + s[:, None] * (n1 - m1)
+    b = c1 + s[:, None] * (d1 - c1)
+    return np.min(np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+
+
+def _dense_closest_approach(p0, p1, q0, q1, k=20001):
+    s = np.linspace(0, 1, k)
+    r = (p0 - q0) + s[:, None] * ((p1 - p0) - (q1 - q0))
+    return np.min(np.linalg.norm(r, axis=1))
+
+
+def test_segment_distance_matches_dense_sampling(rng):
+    pts = rng.uniform(-10, 10, size=(200, 4, 3))
+    got = segment_distance(pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3])
+    want = np.array([_dense_segment_distance(*p) for p in pts])
+    # the oracle samples, so it can only over-estimate the true minimum, by at most one sample step
+    assert np.all(got <= want + 1e-9)
+    assert np.allclose(got, want, atol=0.06)
+
+
+@pytest.mark.parametrize(
+    "m1,n1,c1,d1,expected",
+    [
+        # crossing in the plane: distance 0
+        ([0, 0, 0], [10, 0, 0], [5, -5, 0], [5, 5, 0], 0.0),
+        # crossing with a 3 m vertical gap
+        ([0, 0, 0], [10, 0, 0], [5, -5, 3], [5, 5, 3], 3.0),
+        # parallel, overlapping: 2 m apart
+        ([0, 0, 0], [10, 0, 0], [2, 2, 0], [8, 2, 0], 2.0),
+        # collinear, disjoint: gap 3 m between endpoints
+        ([0, 0, 0], [1, 0, 0], [4, 0, 0], [9, 0, 0], 3.0),
+        # zero-length first segment (a point) above the middle of the second
+        ([5, 0, 4], [5, 0, 4], [0, 0, 0], [10, 0, 0], 4.0),
+        # both zero-length
+        ([0, 0, 0], [0, 0, 0], [3, 4, 0], [3, 4, 0], 5.0),
+        # skew segments whose infinite lines meet outside both segments: endpoint case
+        ([0, 0, 0], [1, 0, 0], [3, 1, 0], [3, 5, 0], np.hypot(2, 1)),
+    ],
+)
+def test_segment_distance_cases(m1, n1, c1, d1, expected):
+    got = float(segment_distance(np.array(m1, float), np.array(n1, float), np.array(c1, float), np.array(d1, float)))
+    assert got == pytest.approx(expected, abs=1e-12)
+    dense = _dense_segment_distance(*(np.array(v, float) for v in (m1, n1, c1, d1)))
+    assert got <= dense + 1e-12
+
+
+def test_point_segment_distance_zero_length():
+    assert point_segment_distance(np.array([3.0, 4, 0]), np.zeros(3), np.zeros(3)) == pytest.approx(5.0)
+
+
+def test_closest_approach_matches_dense_sampling(rng):
+    pts = rng.uniform(-10, 10, size=(300, 4, 3))
+    d, s = closest_approach(pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3])
+    want = np.array([_dense_closest_approach(*p) for p in pts])
+    assert np.all(d <= want + 1e-9)
+    assert np.allclose(d, want, atol=2e-3)
+    assert np.all((s >= 0) & (s <= 1))
+    # the reported instant really is where the distance is attained
+    p = pts[:, 0] + s[:, None] * (pts[:, 1] - pts[:, 0])
+    q = pts[:, 2] + s[:, None] * (pts[:, 3] - pts[:, 2])
+    assert np.allclose(np.linalg.norm(p - q, axis=1), d)
+
+
+def test_closest_approach_degenerate_same_velocity_and_hover():
+    # same velocity: distance constant, s = 0
+    d, s = closest_approach(np.zeros(3), np.array([10.0, 0, 0]), np.array([0, 3.0, 0]), np.array([10.0, 3, 0]))
+    assert float(d) == pytest.approx(3.0) and float(s) == 0.0
+    # one hovers while the other flies past 2 m above it, at mid-interval
+    d, s = closest_approach(np.array([-5.0, 0, 2]), np.array([5.0, 0, 2]), np.zeros(3), np.zeros(3))
+    assert float(d) == pytest.approx(2.0) and float(s) == pytest.approx(0.5)
+
+
+def test_crossing_spatially_but_not_in_time():
+    """Two routes cross (spatial distance 0) but the UAVs pass the crossing 10 s apart: the time-aware check
+    says they never come within 5 m."""
+    # UAV A: (-20,0) -> (20,0) over [0, 8] s ; UAV B reaches the crossing point 4 s after A did.
+    a0, a1 = np.array([-20.0, 0, 20]), np.array([20.0, 0, 20])
+    b0, b1 = np.array([0.0, -40, 20]), np.array([0.0, 0, 20])  # B at the crossing at t = 8 s
+    assert float(segment_distance(a0, a1, b0, b1)) == 0.0
+    d, _ = closest_approach(a0, a1, b0, b1)
+    assert float(d) > 5.0
+
+
+def test_segment_pairs_within_matches_all_pairs(rng):
+    a = rng.uniform(0, 100, size=(150, 3))
+    b = a + rng.normal(0, 30, size=(150, 3))
+    pairs, dist = segment_pairs_within(a, b, 4.0)
+    i, j = np.triu_indices(150, 1)
+    full = segment_distance(a[i], b[i], a[j], b[j])
+    want = {(int(x), int(y)) for x, y, d in zip(i, j, full) if d < 4.0}
+    assert {tuple(map(int, p)) for p in pairs} == want
+    assert len(want) > 10

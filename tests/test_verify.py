@@ -1,0 +1,83 @@
+"""The exact verifier against a brute-force dense-sampling oracle, and its other checks."""
+
+import numpy as np
+import pytest
+
+from formation4d.timeline import sample, to_grid
+from formation4d.verify import check_formations, check_speeds, min_separation, verify_waypoints
+
+
+def _dense_min(times, pos, k=4001):
+    t = np.linspace(times[0], times[-1], k)
+    p = sample(times, pos, t)  # (N, k, 3)
+    n = len(p)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(p[i] - p[j], axis=2)  # (pairs, k)
+    w = np.unravel_index(np.argmin(d), d.shape)
+    return d[w], (i[w[0]] + 1, j[w[0]] + 1), t[w[1]]
+
+
+def _random_waypoints(rng, n, span=40.0):
+    per_t, per_p = [], []
+    for _ in range(n):
+        k = rng.integers(2, 6)
+        t = np.sort(rng.uniform(0, 30, size=k))
+        p = rng.uniform(-span, span, size=(k, 3))
+        if rng.random() < 0.5:  # a hover: two waypoints at one place
+            p[1] = p[0]
+        per_t.append(t)
+        per_p.append(p)
+    return per_t, per_p
+
+
+def test_min_separation_matches_dense_oracle(rng):
+    for trial in range(25):
+        per_t, per_p = _random_waypoints(rng, int(rng.integers(2, 9)))
+        times, pos = to_grid(per_t, per_p)
+        res = min_separation(times, pos, safe_distance_m=3.0)
+        d_dense, pair, t_dense = _dense_min(times, pos)
+        assert res.min_distance_m <= d_dense + 1e-9
+        assert res.min_distance_m == pytest.approx(d_dense, abs=0.05)
+        # the reported pair and instant really attain the minimum
+        at = sample(times, pos, [res.t_s])[:, 0]
+        i, j = res.pair
+        assert np.linalg.norm(at[i - 1] - at[j - 1]) == pytest.approx(res.min_distance_m, abs=1e-9)
+
+
+def test_violations_counts_every_close_pair(rng):
+    per_t, per_p = _random_waypoints(rng, 12, span=15.0)
+    times, pos = to_grid(per_t, per_p)
+    safe = 6.0
+    res = min_separation(times, pos, safe)
+    t = np.linspace(times[0], times[-1], 6001)
+    p = sample(times, pos, t)
+    i, j = np.triu_indices(12, 1)
+    d = np.linalg.norm(p[i] - p[j], axis=2).min(axis=1)
+    # dense sampling can miss a graze, never invent one
+    assert res.violations >= int((d < safe - 1e-6).sum())
+    assert res.violations <= int((d < safe + 0.05).sum())
+
+
+def test_hovering_uav_is_checked():
+    """UAV 2 parks at its slot; UAV 1 flies straight through that point long after UAV 2 arrived."""
+    per_t = [np.array([0.0, 20.0]), np.array([0.0, 2.0])]
+    per_p = [np.array([[-50.0, 0, 10], [50.0, 0, 10]]), np.array([[0.0, 30, 10], [0.0, 1.0, 10]])]
+    rep = verify_waypoints(per_t, per_p, 2.0)
+    assert not rep.safe
+    assert rep.separation.min_distance_m == pytest.approx(1.0)
+    assert rep.separation.t_s == pytest.approx(10.0)
+    assert rep.separation.pair == (1, 2)
+
+
+def test_check_formations_and_speeds():
+    per_t = [np.array([0.0, 10.0]), np.array([0.0, 10.0])]
+    per_p = [np.array([[0.0, 0, 0], [10.0, 0, 0]]), np.array([[0.0, 10, 0], [0.0, 10, 30]])]
+    times, pos = to_grid(per_t, per_p)
+    forms = [np.array([[0.0, 10, 0], [0.0, 0, 0]]), np.array([[10.0, 0, 0], [0.0, 10, 30]])]
+    fc = check_formations(times, pos, forms)
+    assert [f.formed for f in fc] == [True, True] and fc[1].t_s == 10.0
+    bad = check_formations(times, pos, [np.array([[1.0, 0, 0], [0.0, 10, 0]])])
+    assert not bad[0].formed and bad[0].max_error_m == pytest.approx(1.0)
+    sp = check_speeds(times, pos, speed_mps=1.0, climb_speed_mps=2.5)
+    assert sp.max_speed_mps == pytest.approx(1.0) and sp.max_climb_speed_mps == pytest.approx(3.0)
+    assert not sp.ok and sp.worst == "UAV 2 vertical 3.000 m/s > 2.5 m/s between t = 0.000 s and 10.000 s"
