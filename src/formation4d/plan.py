@@ -152,6 +152,6 @@ def plan(
             )
     result = Plan(tuple(checked), limits, method, cost, tuple(stages), waypoints, report, tuple(notes))
     if not report.ok:
-        raise UnsafePlanError(f"no safe plan with method {method!r}: " + report.summary().replace("\n", "; "),
+        raise UnsafePlanError(f"no safe plan with method {method!r}: {report.failure()}",
                               report=report, plan=result)
     return result

@@ -106,6 +106,22 @@ class VerificationReport:
             and (self.speeds is None or self.speeds.ok)
         )
 
+    def failure(self) -> str:
+        """One line naming what failed: the closest pair and instant, unformed formations, speeding."""
+        parts = []
+        s = self.separation
+        if not self.safe:
+            parts.append(
+                f"UAV {s.pair[0]} and UAV {s.pair[1]} come within {s.min_distance_m:.3f} m at t = {s.t_s:.3f} s "
+                f"(safe distance {self.safe_distance_m:g} m; {s.violations} pair(s) too close)"
+            )
+        for f in self.formations:
+            if not f.formed:
+                parts.append(f"formation {f.index} is never formed (max slot error {f.max_error_m:.3f} m)")
+        if self.speeds is not None and not self.speeds.ok:
+            parts.append(f"speed limit exceeded: {self.speeds.worst}")
+        return "; ".join(parts) if parts else "verified"
+
     def summary(self) -> str:
         """A few lines a person reads; the first says whether the plan is safe."""
         s = self.separation
