@@ -1,0 +1,35 @@
+"""``formation4d plot DIR``: write ``DIR/figures/*.png`` and ``DIR/view.html`` for an existing plan folder.
+
+Reads only ``DIR/trajectories.csv`` and ``DIR/plan.json``; writes through
+:func:`formation4d.files.write_outputs` (all or nothing: a failure leaves the folder as it was).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .errors import InputError
+from .files import write_outputs
+
+__all__ = ["add_parser", "cmd_plot"]
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("plot", help="write DIR/figures/*.png and DIR/view.html for a plan folder")
+    p.add_argument("dir", metavar="DIR", help="a plan folder holding trajectories.csv and plan.json")
+    p.set_defaults(func=cmd_plot)
+
+
+def cmd_plot(args) -> int:
+    plan_dir = Path(args.dir)
+    if not plan_dir.is_dir():
+        raise InputError(f"{plan_dir}: no such folder")
+    from .plotting import load_plan_dir, write_figures  # the edge: matplotlib/plotly only when asked
+
+    load_plan_dir(plan_dir)  # bad input fails here, before any file is written
+    t0 = time.perf_counter()
+    written = write_outputs(plan_dir, {}, [lambda tmp: write_figures(plan_dir, out_dir=tmp)])
+    print(f"wrote {len(written)} files to {plan_dir} in {time.perf_counter() - t0:.2f} s: "
+          + ", ".join(str(p.relative_to(plan_dir)) for p in written))
+    return 0
