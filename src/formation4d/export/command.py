@@ -1,0 +1,39 @@
+"""``formation4d export DIR [--origin LAT,LON[,ALT]] [--format ...] [--firmware px4|ardupilot]``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["add_parser", "cmd_export"]
+
+
+def add_parser(subparsers):
+    from ..cli import parse_origin
+    from . import FORMATS
+
+    p = subparsers.add_parser("export", help="export a planned folder for QGroundControl, Mission Planner, "
+                                             "Google Earth and Skybrush into DIR/export")
+    p.add_argument("dir", metavar="DIR", help="a folder written by `formation4d plan` or `demo`")
+    p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]",
+                   help="geodetic position of the local origin and home altitude AMSL "
+                        "(default 47.397742,8.545594,488: PX4's simulator home)")
+    p.add_argument("--format", default="all", metavar="FORMATS",
+                   help=f"comma-separated {','.join(FORMATS)}, or all (default all)")
+    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot for .plan/.waypoints (default px4)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args) -> int:
+    from ..errors import InputError
+    from ..files import write_outputs
+    from . import build_exports, parse_formats
+
+    formats = parse_formats(args.format)
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise InputError(f"{d}: no such folder (expected a plan folder holding trajectories.csv)")
+    files = build_exports(d, origin=args.origin, formats=formats, firmware=args.firmware)
+    written = write_outputs(d, files)
+    print(f"exported {', '.join(formats)} for {d}: wrote {len(written)} files to {d / 'export'}")
+    return 0
