@@ -26,7 +26,7 @@ from .verify import verify_waypoints
 __all__ = ["main", "build_parser", "plan_files", "parse_origin"]
 
 # Modules that add subcommands: each has ``add_parser(subparsers)``, which sets ``func(args) -> int``.
-EXTRA_COMMANDS: list[str] = ["formation4d.plot_command", "formation4d.compare_assignment_cli", "formation4d.export.command", "formation4d.export.command"]
+EXTRA_COMMANDS: list[str] = ["formation4d.plot_command", "formation4d.compare_assignment_cli", "formation4d.export.command"]
 
 
 class _Parser(argparse.ArgumentParser):
