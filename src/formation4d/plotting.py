@@ -56,6 +56,7 @@ __all__ = [
     "separation_figure",
     "view_times",
     "view_figure",
+    "view_html",
     "write_figures",
 ]
 
@@ -294,6 +295,14 @@ def _layer_handles(cmap: dict, spacing_m: float, extra=()):
     return hs + list(extra)
 
 
+def _side_legend(fig, handles, title):
+    """The legend in a column right of the 3D axes (which keep the left 76 % of the figure)."""
+    many = len(handles) > 16
+    fig.subplots_adjust(left=0.0, right=0.76, bottom=0.02, top=0.95)
+    fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.75, 0.93), fontsize=6.5 if many else 8,
+               ncol=2 if len(handles) > 30 else 1, title=title, title_fontsize=8, frameon=False)
+
+
 def stage_figure(data: PlanData, stage_pos: int):
     """One stage in 3D, like the paper's Figures 10-12 (``stage_pos`` is 0-based; titles use the 1-based
     index). The routes are one Line3DCollection (gid ``routes``) coloured by the stage's rising numbers."""
@@ -305,7 +314,7 @@ def stage_figure(data: PlanData, stage_pos: int):
     routes = stage_routes(data.waypoints, t0, t1)
     rising = data.rising(stage_pos)
     cmap = layer_colours(rising, data.max_rising)
-    fig = _new_figure(9.0, 7.0)
+    fig = _new_figure(11.0, 7.0)
     ax = fig.add_subplot(projection="3d")
     lw = 1.8 if n <= 50 else 0.9 if n <= 300 else 0.4
     ax.add_collection3d(_routes_collection_3d(routes, [cmap[int(c)] for c in rising], linewidths=lw,
@@ -332,11 +341,9 @@ def stage_figure(data: PlanData, stage_pos: int):
                  f"{int(s['layers_used'])} layer(s), t = {t0:.1f}\u2013{t1:.1f} s)", fontsize=10)
     extra = [Line2D([], [], ls="", marker="o", mfc="white", mec="black", label=f"start ({s['from']})"),
              Line2D([], [], ls="", marker="^", color="black", label=f"slot ({s['to']})")]
-    ax.legend(handles=_layer_handles(cmap, data.layer_spacing_m, extra), loc="upper left", fontsize=8,
-              title="altitude layer (rising number)", title_fontsize=8)
+    _side_legend(fig, _layer_handles(cmap, data.layer_spacing_m, extra), "altitude layer (rising number)")
     if n <= LABEL_LIMIT:
         fig.text(0.01, 0.01, "numbers: UAV at its start (black) and at its slot (grey)", fontsize=7, color="dimgray")
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95)
     return fig
 
 
@@ -350,7 +357,7 @@ def mission_figure(data: PlanData):
     from matplotlib.lines import Line2D
 
     n = data.n_uavs
-    fig = _new_figure(10.0, 7.5)
+    fig = _new_figure(11.5, 7.5)
     ax = fig.add_subplot(projection="3d")
     pal = layer_palette(data.max_rising)
     used = sorted(set(int(c) for k in range(len(data.stages)) for c in data.rising(k)))
@@ -384,9 +391,8 @@ def mission_figure(data: PlanData):
     ax.set_zlabel("altitude (m)")
     ax.set_title(f"Whole mission: {len(data.stages)} stage(s), {n} UAVs, {data.duration_s:.1f} s", fontsize=11)
     cmap = {c: pal[c] for c in used}
-    ax.legend(handles=_layer_handles(cmap, data.layer_spacing_m, stage_handles + form_handles), loc="upper left",
-              fontsize=7.5, title="altitude layer / stage / formation", title_fontsize=8)
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95)
+    _side_legend(fig, _layer_handles(cmap, data.layer_spacing_m, stage_handles + form_handles),
+                 "altitude layer / stage / formation")
     return fig
 
 
@@ -569,7 +575,8 @@ def view_figure(data: PlanData):
     layout = go.Layout(
         title=dict(text=title, x=0.5),
         scene=dict(xaxis_title="x east (m)", yaxis_title="y north (m)", zaxis_title="altitude (m)",
-                   aspectmode="manual", aspectratio=aspect, camera=dict(eye=dict(x=0.8, y=-1.5, z=0.8))),
+                   aspectmode="manual", aspectratio=aspect, camera=dict(eye=dict(x=1.0, y=-1.8, z=0.9)),
+                   domain=dict(x=[0.0, 1.0], y=[0.1, 1.0])),
         legend=dict(x=0.01, y=0.98, bgcolor="rgba(255,255,255,0.7)"),
         margin=dict(l=0, r=0, t=40, b=0),
         updatemenus=[dict(type="buttons", showactive=False, x=0.02, y=0.06, xanchor="left", yanchor="bottom",
@@ -584,6 +591,20 @@ def view_figure(data: PlanData):
                                    frame_stage=[int(data.stages[k]["index"]) for k in stage_of_frame])),
     )
     return go.Figure(data=traces, layout=layout, frames=frames)
+
+
+def view_html(data: PlanData) -> str:
+    """``view.html``: one self-contained page (plotly's JavaScript inlined, nothing loaded from the network)."""
+    import html
+
+    div = view_figure(data).to_html(full_html=False, include_plotlyjs=True, auto_play=False, div_id=VIEW_DIV_ID,
+                                    default_height="100vh", default_width="100%",
+                                    config=dict(displaylogo=False, responsive=True))
+    title = html.escape(f"formation4d: {data.plan['scenario'].get('name') or 'plan'} ({data.n_uavs} UAVs)")
+    return ("<!DOCTYPE html>\n<html>\n<head>\n<meta charset=\"utf-8\">\n"
+            f"<title>{title}</title>\n"
+            "<style>html, body { margin: 0; padding: 0; height: 100%; overflow: hidden; }</style>\n"
+            f"</head>\n<body>\n{div}\n</body>\n</html>\n")
 
 
 # --------------------------------------------------------------------------------------------- writing
@@ -608,8 +629,6 @@ def write_figures(plan_dir, out_dir=None) -> list[Path]:
         _save(make(data), p)
         written.append(p)
     p = out / "view.html"
-    view_figure(data).write_html(p, include_plotlyjs=True, full_html=True, auto_play=False, div_id=VIEW_DIV_ID,
-                                 default_height="96vh",
-                                 config=dict(displaylogo=False, responsive=True))
+    p.write_text(view_html(data), encoding="utf-8")
     written.append(p)
     return written
