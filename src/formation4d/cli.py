@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .avoidance import METHODS
+from .avoidance import METHODS, STRATEGIES
 from .assignment import COSTS
 from .errors import FormationError, InputError, UnsafePlanError
 from .files import plan_json, read_trajectories, trajectories_csv, uav_label, waypoint_table_csv, write_outputs
@@ -67,7 +67,12 @@ def _add_limits(p, required_safe=False):
 
 def _add_planner(p):
     _add_limits(p)
-    p.add_argument("--method", choices=sorted(METHODS), help="avoidance method (default: the scenario's, else paper)")
+    p.add_argument("--method", choices=sorted(METHODS),
+                   help="avoidance method: layers (exact 4D, fewest layers), paper (Zhang et al. 2022), straight "
+                        "(no avoidance); default: the scenario's, else layers")
+    p.add_argument("--strategy", choices=tuple(STRATEGIES),
+                   help="for --method layers: altitude layers (default), stagger (departure delays) or auto (per stage, "
+                        "whichever is shorter)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
     p.add_argument("--layer-spacing", type=_positive, metavar="M", help="height between altitude layers (default: the safe distance)")
 
@@ -117,7 +122,8 @@ def _settings(args, scenario_settings: dict) -> dict:
     """CLI flags override the scenario file, which overrides the defaults."""
     s = dict(scenario_settings)
     for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
-                      ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost")):
+                      ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
+                      ("strategy", "strategy")):
         v = getattr(args, attr, None)
         if v is not None:
             s[key] = v
@@ -195,9 +201,9 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
     try:
         pl = plan(forms, settings["safe_distance_m"], speed_mps=settings.get("speed_mps", 5.0),
-                  climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "paper"),
-                  cost=settings.get("cost", "squared"), layer_spacing_m=settings.get("layer_spacing_m"), names=names,
-                  progress=progress)
+                  climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "layers"),
+                  cost=settings.get("cost", "squared"), layer_spacing_m=settings.get("layer_spacing_m"),
+                  strategy=settings.get("strategy"), names=names, progress=progress)
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
             write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),

@@ -23,6 +23,7 @@ __all__ = [
     "closest_approach",
     "candidate_pairs",
     "segment_pairs_within",
+    "moving_pairs_within",
 ]
 
 _EPS = 1e-12
@@ -121,3 +122,33 @@ def segment_pairs_within(a: np.ndarray, b: np.ndarray, radius_m: float, chunk_m:
     dist = segment_distance(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
     close = dist < radius_m
     return pairs[close], dist[close]
+
+
+def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
+    """Pairs (i < j) of points moving linearly and synchronously a[i] -> b[i] that come closer than ``radius``.
+
+    Works in any dimension (pass x, y only for a horizontal test). Broad phase: the motion is cut into
+    sub-intervals in which no point moves more than ``radius``; a cKDTree over each sub-interval's midpoints
+    yields the pairs within ``radius`` + the two largest half-moves; :func:`closest_approach` decides exactly.
+    Returns ``(pairs (M, 2), distances (M,))``, each pair's closest approach over the whole motion.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = len(a)
+    if n < 2:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    move = np.linalg.norm(b - a, axis=1)
+    m = max(1, int(math.ceil(float(move.max()) / radius)))
+    half = float(move.max()) / (2 * m)
+    found = []
+    for q in range(m):
+        mid = a + ((q + 0.5) / m) * (b - a)
+        found.append(candidate_pairs(mid, radius + 2 * half))
+    pairs = np.unique(np.concatenate(found), axis=0) if found else np.empty((0, 2), np.int64)
+    if len(pairs) == 0:
+        return pairs, np.empty(0)
+    pad = np.zeros((len(pairs), a.shape[1]))
+    dist, _ = closest_approach(a[pairs[:, 0]] - a[pairs[:, 1]], b[pairs[:, 0]] - b[pairs[:, 1]], pad, pad)
+    close = dist < radius
+    return pairs[close], dist[close]
+

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .assignment import COSTS, Assignment, assign
-from .avoidance import METHODS, StageMotion
+from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .params import DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS, Limits
@@ -60,6 +60,7 @@ class Plan:
     """The formations in order, each (N, 3) slots as given (formation 0 = the start, row i = UAV i)."""
     limits: Limits
     method: str
+    strategy: str | None
     cost: str
     stages: tuple[StagePlan, ...]
     waypoints: tuple
@@ -88,21 +89,22 @@ def plan(
     safe_distance_m: float,
     speed_mps: float = DEFAULT_SPEED_MPS,
     climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
-    method: str = "paper",
+    method: str = "layers",
     cost: str = "squared",
     layer_spacing_m: float | None = None,
+    strategy: str | None = None,
     names=None,
     progress=None,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
     ``names`` (optional) labels formations in error messages (e.g. their file names). ``progress`` (optional)
-    is called with one line of text per finished stage. Raises :class:`InputError` on bad input and
+    is called with one line of text per finished stage. ``method`` is ``layers`` (default; ``strategy``
+    ``altitude`` (default), ``stagger`` or ``auto``), ``paper`` or ``straight``. Raises :class:`InputError` on bad input and
     :class:`UnsafePlanError` when the plan does not verify.
     """
     limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m)
-    if method not in METHODS:
-        raise InputError(f"unknown method {method!r}, expected one of {', '.join(sorted(METHODS))}")
+    avoid = get_method(method, strategy)
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
     formations = list(formations)
@@ -116,7 +118,6 @@ def plan(
         arr = check_formation(f, n if k else len(np.atleast_2d(f)), limits.safe_distance_m, names[k])
         arr.setflags(write=False)
         checked.append(arr)
-    avoid = METHODS[method]
     pieces, stages = [], []
     t0 = 0.0
     current = checked[0]
@@ -126,7 +127,10 @@ def plan(
         a = assign(current, goals_all, cost)
         c1 = time.perf_counter()
         goals = goals_all[a.slot_of_uav]
-        motion = avoid(current, goals, limits)
+        try:
+            motion = avoid(current, goals, limits)
+        except UnsafePlanError as exc:
+            raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
         capt = cost == "squared" and a.optimal and capt_guarantee(current, goals_all, limits.safe_distance_m)
         stages.append(StagePlan(k, a, motion, t0, t0 + motion.duration_s, c1 - c0, c2 - c1, capt))
@@ -150,7 +154,7 @@ def plan(
                 "assignment minimises the sum of squared distances, so synchronized straight lines are proven safe "
                 "(Turpin, Michael & Kumar 2014); verified anyway"
             )
-    result = Plan(tuple(checked), limits, method, cost, tuple(stages), waypoints, report, tuple(notes))
+    result = Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes))
     if not report.ok:
         raise UnsafePlanError(f"no safe plan with method {method!r}: {report.failure()}",
                               report=report, plan=result)

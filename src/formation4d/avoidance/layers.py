@@ -1,0 +1,247 @@
+"""Beyond the paper: exact 4D avoidance with the fewest altitude layers, or with time offsets.
+
+**Altitude layers** (``layers``, strategy ``altitude``). Each stage runs three phases on one clock:
+
+1. *climb*: every UAV with layer L climbs L * dh at the vertical limit, then hovers, until T_c = L_max dh / v_z;
+2. *transit*: every UAV flies its lifted straight line start + L dh -> slot + L dh, all synchronized (one shared
+   fraction s(t), so all take T_t = the slowest UAV's time under both speed limits);
+3. *descent*: the mirror of the climb: each UAV hovers, then descends L dh and reaches its slot at 2 T_c + T_t.
+
+The relative motion of two UAVs i, j then depends only on dL = L_i - L_j, not on L_max. With A = start_i -
+start_j, B = slot_i - slot_j and H = dL dh z^, it is the polyline A -> A + H -> B + H -> B (the climb, the
+synchronized transit and the descent; the parts where both climb or descend together keep A or B fixed). So
+the pair is clear iff the distance from the origin to that polyline is >= d_safe: an exact test in closed form.
+It can fail only if the *horizontal* relative motion comes within d_safe (lifting changes z only), which gives
+a layer-independent broad phase (:func:`formation4d.geometry.moving_pairs_within` on x, y).
+
+Placement (documented heuristic): UAVs in order of most same-layer conflicts first, then longest move first;
+each takes the lowest layer L >= 0 at which its whole move -- climb, hover, transit, descent, hover -- is clear
+of every UAV already placed. For fleets up to ``MAX_ORDERINGS_N`` a second order (longest move first) is also
+tried, and the paper's own layering is checked under this exact model; the one with the lowest top layer wins
+(then the fewest lifted UAVs). On planar cases the paper's layering is always valid here (its same-layer
+pairs are spatially clear, and different layers are >= dh apart in transit), so this method never climbs
+higher than the paper's.
+
+**Time offsets** (strategy ``stagger``): nobody climbs; UAV i waits k_i tau at its start (tau = d_safe / v, the
+time to fly one safe distance) and then flies its straight line so that *every* UAV still reaches its slot at
+the stage instant T_t + K tau. Candidates are the pairs whose routes come within d_safe in space (time
+ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smallest delay that is clear of all
+placed UAVs, exactly in continuous time; the first K that places everyone wins.
+
+**auto**: per stage, both; the shorter stage wins, then the fewer layers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import UnsafePlanError
+from ..geometry import closest_approach, moving_pairs_within, point_segment_distance, segment_pairs_within
+from ..params import Limits
+from .base import StageMotion, transit_time_s
+from .paper import paper_rising_numbers
+
+__all__ = ["layers", "stagger", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
+           "MAX_ORDERINGS_N"]
+
+MAX_LAYERS = 64
+"""Give up (no safe plan) rather than stack more layers than this in one stage."""
+MAX_DELAY_STEPS = 64
+"""Give up rather than stagger departures over more than this many tau."""
+MAX_ORDERINGS_N = 2000
+"""Up to this fleet size, more than one placement order is tried."""
+_TOL = 1e-6
+
+
+def layer_clearance(A, B, dl, dh):
+    """Exact minimum distance over a stage of pairs with relative start A, relative slot B (each (P, 3)) and
+    layer difference ``dl`` (P,), under the three-phase schedule (module docstring)."""
+    origin = np.zeros_like(A)
+    lift = np.zeros_like(A)
+    lift[:, 2] = dl * dh
+    return np.minimum.reduce([
+        point_segment_distance(origin, A, A + lift),
+        point_segment_distance(origin, A + lift, B + lift),
+        point_segment_distance(origin, B + lift, B),
+    ])
+
+
+def _csr(n, pairs):
+    both = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else np.empty((0, 2), np.int64)
+    order = np.argsort(both[:, 0], kind="stable")
+    both = both[order]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(ptr, both[:, 0] + 1, 1)
+    return np.cumsum(ptr), both[:, 1]
+
+
+def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh):
+    n = len(starts)
+    L = np.full(n, -1, dtype=np.int64)
+    for i in order:
+        nb = nbr[ptr[i]:ptr[i + 1]]
+        nb = nb[L[nb] >= 0]
+        if len(nb) == 0:
+            L[i] = 0
+            continue
+        A = starts[i] - starts[nb]
+        B = goals[i] - goals[nb]
+        for cand in range(MAX_LAYERS + 1):
+            if layer_clearance(A, B, cand - L[nb], dh).min() >= safe - _TOL:
+                L[i] = cand
+                break
+        else:
+            return None
+    return L
+
+
+def _valid_layers(L, starts, goals, pairs, safe, dh):
+    if len(pairs) == 0:
+        return True
+    i, j = pairs[:, 0], pairs[:, 1]
+    return bool(layer_clearance(starts[i] - starts[j], goals[i] - goals[j], L[i] - L[j], dh).min() >= safe - _TOL)
+
+
+def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
+    dh, vz = limits.layer_height_m, limits.climb_speed_mps
+    tt = float(transit_time_s(starts, goals, limits).max()) if len(starts) else 0.0
+    top = int(L.max()) if len(L) else 0
+    tc = top * dh / vz
+    climb_t = np.arange(top + 1) * dh / vz  # every instant some UAV finishes its climb
+    times = np.unique(np.concatenate([climb_t, tc + tt + (tc - climb_t[::-1]), [tc, tc + tt]]))
+    lift = L * dh
+    pos = np.empty((len(starts), len(times), 3))
+    for k, t in enumerate(times):
+        if t <= tc:
+            z_off, f = np.minimum(lift, vz * t), 0.0
+        elif t >= tc + tt:
+            z_off, f = np.minimum(lift, vz * max(0.0, 2 * tc + tt - t)), 1.0
+        else:
+            z_off, f = lift, (t - tc) / tt
+        pos[:, k] = starts + f * (goals - starts)
+        pos[:, k, 2] += z_off
+    if len(times) == 1:
+        pos[:, 0] = goals
+    return StageMotion(times, pos, L.astype(np.int64), np.zeros(len(starts)), "altitude", (note,))
+
+
+def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """One stage with the fewest altitude layers we can find, exact in 4D (module docstring)."""
+    n = len(starts)
+    safe, dh = limits.safe_distance_m, limits.layer_height_m
+    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
+    ptr, nbr = _csr(n, pairs)
+    same = np.zeros(n, dtype=np.int64)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        c0 = layer_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros(len(pairs)), dh) < safe - _TOL
+        np.add.at(same, i[c0], 1)
+        np.add.at(same, j[c0], 1)
+    move = np.linalg.norm(goals - starts, axis=1)
+    orders = [("most conflicts first", np.lexsort((-move, -same)))]
+    if n <= MAX_ORDERINGS_N:
+        orders.append(("longest move first", np.argsort(-move, kind="stable")))
+    best = None
+    for name, order in orders:
+        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
+        if L is not None:
+            cand = (int(L.max()), int((L > 0).sum()), name, L)
+            best = cand if best is None or cand[:2] < best[:2] else best
+    if n <= MAX_ORDERINGS_N:
+        Lp = paper_rising_numbers(starts, goals, safe)
+        if _valid_layers(Lp, starts, goals, pairs, safe, dh):
+            cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
+            best = cand if best is None or cand[:2] < best[:2] else best
+    if best is None:
+        raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
+    top, lifted, name, L = best
+    note = (f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
+            f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})")
+    return _layer_motion(starts, goals, L, limits, note)
+
+
+# ---------------------------------------------------------------- time offsets
+
+def _positions_at(starts, goals, depart, duration, t):
+    """Positions at times t (P,) of UAVs departing at ``depart`` (P,) and arriving at ``duration``."""
+    span = np.maximum(duration - depart, 1e-12)
+    f = np.clip((t - depart) / span, 0.0, 1.0)
+    return starts + f[:, None] * (goals - starts)
+
+
+def stagger_clearance(si, gi, di, sj, gj, dj, duration):
+    """Exact minimum distance of pairs (arrays (P, 3) and delays (P,)) when each departs at its delay and
+    arrives at ``duration``."""
+    a = np.minimum(di, dj)
+    b = np.maximum(di, dj)
+    pts = []
+    for t in (a, b, np.full_like(a, duration)):
+        pts.append((_positions_at(si, gi, di, duration, t), _positions_at(sj, gj, dj, duration, t)))
+    d1, _ = closest_approach(pts[0][0], pts[1][0], pts[0][1], pts[1][1])
+    d2, _ = closest_approach(pts[1][0], pts[2][0], pts[1][1], pts[2][1])
+    return np.minimum(d1, d2)
+
+
+def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """One stage with departure delays instead of altitude layers (module docstring)."""
+    n = len(starts)
+    safe = limits.safe_distance_m
+    tau = safe / limits.speed_mps
+    tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
+    pairs, _ = segment_pairs_within(starts, goals, safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
+    ptr, nbr = _csr(n, pairs)
+    move = np.linalg.norm(goals - starts, axis=1)
+    deg = np.diff(ptr)
+    order = np.lexsort((-move, -deg))
+    for K in range(MAX_DELAY_STEPS + 1):
+        duration = tt + K * tau
+        k_of = np.full(n, -1, dtype=np.int64)
+        ok = True
+        for i in order:
+            nb = nbr[ptr[i]:ptr[i + 1]]
+            nb = nb[k_of[nb] >= 0]
+            if len(nb) == 0:
+                k_of[i] = 0
+                continue
+            for k in range(K + 1):
+                d = stagger_clearance(
+                    np.broadcast_to(starts[i], (len(nb), 3)), np.broadcast_to(goals[i], (len(nb), 3)),
+                    np.full(len(nb), k * tau), starts[nb], goals[nb], k_of[nb] * tau, duration)
+                if d.min() >= safe - _TOL:
+                    k_of[i] = k
+                    break
+            else:
+                ok = False
+                break
+        if ok:
+            break
+    else:
+        raise UnsafePlanError(f"stagger: no departure offsets within {MAX_DELAY_STEPS} x {tau:g} s keep every pair "
+                              f"{safe:g} m apart")
+    delays = k_of * tau
+    times = np.unique(np.concatenate([np.arange(K + 1) * tau, [duration]])) if duration > 0 else np.array([0.0])
+    pos = np.stack([_positions_at(starts, goals, delays, duration, np.full(n, t)) for t in times], axis=1)
+    note = (f"stagger: tau {tau:g} s (d_safe / speed), {len(pairs)} candidate pair(s) from the spatial broad phase, "
+            f"{int((k_of > 0).sum())} UAV(s) delayed, longest delay {K} tau")
+    return StageMotion(times, pos, np.zeros(n, dtype=np.int64), delays, "stagger", (note,))
+
+
+def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """Per stage, altitude layers or time offsets, whichever gives the shorter stage, then fewer layers."""
+    found = []
+    for fn in (layers, stagger):
+        try:
+            found.append(fn(starts, goals, limits))
+        except UnsafePlanError:
+            continue
+    if not found:
+        raise UnsafePlanError("auto: neither altitude layers nor time offsets keep every pair apart")
+    best = min(found, key=lambda m: (round(m.duration_s, 9), m.layers_used))
+    other = [m for m in found if m is not best]
+    why = (f"auto: chose {best.strategy} ({best.duration_s:.2f} s, {best.layers_used} layer(s))"
+           + (f" over {other[0].strategy} ({other[0].duration_s:.2f} s, {other[0].layers_used} layer(s))" if other else ""))
+    return StageMotion(best.times_s, best.positions_m, best.rising, best.delays_s, best.strategy, best.notes + (why,))
+
+
+STRATEGIES = {"altitude": layers, "stagger": stagger, "auto": auto}
+"""Strategies of the ``layers`` method, by name."""
