@@ -165,6 +165,7 @@ def comparison_table(comp, title: str) -> str:
     lines = []
     width = 34
     head = "Times".ljust(width) + "".join(f"{t:>14,}" for t in comp.trials)
+    head16 = "Times".ljust(width) + "".join(f"{t:>16,}" for t in comp.trials)
     for cost in comp.costs:
         unit = "m" if cost == "distance" else "m^2"
         lines.append(f"{title}: {comp.n_uavs} UAVs, cost {cost}, auction epsilon {comp.epsilon:g} {unit}, seed {comp.seed}")
@@ -179,13 +180,13 @@ def comparison_table(comp, title: str) -> str:
             lines.append(f"{_LABELS[m]}(s)".ljust(width)
                          + "".join(f"{comp.get(m, t, cost).time_s:>14.6f}" for t in comp.trials))
         lines.append(f"Beyond the paper: trials at the {cost} optimum / worst straight-line min separation (m).")
-        lines.append(head)
+        lines.append(head16)
         for m in METHODS:
             cells = []
             for t in comp.trials:
                 r = comp.get(m, t, cost)
-                cells.append(f"{r.optimal_fraction:>7.1%} {r.min_separation_m:>6.2f}")
-            lines.append(f"{m}".ljust(width) + "".join(f"{c:>14}" for c in cells))
+                cells.append(f"{r.optimal_fraction:>7.2%} {r.min_separation_m:>6.2f}")  # 99.95% stays 99.95%
+            lines.append(f"{m}".ljust(width) + "".join(f"{c:>16}" for c in cells))
         lines.append("")
     return "\n".join(lines)
 
