@@ -338,3 +338,14 @@ def test_plot_command_bad_input_exits_2_and_writes_nothing(demo_dir, tmp_path, c
     (d / "plan.json").unlink()
     assert main(["plot", str(d)]) == 2
     assert capsys.readouterr().err == f"formation4d: error: {d / 'plan.json'}: no such file\n"
+
+
+def test_missing_plot_libraries_is_one_line_not_a_traceback(demo_dir, tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "plotly" else real(name, *a))
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 2
+    assert capsys.readouterr().err == ("formation4d: error: figures need plotly: pip install 'formation4d[plot]' "
+                                       "(or pass --no-figures)\n")
+    assert not (tmp_path / "d").exists()

@@ -164,7 +164,7 @@ def layer_palette(max_rising: int) -> list:
     elif n <= 20:
         cols = [colormaps["tab20"](i) for i in range(n)]
     else:
-        cols = [colormaps["turbo"](x) for x in np.linspace(0.0, 1.0, n)]
+        cols = [colormaps["turbo"](x) for x in np.linspace(0.05, 0.95, n)]
     return [tuple(float(c) for c in col) for col in cols]
 
 
@@ -406,9 +406,13 @@ def top_view_figure(data: PlanData):
     k_st = len(data.stages)
     cols = min(k_st, 3)
     rows = math.ceil(k_st / cols)
-    fig = _new_figure(5.2 * cols + 0.4, 5.0 * rows + 0.9)
     pal = layer_palette(data.max_rising)
     used = set()
+    n_entries = len({int(c) for k in range(k_st) for c in data.rising(k)}) + 2
+    ncol = min(n_entries, 3 * cols)
+    legend_in = 0.2 * math.ceil(n_entries / ncol) + 0.25  # room under the panels for the legend
+    fig_h = 5.0 * rows + 0.6 + legend_in
+    fig = _new_figure(5.2 * cols + 0.4, fig_h)
     lw = 1.5 if n <= 50 else 0.7 if n <= 300 else 0.3
     ms = _marker_size(n) * 0.8
     for k, s in enumerate(data.stages):
@@ -440,9 +444,9 @@ def top_view_figure(data: PlanData):
     extra = [Line2D([], [], ls="", marker="o", mfc="white", mec="black", label="start"),
              Line2D([], [], ls="", marker="^", color="black", label="slot")]
     fig.legend(handles=_layer_handles(cmap, data.layer_spacing_m, extra), loc="lower center",
-               ncol=min(len(cmap) + 2, 6), fontsize=8, frameon=False)
+               ncol=ncol, fontsize=8, frameon=False)
     fig.suptitle(f"Top view of the routes ({n} UAVs)", fontsize=11)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    fig.tight_layout(rect=(0, legend_in / fig_h, 1, 1 - 0.35 / fig_h))
     return fig
 
 
@@ -614,9 +618,19 @@ def _save(fig, path: Path):
     fig.savefig(path, dpi=_DPI, facecolor="white")
 
 
+def _require_plot_libraries():
+    import importlib.util
+
+    missing = [m for m in ("matplotlib", "plotly") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"figures need {' and '.join(missing)}: pip install 'formation4d[plot]' "
+                         "(or pass --no-figures)")
+
+
 def write_figures(plan_dir, out_dir=None) -> list[Path]:
     """Read ``plan_dir/trajectories.csv`` and ``plan_dir/plan.json`` and write ``figures/*.png`` and
     ``view.html`` into ``out_dir`` (default ``plan_dir``). Returns the paths written."""
+    _require_plot_libraries()
     data = load_plan_dir(plan_dir)
     out = Path(plan_dir if out_dir is None else out_dir)
     written = []
