@@ -25,6 +25,8 @@ class Limits:
     """Vertical speed limit, climbing and descending."""
     layer_spacing_m: float | None = None
     """Height between altitude layers; ``None`` means the safe distance (the paper's choice)."""
+    min_altitude_m: float = 0.0
+    """No layer takes a UAV below this height (z of the local frame; 0 = the origin's ground level)."""
 
     def __post_init__(self):
         for name in ("safe_distance_m", "speed_mps", "climb_speed_mps"):

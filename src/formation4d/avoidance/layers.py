@@ -20,7 +20,9 @@ of every UAV already placed. For fleets up to ``MAX_ORDERINGS_N`` a second order
 tried, and the paper's own layering is checked under this exact model; the one with the lowest top layer wins
 (then the fewest lifted UAVs). On planar cases the paper's layering is always valid here (its same-layer
 pairs are spatially clear, and different layers are >= dh apart in transit), so this method never climbs
-higher than the paper's.
+higher than the paper's. Where no layering with L >= 0 exists (3D formations whose vertical order must invert),
+layers below the straight line are allowed as well (0, 1, -1, 2, -2, ...), never below
+``Limits.min_altitude_m``.
 
 **Time offsets** (strategy ``stagger``): nobody climbs; UAV i waits k_i tau at its start (tau = d_safe / v, the
 time to fly one safe distance) and then flies its straight line so that *every* UAV still reaches its slot at
@@ -28,7 +30,8 @@ the stage instant T_t + K tau. Candidates are the pairs whose routes come within
 ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smallest delay that is clear of all
 placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
-**auto**: per stage, both; the shorter stage wins, then the fewer layers.
+**altitude** (the default strategy) is ``layers``, falling back to ``stagger`` for a stage where no layering
+exists. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from ..params import Limits
 from .base import StageMotion, transit_time_s
 from .paper import paper_rising_numbers
 
-__all__ = ["layers", "stagger", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
+__all__ = ["layers", "altitude", "stagger", "hybrid", "hybrid_clearance", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
            "MAX_ORDERINGS_N"]
 
 MAX_LAYERS = 64
@@ -75,18 +78,30 @@ def _csr(n, pairs):
     return np.cumsum(ptr), both[:, 1]
 
 
-def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh):
+_UNSET = np.iinfo(np.int64).min
+
+
+def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None):
+    """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
+    (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``."""
     n = len(starts)
-    L = np.full(n, -1, dtype=np.int64)
+    L = np.full(n, _UNSET, dtype=np.int64)
+    if floor_m is None:
+        cands = list(range(MAX_LAYERS + 1))
+    else:
+        cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
+    low = np.minimum(starts[:, 2], goals[:, 2])
     for i in order:
         nb = nbr[ptr[i]:ptr[i + 1]]
-        nb = nb[L[nb] >= 0]
+        nb = nb[L[nb] != _UNSET]
         if len(nb) == 0:
             L[i] = 0
             continue
         A = starts[i] - starts[nb]
         B = goals[i] - goals[nb]
-        for cand in range(MAX_LAYERS + 1):
+        for cand in cands:
+            if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
+                continue
             if layer_clearance(A, B, cand - L[nb], dh).min() >= safe - _TOL:
                 L[i] = cand
                 break
@@ -105,17 +120,18 @@ def _valid_layers(L, starts, goals, pairs, safe, dh):
 def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
     dh, vz = limits.layer_height_m, limits.climb_speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if len(starts) else 0.0
-    top = int(L.max()) if len(L) else 0
+    top = int(np.abs(L).max()) if len(L) else 0
     tc = top * dh / vz
     climb_t = np.arange(top + 1) * dh / vz  # every instant some UAV finishes its climb
     times = np.unique(np.concatenate([climb_t, tc + tt + (tc - climb_t[::-1]), [tc, tc + tt]]))
     lift = L * dh
+    sign, mag = np.sign(lift), np.abs(lift)
     pos = np.empty((len(starts), len(times), 3))
     for k, t in enumerate(times):
         if t <= tc:
-            z_off, f = np.minimum(lift, vz * t), 0.0
+            z_off, f = sign * np.minimum(mag, vz * t), 0.0
         elif t >= tc + tt:
-            z_off, f = np.minimum(lift, vz * max(0.0, 2 * tc + tt - t)), 1.0
+            z_off, f = sign * np.minimum(mag, vz * max(0.0, 2 * tc + tt - t)), 1.0
         else:
             z_off, f = lift, (t - tc) / tt
         pos[:, k] = starts + f * (goals - starts)
@@ -147,6 +163,10 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
+    if best is None:  # 3D: some vertical order must invert; let UAVs also fly below their straight line
+        L = _greedy_layers(orders[0][1], starts, goals, ptr, nbr, safe, dh, floor_m=limits.min_altitude_m)
+        if L is not None:
+            best = (int(np.abs(L).max()), int((L != 0).sum()), orders[0][0] + ", layers below allowed", L)
     if n <= MAX_ORDERINGS_N:
         Lp = paper_rising_numbers(starts, goals, safe)
         if _valid_layers(Lp, starts, goals, pairs, safe, dh):
@@ -226,6 +246,109 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     return StageMotion(times, pos, np.zeros(n, dtype=np.int64), delays, "stagger", (note,))
 
 
+# ---------------------------------------------------------------- layers and offsets together
+
+def _hybrid_at(s, g, L, delay, dh, vz, tc, tt_end, t):
+    """Positions at times t (P,) under the layer schedule with a departure delay: climb L dh at vz (then hover)
+    until tc; hover until tc + delay; fly the lifted line to arrive at tt_end; descend, mirrored, by
+    tt_end + tc."""
+    lift = L * dh
+    z = np.where(t <= tc, np.minimum(lift, vz * t),
+                 np.where(t >= tt_end, np.minimum(lift, vz * np.maximum(0.0, tt_end + tc - t)), lift))
+    f = np.clip((t - tc - delay) / np.maximum(tt_end - tc - delay, 1e-12), 0.0, 1.0)
+    p = s + f[:, None] * (g - s)
+    p[:, 2] += z
+    return p
+
+
+def hybrid_clearance(si, gi, Li, di, sj, gj, Lj, dj, dh, vz, tt, extra):
+    """Exact minimum distance of pairs with layers L and delays d (arrays over pairs) when every transit ends
+    ``tt + extra`` after the climb phase. Only the pair's own top layer sets the climb phase, which is exact
+    because a longer climb phase only adds hovering."""
+    tc = np.maximum(Li, Lj) * dh / vz
+    end = tc + tt + extra
+    knots = np.stack([np.zeros_like(tc), Li * dh / vz, Lj * dh / vz, tc, tc + di, tc + dj, end,
+                      end + tc - Li * dh / vz, end + tc - Lj * dh / vz, end + tc], axis=1)
+    knots.sort(axis=1)
+    best = np.full(len(tc), np.inf)
+    prev = None
+    for q in range(knots.shape[1]):
+        t = knots[:, q]
+        cur = (_hybrid_at(si, gi, Li, di, dh, vz, tc, end, t), _hybrid_at(sj, gj, Lj, dj, dh, vz, tc, end, t))
+        if prev is not None:
+            d, _ = closest_approach(prev[0], cur[0], prev[1], cur[1])
+            best = np.minimum(best, d)
+        prev = cur
+    return best
+
+
+def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """Altitude layers and departure delays together: for K = 0, 1, 2, ... each UAV (most conflicts first)
+    takes the lowest layer, then the smallest delay (of at most K tau), that is clear of every UAV placed."""
+    n = len(starts)
+    safe, dh, vz = limits.safe_distance_m, limits.layer_height_m, limits.climb_speed_mps
+    tau = safe / limits.speed_mps
+    tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
+    flat_s, flat_g = starts.copy(), goals.copy()
+    flat_s[:, 2] = 0.0
+    flat_g[:, 2] = 0.0
+    pairs, _ = segment_pairs_within(flat_s, flat_g, safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
+    ptr, nbr = _csr(n, pairs)
+    order = np.lexsort((-np.linalg.norm(goals - starts, axis=1), -np.diff(ptr)))
+    max_layers = 8
+    for K in range(MAX_DELAY_STEPS + 1):
+        L = np.full(n, -1, dtype=np.int64)
+        k_of = np.zeros(n, dtype=np.int64)
+        for i in order:
+            nb = nbr[ptr[i]:ptr[i + 1]]
+            nb = nb[L[nb] >= 0]
+            m = len(nb)
+            placed = False
+            for cand_l in range(max_layers + 1):
+                for cand_k in range(K + 1):
+                    if m == 0 or hybrid_clearance(
+                            np.broadcast_to(starts[i], (m, 3)), np.broadcast_to(goals[i], (m, 3)), np.full(m, cand_l),
+                            np.full(m, cand_k * tau), starts[nb], goals[nb], L[nb], k_of[nb] * tau, dh, vz, tt,
+                            K * tau).min() >= safe - _TOL:
+                        L[i], k_of[i], placed = cand_l, cand_k, True
+                        break
+                if placed:
+                    break
+            if not placed:
+                break
+        else:
+            break
+    else:
+        raise UnsafePlanError(f"no combination of layers and delays keeps every pair {safe:g} m apart")
+    top = int(L.max()) if n else 0
+    tc = top * dh / vz
+    delays = k_of * tau
+    end = tc + tt + K * tau
+    times = np.unique(np.concatenate([np.arange(top + 1) * dh / vz, tc + delays, [end], end + tc - np.arange(top + 1) * dh / vz]))
+    pos = np.stack([_hybrid_at(starts, goals, L, delays, dh, vz, tc, end, np.full(n, t)) for t in times], axis=1)
+    note = (f"layers + delays: {int((L > 0).sum())} UAV(s) lifted (top layer {top}), {int((k_of > 0).sum())} "
+            f"delayed (longest {K} x {tau:g} s)")
+    return StageMotion(times, pos, L, delays, "layers+stagger", (note,))
+
+
+def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """The default: altitude layers; in the rare stage where no layering exists (3D formations whose vertical
+    order must invert: i starts below j but ends above it), time offsets, then both together."""
+    try:
+        return layers(starts, goals, limits)
+    except UnsafePlanError as exc:
+        why = f"altitude layers impossible here ({exc})"
+    for fn in (stagger, hybrid):
+        try:
+            m = fn(starts, goals, limits)
+        except UnsafePlanError as exc:
+            why += f"; {fn.__name__}: {exc}"
+            continue
+        return StageMotion(m.times_s, m.positions_m, m.rising, m.delays_s, m.strategy,
+                           m.notes + (why + f"; used {m.strategy}",))
+    raise UnsafePlanError(why)
+
+
 def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """Per stage, altitude layers or time offsets, whichever gives the shorter stage, then fewer layers."""
     found = []
@@ -243,5 +366,5 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     return StageMotion(best.times_s, best.positions_m, best.rising, best.delays_s, best.strategy, best.notes + (why,))
 
 
-STRATEGIES = {"altitude": layers, "stagger": stagger, "auto": auto}
+STRATEGIES = {"altitude": altitude, "stagger": stagger, "auto": auto}
 """Strategies of the ``layers`` method, by name."""
