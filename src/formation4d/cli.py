@@ -113,6 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a formation that must be formed at one instant (repeat, in order)")
     v.set_defaults(func=cmd_verify)
 
+    c = sub.add_parser("compare-methods", help="compare paper, layers and stagger on the same inputs (table + CSV)")
+    c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
+    _add_limits(c)
+    c.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
+    c.add_argument("--layer-spacing", type=_positive, metavar="M", help="height between altitude layers")
+    c.add_argument("--out", required=True, metavar="DIR", help="writes DIR/method_comparison.csv and .md")
+    c.set_defaults(func=cmd_compare_methods)
+
     for name in EXTRA_COMMANDS:
         importlib.import_module(name).add_parser(sub)
     return parser
@@ -241,6 +249,47 @@ def cmd_verify(args) -> int:
     print(report.summary())
     print("VERIFIED" if report.ok else "FAILED")
     return 0 if report.ok else 1
+
+
+def method_table(rows, fmt="text") -> str:
+    """The compare-methods table as aligned text or Markdown."""
+    head = ["stage", "method", "safe", "layers", "max rising", "extra dist (m)", "duration (s)", "min sep (m)",
+            "plan time (ms)"]
+    body = []
+    for r in rows:
+        if not r.planned:
+            body.append([str(r.stage), r.method, "no plan", "-", "-", "-", "-", "-", "-"])
+            continue
+        body.append([str(r.stage), r.method, "yes" if r.safe else "NO", str(r.layers_used), str(r.max_rising),
+                     f"{r.extra_distance_m:.1f}", f"{r.duration_s:.2f}", f"{r.min_separation_m:.3f}",
+                     f"{r.planning_time_s * 1000:.1f}"])
+    if fmt == "md":
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(b) + " |" for b in body]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    return "\n".join("  ".join(x.rjust(w) for x, w in zip(line, widths)) for line in [head] + body) + "\n"
+
+
+def cmd_compare_methods(args) -> int:
+    from .compare import MethodStageRow, compare_methods
+
+    forms, names, settings, _, _ = load_inputs(args.inputs)
+    settings = _settings(args, settings)
+    n = len(forms[0])
+    for k, f in enumerate(forms):
+        check_formation(f, n, settings["safe_distance_m"], names[k])
+    limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m") if k in settings}
+    rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), **limits)
+    print(method_table(rows), end="")
+    fields = list(MethodStageRow.__dataclass_fields__)
+    buf = ["".join(",".join(fields)) + "\n"]
+    for r in rows:
+        buf.append(",".join(f"{getattr(r, f):.6g}" if isinstance(getattr(r, f), float) else
+                            '"' + str(getattr(r, f)).replace('"', "'") + '"' if f == "note" else str(getattr(r, f))
+                            for f in fields) + "\n")
+    write_outputs(Path(args.out), {"method_comparison.csv": "".join(buf), "method_comparison.md": method_table(rows, "md")})
+    return 0
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,91 @@
+"""Compare avoidance methods on the same formations: the paper's, the layers method, time offsets.
+
+Pure: formations in, frozen rows out. Every method gets the same assignment per stage; a stage whose motion fails
+verification is still reported (``safe`` False, the failure in ``note``), one a method cannot plan at all as
+``planned`` False.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .assignment import assign
+from .avoidance import get_method
+from .errors import UnsafePlanError
+from .formations import check_formation
+from .params import DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS, Limits
+from .verify import verify_timeline
+
+__all__ = ["METHOD_SPECS", "MethodStageRow", "compare_methods", "path_length_m"]
+
+METHOD_SPECS = (
+    ("paper", "paper", None),
+    ("layers", "layers", "altitude"),
+    ("stagger", "layers", "stagger"),
+)
+"""(label, method, strategy) of the compared methods, in table order."""
+
+
+@dataclass(frozen=True)
+class MethodStageRow:
+    """One method on one stage."""
+
+    stage: int
+    method: str
+    planned: bool
+    """False when the method produced no plan at all (e.g. no layering found)."""
+    safe: bool
+    """This stage's motion passed the verifier (separation and speed limits)."""
+    layers_used: int
+    max_rising: int
+    extra_distance_m: float
+    """Sum over UAVs of flown path length minus the straight-line distance start -> slot."""
+    duration_s: float
+    min_separation_m: float
+    """Exact minimum distance between any two UAVs during this stage."""
+    planning_time_s: float
+    """Assignment + avoidance time of this stage (verification not included)."""
+    note: str = ""
+
+
+def path_length_m(positions_m: np.ndarray) -> np.ndarray:
+    """(N,) length of each UAV's polyline (N, K, 3)."""
+    return np.linalg.norm(np.diff(positions_m, axis=1), axis=2).sum(axis=1)
+
+
+def compare_methods(formations, safe_distance_m: float, cost: str = "squared", methods=METHOD_SPECS,
+                    speed_mps: float = DEFAULT_SPEED_MPS, climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
+                    layer_spacing_m: float | None = None):
+    """Each method on each stage, from the same assignment (so every method starts each stage from the same
+    slots). Each stage's motion is verified on its own (separation and speed limits)."""
+    limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m)
+    forms = [check_formation(f, len(formations[0]), limits.safe_distance_m, f"formation {k}")
+             for k, f in enumerate(formations)]
+    rows = []
+    current = forms[0]
+    for k in range(1, len(forms)):
+        t0 = time.perf_counter()
+        a = assign(current, forms[k], cost)
+        t_assign = time.perf_counter() - t0
+        goals = forms[k][a.slot_of_uav]
+        for label, method, strategy in methods:
+            avoid = get_method(method, strategy)
+            t1 = time.perf_counter()
+            try:
+                m = avoid(current, goals, limits)
+            except UnsafePlanError as exc:
+                rows.append(MethodStageRow(k, label, False, False, 0, 0, *([float("nan")] * 4), str(exc)))
+                continue
+            elapsed = t_assign + time.perf_counter() - t1
+            rep = verify_timeline(m.times_s, m.positions_m, limits.safe_distance_m, speed_mps=limits.speed_mps,
+                                  climb_speed_mps=limits.climb_speed_mps)
+            straight = np.linalg.norm(goals - current, axis=1)
+            extra = float((path_length_m(m.positions_m) - straight).sum())
+            rows.append(MethodStageRow(k, label, True, rep.ok, m.layers_used, int(np.abs(m.rising).max()), extra,
+                                       m.duration_s, rep.separation.min_distance_m, elapsed,
+                                       "" if rep.ok else rep.failure()))
+        current = goals
+    return tuple(rows)

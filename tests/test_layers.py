@@ -1,0 +1,118 @@
+"""The layers method: its closed-form pair clearances against dense sampling of the motion it emits, the
+crossing that the paper lifts and the 4D check does not, and compare-methods."""
+
+import numpy as np
+import pytest
+
+import formation4d as f4d
+from formation4d.avoidance.layers import (_hybrid_at, _layer_motion, hybrid_clearance, layer_clearance, layers,
+                                          stagger, stagger_clearance)
+from formation4d.cli import main
+from formation4d.params import Limits
+from formation4d.timeline import sample
+
+LIM = Limits(2.0, speed_mps=4.0, climb_speed_mps=2.0)
+
+
+def _dense_pair_min(times, pos, i, j, k=20001):
+    t = np.linspace(times[0], times[-1], k)
+    p = sample(times, pos[[i, j]], t)
+    return np.linalg.norm(p[0] - p[1], axis=1).min()
+
+
+def test_layer_clearance_matches_the_emitted_motion(rng):
+    for _ in range(40):
+        s = rng.uniform(-6, 6, size=(2, 3))
+        g = rng.uniform(-6, 6, size=(2, 3))
+        L = rng.integers(-3, 4, size=2)
+        # a third UAV far away with a higher layer stretches the climb phase: the pair's clearance must not change
+        s3 = np.vstack([s, [500, 500, 0]])
+        g3 = np.vstack([g, [500, 520, 0]])
+        L3 = np.append(L, 5)
+        m = _layer_motion(s3, g3, L3, LIM, "")
+        want = _dense_pair_min(m.times_s, m.positions_m, 0, 1)
+        got = layer_clearance((s[0] - s[1])[None], (g[0] - g[1])[None], np.array([L[0] - L[1]]), LIM.layer_height_m)[0]
+        assert got <= want + 1e-9
+        assert got == pytest.approx(want, abs=2e-3)
+
+
+def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
+    for _ in range(40):
+        s = rng.uniform(-6, 6, size=(2, 3))
+        g = rng.uniform(-6, 6, size=(2, 3))
+        d = rng.uniform(0, 3, size=2)
+        duration = 8.0
+        t = np.linspace(0, duration, 20001)
+        p = [np.stack([np.clip((tt - d[u]) / (duration - d[u]), 0, 1) * (g[u] - s[u]) + s[u] for tt in t]) for u in (0, 1)]
+        want = np.linalg.norm(p[0] - p[1], axis=1).min()
+        got = stagger_clearance(s[:1], g[:1], d[:1], s[1:], g[1:], d[1:], duration)[0]
+        assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
+        # layers + delays: the same schedule the planner emits
+        L = rng.integers(0, 3, size=2).astype(float)
+        dh, vz, tt, extra = 2.0, 2.0, 5.0, 1.5
+        tc_all = 4 * dh / vz  # a longer climb phase than the pair needs: only hovering is added
+        end_all = tc_all + tt + extra
+        ts = np.linspace(0, end_all + tc_all, 20001)
+        # shift the pair's own schedule (tc = max L dh / vz) into the longer one: same relative motion
+        pa = np.stack([_hybrid_at(s[u:u + 1].repeat(len(ts), 0), g[u:u + 1].repeat(len(ts), 0), np.full(len(ts), L[u]),
+                                  np.full(len(ts), d[u]), dh, vz, tc_all, end_all, ts) for u in (0, 1)])
+        want = np.linalg.norm(pa[0] - pa[1], axis=1).min()
+        got = hybrid_clearance(s[:1], g[:1], L[:1], d[:1], s[1:], g[1:], L[1:], d[1:], dh, vz, tt, extra)[0]
+        assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
+
+
+def test_crossing_lifted_by_the_paper_but_not_in_4d():
+    """Two routes cross at one point, but UAV 2 is much farther from it: in space they touch (the paper lifts
+    UAV 1), in time UAV 1 is long past when UAV 2 arrives (the layers method lifts nobody). In the plane an
+    optimal assignment never crosses, so the moves are given directly (as after an earlier stage)."""
+    from formation4d.avoidance import paper
+
+    lim = Limits(5.0)
+    starts = np.array([[-4.0, 0, 20], [0.0, -60, 20]])  # UAV 1 crosses x = 0 at 20 % of the stage,
+    goals = np.array([[16.0, 0, 20], [0.0, 40, 20]])  # UAV 2 at 60 %: 7.8 m apart at their closest
+    p = paper(starts, goals, lim)
+    ours = layers(starts, goals, lim)
+    assert p.rising.tolist() == [1, 0]
+    assert ours.rising.tolist() == [0, 0]
+    rep = f4d.verify([(ours.times_s, ours.positions_m[i]) for i in range(2)], safe_distance_m=5.0)
+    assert rep.ok and rep.separation.min_distance_m == pytest.approx(7.845, abs=1e-3)
+    assert ours.duration_s < p.duration_s
+
+
+def test_column_swap_needs_a_layer_below_or_offsets():
+    """UAV 1 starts 3 m below UAV 2 in one column and must end 3 m above it, 1 m aside: no layering above the
+    line exists; the planner still finds a verified plan."""
+    starts = np.array([[0.0, 0, 10], [0.0, 0, 13]])
+    goals = np.array([[1.0, 0, 13], [1.0, 0, 10]])
+    with pytest.raises(f4d.UnsafePlanError, match="no layering within 64 layers"):
+        layers(starts, goals, LIM)
+    pl = f4d.plan([starts, goals], 2.0, speed_mps=4.0, climb_speed_mps=2.0, cost="distance")
+    assert pl.report.ok
+
+
+def test_stagger_delays_a_uav_instead_of_lifting():
+    starts = np.array([[-10.0, 0, 10], [0.0, -10, 10]])  # they would meet in the middle at the same instant
+    goals = np.array([[10.0, 0, 10], [0.0, 10, 10]])
+    m = stagger(starts, goals, LIM)
+    assert m.strategy == "stagger" and m.layers_used == 1
+    assert m.delays_s[0] == 0.0 and m.delays_s[1] > 0.0
+    assert m.positions_m[:, -1] == pytest.approx(goals)  # both at their slots at the stage instant
+    rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(2)], safe_distance_m=2.0, speed_mps=4.0)
+    assert rep.ok
+    lifted = layers(starts, goals, LIM)
+    assert sorted(lifted.rising.tolist()) == [0, 1]
+
+
+def test_compare_methods_cli(tmp_path, capsys):
+    rc = main(["compare-methods", "examples/demo.toml", "--cost", "squared", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    lines = [ln.split() for ln in out.splitlines()]
+    assert lines[0][:3] == ["stage", "method", "safe"]
+    by = {(r[0], r[1]): r for r in lines[1:]}
+    assert by[("1", "paper")][3] == "3" and by[("1", "layers")][3] == "1"  # layers used
+    assert float(by[("2", "layers")][6]) < float(by[("2", "paper")][6])  # shorter stage
+    csv = (tmp_path / "method_comparison.csv").read_text().splitlines()
+    assert csv[0].startswith("stage,method,planned,safe,layers_used,max_rising,extra_distance_m,duration_s,")
+    assert len(csv) == 7
+    assert (tmp_path / "method_comparison.md").read_text().startswith("| stage | method |")
