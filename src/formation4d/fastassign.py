@@ -1,0 +1,435 @@
+"""Task assignment for thousands of UAVs: sparse column generation with an LP-duality certificate.
+
+The problem is the linear assignment problem: a permutation ``sigma`` minimising
+``sum_i c(start_i, goal_sigma(i))`` with ``c = |a - b|^2`` (``"squared"``, CAPT's cost) or ``|a - b|``
+(``"distance"``). A dense solver needs the whole N x N matrix and O(N^3) time; here only a sparse set of
+candidate edges is solved exactly and the answer is then *proved* optimal against every edge:
+
+1. **Prices.** Column prices ``p`` (the negated column duals) come from a random quarter-size subsample
+   solved the same way (recursively, multiscale), extended to every slot by the c-transform
+   ``p(b) = max_i (u_i - c(a_i, b))`` over the subsample's row duals ``u``.
+2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
+   ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
+   lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
+   it is a chunked dense scan.
+3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved exactly by
+   lapx's sparse Jonker-Volgenant (``lap.lapmod``) on reduced costs ``c_ij + p_j - u_i`` (the same optimum:
+   row and column constants change every perfect matching by the same amount; with good prices most edges
+   of the optimum have reduced cost near zero, which is what makes the solve fast).
+4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
+   shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
+   (no negative cycle because ``sigma`` is optimal on the candidate set); a vectorised Bellman-Ford warm-started
+   from the previous prices finds them in a few sweeps.
+5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
+   the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
+   nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
+   optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
+
+With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on
+the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving.
+
+If the loop has not certified within ``max_iterations`` / ``max_seconds``, the best assignment found is made
+pairwise-swap-stable (no exchange of two UAVs' slots lowers the cost -- all CAPT's separation proof needs)
+and returned with ``optimal=False`` and the proven relative ``gap`` to the optimum.
+
+Certificates are checked in floating point: "optimal" means every row attains its minimum within
+``1e-12`` of the instance's cost scale, so the true relative gap is below about ``N * 1e-12``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
+
+from .errors import InputError
+
+__all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "swap_stabilize",
+           "improving_swaps"]
+
+COSTS = ("distance", "squared")
+_DENSE_MAX = 600        # below this a dense solve is faster than anything clever
+_BASE = 1200            # multiscale recursion stops here (prices from plain nearest neighbours)
+_DEBUG = False
+_RATIO = 0.5
+_COARSE_ITERS = 10
+_CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk
+
+
+@dataclass(frozen=True)
+class FastAssignment:
+    """Result of :func:`assign_fast`; UAVs and slots 0-based."""
+
+    slot_of_uav: np.ndarray
+    """(N,) int64: UAV i flies to slot ``slot_of_uav[i]``."""
+    cost: str
+    """``"squared"`` or ``"distance"``."""
+    total_cost: float
+    """Sum of the cost over UAVs (m^2 for squared, m for distance)."""
+    lower_bound: float
+    """Proven lower bound on the optimum (LP dual bound), in the same unit."""
+    optimal: bool
+    """True when certified optimal (every row attains its dual minimum, or a dense exact solve)."""
+    gap: float
+    """(total_cost - lower_bound) / total_cost, clamped at 0; an upper bound on the relative excess."""
+    iterations: int
+    """Column-generation rounds at the top level (0 for the dense path)."""
+    seconds: float
+    """Wall time of the call."""
+    method: str
+    """``"dense"``, ``"trivial"`` or ``"column-generation"`` (+ ``"+swap"`` when swap-stabilised)."""
+    swap_stable: bool
+    """True when no exchange of two UAVs' slots lowers the cost (always true when optimal)."""
+
+
+# ----------------------------------------------------------------------------------------------- costs
+
+
+def _pair_cost(A, B, rows, cols, cost):
+    d2 = ((A[rows] - B[cols]) ** 2).sum(axis=1)
+    return d2 if cost == "squared" else np.sqrt(d2)
+
+
+def _dense(A, B, cost):
+    return cdist(A, B, "sqeuclidean" if cost == "squared" else "euclidean")
+
+
+def assignment_cost(starts, goals, slot_of_uav, cost: str = "squared") -> float:
+    """Total cost of an assignment."""
+    A = np.asarray(starts, float)
+    B = np.asarray(goals, float)
+    perm = np.asarray(slot_of_uav)
+    return float(_pair_cost(A, B, np.arange(len(A)), perm, cost).sum())
+
+
+def _chunks(n_rows, n_cols):
+    step = max(1, _CHUNK_ELEMS // max(1, n_cols))
+    for s in range(0, n_rows, step):
+        yield s, min(n_rows, s + step)
+
+
+# --------------------------------------------------------------------------- best columns under prices
+
+
+def _row_best(A, B, p, k, cost):
+    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k))."""
+    n = len(B)
+    k = min(k, n)
+    if cost == "squared":
+        pm = p.min()
+        lift = np.sqrt(np.maximum(p - pm, 0.0))
+        tree = cKDTree(np.column_stack([B, lift]))
+        _, idx = tree.query(np.column_stack([A, np.zeros(len(A))]), k=k)
+        idx = idx.reshape(len(A), k)
+    else:
+        idx = np.empty((len(A), k), dtype=np.int64)
+        for s, e in _chunks(len(A), n):
+            c = cdist(A[s:e], B) + p[None, :]
+            if k < n:
+                part = np.argpartition(c, k - 1, axis=1)[:, :k]
+            else:
+                part = np.broadcast_to(np.arange(n), (e - s, n)).copy()
+            idx[s:e] = part
+    val = _pair_cost(A, B, np.repeat(np.arange(len(A)), k), idx.ravel(), cost).reshape(len(A), k) + p[idx]
+    return idx, val
+
+
+def _row_min(A, B, p, cost):
+    """Exact u_i = min_j c_ij + p_j over all columns, and the argmin."""
+    idx, val = _row_best(A, B, p, 1, cost)
+    return val[:, 0], idx[:, 0]
+
+
+def lower_bound(starts, goals, p, cost: str = "squared") -> float:
+    """The LP dual bound ``sum_i min_j (c_ij + p_j) - sum_j p_j`` for any column prices ``p``."""
+    A = np.asarray(starts, float)
+    B = np.asarray(goals, float)
+    p = np.asarray(p, float)
+    u, _ = _row_min(A, B, p, cost)
+    return float(u.sum() - p.sum())
+
+
+# ------------------------------------------------------------------------------------ sparse machinery
+
+
+def _sparse_solve(n, key, w, u):
+    """Exact LAP on candidate edges ``key = row * n + col`` (sorted, unique) with costs ``w``."""
+    import lap  # lapx
+
+    rows = key // n
+    cols = key % n
+    red = w - u[rows]
+    red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
+    top = red.max()
+    if top > 0:  # lapmod wants values below lap.LARGE (1e6); scaling keeps the optimum
+        red *= 1e5 / top
+    ii = np.searchsorted(rows, np.arange(n + 1)).astype(np.int32)
+    x, _ = lap.lapmod(n, np.ascontiguousarray(red, dtype=np.float64), ii, cols.astype(np.int32),
+                      return_cost=False)
+    return np.asarray(x, dtype=np.int64)
+
+
+def _segment_min(vals, starts_idx):
+    return np.minimum.reduceat(vals, starts_idx)
+
+
+def _duals(n, rows, cols, c_edge, sig, p0, scale):
+    """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge (vectorised Bellman-Ford).
+
+    Starting from any p0, the sweep p[sig(i)] <- min(p[sig(i)], min_e(c_e + p[col_e]) - c_i,sig(i)) decreases
+    monotonically to the largest feasible p <= p0; it terminates because the sparse optimum has no negative
+    cycle. Returns None if it has not converged (numerical trouble)."""
+    seg = np.searchsorted(rows, np.arange(n))
+    p = p0.copy()
+    # the matched edge's cost per row
+    onsig = cols == sig[rows]
+    csig = np.empty(n)
+    csig[rows[onsig]] = c_edge[onsig]
+    tol = 1e-13 * scale
+    for _ in range(20 * n + 10):
+        u = _segment_min(c_edge + p[cols], seg)
+        cand = u - csig
+        cur = p[sig]
+        better = cand < cur - tol
+        if not better.any():
+            return p
+        p[sig[better]] = cand[better]
+    return None
+
+
+@dataclass
+class _State:
+    sig: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    lb: float
+    cost: float
+    certified: bool
+    iterations: int
+
+
+def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, rng, depth=0):
+    n = len(A)
+    t_iter = []
+    ar = np.arange(n)
+    # initial candidates: best k columns per row under p; best k rows per column under the row duals
+    keys = []
+
+    def add_candidates(p_cur):
+        idx, val = _row_best(A, B, p_cur, k, cost)
+        keys.append((np.repeat(ar, idx.shape[1]) * n + idx.ravel()))
+        u_cur = val.min(axis=1)
+        # reverse: for column j, rows minimising c_ij - u_i; c-transform on the row side
+        ridx, _ = _row_best(B, A, -u_cur, k, cost)
+        keys.append(ridx.ravel() * n + np.repeat(ar, ridx.shape[1]))
+        return u_cur
+
+    u = add_candidates(p)
+    # a perfect matching must exist in the candidate set: greedy-free guarantee via a cheap permutation
+    # (match rows and columns by rank of their first principal coordinate)
+    axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
+    keys.append(np.argsort(A[:, axis], kind="stable") * n + np.argsort(B[:, axis], kind="stable"))
+    key = np.unique(np.concatenate(keys))
+    keys = [key]
+    best = None
+    it = 0
+    while True:
+        it += 1
+        rows = key // n
+        cols = key % n
+        c_edge = _pair_cost(A, B, rows, cols, cost)
+        u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
+        sig = _sparse_solve(n, key, c_edge + p[cols], u_edge)
+        p_new = _duals(n, rows, cols, c_edge, sig, p, scale)
+        if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
+            p_new = p
+        p = p_new
+        csig = _pair_cost(A, B, ar, sig, cost)
+        total = float(csig.sum())
+        uidx, uval = _row_best(A, B, p, k, cost)
+        u = uval.min(axis=1)
+        lb = float(u.sum() - p.sum())
+        slack = csig + p[sig] - u
+        certified = bool(np.all(slack <= 1e-12 * scale))
+        if _DEBUG:
+            print(f"  depth {depth} n {n} it {it} edges {len(key)} cost {total:.6f} lb {lb:.6f} "
+                  f"viol {(slack > 1e-12 * scale).sum()} t {time.perf_counter():.3f}")
+        if best is None or total < best.cost or (total == best.cost and lb > best.lb):
+            best = _State(sig, p.copy(), u, max(lb, best.lb if best else -np.inf), total, certified, it)
+        else:
+            best.lb = max(best.lb, lb)
+        if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+            best.iterations = it
+            return best
+        # add every row's k best columns under the new prices (contains each violating row's minimiser)
+        new = np.repeat(ar, uidx.shape[1]) * n + uidx.ravel()
+        ridx, _ = _row_best(B, A, -u, k, cost)
+        new2 = ridx.ravel() * n + np.repeat(ar, ridx.shape[1])
+        key = np.union1d(key, np.concatenate([new, new2]))
+
+
+def _morton_order(P):
+    """Indices of the points in Z-order (Morton curve): every other one is an even subsample in any dimension."""
+    d = P.shape[1]
+    bits = min(16, 62 // d)
+    lo = P.min(axis=0)
+    span = np.where(np.ptp(P, axis=0) > 0, np.ptp(P, axis=0), 1.0)
+    q = np.minimum(((P - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
+    code = np.zeros(len(P), dtype=np.int64)
+    for b in range(bits):
+        for a in range(d):
+            code |= ((q[:, a] >> b) & 1) << (b * d + a)
+    return np.argsort(code, kind="stable")
+
+
+def _initial_prices(A, B, cost, k, scale, rng, deadline):
+    """Column prices from a half-size subsample (recursively), extended by the c-transform.
+
+    The subsample is every other point in Morton (Z-curve) order, rows and columns alike, so the coarse
+    problem's point clouds follow the full ones closely (a random subsample drifts by ~sqrt(n) spacings on a
+    line, which spoils the prices)."""
+    n = len(A)
+    if n <= _BASE:
+        return np.zeros(n)
+    step = int(round(1 / _RATIO))
+    ra = _morton_order(A)[::step]
+    rb = _morton_order(B)[::step]
+    As, Bs = A[ra], B[rb]
+    ps = _initial_prices(As, Bs, cost, k, scale, rng, deadline)
+    st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale, rng, depth=1)
+    us = st.u
+    # p(b) = max_i (u_i - c(a_i, b)) = -min_i (c(a_i, b) - u_i): a row-min query with rows and columns swapped
+    v, _ = _row_min(B, As, -us, cost)
+    return -v
+
+
+# ------------------------------------------------------------------------------------------ swap repair
+
+
+def improving_swaps(starts, goals, slot_of_uav, cost: str = "squared", tol: float = 0.0):
+    """For each UAV i, the partner j whose slot exchange lowers the cost most (or -1) and that decrease.
+
+    Exhaustive over all pairs, in chunks (O(N^2) time, O(N * chunk) memory)."""
+    A = np.asarray(starts, float)
+    B = np.asarray(goals, float)[np.asarray(slot_of_uav)]
+    n = len(A)
+    own = _pair_cost(A, B, np.arange(n), np.arange(n), cost)
+    metric = "sqeuclidean" if cost == "squared" else "euclidean"
+    partner = np.full(n, -1, dtype=np.int64)
+    gain = np.zeros(n)
+    for s, e in _chunks(n, n):
+        # delta[i, j] = c(i, s_j) + c(j, s_i) - c(i, s_i) - c(j, s_j)
+        d = cdist(A[s:e], B, metric) + cdist(B[s:e], A, metric) - own[s:e, None] - own[None, :]
+        j = np.argmin(d, axis=1)
+        dmin = d[np.arange(e - s), j]
+        hit = dmin < -tol
+        partner[s:e][hit] = j[hit]
+        gain[s:e][hit] = -dmin[hit]
+    return partner, gain
+
+
+def swap_stabilize(starts, goals, slot_of_uav, cost: str = "squared", max_rounds: int = 1000):
+    """Apply improving pairwise swaps until none is left; returns (permutation, rounds)."""
+    A = np.asarray(starts, float)
+    B = np.asarray(goals, float)
+    perm = np.array(slot_of_uav, dtype=np.int64)
+    scale = _scale(A, B, cost)
+    for r in range(max_rounds):
+        partner, gain = improving_swaps(A, B, perm, cost, tol=1e-12 * scale)
+        cand = np.flatnonzero(partner >= 0)
+        if len(cand) == 0:
+            return perm, r
+        used = np.zeros(len(A), bool)
+        for i in cand[np.argsort(-gain[cand])]:
+            j = partner[i]
+            if not used[i] and not used[j]:
+                perm[i], perm[j] = perm[j], perm[i]
+                used[i] = used[j] = True
+    return perm, max_rounds
+
+
+# ------------------------------------------------------------------------------------------- front end
+
+
+def _scale(A, B, cost):
+    pts = np.vstack([A, B])
+    diam = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
+    return diam * diam if cost == "squared" else diam
+
+
+def _validate(starts, goals, cost):
+    if cost not in COSTS:
+        raise InputError(f"assign_fast: unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
+    A = np.asarray(starts, dtype=float)
+    B = np.asarray(goals, dtype=float)
+    if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[1] or A.shape[1] == 0:
+        raise InputError(f"assign_fast: expected starts and goals of shape (N, 3), got {A.shape} and {B.shape}")
+    if len(A) != len(B):
+        raise InputError(f"assign_fast: expected as many slots as UAVs, got {len(B)} slots for {len(A)} UAVs")
+    if len(A) == 0:
+        raise InputError("assign_fast: no UAVs")
+    if not (np.isfinite(A).all() and np.isfinite(B).all()):
+        raise InputError("assign_fast: starts and goals must be finite numbers")
+    return A, B
+
+
+def _reduce_axes(A, B, cost):
+    """Drop axes that add only a per-row or per-column constant (squared cost); returns reduced A, B."""
+    if cost != "squared":
+        return A, B
+    keep = [k for k in range(A.shape[1]) if np.ptp(A[:, k]) > 0 and np.ptp(B[:, k]) > 0]
+    if not keep:
+        keep = [0]
+    return np.ascontiguousarray(A[:, keep]), np.ascontiguousarray(B[:, keep])
+
+
+def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterations: int = 30,
+                max_seconds: float | None = None, seed: int = 0) -> FastAssignment:
+    """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3), certified when possible.
+
+    ``k``: candidate slots per UAV (and UAVs per slot) per round. ``max_iterations`` / ``max_seconds`` bound
+    the column-generation loop; past them the best assignment is swap-stabilised and returned with its gap.
+    ``seed`` fixes the multiscale subsample (the result is deterministic)."""
+    t0 = time.perf_counter()
+    A, B = _validate(starts, goals, cost)
+    n = len(A)
+    ar = np.arange(n)
+
+    def finish(perm, lb, optimal, iterations, method, swap_stable):
+        perm = np.asarray(perm, dtype=np.int64)
+        total = assignment_cost(A, B, perm, cost)
+        lb = min(float(lb), total) if optimal else float(lb)
+        gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
+        perm.setflags(write=False)
+        return FastAssignment(perm, cost, total, lb, bool(optimal), float(gap), int(iterations),
+                              time.perf_counter() - t0, method, bool(swap_stable))
+
+    if n <= 2:
+        if n == 1:
+            return finish(np.zeros(1), assignment_cost(A, B, [0], cost), True, 0, "trivial", True)
+        c = [assignment_cost(A, B, [0, 1], cost), assignment_cost(A, B, [1, 0], cost)]
+        perm = [0, 1] if c[0] <= c[1] else [1, 0]
+        return finish(perm, min(c), True, 0, "trivial", True)
+    if n <= _DENSE_MAX:
+        r, c = linear_sum_assignment(_dense(A, B, cost))
+        perm = np.empty(n, dtype=np.int64)
+        perm[r] = c
+        return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "dense", True)
+
+    Ar, Br = _reduce_axes(A, B, cost)
+    scale = _scale(Ar, Br, cost)
+    deadline = None if max_seconds is None else t0 + max_seconds
+    rng = np.random.default_rng(seed)
+    p0 = _initial_prices(Ar, Br, cost, k, scale, rng, deadline)
+    st = _column_generation(Ar, Br, cost, p0, k, max_iterations, deadline, scale, rng)
+    # the bound in the original coordinates: dropped axes add the same constant to every permutation
+    shift = assignment_cost(A, B, st.sig, cost) - st.cost
+    lb = st.lb + shift
+    if st.certified:
+        return finish(st.sig, lb, True, st.iterations, "column-generation", True)
+    perm, rounds = swap_stabilize(A, B, st.sig, cost)
+    return finish(perm, lb, False, st.iterations, "column-generation" + ("+swap" if rounds else ""), True)
