@@ -16,9 +16,9 @@ a layer-independent broad phase (:func:`formation4d.geometry.moving_pairs_within
 
 Placement (documented heuristic): UAVs in order of most same-layer conflicts first, then longest move first;
 each takes the lowest layer L >= 0 at which its whole move -- climb, hover, transit, descent, hover -- is clear
-of every UAV already placed. For fleets up to ``MAX_ORDERINGS_N`` a second order (longest move first) is also
-tried, and the paper's own layering is checked under this exact model; the one with the lowest top layer wins
-(then the fewest lifted UAVs). On planar cases the paper's layering is always valid here (its same-layer
+of every UAV already placed. When that needs two or more layers up, and the fleet has at most
+``MAX_ORDERINGS_N`` UAVs, a second order (longest move first) is tried and the paper's own layering is checked
+under this exact model; the lowest top layer wins (then the fewest lifted UAVs). On planar cases the paper's layering is always valid here (its same-layer
 pairs are spatially clear, and different layers are >= dh apart in transit), so this method never climbs
 higher than the paper's. Where no layering with L >= 0 exists (3D formations whose vertical order must invert),
 layers below the straight line are allowed as well (0, 1, -1, 2, -2, ...), never below
@@ -154,24 +154,26 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
         np.add.at(same, i[c0], 1)
         np.add.at(same, j[c0], 1)
     move = np.linalg.norm(goals - starts, axis=1)
-    orders = [("most conflicts first", np.lexsort((-move, -same)))]
-    if n <= MAX_ORDERINGS_N:
-        orders.append(("longest move first", np.argsort(-move, kind="stable")))
+    orders = [("most conflicts first", np.lexsort((-move, -same))), ("longest move first", np.argsort(-move, kind="stable"))]
     best = None
-    for name, order in orders:
+    if not same.any():  # no pair conflicts on one layer: straight lines are already clear
+        best = (0, 0, "no conflicts", np.zeros(n, dtype=np.int64))
+    for name, order in orders if best is None else ():
         L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
+        if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
+            break
+    if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
+        Lp = paper_rising_numbers(starts, goals, safe)
+        if _valid_layers(Lp, starts, goals, pairs, safe, dh):
+            cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
+            best = cand if cand[:2] < best[:2] else best
     if best is None:  # 3D: some vertical order must invert; let UAVs also fly below their straight line
         L = _greedy_layers(orders[0][1], starts, goals, ptr, nbr, safe, dh, floor_m=limits.min_altitude_m)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), orders[0][0] + ", layers below allowed", L)
-    if n <= MAX_ORDERINGS_N:
-        Lp = paper_rising_numbers(starts, goals, safe)
-        if _valid_layers(Lp, starts, goals, pairs, safe, dh):
-            cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
-            best = cand if best is None or cand[:2] < best[:2] else best
     if best is None:
         raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
     top, lifted, name, L = best

@@ -1,0 +1,145 @@
+"""Scale benchmark: a two-stage show, ground grid (3 m) -> sphere -> ground grid, safe distance 2 m.
+
+    python benchmarks/scale.py                       # N = 100, 1000, 3000, 5000, 16000 + whole-run comparison
+    python benchmarks/scale.py --sizes 100,1000 --cli-sizes 1000
+
+For each N (each in its own process, so peak memory is its own): assignment, avoidance and verification time,
+peak resident memory, and the speed-up of the verifier's broad phase over an all-pairs exact check of the same
+timeline, measured in the same run (for large N the all-pairs check is timed on a random sample of pairs and
+scaled up; the table says so). Then, for ``--cli-sizes``, whole command runs (imports included) of
+``formation4d plan`` against ``benchmarks/allpairs_baseline.py`` on the same CSVs.
+Figures are printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def show(n: int):
+    import formation4d as f4d
+
+    ground = f4d.grid(n, 3.0, altitude_m=0.0)
+    radius = math.sqrt(n * 9.0 / (4 * math.pi))  # about 3 m between neighbouring slots on the sphere
+    return [ground, f4d.sphere(n, radius, altitude_m=radius + 10.0), ground]
+
+
+def one(n: int, pair_sample: int = 3_000_000) -> dict:
+    import numpy as np
+
+    import formation4d as f4d
+    from formation4d.geometry import closest_approach
+    from formation4d.timeline import to_grid
+    from formation4d.verify import min_separation
+
+    forms = show(n)
+    t0 = time.perf_counter()
+    plan = f4d.plan(forms, 2.0, progress=lambda m: print(f"  N={n}: {m}", file=sys.stderr, flush=True))
+    total = time.perf_counter() - t0
+    assign_s = sum(s.assignment_time_s for s in plan.stages)
+    avoid_s = sum(s.avoidance_time_s for s in plan.stages)
+    times, pos = to_grid([w[0] for w in plan.waypoints], [w[1] for w in plan.waypoints])
+    t1 = time.perf_counter()
+    sep = min_separation(times, pos, 2.0)
+    ours_s = time.perf_counter() - t1
+    # all-pairs exact check of the same timeline (sampled for large N)
+    i, j = np.triu_indices(n, 1) if n <= 3000 else (None, None)
+    n_pairs = n * (n - 1) // 2
+    if i is None or n_pairs > pair_sample:
+        rng = np.random.default_rng(0)
+        a = rng.integers(0, n, pair_sample)
+        b = rng.integers(0, n, pair_sample)
+        keep = a != b
+        i, j = a[keep], b[keep]
+    t2 = time.perf_counter()
+    best = math.inf
+    for k in range(len(times) - 1):
+        for c in range(0, len(i), 1_000_000):
+            a, b = i[c:c + 1_000_000], j[c:c + 1_000_000]
+            d, _ = closest_approach(pos[a, k], pos[a, k + 1], pos[b, k], pos[b, k + 1])
+            best = min(best, float(d.min()))
+    allpairs_s = (time.perf_counter() - t2) * n_pairs / len(i)
+    return {
+        "n": n, "plan_s": total, "assign_s": assign_s, "avoid_s": avoid_s, "verify_s": plan_verify_s(plan, total, assign_s, avoid_s),
+        "verify_again_s": ours_s, "allpairs_s": allpairs_s, "sampled": len(i) < n_pairs,
+        "speedup": allpairs_s / ours_s, "min_sep_m": sep.min_distance_m, "ok": plan.report.ok,
+        "layers": [s.layers_used for s in plan.stages], "optimal": [s.assignment.optimal for s in plan.stages],
+        "gap": [s.assignment.gap for s in plan.stages],
+        "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def plan_verify_s(plan, total, assign_s, avoid_s):
+    """Time the planner spent outside assignment and avoidance: joining, waypoints and verification."""
+    return total - assign_s - avoid_s
+
+
+def cli_runs(n: int) -> dict:
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        paths = []
+        for k, f in enumerate(show(n)):
+            p = tmp / f"f{k}.csv"
+            p.write_text("x,y,z\n" + "".join(f"{x:.6f},{y:.6f},{z:.6f}\n" for x, y, z in f))
+            paths.append(str(p))
+        for name, cmd in (
+            ("formation4d plan", [sys.executable, "-m", "formation4d", "plan", *paths, "--safe-distance", "2",
+                                  "--out", str(tmp / "ours")]),
+            ("all-pairs baseline", [sys.executable, str(HERE / "allpairs_baseline.py"), *paths, "--safe-distance", "2",
+                                    "--out", str(tmp / "base")]),
+        ):
+            t = time.perf_counter()
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            out[name] = (time.perf_counter() - t, r.returncode)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="100,1000,3000,5000,16000")
+    ap.add_argument("--cli-sizes", default="1000,3000")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(one(args.one)))
+        return
+    print("two-stage show: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method (layers), "
+          "squared cost")
+    print(f"{'N':>6} {'plan s':>8} {'assign s':>9} {'avoid s':>8} {'verify s':>9} {'all-pairs s':>12} {'speed-up':>9} "
+          f"{'peak MiB':>9} {'min sep m':>10}  layers  assignment")
+    for n in (int(x) for x in args.sizes.split(",") if x):
+        r = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True)
+        if r.returncode:
+            print(f"{n:>6} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+            continue
+        d = json.loads(r.stdout.strip().splitlines()[-1])
+        asg = "exact" if all(d["optimal"]) else "gap " + ", ".join(f"{g:.2e}" for g in d["gap"])
+        print(f"{n:>6} {d['plan_s']:8.2f} {d['assign_s']:9.2f} {d['avoid_s']:8.2f} {d['verify_s']:9.2f} "
+              f"{d['allpairs_s']:11.2f}{'*' if d['sampled'] else ' '} {d['speedup']:8.0f}x {d['peak_mib']:9.0f} "
+              f"{d['min_sep_m']:10.3f}  {d['layers']}  {asg}", flush=True)
+    print("verify s: everything in plan() besides assignment and avoidance (waypoints + exact verification); "
+          "speed-up: all-pairs exact check / broad-phase check of the same timeline; * = all-pairs timed on a "
+          "random sample of 3,000,000 pairs and scaled to all N(N-1)/2")
+    sizes = [int(x) for x in args.cli_sizes.split(",") if x]
+    if sizes:
+        print("\nwhole runs on the same CSVs, imports included (wall clock):")
+        for n in sizes:
+            res = cli_runs(n)
+            ours, base = res["formation4d plan"], res["all-pairs baseline"]
+            print(f"  N={n}: formation4d plan {ours[0]:.2f} s (exit {ours[1]}), all-pairs baseline {base[0]:.2f} s "
+                  f"(exit {base[1]}): {base[0] / ours[0]:.1f}x", flush=True)
+
+
+if __name__ == "__main__":
+    main()
