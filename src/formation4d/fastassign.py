@@ -53,7 +53,7 @@ __all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "s
 
 COSTS = ("distance", "squared")
 _DENSE_MAX = 600        # below this a dense solve is faster than anything clever
-_BASE = 1200            # multiscale recursion stops here (prices from plain nearest neighbours)
+_BASE = 300            # multiscale recursion stops here (prices from plain nearest neighbours)
 _DEBUG = False
 _RATIO = 0.5
 _COARSE_ITERS = 10
@@ -123,7 +123,7 @@ def _row_best(A, B, p, k, cost):
         pm = p.min()
         lift = np.sqrt(np.maximum(p - pm, 0.0))
         tree = cKDTree(np.column_stack([B, lift]))
-        _, idx = tree.query(np.column_stack([A, np.zeros(len(A))]), k=k)
+        _, idx = tree.query(np.column_stack([A, np.zeros(len(A))]), k=k, workers=-1)
         idx = idx.reshape(len(A), k)
     else:
         idx = np.empty((len(A), k), dtype=np.int64)
@@ -212,9 +212,8 @@ class _State:
     iterations: int
 
 
-def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, rng, depth=0):
+def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, depth=0):
     n = len(A)
-    t_iter = []
     ar = np.arange(n)
     # initial candidates: best k columns per row under p; best k rows per column under the row duals
     keys = []
@@ -250,8 +249,7 @@ def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, rng, depth=0
         p = p_new
         csig = _pair_cost(A, B, ar, sig, cost)
         total = float(csig.sum())
-        uidx, uval = _row_best(A, B, p, k, cost)
-        u = uval.min(axis=1)
+        u, _ = _row_min(A, B, p, cost)
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
@@ -265,11 +263,10 @@ def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, rng, depth=0
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        # add every row's k best columns under the new prices (contains each violating row's minimiser)
-        new = np.repeat(ar, uidx.shape[1]) * n + uidx.ravel()
-        ridx, _ = _row_best(B, A, -u, k, cost)
-        new2 = ridx.ravel() * n + np.repeat(ar, ridx.shape[1])
-        key = np.union1d(key, np.concatenate([new, new2]))
+        # add each violating row's k best columns under the new prices (they include its row minimiser)
+        bad = np.flatnonzero(slack > 1e-12 * scale)
+        uidx, _ = _row_best(A[bad], B, p, k, cost)
+        key = np.union1d(key, np.repeat(bad, uidx.shape[1]) * n + uidx.ravel())
 
 
 def _morton_order(P):
@@ -286,7 +283,7 @@ def _morton_order(P):
     return np.argsort(code, kind="stable")
 
 
-def _initial_prices(A, B, cost, k, scale, rng, deadline):
+def _initial_prices(A, B, cost, k, scale, deadline):
     """Column prices from a half-size subsample (recursively), extended by the c-transform.
 
     The subsample is every other point in Morton (Z-curve) order, rows and columns alike, so the coarse
@@ -299,8 +296,8 @@ def _initial_prices(A, B, cost, k, scale, rng, deadline):
     ra = _morton_order(A)[::step]
     rb = _morton_order(B)[::step]
     As, Bs = A[ra], B[rb]
-    ps = _initial_prices(As, Bs, cost, k, scale, rng, deadline)
-    st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale, rng, depth=1)
+    ps = _initial_prices(As, Bs, cost, k, scale, deadline)
+    st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale, depth=1)
     us = st.u
     # p(b) = max_i (u_i - c(a_i, b)) = -min_i (c(a_i, b) - u_i): a row-min query with rows and columns swapped
     v, _ = _row_min(B, As, -us, cost)
@@ -388,12 +385,12 @@ def _reduce_axes(A, B, cost):
 
 
 def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterations: int = 30,
-                max_seconds: float | None = None, seed: int = 0) -> FastAssignment:
+                max_seconds: float | None = None, dense_max: int = _DENSE_MAX) -> FastAssignment:
     """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3), certified when possible.
 
     ``k``: candidate slots per UAV (and UAVs per slot) per round. ``max_iterations`` / ``max_seconds`` bound
     the column-generation loop; past them the best assignment is swap-stabilised and returned with its gap.
-    ``seed`` fixes the multiscale subsample (the result is deterministic)."""
+    Problems of at most ``dense_max`` UAVs go to scipy's dense solver (exact; faster there). Deterministic."""
     t0 = time.perf_counter()
     A, B = _validate(starts, goals, cost)
     n = len(A)
@@ -414,7 +411,7 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
         c = [assignment_cost(A, B, [0, 1], cost), assignment_cost(A, B, [1, 0], cost)]
         perm = [0, 1] if c[0] <= c[1] else [1, 0]
         return finish(perm, min(c), True, 0, "trivial", True)
-    if n <= _DENSE_MAX:
+    if n <= dense_max:
         r, c = linear_sum_assignment(_dense(A, B, cost))
         perm = np.empty(n, dtype=np.int64)
         perm[r] = c
@@ -423,9 +420,8 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
     Ar, Br = _reduce_axes(A, B, cost)
     scale = _scale(Ar, Br, cost)
     deadline = None if max_seconds is None else t0 + max_seconds
-    rng = np.random.default_rng(seed)
-    p0 = _initial_prices(Ar, Br, cost, k, scale, rng, deadline)
-    st = _column_generation(Ar, Br, cost, p0, k, max_iterations, deadline, scale, rng)
+    p0 = _initial_prices(Ar, Br, cost, k, scale, deadline)
+    st = _column_generation(Ar, Br, cost, p0, k, max_iterations, deadline, scale)
     # the bound in the original coordinates: dropped axes add the same constant to every permutation
     shift = assignment_cost(A, B, st.sig, cost) - st.cost
     lb = st.lb + shift
