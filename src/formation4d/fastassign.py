@@ -54,7 +54,6 @@ __all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "s
 COSTS = ("distance", "squared")
 _DENSE_MAX = 600        # below this a dense solve is faster than anything clever
 _BASE = 300            # multiscale recursion stops here (prices from plain nearest neighbours)
-_DEBUG = False
 _RATIO = 0.5
 _COARSE_ITERS = 10
 _CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk
@@ -212,7 +211,7 @@ class _State:
     iterations: int
 
 
-def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, depth=0):
+def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
     n = len(A)
     ar = np.arange(n)
     # initial candidates: best k columns per row under p; best k rows per column under the row duals
@@ -253,9 +252,6 @@ def _column_generation(A, B, cost, p, k, max_iter, deadline, scale, depth=0):
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        if _DEBUG:
-            print(f"  depth {depth} n {n} it {it} edges {len(key)} cost {total:.6f} lb {lb:.6f} "
-                  f"viol {(slack > 1e-12 * scale).sum()} t {time.perf_counter():.3f}")
         if best is None or total < best.cost or (total == best.cost and lb > best.lb):
             best = _State(sig, p.copy(), u, max(lb, best.lb if best else -np.inf), total, certified, it)
         else:
@@ -297,7 +293,7 @@ def _initial_prices(A, B, cost, k, scale, deadline):
     rb = _morton_order(B)[::step]
     As, Bs = A[ra], B[rb]
     ps = _initial_prices(As, Bs, cost, k, scale, deadline)
-    st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale, depth=1)
+    st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale)
     us = st.u
     # p(b) = max_i (u_i - c(a_i, b)) = -min_i (c(a_i, b) - u_i): a row-min query with rows and columns swapped
     v, _ = _row_min(B, As, -us, cost)
