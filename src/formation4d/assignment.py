@@ -2,7 +2,8 @@
 
 The paper solves it with the Hungarian method on the distance matrix A (its Steps 1-8). We hand the same
 problem to :func:`scipy.optimize.linear_sum_assignment` (a shortest-augmenting-path solver that returns the same
-optimum), with two costs:
+optimum) and, for fleets above ``DENSE_MAX_N``, to :func:`formation4d.fastassign.assign_fast` (sparse column
+generation with an LP-duality certificate), with two costs:
 
 * ``"distance"`` -- the paper's: total flight distance, sum of |start_i - slot_j|.
 * ``"squared"`` -- CAPT's (Turpin, Michael & Kumar 2014): sum of squared distances. Its optimum flown as
@@ -15,12 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from .errors import InputError
 
-__all__ = ["COSTS", "Assignment", "assign", "cost_matrix", "assignment_from_permutation"]
+__all__ = ["COSTS", "DENSE_MAX_N", "Assignment", "assign", "cost_matrix", "assignment_from_permutation"]
 
 COSTS = ("distance", "squared")
 
@@ -68,12 +68,35 @@ def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=T
     return Assignment(perm, cost, float(d.sum()), float((d * d).sum()), optimal, float(gap))
 
 
+DENSE_MAX_N = 600
+"""Up to this fleet size the dense solver is used; above it (when lapx is installed) the certified sparse
+column generation of :mod:`formation4d.fastassign`, which is exact whenever it says so (``optimal``) and
+otherwise reports its proven ``gap``."""
+
+
+def _have_lapx() -> bool:
+    try:
+        import lap  # noqa: F401  (lapx)
+    except ImportError:
+        return False
+    return True
+
+
 def assign(starts, goals, cost: str = "squared") -> Assignment:
     """Optimal assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3) under ``cost``."""
     starts = np.asarray(starts, dtype=float)
     goals = np.asarray(goals, dtype=float)
     if starts.shape != goals.shape:
         raise InputError(f"assignment: expected as many slots as UAVs, got {len(goals)} slots for {len(starts)} UAVs")
+    if cost not in COSTS:
+        raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
+    if len(starts) > DENSE_MAX_N and _have_lapx():
+        from .fastassign import assign_fast
+
+        r = assign_fast(starts, goals, cost)
+        return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap)
+    from scipy.optimize import linear_sum_assignment  # imported here: scipy.optimize is slow to import
+
     c = cost_matrix(starts, goals, cost)
     rows, cols = linear_sum_assignment(c)
     perm = np.empty(len(starts), dtype=np.int64)

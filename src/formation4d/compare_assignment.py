@@ -30,7 +30,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .assignment import COSTS, cost_matrix
 from .auction import DEFAULT_EPSILON, DEFAULT_THETA, auction_batch, random_permutations
@@ -208,6 +207,8 @@ class _Acc:
 
 def _run(instances, n, trials, cost, epsilon, theta, rng, progress):
     """One run: ``instances(m)`` gives the next m (starts, goals, cost matrices, distance matrices)."""
+    from scipy.optimize import linear_sum_assignment  # slow to import: only when comparing
+
     acc = {m: _Acc() for m in METHODS}
     done = 0
     while done < trials:

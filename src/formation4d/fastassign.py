@@ -42,7 +42,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
@@ -408,6 +407,8 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
         perm = [0, 1] if c[0] <= c[1] else [1, 0]
         return finish(perm, min(c), True, 0, "trivial", True)
     if n <= dense_max:
+        from scipy.optimize import linear_sum_assignment  # slow to import; only the dense path needs it
+
         r, c = linear_sum_assignment(_dense(A, B, cost))
         perm = np.empty(n, dtype=np.int64)
         perm[r] = c
