@@ -23,7 +23,7 @@ from .plan import plan
 from .scenario import demo_scenario, load_scenario
 from .verify import verify_waypoints
 
-__all__ = ["main", "build_parser", "plan_files", "parse_origin"]
+__all__ = ["main", "build_parser", "plan_files", "parse_origin", "positive_number", "method_table"]
 
 # Modules that add subcommands: each has ``add_parser(subparsers)``, which sets ``func(args) -> int``.
 EXTRA_COMMANDS: list[str] = ["formation4d.plot_command", "formation4d.compare_assignment_cli", "formation4d.export.command"]
@@ -34,7 +34,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive(text: str) -> float:
+def positive_number(text: str) -> float:
+    """argparse type: a positive finite number."""
     try:
         v = float(text)
     except ValueError:
@@ -59,10 +60,10 @@ def parse_origin(text: str) -> tuple[float, float, float]:
 
 
 def _add_limits(p, required_safe=False):
-    p.add_argument("--safe-distance", type=_positive, required=required_safe, metavar="M",
+    p.add_argument("--safe-distance", type=positive_number, required=required_safe, metavar="M",
                    help="safe distance between UAVs, metres")
-    p.add_argument("--speed", type=_positive, metavar="V", help="horizontal speed limit, m/s (default 5)")
-    p.add_argument("--climb-speed", type=_positive, metavar="VZ", help="vertical speed limit, m/s (default 2.5)")
+    p.add_argument("--speed", type=positive_number, metavar="V", help="horizontal speed limit, m/s (default 5)")
+    p.add_argument("--climb-speed", type=positive_number, metavar="VZ", help="vertical speed limit, m/s (default 2.5)")
 
 
 def _add_planner(p):
@@ -74,7 +75,7 @@ def _add_planner(p):
                    help="for --method layers: altitude layers (default), stagger (departure delays) or auto (per stage, "
                         "whichever is shorter)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
-    p.add_argument("--layer-spacing", type=_positive, metavar="M", help="height between altitude layers (default: the safe distance)")
+    p.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers (default: the safe distance)")
 
 
 def _add_outputs(p, figures_default: bool):
@@ -117,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
     _add_limits(c)
     c.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
-    c.add_argument("--layer-spacing", type=_positive, metavar="M", help="height between altitude layers")
+    c.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers")
     c.add_argument("--out", required=True, metavar="DIR", help="writes DIR/method_comparison.csv and .md")
     c.set_defaults(func=cmd_compare_methods)
 

@@ -215,29 +215,24 @@ def _run(instances, n, trials, cost, epsilon, theta, rng, progress):
         m = min(CHUNK, trials - done)
         starts, goals, C, D = instances(m)
         Cb = np.broadcast_to(C, (m, n, n))
+        def hungarian():  # one scipy call per trial, solved anew every time
+            p = np.empty((m, n), dtype=np.int64)
+            for k in range(m):
+                r, c = linear_sum_assignment(Cb[k])
+                p[k, r] = c
+            return p
+
+        solvers = {"hungarian": hungarian, "auction": lambda: auction_batch(Cb, epsilon, theta),
+                   "random": lambda: random_permutations(n, m, rng)}
         perms = {}
-        # hungarian: one scipy call per trial, solved anew every time
-        t0 = time.perf_counter()
-        p = np.empty((m, n), dtype=np.int64)
-        for k in range(m):
-            r, c = linear_sum_assignment(Cb[k])
-            p[k, r] = c
-        cost_h = _totals(C, p)
-        acc["hungarian"].time_s += time.perf_counter() - t0
-        perms["hungarian"] = (p, cost_h)
-        _tick(progress, m)
-        t0 = time.perf_counter()
-        p = auction_batch(Cb, epsilon, theta)
-        cost_a = _totals(C, p)
-        acc["auction"].time_s += time.perf_counter() - t0
-        perms["auction"] = (p, cost_a)
-        _tick(progress, m)
-        t0 = time.perf_counter()
-        p = random_permutations(n, m, rng)
-        cost_r = _totals(C, p)
-        acc["random"].time_s += time.perf_counter() - t0
-        perms["random"] = (p, cost_r)
-        _tick(progress, m)
+        for meth, solve in solvers.items():
+            t0 = time.perf_counter()
+            p = solve()
+            totals = _totals(C, p)
+            acc[meth].time_s += time.perf_counter() - t0
+            perms[meth] = (p, totals)
+            _tick(progress, m)
+        cost_h = perms["hungarian"][1]
         for meth, (p, c) in perms.items():
             a = acc[meth]
             a.cost.append(c)

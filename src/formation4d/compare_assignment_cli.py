@@ -21,6 +21,7 @@ import sys
 from .assignment import COSTS
 from .auction import DEFAULT_EPSILON
 from .compare_assignment import METHODS, PAPER_TRIALS, compare_fixed, compare_random_instances
+from .cli import positive_number
 from .errors import InputError
 from .files import write_outputs
 from .formations import check_formation, from_csv
@@ -50,16 +51,6 @@ def parse_trials(text: str) -> tuple[int, ...]:
             raise argparse.ArgumentTypeError(f"each trial count must be 1 .. {_MAX_TRIALS:,}, got {v} in {text!r}")
         out.append(v)
     return tuple(out)
-
-
-def _epsilon(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
 
 
 def _count(text: str) -> int:
@@ -97,11 +88,11 @@ def add_parser(subparsers):
                    help="trial counts, comma-separated (default 1000,10000,100000)")
     p.add_argument("--cost", choices=COSTS + ("both",), default="distance",
                    help="cost to minimise: distance (the paper's), squared (CAPT's) or both (default distance)")
-    p.add_argument("--epsilon", type=_epsilon, default=DEFAULT_EPSILON, metavar="E",
+    p.add_argument("--epsilon", type=positive_number, default=DEFAULT_EPSILON, metavar="E",
                    help=f"the auction's final epsilon in cost units (m or m^2); its total is within N*E of the "
                         f"optimum (default {DEFAULT_EPSILON:g})")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the random assignments and instances (default 0)")
-    p.add_argument("--safe-distance", type=_epsilon, metavar="M",
+    p.add_argument("--safe-distance", type=positive_number, metavar="M",
                    help="minimum slot spacing: of the random instances (default 5), or checked on the CSV formations")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--progress", dest="progress", action="store_true", default=None,
