@@ -126,7 +126,7 @@ def main():
         d = json.loads(r.stdout.strip().splitlines()[-1])
         asg = "exact" if all(d["optimal"]) else "gap " + ", ".join(f"{g:.2e}" for g in d["gap"])
         print(f"{n:>6} {d['plan_s']:8.2f} {d['assign_s']:9.2f} {d['avoid_s']:8.2f} {d['verify_s']:9.2f} "
-              f"{d['allpairs_s']:11.2f}{'*' if d['sampled'] else ' '} {d["speedup"]:8.1f}x {d['peak_mib']:9.0f} "
+              f"{d['allpairs_s']:11.2f}{'*' if d['sampled'] else ' '} {d['speedup']:8.1f}x {d['peak_mib']:9.0f} "
               f"{d['min_sep_m']:10.3f}  {d['layers']}  {asg}", flush=True)
     print("verify s: everything in plan() besides assignment and avoidance (waypoints + exact verification); "
           "speed-up: all-pairs exact check / broad-phase check of the same timeline; * = all-pairs timed on a "
