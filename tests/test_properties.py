@@ -5,7 +5,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import formation4d as f4d
-from formation4d.errors import UnsafePlanError
 from formation4d.verify import verify
 
 SAFE = 2.0
@@ -48,11 +47,9 @@ def test_default_plan_always_verifies(case):
         for i, (t, p) in enumerate(plan.waypoints):
             k = np.searchsorted(t, t_end)
             assert t[k] == t_end and np.allclose(p[k], slots[i], atol=1e-9)
-    if planar:
-        try:
-            paper = f4d.plan(forms, SAFE, method="paper", cost="squared")
-        except UnsafePlanError as exc:  # the paper's method can fail; then only the rejected plan's layers count
-            paper = exc.plan
+    if planar:  # the paper's method is safe by construction on planar formations (avoidance/paper.py, note 5)
+        paper = f4d.plan(forms, SAFE, method="paper", cost="squared")
+        assert paper.report.ok
         for ours, theirs in zip(plan.stages, paper.stages):
             assert ours.layers_used <= theirs.layers_used
             assert int(ours.rising.max()) <= int(theirs.rising.max())

@@ -19,14 +19,21 @@ Where the paper is ambiguous, and what we chose:
 1. *Count starts at 0* but lifting by d_safe * 0 does nothing: count is incremented before it is used, so the
    first lift is one layer. This reproduces Table 5's rising numbers 0-2.
 2. *t_safe* is "the time required to fly d_safe". A lift is a vertical climb, so t_safe = d_safe / climb speed
-   (the layer height over the vertical limit); a UAV with rising number c reaches h1+ at t1 + c t_safe.
-3. *h2+ at t2 + t_safe count, h2 at t2* cannot both hold (h2+ would come after h2). We keep the climb and
-   descent symmetric: h2+ at T - c t_safe, h2 at T.
-4. *Time constraint max(t_n)*: the stage instant T is the latest of all UAVs' earliest arrivals, each flying its
-   climb and descent at the vertical limit and its transit at the speed limit; every UAV then stretches its
-   transit (flies slower) so that all reach their slots exactly at T.
-5. *Step 10's count for G* is the stage's final count C (the highest rising number): G holds at its start for
-   C t_safe, transits, and holds at its slot for the last C t_safe, so no G UAV moves while F climbs or descends.
+   (the layer height over the vertical limit).
+3. *Which count sets the time offsets.* Step 10 offsets G by t_safe * count, which for G can only be the
+   stage's final count C (the highest rising number); we read Steps 7 and 9 the same way, so every UAV's h1+ is
+   at t1 + C t_safe: a UAV with rising number c climbs c layers at the vertical limit and hovers until then, and
+   G waits at its start. All transits then share one window, which is what lets every UAV meet the time
+   constraint together.
+4. *h2+ at t2 + t_safe count, h2 at t2* cannot both hold (h2+ would come after h2). We keep the climb and
+   descent symmetric: h2+ at T - C t_safe, then each UAV hovers and descends c layers to reach h2 at T.
+5. *Time constraint max(t_n)*: T = 2 C t_safe + the longest transit at the speed limits (horizontal and
+   vertical); every UAV flies its transit over that one window, so all reach their slots exactly at T.
+   With this reading the method is safe by construction on planar formations (one altitude): UAVs left on one
+   layer are spatially clear of each other (else the loop would have lifted one), different layers are at least
+   d_safe apart during the shared transit window, and climbs and descents happen in columns at least d_safe
+   apart. The per-UAV reading (h1+ at t1 + c t_safe, transit at once) lets a low-layer UAV fly over a column in
+   which a higher one is still climbing, and fails on random planar fleets.
 6. The paper re-checks only F, never F against G, and judges climbs and descents not at all. We keep that (it is
    the method), and the plan goes to the exact verifier like every other: on 3D formations the paper's method
    can fail, and then the plan is refused.
@@ -69,15 +76,17 @@ def paper(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     dh = limits.layer_height_m
     t_safe = limits.t_safe_s
     top = int(rising.max()) if n else 0
-    hold = np.where(rising > 0, rising, top) * t_safe  # time to h1+ (F: its climb; G: the wait, Step 10)
+    window_start = top * t_safe  # h1+ of every UAV (Step 10's offset, with the stage's final count)
+    climb = rising * t_safe
     transit = transit_time_s(starts, goals, limits)
-    duration = float((2 * hold + transit).max()) if n else 0.0
+    duration = float(2 * window_start + transit.max()) if n else 0.0
     lift = np.zeros((n, 3))
     lift[:, 2] = rising * dh
     per_t, per_p = [], []
     for i in range(n):
-        t = np.array([0.0, hold[i], duration - hold[i], duration])
-        p = np.stack([starts[i], starts[i] + lift[i], goals[i] + lift[i], goals[i]])
+        t = np.array([0.0, climb[i], window_start, duration - window_start, duration - climb[i], duration])
+        p = np.stack([starts[i], starts[i] + lift[i], starts[i] + lift[i], goals[i] + lift[i], goals[i] + lift[i],
+                      goals[i]])
         per_t.append(t)
         per_p.append(p)
     times, pos = to_grid(per_t, per_p)
