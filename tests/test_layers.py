@@ -116,3 +116,16 @@ def test_compare_methods_cli(tmp_path, capsys):
     assert csv[0].startswith("stage,method,planned,safe,layers_used,max_rising,extra_distance_m,duration_s,")
     assert len(csv) == 7
     assert (tmp_path / "method_comparison.md").read_text().startswith("| stage | method |")
+
+
+def test_capt_guarantee_is_reported_only_when_it_holds():
+    a = f4d.grid(16, 3.0, altitude_m=10)  # 3 m >= sqrt(2) x 2 m
+    b = f4d.circle(16, 12.0, altitude_m=10)
+    pl = f4d.plan([a, b], 2.0)
+    assert pl.stages[0].capt_safe
+    assert any("proven safe (Turpin, Michael & Kumar 2014); verified anyway" in n for n in pl.notes)
+    assert pl.stages[0].rising.tolist() == [0] * 16 and pl.report.ok  # CAPT: straight lines need no layer
+    tight = f4d.plan([f4d.grid(16, 2.5, altitude_m=10), b], 2.0)  # 2.5 m < 2.83 m: no claim
+    assert not tight.stages[0].capt_safe and not tight.notes
+    dist = f4d.plan([a, b], 2.0, cost="distance")  # the theorem is about the squared cost
+    assert not dist.stages[0].capt_safe
