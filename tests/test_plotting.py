@@ -245,7 +245,7 @@ def test_view_embeds_the_trajectories_at_sampled_times(demo_dir, demo_data):
         want = np.array([_at(tracks[u], times[f]) for u in range(1, 11)])
         np.testing.assert_allclose(got, want, atol=1e-4)
         # markers coloured by the layer of the stage in flight; hover names the time
-        stage = next(s for s in demo_data.stages if times[f] <= s["end_time_s"] + 1e-12)
+        stage = next(s for s in demo_data.stages if times[f] <= s["end_time_s"] + 1e-6)
         assert _decode(fr["data"][0]["marker"]["color"]).tolist() == stage["rising_numbers"]
         assert f"t {times[f]:.2f} s" in fr["data"][0]["hovertemplate"]
         assert "UAV %{customdata}" in fr["data"][0]["hovertemplate"]

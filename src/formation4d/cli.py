@@ -16,7 +16,7 @@ import numpy as np
 from . import __version__
 from .avoidance import METHODS, STRATEGIES
 from .assignment import COSTS
-from .errors import FormationError, InputError, UnsafePlanError
+from .errors import FormationError, InputError, UnsafePlanError, require_modules
 from .files import plan_json, read_trajectories, trajectories_csv, uav_label, waypoint_table_csv, write_outputs
 from .formations import check_formation, from_csv
 from .plan import plan
@@ -169,10 +169,13 @@ def plan_files(pl, scenario_name, names) -> dict:
 def _writers(args, origin):
     writers = []
     if getattr(args, "figures", False):
-        from .plotting import write_figures  # the edge: only when asked
+        from .plotting import require_plot_libraries, write_figures  # the edge: only when asked
+
+        require_plot_libraries()
 
         writers.append(write_figures)
     if getattr(args, "export", None):
+        require_modules("export", "pymap3d", "lxml", what="exports")
         from .export import parse_formats, write_exports
 
         formats = parse_formats(args.export)
@@ -293,6 +296,9 @@ def cmd_compare_methods(args) -> int:
     return 0
 
 
+_EXTRAS = {"matplotlib": "plot", "plotly": "plot", "pymap3d": "export", "lxml": "export", "tqdm": "fast"}
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -301,6 +307,12 @@ def main(argv=None) -> int:
     except FormationError as exc:
         print(f"formation4d: error: {exc}", file=sys.stderr)
         return exc.exit_status
+    except ModuleNotFoundError as exc:  # an optional extra is not installed
+        if exc.name not in _EXTRAS:
+            raise
+        print(f"formation4d: error: this needs {exc.name}: pip install 'formation4d[{_EXTRAS[exc.name]}]'",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,7 +8,7 @@ Each subclass carries the CLI exit status it maps to:
 
 from __future__ import annotations
 
-__all__ = ["FormationError", "InputError", "UnsafePlanError"]
+__all__ = ["FormationError", "InputError", "UnsafePlanError", "require_modules"]
 
 
 class FormationError(ValueError):
@@ -36,3 +36,13 @@ class UnsafePlanError(FormationError):
         super().__init__(message)
         self.report = report
         self.plan = plan
+
+
+def require_modules(extra: str, *modules: str, what: str, hint: str = "") -> None:
+    """Raise :class:`InputError` naming the pip extra when any optional module is missing (checked before work
+    starts, so nothing is planned or written in vain)."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise InputError(f"{what} need {' and '.join(missing)}: pip install 'formation4d[{extra}]'{hint}")

@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
+from .errors import InputError, require_modules
 from .files import read_plan_json, read_trajectories
 
 __all__ = [
     "LABEL_LIMIT",
+    "require_plot_libraries",
     "SEPARATION_BUDGET",
     "SEPARATION_MIN_SAMPLES",
     "SEPARATION_MAX_SAMPLES",
@@ -618,19 +619,15 @@ def _save(fig, path: Path):
     fig.savefig(path, dpi=_DPI, facecolor="white")
 
 
-def _require_plot_libraries():
-    import importlib.util
-
-    missing = [m for m in ("matplotlib", "plotly") if importlib.util.find_spec(m) is None]
-    if missing:
-        raise InputError(f"figures need {' and '.join(missing)}: pip install 'formation4d[plot]' "
-                         "(or pass --no-figures)")
+def require_plot_libraries():
+    """InputError (one line) when matplotlib or plotly is missing."""
+    require_modules("plot", "matplotlib", "plotly", what="figures", hint=" (or pass --no-figures)")
 
 
 def write_figures(plan_dir, out_dir=None) -> list[Path]:
     """Read ``plan_dir/trajectories.csv`` and ``plan_dir/plan.json`` and write ``figures/*.png`` and
     ``view.html`` into ``out_dir`` (default ``plan_dir``). Returns the paths written."""
-    _require_plot_libraries()
+    require_plot_libraries()
     data = load_plan_dir(plan_dir)
     out = Path(plan_dir if out_dir is None else out_dir)
     written = []

@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 
 from ..errors import InputError
 
@@ -65,12 +64,16 @@ def enu_to_geodetic(xyz_m, origin: Origin):
     """``(lat_deg, lon_deg, rel_alt_m)`` arrays for local ENU points ``xyz_m`` (..., 3); ``rel_alt_m`` is metres
     above the origin's altitude."""
     p = np.asarray(xyz_m, dtype=float)
+    import pymap3d  # the export extra; imported only when converting
+
     lat, lon, h = pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2], origin.lat_deg, origin.lon_deg, origin.alt_m)
     return np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), np.asarray(h, dtype=float) - origin.alt_m
 
 
 def geodetic_to_enu(lat_deg, lon_deg, rel_alt_m, origin: Origin) -> np.ndarray:
     """Inverse of :func:`enu_to_geodetic`: local ENU metres (..., 3)."""
+    import pymap3d
+
     e, n, u = pymap3d.geodetic2enu(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
                                    np.asarray(rel_alt_m, float) + origin.alt_m, origin.lat_deg, origin.lon_deg,
                                    origin.alt_m)

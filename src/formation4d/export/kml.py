@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta, timezone
 
-from lxml import etree
-
 from ..files import uav_label
 
 __all__ = ["kml_text", "KML_EPOCH", "KML_NS", "GX_NS"]
@@ -28,6 +26,8 @@ def _k(tag):
 
 
 def _sub(parent, tag, text=None, ns=KML_NS):
+    from lxml import etree
+
     e = etree.SubElement(parent, f"{{{ns}}}{tag}")
     if text is not None:
         e.text = text
@@ -41,6 +41,8 @@ def _when(t_s: float) -> str:
 def kml_text(geo, title: str) -> str:
     """KML text for per-UAV ``(t_s, lat_deg, lon_deg, rel_alt_m)`` arrays ``geo``."""
     n = len(geo)
+    from lxml import etree  # the export extra; imported only when writing KML
+
     root = etree.Element(_k("kml"), nsmap={None: KML_NS, "gx": GX_NS})
     doc = _sub(root, "Document")
     _sub(doc, "name", title)
