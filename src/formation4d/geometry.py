@@ -83,6 +83,14 @@ def closest_approach(p0, p1, q0, q1):
     return dist, s
 
 
+def _unique_pairs(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """Distinct unordered pairs (i < j, i != j) as an (M, 2) array, via 1-D keys (much faster than rows)."""
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    keep = lo != hi
+    key = np.unique(lo[keep].astype(np.int64) * n + hi[keep])
+    return np.column_stack([key // n, key % n])
+
+
 def candidate_pairs(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i < j) of ``points`` (N, D) closer than ``radius``, as an (M, 2) int array."""
     if len(points) < 2 or not math.isfinite(radius):
@@ -114,9 +122,7 @@ def segment_pairs_within(a: np.ndarray, b: np.ndarray, radius_m: float, chunk_m:
     mids = a[owner] + frac[:, None] * (b - a)[owner]
     half = (lengths / pieces)[owner] / 2.0
     pp = candidate_pairs(mids, radius_m + 2.0 * float(half.max()))
-    i, j = owner[pp[:, 0]], owner[pp[:, 1]]
-    keep = i != j
-    pairs = np.unique(np.sort(np.column_stack([i[keep], j[keep]]), axis=1), axis=0)
+    pairs = _unique_pairs(owner[pp[:, 0]], owner[pp[:, 1]], n)
     if len(pairs) == 0:
         return pairs, np.empty(0)
     dist = segment_distance(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
@@ -144,7 +150,8 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     for q in range(m):
         mid = a + ((q + 0.5) / m) * (b - a)
         found.append(candidate_pairs(mid, radius + 2 * half))
-    pairs = np.unique(np.concatenate(found), axis=0) if found else np.empty((0, 2), np.int64)
+    both = np.concatenate(found)
+    pairs = _unique_pairs(both[:, 0], both[:, 1], n)
     if len(pairs) == 0:
         return pairs, np.empty(0)
     pad = np.zeros((len(pairs), a.shape[1]))
