@@ -158,3 +158,9 @@ def test_verify_rejects_bad_trajectories(tmp_path, capsys):
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "formation4d", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("formation4d ")
+
+
+def test_example_demo_scenario_is_the_embedded_one():
+    from formation4d.scenario import demo_scenario_text
+
+    assert (Path(__file__).parents[1] / "examples" / "demo.toml").read_text() == demo_scenario_text()
