@@ -20,7 +20,8 @@ from scipy.spatial.distance import cdist
 
 from .errors import InputError
 
-__all__ = ["COSTS", "DENSE_MAX_N", "Assignment", "assign", "cost_matrix", "assignment_from_permutation"]
+__all__ = ["COSTS", "DENSE_MAX_N", "Assignment", "assign", "load_solver", "cost_matrix",
+           "assignment_from_permutation"]
 
 COSTS = ("distance", "squared")
 
@@ -80,6 +81,15 @@ def _have_lapx() -> bool:
     except ImportError:
         return False
     return True
+
+
+def load_solver(n: int) -> None:
+    """Import the solver a fleet of ``n`` UAVs will use (scipy.optimize takes ~0.1 s to import), so that callers
+    timing :func:`assign` measure solving, not importing."""
+    if n > DENSE_MAX_N and _have_lapx():
+        from . import fastassign  # noqa: F401
+    else:
+        from scipy.optimize import linear_sum_assignment  # noqa: F401
 
 
 def assign(starts, goals, cost: str = "squared") -> Assignment:

@@ -6,7 +6,9 @@ stderr saying what and where; nothing written).
 from __future__ import annotations
 
 import argparse
+import csv
 import importlib
+import io
 import sys
 import time
 from pathlib import Path
@@ -280,19 +282,17 @@ def cmd_compare_methods(args) -> int:
 
     forms, names, settings, _, _ = load_inputs(args.inputs)
     settings = _settings(args, settings)
-    n = len(forms[0])
-    for k, f in enumerate(forms):
-        check_formation(f, n, settings["safe_distance_m"], names[k])
     limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m") if k in settings}
-    rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), **limits)
+    rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), names=names,
+                           **limits)
     print(method_table(rows), end="")
     fields = list(MethodStageRow.__dataclass_fields__)
-    buf = ["".join(",".join(fields)) + "\n"]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(fields)
     for r in rows:
-        buf.append(",".join(f"{getattr(r, f):.6g}" if isinstance(getattr(r, f), float) else
-                            '"' + str(getattr(r, f)).replace('"', "'") + '"' if f == "note" else str(getattr(r, f))
-                            for f in fields) + "\n")
-    write_outputs(Path(args.out), {"method_comparison.csv": "".join(buf), "method_comparison.md": method_table(rows, "md")})
+        writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in (getattr(r, f) for f in fields)])
+    write_outputs(Path(args.out), {"method_comparison.csv": buf.getvalue(), "method_comparison.md": method_table(rows, "md")})
     return 0
 
 

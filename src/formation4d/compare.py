@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .assignment import assign
+from .assignment import assign, load_solver
 from .avoidance import get_method
 from .errors import UnsafePlanError
 from .formations import check_formation
@@ -58,12 +58,15 @@ def path_length_m(positions_m: np.ndarray) -> np.ndarray:
 
 def compare_methods(formations, safe_distance_m: float, cost: str = "squared", methods=METHOD_SPECS,
                     speed_mps: float = DEFAULT_SPEED_MPS, climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
-                    layer_spacing_m: float | None = None):
+                    layer_spacing_m: float | None = None, names=None):
     """Each method on each stage, from the same assignment (so every method starts each stage from the same
-    slots). Each stage's motion is verified on its own (separation and speed limits)."""
+    slots). Each stage's motion is verified on its own (separation and speed limits). ``names`` label the
+    formations in error messages."""
     limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m)
-    forms = [check_formation(f, len(formations[0]), limits.safe_distance_m, f"formation {k}")
+    names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
+    forms = [check_formation(f, len(formations[0]), limits.safe_distance_m, names[k])
              for k, f in enumerate(formations)]
+    load_solver(len(forms[0]))  # import time is not planning time
     rows = []
     current = forms[0]
     for k in range(1, len(forms)):

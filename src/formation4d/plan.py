@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .assignment import COSTS, Assignment, assign
+from .assignment import COSTS, Assignment, assign, load_solver
 from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
@@ -118,6 +118,7 @@ def plan(
         arr = check_formation(f, n if k else len(np.atleast_2d(f)), limits.safe_distance_m, names[k])
         arr.setflags(write=False)
         checked.append(arr)
+    load_solver(n)  # import time is not planning time
     pieces, stages = [], []
     t0 = 0.0
     current = checked[0]
