@@ -24,9 +24,12 @@ __all__ = [
     "candidate_pairs",
     "segment_pairs_within",
     "moving_pairs_within",
+    "MAX_SUBINTERVALS",
 ]
 
 _EPS = 1e-12
+MAX_SUBINTERVALS = 400
+"""Broad phases cut one linear motion into at most this many pieces (more pieces: smaller search radius)."""
 
 
 def point_segment_distance(p, a, b):
@@ -134,8 +137,10 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     """Pairs (i < j) of points moving linearly and synchronously a[i] -> b[i] that come closer than ``radius``.
 
     Works in any dimension (pass x, y only for a horizontal test). Broad phase: the motion is cut into
-    sub-intervals in which no point moves more than ``radius``; a cKDTree over each sub-interval's midpoints
-    yields the pairs within ``radius`` + the two largest half-moves; :func:`closest_approach` decides exactly.
+    sub-intervals in which no point moves more than ``radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
+    long moves each sub-interval is longer and the search radius grows with it); a cKDTree over each
+    sub-interval's midpoints yields the pairs within ``radius`` + the two largest half-moves;
+    :func:`closest_approach` decides exactly.
     Returns ``(pairs (M, 2), distances (M,))``, each pair's closest approach over the whole motion.
     """
     a = np.asarray(a, dtype=float)
@@ -144,7 +149,7 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     if n < 2:
         return np.empty((0, 2), dtype=np.int64), np.empty(0)
     move = np.linalg.norm(b - a, axis=1)
-    m = max(1, int(math.ceil(float(move.max()) / radius)))
+    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / radius))))
     half = float(move.max()) / (2 * m)
     found = []
     for q in range(m):

@@ -3,9 +3,9 @@
 Nothing here reads planner state: the input is the timeline (every UAV's timed waypoints) and the limits. The
 separation check is exact in continuous time: on the shared time grid every UAV moves linearly between two
 consecutive instants, so each interval is cut into sub-intervals in which no UAV moves more than one safe
-distance, a cKDTree over the sub-interval midpoints yields every pair that can come within
-``max(U, d_safe)`` (U = the smallest distance at the midpoint, an upper bound of the minimum there), and the
-closed-form closest approach of each such pair is taken. Pairs left out are provably farther apart than the
+distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen the search), a cKDTree over the sub-interval
+midpoints yields every pair that can come within ``max(U, d_safe)`` (U = the smallest distance at the
+midpoint, an upper bound of the minimum there), and the closed-form closest approach of each such pair is taken. Pairs left out are provably farther apart than the
 minimum found, so the minimum, its pair and its instant are exact, and every pair closer than the safe distance
 is found. Hovering UAVs (holding at a start or a slot while others move) are included because every UAV is
 on the grid all the time.
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import closest_approach
+from .geometry import MAX_SUBINTERVALS, closest_approach
 from .timeline import to_grid
 
 __all__ = [
@@ -194,7 +194,7 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
         a, b = pos[:, k], pos[:, k + 1]
         t0, t1 = times_s[k], times_s[k + 1]
         move = np.linalg.norm(b - a, axis=1)
-        m = max(1, int(math.ceil(float(move.max()) / step)))
+        m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / step))))
         for q in range(m):
             f0, f1 = q / m, (q + 1) / m
             pa = a + f0 * (b - a)
