@@ -129,3 +129,44 @@ def test_capt_guarantee_is_reported_only_when_it_holds():
     assert not tight.stages[0].capt_safe and not tight.notes
     dist = f4d.plan([a, b], 2.0, cost="distance")  # the theorem is about the squared cost
     assert not dist.stages[0].capt_safe
+
+
+def test_offset_clearance_matches_the_emitted_motion(rng):
+    from formation4d.avoidance.layers import offset_clearance, offsets
+
+    for _ in range(30):
+        s = rng.uniform(-4, 4, size=(2, 3)) + [0, 0, 20]
+        g = rng.uniform(-4, 4, size=(2, 3)) + [0, 0, 20]
+        H = rng.uniform(-3, 3, size=(2, 3))
+        tc, tt = 2.0, 5.0  # shared shift and transit phases, as offsets() emits them
+        t = np.linspace(0, 2 * tc + tt, 20001)
+        f1 = np.clip(t / tc, 0, 1)[:, None]
+        f2 = np.clip((t - tc) / tt, 0, 1)[:, None]
+        f3 = np.clip((t - tc - tt) / tc, 0, 1)[:, None]
+        p = [s[u] + f1 * H[u] + f2 * (g[u] - s[u]) - f3 * H[u] for u in (0, 1)]
+        want = np.linalg.norm(p[0] - p[1], axis=1).min()
+        got = offset_clearance((s[0] - s[1])[None], (g[0] - g[1])[None], (H[0] - H[1])[None])[0]
+        assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
+
+
+def test_dense_3d_cloud_needs_sideways_offsets():
+    """A jittered 3D lattice 2.5 m apart (d_safe 2 m): straight lines come within 1.77 m (CAPT's bound is only
+    2.5 / sqrt 2) and climbing crosses other UAVs' columns; shifting a few UAVs sideways gives a verified plan."""
+    from formation4d.avoidance.layers import offsets
+
+    rng = np.random.default_rng(4)
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(6), np.arange(6)), -1).reshape(-1, 3).astype(float)
+
+    def cloud():
+        p = (g[rng.choice(len(g), 120, replace=False)] + 0.5 + rng.uniform(-0.09, 0.09, (120, 3))) * 2.5 + [0, 0, 10]
+        return p
+
+    a, b = cloud(), cloud()
+    pl = f4d.plan([a, b], 2.0)
+    assert pl.report.ok and pl.report.separation.min_distance_m >= 2.0 - 1e-6
+    m = offsets(a, b[pl.stages[0].assignment.slot_of_uav], Limits(2.0))
+    shift = np.linalg.norm(m.positions_m[:, 1] - m.positions_m[:, 0], axis=1)
+    assert 0 < (shift > 0).sum() < 120 and shift.max() <= 4.0 + 1e-9
+    rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(120)], safe_distance_m=2.0, speed_mps=5.0,
+                     climb_speed_mps=2.5)
+    assert rep.ok

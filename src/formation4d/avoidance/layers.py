@@ -30,8 +30,9 @@ the stage instant T_t + K tau. Candidates are the pairs whose routes come within
 ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smallest delay that is clear of all
 placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
-**altitude** (the default strategy) is ``layers``, falling back to ``stagger`` for a stage where no layering
-exists. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
+**altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations)
+it falls back to ``offsets`` (shifts in any of 26 directions, same exact test), then ``stagger``, then layers
+and delays together. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from ..params import Limits
 from .base import StageMotion, transit_time_s
 from .paper import paper_rising_numbers
 
-__all__ = ["layers", "altitude", "stagger", "hybrid", "hybrid_clearance", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
+__all__ = ["layers", "altitude", "offsets", "offset_clearance", "stagger", "hybrid", "hybrid_clearance", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
            "MAX_ORDERINGS_N"]
 
 MAX_LAYERS = 64
@@ -56,17 +57,23 @@ MAX_ORDERINGS_N = 2000
 _TOL = 1e-6
 
 
+def offset_clearance(A, B, dH):
+    """Exact minimum distance over a stage of pairs with relative start A, relative slot B and relative offset
+    dH (each (P, 3)): the distance from the origin to the polyline A -> A + dH -> B + dH -> B."""
+    origin = np.zeros_like(A)
+    return np.minimum.reduce([
+        point_segment_distance(origin, A, A + dH),
+        point_segment_distance(origin, A + dH, B + dH),
+        point_segment_distance(origin, B + dH, B),
+    ])
+
+
 def layer_clearance(A, B, dl, dh):
     """Exact minimum distance over a stage of pairs with relative start A, relative slot B (each (P, 3)) and
     layer difference ``dl`` (P,), under the three-phase schedule (module docstring)."""
-    origin = np.zeros_like(A)
     lift = np.zeros_like(A)
     lift[:, 2] = dl * dh
-    return np.minimum.reduce([
-        point_segment_distance(origin, A, A + lift),
-        point_segment_distance(origin, A + lift, B + lift),
-        point_segment_distance(origin, B + lift, B),
-    ])
+    return offset_clearance(A, B, lift)
 
 
 def _csr(n, pairs):
@@ -180,6 +187,77 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
     note = (f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
             f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})")
     return _layer_motion(starts, goals, L, limits, note)
+
+
+# ---------------------------------------------------------------- offsets in any direction
+
+OFFSET_STEPS = (0.25, 0.5, 1.0, 1.5, 2.0)
+"""Shift lengths tried by ``offsets``, in layer heights (a near miss needs only a small one)."""
+
+
+def _offset_candidates(h: float) -> np.ndarray:
+    """Zero, then ``OFFSET_STEPS`` x h along the 26 directions of a cube's neighbours; shortest first, upward
+    first."""
+    d = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
+                 dtype=float)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    c = np.concatenate([np.zeros((1, 3))] + [k * h * d for k in OFFSET_STEPS])
+    return c[np.lexsort((np.abs(c[:, 0]) + np.abs(c[:, 1]), -c[:, 2], np.round(np.linalg.norm(c, axis=1), 9)))]
+
+
+def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """Each UAV shifts by its own offset H (``OFFSET_STEPS`` layer heights along any of 26 directions), flies
+    its shifted straight line synchronized with everyone, and shifts back onto its slot.
+
+    With every shift taking the same time, the relative motion of a pair is the polyline A -> A + dH -> B + dH
+    -> B (``offset_clearance``), exactly as for vertical layers, so the greedy placement is exact; candidates
+    are the pairs whose synchronized closest approach is within d_safe + twice the largest shift. It serves
+    dense 3D formations, where climbing would cross other UAVs' columns; no UAV goes below
+    ``limits.min_altitude_m``.
+    """
+    n = len(starts)
+    safe, h = limits.safe_distance_m, limits.layer_height_m
+    cands = _offset_candidates(h)
+    reach = float(np.linalg.norm(cands, axis=1).max())
+    pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
+    ptr, nbr = _csr(n, pairs)
+    same = np.zeros(n, dtype=np.int64)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
+        np.add.at(same, i[c0], 1)
+        np.add.at(same, j[c0], 1)
+    order = np.lexsort((-np.linalg.norm(goals - starts, axis=1), -same))
+    low = np.minimum(starts[:, 2], goals[:, 2])
+    H = np.zeros((n, 3))
+    placed = np.zeros(n, bool)
+    for i in order:
+        nb = nbr[ptr[i]:ptr[i + 1]]
+        nb = nb[placed[nb]]
+        A = starts[i] - starts[nb]
+        B = goals[i] - goals[nb]
+        for c in cands:
+            if low[i] + c[2] < limits.min_altitude_m - _TOL:
+                continue
+            if len(nb) == 0 or offset_clearance(A, B, c - H[nb]).min() >= safe - _TOL:
+                H[i] = c
+                break
+        else:
+            raise UnsafePlanError(f"offsets: no shift of up to {2 * h:g} m keeps every pair {safe:g} m apart")
+        placed[i] = True
+    tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
+    tc = float(np.max(np.maximum(np.linalg.norm(H[:, :2], axis=1) / limits.speed_mps,
+                                 np.abs(H[:, 2]) / limits.climb_speed_mps))) if n else 0.0
+    times = np.unique([0.0, tc, tc + tt, 2 * tc + tt])
+    pos = np.stack([starts, starts + H, goals + H, goals], axis=1)
+    if len(times) < 4:  # no shifts (tc = 0) or no move (tt = 0): drop the repeated instants
+        keep = np.unique([0.0, tc, tc + tt, 2 * tc + tt], return_index=True)[1]
+        pos = pos[:, keep]
+    rising = np.rint(H[:, 2] / h).astype(np.int64)
+    shifted = int((np.linalg.norm(H, axis=1) > 0).sum())
+    note = (f"offsets: {len(pairs)} candidate pair(s), {int(same.sum() // 2)} conflict(s) unshifted; {shifted} UAV(s) "
+            f"shifted by up to {float(np.linalg.norm(H, axis=1).max()):.2f} m")
+    return StageMotion(times, pos, rising, np.zeros(n), "offsets", (note,))
 
 
 # ---------------------------------------------------------------- time offsets
@@ -340,7 +418,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
         return layers(starts, goals, limits)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
-    for fn in (stagger, hybrid):
+    for fn in (offsets, stagger, hybrid):
         try:
             m = fn(starts, goals, limits)
         except UnsafePlanError as exc:
@@ -368,5 +446,5 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     return StageMotion(best.times_s, best.positions_m, best.rising, best.delays_s, best.strategy, best.notes + (why,))
 
 
-STRATEGIES = {"altitude": altitude, "stagger": stagger, "auto": auto}
+STRATEGIES = {"altitude": altitude, "stagger": stagger, "offsets": offsets, "auto": auto}
 """Strategies of the ``layers`` method, by name."""
