@@ -74,8 +74,9 @@ def _add_planner(p):
                    help="avoidance method: layers (exact 4D, fewest layers), paper (Zhang et al. 2022), straight "
                         "(no avoidance); default: the scenario's, else layers")
     p.add_argument("--strategy", choices=tuple(STRATEGIES),
-                   help="for --method layers: altitude layers (default), stagger (departure delays) or auto (per stage, "
-                        "whichever is shorter)")
+                   help="for --method layers: altitude layers (default; falls back to the others where no layering "
+                        "exists), offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, "
+                        "the shorter of altitude and stagger)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
     p.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers (default: the safe distance)")
 
