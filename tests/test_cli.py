@@ -164,3 +164,17 @@ def test_example_demo_scenario_is_the_embedded_one():
     from formation4d.scenario import demo_scenario_text
 
     assert (Path(__file__).parents[1] / "examples" / "demo.toml").read_text() == demo_scenario_text()
+
+
+def test_replanning_into_a_folder_leaves_nothing_stale(tmp_path, capsys):
+    out = tmp_path / "p"
+    big = [_csv(tmp_path / f"b{k}.csv", [(x * 6.0, k * 20.0, 10) for x in range(12)]) for k in range(2)]
+    small = [_csv(tmp_path / f"s{k}.csv", [(x * 6.0, k * 20.0, 10) for x in range(3)]) for k in range(2)]
+    assert _run(["plan", *big, "--safe-distance", 2, "--out", out, "--export", "csv", "--origin", "47,8"], capsys)[0] == 0
+    (out / "notes.txt").write_text("mine")  # not ours: must survive
+    assert len(list((out / "waypoints").iterdir())) == 12 and (out / "export").is_dir()
+    assert _run(["plan", *small, "--safe-distance", 2, "--out", out], capsys)[0] == 0
+    assert sorted(p.name for p in (out / "waypoints").iterdir()) == ["uav_1.csv", "uav_2.csv", "uav_3.csv"]
+    assert not (out / "export").exists()  # exports of the old plan are gone with it
+    assert (out / "notes.txt").read_text() == "mine"
+    assert len(read_trajectories(out / "trajectories.csv")) == 3

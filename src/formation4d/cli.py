@@ -19,7 +19,8 @@ from . import __version__
 from .avoidance import METHODS, STRATEGIES
 from .assignment import COSTS
 from .errors import FormationError, InputError, UnsafePlanError, require_modules
-from .files import plan_json, read_trajectories, trajectories_csv, uav_label, waypoint_table_csv, write_outputs
+from .files import (PLAN_OUTPUTS, plan_json, read_trajectories, trajectories_csv, uav_label, waypoint_table_csv,
+                    write_outputs)
 from .formations import check_formation, from_csv
 from .plan import plan
 from .scenario import demo_scenario, load_scenario
@@ -230,7 +231,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     print(pl.report.summary())
     for note in pl.notes:
         print("note: " + note)
-    written = write_outputs(out, plan_files(pl, scenario_name, names), writers)
+    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
     print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "
           f"{elapsed:.3f} s; wrote {len(written)} files to {out}")
     return 0

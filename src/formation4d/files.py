@@ -32,6 +32,7 @@ __all__ = [
     "read_plan_json",
     "waypoint_table_csv",
     "write_outputs",
+    "PLAN_OUTPUTS",
     "uav_label",
 ]
 
@@ -221,9 +222,16 @@ def waypoint_table_csv(t_s, xyz_m) -> str:
     return buf.getvalue()
 
 
-def write_outputs(out_dir, files: dict, writers=()) -> list[Path]:
+PLAN_OUTPUTS = ("trajectories.csv", "plan.json", "waypoints", "figures", "view.html", "export",
+                "trajectories.unsafe.csv", "plan.unsafe.json")
+"""Everything a plan folder can hold; writing a new plan removes the old plan's files first, so nothing derived
+from an older plan (figures, exports, waypoint tables of UAVs that no longer exist) survives beside it."""
+
+
+def write_outputs(out_dir, files: dict, writers=(), remove=()) -> list[Path]:
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
-    ``out_dir``, all or nothing. Returns the paths written."""
+    ``out_dir``, all or nothing. A top-level folder written (``figures``, ``export``, ``waypoints``) replaces
+    the old one whole; the top-level names in ``remove`` are deleted first. Returns the paths written."""
     out_dir = Path(out_dir)
     parent = out_dir.resolve().parent
     try:
@@ -242,13 +250,16 @@ def write_outputs(out_dir, files: dict, writers=()) -> list[Path]:
         for w in writers:
             w(tmp)
         out_dir.mkdir(parents=True, exist_ok=True)
-        written = []
-        for p in sorted(tmp.rglob("*")):
-            if p.is_file():
-                dest = out_dir / p.relative_to(tmp)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(p, dest)
-                written.append(dest)
+        written = sorted(out_dir / p.relative_to(tmp) for p in tmp.rglob("*") if p.is_file())
+        tops = sorted(p.name for p in tmp.iterdir())
+        for name in sorted(set(remove) | set(tops)):
+            old = out_dir / name
+            if old.is_dir() and not old.is_symlink():
+                shutil.rmtree(old)
+            elif old.exists() or old.is_symlink():
+                old.unlink()
+        for name in tops:
+            os.replace(tmp / name, out_dir / name)
         return written
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
