@@ -13,7 +13,6 @@ import sys
 import time
 import tracemalloc
 
-import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 

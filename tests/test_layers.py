@@ -132,7 +132,7 @@ def test_capt_guarantee_is_reported_only_when_it_holds():
 
 
 def test_offset_clearance_matches_the_emitted_motion(rng):
-    from formation4d.avoidance.layers import offset_clearance, offsets
+    from formation4d.avoidance.layers import offset_clearance
 
     for _ in range(30):
         s = rng.uniform(-4, 4, size=(2, 3)) + [0, 0, 20]

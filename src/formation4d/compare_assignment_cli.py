@@ -53,24 +53,22 @@ def parse_trials(text: str) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of UAVs >= 2, got {text!r}") from None
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"expected a whole number of UAVs >= 2, got {text!r}")
-    return v
+def _whole_number(minimum: int, what: str):
+    """argparse type: a whole number >= ``minimum``; ``what`` words the message."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < minimum:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return v
+
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative whole number, got {text!r}")
-    return v
+_count = _whole_number(2, "a whole number of UAVs >= 2")
+_seed = _whole_number(0, "a non-negative whole number")
 
 
 def add_parser(subparsers):

@@ -45,12 +45,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from .assignment import COSTS, cost_matrix
 from .errors import InputError
 
 __all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "swap_stabilize",
            "improving_swaps"]
 
-COSTS = ("distance", "squared")
 _DENSE_MAX = 600        # below this a dense solve is faster than anything clever
 _BASE = 300            # multiscale recursion stops here (prices from plain nearest neighbours)
 _RATIO = 0.5
@@ -90,10 +90,6 @@ class FastAssignment:
 def _pair_cost(A, B, rows, cols, cost):
     d2 = ((A[rows] - B[cols]) ** 2).sum(axis=1)
     return d2 if cost == "squared" else np.sqrt(d2)
-
-
-def _dense(A, B, cost):
-    return cdist(A, B, "sqeuclidean" if cost == "squared" else "euclidean")
 
 
 def assignment_cost(starts, goals, slot_of_uav, cost: str = "squared") -> float:
@@ -389,8 +385,6 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
     t0 = time.perf_counter()
     A, B = _validate(starts, goals, cost)
     n = len(A)
-    ar = np.arange(n)
-
     def finish(perm, lb, optimal, iterations, method, swap_stable):
         perm = np.asarray(perm, dtype=np.int64)
         total = assignment_cost(A, B, perm, cost)
@@ -409,7 +403,7 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
     if n <= dense_max:
         from scipy.optimize import linear_sum_assignment  # slow to import; only the dense path needs it
 
-        r, c = linear_sum_assignment(_dense(A, B, cost))
+        r, c = linear_sum_assignment(cost_matrix(A, B, cost))
         perm = np.empty(n, dtype=np.int64)
         perm[r] = c
         return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "dense", True)

@@ -96,10 +96,7 @@ def _unique_pairs(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
 
 def candidate_pairs(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i < j) of ``points`` (N, D) closer than ``radius``, as an (M, 2) int array."""
-    if len(points) < 2 or not math.isfinite(radius):
-        if len(points) >= 2:
-            i, j = np.triu_indices(len(points), 1)
-            return np.column_stack([i, j])
+    if len(points) < 2:
         return np.empty((0, 2), dtype=np.int64)
     return cKDTree(points).query_pairs(radius, output_type="ndarray").astype(np.int64)
 

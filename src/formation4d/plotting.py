@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError, require_modules
 from .files import read_plan_json, read_trajectories
+from .timeline import positions_at
 
 __all__ = [
     "LABEL_LIMIT",
@@ -47,7 +48,6 @@ __all__ = [
     "load_plan_dir",
     "layer_palette",
     "layer_colours",
-    "positions_at",
     "stage_routes",
     "separation_times",
     "min_distance_curve",
@@ -194,17 +194,6 @@ def _hex(rgba) -> str:
 
 
 # --------------------------------------------------------------------------------------------- geometry
-
-def positions_at(waypoints, t_s) -> np.ndarray:
-    """(N, M, 3) every UAV's position at the instants ``t_s`` (M,): straight lines between waypoints, holding
-    its first position before its first waypoint and its last after its last."""
-    t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
-    out = np.empty((len(waypoints), len(t_s), 3))
-    for i, (t, p) in enumerate(waypoints):
-        for c in range(3):
-            out[i, :, c] = np.interp(t_s, t, p[:, c])
-    return out
-
 
 def stage_routes(waypoints, t0_s: float, t1_s: float) -> list:
     """Each UAV's route over ``[t0_s, t1_s]`` as a (K, 3) polyline: its position at t0, its waypoints strictly

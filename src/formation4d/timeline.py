@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["to_grid", "join", "uav_waypoints", "sample"]
+__all__ = ["to_grid", "positions_at", "join", "uav_waypoints", "sample"]
 
 
 def to_grid(per_uav_times, per_uav_points, extra_times=()):
@@ -18,14 +18,22 @@ def to_grid(per_uav_times, per_uav_points, extra_times=()):
 
     A UAV holds its first position before its first waypoint and its last after its last.
     """
-    times = np.unique(np.concatenate([np.asarray(t, dtype=float) for t in per_uav_times] + [np.asarray(extra_times, float)]))
-    pos = np.empty((len(per_uav_times), len(times), 3))
-    for i, (t, p) in enumerate(zip(per_uav_times, per_uav_points)):
+    times = np.unique(np.concatenate([np.asarray(t, dtype=float) for t in per_uav_times]
+                                     + [np.asarray(extra_times, float)]))
+    return times, positions_at(list(zip(per_uav_times, per_uav_points)), times)
+
+
+def positions_at(waypoints, t_s) -> np.ndarray:
+    """(N, M, 3) every UAV's position at the instants ``t_s`` (M,) from per-UAV ``(t_s, xyz_m)`` waypoints:
+    straight lines between waypoints, holding the first position before the first and the last after the last."""
+    t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
+    out = np.empty((len(waypoints), len(t_s), 3))
+    for i, (t, p) in enumerate(waypoints):
         t = np.asarray(t, dtype=float)
         p = np.asarray(p, dtype=float)
         for c in range(3):
-            pos[i, :, c] = np.interp(times, t, p[:, c])
-    return times, pos
+            out[i, :, c] = np.interp(t_s, t, p[:, c])
+    return out
 
 
 def join(pieces):

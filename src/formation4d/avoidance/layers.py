@@ -76,6 +76,17 @@ def layer_clearance(A, B, dl, dh):
     return offset_clearance(A, B, lift)
 
 
+def _straight_conflicts(starts, goals, pairs, safe):
+    """(N,) how many candidate pairs of each UAV conflict when nobody is lifted or shifted."""
+    same = np.zeros(len(starts), dtype=np.int64)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
+        np.add.at(same, i[c0], 1)
+        np.add.at(same, j[c0], 1)
+    return same
+
+
 def _csr(n, pairs):
     both = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else np.empty((0, 2), np.int64)
     order = np.argsort(both[:, 0], kind="stable")
@@ -154,24 +165,21 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
-    same = np.zeros(n, dtype=np.int64)
-    if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        c0 = layer_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros(len(pairs)), dh) < safe - _TOL
-        np.add.at(same, i[c0], 1)
-        np.add.at(same, j[c0], 1)
+    same = _straight_conflicts(starts, goals, pairs, safe)
     move = np.linalg.norm(goals - starts, axis=1)
-    orders = [("most conflicts first", np.lexsort((-move, -same))), ("longest move first", np.argsort(-move, kind="stable"))]
+    orders = [("most conflicts first", np.lexsort((-move, -same))),
+              ("longest move first", np.argsort(-move, kind="stable"))]
     best = None
     if not same.any():  # no pair conflicts on one layer: straight lines are already clear
         best = (0, 0, "no conflicts", np.zeros(n, dtype=np.int64))
-    for name, order in orders if best is None else ():
-        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
-        if L is not None:
-            cand = (int(L.max()), int((L > 0).sum()), name, L)
-            best = cand if best is None or cand[:2] < best[:2] else best
-        if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
-            break
+    else:
+        for name, order in orders:
+            L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
+            if L is not None:
+                cand = (int(L.max()), int((L > 0).sum()), name, L)
+                best = cand if best is None or cand[:2] < best[:2] else best
+            if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
+                break
     if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
         Lp = paper_rising_numbers(starts, goals, safe)
         if _valid_layers(Lp, starts, goals, pairs, safe, dh):
@@ -221,12 +229,7 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     reach = float(np.linalg.norm(cands, axis=1).max())
     pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
-    same = np.zeros(n, dtype=np.int64)
-    if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
-        np.add.at(same, i[c0], 1)
-        np.add.at(same, j[c0], 1)
+    same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-np.linalg.norm(goals - starts, axis=1), -same))
     low = np.minimum(starts[:, 2], goals[:, 2])
     H = np.zeros((n, 3))
