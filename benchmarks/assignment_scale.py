@@ -2,7 +2,7 @@
 
     python benchmarks/assignment_scale.py [N ...]      (default 1000 3000 5000 16000)
 
-For each N: formation4d.fastassign.assign_fast wall time, peak traced Python/numpy memory (tracemalloc) and
+For each N: formation4d.assignment.sparse.assign_fast wall time, peak traced Python/numpy memory (tracemalloc) and
 the process's peak RSS so far, whether the result is certified optimal (else its proven gap), and scipy's
 dense linear_sum_assignment (matrix build included) for comparison where affordable (N <= 3000).
 """
@@ -17,7 +17,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 import formation4d as f4d
-from formation4d.fastassign import assign_fast
+from formation4d.assignment.sparse import assign_fast
 
 sizes = [int(x) for x in sys.argv[1:]] or [1000, 3000, 5000, 16000]
 print(f"{'N':>6} {'fast s':>8} {'traced MiB':>10} {'maxRSS MiB':>10} {'rounds':>6} {'result':<22} "

@@ -5,7 +5,7 @@
 
 import time
 
-from formation4d.compare_assignment import compare_fixed, compare_random_instances
+from formation4d.assignment.comparison import compare_fixed, compare_random_instances
 from formation4d.scenario import demo_scenario
 
 sc = demo_scenario()

@@ -8,13 +8,12 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from formation4d.assignment import assign, cost_matrix
-from formation4d.auction import (
+from formation4d.assignment.auction import (
     auction,
     auction_assign,
     auction_batch,
-    random_assignment,
-    random_permutations,
 )
+from formation4d.assignment.random import random_assignment, random_permutations
 from formation4d.errors import InputError
 
 

@@ -12,7 +12,7 @@ from scipy.spatial.distance import pdist
 
 from formation4d.assignment import assign
 from formation4d.cli import main
-from formation4d.compare_assignment import (
+from formation4d.assignment.comparison import (
     METHODS,
     compare_fixed,
     compare_random_instances,

@@ -8,9 +8,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 import formation4d as f4d
-import formation4d.fastassign as fa
+import formation4d.assignment.sparse as fa
 from formation4d.errors import InputError
-from formation4d.fastassign import assign_fast, improving_swaps, lower_bound, swap_stabilize
+from formation4d.assignment.sparse import assign_fast, improving_swaps, lower_bound, swap_stabilize
 
 
 def dense_cost(a, b, cost):

@@ -9,8 +9,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .errors import InputError
-from .files import write_outputs
+from ..errors import InputError
+from ..files import write_outputs
 
 __all__ = ["add_parser", "cmd_plot"]
 
@@ -25,7 +25,7 @@ def cmd_plot(args) -> int:
     plan_dir = Path(args.dir)
     if not plan_dir.is_dir():
         raise InputError(f"{plan_dir}: no such folder")
-    from .plotting import load_plan_dir, write_figures  # the edge: matplotlib/plotly only when asked
+    from ..plotting import load_plan_dir, write_figures  # the edge: matplotlib/plotly only when asked
 
     load_plan_dir(plan_dir)  # bad input fails here, before any file is written
     t0 = time.perf_counter()

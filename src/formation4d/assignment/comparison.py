@@ -1,8 +1,9 @@
 """The paper's §4.1 comparison (Tables 1-2): Hungarian vs auction vs random assignment over many trials.
 
 For every cost (``"distance"``, ``"squared"``), trial count (the paper's 1,000 / 10,000 / 100,000) and method
-(``hungarian`` = :func:`scipy.optimize.linear_sum_assignment`, ``auction`` = :func:`formation4d.auction.auction_batch`,
-``random`` = :func:`formation4d.auction.random_permutations`) it reports the mean / min / max total track length
+(``hungarian`` = :func:`scipy.optimize.linear_sum_assignment`, ``auction`` =
+:func:`formation4d.assignment.auction.auction_batch`, ``random`` =
+:func:`formation4d.assignment.random.random_permutations`) it reports the mean / min / max total track length
 (Table 1), the wall time (Table 2), and beyond the paper: how many trials hit the optimum of the cost, and the
 minimum separation if the assignment were flown as synchronized straight lines (every pair moving linearly over
 the same interval; :func:`formation4d.geometry.closest_approach` over all pairs).
@@ -31,11 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .assignment import COSTS, cost_matrix
-from .auction import DEFAULT_EPSILON, DEFAULT_THETA, auction_batch, random_permutations
-from .errors import InputError
-from .formations import check_formation
-from .geometry import closest_approach
+from ..errors import InputError
+from ..formations import check_formation
+from ..geometry import closest_approach
+from .auction import DEFAULT_EPSILON, DEFAULT_THETA, auction_batch
+from .costs import COSTS, cost_matrix
+from .random import random_permutations
 
 __all__ = [
     "METHODS",

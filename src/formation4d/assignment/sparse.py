@@ -45,8 +45,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from .assignment import COSTS, cost_matrix
-from .errors import InputError
+from ..errors import InputError
+from .costs import COSTS, cost_matrix
 
 __all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "swap_stabilize",
            "improving_swaps"]

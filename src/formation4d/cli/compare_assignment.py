@@ -18,13 +18,13 @@ import io
 import math
 import sys
 
-from .assignment import COSTS
-from .auction import DEFAULT_EPSILON
-from .compare_assignment import METHODS, PAPER_TRIALS, compare_fixed, compare_random_instances
-from .cli import positive_number
-from .errors import InputError
-from .files import write_outputs
-from .formations import check_formation, from_csv
+from ..assignment import COSTS
+from ..assignment.auction import DEFAULT_EPSILON
+from ..assignment.comparison import METHODS, PAPER_TRIALS, compare_fixed, compare_random_instances
+from ..errors import InputError
+from ..files import write_outputs
+from ..formations import check_formation, from_csv
+from .args import positive_number, whole_number
 
 __all__ = ["add_parser", "cmd_compare_assignment", "comparison_csv", "comparison_table", "parse_trials",
            "CSV_COLUMNS"]
@@ -53,22 +53,8 @@ def parse_trials(text: str) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _whole_number(minimum: int, what: str):
-    """argparse type: a whole number >= ``minimum``; ``what`` words the message."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            v = None
-        if v is None or v < minimum:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-        return v
-
-    return parse
-
-
-_count = _whole_number(2, "a whole number of UAVs >= 2")
-_seed = _whole_number(0, "a non-negative whole number")
+_count = whole_number(2, "a whole number of UAVs >= 2")
+_seed = whole_number(0, "a non-negative whole number")
 
 
 def add_parser(subparsers):
@@ -102,7 +88,7 @@ def add_parser(subparsers):
 
 def _load_fixed(args):
     if args.demo:
-        from .scenario import demo_scenario
+        from ..scenario import demo_scenario
 
         sc = demo_scenario()
         names = sc.formation_names[:2]

@@ -1,15 +1,15 @@
-"""Alternatives to the Hungarian assignment, for the paper's §4.1 comparison (Tables 1-2).
+"""The auction alternative to the Hungarian assignment, for the paper's §4.1 comparison (Tables 1-2).
 
-* :func:`auction` / :func:`auction_batch` -- Bertsekas' forward auction with epsilon-scaling (Bertsekas, "The
-  auction algorithm: a distributed relaxation method for the assignment problem", Ann. Oper. Res. 14, 1988;
-  "Linear Network Optimization", MIT Press 1991, §4.1-4.3). It *minimises* cost, so persons (UAVs) bid on the
-  benefit ``-cost``. Bidding is Jacobi-style and numpy-vectorised: in every round all unassigned UAVs of all
-  instances in the batch compute their best and second-best object values at once, bid
-  ``price_j + (best - second) + eps``, and each object goes to its highest bidder (the UAV that held it
-  becomes unassigned). epsilon-scaling runs the auction in phases with eps = eps0, eps0/theta, ... down to the
-  final ``epsilon``; prices carry over from phase to phase, the assignment is cleared.
-* :func:`random_permutations` / :func:`random_assignment` -- seeded uniform random assignment (a
-  :class:`numpy.random.Generator` permutation per trial).
+:func:`auction` / :func:`auction_batch` are Bertsekas' forward auction with epsilon-scaling (Bertsekas, "The
+auction algorithm: a distributed relaxation method for the assignment problem", Ann. Oper. Res. 14, 1988;
+"Linear Network Optimization", MIT Press 1991, §4.1-4.3). It *minimises* cost, so persons (UAVs) bid on the
+benefit ``-cost``. Bidding is Jacobi-style and numpy-vectorised: in every round all unassigned UAVs of all
+instances in the batch compute their best and second-best object values at once, bid
+``price_j + (best - second) + eps``, and each object goes to its highest bidder (the UAV that held it
+becomes unassigned). epsilon-scaling runs the auction in phases with eps = eps0, eps0/theta, ... down to the
+final ``epsilon``; prices carry over from phase to phase, the assignment is cleared.
+
+(The random baseline is :mod:`formation4d.assignment.random`.)
 
 **Optimality bound.** When the last phase ends every UAV holds an object that is within ``epsilon`` of its best
 at the final prices (epsilon-complementary slackness), so the assignment's total cost is within ``n * epsilon`` of
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .assignment import Assignment, assignment_from_permutation, cost_matrix
-from .errors import InputError
+from ..errors import InputError
+from .costs import Assignment, assignment_from_permutation, cost_matrix
 
 __all__ = [
     "DEFAULT_EPSILON",
@@ -37,8 +37,6 @@ __all__ = [
     "auction",
     "auction_batch",
     "auction_assign",
-    "random_permutations",
-    "random_assignment",
 ]
 
 DEFAULT_EPSILON = 1e-3
@@ -168,20 +166,3 @@ def auction_assign(starts, goals, cost: str = "distance", epsilon: float = DEFAU
     lower = r.total_cost - r.bound
     gap = r.bound / lower if lower > 0 else (0.0 if r.bound == 0 else math.inf)
     return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, optimal=False, gap=gap)
-
-
-def random_permutations(n: int, trials: int, rng: np.random.Generator) -> np.ndarray:
-    """``trials`` independent uniform random assignments of ``n`` UAVs, as a (trials, n) int array."""
-    if int(n) < 1 or int(trials) < 0:
-        raise InputError(f"random assignment: expected n >= 1 and trials >= 0, got n={n}, trials={trials}")
-    return rng.permuted(np.tile(np.arange(int(n), dtype=np.int64), (int(trials), 1)), axis=1)
-
-
-def random_assignment(starts, goals, rng: np.random.Generator, cost: str = "distance") -> Assignment:
-    """One uniform random assignment (``rng`` a :class:`numpy.random.Generator`, e.g. ``default_rng(seed)``)."""
-    starts = np.asarray(starts, dtype=float)
-    goals = np.asarray(goals, dtype=float)
-    if starts.shape != goals.shape:
-        raise InputError(f"assignment: expected as many slots as UAVs, got {len(goals)} slots for {len(starts)} UAVs")
-    perm = random_permutations(len(starts), 1, rng)[0]
-    return assignment_from_permutation(starts, goals, perm, cost, optimal=False, gap=math.inf)

@@ -1,64 +1,41 @@
-"""Figures and the interactive view of a plan folder (an edge of the package: the core never imports this).
-
-Everything here is drawn from the two files of a plan folder, ``trajectories.csv`` and ``plan.json``, and
-nothing else, so a folder written earlier (or by another tool in the same format) plots the same way.
-
-:func:`write_figures` writes
+"""The static figures of a plan folder (matplotlib, through its object API with the Agg canvas; headless, no
+global backend is set):
 
 * ``figures/stage_<k>.png`` -- per stage, a 3D plot of every UAV's route coloured by altitude layer (the rising
   number of that stage), start and slot markers and UAV numbers, like the paper's Figures 10-12;
 * ``figures/mission.png`` -- the whole mission in one 3D figure;
 * ``figures/top_view.png`` -- the routes seen from above, one panel per stage;
 * ``figures/separation.png`` -- the smallest distance between any two UAVs over time (nearest neighbour on a
-  dense time grid, plus the verifier's exact minimum), the safe distance and the stage boundaries;
-* ``view.html`` -- one self-contained page (plotly, its JavaScript inlined) with a 3D scene, a play button and
-  a time slider moving every UAV along its plan; hovering a UAV shows its number, position and time.
+  dense time grid, plus the verifier's exact minimum), the safe distance and the stage boundaries.
 
 Big fleets are thinned, never truncated: UAV numbers are drawn only up to :data:`LABEL_LIMIT` UAVs, routes are
-drawn as one line collection per figure, the separation grid has at most :data:`SEPARATION_BUDGET` UAV-instants
-(at least :data:`SEPARATION_MIN_SAMPLES` instants), and the view has at most :data:`VIEW_POINT_BUDGET`
-UAV-frames (between :data:`VIEW_MIN_FRAMES` and :data:`VIEW_MAX_FRAMES` frames), positions as float32.
-
-Matplotlib is used through its object API with the Agg canvas (headless); no global backend is set.
+drawn as one line collection per figure, and the separation grid has at most :data:`SEPARATION_BUDGET`
+UAV-instants (at least :data:`SEPARATION_MIN_SAMPLES` instants).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError, require_modules
-from .files import read_plan_json, read_trajectories
-from .timeline import positions_at
+from ..timeline import positions_at
+from .data import PlanData, layer_colours, layer_label, layer_palette, stage_routes
 
 __all__ = [
     "LABEL_LIMIT",
-    "require_plot_libraries",
     "SEPARATION_BUDGET",
     "SEPARATION_MIN_SAMPLES",
     "SEPARATION_MAX_SAMPLES",
-    "VIEW_POINT_BUDGET",
-    "VIEW_MIN_FRAMES",
-    "VIEW_MAX_FRAMES",
-    "PlanData",
-    "load_plan_dir",
-    "layer_palette",
-    "layer_colours",
-    "stage_routes",
     "separation_times",
     "min_distance_curve",
     "stage_figure",
     "mission_figure",
     "top_view_figure",
     "separation_figure",
-    "view_times",
-    "view_figure",
-    "view_html",
-    "write_figures",
+    "write_static_figures",
 ]
 
 LABEL_LIMIT = 50
@@ -67,143 +44,8 @@ SEPARATION_BUDGET = 2_000_000
 """At most this many UAV-instants on the separation chart's time grid (instants = budget / N, clipped)."""
 SEPARATION_MIN_SAMPLES = 500
 SEPARATION_MAX_SAMPLES = 4000
-VIEW_POINT_BUDGET = 200_000
-"""At most this many UAV positions over all frames of ``view.html`` (frames = budget / N, clipped)."""
-VIEW_MIN_FRAMES = 30
-VIEW_MAX_FRAMES = 240
-VIEW_DIV_ID = "formation4d-view"
 
 _DPI = 110
-
-
-@dataclass(frozen=True)
-class PlanData:
-    """A plan folder as read from ``trajectories.csv`` and ``plan.json``."""
-
-    waypoints: list
-    """Per UAV ``(t_s (K,), xyz_m (K, 3))``, UAV 1 first."""
-    plan: dict
-    """``plan.json`` as loaded."""
-
-    @property
-    def n_uavs(self) -> int:
-        return len(self.waypoints)
-
-    @property
-    def stages(self) -> list:
-        return self.plan["stages"]
-
-    @property
-    def safe_distance_m(self) -> float:
-        return float(self.plan["scenario"]["safe_distance_m"])
-
-    @property
-    def layer_spacing_m(self) -> float:
-        v = self.plan["scenario"].get("layer_spacing_m")
-        return float(v) if v is not None else self.safe_distance_m
-
-    @property
-    def duration_s(self) -> float:
-        return float(max(t[-1] for t, _ in self.waypoints))
-
-    @property
-    def formation_names(self) -> list:
-        return [f["name"] for f in self.plan["scenario"]["formations"]]
-
-    def slots(self, k: int) -> np.ndarray:
-        """(N, 3) slots of formation ``k`` (0 = start)."""
-        return np.asarray(self.plan["scenario"]["formations"][k]["slots"], dtype=float).reshape(-1, 3)
-
-    def rising(self, stage_pos: int) -> np.ndarray:
-        return np.asarray(self.stages[stage_pos]["rising_numbers"], dtype=int)
-
-    @property
-    def max_rising(self) -> int:
-        return max((int(self.rising(s).max()) for s in range(len(self.stages)) if self.n_uavs), default=0)
-
-
-def load_plan_dir(plan_dir) -> PlanData:
-    """Read ``plan_dir/trajectories.csv`` and ``plan_dir/plan.json`` and check they describe the same fleet."""
-    plan_dir = Path(plan_dir)
-    wps = read_trajectories(plan_dir / "trajectories.csv")
-    doc = read_plan_json(plan_dir / "plan.json")
-    where = plan_dir / "plan.json"
-    try:
-        n_plan = int(doc["scenario"]["n_uavs"])
-        stages = doc["stages"]
-        float(doc["scenario"]["safe_distance_m"])
-        forms = doc["scenario"]["formations"]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{where}: not a formation4d plan.json (missing or bad {exc})") from None
-    if n_plan != len(wps):
-        raise InputError(f"{where}: {n_plan} UAVs, but trajectories.csv has {len(wps)}")
-    if not stages:
-        raise InputError(f"{where}: no stages")
-    if len(forms) != len(stages) + 1:
-        raise InputError(f"{where}: {len(stages)} stage(s) need {len(stages) + 1} formations, got {len(forms)}")
-    for s in stages:
-        r = s.get("rising_numbers")
-        if not isinstance(r, list) or len(r) != n_plan:
-            raise InputError(f"{where}: stage {s.get('index')}: expected {n_plan} rising numbers, "
-                             f"got {len(r) if isinstance(r, list) else r!r}")
-    return PlanData(wps, doc)
-
-
-# --------------------------------------------------------------------------------------------- colours
-
-def layer_palette(max_rising: int) -> list:
-    """RGBA colours for rising numbers ``0..max_rising`` (one per altitude layer, all distinct).
-
-    Up to 10 layers use matplotlib's ``tab10``, up to 20 ``tab20``, beyond that evenly spaced ``turbo``.
-    The same rising number gets the same colour in every figure and in the view.
-    """
-    from matplotlib import colormaps
-
-    n = int(max_rising) + 1
-    if n <= 10:
-        cols = [colormaps["tab10"](i) for i in range(n)]
-    elif n <= 20:
-        cols = [colormaps["tab20"](i) for i in range(n)]
-    else:
-        cols = [colormaps["turbo"](x) for x in np.linspace(0.05, 0.95, n)]
-    return [tuple(float(c) for c in col) for col in cols]
-
-
-def layer_colours(rising_numbers, max_rising: int | None = None) -> dict:
-    """``{rising number: RGBA}`` for the layers actually flown (one entry, one colour, per distinct number).
-
-    ``max_rising`` fixes the palette across stages (default: this list's highest number).
-    """
-    r = np.asarray(rising_numbers, dtype=int)
-    layers = sorted(int(v) for v in np.unique(r))
-    if layers and layers[0] < 0:
-        raise InputError(f"rising numbers must be >= 0, got {layers[0]}")
-    top = max(layers, default=0) if max_rising is None else int(max_rising)
-    if layers and layers[-1] > top:
-        raise InputError(f"rising number {layers[-1]} above the palette's highest {top}")
-    pal = layer_palette(top)
-    return {c: pal[c] for c in layers}
-
-
-def _layer_label(c: int, spacing_m: float) -> str:
-    return "layer 0 (own altitude)" if c == 0 else f"layer {c} (+{c * spacing_m:g} m)"
-
-
-def _hex(rgba) -> str:
-    return "#{:02x}{:02x}{:02x}".format(*(int(round(255 * v)) for v in rgba[:3]))
-
-
-# --------------------------------------------------------------------------------------------- geometry
-
-def stage_routes(waypoints, t0_s: float, t1_s: float) -> list:
-    """Each UAV's route over ``[t0_s, t1_s]`` as a (K, 3) polyline: its position at t0, its waypoints strictly
-    inside, its position at t1."""
-    routes = []
-    for t, p in waypoints:
-        inside = (t > t0_s) & (t < t1_s)
-        tt = np.concatenate([[t0_s], t[inside], [t1_s]])
-        routes.append(np.column_stack([np.interp(tt, t, p[:, c]) for c in range(3)]))
-    return routes
 
 
 def separation_times(data: PlanData) -> np.ndarray:
@@ -281,7 +123,7 @@ def _routes_collection_3d(routes, colours, **kw):
 def _layer_handles(cmap: dict, spacing_m: float, extra=()):
     from matplotlib.lines import Line2D
 
-    hs = [Line2D([], [], color=col, lw=2.5, label=_layer_label(c, spacing_m)) for c, col in cmap.items()]
+    hs = [Line2D([], [], color=col, lw=2.5, label=layer_label(c, spacing_m)) for c, col in cmap.items()]
     return hs + list(extra)
 
 
@@ -483,124 +325,6 @@ def separation_figure(data: PlanData, t_s=None, dmin_m=None):
     return fig
 
 
-# --------------------------------------------------------------------------------------------- the view
-
-def view_times(data: PlanData) -> np.ndarray:
-    """The instants of ``view.html``'s frames: evenly spaced over the mission, their number bounded by
-    :data:`VIEW_POINT_BUDGET` / N within [:data:`VIEW_MIN_FRAMES`, :data:`VIEW_MAX_FRAMES`]."""
-    n = max(data.n_uavs, 1)
-    f = int(np.clip(VIEW_POINT_BUDGET // n, VIEW_MIN_FRAMES, VIEW_MAX_FRAMES))
-    return np.linspace(0.0, data.duration_s, f)
-
-
-def _stage_at(data: PlanData, t: float) -> int:
-    """0-based stage in flight at ``t`` (the last stage after the end)."""
-    for k, s in enumerate(data.stages):
-        if t <= float(s["end_time_s"]):
-            return k
-    return len(data.stages) - 1
-
-
-def view_figure(data: PlanData):
-    """The plotly figure of ``view.html``. Layout ``meta.formation4d`` holds the frame times and the trace
-    index of the moving UAVs; frame ``k`` holds every UAV's position at ``times_s[k]`` (float32)."""
-    import plotly.graph_objects as go
-
-    n = data.n_uavs
-    pal = layer_palette(data.max_rising)
-    hexes = [_hex(c) for c in pal]
-    times = view_times(data)
-    pos = positions_at(data.waypoints, times).astype(np.float32)  # (N, F, 3)
-    traces = []
-    # static routes, one trace per layer (all stages), None between routes
-    used = sorted(set(int(c) for k in range(len(data.stages)) for c in data.rising(k)))
-    for c in used:
-        xs, ys, zs = [], [], []
-        for k, s in enumerate(data.stages):
-            r = data.rising(k)
-            routes = stage_routes(data.waypoints, float(s["start_time_s"]), float(s["end_time_s"]))
-            for i in np.flatnonzero(r == c):
-                xs += routes[i][:, 0].tolist() + [None]
-                ys += routes[i][:, 1].tolist() + [None]
-                zs += routes[i][:, 2].tolist() + [None]
-        traces.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name=_layer_label(c, data.layer_spacing_m),
-                                   line=dict(color=hexes[c], width=3 if n <= 300 else 1),
-                                   opacity=0.55 if n <= 300 else 0.3, hoverinfo="skip"))
-    for k, name in enumerate(data.formation_names):
-        sl = data.slots(k)
-        traces.append(go.Scatter3d(x=sl[:, 0], y=sl[:, 1], z=sl[:, 2], mode="markers", name=f"formation {k}: {name}",
-                                   marker=dict(size=3 if n <= 300 else 1.5, color="black", symbol="diamond-open"),
-                                   hoverinfo="skip", visible=True if k in (0, len(data.formation_names) - 1) else "legendonly"))
-    uav_trace = len(traces)
-    stage_of_frame = [_stage_at(data, float(t)) for t in times]
-    # integer rising number c maps exactly onto the stop c / cmax, i.e. its layer's colour
-    colorscale = [[i / max(len(hexes) - 1, 1), h] for i, h in enumerate(hexes)] if len(hexes) > 1 else [[0, hexes[0]], [1, hexes[0]]]
-    cmax = max(len(hexes) - 1, 1)
-
-    def uav_data(f: int):
-        r = data.rising(stage_of_frame[f]).astype(np.int16)
-        return go.Scatter3d(
-            x=pos[:, f, 0], y=pos[:, f, 1], z=pos[:, f, 2],
-            marker=dict(color=r, colorscale=colorscale, cmin=0, cmax=cmax),
-            hovertemplate=("UAV %{customdata}<br>x %{x:.2f} m<br>y %{y:.2f} m<br>z %{z:.2f} m"
-                           f"<br>t {times[f]:.2f} s<extra></extra>"),
-        )
-
-    first = uav_data(0)
-    first.update(mode="markers", name="UAVs (colour: layer of the stage in flight)", customdata=np.arange(1, n + 1),
-                 marker=dict(size=5 if n <= 50 else 3 if n <= 300 else 2, line=dict(width=0)))
-    traces.append(first)
-    frames = [go.Frame(name=str(f), data=[uav_data(f)], traces=[uav_trace]) for f in range(len(times))]
-    allp = np.concatenate([np.concatenate(stage_routes(data.waypoints, 0.0, data.duration_s))] +
-                          [data.slots(k) for k in range(len(data.formation_names))])
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    span = np.maximum(hi - lo, 1e-9)
-    h = max(span[0], span[1])
-    aspect = dict(x=span[0] / h, y=span[1] / h, z=max(span[2] / h, 0.35))
-    frame_ms = int(np.clip(1000.0 * data.duration_s / max(len(times) - 1, 1), 40, 250))
-    play = dict(frame=dict(duration=frame_ms, redraw=True), fromcurrent=True, transition=dict(duration=0),
-                mode="immediate")
-    steps = [dict(method="animate", label=f"{t:.1f}",
-                  args=[[str(f)], dict(frame=dict(duration=0, redraw=True), mode="immediate",
-                                       transition=dict(duration=0))])
-             for f, t in enumerate(times)]
-    title = (f"{data.plan['scenario'].get('name') or 'plan'}: {n} UAVs, {len(data.stages)} stage(s), "
-             f"{data.duration_s:.1f} s \u2014 {len(times)} frames")
-    layout = go.Layout(
-        title=dict(text=title, x=0.5),
-        scene=dict(xaxis_title="x east (m)", yaxis_title="y north (m)", zaxis_title="altitude (m)",
-                   aspectmode="manual", aspectratio=aspect, camera=dict(eye=dict(x=1.0, y=-1.8, z=0.9)),
-                   domain=dict(x=[0.0, 1.0], y=[0.1, 1.0])),
-        legend=dict(x=0.01, y=0.98, bgcolor="rgba(255,255,255,0.7)"),
-        margin=dict(l=0, r=0, t=40, b=0),
-        updatemenus=[dict(type="buttons", showactive=False, x=0.02, y=0.06, xanchor="left", yanchor="bottom",
-                          direction="left",
-                          buttons=[dict(label="\u25b6 Play", method="animate", args=[None, play]),
-                                   dict(label="\u275a\u275a Pause", method="animate",
-                                        args=[[None], dict(frame=dict(duration=0, redraw=False), mode="immediate",
-                                                           transition=dict(duration=0))])])],
-        sliders=[dict(active=0, steps=steps, x=0.2, len=0.78, y=0.02, yanchor="bottom",
-                      currentvalue=dict(prefix="t = ", suffix=" s"), pad=dict(t=0, b=0))],
-        meta=dict(formation4d=dict(times_s=times.tolist(), uav_trace=uav_trace, n_uavs=n,
-                                   frame_stage=[int(data.stages[k]["index"]) for k in stage_of_frame])),
-    )
-    return go.Figure(data=traces, layout=layout, frames=frames)
-
-
-def view_html(data: PlanData) -> str:
-    """``view.html``: one self-contained page (plotly's JavaScript inlined, nothing loaded from the network)."""
-    import html
-
-    div = view_figure(data).to_html(full_html=False, include_plotlyjs=True, auto_play=False, div_id=VIEW_DIV_ID,
-                                    default_height="100vh", default_width="100%",
-                                    config=dict(displaylogo=False, responsive=True))
-    title = html.escape(f"formation4d: {data.plan['scenario'].get('name') or 'plan'} ({data.n_uavs} UAVs)")
-    return ("<!DOCTYPE html>\n<html>\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<title>{title}</title>\n"
-            "<style>html, body { margin: 0; padding: 0; height: 100%; overflow: hidden; }</style>\n"
-            f"</head>\n<body>\n{div}\n</body>\n</html>\n")
-
-
 # --------------------------------------------------------------------------------------------- writing
 
 def _save(fig, path: Path):
@@ -608,17 +332,10 @@ def _save(fig, path: Path):
     fig.savefig(path, dpi=_DPI, facecolor="white")
 
 
-def require_plot_libraries():
-    """InputError (one line) when matplotlib or plotly is missing."""
-    require_modules("plot", "matplotlib", "plotly", what="figures", hint=" (or pass --no-figures)")
-
-
-def write_figures(plan_dir, out_dir=None) -> list[Path]:
-    """Read ``plan_dir/trajectories.csv`` and ``plan_dir/plan.json`` and write ``figures/*.png`` and
-    ``view.html`` into ``out_dir`` (default ``plan_dir``). Returns the paths written."""
-    require_plot_libraries()
-    data = load_plan_dir(plan_dir)
-    out = Path(plan_dir if out_dir is None else out_dir)
+def write_static_figures(data: PlanData, out_dir) -> list[Path]:
+    """Write ``figures/stage_<k>.png``, ``mission.png``, ``top_view.png`` and ``separation.png`` into ``out_dir``;
+    returns the paths written."""
+    out = Path(out_dir)
     written = []
     for k in range(len(data.stages)):
         p = out / "figures" / f"stage_{data.stages[k]['index']}.png"
@@ -628,7 +345,4 @@ def write_figures(plan_dir, out_dir=None) -> list[Path]:
         p = out / "figures" / f"{name}.png"
         _save(make(data), p)
         written.append(p)
-    p = out / "view.html"
-    p.write_text(view_html(data), encoding="utf-8")
-    written.append(p)
     return written

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .args import parse_origin
+
 __all__ = ["add_parser", "cmd_export"]
 
 
 def add_parser(subparsers):
-    from ..cli import parse_origin
-    from . import FORMATS
+    from ..export import FORMATS
 
     p = subparsers.add_parser("export", help="export a planned folder for QGroundControl, Mission Planner, "
                                              "Google Earth and Skybrush into DIR/export")
@@ -27,7 +28,7 @@ def add_parser(subparsers):
 def cmd_export(args) -> int:
     from ..errors import InputError
     from ..files import write_outputs
-    from . import build_exports, parse_formats
+    from ..export import build_exports, parse_formats
 
     formats = parse_formats(args.format)
     d = Path(args.dir)

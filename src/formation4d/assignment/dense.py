@@ -1,0 +1,61 @@
+"""The exact assignment solver (paper §3.1): which UAV flies to which slot.
+
+The paper solves it with the Hungarian method on the distance matrix A (its Steps 1-8). We hand the same
+problem to :func:`scipy.optimize.linear_sum_assignment` (a shortest-augmenting-path solver that returns the same
+optimum) and, for fleets above ``DENSE_MAX_N``, to :func:`formation4d.assignment.sparse.assign_fast` (sparse
+column generation with an LP-duality certificate). The costs are those of :mod:`formation4d.assignment.costs`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from .costs import COSTS, Assignment, assignment_from_permutation, cost_matrix
+
+__all__ = ["DENSE_MAX_N", "assign", "load_solver"]
+
+
+DENSE_MAX_N = 600
+"""Up to this fleet size the dense solver is used; above it (when lapx is installed) the certified sparse
+column generation of :mod:`formation4d.assignment.sparse`, which is exact whenever it says so (``optimal``) and
+otherwise reports its proven ``gap``."""
+
+
+def _have_lapx() -> bool:
+    try:
+        import lap  # noqa: F401  (lapx)
+    except ImportError:
+        return False
+    return True
+
+
+def load_solver(n: int) -> None:
+    """Import the solver a fleet of ``n`` UAVs will use (scipy.optimize takes ~0.1 s to import), so that callers
+    timing :func:`assign` measure solving, not importing."""
+    if n > DENSE_MAX_N and _have_lapx():
+        from . import sparse  # noqa: F401
+    else:
+        from scipy.optimize import linear_sum_assignment  # noqa: F401
+
+
+def assign(starts, goals, cost: str = "squared") -> Assignment:
+    """Optimal assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3) under ``cost``."""
+    starts = np.asarray(starts, dtype=float)
+    goals = np.asarray(goals, dtype=float)
+    if starts.shape != goals.shape:
+        raise InputError(f"assignment: expected as many slots as UAVs, got {len(goals)} slots for {len(starts)} UAVs")
+    if cost not in COSTS:
+        raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
+    if len(starts) > DENSE_MAX_N and _have_lapx():
+        from .sparse import assign_fast
+
+        r = assign_fast(starts, goals, cost)
+        return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap)
+    from scipy.optimize import linear_sum_assignment  # imported here: scipy.optimize is slow to import
+
+    c = cost_matrix(starts, goals, cost)
+    rows, cols = linear_sum_assignment(c)
+    perm = np.empty(len(starts), dtype=np.int64)
+    perm[rows] = cols
+    return assignment_from_permutation(starts, goals, perm, cost)

@@ -1,0 +1,122 @@
+"""What the commands share: argparse types, the limit / planner / output argument groups, and turning the
+arguments into planner inputs (formations, names, settings)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..assignment import COSTS
+from ..avoidance import METHODS, STRATEGIES
+from ..errors import InputError
+from ..formations import from_csv
+from ..scenario import load_scenario
+
+__all__ = ["Parser", "positive_number", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs",
+           "resolve_settings", "load_inputs"]
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def positive_number(text: str) -> float:
+    """argparse type: a positive finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def whole_number(minimum: int, what: str):
+    """argparse type: a whole number >= ``minimum``; ``what`` words the message."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < minimum:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return v
+
+    return parse
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """``LAT,LON[,ALT]`` in degrees and metres."""
+    parts = text.split(",")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] in degrees (and metres), got {text!r}") from None
+    if len(vals) not in (2, 3) or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] in degrees (and metres), got {text!r}")
+    if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
+        raise argparse.ArgumentTypeError(f"latitude must be within [-90, 90] and longitude within [-180, 180], got {text!r}")
+    return (vals[0], vals[1], vals[2] if len(vals) == 3 else 0.0)
+
+
+def add_limits(p, required_safe=False):
+    p.add_argument("--safe-distance", type=positive_number, required=required_safe, metavar="M",
+                   help="safe distance between UAVs, metres")
+    p.add_argument("--speed", type=positive_number, metavar="V", help="horizontal speed limit, m/s (default 5)")
+    p.add_argument("--climb-speed", type=positive_number, metavar="VZ", help="vertical speed limit, m/s (default 2.5)")
+
+
+def add_planner(p):
+    add_limits(p)
+    p.add_argument("--method", choices=sorted(METHODS),
+                   help="avoidance method: layers (exact 4D, fewest layers), paper (Zhang et al. 2022), straight "
+                        "(no avoidance); default: the scenario's, else layers")
+    p.add_argument("--strategy", choices=tuple(STRATEGIES),
+                   help="for --method layers: altitude layers (default; falls back to the others where no layering "
+                        "exists), offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, "
+                        "the shorter of altitude and stagger)")
+    p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
+    p.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers (default: the safe distance)")
+
+
+def add_outputs(p, figures_default: bool):
+    p.add_argument("--out", required=not figures_default, metavar="DIR", help="output folder")
+    p.add_argument("--keep-unsafe", action="store_true",
+                   help="if the plan fails verification, still write it as DIR/trajectories.unsafe.csv for inspection")
+    if figures_default:
+        p.add_argument("--no-figures", dest="figures", action="store_false", help="skip figures and view.html")
+    else:
+        p.add_argument("--figures", action="store_true", help="also write DIR/figures/*.png and DIR/view.html")
+    p.add_argument("--export", metavar="FORMATS", help="also export (plan,wpl,kml,skybrush,csv or all) into DIR/export")
+    p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame for --export")
+    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4", help="autopilot for .plan/.waypoints (default px4)")
+
+
+def resolve_settings(args, scenario_settings: dict) -> dict:
+    """CLI flags override the scenario file, which overrides the defaults."""
+    s = dict(scenario_settings)
+    for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
+                      ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
+                      ("strategy", "strategy")):
+        v = getattr(args, attr, None)
+        if v is not None:
+            s[key] = v
+    if "safe_distance_m" not in s:
+        raise InputError("no safe distance: give --safe-distance M (or set [limits] safe_distance_m in the scenario)")
+    return s
+
+
+def load_inputs(inputs):
+    """Formations and names from CLI inputs: one .toml scenario, or two or more formation CSVs."""
+    if len(inputs) == 1 and inputs[0].lower().endswith(".toml"):
+        sc = load_scenario(inputs[0])
+        return sc.formations, sc.formation_names, sc.settings, sc.name, sc.origin
+    if any(i.lower().endswith(".toml") for i in inputs):
+        raise InputError("give either one scenario .toml or two or more formation .csv files, not both")
+    if len(inputs) < 2:
+        raise InputError(f"expected a start formation and at least one target formation, got {len(inputs)} file")
+    forms = [from_csv(p) for p in inputs]
+    return forms, [Path(p).name for p in inputs], {}, Path(inputs[-1]).stem, None

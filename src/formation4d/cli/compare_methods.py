@@ -1,0 +1,63 @@
+"""``formation4d compare-methods ... --out DIR``: paper, layers and stagger on the same inputs (table + CSV)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+from ..assignment import COSTS
+from ..files import write_outputs
+from .args import add_limits, load_inputs, positive_number, resolve_settings
+
+__all__ = ["add_parser", "cmd_compare_methods", "method_table"]
+
+
+def add_parser(subparsers):
+    c = subparsers.add_parser("compare-methods", help="compare paper, layers and stagger on the same inputs (table + CSV)")
+    c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
+    add_limits(c)
+    c.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
+    c.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers")
+    c.add_argument("--out", required=True, metavar="DIR", help="writes DIR/method_comparison.csv and .md")
+    c.set_defaults(func=cmd_compare_methods)
+    return c
+
+
+def method_table(rows, fmt="text") -> str:
+    """The compare-methods table as aligned text or Markdown."""
+    head = ["stage", "method", "safe", "layers", "max rising", "extra dist (m)", "duration (s)", "min sep (m)",
+            "plan time (ms)"]
+    body = []
+    for r in rows:
+        if not r.planned:
+            body.append([str(r.stage), r.method, "no plan", "-", "-", "-", "-", "-", "-"])
+            continue
+        body.append([str(r.stage), r.method, "yes" if r.safe else "NO", str(r.layers_used), str(r.max_rising),
+                     f"{r.extra_distance_m:.1f}", f"{r.duration_s:.2f}", f"{r.min_separation_m:.3f}",
+                     f"{r.planning_time_s * 1000:.1f}"])
+    if fmt == "md":
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(b) + " |" for b in body]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    return "\n".join("  ".join(x.rjust(w) for x, w in zip(line, widths)) for line in [head] + body) + "\n"
+
+
+def cmd_compare_methods(args) -> int:
+    from ..compare import MethodStageRow, compare_methods
+
+    forms, names, settings, _, _ = load_inputs(args.inputs)
+    settings = resolve_settings(args, settings)
+    limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m") if k in settings}
+    rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), names=names,
+                           **limits)
+    print(method_table(rows), end="")
+    fields = list(MethodStageRow.__dataclass_fields__)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(fields)
+    for r in rows:
+        writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in (getattr(r, f) for f in fields)])
+    write_outputs(Path(args.out), {"method_comparison.csv": buf.getvalue(), "method_comparison.md": method_table(rows, "md")})
+    return 0

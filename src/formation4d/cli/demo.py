@@ -1,0 +1,24 @@
+"""``formation4d demo``: plan the embedded 10-UAV one-line -> circle -> triangle demo (figures by default)."""
+
+from __future__ import annotations
+
+from ..scenario import demo_scenario
+from .args import add_outputs, add_planner, resolve_settings
+from .plan import run_plan
+
+__all__ = ["add_parser", "cmd_demo"]
+
+
+def add_parser(subparsers):
+    d = subparsers.add_parser("demo", help="plan the embedded 10-UAV one-line -> circle -> triangle demo")
+    add_planner(d)
+    add_outputs(d, figures_default=True)
+    d.set_defaults(func=cmd_demo, out_default="formation4d-demo")
+    return d
+
+
+def cmd_demo(args) -> int:
+    sc = demo_scenario()
+    if args.out is None:
+        args.out = args.out_default
+    return run_plan(args, sc.formations, sc.formation_names, resolve_settings(args, sc.settings), sc.name, sc.origin)

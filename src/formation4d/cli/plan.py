@@ -1,0 +1,109 @@
+"""``formation4d plan F0.csv F1.csv ... | SCENARIO.toml --out DIR``: plan, verify and write a plan folder
+(``run_plan`` is shared with ``demo``)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from ..errors import UnsafePlanError, require_modules
+from ..files import PLAN_OUTPUTS, plan_json, trajectories_csv, uav_label, waypoint_table_csv, write_outputs
+from ..formations import check_formation
+from ..plan import plan
+from .args import add_outputs, add_planner, load_inputs, resolve_settings
+
+__all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("plan", help="plan from formation CSVs (F0 = start, row k = UAV k) or one scenario .toml")
+    p.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
+    add_planner(p)
+    add_outputs(p, figures_default=False)
+    p.set_defaults(func=cmd_plan)
+    return p
+
+
+def plan_files(pl, scenario_name, names) -> dict:
+    """Every file of a plan folder, as {relative path: text}."""
+    n = pl.n_uavs
+    files = {
+        "trajectories.csv": trajectories_csv(pl.waypoints),
+        "plan.json": plan_json(pl, scenario_name, names),
+    }
+    for i, (t, p) in enumerate(pl.waypoints):
+        files[f"waypoints/uav_{uav_label(i + 1, n)}.csv"] = waypoint_table_csv(t, p)
+    return files
+
+
+def _writers(args, origin):
+    writers = []
+    if getattr(args, "figures", False):
+        from ..plotting import require_plot_libraries, write_figures  # the edge: only when asked
+
+        require_plot_libraries()
+
+        writers.append(write_figures)
+    if getattr(args, "export", None):
+        require_modules("export", "pymap3d", "lxml", what="exports")
+        from ..export import parse_formats, write_exports
+
+        formats = parse_formats(args.export)
+        origin = args.origin or origin
+        writers.append(lambda d: write_exports(d, origin=origin, formats=formats, firmware=args.firmware))
+    return writers
+
+
+def _print_stage_table(pl, names):
+    n = pl.n_uavs
+    for s in pl.stages:
+        a = s.assignment
+        print(f"stage {s.index}: {names[s.index - 1]} -> {names[s.index]}  [{s.motion.strategy}]")
+        print(f"  assignment ({a.cost} cost{'' if a.optimal else f', within {a.gap:.2%} of optimum'}):"
+              f" total distance {a.total_distance_m:.4f} m")
+        if n <= 20:
+            print("  assignment matrix (rows UAVs, columns slots):")
+            print("    " + " ".join(f"{j + 1:>2}" for j in range(n)))
+            for i, row in enumerate(a.matrix):
+                print(f"  {i + 1:>2} " + " ".join(f"{v:>2}" for v in row))
+            print("  rising numbers: " + " ".join(f"{i + 1}:{r}" for i, r in enumerate(s.rising)))
+        print(f"  layers used {s.layers_used}, highest rising number {int(s.rising.max())}, "
+              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s")
+        print(f"  planning time {s.planning_time_s * 1000:.1f} ms (assignment {s.assignment_time_s * 1000:.1f} ms,"
+              f" avoidance {s.avoidance_time_s * 1000:.1f} ms)")
+
+
+def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
+    out = Path(args.out)
+    n = len(forms[0])
+    for k, f in enumerate(forms):  # all input checks before any planning or writing
+        check_formation(f, n, settings["safe_distance_m"], names[k])
+    writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
+    t0 = time.perf_counter()
+    progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
+    try:
+        pl = plan(forms, settings["safe_distance_m"], speed_mps=settings.get("speed_mps", 5.0),
+                  climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "layers"),
+                  cost=settings.get("cost", "squared"), layer_spacing_m=settings.get("layer_spacing_m"),
+                  strategy=settings.get("strategy"), names=names, progress=progress)
+    except UnsafePlanError as exc:
+        if args.keep_unsafe and exc.plan is not None:
+            write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),
+                                "plan.unsafe.json": plan_json(exc.plan, scenario_name, names)})
+            print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
+        raise
+    elapsed = time.perf_counter() - t0
+    _print_stage_table(pl, names)
+    print(pl.report.summary())
+    for note in pl.notes:
+        print("note: " + note)
+    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
+    print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "
+          f"{elapsed:.3f} s; wrote {len(written)} files to {out}")
+    return 0
+
+
+def cmd_plan(args) -> int:
+    forms, names, settings, scenario_name, origin = load_inputs(args.inputs)
+    return run_plan(args, forms, names, resolve_settings(args, settings), scenario_name, origin)
