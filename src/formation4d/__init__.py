@@ -1,5 +1,43 @@
 """formation4d: 4D trajectory planning for multi-UAV formation changes, verified exactly.
 
+Layout (the core first; the edges import the core, never the other way round, and nothing imports the CLI):
+
+Core -- pure computation, no files, no CLI, no plotting:
+
+* ``formations``  -- formation generators (line, circle, triangle, grid, sphere), CSV reading and checks
+* ``geometry``    -- collision judgement: segment and closest-approach distances, the spatial broad phase
+* ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
+* ``params``      -- the physical limits of one mission (``Limits``)
+* ``errors``      -- the one exception family (``FormationError`` and its exit statuses)
+* ``assignment/`` -- which UAV flies to which slot (paper §3.1)
+    * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
+    * ``dense`` -- ``assign``: the exact solver (scipy), handing big fleets to ``sparse``
+    * ``sparse`` -- certified sparse column generation for thousands of UAVs (lapx)
+    * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
+    * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
+* ``avoidance/``  -- one stage's straight moves turned into a timed motion
+    * ``base`` -- the ``StageMotion`` result and synchronized straight lines
+    * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
+    * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
+* ``verify``      -- the independent exact check of a plan, from its waypoints alone
+* ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
+* ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
+* ``compare``     -- the avoidance methods side by side on the same formations
+
+Edges -- files, pictures, other tools' formats, the command line:
+
+* ``files``       -- reading and writing a plan folder (``trajectories.csv``, ``plan.json``, ...), all or nothing
+* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush
+    * ``geodetic`` -- the local frame placed on the Earth; ``mission`` -- one UAV as a MAVLink mission
+    * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
+* ``plotting/``   -- figures and the interactive view of a plan folder
+    * ``data`` -- the folder read back, layer colours, stage routes
+    * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)
+* ``cli/``        -- the ``formation4d`` command: ``main`` maps ``FormationError`` to exit statuses
+    * ``args`` -- the argument types and groups the commands share
+    * ``demo``, ``plan``, ``verify``, ``export``, ``plot``, ``compare_methods``, ``compare_assignment`` -- one
+      module per command
+
 API map (each name lives in the module in brackets):
 
 * formations -- ``line``, ``circle``, ``triangle``, ``grid``, ``sphere``, ``from_csv``  [formations]
