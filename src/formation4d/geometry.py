@@ -6,6 +6,9 @@
   stationary point) and zero-length segments fall through to the endpoint distances, which are exact there.
 * :func:`closest_approach` -- time-aware: two UAVs moving linearly over the *same* time interval; the minimum of
   |r0 + s dr| for s in [0, 1], in closed form.
+* :func:`poly_closest_approach` -- time-aware for polynomial motion: the minimum of |r(tau)| over an interval for
+  relative motion r of degree <= 3 (smooth, acceleration-limited trajectories), from the real roots of the
+  derivative of |r|^2; in closed form when the relative motion stays on one line.
 * :func:`candidate_pairs` / :func:`segment_pairs_within` -- a cKDTree broad phase so that only pairs that can be
   close are tested exactly.
 """
@@ -21,6 +24,8 @@ __all__ = [
     "point_segment_distance",
     "segment_distance",
     "closest_approach",
+    "poly_closest_approach",
+    "real_roots_unit",
     "candidate_pairs",
     "segment_pairs_within",
     "moving_pairs_within",
@@ -84,6 +89,127 @@ def closest_approach(p0, p1, q0, q1):
     s = np.clip(np.where(dd > _EPS, s, 0.0), 0.0, 1.0)
     dist = np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
     return dist, s
+
+
+def real_roots_unit(c: np.ndarray) -> np.ndarray:
+    """Real roots in [0, 1] of many polynomials at once: ``c`` (P, D + 1) ascending power coefficients.
+
+    Returns (P, D) with NaN where there is no root. Roots come from the eigenvalues of each polynomial's
+    companion matrix (grouped by effective degree: coefficients below 1e-12 of the largest are dropped from the
+    top), then two Newton steps on the full polynomial. Nearly real roots (|imag| <= 1e-6) count as real: an
+    extra candidate instant costs nothing, a missed one could hide a minimum.
+    """
+    c = np.asarray(c, dtype=float)
+    p, d1 = c.shape
+    out = np.full((p, max(d1 - 1, 0)), np.nan)
+    if p == 0 or d1 < 2:
+        return out
+    scale = np.abs(c).max(axis=1)
+    nz = np.abs(c) > 1e-12 * scale[:, None]
+    deg = np.where(nz.any(axis=1), d1 - 1 - np.argmax(nz[:, ::-1], axis=1), 0)
+    for d in range(1, d1):
+        sel = np.flatnonzero(deg == d)
+        if len(sel) == 0:
+            continue
+        monic = c[sel, :d + 1] / c[sel, d:d + 1]
+        if d == 1:
+            roots = -monic[:, :1].astype(complex)
+        else:
+            comp = np.zeros((len(sel), d, d))
+            comp[:, 1:, :-1] = np.eye(d - 1)
+            comp[:, :, -1] = -monic[:, :d]
+            roots = np.linalg.eigvals(comp)
+        real = np.abs(roots.imag) <= 1e-6 * (1.0 + np.abs(roots.real))
+        r = np.where(real, roots.real, np.nan)
+        cc = c[sel]
+        for _ in range(2):  # Newton polish on the full polynomial
+            f = np.zeros_like(r)
+            df = np.zeros_like(r)
+            for k in range(d1 - 1, -1, -1):
+                df = df * r + f
+                f = f * r + cc[:, k:k + 1]
+            step = np.where(np.abs(df) > 0, f / np.where(np.abs(df) > 0, df, 1.0), 0.0)
+            r = np.where(np.abs(step) < 1e-3, r - step, r)
+        r = np.where((r >= -1e-9) & (r <= 1 + 1e-9), np.clip(r, 0.0, 1.0), np.nan)
+        out[sel, :d] = r
+    return out
+
+
+def _poly_eval(c, u):
+    """Evaluate vector polynomials ``c`` (P, D + 1, 3) at ``u`` (P, M): (P, M, 3)."""
+    out = np.zeros(u.shape + (c.shape[-1],))
+    for k in range(c.shape[1] - 1, -1, -1):
+        out = out * u[..., None] + c[:, k][:, None, :]
+    return out
+
+
+def poly_closest_approach(r_coeffs, h_s):
+    """Closest approach over tau in [0, h] of relative motions r(tau) = sum_d r_coeffs[:, d] tau^d.
+
+    ``r_coeffs`` is (P, D + 1, 3) (D <= 3), ``h_s`` (P,) or a scalar. Returns ``(distance (P,), tau (P,))``.
+    The interval is first mapped to u in [0, 1]. When every coefficient of degree >= 1 is parallel to one
+    direction e (the pair follows one shared time law, or one UAV hovers), r = r0 + g(u) e with a scalar g, and
+    the minimum is the closed-form minimum over the range of g (from g's critical points). Otherwise the
+    candidates are u = 0, 1 and the real roots in (0, 1) of d|r|^2/du (degree <= 2D - 1).
+    """
+    rc = np.asarray(r_coeffs, dtype=float)
+    p, d1, _ = rc.shape
+    h = np.broadcast_to(np.asarray(h_s, dtype=float), (p,))
+    if p == 0:
+        return np.zeros(0), np.zeros(0)
+    a = rc * (h[:, None] ** np.arange(d1))[:, :, None]  # coefficients in u
+    hi = a[:, 1:]
+    norms = np.linalg.norm(hi, axis=2)  # (P, D)
+    big = np.argmax(norms, axis=1)
+    e = hi[np.arange(p), big]
+    ee = np.einsum("pi,pi->p", e, e)
+    cross = np.linalg.norm(np.cross(hi, e[:, None, :]), axis=2)
+    collinear = (ee == 0) | np.all(cross <= 1e-10 * norms * np.sqrt(ee)[:, None] + 1e-300, axis=1)
+    dist = np.empty(p)
+    u_best = np.zeros(p)
+    # --- collinear: r = r0 + g(u) e
+    ci = np.flatnonzero(collinear)
+    if len(ci):
+        r0 = a[ci, 0]
+        e_c = e[ci]
+        ee_c = ee[ci]
+        g = np.zeros((len(ci), d1))
+        g[:, 1:] = np.einsum("pdi,pi->pd", hi[ci], e_c) / np.where(ee_c > 0, ee_c, 1.0)[:, None]
+        dg = g[:, 1:] * np.arange(1, d1)  # g'(u) coefficients
+        cand = np.concatenate([np.zeros((len(ci), 1)), np.ones((len(ci), 1)), real_roots_unit(dg)], axis=1)
+        cand_g = np.where(np.isnan(cand), np.nan, 0.0)
+        uu = np.nan_to_num(cand)
+        for k in range(d1 - 1, -1, -1):
+            cand_g = cand_g * uu + g[:, k:k + 1]
+        cand_g = np.where(np.isnan(cand), np.nan, cand_g)
+        gmin, gmax = np.nanmin(cand_g, axis=1), np.nanmax(cand_g, axis=1)
+        gstar = np.clip(-np.einsum("pi,pi->p", r0, e_c) / np.where(ee_c > 0, ee_c, 1.0), gmin, gmax)
+        dist[ci] = np.linalg.norm(r0 + gstar[:, None] * e_c, axis=1)
+        # the instant: where g(u) = g*: the first root in [0, 1] of g(u) - g*
+        shifted = g.copy()
+        shifted[:, 0] -= gstar
+        roots = real_roots_unit(shifted)
+        at_end = np.isclose(cand_g, gstar[:, None], rtol=0, atol=1e-12 * (1 + np.abs(gstar))[:, None])
+        end_u = np.where(at_end, cand, np.nan)
+        both = np.concatenate([roots, end_u], axis=1)
+        u_c = np.nanmin(np.where(np.isnan(both), np.inf, both), axis=1)
+        u_best[ci] = np.where(np.isfinite(u_c), u_c, 0.0)
+    # --- general: roots of d|r|^2/du
+    gi = np.flatnonzero(~collinear)
+    if len(gi):
+        ag = a[gi]
+        deg = 2 * (d1 - 1)
+        df = np.zeros((len(gi), deg))
+        for pp in range(d1):
+            for q in range(1, d1):
+                df[:, pp + q - 1] += q * np.einsum("pi,pi->p", ag[:, pp], ag[:, q])
+        cand = np.concatenate([np.zeros((len(gi), 1)), np.ones((len(gi), 1)), real_roots_unit(df)], axis=1)
+        vals = np.linalg.norm(_poly_eval(ag, np.nan_to_num(cand)), axis=2)
+        vals = np.where(np.isnan(cand), np.inf, vals)
+        k = np.argmin(vals, axis=1)
+        dist[gi] = vals[np.arange(len(gi)), k]
+        u_best[gi] = cand[np.arange(len(gi)), k]
+    return dist, u_best * h
 
 
 def _unique_pairs(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:

@@ -7,10 +7,15 @@ from dataclasses import dataclass
 
 from .errors import InputError
 
-__all__ = ["Limits", "DEFAULT_SPEED_MPS", "DEFAULT_CLIMB_SPEED_MPS"]
+__all__ = ["Limits", "DEFAULT_SPEED_MPS", "DEFAULT_CLIMB_SPEED_MPS", "DEFAULT_ACCEL_MPS2",
+           "DEFAULT_CLIMB_ACCEL_MPS2"]
 
 DEFAULT_SPEED_MPS = 5.0
 DEFAULT_CLIMB_SPEED_MPS = 2.5
+DEFAULT_ACCEL_MPS2 = 3.0
+"""Horizontal acceleration limit: what show planners keep (Skybrush Studio warns above 4 m/s^2)."""
+DEFAULT_CLIMB_ACCEL_MPS2 = 2.0
+"""Vertical acceleration limit."""
 
 
 @dataclass(frozen=True)
@@ -27,12 +32,31 @@ class Limits:
     """Height between altitude layers; ``None`` means the safe distance (the paper's choice)."""
     min_altitude_m: float = 0.0
     """No layer takes a UAV below this height (z of the local frame; 0 = the origin's ground level)."""
+    accel_mps2: float = DEFAULT_ACCEL_MPS2
+    """Horizontal acceleration limit; ``inf`` = the idealised constant-speed timing (velocity jumps at corners)."""
+    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2
+    """Vertical acceleration limit (``inf`` together with ``accel_mps2``)."""
+    jerk_mps3: float | None = None
+    """Jerk limit (horizontal and vertical each), or ``None`` for none (trapezoidal speed profiles)."""
 
     def __post_init__(self):
         for name in ("safe_distance_m", "speed_mps", "climb_speed_mps"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be a positive finite number, got {value!r}")
+        for name in ("accel_mps2", "climb_accel_mps2", "jerk_mps3"):
+            value = getattr(self, name)
+            if value is None and name == "jerk_mps3":
+                continue
+            if not (isinstance(value, (int, float)) and not math.isnan(value) and value > 0):
+                raise InputError(f"{name} must be a positive number or inf, got {value!r}")
+        if math.isinf(self.accel_mps2) != math.isinf(self.climb_accel_mps2):
+            raise InputError("accel_mps2 and climb_accel_mps2 must both be finite (smooth time law) or both inf "
+                             f"(idealised timing), got {self.accel_mps2:g} and {self.climb_accel_mps2:g}")
+        if self.jerk_mps3 is not None and math.isinf(self.jerk_mps3):
+            object.__setattr__(self, "jerk_mps3", None)
+        if self.jerk_mps3 is not None and math.isinf(self.accel_mps2):
+            raise InputError("a jerk limit needs finite acceleration limits (accel_mps2 is inf)")
         if self.layer_spacing_m is not None:
             v = self.layer_spacing_m
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
@@ -41,6 +65,11 @@ class Limits:
                 raise InputError(
                     f"layer_spacing_m must be at least the safe distance ({self.safe_distance_m:g} m), got {v:g} m"
                 )
+
+    @property
+    def smooth(self) -> bool:
+        """True when the acceleration limits are finite: plans get the smooth, acceleration-limited time law."""
+        return math.isfinite(self.accel_mps2)
 
     @property
     def layer_height_m(self) -> float:

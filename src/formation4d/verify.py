@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import MAX_SUBINTERVALS, closest_approach
+from .geometry import MAX_SUBINTERVALS, closest_approach, poly_closest_approach, real_roots_unit
 from .timeline import to_grid
+from .trajectory import DEGREE, Trajectory, taylor_shift
 
 __all__ = [
     "SeparationResult",
@@ -32,6 +33,9 @@ __all__ = [
     "check_speeds",
     "verify_timeline",
     "verify_waypoints",
+    "min_separation_trajectory",
+    "check_dynamics",
+    "verify_trajectory",
     "verify",
     "TOLERANCE_M",
 ]
@@ -71,7 +75,8 @@ class FormationCheck:
 
 @dataclass(frozen=True)
 class SpeedCheck:
-    """The fastest horizontal and vertical speeds flown, against the limits."""
+    """The fastest horizontal and vertical speeds flown (and, for smooth trajectories, the largest
+    accelerations, jerks and velocity jumps), against the limits."""
 
     max_speed_mps: float
     max_climb_speed_mps: float
@@ -80,6 +85,17 @@ class SpeedCheck:
     ok: bool
     worst: str
     """Which UAV and leg is the fastest relative to its limit (empty when fine)."""
+    max_accel_mps2: float | None = None
+    """Largest horizontal acceleration (None: not examined, e.g. a piecewise-linear file)."""
+    max_climb_accel_mps2: float | None = None
+    """Largest vertical acceleration."""
+    max_jerk_mps3: float | None = None
+    """Largest jerk (norm of the 3D jerk vector)."""
+    max_velocity_jump_mps: float | None = None
+    """Largest jump of a UAV's velocity at a breakpoint, start and end included (0 for a smooth trajectory)."""
+    accel_limit_mps2: float | None = None
+    climb_accel_limit_mps2: float | None = None
+    jerk_limit_mps3: float | None = None
 
 
 @dataclass(frozen=True)
@@ -119,7 +135,7 @@ class VerificationReport:
             if not f.formed:
                 parts.append(f"formation {f.index} is never formed (max slot error {f.max_error_m:.3f} m)")
         if self.speeds is not None and not self.speeds.ok:
-            parts.append(f"speed limit exceeded: {self.speeds.worst}")
+            parts.append(f"limit exceeded: {self.speeds.worst}")
         return "; ".join(parts) if parts else "verified"
 
     def summary(self) -> str:
@@ -142,10 +158,17 @@ class VerificationReport:
         if self.speeds is not None:
             sp = self.speeds
             lim = lambda v: "none" if v is None else f"{v:g}"  # noqa: E731
+            acc = ""
+            if sp.max_accel_mps2 is not None:
+                acc = (f"; max acceleration {sp.max_accel_mps2:.3f} m/s^2 (limit {lim(sp.accel_limit_mps2)}), "
+                       f"vertical {sp.max_climb_accel_mps2:.3f} m/s^2 (limit {lim(sp.climb_accel_limit_mps2)})"
+                       + (f", max jerk {sp.max_jerk_mps3:.3f} m/s^3 (limit {lim(sp.jerk_limit_mps3)})"
+                          if sp.jerk_limit_mps3 is not None else "")
+                       + f", velocity continuous within {sp.max_velocity_jump_mps:.1e} m/s")
             lines.append(
                 f"max speed {sp.max_speed_mps:.3f} m/s (limit {lim(sp.speed_limit_mps)}), "
                 f"max climb/descent {sp.max_climb_speed_mps:.3f} m/s (limit {lim(sp.climb_speed_limit_mps)})"
-                + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
+                + acc + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
             )
         return "\n".join(lines)
 
@@ -300,6 +323,159 @@ def verify_waypoints(per_uav_times, per_uav_points, safe_distance_m, **kw) -> Ve
     """Verify per-UAV waypoint lists (as read from ``trajectories.csv``)."""
     t, p = to_grid(per_uav_times, per_uav_points)
     return verify_timeline(t, p, safe_distance_m, **kw)
+
+
+# ---------------------------------------------------------------- smooth (piecewise-polynomial) trajectories
+
+def _bezier_radius(c, w):
+    """Bounding spheres of cubic pieces over [0, w]: centres (the point at w / 2) and radii (the farthest
+    Bezier control point from it; the curve lies in the control points' convex hull). ``c`` (N, 4, 3)."""
+    b = c * (w ** np.arange(4))[None, :, None]
+    ctrl = np.stack([b[:, 0], b[:, 0] + b[:, 1] / 3, b[:, 0] + 2 * b[:, 1] / 3 + b[:, 2] / 3, b.sum(axis=1)], axis=1)
+    centre = b[:, 0] + 0.5 * b[:, 1] + 0.25 * b[:, 2] + 0.125 * b[:, 3]
+    return centre, np.linalg.norm(ctrl - centre[:, None], axis=2).max(axis=1)
+
+
+def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
+                              max_step_m: float | None = None) -> SeparationResult:
+    """Exact minimum pairwise distance of a piecewise-polynomial trajectory.
+
+    Every piece is one polynomial per UAV. It is cut into sub-intervals in which no UAV strays more than about
+    one safe distance (at most ``MAX_SUBINTERVALS``); per sub-interval each UAV's arc lies in a ball (centre:
+    its position at the middle; radius: the farthest of its Bezier control points), a cKDTree over the centres
+    yields every pair whose balls come within max(U, d_safe) (U = the smallest centre distance, an upper bound
+    of the minimum there), and :func:`~formation4d.geometry.poly_closest_approach` gives each such pair's exact
+    minimum. Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its
+    instant are exact (to float round-off), and every pair closer than the safe distance is found.
+    """
+    n = traj.n_uavs
+    if n < 2:
+        return SeparationResult(math.inf, (0, 0), 0.0, 0)
+    safe = float(safe_distance_m)
+    step = float(max_step_m or safe)
+    best = [math.inf, (0, 0), 0.0]
+    viol: dict[tuple[int, int], tuple[float, float]] = {}
+    h = traj.durations_s
+    if traj.n_pieces == 0 or not np.any(h > 0):
+        p = traj.at_breaks()[:, 0] if traj.n_pieces else traj.coeffs[:, 0, 0]
+        d, (i, j), pairs = _static_min(p, safe)
+        best = [d, (i, j), float(traj.times_s[0])]
+        for a, b in pairs:
+            viol[(int(a), int(b))] = (float(np.linalg.norm(p[a] - p[b])), float(traj.times_s[0]))
+    for k in range(traj.n_pieces):
+        if h[k] <= 0:
+            continue
+        c = traj.coeffs[:, k]
+        reach_bound = (np.linalg.norm(c[:, 1], axis=1) * h[k] + np.linalg.norm(c[:, 2], axis=1) * h[k] ** 2
+                       + np.linalg.norm(c[:, 3], axis=1) * h[k] ** 3)
+        m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(reach_bound.max()) / step))))
+        w = h[k] / m
+        for q in range(m):
+            cq = taylor_shift(c, q * w) if q else c
+            centre, rad = _bezier_radius(cq, w)
+            tree = cKDTree(centre)
+            dnn, _ = tree.query(centre, k=2)
+            u = float(dnn[:, 1].min())
+            reach = max(u, safe)
+            pairs = tree.query_pairs(reach + 2 * float(rad.max()), output_type="ndarray")
+            if len(pairs) == 0:
+                continue
+            gap = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
+            pairs = pairs[gap <= reach + rad[pairs[:, 0]] + rad[pairs[:, 1]] + TOLERANCE_M]
+            if len(pairs) == 0:
+                continue
+            dist, tau = poly_closest_approach(cq[pairs[:, 0]] - cq[pairs[:, 1]], w)
+            ts = traj.times_s[k] + q * w + tau
+            wbest = int(np.argmin(dist))
+            if dist[wbest] < best[0] - 1e-12 or (abs(dist[wbest] - best[0]) <= 1e-12 and ts[wbest] < best[2]):
+                best = [float(dist[wbest]), tuple(sorted((int(pairs[wbest, 0]), int(pairs[wbest, 1])))), float(ts[wbest])]
+            bad = dist < safe - TOLERANCE_M
+            for (i, j), d, t in zip(np.sort(pairs[bad], axis=1), dist[bad], ts[bad]):
+                key = (int(i), int(j))
+                if key not in viol or d < viol[key][0]:
+                    viol[key] = (float(d), float(t))
+    d, (i, j), t = best
+    worst = sorted(((v[0], key, v[1]) for key, v in viol.items()))[:20]
+    return SeparationResult(d, (i + 1, j + 1), t, len(viol),
+                            tuple((key[0] + 1, key[1] + 1, dd, tt) for dd, key, tt in worst))
+
+
+def _max_norm_quadratic(c0, c1, c2, h):
+    """Largest |c0 + c1 tau + c2 tau^2| over tau in [0, h] for vectors (M, D): endpoints and the real roots of
+    the cubic d|.|^2/dtau."""
+    u1, u2 = c1 * h[:, None], c2 * (h ** 2)[:, None]
+    df = np.stack([np.einsum("md,md->m", c0, u1), np.einsum("md,md->m", u1, u1) + 2 * np.einsum("md,md->m", c0, u2),
+                   3 * np.einsum("md,md->m", u1, u2), 2 * np.einsum("md,md->m", u2, u2)], axis=1)
+    cand = np.concatenate([np.zeros((len(h), 1)), np.ones((len(h), 1)), real_roots_unit(df)], axis=1)
+    uu = np.nan_to_num(cand)[..., None]
+    vals = np.linalg.norm(c0[:, None] + uu * u1[:, None] + uu ** 2 * u2[:, None], axis=2)
+    vals = np.where(np.isnan(cand), -np.inf, vals)
+    k = np.argmax(vals, axis=1)
+    return vals[np.arange(len(h)), k], cand[np.arange(len(h)), k] * h
+
+
+def check_dynamics(traj: Trajectory, speed_mps=None, climb_speed_mps=None, accel_mps2=None,
+                   climb_accel_mps2=None, jerk_mps3=None, rel_tol: float = 1e-6) -> SpeedCheck:
+    """Exact largest horizontal and vertical speed and acceleration, jerk, and velocity jumps of a
+    piecewise-polynomial trajectory, against the limits (``None`` or inf: not limited). Velocity must be
+    continuous (a UAV at rest before its first and after its last piece) whenever an acceleration limit is
+    finite."""
+    n, K = traj.n_uavs, traj.n_pieces
+    if K == 0 or n == 0:
+        return SpeedCheck(0.0, 0.0, speed_mps, climb_speed_mps, True, "", 0.0, 0.0, 0.0, 0.0,
+                          accel_mps2, climb_accel_mps2, jerk_mps3)
+    h = np.broadcast_to(traj.durations_s, (n, K)).reshape(-1)
+    c = traj.coeffs.reshape(n * K, DEGREE + 1, 3)
+    v0, v1, v2 = c[:, 1], 2 * c[:, 2], 3 * c[:, 3]  # velocity = v0 + v1 tau + v2 tau^2
+    vh, vh_t = _max_norm_quadratic(v0[:, :2], v1[:, :2], v2[:, :2], h)
+    vz, vz_t = _max_norm_quadratic(v0[:, 2:], v1[:, 2:], v2[:, 2:], h)
+    a_start, a_end = 2 * c[:, 2], 2 * c[:, 2] + 6 * c[:, 3] * h[:, None]  # acceleration is linear in tau
+    ah = np.maximum(np.linalg.norm(a_start[:, :2], axis=1), np.linalg.norm(a_end[:, :2], axis=1))
+    az = np.maximum(np.abs(a_start[:, 2]), np.abs(a_end[:, 2]))
+    jerk = np.linalg.norm(6 * c[:, 3], axis=1)
+    # velocity at every breakpoint, from the left and from the right (at rest outside the trajectory)
+    hk = traj.durations_s[None, :, None]
+    cc = traj.coeffs
+    v_left = cc[:, :, 1] + 2 * cc[:, :, 2] * hk + 3 * cc[:, :, 3] * hk ** 2  # end of each piece
+    v_right = cc[:, :, 1]
+    zero = np.zeros((n, 1, 3))
+    jumps = np.linalg.norm(np.concatenate([v_right, zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
+    smooth_needed = any(v is not None and math.isfinite(v) for v in (accel_mps2, climb_accel_mps2))
+    ok, worst, ratio_best = True, "", 0.0
+    piece_of = lambda m: divmod(int(m), K)  # noqa: E731
+    checks = [(vh, vh_t, speed_mps, "horizontal speed", "m/s"), (vz, vz_t, climb_speed_mps, "vertical speed", "m/s"),
+              (ah, None, accel_mps2, "horizontal acceleration", "m/s^2"),
+              (az, None, climb_accel_mps2, "vertical acceleration", "m/s^2"), (jerk, None, jerk_mps3, "jerk", "m/s^3")]
+    for arr, at, lim, label, unit in checks:
+        if lim is None or not math.isfinite(lim):
+            continue
+        m = int(np.argmax(arr))
+        r = float(arr[m]) / lim
+        if r > 1 + rel_tol:
+            ok = False
+            if r > ratio_best:
+                ratio_best = r
+                i, k = piece_of(m)
+                when = (f"at t = {traj.times_s[k] + at[m]:.3f} s" if at is not None
+                        else f"between t = {traj.times_s[k]:.3f} s and {traj.times_s[k + 1]:.3f} s")
+                worst = f"UAV {i + 1} {label} {arr[m]:.3f} {unit} > {lim:g} {unit} {when}"
+    jump = float(jumps.max())
+    if smooth_needed and jump > 1e-6 and ok:
+        i, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
+        ok = False
+        worst = f"UAV {i + 1} velocity jumps by {jump:.3f} m/s at t = {traj.times_s[k]:.3f} s"
+    return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst, float(ah.max()),
+                      float(az.max()), float(jerk.max()), jump, accel_mps2, climb_accel_mps2, jerk_mps3)
+
+
+def verify_trajectory(traj: Trajectory, safe_distance_m, formations=(), speed_mps=None, climb_speed_mps=None,
+                      accel_mps2=None, climb_accel_mps2=None, jerk_mps3=None) -> VerificationReport:
+    """Verify a piecewise-polynomial trajectory exactly: separation, formations formed (at breakpoints),
+    speeds, accelerations, jerk and velocity continuity."""
+    sep = min_separation_trajectory(traj, safe_distance_m)
+    forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
+    dyn = check_dynamics(traj, speed_mps, climb_speed_mps, accel_mps2, climb_accel_mps2, jerk_mps3)
+    return VerificationReport(float(safe_distance_m), sep, forms, dyn, traj.duration_s, traj.n_uavs)
 
 
 def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None,

@@ -27,6 +27,11 @@ class StageMotion:
     """Which avoidance strategy produced it (``straight``, ``paper``, ``layers``, ``stagger``)."""
     notes: tuple[str, ...] = field(default=())
     """Facts worth reporting (ambiguities resolved, guarantees that hold)."""
+    phase_breaks: tuple | None = None
+    """Grid indices at which the smooth time law brings every UAV to rest (``None``: every grid instant, which
+    keeps the idealised separation exactly). A method merges grid intervals into one phase only where one shared
+    straight-line profile per phase leaves every pair's relative path unchanged (see
+    :mod:`formation4d.timelaw.smooth`)."""
 
     @property
     def duration_s(self) -> float:

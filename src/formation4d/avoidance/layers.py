@@ -37,6 +37,8 @@ and delays together. **auto**: per stage, both; the shorter stage wins, then the
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..errors import UnsafePlanError
@@ -156,7 +158,9 @@ def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
         pos[:, k, 2] += z_off
     if len(times) == 1:
         pos[:, 0] = goals
-    return StageMotion(times, pos, L.astype(np.int64), np.zeros(len(starts)), "altitude", (note,))
+    # climb, transit, descent: z-only climbs and descents keep each pair's relative path (A -> A + H) as one phase
+    phases = tuple(np.unique(np.searchsorted(times, [0.0, tc, tc + tt, times[-1]])).tolist())
+    return StageMotion(times, pos, L.astype(np.int64), np.zeros(len(starts)), "altitude", (note,), phases)
 
 
 def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
@@ -427,8 +431,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
         except UnsafePlanError as exc:
             why += f"; {fn.__name__}: {exc}"
             continue
-        return StageMotion(m.times_s, m.positions_m, m.rising, m.delays_s, m.strategy,
-                           m.notes + (why + f"; used {m.strategy}",))
+        return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
     raise UnsafePlanError(why)
 
 
@@ -446,7 +449,7 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     other = [m for m in found if m is not best]
     why = (f"auto: chose {best.strategy} ({best.duration_s:.2f} s, {best.layers_used} layer(s))"
            + (f" over {other[0].strategy} ({other[0].duration_s:.2f} s, {other[0].layers_used} layer(s))" if other else ""))
-    return StageMotion(best.times_s, best.positions_m, best.rising, best.delays_s, best.strategy, best.notes + (why,))
+    return replace(best, notes=best.notes + (why,))
 
 
 STRATEGIES = {"altitude": altitude, "stagger": stagger, "offsets": offsets, "auto": auto}

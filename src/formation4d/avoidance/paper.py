@@ -94,4 +94,7 @@ def paper(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
         f"paper: layer height {dh:g} m, t_safe {t_safe:g} s (layer height / climb speed), "
         f"{int((rising > 0).sum())} UAV(s) lifted, highest rising number {top}",
     )
-    return StageMotion(times, pos, rising, np.zeros(n), "paper", notes)
+    # climb, shared transit window, descent: z-only climbs keep each pair's relative path, so one phase each
+    phases = tuple(np.unique(np.searchsorted(times, [0.0, window_start, duration - window_start, duration])
+                             .clip(0, len(times) - 1)).tolist())
+    return StageMotion(times, pos, rising, np.zeros(n), "paper", notes, phases)

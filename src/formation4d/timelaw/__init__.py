@@ -1,0 +1,13 @@
+"""The time-law stage: from an avoidance method's timed path to a smooth, acceleration-limited trajectory.
+
+* :mod:`.profiles` -- one-dimensional rest-to-rest profiles (trapezoid; S-curve with a jerk limit).
+* :mod:`.smooth` -- a stage's motion phase by phase: every UAV of a phase follows one shared profile.
+* :mod:`.bound` -- the acceleration-aware makespan lower bound (a bottleneck assignment).
+"""
+
+from .bound import MakespanBound, makespan_bound, rest_to_rest_times
+from .profiles import Profile, rest_to_rest, rest_to_rest_time, stretched
+from .smooth import smooth_stage
+
+__all__ = ["Profile", "rest_to_rest", "rest_to_rest_time", "stretched", "smooth_stage", "MakespanBound",
+           "makespan_bound", "rest_to_rest_times"]

@@ -1,0 +1,97 @@
+"""The acceleration-aware makespan lower bound of a stage.
+
+No plan can finish a stage sooner than the smallest, over all assignments of UAVs to slots, of the longest
+rest-to-rest flight of one UAV: a UAV whose horizontal displacement is D_h and vertical D_z needs at least
+max(T(D_h; v, a, j), T(D_z; v_z, a_z, j)), whatever path it takes (its motion projected on the displacement's
+direction is itself rest to rest within the same limits). The smallest such maximum is a bottleneck
+assignment: found exactly (a binary search over the sorted flight times, each step a maximum bipartite matching,
+``scipy.sparse.csgraph.maximum_bipartite_matching``) up to ``EXACT_MAX_N`` UAVs; above that a relaxed bound
+that is still valid (every UAV must reach some slot and every slot be reached: the largest of the per-UAV and
+per-slot smallest flight times, with a cKDTree giving a provable floor for slots beyond the k nearest).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
+from scipy.spatial import cKDTree
+
+from ..params import Limits
+from .profiles import rest_to_rest_time
+
+__all__ = ["MakespanBound", "makespan_bound", "rest_to_rest_times", "EXACT_MAX_N"]
+
+EXACT_MAX_N = 2000
+"""Up to this many UAVs the bottleneck assignment is solved exactly (an N x N matrix of flight times)."""
+
+
+@dataclass(frozen=True)
+class MakespanBound:
+    """A lower bound on a stage's duration."""
+
+    bound_s: float
+    exact: bool
+    """True: the bottleneck assignment's value (the best possible); False: a relaxed (smaller) valid bound."""
+
+
+def rest_to_rest_times(dh_m, dz_m, limits: Limits) -> np.ndarray:
+    """The shortest rest-to-rest flight time for horizontal and vertical displacements (arrays)."""
+    return np.maximum(rest_to_rest_time(np.abs(dh_m), limits.speed_mps, limits.accel_mps2, limits.jerk_mps3),
+                      rest_to_rest_time(np.abs(dz_m), limits.climb_speed_mps, limits.climb_accel_mps2,
+                                        limits.jerk_mps3))
+
+
+def _times(starts, slots, limits):
+    d = slots[None, :, :] - starts[:, None, :]
+    return rest_to_rest_times(np.linalg.norm(d[..., :2], axis=2), d[..., 2], limits)
+
+
+def _bottleneck(T: np.ndarray, hi: float) -> float:
+    n = T.shape[0]
+    lo = max(float(T.min(axis=1).max()), float(T.min(axis=0).max()))
+    cand = np.unique(T[(T >= lo) & (T <= hi)])
+    if len(cand) == 0:
+        return lo
+    left, right = 0, len(cand) - 1
+    while left < right:
+        mid = (left + right) // 2
+        rows, cols = np.nonzero(T <= cand[mid])
+        g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
+        if (maximum_bipartite_matching(g, perm_type="column") >= 0).all():
+            right = mid
+        else:
+            left = mid + 1
+    return float(cand[left])
+
+
+def _relaxed(starts, slots, limits, k: int = 16) -> float:
+    out = 0.0
+    for a, b in ((starts, slots), (slots, starts)):
+        kk = min(k, len(b))
+        dist, idx = cKDTree(b).query(a, k=kk)
+        dist, idx = dist.reshape(len(a), kk), idx.reshape(len(a), kk)
+        d = b[idx] - a[:, None, :]
+        near = rest_to_rest_times(np.linalg.norm(d[..., :2], axis=2), d[..., 2], limits).min(axis=1)
+        if kk < len(b):  # any other slot is >= r_k away: >= r_k / sqrt(2) horizontally or vertically
+            r = dist[:, -1] / math.sqrt(2.0)
+            far = np.minimum(rest_to_rest_times(r, 0.0, limits), rest_to_rest_times(0.0, r, limits))
+            near = np.minimum(near, far)
+        out = max(out, float(near.max()))
+    return out
+
+
+def makespan_bound(starts, slots, limits: Limits, upper_s: float = math.inf) -> MakespanBound:
+    """The lower bound on the stage's duration for UAVs at ``starts`` (N, 3) and ``slots`` (N, 3) (module
+    docstring). ``upper_s`` (e.g. the longest flight of any known assignment) narrows the search."""
+    starts = np.asarray(starts, dtype=float)
+    slots = np.asarray(slots, dtype=float)
+    n = len(starts)
+    if n == 0:
+        return MakespanBound(0.0, True)
+    if n <= EXACT_MAX_N:
+        return MakespanBound(_bottleneck(_times(starts, slots, limits), upper_s), True)
+    return MakespanBound(_relaxed(starts, slots, limits), False)

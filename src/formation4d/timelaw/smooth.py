@@ -1,0 +1,100 @@
+"""A stage's timed path made flyable: phase by phase, every UAV follows one shared rest-to-rest profile.
+
+An avoidance method returns its stage as a piecewise-linear timeline on a shared grid (the idealised motion:
+constant speeds, velocity jumps at every grid instant) and names its *phases*: grid instants at which the
+smooth motion comes to rest (every grid instant unless the method says otherwise). Within a phase each UAV flies
+the straight line from where it is at the phase's start to where it is at its end, and *all* UAVs of the phase
+share one scalar profile s(t) from 0 to 1 (:func:`~formation4d.timelaw.profiles.rest_to_rest`): UAV i is at
+P0_i + s(t) (P1_i - P0_i).
+
+Why it is safe: with one shared s, the relative position of two UAVs is r0 + s(t) dr, the same straight relative
+path as the constant-speed motion between the same two instants; only the speed along it changes. So when every
+grid interval is its own phase the smooth stage visits exactly the configurations of the idealised one, and its
+separation is the same. A method may merge grid intervals into one phase where the relative paths are
+unchanged too: the climbs and descents of altitude layers (every UAV moves along z only, so each pair's relative
+path is the same segment A -> A + H whether the lower one stops early or climbs slower), and any interval already
+shared-linear. The exact verifier checks the emitted trajectory anyway.
+
+Why it is flyable: in a phase UAV i's velocity is (P1_i - P0_i) s'(t) and its acceleration (P1_i - P0_i) s''(t),
+so normalising the limits by the largest horizontal and vertical moves of the phase (v / D_max, a / D_max, j /
+D_max, horizontal and vertical each) keeps every UAV within all limits; velocity is continuous (zero at every
+phase boundary) and every UAV reaches its slot at the stage's last instant. The phase lasts as long as the
+rest-to-rest flight of its most demanding UAV.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..params import Limits
+from ..trajectory import Trajectory
+from .profiles import rest_to_rest
+
+__all__ = ["smooth_stage", "phase_limits"]
+
+
+def phase_limits(delta_m: np.ndarray, limits: Limits):
+    """Normalised (v, a, j) of the shared profile of a phase whose UAVs move by ``delta_m`` (N, 3)."""
+    dh = float(np.linalg.norm(delta_m[:, :2], axis=1).max()) if len(delta_m) else 0.0
+    dz = float(np.abs(delta_m[:, 2]).max()) if len(delta_m) else 0.0
+
+    def norm(h_lim, z_lim):
+        out = math.inf
+        if dh > 0:
+            out = min(out, h_lim / dh)
+        if dz > 0:
+            out = min(out, z_lim / dz)
+        return out
+
+    j = limits.jerk_mps3
+    return (norm(limits.speed_mps, limits.climb_speed_mps), norm(limits.accel_mps2, limits.climb_accel_mps2),
+            None if j is None else norm(j, j))
+
+
+def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None):
+    """The smooth trajectory of one stage (module docstring).
+
+    ``times_s`` (K,) and ``positions_m`` (N, K, 3) are the method's idealised grid, ``phase_breaks`` the grid
+    indices where the motion comes to rest (0 and K - 1 included; default: all). Returns ``(trajectory,
+    rest_times_s)``: a :class:`~formation4d.trajectory.Trajectory` starting at t = 0 and the instants of the
+    phase boundaries.
+    """
+    n, K = positions_m.shape[0], positions_m.shape[1]
+    breaks = np.arange(K) if phase_breaks is None else np.unique(np.asarray(phase_breaks, dtype=np.int64))
+    if K and (breaks[0] != 0 or breaks[-1] != K - 1):
+        raise ValueError("phase breaks must include the first and last grid instants")
+    times, coeffs, rests = [0.0], [], [0.0]
+    t = 0.0
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        p0, p1 = positions_m[:, a], positions_m[:, b]
+        delta = p1 - p0
+        if not np.any(np.abs(delta) > 0):
+            # nobody moves: a hover for as long as the idealised plan waits here
+            dur = float(times_s[b] - times_s[a])
+            if dur > 0:
+                c = np.zeros((n, 1, 4, 3))
+                c[:, 0, 0] = p0
+                coeffs.append(c)
+                t += dur
+                times.append(t)
+                rests.append(t)
+            continue
+        v, acc, jerk = phase_limits(delta, limits)
+        prof = rest_to_rest(1.0, v, acc, jerk)
+        c = np.zeros((n, len(prof.durations_s), 4, 3))
+        c[:, :, 0] = p0[:, None, :] + prof.coeffs[None, :, 0, None] * delta[:, None, :]
+        for d in range(1, 4):
+            c[:, :, d] = prof.coeffs[None, :, d, None] * delta[:, None, :]
+        coeffs.append(c)
+        times.extend(t + np.cumsum(prof.durations_s))
+        t = times[-1]
+        times[-1] = t
+        rests.append(t)
+        # end exactly on the phase's end positions (the profile ends at s = 1 up to round-off)
+    if not coeffs:
+        c = np.zeros((n, 1, 4, 3))
+        c[:, 0, 0] = positions_m[:, -1] if K else 0.0
+        return Trajectory(np.array([0.0, 0.0]), c), np.array([0.0])
+    return Trajectory(np.asarray(times, dtype=float), np.concatenate(coeffs, axis=1)), np.asarray(rests)
