@@ -45,7 +45,9 @@ else:  # pragma: no cover
 
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text"]
 
-_LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m")
+_LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
+               "jerk_mps3")
+_MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
 _PLANNER_KEYS = ("method", "cost", "strategy")
 _TOP_KEYS = ("name", "description", "limits", "planner", "formations", "origin")
 
@@ -105,8 +107,10 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
         for k, v in part.items():
             if k not in keys:
                 raise InputError(f"{source}: [{table}] has unknown key {k!r} (expected {', '.join(keys)})")
-            if table == "limits" and not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
-                raise InputError(f"{source}: [limits] {k} must be a number, got {v!r}")
+            if table == "limits" and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                          and (math.isfinite(v) or (k in _MAY_BE_INF and v > 0))):
+                raise InputError(f"{source}: [limits] {k} must be a number{' (or inf)' if k in _MAY_BE_INF else ''}, "
+                                 f"got {v!r}")
             settings[k] = float(v) if table == "limits" else v
     specs = data.get("formations")
     if not isinstance(specs, list) or len(specs) < 2:

@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..formations import from_csv
 from ..scenario import load_scenario
 
-__all__ = ["Parser", "positive_number", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs",
+__all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs",
            "resolve_settings", "load_inputs"]
 
 
@@ -31,6 +31,17 @@ def positive_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (v > 0 and np.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def positive_or_inf(text: str) -> float:
+    """argparse type: a positive number, ``inf`` allowed (no limit)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or inf, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number or inf, got {text!r}")
     return v
 
 
@@ -62,11 +73,22 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     return (vals[0], vals[1], vals[2] if len(vals) == 3 else 0.0)
 
 
-def add_limits(p, required_safe=False):
+def add_limits(p, required_safe=False, checking=False):
+    """The limit flags; ``checking`` (verify) words them as limits to check, with no defaults applied."""
     p.add_argument("--safe-distance", type=positive_number, required=required_safe, metavar="M",
                    help="safe distance between UAVs, metres")
-    p.add_argument("--speed", type=positive_number, metavar="V", help="horizontal speed limit, m/s (default 5)")
-    p.add_argument("--climb-speed", type=positive_number, metavar="VZ", help="vertical speed limit, m/s (default 2.5)")
+    dflt = (lambda v: "not checked unless given") if checking else (lambda v: f"default {v}")
+    p.add_argument("--speed", type=positive_number, metavar="V", help=f"horizontal speed limit, m/s ({dflt(5)})")
+    p.add_argument("--climb-speed", type=positive_number, metavar="VZ",
+                   help=f"vertical speed limit, m/s ({dflt(2.5)})")
+    p.add_argument("--accel", type=positive_or_inf, metavar="A",
+                   help=f"horizontal acceleration limit, m/s^2 ({dflt(3)}); inf = the idealised constant-speed "
+                        "timing (velocity jumps at corners, as in the paper)")
+    p.add_argument("--climb-accel", type=positive_or_inf, metavar="AZ",
+                   help=f"vertical acceleration limit, m/s^2 ({dflt(2)})")
+    p.add_argument("--jerk", type=positive_or_inf, metavar="J",
+                   help="jerk limit, m/s^3, horizontal and vertical each (" + ("not checked unless given" if checking
+                        else "default none: trapezoidal speed profiles; with it, S-curves") + ")")
 
 
 def add_planner(p):
@@ -99,11 +121,17 @@ def resolve_settings(args, scenario_settings: dict) -> dict:
     """CLI flags override the scenario file, which overrides the defaults."""
     s = dict(scenario_settings)
     for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
+                      ("accel_mps2", "accel"), ("climb_accel_mps2", "climb_accel"), ("jerk_mps3", "jerk"),
                       ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
                       ("strategy", "strategy")):
         v = getattr(args, attr, None)
         if v is not None:
             s[key] = v
+    # an infinite acceleration limit alone means the idealised timing: the other one follows
+    inf = float("inf")
+    for one, other in (("accel_mps2", "climb_accel_mps2"), ("climb_accel_mps2", "accel_mps2")):
+        if s.get(one) == inf and other not in s:
+            s[other] = inf
     if "safe_distance_m" not in s:
         raise InputError("no safe distance: give --safe-distance M (or set [limits] safe_distance_m in the scenario)")
     return s

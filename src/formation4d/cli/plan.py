@@ -8,8 +8,10 @@ import time
 from pathlib import Path
 
 from ..errors import UnsafePlanError, require_modules
-from ..files import PLAN_OUTPUTS, plan_json, trajectories_csv, uav_label, waypoint_table_csv, write_outputs
+from ..files import (PLAN_OUTPUTS, time_law, plan_json, segments_csv, trajectories_csv, uav_label, waypoint_table_csv,
+                     write_outputs)
 from ..formations import check_formation
+from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
 from ..plan import plan
 from .args import add_outputs, add_planner, load_inputs, resolve_settings
 
@@ -30,9 +32,10 @@ def plan_files(pl, scenario_name, names) -> dict:
     n = pl.n_uavs
     files = {
         "trajectories.csv": trajectories_csv(pl.waypoints),
+        "segments.csv": segments_csv(pl.trajectory),
         "plan.json": plan_json(pl, scenario_name, names),
     }
-    for i, (t, p) in enumerate(pl.waypoints):
+    for i, (t, p) in enumerate(pl.corners):
         files[f"waypoints/uav_{uav_label(i + 1, n)}.csv"] = waypoint_table_csv(t, p)
     return files
 
@@ -68,8 +71,11 @@ def _print_stage_table(pl, names):
             for i, row in enumerate(a.matrix):
                 print(f"  {i + 1:>2} " + " ".join(f"{v:>2}" for v in row))
             print("  rising numbers: " + " ".join(f"{i + 1}:{r}" for i, r in enumerate(s.rising)))
+        bound = "" if s.bound is None or s.bound.bound_s <= 0 else (
+            f" (lower bound {s.bound.bound_s:.2f} s{'' if s.bound.exact else ', relaxed'}: "
+            f"{s.duration_s / s.bound.bound_s:.2f}x)")
         print(f"  layers used {s.layers_used}, highest rising number {int(s.rising.max())}, "
-              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s")
+              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s{bound}")
         print(f"  planning time {s.planning_time_s * 1000:.1f} ms (assignment {s.assignment_time_s * 1000:.1f} ms,"
               f" avoidance {s.avoidance_time_s * 1000:.1f} ms)")
 
@@ -86,7 +92,10 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
         pl = plan(forms, settings["safe_distance_m"], speed_mps=settings.get("speed_mps", 5.0),
                   climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "layers"),
                   cost=settings.get("cost", "squared"), layer_spacing_m=settings.get("layer_spacing_m"),
-                  strategy=settings.get("strategy"), names=names, progress=progress)
+                  strategy=settings.get("strategy"), names=names, progress=progress,
+                  accel_mps2=settings.get("accel_mps2", DEFAULT_ACCEL_MPS2),
+                  climb_accel_mps2=settings.get("climb_accel_mps2", DEFAULT_CLIMB_ACCEL_MPS2),
+                  jerk_mps3=settings.get("jerk_mps3"))
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
             write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),
@@ -95,6 +104,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
         raise
     elapsed = time.perf_counter() - t0
     _print_stage_table(pl, names)
+    print("time law: " + time_law(pl.limits))
     print(pl.report.summary())
     for note in pl.notes:
         print("note: " + note)
