@@ -19,6 +19,11 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``base`` -- the ``StageMotion`` result and synchronized straight lines
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
+* ``timelaw/``    -- an avoidance method's timed path made smooth and acceleration-limited
+    * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
+    * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
+    * ``bound`` -- the acceleration-aware makespan lower bound
+* ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
 * ``verify``      -- the independent exact check of a plan, from its waypoints alone
 * ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
 * ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
