@@ -77,7 +77,7 @@ def test_unsafe_plan_is_refused_and_not_written(tmp_path, capsys):
     rc, stdout, err = _run(argv, capsys)
     assert rc == 1
     assert err.strip() == ("formation4d: error: no safe plan with method 'paper': UAV 2 and UAV 3 come within "
-                           "1.823 m at t = 1.517 s (safe distance 2 m; 1 pair(s) too close)")
+                           "1.823 m at t = 3.342 s (safe distance 2 m; 1 pair(s) too close)")  # smooth time law
     assert not out.exists()
     rc, _, err = _run(argv + ["--keep-unsafe"], capsys)
     assert rc == 1

@@ -21,7 +21,7 @@ import formation4d as f4d
 from formation4d.cli import main, plan_files
 from formation4d.errors import InputError
 from formation4d.export import FORMATS, Origin, build_exports, parse_formats, write_exports
-from formation4d.files import read_trajectories, trajectories_csv, write_outputs
+from formation4d.files import read_segments, read_trajectories, trajectories_csv, write_outputs
 
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)  # not the default: ArduPilot's SITL home (CMAC, Canberra)
 
@@ -42,6 +42,16 @@ def exported(tmp_path_factory):
         d = _plan_folder(tmp_path_factory.mktemp(fw) / "plan")
         write_exports(d, origin=ORIGIN, formats=parse_formats("all"), firmware=fw)
         out[fw] = d
+    return out
+
+
+def _corners(d):
+    """Per UAV (t_s, xyz_m) of the plan's corner waypoints, read from its waypoint tables (the paper's Table 7)."""
+    out = []
+    for f in sorted((d / "waypoints").glob("uav_*.csv")):
+        rows = list(csv.DictReader(f.read_text().splitlines()))
+        out.append((np.array([float(r["t_s"]) for r in rows]),
+                    np.array([[float(r["x_m"]), float(r["y_m"]), float(r["altitude_m"])] for r in rows])))
     return out
 
 
@@ -105,7 +115,7 @@ def _check_mission(items, t, p, firmware):
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
 def test_waypoints_load_in_pymavlink_and_match_plan(exported, firmware):
     d = exported[firmware]
-    wps = read_trajectories(d / "trajectories.csv")
+    wps = _corners(d)
     files = sorted((d / "export" / "wpl").glob("*.waypoints"))
     assert [f.name for f in files] == [f"uav_{k:02d}.waypoints" for k in range(1, 13)]
     for (t, p), f in zip(wps, files):
@@ -202,7 +212,7 @@ def qgc_plan_errors(doc) -> list:
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
 def test_plan_files_pass_qgroundcontrol_rules_and_match_plan(exported, firmware):
     d = exported[firmware]
-    wps = read_trajectories(d / "trajectories.csv")
+    wps = _corners(d)
     files = sorted((d / "export" / "qgc").glob("*.plan"))
     assert [f.name for f in files] == [f"uav_{k:02d}.plan" for k in range(1, 13)]
     for (t, p), f in zip(wps, files):
@@ -257,7 +267,7 @@ def test_plan_files_import_in_mavsdk(exported, firmware):
         assert system is not None
         raw = MissionRaw(system)
         d = exported[firmware]
-        wps = read_trajectories(d / "trajectories.csv")
+        wps = _corners(d)
         for (t, p), f in zip(wps, sorted((d / "export" / "qgc").glob("*.plan"))):
             data = raw.import_qgroundcontrol_mission(str(f))
             items = list(data.mission_items)
@@ -332,14 +342,25 @@ def test_skybrush_zip_holds_one_csv_per_uav_matching_plan(exported):
         assert zf.read("uav_01.csv").decode("ascii").splitlines()[0] == "Time_msec,x_m,y_m,z_m,Red,Green,Blue"
     drones = _skybrush_parse(data)
     wps = read_trajectories(d / "trajectories.csv")
-    stages = json.loads((d / "plan.json").read_text())["stages"]
+    exact = read_segments(d / "segments.csv")  # the smooth motion the plan verified
+    meta = json.loads((d / "plan.json").read_text())
+    stages = meta["stages"]
+    acc = meta["scenario"]["accel_mps2"], meta["scenario"]["climb_accel_mps2"]
     t_end = max(t[-1] for t, _ in wps)
     for i, (t, p) in enumerate(wps):
         a = drones[f"uav_{i + 1:02d}"]
         assert a[0, 0] == 0.0 and abs(a[-1, 0] - t_end) < 0.01  # every drone spans the whole show
-        for axis in range(3):  # Skybrush keyframes are linear: compare at the plan's and the file's times
-            assert np.abs(np.interp(t, a[:, 0], a[:, 1 + axis]) - p[:, axis]).max() < 0.01
-            assert np.abs(np.interp(a[:, 0], t, p[:, axis]) - a[:, 1 + axis]).max() < 0.01
+        # Skybrush keyframes are linear: within 1 cm of the exact motion at its own and at dense times
+        assert np.abs(exact.positions_at(a[:, 0])[i] - a[:, 1:4]).max() < 1e-5  # (times in s)
+        dense = np.linspace(0.0, t_end, 5001)
+        lin = np.column_stack([np.interp(dense, a[:, 0], a[:, 1 + axis]) for axis in range(3)])
+        assert np.abs(lin - exact.positions_at(dense)[i]).max() < 0.01
+        # the acceleration implied by consecutive rows stays within the plan's limits
+        ts = a[:, 0]
+        v = np.diff(a[:, 1:4], axis=0) / np.diff(ts)[:, None]
+        imp = np.diff(v, axis=0) / (0.5 * (ts[2:] - ts[:-2]))[:, None]
+        assert np.linalg.norm(imp[:, :2], axis=1).max() <= acc[0] * 1.0001
+        assert np.abs(imp[:, 2]).max() <= acc[1] * 1.0001
         assert np.all((a[:, 4:] >= 0) & (a[:, 4:] <= 255))
         lifted = [s for s in stages if s["rising_numbers"][i] > 0]
         if lifted:  # mid-stage the colour is not the base layer's white

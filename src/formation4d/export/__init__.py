@@ -26,6 +26,7 @@ from .kml import kml_text
 from .mission import FIRMWARES, build_mission
 from .qgc_plan import plan_json_text
 from .skybrush import skybrush_zip_bytes
+from .source import load_motion, rest_points, show_samples
 from .wpl import wpl_text
 
 __all__ = ["FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic", "geodetic_to_enu",
@@ -56,7 +57,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4")
     if firmware not in FIRMWARES:
         raise InputError(f"--firmware: expected one of {', '.join(FIRMWARES)}, got {firmware!r}")
     org = as_origin(origin)
-    wps = read_trajectories(plan_dir / "trajectories.csv")
+    motion = load_motion(plan_dir)
+    wps = motion.rows
     meta = read_plan_json(plan_dir / "plan.json") if (plan_dir / "plan.json").exists() else {}
     scenario = meta.get("scenario", {})
     stages = meta.get("stages", [])
@@ -70,7 +72,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4")
     geo = [(t,) + enu_to_geodetic(p, org) for t, p in wps]
     out = {}
     if "plan" in formats or "wpl" in formats:
-        for i, (t, p) in enumerate(wps):
+        legs = wps if motion.trajectory is None else rest_points(motion.trajectory)
+        for i, (t, p) in enumerate(legs):
             m = build_mission(t, p, org, firmware, t_start_s=t_start)
             k = uav_label(i + 1, n)
             if "plan" in formats:
@@ -81,7 +84,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4")
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)
     if "skybrush" in formats:
-        out["export/skybrush.zip"] = skybrush_zip_bytes(wps, stages, t_start, t_end)
+        show = wps if motion.trajectory is None else show_samples(motion.trajectory, t_start, t_end)
+        out["export/skybrush.zip"] = skybrush_zip_bytes(show, stages, t_start, t_end)
     if "csv" in formats:
         out["export/fleet.csv"] = fleet_csv_text(wps, geo, org.alt_m)
     return out
