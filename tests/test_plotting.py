@@ -345,7 +345,14 @@ def test_missing_plot_libraries_is_one_line_not_a_traceback(demo_dir, tmp_path, 
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "plotly" else real(name, *a))
-    assert main(["demo", "--out", str(tmp_path / "d")]) == 2
-    assert capsys.readouterr().err == ("formation4d: error: figures need plotly: pip install 'formation4d[plot]' "
-                                       "(or pass --no-figures)\n")
-    assert not (tmp_path / "d").exists()
+    # issue 12: demo plans and writes anyway, says the figures were skipped and how to get them, exit 0
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 0
+    assert capsys.readouterr().err == ("note: figures skipped (plotly not installed); for figures and view.html: "
+                                       "pip install 'formation4d[plot]', then formation4d plot DIR\n")
+    assert (tmp_path / "d" / "trajectories.csv").exists() and not (tmp_path / "d" / "figures").exists()
+    # asked for explicitly (plan --figures), missing libraries are still exit 2 before any work
+    assert main(["plan", str(demo_dir / "trajectories.csv"), "--figures", "--out", str(tmp_path / "e")]) == 2
+    assert main(["plot", str(tmp_path / "d")]) == 2
+    assert capsys.readouterr().err.endswith("formation4d: error: figures need plotly: pip install "
+                                            "'formation4d[plot]' (or pass --no-figures)\n")
+    assert not (tmp_path / "e").exists()

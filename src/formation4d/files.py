@@ -5,25 +5,36 @@
 * ``segments.csv`` -- the exact motion: one row per UAV and polynomial segment (see :func:`segments_csv`).
 * ``waypoints/uav_<k>.csv`` -- one table per UAV in the shape of the paper's Table 7.
 
-Outputs are written all-or-nothing: :func:`write_outputs` builds every file in a hidden temporary folder beside
-the destination and moves them into place only when all were written.
+Outputs are written all-or-nothing, kill -9 included: :func:`write_outputs` builds every file in a new generation
+folder inside ``DIR/.formation4d/`` and switches to it with one atomic rename; a manifest records what
+formation4d wrote, and only that is ever replaced or deleted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import hashlib
 import io
 import json
 import math
 import os
 import shutil
 import tempfile
+import time
+import uuid
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not on Windows: no lock
+    fcntl = None
 
 import numpy as np
 
 from . import __version__
 from .errors import InputError
+from .formations import MAX_COORD_M, MAX_FILE_BYTES, MAX_TIME_S, MAX_UAVS
 
 __all__ = [
     "TRAJECTORY_HEADER",
@@ -36,7 +47,12 @@ __all__ = [
     "read_plan_json",
     "waypoint_table_csv",
     "write_outputs",
+    "check_out_dir",
+    "read_manifest",
+    "check_plan_json",
     "PLAN_OUTPUTS",
+    "STORE",
+    "MANIFEST",
     "uav_label",
     "time_law",
 ]
@@ -58,8 +74,13 @@ def trajectories_csv(waypoints) -> str:
     buf = io.StringIO()
     buf.write(",".join(TRAJECTORY_HEADER) + "\n")
     for i, (t, p) in enumerate(waypoints):
+        prev = -math.inf
         for tk, pk in zip(t, p):
-            buf.write(f"{i + 1},{_fmt(tk)},{_fmt(pk[0])},{_fmt(pk[1])},{_fmt(pk[2])}\n")
+            ts = _fmt(tk)
+            if float(ts) <= prev:  # rows closer than 1 ns: write the time in full so it still ascends
+                ts = repr(float(tk))
+            prev = float(ts)
+            buf.write(f"{i + 1},{ts},{_fmt(pk[0])},{_fmt(pk[1])},{_fmt(pk[2])}\n")
     return buf.getvalue()
 
 
@@ -89,6 +110,9 @@ def read_trajectories(path):
             uav = int(row[idx[0]])
         except ValueError:
             raise InputError(f"{path}: line {line_no} column uav: not an integer ({row[idx[0]]!r})") from None
+        if not 1 <= uav <= MAX_UAVS:
+            raise InputError(f"{path}: line {line_no} column uav: expected a UAV number from 1 to {MAX_UAVS} "
+                             f"(the fleet-size bound), got {row[idx[0]].strip()[:30]}")
         vals = []
         for name, i in zip(TRAJECTORY_HEADER[1:], idx[1:]):
             try:
@@ -97,6 +121,10 @@ def read_trajectories(path):
                 raise InputError(f"{path}: line {line_no} column {name}: not a number ({row[i]!r})") from None
             if not math.isfinite(v):
                 raise InputError(f"{path}: line {line_no} column {name}: not a finite number ({row[i]!r})")
+            bound = MAX_TIME_S if name == "t_s" else MAX_COORD_M
+            if abs(v) > bound:
+                raise InputError(f"{path}: line {line_no} column {name}: {v:g} is beyond the bound of "
+                                 f"{bound:g} {'s' if name == 't_s' else 'm'}")
             vals.append(v)
         if uav not in data:
             data[uav] = []
@@ -173,9 +201,17 @@ def read_segments(path):
             if not math.isfinite(data[r, c]):
                 raise InputError(f"{path}: line {line_no} column {name}: not a finite number ({v!r})")
     uav = data[:, 0]
-    if np.any(uav != np.round(uav)) or uav.min() < 1:
-        bad = int(np.flatnonzero((uav != np.round(uav)) | (uav < 1))[0])
-        raise InputError(f"{path}: line {bad + 2} column uav: expected a UAV number 1, 2, ...")
+    wrong = (uav != np.round(uav)) | (uav < 1) | (uav > MAX_UAVS)
+    if wrong.any():
+        bad = int(np.flatnonzero(wrong)[0])
+        raise InputError(f"{path}: line {bad + 2} column uav: expected a UAV number from 1 to {MAX_UAVS} "
+                         f"(the fleet-size bound), got {rows[bad + 1][0].strip()[:30]}")
+    limit = np.array([MAX_TIME_S, MAX_TIME_S] + [MAX_COORD_M] * 12)
+    over = np.abs(data[:, 1:]) > limit
+    if over.any():
+        r, c = np.argwhere(over)[0]
+        raise InputError(f"{path}: line {r + 2} column {SEGMENT_HEADER[c + 1]}: {data[r, c + 1]:g} is beyond the "
+                         f"bound of {limit[c]:g}")
     change = np.flatnonzero(np.diff(uav) != 0) + 1
     firsts = np.concatenate([[0], change])
     ids = uav[firsts].astype(np.int64)
@@ -212,6 +248,9 @@ def read_segments(path):
 
 def _read_text(path: Path) -> str:
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InputError(f"{path}: {size} bytes, more than the bound of {MAX_FILE_BYTES} bytes per file")
         return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
@@ -322,14 +361,84 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
 
 
 def read_plan_json(path) -> dict:
-    """Load ``plan.json`` (as a dict)."""
+    """Load ``plan.json`` (as a dict), checked field by field (:func:`check_plan_json`)."""
     path = Path(path)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        size = path.stat().st_size
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read plan.json ({exc.strerror or exc})") from None
+    if size > MAX_FILE_BYTES:
+        raise InputError(f"{path}: {size} bytes, more than the bound of {MAX_FILE_BYTES} bytes per file")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, ValueError, RecursionError) as exc:
         raise InputError(f"{path}: cannot read plan.json ({exc})") from None
+    return check_plan_json(doc, str(path))
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_plan_json(doc, where: str = "plan.json") -> dict:
+    """Check the fields of a ``plan.json`` document that formation4d reads back (plots, exports): the types,
+    that limits are positive, counts within bounds, times finite and in order. Returns ``doc``."""
+    def bad(field, expected, got):
+        raise InputError(f"{where}: {field}: expected {expected}, got {json.dumps(got)[:60]}")
+
+    if not isinstance(doc, dict):
+        bad("the document", "a JSON object", doc)
+    sc = doc.get("scenario")
+    if not isinstance(sc, dict):
+        bad("scenario", "an object", sc)
+    if "name" in sc and not isinstance(sc["name"], str):
+        bad("scenario.name", "a string", sc["name"])
+    n = sc.get("n_uavs")
+    if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_UAVS):
+        bad("scenario.n_uavs", f"a whole number from 1 to {MAX_UAVS}", n)
+    for key in ("safe_distance_m",):
+        if not (_is_num(sc.get(key)) and sc[key] > 0):
+            bad(f"scenario.{key}", "a positive number", sc.get(key))
+    for key in ("speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2", "jerk_mps3"):
+        if sc.get(key) is not None and not (_is_num(sc[key]) and sc[key] > 0):
+            bad(f"scenario.{key}", "a positive number or null", sc[key])
+    for key in ("method", "cost", "time_law"):
+        if sc.get(key) is not None and not isinstance(sc[key], str):
+            bad(f"scenario.{key}", "a string", sc[key])
+    forms = sc.get("formations", [])
+    if not isinstance(forms, list):
+        bad("scenario.formations", "a list", forms)
+    for k, f in enumerate(forms):
+        if not (isinstance(f, dict) and isinstance(f.get("name", ""), str) and isinstance(f.get("slots"), list)):
+            bad(f"scenario.formations[{k}]", 'an object with "name" and "slots"', f)
+        if not all(isinstance(p, list) and len(p) == 3 and all(_is_num(v) for v in p) for p in f["slots"]):
+            bad(f"scenario.formations[{k}].slots", "a list of [x, y, z] numbers", f["slots"])
+    stages = doc.get("stages", [])
+    if not isinstance(stages, list):
+        bad("stages", "a list", stages)
+    for k, st in enumerate(stages):
+        if not isinstance(st, dict):
+            bad(f"stages[{k}]", "an object", st)
+        if "index" in st and not (isinstance(st["index"], int) and not isinstance(st["index"], bool)):
+            bad(f"stages[{k}].index", "a whole number", st["index"])
+        for key in ("start_time_s", "end_time_s"):
+            if not _is_num(st.get(key)):
+                bad(f"stages[{k}].{key}", "a number", st.get(key))
+        if st["end_time_s"] < st["start_time_s"]:
+            bad(f"stages[{k}].end_time_s", f"at least start_time_s ({st['start_time_s']:g})", st["end_time_s"])
+        r = st.get("rising_numbers")
+        if r is not None and not (isinstance(r, list) and all(isinstance(v, int) and not isinstance(v, bool)
+                                                                and abs(v) <= 10 ** 6 for v in r)):
+            bad(f"stages[{k}].rising_numbers", "a list of whole numbers", r)
+    if doc.get("verification") is not None and not isinstance(doc["verification"], dict):
+        bad("verification", "an object", doc["verification"])
+    if "notes" in doc and not (isinstance(doc["notes"], list) and all(isinstance(x, str) for x in doc["notes"])):
+        bad("notes", "a list of strings", doc["notes"])
+    return doc
 
 
 def waypoint_table_csv(t_s, xyz_m) -> str:
@@ -352,42 +461,214 @@ def waypoint_table_csv(t_s, xyz_m) -> str:
 
 PLAN_OUTPUTS = ("trajectories.csv", "segments.csv", "plan.json", "waypoints", "figures", "view.html", "export",
                 "trajectories.unsafe.csv", "plan.unsafe.json")
-"""Everything a plan folder can hold; writing a new plan removes the old plan's files first, so nothing derived
-from an older plan (figures, exports, waypoint tables of UAVs that no longer exist) survives beside it."""
+"""Every name a plan folder can hold; writing a new plan drops the old plan's entries among them (only those
+formation4d wrote, by its manifest), so nothing derived from an older plan (figures, exports, waypoint tables of
+UAVs that no longer exist) survives beside it."""
+
+STORE = ".formation4d"
+"""The hidden folder inside a plan folder where formation4d keeps its generations (``gen-*``) and the
+``current`` link."""
+MANIFEST = ".formation4d-manifest.json"
+"""What formation4d wrote into a folder: every top-level name and every file with its size and SHA-256."""
+_LINK_PREFIX = ".formation4d-link-"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """An exclusive advisory lock (``fcntl.flock``) held for the block: concurrent writers into one folder take
+    turns; a killed holder's lock goes with its process."""
+    f = open(path, "a+")
+    try:
+        if fcntl is not None:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        yield
+    finally:
+        f.close()  # releases the lock
+
+
+def read_manifest(out_dir) -> dict | None:
+    """The manifest of the plan folder ``out_dir`` (``None`` when formation4d has not written there, or the
+    manifest is unreadable: then nothing in the folder counts as formation4d's)."""
+    path = Path(out_dir) / STORE / "current" / MANIFEST
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not (isinstance(doc, dict) and isinstance(doc.get("names"), list)
+            and all(isinstance(n, str) and n and "/" not in n and n not in (".", "..", STORE) for n in doc["names"])):
+        return None
+    return doc
+
+
+def _link_target(name: str) -> str:
+    return f"{STORE}/current/{name}"
+
+
+def _is_our_link(path: Path, name: str) -> bool:
+    try:
+        return path.is_symlink() and os.readlink(path) == _link_target(name)
+    except OSError:
+        return False
+
+
+def _clean_stale(out_dir: Path, store: Path) -> None:
+    """Remove what killed runs left behind (called with the lock held, so no live run owns any of it): every
+    generation but the current one, half-made links, folders set aside for deletion."""
+    try:
+        current = os.readlink(store / "current")
+    except OSError:
+        current = None
+    for p in store.iterdir():
+        if p.name in ("lock", "current") or p.name == current:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                p.unlink()
+    names = set((read_manifest(out_dir) or {}).get("names", ()))
+    for p in out_dir.iterdir():  # links of a generation that never became current
+        if p.name not in names and _is_our_link(p, p.name):
+            with contextlib.suppress(OSError):
+                p.unlink()
+    for p in out_dir.glob(_LINK_PREFIX + "*"):
+        with contextlib.suppress(OSError):
+            p.unlink()
+    # staging folders of formation4d <= 0.1 (beside the destination), unless a run might still be using them
+    for p in out_dir.resolve().parent.glob(".formation4d-*"):
+        with contextlib.suppress(OSError):
+            if p.is_dir() and time.time() - p.stat().st_mtime > 600:
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def _carry(src: Path, dst: Path) -> None:
+    """Bring ``src`` (a file or folder of the current generation) into the new one: hard links (files are never
+    changed in place, so sharing them is safe), a copy where links are not possible."""
+    def link(a, b):
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    if src.is_dir():
+        shutil.copytree(src, dst, copy_function=link, symlinks=True)
+    else:
+        link(src, dst)
+
+
+def _point(out_dir: Path, store: Path, name: str) -> None:
+    """Make ``out_dir/name`` the link ``.formation4d/current/name`` (atomically over whatever was there; a real
+    folder in the way is first set aside inside the store and removed once the new plan is in place)."""
+    path = out_dir / name
+    if _is_our_link(path, name):
+        return
+    tmp = out_dir / f"{_LINK_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    os.symlink(_link_target(name), tmp)
+    try:
+        os.replace(tmp, path)
+    except OSError:
+        if not (path.is_dir() and not path.is_symlink()):
+            raise
+        os.replace(path, store / f"replaced-{uuid.uuid4().hex[:8]}")
+        os.replace(tmp, path)
+
+
+def check_out_dir(out_dir) -> Path:
+    """Refuse (exit 2, before any work) an output folder that is an existing file, or that cannot be created or
+    written."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder (expected an output folder)")
+    probe = out_dir
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise InputError(f"{out_dir}: cannot create the output folder ({probe} is a file)")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"{out_dir}: cannot write there ({probe}: permission denied)")
+    return out_dir
 
 
 def write_outputs(out_dir, files: dict, writers=(), remove=()) -> list[Path]:
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
-    ``out_dir``, all or nothing. A top-level folder written (``figures``, ``export``, ``waypoints``) replaces
-    the old one whole; the top-level names in ``remove`` are deleted first. Returns the paths written."""
-    out_dir = Path(out_dir)
-    parent = out_dir.resolve().parent
+    ``out_dir``, all or nothing, even under ``kill -9``. Returns the paths written.
+
+    Design (README "Output folders"): the new content is written into a fresh generation folder
+    ``out_dir/.formation4d/gen-*``; every top-level name formation4d writes is a relative link
+    ``out_dir/NAME -> .formation4d/current/NAME``; one atomic rename of the link ``.formation4d/current`` then
+    switches every name from the old generation to the new one at once. So at every instant the folder shows
+    the complete old plan or the complete new one. Entries of the old generation that are not rewritten are
+    carried into the new one (hard links), except the names in ``remove`` (``PLAN_OUTPUTS`` for a new plan).
+    A manifest (:data:`MANIFEST`) lists what formation4d wrote; nothing else in the folder is ever replaced
+    or deleted, except an entry in the way of a name being written. Concurrent writers into one folder are
+    serialised by a lock (``.formation4d/lock``); leftovers of killed runs are removed by the next one."""
+    out_dir = check_out_dir(out_dir)
+    store = out_dir / STORE
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".formation4d-", dir=parent))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        store.mkdir(exist_ok=True)
     except OSError as exc:
-        raise InputError(f"{out_dir}: cannot create output folder ({exc})") from None
+        raise InputError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
     try:
+        with _locked(store / "lock"):
+            return _write_generation(out_dir, store, files, writers, set(remove))
+    except PermissionError as exc:
+        raise InputError(f"{out_dir}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set) -> list[Path]:
+    _clean_stale(out_dir, store)
+    old = read_manifest(out_dir)
+    gen = Path(tempfile.mkdtemp(prefix="gen-", dir=store))
+    try:
+        os.chmod(gen, 0o755)  # mkdtemp makes it private; a plan folder is as readable as any other
         for rel, content in files.items():
-            p = tmp / rel
+            p = gen / rel
             p.parent.mkdir(parents=True, exist_ok=True)
             if isinstance(content, bytes):
                 p.write_bytes(content)
             else:
                 p.write_text(content, encoding="utf-8")
         for w in writers:
-            w(tmp)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        written = sorted(out_dir / p.relative_to(tmp) for p in tmp.rglob("*") if p.is_file())
-        tops = sorted(p.name for p in tmp.iterdir())
-        for name in sorted(set(remove) | set(tops)):
-            old = out_dir / name
-            if old.is_dir() and not old.is_symlink():
-                shutil.rmtree(old)
-            elif old.exists() or old.is_symlink():
-                old.unlink()
-        for name in tops:
-            os.replace(tmp / name, out_dir / name)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+            w(gen)
+        written = sorted(out_dir / p.relative_to(gen) for p in gen.rglob("*") if p.is_file())
+        tops = {p.name for p in gen.iterdir()}
+        if STORE in tops or MANIFEST in tops:
+            raise InputError(f"{out_dir}: the names {STORE} and {MANIFEST} are formation4d's own")
+        if old is not None:
+            for name in old["names"]:
+                src = store / "current" / name
+                if name not in tops and name not in remove and name != MANIFEST and (src.exists() or src.is_symlink()):
+                    _carry(src, gen / name)
+                    tops.add(name)
+        entries = {str(p.relative_to(gen)): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+                   for p in sorted(gen.rglob("*")) if p.is_file()}
+        manifest = {"formation4d_version": __version__, "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                                     time.gmtime()),
+                    "names": sorted(tops | {MANIFEST}), "files": entries}
+        (gen / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+        for name in sorted(tops | {MANIFEST}):
+            _point(out_dir, store, name)
+        link = store / f"current-{uuid.uuid4().hex[:8]}"
+        os.symlink(gen.name, link)
+        os.replace(link, store / "current")  # the switch: one atomic rename
+    except BaseException:
+        shutil.rmtree(gen, ignore_errors=True)
+        raise
+    if old is not None:
+        for name in old["names"]:
+            if name not in tops and name != MANIFEST and _is_our_link(out_dir / name, name):
+                with contextlib.suppress(OSError):
+                    (out_dir / name).unlink()
+    _clean_stale(out_dir, store)
+    return written

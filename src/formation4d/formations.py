@@ -28,6 +28,10 @@ __all__ = [
     "check_formation",
     "closest_pair",
     "SHAPES",
+    "MAX_UAVS",
+    "MAX_COORD_M",
+    "MAX_TIME_S",
+    "MAX_FILE_BYTES",
 ]
 
 
@@ -44,9 +48,22 @@ def _place(local_xyz: np.ndarray, center_m, altitude_m: float, heading_deg: floa
     return out
 
 
+MAX_UAVS = 20_000
+"""Bound on the fleet size (slots per formation, UAV numbers in files): beyond it, inputs are refused rather
+than let run the machine out of memory (the largest shows fly about 16,000 drones)."""
+MAX_COORD_M = 1.0e6
+"""Bound on every coordinate, metres from the local origin (1000 km: far beyond any one local ENU frame)."""
+MAX_TIME_S = 1.0e7
+"""Bound on every time in a file read back, seconds (about 116 days)."""
+MAX_FILE_BYTES = 2_000_000_000
+"""Bound on the size of one input file (trajectories.csv, segments.csv, plan.json, formation CSV, TOML)."""
+
+
 def _check_n(n) -> int:
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise InputError(f"n must be a positive integer, got {n!r}")
+    if n > MAX_UAVS:
+        raise InputError(f"n = {n} is more than the fleet-size bound of {MAX_UAVS} UAVs")
     return int(n)
 
 
@@ -148,6 +165,13 @@ def as_points(points, where: str = "points") -> np.ndarray:
     if len(bad):
         r, c = bad[0]
         raise InputError(f"{where}: row {r + 1} column {'xyz'[c]} is not a finite number ({arr[r, c]!r})")
+    if len(arr) > MAX_UAVS:
+        raise InputError(f"{where}: {len(arr)} points, more than the fleet-size bound of {MAX_UAVS} UAVs")
+    far = np.argwhere(np.abs(arr) > MAX_COORD_M)
+    if len(far):
+        r, c = far[0]
+        raise InputError(f"{where}: row {r + 1} column {'xyz'[c]}: {arr[r, c]:g} m is beyond the bound of "
+                         f"{MAX_COORD_M:g} m from the origin")
     return arr.copy()
 
 
@@ -155,6 +179,8 @@ def from_csv(path) -> np.ndarray:
     """Read slots from a CSV with header ``x,y,z`` (metres, local ENU; extra columns ignored)."""
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise InputError(f"{path}: more than the bound of {MAX_FILE_BYTES} bytes per file")
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
@@ -164,6 +190,8 @@ def from_csv(path) -> np.ndarray:
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
         raise InputError(f"{path}: empty file, expected a header x,y,z")
+    if len(rows) - 1 > MAX_UAVS:
+        raise InputError(f"{path}: {len(rows) - 1} slots, more than the fleet-size bound of {MAX_UAVS} UAVs")
     header = [c.strip().lower() for c in rows[0]]
     missing = [c for c in ("x", "y", "z") if c not in header]
     if missing:
@@ -192,8 +220,12 @@ def closest_pair(points: np.ndarray) -> tuple[int, int, float]:
     """The two closest points (0-based indices, i < j) and their distance; ``(-1, -1, inf)`` for one point."""
     if len(points) < 2:
         return -1, -1, math.inf
-    d, j = cKDTree(points).query(points, k=2)
+    tree = cKDTree(points)
+    d, j = tree.query(points, k=2)
     i = int(np.argmin(d[:, 1]))
+    if d[i, 1] == 0.0:  # coincident points: the query may pair a point with itself, so name the first two
+        a, b = min(tree.query_pairs(0.0))
+        return int(a), int(b), 0.0
     a, b = sorted((i, int(j[i, 1])))
     return a, b, float(d[i, 1])
 
@@ -204,6 +236,9 @@ def check_formation(points, n_uavs: int, safe_distance_m: float, where: str = "f
     if len(arr) != n_uavs:
         raise InputError(f"{where}: expected {n_uavs} slots (one per UAV), got {len(arr)}")
     i, j, d = closest_pair(arr)
+    if d == 0.0:
+        raise InputError(f"{where}: slots {i + 1} and {j + 1} coincide (every slot needs its own place, at least "
+                         f"the safe distance {safe_distance_m:g} m from the others)")
     if d < safe_distance_m - 1e-9:
         raise InputError(
             f"{where}: slots {i + 1} and {j + 1} are {d:.3f} m apart, closer than the safe distance {safe_distance_m:g} m"

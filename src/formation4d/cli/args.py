@@ -14,7 +14,7 @@ from ..errors import InputError
 from ..formations import from_csv
 from ..scenario import load_scenario
 
-__all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs",
+__all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs", "add_inputs", "bounded", "BOUNDS",
            "resolve_settings", "load_inputs"]
 
 
@@ -43,6 +43,40 @@ def positive_or_inf(text: str) -> float:
     if not v > 0:
         raise argparse.ArgumentTypeError(f"expected a positive number or inf, got {text!r}")
     return v
+
+
+BOUNDS = {
+    "safe_distance_m": (1e-3, 1e4),
+    "speed_mps": (1e-3, 1e3),
+    "climb_speed_mps": (1e-3, 1e3),
+    "accel_mps2": (1e-3, 1e4),
+    "climb_accel_mps2": (1e-3, 1e4),
+    "jerk_mps3": (1e-3, 1e6),
+    "layer_spacing_m": (1e-3, 1e4),
+}
+"""Documented bounds of the limits (CLI flags and TOML ``[limits]``), inclusive; ``inf`` stays allowed where it
+means "no limit" (accelerations, jerk). Outside them times or distances would lose precision or overflow."""
+
+
+def bounded(key: str, inf_ok: bool = False):
+    """argparse type: a number within :data:`BOUNDS` ``[key]`` (``inf`` too if ``inf_ok``)."""
+    lo, hi = BOUNDS[key]
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number{' or inf' if inf_ok else ''}, got {text!r}") from None
+        if inf_ok and v == float("inf"):
+            return v
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"expected a positive number{' or inf' if inf_ok else ''}, got {text!r}")
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number from {lo:g} to {hi:g} (the documented bound"
+                                             f"{'; or inf' if inf_ok else ''}), got {text!r}")
+        return v
+
+    return parse
 
 
 def whole_number(minimum: int, what: str):
@@ -75,18 +109,20 @@ def parse_origin(text: str) -> tuple[float, float, float]:
 
 def add_limits(p, required_safe=False, checking=False):
     """The limit flags; ``checking`` (verify) words them as limits to check, with no defaults applied."""
-    p.add_argument("--safe-distance", type=positive_number, required=required_safe, metavar="M",
-                   help="safe distance between UAVs, metres")
+    p.add_argument("--safe-distance", type=bounded("safe_distance_m"), required=required_safe, metavar="M",
+                   help="safe distance between UAVs, metres (" + ("required" if required_safe else
+                        "required for formation CSV inputs; a scenario .toml may set [limits] safe_distance_m")
+                        + ")")
     dflt = (lambda v: "not checked unless given") if checking else (lambda v: f"default {v}")
-    p.add_argument("--speed", type=positive_number, metavar="V", help=f"horizontal speed limit, m/s ({dflt(5)})")
-    p.add_argument("--climb-speed", type=positive_number, metavar="VZ",
+    p.add_argument("--speed", type=bounded("speed_mps"), metavar="V", help=f"horizontal speed limit, m/s ({dflt(5)})")
+    p.add_argument("--climb-speed", type=bounded("climb_speed_mps"), metavar="VZ",
                    help=f"vertical speed limit, m/s ({dflt(2.5)})")
-    p.add_argument("--accel", type=positive_or_inf, metavar="A",
+    p.add_argument("--accel", type=bounded("accel_mps2", inf_ok=True), metavar="A",
                    help=f"horizontal acceleration limit, m/s^2 ({dflt(3)}); inf = the idealised constant-speed "
                         "timing (velocity jumps at corners, as in the paper)")
-    p.add_argument("--climb-accel", type=positive_or_inf, metavar="AZ",
+    p.add_argument("--climb-accel", type=bounded("climb_accel_mps2", inf_ok=True), metavar="AZ",
                    help=f"vertical acceleration limit, m/s^2 ({dflt(2)})")
-    p.add_argument("--jerk", type=positive_or_inf, metavar="J",
+    p.add_argument("--jerk", type=bounded("jerk_mps3", inf_ok=True), metavar="J",
                    help="jerk limit, m/s^3, horizontal and vertical each (" + ("not checked unless given" if checking
                         else "default none: trapezoidal speed profiles; with it, S-curves") + ")")
 
@@ -101,11 +137,21 @@ def add_planner(p):
                         "exists), offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, "
                         "the shorter of altitude and stagger)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
-    p.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers (default: the safe distance)")
+    p.add_argument("--layer-spacing", type=bounded("layer_spacing_m"), metavar="M", help="height between altitude layers (default: the safe distance)")
 
 
-def add_outputs(p, figures_default: bool):
-    p.add_argument("--out", required=not figures_default, metavar="DIR", help="output folder")
+def add_inputs(p):
+    """The positional inputs of the planning commands."""
+    p.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml",
+                   help="either two or more formation CSVs (header x,y,z, metres, local east-north-up; the first is "
+                        "the start, its row k is UAV k; each further file is the next formation; needs "
+                        "--safe-distance) or one scenario .toml (formations by shape or CSV, limits, planner)")
+
+
+def add_outputs(p, figures_default: bool, out_default: str | None = None):
+    p.add_argument("--out", required=out_default is None, default=out_default, metavar="DIR",
+                   help="output folder" + (f" (default {out_default})" if out_default else "")
+                        + "; formation4d replaces only what it wrote there before (its manifest)")
     p.add_argument("--keep-unsafe", action="store_true",
                    help="if the plan fails verification, still write it as DIR/trajectories.unsafe.csv for inspection")
     if figures_default:

@@ -12,13 +12,11 @@ __all__ = ["add_parser", "cmd_demo"]
 def add_parser(subparsers):
     d = subparsers.add_parser("demo", help="plan the embedded 10-UAV one-line -> circle -> triangle demo")
     add_planner(d)
-    add_outputs(d, figures_default=True)
-    d.set_defaults(func=cmd_demo, out_default="formation4d-demo")
+    add_outputs(d, figures_default=True, out_default="formation4d-demo")
+    d.set_defaults(func=cmd_demo, figures_optional=True)
     return d
 
 
 def cmd_demo(args) -> int:
     sc = demo_scenario()
-    if args.out is None:
-        args.out = args.out_default
     return run_plan(args, sc.formations, sc.formation_names, resolve_settings(args, sc.settings), sc.name, sc.origin)

@@ -8,19 +8,21 @@ import time
 from pathlib import Path
 
 from ..errors import UnsafePlanError, require_modules
-from ..files import (PLAN_OUTPUTS, time_law, plan_json, segments_csv, trajectories_csv, uav_label, waypoint_table_csv,
+from ..files import (PLAN_OUTPUTS, check_out_dir, time_law, plan_json, segments_csv, trajectories_csv, uav_label, waypoint_table_csv,
                      write_outputs)
 from ..formations import check_formation
 from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
 from ..plan import plan
-from .args import add_outputs, add_planner, load_inputs, resolve_settings
+from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("plan", help="plan from formation CSVs (F0 = start, row k = UAV k) or one scenario .toml")
-    p.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
+    p = subparsers.add_parser("plan", help="plan from formation CSVs (F0 = start, row k = UAV k) or one scenario .toml",
+                              description="Plan, verify and write a plan folder. Inputs: two or more formation CSVs "
+                                          "(then --safe-distance is required) or one scenario .toml.")
+    add_inputs(p)
     add_planner(p)
     add_outputs(p, figures_default=False)
     p.set_defaults(func=cmd_plan)
@@ -43,18 +45,31 @@ def plan_files(pl, scenario_name, names) -> dict:
 def _writers(args, origin):
     writers = []
     if getattr(args, "figures", False):
-        from ..plotting import require_plot_libraries, write_figures  # the edge: only when asked
+        import importlib.util
 
-        require_plot_libraries()
+        missing = [m for m in ("matplotlib", "plotly") if importlib.util.find_spec(m) is None]
+        if missing and getattr(args, "figures_optional", False):  # demo: plan and write anyway, say so
+            print(f"note: figures skipped ({' and '.join(missing)} not installed); for figures and view.html: "
+                  "pip install 'formation4d[plot]', then formation4d plot DIR", file=sys.stderr)
+        else:
+            from ..plotting import require_plot_libraries, write_figures  # the edge: only when asked
 
-        writers.append(write_figures)
+            require_plot_libraries()
+            writers.append(write_figures)
     if getattr(args, "export", None):
         require_modules("export", "pymap3d", "lxml", what="exports")
-        from ..export import parse_formats, write_exports
+        from ..export import build_exports, parse_formats
 
         formats = parse_formats(args.export)
         origin = args.origin or origin
-        writers.append(lambda d: write_exports(d, origin=origin, formats=formats, firmware=args.firmware))
+
+        def export_into(d):  # d is the new generation being written: the exports go straight into it
+            for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware).items():
+                p = Path(d) / rel
+                p.parent.mkdir(parents=True, exist_ok=True)
+                p.write_bytes(content) if isinstance(content, bytes) else p.write_text(content, encoding="utf-8")
+
+        writers.append(export_into)
     return writers
 
 
@@ -62,7 +77,9 @@ def _print_stage_table(pl, names):
     n = pl.n_uavs
     for s in pl.stages:
         a = s.assignment
-        print(f"stage {s.index}: {names[s.index - 1]} -> {names[s.index]}  [{s.motion.strategy}]")
+        how = pl.method if pl.method != "layers" else f"layers: {pl.strategy or 'altitude'}"
+        used = "" if s.motion.strategy in (pl.method, pl.strategy or "altitude") else f", used {s.motion.strategy}"
+        print(f"stage {s.index}: {names[s.index - 1]} -> {names[s.index]}  [{how}{used}]")
         print(f"  assignment ({a.cost} cost{'' if a.optimal else f', within {a.gap:.2%} of optimum'}):"
               f" total distance {a.total_distance_m:.4f} m")
         if n <= 20:
@@ -81,7 +98,7 @@ def _print_stage_table(pl, names):
 
 
 def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
-    out = Path(args.out)
+    out = check_out_dir(Path(args.out))  # an existing file or an unwritable place: exit 2 before planning
     n = len(forms[0])
     for k, f in enumerate(forms):  # all input checks before any planning or writing
         check_formation(f, n, settings["safe_distance_m"], names[k])
@@ -103,12 +120,12 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
             print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
         raise
     elapsed = time.perf_counter() - t0
-    _print_stage_table(pl, names)
+    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
+    _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
     print("time law: " + time_law(pl.limits))
     print(pl.report.summary())
     for note in pl.notes:
         print("note: " + note)
-    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
     print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "
           f"{elapsed:.3f} s; wrote {len(written)} files to {out}")
     return 0
