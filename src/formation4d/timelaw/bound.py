@@ -69,6 +69,12 @@ def _bottleneck(T: np.ndarray, hi: float) -> float:
 
 
 def _relaxed(starts, slots, limits, k: int = 16) -> float:
+    """max over UAVs (and over slots) of a floor on its smallest flight time to any slot (from any UAV).
+
+    The floor is the largest of: the exact minimum over the k nearest (3D) candidates, capped by what any
+    farther candidate needs (>= r_k away, so >= r_k / sqrt(2) horizontally or vertically); the flight time of
+    the smallest vertical offset to any candidate (sorted z); and of the smallest horizontal offset (a 2D
+    cKDTree). Each is a valid lower bound because the flight time grows with both offsets."""
     out = 0.0
     for a, b in ((starts, slots), (slots, starts)):
         kk = min(k, len(b))
@@ -76,11 +82,17 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
         dist, idx = dist.reshape(len(a), kk), idx.reshape(len(a), kk)
         d = b[idx] - a[:, None, :]
         near = rest_to_rest_times(np.linalg.norm(d[..., :2], axis=2), d[..., 2], limits).min(axis=1)
-        if kk < len(b):  # any other slot is >= r_k away: >= r_k / sqrt(2) horizontally or vertically
+        if kk < len(b):
             r = dist[:, -1] / math.sqrt(2.0)
             far = np.minimum(rest_to_rest_times(r, 0.0, limits), rest_to_rest_times(0.0, r, limits))
             near = np.minimum(near, far)
-        out = max(out, float(near.max()))
+        zs = np.sort(b[:, 2])
+        pos = np.clip(np.searchsorted(zs, a[:, 2]), 1, len(zs) - 1) if len(zs) > 1 else np.zeros(len(a), int)
+        dz = np.minimum(np.abs(zs[pos] - a[:, 2]), np.abs(zs[pos - 1] - a[:, 2])) if len(zs) > 1 \
+            else np.abs(zs[0] - a[:, 2])
+        dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1)
+        floor = np.maximum(near, np.maximum(rest_to_rest_times(0.0, dz, limits), rest_to_rest_times(dh, 0.0, limits)))
+        out = max(out, float(floor.max()))
     return out
 
 

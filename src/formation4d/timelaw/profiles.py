@@ -100,8 +100,8 @@ def rest_to_rest(distance: float, v: float, a: float, j: float | None = None) ->
     if distance == 0:
         return Profile(np.zeros(0), np.zeros((0, 4)), 0.0)
     if j is None or math.isinf(j):
-        if math.isinf(a):
-            return _pieces([(distance / v, None, 0.0)]) if math.isfinite(v) else Profile(np.zeros(0), np.zeros((0, 4)), 0.0)
+        if math.isinf(a):  # constant speed: the idealised timing
+            return Profile(np.array([distance / v]), np.array([[0.0, v, 0.0, 0.0]]), float(distance))
         if distance * a >= v * v:  # trapezoid
             ta = v / a
             tc = distance / v - v / a

@@ -1,0 +1,172 @@
+"""Piecewise-polynomial trajectories: the exact verifier against dense time sampling, the dynamics check, and
+segments.csv read back."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from formation4d.cli import main
+from formation4d.errors import InputError
+from formation4d.files import read_segments, segments_csv
+from formation4d.geometry import poly_closest_approach
+from formation4d.trajectory import Trajectory, from_segments, from_timeline, per_uav_segments, taylor_shift
+from formation4d.verify import check_dynamics, min_separation, min_separation_trajectory
+
+
+def _random_trajectory(rng, n, pieces, spread=6.0, scale=(1.0, 0.5, 0.2)):
+    """Continuous (in position) random cubic motion on shared breakpoints."""
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.3, 2.0, pieces))])
+    c = np.zeros((n, pieces, 4, 3))
+    start = rng.uniform(-spread, spread, (n, 3))
+    for k in range(pieces):
+        c[:, k, 0] = start if k == 0 else taylor_shift(c[:, k - 1], t[k] - t[k - 1])[:, 0]
+        for d in range(1, 4):
+            c[:, k, d] = rng.normal(size=(n, 3)) * scale[d - 1]
+    return Trajectory(t, c)
+
+
+def _dense_min(traj, samples=20001):
+    ts = np.linspace(traj.times_s[0], traj.times_s[-1], samples)
+    p = traj.positions_at(ts)
+    i, j = np.triu_indices(traj.n_uavs, 1)
+    d = np.linalg.norm(p[i] - p[j], axis=2)
+    k = np.unravel_index(np.argmin(d), d.shape)
+    return float(d[k]), (int(i[k[0]]) + 1, int(j[k[0]]) + 1), float(ts[k[1]])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_exact_minimum_matches_dense_sampling(seed):
+    rng = np.random.default_rng(seed)
+    traj = _random_trajectory(rng, int(rng.integers(6, 14)), int(rng.integers(1, 5)))
+    res = min_separation_trajectory(traj, 1.5)
+    d, pair, t = _dense_min(traj)
+    assert res.min_distance_m <= d + 1e-12  # never above a sampled distance
+    assert d - res.min_distance_m < 1e-3  # and sampling gets arbitrarily close
+    assert res.pair == pair
+    # the reported instant really has that distance
+    p = traj.positions_at([res.t_s])[:, 0]
+    assert abs(np.linalg.norm(p[pair[0] - 1] - p[pair[1] - 1]) - res.min_distance_m) < 1e-9
+    # every pair closer than the safe distance is counted
+    ts = np.linspace(traj.times_s[0], traj.times_s[-1], 20001)
+    pos = traj.positions_at(ts)
+    close = sum(1 for a, b in itertools.combinations(range(traj.n_uavs), 2)
+                if np.linalg.norm(pos[a] - pos[b], axis=1).min() < 1.5 - 1e-6)
+    assert res.violations >= close
+    assert res.violations - close <= 1  # a pair within sampling resolution of the boundary at most
+
+
+def test_degenerate_motions():
+    # two UAVs meet exactly at t = 1 (distance 0), a third and a fourth fly in formation 3 m apart, a fifth hovers
+    c = np.zeros((5, 1, 4, 3))
+    c[0, 0, 0], c[0, 0, 2] = (-1.0, 10, 0), (1.0, 0, 0)  # x = -1 + t^2: 0 at t = 1
+    c[1, 0, 0], c[1, 0, 1] = (1.0, 10, 0), (-1.0, 0, 0)  # x = 1 - t: 0 at t = 1
+    c[2, 0, 0], c[2, 0, 2], c[2, 0, 3] = (0.0, 0, 0), (0.5, 0.2, 0), (0.1, 0, 0.3)
+    c[3] = c[2]
+    c[3, 0, 0] = (3.0, 0, 0)
+    c[4, 0, 0] = (40.0, 40, 40)
+    traj = Trajectory(np.array([0.0, 2.0]), c)
+    res = min_separation_trajectory(traj, 2.0)
+    assert res.min_distance_m < 1e-9 and res.pair == (1, 2) and abs(res.t_s - 1.0) < 1e-6
+    assert res.violations == 1
+    r34 = poly_closest_approach(c[2:3, 0] - c[3:4, 0], 2.0)[0]
+    assert abs(r34[0] - 3.0) < 1e-12  # constant relative motion
+    # a single instant (no motion) and one UAV
+    hover = np.zeros_like(c)
+    hover[:, :, 0] = c[:, :, 0]
+    still = Trajectory(np.array([0.0, 0.0]), hover)
+    assert min_separation_trajectory(still, 2.0).violations == 0
+    assert min_separation_trajectory(Trajectory(np.array([0.0, 1.0]), c[:1]), 2.0).pair == (0, 0)
+
+
+def test_linear_trajectories_agree_with_the_linear_verifier():
+    rng = np.random.default_rng(3)
+    t = np.array([0.0, 1.0, 2.5, 4.0])
+    p = rng.uniform(-5, 5, (25, 4, 3))
+    a = min_separation(t, p, 2.0)
+    b = min_separation_trajectory(from_timeline(t, p), 2.0)
+    assert abs(a.min_distance_m - b.min_distance_m) < 1e-12 and a.pair == b.pair and a.violations == b.violations
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dynamics_check_matches_dense_sampling(seed):
+    rng = np.random.default_rng(10 + seed)
+    traj = _random_trajectory(rng, 5, 3)
+    chk = check_dynamics(traj, speed_mps=100.0, climb_speed_mps=100.0, accel_mps2=100.0, climb_accel_mps2=100.0)
+    ts = np.linspace(traj.times_s[0], traj.times_s[-1] - 1e-12, 40001)
+    v = traj.derivative_at(ts, 1)
+    a = traj.derivative_at(ts, 2)
+    assert 0 <= chk.max_speed_mps - np.linalg.norm(v[..., :2], axis=2).max() < 1e-3
+    assert 0 <= chk.max_climb_speed_mps - np.abs(v[..., 2]).max() < 1e-3
+    assert 0 <= chk.max_accel_mps2 - np.linalg.norm(a[..., :2], axis=2).max() < 1e-2
+    assert 0 <= chk.max_climb_accel_mps2 - np.abs(a[..., 2]).max() < 1e-2
+    assert chk.max_velocity_jump_mps > 0  # random pieces do not join smoothly, nor start at rest
+    assert not chk.ok and "velocity jumps by" in chk.worst
+    tight = check_dynamics(traj, speed_mps=0.1)
+    assert not tight.ok and tight.worst.startswith("UAV ") and "horizontal speed" in tight.worst
+
+
+def test_segments_round_trip_is_exact(tmp_path):
+    rng = np.random.default_rng(5)
+    traj = _random_trajectory(rng, 4, 3)
+    path = tmp_path / "segments.csv"
+    path.write_text(segments_csv(traj))
+    back = read_segments(path)
+    assert np.array_equal(back.times_s, traj.times_s)
+    assert np.array_equal(back.coeffs, traj.coeffs)  # round-trip number formatting: bit for bit
+
+
+def test_per_uav_breakpoints_merge_onto_one_grid():
+    # UAV 1: one cubic over [0, 3]; UAV 2: two pieces [0, 1], [1, 2], then holds
+    c1 = np.array([[[0, 0, 0], [1, 0, 0], [0.5, 0, 0], [-0.1, 0, 0]]], float)
+    c2a = np.array([[[5, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 0]]], float)
+    c2b = taylor_shift(c2a, 1.0)
+    c2b[:, 2] = (0, 0.3, 0)
+    traj = from_segments([(np.array([0.0]), np.array([3.0]), c1),
+                          (np.array([0.0, 1.0]), np.array([1.0, 2.0]), np.concatenate([c2a, c2b]))])
+    assert traj.times_s.tolist() == [0.0, 1.0, 2.0, 3.0]
+    ts = np.linspace(0, 3, 301)
+    ref1 = c1[0, 0] + ts[:, None] * c1[0, 1] + ts[:, None] ** 2 * c1[0, 2] + ts[:, None] ** 3 * c1[0, 3]
+    assert np.abs(traj.positions_at(ts)[0] - ref1).max() < 1e-12
+    end2 = traj.positions_at([2.0])[1, 0]
+    assert np.abs(traj.positions_at([2.5, 3.0])[1] - end2).max() < 1e-12  # holds after its last segment
+    seg = per_uav_segments(traj)
+    assert len(seg[0][0]) == 1 and len(seg[1][0]) == 3  # UAV 1 merged back to one piece; UAV 2's hold kept
+
+
+@pytest.mark.parametrize("text, message", [
+    ("uav,t_s,x_m\n1,0,0\n", "expected the header uav,t0_s,t1_s,x0,"),
+    ("{h}\n1,0,1,a" + ",0" * 11 + "\n", "line 2 column x0: not a number ('a')"),
+    ("{h}\n1,0,1" + ",0" * 12 + "\n1,1.5,2" + ",0" * 12 + "\n",
+     "line 3: UAV 1 segment starts at 1.5 s, not where the previous one ends (1 s)"),
+    ("{h}\n1,0,1,0,1" + ",0" * 10 + "\n1,1,2" + ",0" * 12 + "\n", "line 3: UAV 1 jumps 1.000 m between segments"),
+    ("{h}\n2,0,1" + ",0" * 12 + "\n", "UAVs must be numbered 1..1, missing UAV 1"),
+    ("{h}\n1,1,1" + ",0" * 12 + "\n", "line 2: t1_s must be after t0_s"),
+    ("{h}\n1,0,1,inf" + ",0" * 11 + "\n", "line 2 column x0: not a finite number ('inf')"),
+])
+def test_bad_segments_files_are_refused(tmp_path, text, message):
+    from formation4d.files import SEGMENT_HEADER
+
+    path = tmp_path / "segments.csv"
+    path.write_text(text.replace("{h}", ",".join(SEGMENT_HEADER)))
+    with pytest.raises(InputError) as exc:
+        read_segments(path)
+    assert str(exc.value).startswith(f"{path}: ") and message in str(exc.value)
+
+
+def test_verify_command_reads_segments(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert main(["demo", "--no-figures", "--out", str(out)]) == 0
+    capsys.readouterr()
+    rc = main(["verify", str(out / "segments.csv"), "--safe-distance", "5", "--speed", "5", "--climb-speed", "2.5",
+               "--accel", "3", "--climb-accel", "2"])
+    stdout = capsys.readouterr().out
+    assert rc == 0 and "VERIFIED" in stdout and "max acceleration 3.000 m/s^2 (limit 3)" in stdout
+    rc = main(["verify", str(out / "segments.csv"), "--safe-distance", "5", "--accel", "2.5"])
+    stdout = capsys.readouterr().out
+    assert rc == 1 and "horizontal acceleration 3.000 m/s^2 > 2.5 m/s^2" in stdout
+    rc = main(["verify", str(out / "trajectories.csv"), "--safe-distance", "5", "--accel", "3"])
+    assert rc == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "acceleration and jerk limits are checked on segments.csv (the exact motion), not on straight lines "
+        "between rows")
