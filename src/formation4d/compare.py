@@ -16,8 +16,10 @@ from .assignment import assign, load_solver
 from .avoidance import get_method
 from .errors import UnsafePlanError
 from .formations import check_formation
-from .params import DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS, Limits
-from .verify import verify_timeline
+from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
+                     Limits)
+from .timelaw import makespan_bound, rest_to_rest_times, smooth_stage
+from .verify import verify_timeline, verify_trajectory
 
 __all__ = ["METHOD_SPECS", "MethodStageRow", "compare_methods", "path_length_m"]
 
@@ -44,11 +46,15 @@ class MethodStageRow:
     extra_distance_m: float
     """Sum over UAVs of flown path length minus the straight-line distance start -> slot."""
     duration_s: float
+    """The stage's makespan under the time law (smooth unless the acceleration limits are inf)."""
     min_separation_m: float
     """Exact minimum distance between any two UAVs during this stage."""
     planning_time_s: float
-    """Assignment + avoidance time of this stage (verification not included)."""
+    """Assignment + avoidance (+ time law) time of this stage (verification not included)."""
     note: str = ""
+    bound_s: float = float("nan")
+    """The acceleration-aware lower bound on the stage's makespan (over all assignments)."""
+    makespan_over_bound: float = float("nan")
 
 
 def path_length_m(positions_m: np.ndarray) -> np.ndarray:
@@ -58,11 +64,15 @@ def path_length_m(positions_m: np.ndarray) -> np.ndarray:
 
 def compare_methods(formations, safe_distance_m: float, cost: str = "squared", methods=METHOD_SPECS,
                     speed_mps: float = DEFAULT_SPEED_MPS, climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
-                    layer_spacing_m: float | None = None, names=None):
+                    layer_spacing_m: float | None = None, names=None, accel_mps2: float = DEFAULT_ACCEL_MPS2,
+                    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2, jerk_mps3: float | None = None):
     """Each method on each stage, from the same assignment (so every method starts each stage from the same
-    slots). Each stage's motion is verified on its own (separation and speed limits). ``names`` label the
-    formations in error messages."""
-    limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m)
+    slots), timed by the same time law as :func:`formation4d.plan.plan` (smooth with finite acceleration
+    limits). Each stage's motion is verified on its own (separation, speed and acceleration limits) and set
+    against the stage's makespan lower bound. ``names`` label the formations in error messages."""
+    limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
+                    accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
+                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3))
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
     forms = [check_formation(f, len(formations[0]), limits.safe_distance_m, names[k])
              for k, f in enumerate(formations)]
@@ -74,6 +84,9 @@ def compare_methods(formations, safe_distance_m: float, cost: str = "squared", m
         a = assign(current, forms[k], cost)
         t_assign = time.perf_counter() - t0
         goals = forms[k][a.slot_of_uav]
+        d = goals - current
+        upper = float(rest_to_rest_times(np.linalg.norm(d[:, :2], axis=1), d[:, 2], limits).max())
+        bound = makespan_bound(current, forms[k], limits, upper_s=upper).bound_s
         for label, method, strategy in methods:
             avoid = get_method(method, strategy)
             t1 = time.perf_counter()
@@ -82,13 +95,25 @@ def compare_methods(formations, safe_distance_m: float, cost: str = "squared", m
             except UnsafePlanError as exc:
                 rows.append(MethodStageRow(k, label, False, False, 0, 0, *([float("nan")] * 4), str(exc)))
                 continue
+            duration, rep = m.duration_s, None
+            if limits.smooth:
+                for merge in ((True, False) if m.phase_breaks is not None else (False,)):
+                    tr, _ = smooth_stage(m.times_s, m.positions_m, limits, m.phase_breaks if merge else None)
+                    rep = verify_trajectory(tr, limits.safe_distance_m, speed_mps=limits.speed_mps,
+                                            climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
+                                            climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3)
+                    duration = tr.duration_s
+                    if rep.ok:
+                        break
             elapsed = t_assign + time.perf_counter() - t1
-            rep = verify_timeline(m.times_s, m.positions_m, limits.safe_distance_m, speed_mps=limits.speed_mps,
-                                  climb_speed_mps=limits.climb_speed_mps)
+            if rep is None:
+                rep = verify_timeline(m.times_s, m.positions_m, limits.safe_distance_m, speed_mps=limits.speed_mps,
+                                      climb_speed_mps=limits.climb_speed_mps)
             straight = np.linalg.norm(goals - current, axis=1)
             extra = float((path_length_m(m.positions_m) - straight).sum())
             rows.append(MethodStageRow(k, label, True, rep.ok, m.layers_used, int(np.abs(m.rising).max()), extra,
-                                       m.duration_s, rep.separation.min_distance_m, elapsed,
-                                       "" if rep.ok else rep.failure()))
+                                       duration, rep.separation.min_distance_m, elapsed,
+                                       "" if rep.ok else rep.failure(), bound,
+                                       duration / bound if bound > 0 else float("nan")))
         current = goals
     return tuple(rows)

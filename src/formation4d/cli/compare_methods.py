@@ -26,16 +26,16 @@ def add_parser(subparsers):
 
 def method_table(rows, fmt="text") -> str:
     """The compare-methods table as aligned text or Markdown."""
-    head = ["stage", "method", "safe", "layers", "max rising", "extra dist (m)", "duration (s)", "min sep (m)",
-            "plan time (ms)"]
+    head = ["stage", "method", "safe", "layers", "max rising", "extra dist (m)", "duration (s)", "bound (s)",
+            "x bound", "min sep (m)", "plan time (ms)"]
     body = []
     for r in rows:
         if not r.planned:
-            body.append([str(r.stage), r.method, "no plan", "-", "-", "-", "-", "-", "-"])
+            body.append([str(r.stage), r.method, "no plan", "-", "-", "-", "-", f"{r.bound_s:.2f}", "-", "-", "-"])
             continue
         body.append([str(r.stage), r.method, "yes" if r.safe else "NO", str(r.layers_used), str(r.max_rising),
-                     f"{r.extra_distance_m:.1f}", f"{r.duration_s:.2f}", f"{r.min_separation_m:.3f}",
-                     f"{r.planning_time_s * 1000:.1f}"])
+                     f"{r.extra_distance_m:.1f}", f"{r.duration_s:.2f}", f"{r.bound_s:.2f}",
+                     f"{r.makespan_over_bound:.2f}", f"{r.min_separation_m:.3f}", f"{r.planning_time_s * 1000:.1f}"])
     if fmt == "md":
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(b) + " |" for b in body]
@@ -49,7 +49,8 @@ def cmd_compare_methods(args) -> int:
 
     forms, names, settings, _, _ = load_inputs(args.inputs)
     settings = resolve_settings(args, settings)
-    limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m") if k in settings}
+    limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2",
+                                       "climb_accel_mps2", "jerk_mps3") if k in settings}
     rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), names=names,
                            **limits)
     print(method_table(rows), end="")
