@@ -8,6 +8,15 @@ peak resident memory, and the speed-up of the verifier's broad phase over an all
 timeline, measured in the same run (for large N the all-pairs check is timed on a random sample of pairs and
 scaled up; the table says so). Then, for ``--cli-sizes``, whole command runs (imports included) of
 ``formation4d plan`` against ``benchmarks/allpairs_baseline.py`` on the same CSVs.
+
+``--time-law`` (run for ``--law-sizes``): plan + verify with the default smooth time law (3 m/s^2 horizontal,
+2 m/s^2 vertical) beside the idealised constant-speed timing (``accel inf``) at the same N, the makespan of each
+against the stage's acceleration-aware lower bound, the size of ``trajectories.csv``, and the baseline other
+show planners fly: synchronized straight lines with one shared minimum-jerk time curve per stage
+(s = 10 u^3 - 15 u^4 + 6 u^5, peak speed 1.875 D / T, peak acceleration 5.7735 D / T^2, so T is the smallest
+that keeps every UAV within the same speed and acceleration limits), with its makespan and its exact minimum
+separation (a shared time law keeps the straight lines' relative paths, so that is the straight lines' closest
+approach).
 Figures are printed, never asserted.
 """
 
@@ -84,6 +93,69 @@ def plan_verify_s(plan, total, assign_s, avoid_s):
     return total - assign_s - avoid_s
 
 
+def law(n: int) -> dict:
+    """Smooth vs idealised timing and the minimum-jerk baseline at N (module docstring)."""
+    import numpy as np
+
+    import formation4d as f4d
+    from formation4d.files import trajectories_csv
+    from formation4d.verify import min_separation
+
+    forms = show(n)
+    out = {"n": n}
+    for key, acc in (("ideal", (math.inf, math.inf)), ("smooth", (3.0, 2.0))):
+        t0 = time.perf_counter()
+        pl = f4d.plan(forms, 2.0, accel_mps2=acc[0], climb_accel_mps2=acc[1])
+        out[key + "_s"] = time.perf_counter() - t0
+        out[key + "_ok"] = pl.report.ok
+        out[key + "_makespan"] = [s.duration_s for s in pl.stages]
+        out[key + "_min_sep"] = pl.report.separation.min_distance_m
+        if key == "smooth":
+            out["bound"] = [s.bound.bound_s for s in pl.stages]
+            out["bound_exact"] = [s.bound.exact for s in pl.stages]
+            out["rows"] = sum(len(w[0]) for w in pl.waypoints)
+            out["csv_mb"] = len(trajectories_csv(pl.waypoints)) / 1e6
+            # the minimum-jerk baseline on the same assignments
+            lim = pl.limits
+            mj, mj_sep = [], []
+            current = forms[0]
+            for s in pl.stages:
+                goals = forms[s.index][s.assignment.slot_of_uav]
+                d = goals - current
+                dh, dz = np.linalg.norm(d[:, :2], axis=1).max(), np.abs(d[:, 2]).max()
+                mj.append(max(1.875 * dh / lim.speed_mps, math.sqrt(5.7735 * dh / lim.accel_mps2),
+                              1.875 * dz / lim.climb_speed_mps, math.sqrt(5.7735 * dz / lim.climb_accel_mps2)))
+                mj_sep.append(min_separation(np.array([0.0, 1.0]), np.stack([current, goals], axis=1),
+                                             2.0).min_distance_m)
+                current = goals
+            out["minjerk_makespan"] = mj
+            out["minjerk_min_sep"] = min(mj_sep)
+    out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return out
+
+
+def print_law(sizes):
+    print("\ntime law: smooth (3 m/s^2, 2 m/s^2) vs idealised (accel inf), same show, d_safe 2 m; makespans per "
+          "stage; bound = acceleration-aware lower bound (* relaxed above 2000 UAVs)")
+    print(f"{'N':>6} {'ideal s':>8} {'smooth s':>9} {'ratio':>6} {'ideal makespan':>16} {'smooth makespan':>16} "
+          f"{'bound':>14} {'x bound':>10} {'min-jerk':>14} {'rows':>8} {'csv MB':>7} {'min sep':>8} {'mj sep':>7}")
+    for n in sizes:
+        r = subprocess.run([sys.executable, __file__, "--law-one", str(n)], capture_output=True, text=True)
+        if r.returncode:
+            print(f"{n:>6} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+            continue
+        d = json.loads(r.stdout.strip().splitlines()[-1])
+        f = lambda xs: "/".join(f"{x:.1f}" for x in xs)  # noqa: E731
+        ratio = "/".join(f"{m / b:.2f}" for m, b in zip(d["smooth_makespan"], d["bound"]))
+        star = "" if all(d["bound_exact"]) else "*"
+        print(f"{n:>6} {d['ideal_s']:8.2f} {d['smooth_s']:9.2f} {d['smooth_s'] / d['ideal_s']:5.2f}x "
+              f"{f(d['ideal_makespan']):>16} {f(d['smooth_makespan']):>16} {f(d['bound']) + star:>14} {ratio:>10} "
+              f"{f(d['minjerk_makespan']):>14} {d['rows']:>8} {d['csv_mb']:7.1f} {d['smooth_min_sep']:8.3f} "
+              f"{d['minjerk_min_sep']:7.3f}", flush=True)
+    print("ideal s / smooth s: plan + verify wall time; min sep: the smooth plan's exact minimum separation; mj sep: "
+          "the minimum-jerk straight lines' (no avoidance)")
+
+
 def cli_runs(n: int) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -109,10 +181,19 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="100,1000,3000,5000,16000")
     ap.add_argument("--cli-sizes", default="1000,3000")
+    ap.add_argument("--law-sizes", default="1000,5000,16000")
+    ap.add_argument("--time-law", action="store_true", help="only the time-law comparison (for --law-sizes)")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--law-one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(one(args.one)))
+        return
+    if args.law_one:
+        print(json.dumps(law(args.law_one)))
+        return
+    if args.time_law:
+        print_law([int(x) for x in args.law_sizes.split(",") if x])
         return
     print("two-stage show: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method (layers), "
           "squared cost")
@@ -131,6 +212,7 @@ def main():
     print("verify s: everything in plan() besides assignment and avoidance (waypoints + exact verification); "
           "speed-up: all-pairs exact check / broad-phase check of the same timeline; * = all-pairs timed on a "
           "random sample of 3,000,000 pairs and scaled to all N(N-1)/2")
+    print_law([int(x) for x in args.law_sizes.split(",") if x])
     sizes = [int(x) for x in args.cli_sizes.split(",") if x]
     if sizes:
         print("\nwhole runs on the same CSVs, imports included (wall clock):")
