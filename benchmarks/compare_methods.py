@@ -1,7 +1,12 @@
 """The compare-methods tables in README: paper vs layers vs stagger on the demo and generated scenarios.
 
     python benchmarks/compare_methods.py      # prints Markdown
+
+Every table is timed by the default smooth time law (3 m/s^2 horizontal, 2 m/s^2 vertical); the last one is the
+demo again under the idealised constant-speed timing (``--accel inf``), the paper's own model.
 """
+
+import math
 
 from pathlib import Path
 
@@ -33,6 +38,12 @@ def main():
     print("**random 3D boxes (40 UAVs in 30 x 30 x 15 m, d_safe 2 m)** (`formation4d compare-methods "
           "examples/box3d_0.csv examples/box3d_1.csv examples/box3d_2.csv --safe-distance 2 --speed 8 "
           "--climb-speed 3 --out DIR`)\n")
+    print(method_table(rows, "md"))
+    sc = load_scenario(EX / "demo.toml")
+    rows = compare_methods(sc.formations, sc.settings["safe_distance_m"], cost="distance",
+                           accel_mps2=math.inf, climb_accel_mps2=math.inf)
+    print("**demo, distance cost, idealised timing** (`formation4d compare-methods examples/demo.toml --cost distance "
+          "--accel inf --out DIR`)\n")
     print(method_table(rows, "md"))
 
 
