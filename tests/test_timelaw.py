@@ -1,6 +1,7 @@
 """The smooth time law: profiles within their limits, plans that fly as verified, the makespan bound."""
 
 import itertools
+from pathlib import Path
 import math
 
 import numpy as np
@@ -162,3 +163,30 @@ def test_show_transitions_fly_close_to_the_bound():
     for s in pl.stages:
         assert s.bound.exact and s.duration_s / s.bound.bound_s <= 1.25
     _check_flyable(pl)
+
+
+def test_cli_limits_and_plan_json(tmp_path, capsys):
+    import json
+
+    from formation4d.cli import main
+
+    assert main(["plan", "examples/demo.toml", "--accel", "inf", "--out", str(tmp_path / "a")]) == 0
+    doc = json.loads((tmp_path / "a" / "plan.json").read_text())
+    sc = doc["scenario"]
+    assert (sc["accel_mps2"], sc["climb_accel_mps2"], sc["jerk_mps3"]) == (None, None, None)  # None = unlimited
+    assert sc["time_law"].startswith("idealised: constant speed per leg")
+    assert [round(s["makespan_s"], 2) for s in doc["stages"]] == [14.27, 11.03]
+    toml = tmp_path / "s.toml"
+    toml.write_text((Path("examples/demo.toml").read_text()
+                     .replace("[limits]", "[limits]\naccel_mps2 = 2.0\nclimb_accel_mps2 = 1.0\njerk_mps3 = 3.0")))
+    assert main(["plan", str(toml), "--out", str(tmp_path / "b")]) == 0
+    out = capsys.readouterr().out
+    assert "time law: smooth: S-curve, jerk <= 3 m/s^3, acceleration <= 2 m/s^2 horizontal and 1 m/s^2 vertical" in out
+    doc = json.loads((tmp_path / "b" / "plan.json").read_text())
+    v = doc["verification"]
+    assert v["ok"] and v["max_accel_mps2"] <= 2.0 + 1e-9 and v["max_climb_accel_mps2"] <= 1.0 + 1e-9
+    assert all(s["bound_s"] <= s["makespan_s"] and s["bound_exact"] for s in doc["stages"])
+    with pytest.raises(SystemExit) as exc:
+        main(["plan", "examples/demo.toml", "--accel", "0", "--out", str(tmp_path / "c")])
+    assert exc.value.code == 2
+    assert "argument --accel: expected a positive number or inf, got '0'" in capsys.readouterr().err
