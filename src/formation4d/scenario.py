@@ -43,12 +43,25 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text"]
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS"]
 
 _LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
                "jerk_mps3")
 _MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
 _PLANNER_KEYS = ("method", "cost", "strategy")
+
+LIMIT_BOUNDS = {
+    "safe_distance_m": (1e-3, 1e4),
+    "speed_mps": (1e-3, 1e3),
+    "climb_speed_mps": (1e-3, 1e3),
+    "accel_mps2": (1e-3, 1e4),
+    "climb_accel_mps2": (1e-3, 1e4),
+    "jerk_mps3": (1e-3, 1e6),
+    "layer_spacing_m": (1e-3, 1e4),
+}
+"""Documented bounds of the limits (TOML ``[limits]`` and the CLI flags), inclusive; ``inf`` stays allowed where
+it means "no limit" (accelerations, jerk). Outside them times or distances would lose precision or overflow
+(``--speed 1e11`` makes legs of 1e-10 s)."""
 _TOP_KEYS = ("name", "description", "limits", "planner", "formations", "origin")
 
 
@@ -67,7 +80,7 @@ class Scenario:
 
 def _shape_formation(spec: dict, where: str) -> np.ndarray:
     shape = spec.get("shape")
-    if shape not in SHAPES:
+    if not isinstance(shape, str) or shape not in SHAPES:
         raise InputError(f"{where}: unknown shape {shape!r}, expected one of {', '.join(SHAPES)} or a csv = \"file\"")
     fn = SHAPES[shape]
     params = inspect.signature(fn).parameters
@@ -111,18 +124,35 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
                                           and (math.isfinite(v) or (k in _MAY_BE_INF and v > 0))):
                 raise InputError(f"{source}: [limits] {k} must be a number{' (or inf)' if k in _MAY_BE_INF else ''}, "
                                  f"got {v!r}")
+            if table == "limits" and math.isfinite(v):
+                lo, hi = LIMIT_BOUNDS[k]
+                if not lo <= v <= hi:
+                    raise InputError(f"{source}: [limits] {k} must be from {lo:g} to {hi:g} (the documented bound), "
+                                     f"got {v!r}")
+            if table == "planner" and not isinstance(v, str):
+                raise InputError(f"{source}: [planner] {k} must be a string, got {v!r}")
             settings[k] = float(v) if table == "limits" else v
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise InputError(f"{source}: {key} must be a string, got {data[key]!r}")
     specs = data.get("formations")
     if not isinstance(specs, list) or len(specs) < 2:
         raise InputError(f"{source}: expected at least two [[formations]] (a start and a target)")
     forms, names = [], []
     for k, spec in enumerate(specs):
+        if not isinstance(spec, dict):
+            raise InputError(f"{source}: formations[{k}] must be a table ([[formations]] with shape = ... or "
+                             f"csv = ...), got {spec!r}")
+        if not isinstance(spec.get("name", ""), str):
+            raise InputError(f"{source}: formations[{k}] name must be a string, got {spec['name']!r}")
         name = str(spec.get("name", f"formation {k}"))
         where = f"{source}: formations[{k}] ({name})"
         if "csv" in spec:
             extra = [key for key in spec if key not in ("csv", "name")]
             if extra:
                 raise InputError(f"{where}: a csv formation takes no {extra[0]!r}")
+            if not isinstance(spec["csv"], str) or not spec["csv"]:
+                raise InputError(f"{where}: csv must be a file name (a string), got {spec['csv']!r}")
             path = Path(spec["csv"])
             if not path.is_absolute() and base_dir is not None:
                 path = base_dir / path
@@ -132,7 +162,9 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
         names.append(name)
     origin = data.get("origin")
     if origin is not None:
-        if not (isinstance(origin, list) and len(origin) in (2, 3) and all(isinstance(v, (int, float)) for v in origin)):
+        if not (isinstance(origin, list) and len(origin) in (2, 3)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin)
+                and -90 <= origin[0] <= 90 and -180 <= origin[1] <= 180):
             raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], got {origin!r}")
         origin = tuple(float(v) for v in origin) + ((0.0,) if len(origin) == 2 else ())
     return Scenario(str(data.get("name", Path(source).stem)), tuple(forms), tuple(names), settings, origin)

@@ -289,9 +289,11 @@ def stagger_clearance(si, gi, di, sj, gj, dj, duration):
     return np.minimum(d1, d2)
 
 
-def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """One stage with departure delays instead of altitude layers (module docstring)."""
+def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests: int | None = None) -> StageMotion:
+    """One stage with departure delays instead of altitude layers (module docstring). ``max_pair_tests`` bounds
+    the search (pairs tested exactly, summed over all tries); beyond it the method gives up."""
     n = len(starts)
+    tests = 0
     safe = limits.safe_distance_m
     tau = safe / limits.speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
@@ -311,6 +313,9 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
                 k_of[i] = 0
                 continue
             for k in range(K + 1):
+                tests += len(nb) + 1
+                if max_pair_tests is not None and tests > max_pair_tests:
+                    raise UnsafePlanError(f"stagger: gave up after {max_pair_tests} exact pair tests")
                 d = stagger_clearance(
                     np.broadcast_to(starts[i], (len(nb), 3)), np.broadcast_to(goals[i], (len(nb), 3)),
                     np.full(len(nb), k * tau), starts[nb], goals[nb], k_of[nb] * tau, duration)
@@ -369,10 +374,12 @@ def hybrid_clearance(si, gi, Li, di, sj, gj, Lj, dj, dh, vz, tt, extra):
     return best
 
 
-def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests: int | None = None) -> StageMotion:
     """Altitude layers and departure delays together: for K = 0, 1, 2, ... each UAV (most conflicts first)
-    takes the lowest layer, then the smallest delay (of at most K tau), that is clear of every UAV placed."""
+    takes the lowest layer, then the smallest delay (of at most K tau), that is clear of every UAV placed.
+    ``max_pair_tests`` bounds the search as in :func:`stagger`."""
     n = len(starts)
+    tests = 0
     safe, dh, vz = limits.safe_distance_m, limits.layer_height_m, limits.climb_speed_mps
     tau = safe / limits.speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
@@ -393,6 +400,9 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
             placed = False
             for cand_l in range(max_layers + 1):
                 for cand_k in range(K + 1):
+                    tests += m + 1
+                    if max_pair_tests is not None and tests > max_pair_tests:
+                        raise UnsafePlanError(f"layers + delays: gave up after {max_pair_tests} exact pair tests")
                     if m == 0 or hybrid_clearance(
                             np.broadcast_to(starts[i], (m, 3)), np.broadcast_to(goals[i], (m, 3)), np.full(m, cand_l),
                             np.full(m, cand_k * tau), starts[nb], goals[nb], L[nb], k_of[nb] * tau, dh, vz, tt,
@@ -418,21 +428,40 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
     return StageMotion(times, pos, L, delays, "layers+stagger", (note,))
 
 
+SEARCH_PAIR_TESTS = 6_000
+"""Bound on the exact pair tests of each fallback search (``stagger``, then ``hybrid``) in :func:`altitude`:
+it keeps the default method within seconds (success or exit 1 within 20 s for N <= 200)."""
+
+
 def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """The default: altitude layers; in the rare stage where no layering exists (3D formations whose vertical
-    order must invert: i starts below j but ends above it), time offsets, then both together."""
+    order must invert: i starts below j but ends above it), time offsets, then both together (each search
+    bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always succeeds
+    on formations spaced at least d_safe apart)."""
+    from .sequential import sequential
+
     try:
         return layers(starts, goals, limits)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
-    for fn in (offsets, stagger, hybrid):
+    tries = (offsets, lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS),
+             lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS), sequential)
+    for name, fn in zip(("offsets", "stagger", "hybrid", "sequential"), tries):
         try:
             m = fn(starts, goals, limits)
         except UnsafePlanError as exc:
-            why += f"; {fn.__name__}: {exc}"
+            why += f"; {name}: {exc}"
             continue
         return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
     raise UnsafePlanError(why)
+
+
+def sequential_fallback(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """:func:`formation4d.avoidance.sequential.sequential`, for :func:`formation4d.plan.plan`'s retry when the
+    stage a method made does not verify under the smooth time law."""
+    from .sequential import sequential
+
+    return sequential(starts, goals, limits)
 
 
 def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:

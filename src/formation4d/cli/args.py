@@ -12,7 +12,7 @@ from ..assignment import COSTS
 from ..avoidance import METHODS, STRATEGIES
 from ..errors import InputError
 from ..formations import from_csv
-from ..scenario import load_scenario
+from ..scenario import LIMIT_BOUNDS, load_scenario
 
 __all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs", "add_inputs", "bounded", "BOUNDS",
            "resolve_settings", "load_inputs"]
@@ -45,17 +45,8 @@ def positive_or_inf(text: str) -> float:
     return v
 
 
-BOUNDS = {
-    "safe_distance_m": (1e-3, 1e4),
-    "speed_mps": (1e-3, 1e3),
-    "climb_speed_mps": (1e-3, 1e3),
-    "accel_mps2": (1e-3, 1e4),
-    "climb_accel_mps2": (1e-3, 1e4),
-    "jerk_mps3": (1e-3, 1e6),
-    "layer_spacing_m": (1e-3, 1e4),
-}
-"""Documented bounds of the limits (CLI flags and TOML ``[limits]``), inclusive; ``inf`` stays allowed where it
-means "no limit" (accelerations, jerk). Outside them times or distances would lose precision or overflow."""
+BOUNDS = LIMIT_BOUNDS
+"""The documented bounds of the limits (:data:`formation4d.scenario.LIMIT_BOUNDS`)."""
 
 
 def bounded(key: str, inf_ok: bool = False):
