@@ -49,6 +49,7 @@ __all__ = [
     "write_outputs",
     "check_out_dir",
     "read_manifest",
+    "current_generation",
     "check_plan_json",
     "PLAN_OUTPUTS",
     "STORE",
@@ -112,7 +113,7 @@ def read_trajectories(path):
             raise InputError(f"{path}: line {line_no} column uav: not an integer ({row[idx[0]]!r})") from None
         if not 1 <= uav <= MAX_UAVS:
             raise InputError(f"{path}: line {line_no} column uav: expected a UAV number from 1 to {MAX_UAVS} "
-                             f"(the fleet-size bound), got {row[idx[0]].strip()[:30]}")
+                             f"(the fleet-size bound), got {row[idx[0]].strip()[:40]}")
         vals = []
         for name, i in zip(TRAJECTORY_HEADER[1:], idx[1:]):
             try:
@@ -205,7 +206,7 @@ def read_segments(path):
     if wrong.any():
         bad = int(np.flatnonzero(wrong)[0])
         raise InputError(f"{path}: line {bad + 2} column uav: expected a UAV number from 1 to {MAX_UAVS} "
-                         f"(the fleet-size bound), got {rows[bad + 1][0].strip()[:30]}")
+                         f"(the fleet-size bound), got {rows[bad + 1][0].strip()[:40]}")
     limit = np.array([MAX_TIME_S, MAX_TIME_S] + [MAX_COORD_M] * 12)
     over = np.abs(data[:, 1:]) > limit
     if over.any():
@@ -522,12 +523,12 @@ def _is_our_link(path: Path, name: str) -> bool:
 def _clean_stale(out_dir: Path, store: Path) -> None:
     """Remove what killed runs left behind (called with the lock held, so no live run owns any of it): every
     generation but the current one, half-made links, folders set aside for deletion."""
-    try:
-        current = os.readlink(store / "current")
-    except OSError:
-        current = None
+    keep = {"lock", "current", "previous"}
+    for link in ("current", "previous"):
+        with contextlib.suppress(OSError):
+            keep.add(os.readlink(store / link))
     for p in store.iterdir():
-        if p.name in ("lock", "current") or p.name == current:
+        if p.name in keep:
             continue
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p, ignore_errors=True)
@@ -599,7 +600,7 @@ def check_out_dir(out_dir) -> Path:
     return out_dir
 
 
-def write_outputs(out_dir, files: dict, writers=(), remove=()) -> list[Path]:
+def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | None = None) -> list[Path]:
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
     ``out_dir``, all or nothing, even under ``kill -9``. Returns the paths written.
 
@@ -611,7 +612,10 @@ def write_outputs(out_dir, files: dict, writers=(), remove=()) -> list[Path]:
     carried into the new one (hard links), except the names in ``remove`` (``PLAN_OUTPUTS`` for a new plan).
     A manifest (:data:`MANIFEST`) lists what formation4d wrote; nothing else in the folder is ever replaced
     or deleted, except an entry in the way of a name being written. Concurrent writers into one folder are
-    serialised by a lock (``.formation4d/lock``); leftovers of killed runs are removed by the next one."""
+    serialised by a lock (``.formation4d/lock``); leftovers of killed runs are removed by the next one. With
+    ``expect`` (a :func:`current_generation` name read before the work began), nothing is written if another
+    run replaced the plan meanwhile (exit 2), so what is added (figures, exports) always belongs to the plan
+    beside it."""
     out_dir = check_out_dir(out_dir)
     store = out_dir / STORE
     try:
@@ -621,12 +625,22 @@ def write_outputs(out_dir, files: dict, writers=(), remove=()) -> list[Path]:
         raise InputError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
     try:
         with _locked(store / "lock"):
-            return _write_generation(out_dir, store, files, writers, set(remove))
+            return _write_generation(out_dir, store, files, writers, set(remove), expect)
     except PermissionError as exc:
         raise InputError(f"{out_dir}: cannot write there ({exc.strerror or exc})") from None
 
 
-def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set) -> list[Path]:
+def current_generation(out_dir) -> str | None:
+    """The name of the generation folder the plan folder shows now (``None`` if formation4d has not written
+    there). A reader that wants one consistent plan while others may write reads from
+    ``out_dir/.formation4d/<that name>/`` (kept until the write after next)."""
+    try:
+        return os.readlink(Path(out_dir) / STORE / "current")
+    except OSError:
+        return None
+
+
+def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set, expect) -> list[Path]:
     _clean_stale(out_dir, store)
     old = read_manifest(out_dir)
     gen = Path(tempfile.mkdtemp(prefix="gen-", dir=store))
@@ -659,12 +673,20 @@ def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: 
         (gen / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
         for name in sorted(tops | {MANIFEST}):
             _point(out_dir, store, name)
+        before = current_generation(out_dir)
+        if expect is not None and before != expect:
+            raise InputError(f"{out_dir}: the plan was replaced while this command ran; nothing written, run it "
+                             "again")
         link = store / f"current-{uuid.uuid4().hex[:8]}"
         os.symlink(gen.name, link)
         os.replace(link, store / "current")  # the switch: one atomic rename
     except BaseException:
         shutil.rmtree(gen, ignore_errors=True)
         raise
+    if before is not None:  # kept until the next write, for readers that resolved it just before the switch
+        link = store / f"previous-{uuid.uuid4().hex[:8]}"
+        os.symlink(before, link)
+        os.replace(link, store / "previous")
     if old is not None:
         for name in old["names"]:
             if name not in tops and name != MANIFEST and _is_our_link(out_dir / name, name):

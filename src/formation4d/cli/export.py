@@ -27,14 +27,16 @@ def add_parser(subparsers):
 
 def cmd_export(args) -> int:
     from ..errors import InputError
-    from ..files import write_outputs
+    from ..files import STORE, current_generation, write_outputs
     from ..export import build_exports, parse_formats
 
     formats = parse_formats(args.format)
     d = Path(args.dir)
     if not d.is_dir():
         raise InputError(f"{d}: no such folder (expected a plan folder holding trajectories.csv)")
-    files = build_exports(d, origin=args.origin, formats=formats, firmware=args.firmware)
-    written = write_outputs(d, files)
+    gen = current_generation(d)  # read one plan even if another run replaces it meanwhile
+    src = d if gen is None else d / STORE / gen
+    files = build_exports(src, origin=args.origin, formats=formats, firmware=args.firmware)
+    written = write_outputs(d, files, expect=gen)
     print(f"exported {', '.join(formats)} for {d}: wrote {len(written)} files to {d / 'export'}")
     return 0

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
-from ..files import write_outputs
+from ..files import STORE, current_generation, write_outputs
 
 __all__ = ["add_parser", "cmd_plot"]
 
@@ -27,9 +27,11 @@ def cmd_plot(args) -> int:
         raise InputError(f"{plan_dir}: no such folder")
     from ..plotting import load_plan_dir, write_figures  # the edge: matplotlib/plotly only when asked
 
-    load_plan_dir(plan_dir)  # bad input fails here, before any file is written
+    gen = current_generation(plan_dir)  # read one plan even if another run replaces it meanwhile
+    src = plan_dir if gen is None else plan_dir / STORE / gen
+    load_plan_dir(src)  # bad input fails here, before any file is written
     t0 = time.perf_counter()
-    written = write_outputs(plan_dir, {}, [lambda tmp: write_figures(plan_dir, out_dir=tmp)])
+    written = write_outputs(plan_dir, {}, [lambda tmp: write_figures(src, out_dir=tmp)], expect=gen)
     print(f"wrote {len(written)} files to {plan_dir} in {time.perf_counter() - t0:.2f} s: "
           + ", ".join(str(p.relative_to(plan_dir)) for p in written))
     return 0
