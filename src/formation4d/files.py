@@ -75,8 +75,11 @@ def trajectories_csv(waypoints) -> str:
     buf = io.StringIO()
     buf.write(",".join(TRAJECTORY_HEADER) + "\n")
     for i, (t, p) in enumerate(waypoints):
-        prev = -math.inf
+        prev, prev_t, prev_p = -math.inf, None, None
         for tk, pk in zip(t, p):
+            if prev_t is not None and tk == prev_t and np.array_equal(pk, prev_p):
+                continue  # a zero-length stage repeats the row: one row says it (times must ascend)
+            prev_t, prev_p = tk, pk
             ts = _fmt(tk)
             if float(ts) <= prev:  # rows closer than 1 ns: write the time in full so it still ascends
                 ts = repr(float(tk))
@@ -282,6 +285,10 @@ def _report_json(report) -> dict:
         "max_velocity_jump_mps": None if report.speeds is None else report.speeds.max_velocity_jump_mps,
         "duration_s": report.duration_s,
         "n_uavs": report.n_uavs,
+        "margins": None if report.margins is None else {
+            "position_error_m": report.margins.position_error_m, "start_jitter_s": report.margins.start_jitter_s,
+            "worst_case_m": report.margins.worst_m, "pair": list(report.margins.pair), "t_s": report.margins.t_s,
+            "holds": report.margins.ok, "statement": report.margins.statement()},
     }
 
 
@@ -352,6 +359,9 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "climb_accel_mps2": _finite_or_none(lim.climb_accel_mps2),
             "jerk_mps3": lim.jerk_mps3,
             "time_law": time_law(lim),
+            "profile": plan.profile,
+            "position_error_m": None if plan.margins is None else plan.margins[0],
+            "start_jitter_s": None if plan.margins is None else plan.margins[1],
             "formations": [{"name": nm, "slots": np.asarray(f).tolist()} for nm, f in zip(names, plan.formations)],
         },
         "stages": stages,

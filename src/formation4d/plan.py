@@ -19,11 +19,11 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
                      Limits)
-from .timelaw import MakespanBound, makespan_bound, rest_to_rest_times, smooth_stage
+from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_stage
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
-from .verify import VerificationReport, verify_trajectory, verify_waypoints
+from .verify import VerificationReport, timing_margins, verify_trajectory, verify_waypoints
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -91,6 +91,10 @@ class Plan:
     corners: tuple = ()
     """Per UAV ``(t_s, xyz_m)``: the corner waypoints (where the UAV comes to rest or turns), for the per-UAV
     waypoint tables and autopilot missions."""
+    profile: str = "shared"
+    """The time-law profile the plan flies (``shared`` or ``mission``; see :mod:`formation4d.timelaw.smooth`)."""
+    margins: tuple | None = None
+    """``(position_error_m, start_jitter_s)`` the plan was made to keep, or None."""
 
     @property
     def n_uavs(self) -> int:
@@ -121,6 +125,9 @@ def plan(
     accel_mps2: float = DEFAULT_ACCEL_MPS2,
     climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2,
     jerk_mps3: float | None = None,
+    profile: str = "shared",
+    position_error_m: float = 0.0,
+    start_jitter_s: float = 0.0,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -129,9 +136,21 @@ def plan(
     ``altitude`` (default), ``stagger`` or ``auto``), ``paper`` or ``straight``. With finite ``accel_mps2`` /
     ``climb_accel_mps2`` (the default) every stage gets the smooth, acceleration-limited time law
     (:mod:`formation4d.timelaw`) and the exact polynomial verifier; ``accel_mps2=inf`` (with
-    ``climb_accel_mps2=inf``) keeps the idealised constant-speed timing. Raises :class:`InputError` on bad input
-    and :class:`UnsafePlanError` when the plan does not verify.
+    ``climb_accel_mps2=inf``) keeps the idealised constant-speed timing. ``profile`` is ``shared`` (one
+    profile per phase for every UAV) or ``mission`` (each UAV flies its leg at the full limits, then waits: what
+    a waypoint mission flies; falls back to ``shared`` where it does not verify).
+
+    Margins: with ``position_error_m`` E the UAVs are planned at least d_safe + 2E apart; with
+    ``start_jitter_s`` J the plan must keep d_safe when any UAV runs up to J s early or late (the verifier's
+    conservative bound, :func:`formation4d.verify.timing_margins`; phases are slowed down until it holds).
+    ``report.margins`` states both. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    the plan does not verify.
     """
+    for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+    if profile not in PROFILES:
+        raise InputError(f"unknown profile {profile!r}, expected one of {', '.join(PROFILES)}")
     limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
                     accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
                     jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3))
@@ -144,9 +163,17 @@ def plan(
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
     first = np.asarray(formations[0], dtype=float)
     n = len(first) if first.ndim == 2 else 0
+    margins = position_error_m > 0 or start_jitter_s > 0
+    planned = replace(limits, safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
     checked = []
     for k, f in enumerate(formations):
-        arr = check_formation(f, n if k else len(np.atleast_2d(f)), limits.safe_distance_m, names[k])
+        try:
+            arr = check_formation(f, n if k else len(np.atleast_2d(f)), planned.safe_distance_m, names[k])
+        except InputError as exc:
+            if position_error_m > 0:
+                raise InputError(f"{exc} (the safe distance {limits.safe_distance_m:g} m plus twice the position "
+                                 f"error {position_error_m:g} m)") from None
+            raise
         arr.setflags(write=False)
         checked.append(arr)
     load_solver(n)  # import time is not planning time
@@ -159,11 +186,11 @@ def plan(
         c1 = time.perf_counter()
         goals = goals_all[a.slot_of_uav]
         try:
-            motion = avoid(current, goals, limits)
+            motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
             raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
-        capt = cost == "squared" and a.optimal and capt_guarantee(current, goals_all, limits.safe_distance_m)
+        capt = cost == "squared" and a.optimal and capt_guarantee(current, goals_all, planned.safe_distance_m)
         solved.append((k, a, motion, current, goals, c1 - c0, c2 - c1, capt))
         current = goals
         if progress:
@@ -176,16 +203,26 @@ def plan(
                 "assignment minimises the sum of squared distances, so synchronized straight lines are proven safe "
                 "(Turpin, Michael & Kumar 2014); verified anyway"
             )
+    margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     if not limits.smooth:
         result = _idealised(checked, limits, method, strategy, cost, solved, notes)
     else:
-        result = _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases=True)
-        if not result.report.ok and any(s[2].phase_breaks is not None for s in solved):
-            fallback = _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases=False)
-            if fallback.report.ok:
-                result = replace(fallback, notes=fallback.notes + (
-                    "time law: the merged climb/transit/descent phases did not verify "
-                    f"({result.report.failure()}); every UAV now comes to rest at every grid instant of its method",))
+        result = None
+        tried = []
+        for prof, merge in ((profile, True), ("shared", True), ("shared", False)):
+            if (prof, merge) in tried or (not merge and all(s[2].phase_breaks is None for s in solved)):
+                continue
+            tried.append((prof, merge))
+            cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args)
+            if result is not None and cand.report.ok:
+                cand = replace(cand, notes=cand.notes + (
+                    f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
+                    f"({result.report.failure()}); used the {prof} profile"
+                    + ("" if merge else ", every UAV at rest at every grid instant of its method"),))
+            if result is None or cand.report.ok:
+                result = cand
+            if result.report.ok:
+                break
     if not result.report.ok:
         raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
                               report=result.report, plan=result)
@@ -219,14 +256,40 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes) -> Plan:
                 from_timeline(times, pos), waypoints)
 
 
-def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool) -> Plan:
-    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly."""
+def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
+            margins=None, max_rounds: int = 30) -> Plan:
+    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
+    ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
+    round by 1.25x) until it holds or ``max_rounds`` are spent."""
+    stretch = [None] * len(solved)
+    for _ in range(max_rounds if margins and margins[1] > 0 else 1):
+        plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
+                             stretch)
+        m = plan_.report.margins
+        if m is None or m.ok or not plan_.report.safe:
+            return plan_
+        slowed = False
+        for k, s in enumerate(plan_.stages):  # the stage in flight at the worst instant
+            if s.start_time_s - 1e-9 <= m.t_s <= s.end_time_s + 1e-9:
+                rest = np.asarray(s.rest_times_s)
+                phase = int(np.clip(np.searchsorted(rest, m.t_s) - 1, 0, max(len(rest) - 2, 0)))
+                if stretch[k] is None:
+                    stretch[k] = np.ones(max(len(rest) - 1, 1))
+                stretch[k][phase] *= 1.25
+                slowed = True
+                break
+        if not slowed:
+            return plan_
+    return plan_
+
+
+def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch):
     trajs, stages, rests = [], [], []
     t0 = 0.0
-    for k, a, motion, starts, goals, ta, tv, capt in solved:
+    for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
-                                motion.phase_breaks if merge_phases else None)
+                                motion.phase_breaks if merge_phases else None, profile, slow)
         tv += time.perf_counter() - c0
         bound = _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest)))
@@ -238,11 +301,14 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
     waypoints = tuple(sample_rows(traj, CHORD_TOLERANCE_M, keep_times=instants))
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
-    report = verify_trajectory(traj, limits.safe_distance_m, formations=checked, speed_mps=limits.speed_mps,
+    safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
+    report = verify_trajectory(traj, safe, formations=checked, speed_mps=limits.speed_mps,
                                climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
                                climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3)
+    if margins:
+        report = replace(report, margins=timing_margins(traj, limits.safe_distance_m, *margins))
     return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
-                traj, corners)
+                traj, corners, profile, margins)
 
 
 def _corners(rest_t, pos, keep_times, tol_m: float = 1e-9):

@@ -46,9 +46,9 @@ else:  # pragma: no cover
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS"]
 
 _LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
-               "jerk_mps3")
+               "jerk_mps3", "position_error_m", "start_jitter_s")
 _MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
-_PLANNER_KEYS = ("method", "cost", "strategy")
+_PLANNER_KEYS = ("method", "cost", "strategy", "profile")
 
 LIMIT_BOUNDS = {
     "safe_distance_m": (1e-3, 1e4),
@@ -58,6 +58,8 @@ LIMIT_BOUNDS = {
     "climb_accel_mps2": (1e-3, 1e4),
     "jerk_mps3": (1e-3, 1e6),
     "layer_spacing_m": (1e-3, 1e4),
+    "position_error_m": (0.0, 1e3),
+    "start_jitter_s": (0.0, 60.0),
 }
 """Documented bounds of the limits (TOML ``[limits]`` and the CLI flags), inclusive; ``inf`` stays allowed where
 it means "no limit" (accelerations, jerk). Outside them times or distances would lose precision or overflow

@@ -36,6 +36,8 @@ __all__ = [
     "min_separation_trajectory",
     "check_dynamics",
     "verify_trajectory",
+    "MarginCheck",
+    "timing_margins",
     "verify",
     "TOLERANCE_M",
 ]
@@ -109,6 +111,8 @@ class VerificationReport:
     duration_s: float = 0.0
     n_uavs: int = 0
     notes: tuple[str, ...] = field(default=())
+    margins: MarginCheck | None = None
+    """The stated margins (position error, start jitter) and whether the plan keeps them; None: none stated."""
 
     @property
     def safe(self) -> bool:
@@ -120,6 +124,7 @@ class VerificationReport:
             self.safe
             and all(f.formed for f in self.formations)
             and (self.speeds is None or self.speeds.ok)
+            and (self.margins is None or self.margins.ok)
         )
 
     def failure(self) -> str:
@@ -136,6 +141,8 @@ class VerificationReport:
                 parts.append(f"formation {f.index} is never formed (max slot error {f.max_error_m:.3f} m)")
         if self.speeds is not None and not self.speeds.ok:
             parts.append(f"limit exceeded: {self.speeds.worst}")
+        if self.margins is not None and not self.margins.ok:
+            parts.append("margins: " + self.margins.statement())
         return "; ".join(parts) if parts else "verified"
 
     def summary(self) -> str:
@@ -170,6 +177,8 @@ class VerificationReport:
                 f"max climb/descent {sp.max_climb_speed_mps:.3f} m/s (limit {lim(sp.climb_speed_limit_mps)})"
                 + acc + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
             )
+        if self.margins is not None:
+            lines.append("margins: " + self.margins.statement())
         return "\n".join(lines)
 
 
@@ -337,7 +346,7 @@ def _bezier_radius(c, w):
 
 
 def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
-                              max_step_m: float | None = None) -> SeparationResult:
+                              max_step_m: float | None = None, margins_m=None) -> SeparationResult:
     """Exact minimum pairwise distance of a piecewise-polynomial trajectory.
 
     Every piece is one polynomial per UAV. It is cut into sub-intervals in which no UAV strays more than about
@@ -347,6 +356,9 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
     of the minimum there), and :func:`~formation4d.geometry.poly_closest_approach` gives each such pair's exact
     minimum. Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its
     instant are exact (to float round-off), and every pair closer than the safe distance is found.
+
+    ``margins_m`` (N, K), if given, is subtracted per UAV and piece: the result is then the minimum over pairs and
+    instants of distance - m_i - m_j (what :func:`timing_margins` uses), found just as exactly.
     """
     n = traj.n_uavs
     if n < 2:
@@ -366,6 +378,8 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
         if h[k] <= 0:
             continue
         c = traj.coeffs[:, k]
+        mk = None if margins_m is None else np.asarray(margins_m, dtype=float)[:, k]
+        mmax = 0.0 if mk is None else float(mk.max())
         reach_bound = (np.linalg.norm(c[:, 1], axis=1) * h[k] + np.linalg.norm(c[:, 2], axis=1) * h[k] ** 2
                        + np.linalg.norm(c[:, 3], axis=1) * h[k] ** 3)
         m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(reach_bound.max()) / step))))
@@ -377,14 +391,19 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
             dnn, _ = tree.query(centre, k=2)
             u = float(dnn[:, 1].min())
             reach = max(u, safe)
-            pairs = tree.query_pairs(reach + 2 * float(rad.max()), output_type="ndarray")
+            pairs = tree.query_pairs(reach + 2 * float(rad.max()) + 2 * mmax, output_type="ndarray")
             if len(pairs) == 0:
                 continue
             gap = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
-            pairs = pairs[gap <= reach + rad[pairs[:, 0]] + rad[pairs[:, 1]] + TOLERANCE_M]
+            slack = reach + rad[pairs[:, 0]] + rad[pairs[:, 1]] + TOLERANCE_M
+            if mk is not None:
+                slack = slack + mk[pairs[:, 0]] + mk[pairs[:, 1]]
+            pairs = pairs[gap <= slack]
             if len(pairs) == 0:
                 continue
             dist, tau = poly_closest_approach(cq[pairs[:, 0]] - cq[pairs[:, 1]], w)
+            if mk is not None:  # margins are constant per piece: the closest approach also minimises d - m_i - m_j
+                dist = dist - mk[pairs[:, 0]] - mk[pairs[:, 1]]
             ts = traj.times_s[k] + q * w + tau
             wbest = int(np.argmin(dist))
             if dist[wbest] < best[0] - 1e-12 or (abs(dist[wbest] - best[0]) <= 1e-12 and ts[wbest] < best[2]):
@@ -466,6 +485,69 @@ def check_dynamics(traj: Trajectory, speed_mps=None, climb_speed_mps=None, accel
         worst = f"UAV {i + 1} velocity jumps by {jump:.3f} m/s at t = {traj.times_s[k]:.3f} s"
     return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst, float(ah.max()),
                       float(az.max()), float(jerk.max()), jump, accel_mps2, climb_accel_mps2, jerk_mps3)
+
+
+@dataclass(frozen=True)
+class MarginCheck:
+    """Whether the plan keeps the safe distance when every UAV is off by up to ``position_error_m`` in space and
+    the UAVs' clocks are up to ``start_jitter_s`` apart (a conservative bound, :func:`timing_margins`)."""
+
+    safe_distance_m: float
+    position_error_m: float
+    start_jitter_s: float
+    worst_m: float
+    """The smallest distance any two UAVs can come to under those errors (bound)."""
+    pair: tuple[int, int]
+    t_s: float
+    ok: bool
+
+    def statement(self) -> str:
+        """One line: "holds 2 m for position errors up to 0.5 m and timing errors up to 0.3 s ..." or not."""
+        safe_distance_m = self.safe_distance_m
+        if self.ok:
+            return (f"holds {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and timing "
+                    f"errors up to {self.start_jitter_s:g} s (worst case {self.worst_m:.3f} m, UAV {self.pair[0]} "
+                    f"and UAV {self.pair[1]} at t = {self.t_s:.3f} s; conservative bound)")
+        return (f"does NOT hold {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and "
+                f"timing errors up to {self.start_jitter_s:g} s: UAV {self.pair[0]} and UAV {self.pair[1]} could come "
+                f"within {self.worst_m:.3f} m at t = {self.t_s:.3f} s")
+
+
+def _piece_speed(traj: Trajectory) -> np.ndarray:
+    """(N, K) largest 3D speed of every UAV in every piece (exact: endpoints and critical points)."""
+    n, K = traj.n_uavs, traj.n_pieces
+    h = np.broadcast_to(traj.durations_s, (n, K)).reshape(-1)
+    c = traj.coeffs.reshape(n * K, DEGREE + 1, 3)
+    v, _ = _max_norm_quadratic(c[:, 1], 2 * c[:, 2], 3 * c[:, 3], h)
+    return v.reshape(n, K)
+
+
+def timing_margins(traj: Trajectory, safe_distance_m: float, position_error_m: float = 0.0,
+                   start_jitter_s: float = 0.0) -> MarginCheck:
+    """The smallest distance two UAVs can come to when UAV i is really at p_i(t + d_i) + e_i(t), with every clock
+    offset d_i in one window of width J = ``start_jitter_s`` (UAVs started up to J s apart, e.g. by radio; any
+    two are at most J apart in time) and |e_i| <= E = ``position_error_m``.
+
+    A common shift of every clock changes no distance, so the offsets can be taken as |d_i| <= J / 2. Bound:
+    |q_i - q_j| >= |p_i(t) - p_j(t)| - m_i(t) - m_j(t) - 2 E, with m_i(t) = J / 2 times the largest speed of
+    UAV i within J / 2 of t (a UAV off by up to J / 2 s is at most that far along its path). m_i is taken per
+    piece of the trajectory over the piece widened by J / 2 on both sides, and the minimum of distance - m_i -
+    m_j is exact per piece (:func:`min_separation_trajectory`). Conservative: it assumes the worst direction and
+    the worst timing for every pair at once; it is tight for two UAVs flying one behind the other."""
+    J = float(start_jitter_s) / 2.0
+    n, K = traj.n_uavs, traj.n_pieces
+    margins = np.zeros((n, max(K, 1)))
+    if J > 0 and K:
+        speed = _piece_speed(traj)
+        lo = np.searchsorted(traj.times_s[1:], traj.times_s[:-1] - J, side="right")
+        hi = np.searchsorted(traj.times_s[:-1], traj.times_s[1:] + J, side="left")
+        for k in range(K):
+            margins[:, k] = J * speed[:, lo[k]:max(hi[k], lo[k] + 1)].max(axis=1)
+    margins += float(position_error_m)
+    sep = min_separation_trajectory(traj, safe_distance_m, margins_m=margins[:, :K] if K else None)
+    return MarginCheck(float(safe_distance_m), float(position_error_m), float(start_jitter_s), sep.min_distance_m,
+                       sep.pair, sep.t_s,
+                       sep.min_distance_m >= float(safe_distance_m) - TOLERANCE_M)
 
 
 def verify_trajectory(traj: Trajectory, safe_distance_m, formations=(), speed_mps=None, climb_speed_mps=None,

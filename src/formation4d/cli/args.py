@@ -34,6 +34,17 @@ def positive_number(text: str) -> float:
     return v
 
 
+def non_negative(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
 def positive_or_inf(text: str) -> float:
     """argparse type: a positive number, ``inf`` allowed (no limit)."""
     try:
@@ -129,6 +140,16 @@ def add_planner(p):
                         "the shorter of altitude and stagger)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
     p.add_argument("--layer-spacing", type=bounded("layer_spacing_m"), metavar="M", help="height between altitude layers (default: the safe distance)")
+    p.add_argument("--profile", choices=("shared", "mission"),
+                   help="time-law profile: shared (default; one speed profile per phase for every UAV, keeps the "
+                        "verified relative paths) or mission (each UAV flies its leg at the full limits and waits at "
+                        "its end, as a waypoint mission does; falls back to shared where it does not verify)")
+    p.add_argument("--position-error-m", type=non_negative, metavar="E",
+                   help="plan the UAVs at least safe distance + 2E apart and state it (GPS about 1 m, RTK 0.02-0.05 m, "
+                        "motion capture 0.001-0.01 m; default 0)")
+    p.add_argument("--start-jitter-s", type=non_negative, metavar="J",
+                   help="keep the safe distance when the UAVs' clocks are up to J s apart (missions started by radio: "
+                        "about 0.5; default 0); phases are slowed down until the verifier's bound holds")
 
 
 def add_inputs(p):
@@ -160,7 +181,8 @@ def resolve_settings(args, scenario_settings: dict) -> dict:
     for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
                       ("accel_mps2", "accel"), ("climb_accel_mps2", "climb_accel"), ("jerk_mps3", "jerk"),
                       ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
-                      ("strategy", "strategy")):
+                      ("strategy", "strategy"), ("profile", "profile"), ("position_error_m", "position_error_m"),
+                      ("start_jitter_s", "start_jitter_s")):
         v = getattr(args, attr, None)
         if v is not None:
             s[key] = v

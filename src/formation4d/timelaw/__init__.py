@@ -7,7 +7,7 @@
 
 from .bound import MakespanBound, makespan_bound, rest_to_rest_times
 from .profiles import Profile, rest_to_rest, rest_to_rest_time, stretched
-from .smooth import smooth_stage
+from .smooth import PROFILES, leg_profile, smooth_stage
 
-__all__ = ["Profile", "rest_to_rest", "rest_to_rest_time", "stretched", "smooth_stage", "MakespanBound",
+__all__ = ["Profile", "rest_to_rest", "rest_to_rest_time", "stretched", "smooth_stage", "PROFILES", "leg_profile", "MakespanBound",
            "makespan_bound", "rest_to_rest_times"]

@@ -15,6 +15,14 @@ unchanged too: the climbs and descents of altitude layers (every UAV moves along
 path is the same segment A -> A + H whether the lower one stops early or climbs slower), and any interval already
 shared-linear. The exact verifier checks the emitted trajectory anyway.
 
+The ``mission`` profile (``profile="mission"``) is what a waypoint mission flies: within each phase every UAV
+flies its own straight leg rest to rest at the *full* limits (the along-track speed, acceleration and jerk are
+the largest whose horizontal and vertical parts stay within the limits, as ArduPilot's ``kinematic_limit`` and
+PX4's straight-line velocity scaling do), then hovers at the leg's end until the phase's common end instant.
+Firmware needs no per-leg speed for that, only its own limits set to the plan's and a wait at each waypoint; but
+UAVs no longer share one profile, so the relative paths change and only the exact verifier can say whether the
+phase is still safe (the planner falls back to the shared profile when it is not).
+
 Why it is flyable: in a phase UAV i's velocity is (P1_i - P0_i) s'(t) and its acceleration (P1_i - P0_i) s''(t),
 so normalising the limits by the largest horizontal and vertical moves of the phase (v / D_max, a / D_max, j /
 D_max, horizontal and vertical each) keeps every UAV within all limits; velocity is continuous (zero at every
@@ -25,14 +33,19 @@ rest-to-rest flight of its most demanding UAV.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from ..params import Limits
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, from_segments
 from .profiles import rest_to_rest
 
-__all__ = ["smooth_stage", "phase_limits"]
+__all__ = ["smooth_stage", "phase_limits", "leg_profile", "PROFILES"]
+
+PROFILES = ("shared", "mission")
+"""``shared``: one profile per phase for all UAVs (keeps the phase's relative paths); ``mission``: each UAV
+flies its leg at the full limits, then hovers until the phase ends (what a waypoint mission flies)."""
 
 
 def phase_limits(delta_m: np.ndarray, limits: Limits):
@@ -53,21 +66,72 @@ def phase_limits(delta_m: np.ndarray, limits: Limits):
             None if j is None else norm(j, j))
 
 
-def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None):
+def leg_profile(delta_m: np.ndarray, limits: Limits):
+    """The time-optimal rest-to-rest profile of one straight leg ``delta_m`` (3,) along its own track: the
+    largest along-track speed, acceleration and jerk whose horizontal and vertical parts stay within the limits.
+    Returns ``(profile, unit direction)`` (a profile of length |delta|)."""
+    length = float(np.linalg.norm(delta_m))
+    if length == 0:
+        return rest_to_rest(0.0, 1.0, 1.0), np.zeros(3)
+    u = delta_m / length
+    h, z = float(np.hypot(u[0], u[1])), abs(float(u[2]))
+
+    def along(h_lim, z_lim):
+        return min(h_lim / h if h > 1e-12 else math.inf, z_lim / z if z > 1e-12 else math.inf)
+
+    j = limits.jerk_mps3
+    prof = rest_to_rest(length, along(limits.speed_mps, limits.climb_speed_mps),
+                        along(limits.accel_mps2, limits.climb_accel_mps2), None if j is None else along(j, j))
+    return prof, u
+
+
+def _mission_phase(p0, delta, t0, duration, limits, segs):
+    """Append every UAV's segments for one phase under the mission profile (leg at full limits, then hover)."""
+    end = t0 + duration
+    for i in range(len(p0)):
+        prof, u = leg_profile(delta[i], limits)
+        ends = t0 + np.cumsum(prof.durations_s)
+        if len(ends) and abs(ends[-1] - end) <= 1e-9 * max(1.0, abs(end)):
+            ends[-1] = end  # the phase's most demanding UAV: ends exactly at the phase's end
+        t = t0
+        for te, c in zip(ends, prof.coeffs):
+            cc = np.zeros((4, 3))
+            cc[0] = p0[i] + c[0] * u
+            for d in range(1, 4):
+                cc[d] = c[d] * u
+            segs[i].append((t, te, cc))
+            t = te
+        if t < end:
+            hold = np.zeros((4, 3))
+            hold[0] = p0[i] + delta[i]
+            segs[i].append((t, end, hold))
+
+
+def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None,
+                 profile: str = "shared", stretch=None):
     """The smooth trajectory of one stage (module docstring).
 
     ``times_s`` (K,) and ``positions_m`` (N, K, 3) are the method's idealised grid, ``phase_breaks`` the grid
-    indices where the motion comes to rest (0 and K - 1 included; default: all). Returns ``(trajectory,
-    rest_times_s)``: a :class:`~formation4d.trajectory.Trajectory` starting at t = 0 and the instants of the
-    phase boundaries.
+    indices where the motion comes to rest (0 and K - 1 included; default: all), ``profile`` one of
+    :data:`PROFILES`, ``stretch`` (optional, one factor >= 1 per phase) slows phases down: a phase stretched by
+    k takes k times as long, with speeds / k and accelerations / k^2 (the same shape in time). Returns ``(trajectory, rest_times_s)``: a :class:`~formation4d.trajectory.Trajectory`
+    starting at t = 0 and the instants of the phase boundaries.
     """
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}, expected one of {', '.join(PROFILES)}")
     n, K = positions_m.shape[0], positions_m.shape[1]
     breaks = np.arange(K) if phase_breaks is None else np.unique(np.asarray(phase_breaks, dtype=np.int64))
     if K and (breaks[0] != 0 or breaks[-1] != K - 1):
         raise ValueError("phase breaks must include the first and last grid instants")
     times, coeffs, rests = [0.0], [], [0.0]
+    segs = [[] for _ in range(n)]
     t = 0.0
-    for a, b in zip(breaks[:-1], breaks[1:]):
+    for q, (a, b) in enumerate(zip(breaks[:-1], breaks[1:])):
+        slow = 1.0 if stretch is None or q >= len(stretch) else float(stretch[q])
+        lim_q = limits if slow == 1.0 else replace(
+            limits, speed_mps=limits.speed_mps / slow, climb_speed_mps=limits.climb_speed_mps / slow,
+            accel_mps2=limits.accel_mps2 / slow ** 2, climb_accel_mps2=limits.climb_accel_mps2 / slow ** 2,
+            jerk_mps3=None if limits.jerk_mps3 is None else limits.jerk_mps3 / slow ** 3)
         p0, p1 = positions_m[:, a], positions_m[:, b]
         delta = p1 - p0
         if not np.any(np.abs(delta) > 0):
@@ -77,12 +141,21 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
                 c = np.zeros((n, 1, 4, 3))
                 c[:, 0, 0] = p0
                 coeffs.append(c)
+                for i in range(n):
+                    segs[i].append((t, t + dur, c[i, 0]))
                 t += dur
                 times.append(t)
                 rests.append(t)
             continue
-        v, acc, jerk = phase_limits(delta, limits)
+        v, acc, jerk = phase_limits(delta, lim_q)
         prof = rest_to_rest(1.0, v, acc, jerk)
+        if profile == "mission":
+            _mission_phase(p0, delta, t, prof.duration_s, lim_q, segs)
+            t += prof.duration_s
+            times.append(t)
+            rests.append(t)
+            coeffs.append(None)
+            continue
         c = np.zeros((n, len(prof.durations_s), 4, 3))
         c[:, :, 0] = p0[:, None, :] + prof.coeffs[None, :, 0, None] * delta[:, None, :]
         for d in range(1, 4):
@@ -97,4 +170,8 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
         c = np.zeros((n, 1, 4, 3))
         c[:, 0, 0] = positions_m[:, -1] if K else 0.0
         return Trajectory(np.array([0.0, 0.0]), c), np.array([0.0])
+    if profile == "mission":
+        per_uav = [(np.array([s[0] for s in si]), np.array([s[1] for s in si]), np.array([s[2] for s in si]))
+                   for si in segs]
+        return from_segments(per_uav), np.asarray(rests)
     return Trajectory(np.asarray(times, dtype=float), np.concatenate(coeffs, axis=1)), np.asarray(rests)
