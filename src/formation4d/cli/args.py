@@ -34,6 +34,24 @@ def positive_number(text: str) -> float:
     return v
 
 
+def utc_time_of_day(text: str) -> float:
+    """argparse type: ``HH:MM:SS`` (UTC) -> seconds after midnight."""
+    parts = text.split(":")
+    try:
+        h, m, s = (int(p) for p in parts)
+    except ValueError:
+        h = m = s = -1
+    if len(parts) != 3 or not (0 <= h <= 23 and 0 <= m <= 59 and 0 <= s <= 59):
+        raise argparse.ArgumentTypeError(f"expected a UTC time of day HH:MM:SS, got {text!r}")
+    return float(h * 3600 + m * 60 + s)
+
+
+def add_start_time(p):
+    p.add_argument("--start-time", type=utc_time_of_day, metavar="HH:MM:SS",
+                   help="UTC time of day the show starts (ArduPilot missions wait for it and resynchronise at every "
+                        "formation on the GPS clock; PX4 has no time-of-day wait)")
+
+
 def non_negative(text: str) -> float:
     """argparse type: a finite number >= 0."""
     try:
@@ -173,6 +191,7 @@ def add_outputs(p, figures_default: bool, out_default: str | None = None):
     p.add_argument("--export", metavar="FORMATS", help="also export (plan,wpl,kml,skybrush,csv or all) into DIR/export")
     p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame for --export")
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4", help="autopilot for .plan/.waypoints (default px4)")
+    add_start_time(p)
 
 
 def resolve_settings(args, scenario_settings: dict) -> dict:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .args import parse_origin
+from .args import add_start_time, parse_origin
 
 __all__ = ["add_parser", "cmd_export"]
 
@@ -22,6 +22,7 @@ def add_parser(subparsers):
                    help=f"comma-separated {','.join(FORMATS)}, or all (default all)")
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
                    help="autopilot for .plan/.waypoints (default px4)")
+    add_start_time(p)
     p.set_defaults(func=cmd_export)
 
 
@@ -36,7 +37,8 @@ def cmd_export(args) -> int:
         raise InputError(f"{d}: no such folder (expected a plan folder holding trajectories.csv)")
     gen = current_generation(d)  # read one plan even if another run replaces it meanwhile
     src = d if gen is None else d / STORE / gen
-    files = build_exports(src, origin=args.origin, formats=formats, firmware=args.firmware)
+    files = build_exports(src, origin=args.origin, formats=formats, firmware=args.firmware,
+                          start_time_s=args.start_time)
     written = write_outputs(d, files, expect=gen)
     print(f"exported {', '.join(formats)} for {d}: wrote {len(written)} files to {d / 'export'}")
     return 0

@@ -64,7 +64,8 @@ def _writers(args, origin):
         origin = args.origin or origin
 
         def export_into(d):  # d is the new generation being written: the exports go straight into it
-            for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware).items():
+            for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
+                                                start_time_s=getattr(args, "start_time", None)).items():
                 p = Path(d) / rel
                 p.parent.mkdir(parents=True, exist_ok=True)
                 p.write_bytes(content) if isinstance(content, bytes) else p.write_text(content, encoding="utf-8")

@@ -14,16 +14,18 @@ an origin (:mod:`.geodetic`; default :data:`~.geodetic.DEFAULT_ORIGIN`), which i
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
+from ..autopilot import firmware_params
 from ..errors import InputError
 from ..files import read_plan_json, read_trajectories, uav_label, write_outputs
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
-from .mission import FIRMWARES, build_mission
+from .mission import FIRMWARES, build_mission, flown_mission, formation_gates
 from .qgc_plan import plan_json_text
 from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
@@ -50,8 +52,48 @@ def parse_formats(text) -> tuple:
     return tuple(f for f in FORMATS if f in names)
 
 
-def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4") -> dict:
-    """Every export file of the plan folder ``plan_dir`` as ``{path relative to plan_dir: text or bytes}``."""
+def _plan_limits(scenario: dict):
+    """The plan's limits from plan.json's scenario echo (None when it does not say: firmware defaults)."""
+    from ..params import Limits
+
+    try:
+        acc = scenario.get("accel_mps2")
+        return Limits(float(scenario["safe_distance_m"]), float(scenario["speed_mps"]),
+                      float(scenario["climb_speed_mps"]), accel_mps2=float(acc),
+                      climb_accel_mps2=float(scenario["climb_accel_mps2"]),
+                      jerk_mps3=None if scenario.get("jerk_mps3") is None else float(scenario["jerk_mps3"]))
+    except (KeyError, TypeError, ValueError, InputError):
+        return None
+
+
+def _leg_peaks(traj, rest, samples: int = 64):
+    """Per UAV (K-1, 2): the largest horizontal and vertical speed of the exact motion on each leg."""
+    out = []
+    for i, (t, _) in enumerate(rest):
+        if len(t) < 2:
+            out.append(np.zeros((0, 2)))
+            continue
+        u = np.linspace(0.0, 1.0, samples)
+        ts = (t[:-1, None] + u[None, :] * np.diff(t)[:, None]).reshape(-1)
+        v = traj.derivative_at(np.minimum(ts, traj.times_s[-1] - 1e-12), 1)[i].reshape(len(t) - 1, samples, 3)
+        out.append(np.column_stack([np.linalg.norm(v[..., :2], axis=2).max(axis=1), np.abs(v[..., 2]).max(axis=1)]))
+    return out
+
+
+def _params_text(fw) -> str:
+    """A ``.params`` file (QGroundControl's and Mission Planner's parameter format: ``Vehicle-Id Component-Id Name
+    Value Type``, type 9 = MAV_PARAM_TYPE_REAL32) setting the firmware's limits to the plan's."""
+    lines = [f"# formation4d: {fw.firmware} limits for this plan (load in QGroundControl or Mission Planner: "
+             "Parameters > Load from file)", "#", "# Vehicle-Id Component-Id Name Value Type"]
+    lines += [f"1\t1\t{name}\t{value:.6f}\t9" for name, value in fw.params]
+    return "\n".join(lines) + "\n"
+
+
+def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> dict:
+    """Every export file of the plan folder ``plan_dir`` as ``{path relative to plan_dir: text or bytes}``.
+
+    ``start_time_s`` (seconds after midnight UTC; ArduPilot only) makes the missions wait for the show's start
+    and resynchronise at every formation on the GPS clock (:func:`.mission.flown_mission`)."""
     plan_dir = Path(plan_dir)
     formats = parse_formats(formats)
     if firmware not in FIRMWARES:
@@ -72,9 +114,32 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4")
     geo = [(t,) + enu_to_geodetic(p, org) for t, p in wps]
     out = {}
     if "plan" in formats or "wpl" in formats:
-        legs = wps if motion.trajectory is None else rest_points(motion.trajectory)
-        for i, (t, p) in enumerate(legs):
-            m = build_mission(t, p, org, firmware, t_start_s=t_start)
+        smooth = motion.trajectory is not None
+        if smooth:
+            lim = _plan_limits(scenario)
+            fw = firmware_params(firmware, lim)
+            rest = rest_points(motion.trajectory)
+            peaks = _leg_peaks(motion.trajectory, rest)
+            forms = [0.0] + [float(s["end_time_s"]) for s in stages] if stages else []
+            gates, _ = formation_gates(np.asarray(forms) - t_start, start_time_s is not None)
+            if fw.params:
+                out[f"export/params/{firmware}.params"] = _params_text(fw)
+            out["export/missions.json"] = json.dumps({
+                "firmware": firmware, "start_time_utc_s": start_time_s,
+                "formation_times_s": [f - t_start for f in forms], "formation_departures_s": gates.tolist(),
+                "params": dict(fw.params), "profile": scenario.get("profile"),
+                "origin": [org.lat_deg, org.lon_deg, org.alt_m],
+                "note": "mission time 0 = every UAV at its first waypoint (after take-off); with start_time_utc_s "
+                        "the missions wait for that UTC time of day",
+            }, indent=1) + "\n"
+        elif start_time_s is not None:
+            raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
+                             "trajectories.csv")
+        for i in range(n):
+            if smooth:
+                m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start)
+            else:
+                m = build_mission(*wps[i], org, firmware, t_start_s=t_start)
             k = uav_label(i + 1, n)
             if "plan" in formats:
                 out[f"export/qgc/uav_{k}.plan"] = plan_json_text(m, firmware, speed, speed)
@@ -91,7 +156,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4")
     return out
 
 
-def write_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4") -> list:
+def write_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> list:
     """Build the exports of ``plan_dir`` and write them into ``plan_dir/export/`` (all or nothing)."""
-    files = build_exports(plan_dir, origin=origin, formats=formats, firmware=firmware)
+    files = build_exports(plan_dir, origin=origin, formats=formats, firmware=firmware, start_time_s=start_time_s)
     return write_outputs(plan_dir, files)

@@ -1,6 +1,27 @@
 """One UAV's trajectory as a MAVLink waypoint mission (shared by the ``.plan`` and ``.waypoints`` writers).
 
-Items, in order:
+:func:`flown_mission` encodes a smooth plan (a folder with ``segments.csv``) for what each firmware really
+honours (see :mod:`formation4d.autopilot` for the rules and their sources):
+
+1. ``MAV_CMD_NAV_TAKEOFF`` (22) to the first waypoint's altitude, then ``NAV_WAYPOINT`` (16) at the first
+   position; with ``--start-time`` (ArduPilot) a ``NAV_DELAY`` (93) to that UTC time of day is mission time 0.
+2. One leg per *rest point* of the plan (where the time law brings the UAV to rest): ``DO_CHANGE_SPEED`` (178)
+   type 1 with the leg's planned peak horizontal speed (PX4: never below 0.5 m/s, under which PX4 scales only
+   the horizontal part; ArduPilot: never below its 0.1 m/s minimum) and, for ArduPilot only (PX4 ignores the
+   speed type), types 2/3 with the leg's peak vertical speed; then the ``NAV_WAYPOINT``.
+3. A wait at every waypoint, which also makes the vehicle stop there (a mission never flies through a rest
+   point): PX4 a hold time (param1, float seconds, at least 0.01 s) and a 0.2 m acceptance radius (param2);
+   ArduPilot a ``NAV_DELAY`` of fractional seconds (its NAV_WAYPOINT hold would be truncated to whole seconds)
+   and, at every formation when ``--start-time`` is given, a ``NAV_DELAY`` to the formation's UTC instant: the
+   fleet resynchronises there. The firmware keeps that gate in whole seconds, so each formation's departure is
+   rounded up to a whole second after the show's start (every UAV waits at its slot a little longer; all at
+   rest in formation, so nothing else changes).
+4. Waits are computed from the firmware's own flight model: hold = the plan's departure instant minus the
+   instant the model says the firmware takes the waypoint (PX4 starts the hold timer on entering its acceptance
+   radius, while still braking), so a UAV leaves when the plan says, as long as it is not late.
+
+:func:`build_mission` (below) is the encoding of a folder without ``segments.csv`` (idealised, constant-speed
+waypoints). Its items, in order:
 
 1. ``MAV_CMD_NAV_TAKEOFF`` (22) to the altitude of the UAV's first waypoint, at its first position.
 2. ``MAV_CMD_NAV_WAYPOINT`` (16) at the first waypoint. If the UAV waits there before it first moves, the wait
@@ -26,7 +47,11 @@ import numpy as np
 from ..errors import InputError
 from .geodetic import Origin, enu_to_geodetic
 
-__all__ = ["MissionItem", "Mission", "build_mission", "FIRMWARES", "MAV", "MOVE_EPS_M"]
+__all__ = ["MissionItem", "Mission", "build_mission", "flown_mission", "mission_legs", "formation_gates",
+           "FIRMWARES", "MAV", "MOVE_EPS_M", "PX4_ACCEPTANCE_M"]
+
+PX4_ACCEPTANCE_M = 0.2
+"""The acceptance radius written into every PX4 waypoint (param2): small, so the hold timer starts late."""
 
 FIRMWARES = ("px4", "ardupilot")
 
@@ -37,6 +62,7 @@ class MAV:
     CMD_NAV_WAYPOINT = 16
     CMD_NAV_TAKEOFF = 22
     CMD_DO_CHANGE_SPEED = 178
+    CMD_NAV_DELAY = 93
     FRAME_GLOBAL = 0
     FRAME_MISSION = 2
     FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -121,3 +147,139 @@ def build_mission(t_s, xyz_m, origin: Origin, firmware: str = "px4", t_start_s: 
     items[last_wp][2][0] = _hold(holds[-1], firmware)
     added = sum(_hold(h, firmware) - h for h in holds)
     return Mission(home, tuple(MissionItem(c, f, tuple(pr)) for c, f, pr in items), float(added))
+
+
+def formation_gates(formation_times_s, whole_seconds: bool):
+    """Mission departure instants of the formations: the plan's (``whole_seconds`` False) or each rounded up to a
+    whole second after the start, the later ones shifted by the rounding before them. Returns ``(gates,
+    shifts)``: shift k applies to every instant from formation k's departure on."""
+    gates, shifts, shift = [], [], 0.0
+    for t in formation_times_s:
+        g = t + shift
+        if whole_seconds:
+            g = float(math.ceil(round(g, 6)))
+        shift = g - t
+        gates.append(g)
+        shifts.append(shift)
+    return np.asarray(gates, dtype=float), np.asarray(shifts, dtype=float)
+
+
+def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False):
+    """The :class:`~formation4d.autopilot.MissionLeg` list of one UAV (its rest points ``rest_t`` (K,),
+    ``rest_p`` (K, 3), and per leg k -> k+1 the planned peak horizontal and vertical speeds ``peaks`` (K-1, 2)),
+    with the waits that keep the plan's departures under the firmware model ``fw``; ``gates`` turns formation
+    instants into absolute (fleet-clock) waits. Returns ``(legs, start_hold_s, shifted formation gates)``."""
+    from ..autopilot import PX4_MIN_CRUISE_MPS, MissionLeg, _leg_profiles, acceptance_time_s
+
+    t = np.asarray(rest_t, dtype=float)
+    p = np.asarray(rest_p, dtype=float)
+    forms = np.asarray(formation_times_s, dtype=float)
+    gate_t, shifts = formation_gates(forms, gates)
+
+    def shift_at(x):  # mission time of a plan instant at which the UAV leaves
+        k = np.flatnonzero(forms <= x + 1e-9)
+        return x + (shifts[k[-1]] if len(k) else 0.0)
+
+    moves = [k for k in range(1, len(t)) if np.linalg.norm(p[k] - p[k - 1]) >= MOVE_EPS_M]
+    legs = []
+    cruise = fw.cruise_mps
+    up, down = fw.up_mps, fw.down_mps
+    for n, k in enumerate(moves):
+        d = p[k] - p[k - 1]
+        peak_h, peak_v = peaks[k - 1]
+        if math.hypot(d[0], d[1]) >= MOVE_EPS_M:
+            floor = PX4_MIN_CRUISE_MPS if fw.firmware == "px4" else 0.1
+            cruise = max(float(peak_h), floor)
+        if fw.firmware == "ardupilot" and abs(d[2]) >= MOVE_EPS_M:
+            if d[2] > 0:
+                up = max(float(peak_v), 0.1)
+            else:
+                down = max(float(peak_v), 0.1)
+        depart = shift_at(t[k - 1])
+        nxt = moves[n + 1] if n + 1 < len(moves) else None
+        leave = shift_at(t[nxt - 1]) if nxt is not None else None
+        acc = PX4_ACCEPTANCE_M if fw.firmware == "px4" else 0.0
+        leg = MissionLeg(tuple(p[k]), cruise, up, down, acc)
+        parts = _leg_profiles(d, leg, fw)
+        if len(parts) == 1 and fw.firmware == "px4":
+            reached = depart + acceptance_time_s(parts[0][0], parts[0][1], acc, fw.alt_acceptance_m)
+        else:
+            reached = depart + max((pr.duration_s for pr, _ in parts), default=0.0)
+        gate = None
+        if gates and nxt is not None:  # the last formation at or before the departure gates it
+            at = np.flatnonzero((forms >= t[k] - 1e-9) & (forms <= t[nxt - 1] + 1e-9))
+            if len(at):
+                gate = float(gate_t[at[-1]])
+        hold = 0.0 if leave is None else leave - (gate if gate is not None else reached)
+        legs.append(MissionLeg(tuple(p[k]), cruise, up, down, acc, max(hold, 0.0), gate))
+    start_hold = shift_at(t[moves[0] - 1]) - t[0] if moves else 0.0
+    return legs, max(start_hold, 0.0), gate_t
+
+
+def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(), start_utc_s=None,
+                  t_start_s: float = 0.0) -> Mission:
+    """The mission of one UAV of a smooth plan, encoded for ``fw.firmware`` (module docstring). ``start_utc_s``
+    (seconds after midnight UTC, ArduPilot only) turns the start and every formation into absolute gates."""
+    firmware = fw.firmware
+    gates = start_utc_s is not None
+    if gates and firmware != "ardupilot":
+        raise InputError("--start-time needs --firmware ardupilot: PX4 has no mission item that waits until a time "
+                         "of day (its NAV_DELAY takes relative seconds only)")
+    t = np.asarray(rest_t, dtype=float)
+    p = np.asarray(rest_p, dtype=float)
+    legs, start_hold, _ = mission_legs(t - t_start_s, p, peaks, fw, np.asarray(formation_times_s) - t_start_s, gates)
+    lat, lon, alt = enu_to_geodetic(p, origin)
+    home_lat, home_lon, _ = enu_to_geodetic(np.array([p[0, 0], p[0, 1], 0.0]), origin)
+    home = (float(home_lat), float(home_lon), float(origin.alt_m))
+    geo = {tuple(np.round(q, 9)): (float(a), float(b), float(c)) for q, a, b, c in zip(p, lat, lon, alt)}
+
+    def where(q):
+        return geo[tuple(np.round(np.asarray(q, float), 9))]
+
+    def delay(seconds):
+        return [MAV.CMD_NAV_DELAY, MAV.FRAME_MISSION, [max(float(seconds), 0.001), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+
+    def utc_gate(mission_s):
+        tod = (start_utc_s + mission_s) % 86400.0
+        h, rem = divmod(int(round(tod)), 3600)
+        return [MAV.CMD_NAV_DELAY, MAV.FRAME_MISSION, [-1.0, float(h), float(rem // 60), float(rem % 60), 0, 0, 0]]
+
+    def speed(kind, v):
+        return [MAV.CMD_DO_CHANGE_SPEED, MAV.FRAME_MISSION, [float(kind), float(v), -1.0, 0.0, 0.0, 0.0, 0.0]]
+
+    first = (float(lat[0]), float(lon[0]), float(alt[0]))
+    items = [[MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *first]]]
+    if firmware == "px4":
+        items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [max(start_hold, 0.01), 0.0, 0, 0, *first]])
+    else:
+        items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0, 0, *first]])
+        if gates:
+            items.append(utc_gate(0.0))
+            if start_hold > 0:
+                items.append(delay(start_hold))
+        else:
+            items.append(delay(start_hold))
+    prev = None
+    for leg in legs:
+        cruise = (leg.cruise_mps, leg.up_mps, leg.down_mps)
+        if prev is None or cruise[0] != prev[0]:
+            items.append(speed(MAV.SPEED_TYPE_GROUNDSPEED, cruise[0]))
+        if firmware == "ardupilot":
+            if prev is None or cruise[1] != prev[1]:
+                items.append(speed(MAV.SPEED_TYPE_CLIMB_SPEED, cruise[1]))
+            if prev is None or cruise[2] != prev[2]:
+                items.append(speed(MAV.SPEED_TYPE_DESCENT_SPEED, cruise[2]))
+        prev = cruise
+        wp = where(leg.target_m)
+        if firmware == "px4":
+            items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
+                          [max(leg.hold_s, 0.01), leg.acceptance_m, 0.0, 0.0, *wp]])
+        else:
+            items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *wp]])
+            if leg.gate_s is not None:
+                items.append(utc_gate(leg.gate_s))
+                if leg.hold_s > 0:
+                    items.append(delay(leg.hold_s))
+            else:
+                items.append(delay(leg.hold_s))
+    return Mission(home, tuple(MissionItem(c, f, tuple(pr)) for c, f, pr in items), 0.0)

@@ -62,7 +62,7 @@ def _pieces(spec) -> Profile:
     durs, coeffs = [], []
     s = v = a = 0.0
     for dur, jerk, accel in spec:
-        if dur <= 0:
+        if dur <= 1e-9:  # a piece shorter than a nanosecond changes nothing but would make a zero-length segment
             continue
         if jerk is None:
             a, jerk = accel, 0.0

@@ -95,13 +95,15 @@ def _mission_phase(p0, delta, t0, duration, limits, segs):
             ends[-1] = end  # the phase's most demanding UAV: ends exactly at the phase's end
         t = t0
         for te, c in zip(ends, prof.coeffs):
+            if te - t <= 1e-12:
+                continue
             cc = np.zeros((4, 3))
             cc[0] = p0[i] + c[0] * u
             for d in range(1, 4):
                 cc[d] = c[d] * u
             segs[i].append((t, te, cc))
             t = te
-        if t < end:
+        if t < end - 1e-12:
             hold = np.zeros((4, 3))
             hold[0] = p0[i] + delta[i]
             segs[i].append((t, end, hold))
