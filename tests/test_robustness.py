@@ -345,14 +345,14 @@ def test_two_concurrent_runs_into_one_folder(tmp_path):
         while not stop.is_set():
             if not ((out / "trajectories.csv").exists() and (out / "plan.json").exists()):
                 problems.append("a plan file was missing")
-            gen = out / STORE / os.readlink(out / STORE / "current")
+            name = os.readlink(out / STORE / "current")
             try:
-                seen.append(_check_complete(gen))
-            except FileNotFoundError:
-                if gen.exists():  # retired by two switches during this read is fine; vanishing otherwise is not
-                    problems.append(f"{gen} incomplete")
+                seen.append(_check_complete(out / STORE / name))
             except Exception as exc:  # noqa: BLE001 - collected and asserted below
-                problems.append(repr(exc))
+                live = {os.readlink(out / STORE / link) for link in ("current", "previous")
+                        if (out / STORE / link).is_symlink()}
+                if name in live:  # a generation retired by two switches during a slow read is fine; not this
+                    problems.append(repr(exc))
 
     t = threading.Thread(target=reader)
     t.start()

@@ -456,14 +456,6 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
     raise UnsafePlanError(why)
 
 
-def sequential_fallback(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """:func:`formation4d.avoidance.sequential.sequential`, for :func:`formation4d.plan.plan`'s retry when the
-    stage a method made does not verify under the smooth time law."""
-    from .sequential import sequential
-
-    return sequential(starts, goals, limits)
-
-
 def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """Per stage, altitude layers or time offsets, whichever gives the shorter stage, then fewer layers."""
     found = []
@@ -472,8 +464,12 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
             found.append(fn(starts, goals, limits))
         except UnsafePlanError:
             continue
-    if not found:
-        raise UnsafePlanError("auto: neither altitude layers nor time offsets keep every pair apart")
+    if not found:  # the last resort, as for altitude: one UAV at a time
+        from .sequential import sequential
+
+        m = sequential(starts, goals, limits)
+        return replace(m, notes=m.notes + ("auto: neither altitude layers nor time offsets keep every pair apart; "
+                                           "used sequential",))
     best = min(found, key=lambda m: (round(m.duration_s, 9), m.layers_used))
     other = [m for m in found if m is not best]
     why = (f"auto: chose {best.strategy} ({best.duration_s:.2f} s, {best.layers_used} layer(s))"
