@@ -24,7 +24,9 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
-* ``verify``      -- the independent exact check of a plan, from its waypoints alone
+* ``verify``      -- the independent exact check of a plan (from its waypoints or its exact motion), stated
+  margins for position and timing errors
+* ``autopilot``   -- how PX4 and ArduPilot fly a waypoint mission: the documented firmware model
 * ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
 * ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
 * ``compare``     -- the avoidance methods side by side on the same formations
@@ -34,14 +36,16 @@ Edges -- files, pictures, other tools' formats, the command line:
 * ``files``       -- reading and writing a plan folder (``trajectories.csv``, ``plan.json``, ...), all or nothing
 * ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush
     * ``geodetic`` -- the local frame placed on the Earth; ``mission`` -- one UAV as a MAVLink mission
+    * ``source`` -- what the exporters read: rest points, show samples, rows
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
+* ``simulate``    -- exported missions replayed through the firmware model, Monte Carlo
 * ``plotting/``   -- figures and the interactive view of a plan folder
     * ``data`` -- the folder read back, layer colours, stage routes
     * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)
 * ``cli/``        -- the ``formation4d`` command: ``main`` maps ``FormationError`` to exit statuses
     * ``args`` -- the argument types and groups the commands share
-    * ``demo``, ``plan``, ``verify``, ``export``, ``plot``, ``compare_methods``, ``compare_assignment`` -- one
-      module per command
+    * ``demo``, ``plan``, ``verify``, ``export``, ``plot``, ``compare_methods``, ``compare_assignment``,
+      ``simulate`` -- one module per command
 
 API map (each name lives in the module in brackets):
 

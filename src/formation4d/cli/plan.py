@@ -104,6 +104,13 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     for k, f in enumerate(forms):  # all input checks before any planning or writing
         check_formation(f, n, settings["safe_distance_m"], names[k])
     writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
+    if getattr(args, "export", None) and "profile" not in settings:
+        from ..export import parse_formats
+
+        if {"plan", "wpl"} & set(parse_formats(args.export)):  # missions fly the mission profile: verify that
+            settings = {**settings, "profile": "mission"}
+            print("note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
+                  "the limits, then waits), the motion the missions make the vehicles fly")
     t0 = time.perf_counter()
     progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
     try:

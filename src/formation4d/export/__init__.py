@@ -25,7 +25,7 @@ from ..files import read_plan_json, read_trajectories, uav_label, write_outputs
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
-from .mission import FIRMWARES, build_mission, flown_mission, formation_gates
+from .mission import FIRMWARES, build_mission, flown_mission, formation_gates, mission_legs
 from .qgc_plan import plan_json_text
 from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
@@ -89,6 +89,38 @@ def _params_text(fw) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario):
+    """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
+    what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
+    with (a shared-profile plan flown as a mission is not the motion that was verified)."""
+    from ..autopilot import MissionLeg, fly
+    from ..errors import UnsafePlanError
+    from ..trajectory import from_segments
+    from ..verify import min_separation_trajectory
+
+    gates = start_time_s is not None
+    flown = []
+    for (t, p), pk in zip(rest, peaks):
+        legs, start_hold, _ = mission_legs(t - t_start, p, pk, fw, np.asarray(forms) - t_start, gates)
+        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
+                           0.0 if gates else None)
+        f = fly(p[0], [first] + legs, fw)
+        t0 = np.array([s[0] for s in f.segments])
+        t1 = np.array([s[1] for s in f.segments])
+        keep = t1 > t0
+        flown.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments])[keep]))
+    safe = float(scenario.get("safe_distance_m") or 0.0)
+    if safe <= 0 or len(flown) < 2:
+        return
+    sep = min_separation_trajectory(from_segments(flown), safe)
+    if sep.violations:
+        raise UnsafePlanError(
+            f"the {fw.firmware} missions, replayed through the firmware model (formation4d.autopilot) without timing "
+            f"errors, bring UAV {sep.pair[0]} and UAV {sep.pair[1]} within {sep.min_distance_m:.3f} m at t = "
+            f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies every leg at the firmware's limits "
+            f"and waits at its end; re-plan with --profile mission so that this is the motion verified")
+
+
 def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> dict:
     """Every export file of the plan folder ``plan_dir`` as ``{path relative to plan_dir: text or bytes}``.
 
@@ -135,6 +167,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
         elif start_time_s is not None:
             raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
                              "trajectories.csv")
+        if smooth:
+            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario)
         for i in range(n):
             if smooth:
                 m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start)

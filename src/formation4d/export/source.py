@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import read_segments, read_trajectories
-from ..trajectory import Trajectory, per_uav_segments
+from ..trajectory import Trajectory
 
 __all__ = ["PlanMotion", "load_motion", "rest_points", "show_samples", "show_step_s", "SHOW_STEP_S"]
 
@@ -52,19 +52,22 @@ def load_motion(plan_dir) -> PlanMotion:
 
 
 def rest_points(traj: Trajectory, tol_mps: float = 1e-9, tol_m: float = 1e-9):
-    """Per UAV ``(t_s, xyz_m)``: the segment boundaries at which the UAV is at rest, without the inner points of
-    a hover (a hover keeps its first and last instants)."""
+    """Per UAV ``(t_s, xyz_m)``: the breakpoints at which the UAV is at rest (velocity zero from both sides),
+    without the inner points of a hover (a hover keeps its first and last instants). Breakpoints of the shared
+    grid, not of the UAV's merged segments: a stop-and-return (descend to a slot, climb again) is one parabola
+    but still a rest point."""
+    h = traj.durations_s[None, :, None]
+    c = traj.coeffs
+    v_right = np.linalg.norm(c[:, :, 1], axis=2)  # (N, K) at each piece's start
+    v_left = np.linalg.norm(c[:, :, 1] + 2 * c[:, :, 2] * h + 3 * c[:, :, 3] * h ** 2, axis=2)  # at its end
+    zero = np.zeros((traj.n_uavs, 1))
+    v = np.maximum(np.concatenate([zero, v_left], axis=1), np.concatenate([v_right, zero], axis=1))
+    pos = traj.at_breaks()
     out = []
-    for t0, t1, c in per_uav_segments(traj):
-        h = (t1 - t0)[:, None]
-        v_end = c[:, 1] + 2 * c[:, 2] * h + 3 * c[:, 3] * h ** 2
-        p_end = c[:, 0] + h * (c[:, 1] + h * (c[:, 2] + h * c[:, 3]))
-        t = np.concatenate([t0[:1], t1])
-        p = np.vstack([c[:1, 0], p_end])
-        v = np.concatenate([np.linalg.norm(c[:1, 1], axis=1), np.linalg.norm(v_end, axis=1)])
-        at_rest = v <= tol_mps
+    for i in range(traj.n_uavs):
+        at_rest = v[i] <= tol_mps
         at_rest[0] = at_rest[-1] = True
-        t, p = t[at_rest], p[at_rest]
+        t, p = traj.times_s[at_rest], pos[i, at_rest]
         keep = np.ones(len(t), bool)
         if len(t) > 2:
             still = np.linalg.norm(np.diff(p, axis=0), axis=1) <= tol_m
