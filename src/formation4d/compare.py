@@ -65,17 +65,22 @@ def path_length_m(positions_m: np.ndarray) -> np.ndarray:
 def compare_methods(formations, safe_distance_m: float, cost: str = "squared", methods=METHOD_SPECS,
                     speed_mps: float = DEFAULT_SPEED_MPS, climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
                     layer_spacing_m: float | None = None, names=None, accel_mps2: float = DEFAULT_ACCEL_MPS2,
-                    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2, jerk_mps3: float | None = None):
+                    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2, jerk_mps3: float | None = None,
+                    vertical_safe_distance_m: float | None = None):
     """Each method on each stage, from the same assignment (so every method starts each stage from the same
     slots), timed by the same time law as :func:`formation4d.plan.plan` (smooth with finite acceleration
     limits). Each stage's motion is verified on its own (separation, speed and acceleration limits) and set
     against the stage's makespan lower bound. ``names`` label the formations in error messages."""
     limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
                     accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
-                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3))
+                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3),
+                    vertical_safe_distance_m=vertical_safe_distance_m)
+    zk = limits.vertical_scale  # with a taller zone, methods work where z is scaled by zk (plan() does the same)
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
-    forms = [check_formation(f, len(formations[0]), limits.safe_distance_m, names[k])
-             for k, f in enumerate(formations)]
+    forms = [check_formation(np.asarray(f, dtype=float) * [1, 1, zk], len(formations[0]), limits.safe_distance_m,
+                             names[k]) for k, f in enumerate(formations)]
+    vz = limits.vertical_safe_distance_m
+    unscale = np.array([1.0, 1.0, 1.0 / zk])
     load_solver(len(forms[0]))  # import time is not planning time
     rows = []
     current = forms[0]
@@ -84,33 +89,35 @@ def compare_methods(formations, safe_distance_m: float, cost: str = "squared", m
         a = assign(current, forms[k], cost)
         t_assign = time.perf_counter() - t0
         goals = forms[k][a.slot_of_uav]
-        d = goals - current
+        d = (goals - current) * unscale
         upper = float(rest_to_rest_times(np.linalg.norm(d[:, :2], axis=1), d[:, 2], limits).max())
-        bound = makespan_bound(current, forms[k], limits, upper_s=upper).bound_s
+        bound = makespan_bound(current * unscale, forms[k] * unscale, limits, upper_s=upper).bound_s
         for label, method, strategy in methods:
             avoid = get_method(method, strategy)
             t1 = time.perf_counter()
             try:
-                m = avoid(current, goals, limits)
+                m = avoid(current, goals, limits.scaled())
             except UnsafePlanError as exc:
                 rows.append(MethodStageRow(k, label, False, False, 0, 0, *([float("nan")] * 4), str(exc)))
                 continue
             duration, rep = m.duration_s, None
+            pos = m.positions_m * unscale
             if limits.smooth:
                 for merge in ((True, False) if m.phase_breaks is not None else (False,)):
-                    tr, _ = smooth_stage(m.times_s, m.positions_m, limits, m.phase_breaks if merge else None)
+                    tr, _ = smooth_stage(m.times_s, pos, limits, m.phase_breaks if merge else None)
                     rep = verify_trajectory(tr, limits.safe_distance_m, speed_mps=limits.speed_mps,
                                             climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
-                                            climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3)
+                                            climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
+                                            vertical_safe_distance_m=vz)
                     duration = tr.duration_s
                     if rep.ok:
                         break
             elapsed = t_assign + time.perf_counter() - t1
             if rep is None:
-                rep = verify_timeline(m.times_s, m.positions_m, limits.safe_distance_m, speed_mps=limits.speed_mps,
-                                      climb_speed_mps=limits.climb_speed_mps)
-            straight = np.linalg.norm(goals - current, axis=1)
-            extra = float((path_length_m(m.positions_m) - straight).sum())
+                rep = verify_timeline(m.times_s, pos, limits.safe_distance_m, speed_mps=limits.speed_mps,
+                                      climb_speed_mps=limits.climb_speed_mps, vertical_safe_distance_m=vz)
+            straight = np.linalg.norm(d, axis=1)
+            extra = float((path_length_m(pos) - straight).sum())
             rows.append(MethodStageRow(k, label, True, rep.ok, m.layers_used, int(np.abs(m.rising).max()), extra,
                                        duration, rep.separation.min_distance_m, elapsed,
                                        "" if rep.ok else rep.failure(), bound,

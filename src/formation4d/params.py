@@ -38,6 +38,9 @@ class Limits:
     """Vertical acceleration limit (``inf`` together with ``accel_mps2``)."""
     jerk_mps3: float | None = None
     """Jerk limit (horizontal and vertical each), or ``None`` for none (trapezoidal speed profiles)."""
+    vertical_safe_distance_m: float | None = None
+    """The safety zone's vertical half-height (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2
+    >= 1. ``None`` = the safe distance (a sphere)."""
 
     def __post_init__(self):
         for name in ("safe_distance_m", "speed_mps", "climb_speed_mps"):
@@ -50,6 +53,11 @@ class Limits:
                 continue
             if not (isinstance(value, (int, float)) and not math.isnan(value) and value > 0):
                 raise InputError(f"{name} must be a positive number or inf, got {value!r}")
+        v = self.vertical_safe_distance_m
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise InputError(f"vertical_safe_distance_m must be a positive finite number, got {v!r}")
+        if v is not None and v == self.safe_distance_m:
+            object.__setattr__(self, "vertical_safe_distance_m", None)
         if math.isinf(self.accel_mps2) != math.isinf(self.climb_accel_mps2):
             raise InputError("accel_mps2 and climb_accel_mps2 must both be finite (smooth time law) or both inf "
                              f"(idealised timing), got {self.accel_mps2:g} and {self.climb_accel_mps2:g}")
@@ -61,10 +69,10 @@ class Limits:
             v = self.layer_spacing_m
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise InputError(f"layer_spacing_m must be a finite number, got {v!r}")
-            if v < self.safe_distance_m:
-                raise InputError(
-                    f"layer_spacing_m must be at least the safe distance ({self.safe_distance_m:g} m), got {v:g} m"
-                )
+            floor = self.vertical_safe_m
+            if v < floor - 1e-12:
+                what = "the safe distance" if self.vertical_safe_distance_m is None else "the vertical safe distance"
+                raise InputError(f"layer_spacing_m must be at least {what} ({floor:g} m), got {v:g} m")
 
     @property
     def smooth(self) -> bool:
@@ -72,9 +80,31 @@ class Limits:
         return math.isfinite(self.accel_mps2)
 
     @property
+    def vertical_scale(self) -> float:
+        """d / DZ: scaling z by it makes the safety zone a sphere of radius d."""
+        return 1.0 if self.vertical_safe_distance_m is None else self.safe_distance_m / self.vertical_safe_distance_m
+
+    def scaled(self) -> "Limits":
+        """These limits in the scaled frame (z x d / DZ) where the zone is a sphere: vertical speed, acceleration,
+        layer spacing and floor scaled alike (the same motion, measured in scaled metres). Identity for a sphere."""
+        k = self.vertical_scale
+        if k == 1.0:
+            return self
+        from dataclasses import replace
+
+        return replace(self, climb_speed_mps=self.climb_speed_mps * k, climb_accel_mps2=self.climb_accel_mps2 * k,
+                       layer_spacing_m=None if self.layer_spacing_m is None else self.layer_spacing_m * k,
+                       min_altitude_m=self.min_altitude_m * k, vertical_safe_distance_m=None)
+
+    @property
     def layer_height_m(self) -> float:
-        """The height of one altitude layer (``layer_spacing_m`` or the safe distance)."""
-        return float(self.safe_distance_m if self.layer_spacing_m is None else self.layer_spacing_m)
+        """The height of one altitude layer (``layer_spacing_m``, else the vertical safe distance)."""
+        return float(self.vertical_safe_m if self.layer_spacing_m is None else self.layer_spacing_m)
+
+    @property
+    def vertical_safe_m(self) -> float:
+        """The zone's vertical half-height: ``vertical_safe_distance_m`` or the safe distance."""
+        return float(self.safe_distance_m if self.vertical_safe_distance_m is None else self.vertical_safe_distance_m)
 
     @property
     def t_safe_s(self) -> float:

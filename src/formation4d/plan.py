@@ -23,7 +23,7 @@ from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
-from .verify import VerificationReport, timing_margins, verify_trajectory, verify_waypoints
+from .verify import VerificationReport, scaled_trajectory, timing_margins, verify_trajectory, verify_waypoints
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -128,6 +128,7 @@ def plan(
     profile: str = "shared",
     position_error_m: float = 0.0,
     start_jitter_s: float = 0.0,
+    vertical_safe_distance_m: float | None = None,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -143,7 +144,13 @@ def plan(
     Margins: with ``position_error_m`` E the UAVs are planned at least d_safe + 2E apart; with
     ``start_jitter_s`` J the plan must keep d_safe when any UAV runs up to J s early or late (the verifier's
     conservative bound, :func:`formation4d.verify.timing_margins`; phases are slowed down until it holds).
-    ``report.margins`` states both. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    ``report.margins`` states both.
+
+    ``vertical_safe_distance_m`` DZ (default: the safe distance d) makes every UAV's safety zone an ellipsoid,
+    d wide and DZ tall (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2 >= 1. Everything is
+    planned in the frame where z is scaled by d / DZ -- there the zone is a sphere of radius d, so every method
+    and check applies unchanged and exactly (vertical speeds, accelerations and layer heights scale alike;
+    layers are DZ apart) -- and the motion is mapped back and verified in that metric. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -153,7 +160,9 @@ def plan(
         raise InputError(f"unknown profile {profile!r}, expected one of {', '.join(PROFILES)}")
     limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
                     accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
-                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3))
+                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3),
+                    vertical_safe_distance_m=None if vertical_safe_distance_m is None
+                    else float(vertical_safe_distance_m))
     avoid = get_method(method, strategy)
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
@@ -164,23 +173,37 @@ def plan(
     first = np.asarray(formations[0], dtype=float)
     n = len(first) if first.ndim == 2 else 0
     margins = position_error_m > 0 or start_jitter_s > 0
-    planned = replace(limits, safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
-    checked = []
+    zk = limits.vertical_scale  # z x zk: the zone is a sphere (1 without a taller zone)
+    planned = replace(limits.scaled(), safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
+    checked, scaled = [], []
     for k, f in enumerate(formations):
         try:
-            arr = check_formation(f, n if k else len(np.atleast_2d(f)), planned.safe_distance_m, names[k])
+            arr = check_formation(f, n if k else len(np.atleast_2d(f)), limits.safe_distance_m if zk == 1.0 else 0.0,
+                                  names[k])
+            if zk != 1.0 or position_error_m > 0:
+                check_formation(_zscaled(arr, zk), len(arr), planned.safe_distance_m, names[k])
         except InputError as exc:
+            if zk != 1.0 and "apart" in str(exc):
+                i, j, dist = closest_pair(_zscaled(np.asarray(f, dtype=float), zk))
+                d = np.asarray(f, dtype=float)[i] - np.asarray(f, dtype=float)[j]
+                raise InputError(
+                    f"{names[k]}: slots {i + 1} and {j + 1} are {math.hypot(d[0], d[1]):.3f} m apart horizontally and "
+                    f"{abs(d[2]):.3f} m vertically: normalised separation {dist / planned.safe_distance_m:.3f} < 1 "
+                    f"(safe distance {limits.safe_distance_m:g} m horizontally, {limits.vertical_safe_m:g} m "
+                    "vertically" + (f", each plus twice the position error {position_error_m:g} m"
+                                    if position_error_m else "") + ")") from None
             if position_error_m > 0:
                 raise InputError(f"{exc} (the safe distance {limits.safe_distance_m:g} m plus twice the position "
                                  f"error {position_error_m:g} m)") from None
             raise
         arr.setflags(write=False)
         checked.append(arr)
+        scaled.append(_zscaled(arr, zk))
     load_solver(n)  # import time is not planning time
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
-    current = checked[0]
+    current = scaled[0]  # planning works in the zone's metric (z x zk)
     for k in range(1, len(checked)):
-        goals_all = checked[k]
+        goals_all = scaled[k]
         c0 = time.perf_counter()
         a = assign(current, goals_all, cost)
         c1 = time.perf_counter()
@@ -191,7 +214,10 @@ def plan(
             raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
         capt = cost == "squared" and a.optimal and capt_guarantee(current, goals_all, planned.safe_distance_m)
-        solved.append((k, a, motion, current, goals, c1 - c0, c2 - c1, capt))
+        if zk != 1.0:  # back to metres
+            motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
+        solved.append((k, a, motion, _zscaled(current, 1.0 / zk), checked[k][a.slot_of_uav], c1 - c0, c2 - c1,
+                       capt))
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
@@ -229,6 +255,22 @@ def plan(
     return result
 
 
+def _zscaled(points, k: float) -> np.ndarray:
+    """``points`` (..., 3) with z multiplied by ``k`` (a copy; the same array when k is 1)."""
+    if k == 1.0:
+        return points
+    out = np.array(points, dtype=float)
+    out[..., 2] *= k
+    return out
+
+
+def _vertical(limits, margins) -> float | None:
+    """The verifier's vertical safe distance: the zone's, grown by twice the position error like the width."""
+    if limits.vertical_safe_distance_m is None:
+        return None
+    return limits.vertical_safe_distance_m + (2 * margins[0] if margins else 0.0)
+
+
 def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     d = goals - starts
     upper = float(rest_to_rest_times(np.linalg.norm(d[:, :2], axis=1), d[:, 2], limits).max()) if len(d) else 0.0
@@ -251,6 +293,7 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes) -> Plan:
     report = verify_waypoints(
         [w[0] for w in waypoints], [w[1] for w in waypoints], limits.safe_distance_m,
         formations=checked, speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
+        vertical_safe_distance_m=limits.vertical_safe_distance_m,
     )
     return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
                 from_timeline(times, pos), waypoints)
@@ -304,9 +347,11 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
     report = verify_trajectory(traj, safe, formations=checked, speed_mps=limits.speed_mps,
                                climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
-                               climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3)
+                               climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
+                               vertical_safe_distance_m=_vertical(limits, margins))
     if margins:
-        report = replace(report, margins=timing_margins(traj, limits.safe_distance_m, *margins))
+        report = replace(report, margins=timing_margins(scaled_trajectory(traj, limits.vertical_scale),
+                                                        limits.safe_distance_m, *margins))
     return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
                 traj, corners, profile, margins)
 

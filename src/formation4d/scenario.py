@@ -46,7 +46,7 @@ else:  # pragma: no cover
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS"]
 
 _LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
-               "jerk_mps3", "position_error_m", "start_jitter_s")
+               "jerk_mps3", "position_error_m", "start_jitter_s", "vertical_safe_distance_m")
 _MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
 _PLANNER_KEYS = ("method", "cost", "strategy", "profile")
 
@@ -59,6 +59,7 @@ LIMIT_BOUNDS = {
     "jerk_mps3": (1e-3, 1e6),
     "layer_spacing_m": (1e-3, 1e4),
     "position_error_m": (0.0, 1e3),
+    "vertical_safe_distance_m": (1e-3, 1e4),
     "start_jitter_s": (0.0, 60.0),
 }
 """Documented bounds of the limits (TOML ``[limits]`` and the CLI flags), inclusive; ``inf`` stays allowed where

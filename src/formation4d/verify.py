@@ -36,6 +36,8 @@ __all__ = [
     "min_separation_trajectory",
     "check_dynamics",
     "verify_trajectory",
+    "vertical_scale",
+    "scaled_trajectory",
     "MarginCheck",
     "timing_margins",
     "verify",
@@ -113,7 +115,15 @@ class VerificationReport:
     notes: tuple[str, ...] = field(default=())
     margins: MarginCheck | None = None
     """The stated margins (position error, start jitter) and whether the plan keeps them; None: none stated."""
+    vertical_safe_distance_m: float | None = None
+    """With a taller safety zone (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2 >= 1; the
+    separation figures are then distances in the scaled metric (z x d / DZ), i.e. d x the normalised
+    separation. None: a sphere (DZ = d)."""
 
+    @property
+    def min_normalised_separation(self) -> float:
+        """The minimum separation over the safe distance (>= 1 is safe), in the zone's own metric."""
+        return self.separation.min_distance_m / self.safe_distance_m
     @property
     def safe(self) -> bool:
         return self.separation.violations == 0
@@ -149,7 +159,14 @@ class VerificationReport:
         """A few lines a person reads; the first says whether the plan is safe."""
         s = self.separation
         lines = []
-        if s.pair[0] > 0:
+        if s.pair[0] > 0 and self.vertical_safe_distance_m is not None:
+            lines.append(
+                f"minimum normalised separation {self.min_normalised_separation:.3f} (>= 1) between UAV {s.pair[0]} and "
+                f"UAV {s.pair[1]} at t = {s.t_s:.3f} s (safe distance {self.safe_distance_m:g} m horizontally, "
+                f"{self.vertical_safe_distance_m:g} m vertically): "
+                + ("SAFE" if self.safe else f"UNSAFE, {s.violations} pair(s) too close")
+            )
+        elif s.pair[0] > 0:
             lines.append(
                 f"min separation {s.min_distance_m:.3f} m between UAV {s.pair[0]} and UAV {s.pair[1]} at t = {s.t_s:.3f} s"
                 f" (safe distance {self.safe_distance_m:g} m): "
@@ -315,16 +332,33 @@ def check_speeds(times_s, positions_m, speed_mps=None, climb_speed_mps=None, rel
     return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst)
 
 
+def vertical_scale(safe_distance_m, vertical_safe_distance_m) -> float:
+    """d / DZ: scaling z by it turns the ellipsoidal safety zone into a sphere of radius d (exactly)."""
+    if vertical_safe_distance_m is None:
+        return 1.0
+    return float(safe_distance_m) / float(vertical_safe_distance_m)
+
+
+def _scaled_z(positions_m, k: float):
+    if k == 1.0:
+        return positions_m
+    p = np.array(positions_m, dtype=float)
+    p[..., 2] *= k
+    return p
+
+
 def verify_timeline(times_s, positions_m, safe_distance_m, formations=(), speed_mps=None,
-                    climb_speed_mps=None) -> VerificationReport:
-    """Verify a timeline on a shared grid: separation, formations formed, speeds."""
-    sep = min_separation(times_s, positions_m, safe_distance_m)
+                    climb_speed_mps=None, vertical_safe_distance_m=None) -> VerificationReport:
+    """Verify a timeline on a shared grid: separation (in the zone's metric), formations formed, speeds."""
+    k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
+    sep = min_separation(times_s, _scaled_z(positions_m, k), safe_distance_m)
     forms = check_formations(times_s, positions_m, formations) if len(formations) else ()
     speeds = check_speeds(times_s, positions_m, speed_mps, climb_speed_mps)
     times_s = np.asarray(times_s, dtype=float)
     return VerificationReport(
         float(safe_distance_m), sep, forms, speeds,
         float(times_s[-1] - times_s[0]) if len(times_s) else 0.0, int(np.shape(positions_m)[0]),
+        vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m),
     )
 
 
@@ -550,14 +584,26 @@ def timing_margins(traj: Trajectory, safe_distance_m: float, position_error_m: f
                        sep.min_distance_m >= float(safe_distance_m) - TOLERANCE_M)
 
 
+def scaled_trajectory(traj: Trajectory, k: float) -> Trajectory:
+    """The trajectory with z (and its derivatives) scaled by ``k`` (:func:`vertical_scale`)."""
+    if k == 1.0:
+        return traj
+    c = traj.coeffs.copy()
+    c[..., 2] *= k
+    return Trajectory(traj.times_s, c)
+
+
 def verify_trajectory(traj: Trajectory, safe_distance_m, formations=(), speed_mps=None, climb_speed_mps=None,
-                      accel_mps2=None, climb_accel_mps2=None, jerk_mps3=None) -> VerificationReport:
-    """Verify a piecewise-polynomial trajectory exactly: separation, formations formed (at breakpoints),
-    speeds, accelerations, jerk and velocity continuity."""
-    sep = min_separation_trajectory(traj, safe_distance_m)
+                      accel_mps2=None, climb_accel_mps2=None, jerk_mps3=None,
+                      vertical_safe_distance_m=None) -> VerificationReport:
+    """Verify a piecewise-polynomial trajectory exactly: separation (in the zone's metric), formations formed (at
+    breakpoints), speeds, accelerations, jerk and velocity continuity."""
+    k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
+    sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
     forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
     dyn = check_dynamics(traj, speed_mps, climb_speed_mps, accel_mps2, climb_accel_mps2, jerk_mps3)
-    return VerificationReport(float(safe_distance_m), sep, forms, dyn, traj.duration_s, traj.n_uavs)
+    return VerificationReport(float(safe_distance_m), sep, forms, dyn, traj.duration_s, traj.n_uavs,
+                              vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m))
 
 
 def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None,

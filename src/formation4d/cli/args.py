@@ -142,6 +142,10 @@ def add_limits(p, required_safe=False, checking=False):
                         "timing (velocity jumps at corners, as in the paper)")
     p.add_argument("--climb-accel", type=bounded("climb_accel_mps2", inf_ok=True), metavar="AZ",
                    help=f"vertical acceleration limit, m/s^2 ({dflt(2)})")
+    p.add_argument("--vertical-safe-distance", type=bounded("vertical_safe_distance_m"), metavar="DZ",
+                   help="the safety zone's vertical half-height, metres (downwash: multicopters keep about 3 x the "
+                        "safe distance); two UAVs are separated when (dxy/d)^2 + (dz/DZ)^2 >= 1 (default: the safe "
+                        "distance, a sphere)")
     p.add_argument("--jerk", type=bounded("jerk_mps3", inf_ok=True), metavar="J",
                    help="jerk limit, m/s^3, horizontal and vertical each (" + ("not checked unless given" if checking
                         else "default none: trapezoidal speed profiles; with it, S-curves") + ")")
@@ -199,6 +203,7 @@ def resolve_settings(args, scenario_settings: dict) -> dict:
     s = dict(scenario_settings)
     for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
                       ("accel_mps2", "accel"), ("climb_accel_mps2", "climb_accel"), ("jerk_mps3", "jerk"),
+                      ("vertical_safe_distance_m", "vertical_safe_distance"),
                       ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
                       ("strategy", "strategy"), ("profile", "profile"), ("position_error_m", "position_error_m"),
                       ("start_jitter_s", "start_jitter_s")):

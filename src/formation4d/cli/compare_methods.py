@@ -50,7 +50,7 @@ def cmd_compare_methods(args) -> int:
     forms, names, settings, _, _ = load_inputs(args.inputs)
     settings = resolve_settings(args, settings)
     limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2",
-                                       "climb_accel_mps2", "jerk_mps3") if k in settings}
+                                       "climb_accel_mps2", "jerk_mps3", "vertical_safe_distance_m") if k in settings}
     rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), names=names,
                            **limits)
     print(method_table(rows), end="")

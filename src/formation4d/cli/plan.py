@@ -122,7 +122,8 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
                   climb_accel_mps2=settings.get("climb_accel_mps2", DEFAULT_CLIMB_ACCEL_MPS2),
                   jerk_mps3=settings.get("jerk_mps3"), profile=settings.get("profile", "shared"),
                   position_error_m=settings.get("position_error_m", 0.0),
-                  start_jitter_s=settings.get("start_jitter_s", 0.0))
+                  start_jitter_s=settings.get("start_jitter_s", 0.0),
+                  vertical_safe_distance_m=settings.get("vertical_safe_distance_m"))
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
             write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),

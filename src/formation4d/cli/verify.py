@@ -38,7 +38,8 @@ def cmd_verify(args) -> int:
         forms = [check_formation(from_csv(f), traj.n_uavs, 0.0, f) for f in args.formation]
         report = verify_trajectory(traj, args.safe_distance, formations=forms, speed_mps=args.speed,
                                    climb_speed_mps=args.climb_speed, accel_mps2=args.accel,
-                                   climb_accel_mps2=args.climb_accel, jerk_mps3=args.jerk)
+                                   climb_accel_mps2=args.climb_accel, jerk_mps3=args.jerk,
+                                   vertical_safe_distance_m=args.vertical_safe_distance)
     else:
         if args.accel is not None or args.climb_accel is not None or args.jerk is not None:
             raise InputError(f"{args.trajectories}: acceleration and jerk limits are checked on segments.csv "
@@ -46,7 +47,8 @@ def cmd_verify(args) -> int:
         wps = read_trajectories(args.trajectories)
         forms = [check_formation(from_csv(f), len(wps), 0.0, f) for f in args.formation]
         report = verify_waypoints([w[0] for w in wps], [w[1] for w in wps], args.safe_distance, formations=forms,
-                                  speed_mps=args.speed, climb_speed_mps=args.climb_speed)
+                                  speed_mps=args.speed, climb_speed_mps=args.climb_speed,
+                                  vertical_safe_distance_m=args.vertical_safe_distance)
     print(report.summary())
     print("VERIFIED" if report.ok else "FAILED")
     return 0 if report.ok else 1

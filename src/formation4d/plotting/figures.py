@@ -65,15 +65,17 @@ def separation_times(data: PlanData) -> np.ndarray:
     return np.unique(np.concatenate([np.asarray(p, dtype=float) for p in parts]))
 
 
-def min_distance_curve(waypoints, t_s, chunk: int = 256) -> np.ndarray:
+def min_distance_curve(waypoints, t_s, chunk: int = 256, z_scale: float = 1.0) -> np.ndarray:
     """(M,) the smallest distance between any two UAVs at each instant of ``t_s``: one cKDTree
-    nearest-neighbour query per instant (O(N log N) each, never all pairs). ``inf`` for fewer than two UAVs."""
+    nearest-neighbour query per instant (O(N log N) each, never all pairs). ``inf`` for fewer than two UAVs.
+    ``z_scale`` (d / DZ for a taller safety zone) measures in the zone's metric."""
     t_s = np.atleast_1d(np.asarray(t_s, dtype=float))
     out = np.full(len(t_s), np.inf)
     if len(waypoints) < 2:
         return out
     for a in range(0, len(t_s), chunk):
         pos = positions_at(waypoints, t_s[a:a + chunk])
+        pos[..., 2] *= z_scale
         for j in range(pos.shape[1]):
             d, _ = cKDTree(pos[:, j]).query(pos[:, j], k=2)
             out[a + j] = d[:, 1].min()
@@ -288,8 +290,9 @@ def separation_figure(data: PlanData, t_s=None, dmin_m=None):
     :func:`separation_times` and :func:`min_distance_curve`."""
     if t_s is None:
         t_s = separation_times(data)
+    vz = (data.plan.get("scenario") or {}).get("vertical_safe_distance_m")
     if dmin_m is None:
-        dmin_m = min_distance_curve(data.waypoints, t_s)
+        dmin_m = min_distance_curve(data.waypoints, t_s, z_scale=1.0 if not vz else data.safe_distance_m / vz)
     safe = data.safe_distance_m
     fig = _new_figure(10.0, 4.8)
     ax = fig.add_subplot()
@@ -316,7 +319,7 @@ def separation_figure(data: PlanData, t_s=None, dmin_m=None):
     ax.set_ylim(0, max(top, safe) * 1.15)
     ax.set_xlim(0, max(data.duration_s, 1e-9))
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("distance (m)")
+    ax.set_ylabel("distance (m)" if not vz else f"distance with z scaled by {safe:g}/{vz:g} (m)")
     ax.set_title(f"Minimum separation over time ({data.n_uavs} UAVs, nearest neighbour at {len(t_s)} instants)",
                  fontsize=10)
     ax.grid(True, lw=0.3, alpha=0.5)
