@@ -190,3 +190,23 @@ def test_cli_limits_and_plan_json(tmp_path, capsys):
         main(["plan", "examples/demo.toml", "--accel", "0", "--out", str(tmp_path / "c")])
     assert exc.value.code == 2
     assert "argument --accel: expected a positive number or inf, got '0'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("accel", [3.0, INF])
+def test_holds_are_hovers_in_the_timeline(accel):
+    sc = f4d.demo_scenario()
+    base = f4d.plan(sc.formations, 5.0, cost="distance", accel_mps2=accel, climb_accel_mps2=accel if accel == INF else 2.0)
+    pl = f4d.plan(sc.formations, 5.0, cost="distance", hold_s=[2.0, 5.0, 3.0], accel_mps2=accel,
+                  climb_accel_mps2=accel if accel == INF else 2.0)
+    s1, s2 = pl.stages
+    assert s1.start_time_s == 2.0 and s2.start_time_s == pytest.approx(s1.end_time_s + 5.0)
+    assert [s.duration_s for s in pl.stages] == pytest.approx([s.duration_s for s in base.stages])
+    assert pl.duration_s == pytest.approx(base.duration_s + 10.0) and s2.leaves_at_s == pytest.approx(pl.duration_s)
+    assert [f.t_s for f in pl.report.formations] == pytest.approx([0.0, s1.end_time_s, s2.end_time_s])
+    w = pl.waypoints[0]  # UAV 1 sits still through each hold
+    for a, b in ((0.0, 2.0), (s1.end_time_s, s1.leaves_at_s)):
+        p = np.column_stack([np.interp([a, (a + b) / 2, b], w[0], w[1][:, k]) for k in range(3)])
+        assert np.abs(p - p[0]).max() < 1e-9
+    assert pl.report.separation.min_distance_m == pytest.approx(base.report.separation.min_distance_m)
+    with pytest.raises(f4d.InputError, match=r"^hold_s: expected one hold per formation \(3\), got 2$"):
+        f4d.plan(sc.formations, 5.0, hold_s=[1.0, 2.0])

@@ -336,6 +336,9 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "max_rising": int(m.rising.max()) if len(m.rising) else 0,
             "delays_s": m.delays_s.tolist(),
             "makespan_s": s.end_time_s - s.start_time_s,
+            "formed_at_s": s.end_time_s,
+            "hold_s": s.hold_s,
+            "leaves_at_s": s.leaves_at_s,
             "bound_s": None if s.bound is None else s.bound.bound_s,
             "bound_exact": None if s.bound is None else s.bound.exact,
             "makespan_over_bound": (None if s.bound is None or s.bound.bound_s <= 0

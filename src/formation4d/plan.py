@@ -50,6 +50,13 @@ class StagePlan:
     """The acceleration-aware lower bound on this stage's duration (over all assignments)."""
     rest_times_s: tuple = ()
     """Mission instants within this stage at which every UAV is at rest (phase boundaries of the time law)."""
+    hold_s: float = 0.0
+    """How long formation ``index`` is held after it is formed (``end_time_s``), before the next stage starts."""
+
+    @property
+    def leaves_at_s(self) -> float:
+        """When the UAVs leave formation ``index``: the end of its hold."""
+        return self.end_time_s + self.hold_s
 
     @property
     def rising(self) -> np.ndarray:
@@ -102,7 +109,8 @@ class Plan:
 
     @property
     def duration_s(self) -> float:
-        return self.stages[-1].end_time_s if self.stages else 0.0
+        """The whole mission, the last formation's hold included."""
+        return self.stages[-1].leaves_at_s if self.stages else 0.0
 
 
 def capt_guarantee(starts: np.ndarray, goals: np.ndarray, safe_distance_m: float) -> bool:
@@ -129,6 +137,7 @@ def plan(
     position_error_m: float = 0.0,
     start_jitter_s: float = 0.0,
     vertical_safe_distance_m: float | None = None,
+    hold_s=0.0,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -150,7 +159,11 @@ def plan(
     d wide and DZ tall (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2 >= 1. Everything is
     planned in the frame where z is scaled by d / DZ -- there the zone is a sphere of radius d, so every method
     and check applies unchanged and exactly (vertical speeds, accelerations and layer heights scale alike;
-    layers are DZ apart) -- and the motion is mapped back and verified in that metric. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    layers are DZ apart) -- and the motion is mapped back and verified in that metric.
+
+    ``hold_s``: how long every formation after the start is held once formed (a number), or one number per
+    formation (the first: a wait at the start before the first transition). Holds are hovers in the timeline,
+    verified like the rest. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -172,6 +185,7 @@ def plan(
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
     first = np.asarray(formations[0], dtype=float)
     n = len(first) if first.ndim == 2 else 0
+    holds = _holds(hold_s, len(formations))
     margins = position_error_m > 0 or start_jitter_s > 0
     zk = limits.vertical_scale  # z x zk: the zone is a sphere (1 without a taller zone)
     planned = replace(limits.scaled(), safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
@@ -231,7 +245,7 @@ def plan(
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     if not limits.smooth:
-        result = _idealised(checked, limits, method, strategy, cost, solved, notes)
+        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds)
     else:
         result = None
         tried = []
@@ -239,7 +253,8 @@ def plan(
             if (prof, merge) in tried or (not merge and all(s[2].phase_breaks is None for s in solved)):
                 continue
             tried.append((prof, merge))
-            cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args)
+            cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
+                           holds=holds)
             if result is not None and cand.report.ok:
                 cand = replace(cand, notes=cand.notes + (
                     f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -253,6 +268,26 @@ def plan(
         raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
                               report=result.report, plan=result)
     return result
+
+
+def _holds(hold_s, n_formations: int) -> list:
+    """One hold per formation from ``hold_s`` (a number for every formation but the start, or a sequence)."""
+    if isinstance(hold_s, (int, float)) and not isinstance(hold_s, bool):
+        holds = [0.0] + [float(hold_s)] * (n_formations - 1)
+    else:
+        holds = [float(h) for h in hold_s]
+        if len(holds) != n_formations:
+            raise InputError(f"hold_s: expected one hold per formation ({n_formations}), got {len(holds)}")
+    for k, h in enumerate(holds):
+        if not (math.isfinite(h) and 0 <= h <= 86400):
+            raise InputError(f"hold_s: formation {k}: expected seconds from 0 to 86400, got {h!r}")
+    return holds
+
+
+def _hover(positions_m, duration_s: float) -> Trajectory:
+    c = np.zeros((len(positions_m), 1, 4, 3))
+    c[:, 0, 0] = positions_m
+    return Trajectory(np.array([0.0, duration_s]), c)
 
 
 def _zscaled(points, k: float) -> np.ndarray:
@@ -277,18 +312,22 @@ def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     return makespan_bound(starts, goals_all, limits, upper_s=upper)
 
 
-def _idealised(checked, limits, method, strategy, cost, solved, notes) -> Plan:
+def _idealised(checked, limits, method, strategy, cost, solved, notes, holds) -> Plan:
     """Today's constant-speed timing: the methods' grids joined as they are, verified from the waypoints."""
     pieces, stages = [], []
-    t0 = 0.0
+    t0 = holds[0]
+    if holds[0] > 0:
+        pieces.append((np.array([0.0, holds[0]]), np.repeat(solved[0][3][:, None], 2, axis=1)))
     for k, a, motion, starts, goals, ta, tv, capt in solved:
         bound = _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + motion.duration_s, ta, tv, capt, bound,
-                                tuple(t0 + motion.times_s)))
+                                tuple(t0 + motion.times_s), holds[k]))
         pieces.append((motion.times_s, motion.positions_m))
-        t0 += motion.duration_s
+        if holds[k] > 0:
+            pieces.append((np.array([0.0, holds[k]]), np.repeat(goals[:, None], 2, axis=1)))
+        t0 += motion.duration_s + holds[k]
     times, pos = join(pieces)
-    instants = [0.0] + [s.end_time_s for s in stages]
+    instants = [0.0, holds[0]] + [t for s in stages for t in (s.end_time_s, s.leaves_at_s)]
     waypoints = tuple(uav_waypoints(times, pos, keep_times=instants))
     report = verify_waypoints(
         [w[0] for w in waypoints], [w[1] for w in waypoints], limits.safe_distance_m,
@@ -300,14 +339,14 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes) -> Plan:
 
 
 def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30) -> Plan:
+            margins=None, max_rounds: int = 30, holds=None) -> Plan:
     """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
     ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
     round by 1.25x) until it holds or ``max_rounds`` are spent."""
     stretch = [None] * len(solved)
     for _ in range(max_rounds if margins and margins[1] > 0 else 1):
         plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch)
+                             stretch, holds or [0.0] * (len(solved) + 1))
         m = plan_.report.margins
         if m is None or m.ok or not plan_.report.safe:
             return plan_
@@ -326,21 +365,30 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
     return plan_
 
 
-def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch):
+def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
+                 holds):
     trajs, stages, rests = [], [], []
-    t0 = 0.0
+    t0 = holds[0]
+    if holds[0] > 0:
+        trajs.append(_hover(solved[0][3], holds[0]))
+        rests.append(np.array([0.0, holds[0]]))
     for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
         tv += time.perf_counter() - c0
         bound = _bound(starts, checked[k], goals, limits)
-        stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest)))
+        stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest),
+                                holds[k]))
         rests.append(t0 + rest)
         trajs.append(tr)
         t0 += tr.duration_s
+        if holds[k] > 0:
+            trajs.append(_hover(goals, holds[k]))
+            rests.append(np.array([t0 + holds[k]]))
+            t0 += holds[k]
     traj = join_trajectories(trajs)
-    instants = [0.0] + [s.end_time_s for s in stages]
+    instants = [0.0, holds[0]] + [t for s in stages for t in (s.end_time_s, s.leaves_at_s)]
     waypoints = tuple(sample_rows(traj, CHORD_TOLERANCE_M, keep_times=instants))
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
