@@ -428,7 +428,7 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
     return StageMotion(times, pos, L, delays, "layers+stagger", (note,))
 
 
-SEARCH_PAIR_TESTS = 6_000
+SEARCH_PAIR_TESTS = 2_000
 """Bound on the exact pair tests of each fallback search (``stagger``, then ``hybrid``) in :func:`altitude`:
 it keeps the default method within seconds (success or exit 1 within 20 s for N <= 200)."""
 

@@ -14,6 +14,8 @@ hovering UAV to the vertical segment. A move is taken only when it is clear *and
 a UAV arrives at its slot only if that slot is clear of every climb still to be made and of every descent still
 to be made (so slots in a vertical column fill from the bottom up, starts in a column empty from the top down).
 
+A direct move whose straight line is clear of everyone hovering flies that line instead (one leg, not three).
+
 Greedy order: unpark whenever one can, else a direct move (lowest slot first), else park the highest UAV still at
 its start. This always finishes: the highest UAV still at its start can always climb (nothing above it within
 d_safe horizontally is at a start, and no slot that would be above it is filled yet), and once every UAV has left
@@ -112,6 +114,12 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
             i = int(cand[np.argmax(starts[cand, 2])])
         else:
             i = int(cand[np.lexsort((cand, goals[cand, 2]))[0]])
+        if kind == "direct":  # a straight line is one leg instead of three, when it is clear of everyone hovering
+            here = np.where(arrived[:, None], goals, np.where(at_start[:, None], starts, spots))
+            others = np.arange(n) != i
+            if not others.any() or point_segment_distance(here[others], starts[i][None], goals[i][None]).min() \
+                    >= safe - _TOL:
+                kind = "straight"
         moves.append((i, kind))
         if kind == "park":
             at_start[i], parked[i] = False, True
@@ -125,7 +133,7 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
         b = goals[i] if kind != "park" else spots[i]
         mid_a, mid_b = a.copy(), b.copy()
         mid_a[2] = mid_b[2] = hc
-        for p, q in ((a, mid_a), (mid_a, mid_b), (mid_b, b)):
+        for p, q in ((a, b),) if kind == "straight" else ((a, mid_a), (mid_a, mid_b), (mid_b, b)):
             d = q - p
             dt = max(float(np.hypot(d[0], d[1])) / v, abs(float(d[2])) / vz)
             if dt <= 0:
@@ -137,7 +145,8 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
         frames[0] = goals.copy()
     positions = np.stack(frames, axis=1)
     n_park = sum(1 for _, k in moves if k == "park")
-    note = (f"sequential: one UAV at a time through a corridor at {hc:g} m, {n - n_park} direct move(s), "
-            f"{n_park} via a parking spot at {hp:g} m (safe by construction, verified)")
+    n_line = sum(1 for _, k in moves if k == "straight")
+    note = (f"sequential: one UAV at a time, {n_line} in a clear straight line, {n - n_park - n_line} through a "
+            f"corridor at {hc:g} m, {n_park} via a parking spot at {hp:g} m (safe by construction, verified)")
     return StageMotion(np.asarray(times), positions, np.zeros(n, dtype=np.int64), np.zeros(n), "sequential",
                        (note,), None)
