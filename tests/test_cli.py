@@ -81,7 +81,8 @@ def test_unsafe_plan_is_refused_and_not_written(tmp_path, capsys):
     assert not out.exists()
     rc, _, err = _run(argv + ["--keep-unsafe"], capsys)
     assert rc == 1
-    assert sorted(p.name for p in out.iterdir()) == ["plan.unsafe.json", "trajectories.unsafe.csv"]
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["plan.unsafe.json",
+                                                                                    "trajectories.unsafe.csv"]
     # what was kept really is unsafe
     wps = read_trajectories(out / "trajectories.unsafe.csv")
     assert not verify_waypoints([w[0] for w in wps], [w[1] for w in wps], 2.0).safe
