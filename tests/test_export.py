@@ -23,6 +23,8 @@ from formation4d.errors import InputError
 from formation4d.export import FORMATS, Origin, build_exports, parse_formats, write_exports
 from formation4d.files import read_segments, read_trajectories, trajectories_csv, write_outputs
 
+import replay_model as rm
+
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)  # not the default: ArduPilot's SITL home (CMAC, Canberra)
 
 
@@ -112,6 +114,27 @@ def _check_mission(items, t, p, firmware):
     assert np.abs(arrive + holds - (depart_planned + late + (holds - planned_holds))).max() < 0.01
 
 
+def _check_flown(items, t, p, d):
+    """A mission of the smooth encoding (export/mission.py ``flown_mission``: one leg per rest point, waits as
+    PX4 hold times / ArduPilot NAV_DELAYs), flown by the independent firmware replay (tests/replay_model.py):
+    it stops on the plan's corner waypoints (1 cm) and leaves each when the plan says (0.1 s)."""
+    meta = json.loads((d / "export" / "missions.json").read_text())
+    firmware = meta["firmware"]
+    assert meta["origin"] == [ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m]
+    assert items[0][0] == 22 and items[0][1] == 3  # takeoff first, relative altitude
+    assert all(f == 3 for c, f, _ in items if c == 16)
+    params = rm.read_params_file(d / "export" / "params" / f"{firmware}.params")
+    flight = rm.fly_items(items, firmware, params, meta["origin"])  # mission time 0 = plan time 0
+    mt, mp, mh = _moves(t, p)
+    assert len(flight.targets) == len(mp)
+    assert np.abs(flight.targets - mp).max() < 0.01  # within 1 cm of the corner waypoints
+    err = flight.depart[:-1] - (mt + mh)[:-1]  # the plan leaves each waypoint at arrival + wait
+    if firmware == "px4":
+        assert np.abs(err).max() < 0.1, err
+    else:  # waits computed for WPNAV_JERK S-curves, each leg a/j longer than the replay's trapezoid
+        assert err.max() < 0.1 and np.all(err > -(0.1 + flight.jerk_lead_s[:-1])), (err, flight.jerk_lead_s)
+
+
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
 def test_waypoints_load_in_pymavlink_and_match_plan(exported, firmware):
     d = exported[firmware]
@@ -134,7 +157,7 @@ def test_waypoints_load_in_pymavlink_and_match_plan(exported, firmware):
         assert np.hypot(hx[0] - p[0, 0], hx[1] - p[0, 1]) < 0.01  # home is the ground under the start
         items = [(w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
                  for w in (loader.wp(i) for i in range(1, loader.count()))]
-        _check_mission(items, t, p, firmware)
+        _check_flown(items, t, p, d)
 
 
 # ---- QGroundControl's .plan load rules --------------------------------------------------------------------
@@ -221,8 +244,9 @@ def test_plan_files_pass_qgroundcontrol_rules_and_match_plan(exported, firmware)
         m = doc["mission"]
         assert (m["firmwareType"], m["vehicleType"]) == ((12 if firmware == "px4" else 3), 2)
         assert [it["doJumpId"] for it in m["items"]] == list(range(1, len(m["items"]) + 1))
-        items = [(it["command"], it["frame"], [0.0 if v is None else v for v in it["params"]]) for it in m["items"]]
-        _check_mission(items, t, p, firmware)
+        items = [(it["command"], it["frame"], [math.nan if v is None else v for v in it["params"]])
+                 for it in m["items"]]
+        _check_flown(items, t, p, d)
 
 
 def test_qgc_checker_rejects_what_qgroundcontrol_rejects(exported):
@@ -276,7 +300,7 @@ def test_plan_files_import_in_mavsdk(exported, firmware):
                 items = items[1:]
             conv = [(it.command, it.frame, [it.param1, it.param2, it.param3, it.param4, it.x * 1e-7, it.y * 1e-7, it.z])
                     for it in items]
-            _check_mission(conv, t, p, firmware)  # int32 1e-7 degree positions still within 1 cm
+            _check_flown(conv, t, p, d)  # int32 1e-7 degree positions still within 1 cm
     finally:
         stop.set()
         th.join()
@@ -433,14 +457,16 @@ def test_export_command_matches_plan_export(tmp_path, capsys):
     a = tmp_path / "a"
     assert main(["demo", "--out", str(a), "--no-figures", "--export", "all", "--origin=-35.363261,149.16523,584"]) == 0
     b = tmp_path / "b"
-    assert main(["demo", "--out", str(b), "--no-figures"]) == 0
+    # demo --export plan/... plans with --profile mission (the motion missions fly): the same plan for b
+    assert main(["demo", "--out", str(b), "--no-figures", "--profile", "mission"]) == 0
     assert not (b / "export").exists()
     capsys.readouterr()
     assert main(["export", str(b), "--origin=-35.363261,149.16523,584"]) == 0
-    assert "wrote 23 files" in capsys.readouterr().out
+    assert "wrote 25 files" in capsys.readouterr().out  # 10 .plan + 10 .waypoints + kml, zip, csv, missions.json, .params
     fa = sorted(p.relative_to(a) for p in (a / "export").rglob("*") if p.is_file())
     fb = sorted(p.relative_to(b) for p in (b / "export").rglob("*") if p.is_file())
-    assert fa == fb and len(fa) == 23
+    assert fa == fb and len(fa) == 25
+    assert Path("export/missions.json") in fa and Path("export/params/px4.params") in fa
     for rel in fa:
         assert (a / rel).read_bytes() == (b / rel).read_bytes()
 

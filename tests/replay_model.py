@@ -1,0 +1,485 @@
+"""An independent replay of exported missions, written from ``/work/notes/firmware_facts.md`` alone.
+
+Deliberately imports nothing from ``formation4d.autopilot``, ``formation4d.simulate`` or ``formation4d.export``:
+it reads the files a ground station would upload -- ``export/wpl/*.waypoints`` through pymavlink's
+``mavwp.MAVWPLoader`` or ``export/qgc/*.plan`` as JSON -- plus ``export/missions.json`` (origin, UTC start,
+formation instants) and ``export/params/<firmware>.params`` (the limits the vehicle is told to fly with), and
+flies every UAV's mission the way the facts file says each firmware reads it.
+
+What is modelled (facts-file section in brackets):
+
+* **Positions.** Items are ``MAV_FRAME_GLOBAL_RELATIVE_ALT``: latitude, longitude, metres above home; home AMSL
+  is the origin's altitude (missions.json ``origin``). Converted to the plan's ENU frame with ``pymap3d``.
+* **Legs.** A straight line from one NAV_WAYPOINT to the next, rest to rest, with a *trapezoidal* speed profile
+  along the line whose speed and acceleration are the largest with the horizontal part within the xy limit and
+  the vertical part within the up/down limit (ArduPilot ``kinematic_limit``; PX4 releases before PR #27607
+  scale the velocity vector along the line) [Q4]. **Jerk is ignored on purpose**: an independent simplification
+  (the exporter's model uses S-curves), so a disagreement between the two shows how much jerk matters. Every
+  waypoint must be a stopping one, or :class:`NotImplementedError` is raised (corner blending is not modelled):
+  PX4 stops when the hold time is > FLT_EPSILON or a NAV_DELAY follows [Q5]; ArduPilot stops when the hold is
+  > 0 or the next *nav* command is not a WAYPOINT (a NAV_DELAY is not a fly-through successor) [Q5].
+* **Speeds** [Q3, Q4]. PX4: DO_CHANGE_SPEED param2 > 0 sets the horizontal cruise whatever param1 says, capped at
+  ``MPC_XY_VEL_MAX``; param2 <= 0 resets to ``MPC_XY_CRUISE``; vertical from ``MPC_Z_V_AUTO_UP/DN``, accelerations
+  ``MPC_ACC_HOR``, ``MPC_ACC_UP_MAX`` / ``MPC_ACC_DOWN_MAX``. PX4 scales only the xy part when the xy limit is
+  below 0.5 m/s (``clampToXYNorm`` accuracy): not modelled, raises. ArduPilot: types 0/1 horizontal (ignored
+  below 10 cm/s), 2 climb, 3 descent, only for param2 > 0; limits from ``WPNAV_SPEED``, ``WPNAV_SPEED_UP``,
+  ``WPNAV_SPEED_DN``, ``WPNAV_ACCEL``, ``WPNAV_ACCEL_Z`` (cm). Every change lasts for the following legs. All the
+  DO items before a waypoint apply to the leg to it (ArduPilot starts the 2nd and 3rd one a loop later: ignored).
+* **Acceptance and holds** [Q1]. PX4: reached inside param2 (when > FLT_EPSILON, else ``NAV_ACC_RAD``)
+  horizontally and ``NAV_MC_ALT_RAD`` vertically -- found exactly on the trapezoid; the hold (param1 float s,
+  negative -> 0) runs from that instant. The next leg starts when the hold has run out *and* the UAV has stopped
+  (simplification: a hold that ends while still braking does not blend into the next leg; counted in
+  :attr:`Flight.early_holds`). ArduPilot: reached at the leg's end (S-curve finished, no tracking error), hold
+  ``int(param1)`` whole seconds.
+* **NAV_DELAY** [Q2]. PX4: param1 > 0 relative seconds (float), params 2-4 ignored. ArduPilot: param1 > 0
+  relative, millisecond resolution (``seconds * 1000`` to ``uint32``); param1 <= 0 an absolute UTC time of day
+  from hour/min/sec (-1 = ignore), computed once when the item starts, as ``AP_RTC::get_time_utc`` does: *a time
+  already passed rolls over* to the next day (hour given), hour (minute first) or minute (second first); all
+  -1 -> no wait. UTC = missions.json ``start_time_utc_s`` + fleet time.
+* **Clocks** [Q6]. Fleet time 0 is the show's start (the UTC start time when there is one). Each UAV's mission
+  starts at its own offset on the fleet clock, at its first waypoint (the take-off is not modelled: mission time
+  0 = at the first waypoint, which is reached at once). Relative waits run on the UAV's own mission; absolute
+  gates on the shared UTC clock.
+
+Not modelled: take-off, yaw (exported param4 is 0), wind and tracking error, corner blending, jerk and snap.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+from pymavlink import mavwp
+from scipy.spatial import cKDTree
+
+FLT_EPSILON = 1.1920929e-07
+NAV_WAYPOINT, NAV_TAKEOFF, NAV_DELAY, DO_CHANGE_SPEED = 16, 22, 93, 178
+NAV_COMMANDS = {16, 17, 18, 19, 20, 21, 22, 82, 93, 94}  # nav (position/delay) commands in the mission list
+DAY_S = 86400.0
+
+# firmware defaults, from the facts file (used when the .params file does not set a value)
+PX4_DEFAULTS = {"MPC_XY_CRUISE": 5.0, "MPC_XY_VEL_MAX": 12.0, "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5,
+                "MPC_ACC_HOR": 3.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0, "NAV_ACC_RAD": 2.0,
+                "NAV_MC_ALT_RAD": 0.8, "MPC_JERK_AUTO": 4.0}
+AP_DEFAULTS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0, "WPNAV_ACCEL": 250.0,
+               "WPNAV_ACCEL_Z": 100.0, "WPNAV_RADIUS": 200.0, "WPNAV_JERK": 1.0}
+
+
+def read_params_file(path) -> dict:
+    """``{NAME: value}`` of a QGroundControl / Mission Planner ``.params`` file (``1\\t1\\tNAME\\tVALUE\\t9``)."""
+    out = {}
+    for ln in Path(path).read_text(encoding="utf-8").splitlines():
+        if not ln.strip() or ln.startswith("#"):
+            continue
+        f = ln.split("\t")
+        if len(f) != 5 or f[0] != "1" or f[1] != "1" or f[4] != "9":
+            raise ValueError(f"{path}: not a QGC parameter line: {ln!r}")
+        out[f[2]] = float(f[3])
+    return out
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The limits one firmware flies with, SI units."""
+
+    firmware: str
+    cruise: float
+    max_xy: float
+    up: float
+    down: float
+    acc_xy: float
+    acc_up: float
+    acc_down: float
+    acc_radius: float
+    """PX4 NAV_ACC_RAD (used when param2 is 0); ArduPilot WPNAV_RADIUS (reached at the leg's end anyway)."""
+    alt_radius: float
+    """PX4 NAV_MC_ALT_RAD."""
+    jerk: float = math.inf
+    """PX4 MPC_JERK_AUTO / ArduPilot WPNAV_JERK: read, *not flown* (see :attr:`Flight.jerk_lead_s`)."""
+
+
+def limits_from_params(firmware: str, params: dict) -> Limits:
+    if firmware == "px4":
+        p = {**PX4_DEFAULTS, **params}
+        return Limits("px4", p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"], p["MPC_Z_V_AUTO_UP"], p["MPC_Z_V_AUTO_DN"],
+                      p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"], p["NAV_ACC_RAD"],
+                      p["NAV_MC_ALT_RAD"], p["MPC_JERK_AUTO"])
+    if firmware == "ardupilot":
+        p = {**AP_DEFAULTS, **params}
+        return Limits("ardupilot", p["WPNAV_SPEED"] / 100, math.inf, p["WPNAV_SPEED_UP"] / 100,
+                      p["WPNAV_SPEED_DN"] / 100, p["WPNAV_ACCEL"] / 100, p["WPNAV_ACCEL_Z"] / 100,
+                      p["WPNAV_ACCEL_Z"] / 100, p["WPNAV_RADIUS"] / 100, 0.0, p["WPNAV_JERK"])
+    raise ValueError(f"unknown firmware {firmware!r}")
+
+
+# ---- reading missions --------------------------------------------------------------------------------------
+def read_waypoints_file(path):
+    """``(home, items)`` of a ``QGC WPL 110`` file through pymavlink; an item is ``(command, frame, [p1..p7])``
+    (p5, p6, p7 = x, y, z)."""
+    loader = mavwp.MAVWPLoader()
+    n = loader.load(str(path))
+    wps = [loader.wp(i) for i in range(n)]
+    conv = [(int(w.command), int(w.frame), [float(w.param1), float(w.param2), float(w.param3), float(w.param4),
+                                             float(w.x), float(w.y), float(w.z)]) for w in wps]
+    return conv[0], conv[1:]
+
+
+def read_plan_file(path):
+    """``(home, items)`` of a QGroundControl ``.plan`` (null params read as NaN)."""
+    m = json.loads(Path(path).read_text(encoding="utf-8"))["mission"]
+    items = [(int(it["command"]), int(it["frame"]), [math.nan if v is None else float(v) for v in it["params"]])
+             for it in m["items"]]
+    h = m["plannedHomePosition"]
+    return (NAV_WAYPOINT, 0, [0, 0, 0, 0, float(h[0]), float(h[1]), float(h[2])]), items
+
+
+@dataclass
+class Step:
+    """One NAV_WAYPOINT with what the firmware does there."""
+
+    target: np.ndarray
+    vxy: float
+    vup: float
+    vdown: float
+    radius: float
+    """PX4 horizontal acceptance radius in force (ArduPilot: unused)."""
+    hold_s: float
+    waits: list = field(default_factory=list)
+    """Following NAV_DELAYs: ``("rel", seconds)`` or ``("utc", hour, minute, second)``."""
+    item_index: int = -1
+
+
+def parse_mission(items, lim: Limits, to_enu):
+    """The NAV_WAYPOINTs of one mission as :class:`Step` s (the first one is the start)."""
+    fw = lim.firmware
+    vxy, vup, vdown = lim.cruise, lim.up, lim.down
+    steps = []
+    for idx, (cmd, frame, p) in enumerate(items):
+        if cmd == NAV_TAKEOFF:
+            continue
+        if cmd == DO_CHANGE_SPEED:
+            speed = p[1]
+            if fw == "px4":  # any speed type: horizontal cruise, capped at MPC_XY_VEL_MAX; <= 0 resets
+                vxy = min(speed, lim.max_xy) if speed > FLT_EPSILON else lim.cruise
+            elif speed > 0:
+                kind = int(p[0])
+                if kind in (0, 1) and speed * 100 >= 10:
+                    vxy = speed
+                elif kind == 2:
+                    vup = speed
+                elif kind == 3:
+                    vdown = speed
+        elif cmd == NAV_WAYPOINT:
+            if frame != 3:
+                raise NotImplementedError(f"item {idx}: frame {frame} (only GLOBAL_RELATIVE_ALT modelled)")
+            if fw == "px4":
+                hold = max(p[0], 0.0)  # float seconds
+                radius = p[1] if (math.isfinite(p[1]) and p[1] > FLT_EPSILON) else lim.acc_radius
+            else:
+                if p[0] < 0:
+                    raise NotImplementedError(f"item {idx}: negative hold (undefined float->uint16 in ArduPilot)")
+                hold = float(int(p[0]))  # uint16 whole seconds
+                radius = lim.acc_radius
+            steps.append(Step(np.array(to_enu(p[4], p[5], p[6])), vxy, vup, vdown, radius, hold, [], idx))
+        elif cmd == NAV_DELAY:
+            if frame != 2:
+                raise NotImplementedError(f"item {idx}: NAV_DELAY must be MAV_FRAME_MISSION")
+            if not steps:
+                raise NotImplementedError(f"item {idx}: NAV_DELAY before the first waypoint")
+            if fw == "px4":
+                steps[-1].waits.append(("rel", max(p[0], 0.0)))  # params 2-4 never read
+            elif p[0] > 0:
+                steps[-1].waits.append(("rel", math.floor(p[0] * 1000.0) / 1000.0))
+            else:
+                steps[-1].waits.append(("utc", int(p[1]), int(p[2]), int(p[3])))
+        elif cmd in NAV_COMMANDS:
+            raise NotImplementedError(f"item {idx}: nav command {cmd} not modelled")
+    # every waypoint must stop the vehicle (rest-to-rest legs)
+    for k, s in enumerate(steps[1:-1], start=1):
+        nxt_nav = next((c for c, _, _ in items[s.item_index + 1:] if c in NAV_COMMANDS), None)
+        if fw == "px4":
+            stops = s.hold_s > FLT_EPSILON or bool(s.waits)
+        else:
+            stops = s.hold_s > 0 or nxt_nav != NAV_WAYPOINT
+        if not stops:
+            raise NotImplementedError(f"waypoint {k} (item {s.item_index}) is flown through: corners not modelled")
+    return steps
+
+
+# ---- one leg ------------------------------------------------------------------------------------------------
+def leg_kinematics(delta, step: Step, lim: Limits):
+    """``(length, unit, peak speed, acceleration, duration)`` of the rest-to-rest trapezoid of one leg."""
+    length = float(np.linalg.norm(delta))
+    if length < 1e-9:
+        return 0.0, np.zeros(3), 0.0, 1.0, 0.0
+    u = np.asarray(delta, float) / length
+    h, z = math.hypot(u[0], u[1]), abs(u[2])
+    vz = step.vup if delta[2] > 0 else step.vdown
+    az = lim.acc_up if delta[2] > 0 else lim.acc_down
+    vxy = min(step.vxy, lim.max_xy)
+    if lim.firmware == "px4" and h > 1e-9 and vxy < 0.5:
+        raise NotImplementedError("PX4 xy limit below 0.5 m/s scales only the xy part: not modelled")
+    v = min(vxy / h if h > 1e-12 else math.inf, vz / z if z > 1e-12 else math.inf)
+    a = min(lim.acc_xy / h if h > 1e-12 else math.inf, az / z if z > 1e-12 else math.inf)
+    v = min(v, math.sqrt(a * length))  # triangle when the line is too short to reach the speed
+    duration = length / v + v / a
+    return length, u, v, a, duration
+
+
+def trapezoid_s(tau, length, v, a):
+    """Distance along the leg ``tau`` s after its start (vectorised)."""
+    tau = np.asarray(tau, float)
+    t1 = v / a
+    T = length / v + t1
+    s = np.where(tau < t1, 0.5 * a * tau ** 2,
+                 np.where(tau < T - t1, 0.5 * a * t1 ** 2 + v * (tau - t1), length - 0.5 * a * (T - tau) ** 2))
+    return np.clip(np.where(tau <= 0, 0.0, np.where(tau >= T, length, s)), 0.0, length)
+
+
+def trapezoid_time_at(s_target, length, v, a):
+    """When the trapezoid has covered ``s_target`` (closed form)."""
+    if s_target <= 0:
+        return 0.0
+    t1 = v / a
+    d1 = 0.5 * a * t1 ** 2
+    T = length / v + t1
+    if s_target <= d1:
+        return math.sqrt(2 * s_target / a)
+    if s_target <= length - d1:
+        return t1 + (s_target - d1) / v
+    return T - math.sqrt(max(2 * (length - s_target) / a, 0.0))
+
+
+# ---- one UAV ------------------------------------------------------------------------------------------------
+@dataclass
+class Flight:
+    """One UAV's replayed mission (fleet clock)."""
+
+    targets: np.ndarray
+    """(W, 3) the waypoints, the start first."""
+    depart: np.ndarray
+    """(W,) when the UAV leaves each waypoint (nan for the last)."""
+    arrive: np.ndarray
+    """(W,) when the UAV comes to rest on each waypoint (the start: the mission's start)."""
+    accept: np.ndarray
+    """(W,) when the firmware counts each waypoint reached."""
+    legs: np.ndarray
+    """(W-1, 4) per leg into waypoint k+1: length, peak speed, acceleration, duration."""
+    units: np.ndarray
+    jerk_lead_s: np.ndarray = None
+    """(W,) per departure: the sum of a/j (along-track acceleration over along-track jerk) over the legs flown
+    since the mission's start or its last absolute gate. A jerk-limited S-curve takes a/j longer than this
+    replay's trapezoid, so a mission whose waits were computed for S-curves (as our exporter does) leaves up to
+    this much *earlier* in this jerk-free replay than the plan says."""
+    early_holds: int = 0
+    """PX4 waypoints whose hold ran out while the UAV was still braking (next leg waits for rest)."""
+
+    def positions(self, t) -> np.ndarray:
+        """(T, 3) positions at fleet times ``t``."""
+        t = np.asarray(t, float)
+        out = np.repeat(self.targets[:1], len(t), axis=0)
+        for k in range(len(self.legs)):
+            t0 = self.depart[k]
+            m = t >= t0
+            if not m.any():
+                break
+            length, v, a, _ = self.legs[k]
+            s = trapezoid_s(t[m] - t0, length, v, a) if length > 0 else np.zeros(int(m.sum()))
+            out[m] = self.targets[k] + s[:, None] * self.units[k]
+        return out
+
+
+def _utc_wait(now_fleet_s, start_utc_s, h, m, s):
+    """ArduPilot ``get_time_utc``: seconds from now until hour:min:sec (-1 = ignore), rolling over if passed."""
+    if h != -1:
+        period, target = DAY_S, h * 3600 + max(m, 0) * 60 + max(s, 0)
+    elif m != -1:
+        period, target = 3600.0, m * 60 + max(s, 0)
+    elif s != -1:
+        period, target = 60.0, float(s)
+    else:
+        return 0.0
+    now = (start_utc_s + now_fleet_s) % period
+    now = math.floor(now * 1000.0 + 1e-6) / 1000.0  # the RTC in ms
+    delay = (target - now) % period
+    return 0.0 if abs(delay - period) < 1e-9 else delay
+
+
+def fly(steps, lim: Limits, start_s: float, start_utc_s=None) -> Flight:
+    """Replay one mission that starts at fleet time ``start_s`` (module docstring)."""
+    n = len(steps)
+    targets = np.array([s.target for s in steps])
+    depart = np.full(n, np.nan)
+    arrive = np.zeros(n)
+    accept = np.zeros(n)
+    legs = np.zeros((max(n - 1, 0), 4))
+    units = np.zeros((max(n - 1, 0), 3))
+    early = 0
+    lead = np.zeros(n)
+    lag = 0.0
+    t = float(start_s)
+    arrive[0] = accept[0] = t
+    for k in range(n):
+        st = steps[k]
+        if k > 0:  # fly the leg from waypoint k-1, which the UAV left at t
+            length, u, v, a, dur = leg_kinematics(st.target - steps[k - 1].target, st, lim)
+            legs[k - 1] = (length, v, a, dur)
+            units[k - 1] = u
+            if length > 0 and math.isfinite(lim.jerk):
+                lag += a / (lim.jerk / max(math.hypot(u[0], u[1]), abs(u[2])))
+            arrive[k] = t + dur
+            if lim.firmware == "px4" and length > 0:
+                hz = math.hypot(u[0], u[1])
+                r = min(st.radius / hz if hz > 1e-12 else math.inf,
+                        lim.alt_radius / abs(u[2]) if abs(u[2]) > 1e-12 else math.inf)
+                accept[k] = t + trapezoid_time_at(length - r, length, v, a)
+            else:
+                accept[k] = arrive[k]
+        if k == n - 1:
+            break
+        leave = accept[k] + st.hold_s  # hold timer from acceptance (AP: acceptance = rest)
+        if leave < arrive[k] - 1e-9:
+            early += 1
+        leave = max(leave, arrive[k])
+        for w in st.waits:  # NAV_DELAY items, one after the other
+            if w[0] == "rel":
+                leave += w[1]
+            else:
+                if start_utc_s is None:
+                    raise ValueError("an absolute NAV_DELAY needs missions.json start_time_utc_s")
+                leave += _utc_wait(leave, start_utc_s, *w[1:])
+                lag = 0.0  # on the fleet clock again
+        depart[k] = leave
+        lead[k] = lag
+        t = leave
+    return Flight(targets, depart, arrive, accept, legs, units, lead, early)
+
+
+# ---- a fleet ------------------------------------------------------------------------------------------------
+@dataclass
+class MissionSet:
+    firmware: str
+    limits: Limits
+    meta: dict
+    steps: list
+    """Per UAV its :class:`Step` list."""
+    plan: dict
+
+    @property
+    def n(self):
+        return len(self.steps)
+
+
+def load(plan_dir, fmt: str = "wpl") -> MissionSet:
+    """Read an exported plan folder (``fmt`` ``wpl`` or ``plan``)."""
+    d = Path(plan_dir)
+    meta = json.loads((d / "export" / "missions.json").read_text(encoding="utf-8"))
+    firmware = meta["firmware"]
+    pfile = d / "export" / "params" / f"{firmware}.params"
+    lim = limits_from_params(firmware, read_params_file(pfile) if pfile.exists() else {})
+    lat0, lon0, alt0 = meta["origin"]
+
+    def to_enu(lat, lon, rel_alt):
+        return pymap3d.geodetic2enu(lat, lon, alt0 + rel_alt, lat0, lon0, alt0)
+
+    if fmt == "wpl":
+        files = sorted((d / "export" / "wpl").glob("uav_*.waypoints"))
+        parsed = [read_waypoints_file(f) for f in files]
+    else:
+        files = sorted((d / "export" / "qgc").glob("uav_*.plan"))
+        parsed = [read_plan_file(f) for f in files]
+    steps = [parse_mission(items, lim, to_enu) for _, items in parsed]
+    plan = json.loads((d / "plan.json").read_text(encoding="utf-8")) if (d / "plan.json").exists() else {}
+    return MissionSet(firmware, lim, meta, steps, plan)
+
+
+def fly_items(items, firmware: str, params: dict, origin, start_s: float = 0.0, start_utc_s=None) -> Flight:
+    """Replay one mission given as items (e.g. as MAVSDK imported them)."""
+    lim = limits_from_params(firmware, params)
+    lat0, lon0, alt0 = origin
+
+    def to_enu(lat, lon, rel_alt):
+        return pymap3d.geodetic2enu(lat, lon, alt0 + rel_alt, lat0, lon0, alt0)
+
+    return fly(parse_mission(items, lim, to_enu), lim, start_s, start_utc_s)
+
+
+@dataclass
+class Run:
+    flights: list
+    offsets: np.ndarray
+    min_separation_m: float
+    pair: tuple
+    t_min_s: float
+    lateness_s: np.ndarray
+    """Per formation k >= 1."""
+
+
+def replay(ms: MissionSet, offsets_s) -> list:
+    """Each UAV's :class:`Flight`, UAV i's mission started at fleet time ``offsets_s[i]``."""
+    utc = ms.meta.get("start_time_utc_s")
+    return [fly(s, ms.limits, float(o), utc) for s, o in zip(ms.steps, offsets_s)]
+
+
+def positions(flights, t) -> np.ndarray:
+    """(N, T, 3)."""
+    return np.stack([f.positions(t) for f in flights])
+
+
+def sample_times(flights, step_s: float = 0.05) -> np.ndarray:
+    """A uniform grid of ``step_s`` over the whole show plus every departure, arrival and acceptance instant."""
+    ev = np.concatenate([np.concatenate([f.depart[np.isfinite(f.depart)], f.arrive, f.accept]) for f in flights])
+    t0, t1 = float(ev.min()), float(ev.max())
+    return np.unique(np.concatenate([np.arange(t0, t1 + step_s, step_s), ev]))
+
+
+def min_separation(flights, step_s: float = 0.05):
+    """``(d_min, (uav_a, uav_b) 1-based, t)``: a nearest-neighbour query (cKDTree) at every sampled instant."""
+    t = sample_times(flights, step_s)
+    p = positions(flights, t)
+    best = (math.inf, (0, 0), math.nan)
+    for m in range(len(t)):
+        d, j = cKDTree(p[:, m]).query(p[:, m], k=2)
+        i = int(np.argmin(d[:, 1]))
+        if d[i, 1] < best[0]:
+            best = (float(d[i, 1]), tuple(sorted((i + 1, int(j[i, 1]) + 1))), float(t[m]))
+    return best
+
+
+def planned_formation_arrivals(meta) -> np.ndarray:
+    """Per formation k: formation_times_s[k] moved by the whole-second rounding of the gate before it."""
+    ft = np.asarray(meta.get("formation_times_s", []), float)
+    fd = np.asarray(meta.get("formation_departures_s", ft), float)
+    shift = np.concatenate([[0.0], (fd - ft)[:-1]]) if len(ft) else ft
+    return ft + shift
+
+
+def formation_lateness(ms: MissionSet, flights) -> np.ndarray:
+    """Per formation k >= 1: when the last UAV comes to rest on its slot, minus the planned instant."""
+    forms = [np.asarray(f["slots"], float) for f in ms.plan["scenario"]["formations"]]
+    assign = [np.arange(ms.n)] + [np.asarray(s["assignment"]["uav_to_slot"]) - 1 for s in ms.plan["stages"]]
+    planned = planned_formation_arrivals(ms.meta)
+    at = [0] * ms.n  # per UAV: the waypoint index of its previous formation
+    late = []
+    for k in range(1, len(forms)):
+        reach = []
+        for i, f in enumerate(flights):
+            slot = forms[k][assign[k][i]]
+            q = next((q for q in range(at[i], len(f.targets)) if np.linalg.norm(f.targets[q] - slot) < 0.01), None)
+            if q is None:
+                reach.append(math.inf)
+                continue
+            at[i] = q
+            reach.append(f.arrive[q])
+        late.append(max(reach) - planned[k])
+    return np.asarray(late)
+
+
+def run(ms: MissionSet, offsets_s, step_s: float = 0.05) -> Run:
+    flights = replay(ms, offsets_s)
+    d, pair, t = min_separation(flights, step_s)
+    return Run(flights, np.asarray(offsets_s), d, pair, t, formation_lateness(ms, flights))
