@@ -45,5 +45,25 @@ def test_matrix_is_the_papers_table_layout():
 def test_unknown_cost_and_mismatch():
     with pytest.raises(InputError, match="unknown cost 'manhattan', expected one of distance, squared"):
         assign(np.zeros((2, 3)), np.ones((2, 3)), "manhattan")
-    with pytest.raises(InputError, match="expected as many slots as UAVs, got 3 slots for 2 UAVs"):
-        assign(np.zeros((2, 3)), np.ones((3, 3)), "distance")
+    with pytest.raises(InputError, match=r"expected \(N, 3\) UAVs and \(M, 3\) slots, got \(2, 3\) and \(3, 2\)"):
+        assign(np.zeros((2, 3)), np.ones((3, 2)), "distance")
+
+
+@pytest.mark.parametrize("n, m", [(6, 4), (4, 6), (5, 1), (1, 3)])
+def test_rectangular_assignment_matches_brute_force(n, m):
+    """More UAVs than slots (spares) or more slots than UAVs (empty slots): the optimum over all injections."""
+    import itertools
+
+    rng = np.random.default_rng(n * 10 + m)
+    starts, goals = rng.uniform(-10, 10, (n, 3)), rng.uniform(-10, 10, (m, 3))
+    for cost in ("distance", "squared"):
+        a = assign(starts, goals, cost)
+        c = np.linalg.norm(starts[:, None] - goals[None], axis=2) ** (1 if cost == "distance" else 2)
+        if n >= m:
+            best = min(sum(c[u, j] for j, u in enumerate(p)) for p in itertools.permutations(range(n), m))
+        else:
+            best = min(sum(c[i, s] for i, s in enumerate(p)) for p in itertools.permutations(range(m), n))
+        used = a.slot_of_uav >= 0
+        assert abs(c[np.flatnonzero(used), a.slot_of_uav[used]].sum() - best) < 1e-9
+        assert len(a.spares) == max(n - m, 0) and len(a.empty_slots) == max(m - n, 0)
+        assert a.matrix.shape == (n, m) and a.matrix.sum() == min(n, m)

@@ -325,7 +325,7 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "strategy": m.strategy,
             "assignment": {
                 "cost": s.assignment.cost,
-                "uav_to_slot": (s.assignment.slot_of_uav + 1).tolist(),
+                "uav_to_slot": [int(j) + 1 if j >= 0 else None for j in s.assignment.slot_of_uav],
                 "total_distance_m": s.assignment.total_distance_m,
                 "total_squared_m2": s.assignment.total_squared_m2,
                 "optimal": s.assignment.optimal,
@@ -335,6 +335,8 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "layers_used": m.layers_used,
             "max_rising": int(m.rising.max()) if len(m.rising) else 0,
             "delays_s": m.delays_s.tolist(),
+            "spares": (s.assignment.spares + 1).tolist(),
+            "empty_slots": (s.assignment.empty_slots + 1).tolist(),
             "makespan_s": s.end_time_s - s.start_time_s,
             "formed_at_s": s.end_time_s,
             "hold_s": s.hold_s,

@@ -138,6 +138,8 @@ def plan(
     start_jitter_s: float = 0.0,
     vertical_safe_distance_m: float | None = None,
     hold_s=0.0,
+    spares="land",
+    ground_z_m: float = 0.0,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -163,7 +165,15 @@ def plan(
 
     ``hold_s``: how long every formation after the start is held once formed (a number), or one number per
     formation (the first: a wait at the start before the first transition). Holds are hovers in the timeline,
-    verified like the rest. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    verified like the rest.
+
+    Partial formations: a formation after the start may have fewer slots than UAVs -- the optimal (rectangular)
+    assignment picks which UAVs fly to them, and the others are *spares* -- or more (the assignment picks which
+    slots stay empty). ``spares`` says where spares go in that stage: ``"land"`` (default: descend to
+    ``ground_z_m`` below where they are -- out of the picture and of the airspace, batteries saved, and they take
+    off again when a later formation has slots for them), ``"hold"`` (stay where they are) or ``("park", P)``
+    with parking positions P (K, 3) (the spares take them by optimal assignment). Spares fly in the timeline and
+    are verified like every other UAV. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -192,7 +202,7 @@ def plan(
     checked, scaled = [], []
     for k, f in enumerate(formations):
         try:
-            arr = check_formation(f, n if k else len(np.atleast_2d(f)), limits.safe_distance_m if zk == 1.0 else 0.0,
+            arr = check_formation(f, len(np.atleast_2d(f)) if k else n, limits.safe_distance_m if zk == 1.0 else 0.0,
                                   names[k])
             if zk != 1.0 or position_error_m > 0:
                 check_formation(_zscaled(arr, zk), len(arr), planned.safe_distance_m, names[k])
@@ -213,6 +223,7 @@ def plan(
         arr.setflags(write=False)
         checked.append(arr)
         scaled.append(_zscaled(arr, zk))
+    policy, parking = _spare_policy(spares, ground_z_m, zk)
     load_solver(n)  # import time is not planning time
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
     current = scaled[0]  # planning works in the zone's metric (z x zk)
@@ -220,17 +231,19 @@ def plan(
         goals_all = scaled[k]
         c0 = time.perf_counter()
         a = assign(current, goals_all, cost)
+        goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
+                             planned.safe_distance_m, names[k])
         c1 = time.perf_counter()
-        goals = goals_all[a.slot_of_uav]
         try:
             motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
             raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
-        capt = cost == "squared" and a.optimal and capt_guarantee(current, goals_all, planned.safe_distance_m)
+        capt = (cost == "squared" and a.optimal and len(goals_all) == n
+                and capt_guarantee(current, goals_all, planned.safe_distance_m))
         if zk != 1.0:  # back to metres
             motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
-        solved.append((k, a, motion, _zscaled(current, 1.0 / zk), checked[k][a.slot_of_uav], c1 - c0, c2 - c1,
+        solved.append((k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1,
                        capt))
         current = goals
         if progress:
@@ -282,6 +295,48 @@ def _holds(hold_s, n_formations: int) -> list:
         if not (math.isfinite(h) and 0 <= h <= 86400):
             raise InputError(f"hold_s: formation {k}: expected seconds from 0 to 86400, got {h!r}")
     return holds
+
+
+SPARE_POLICIES = ("land", "hold", "park")
+
+
+def _spare_policy(spares, ground_z_m, zk):
+    """(policy, parking positions in the planning frame or None) from the ``spares`` argument."""
+    if isinstance(spares, str) and spares in ("land", "hold"):
+        policy, parking = spares, None
+    elif isinstance(spares, (tuple, list)) and len(spares) == 2 and spares[0] == "park":
+        parking = np.asarray(spares[1], dtype=float)
+        if parking.ndim != 2 or parking.shape[1] != 3 or not len(parking) or not np.isfinite(parking).all():
+            raise InputError(f"spares: parking positions must be (K, 3) finite numbers, got shape {parking.shape}")
+        policy, parking = "park", _zscaled(parking, zk)
+    else:
+        raise InputError(f"spares: expected land, hold or park:FILE.csv, got {spares!r}")
+    if not (isinstance(ground_z_m, (int, float)) and math.isfinite(ground_z_m)):
+        raise InputError(f"ground_z_m must be a finite number, got {ground_z_m!r}")
+    return policy, parking
+
+
+def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name):
+    """Every UAV's goal in a stage: its slot, or for a spare where the policy sends it; the goals checked to be
+    at least the safe distance apart (planning frame)."""
+    goals = np.array(current, dtype=float)
+    used = a.slot_of_uav >= 0
+    goals[used] = slots[a.slot_of_uav[used]]
+    spare = np.flatnonzero(~used)
+    if len(spare):
+        if policy == "land":
+            goals[spare, 2] = ground_z
+        elif policy == "park":
+            if len(parking) < len(spare):
+                raise InputError(f"{name}: {len(spare)} spare(s) but only {len(parking)} parking position(s)")
+            goals[spare] = parking[assign(current[spare], parking, cost).slot_of_uav]
+        i, j, d = closest_pair(goals)
+        if d < safe - 1e-9:
+            who = lambda u: (f"spare UAV {u + 1} ({policy})" if not used[u]  # noqa: E731
+                             else f"UAV {u + 1} at slot {a.slot_of_uav[u] + 1}")
+            raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
+                             f"{safe:g} m; choose other spares (--spares land|hold|park:FILE.csv) or positions")
+    return goals
 
 
 def _hover(positions_m, duration_s: float) -> Trajectory:

@@ -237,6 +237,8 @@ def _lateness(missions, flown, slots, assign, planned_arrival):
     for k in range(1, min(len(slots), len(assign), len(planned_arrival))):
         reach = []
         for i in range(n):
+            if assign[k][i] < 0:  # a spare: not part of this formation
+                continue
             slot = slots[k][assign[k][i]]
             legs = missions[i][1]
             q = next((q for q in range(where[i] + 1, len(legs))
@@ -264,7 +266,8 @@ def simulate(plan_dir, firmware: str = "px4", runs: int = 20, start_jitter_s: fl
     n = len(missions)
     # the formations: each UAV's slot per formation, and the instants the missions plan them
     slots = [np.asarray(f["slots"], dtype=float) for f in plan["scenario"]["formations"]]
-    assign = [np.arange(n)] + [np.asarray(s["assignment"]["uav_to_slot"]) - 1 for s in plan["stages"]]
+    assign = [np.arange(n)] + [np.array([-1 if j is None else j - 1 for j in s["assignment"]["uav_to_slot"]])
+                               for s in plan["stages"]]
     form_t = np.asarray(meta.get("formation_times_s", []), dtype=float)
     form_dep = np.asarray(meta.get("formation_departures_s", form_t), dtype=float)
     planned_arrival = form_t + np.concatenate([[0.0], (form_dep - form_t)[:-1]]) if len(form_t) else form_t

@@ -273,25 +273,32 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
 
 
 def check_formations(times_s, positions_m, formations, tol_m: float = 1e-3) -> tuple[FormationCheck, ...]:
-    """For each formation in order, the first grid instant at which every slot holds exactly one UAV."""
+    """For each formation in order, the first grid instant at which it is formed: with at most as many slots as
+    UAVs, every slot holds one UAV (a different one each; the others are spares, anywhere); with more slots than
+    UAVs, every UAV holds a different slot (the rest stay empty)."""
     times_s = np.asarray(times_s, dtype=float)
     pos = np.asarray(positions_m, dtype=float)
     out = []
     k_from = 0
     for idx, slots in enumerate(formations):
         slots = np.asarray(slots, dtype=float)
-        tree = cKDTree(slots)
+        fewer = len(slots) <= pos.shape[0]
+        slot_tree = None if fewer else cKDTree(slots)
         found = None
         best_err = math.inf
-        if len(slots) == pos.shape[0]:
-            for k in range(k_from, len(times_s)):
-                d, j = tree.query(pos[:, k])
-                err = float(d.max())
-                if err <= tol_m and len(np.unique(j)) == len(slots):
-                    found = k
-                    best_err = err
-                    break
-                best_err = min(best_err, err)
+        for k in range(k_from, len(times_s)):
+            if fewer:  # nearest UAV to every slot
+                d, j = cKDTree(pos[:, k]).query(slots)
+                distinct = len(np.unique(j)) == len(slots)
+            else:  # nearest slot to every UAV
+                d, j = slot_tree.query(pos[:, k])
+                distinct = len(np.unique(j)) == pos.shape[0]
+            err = float(d.max())
+            if err <= tol_m and distinct:
+                found = k
+                best_err = err
+                break
+            best_err = min(best_err, err)
         if found is None:
             out.append(FormationCheck(idx, False, None, best_err))
         else:

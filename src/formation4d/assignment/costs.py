@@ -27,7 +27,7 @@ class Assignment:
     """One stage's assignment; UAVs and slots are 0-based here, 1-based in every file and printout."""
 
     slot_of_uav: np.ndarray
-    """(N,) int: UAV i flies to slot ``slot_of_uav[i]``."""
+    """(N,) int: UAV i flies to slot ``slot_of_uav[i]``; -1 for a spare (more UAVs than slots)."""
     cost: str
     """The cost that was minimised: ``"distance"`` or ``"squared"``."""
     total_distance_m: float
@@ -38,13 +38,27 @@ class Assignment:
     """True when the assignment is the exact optimum of ``cost``."""
     gap: float = 0.0
     """Upper bound on (cost - optimum) / optimum when not exact (0 when exact)."""
+    n_slots: int | None = None
+    """How many slots the formation has (None: as many as UAVs)."""
+
+    @property
+    def spares(self) -> np.ndarray:
+        """UAVs (0-based) that fly to no slot."""
+        return np.flatnonzero(self.slot_of_uav < 0)
+
+    @property
+    def empty_slots(self) -> np.ndarray:
+        """Slots (0-based) no UAV flies to."""
+        m = len(self.slot_of_uav) if self.n_slots is None else self.n_slots
+        return np.setdiff1d(np.arange(m), self.slot_of_uav[self.slot_of_uav >= 0])
 
     @property
     def matrix(self) -> np.ndarray:
         """The 0-1 assignment matrix of the paper's Tables 3-4: rows UAVs, columns slots."""
         n = len(self.slot_of_uav)
-        m = np.zeros((n, n), dtype=int)
-        m[np.arange(n), self.slot_of_uav] = 1
+        m = np.zeros((n, n if self.n_slots is None else self.n_slots), dtype=int)
+        used = self.slot_of_uav >= 0
+        m[np.flatnonzero(used), self.slot_of_uav[used]] = 1
         return m
 
 
@@ -58,8 +72,11 @@ def cost_matrix(starts: np.ndarray, goals: np.ndarray, cost: str) -> np.ndarray:
 
 
 def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=True, gap=0.0) -> Assignment:
-    """Wrap a permutation as an :class:`Assignment`, computing its totals."""
+    """Wrap a permutation (``-1`` for spares) as an :class:`Assignment`, computing its totals over the UAVs
+    that fly to a slot."""
     perm = np.asarray(slot_of_uav, dtype=np.int64)
-    d = np.linalg.norm(np.asarray(goals)[perm] - np.asarray(starts), axis=1)
+    used = perm >= 0
+    d = np.linalg.norm(np.asarray(goals)[perm[used]] - np.asarray(starts)[used], axis=1)
     perm.setflags(write=False)
-    return Assignment(perm, cost, float(d.sum()), float((d * d).sum()), optimal, float(gap))
+    n_slots = None if len(goals) == len(starts) else len(goals)
+    return Assignment(perm, cost, float(d.sum()), float((d * d).sum()), optimal, float(gap), n_slots)

@@ -13,7 +13,11 @@ import numpy as np
 from ..errors import InputError
 from .costs import COSTS, Assignment, assignment_from_permutation, cost_matrix
 
-__all__ = ["DENSE_MAX_N", "assign", "load_solver"]
+__all__ = ["DENSE_MAX_N", "RECTANGULAR_MAX_PAIRS", "assign", "load_solver"]
+
+RECTANGULAR_MAX_PAIRS = 50_000_000
+"""Formations with more or fewer slots than UAVs are solved densely (the sparse solver is square only): at most
+this many UAV-slot pairs (400 MB of costs)."""
 
 
 DENSE_MAX_N = 600
@@ -40,14 +44,19 @@ def load_solver(n: int) -> None:
 
 
 def assign(starts, goals, cost: str = "squared") -> Assignment:
-    """Optimal assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3) under ``cost``."""
+    """Optimal assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (M, 3) under ``cost``. With M < N the
+    optimum picks which UAVs fly (the others are spares, ``-1``); with M > N which slots stay empty."""
     starts = np.asarray(starts, dtype=float)
     goals = np.asarray(goals, dtype=float)
-    if starts.shape != goals.shape:
-        raise InputError(f"assignment: expected as many slots as UAVs, got {len(goals)} slots for {len(starts)} UAVs")
+    if starts.ndim != 2 or goals.ndim != 2 or starts.shape[1] != goals.shape[1]:
+        raise InputError(f"assignment: expected (N, 3) UAVs and (M, 3) slots, got {starts.shape} and {goals.shape}")
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
-    if len(starts) > DENSE_MAX_N and _have_lapx():
+    if len(starts) != len(goals) and len(starts) * len(goals) > RECTANGULAR_MAX_PAIRS:
+        raise InputError(f"assignment: {len(starts)} UAVs to {len(goals)} slots is {len(starts) * len(goals):,} pairs; "
+                         f"formations with more or fewer slots than UAVs are solved densely, at most "
+                         f"{RECTANGULAR_MAX_PAIRS:,} pairs")
+    if len(starts) == len(goals) and len(starts) > DENSE_MAX_N and _have_lapx():
         from .sparse import assign_fast
 
         r = assign_fast(starts, goals, cost)
@@ -56,6 +65,6 @@ def assign(starts, goals, cost: str = "squared") -> Assignment:
 
     c = cost_matrix(starts, goals, cost)
     rows, cols = linear_sum_assignment(c)
-    perm = np.empty(len(starts), dtype=np.int64)
+    perm = np.full(len(starts), -1, dtype=np.int64)
     perm[rows] = cols
     return assignment_from_permutation(starts, goals, perm, cost)

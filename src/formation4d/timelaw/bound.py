@@ -51,8 +51,9 @@ def _times(starts, slots, limits):
 
 
 def _bottleneck(T: np.ndarray, hi: float) -> float:
-    n = T.shape[0]
-    lo = max(float(T.min(axis=1).max()), float(T.min(axis=0).max()))
+    n, m = T.shape
+    # every slot needs a UAV (n >= m), every UAV a slot (n <= m): the smaller side's nearest flights bound it
+    lo = max(float(T.min(axis=0).max()) if n >= m else 0.0, float(T.min(axis=1).max()) if n <= m else 0.0)
     cand = np.unique(T[(T >= lo) & (T <= hi)])
     if len(cand) == 0:
         return lo
@@ -60,8 +61,8 @@ def _bottleneck(T: np.ndarray, hi: float) -> float:
     while left < right:
         mid = (left + right) // 2
         rows, cols = np.nonzero(T <= cand[mid])
-        g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
-        if (maximum_bipartite_matching(g, perm_type="column") >= 0).all():
+        g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, m))
+        if (maximum_bipartite_matching(g, perm_type="column") >= 0).sum() == min(n, m):
             right = mid
         else:
             left = mid + 1
@@ -76,7 +77,9 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
     the smallest vertical offset to any candidate (sorted z); and of the smallest horizontal offset (a 2D
     cKDTree). Each is a valid lower bound because the flight time grows with both offsets."""
     out = 0.0
-    for a, b in ((starts, slots), (slots, starts)):
+    sides = ([(starts, slots)] if len(starts) <= len(slots) else []) + \
+        ([(slots, starts)] if len(slots) <= len(starts) else [])  # only the side that must all be matched
+    for a, b in sides:
         kk = min(k, len(b))
         dist, idx = cKDTree(b).query(a, k=kk)
         dist, idx = dist.reshape(len(a), kk), idx.reshape(len(a), kk)
@@ -97,13 +100,14 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
 
 
 def makespan_bound(starts, slots, limits: Limits, upper_s: float = math.inf) -> MakespanBound:
-    """The lower bound on the stage's duration for UAVs at ``starts`` (N, 3) and ``slots`` (N, 3) (module
-    docstring). ``upper_s`` (e.g. the longest flight of any known assignment) narrows the search."""
+    """The lower bound on the stage's duration for UAVs at ``starts`` (N, 3) and ``slots`` (M, 3) (module
+    docstring): every slot filled (M <= N) or every UAV on a slot (M > N). ``upper_s`` (e.g. the longest flight
+    of any known assignment) narrows the search."""
     starts = np.asarray(starts, dtype=float)
     slots = np.asarray(slots, dtype=float)
     n = len(starts)
     if n == 0:
         return MakespanBound(0.0, True)
-    if n <= EXACT_MAX_N:
+    if n <= EXACT_MAX_N and len(slots) <= EXACT_MAX_N:
         return MakespanBound(_bottleneck(_times(starts, slots, limits), upper_s), True)
     return MakespanBound(_relaxed(starts, slots, limits), False)
