@@ -151,11 +151,7 @@ def test_zero_jitter_replay_realises_the_plan(folders, case):
 # ---- formation4d simulate against this replay ---------------------------------------------------------------
 @pytest.mark.parametrize("case", [
     "demo-px4", "held-px4", "held-ardupilot",
-    pytest.param("demo-ardupilot-gated", marks=pytest.mark.xfail(strict=True, reason=(
-        "src bug: formation4d.autopilot.fly applies a UTC gate as max(arrival + relative delay, gate), but the "
-        "exported mission has NAV_DELAY(UTC gate) *then* NAV_DELAY(relative) and ArduPilot runs them in order: "
-        "UAVs with slack leave their formation slot at the gate, up to 5.25 s early, so simulate's median is "
-        "5.54 m where the firmware flies ~6.2 m"))),
+    "demo-ardupilot-gated",
 ])
 def test_simulate_median_separation_matches_replay(folders, case, capsys):
     d = folders[case]
@@ -189,8 +185,7 @@ def test_px4_items_are_what_px4_honours(folders, case):
         assert items[0][0] == rm.NAV_TAKEOFF
         wps = [p for c, _, p in items if c == rm.NAV_WAYPOINT]
         assert all(p[0] >= 0.01 for p in wps)  # a hold on every waypoint: PX4 stops there
-        assert wps[0][1] == 0.0  # the start: NAV_ACC_RAD (0.2 m from the .params file)
-        assert all(p[1] == pytest.approx(0.2, abs=1e-7) for p in wps[1:])
+        assert all(p[1] == pytest.approx(0.2, abs=1e-7) for p in wps)  # the start too, not NAV_ACC_RAD
         speeds = [p for c, _, p in items if c == rm.DO_CHANGE_SPEED]
         assert speeds and all(p[1] >= 0.5 for p in speeds)  # PX4 reads any type as horizontal speed
         assert all(c != rm.NAV_DELAY or p[0] > 0 for c, _, p in items)  # PX4 has no absolute NAV_DELAY

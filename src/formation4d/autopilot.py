@@ -33,7 +33,9 @@ ArduPilot/ardupilot):
   > 0, else until the UTC time of day param2:param3:param4 (``ModeAuto::do_nav_delay``, ``AP_RTC::get_time_utc``;
   GPS time by default).
 * **Clocks.** Each UAV's mission starts at its own offset (missions started by radio); ArduPilot's absolute
-  NAV_DELAY gates are fleet-wide UTC, so they resynchronise the fleet.
+  NAV_DELAY gates are fleet-wide UTC, so they resynchronise the fleet. A gate runs first, then the relative
+  NAV_DELAY after it. A gate reached after its time is reported (``FlownMission.missed_gates``): ArduPilot's
+  ``AP_RTC::get_time_utc`` rolls a passed time of day over to the next day.
 
 Not modelled: wind and tracking error, yaw, corner blending (our missions never fly through a waypoint), the
 take-off (mission time 0 is each UAV at its first waypoint).
@@ -146,6 +148,8 @@ class FlownMission:
     """(L,) the instant each leg ends (the UAV at rest on its waypoint), fleet clock."""
     depart_s: np.ndarray
     """(L,) the instant each leg starts."""
+    missed_gates: tuple = ()
+    """Legs whose absolute gate had passed when the UAV got there (ArduPilot would then wait a day)."""
 
 
 def _leg_profiles(delta, leg: MissionLeg, fw: FirmwareParams):
@@ -197,7 +201,7 @@ def fly(start_m, legs, fw: FirmwareParams, start_offset_s: float = 0.0, t0_s: fl
     leg in turn (module docstring)."""
     pos = np.asarray(start_m, dtype=float)
     t = float(t0_s + start_offset_s)
-    segs, arrive, depart = [], [], []
+    segs, arrive, depart, missed = [], [], [], []
     for leg in legs:
         target = np.asarray(leg.target_m, dtype=float)
         delta = target - pos
@@ -243,13 +247,16 @@ def fly(start_m, legs, fw: FirmwareParams, start_offset_s: float = 0.0, t0_s: fl
                 t = end = t_start + float(cuts[-1])
                 accepted = end
         pos = target
-        leave = max(end, accepted + leg.hold_s)
-        if leg.gate_s is not None:
-            leave = max(leave, leg.gate_s)
+        if leg.gate_s is None:
+            leave = max(end, accepted + leg.hold_s)
+        else:  # the gate (a NAV_DELAY to a UTC time), then the relative wait after it, in that order
+            if end > leg.gate_s + 1e-9:
+                missed.append(len(arrive))  # ArduPilot would wait for that time of day tomorrow
+            leave = max(end, leg.gate_s) + leg.hold_s
         if leave > end:
             hold = np.zeros((4, 3))
             hold[0] = pos
             segs.append((end, leave, hold))
         arrive.append(end)
         t = leave
-    return FlownMission(tuple(segs), np.asarray(arrive), np.asarray(depart))
+    return FlownMission(tuple(segs), np.asarray(arrive), np.asarray(depart), tuple(missed))

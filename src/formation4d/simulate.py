@@ -1,5 +1,8 @@
 """Replay exported missions through the autopilot model (:mod:`formation4d.autopilot`), Monte Carlo.
 
+Missions with UTC gates (ArduPilot ``--start-time``) are started before the start time, up to J s apart and the
+last 1 s early; every gate reached after its time is counted (ArduPilot would wait for it until the next day).
+
 Reads only the export files of a plan folder -- ``export/wpl/*.waypoints`` (or ``export/qgc/*.plan``) and
 ``export/missions.json`` (firmware, parameters, start time, formation instants) -- plus ``plan.json`` for the
 safe distance and which slot each UAV takes (to time the formations). Per run every UAV starts its mission at
@@ -193,6 +196,8 @@ class Simulation:
     worst_run: int
     curves: dict
     """{run: (t_s, min distance over time)} for the median and the worst run."""
+    missed_gates: int = 0
+    """How many times, over all runs, a UAV reached an ArduPilot UTC gate after its time (it would wait a day)."""
 
     @property
     def below_safe_share(self) -> float:
@@ -273,10 +278,15 @@ def simulate(plan_dir, firmware: str = "px4", runs: int = 20, start_jitter_s: fl
     planned_arrival = form_t + np.concatenate([[0.0], (form_dep - form_t)[:-1]]) if len(form_t) else form_t
     rng = np.random.default_rng(seed)
     results, trajs = [], {}
+    gated = meta.get("start_time_utc_s") is not None
+    missed = 0
     for r in range(runs):
         offsets = rng.uniform(0.0, start_jitter_s, n) if start_jitter_s > 0 else np.zeros(n)
+        if gated:  # missions waiting for --start-time are started before it (up to J s apart, the last 1 s early)
+            offsets = offsets - start_jitter_s - 1.0
         err = _position_error(rng, n, position_error_m)
         flown = [fly(start, legs, fw, start_offset_s=float(o)) for (start, legs), o in zip(missions, offsets)]
+        missed += sum(len(f.missed_gates) for f in flown)
         segs = []
         for f in flown:
             t0 = np.array([s[0] for s in f.segments])
@@ -304,4 +314,4 @@ def simulate(plan_dir, firmware: str = "px4", runs: int = 20, start_jitter_s: fl
     median_run = int(np.argsort(mins)[len(mins) // 2])
     worst_run = int(np.argmin(mins))
     curves = {k: _curve(*trajs[k]) for k in dict.fromkeys((median_run, worst_run))}
-    return Simulation(firmware, safe, tuple(results), median_run, worst_run, curves)
+    return Simulation(firmware, safe, tuple(results), median_run, worst_run, curves, missed)

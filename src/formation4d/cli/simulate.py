@@ -93,6 +93,9 @@ def cmd_simulate(args) -> int:
           f"{worst.uav_b} at t = {worst.t_s:.2f} s)")
     print(f"runs below the safe distance {sim.safe_distance_m:g} m: {int((mins < sim.safe_distance_m - 1e-6).sum())} "
           f"of {len(mins)} ({sim.below_safe_share:.0%})")
+    if sim.missed_gates:
+        print(f"WARNING: {sim.missed_gates} UTC gate(s) reached after their time over all runs: ArduPilot would wait "
+              "for that time of day tomorrow")
     late = np.array([r.lateness_s for r in sim.runs]) if sim.runs and sim.runs[0].lateness_s else np.zeros((0, 0))
     for k in range(late.shape[1] if late.ndim == 2 else 0):
         print(f"formation {k + 1}: lateness median {np.median(late[:, k]):+.2f} s, worst {late[:, k].max():+.2f} s")

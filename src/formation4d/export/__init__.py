@@ -25,7 +25,7 @@ from ..files import read_plan_json, read_trajectories, uav_label, write_outputs
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
-from .mission import FIRMWARES, build_mission, flown_mission, formation_gates, mission_legs
+from .mission import GATE_MARGIN_S, FIRMWARES, build_mission, flown_mission, formation_gates, mission_legs
 from .qgc_plan import plan_json_text
 from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
@@ -89,30 +89,61 @@ def _params_text(fw) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario):
+def _fly_nominal(rest, peaks, fw, forms, gates, t_start, margins):
+    """Every UAV's missions through the firmware model with no timing error: (flown missions, their legs)."""
+    from ..autopilot import MissionLeg, fly
+
+    flown, all_legs = [], []
+    for (t, p), pk in zip(rest, peaks):
+        legs, start_hold, _ = mission_legs(t - t_start, p, pk, fw, np.asarray(forms) - t_start, gates, margins)
+        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
+                           0.0 if gates else None)
+        flown.append(fly(p[0], [first] + legs, fw))
+        all_legs.append([first] + legs)
+    return flown, all_legs
+
+
+def _gate_margins(rest, peaks, fw, forms, t_start):
+    """Per formation the slack to leave before its UTC gate: at least GATE_MARGIN_S after the latest arrival the
+    firmware model predicts (a gate reached late would wait a day)."""
+    margins = np.full(len(forms), GATE_MARGIN_S)
+    margins[0] = 0.0
+    for _ in range(8):
+        flown, legs = _fly_nominal(rest, peaks, fw, forms, True, t_start, margins)
+        gates, _ = formation_gates(np.asarray(forms) - t_start, True, margins)
+        worst = np.full(len(forms), -np.inf)
+        for f, ls in zip(flown, legs):
+            for q, leg in enumerate(ls):
+                if leg.gate_s is not None:
+                    k = int(np.argmin(np.abs(gates - leg.gate_s)))
+                    worst[k] = max(worst[k], f.arrive_s[q] - leg.gate_s)
+        short = worst > -GATE_MARGIN_S + 1e-9
+        short[0] = False
+        if not short.any():
+            return margins
+        margins[short] += worst[short] + GATE_MARGIN_S
+    return margins
+
+
+def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins=None):
     """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
     what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
     with (a shared-profile plan flown as a mission is not the motion that was verified)."""
-    from ..autopilot import MissionLeg, fly
     from ..errors import UnsafePlanError
     from ..trajectory import from_segments
     from ..verify import min_separation_trajectory
 
-    gates = start_time_s is not None
-    flown = []
-    for (t, p), pk in zip(rest, peaks):
-        legs, start_hold, _ = mission_legs(t - t_start, p, pk, fw, np.asarray(forms) - t_start, gates)
-        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
-                           0.0 if gates else None)
-        f = fly(p[0], [first] + legs, fw)
+    flown, _ = _fly_nominal(rest, peaks, fw, forms, start_time_s is not None, t_start, margins)
+    segs = []
+    for f in flown:
         t0 = np.array([s[0] for s in f.segments])
         t1 = np.array([s[1] for s in f.segments])
         keep = t1 > t0
-        flown.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments])[keep]))
+        segs.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments])[keep]))
     safe = float(scenario.get("safe_distance_m") or 0.0)
-    if safe <= 0 or len(flown) < 2:
+    if safe <= 0 or len(segs) < 2:
         return
-    sep = min_separation_trajectory(from_segments(flown), safe)
+    sep = min_separation_trajectory(from_segments(segs), safe)
     if sep.violations:
         raise UnsafePlanError(
             f"the {fw.firmware} missions, replayed through the firmware model (formation4d.autopilot) without timing "
@@ -153,7 +184,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             rest = rest_points(motion.trajectory)
             peaks = _leg_peaks(motion.trajectory, rest)
             forms = [0.0] + [float(s["end_time_s"]) for s in stages] if stages else []
-            gates, _ = formation_gates(np.asarray(forms) - t_start, start_time_s is not None)
+            margins = _gate_margins(rest, peaks, fw, forms, t_start) if start_time_s is not None else None
+            gates, _ = formation_gates(np.asarray(forms) - t_start, start_time_s is not None, margins)
             if fw.params:
                 out[f"export/params/{firmware}.params"] = _params_text(fw)
             out["export/missions.json"] = json.dumps({
@@ -168,10 +200,11 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
                              "trajectories.csv")
         if smooth:
-            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario)
+            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins)
         for i in range(n):
             if smooth:
-                m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start)
+                m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start,
+                                  gate_margins_s=margins)
             else:
                 m = build_mission(*wps[i], org, firmware, t_start_s=t_start)
             k = uav_label(i + 1, n)

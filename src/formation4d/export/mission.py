@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import InputError
 from .geodetic import Origin, enu_to_geodetic
 
-__all__ = ["MissionItem", "Mission", "build_mission", "flown_mission", "mission_legs", "formation_gates",
+__all__ = ["MissionItem", "Mission", "build_mission", "flown_mission", "mission_legs", "formation_gates", "GATE_MARGIN_S",
            "FIRMWARES", "MAV", "MOVE_EPS_M", "PX4_ACCEPTANCE_M"]
 
 PX4_ACCEPTANCE_M = 0.2
@@ -149,22 +149,30 @@ def build_mission(t_s, xyz_m, origin: Origin, firmware: str = "px4", t_start_s: 
     return Mission(home, tuple(MissionItem(c, f, tuple(pr)) for c, f, pr in items), float(added))
 
 
-def formation_gates(formation_times_s, whole_seconds: bool):
-    """Mission departure instants of the formations: the plan's (``whole_seconds`` False) or each rounded up to a
-    whole second after the start, the later ones shifted by the rounding before them. Returns ``(gates,
-    shifts)``: shift k applies to every instant from formation k's departure on."""
+GATE_MARGIN_S = 1.0
+"""Slack before every formation's UTC gate (ArduPilot): a UAV that reaches a gate after its time would wait for
+that time tomorrow, so gates are set this much after the latest predicted arrival (covering missions started up
+to ~0.5 s apart and the firmware's own timing), then rounded up to a whole second."""
+
+
+def formation_gates(formation_times_s, whole_seconds: bool, margins_s=None):
+    """Mission departure instants of the formations: the plan's (``whole_seconds`` False) or, after formation
+    0, each moved ``margins_s[k]`` (default :data:`GATE_MARGIN_S`) later and rounded up to a whole second after
+    the start, the later ones shifted by what was added before them. Returns ``(gates, shifts)``: shift k
+    applies to every instant from formation k's departure on."""
     gates, shifts, shift = [], [], 0.0
-    for t in formation_times_s:
+    for k, t in enumerate(formation_times_s):
         g = t + shift
         if whole_seconds:
-            g = float(math.ceil(round(g, 6)))
+            margin = 0.0 if k == 0 else (GATE_MARGIN_S if margins_s is None else float(margins_s[k]))
+            g = float(math.ceil(round(g + margin, 6)))
         shift = g - t
         gates.append(g)
         shifts.append(shift)
     return np.asarray(gates, dtype=float), np.asarray(shifts, dtype=float)
 
 
-def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False):
+def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False, gate_margins_s=None):
     """The :class:`~formation4d.autopilot.MissionLeg` list of one UAV (its rest points ``rest_t`` (K,),
     ``rest_p`` (K, 3), and per leg k -> k+1 the planned peak horizontal and vertical speeds ``peaks`` (K-1, 2)),
     with the waits that keep the plan's departures under the firmware model ``fw``; ``gates`` turns formation
@@ -174,7 +182,7 @@ def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False):
     t = np.asarray(rest_t, dtype=float)
     p = np.asarray(rest_p, dtype=float)
     forms = np.asarray(formation_times_s, dtype=float)
-    gate_t, shifts = formation_gates(forms, gates)
+    gate_t, shifts = formation_gates(forms, gates, gate_margins_s)
 
     def shift_at(x):  # mission time of a plan instant at which the UAV leaves
         k = np.flatnonzero(forms <= x + 1e-9)
@@ -217,7 +225,7 @@ def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False):
 
 
 def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(), start_utc_s=None,
-                  t_start_s: float = 0.0) -> Mission:
+                  t_start_s: float = 0.0, gate_margins_s=None) -> Mission:
     """The mission of one UAV of a smooth plan, encoded for ``fw.firmware`` (module docstring). ``start_utc_s``
     (seconds after midnight UTC, ArduPilot only) turns the start and every formation into absolute gates."""
     firmware = fw.firmware
@@ -227,7 +235,8 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(
                          "of day (its NAV_DELAY takes relative seconds only)")
     t = np.asarray(rest_t, dtype=float)
     p = np.asarray(rest_p, dtype=float)
-    legs, start_hold, _ = mission_legs(t - t_start_s, p, peaks, fw, np.asarray(formation_times_s) - t_start_s, gates)
+    legs, start_hold, _ = mission_legs(t - t_start_s, p, peaks, fw, np.asarray(formation_times_s) - t_start_s, gates,
+                                       gate_margins_s)
     lat, lon, alt = enu_to_geodetic(p, origin)
     home_lat, home_lon, _ = enu_to_geodetic(np.array([p[0, 0], p[0, 1], 0.0]), origin)
     home = (float(home_lat), float(home_lon), float(origin.alt_m))
@@ -250,7 +259,8 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(
     first = (float(lat[0]), float(lon[0]), float(alt[0]))
     items = [[MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *first]]]
     if firmware == "px4":
-        items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [max(start_hold, 0.01), 0.0, 0, 0, *first]])
+        items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
+                      [max(start_hold, 0.01), PX4_ACCEPTANCE_M, 0, 0, *first]])
     else:
         items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0, 0, *first]])
         if gates:
