@@ -71,3 +71,22 @@ def test_simulate_writes_its_summary(tmp_path, capsys):
     capsys.readouterr()
     assert main(["simulate", str(bare), "--firmware", "px4"]) == 2
     assert "no export/missions.json: export the plan first" in capsys.readouterr().err
+
+
+def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):
+    """Straight lines on one shared profile are safe; flown as a PX4 mission (each UAV accelerates at the
+    firmware's limit to its leg's speed: climbs at the full vertical speed, PX4 cannot set it per leg) two UAVs
+    come too close: the export replays what it wrote and refuses it, exit 1, no export written."""
+    a, b = tmp_path / "f0.csv", tmp_path / "f1.csv"
+    a.write_text("x,y,z\n-0.3,-2.1,10\n-3.5,1.4,10\n-7.3,1.3,10\n")
+    b.write_text("x,y,z\n5.5,3.1,11.2\n6.2,5.0,10.7\n1.1,-3.9,11.4\n")
+    out = tmp_path / "p"
+    base = ["plan", str(a), str(b), "--safe-distance", "2", "--method", "straight", "--out", str(out)]
+    assert main(base + ["--profile", "shared", "--export", "plan,wpl"]) == 1
+    err = capsys.readouterr().err
+    assert "the px4 missions, replayed through the firmware model (formation4d.autopilot) without timing errors, " \
+           "bring UAV 1 and UAV 2 within" in err and "re-plan with --profile mission" in err
+    assert not (out / "export").exists()
+    assert main(base + ["--export", "plan,wpl"]) == 1  # the mission profile does not verify here either
+    err = capsys.readouterr().err
+    assert "this plan's mission profile did not verify either (plan.json notes), so no waypoint mission" in err

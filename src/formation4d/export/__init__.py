@@ -125,7 +125,7 @@ def _gate_margins(rest, peaks, fw, forms, t_start):
     return margins
 
 
-def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins=None):
+def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins=None, notes=()):
     """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
     what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
     with (a shared-profile plan flown as a mission is not the motion that was verified)."""
@@ -145,11 +145,17 @@ def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margin
         return
     sep = min_separation_trajectory(from_segments(segs), safe)
     if sep.violations:
+        tried = any("the mission profile did not verify" in n for n in notes)
+        advice = ("this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
+                  "keeps the safe distance: try another --method or --strategy, or fly it as a timed trajectory "
+                  "(Skybrush, offboard streaming of trajectories.csv)" if tried or scenario.get("profile") == "mission"
+                  else "re-plan with --profile mission so that this is the motion verified")
         raise UnsafePlanError(
             f"the {fw.firmware} missions, replayed through the firmware model (formation4d.autopilot) without timing "
             f"errors, bring UAV {sep.pair[0]} and UAV {sep.pair[1]} within {sep.min_distance_m:.3f} m at t = "
-            f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies every leg at the firmware's limits "
-            f"and waits at its end; re-plan with --profile mission so that this is the motion verified")
+            f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies each leg at its own speed with the "
+            f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
+            + advice)
 
 
 def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> dict:
@@ -200,7 +206,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
                              "trajectories.csv")
         if smooth:
-            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins)
+            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins,
+                         [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])))
         for i in range(n):
             if smooth:
                 m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start,
