@@ -99,7 +99,8 @@ def test_straight_lines_with_distance_cost_are_unsafe_on_the_demo(tmp_path, caps
     [
         ("x,y,z\n0,0,0\n10,0,0\n", "x,y\n0,5\n10,5\n", [], "f1.csv: missing column z (header must include x,y,z, got x,y)"),
         ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,nan\n10,5,0\n", [], "f1.csv: line 2 column z: not a finite number ('nan')"),
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n10,5,0\n20,5,0\n", [], "f1.csv: expected 2 slots (one per UAV), got 3"),
+        # (a formation with more slots than UAVs is no longer an error: issue 13's partial formations)
+        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n10,5,0\n0,5,0\n", [], "f1.csv: slots 1 and 3 coincide (every slot needs its own place, at least the safe distance 2 m from the others)"),
         ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n1,5,0\n", [], "f1.csv: slots 1 and 2 are 1.000 m apart, closer than the safe distance 2 m"),
         ("x,y,z\n0,0,0\n1.5,0,0\n", "x,y,z\n0,5,0\n10,5,0\n", [], "f0.csv: slots 1 and 2 are 1.500 m apart, closer than the safe distance 2 m"),
         ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n10,5,0\n", ["--layer-spacing", "1"], "layer_spacing_m must be at least the safe distance (2 m), got 1 m"),

@@ -230,10 +230,11 @@ def closest_pair(points: np.ndarray) -> tuple[int, int, float]:
     return a, b, float(d[i, 1])
 
 
-def check_formation(points, n_uavs: int, safe_distance_m: float, where: str = "formation") -> np.ndarray:
-    """Check one formation: (N, 3) finite numbers, one slot per UAV, slots at least the safe distance apart."""
+def check_formation(points, n_uavs: int | None, safe_distance_m: float, where: str = "formation") -> np.ndarray:
+    """Check one formation: (N, 3) finite numbers, ``n_uavs`` slots (``None``: any number), slots at least the
+    safe distance apart."""
     arr = as_points(points, where)
-    if len(arr) != n_uavs:
+    if n_uavs is not None and len(arr) != n_uavs:
         raise InputError(f"{where}: expected {n_uavs} slots (one per UAV), got {len(arr)}")
     i, j, d = closest_pair(arr)
     if d == 0.0:

@@ -138,7 +138,7 @@ def plan(
     start_jitter_s: float = 0.0,
     vertical_safe_distance_m: float | None = None,
     hold_s=0.0,
-    spares="land",
+    spares="home",
     ground_z_m: float = 0.0,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
@@ -169,11 +169,12 @@ def plan(
 
     Partial formations: a formation after the start may have fewer slots than UAVs -- the optimal (rectangular)
     assignment picks which UAVs fly to them, and the others are *spares* -- or more (the assignment picks which
-    slots stay empty). ``spares`` says where spares go in that stage: ``"land"`` (default: descend to
-    ``ground_z_m`` below where they are -- out of the picture and of the airspace, batteries saved, and they take
-    off again when a later formation has slots for them), ``"hold"`` (stay where they are) or ``("park", P)``
-    with parking positions P (K, 3) (the spares take them by optimal assignment). Spares fly in the timeline and
-    are verified like every other UAV. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    slots stay empty). ``spares`` says where spares go in that stage: ``"home"`` (default: back to the spot each
+    took off from, its position in the start formation -- distinct spots the crew has cleared, out of the
+    picture and of the airspace, batteries saved, and they take off again from there when a later formation has
+    slots for them), ``"land"`` (descend to ``ground_z_m`` below where they are), ``"hold"`` (stay where they
+    are) or ``("park", P)`` with parking positions P (K, 3) (taken by optimal assignment). Spares fly in the
+    timeline and are verified like every other UAV. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -232,7 +233,7 @@ def plan(
         c0 = time.perf_counter()
         a = assign(current, goals_all, cost)
         goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
-                             planned.safe_distance_m, names[k])
+                             planned.safe_distance_m, names[k], scaled[0])
         c1 = time.perf_counter()
         try:
             motion = avoid(current, goals, planned)
@@ -297,12 +298,12 @@ def _holds(hold_s, n_formations: int) -> list:
     return holds
 
 
-SPARE_POLICIES = ("land", "hold", "park")
+SPARE_POLICIES = ("home", "land", "hold", "park")
 
 
 def _spare_policy(spares, ground_z_m, zk):
     """(policy, parking positions in the planning frame or None) from the ``spares`` argument."""
-    if isinstance(spares, str) and spares in ("land", "hold"):
+    if isinstance(spares, str) and spares in ("home", "land", "hold"):
         policy, parking = spares, None
     elif isinstance(spares, (tuple, list)) and len(spares) == 2 and spares[0] == "park":
         parking = np.asarray(spares[1], dtype=float)
@@ -310,13 +311,13 @@ def _spare_policy(spares, ground_z_m, zk):
             raise InputError(f"spares: parking positions must be (K, 3) finite numbers, got shape {parking.shape}")
         policy, parking = "park", _zscaled(parking, zk)
     else:
-        raise InputError(f"spares: expected land, hold or park:FILE.csv, got {spares!r}")
+        raise InputError(f"spares: expected home, land, hold or park:FILE.csv, got {spares!r}")
     if not (isinstance(ground_z_m, (int, float)) and math.isfinite(ground_z_m)):
         raise InputError(f"ground_z_m must be a finite number, got {ground_z_m!r}")
     return policy, parking
 
 
-def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name):
+def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name, home):
     """Every UAV's goal in a stage: its slot, or for a spare where the policy sends it; the goals checked to be
     at least the safe distance apart (planning frame)."""
     goals = np.array(current, dtype=float)
@@ -326,6 +327,8 @@ def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name)
     if len(spare):
         if policy == "land":
             goals[spare, 2] = ground_z
+        elif policy == "home":
+            goals[spare] = home[spare]
         elif policy == "park":
             if len(parking) < len(spare):
                 raise InputError(f"{name}: {len(spare)} spare(s) but only {len(parking)} parking position(s)")
@@ -335,7 +338,7 @@ def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name)
             who = lambda u: (f"spare UAV {u + 1} ({policy})" if not used[u]  # noqa: E731
                              else f"UAV {u + 1} at slot {a.slot_of_uav[u] + 1}")
             raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
-                             f"{safe:g} m; choose other spares (--spares land|hold|park:FILE.csv) or positions")
+                             f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)")
     return goals
 
 

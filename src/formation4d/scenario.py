@@ -43,12 +43,14 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS"]
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS",
+           "parse_spares", "formation_holds"]
 
 _LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
                "jerk_mps3", "position_error_m", "start_jitter_s", "vertical_safe_distance_m")
 _MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
-_PLANNER_KEYS = ("method", "cost", "strategy", "profile")
+_PLANNER_KEYS = ("method", "cost", "strategy", "profile", "spares", "hold_s", "ground_z_m")
+_PLANNER_NUMBERS = ("hold_s", "ground_z_m")
 
 LIMIT_BOUNDS = {
     "safe_distance_m": (1e-3, 1e4),
@@ -132,8 +134,17 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
                 if not lo <= v <= hi:
                     raise InputError(f"{source}: [limits] {k} must be from {lo:g} to {hi:g} (the documented bound), "
                                      f"got {v!r}")
+            if table == "planner" and k in _PLANNER_NUMBERS:
+                if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                        and (k != "hold_s" or 0 <= v <= 86400)):
+                    raise InputError(f"{source}: [planner] {k} must be a number"
+                                     + (" of seconds from 0 to 86400" if k == "hold_s" else "") + f", got {v!r}")
+                settings[k] = float(v)
+                continue
             if table == "planner" and not isinstance(v, str):
                 raise InputError(f"{source}: [planner] {k} must be a string, got {v!r}")
+            if table == "planner" and k == "spares":
+                v = parse_spares(v, base_dir, f"{source}: [planner] spares")
             settings[k] = float(v) if table == "limits" else v
     for key in ("name", "description"):
         if key in data and not isinstance(data[key], str):
@@ -141,11 +152,17 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
     specs = data.get("formations")
     if not isinstance(specs, list) or len(specs) < 2:
         raise InputError(f"{source}: expected at least two [[formations]] (a start and a target)")
-    forms, names = [], []
+    forms, names, holds = [], [], []
     for k, spec in enumerate(specs):
         if not isinstance(spec, dict):
             raise InputError(f"{source}: formations[{k}] must be a table ([[formations]] with shape = ... or "
                              f"csv = ...), got {spec!r}")
+        spec = dict(spec)
+        hold = spec.pop("hold_s", None)
+        if hold is not None and not (isinstance(hold, (int, float)) and not isinstance(hold, bool)
+                                     and math.isfinite(hold) and 0 <= hold <= 86400):
+            raise InputError(f"{source}: formations[{k}] hold_s must be seconds from 0 to 86400, got {hold!r}")
+        holds.append(None if hold is None else float(hold))
         if not isinstance(spec.get("name", ""), str):
             raise InputError(f"{source}: formations[{k}] name must be a string, got {spec['name']!r}")
         name = str(spec.get("name", f"formation {k}"))
@@ -170,7 +187,29 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
                 and -90 <= origin[0] <= 90 and -180 <= origin[1] <= 180):
             raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], got {origin!r}")
         origin = tuple(float(v) for v in origin) + ((0.0,) if len(origin) == 2 else ())
+    if any(h is not None for h in holds):
+        settings["formation_holds"] = holds
     return Scenario(str(data.get("name", Path(source).stem)), tuple(forms), tuple(names), settings, origin)
+
+
+def parse_spares(text, base_dir: Path | None = None, where: str = "--spares"):
+    """``home``, ``land``, ``hold`` or ``park:FILE.csv`` (parking positions, header x,y,z) -> what
+    :func:`formation4d.plan` takes as ``spares``."""
+    if text in ("home", "land", "hold"):
+        return text
+    if isinstance(text, str) and text.startswith("park:") and len(text) > 5:
+        path = Path(text[5:])
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        return ("park", from_csv(path))
+    raise InputError(f"{where}: expected home, land, hold or park:FILE.csv, got {text!r}")
+
+
+def formation_holds(settings: dict, n_formations: int) -> list:
+    """One hold per formation: a formation's own ``hold_s``, else the planner's ``hold_s`` (not for the start)."""
+    default = float(settings.get("hold_s", 0.0))
+    own = list(settings.get("formation_holds") or [None] * n_formations)
+    return [own[k] if k < len(own) and own[k] is not None else (default if k else 0.0) for k in range(n_formations)]
 
 
 def load_scenario(path) -> Scenario:

@@ -12,7 +12,7 @@ from ..assignment import COSTS
 from ..avoidance import METHODS, STRATEGIES
 from ..errors import InputError
 from ..formations import from_csv
-from ..scenario import LIMIT_BOUNDS, load_scenario
+from ..scenario import LIMIT_BOUNDS, load_scenario, parse_spares
 
 __all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs", "add_inputs", "bounded", "BOUNDS",
            "resolve_settings", "load_inputs"]
@@ -32,6 +32,14 @@ def positive_number(text: str) -> float:
     if not (v > 0 and np.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return v
+
+
+def spares_arg(text: str):
+    """argparse type: ``home``, ``land``, ``hold`` or ``park:FILE.csv`` (the file read and checked here)."""
+    try:
+        return parse_spares(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def utc_time_of_day(text: str) -> float:
@@ -162,6 +170,15 @@ def add_planner(p):
                         "the shorter of altitude and stagger)")
     p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
     p.add_argument("--layer-spacing", type=bounded("layer_spacing_m"), metavar="M", help="height between altitude layers (default: the safe distance)")
+    p.add_argument("--hold", type=non_negative, metavar="S", dest="hold_s",
+                   help="hold every formation S seconds once formed, before the next transition (default 0; "
+                        "hold_s per formation in a scenario file)")
+    p.add_argument("--spares", type=spares_arg, metavar="home|land|hold|park:FILE.csv",
+                   help="where UAVs go while a formation has fewer slots than the fleet: home (default: back to the "
+                        "spot each took off from), land (descend to --ground-z below where they are), hold (stay "
+                        "put) or park:FILE.csv (parking positions x,y,z)")
+    p.add_argument("--ground-z", type=float, metavar="Z", dest="ground_z_m",
+                   help="ground height spares land at, metres (default 0)")
     p.add_argument("--profile", choices=("shared", "mission"),
                    help="time-law profile: shared (default; one speed profile per phase for every UAV, keeps the "
                         "verified relative paths) or mission (each UAV flies its leg at the full limits and waits at "
@@ -206,6 +223,7 @@ def resolve_settings(args, scenario_settings: dict) -> dict:
                       ("vertical_safe_distance_m", "vertical_safe_distance"),
                       ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
                       ("strategy", "strategy"), ("profile", "profile"), ("position_error_m", "position_error_m"),
+                      ("hold_s", "hold_s"), ("spares", "spares"), ("ground_z_m", "ground_z_m"),
                       ("start_jitter_s", "start_jitter_s")):
         v = getattr(args, attr, None)
         if v is not None:

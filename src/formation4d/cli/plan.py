@@ -13,6 +13,7 @@ from ..files import (PLAN_OUTPUTS, check_out_dir, time_law, plan_json, segments_
 from ..formations import check_formation
 from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
 from ..plan import plan
+from ..scenario import formation_holds
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
@@ -83,17 +84,21 @@ def _print_stage_table(pl, names):
         print(f"stage {s.index}: {names[s.index - 1]} -> {names[s.index]}  [{how}{used}]")
         print(f"  assignment ({a.cost} cost{'' if a.optimal else f', within {a.gap:.2%} of optimum'}):"
               f" total distance {a.total_distance_m:.4f} m")
-        if n <= 20:
+        if n <= 20 and a.matrix.shape[1] <= 20:
             print("  assignment matrix (rows UAVs, columns slots):")
-            print("    " + " ".join(f"{j + 1:>2}" for j in range(n)))
+            print("    " + " ".join(f"{j + 1:>2}" for j in range(a.matrix.shape[1])))
             for i, row in enumerate(a.matrix):
                 print(f"  {i + 1:>2} " + " ".join(f"{v:>2}" for v in row))
             print("  rising numbers: " + " ".join(f"{i + 1}:{r}" for i, r in enumerate(s.rising)))
         bound = "" if s.bound is None or s.bound.bound_s <= 0 else (
             f" (lower bound {s.bound.bound_s:.2f} s{'' if s.bound.exact else ', relaxed'}: "
             f"{s.duration_s / s.bound.bound_s:.2f}x)")
+        if len(a.spares) or len(a.empty_slots):
+            print(f"  spares: {', '.join(str(u + 1) for u in a.spares) or 'none'}; empty slots: "
+                  f"{', '.join(str(j + 1) for j in a.empty_slots) or 'none'}")
         print(f"  layers used {s.layers_used}, highest rising number {int(s.rising.max())}, "
-              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s{bound}")
+              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s{bound}"
+              + (f", held {s.hold_s:g} s" if s.hold_s else ""))
         print(f"  planning time {s.planning_time_s * 1000:.1f} ms (assignment {s.assignment_time_s * 1000:.1f} ms,"
               f" avoidance {s.avoidance_time_s * 1000:.1f} ms)")
 
@@ -101,8 +106,8 @@ def _print_stage_table(pl, names):
 def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     out = check_out_dir(Path(args.out))  # an existing file or an unwritable place: exit 2 before planning
     n = len(forms[0])
-    for k, f in enumerate(forms):  # all input checks before any planning or writing
-        check_formation(f, n, settings["safe_distance_m"], names[k])
+    for k, f in enumerate(forms):  # all input checks before any planning or writing (later ones: any slot count)
+        check_formation(f, n if k == 0 else None, settings["safe_distance_m"], names[k])
     writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
     if getattr(args, "export", None) and "profile" not in settings:
         from ..export import parse_formats
@@ -123,7 +128,9 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
                   jerk_mps3=settings.get("jerk_mps3"), profile=settings.get("profile", "shared"),
                   position_error_m=settings.get("position_error_m", 0.0),
                   start_jitter_s=settings.get("start_jitter_s", 0.0),
-                  vertical_safe_distance_m=settings.get("vertical_safe_distance_m"))
+                  vertical_safe_distance_m=settings.get("vertical_safe_distance_m"),
+                  hold_s=formation_holds(settings, len(forms)), spares=settings.get("spares", "land"),
+                  ground_z_m=settings.get("ground_z_m", 0.0))
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
             write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),

@@ -35,7 +35,7 @@ def _is_segments(path) -> bool:
 def cmd_verify(args) -> int:
     if _is_segments(args.trajectories):
         traj = read_segments(args.trajectories)
-        forms = [check_formation(from_csv(f), traj.n_uavs, 0.0, f) for f in args.formation]
+        forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
         report = verify_trajectory(traj, args.safe_distance, formations=forms, speed_mps=args.speed,
                                    climb_speed_mps=args.climb_speed, accel_mps2=args.accel,
                                    climb_accel_mps2=args.climb_accel, jerk_mps3=args.jerk,
@@ -45,7 +45,7 @@ def cmd_verify(args) -> int:
             raise InputError(f"{args.trajectories}: acceleration and jerk limits are checked on segments.csv "
                              "(the exact motion), not on straight lines between rows")
         wps = read_trajectories(args.trajectories)
-        forms = [check_formation(from_csv(f), len(wps), 0.0, f) for f in args.formation]
+        forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
         report = verify_waypoints([w[0] for w in wps], [w[1] for w in wps], args.safe_distance, formations=forms,
                                   speed_mps=args.speed, climb_speed_mps=args.climb_speed,
                                   vertical_safe_distance_m=args.vertical_safe_distance)
