@@ -61,11 +61,43 @@ def test_more_slots_than_uavs_and_parking():
         f4d.plan([fleet, big, small], 2.0, spares=("park", park[:2]))
 
 
-def test_spares_that_would_collide_are_refused():
+def test_spares_whose_place_is_taken_go_elsewhere_lost_ones_cannot():
     sphere = f4d.sphere(30, 8.0, altitude_m=20.0)
-    with pytest.raises(f4d.InputError, match=r"spare UAV \d+ \(land\) and spare UAV \d+ \(land\) would end "
-                                             r"0\.\d+ m apart, closer than the safe distance 2 m"):
-        f4d.plan([f4d.grid(30, 3.0), sphere, f4d.circle(10, 10.0, altitude_m=10.0)], 2.0, spares="land")
+    ring = f4d.circle(10, 10.0, altitude_m=10.0)
+    pl = f4d.plan([f4d.grid(30, 3.0), sphere, ring], 2.0, spares="land")  # some would land on top of each other
+    spares = pl.stages[1].assignment.spares
+    end = pl.trajectory.positions_at([pl.stages[1].end_time_s])[spares, 0]
+    assert (np.abs(end[:, 2]) < 1e-9).any() and (end[:, 2] > 1.0).any()  # most land, the others hold
+    assert pl.report.ok and _dense_min(pl.trajectory) >= 2.0 - 1e-6
+    top, bottom = int(np.argmax(sphere[:, 2])), int(np.argmin(sphere[:, 2]))
+    stacked = [u for u in range(30) if pl.stages[0].assignment.slot_of_uav[u] in (top, bottom)]
+    with pytest.raises(f4d.InputError, match=r"^formation 2: lost UAV \d+ \(landing\) and lost UAV \d+ \(landing\) would "
+                                             r"end 0\.\d+ m apart"):
+        f4d.plan([f4d.grid(30, 3.0), sphere, ring], 2.0, lost_uavs=stacked, lost_after_formation=1)
+
+
+def test_replan_keeps_the_past_and_lands_the_lost(tmp_path, capsys):
+    d, new = tmp_path / "p", tmp_path / "q"
+    assert main(["plan", str(EXAMPLES / "show.toml"), "--out", str(d)]) == 0
+    assert main(["replan", str(d), "--lost", "5,40", "--at-formation", "2", "--out", str(new)]) == 0
+    out = capsys.readouterr().out
+    assert "re-planned 196 UAVs with UAV(s) 5, 40 lost at formation 2" in out and "unchanged before it" in out
+    from formation4d.files import read_segments
+
+    a, b = read_segments(d / "segments.csv"), read_segments(new / "segments.csv")
+    doc = json.loads((new / "plan.json").read_text())
+    cut = doc["stages"][1]["formed_at_s"]
+    t = np.linspace(0.0, cut, 3001)
+    assert np.abs(a.positions_at(t) - b.positions_at(t)).max() < 1e-9  # everything before formation 2 unchanged
+    end = b.positions_at([b.times_s[-1]])[:, 0]
+    slot2 = np.asarray(doc["scenario"]["formations"][2]["slots"])
+    for u in (5, 40):  # landed straight below their formation-2 slot
+        j = doc["stages"][1]["assignment"]["uav_to_slot"][u - 1] - 1
+        assert np.abs(end[u - 1] - [slot2[j, 0], slot2[j, 1], 0.0]).max() < 1e-9
+        assert all(s["assignment"]["uav_to_slot"][u - 1] is None for s in doc["stages"][2:])
+    assert doc["verification"]["ok"] and doc["scenario"]["lost_uavs"] == [5, 40]
+    assert main(["replan", str(new), "--lost", "7", "--at-formation", "3", "--out", str(tmp_path / "r")]) == 2
+    assert "this plan already lost UAV(s) [5, 40]; re-plan from the original" in capsys.readouterr().err
 
 
 def test_show_file(tmp_path, capsys):

@@ -335,7 +335,8 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "layers_used": m.layers_used,
             "max_rising": int(m.rising.max()) if len(m.rising) else 0,
             "delays_s": m.delays_s.tolist(),
-            "spares": (s.assignment.spares + 1).tolist(),
+            "spares": [int(u) + 1 for u in s.assignment.spares
+                       if int(u) + 1 not in (getattr(plan, "settings", {}).get("lost_uavs") or ())],
             "empty_slots": (s.assignment.empty_slots + 1).tolist(),
             "makespan_s": s.end_time_s - s.start_time_s,
             "formed_at_s": s.end_time_s,
@@ -368,6 +369,7 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "jerk_mps3": lim.jerk_mps3,
             "time_law": time_law(lim),
             "profile": plan.profile,
+            **getattr(plan, "settings", {}),
             "position_error_m": None if plan.margins is None else plan.margins[0],
             "start_jitter_s": None if plan.margins is None else plan.margins[1],
             "formations": [{"name": nm, "slots": np.asarray(f).tolist()} for nm, f in zip(names, plan.formations)],

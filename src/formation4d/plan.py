@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .assignment import COSTS, Assignment, assign, load_solver
+from .assignment import COSTS, Assignment, assign, assignment_from_permutation, load_solver
 from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
@@ -102,6 +102,9 @@ class Plan:
     """The time-law profile the plan flies (``shared`` or ``mission``; see :mod:`formation4d.timelaw.smooth`)."""
     margins: tuple | None = None
     """``(position_error_m, start_jitter_s)`` the plan was made to keep, or None."""
+    settings: dict = field(default_factory=dict)
+    """The planner's settings that are not limits (strategy, holds, spares, ground height, lost UAVs), echoed in
+    ``plan.json`` so that ``formation4d replan`` can reproduce the plan."""
 
     @property
     def n_uavs(self) -> int:
@@ -140,6 +143,8 @@ def plan(
     hold_s=0.0,
     spares="home",
     ground_z_m: float = 0.0,
+    lost_uavs=(),
+    lost_after_formation: int | None = None,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -174,7 +179,12 @@ def plan(
     picture and of the airspace, batteries saved, and they take off again from there when a later formation has
     slots for them), ``"land"`` (descend to ``ground_z_m`` below where they are), ``"hold"`` (stay where they
     are) or ``("park", P)`` with parking positions P (K, 3) (taken by optimal assignment). Spares fly in the
-    timeline and are verified like every other UAV. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    timeline and are verified like every other UAV.
+
+    Lost drones: ``lost_uavs`` (0-based) fly the plan as it was up to formation ``lost_after_formation``; from
+    there they descend vertically and land at ``ground_z_m`` below their slot (and stay), while the others fly
+    the remaining formations, the lost UAVs' slots left empty or taken by spares by the optimal assignment. Every
+    stage up to that formation is planned exactly as without the loss (``formation4d replan`` checks it). Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -225,15 +235,37 @@ def plan(
         checked.append(arr)
         scaled.append(_zscaled(arr, zk))
     policy, parking = _spare_policy(spares, ground_z_m, zk)
+    lost = np.zeros(n, bool)
+    if len(lost_uavs):
+        idx = np.asarray(lost_uavs, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= n:
+            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
+        if lost_after_formation is None or not 0 <= lost_after_formation < len(formations) - 1:
+            raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got "
+                             f"{lost_after_formation!r}")
+        lost[idx] = True
     load_solver(n)  # import time is not planning time
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
     current = scaled[0]  # planning works in the zone's metric (z x zk)
+    occupied = [checked[0]]
     for k in range(1, len(checked)):
         goals_all = scaled[k]
         c0 = time.perf_counter()
-        a = assign(current, goals_all, cost)
+        gone = lost if lost.any() and k > lost_after_formation else np.zeros(n, bool)
+        if gone.any():  # the lost UAVs take no slot, nor does any slot their landing spots block
+            active = np.flatnonzero(~gone)
+            landed = np.array(current[gone], dtype=float)
+            landed[:, 2] = ground_z_m * zk
+            near = np.linalg.norm(goals_all[:, None] - landed[None], axis=2).min(axis=1)
+            free = np.flatnonzero(near >= planned.safe_distance_m - 1e-9)
+            sub = assign(current[active], goals_all[free], cost)
+            perm = np.full(n, -1, dtype=np.int64)
+            perm[active] = np.where(sub.slot_of_uav >= 0, free[np.maximum(sub.slot_of_uav, 0)], -1)
+            a = assignment_from_permutation(current, goals_all, perm, cost, sub.optimal, sub.gap)
+        else:
+            a = assign(current, goals_all, cost)
         goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
-                             planned.safe_distance_m, names[k], scaled[0])
+                             planned.safe_distance_m, names[k], scaled[0], gone)
         c1 = time.perf_counter()
         try:
             motion = avoid(current, goals, planned)
@@ -246,6 +278,7 @@ def plan(
             motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
         solved.append((k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1,
                        capt))
+        occupied.append(checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
@@ -259,7 +292,7 @@ def plan(
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     if not limits.smooth:
-        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds)
+        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied)
     else:
         result = None
         tried = []
@@ -268,7 +301,7 @@ def plan(
                 continue
             tried.append((prof, merge))
             cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                           holds=holds)
+                           holds=holds, occupied=occupied)
             if result is not None and cand.report.ok:
                 cand = replace(cand, notes=cand.notes + (
                     f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -278,6 +311,10 @@ def plan(
                 result = cand
             if result.report.ok:
                 break
+    result = replace(result, settings={
+        "strategy": strategy, "holds_s": holds, "ground_z_m": float(ground_z_m),
+        "spares": policy if policy != "park" else {"park": _zscaled(parking, 1.0 / zk).tolist()},
+        "lost_uavs": [int(i) + 1 for i in np.flatnonzero(lost)], "lost_after_formation": lost_after_formation})
     if not result.report.ok:
         raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
                               report=result.report, plan=result)
@@ -317,13 +354,16 @@ def _spare_policy(spares, ground_z_m, zk):
     return policy, parking
 
 
-def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name, home):
-    """Every UAV's goal in a stage: its slot, or for a spare where the policy sends it; the goals checked to be
-    at least the safe distance apart (planning frame)."""
+def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name, home, lost=None):
+    """Every UAV's goal in a stage: its slot, or for a spare where the policy sends it -- or, where that place
+    is taken, where it is (hold), else below it (land); the goals checked to be at least the safe distance apart
+    (planning frame)."""
     goals = np.array(current, dtype=float)
     used = a.slot_of_uav >= 0
     goals[used] = slots[a.slot_of_uav[used]]
-    spare = np.flatnonzero(~used)
+    lost = np.zeros(len(current), bool) if lost is None else lost
+    goals[lost, 2] = ground_z  # lost UAVs land straight below where they are (and stay there)
+    spare = np.flatnonzero(~used & ~lost)
     if len(spare):
         if policy == "land":
             goals[spare, 2] = ground_z
@@ -333,12 +373,20 @@ def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name,
             if len(parking) < len(spare):
                 raise InputError(f"{name}: {len(spare)} spare(s) but only {len(parking)} parking position(s)")
             goals[spare] = parking[assign(current[spare], parking, cost).slot_of_uav]
+    options = {int(u): ["hold", "land"] for u in spare}  # where a spare goes instead when its place is taken
+    while len(spare) or lost.any():
         i, j, d = closest_pair(goals)
-        if d < safe - 1e-9:
-            who = lambda u: (f"spare UAV {u + 1} ({policy})" if not used[u]  # noqa: E731
-                             else f"UAV {u + 1} at slot {a.slot_of_uav[u] + 1}")
-            raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
-                             f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)")
+        if d >= safe - 1e-9:
+            break
+        u = next((x for x in (j, i) if options.get(int(x))), None)
+        if u is not None:  # move that spare elsewhere and look again
+            alt = options[int(u)].pop(0)
+            goals[u] = current[u] if alt == "hold" else np.append(current[u, :2], ground_z)
+            continue
+        who = lambda w: (f"lost UAV {w + 1} (landing)" if lost[w] else  # noqa: E731
+                         f"spare UAV {w + 1} ({policy})" if not used[w] else f"UAV {w + 1} at slot {a.slot_of_uav[w] + 1}")
+        raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
+                         f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)")
     return goals
 
 
@@ -370,7 +418,7 @@ def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     return makespan_bound(starts, goals_all, limits, upper_s=upper)
 
 
-def _idealised(checked, limits, method, strategy, cost, solved, notes, holds) -> Plan:
+def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied) -> Plan:
     """Today's constant-speed timing: the methods' grids joined as they are, verified from the waypoints."""
     pieces, stages = [], []
     t0 = holds[0]
@@ -389,7 +437,7 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes, holds) ->
     waypoints = tuple(uav_waypoints(times, pos, keep_times=instants))
     report = verify_waypoints(
         [w[0] for w in waypoints], [w[1] for w in waypoints], limits.safe_distance_m,
-        formations=checked, speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
+        formations=occupied, speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
         vertical_safe_distance_m=limits.vertical_safe_distance_m,
     )
     return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
@@ -397,14 +445,14 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes, holds) ->
 
 
 def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30, holds=None) -> Plan:
+            margins=None, max_rounds: int = 30, holds=None, occupied=None) -> Plan:
     """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
     ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
     round by 1.25x) until it holds or ``max_rounds`` are spent."""
     stretch = [None] * len(solved)
     for _ in range(max_rounds if margins and margins[1] > 0 else 1):
         plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch, holds or [0.0] * (len(solved) + 1))
+                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked)
         m = plan_.report.margins
         if m is None or m.ok or not plan_.report.safe:
             return plan_
@@ -424,7 +472,7 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
 
 
 def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
-                 holds):
+                 holds, occupied):
     trajs, stages, rests = [], [], []
     t0 = holds[0]
     if holds[0] > 0:
@@ -451,7 +499,7 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
-    report = verify_trajectory(traj, safe, formations=checked, speed_mps=limits.speed_mps,
+    report = verify_trajectory(traj, safe, formations=occupied, speed_mps=limits.speed_mps,
                                climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
                                climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
                                vertical_safe_distance_m=_vertical(limits, margins))

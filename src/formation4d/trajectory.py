@@ -58,14 +58,22 @@ class Trajectory:
         """(N, M, 3) position (order 0), velocity (1) or acceleration (2) of every UAV at the instants ``t_s``.
         Velocity and acceleration are the right-hand ones at a breakpoint, and zero outside the trajectory."""
         t_in = np.atleast_1d(np.asarray(t_s, dtype=float))
-        if self.n_pieces == 0:
-            return np.zeros((self.n_uavs, len(t_in), 3))
-        k, tau = self._locate(t_in)
-        c = self.coeffs[:, k]  # (N, M, 4, 3)
         out = np.zeros((self.n_uavs, len(t_in), 3))
-        for d in range(order, DEGREE + 1):
-            f = float(np.prod(np.arange(d - order + 1, d + 1))) if order else 1.0
-            out += f * c[:, :, d] * (tau ** (d - order))[None, :, None]
+        if self.n_pieces == 0:
+            return out
+        k, tau = self._locate(t_in)
+        order_k = np.argsort(k, kind="stable")
+        ks, starts = np.unique(k[order_k], return_index=True)
+        ends = np.append(starts[1:], len(order_k))
+        for piece, a, b in zip(ks, starts, ends):  # one piece at a time: (N, 4, 3) coefficients, Horner
+            idx = order_k[a:b]
+            c = self.coeffs[:, piece]
+            tt = tau[idx][None, :, None]
+            acc = np.zeros((self.n_uavs, len(idx), 3))
+            for d in range(DEGREE, order - 1, -1):
+                f = float(np.prod(np.arange(d - order + 1, d + 1))) if order else 1.0
+                acc = acc * tt + f * c[:, None, d]
+            out[:, idx] = acc
         if order:
             outside = (t_in < self.times_s[0]) | (t_in >= self.times_s[-1])
             out[:, outside] = 0.0

@@ -14,7 +14,7 @@ import sys
 
 from .. import __version__
 from ..errors import FormationError
-from . import compare_assignment, compare_methods, demo, export, plan, plot, simulate, verify
+from . import compare_assignment, compare_methods, demo, export, plan, plot, replan, simulate, verify
 from .args import Parser, parse_origin, positive_number
 from .compare_methods import method_table
 from .plan import plan_files
@@ -22,7 +22,7 @@ from .plan import plan_files
 __all__ = ["main", "build_parser", "COMMANDS", "plan_files", "parse_origin", "positive_number", "method_table",
            "EXIT_BUG", "REPORT_HOW"]
 
-COMMANDS = (demo, plan, verify, compare_methods, plot, compare_assignment, export, simulate)
+COMMANDS = (demo, plan, verify, compare_methods, plot, compare_assignment, export, simulate, replan)
 """The subcommand modules, in the order of ``formation4d --help``."""
 
 EXIT_BUG = 3
