@@ -114,6 +114,11 @@ def real_roots_unit(c: np.ndarray) -> np.ndarray:
         monic = c[sel, :d + 1] / c[sel, d:d + 1]
         if d == 1:
             roots = -monic[:, :1].astype(complex)
+        elif d == 2:  # closed form: u^2 + b u + c0 (the common case: a shared profile's g'(u))
+            b, c0 = monic[:, 1], monic[:, 0]
+            disc = (b * b - 4 * c0).astype(complex)
+            sq = np.sqrt(disc)
+            roots = np.stack([(-b + sq) / 2, (-b - sq) / 2], axis=1)
         else:
             comp = np.zeros((len(sel), d, d))
             comp[:, 1:, :-1] = np.eye(d - 1)
