@@ -45,7 +45,7 @@ Edges -- files, pictures, other tools' formats, the command line:
 * ``cli/``        -- the ``formation4d`` command: ``main`` maps ``FormationError`` to exit statuses
     * ``args`` -- the argument types and groups the commands share
     * ``demo``, ``plan``, ``verify``, ``export``, ``plot``, ``compare_methods``, ``compare_assignment``,
-      ``simulate`` -- one module per command
+      ``simulate``, ``replan`` -- one module per command
 
 API map (each name lives in the module in brackets):
 

@@ -51,7 +51,8 @@ import numpy as np
 from .errors import InputError
 from .timelaw.profiles import Profile, rest_to_rest
 
-__all__ = ["FirmwareParams", "firmware_params", "MissionLeg", "FlownMission", "fly", "acceptance_time_s",
+__all__ = ["FirmwareParams", "firmware_params", "MissionLeg", "FlownMission", "fly", "flown_trajectory",
+           "acceptance_time_s",
            "FIRMWARES", "PX4_MIN_CRUISE_MPS"]
 
 FIRMWARES = ("px4", "ardupilot")
@@ -150,6 +151,19 @@ class FlownMission:
     """(L,) the instant each leg starts."""
     missed_gates: tuple = ()
     """Legs whose absolute gate had passed when the UAV got there (ArduPilot would then wait a day)."""
+
+
+def flown_trajectory(flown):
+    """The fleet's :class:`~formation4d.trajectory.Trajectory` from every UAV's :class:`FlownMission`."""
+    from .trajectory import from_segments
+
+    segs = []
+    for f in flown:
+        t0 = np.array([s[0] for s in f.segments])
+        t1 = np.array([s[1] for s in f.segments])
+        keep = t1 > t0
+        segs.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments]).reshape(-1, 4, 3)[keep]))
+    return from_segments(segs)
 
 
 def _leg_profiles(delta, leg: MissionLeg, fw: FirmwareParams):

@@ -26,10 +26,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .autopilot import FIRMWARES, FirmwareParams, MissionLeg, firmware_params, fly
+from .autopilot import FIRMWARES, FirmwareParams, MissionLeg, firmware_params, flown_trajectory, fly
 from .errors import InputError
 from .files import read_plan_json
-from .trajectory import from_segments
 from .verify import min_separation_trajectory
 
 __all__ = ["RunResult", "Simulation", "read_missions", "simulate", "SAMPLE_STEP_S"]
@@ -287,13 +286,7 @@ def simulate(plan_dir, firmware: str = "px4", runs: int = 20, start_jitter_s: fl
         err = _position_error(rng, n, position_error_m)
         flown = [fly(start, legs, fw, start_offset_s=float(o)) for (start, legs), o in zip(missions, offsets)]
         missed += sum(len(f.missed_gates) for f in flown)
-        segs = []
-        for f in flown:
-            t0 = np.array([s[0] for s in f.segments])
-            t1 = np.array([s[1] for s in f.segments])
-            keep = t1 > t0
-            segs.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments])[keep]))
-        traj = from_segments(segs)
+        traj = flown_trajectory(flown)
         t_end = float(traj.times_s[-1])
         if err is None:
             sep = min_separation_trajectory(traj, safe)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..autopilot import firmware_params
 from ..errors import InputError
-from ..files import read_plan_json, read_trajectories, uav_label, write_outputs
+from ..files import read_plan_json, uav_label, write_outputs
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
@@ -129,21 +129,15 @@ def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margin
     """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
     what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
     with (a shared-profile plan flown as a mission is not the motion that was verified)."""
+    from ..autopilot import flown_trajectory
     from ..errors import UnsafePlanError
-    from ..trajectory import from_segments
     from ..verify import min_separation_trajectory
 
     flown, _ = _fly_nominal(rest, peaks, fw, forms, start_time_s is not None, t_start, margins)
-    segs = []
-    for f in flown:
-        t0 = np.array([s[0] for s in f.segments])
-        t1 = np.array([s[1] for s in f.segments])
-        keep = t1 > t0
-        segs.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments])[keep]))
     safe = float(scenario.get("safe_distance_m") or 0.0)
-    if safe <= 0 or len(segs) < 2:
+    if safe <= 0 or len(flown) < 2:
         return
-    sep = min_separation_trajectory(from_segments(segs), safe)
+    sep = min_separation_trajectory(flown_trajectory(flown), safe)
     if sep.violations:
         tried = any("the mission profile did not verify" in n for n in notes)
         advice = ("this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
