@@ -317,10 +317,12 @@ def test_sigkill_at_random_instants_never_loses_the_plan(tmp_path):
     full = time.perf_counter() - t0
     rng = random.Random(12)
     kills = mid_write = 0
-    for k in range(24):
+    for k in range(60):  # until 24 runs were killed (a loaded machine finishes some runs before the kill)
+        if kills >= 24:
+            break
         p = subprocess.Popen(_cli("plan", *plans[k % 2], "--safe-distance", 2, "--out", out),
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.3, 1.0) * full)
+        time.sleep(rng.uniform(0.2, 0.9) * full)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             kills += 1

@@ -170,3 +170,19 @@ def test_verify_command_reads_segments(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith(
         "acceleration and jerk limits are checked on segments.csv (the exact motion), not on straight lines "
         "between rows")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_all_pairs_and_broad_phase_agree(seed, monkeypatch):
+    """Small fleets are checked pair by pair over whole pieces, large ones through the broad phase: the same
+    exact answer either way."""
+    import importlib
+
+    v = importlib.import_module("formation4d.verify")  # the module (the package's ``verify`` is the function)
+    rng = np.random.default_rng(40 + seed)
+    traj = _random_trajectory(rng, 20, 5)
+    small = v.min_separation_trajectory(traj, 1.5)
+    monkeypatch.setattr(v, "ALL_PAIRS_MAX", 0)
+    broad = v.min_separation_trajectory(traj, 1.5)
+    assert abs(small.min_distance_m - broad.min_distance_m) < 1e-12 and small.pair == broad.pair
+    assert small.violations == broad.violations and abs(small.t_s - broad.t_s) < 1e-9

@@ -377,6 +377,13 @@ def verify_waypoints(per_uav_times, per_uav_points, safe_distance_m, **kw) -> Ve
 
 # ---------------------------------------------------------------- smooth (piecewise-polynomial) trajectories
 
+ALL_PAIRS_MAX = 20_000
+"""Up to this many pairs (200 UAVs) pairs are checked exactly over whole pieces without a broad phase: every
+pair in the first piece, then only pairs with a UAV moving in the piece (two UAVs at rest keep the distance they
+had at the piece's start, which the piece before checked). Beyond, the broad phase below picks the candidates.
+Both are exact; this one is faster for small fleets and for plans that move a few UAVs at a time."""
+
+
 def _bezier_radius(c, w):
     """Bounding spheres of cubic pieces over [0, w]: centres (the point at w / 2) and radii (the farthest
     Bezier control point from it; the curve lies in the control points' convex hull). ``c`` (N, 4, 3)."""
@@ -415,7 +422,33 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
         best = [d, (i, j), float(traj.times_s[0])]
         for a, b in pairs:
             viol[(int(a), int(b))] = (float(np.linalg.norm(p[a] - p[b])), float(traj.times_s[0]))
-    for k in range(traj.n_pieces):
+    if n * (n - 1) // 2 <= ALL_PAIRS_MAX:  # a small fleet: pair by pair over whole pieces, no broad phase
+        ii, jj = np.triu_indices(n, 1)
+        moving = np.abs(traj.coeffs[:, :, 1:]).max(axis=(2, 3)) > 0  # (N, K)
+        pending = []  # (piece, pair indices into ii/jj)
+        for k in np.flatnonzero(h > 0):
+            if margins_m is not None or not pending:  # every pair once; margins change per piece
+                sel = np.arange(len(ii))
+            else:  # a pair of UAVs both at rest keeps the distance it had at the piece's start, checked before
+                sel = np.flatnonzero(moving[ii, k] | moving[jj, k])
+            if len(sel):
+                pending.append((k, sel))
+        for start in range(0, len(pending)):
+            k, sel = pending[start]
+            pi, pj = ii[sel], jj[sel]
+            dist, tau = poly_closest_approach(traj.coeffs[pi, k] - traj.coeffs[pj, k], h[k])
+            if margins_m is not None:
+                m = np.asarray(margins_m, dtype=float)[:, k]
+                dist = dist - m[pi] - m[pj]
+            ts = traj.times_s[k] + tau
+            w = int(np.argmin(dist))
+            if dist[w] < best[0] - 1e-12 or (abs(dist[w] - best[0]) <= 1e-12 and ts[w] < best[2]):
+                best = [float(dist[w]), (int(pi[w]), int(pj[w])), float(ts[w])]
+            for q in np.flatnonzero(dist < safe - TOLERANCE_M):
+                key = (int(pi[q]), int(pj[q]))
+                if key not in viol or dist[q] < viol[key][0]:
+                    viol[key] = (float(dist[q]), float(ts[q]))
+    for k in range(traj.n_pieces) if n * (n - 1) // 2 > ALL_PAIRS_MAX else ():
         if h[k] <= 0:
             continue
         c = traj.coeffs[:, k]
