@@ -116,8 +116,9 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
     ``times_s`` (K,) and ``positions_m`` (N, K, 3) are the method's idealised grid, ``phase_breaks`` the grid
     indices where the motion comes to rest (0 and K - 1 included; default: all), ``profile`` one of
     :data:`PROFILES`, ``stretch`` (optional, one factor >= 1 per phase) slows phases down: a phase stretched by
-    k takes k times as long, with speeds / k and accelerations / k^2 (the same shape in time). Returns ``(trajectory, rest_times_s)``: a :class:`~formation4d.trajectory.Trajectory`
-    starting at t = 0 and the instants of the phase boundaries.
+    k takes k times as long, with speeds / k and accelerations / k^2 (the same shape in time). Returns
+    ``(trajectory, rest_times_s)``: a :class:`~formation4d.trajectory.Trajectory` starting at t = 0 and the
+    instants of the phase boundaries.
     """
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}, expected one of {', '.join(PROFILES)}")
@@ -143,20 +144,21 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
                 c = np.zeros((n, 1, 4, 3))
                 c[:, 0, 0] = p0
                 coeffs.append(c)
-                for i in range(n):
-                    segs[i].append((t, t + dur, c[i, 0]))
+                if profile == "mission":
+                    for i in range(n):
+                        segs[i].append((t, t + dur, c[i, 0]))
                 t += dur
                 times.append(t)
                 rests.append(t)
             continue
         v, acc, jerk = phase_limits(delta, lim_q)
         prof = rest_to_rest(1.0, v, acc, jerk)
-        if profile == "mission":
+        if profile == "mission":  # per-UAV segments, merged onto one grid at the end
             _mission_phase(p0, delta, t, prof.duration_s, lim_q, segs)
             t += prof.duration_s
             times.append(t)
             rests.append(t)
-            coeffs.append(None)
+            coeffs.append(None)  # (a phase was flown)
             continue
         c = np.zeros((n, len(prof.durations_s), 4, 3))
         c[:, :, 0] = p0[:, None, :] + prof.coeffs[None, :, 0, None] * delta[:, None, :]
@@ -165,9 +167,7 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
         coeffs.append(c)
         times.extend(t + np.cumsum(prof.durations_s))
         t = times[-1]
-        times[-1] = t
         rests.append(t)
-        # end exactly on the phase's end positions (the profile ends at s = 1 up to round-off)
     if not coeffs:
         c = np.zeros((n, 1, 4, 3))
         c[:, 0, 0] = positions_m[:, -1] if K else 0.0
