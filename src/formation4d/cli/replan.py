@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..files import PLAN_OUTPUTS, read_plan_json, read_segments, write_outputs
+from ..files import PLAN_OUTPUTS, check_out_dir, read_plan_json, read_segments, write_outputs
 from ..plan import plan
 from .args import whole_number
 from .plan import plan_files
@@ -72,6 +72,7 @@ def replan_kwargs(doc: dict, where: str) -> tuple[list, list, dict]:
 
 def cmd_replan(args) -> int:
     d = Path(args.dir)
+    out = check_out_dir(Path(args.out))  # an existing file or an unwritable place: exit 2 before planning
     doc = read_plan_json(d / "plan.json")
     forms, names, kw = replan_kwargs(doc, str(d))
     n = len(forms[0])
@@ -92,7 +93,6 @@ def cmd_replan(args) -> int:
     if dev > 1e-6:
         raise InputError(f"{d}: the plan cannot be reproduced up to formation {k} (off by {dev:.3g} m): it was "
                          "made by another version of formation4d; re-plan it first")
-    out = Path(args.out)
     scenario_name = doc["scenario"].get("name") or d.name
     written = write_outputs(out, plan_files(pl, scenario_name, names), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
