@@ -247,7 +247,7 @@ def plan(
     load_solver(n)  # import time is not planning time
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
     current = scaled[0]  # planning works in the zone's metric (z x zk)
-    occupied = [checked[0]]
+    occupied, bounds = [checked[0]], []
     for k in range(1, len(checked)):
         goals_all = scaled[k]
         c0 = time.perf_counter()
@@ -279,6 +279,7 @@ def plan(
         solved.append((k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1,
                        capt))
         occupied.append(checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
+        bounds.append(_bound(solved[-1][3], checked[k], solved[-1][4], limits))  # once: every time law reuses it
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
@@ -292,7 +293,7 @@ def plan(
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     if not limits.smooth:
-        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied)
+        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds)
     else:
         result = None
         tried = []
@@ -301,7 +302,7 @@ def plan(
                 continue
             tried.append((prof, merge))
             cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                           holds=holds, occupied=occupied)
+                           holds=holds, occupied=occupied, bounds=bounds)
             if result is not None and cand.report.ok:
                 cand = replace(cand, notes=cand.notes + (
                     f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -418,14 +419,14 @@ def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     return makespan_bound(starts, goals_all, limits, upper_s=upper)
 
 
-def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied) -> Plan:
+def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds) -> Plan:
     """Today's constant-speed timing: the methods' grids joined as they are, verified from the waypoints."""
     pieces, stages = [], []
     t0 = holds[0]
     if holds[0] > 0:
         pieces.append((np.array([0.0, holds[0]]), np.repeat(solved[0][3][:, None], 2, axis=1)))
     for k, a, motion, starts, goals, ta, tv, capt in solved:
-        bound = _bound(starts, checked[k], goals, limits)
+        bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + motion.duration_s, ta, tv, capt, bound,
                                 tuple(t0 + motion.times_s), holds[k]))
         pieces.append((motion.times_s, motion.positions_m))
@@ -445,14 +446,14 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, oc
 
 
 def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30, holds=None, occupied=None) -> Plan:
+            margins=None, max_rounds: int = 30, holds=None, occupied=None, bounds=None) -> Plan:
     """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
     ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
     round by 1.25x) until it holds or ``max_rounds`` are spent."""
     stretch = [None] * len(solved)
     for _ in range(max_rounds if margins and margins[1] > 0 else 1):
         plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked)
+                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked, bounds)
         m = plan_.report.margins
         if m is None or m.ok or not plan_.report.safe:
             return plan_
@@ -472,7 +473,7 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
 
 
 def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
-                 holds, occupied):
+                 holds, occupied, bounds=None):
     trajs, stages, rests = [], [], []
     t0 = holds[0]
     if holds[0] > 0:
@@ -483,7 +484,7 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
         tv += time.perf_counter() - c0
-        bound = _bound(starts, checked[k], goals, limits)
+        bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest),
                                 holds[k]))
         rests.append(t0 + rest)
