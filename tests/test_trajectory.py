@@ -6,6 +6,8 @@ import itertools
 import numpy as np
 import pytest
 
+import formation4d as f4d
+
 from formation4d.cli import main
 from formation4d.errors import InputError
 from formation4d.files import read_segments, segments_csv
@@ -186,3 +188,36 @@ def test_all_pairs_and_broad_phase_agree(seed, monkeypatch):
     broad = v.min_separation_trajectory(traj, 1.5)
     assert abs(small.min_distance_m - broad.min_distance_m) < 1e-12 and small.pair == broad.pair
     assert small.violations == broad.violations and abs(small.t_s - broad.t_s) < 1e-9
+
+
+def test_a_stop_and_return_keeps_its_breakpoint():
+    """Braking into a slot and accelerating straight back out is one parabola; the stop must stay a segment
+    boundary (exports take their waypoints from rest points)."""
+    c = np.zeros((1, 2, 4, 3))
+    c[0, 0, 0], c[0, 0, 1], c[0, 0, 2] = (0, 0, 0), (0, 0, 2.0), (0, 0, -1.0)  # z = 2t - t^2: at rest at t = 1
+    c[0, 1] = taylor_shift(c[:, 0], 1.0)[0]  # the same parabola: z = 1 - tau^2, back down
+    traj = Trajectory(np.array([0.0, 1.0, 2.0]), c)
+    t0, t1, _ = per_uav_segments(traj)[0]
+    assert t0.tolist() == [0.0, 1.0] and t1.tolist() == [1.0, 2.0]
+    hover = Trajectory(np.array([0.0, 1.0, 2.0]), np.zeros((1, 2, 4, 3)))
+    assert len(per_uav_segments(hover)[0][0]) == 1  # a hover still merges
+
+
+def test_missions_visit_a_formation_flown_there_and_back(tmp_path):
+    """ground grid -> sphere -> the same grid: every UAV's shared profile brakes into its sphere slot and
+    accelerates back on one parabola; its mission must still have the sphere slot as a waypoint."""
+    import math
+
+    from formation4d.cli import plan_files
+    from formation4d.export.source import load_motion, rest_points
+    from formation4d.files import write_outputs
+
+    ground = f4d.grid(36, 3.0, altitude_m=0.0)
+    r = math.sqrt(36 * 9.0 / (4 * math.pi))
+    sphere = f4d.sphere(36, r, altitude_m=r + 10.0)
+    pl = f4d.plan([ground, sphere, ground], 2.0)
+    write_outputs(tmp_path / "p", plan_files(pl, "bounce", ["g", "s", "g"]))
+    rest = rest_points(load_motion(tmp_path / "p").trajectory)
+    slot = sphere[pl.stages[0].assignment.slot_of_uav]
+    for i, (t, p) in enumerate(rest):
+        assert np.min(np.linalg.norm(p - slot[i], axis=1)) < 1e-9

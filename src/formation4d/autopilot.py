@@ -273,4 +273,8 @@ def fly(start_m, legs, fw: FirmwareParams, start_offset_s: float = 0.0, t0_s: fl
             segs.append((end, leave, hold))
         arrive.append(end)
         t = leave
+    if not segs:  # never moves nor waits: still a UAV of the fleet, at rest where it is
+        hold = np.zeros((4, 3))
+        hold[0] = pos
+        segs.append((t, t + 1e-6, hold))
     return FlownMission(tuple(segs), np.asarray(arrive), np.asarray(depart), tuple(missed))

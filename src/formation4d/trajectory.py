@@ -143,7 +143,9 @@ def taylor_shift(coeffs, h):
 
 def per_uav_segments(traj: Trajectory, rel_tol: float = 1e-12):
     """Per UAV ``(t0_s (M,), t1_s (M,), coeffs (M, 4, 3))``: the shared pieces with consecutive pieces that are
-    one polynomial (a hover, a cruise split by another UAV's breakpoint) merged."""
+    one polynomial (a hover, a cruise split by another UAV's breakpoint) merged -- but never across an instant
+    at which the UAV stops and moves on (braking into a slot and accelerating back out can be one parabola; the
+    stop is a waypoint the exports and replays need)."""
     out = []
     h = traj.durations_s
     for i in range(traj.n_uavs):
@@ -156,7 +158,9 @@ def per_uav_segments(traj: Trajectory, rel_tol: float = 1e-12):
         if traj.n_pieces > 1:
             shifted = taylor_shift(c[:-1], h[:-1])
             scale = np.maximum(np.abs(c[1:]).max(axis=(1, 2)), 1.0)
-            cont[1:] = np.abs(shifted - c[1:]).max(axis=(1, 2)) <= rel_tol * scale
+            moving = np.abs(c[1:, 1:]).max(axis=(1, 2)) > 0
+            at_rest = np.linalg.norm(c[1:, 1], axis=1) <= 1e-9 * scale  # a stop (and go back): a waypoint
+            cont[1:] = (np.abs(shifted - c[1:]).max(axis=(1, 2)) <= rel_tol * scale) & ~(moving & at_rest)
         starts = np.flatnonzero(~cont)
         ends = np.append(starts[1:], traj.n_pieces)
         out.append((traj.times_s[starts].copy(), traj.times_s[ends].copy(), c[starts].copy()))

@@ -433,8 +433,7 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
                 sel = np.flatnonzero(moving[ii, k] | moving[jj, k])
             if len(sel):
                 pending.append((k, sel))
-        for start in range(0, len(pending)):
-            k, sel = pending[start]
+        for k, sel in pending:
             pi, pj = ii[sel], jj[sel]
             dist, tau = poly_closest_approach(traj.coeffs[pi, k] - traj.coeffs[pj, k], h[k])
             if margins_m is not None:

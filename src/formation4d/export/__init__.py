@@ -22,6 +22,7 @@ import numpy as np
 from ..autopilot import firmware_params
 from ..errors import InputError
 from ..files import read_plan_json, uav_label, write_outputs
+from ..trajectory import Trajectory
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
@@ -75,7 +76,8 @@ def _leg_peaks(traj, rest, samples: int = 64):
             continue
         u = np.linspace(0.0, 1.0, samples)
         ts = (t[:-1, None] + u[None, :] * np.diff(t)[:, None]).reshape(-1)
-        v = traj.derivative_at(np.minimum(ts, traj.times_s[-1] - 1e-12), 1)[i].reshape(len(t) - 1, samples, 3)
+        one = Trajectory(traj.times_s, traj.coeffs[i:i + 1])  # this UAV only, not the whole fleet per UAV
+        v = one.derivative_at(np.minimum(ts, traj.times_s[-1] - 1e-12), 1)[0].reshape(len(t) - 1, samples, 3)
         out.append(np.column_stack([np.linalg.norm(v[..., :2], axis=2).max(axis=1), np.abs(v[..., 2]).max(axis=1)]))
     return out
 
