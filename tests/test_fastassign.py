@@ -55,10 +55,35 @@ CASES = [(kind, n, seed) for kind in ("planar", "box3d", "sphere", "lines")
          for n, seed in ((60, 1), (150, 2), (300, 3))]
 
 
+def use_solver(monkeypatch, solver):
+    """``ortools`` (the default when installed), ``lapmod`` (OR-tools absent) or ``coarse``: OR-tools with the
+    reduced costs rounded to 8 integer levels, so its answers are often suboptimal in float and the exact
+    lapmod fallback must catch them."""
+    if solver == "lapmod":
+        monkeypatch.setattr(fa, "_have_ortools", lambda: False)
+    elif solver == "coarse":
+        pytest.importorskip("ortools")
+        calls = {"lapmod": 0}
+        real = fa._sparse_solve
+
+        def counted(*a):
+            calls["lapmod"] += 1
+            return real(*a)
+
+        monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
+        monkeypatch.setattr(fa, "_sparse_solve", counted)
+        return calls
+    else:
+        pytest.importorskip("ortools")
+    return None
+
+
+@pytest.mark.parametrize("solver", ["ortools", "lapmod", "coarse"])
 @pytest.mark.parametrize("cost", ["squared", "distance"])
 @pytest.mark.parametrize("kind,n,seed", CASES)
-def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, monkeypatch):
+def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, solver, monkeypatch):
     monkeypatch.setattr(fa, "_BASE", 40)  # exercise the multiscale recursion at test sizes
+    calls = use_solver(monkeypatch, solver)
     a, b = instance(kind, n, seed)
     r = assign_fast(a, b, cost, dense_max=0)
     opt = lsa_optimum(a, b, cost)
@@ -71,6 +96,8 @@ def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, monkeypatc
     assert r.gap == 0.0
     assert all_pairs_swap_stable(a, b, np.asarray(r.slot_of_uav), cost)
     assert r.slot_of_uav.dtype == np.int64 and not r.slot_of_uav.flags.writeable
+    if calls is not None and kind != "lines":  # 8 levels cannot tell the near-ties apart: lapmod had to step in
+        assert calls["lapmod"] > 0
 
 
 @pytest.mark.parametrize("cost", ["squared", "distance"])

@@ -12,14 +12,15 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
    it is a chunked dense scan.
-3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved exactly by
-   lapx's sparse Jonker-Volgenant (``lap.lapmod``) on reduced costs ``c_ij + p_j - u_i`` (the same optimum:
-   row and column constants change every perfect matching by the same amount; with good prices most edges
-   of the optimum have reduced cost near zero, which is what makes the solve fast).
+3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
+   ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
+   amount) by OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
+   installed, and else -- or when its rounded-integer answer is not optimal in float -- by lapx's sparse
+   Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a vectorised Bellman-Ford warm-started
-   from the previous prices finds them in a few sweeps.
+   from the previous prices finds them (and, by converging at all, proves ``sigma`` optimal on the candidates).
 5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
    the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
    nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
@@ -109,15 +110,32 @@ def _chunks(n_rows, n_cols):
 # --------------------------------------------------------------------------- best columns under prices
 
 
+def _flatten_prices(A, B, p):
+    """Move the quadratic trend of the prices into the query points, for the squared cost.
+
+    With ``p(b) = lam |b|^2 + mu . b + r(b)`` (``lam``, ``mu`` a least-squares fit, ``1 + lam > 0``),
+    ``|a - b|^2 + p(b) = s |b - a'|^2 + r(b) + const(a)`` with ``s = 1 + lam`` and ``a' = (a - mu / 2) / s``, so
+    for every row the columns minimising ``c_ab + p_b`` are exactly those minimising ``|b - a'|^2 + r(b) / s``.
+    Prices of a large transport (a square flown into a disc) are close to quadratic, so ``r`` is small and the
+    lifted k-d tree query stays local. Returns ``(a', r, s)``."""
+    X = np.column_stack([(B * B).sum(axis=1), B, np.ones(len(B))])
+    coef, *_ = np.linalg.lstsq(X, p, rcond=None)
+    lam, mu = float(coef[0]), coef[1:-1]
+    if not (np.isfinite(coef).all() and 1.0 + lam > 0.1):  # no usable trend: leave the prices as they are
+        return A, p, 1.0
+    s = 1.0 + lam
+    return (A - 0.5 * mu) / s, p - X[:, :-1] @ coef[:-1], s
+
+
 def _row_best(A, B, p, k, cost):
     """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k))."""
     n = len(B)
     k = min(k, n)
     if cost == "squared":
-        pm = p.min()
-        lift = np.sqrt(np.maximum(p - pm, 0.0))
+        Aq, r, s = _flatten_prices(A, B, p)
+        lift = np.sqrt(np.maximum(r - r.min(), 0.0) / s)
         tree = cKDTree(np.column_stack([B, lift]))
-        _, idx = tree.query(np.column_stack([A, np.zeros(len(A))]), k=k, workers=-1)
+        _, idx = tree.query(np.column_stack([Aq, np.zeros(len(A))]), k=k, workers=-1)
         idx = idx.reshape(len(A), k)
     else:
         idx = np.empty((len(A), k), dtype=np.int64)
@@ -150,14 +168,63 @@ def lower_bound(starts, goals, p, cost: str = "squared") -> float:
 # ------------------------------------------------------------------------------------ sparse machinery
 
 
-def _sparse_solve(n, key, w, u):
-    """Exact LAP on candidate edges ``key = row * n + col`` (sorted, unique) with costs ``w``."""
+def _have_ortools() -> bool:
+    try:
+        from ortools.graph.python import linear_sum_assignment  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _ortools_levels(n):
+    """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`)."""
+    return min(1e12, 2.0 ** 62 / (16.0 * (n + 1) ** 2))
+
+
+def _ortools_solve(n, rows, cols, red):
+    """OR-tools' cost-scaling push-relabel assignment (Goldberg-Kennedy) on the candidate edges, with the
+    reduced costs rounded to integers (it takes integer costs). Optimal for the rounded costs only: the caller
+    proves it optimal for the float costs (:func:`_duals` converges only then) and otherwise solves again
+    exactly with lapmod. Returns None when OR-tools reports no solution or a possible overflow.
+
+    The integer range: OR-tools scales costs by (n + 1) and bounds price changes by a further factor of about
+    n (its ``linear_assignment.h`` refuses with POSSIBLE_OVERFLOW beyond int64), so costs are kept below
+    2^62 / (16 (n + 1)^2) -- about 1.1e9 levels at 16,000 UAVs."""
+    from ortools.graph.python import linear_sum_assignment
+
+    top = float(red.max())
+    levels = _ortools_levels(n)
+    ic = np.rint(red * (levels / top)).astype(np.int64) if top > 0 else np.zeros(len(red), np.int64)
+    a = linear_sum_assignment.SimpleLinearSumAssignment()
+    a.add_arcs_with_cost(rows.astype(np.int64), cols.astype(np.int64), ic)
+    if a.solve() != a.OPTIMAL:
+        return None
+    return np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
+
+
+def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
+    """The candidate-restricted optimum and complementary-slack prices for it: OR-tools first (fast), proved
+    optimal in float by the dual sweep; lapmod (exact in float) when that proof fails or OR-tools is absent."""
+    red = c_edge + p[cols] - u_edge[rows]
+    red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
+    if _have_ortools():
+        sig = _ortools_solve(n, rows, cols, red)
+        if sig is not None:
+            p_new = _duals(n, rows, cols, c_edge, sig, p, scale)
+            if p_new is not None:
+                return sig, p_new
+    sig = _sparse_solve(n, key, red)
+    return sig, _duals(n, rows, cols, c_edge, sig, p, scale)
+
+
+def _sparse_solve(n, key, red):
+    """Exact LAP on candidate edges ``key = row * n + col`` (sorted, unique) with non-negative costs ``red``
+    (lapx's sparse Jonker-Volgenant, ``lap.lapmod``)."""
     import lap  # lapx
 
-    rows = key // n
     cols = key % n
-    red = w - u[rows]
-    red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
+    rows = key // n
+    red = red.copy()
     top = red.max()
     if top > 0:  # lapmod wants values below lap.LARGE (1e6); scaling keeps the optimum
         red *= 1e5 / top
@@ -171,27 +238,52 @@ def _segment_min(vals, starts_idx):
     return np.minimum.reduceat(vals, starts_idx)
 
 
+def _ranges(ptr, which):
+    """Flat indices of the CSR ranges ``ptr[w] : ptr[w + 1]`` for ``w`` in ``which``, and each range's start in
+    the flat array (every range must be non-empty)."""
+    lo, hi = ptr[which], ptr[which + 1]
+    length = hi - lo
+    starts = np.concatenate([[0], np.cumsum(length)[:-1]])
+    flat = np.arange(int(length.sum())) + np.repeat(lo - starts, length)
+    return flat, starts
+
+
 def _duals(n, rows, cols, c_edge, sig, p0, scale):
     """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge (vectorised Bellman-Ford).
 
     Starting from any p0, the sweep p[sig(i)] <- min(p[sig(i)], min_e(c_e + p[col_e]) - c_i,sig(i)) decreases
-    monotonically to the largest feasible p <= p0; it terminates because the sparse optimum has no negative
-    cycle. Returns None if it has not converged (numerical trouble)."""
-    seg = np.searchsorted(rows, np.arange(n))
+    monotonically to the largest feasible p <= p0; it terminates within n + 1 sweeps when the candidate set's
+    assignment ``sig`` is optimal (no negative cycle). Each sweep recomputes only the rows with an edge to a
+    column whose price changed in the sweep before (the others would give the same value), so the long tail of
+    a sweep sequence costs little. Returns None if it has not converged (``sig`` is not optimal on the
+    candidates, or numerical trouble)."""
+    row_ptr = np.searchsorted(rows, np.arange(n + 1))
+    by_col = np.argsort(cols, kind="stable")
+    col_ptr = np.searchsorted(cols[by_col], np.arange(n + 1))
+    rows_by_col = rows[by_col]
     p = p0.copy()
     # the matched edge's cost per row
     onsig = cols == sig[rows]
     csig = np.empty(n)
     csig[rows[onsig]] = c_edge[onsig]
     tol = 1e-13 * scale
-    for _ in range(20 * n + 10):
-        u = _segment_min(c_edge + p[cols], seg)
-        cand = u - csig
-        cur = p[sig]
-        better = cand < cur - tol
+    active = np.arange(n)
+    for _ in range(n + 1):
+        flat, seg = _ranges(row_ptr, active)
+        u = _segment_min(c_edge[flat] + p[cols[flat]], seg)
+        cand = u - csig[active]
+        better = cand < p[sig[active]] - tol
         if not better.any():
             return p
-        p[sig[better]] = cand[better]
+        changed = sig[active[better]]
+        p[changed] = cand[better]
+        changed = changed[col_ptr[changed + 1] > col_ptr[changed]]
+        if len(changed) == 0:
+            return p
+        flat, _ = _ranges(col_ptr, changed)
+        mark = np.zeros(n, dtype=bool)
+        mark[rows_by_col[flat]] = True
+        active = np.flatnonzero(mark)
     return None
 
 
@@ -236,8 +328,7 @@ def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig = _sparse_solve(n, key, c_edge + p[cols], u_edge)
-        p_new = _duals(n, rows, cols, c_edge, sig, p, scale)
+        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
