@@ -189,3 +189,40 @@ def test_bad_input():
         assign_fast([[0, 0, 0], [1, 1, 1]], [[1, 0, 0]])
     with pytest.raises(InputError, match=r"^assign_fast: starts and goals must be finite numbers$"):
         assign_fast([[0, 0, np.nan]], [[1, 0, 0]])
+
+
+def test_a_stage_flown_backwards_starts_from_the_earlier_proof(monkeypatch):
+    """Grid -> sphere -> the same grid: the return is the first problem transposed, so the first certificate
+    proves the return's optimum (checked over all pairs, and against scipy); spoiled duals are refuted and the
+    column generation takes over, still exact."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    a, b = instance("sphere", 300, 0)
+    rng = np.random.default_rng(1)
+    a = a[rng.permutation(len(a))]  # UAV numbering unrelated to slot numbering
+    ground = a[rng.permutation(len(a))]  # the landing formation: the take-off spots, in another order
+    first = assign_fast(a, b, "squared", dense_max=0)
+    assert first.optimal and first.row_duals is not None
+    back_starts = b[first.slot_of_uav]
+    warm = fa.reverse_warm_start(a, b, first, back_starts, ground)
+    assert warm is not None
+    back = assign_fast(back_starts, ground, "squared", dense_max=0, warm=warm)
+    assert back.method == "warm-start" and back.optimal
+    assert back.total_cost == pytest.approx(lsa_optimum(back_starts, ground, "squared"), rel=1e-9)
+    assert np.array_equal(ground[back.slot_of_uav], a)  # everybody flies home
+    # spoiled duals: the certificate fails, column generation finds the optimum anyway
+    spoiled = (warm[0], warm[1] + rng.normal(0, 50.0, len(a)))
+    again = assign_fast(back_starts, ground, "squared", dense_max=0, warm=spoiled)
+    assert again.method.startswith("column-generation") and again.optimal
+    assert again.total_cost == pytest.approx(back.total_cost, rel=1e-9)
+    # not a reversal: no warm start offered
+    assert fa.reverse_warm_start(a, b, first, back_starts, b) is None
+    assert fa.reverse_warm_start(a, b, first, back_starts + 1.0, ground) is None
+
+
+def test_plan_lands_the_fleet_back_on_its_proof():
+    """In plan(), the landing stage of ground grid -> sphere -> ground grid uses the take-off stage's certificate."""
+    g = f4d.grid(650, 3.0, altitude_m=0.0)
+    pl = f4d.plan([g, f4d.sphere(650, 22.0, altitude_m=32.0), g], 2.0)
+    up, down = (s.assignment.certificate for s in pl.stages)
+    assert up.method == "column-generation" and down.method == "warm-start" and down.optimal
+    assert pl.report.ok

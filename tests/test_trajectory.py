@@ -221,3 +221,92 @@ def test_missions_visit_a_formation_flown_there_and_back(tmp_path):
     slot = sphere[pl.stages[0].assignment.slot_of_uav]
     for i, (t, p) in enumerate(rest):
         assert np.min(np.linalg.norm(p - slot[i], axis=1)) < 1e-9
+
+
+def _shared_trajectory(rng, n, laws, spread=8.0, move=10.0):
+    """UAVs on straight lines P + S(t) D with one scalar law S for all: ``laws`` consecutive cubic pieces
+    (random coefficients: S rises, falls back, overshoots), every piece continuous in position."""
+    P = rng.uniform(-spread, spread, (n, 3))
+    D = rng.normal(size=(n, 3)) * move / 3
+    D[: n // 10] = 0.0  # some hover throughout
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.5, 2.0, laws))])
+    c = np.zeros((n, laws, 4, 3))
+    s0 = 0.0
+    for k in range(laws):
+        h = t[k + 1] - t[k]
+        sc = np.array([s0, *rng.normal(size=3) / np.array([h, h * h, h ** 3])])
+        c[:, k] = P[:, None, :] * (np.arange(4) == 0)[None, :, None] + sc[None, :, None] * D[:, None, :]
+        s0 = float(np.polyval(sc[::-1], h))
+    return Trajectory(t, c)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_shared_straight_motion_is_checked_exactly(seed, monkeypatch):
+    """A run of one shared straight motion is checked as the segment from min S to max S: the same exact
+    answer as the piece-by-piece polynomial check (forced by zero margins) and as dense sampling."""
+    import importlib
+
+    v = importlib.import_module("formation4d.verify")
+    monkeypatch.setattr(v, "ALL_PAIRS_MAX", 0)  # the broad-phase branch, where shared runs are used
+    rng = np.random.default_rng(70 + seed)
+    traj = _shared_trajectory(rng, 40, int(rng.integers(1, 5)))
+    runs = v._shared_runs(traj)
+    assert [(r.k0, r.k1) for r in runs] == [(0, traj.n_pieces)]  # found from the coefficients alone
+    fast = v.min_separation_trajectory(traj, 1.5)
+    poly = v.min_separation_trajectory(traj, 1.5, margins_m=np.zeros((traj.n_uavs, traj.n_pieces)))
+    assert abs(fast.min_distance_m - poly.min_distance_m) < 1e-9 and fast.pair == poly.pair
+    assert fast.violations == poly.violations
+    assert {(a, b) for a, b, *_ in fast.violating_pairs} == {(a, b) for a, b, *_ in poly.violating_pairs}
+    d, pair, _ = _dense_min(traj)
+    assert fast.min_distance_m <= d + 1e-12 and d - fast.min_distance_m < 1e-3
+    # the reported instant has the reported distance, and each violation's instant its distance
+    p = traj.positions_at([fast.t_s])[:, 0]
+    assert abs(np.linalg.norm(p[fast.pair[0] - 1] - p[fast.pair[1] - 1]) - fast.min_distance_m) < 1e-9
+    for a, b, dist, t in fast.violating_pairs:
+        q = traj.positions_at([t])[:, 0]
+        assert abs(np.linalg.norm(q[a - 1] - q[b - 1]) - dist) < 1e-9
+
+
+def test_shared_runs_split_where_the_motion_is_not_shared(monkeypatch):
+    """A piece where the UAVs do not follow one law (two UAVs move along different lines with different time
+    laws) is checked on its own, polynomially; the runs around it stay shared, and the answer is still the
+    polynomial check's."""
+    import importlib
+
+    from formation4d.trajectory import join
+
+    v = importlib.import_module("formation4d.verify")
+    rng = np.random.default_rng(5)
+    a = _shared_trajectory(rng, 30, 2)
+    b = _shared_trajectory(rng, 30, 2)
+    end = a.positions_at([a.times_s[-1]])[:, 0]
+    tc = np.zeros((30, 1, 4, 3))
+    tc[:, 0, 0] = end
+    tc[0, 0, 1] = [1.0, 0.0, 0.0]  # UAV 1: constant speed along x
+    tc[1, 0, 2] = [0.0, 1.0, 0.0]  # UAV 2: accelerating along y
+    end2 = taylor_shift(tc[:, 0], 1.0)[:, 0]
+    bc = b.coeffs.copy()
+    bc[:, :, 0] += (end2 - bc[:, 0, 0])[:, None, :]  # b starts where the odd piece ends
+    traj = join([a, Trajectory(np.array([0.0, 1.0]), tc), Trajectory(b.times_s, bc)])
+    assert [(r.k0, r.k1) for r in v._shared_runs(traj)] == [(0, 2), (3, 5)]
+    monkeypatch.setattr(v, "ALL_PAIRS_MAX", 0)
+    fast = v.min_separation_trajectory(traj, 1.5)
+    poly = v.min_separation_trajectory(traj, 1.5, margins_m=np.zeros((traj.n_uavs, traj.n_pieces)))
+    assert abs(fast.min_distance_m - poly.min_distance_m) < 1e-9 and fast.pair == poly.pair
+    assert fast.violations == poly.violations
+
+
+def test_plans_verify_the_same_through_shared_runs(monkeypatch):
+    """A planned show (shared time law per phase) verifies to the same figures either way."""
+    import importlib
+
+    v = importlib.import_module("formation4d.verify")
+    g = f4d.grid(250, 3.0, altitude_m=0.0)
+    pl = f4d.plan([g, f4d.sphere(250, 14.0, altitude_m=24.0), g], 2.0)
+    traj = pl.trajectory
+    assert len(v._shared_runs(traj)) >= 1
+    monkeypatch.setattr(v, "ALL_PAIRS_MAX", 0)
+    fast = v.min_separation_trajectory(traj, 2.0)
+    poly = v.min_separation_trajectory(traj, 2.0, margins_m=np.zeros((traj.n_uavs, traj.n_pieces)))
+    assert abs(fast.min_distance_m - poly.min_distance_m) < 1e-9 and fast.pair == poly.pair
+    assert abs(fast.t_s - poly.t_s) < 1e-6 and fast.violations == poly.violations == 0

@@ -16,6 +16,8 @@
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -267,8 +269,8 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     Works in any dimension (pass x, y only for a horizontal test). Broad phase: the motion is cut into
     sub-intervals in which no point moves more than ``radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
     long moves each sub-interval is longer and the search radius grows with it); a cKDTree over each
-    sub-interval's midpoints yields the pairs within ``radius`` + the two largest half-moves;
-    :func:`closest_approach` decides exactly.
+    sub-interval's midpoints (on threads for large fleets) yields the pairs within ``radius`` + the two points'
+    half-moves; :func:`closest_approach` decides exactly.
     Returns ``(pairs (M, 2), distances (M,))``, each pair's closest approach over the whole motion.
     """
     a = np.asarray(a, dtype=float)
@@ -278,13 +280,24 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
         return np.empty((0, 2), dtype=np.int64), np.empty(0)
     move = np.linalg.norm(b - a, axis=1)
     m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / radius))))
-    half = float(move.max()) / (2 * m)
-    found = []
-    for q in range(m):
+    half = move / (2 * m)
+    search = radius + 2 * float(half.max())
+
+    def keys(q):  # pairs of sub-interval q that can come within ``radius`` there, as keys i * n + j
         mid = a + ((q + 0.5) / m) * (b - a)
-        found.append(candidate_pairs(mid, radius + 2 * half))
-    both = np.concatenate(found)
-    pairs = _unique_pairs(both[:, 0], both[:, 1], n)
+        pp = candidate_pairs(mid, search)
+        i, j = pp[:, 0], pp[:, 1]
+        keep = np.linalg.norm(mid[i] - mid[j], axis=1) <= radius + half[i] + half[j]
+        return i[keep] * n + j[keep]
+
+    workers = max(1, min(m, os.cpu_count() or 1, 4)) if n * m >= 200_000 else 1
+    if workers > 1:  # cKDTree releases the GIL: sub-intervals on threads
+        with ThreadPoolExecutor(workers) as ex:
+            found = list(ex.map(keys, range(m)))
+    else:
+        found = [keys(q) for q in range(m)]
+    key = np.unique(np.concatenate(found))
+    pairs = np.column_stack([key // n, key % n])
     if len(pairs) == 0:
         return pairs, np.empty(0)
     pad = np.zeros((len(pairs), a.shape[1]))

@@ -1,19 +1,30 @@
 """Independent verification of a plan, from its waypoints alone.
 
-Nothing here reads planner state: the input is the timeline (every UAV's timed waypoints) and the limits. The
-separation check is exact in continuous time: on the shared time grid every UAV moves linearly between two
-consecutive instants, so each interval is cut into sub-intervals in which no UAV moves more than one safe
-distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen the search), a cKDTree over the sub-interval
-midpoints yields every pair that can come within ``max(U, d_safe)`` (U = the smallest distance at the
-midpoint, an upper bound of the minimum there), and the closed-form closest approach of each such pair is taken. Pairs left out are provably farther apart than the
-minimum found, so the minimum, its pair and its instant are exact, and every pair closer than the safe distance
-is found. Hovering UAVs (holding at a start or a slot while others move) are included because every UAV is
-on the grid all the time.
+Nothing here reads planner state: the input is the timeline (every UAV's timed waypoints) or the trajectory
+(every UAV's polynomial pieces) and the limits. The separation check is exact in continuous time:
+
+* **Linear timelines** (``trajectories.csv``): on the shared time grid every UAV moves linearly between two
+  consecutive instants. Per interval (:func:`synchronous_closest`), the motion is cut into sub-intervals in
+  which no UAV moves more than one safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen the
+  search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
+  ``max(U, d_safe)`` (U = the smallest distance found so far or at the interval's ends -- an upper bound of
+  the minimum), and the closed-form closest approach of each kept pair over the interval is taken.
+* **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
+  every UAV is at ``P_i + S(t) D_i`` with one scalar law S for all (a shared time law: the planner's default)
+  are found from the coefficients and checked as the straight segment from min S to max S -- the relative
+  positions a pair takes are exactly that segment's. Other pieces go through a Bezier-ball broad phase and the
+  exact roots of d|r|^2/dt.
+
+Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its instant are
+exact, and every pair closer than the safe distance is found. Hovering UAVs (holding at a start or a slot while
+others move) are included because every UAV is on the grid all the time.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -208,6 +219,64 @@ def _static_min(points, safe):
     return float(d[i, 1]), (min(i, int(j[i, 1])), max(i, int(j[i, 1]))), pairs
 
 
+def _threads(jobs: int) -> int:
+    """Worker threads for a broad phase of ``jobs`` k-d tree queries (cKDTree releases the GIL)."""
+    return max(1, min(jobs, os.cpu_count() or 1, 4))
+
+
+def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf, max_step_m: float | None = None):
+    """Closest approaches of points moving linearly and synchronously ``a[i] -> b[i]`` (the fraction s of the
+    motion shared by all, from 0 to 1): ``(pairs (M, 2) with i < j, distance (M,), s (M,))`` for a set of pairs
+    that contains every pair coming within ``reach = max(safe, U)`` of each other, U = the smallest of
+    ``upper_m`` and the closest pairs at s = 0 and s = 1 (exact distances at an instant, so upper bounds of the
+    minimum). Every pair left out stays farther apart than ``reach`` throughout, so the returned set holds the
+    overall closest pair (unless ``upper_m`` is already smaller) and every pair closer than ``safe``.
+
+    Broad phase: the motion is cut into ``m`` sub-intervals in which no point moves more than ``max_step_m``
+    (default: the safe distance; at most ``MAX_SUBINTERVALS``); at each sub-interval's middle, a cKDTree keeps
+    the pairs whose centres are within ``reach`` plus the two points' half-moves (on threads). The kept pairs'
+    closest approach over the whole motion is then exact (:func:`~formation4d.geometry.closest_approach`)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = len(a)
+    none = (np.empty((0, 2), dtype=np.int64), np.empty(0), np.empty(0))
+    if n < 2:
+        return none
+    safe = float(safe_distance_m)
+    upper = float(upper_m)
+    for p in (a, b):
+        d, _ = cKDTree(p).query(p, k=2)
+        upper = min(upper, float(d[:, 1].min()))
+    reach = max(upper, safe)
+    move = np.linalg.norm(b - a, axis=1)
+    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / float(max_step_m or safe)))))
+    half = move / (2 * m)
+    radius = reach + 2 * float(half.max()) + TOLERANCE_M
+
+    def keys(q):
+        mid = a + ((q + 0.5) / m) * (b - a)
+        pairs = cKDTree(mid).query_pairs(radius, output_type="ndarray")
+        if len(pairs) == 0:
+            return np.empty(0, dtype=np.int64)
+        i, j = pairs[:, 0], pairs[:, 1]
+        gap = np.linalg.norm(mid[i] - mid[j], axis=1)
+        keep = gap <= reach + half[i] + half[j] + TOLERANCE_M
+        return i[keep].astype(np.int64) * n + j[keep]
+
+    workers = _threads(m) if n * m >= 200_000 else 1
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as ex:
+            found = list(ex.map(keys, range(m)))
+    else:
+        found = [keys(q) for q in range(m)]
+    key = np.unique(np.concatenate(found))
+    if len(key) == 0:
+        return none
+    pairs = np.column_stack([key // n, key % n])
+    dist, frac = closest_approach(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
+    return pairs, dist, frac
+
+
 def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: float | None = None) -> SeparationResult:
     """Exact minimum pairwise distance over the whole timeline (see the module docstring)."""
     times_s = np.asarray(times_s, dtype=float)
@@ -240,31 +309,13 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
             dd = np.linalg.norm(pos[pairs[:, 0], 0] - pos[pairs[:, 1], 0], axis=1)
             record(pairs, dd, np.full(len(pairs), times_s[0]))
     for k in range(K - 1):
-        a, b = pos[:, k], pos[:, k + 1]
-        t0, t1 = times_s[k], times_s[k + 1]
-        move = np.linalg.norm(b - a, axis=1)
-        m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / step))))
-        for q in range(m):
-            f0, f1 = q / m, (q + 1) / m
-            pa = a + f0 * (b - a)
-            pb = a + f1 * (b - a)
-            mid = 0.5 * (pa + pb)
-            half = move / (2 * m)
-            tree = cKDTree(mid)
-            dnn, _ = tree.query(mid, k=2)
-            u = float(dnn[:, 1].min())
-            reach = max(u, safe)
-            pairs = tree.query_pairs(reach + 2 * float(half.max()), output_type="ndarray")
-            if len(pairs) == 0:
-                continue
-            gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
-            pairs = pairs[gap <= reach + half[pairs[:, 0]] + half[pairs[:, 1]] + TOLERANCE_M]
-            dist, s = closest_approach(pa[pairs[:, 0]], pb[pairs[:, 0]], pa[pairs[:, 1]], pb[pairs[:, 1]])
-            ts = t0 + (f0 + s * (f1 - f0)) * (t1 - t0)
-            w = int(np.argmin(dist))
-            i, j = sorted((int(pairs[w, 0]), int(pairs[w, 1])))
-            consider(dist[w], i, j, ts[w])
-            record(np.sort(pairs, axis=1), dist, ts)
+        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, best[0], step)
+        if len(pairs) == 0:
+            continue
+        ts = times_s[k] + frac * (times_s[k + 1] - times_s[k])
+        w = int(np.argmin(dist))
+        consider(dist[w], pairs[w, 0], pairs[w, 1], ts[w])
+        record(pairs, dist, ts)
     d, (i, j), t = best
     worst = sorted(((v[0], k, v[1]) for k, v in viol.items()))[:20]
     return SeparationResult(
@@ -393,11 +444,116 @@ def _bezier_radius(c, w):
     return centre, np.linalg.norm(ctrl - centre[:, None], axis=2).max(axis=1)
 
 
+SHARED_TOL_M = 1e-9
+"""A run of pieces counts as one shared straight motion (below) when the fitted form reproduces every UAV's
+polynomial within this many metres at every instant (float round-off of the planner's products is ~1e-12 m)."""
+
+
+@dataclass(frozen=True)
+class _SharedRun:
+    """Pieces ``k0 .. k1 - 1`` over which every UAV i is at ``P[i] + S(t) D[i]``, one scalar law S for all:
+    ``S`` (k1 - k0, 4) its cubic coefficients per piece (in the time since the piece's start)."""
+
+    k0: int
+    k1: int
+    P: np.ndarray
+    D: np.ndarray
+    S: np.ndarray
+
+    def range(self, h):
+        """The smallest and largest value S takes (ends of pieces and the real roots of S' inside them)."""
+        vals = []
+        for row, hk in zip(self.S, h[self.k0:self.k1]):
+            taus = [0.0, hk]
+            crit = real_roots_unit(np.array([[row[1] * hk, 2 * row[2] * hk * hk, 3 * row[3] * hk ** 3]]))[0]
+            taus += [float(u) * hk for u in crit if not np.isnan(u)]
+            vals += [row[0] + row[1] * t + row[2] * t * t + row[3] * t ** 3 for t in taus]
+        return min(vals), max(vals)
+
+    def first_time(self, value, times_s, h):
+        """The earliest instant in the run at which S equals each of ``value`` (M,) (within round-off)."""
+        value = np.asarray(value, dtype=float)
+        out = np.full(len(value), np.nan)
+        for q, (row, hk) in enumerate(zip(self.S, h[self.k0:self.k1])):
+            todo = np.flatnonzero(np.isnan(out))
+            if len(todo) == 0:
+                break
+            c = np.column_stack([np.full(len(todo), row[0]) - value[todo], np.full(len(todo), row[1] * hk),
+                                 np.full(len(todo), row[2] * hk * hk), np.full(len(todo), row[3] * hk ** 3)])
+            r = real_roots_unit(c)
+            first = np.nanmin(np.where(np.isnan(r), np.inf, r), axis=1)
+            hit = np.isfinite(first)
+            out[todo[hit]] = times_s[self.k0 + q] + first[hit] * hk
+        # round-off at a piece's end (no root found): the breakpoint where S is nearest
+        if np.isnan(out).any():
+            ends = np.array([row[0] for row in self.S] + [float(np.polyval(self.S[-1][::-1], h[self.k1 - 1]))])
+            miss = np.flatnonzero(np.isnan(out))
+            out[miss] = times_s[self.k0 + np.argmin(np.abs(ends[None, :] - value[miss, None]), axis=1)]
+        return out
+
+
+def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
+    """The shared form of pieces k0 .. k1 - 1 if it reproduces them within ``SHARED_TOL_M``, else None."""
+    h = traj.durations_s
+    P = X[:, k0]
+    disp = X[:, k0 + 1:k1 + 1] - X[:, k0:k1]  # (N, pieces, 3)
+    D = disp[:, int(np.argmax((disp ** 2).sum(axis=(0, 2))))]  # the piece that moves the most sets the direction
+    dd = float((D * D).sum())
+    S = np.zeros((k1 - k0, DEGREE + 1))
+    for q, k in enumerate(range(k0, k1)):
+        c = traj.coeffs[:, k].copy()  # (N, 4, 3)
+        c[:, 0] -= P
+        if dd > 0:
+            S[q] = np.einsum("nmd,nd->m", c, D) / dd
+        err = np.linalg.norm(c - S[q][None, :, None] * D[:, None, :], axis=2)  # (N, 4)
+        if float((err * (h[k] ** np.arange(DEGREE + 1))[None, :]).sum(axis=1).max()) > SHARED_TOL_M:
+            return None
+    return _SharedRun(k0, k1, P, D, S)
+
+
+def _shared_runs(traj: Trajectory) -> list[_SharedRun]:
+    """Maximal runs of consecutive pieces that are one shared straight motion (``_SharedRun``): found from the
+    coefficients alone -- each piece's displacement parallel to the run's, with one common ratio for all UAVs --
+    and then fitted and checked piece by piece. A shared time law per phase (the planner's default) gives one
+    run per phase."""
+    K = traj.n_pieces
+    if K == 0:
+        return []
+    X = traj.at_breaks()
+    disp = X[:, 1:] - X[:, :-1]
+    runs, k0 = [], 0
+    while k0 < K:
+        ref = disp[:, k0]
+        k1 = k0 + 1
+        while k1 < K:
+            nxt = disp[:, k1]
+            rr = float((ref * ref).sum())
+            beta = float((nxt * ref).sum()) / rr if rr > 0 else 0.0
+            if rr > 0 and float(np.linalg.norm(nxt - beta * ref, axis=1).max()) > SHARED_TOL_M:
+                break
+            if rr == 0:
+                ref = nxt
+            k1 += 1
+        run = _fit_run(traj, k0, k1, X)
+        if run is None and k1 - k0 > 1:  # the pieces are parallel but not one law: fit them one by one
+            run = _fit_run(traj, k0, k0 + 1, X)
+            k1 = k0 + 1
+        if run is not None:
+            runs.append(run)
+        k0 = k1
+    return runs
+
+
 def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
                               max_step_m: float | None = None, margins_m=None) -> SeparationResult:
     """Exact minimum pairwise distance of a piecewise-polynomial trajectory.
 
-    Every piece is one polynomial per UAV. It is cut into sub-intervals in which no UAV strays more than about
+    Runs of one shared straight motion (``P_i + S(t) D_i`` for all UAVs, found by :func:`_shared_runs` from the
+    coefficients and reproduced within ``SHARED_TOL_M``) are checked as the segment ``P + S_min D -> P + S_max D``
+    with :func:`synchronous_closest`: S is continuous, so a pair's relative position takes exactly the values
+    of that segment, and the closest approach's instant is the first at which S reaches the minimising value.
+
+    Every other piece is one polynomial per UAV. It is cut into sub-intervals in which no UAV strays more than about
     one safe distance (at most ``MAX_SUBINTERVALS``); per sub-interval each UAV's arc lies in a ball (centre:
     its position at the middle; radius: the farthest of its Bezier control points), a cKDTree over the centres
     yields every pair whose balls come within max(U, d_safe) (U = the smallest centre distance, an upper bound
@@ -447,8 +603,28 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
                 key = (int(pi[q]), int(pj[q]))
                 if key not in viol or dist[q] < viol[key][0]:
                     viol[key] = (float(dist[q]), float(ts[q]))
+    covered = np.zeros(traj.n_pieces, dtype=bool)
+    if n * (n - 1) // 2 > ALL_PAIRS_MAX and margins_m is None:
+        # runs of one shared straight motion P + S(t) D: the relative positions a pair takes are exactly those
+        # of the segment from S = min S to S = max S, so the linear closest approach is exact there
+        for run in _shared_runs(traj):
+            lo, hi = run.range(h)
+            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0], step)
+            covered[run.k0:run.k1] = True
+            if len(pairs) == 0:
+                continue
+            w = int(np.argmin(dist))
+            bad = np.flatnonzero(dist < safe - TOLERANCE_M)
+            want = np.concatenate([[w], bad])
+            ts = run.first_time(lo + frac[want] * (hi - lo), traj.times_s, h)
+            if dist[w] < best[0] - 1e-12 or (abs(dist[w] - best[0]) <= 1e-12 and ts[0] < best[2]):
+                best = [float(dist[w]), (int(pairs[w, 0]), int(pairs[w, 1])), float(ts[0])]
+            for q, t in zip(bad, ts[1:]):
+                key = (int(pairs[q, 0]), int(pairs[q, 1]))
+                if key not in viol or dist[q] < viol[key][0]:
+                    viol[key] = (float(dist[q]), float(t))
     for k in range(traj.n_pieces) if n * (n - 1) // 2 > ALL_PAIRS_MAX else ():
-        if h[k] <= 0:
+        if h[k] <= 0 or covered[k]:
             continue
         c = traj.coeffs[:, k]
         mk = None if margins_m is None else np.asarray(margins_m, dtype=float)[:, k]

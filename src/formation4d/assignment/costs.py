@@ -10,7 +10,7 @@ Two costs:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -40,6 +40,9 @@ class Assignment:
     """Upper bound on (cost - optimum) / optimum when not exact (0 when exact)."""
     n_slots: int | None = None
     """How many slots the formation has (None: as many as UAVs)."""
+    certificate: object | None = field(default=None, repr=False, compare=False)
+    """The sparse solver's :class:`~formation4d.assignment.sparse.FastAssignment` (with its duals) when it
+    solved this stage; lets a later stage that flies this one backwards start from a proof."""
 
     @property
     def spares(self) -> np.ndarray:
@@ -71,7 +74,8 @@ def cost_matrix(starts: np.ndarray, goals: np.ndarray, cost: str) -> np.ndarray:
     raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
 
 
-def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=True, gap=0.0) -> Assignment:
+def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=True, gap=0.0,
+                                certificate=None) -> Assignment:
     """Wrap a permutation (``-1`` for spares) as an :class:`Assignment`, computing its totals over the UAVs
     that fly to a slot."""
     perm = np.asarray(slot_of_uav, dtype=np.int64)
@@ -79,4 +83,4 @@ def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=T
     d = np.linalg.norm(np.asarray(goals)[perm[used]] - np.asarray(starts)[used], axis=1)
     perm.setflags(write=False)
     n_slots = None if len(goals) == len(starts) else len(goals)
-    return Assignment(perm, cost, float(d.sum()), float((d * d).sum()), optimal, float(gap), n_slots)
+    return Assignment(perm, cost, float(d.sum()), float((d * d).sum()), optimal, float(gap), n_slots, certificate)

@@ -43,9 +43,13 @@ def load_solver(n: int) -> None:
         from scipy.optimize import linear_sum_assignment  # noqa: F401
 
 
-def assign(starts, goals, cost: str = "squared") -> Assignment:
+def assign(starts, goals, cost: str = "squared", previous=None) -> Assignment:
     """Optimal assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (M, 3) under ``cost``. With M < N the
-    optimum picks which UAVs fly (the others are spares, ``-1``); with M > N which slots stay empty."""
+    optimum picks which UAVs fly (the others are spares, ``-1``); with M > N which slots stay empty.
+
+    ``previous``: ``(its starts, its goals, its Assignment)`` of the stage before. When this stage flies that one
+    backwards (back to where the UAVs came from), the sparse solver starts from the earlier certificate
+    (:func:`~formation4d.assignment.sparse.reverse_warm_start`) and only has to check it."""
     starts = np.asarray(starts, dtype=float)
     goals = np.asarray(goals, dtype=float)
     if starts.ndim != 2 or goals.ndim != 2 or starts.shape[1] != goals.shape[1]:
@@ -57,10 +61,13 @@ def assign(starts, goals, cost: str = "squared") -> Assignment:
                          f"formations with more or fewer slots than UAVs are solved densely, at most "
                          f"{RECTANGULAR_MAX_PAIRS:,} pairs")
     if len(starts) == len(goals) and len(starts) > DENSE_MAX_N and _have_lapx():
-        from .sparse import assign_fast
+        from .sparse import assign_fast, reverse_warm_start
 
-        r = assign_fast(starts, goals, cost)
-        return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap)
+        warm = None
+        if previous is not None and getattr(previous[2], "certificate", None) is not None:
+            warm = reverse_warm_start(previous[0], previous[1], previous[2].certificate, starts, goals)
+        r = assign_fast(starts, goals, cost, warm=warm)
+        return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap, r)
     from scipy.optimize import linear_sum_assignment  # imported here: scipy.optimize is slow to import
 
     c = cost_matrix(starts, goals, cost)

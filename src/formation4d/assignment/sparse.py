@@ -50,7 +50,7 @@ from ..errors import InputError
 from .costs import COSTS, cost_matrix
 
 __all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "swap_stabilize",
-           "improving_swaps"]
+           "improving_swaps", "reverse_warm_start"]
 
 _DENSE_MAX = 600        # below this a dense solve is faster than anything clever
 _BASE = 300            # multiscale recursion stops here (prices from plain nearest neighbours)
@@ -83,6 +83,11 @@ class FastAssignment:
     """``"dense"``, ``"trivial"`` or ``"column-generation"`` (+ ``"+swap"`` when swap-stabilised)."""
     swap_stable: bool
     """True when no exchange of two UAVs' slots lowers the cost (always true when optimal)."""
+    row_duals: np.ndarray | None = None
+    """(N,) the certificate's row duals ``u`` (with :attr:`prices`: ``u_i = min_j c_ij + p_j``, attained at every
+    UAV's own slot), in the problem's own coordinates; None for the dense and trivial paths."""
+    prices: np.ndarray | None = None
+    """(N,) the certificate's column prices ``p``."""
 
 
 # ----------------------------------------------------------------------------------------------- costs
@@ -458,32 +463,73 @@ def _validate(starts, goals, cost):
 
 def _reduce_axes(A, B, cost):
     """Drop axes that add only a per-row or per-column constant (squared cost); returns reduced A, B."""
+    return _reduction(A, B, cost)[:2]
+
+
+def _reduction(A, B, cost):
+    """(reduced A, reduced B, row constants f, column constants g): ``c = c_reduced + f_i + g_j``."""
+    f, g = np.zeros(len(A)), np.zeros(len(B))
     if cost != "squared":
-        return A, B
+        return A, B, f, g
     keep = [k for k in range(A.shape[1]) if np.ptp(A[:, k]) > 0 and np.ptp(B[:, k]) > 0]
     if not keep:
         keep = [0]
-    return np.ascontiguousarray(A[:, keep]), np.ascontiguousarray(B[:, keep])
+    for k in range(A.shape[1]):
+        if k in keep:
+            continue
+        if np.ptp(A[:, k]) == 0:  # every start at the same coordinate: a constant per slot
+            g += (A[0, k] - B[:, k]) ** 2
+        else:  # every slot at the same coordinate: a constant per UAV
+            f += (A[:, k] - B[0, k]) ** 2
+    return np.ascontiguousarray(A[:, keep]), np.ascontiguousarray(B[:, keep]), f, g
+
+
+def reverse_warm_start(prev_starts, prev_goals, prev: FastAssignment, starts, goals):
+    """A proved-optimal start for the stage that flies an earlier one backwards, or None.
+
+    When every UAV now sits at the slot ``prev`` gave it (``starts[i] == prev_goals[prev.slot_of_uav[i]]``)
+    and the new slots are the earlier starts (``goals`` a permutation of ``prev_starts``, exactly), the
+    problem is the earlier one transposed, so its certificate carries over: with ``prev``'s duals
+    (u_i = min_j c_ij + p_j), the prices ``-u`` for the new slots make every UAV's own earlier start its row
+    minimum. Returns ``(slot_of_uav, prices)`` to hand :func:`assign_fast` as ``warm``; it proves (or refutes)
+    the optimum itself, over all N x N pairs."""
+    if prev.row_duals is None:
+        return None
+    P0, P1 = np.asarray(prev_starts, float), np.asarray(prev_goals, float)
+    S, G = np.asarray(starts, float), np.asarray(goals, float)
+    if not (len(P0) == len(P1) == len(S) == len(G)) or S.shape != P0.shape:
+        return None
+    if np.abs(S - P1[prev.slot_of_uav]).max() > 1e-9:
+        return None
+    d, r = cKDTree(P0).query(G)  # new slot k is the earlier start of UAV r[k]
+    if d.max() > 1e-9 or len(np.unique(r)) != len(r):
+        return None
+    perm = np.empty(len(G), dtype=np.int64)
+    perm[r] = np.arange(len(G))
+    return perm, -np.asarray(prev.row_duals, float)[r]
 
 
 def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterations: int = 30,
-                max_seconds: float | None = None, dense_max: int = _DENSE_MAX) -> FastAssignment:
+                max_seconds: float | None = None, dense_max: int = _DENSE_MAX, warm=None) -> FastAssignment:
     """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3), certified when possible.
 
     ``k``: candidate slots per UAV (and UAVs per slot) per round. ``max_iterations`` / ``max_seconds`` bound
     the column-generation loop; past them the best assignment is swap-stabilised and returned with its gap.
-    Problems of at most ``dense_max`` UAVs go to scipy's dense solver (exact; faster there). Deterministic."""
+    Problems of at most ``dense_max`` UAVs go to scipy's dense solver (exact; faster there). ``warm``:
+    ``(slot_of_uav, prices)`` believed optimal (e.g. :func:`reverse_warm_start`): if the certificate holds for
+    them over all pairs the answer is that (``method="warm-start"``), otherwise the prices seed the column
+    generation. Deterministic."""
     t0 = time.perf_counter()
     A, B = _validate(starts, goals, cost)
     n = len(A)
-    def finish(perm, lb, optimal, iterations, method, swap_stable):
+    def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None)):
         perm = np.asarray(perm, dtype=np.int64)
         total = assignment_cost(A, B, perm, cost)
         lb = min(float(lb), total) if optimal else float(lb)
         gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
         perm.setflags(write=False)
         return FastAssignment(perm, cost, total, lb, bool(optimal), float(gap), int(iterations),
-                              time.perf_counter() - t0, method, bool(swap_stable))
+                              time.perf_counter() - t0, method, bool(swap_stable), *duals)
 
     if n <= 2:
         if n == 1:
@@ -499,15 +545,28 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
         perm[r] = c
         return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "dense", True)
 
-    Ar, Br = _reduce_axes(A, B, cost)
+    Ar, Br, f, g = _reduction(A, B, cost)
     scale = _scale(Ar, Br, cost)
     deadline = None if max_seconds is None else t0 + max_seconds
-    p0 = _initial_prices(Ar, Br, cost, k, scale, deadline)
+    if warm is not None:  # the certificate (module docstring, step 5) for the given slots and prices
+        perm = np.asarray(warm[0], dtype=np.int64)
+        p = np.asarray(warm[1], dtype=float) + g  # in the reduced coordinates
+        if perm.shape == (n,) and p.shape == (n,) and np.array_equal(np.sort(perm), np.arange(n)):
+            u, _ = _row_min(Ar, Br, p, cost)
+            slack = _pair_cost(Ar, Br, np.arange(n), perm, cost) + p[perm] - u
+            if np.all(slack <= 1e-12 * scale):
+                return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "warm-start", True,
+                              (u + f, p - g))
+            p0 = p
+        else:
+            p0 = _initial_prices(Ar, Br, cost, k, scale, deadline)
+    else:
+        p0 = _initial_prices(Ar, Br, cost, k, scale, deadline)
     st = _column_generation(Ar, Br, cost, p0, k, max_iterations, deadline, scale)
     # the bound in the original coordinates: dropped axes add the same constant to every permutation
     shift = assignment_cost(A, B, st.sig, cost) - st.cost
     lb = st.lb + shift
     if st.certified:
-        return finish(st.sig, lb, True, st.iterations, "column-generation", True)
+        return finish(st.sig, lb, True, st.iterations, "column-generation", True, (st.u + f, st.p - g))
     perm, rounds = swap_stabilize(A, B, st.sig, cost)
     return finish(perm, lb, False, st.iterations, "column-generation" + ("+swap" if rounds else ""), True)

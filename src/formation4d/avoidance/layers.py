@@ -167,6 +167,12 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring)."""
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
+    if n > 1:  # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
+        close, _ = moving_pairs_within(starts, goals, safe)
+        if not _straight_conflicts(starts, goals, close, safe).any():
+            note = (f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
+                    "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)")
+            return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
     pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe)
