@@ -29,7 +29,7 @@ CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
 trajectory (see :func:`formation4d.trajectory.sample_rows`)."""
 
-__all__ = ["StagePlan", "Plan", "plan", "capt_guarantee"]
+__all__ = ["StagePlan", "Plan", "PlanPrefix", "plan", "capt_guarantee"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,24 @@ class Plan:
         return self.stages[-1].leaves_at_s if self.stages else 0.0
 
 
+@dataclass(frozen=True)
+class PlanPrefix:
+    """The first K stages of a plan, kept exactly as they are: what :func:`plan` continues from (``prefix=``).
+
+    ``stages`` are stages 1..K (K >= 0) as they were planned; ``trajectory`` is the motion from t = 0 to the
+    instant the UAVs leave formation K (``stages[-1].leaves_at_s``, or the start's hold when K = 0), or None when
+    that instant is 0; ``positions_m`` (N, 3) is where every UAV is at formation K (the trajectory's end)."""
+
+    stages: tuple
+    trajectory: Trajectory | None
+    positions_m: np.ndarray
+
+    @property
+    def leaves_at_s(self) -> float:
+        """When the prefix ends: the UAVs leave formation K."""
+        return float(self.trajectory.times_s[-1]) if self.trajectory is not None else 0.0
+
+
 def capt_guarantee(starts: np.ndarray, goals: np.ndarray, safe_distance_m: float) -> bool:
     """Whether CAPT's spacing condition holds: every start-start and slot-slot spacing >= sqrt(2) d_safe."""
     need = math.sqrt(2.0) * safe_distance_m - 1e-9
@@ -145,6 +163,7 @@ def plan(
     ground_z_m: float = 0.0,
     lost_uavs=(),
     lost_after_formation: int | None = None,
+    prefix: PlanPrefix | None = None,
 ) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
@@ -184,7 +203,13 @@ def plan(
     Lost drones: ``lost_uavs`` (0-based) fly the plan as it was up to formation ``lost_after_formation``; from
     there they descend vertically and land at ``ground_z_m`` below their slot (and stay), while the others fly
     the remaining formations, the lost UAVs' slots left empty or taken by spares by the optimal assignment. Every
-    stage up to that formation is planned exactly as without the loss (``formation4d replan`` checks it). Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
+    stage up to that formation is planned exactly as without the loss (``formation4d replan`` checks it).
+
+    ``prefix`` (a :class:`PlanPrefix` of K stages): stages 1..K are not planned but taken as they are -- their
+    trajectory, stage facts and the positions at formation K -- and only stages K+1.. are planned, from those
+    positions at the prefix's end; the prefix and the new stages are joined and the whole joined motion is
+    verified like any plan (losses then need ``lost_after_formation >= K``). What ``formation4d replan`` uses:
+    the result equals planning the whole sequence wherever that reproduces the prefix. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
     the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
@@ -244,11 +269,18 @@ def plan(
             raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got "
                              f"{lost_after_formation!r}")
         lost[idx] = True
+    kept = _check_prefix(prefix, n, holds, lost_after_formation if lost.any() else None)  # stages not planned
     load_solver(n)  # import time is not planning time
+    if lost.any() or any(len(f) != n for f in checked[kept + 1:]):
+        load_solver(0)  # rectangular stages are solved densely: that solver too
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
-    current = scaled[0]  # planning works in the zone's metric (z x zk)
-    occupied, bounds = [checked[0]], []
-    for k in range(1, len(checked)):
+    current = scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), zk)
+    occupied, bounds = [checked[0]], []  # planning works in the zone's metric (z x zk)
+    if prefix is not None:  # the kept stages: the slots they fill, their bounds
+        occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
+        bounds += [s.bound for s in prefix.stages]
+    last = None
+    for k in range(kept + 1, len(checked)):
         goals_all = scaled[k]
         c0 = time.perf_counter()
         gone = lost if lost.any() and k > lost_after_formation else np.zeros(n, bool)
@@ -263,7 +295,8 @@ def plan(
             perm[active] = np.where(sub.slot_of_uav >= 0, free[np.maximum(sub.slot_of_uav, 0)], -1)
             a = assignment_from_permutation(current, goals_all, perm, cost, sub.optimal, sub.gap)
         else:
-            a = assign(current, goals_all, cost)
+            a = assign(current, goals_all, cost, previous=last)
+        last = (current, goals_all, a)  # a stage that flies this one backwards starts from its certificate
         goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
                              planned.safe_distance_m, names[k], scaled[0], gone)
         c1 = time.perf_counter()
@@ -284,7 +317,7 @@ def plan(
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
     notes = []
-    for k, *_rest, capt in solved:
+    for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
         if capt:
             notes.append(
                 f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the "
@@ -293,7 +326,7 @@ def plan(
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     if not limits.smooth:
-        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds)
+        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix)
     else:
         result = None
         tried = []
@@ -302,7 +335,7 @@ def plan(
                 continue
             tried.append((prof, merge))
             cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                           holds=holds, occupied=occupied, bounds=bounds)
+                           holds=holds, occupied=occupied, bounds=bounds, prefix=prefix)
             if result is not None and cand.report.ok:
                 cand = replace(cand, notes=cand.notes + (
                     f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -320,6 +353,57 @@ def plan(
         raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
                               report=result.report, plan=result)
     return result
+
+
+def _check_prefix(prefix, n: int, holds, lost_after) -> int:
+    """K, the number of stages ``prefix`` keeps (0 without one), once checked to fit the mission: stages 1..K
+    with the mission's holds, something left to plan, the motion of all N UAVs from 0 s to when formation K is
+    left, ending (within 1e-6 m) at the given positions, and no loss before formation K."""
+    if prefix is None:
+        return 0
+    k = len(prefix.stages)
+    if [s.index for s in prefix.stages] != list(range(1, k + 1)):
+        raise InputError(f"prefix: expected stages 1..{k}, got stages {[s.index for s in prefix.stages]}")
+    if k > len(holds) - 2:
+        raise InputError(f"prefix: it keeps {k} stage(s) of {len(holds) - 1}: nothing is left to plan")
+    if any(abs(s.hold_s - holds[s.index]) > 1e-9 for s in prefix.stages):
+        raise InputError(f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's {holds[1:k + 1]}")
+    pos = np.asarray(prefix.positions_m, dtype=float)
+    if pos.shape != (n, 3) or not np.isfinite(pos).all():
+        raise InputError(f"prefix: expected ({n}, 3) finite positions at formation {k}, got shape {pos.shape}")
+    end, tr = (prefix.stages[-1].leaves_at_s if k else holds[0]), prefix.trajectory
+    if tr is None and end > 0:
+        raise InputError(f"prefix: formation {k} is left at {end:g} s, but the prefix has no trajectory")
+    if tr is not None:
+        if tr.n_uavs != n or tr.times_s[0] != 0.0 or abs(tr.times_s[-1] - end) > 1e-9 * max(1.0, end):
+            raise InputError(f"prefix: expected the motion of {n} UAVs from 0 s to {end:g} s (formation {k} left), "
+                             f"got {tr.n_uavs} UAVs from {tr.times_s[0]:g} s to {tr.times_s[-1]:g} s")
+        off = float(np.abs(tr.positions_at([tr.times_s[-1]])[:, 0] - pos).max())
+        if off > 1e-6:
+            raise InputError(f"prefix: the positions at formation {k} are {off:.3g} m from where its motion ends")
+    if lost_after is not None and lost_after < k:
+        raise InputError(f"lost UAVs: lost at formation {lost_after}, inside the kept prefix (formations 0..{k})")
+    return k
+
+
+def _start(solved, holds, prefix, timeline: bool = False):
+    """(pieces, stages, rest instants, t0): what the motion begins with -- the start's hold, or the kept prefix
+    (its motion, stages and rest instants) -- and when the first planned stage starts. Pieces are trajectories,
+    or ``(times_s, positions_m)`` timelines with ``timeline``."""
+    rests = [np.array([0.0, holds[0]])] if holds[0] > 0 else []
+    if prefix is None:
+        if holds[0] <= 0:
+            return [], [], [], holds[0]
+        p0 = solved[0][3]
+        hover = (np.array([0.0, holds[0]]), np.repeat(p0[:, None], 2, axis=1)) if timeline else _hover(p0, holds[0])
+        return [hover], [], rests, holds[0]
+    tr = prefix.trajectory
+    pieces = [] if tr is None else [(tr.times_s, tr.at_breaks()) if timeline else tr]
+    for s in prefix.stages:
+        rests.append(np.asarray(s.rest_times_s, dtype=float))
+        if s.hold_s > 0:
+            rests.append(np.array([s.leaves_at_s]))
+    return pieces, list(prefix.stages), rests, prefix.leaves_at_s
 
 
 def _holds(hold_s, n_formations: int) -> list:
@@ -419,12 +503,10 @@ def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     return makespan_bound(starts, goals_all, limits, upper_s=upper)
 
 
-def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds) -> Plan:
-    """Today's constant-speed timing: the methods' grids joined as they are, verified from the waypoints."""
-    pieces, stages = [], []
-    t0 = holds[0]
-    if holds[0] > 0:
-        pieces.append((np.array([0.0, holds[0]]), np.repeat(solved[0][3][:, None], 2, axis=1)))
+def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix=None) -> Plan:
+    """Today's constant-speed timing: the methods' grids joined as they are (after the kept ``prefix``, if any),
+    verified from the waypoints."""
+    pieces, stages, _rests, t0 = _start(solved, holds, prefix, timeline=True)
     for k, a, motion, starts, goals, ta, tv, capt in solved:
         bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + motion.duration_s, ta, tv, capt, bound,
@@ -446,19 +528,19 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, oc
 
 
 def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30, holds=None, occupied=None, bounds=None) -> Plan:
+            margins=None, max_rounds: int = 30, holds=None, occupied=None, bounds=None, prefix=None) -> Plan:
     """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
     ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
     round by 1.25x) until it holds or ``max_rounds`` are spent."""
     stretch = [None] * len(solved)
     for _ in range(max_rounds if margins and margins[1] > 0 else 1):
         plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked, bounds)
+                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked, bounds, prefix)
         m = plan_.report.margins
         if m is None or m.ok or not plan_.report.safe:
             return plan_
         slowed = False
-        for k, s in enumerate(plan_.stages):  # the stage in flight at the worst instant
+        for k, s in enumerate(plan_.stages[len(plan_.stages) - len(solved):]):  # in flight at the worst instant
             if s.start_time_s - 1e-9 <= m.t_s <= s.end_time_s + 1e-9:
                 rest = np.asarray(s.rest_times_s)
                 phase = int(np.clip(np.searchsorted(rest, m.t_s) - 1, 0, max(len(rest) - 2, 0)))
@@ -473,12 +555,8 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
 
 
 def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
-                 holds, occupied, bounds=None):
-    trajs, stages, rests = [], [], []
-    t0 = holds[0]
-    if holds[0] > 0:
-        trajs.append(_hover(solved[0][3], holds[0]))
-        rests.append(np.array([0.0, holds[0]]))
+                 holds, occupied, bounds=None, prefix=None):
+    trajs, stages, rests, t0 = _start(solved, holds, prefix)  # the start's hold, or the kept prefix
     for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,

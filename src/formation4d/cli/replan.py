@@ -1,5 +1,11 @@
 """``formation4d replan DIR --lost 3,17 --at-formation K --out NEW``: the plan in DIR with drones lost at
-formation K -- unchanged up to it, then the lost UAVs land below their slots and the rest fly on."""
+formation K -- unchanged up to it, then the lost UAVs land below their slots and the rest fly on.
+
+Only the stages after formation K are planned: DIR's own motion up to the instant its UAVs leave formation K
+(``segments.csv``, cut there) and its stage facts (``plan.json``) are kept as a
+:class:`~formation4d.plan.PlanPrefix`, :func:`formation4d.plan.plan` plans the rest from DIR's formation-K
+positions and verifies the whole joined motion like any plan, and the written plan is checked to equal DIR up
+to formation K (at every breakpoint and 257 instants, within 1e-6 m) before anything is written."""
 
 from __future__ import annotations
 
@@ -10,13 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
+from ..assignment import Assignment
+from ..avoidance import StageMotion
 from ..errors import InputError
 from ..files import PLAN_OUTPUTS, check_out_dir, read_plan_json, read_segments, write_outputs
-from ..plan import plan
+from ..plan import Plan, PlanPrefix, StagePlan, plan
+from ..timelaw import MakespanBound
+from ..trajectory import Trajectory, taylor_shift
 from .args import whole_number
 from .plan import plan_files
 
-__all__ = ["add_parser", "cmd_replan", "replan_kwargs"]
+__all__ = ["add_parser", "cmd_replan", "replan_kwargs", "prefix_from_folder", "replan_plan", "prefix_deviation_m"]
+
+PREFIX_TOLERANCE_M = 1e-6
+"""How far (at most) the re-planned motion may be from DIR's anywhere up to formation K."""
 
 
 def _uav_list(text: str) -> list[int]:
@@ -70,6 +83,95 @@ def replan_kwargs(doc: dict, where: str) -> tuple[list, list, dict]:
     return forms, names, kw
 
 
+def _cut(traj: Trajectory, t_s: float, where: str):
+    """(``traj`` on [its start, t_s] -- its own pieces, the one containing t_s split there by an exact Taylor
+    shift unless t_s is a breakpoint (within 1e-9 s) -- or None when that is empty, and every UAV's position
+    (N, 3) at t_s as the motion after it starts)."""
+    times = traj.times_s
+    if not times[0] - 1e-9 <= t_s < times[-1]:
+        raise InputError(f"{where}: segments.csv runs from {times[0]:g} s to {times[-1]:g} s; the re-plan starts at "
+                         f"{t_s:g} s")
+    j = int(np.argmin(np.abs(times - t_s)))
+    if abs(times[j] - t_s) <= 1e-9 * max(1.0, abs(t_s)):
+        head = Trajectory(times[:j + 1].copy(), traj.coeffs[:, :j].copy()) if j > 0 else None
+        return head, np.array(traj.coeffs[:, j, 0])
+    p = int(np.searchsorted(times, t_s) - 1)
+    head = Trajectory(np.append(times[:p + 1], t_s), traj.coeffs[:, :p + 1].copy())
+    return head, taylor_shift(traj.coeffs[:, p], t_s - times[p])[:, 0]
+
+
+def _stage(st: dict, forms, traj: Trajectory, n: int) -> StagePlan:
+    """One kept stage as ``plan.json`` records it; its motion is DIR's positions at the stage's rest instants
+    (the straight lines between them are not what was flown: the kept motion is the prefix trajectory)."""
+    k = int(st["index"])
+    a = st["assignment"]
+    slot = np.array([-1 if j is None else int(j) - 1 for j in a["uav_to_slot"]], dtype=np.int64)
+    m = len(forms[k])
+    if len(slot) != n or slot.max(initial=-1) >= m or slot.min(initial=-1) < -1:
+        raise ValueError(f"stage {k}: uav_to_slot is not {n} slot numbers of 1..{m} (or null)")
+    slot.setflags(write=False)
+    asg = Assignment(slot, str(a["cost"]), float(a["total_distance_m"]), float(a["total_squared_m2"]),
+                     bool(a["optimal"]), float(a["gap"]), None if m == n else m)
+    start_s = float(st["start_time_s"])
+    rest = np.asarray(st["rest_times_s"], dtype=float)
+    motion = StageMotion(rest - start_s, traj.positions_at(rest), np.asarray(st["rising_numbers"], dtype=np.int64),
+                         np.asarray(st["delays_s"], dtype=float), str(st["strategy"]),
+                         tuple(str(x) for x in st["notes"]))
+    bound = None if st.get("bound_s") is None else MakespanBound(float(st["bound_s"]), bool(st["bound_exact"]))
+    return StagePlan(k, asg, motion, start_s, float(st["end_time_s"]), float(st["assignment_time_s"]),
+                     float(st["avoidance_time_s"]), bool(st["capt_safe"]), bound, tuple(rest.tolist()),
+                     float(st["hold_s"]))
+
+
+def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, where: str = "DIR") -> PlanPrefix:
+    """The first ``at_formation`` (K) stages of the plan whose ``plan.json`` is ``doc`` and ``segments.csv``
+    motion ``traj``, kept as they are: stages 1..K as ``plan.json`` records them, ``traj`` up to the instant the
+    UAVs leave formation K (``leaves_at_s``; the start's hold for K = 0), and the positions there -- exactly the
+    formation-K slots ``plan.json`` assigns (and the start for K = 0), checked within 1e-6 m against ``traj``;
+    a spare where ``traj`` has it."""
+    k, n = at_formation, traj.n_uavs
+    try:
+        stages = tuple(_stage(st, forms, traj, n) for st in doc["stages"][:k])
+        if [s.index for s in stages] != list(range(1, k + 1)) or len(doc["stages"]) != len(forms) - 1:
+            raise ValueError(f"expected stages 1..{len(forms) - 1}")
+        holds = doc["scenario"].get("holds_s") or [0.0]
+        leave_s = stages[-1].leaves_at_s if k else float(holds[0])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
+                         "formation4d first") from None
+    head, at = _cut(traj, leave_s, where)
+    if k:
+        used = stages[-1].assignment.slot_of_uav >= 0
+        exact = np.array(at)
+        exact[used] = forms[k][stages[-1].assignment.slot_of_uav[used]]
+    else:
+        exact = np.asarray(forms[0], dtype=float)
+    off = np.linalg.norm(exact - at, axis=1)
+    if off.max() > PREFIX_TOLERANCE_M:
+        u = int(np.argmax(off))
+        raise InputError(f"{where}: segments.csv does not put UAV {u + 1} at its place in formation {k} (off by "
+                         f"{off[u]:.3g} m at {leave_s:g} s): segments.csv and plan.json disagree")
+    return PlanPrefix(stages, head, exact)
+
+
+def replan_plan(doc: dict, traj: Trajectory, lost_uavs, at_formation: int, where: str = "DIR") -> Plan:
+    """The plan whose ``plan.json`` is ``doc`` and ``segments.csv`` motion ``traj``, with ``lost_uavs``
+    (0-based) lost at formation ``at_formation``: stages 1..K kept as they are (:func:`prefix_from_folder`), the
+    rest planned with the lost UAVs landing and the whole verified (:func:`formation4d.plan.plan`)."""
+    forms, names, kw = replan_kwargs(doc, where)
+    prefix = prefix_from_folder(doc, traj, at_formation, forms, where)
+    return plan(forms, names=names, lost_uavs=list(lost_uavs), lost_after_formation=at_formation, prefix=prefix,
+                **kw)
+
+
+def prefix_deviation_m(new: Trajectory, old: Trajectory, until_s: float) -> float:
+    """The largest distance between two motions of the same fleet from 0 s to ``until_s``: at every
+    breakpoint of either in that span and 257 evenly spaced instants."""
+    t = np.concatenate([new.times_s[new.times_s <= until_s], old.times_s[old.times_s <= until_s],
+                        np.linspace(0.0, until_s, 257), [0.0, until_s]])
+    return float(np.abs(new.positions_at(np.unique(t)) - old.positions_at(np.unique(t))).max())
+
+
 def cmd_replan(args) -> int:
     d = Path(args.dir)
     out = check_out_dir(Path(args.out))  # an existing file or an unwritable place: exit 2 before planning
@@ -83,16 +185,16 @@ def cmd_replan(args) -> int:
     if args.lost[-1] > n:
         raise InputError(f"--lost: the plan has UAVs 1..{n}, got {args.lost[-1]}")
     old = read_segments(d / "segments.csv")
+    if old.n_uavs != n:
+        raise InputError(f"{d}: segments.csv has {old.n_uavs} UAVs, plan.json {n}")
     t0 = time.perf_counter()
-    pl = plan(forms, names=names, lost_uavs=[u - 1 for u in args.lost], lost_after_formation=k, **kw)
+    pl = replan_plan(doc, old, [u - 1 for u in args.lost], k, str(d))
+    # everything up to formation K (its hold included) must be what DIR flies: a bug must never slip through
+    cut = pl.stages[k - 1].leaves_at_s if k else float(pl.settings["holds_s"][0])
+    dev = prefix_deviation_m(pl.trajectory, old, cut)
+    if dev > PREFIX_TOLERANCE_M:
+        raise InputError(f"{d}: the re-plan does not keep the plan up to formation {k} (off by {dev:.3g} m)")
     elapsed = time.perf_counter() - t0
-    # everything up to formation K must be what DIR flies
-    cut = 0.0 if k == 0 else pl.stages[k - 1].end_time_s
-    t = np.unique(np.concatenate([pl.trajectory.times_s[pl.trajectory.times_s <= cut], np.linspace(0.0, cut, 257)]))
-    dev = float(np.abs(pl.trajectory.positions_at(t) - old.positions_at(t)).max()) if cut > 0 else 0.0
-    if dev > 1e-6:
-        raise InputError(f"{d}: the plan cannot be reproduced up to formation {k} (off by {dev:.3g} m): it was "
-                         "made by another version of formation4d; re-plan it first")
     scenario_name = doc["scenario"].get("name") or d.name
     written = write_outputs(out, plan_files(pl, scenario_name, names), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
