@@ -2,12 +2,17 @@
 
     python benchmarks/scale.py                       # N = 100, 1000, 3000, 5000, 16000 + whole-run comparison
     python benchmarks/scale.py --sizes 100,1000 --cli-sizes 1000
+    python benchmarks/scale.py --record                # N = 16000 with the default time law, per step
 
 For each N (each in its own process, so peak memory is its own): assignment, avoidance and verification time,
 peak resident memory, and the speed-up of the verifier's broad phase over an all-pairs exact check of the same
 timeline, measured in the same run (for large N the all-pairs check is timed on a random sample of pairs and
 scaled up; the table says so). Then, for ``--cli-sizes``, whole command runs (imports included) of
 ``formation4d plan`` against ``benchmarks/allpairs_baseline.py`` on the same CSVs.
+
+``--record`` (run for ``--record-sizes``, default 16000, ``--repeats`` times each): the record-size show with the
+default flyable time law, plan + verify wall time and peak memory, and where the time goes per step (each
+stage's assignment and avoidance, the makespan bound, the time law, the trajectory rows, the verification).
 
 ``--time-law`` (run for ``--law-sizes``): plan + verify with the default smooth time law (3 m/s^2 horizontal,
 2 m/s^2 vertical) beside the idealised constant-speed timing (``accel inf``) at the same N, the makespan of each
@@ -156,6 +161,70 @@ def print_law(sizes):
           "the minimum-jerk straight lines' (no avoidance)")
 
 
+RECORD_STEPS = (("makespan bound", "formation4d.plan", "makespan_bound"),
+                ("time law", "formation4d.plan", "smooth_stage"),
+                ("trajectory rows", "formation4d.plan", "sample_rows"),
+                ("verification", "formation4d.plan", "verify_trajectory"))
+
+
+def record(n: int) -> dict:
+    """The record-size run: plan + verify of show(n) with the default (flyable) time law, and where the time
+    goes. Assignment and avoidance times are the planner's own per-stage figures; the other steps are timed by
+    wrapping the functions plan() calls (only in this process)."""
+    import importlib
+
+    import formation4d as f4d
+    from formation4d.assignment import load_solver
+
+    forms = show(n)
+    load_solver(n)
+    spent = {name: 0.0 for name, *_ in RECORD_STEPS}
+    for name, mod, fn in RECORD_STEPS:
+        m = importlib.import_module(mod)
+        real = getattr(m, fn)
+
+        def timed(*a, _real=real, _name=name, **k):
+            t = time.perf_counter()
+            try:
+                return _real(*a, **k)
+            finally:
+                spent[_name] += time.perf_counter() - t
+        setattr(m, fn, timed)
+    t0 = time.perf_counter()
+    pl = f4d.plan(forms, 2.0)
+    total = time.perf_counter() - t0
+    steps = {}
+    for s in pl.stages:
+        steps[f"stage {s.index} assignment ({s.assignment.certificate.method if s.assignment.certificate else 'dense'})"] = s.assignment_time_s
+        steps[f"stage {s.index} avoidance ({s.motion.strategy})"] = s.avoidance_time_s
+    steps.update(spent)
+    steps["everything else"] = total - sum(steps.values())
+    return {"n": n, "total_s": total, "ok": pl.report.ok, "min_sep_m": pl.report.separation.min_distance_m,
+            "makespan_s": pl.duration_s, "steps": steps,
+            "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+
+
+def print_record(sizes, repeats):
+    print("record scale: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method and flyable time law "
+          "(3 m/s^2, 2 m/s^2); plan() wall time, each run in a fresh process")
+    for n in sizes:
+        runs = []
+        for _ in range(repeats):
+            r = subprocess.run([sys.executable, __file__, "--record-one", str(n)], capture_output=True, text=True)
+            if r.returncode:
+                print(f"  N={n} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+                break
+            runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+        if not runs:
+            continue
+        best = min(runs, key=lambda d: d["total_s"])
+        every = ", ".join(f"{d['total_s']:.2f}" for d in runs)
+        print(f"  N={n}: plan + verify {best['total_s']:.2f} s (best of {len(runs)}: {every}), peak {best['peak_mib']:.0f} MiB, verified "
+              f"{best['ok']}, min separation {best['min_sep_m']:.3f} m, makespan {best['makespan_s']:.1f} s")
+        for name, sec in best["steps"].items():
+            print(f"    {name:<44} {sec:6.2f} s")
+
+
 def cli_runs(n: int) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -183,6 +252,11 @@ def main():
     ap.add_argument("--cli-sizes", default="1000,3000")
     ap.add_argument("--law-sizes", default="1000,5000,16000")
     ap.add_argument("--time-law", action="store_true", help="only the time-law comparison (for --law-sizes)")
+    ap.add_argument("--record", action="store_true", help="only the record-size run (--record-sizes) and where its "
+                                                         "time goes")
+    ap.add_argument("--record-sizes", default="16000")
+    ap.add_argument("--repeats", type=int, default=3, help="record runs per size (the best is broken down)")
+    ap.add_argument("--record-one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--law-one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -191,6 +265,12 @@ def main():
         return
     if args.law_one:
         print(json.dumps(law(args.law_one)))
+        return
+    if args.record_one:
+        print(json.dumps(record(args.record_one)))
+        return
+    if args.record:
+        print_record([int(x) for x in args.record_sizes.split(",") if x], args.repeats)
         return
     if args.time_law:
         print_law([int(x) for x in args.law_sizes.split(",") if x])

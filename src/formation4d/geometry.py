@@ -267,7 +267,7 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     """Pairs (i < j) of points moving linearly and synchronously a[i] -> b[i] that come closer than ``radius``.
 
     Works in any dimension (pass x, y only for a horizontal test). Broad phase: the motion is cut into
-    sub-intervals in which no point moves more than ``radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
+    sub-intervals in which no point moves more than ``2 radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
     long moves each sub-interval is longer and the search radius grows with it); a cKDTree over each
     sub-interval's midpoints (on threads for large fleets) yields the pairs within ``radius`` + the two points'
     half-moves; :func:`closest_approach` decides exactly.
@@ -279,7 +279,7 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     if n < 2:
         return np.empty((0, 2), dtype=np.int64), np.empty(0)
     move = np.linalg.norm(b - a, axis=1)
-    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / radius))))
+    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / (2 * radius)))))
     half = move / (2 * m)
     search = radius + 2 * float(half.max())
 

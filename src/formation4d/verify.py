@@ -233,7 +233,8 @@ def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf,
     overall closest pair (unless ``upper_m`` is already smaller) and every pair closer than ``safe``.
 
     Broad phase: the motion is cut into ``m`` sub-intervals in which no point moves more than ``max_step_m``
-    (default: the safe distance; at most ``MAX_SUBINTERVALS``); at each sub-interval's middle, a cKDTree keeps
+    (default: twice the safe distance, the fastest balance of trees built and pairs kept at 16,000 UAVs; at
+    most ``MAX_SUBINTERVALS``); at each sub-interval's middle, a cKDTree keeps
     the pairs whose centres are within ``reach`` plus the two points' half-moves (on threads). The kept pairs'
     closest approach over the whole motion is then exact (:func:`~formation4d.geometry.closest_approach`)."""
     a = np.asarray(a, dtype=float)
@@ -249,7 +250,7 @@ def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf,
         upper = min(upper, float(d[:, 1].min()))
     reach = max(upper, safe)
     move = np.linalg.norm(b - a, axis=1)
-    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / float(max_step_m or safe)))))
+    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / float(max_step_m or 2 * safe)))))
     half = move / (2 * m)
     radius = reach + 2 * float(half.max()) + TOLERANCE_M
 
@@ -285,7 +286,6 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
     if n < 2:
         return SeparationResult(math.inf, (0, 0), 0.0, 0)
     safe = float(safe_distance_m)
-    step = float(max_step_m or safe)
     best = (math.inf, (0, 0), 0.0)
     viol: dict[tuple[int, int], tuple[float, float]] = {}
 
@@ -309,7 +309,7 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
             dd = np.linalg.norm(pos[pairs[:, 0], 0] - pos[pairs[:, 1], 0], axis=1)
             record(pairs, dd, np.full(len(pairs), times_s[0]))
     for k in range(K - 1):
-        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, best[0], step)
+        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, best[0], max_step_m)
         if len(pairs) == 0:
             continue
         ts = times_s[k] + frac * (times_s[k + 1] - times_s[k])
@@ -609,7 +609,8 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
         # of the segment from S = min S to S = max S, so the linear closest approach is exact there
         for run in _shared_runs(traj):
             lo, hi = run.range(h)
-            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0], step)
+            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0],
+                                                    max_step_m)
             covered[run.k0:run.k1] = True
             if len(pairs) == 0:
                 continue

@@ -256,39 +256,36 @@ def _ranges(ptr, which):
 def _duals(n, rows, cols, c_edge, sig, p0, scale):
     """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge (vectorised Bellman-Ford).
 
-    Starting from any p0, the sweep p[sig(i)] <- min(p[sig(i)], min_e(c_e + p[col_e]) - c_i,sig(i)) decreases
-    monotonically to the largest feasible p <= p0; it terminates within n + 1 sweeps when the candidate set's
-    assignment ``sig`` is optimal (no negative cycle). Each sweep recomputes only the rows with an edge to a
-    column whose price changed in the sweep before (the others would give the same value), so the long tail of
-    a sweep sequence costs little. Returns None if it has not converged (``sig`` is not optimal on the
-    candidates, or numerical trouble)."""
-    row_ptr = np.searchsorted(rows, np.arange(n + 1))
+    Starting from any p0, the sweep p[sig(i)] <- min(p[sig(i)], u_i - c_i,sig(i)), u_i = min_e(c_e + p[col_e])
+    over row i's edges, decreases monotonically to the largest feasible p <= p0; it terminates within n + 1
+    sweeps when the candidate set's assignment ``sig`` is optimal (no negative cycle). Prices only fall, so
+    each sweep lowers u only through the edges into the columns whose price fell in the sweep before, and only
+    those rows are looked at again: the long tail of a sweep sequence costs little. Returns None if it has not
+    converged (``sig`` is not optimal on the candidates, or numerical trouble)."""
     by_col = np.argsort(cols, kind="stable")
     col_ptr = np.searchsorted(cols[by_col], np.arange(n + 1))
-    rows_by_col = rows[by_col]
+    rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
     p = p0.copy()
     # the matched edge's cost per row
     onsig = cols == sig[rows]
     csig = np.empty(n)
     csig[rows[onsig]] = c_edge[onsig]
     tol = 1e-13 * scale
-    active = np.arange(n)
+    u = _segment_min(c_edge + p[cols], np.searchsorted(rows, np.arange(n)))
+    touched = np.arange(n)
     for _ in range(n + 1):
-        flat, seg = _ranges(row_ptr, active)
-        u = _segment_min(c_edge[flat] + p[cols[flat]], seg)
-        cand = u - csig[active]
-        better = cand < p[sig[active]] - tol
+        cand = u[touched] - csig[touched]
+        better = cand < p[sig[touched]] - tol
         if not better.any():
             return p
-        changed = sig[active[better]]
+        changed = sig[touched[better]]
         p[changed] = cand[better]
-        changed = changed[col_ptr[changed + 1] > col_ptr[changed]]
-        if len(changed) == 0:
-            return p
-        flat, _ = _ranges(col_ptr, changed)
+        flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
+        r = rows_by_col[flat]
+        np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
         mark = np.zeros(n, dtype=bool)
-        mark[rows_by_col[flat]] = True
-        active = np.flatnonzero(mark)
+        mark[r] = True
+        touched = np.flatnonzero(mark)
     return None
 
 
