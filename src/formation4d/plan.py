@@ -209,8 +209,9 @@ def plan(
     trajectory, stage facts and the positions at formation K -- and only stages K+1.. are planned, from those
     positions at the prefix's end; the prefix and the new stages are joined and the whole joined motion is
     verified like any plan (losses then need ``lost_after_formation >= K``). What ``formation4d replan`` uses:
-    the result equals planning the whole sequence wherever that reproduces the prefix. Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when
-    the plan does not verify.
+    the result equals planning the whole sequence wherever that reproduces the prefix.
+
+    Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when the plan does not verify.
     """
     for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -367,7 +368,8 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
     if k > len(holds) - 2:
         raise InputError(f"prefix: it keeps {k} stage(s) of {len(holds) - 1}: nothing is left to plan")
     if any(abs(s.hold_s - holds[s.index]) > 1e-9 for s in prefix.stages):
-        raise InputError(f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's {holds[1:k + 1]}")
+        raise InputError(f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's "
+                         f"{holds[1:k + 1]}")
     pos = np.asarray(prefix.positions_m, dtype=float)
     if pos.shape != (n, 3) or not np.isfinite(pos).all():
         raise InputError(f"prefix: expected ({n}, 3) finite positions at formation {k}, got shape {pos.shape}")
