@@ -195,3 +195,20 @@ def test_prefix_checks(folder):
     pl = f4d.plan(forms, names=names, prefix=p, **kw)  # no loss: formation 3 re-planned from the kept prefix
     assert pl.report.ok and np.abs(pl.trajectory.positions_at([pl.duration_s]) -
                                    old.positions_at([old.times_s[-1]])).max() < 1e-9
+
+
+def test_replan_of_a_plan_made_with_a_position_error(tmp_path, capsys):
+    """plan.json records the default layer spacing as the safe distance; with a position error the layers were
+    wider, so the re-plan must take the default again (it refused: 'layer_spacing_m must be at least 2.2 m')."""
+    forms, names = _show()
+    pl = f4d.plan(forms, 2.0, names=names, hold_s=[0.0, 3.0, 0.0, 1.5], spares="land", position_error_m=0.1)
+    d = tmp_path / "p"
+    write_outputs(d, plan_files(pl, "margins", names), remove=PLAN_OUTPUTS)
+    doc = read_plan_json(d / "plan.json")
+    forms, names, kw = replan_kwargs(doc, str(d))
+    assert kw["layer_spacing_m"] is None
+    whole = f4d.plan(forms, names=names, lost_uavs=[2], lost_after_formation=1, **kw)
+    new = replan_plan(doc, read_segments(d / "segments.csv"), [2], 1, str(d))
+    assert _facts(new, names) == _facts(whole, names) and new.report.margins is not None
+    assert main(["replan", str(d), "--lost", "3", "--at-formation", "1", "--out", str(tmp_path / "q")]) == 0
+    assert "unchanged before it" in capsys.readouterr().out

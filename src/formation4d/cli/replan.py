@@ -65,9 +65,12 @@ def replan_kwargs(doc: dict, where: str) -> tuple[list, list, dict]:
         spares = sc.get("spares", "home")
         if isinstance(spares, dict):
             spares = ("park", np.asarray(spares["park"], dtype=float))
+        layers = float(sc["layer_spacing_m"])
+        if layers == float(sc.get("vertical_safe_distance_m") or sc["safe_distance_m"]):
+            layers = None  # the default (what plan.json records for it), which a position error widens
         kw = dict(safe_distance_m=float(sc["safe_distance_m"]), speed_mps=float(sc["speed_mps"]),
                   climb_speed_mps=float(sc["climb_speed_mps"]), method=sc["method"], cost=sc["cost"],
-                  layer_spacing_m=float(sc["layer_spacing_m"]), strategy=sc.get("strategy"),
+                  layer_spacing_m=layers, strategy=sc.get("strategy"),
                   accel_mps2=inf if sc.get("accel_mps2") is None else float(sc["accel_mps2"]),
                   climb_accel_mps2=inf if sc.get("climb_accel_mps2") is None else float(sc["climb_accel_mps2"]),
                   jerk_mps3=sc.get("jerk_mps3"), profile=sc.get("profile", "shared"),
