@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..assignment import Assignment
+from ..assignment import Assignment, load_solver
 from ..avoidance import StageMotion
 from ..errors import InputError
 from ..files import PLAN_OUTPUTS, check_out_dir, read_plan_json, read_segments, write_outputs
@@ -190,6 +190,8 @@ def cmd_replan(args) -> int:
     old = read_segments(d / "segments.csv")
     if old.n_uavs != n:
         raise InputError(f"{d}: segments.csv has {old.n_uavs} UAVs, plan.json {n}")
+    load_solver(n)  # imports are not planning: the solvers a re-plan with losses uses (dense for rectangular stages)
+    load_solver(0)
     t0 = time.perf_counter()
     pl = replan_plan(doc, old, [u - 1 for u in args.lost], k, str(d))
     # everything up to formation K (its hold included) must be what DIR flies: a bug must never slip through
