@@ -5,8 +5,8 @@ Nothing here reads planner state: the input is the timeline (every UAV's timed w
 
 * **Linear timelines** (``trajectories.csv``): on the shared time grid every UAV moves linearly between two
   consecutive instants. Per interval (:func:`synchronous_closest`), the motion is cut into sub-intervals in
-  which no UAV moves more than one safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen the
-  search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
+  which no UAV moves more than twice the safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen
+  the search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
   ``max(U, d_safe)`` (U = the smallest distance found so far or at the interval's ends -- an upper bound of
   the minimum), and the closed-form closest approach of each kept pair over the interval is taken.
 * **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
@@ -499,6 +499,7 @@ def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
     disp = X[:, k0 + 1:k1 + 1] - X[:, k0:k1]  # (N, pieces, 3)
     D = disp[:, int(np.argmax((disp ** 2).sum(axis=(0, 2))))]  # the piece that moves the most sets the direction
     dd = float((D * D).sum())
+    dmax = float(np.linalg.norm(D, axis=1).max())
     S = np.zeros((k1 - k0, DEGREE + 1))
     for q, k in enumerate(range(k0, k1)):
         c = traj.coeffs[:, k].copy()  # (N, 4, 3)
@@ -507,6 +508,9 @@ def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
             S[q] = np.einsum("nmd,nd->m", c, D) / dd
         err = np.linalg.norm(c - S[q][None, :, None] * D[:, None, :], axis=2)  # (N, 4)
         if float((err * (h[k] ** np.arange(DEGREE + 1))[None, :]).sum(axis=1).max()) > SHARED_TOL_M:
+            return None
+        # S continuous from piece to piece (a jump would skip part of the segment checked below)
+        if q and abs(S[q][0] - float(np.polyval(S[q - 1][::-1], h[k - 1]))) * dmax > SHARED_TOL_M:
             return None
     return _SharedRun(k0, k1, P, D, S)
 
