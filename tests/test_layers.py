@@ -1,6 +1,8 @@
 """The layers method: its closed-form pair clearances against dense sampling of the motion it emits, the
 crossing that the paper lifts and the 4D check does not, and compare-methods."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -170,3 +172,39 @@ def test_dense_3d_cloud_needs_sideways_offsets():
     rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(120)], safe_distance_m=2.0, speed_mps=5.0,
                      climb_speed_mps=2.5)
     assert rep.ok
+
+
+def _crossing():
+    """Two UAVs crossing at right angles (plus two flying alongside to set the stage length): time offsets are
+    shorter at constant speed, altitude layers are shorter as flown (stagger stops at every grid instant)."""
+    a = np.array([[0, -20, 10.0], [-20, 0, 10.0], [20, 20, 10.0], [24, 20, 10.0]])
+    b = np.array([[0, 20, 10.0], [20, 0, 10.0], [20, 50, 10.0], [24, 50, 10.0]])
+    return a, b
+
+
+def test_auto_chooses_on_what_is_flown():
+    from formation4d.avoidance.layers import auto, layers, stagger
+    from formation4d.params import Limits
+    from formation4d.timelaw import smooth_duration_s, smooth_stage
+
+    a, b = _crossing()
+    lim = Limits(2.0, 5.0, 2.5, 2.2, 0.0)
+    flown = {}
+    for fn in (layers, stagger):
+        m = fn(a, b, lim)
+        est = smooth_duration_s(m.times_s, m.positions_m, lim, m.phase_breaks)
+        assert est == pytest.approx(smooth_stage(m.times_s, m.positions_m, lim, m.phase_breaks)[0].duration_s,
+                                    abs=1e-9)  # the estimate is what smooth_stage flies
+        flown[m.strategy] = (m.duration_s, est)
+    assert flown["stagger"][0] < flown["altitude"][0] and flown["stagger"][1] > flown["altitude"][1]
+    assert auto(a, b, lim).strategy == "stagger"  # the idealised durations
+    by_flight = auto(a, b, lim, duration_s=lambda m, li: smooth_duration_s(m.times_s, m.positions_m, li,
+                                                                           m.phase_breaks))
+    assert by_flight.strategy == "altitude"
+    assert by_flight.notes[-1] == (f"auto: chose altitude ({flown['altitude'][1]:.2f} s flown, 2 layer(s)) over "
+                                   f"stagger ({flown['stagger'][1]:.2f} s flown, 1 layer(s))")
+    # plan() compares the flown durations with the smooth time law, the idealised ones with --accel inf
+    smooth = f4d.plan([a, b], 2.0, strategy="auto").stages[0].motion.notes[-1]
+    ideal = f4d.plan([a, b], 2.0, strategy="auto", accel_mps2=math.inf, climb_accel_mps2=math.inf)
+    assert smooth.startswith("auto: chose") and " s flown, " in smooth
+    assert ideal.stages[0].motion.notes[-1].startswith("auto: chose") and "flown" not in ideal.stages[0].motion.notes[-1]

@@ -462,8 +462,13 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
     raise UnsafePlanError(why)
 
 
-def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """Per stage, altitude layers or time offsets, whichever gives the shorter stage, then fewer layers."""
+def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None) -> StageMotion:
+    """Per stage, altitude layers or time offsets, whichever gives the shorter stage, then fewer layers.
+
+    ``duration_s(motion, limits)`` says how long a candidate flies; default: its idealised (constant-speed)
+    duration. :func:`formation4d.plan.plan` passes the smooth time law's duration, so the choice is made on
+    what the vehicles will fly (a layered stage stops twice more than an offset one)."""
+    length = (lambda m: m.duration_s) if duration_s is None else (lambda m: float(duration_s(m, limits)))
     found = []
     for fn in (layers, stagger):
         try:
@@ -476,10 +481,12 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
         m = sequential(starts, goals, limits)
         return replace(m, notes=m.notes + ("auto: neither altitude layers nor time offsets keep every pair apart; "
                                            "used sequential",))
-    best = min(found, key=lambda m: (round(m.duration_s, 9), m.layers_used))
+    best = min(found, key=lambda m: (round(length(m), 9), m.layers_used))
     other = [m for m in found if m is not best]
-    why = (f"auto: chose {best.strategy} ({best.duration_s:.2f} s, {best.layers_used} layer(s))"
-           + (f" over {other[0].strategy} ({other[0].duration_s:.2f} s, {other[0].layers_used} layer(s))" if other else ""))
+    kind = "" if duration_s is None else " flown"
+    why = (f"auto: chose {best.strategy} ({length(best):.2f} s{kind}, {best.layers_used} layer(s))"
+           + (f" over {other[0].strategy} ({length(other[0]):.2f} s{kind}, {other[0].layers_used} layer(s))"
+              if other else ""))
     return replace(best, notes=best.notes + (why,))
 
 

@@ -41,7 +41,7 @@ from ..params import Limits
 from ..trajectory import Trajectory, from_segments
 from .profiles import rest_to_rest
 
-__all__ = ["smooth_stage", "phase_limits", "leg_profile", "PROFILES"]
+__all__ = ["smooth_stage", "smooth_duration_s", "phase_limits", "leg_profile", "PROFILES"]
 
 PROFILES = ("shared", "mission")
 """``shared``: one profile per phase for all UAVs (keeps the phase's relative paths); ``mission``: each UAV
@@ -107,6 +107,21 @@ def _mission_phase(p0, delta, t0, duration, limits, segs):
             hold = np.zeros((4, 3))
             hold[0] = p0[i] + delta[i]
             segs[i].append((t, end, hold))
+
+
+def smooth_duration_s(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None) -> float:
+    """How long :func:`smooth_stage`'s shared profile flies this motion, without building it: per phase the
+    rest-to-rest time of the normalised limits (a hover as long as the idealised wait)."""
+    K = positions_m.shape[1]
+    breaks = np.arange(K) if phase_breaks is None else np.unique(np.asarray(phase_breaks, dtype=np.int64))
+    total = 0.0
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        delta = positions_m[:, b] - positions_m[:, a]
+        if not np.any(np.abs(delta) > 0):
+            total += float(times_s[b] - times_s[a])
+            continue
+        total += rest_to_rest(1.0, *phase_limits(delta, limits)).duration_s
+    return total
 
 
 def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None,
