@@ -7,6 +7,7 @@ plan rides on the exception for inspection).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -19,7 +20,7 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
                      Limits)
-from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_stage
+from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
@@ -224,6 +225,9 @@ def plan(
                     vertical_safe_distance_m=None if vertical_safe_distance_m is None
                     else float(vertical_safe_distance_m))
     avoid = get_method(method, strategy)
+    if method == "layers" and strategy == "auto" and limits.smooth:  # choose on the flown durations
+        avoid = functools.partial(avoid, duration_s=lambda m, lim: smooth_duration_s(m.times_s, m.positions_m, lim,
+                                                                                     m.phase_breaks))
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
     formations = list(formations)
