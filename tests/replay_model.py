@@ -41,7 +41,9 @@ What is modelled (facts-file section in brackets):
   0 = at the first waypoint, which is reached at once). Relative waits run on the UAV's own mission; absolute
   gates on the shared UTC clock.
 
-Not modelled: take-off, yaw (exported param4 is 0), wind and tracking error, corner blending, jerk and snap.
+Not modelled: take-off, yaw (PX4 missions hold one heading: param4 NaN at the first waypoint, then the mission
+heading, with MIS_YAW_TMT > 0 so a heading never gates a waypoint; ArduPilot WP_YAW_BEHAVIOR 0), wind and
+tracking error, corner blending, jerk and snap.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def read_params_file(path) -> dict:
         if not ln.strip() or ln.startswith("#"):
             continue
         f = ln.split("\t")
-        if len(f) != 5 or f[0] != "1" or f[1] != "1" or f[4] != "9":
+        if len(f) != 5 or f[0] != "1" or f[1] != "1" or f[4] not in ("2", "6", "9"):  # INT8, INT32, REAL32
             raise ValueError(f"{path}: not a QGC parameter line: {ln!r}")
         out[f[2]] = float(f[3])
     return out

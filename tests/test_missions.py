@@ -225,7 +225,10 @@ def test_params_file_is_qgc_format(folders, case):
     lines = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
     assert lines
     for ln in lines:
-        assert re.fullmatch(r"1\t1\t[A-Z][A-Z0-9_]{0,15}\t-?\d+(\.\d+)?\t9", ln), ln
+        assert re.fullmatch(r"1\t1\t[A-Z][A-Z0-9_]{0,15}\t-?\d+(\.\d+)?\t(9|6|2)", ln), ln
+        name, value, kind = ln.split("\t")[2:]
+        if kind != "9":  # integer parameters carry the firmware's own type (QGC skips a mismatch) and no decimals
+            assert name in {"MIS_YAWMODE", "MPC_YAW_MODE", "WP_YAW_BEHAVIOR"} and value.lstrip("-").isdigit(), ln
     names = set(rm.read_params_file(d / "export" / "params" / f"{fw}.params"))
     need = {"px4": {"MPC_XY_CRUISE", "MPC_XY_VEL_MAX", "MPC_Z_V_AUTO_UP", "MPC_Z_V_AUTO_DN", "MPC_ACC_HOR",
                     "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "NAV_ACC_RAD", "NAV_MC_ALT_RAD"},
@@ -247,3 +250,57 @@ def test_ardupilot_start_gate_passed_rolls_over_a_day(folders):
     assert rm._utc_wait(0.0, 43200.5, -1, -1, 0) == pytest.approx(59.5)  # seconds only: the next minute
     assert rm._utc_wait(0.0, 43200.5, -1, -1, -1) == 0.0  # nothing set: no wait
     assert math.isclose(rm._utc_wait(0.0, 43200.5, 12, 0, 0), 86399.5, abs_tol=1e-6)
+
+
+# Heading (formation4d.autopilot, Heading): PX4 follows a finite NAV_WAYPOINT param4 (FlightTaskAuto::_evaluateTriplets)
+# and, with a finite yaw, MissionBlock::is_mission_item_reached waits for it unless MIS_YAW_TMT >= FLT_EPSILON;
+# releases with MIS_YAWMODE rewrite the item yaw unless it is 0. ArduPilot Copter ignores param4 and holds the
+# take-off heading with WP_YAW_BEHAVIOR 0.
+PX4_YAW = {"MIS_YAWMODE": 0.0, "MPC_YAW_MODE": 0.0, "MIS_YAW_TMT": 0.1}
+AP_YAW = {"WP_YAW_BEHAVIOR": 0.0}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_missions_fly_one_heading(folders, case):
+    """Read back through pymavlink (.waypoints) and the .plan JSON: PX4 asks for NaN at the first waypoint and
+    north (0 deg) at every later one, with the yaw parameters pinned; ArduPilot writes 0 and WP_YAW_BEHAVIOR 0."""
+    d = folders[case]
+    fw = rm.load(d).firmware
+    meta, missions = _missions(d, fw)
+    params = rm.read_params_file(d / "export" / "params" / f"{fw}.params")
+    text = (d / "export" / "params" / f"{fw}.params").read_text()
+    for items in missions:
+        yaws = [p[3] for c, _, p in items if c == rm.NAV_WAYPOINT]
+        assert len(yaws) >= 2
+        if fw == "px4":
+            assert math.isnan(yaws[0])  # the take-off heading kept: no heading test at the first waypoint
+            assert all(y == 0.0 for y in yaws[1:])  # then north, constant
+        else:
+            assert all(y == 0.0 for y in yaws)  # not stored by Copter; WP_YAW_BEHAVIOR holds the heading
+    want = PX4_YAW if fw == "px4" else AP_YAW
+    assert {k: params[k] for k in want} == want
+    assert {k: meta["params"][k] for k in want} == pytest.approx(want)
+    if fw == "px4":
+        assert "1\t1\tMIS_YAWMODE\t0\t6" in text and "1\t1\tMPC_YAW_MODE\t0\t6" in text
+        assert "1\t1\tMIS_YAW_TMT\t0.100000\t9" in text
+    else:
+        assert "1\t1\tWP_YAW_BEHAVIOR\t0\t2" in text
+
+
+def test_first_leg_heading_wait_is_modelled():
+    """PX4 waits for a newly commanded heading at most MIS_YAW_TMT after commanding it (newest definition): the
+    model lets the first leg's waypoint leave no earlier than that, alongside its hold; ArduPilot never waits."""
+    from formation4d.autopilot import MissionLeg, firmware_params, fly, yaw_wait_bound_s
+
+    px4 = firmware_params("px4")
+    assert px4.yaw_timeout_s == 0.1
+    assert yaw_wait_bound_s(px4, 0.0) == pytest.approx(0.1) and yaw_wait_bound_s(px4, 0.04) == pytest.approx(0.06)
+    assert yaw_wait_bound_s(px4, 5.0) == 0.0
+    assert yaw_wait_bound_s(firmware_params("ardupilot"), 0.0) == 0.0
+    still = MissionLeg((0.0, 0.0, 10.0), 5.0, 3.0, 1.5, 0.2, 0.0, turns=True)  # no move: the whole bound
+    f = fly((0.0, 0.0, 10.0), [still, MissionLeg((0.0, 0.0, 10.0), 5.0, 3.0, 1.5, 0.2)], px4)
+    assert f.depart_s[1] == pytest.approx(0.1)
+    long_leg = MissionLeg((20.0, 0.0, 10.0), 5.0, 3.0, 1.5, 0.2, 0.0, turns=True)  # turned on the way: no wait
+    g = fly((0.0, 0.0, 10.0), [long_leg], px4)
+    h = fly((0.0, 0.0, 10.0), [MissionLeg((20.0, 0.0, 10.0), 5.0, 3.0, 1.5, 0.2)], px4)
+    assert g.arrive_s[0] == h.arrive_s[0]

@@ -37,8 +37,37 @@ ArduPilot/ardupilot):
   NAV_DELAY after it. A gate reached after its time is reported (``FlownMission.missed_gates``): ArduPilot's
   ``AP_RTC::get_time_utc`` rolls a passed time of day over to the next day.
 
-Not modelled: wind and tracking error, yaw, corner blending (our missions never fly through a waypoint), the
-take-off (mission time 0 is each UAV at its first waypoint).
+* **Heading.** Every mission flies one constant, known heading, so yaw never delays an arrival:
+  PX4 -- every NAV_WAYPOINT after the first carries param4 = :data:`MISSION_HEADING_DEG` (parsed as
+  ``wrap_2pi(radians(param4))``, ``src/modules/mavlink/mavlink_mission.cpp`` ``parse_mavlink_mission_item``; a
+  finite item yaw becomes the setpoint's ``yaw``/``yaw_valid``, ``mission_block.cpp``
+  ``mission_item_to_position_setpoint``, which ``FlightTaskAuto::_evaluateTriplets`` follows -- rate-limited at
+  ``MPC_YAWRAUTO_MAX``, default 45 deg/s, ``FlightTaskAuto::_limitYawRate`` -- in place of ``MPC_YAW_MODE``). The
+  first waypoint, where the UAV arrives by take-off at whatever heading it stood, carries NaN: a NaN yaw skips
+  the heading test (``MissionBlock::is_mission_item_reached``: only a finite ``get_yaw_acceptance(yaw)`` is
+  checked) and ``MPC_YAW_MODE`` 0 keeps the current heading inside the acceptance radius
+  (``FlightTaskAuto::_set_heading_from_mode``), so the turn to the mission heading happens on the first leg. The
+  params file sets ``MIS_YAWMODE`` 0 "heading as set by waypoint" (releases whose Navigator still has it:
+  ``Mission::heading_sp_update`` with the default 1 rewrites every item's yaw to the bearing of the waypoint,
+  ``mission.cpp``; current main has no MIS_YAWMODE and ``MissionBase::heading_sp_update`` acts only for a ROI),
+  ``MPC_YAW_MODE`` 0 (4 "yaw first" holds the vehicle still until the yaw setpoint is aligned,
+  ``FlightTaskAuto::update`` ``should_wait_for_yaw_align``) and ``MIS_YAW_TMT`` :data:`PX4_YAW_TIMEOUT_S`: in the
+  released ``is_mission_item_reached`` any timeout >= FLT_EPSILON accepts a heading that is not forced
+  (NAV_WAYPOINT never forces it) at once; the newest ``mission_params.yaml`` reads it as the longest wait "from
+  commanding a waypoint heading" (0 there: no wait, but 0 in released code waits indefinitely), so a waypoint
+  may wait at most ``MIS_YAW_TMT`` minus the time since its heading was commanded (:func:`yaw_wait_bound_s`,
+  modelled as a wait running alongside the hold: ``_time_wp_reached`` is set when the position is reached and
+  the hold is measured from it). ArduPilot Copter: ``WP_YAW_BEHAVIOR`` 0 "never change yaw" (default 2, face
+  the next waypoint except in RTL; ``ArduCopter/Parameters.cpp``, ``Mode::AutoYaw::default_mode`` -> HOLD): the
+  take-off heading is kept; yaw never gates a waypoint (``ModeAuto::verify_nav_wp`` tests
+  ``reached_wp_destination`` and the hold only, ``verify_nav_delay`` the time only) and NAV_WAYPOINT param4 is
+  not stored for Copter (``AP_Mission::mavlink_int_to_mission_cmd`` keeps param1 as ``p1`` and the location).
+
+Not modelled: wind and tracking error, corner blending (our missions never fly through a waypoint), the
+take-off (mission time 0 is each UAV at its first waypoint), the yaw motion itself (a multicopter's position
+control is in the local NED frame; the heading is assumed not to disturb the translation), PX4 releases older
+than ``MIS_YAW_TMT`` (a hard-coded yaw test) -- on those the first leg's end may wait for the turn to the
+mission heading, at most (180 - MIS_YAW_ERR) / MPC_YAWRAUTO_MAX = 3.7 s with the defaults.
 """
 
 from __future__ import annotations
@@ -52,14 +81,37 @@ from .errors import InputError
 from .timelaw.profiles import Profile, rest_to_rest
 
 __all__ = ["FirmwareParams", "firmware_params", "MissionLeg", "FlownMission", "fly", "flown_trajectory",
-           "acceptance_time_s",
-           "FIRMWARES", "PX4_MIN_CRUISE_MPS"]
+           "acceptance_time_s", "yaw_wait_bound_s", "param_type",
+           "FIRMWARES", "PX4_MIN_CRUISE_MPS", "MISSION_HEADING_DEG", "PX4_YAW_TIMEOUT_S", "YAW_PARAMS"]
 
 FIRMWARES = ("px4", "ardupilot")
 
 PX4_MIN_CRUISE_MPS = 0.5
 """Below this PX4 clamps only the horizontal velocity part (``clampToXYNorm`` accuracy): missions keep every
 horizontal cruise speed at least this high."""
+
+MISSION_HEADING_DEG = 0.0
+"""The heading every exported PX4 waypoint after the first asks for (degrees from north; NAV_WAYPOINT param4)."""
+
+PX4_YAW_TIMEOUT_S = 0.1
+"""``MIS_YAW_TMT`` written for PX4: >= FLT_EPSILON, so released firmware never waits for a waypoint heading that
+is not forced; the newest definition waits at most this long from commanding the heading."""
+
+YAW_PARAMS = {
+    "px4": (("MIS_YAWMODE", 0), ("MPC_YAW_MODE", 0), ("MIS_YAW_TMT", PX4_YAW_TIMEOUT_S)),
+    "ardupilot": (("WP_YAW_BEHAVIOR", 0),),
+}
+"""Per firmware, the (name, value) pairs that make it hold the mission's heading (module docstring, Heading)."""
+
+_PARAM_TYPES = {"MIS_YAWMODE": 6, "MPC_YAW_MODE": 6, "WP_YAW_BEHAVIOR": 2}
+"""MAV_PARAM_TYPE of the integer parameters written (6 INT32: PX4 ``PARAM_DEFINE_INT32``; 2 INT8: Copter's
+``AP_Int8 wp_yaw_behavior``); every other one is 9 REAL32. QGroundControl skips a line whose type differs from the
+vehicle's (``ParameterManager::readParametersFromStream``, "type mismatch") and one the vehicle lacks ("missing")."""
+
+
+def param_type(name: str) -> int:
+    """The MAV_PARAM_TYPE a ``.params`` line for ``name`` carries (:data:`_PARAM_TYPES`, else 9 = REAL32)."""
+    return _PARAM_TYPES.get(name, 9)
 
 
 @dataclass(frozen=True)
@@ -82,7 +134,9 @@ class FirmwareParams:
     alt_acceptance_m: float
     """PX4 NAV_MC_ALT_RAD; 0 for ArduPilot."""
     params: tuple = ()
-    """(name, value) pairs to set on the vehicle so that it flies with these limits."""
+    """(name, value) pairs to set on the vehicle so that it flies with these limits and a constant heading."""
+    yaw_timeout_s: float = 0.0
+    """PX4 MIS_YAW_TMT as set (:data:`PX4_YAW_TIMEOUT_S`); 0 for ArduPilot (yaw never gates a waypoint)."""
 
 
 def firmware_params(firmware: str, limits=None) -> FirmwareParams:
@@ -99,14 +153,17 @@ def firmware_params(firmware: str, limits=None) -> FirmwareParams:
     none (trapezoids), the largest jerk the firmware accepts (PX4 ``MPC_JERK_AUTO`` max 80, ArduPilot
     ``WPNAV_JERK`` range 1-20 m/s^3): both always limit jerk, so plan missions with ``--jerk`` to fly exactly what
     was verified -- and acceptance radii of 0.2 m (PX4 ``NAV_ACC_RAD``, ``NAV_MC_ALT_RAD``; ArduPilot
-    ``WPNAV_RADIUS`` 20 cm) so that waypoints are taken where the plan puts them.
+    ``WPNAV_RADIUS`` 20 cm) so that waypoints are taken where the plan puts them. Either way ``params`` ends with
+    the firmware's :data:`YAW_PARAMS` (one constant heading; module docstring, Heading).
     """
     if firmware not in FIRMWARES:
         raise InputError(f"firmware: expected one of {', '.join(FIRMWARES)}, got {firmware!r}")
+    yaw = YAW_PARAMS[firmware]
+    tmt = PX4_YAW_TIMEOUT_S if firmware == "px4" else 0.0
     if limits is None:
         if firmware == "px4":
-            return FirmwareParams("px4", 5.0, 12.0, 3.0, 1.5, 3.0, 4.0, 3.0, 4.0, 2.0, 0.8)
-        return FirmwareParams("ardupilot", 10.0, math.inf, 2.5, 1.5, 2.5, 1.0, 1.0, 1.0, 2.0, 0.0)
+            return FirmwareParams("px4", 5.0, 12.0, 3.0, 1.5, 3.0, 4.0, 3.0, 4.0, 2.0, 0.8, yaw, tmt)
+        return FirmwareParams("ardupilot", 10.0, math.inf, 2.5, 1.5, 2.5, 1.0, 1.0, 1.0, 2.0, 0.0, yaw, tmt)
     v, vz = limits.speed_mps, limits.climb_speed_mps
     a, az = limits.accel_mps2, limits.climb_accel_mps2
     if not (math.isfinite(a) and math.isfinite(az)):
@@ -116,12 +173,12 @@ def firmware_params(firmware: str, limits=None) -> FirmwareParams:
         params = (("MPC_XY_CRUISE", v), ("MPC_XY_VEL_MAX", max(v, 12.0)), ("MPC_Z_V_AUTO_UP", vz),
                   ("MPC_Z_V_AUTO_DN", vz), ("MPC_Z_VEL_MAX_UP", max(vz, 3.0)), ("MPC_Z_VEL_MAX_DN", max(vz, 1.5)),
                   ("MPC_ACC_HOR", a), ("MPC_ACC_UP_MAX", az), ("MPC_ACC_DOWN_MAX", az), ("MPC_JERK_AUTO", j),
-                  ("NAV_ACC_RAD", 0.2), ("NAV_MC_ALT_RAD", 0.2))
-        return FirmwareParams("px4", v, max(v, 12.0), vz, vz, a, az, az, j, 0.2, 0.2, params)
+                  ("NAV_ACC_RAD", 0.2), ("NAV_MC_ALT_RAD", 0.2)) + yaw
+        return FirmwareParams("px4", v, max(v, 12.0), vz, vz, a, az, az, j, 0.2, 0.2, params, tmt)
     j = limits.jerk_mps3 if limits.jerk_mps3 is not None else 20.0
     params = (("WPNAV_SPEED", v * 100), ("WPNAV_SPEED_UP", vz * 100), ("WPNAV_SPEED_DN", vz * 100),
-              ("WPNAV_ACCEL", a * 100), ("WPNAV_ACCEL_Z", az * 100), ("WPNAV_JERK", j), ("WPNAV_RADIUS", 20))
-    return FirmwareParams("ardupilot", v, math.inf, vz, vz, a, az, az, j, 0.2, 0.0, params)
+              ("WPNAV_ACCEL", a * 100), ("WPNAV_ACCEL_Z", az * 100), ("WPNAV_JERK", j), ("WPNAV_RADIUS", 20)) + yaw
+    return FirmwareParams("ardupilot", v, math.inf, vz, vz, a, az, az, j, 0.2, 0.0, params, tmt)
 
 
 @dataclass(frozen=True)
@@ -139,6 +196,20 @@ class MissionLeg:
     """Relative wait after the waypoint is reached (hold time, relative NAV_DELAY), as the firmware keeps it."""
     gate_s: float | None = None
     """Absolute wait: leave not before this fleet-clock instant (ArduPilot NAV_DELAY to a UTC time)."""
+    turns: bool = False
+    """The leg commands a new heading (PX4: the first leg after the NaN-yaw first waypoint); its waypoint may then
+    wait up to :func:`yaw_wait_bound_s` for it, alongside the hold (``mission_block.cpp``: the hold is measured
+    from ``_time_wp_reached``, set when the position is reached)."""
+
+
+def yaw_wait_bound_s(fw: FirmwareParams, since_commanded_s: float) -> float:
+    """The longest a waypoint can wait for its heading, reached ``since_commanded_s`` after its heading was
+    commanded (the item became current): PX4 ``MIS_YAW_TMT`` minus that time under the newest definition (0 under
+    released firmware, which accepts a heading that is not forced at once when MIS_YAW_TMT >= FLT_EPSILON);
+    ArduPilot 0 (yaw never gates a waypoint)."""
+    if fw.firmware != "px4":
+        return 0.0
+    return max(0.0, float(fw.yaw_timeout_s) - max(float(since_commanded_s), 0.0))
 
 
 @dataclass(frozen=True)
@@ -261,12 +332,13 @@ def fly(start_m, legs, fw: FirmwareParams, start_offset_s: float = 0.0, t0_s: fl
                 t = end = t_start + float(cuts[-1])
                 accepted = end
         pos = target
+        yaw_wait = yaw_wait_bound_s(fw, accepted - depart[-1]) if leg.turns else 0.0
         if leg.gate_s is None:
-            leave = max(end, accepted + leg.hold_s)
+            leave = max(end, accepted + max(leg.hold_s, yaw_wait))
         else:  # the gate (a NAV_DELAY to a UTC time), then the relative wait after it, in that order
             if end > leg.gate_s + 1e-9:
                 missed.append(len(arrive))  # ArduPilot would wait for that time of day tomorrow
-            leave = max(end, leg.gate_s) + leg.hold_s
+            leave = max(max(end, leg.gate_s) + leg.hold_s, accepted + yaw_wait)
         if leave > end:
             hold = np.zeros((4, 3))
             hold[0] = pos

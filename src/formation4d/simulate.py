@@ -94,6 +94,7 @@ def _legs(items, fw: FirmwareParams, to_enu, start_utc_s, path):
 
     cruise, up, down = fw.cruise_mps, fw.up_mps, fw.down_mps
     start, legs = None, []
+    heading = None  # the last finite heading commanded (PX4), degrees
     pending = None  # the last waypoint: (target, acceptance, hold), completed by the delays that follow it
 
     def close():
@@ -121,7 +122,11 @@ def _legs(items, fw: FirmwareParams, to_enu, start_utc_s, path):
             acc = (prm[1] if prm[1] > 0 else fw.acceptance_m) if fw.firmware == "px4" else 0.0
             if start is None:
                 start = np.asarray(target)
-            pending = [target, cruise, up, down, acc, hold, None]
+            # PX4 follows a finite param4 (the heading); a new one may make the waypoint wait for it
+            yaw = prm[3] if fw.firmware == "px4" and math.isfinite(prm[3]) else None
+            turns = yaw is not None and yaw != heading
+            heading = yaw if yaw is not None else heading
+            pending = [target, cruise, up, down, acc, hold, None, turns]
         elif cmd == MAV.CMD_NAV_DELAY and pending is not None:
             if fw.firmware == "px4":
                 pending[5] += max(prm[0], 0.0)

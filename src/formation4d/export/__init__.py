@@ -84,10 +84,17 @@ def _leg_peaks(traj, rest, samples: int = 64):
 
 def _params_text(fw) -> str:
     """A ``.params`` file (QGroundControl's and Mission Planner's parameter format: ``Vehicle-Id Component-Id Name
-    Value Type``, type 9 = MAV_PARAM_TYPE_REAL32) setting the firmware's limits to the plan's."""
-    lines = [f"# formation4d: {fw.firmware} limits for this plan (load in QGroundControl or Mission Planner: "
-             "Parameters > Load from file)", "#", "# Vehicle-Id Component-Id Name Value Type"]
-    lines += [f"1\t1\t{name}\t{value:.6f}\t9" for name, value in fw.params]
+    Value Type``, the type a MAV_PARAM_TYPE: 9 = REAL32, 6 = INT32, 2 = INT8, as the firmware declares the
+    parameter -- QGroundControl skips a line of another type) setting the firmware's limits to the plan's and its
+    yaw behaviour to a constant heading (:data:`formation4d.autopilot.YAW_PARAMS`)."""
+    from ..autopilot import param_type
+
+    lines = [f"# formation4d: {fw.firmware} limits and heading behaviour for this plan (load in QGroundControl or "
+             "Mission Planner: Parameters > Load from file)", "#", "# Vehicle-Id Component-Id Name Value Type"]
+    for name, value in fw.params:
+        kind = param_type(name)
+        text = f"{int(value)}" if kind != 9 else f"{value:.6f}"
+        lines.append(f"1\t1\t{name}\t{text}\t{kind}")
     return "\n".join(lines) + "\n"
 
 

@@ -16,7 +16,11 @@ honours (see :mod:`formation4d.autopilot` for the rules and their sources):
    fleet resynchronises there. The firmware keeps that gate in whole seconds, so each formation's departure is
    rounded up to a whole second after the show's start (every UAV waits at its slot a little longer; all at
    rest in formation, so nothing else changes).
-4. Waits are computed from the firmware's own flight model: hold = the plan's departure instant minus the
+4. One constant heading (:mod:`formation4d.autopilot`, Heading): PX4 waypoints carry param4 = NaN at the first
+   waypoint (keep the take-off heading there, no heading test) and :data:`~formation4d.autopilot.MISSION_HEADING_DEG`
+   at every later one; ArduPilot Copter does not store NAV_WAYPOINT param4 (0 is written) and holds the take-off
+   heading with ``WP_YAW_BEHAVIOR`` 0. The yaw parameters go into the ``.params`` file.
+5. Waits are computed from the firmware's own flight model: hold = the plan's departure instant minus the
    instant the model says the firmware takes the waypoint (PX4 starts the hold timer on entering its acceptance
    radius, while still braking), so a UAV leaves when the plan says, as long as it is not late.
 
@@ -33,7 +37,7 @@ waypoints). Its items, in order:
 
 ArduPilot reads the hold time as whole seconds, so for ``firmware="ardupilot"`` hold times are rounded *up*
 (the UAV waits a little longer, never less: it still leaves only after the others it waits for have passed);
-:attr:`Mission.added_delay_s` is the total added. All positions use ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (3):
+:attr:`Mission.added_delay_s` is the total added. Headings as in :func:`flown_mission` (item 4). All positions use ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (3):
 latitude, longitude and metres above home, home being at the origin's altitude.
 """
 
@@ -48,7 +52,7 @@ from ..errors import InputError
 from .geodetic import Origin, enu_to_geodetic
 
 __all__ = ["MissionItem", "Mission", "build_mission", "flown_mission", "mission_legs", "formation_gates", "GATE_MARGIN_S",
-           "FIRMWARES", "MAV", "MOVE_EPS_M", "PX4_ACCEPTANCE_M"]
+           "FIRMWARES", "MAV", "MOVE_EPS_M", "PX4_ACCEPTANCE_M", "waypoint_yaw_deg"]
 
 PX4_ACCEPTANCE_M = 0.2
 """The acceptance radius written into every PX4 waypoint (param2): small, so the hold timer starts late."""
@@ -98,6 +102,16 @@ class Mission:
     """Seconds of hold time added by rounding up to whole seconds (ArduPilot), summed over the mission."""
 
 
+def waypoint_yaw_deg(firmware: str, first: bool) -> float:
+    """NAV_WAYPOINT param4: PX4 NaN at the first waypoint (no heading test, the take-off heading kept), else the
+    mission heading; ArduPilot 0 (Copter does not store it: ``AP_Mission::mavlink_int_to_mission_cmd``)."""
+    from ..autopilot import MISSION_HEADING_DEG
+
+    if firmware != "px4":
+        return 0.0
+    return math.nan if first else float(MISSION_HEADING_DEG)
+
+
 def _hold(seconds: float, firmware: str) -> float:
     if firmware == "ardupilot":
         return float(math.ceil(round(seconds, 6)))
@@ -116,7 +130,7 @@ def build_mission(t_s, xyz_m, origin: Origin, firmware: str = "px4", t_start_s: 
 
     def wp(k, hold):
         return [MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-                [hold, 0.0, 0.0, 0.0, float(lat[k]), float(lon[k]), float(alt[k])]]
+                [hold, 0.0, 0.0, waypoint_yaw_deg(firmware, k == 0), float(lat[k]), float(lon[k]), float(alt[k])]]
 
     def speed(kind, v):
         return [MAV.CMD_DO_CHANGE_SPEED, MAV.FRAME_MISSION, [float(kind), float(v), -1.0, 0.0, 0.0, 0.0, 0.0]]
@@ -219,7 +233,8 @@ def mission_legs(rest_t, rest_p, peaks, fw, formation_times_s=(), gates=False, g
             if len(at):
                 gate = float(gate_t[at[-1]])
         hold = 0.0 if leave is None else leave - (gate if gate is not None else reached)
-        legs.append(MissionLeg(tuple(p[k]), cruise, up, down, acc, max(hold, 0.0), gate))
+        legs.append(MissionLeg(tuple(p[k]), cruise, up, down, acc, max(hold, 0.0), gate,
+                               turns=(n == 0 and fw.firmware == "px4")))
     start_hold = shift_at(t[moves[0] - 1]) - t[0] if moves else 0.0
     return legs, max(start_hold, 0.0), gate_t
 
@@ -260,7 +275,7 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(
     items = [[MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *first]]]
     if firmware == "px4":
         items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-                      [max(start_hold, 0.01), PX4_ACCEPTANCE_M, 0, 0, *first]])
+                      [max(start_hold, 0.01), PX4_ACCEPTANCE_M, 0, waypoint_yaw_deg(firmware, True), *first]])
     else:
         items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0, 0, *first]])
         if gates:
@@ -283,7 +298,7 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw, formation_times_s=(
         wp = where(leg.target_m)
         if firmware == "px4":
             items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-                          [max(leg.hold_s, 0.01), leg.acceptance_m, 0.0, 0.0, *wp]])
+                          [max(leg.hold_s, 0.01), leg.acceptance_m, 0.0, waypoint_yaw_deg(firmware, False), *wp]])
         else:
             items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *wp]])
             if leg.gate_s is not None:
