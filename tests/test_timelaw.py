@@ -210,3 +210,16 @@ def test_holds_are_hovers_in_the_timeline(accel):
     assert pl.report.separation.min_distance_m == pytest.approx(base.report.separation.min_distance_m)
     with pytest.raises(f4d.InputError, match=r"^hold_s: expected one hold per formation \(3\), got 2$"):
         f4d.plan(sc.formations, 5.0, hold_s=[1.0, 2.0])
+
+
+@pytest.mark.parametrize("profile", ["shared", "mission"])
+def test_jerk_limit_holds_for_diagonal_moves(profile):
+    """The jerk limit bounds the 3D jerk vector (what the verifier checks): a ground grid flown to a sphere
+    moves every UAV up and sideways at once, which a per-axis normalisation let reach 4.002 m/s^3 at 250 UAVs
+    (and 4.8 with the mission profile) against a 4 m/s^3 limit."""
+    import formation4d as f4d
+
+    g = f4d.grid(16, 3.0, altitude_m=0.0)
+    p = f4d.plan([g, f4d.sphere(16, 5.0, altitude_m=15.0), g], 2.0, jerk_mps3=4.0, profile=profile)
+    assert p.report.ok
+    assert p.report.speeds.max_jerk_mps3 == pytest.approx(4.0, rel=1e-9)  # reached, never exceeded

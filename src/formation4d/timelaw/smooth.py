@@ -62,8 +62,11 @@ def phase_limits(delta_m: np.ndarray, limits: Limits):
         return out
 
     j = limits.jerk_mps3
+    d3 = float(np.linalg.norm(delta_m, axis=1).max()) if len(delta_m) else 0.0
+    # the jerk limit bounds the norm of the 3D jerk vector (as the verifier checks it): normalise by the longest
+    # 3D move, not by the horizontal and vertical ones apart (a diagonal move would get up to sqrt(2) j)
     return (norm(limits.speed_mps, limits.climb_speed_mps), norm(limits.accel_mps2, limits.climb_accel_mps2),
-            None if j is None else norm(j, j))
+            None if j is None else (j / d3 if d3 > 0 else math.inf))
 
 
 def leg_profile(delta_m: np.ndarray, limits: Limits):
@@ -79,9 +82,9 @@ def leg_profile(delta_m: np.ndarray, limits: Limits):
     def along(h_lim, z_lim):
         return min(h_lim / h if h > 1e-12 else math.inf, z_lim / z if z > 1e-12 else math.inf)
 
-    j = limits.jerk_mps3
+    j = limits.jerk_mps3  # the 3D jerk norm is the along-track jerk: j itself
     prof = rest_to_rest(length, along(limits.speed_mps, limits.climb_speed_mps),
-                        along(limits.accel_mps2, limits.climb_accel_mps2), None if j is None else along(j, j))
+                        along(limits.accel_mps2, limits.climb_accel_mps2), j)
     return prof, u
 
 
