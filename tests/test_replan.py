@@ -212,3 +212,205 @@ def test_replan_of_a_plan_made_with_a_position_error(tmp_path, capsys):
     assert _facts(new, names) == _facts(whole, names) and new.report.margins is not None
     assert main(["replan", str(d), "--lost", "3", "--at-formation", "1", "--out", str(tmp_path / "q")]) == 0
     assert "unchanged before it" in capsys.readouterr().out
+
+
+# ---- drones lost mid-transition: formation4d replan DIR --lost ... --at-time T ----------------------------------
+
+def _doc_traj(folder):
+    return read_plan_json(folder / "plan.json"), read_segments(folder / "segments.csv")
+
+
+def _limits(doc):
+    sc = doc["scenario"]
+    inf = float("inf")
+    return dict(speed_mps=sc["speed_mps"], climb_speed_mps=sc["climb_speed_mps"],
+                accel_mps2=inf if sc["accel_mps2"] is None else sc["accel_mps2"],
+                climb_accel_mps2=inf if sc["climb_accel_mps2"] is None else sc["climb_accel_mps2"],
+                jerk_mps3=sc.get("jerk_mps3"))
+
+
+def _mid(doc, k, frac=0.4):
+    """An instant inside stage k's flight, not at one of its rest instants."""
+    st = doc["stages"][k - 1]
+    rest = np.asarray(st["rest_times_s"])
+    i = int(np.argmax(np.diff(rest)))  # the longest phase
+    return float(rest[i] + frac * (rest[i + 1] - rest[i]))
+
+
+@pytest.mark.parametrize("k, frac", [(1, 0.4), (2, 0.3), (3, 0.8)])
+def test_mid_transition_loss(folder, tmp_path, capsys, k, frac):
+    """Lost in stage k's flight: exit 0; before T the written motion is DIR's bit for bit (smooth; the idealised
+    law's waypoint timeline within 1e-12 m); the whole plan verifies; the lost UAVs brake, then descend straight
+    down to the ground below where they stopped and stay; plan.json records the loss."""
+    doc, old = _doc_traj(folder)
+    t = _mid(doc, k, frac)
+    new = tmp_path / "new"
+    assert main(["replan", str(folder), "--lost", "3,10", "--at-time", repr(t), "--out", str(new)]) == 0
+    out = capsys.readouterr().out
+    assert f"lost at t = {t:g} s (in stage {k}" in out and "SAFE" in out
+    b = read_plan_json(new / "plan.json")
+    rep = read_segments(new / "segments.csv")
+    ts = _instants(old, rep)
+    ts = ts[ts <= t]
+    smooth = doc["scenario"]["accel_mps2"] is not None
+    if smooth:
+        assert np.array_equal(old.positions_at(ts), rep.positions_at(ts))  # bit for bit
+    else:
+        assert np.abs(old.positions_at(ts) - rep.positions_at(ts)).max() < 1e-12
+    sc = b["scenario"]
+    assert sc["lost_uavs"] == [3, 10] and sc["lost_at_s"] == t and sc["lost_in"] == f"stage {k}"
+    assert sc["lost_after_formation"] == k - 1
+    stop_s = sc["braking"]["until_s"]
+    assert sc["braking"]["from_s"] == pytest.approx(t) and stop_s >= t
+    if smooth:
+        assert sc["braking"]["law"].startswith("one shared law") and stop_s > t
+    assert b["verification"]["ok"] and len(b["verification"]["formations"]) == 4
+    assert [s["index"] for s in b["stages"]] == [1, 2, 3]
+    for sa, sb in zip(doc["stages"][:k - 1], b["stages"][:k - 1]):
+        assert sa["start_time_s"] == sb["start_time_s"] and sa["assignment"] == sb["assignment"]
+    st = b["stages"][k - 1]  # the interrupted stage: from when formation k-1 was left, re-planned from T
+    assert st["start_time_s"] == doc["stages"][k - 1]["start_time_s"]
+    assert any(f"re-planned from t = {t:g} s" in n for n in st["notes"]) and stop_s in st["rest_times_s"]
+    assert st["bound_s"] is None and any("lost at t =" in n for n in b["notes"])
+    stopped = rep.positions_at([stop_s])[:, 0]
+    after = rep.times_s[rep.times_s >= stop_s]
+    for u in (3, 10):
+        path = rep.positions_at(np.linspace(stop_s, rep.times_s[-1], 400))[u - 1]
+        assert np.abs(path[:, :2] - stopped[u - 1, :2]).max() < 1e-9  # straight down, and stays
+        assert path[-1, 2] == pytest.approx(sc["ground_z_m"], abs=1e-9)
+        assert sc["lost_landed_m"][str(u)] == pytest.approx([*stopped[u - 1, :2], sc["ground_z_m"]], abs=1e-9)
+        assert all(s["assignment"]["uav_to_slot"][u - 1] is None for s in b["stages"][k - 1:])
+    assert len(after) and (new / "trajectories.csv").exists() and len(list((new / "waypoints").iterdir())) == 16
+
+
+def _on_path_within_limits(doc, old, braking, t_s, k):
+    """Every UAV brakes along its phase move, not beyond where the phase was taking it, within the limits."""
+    from formation4d.verify import check_dynamics
+
+    lim = _limits(doc)
+    chk = check_dynamics(braking.trajectory, **lim)  # on its own: it starts moving (a "jump" from rest), so
+    tol = 1 + 1e-9  # compare the exact maxima with the limits
+    assert chk.max_speed_mps <= lim["speed_mps"] * tol and chk.max_climb_speed_mps <= lim["climb_speed_mps"] * tol
+    assert chk.max_accel_mps2 <= lim["accel_mps2"] * tol and chk.max_climb_accel_mps2 <= lim["climb_accel_mps2"] * tol
+    assert lim["jerk_mps3"] is None or chk.max_jerk_mps3 <= lim["jerk_mps3"] * tol
+    rest = np.asarray(doc["stages"][k - 1]["rest_times_s"])
+    ra, rb = rest[rest <= t_s].max(), rest[rest > t_s].min()
+    p_a, p_t, p_b = (old.positions_at([x])[:, 0] for x in (ra, t_s, rb))
+    d = p_b - p_a
+    samples = braking.trajectory.positions_at(np.linspace(braking.start_s, braking.end_s, 301))
+    for i in np.flatnonzero(np.linalg.norm(d, axis=1) > 0):
+        off = samples[i] - p_t[i]
+        beta = off @ d[i] / (d[i] @ d[i])
+        assert np.abs(off - beta[:, None] * d[i]).max() < 1e-9  # on the straight path
+        left = (p_b[i] - p_t[i]) @ d[i] / (d[i] @ d[i])
+        assert beta.min() >= -1e-12 and np.all(np.diff(beta) >= -1e-12) and beta.max() <= left + 1e-9
+    sp = np.linalg.norm(braking.trajectory.derivative_at(np.linspace(braking.start_s, braking.end_s, 301), 1), axis=2)
+    assert np.all(np.diff(sp, axis=1) <= 1e-9)  # only slowing down
+    return samples
+
+
+@pytest.mark.parametrize("extra", [{}, {"jerk_mps3": 4.0}])
+def test_shared_braking_keeps_every_relative_path(tmp_path, extra):
+    """The shared profile: one braking law -- every UAV on its straight path, within acceleration (and jerk)
+    limits (check_dynamics and sampling), and every pair's relative position on the segment the plan flew."""
+    forms, names = _show()
+    pl = f4d.plan(forms, 2.0, names=names, hold_s=[2.0, 3.0, 0.0, 1.5], **extra)
+    d = tmp_path / "dir"
+    write_outputs(d, plan_files(pl, "s", names), remove=PLAN_OUTPUTS)
+    doc, old = _doc_traj(d)
+    from formation4d.cli.replan import replan_at_time
+
+    for k in (1, 2, 3):
+        t = _mid(doc, k, 0.35)
+        new, br = replan_at_time(doc, old, [2, 9], t)
+        assert new.report.ok and br.shared and br.end_s > br.start_s
+        s = _on_path_within_limits(doc, old, br, t, k)
+        rel = s[:, None] - s[None]  # (N, N, M, 3): all on one line per pair, as in the plan
+        r0, r1 = rel[..., 0, :], rel[..., -1, :]
+        cross = np.cross(rel - r0[..., None, :], (r1 - r0)[..., None, :])
+        assert np.abs(cross).max() < 1e-6
+        if extra:
+            assert br.trajectory.degree == 3
+
+
+def test_mission_profile_brakes_each_uav_at_its_limits(tmp_path):
+    """The mission profile (per-UAV laws): where the UAVs do not share one law each brakes at its own limits
+    along its own leg; the whole plan verifies."""
+    forms, names = _show()
+    pl = f4d.plan(forms, 2.0, names=names, hold_s=[2.0, 3.0, 0.0, 1.5], profile="mission")
+    doc = json.loads(plan_files(pl, "s", names)["plan.json"])
+    from formation4d.cli.replan import replan_at_time
+
+    seen = set()
+    for k in (1, 2, 3):
+        t = _mid(doc, k, 0.45)
+        new, br = replan_at_time(doc, pl.trajectory, [2, 9], t)
+        assert new.report.ok and new.profile == "mission" and br.end_s > br.start_s
+        _on_path_within_limits(doc, pl.trajectory, br, t, k)
+        seen.add(br.shared)
+        ts = _instants(pl.trajectory, new.trajectory)
+        ts = ts[ts <= t]
+        assert np.array_equal(pl.trajectory.positions_at(ts), new.trajectory.positions_at(ts))
+    assert False in seen  # some phase had per-UAV laws
+
+
+def test_loss_during_a_hold(folder, tmp_path, capsys):
+    """In formation 1's hold everyone is at rest: no braking; the hold ends at T and stage 2 starts there."""
+    doc, old = _doc_traj(folder)
+    s1 = doc["stages"][0]
+    t = s1["end_time_s"] + 0.5 * s1["hold_s"]
+    new = tmp_path / "new"
+    assert main(["replan", str(folder), "--lost", "4", "--at-time", repr(t), "--out", str(new)]) == 0
+    assert "in the hold of formation 1" in capsys.readouterr().out
+    b = read_plan_json(new / "plan.json")
+    sc = b["scenario"]
+    assert sc["lost_in"] == "formation 1 hold" and sc["braking"]["law"].startswith("none")
+    assert b["stages"][0]["leaves_at_s"] == pytest.approx(t) and b["stages"][1]["start_time_s"] == pytest.approx(t)
+    assert b["verification"]["ok"]
+    rep = read_segments(new / "segments.csv")
+    ts = _instants(old, rep)
+    ts = ts[ts <= t]
+    assert np.abs(old.positions_at(ts) - rep.positions_at(ts)).max() <= 1e-12
+    slot = np.asarray(doc["scenario"]["formations"][1]["slots"])[s1["assignment"]["uav_to_slot"][3] - 1]
+    assert sc["lost_landed_m"]["4"] == pytest.approx([slot[0], slot[1], 0.0], abs=1e-9)
+
+
+def test_a_lost_uav_descending_onto_another_is_no_safe_plan(tmp_path, capsys):
+    """UAV 1 flies over UAV 2 (hovering 8 m below its path) and is lost just before it: it brakes to rest
+    almost above UAV 2 and its vertical descent (straight method: no avoidance) passes through it. The verifier
+    of the joined motion says so: exit 1, its one-line reason, nothing written."""
+    f0 = np.array([[0, 0, 0], [0, 7, 0.0]])
+    f1 = np.array([[0, 0, 10], [0, 7, 2.0]])
+    f2 = np.array([[0, 14, 10], [0, 7, 2.0]])
+    pl = f4d.plan([f0, f1, f2], 2.0, method="straight")
+    d = tmp_path / "dir"
+    write_outputs(d, plan_files(pl, "s", ["a", "b", "c"]), remove=PLAN_OUTPUTS)
+    out = tmp_path / "new"
+    assert main(["replan", str(d), "--lost", "1", "--at-time", "6.75", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith("formation4d: error: no safe plan with method 'straight': UAV 1 and UAV 2 come within")
+    assert not out.exists() or not (out / "plan.json").exists()
+
+
+@pytest.mark.parametrize("t", ["-1", "0", "1e9"])
+def test_bad_loss_time(folder, tmp_path, capsys, t):
+    doc = read_plan_json(folder / "plan.json")
+    end = doc["stages"][-1]["leaves_at_s"]
+    out = tmp_path / "new"
+    assert main(["replan", str(folder), "--lost", "3", "--at-time", t, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"formation4d: error: --at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s "
+                   f"(its end), got {float(t):g} s")
+    assert not (out / "plan.json").exists()
+
+
+def test_loss_time_in_the_last_hold_and_both_options(folder, tmp_path, capsys):
+    doc = read_plan_json(folder / "plan.json")
+    last = doc["stages"][-1]
+    t = last["end_time_s"] + 0.5 * last["hold_s"]
+    assert main(["replan", str(folder), "--lost", "3", "--at-time", repr(t), "--out", str(tmp_path / "n")]) == 2
+    assert "holds its last formation (3" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["replan", str(folder), "--lost", "3", "--at-time", "5", "--at-formation", "1", "--out", str(tmp_path / "n")])
+    assert exc.value.code == 2

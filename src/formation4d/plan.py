@@ -128,10 +128,19 @@ class PlanPrefix:
     stages: tuple
     trajectory: Trajectory | None
     positions_m: np.ndarray
+    interrupted_at_s: float | None = None
+    """None: the prefix ends as the UAVs leave formation K. Else T, an instant in stage K+1 at which its flight
+    was interrupted (drones lost mid-transition): ``trajectory`` then runs on past formation K through stage K+1
+    as flown up to T and every UAV's braking to rest after it, ``positions_m`` are where they stopped, and stage
+    K+1 is re-planned from there -- recorded as starting when formation K was left, with ``rest_times_s`` first
+    among its rest instants and no lower bound (the bound is of a whole stage from formation K)."""
+    rest_times_s: tuple = ()
+    """Instants after formation K is left at which every UAV is at rest in the kept motion (stage K+1's phase
+    boundaries before T, the braking's end): corner waypoints like every rest instant."""
 
     @property
     def leaves_at_s(self) -> float:
-        """When the prefix ends: the UAVs leave formation K."""
+        """When the prefix ends: the UAVs leave formation K (or, interrupted, they have braked to rest)."""
         return float(self.trajectory.times_s[-1]) if self.trajectory is not None else 0.0
 
 
@@ -350,6 +359,8 @@ def plan(
                 result = cand
             if result.report.ok:
                 break
+    if prefix is not None and prefix.interrupted_at_s is not None:
+        result = _resumed(result, prefix, kept, holds)
     result = replace(result, settings={
         "strategy": strategy, "holds_s": holds, "ground_z_m": float(ground_z_m),
         "spares": policy if policy != "park" else {"park": _zscaled(parking, 1.0 / zk).tolist()},
@@ -378,8 +389,14 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
     if pos.shape != (n, 3) or not np.isfinite(pos).all():
         raise InputError(f"prefix: expected ({n}, 3) finite positions at formation {k}, got shape {pos.shape}")
     end, tr = (prefix.stages[-1].leaves_at_s if k else holds[0]), prefix.trajectory
+    cut = prefix.interrupted_at_s
     if tr is None and end > 0:
         raise InputError(f"prefix: formation {k} is left at {end:g} s, but the prefix has no trajectory")
+    if cut is not None and not (tr is not None and end - 1e-9 <= cut <= tr.times_s[-1] + 1e-9):
+        raise InputError(f"prefix: interrupted at {cut:g} s, expected an instant from {end:g} s (formation {k} left) "
+                         "to the end of its motion")
+    if cut is not None:
+        end = float(tr.times_s[-1])  # the braking's end
     if tr is not None:
         if tr.n_uavs != n or tr.times_s[0] != 0.0 or abs(tr.times_s[-1] - end) > 1e-9 * max(1.0, end):
             raise InputError(f"prefix: expected the motion of {n} UAVs from 0 s to {end:g} s (formation {k} left), "
@@ -390,6 +407,18 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
     if lost_after is not None and lost_after < k:
         raise InputError(f"lost UAVs: lost at formation {lost_after}, inside the kept prefix (formations 0..{k})")
     return k
+
+
+def _resumed(result: Plan, prefix: PlanPrefix, kept: int, holds) -> Plan:
+    """``result`` with stage K+1 (interrupted in the prefix, re-planned from where the UAVs stopped) recorded as
+    the whole stage: from when formation K was left, its rest instants before the loss first, no bound."""
+    s = result.stages[kept]
+    rest = np.unique(np.concatenate([np.asarray(prefix.rest_times_s, dtype=float), s.rest_times_s]))
+    note = (f"stage {s.index} re-planned from t = {prefix.interrupted_at_s:g} s: flown as planned until then, every "
+            f"UAV braked to rest by {prefix.leaves_at_s:g} s, then planned from where they stopped")
+    s = replace(s, start_time_s=prefix.stages[-1].leaves_at_s if kept else holds[0], rest_times_s=tuple(rest.tolist()),
+                bound=None, motion=replace(s.motion, notes=tuple(s.motion.notes) + (note,)))
+    return replace(result, stages=result.stages[:kept] + (s,) + result.stages[kept + 1:])
 
 
 def _start(solved, holds, prefix, timeline: bool = False):
@@ -409,6 +438,7 @@ def _start(solved, holds, prefix, timeline: bool = False):
         rests.append(np.asarray(s.rest_times_s, dtype=float))
         if s.hold_s > 0:
             rests.append(np.array([s.leaves_at_s]))
+    rests.append(np.asarray(prefix.rest_times_s, dtype=float))  # an interrupted stage's, before it is re-planned
     return pieces, list(prefix.stages), rests, prefix.leaves_at_s
 
 

@@ -10,8 +10,10 @@ to formation K (at every breakpoint and 257 instants, within 1e-6 m) before anyt
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,13 +22,17 @@ from ..assignment import Assignment, load_solver
 from ..avoidance import StageMotion
 from ..errors import InputError
 from ..files import PLAN_OUTPUTS, check_out_dir, read_plan_json, read_segments, write_outputs
+from ..params import Limits
 from ..plan import Plan, PlanPrefix, StagePlan, plan
 from ..timelaw import MakespanBound
+from ..timelaw.brake import Braking, brake_fleet
 from ..trajectory import Trajectory, taylor_shift
+from ..trajectory import join as join_trajectories
 from .args import whole_number
 from .plan import plan_files
 
-__all__ = ["add_parser", "cmd_replan", "replan_kwargs", "prefix_from_folder", "replan_plan", "prefix_deviation_m"]
+__all__ = ["add_parser", "cmd_replan", "replan_kwargs", "prefix_from_folder", "replan_plan", "prefix_deviation_m",
+           "locate_time", "replan_at_time", "loss_facts"]
 
 PREFIX_TOLERANCE_M = 1e-6
 """How far (at most) the re-planned motion may be from DIR's anywhere up to formation K."""
@@ -42,13 +48,27 @@ def _uav_list(text: str) -> list[int]:
     return out
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
+    return v
+
+
 def add_parser(subparsers):
     p = subparsers.add_parser("replan", help="re-plan a plan folder around drones lost at a formation: unchanged up "
                                              "to it, then the lost UAVs land and the rest fly on")
     p.add_argument("dir", metavar="DIR", help="a folder written by formation4d plan or demo")
     p.add_argument("--lost", type=_uav_list, required=True, metavar="3,17", help="the lost UAVs (1-based)")
-    p.add_argument("--at-formation", type=whole_number(0, "a formation number >= 0"), required=True, metavar="K",
-                   help="the formation at which they are lost (0 = before the first transition)")
+    when = p.add_mutually_exclusive_group(required=True)
+    when.add_argument("--at-formation", type=whole_number(0, "a formation number >= 0"), metavar="K",
+                      help="the formation at which they are lost (0 = before the first transition)")
+    when.add_argument("--at-time", type=_seconds, metavar="T",
+                      help="the instant (seconds of DIR's mission clock) at which they are lost, mid-transition or "
+                           "in a hold: every UAV brakes to rest along its path, the lost ones then land below")
     p.add_argument("--out", required=True, metavar="NEW", help="the new plan folder")
     p.set_defaults(func=cmd_replan)
     return p
@@ -90,6 +110,13 @@ def _cut(traj: Trajectory, t_s: float, where: str):
     """(``traj`` on [its start, t_s] -- its own pieces, the one containing t_s split there by an exact Taylor
     shift unless t_s is a breakpoint (within 1e-9 s) -- or None when that is empty, and every UAV's position
     (N, 3) at t_s as the motion after it starts)."""
+    head, state = _cut_state(traj, t_s, where)
+    return head, state[:, 0]
+
+
+def _cut_state(traj: Trajectory, t_s: float, where: str):
+    """(:func:`_cut`'s head, the coefficients (N, 4, 3) of the motion that runs on from the cut: position,
+    velocity, half the acceleration, a sixth of the jerk -- the right-hand values at a breakpoint)."""
     times = traj.times_s
     if not times[0] - 1e-9 <= t_s < times[-1]:
         raise InputError(f"{where}: segments.csv runs from {times[0]:g} s to {times[-1]:g} s; the re-plan starts at "
@@ -97,10 +124,10 @@ def _cut(traj: Trajectory, t_s: float, where: str):
     j = int(np.argmin(np.abs(times - t_s)))
     if abs(times[j] - t_s) <= 1e-9 * max(1.0, abs(t_s)):
         head = Trajectory(times[:j + 1].copy(), traj.coeffs[:, :j].copy()) if j > 0 else None
-        return head, np.array(traj.coeffs[:, j, 0])
+        return head, np.array(traj.coeffs[:, j])
     p = int(np.searchsorted(times, t_s) - 1)
     head = Trajectory(np.append(times[:p + 1], t_s), traj.coeffs[:, :p + 1].copy())
-    return head, taylor_shift(traj.coeffs[:, p], t_s - times[p])[:, 0]
+    return head, taylor_shift(traj.coeffs[:, p], t_s - times[p])
 
 
 def _stage(st: dict, forms, traj: Trajectory, n: int) -> StagePlan:
@@ -126,19 +153,23 @@ def _stage(st: dict, forms, traj: Trajectory, n: int) -> StagePlan:
                      float(st["hold_s"]))
 
 
-def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, where: str = "DIR") -> PlanPrefix:
+def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, where: str = "DIR",
+                       hold_until_s: float | None = None) -> PlanPrefix:
     """The first ``at_formation`` (K) stages of the plan whose ``plan.json`` is ``doc`` and ``segments.csv``
     motion ``traj``, kept as they are: stages 1..K as ``plan.json`` records them, ``traj`` up to the instant the
     UAVs leave formation K (``leaves_at_s``; the start's hold for K = 0), and the positions there -- exactly the
     formation-K slots ``plan.json`` assigns (and the start for K = 0), checked within 1e-6 m against ``traj``;
-    a spare where ``traj`` has it."""
+    a spare where ``traj`` has it. ``hold_until_s`` (within formation K's hold) cuts that hold short there: the
+    UAVs leave formation K at that instant (stage K's ``hold_s`` shortened)."""
     k, n = at_formation, traj.n_uavs
     try:
         stages = tuple(_stage(st, forms, traj, n) for st in doc["stages"][:k])
         if [s.index for s in stages] != list(range(1, k + 1)) or len(doc["stages"]) != len(forms) - 1:
             raise ValueError(f"expected stages 1..{len(forms) - 1}")
         holds = doc["scenario"].get("holds_s") or [0.0]
-        leave_s = stages[-1].leaves_at_s if k else float(holds[0])
+        if hold_until_s is not None and k:
+            stages = stages[:-1] + (replace(stages[-1], hold_s=hold_until_s - stages[-1].end_time_s),)
+        leave_s = stages[-1].leaves_at_s if k else float(holds[0] if hold_until_s is None else hold_until_s)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise InputError(f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
                          "formation4d first") from None
@@ -167,6 +198,107 @@ def replan_plan(doc: dict, traj: Trajectory, lost_uavs, at_formation: int, where
                 **kw)
 
 
+def locate_time(doc: dict, t_s: float, where: str = "DIR") -> tuple[str, int]:
+    """Where the instant ``t_s`` falls in the plan whose ``plan.json`` is ``doc``: ``("hold", K)`` when every UAV
+    is at rest there (the start's wait, K = 0, or formation K's hold, its ends included) or ``("stage", k)`` when
+    it is inside stage k's flight. Refuses (exit 2) an instant outside 0 < T < the mission's end, and one in the
+    last formation's hold (nothing is left to re-plan)."""
+    try:
+        stages = doc["stages"]
+        end = float(stages[-1]["leaves_at_s"])
+        wait = float((doc["scenario"].get("holds_s") or [0.0])[0])
+        spans = [(float(st["end_time_s"]), float(st["leaves_at_s"])) for st in stages]
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
+                         "formation4d first") from None
+    if not 0 < t_s < end:
+        raise InputError(f"--at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s (its end), "
+                         f"got {t_s:g} s")
+    tol = 1e-9 * max(1.0, end)
+    if t_s <= wait + tol:
+        return "hold", 0
+    for k, (formed, leaves) in enumerate(spans, start=1):
+        if t_s < formed - tol:
+            return "stage", k
+        if t_s <= leaves + tol:
+            if k == len(spans):
+                raise InputError(f"--at-time: at {t_s:g} s the plan holds its last formation ({k}, formed at "
+                                 f"{formed:g} s): nothing is left to re-plan")
+            return "hold", k
+    raise InputError(f"--at-time: {t_s:g} s is after the plan's last stage")  # (not reached: t_s < end)
+
+
+def _holds(doc: dict) -> list:
+    """One hold per formation, as the plan flew them."""
+    return [float((doc["scenario"].get("holds_s") or [0.0])[0])] + [float(st["hold_s"]) for st in doc["stages"]]
+
+
+def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float, where: str = "DIR") -> tuple[Plan, Braking | None]:
+    """The plan whose ``plan.json`` is ``doc`` and ``segments.csv`` motion ``traj``, with ``lost_uavs``
+    (0-based) lost at the instant ``t_s`` of its mission clock. Returns ``(plan, braking)``.
+
+    In a hold (everyone at rest): the hold ends at ``t_s`` and the next stage is re-planned from there, the lost
+    UAVs landing below their slots (``braking`` None). Mid-transition, in stage k: ``traj`` is kept up to
+    ``t_s`` exactly (:func:`_cut`), every UAV brakes to rest along its phase move from its state there
+    (:func:`formation4d.timelaw.brake.brake_fleet`: one shared law where the phase is shared-profile, else each
+    UAV at its own limits), and stage k (the lost UAVs landing below where they stopped) and the later stages are
+    planned from the stopped positions by :func:`formation4d.plan.plan` with a :class:`PlanPrefix` interrupted
+    at ``t_s``; the whole joined motion -- the braking and the descents included -- is verified like any plan."""
+    forms, names, kw = replan_kwargs(doc, where)
+    where_, k = locate_time(doc, t_s, where)
+    holds = _holds(doc)
+    if where_ == "hold":
+        holds[k] = t_s - (float(doc["stages"][k - 1]["end_time_s"]) if k else 0.0)
+        prefix = prefix_from_folder(doc, traj, k, forms, where, hold_until_s=t_s)
+        pl = plan(forms, names=names, lost_uavs=list(lost_uavs), lost_after_formation=k, prefix=prefix,
+                  **{**kw, "hold_s": holds})
+        return pl, None
+    base = prefix_from_folder(doc, traj, k - 1, forms, where)
+    head, state = _cut_state(traj, t_s, where)
+    t_cut = float(head.times_s[-1])
+    try:
+        rest = np.asarray(doc["stages"][k - 1]["rest_times_s"], dtype=float)
+        before = rest[rest <= t_cut + 1e-9]
+        ra, rb = float(before.max()), float(rest[rest > t_cut + 1e-9].min())
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{where}: plan.json does not give stage {k}'s rest instants around {t_s:g} s ({exc})") from None
+    moves = (traj.positions_at([rb]) - traj.positions_at([ra]))[:, 0]
+    vel, acc = state[:, 1], 2 * state[:, 2]
+    if abs(t_cut - ra) <= 1e-9 * max(1.0, t_cut):  # at a phase boundary: everyone at rest
+        vel, acc = np.zeros_like(vel), np.zeros_like(acc)
+    limits = Limits(kw["safe_distance_m"], kw["speed_mps"], kw["climb_speed_mps"], accel_mps2=kw["accel_mps2"],
+                    climb_accel_mps2=kw["climb_accel_mps2"], jerk_mps3=kw["jerk_mps3"])
+    braking = brake_fleet(t_cut, state[:, 0], vel, acc, moves, limits)
+    motion = head if braking.trajectory is None else join_trajectories([head, braking.trajectory])
+    rests = tuple(sorted(set(before.tolist()) | {float(motion.times_s[-1])}))
+    prefix = PlanPrefix(base.stages, motion, braking.positions_m, interrupted_at_s=t_cut, rest_times_s=rests)
+    pl = plan(forms, names=names, lost_uavs=list(lost_uavs), lost_after_formation=k - 1, prefix=prefix,
+              **{**kw, "hold_s": holds})
+    return pl, braking
+
+
+def loss_facts(pl: Plan, lost_uavs, t_s: float, braking: Braking | None, where_: str, k: int) -> Plan:
+    """``pl`` with ``plan.json``'s record of the loss in its settings (the instant, where in the plan, the braking,
+    where every lost UAV landed) and a note saying the same."""
+    end = pl.trajectory.positions_at([pl.trajectory.times_s[-1]])[:, 0]
+    landed = {str(int(u) + 1): [float(v) for v in end[u]] for u in lost_uavs}
+    law = "none (everyone at rest)" if braking is None or braking.trajectory is None else (
+        "one shared law (the phase's shared profile)" if braking.shared else "each UAV at its own limits")
+    facts = {"lost_at_s": float(t_s), "lost_in": f"stage {k}" if where_ == "stage" else f"formation {k} hold",
+             "braking": {"law": law, "from_s": float(t_s if braking is None else braking.start_s),
+                         "until_s": float(t_s if braking is None else braking.end_s)},
+             "lost_landed_m": landed}
+    who = ", ".join(str(int(u) + 1) for u in lost_uavs)
+    if where_ == "stage":
+        note = (f"UAV(s) {who} lost at t = {t_s:g} s in stage {k}: every UAV braked to rest along its path "
+                f"({law}) by {facts['braking']['until_s']:g} s; stage {k} re-planned from there, the lost UAVs landing "
+                "below where they stopped")
+    else:
+        note = (f"UAV(s) {who} lost at t = {t_s:g} s in formation {k}'s hold: the hold ends there; stage {k + 1} "
+                "re-planned from it, the lost UAVs landing below their slots")
+    return replace(pl, settings={**pl.settings, **facts}, notes=tuple(pl.notes) + (note,))
+
+
 def prefix_deviation_m(new: Trajectory, old: Trajectory, until_s: float) -> float:
     """The largest distance between two motions of the same fleet from 0 s to ``until_s``: at every
     breakpoint of either in that span and 257 evenly spaced instants."""
@@ -182,28 +314,42 @@ def cmd_replan(args) -> int:
     forms, names, kw = replan_kwargs(doc, str(d))
     n = len(forms[0])
     k = args.at_formation
-    if k >= len(forms) - 1:
+    if k is not None and k >= len(forms) - 1:
         raise InputError(f"--at-formation: the plan has formations 0..{len(forms) - 1}; after formation {k} nothing "
                          "is left to re-plan")
     if args.lost[-1] > n:
         raise InputError(f"--lost: the plan has UAVs 1..{n}, got {args.lost[-1]}")
+    if k is None:
+        where_, k = locate_time(doc, args.at_time, str(d))  # a bad T: exit 2 before reading the motion
     old = read_segments(d / "segments.csv")
     if old.n_uavs != n:
         raise InputError(f"{d}: segments.csv has {old.n_uavs} UAVs, plan.json {n}")
     load_solver(n)  # imports are not planning: the solvers a re-plan with losses uses (dense for rectangular stages)
     load_solver(0)
+    lost = [u - 1 for u in args.lost]
     t0 = time.perf_counter()
-    pl = replan_plan(doc, old, [u - 1 for u in args.lost], k, str(d))
-    # everything up to formation K (its hold included) must be what DIR flies: a bug must never slip through
-    cut = pl.stages[k - 1].leaves_at_s if k else float(pl.settings["holds_s"][0])
+    if args.at_time is None:
+        pl = replan_plan(doc, old, lost, k, str(d))
+        # everything up to formation K (its hold included) must be what DIR flies: a bug must never slip through
+        cut = pl.stages[k - 1].leaves_at_s if k else float(pl.settings["holds_s"][0])
+        what, until = f"at formation {k} (t = {cut:.2f} s)", f"up to formation {k}"
+    else:
+        pl, braking = replan_at_time(doc, old, lost, args.at_time, str(d))
+        cut = args.at_time if braking is None else braking.start_s
+        pl = loss_facts(pl, lost, args.at_time, braking, where_, k)
+        stop = "" if braking is None or braking.trajectory is None else (
+            f", braked to rest by {braking.end_s:.2f} s ({'one shared law' if braking.shared else 'each UAV at its limits'})")
+        what = (f"at t = {args.at_time:g} s ({'in stage' if where_ == 'stage' else 'in the hold of formation'} {k}"
+                f"{stop})")
+        until = f"before t = {args.at_time:g} s"
     dev = prefix_deviation_m(pl.trajectory, old, cut)
     if dev > PREFIX_TOLERANCE_M:
-        raise InputError(f"{d}: the re-plan does not keep the plan up to formation {k} (off by {dev:.3g} m)")
+        raise InputError(f"{d}: the re-plan does not keep the plan {until} (off by {dev:.3g} m)")
     elapsed = time.perf_counter() - t0
     scenario_name = doc["scenario"].get("name") or d.name
     written = write_outputs(out, plan_files(pl, scenario_name, names), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
-    print(f"re-planned {n} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost at formation {k} (t = {cut:.2f} s): "
+    print(f"re-planned {n} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost {what}: "
           f"unchanged before it (within {dev:.1e} m); {pl.duration_s:.2f} s of flight, planned and verified in "
           f"{elapsed:.3f} s; wrote {len(written)} files to {out}", file=sys.stdout)
     return 0
