@@ -143,17 +143,52 @@ def test_every_grid_instant_as_a_phase_keeps_the_idealised_separation():
     assert m.delays_s.max() > 0 and abs(a - b) < 1e-9 and len(rest) == len(m.times_s)
 
 
-def test_bound_is_the_bottleneck_assignment():
+@pytest.mark.parametrize("matcher", ["ortools", "scipy"])
+def test_bound_is_the_bottleneck_assignment(matcher, monkeypatch):
+    """Brute force over every assignment (square and rectangular), with either perfect-matching test."""
+    import sys
+
+    if matcher == "scipy":  # OR-tools absent: its import fails
+        monkeypatch.setitem(sys.modules, "ortools.graph.python.linear_sum_assignment", None)
+    else:
+        pytest.importorskip("ortools")
     rng = np.random.default_rng(0)
     lim = Limits(2.0)
     for _ in range(60):
         n = int(rng.integers(2, 7))
-        a, b = rng.uniform(-20, 20, (n, 3)), rng.uniform(-20, 20, (n, 3))
+        m = n if rng.random() < 0.6 else int(rng.integers(1, 7))
+        a, b = rng.uniform(-20, 20, (n, 3)), rng.uniform(-20, 20, (m, 3))
         T = _times(a, b, lim)
-        brute = min(max(T[i, p[i]] for i in range(n)) for p in itertools.permutations(range(n)))
+        if n <= m:  # every UAV on a different slot
+            brute = min(max(T[i, p[i]] for i in range(n)) for p in itertools.permutations(range(m), n))
+        else:  # every slot filled by a different UAV
+            brute = min(max(T[p[j], j] for j in range(m)) for p in itertools.permutations(range(n), m))
         res = makespan_bound(a, b, lim)
         assert res.exact and res.bound_s == pytest.approx(brute, abs=1e-12)
         assert _relaxed(a, b, lim, k=2) <= brute + 1e-12  # the large-fleet bound is never above it
+
+
+def test_bound_near_its_threshold_is_fast():
+    """A random planar 800-UAV stage: scipy's Hopcroft-Karp took 3.8 s per test near the bottleneck (35 s in
+    all); the square test by OR-tools takes milliseconds. Checked against the matching at the bound itself."""
+    pytest.importorskip("ortools")
+    import time
+
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    rng = np.random.default_rng(3)
+    g = f4d.grid(800, 3.0, altitude_m=10.0)
+    a = g[rng.permutation(800)] + rng.uniform(-0.3, 0.3, (800, 3)) * [1, 1, 0]
+    b = g[rng.permutation(800)] + rng.uniform(-0.3, 0.3, (800, 3)) * [1, 1, 0] + [20, 10, 0]
+    lim = Limits(2.0)
+    t = time.perf_counter()
+    res = makespan_bound(a, b, lim)
+    assert time.perf_counter() - t < 5.0
+    T = _times(a, b, lim)
+    match = lambda ok: (maximum_bipartite_matching(csr_matrix(ok.astype(np.int8)), perm_type="column") >= 0).sum()  # noqa: E731
+    assert match(T <= res.bound_s) == 800  # feasible at the bound ...
+    assert match(T < res.bound_s) < 800  # ... and not below it
 
 
 def test_show_transitions_fly_close_to_the_bound():

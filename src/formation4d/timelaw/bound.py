@@ -4,8 +4,9 @@ No plan can finish a stage sooner than the smallest, over all assignments of UAV
 rest-to-rest flight of one UAV: a UAV whose horizontal displacement is D_h and vertical D_z needs at least
 max(T(D_h; v, a, j), T(D_z; v_z, a_z, j)), whatever path it takes (its motion projected on the displacement's
 direction is itself rest to rest within the same limits). The smallest such maximum is a bottleneck
-assignment: found exactly (a binary search over the sorted flight times, each step a maximum bipartite matching,
-``scipy.sparse.csgraph.maximum_bipartite_matching``) up to ``EXACT_MAX_N`` UAVs; above that a relaxed bound
+assignment: found exactly (a binary search over the sorted flight times, each step a perfect-matching test:
+OR-tools' assignment solver for square stages when installed, else ``scipy.sparse.csgraph.maximum_bipartite_matching``)
+up to ``EXACT_MAX_N`` UAVs; above that a relaxed bound
 that is still valid (every UAV must reach some slot and every slot be reached: the largest of the per-UAV and
 per-slot smallest flight times, with a cKDTree giving a provable floor for slots beyond the k nearest).
 """
@@ -60,13 +61,32 @@ def _bottleneck(T: np.ndarray, hi: float) -> float:
     left, right = 0, len(cand) - 1
     while left < right:
         mid = (left + right) // 2
-        rows, cols = np.nonzero(T <= cand[mid])
-        g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, m))
-        if (maximum_bipartite_matching(g, perm_type="column") >= 0).sum() == min(n, m):
+        if _matchable(T <= cand[mid]):
             right = mid
         else:
             left = mid + 1
     return float(cand[left])
+
+
+def _matchable(allowed: np.ndarray) -> bool:
+    """Whether the bipartite graph ``allowed`` (N, M) matches every vertex of its smaller side.
+
+    Square graphs go to OR-tools' assignment solver when it is installed (zero costs: it answers OPTIMAL exactly
+    when a perfect matching exists, in ~10 ms at 800 UAVs, where scipy's Hopcroft-Karp took up to 3.8 s near
+    the bottleneck threshold); otherwise ``scipy.sparse.csgraph.maximum_bipartite_matching``."""
+    n, m = allowed.shape
+    rows, cols = np.nonzero(allowed)
+    if n == m:
+        try:
+            from ortools.graph.python import linear_sum_assignment
+        except ImportError:
+            pass
+        else:
+            a = linear_sum_assignment.SimpleLinearSumAssignment()
+            a.add_arcs_with_cost(rows.astype(np.int64), cols.astype(np.int64), np.zeros(len(rows), np.int64))
+            return a.solve() == a.OPTIMAL
+    g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, m))
+    return int((maximum_bipartite_matching(g, perm_type="column") >= 0).sum()) == min(n, m)
 
 
 def _relaxed(starts, slots, limits, k: int = 16) -> float:
