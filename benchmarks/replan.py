@@ -12,6 +12,9 @@ in ...") and of the whole command's wall time (imports, reading DIR, writing the
 in this process, the same re-plan by the old whole-sequence path (``plan()`` on every formation with
 ``lost_uavs`` / ``lost_after_formation``, the prefix re-planned) and by the prefix path
 (:func:`formation4d.cli.replan.replan_plan`, only the stages after K planned, the whole verified).
+Mid-transition losses: ``formation4d replan DIR --lost 3,17 --at-time T --out NEW`` on the first show, T at 40 %
+of the longest phase of stage 1 and of stage 2 (every UAV brakes to rest, the interrupted stage and the rest are
+re-planned, the whole verified); ``--only-time`` runs just those.
 Figures are printed, never asserted.
 """
 
@@ -79,6 +82,26 @@ def in_process(folder: Path, k: int, runs: int) -> tuple[list, list]:
     return whole, prefix
 
 
+def at_time(py, folder: Path, runs: int):
+    """``--at-time T`` inside stage 1 and stage 2 of the first show (40 % into the stage's longest phase)."""
+    import json
+
+    doc = json.loads((folder / "plan.json").read_text())
+    print(f"\nformation4d replan DIR --lost {LOST} --at-time T --out NEW (mid-transition); best of {runs}")
+    for k in (1, 2):
+        rest = doc["stages"][k - 1]["rest_times_s"]
+        i = max(range(len(rest) - 1), key=lambda q: rest[q + 1] - rest[q])
+        t = rest[i] + 0.4 * (rest[i + 1] - rest[i])
+        pv, walls, line = [], [], ""
+        for _ in range(runs):
+            wall, out = run(py + ["replan", str(folder), "--lost", LOST, "--at-time", f"{t:.6f}",
+                                  "--out", str(folder.parent / f"lost-t{k}")])
+            pv.append(float(re.search(r"planned and verified in ([0-9.]+) s", out).group(1)))
+            walls.append(wall)
+            line = out.strip().splitlines()[-1]
+        print(f"  stage {k}, T = {t:.3f} s: plan + verify {fmt(pv)}, whole command {fmt(walls)}\n    {line}")
+
+
 def fmt(xs) -> str:
     return f"{min(xs):.3f} s (spread {max(xs) - min(xs):.3f})"
 
@@ -87,6 +110,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--only-time", action="store_true", help="only the --at-time (mid-transition) cases")
     args = ap.parse_args()
     n, runs = args.n, args.runs
     py = [sys.executable, "-m", "formation4d"]
@@ -100,9 +124,11 @@ def main():
             wall, out = run(py + ["plan", *write_show(forms, d), "--safe-distance", "2", "--out", str(d / "plan")])
             print(f"{label}, N = {n}: formation4d plan {wall:.2f} s wall; {out.strip().splitlines()[-1]}")
             cases += [(label, d / "plan", k) for k in ks]
+            if args.only_time:
+                break
         print(f"\nformation4d replan DIR --lost {LOST} --at-formation K --out NEW; best of {runs} (spread = max - min)")
         rows = []
-        for label, folder, k in cases:
+        for label, folder, k in ([] if args.only_time else cases):
             pv, walls = [], []
             for r in range(runs):
                 wall, out = run(py + ["replan", str(folder), "--lost", LOST, "--at-formation", str(k),
@@ -114,6 +140,7 @@ def main():
             rows.append((label, k, pv, walls, whole, prefix))
             print(f"  {label}, K = {k}: plan + verify {fmt(pv)}, whole command {fmt(walls)}; in process: "
                   f"whole-sequence plan() {fmt(whole)}, prefix path {fmt(prefix)}")
+        at_time(py, cases[0][1], runs)
         print("\nplan + verify: what the command prints (the prefix built from DIR, the stages after K planned, the "
               "whole joined motion verified, the prefix checked); whole command: wall time of the process")
 

@@ -23,6 +23,7 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
+    * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
 * ``verify``      -- the independent exact check of a plan (from its waypoints or its exact motion), stated
   margins for position and timing errors

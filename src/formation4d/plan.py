@@ -219,7 +219,9 @@ def plan(
     trajectory, stage facts and the positions at formation K -- and only stages K+1.. are planned, from those
     positions at the prefix's end; the prefix and the new stages are joined and the whole joined motion is
     verified like any plan (losses then need ``lost_after_formation >= K``). What ``formation4d replan`` uses:
-    the result equals planning the whole sequence wherever that reproduces the prefix.
+    the result equals planning the whole sequence wherever that reproduces the prefix. A prefix interrupted
+    inside stage K+1 (``interrupted_at_s``: its motion runs on to where every UAV braked to rest) has stage K+1
+    re-planned from those positions, recorded from when formation K was left (``formation4d replan --at-time``).
 
     Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when the plan does not verify.
     """

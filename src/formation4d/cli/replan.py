@@ -5,7 +5,14 @@ Only the stages after formation K are planned: DIR's own motion up to the instan
 (``segments.csv``, cut there) and its stage facts (``plan.json``) are kept as a
 :class:`~formation4d.plan.PlanPrefix`, :func:`formation4d.plan.plan` plans the rest from DIR's formation-K
 positions and verifies the whole joined motion like any plan, and the written plan is checked to equal DIR up
-to formation K (at every breakpoint and 257 instants, within 1e-6 m) before anything is written."""
+to formation K (at every breakpoint and 257 instants, within 1e-6 m) before anything is written.
+
+``--at-time T`` instead: drones lost at an instant of DIR's mission clock (:func:`replan_at_time`). DIR's motion
+is kept up to T exactly, every UAV brakes to rest along its current straight path
+(:mod:`formation4d.timelaw.brake`: one shared law in a shared-profile phase, so every pair stays on the relative
+segment already verified), the interrupted stage and the later ones are planned from the stopped positions (a
+:class:`~formation4d.plan.PlanPrefix` interrupted at T), the lost UAVs landing below where they stopped; the
+whole joined motion is verified and checked against DIR before T. In a hold nobody moves: the hold ends at T."""
 
 from __future__ import annotations
 
