@@ -310,3 +310,20 @@ def test_plans_verify_the_same_through_shared_runs(monkeypatch):
     poly = v.min_separation_trajectory(traj, 2.0, margins_m=np.zeros((traj.n_uavs, traj.n_pieces)))
     assert abs(fast.min_distance_m - poly.min_distance_m) < 1e-9 and fast.pair == poly.pair
     assert abs(fast.t_s - poly.t_s) < 1e-6 and fast.violations == poly.violations == 0
+
+
+def test_zero_length_pieces_give_no_segment(tmp_path):
+    """A mission-profile show with a 0 s hold between two stages has zero-length shared pieces; segments.csv
+    must leave them out (``read_segments`` refuses t1_s <= t0_s), and the file reads back to the same motion."""
+    start = f4d.grid(16, 4.0, altitude_m=0.0)
+    ring = f4d.circle(10, 12.0, altitude_m=15.0)
+    wall = f4d.grid(16, 4.0, altitude_m=20.0, center_m=(0.0, 30.0))
+    pl = f4d.plan([start, ring, wall, start], 2.0, hold_s=[2.0, 3.0, 0.0, 1.5], profile="mission")
+    assert (pl.trajectory.durations_s == 0).any()  # the case
+    path = tmp_path / "segments.csv"
+    path.write_text(segments_csv(pl.trajectory))
+    rows = np.array([[float(v) for v in r.split(",")[:3]] for r in path.read_text().splitlines()[1:]])
+    assert (rows[:, 2] > rows[:, 1]).all()
+    back = read_segments(path)
+    t = np.linspace(0.0, pl.trajectory.times_s[-1], 2001)
+    assert np.abs(back.positions_at(t) - pl.trajectory.positions_at(t)).max() < 1e-9

@@ -145,7 +145,7 @@ def per_uav_segments(traj: Trajectory, rel_tol: float = 1e-12):
     """Per UAV ``(t0_s (M,), t1_s (M,), coeffs (M, 4, 3))``: the shared pieces with consecutive pieces that are
     one polynomial (a hover, a cruise split by another UAV's breakpoint) merged -- but never across an instant
     at which the UAV stops and moves on (braking into a slot and accelerating back out can be one parabola; the
-    stop is a waypoint the exports and replays need)."""
+    stop is a waypoint the exports and replays need). Zero-length pieces give no segment."""
     out = []
     h = traj.durations_s
     for i in range(traj.n_uavs):
@@ -163,6 +163,11 @@ def per_uav_segments(traj: Trajectory, rel_tol: float = 1e-12):
             cont[1:] = (np.abs(shifted - c[1:]).max(axis=(1, 2)) <= rel_tol * scale) & ~(moving & at_rest)
         starts = np.flatnonzero(~cont)
         ends = np.append(starts[1:], traj.n_pieces)
+        # zero-length pieces (a hold of 0 s between two stages) carry no motion: no segment of their own
+        keep = traj.times_s[ends] > traj.times_s[starts]
+        if not keep.any():
+            keep[0] = True
+        starts, ends = starts[keep], ends[keep]
         out.append((traj.times_s[starts].copy(), traj.times_s[ends].copy(), c[starts].copy()))
     return out
 
