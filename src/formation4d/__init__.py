@@ -12,7 +12,7 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
     * ``dense`` -- ``assign``: the exact solver (scipy), handing big fleets to ``sparse``
-    * ``sparse`` -- certified sparse column generation for thousands of UAVs (lapx)
+    * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx)
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
 * ``avoidance/``  -- one stage's straight moves turned into a timed motion
