@@ -76,9 +76,10 @@ def uav_waypoints(times_s: np.ndarray, positions_m: np.ndarray, keep_times=(), t
     # predicted position at k from the legs before and after
     t_prev, t_mid, t_next = times_s[:-2], times_s[1:-1], times_s[2:]
     forced = np.isin(t_mid, keep_t) if len(keep_t) else np.zeros(len(t_mid), bool)
+    span = t_next - t_prev  # zero where grid instants repeat (a 0 s hold): the point must equal its predecessor
+    f = (np.where(span > 0, t_mid - t_prev, 0.0) / np.where(span > 0, span, 1.0))[:, None]
     for i in range(n):
         p = positions_m[i]
-        f = ((t_mid - t_prev) / (t_next - t_prev))[:, None]
         predicted = p[:-2] + f * (p[2:] - p[:-2])
         collinear = np.linalg.norm(predicted - p[1:-1], axis=1) <= tol_m
         keep = np.ones(k, bool)
