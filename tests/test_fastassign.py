@@ -185,8 +185,10 @@ def test_one_and_two_uavs():
 def test_bad_input():
     with pytest.raises(InputError, match=r"^assign_fast: unknown cost 'cube', expected one of distance, squared$"):
         assign_fast([[0, 0, 0]], [[1, 0, 0]], "cube")
-    with pytest.raises(InputError, match=r"^assign_fast: expected as many slots as UAVs, got 1 slots for 2 UAVs$"):
-        assign_fast([[0, 0, 0], [1, 1, 1]], [[1, 0, 0]])
+    with pytest.raises(InputError, match=r"^assign_fast: no slots$"):
+        assign_fast([[0, 0, 0], [1, 1, 1]], np.zeros((0, 3)))
+    with pytest.raises(InputError, match=r"^assign_fast: expected starts and goals of shape \(N, 3\)"):
+        assign_fast([[0, 0, 0], [1, 1, 1]], [[1, 0]])
     with pytest.raises(InputError, match=r"^assign_fast: starts and goals must be finite numbers$"):
         assign_fast([[0, 0, np.nan]], [[1, 0, 0]])
 
@@ -226,3 +228,168 @@ def test_plan_lands_the_fleet_back_on_its_proof():
     up, down = (s.assignment.certificate for s in pl.stages)
     assert up.method == "column-generation" and down.method == "warm-start" and down.optimal
     assert pl.report.ok
+
+
+# ------------------------------------------------------------------------------ rectangular (spares / empty slots)
+
+
+def lsa_rect(a, b, cost):
+    """scipy's rectangular optimum: (total, slot_of_uav with -1 for spares)."""
+    c = dense_cost(a, b, cost)
+    r, s = linear_sum_assignment(c)
+    perm = np.full(len(a), -1)
+    perm[r] = s
+    return float(c[r, s].sum()), perm
+
+
+def rect_instance(kind, n, m, seed):
+    """n UAVs, m slots."""
+    rng = np.random.default_rng(seed)
+    if kind == "planar":
+        return rng.uniform(0, 50, (n, 2)) @ np.eye(2, 3), rng.uniform(20, 70, (m, 2)) @ np.eye(2, 3) + [0, 0, 15]
+    if kind == "box3d":
+        return rng.uniform(0, 30, (n, 3)), rng.uniform(0, 30, (m, 3)) + [10, 0, 5]
+    if kind == "sphere":  # ground grid -> sphere with fewer or more slots
+        r = math.sqrt(m * 9 / (4 * math.pi))
+        return f4d.grid(n, 3.0, altitude_m=0), f4d.sphere(m, r, altitude_m=r + 10)
+    raise ValueError(kind)
+
+
+def check_rect(a, b, r, cost):
+    n, m = len(a), len(b)
+    opt, _ = lsa_rect(a, b, cost)
+    perm = np.asarray(r.slot_of_uav)
+    assert perm.shape == (n,) and perm.dtype == np.int64 and not r.slot_of_uav.flags.writeable
+    used = perm[perm >= 0]
+    assert len(used) == min(n, m) and len(np.unique(used)) == len(used) and used.max() < m
+    assert r.optimal and r.gap == 0.0
+    assert r.total_cost == pytest.approx(opt, rel=1e-9)
+    assert r.total_cost == pytest.approx(float(dense_cost(a, b, cost)[perm >= 0, used].sum()), rel=1e-12)
+    assert r.lower_bound <= opt * (1 + 1e-12) + 1e-9
+    assert r.lower_bound == pytest.approx(opt, rel=1e-9)
+
+
+RECT_CASES = [("planar", 150, 120, 1), ("planar", 120, 150, 2), ("box3d", 300, 297, 3), ("box3d", 297, 300, 4),
+              ("box3d", 200, 100, 5), ("sphere", 700, 640, 6), ("sphere", 400, 480, 7)]
+
+
+@pytest.mark.parametrize("solver", ["ortools", "lapmod", "dummies"])
+@pytest.mark.parametrize("cost", ["squared", "distance"])
+@pytest.mark.parametrize("kind,n,m,seed", RECT_CASES)
+def test_rectangular_matches_scipy_optimum(kind, n, m, seed, cost, solver, monkeypatch):
+    """Spares (m < n) and empty slots (m > n): the certified total is scipy's rectangular optimum. ``lapmod``:
+    OR-tools absent (scipy's exact sparse solver on the candidates); ``dummies``: the assignment solver with
+    explicit dummy columns instead of the min-cost flow."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    use_solver(monkeypatch, "lapmod" if solver == "lapmod" else "ortools")
+    if solver == "dummies":
+        monkeypatch.setattr(fa, "_RECT_SOLVER", "dummies")
+    a, b = rect_instance(kind, n, m, seed)
+    r = assign_fast(a, b, cost, dense_max=0)
+    assert r.method == "column-generation"
+    check_rect(a, b, r, cost)
+
+
+def test_rectangular_coarse_integers_fall_back_to_the_exact_solver(monkeypatch):
+    """OR-tools on 8 integer levels is often suboptimal in float: the sweep refuses it, scipy solves exactly."""
+    pytest.importorskip("ortools")
+    monkeypatch.setattr(fa, "_BASE", 40)
+    monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
+    calls = {"scipy": 0}
+    real = fa._scipy_rect_solve
+
+    def counted(*a):
+        calls["scipy"] += 1
+        return real(*a)
+
+    monkeypatch.setattr(fa, "_scipy_rect_solve", counted)
+    for n, m in ((300, 280), (280, 300)):
+        a, b = rect_instance("box3d", n, m, 9)
+        check_rect(a, b, assign_fast(a, b, "squared", dense_max=0), "squared")
+    assert calls["scipy"] > 0
+
+
+@pytest.mark.parametrize("cost", ["squared", "distance"])
+def test_rectangular_duals_certify_over_all_pairs(cost, monkeypatch):
+    """The returned duals are a certificate: u_i = min(min_j c_ij + p_j, pD) over the full matrix, attained at
+    every row's own column (or the dummy), and the bound from them is the optimum."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    a, b = rect_instance("box3d", 250, 230, 8)
+    r = assign_fast(a, b, cost, dense_max=0)
+    c = dense_cost(a, b, cost)
+    u = np.minimum((c + r.prices[None, :]).min(axis=1), r.dummy_price)
+    assert np.allclose(u, r.row_duals, rtol=0, atol=1e-9 * c.max())
+    j = np.maximum(r.slot_of_uav, 0)
+    own = np.where(r.slot_of_uav >= 0, c[np.arange(len(a)), j] + r.prices[j], r.dummy_price)
+    assert np.allclose(own, u, rtol=0, atol=1e-9 * c.max())
+    lb = u.sum() - r.prices.sum() - (len(a) - len(b)) * r.dummy_price
+    assert lb == pytest.approx(lsa_rect(a, b, cost)[0], rel=1e-9)
+
+
+def test_rectangular_constant_axes_respect_the_unmatched_side(monkeypatch):
+    """Ground starts (every UAV at z = 0), airborne partial formations: a slot's altitude is a constant per slot.
+    With more slots than UAVs (some stay empty) it decides WHICH slots are filled, so it cannot simply be dropped
+    (dropping it would fill high slots as readily as low ones); with fewer slots it can. And a formation at one
+    altitude flown from UAVs at several altitudes: a constant per UAV, which decides which UAVs are spares."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    rng = np.random.default_rng(3)
+    ground = np.column_stack([rng.uniform(0, 40, (300, 2)), np.zeros(300)])
+    slots = np.column_stack([rng.uniform(0, 40, (360, 2)), rng.choice([10.0, 30.0, 60.0], 360)])
+    for n_slots in (360, 260):  # empty slots (the altitude matters), spares (it does not)
+        b = slots[:n_slots]
+        r = assign_fast(ground, b, "squared", dense_max=0)
+        check_rect(ground, b, r, "squared")
+    # the naive drop of z is wrong on this instance: it is not the optimum
+    _, perm_naive = lsa_rect(ground[:, :2], slots[:, :2], "squared")
+    naive_total = float(dense_cost(ground, slots, "squared")[np.arange(300), perm_naive].sum())
+    assert naive_total > lsa_rect(ground, slots, "squared")[0] * (1 + 1e-6)
+    # UAVs at three altitudes to a formation at 40 m with fewer slots: the UAV altitude picks the spares
+    air = np.column_stack([rng.uniform(0, 40, (300, 2)), rng.choice([0.0, 20.0, 35.0], 300)])
+    level = np.column_stack([rng.uniform(0, 40, (240, 2)), np.full(240, 40.0)])
+    check_rect(air, level, assign_fast(air, level, "squared", dense_max=0), "squared")
+    check_rect(air, np.vstack([level, level[:80] + [0.5, 0.5, 0]]),
+               assign_fast(air, np.vstack([level, level[:80] + [0.5, 0.5, 0]]), "squared", dense_max=0), "squared")
+    _, perm_naive = lsa_rect(air[:, :2], level[:, :2], "squared")
+    on = perm_naive >= 0
+    naive_total = float(dense_cost(air, level, "squared")[on, perm_naive[on]].sum())
+    assert naive_total > lsa_rect(air, level, "squared")[0] * (1 + 1e-6)
+
+
+def test_rectangular_small_and_uncertified_go_dense(monkeypatch):
+    a, b = rect_instance("box3d", 120, 100, 1)
+    r = assign_fast(a, b, "squared")  # below dense_max
+    assert r.method == "dense"
+    check_rect(a, b, r, "squared")
+    monkeypatch.setattr(fa, "_BASE", 1000)
+    r = assign_fast(a, b, "squared", dense_max=0, k=1, max_iterations=1)  # one round, one candidate per row
+    check_rect(a, b, r, "squared")
+    assert r.method == "column-generation+dense" and r.iterations == 1  # not certified: the exact dense solve
+    monkeypatch.setattr(fa, "_DENSE_MAX_PAIRS", 100)  # ... unless it does not fit: the honest gap
+    r = assign_fast(a, b, "squared", dense_max=0, k=1, max_iterations=1)
+    opt, _ = lsa_rect(a, b, "squared")
+    assert not r.optimal and not r.swap_stable and r.gap > 0
+    assert r.lower_bound <= opt * (1 + 1e-12) and r.total_cost >= opt * (1 - 1e-12)
+    assert r.gap >= (r.total_cost - opt) / r.total_cost - 1e-12
+
+
+def test_assign_routes_rectangular_fleets_to_the_sparse_solver(monkeypatch):
+    """dense.assign above DENSE_MAX_N: the sparse path, same total, spares and empty slots as scipy's; and the
+    old refusal above RECTANGULAR_MAX_PAIRS applies only without the sparse solver."""
+    import formation4d.assignment.dense as dense
+
+    monkeypatch.setattr(fa, "_BASE", 40)
+    monkeypatch.setattr(dense, "DENSE_MAX_N", 100)
+    for n, m in ((260, 240), (240, 260)):
+        a, b = rect_instance("sphere", n, m, 0)
+        got = dense.assign(a, b, "squared")
+        assert got.certificate is not None and got.certificate.method == "column-generation"
+        opt, _ = lsa_rect(a, b, "squared")
+        assert got.optimal and got.gap == 0.0 and got.n_slots == m
+        assert got.total_squared_m2 == pytest.approx(opt, rel=1e-9)
+        assert len(got.spares) == max(0, n - m) and len(got.empty_slots) == max(0, m - n)
+    monkeypatch.setattr(dense, "RECTANGULAR_MAX_PAIRS", 1000)
+    a, b = rect_instance("box3d", 150, 140, 0)
+    assert dense.assign(a, b, "squared").optimal  # sparse: no refusal
+    monkeypatch.setattr(dense, "_have_ortools", lambda: False)
+    with pytest.raises(InputError, match=r"without lapx and OR-tools"):
+        dense.assign(a, b, "squared")

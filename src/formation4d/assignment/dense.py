@@ -16,8 +16,9 @@ from .costs import COSTS, Assignment, assignment_from_permutation, cost_matrix
 __all__ = ["DENSE_MAX_N", "RECTANGULAR_MAX_PAIRS", "assign", "load_solver"]
 
 RECTANGULAR_MAX_PAIRS = 50_000_000
-"""Formations with more or fewer slots than UAVs are solved densely (the sparse solver is square only): at most
-this many UAV-slot pairs (400 MB of costs)."""
+"""Formations with more or fewer slots than UAVs are solved densely when the sparse solver cannot run (lapx or
+OR-tools missing) or the fleet is small (at most ``DENSE_MAX_N`` UAVs): at most this many UAV-slot pairs
+(400 MB of costs). Above it the sparse solver is the only one."""
 
 
 DENSE_MAX_N = 600
@@ -34,11 +35,28 @@ def _have_lapx() -> bool:
     return True
 
 
+def _have_ortools() -> bool:
+    try:
+        from ortools.graph.python import min_cost_flow  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _sparse_rectangular(n_uavs: int, too_big: bool) -> bool:
+    """Whether a rectangular problem of ``n_uavs`` UAVs goes to the sparse solver: above ``DENSE_MAX_N`` UAVs or
+    ``RECTANGULAR_MAX_PAIRS`` pairs, when lapx and OR-tools are installed."""
+    return (n_uavs > DENSE_MAX_N or too_big) and _have_lapx() and _have_ortools()
+
+
 def load_solver(n: int) -> None:
     """Import the solver a fleet of ``n`` UAVs will use (scipy.optimize takes ~0.1 s to import), so that callers
     timing :func:`assign` measure solving, not importing."""
     if n > DENSE_MAX_N and _have_lapx():
         from . import sparse  # noqa: F401
+        from scipy.sparse.csgraph import min_weight_full_bipartite_matching  # noqa: F401  (rectangular fallback)
+        if _have_ortools():
+            from ortools.graph.python import min_cost_flow  # noqa: F401
     else:
         from scipy.optimize import linear_sum_assignment  # noqa: F401
 
@@ -56,10 +74,18 @@ def assign(starts, goals, cost: str = "squared", previous=None) -> Assignment:
         raise InputError(f"assignment: expected (N, 3) UAVs and (M, 3) slots, got {starts.shape} and {goals.shape}")
     if cost not in COSTS:
         raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
-    if len(starts) != len(goals) and len(starts) * len(goals) > RECTANGULAR_MAX_PAIRS:
-        raise InputError(f"assignment: {len(starts)} UAVs to {len(goals)} slots is {len(starts) * len(goals):,} pairs; "
-                         f"formations with more or fewer slots than UAVs are solved densely, at most "
-                         f"{RECTANGULAR_MAX_PAIRS:,} pairs")
+    if len(starts) != len(goals) and len(goals) and len(starts):
+        big = len(starts) * len(goals) > RECTANGULAR_MAX_PAIRS
+        if _sparse_rectangular(len(starts), big):  # certified sparse (dense inside if uncertified and it fits)
+            from .sparse import assign_fast
+
+            r = assign_fast(starts, goals, cost, dense_max=DENSE_MAX_N)
+            return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap, r)
+        if big:
+            raise InputError(f"assignment: {len(starts)} UAVs to {len(goals)} slots is "
+                             f"{len(starts) * len(goals):,} pairs; without lapx and OR-tools, formations with "
+                             f"more or fewer slots than UAVs are solved densely, at most "
+                             f"{RECTANGULAR_MAX_PAIRS:,} pairs")
     if len(starts) == len(goals) and len(starts) > DENSE_MAX_N and _have_lapx():
         from .sparse import assign_fast, reverse_warm_start
 

@@ -64,11 +64,11 @@ class FastAssignment:
     """Result of :func:`assign_fast`; UAVs and slots 0-based."""
 
     slot_of_uav: np.ndarray
-    """(N,) int64: UAV i flies to slot ``slot_of_uav[i]``."""
+    """(N,) int64: UAV i flies to slot ``slot_of_uav[i]``; -1 for a spare (fewer slots than UAVs)."""
     cost: str
     """``"squared"`` or ``"distance"``."""
     total_cost: float
-    """Sum of the cost over UAVs (m^2 for squared, m for distance)."""
+    """Sum of the cost over the UAVs that fly to a slot (m^2 for squared, m for distance)."""
     lower_bound: float
     """Proven lower bound on the optimum (LP dual bound), in the same unit."""
     optimal: bool
@@ -88,6 +88,11 @@ class FastAssignment:
     UAV's own slot), in the problem's own coordinates; None for the dense and trivial paths."""
     prices: np.ndarray | None = None
     """(N,) the certificate's column prices ``p``."""
+    dummy_price: float | None = None
+    """Rectangular problems: the price ``pD`` of the dummy side, in the orientation solved (rows = the larger
+    side: UAVs when there are spares, slots when some stay empty; :attr:`row_duals` and :attr:`prices` are then
+    that orientation's row duals (length max(N, M)) and column prices (length min(N, M)), with
+    ``u_i = min(min_j c_ij + p_j, pD)``); None for square problems."""
 
 
 # ----------------------------------------------------------------------------------------------- costs
@@ -99,11 +104,12 @@ def _pair_cost(A, B, rows, cols, cost):
 
 
 def assignment_cost(starts, goals, slot_of_uav, cost: str = "squared") -> float:
-    """Total cost of an assignment."""
+    """Total cost of an assignment, over the UAVs with a slot (``-1``: a spare, no cost)."""
     A = np.asarray(starts, float)
     B = np.asarray(goals, float)
     perm = np.asarray(slot_of_uav)
-    return float(_pair_cost(A, B, np.arange(len(A)), perm, cost).sum())
+    on = np.flatnonzero(perm >= 0)
+    return float(_pair_cost(A, B, on, perm[on], cost).sum())
 
 
 def _chunks(n_rows, n_cols):
@@ -388,6 +394,236 @@ def _initial_prices(A, B, cost, k, scale, deadline):
     return -v
 
 
+# ------------------------------------------------------------------------ rectangular: more rows than columns
+#
+# n rows, m < n columns, every column matched, n - m rows unmatched (``sig = -1``) at a cost ``dD_i`` (0 in the
+# problem as posed; -f_i once a row constant f_i is dropped from row i's real edges): the square problem with
+# n - m dummy columns, kept as ONE dummy column D of capacity n - m and price ``pD``. Row duals
+# ``u_i = min(min_j c_ij + p_j, pD + dD_i)``; for ANY (p, pD), ``sum_i u_i - sum_j p_j - (n - m) pD`` is a lower
+# bound on the optimum (LP duality: every feasible assignment's cost is
+# ``sum_matched (c_ij + p_j) + sum_unmatched (dD_i + pD) - sum_j p_j - (n - m) pD``, each term >= its row's u_i).
+
+
+def _rect_pD(u_real, dD, m):
+    """The dummy price that leaves exactly the n - m rows with the largest ``u_real - dD`` unmatched: the
+    (m+1)-th smallest (any value between the m-th and (m+1)-th would do; prices only fall in the sweep)."""
+    return float(np.partition(u_real - dD, m)[m])
+
+
+def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale):
+    """Prices ``(p, pD)`` complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on D).
+
+    The sweep of :func:`_duals` over columns and the dummy: matched row i lowers ``p[sig(i)]`` to
+    ``u_i - c_i,sig(i)``, every unmatched row lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over
+    the rows it holds), with ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its
+    dummy edge (every row has one). Prices decrease monotonically to the largest feasible
+    ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
+    negative cycle). Returns None otherwise."""
+    by_col = np.argsort(cols, kind="stable")
+    col_ptr = np.searchsorted(cols[by_col], np.arange(m + 1))
+    rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
+    p = p0.copy()
+    pD = float(pD0)
+    matched = sig >= 0
+    onsig = cols == sig[rows]
+    csig = np.array(dD, dtype=float)  # the matched edge's cost per row; the dummy edge's for unmatched rows
+    csig[rows[onsig]] = c_edge[onsig]
+    tol = 1e-13 * scale
+    u = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, np.arange(n))), pD + dD)
+    touched = np.arange(n)
+    for _ in range(n + m + 2):
+        cand = u[touched] - csig[touched]
+        mt = matched[touched]
+        tm, cm = touched[mt], cand[mt]
+        better = cm < p[sig[tm]] - tol
+        spare_cand = cand[~mt]
+        new_pD = float(spare_cand.min()) if len(spare_cand) else pD
+        d_falls = new_pD < pD - tol
+        if not better.any() and not d_falls:
+            return p, pD
+        changed = sig[tm[better]]
+        p[changed] = cm[better]
+        mark = np.zeros(n, dtype=bool)
+        if len(changed):
+            flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
+            r = rows_by_col[flat]
+            np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
+            mark[r] = True
+        if d_falls:  # every row's dummy edge got cheaper; only rows whose minimum it now is change
+            pD = new_pD
+            mark |= u > pD + dD
+            np.minimum(u, pD + dD, out=u)
+        touched = np.flatnonzero(mark)
+    return None
+
+
+def _ortools_flow_solve(n, m, rows, cols, red, red_d):
+    """OR-tools' cost-scaling min-cost flow on the candidate edges plus one dummy node of demand n - m that every
+    row can reach at cost ``red_d[i]`` (integer-rounded like :func:`_ortools_solve`; the caller proves the
+    answer in float). Returns ``sig`` (-1 for rows on the dummy) or None."""
+    from ortools.graph.python import min_cost_flow
+
+    top = float(max(red.max(), red_d.max()))
+    levels = _ortools_levels(n + m + 1)
+    f = levels / top if top > 0 else 0.0
+    ic = np.rint(np.concatenate([red, red_d]) * f).astype(np.int64)
+    tails = np.concatenate([rows, np.arange(n)]).astype(np.int32)
+    heads = np.concatenate([n + cols, np.full(n, n + m)]).astype(np.int32)
+    g = min_cost_flow.SimpleMinCostFlow()
+    g.add_arcs_with_capacity_and_unit_cost(tails, heads, np.ones(len(tails), np.int64), ic)
+    supply = np.concatenate([np.ones(n, np.int64), -np.ones(m, np.int64), [-(n - m)]])
+    g.set_nodes_supplies(np.arange(n + m + 1, dtype=np.int32), supply)
+    if g.solve() != g.OPTIMAL:
+        return None
+    flow = g.flows(np.arange(len(rows), dtype=np.int32))
+    sig = np.full(n, -1, dtype=np.int64)
+    on = flow > 0
+    sig[rows[on]] = cols[on]
+    return sig
+
+
+def _ortools_dummy_solve(n, m, rows, cols, red, red_d, spares=None):
+    """The same restricted problem by OR-tools' assignment solver with n - m explicit dummy columns, each joined
+    to the ``spares`` rows (default: the 2 (n - m) + 16 rows with the cheapest dummy edge, plus the rows a
+    rank matching leaves over); an alternative to :func:`_ortools_flow_solve`, kept for the benchmark."""
+    from ortools.graph.python import linear_sum_assignment
+
+    d = n - m
+    if spares is None:
+        spares = np.argsort(red_d, kind="stable")[:min(n, 2 * d + 16)]
+    top = float(max(red.max(), red_d.max()))
+    f = _ortools_levels(n) / top if top > 0 else 0.0
+    sr = np.repeat(spares, d)
+    sc = np.tile(np.arange(m, n), len(spares))
+    a = linear_sum_assignment.SimpleLinearSumAssignment()
+    a.add_arcs_with_cost(np.concatenate([rows, sr]).astype(np.int64), np.concatenate([cols, sc]).astype(np.int64),
+                         np.rint(np.concatenate([red, red_d[sr]]) * f).astype(np.int64))
+    if a.solve() != a.OPTIMAL:
+        return None
+    sig = np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
+    sig[sig >= m] = -1
+    return sig
+
+
+def _scipy_rect_solve(n, m, rows, cols, w):
+    """Exact restricted optimum in float: scipy's sparse Jonker-Volgenant (LAPJVsp) on the transposed
+    candidate graph (m columns x n rows, every column matched, the unmatched rows on the dummy). ``w`` is the
+    edge cost minus its row's dummy cost (the unmatched rows' dummy costs then add the same sum to every
+    matching), plus any per-column constants (every column is matched once)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+    w = w - w.min() + 1.0  # strictly positive: zeros would read as missing edges
+    g = csr_matrix((w, (cols, rows)), shape=(m, n))
+    ci, ri = min_weight_full_bipartite_matching(g)
+    sig = np.full(n, -1, dtype=np.int64)
+    sig[ri] = ci
+    return sig
+
+
+_RECT_SOLVER = "flow"  # "flow" (min-cost flow, one dummy node) or "dummies" (assignment, explicit dummies)
+
+
+def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
+    """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`:
+    OR-tools (min-cost flow) proved in float by :func:`_rect_duals`, scipy's exact sparse solver otherwise."""
+    red = c_edge + p[cols] - u_edge[rows]
+    red_d = pD + dD - u_edge
+    lo = min(0.0, red.min(), red_d.min())
+    if _have_ortools():
+        solve = _ortools_flow_solve if _RECT_SOLVER == "flow" else _ortools_dummy_solve
+        sig = solve(n, m, rows, cols, red - lo, red_d - lo)
+        if sig is not None and int((sig >= 0).sum()) == m:
+            res = _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale)
+            if res is not None:
+                return sig, res
+    sig = _scipy_rect_solve(n, m, rows, cols, c_edge - dD[rows] + p[cols])
+    return sig, _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale)
+
+
+@dataclass
+class _RectState:
+    sig: np.ndarray
+    p: np.ndarray
+    pD: float
+    u: np.ndarray
+    lb: float
+    cost: float
+    certified: bool
+    iterations: int
+
+
+def _rect_column_generation(A, B, dD, cost, p, pD, k, max_iter, deadline, scale):
+    """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
+    section comment); the certificate of the module docstring with the dummy column beside the real ones."""
+    n, m = len(A), len(B)
+    ar = np.arange(n)
+    idx, val = _row_best(A, B, p, k, cost)
+    keys = [np.repeat(ar, idx.shape[1]) * m + idx.ravel()]
+    u = np.minimum(val.min(axis=1), pD + dD)
+    ridx, _ = _row_best(B, A, -u, k, cost)  # each column's k best rows under the row duals
+    keys.append(ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]))
+    # a feasible restricted problem: columns matched to distinct rows by rank along the widest axis
+    axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
+    ra = np.argsort(A[:, axis], kind="stable")
+    rb = np.argsort(B[:, axis], kind="stable")
+    keys.append(ra[(np.arange(m) * n) // m] * m + rb)
+    key = np.unique(np.concatenate(keys))
+    best = None
+    it = 0
+    while True:
+        it += 1
+        rows = key // m
+        cols = key % m
+        c_edge = _pair_cost(A, B, rows, cols, cost)
+        u_edge = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, ar)), pD + dD)
+        sig, res = _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale)
+        if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
+            p, pD = res
+        on = sig >= 0
+        own = pD + dD
+        c_on = _pair_cost(A, B, ar[on], sig[on], cost)
+        own[on] = c_on + p[sig[on]]
+        total = float(c_on.sum() + dD[~on].sum())
+        u_real, _ = _row_min(A, B, p, cost)
+        u = np.minimum(u_real, pD + dD)
+        lb = float(u.sum() - p.sum() - (n - m) * pD)
+        slack = own - u
+        certified = bool(np.all(slack <= 1e-12 * scale))
+        if best is None or total < best.cost or (total == best.cost and lb > best.lb):
+            best = _RectState(sig, p.copy(), pD, u, max(lb, best.lb if best else -np.inf), total, certified, it)
+        else:
+            best.lb = max(best.lb, lb)
+        if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+            best.iterations = it
+            return best
+        bad = np.flatnonzero(slack > 1e-12 * scale)
+        uidx, _ = _row_best(A[bad], B, p, k, cost)
+        key = np.union1d(key, np.repeat(bad, uidx.shape[1]) * m + uidx.ravel())
+
+
+def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
+    """Column prices for n > m from a half-size subsample of rows and of columns (so the dummy count halves
+    too), recursively as :func:`_initial_prices`; the dummy price then leaves the n - m rows with the largest
+    row minima unmatched (:func:`_rect_pD`)."""
+    n, m = len(A), len(B)
+    if m <= _BASE:
+        p = np.zeros(m)
+    else:
+        step = int(round(1 / _RATIO))
+        ra = _morton_order(A)[::step]
+        As, Bs, dDs = A[ra], B[_morton_order(B)[::step]], dD[ra]
+        if len(As) == len(Bs):  # the subsample came out square (its rows' dummy costs do not matter then)
+            ps = _initial_prices(As, Bs, cost, k, scale, deadline)
+            us = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale).u
+        else:
+            ps, pDs = _rect_initial_prices(As, Bs, dDs, cost, k, scale, deadline)
+            us = _rect_column_generation(As, Bs, dDs, cost, ps, pDs, k, _COARSE_ITERS, deadline, scale).u
+        v, _ = _row_min(B, As, -us, cost)  # c-transform, as in _initial_prices
+        p = -v
+    return p, _rect_pD(_row_min(A, B, p, cost)[0], dD, m)
+
+
 # ------------------------------------------------------------------------------------------ swap repair
 
 
@@ -442,17 +678,19 @@ def _scale(A, B, cost):
     return diam * diam if cost == "squared" else diam
 
 
-def _validate(starts, goals, cost):
+def _validate(starts, goals, cost, square=True):
     if cost not in COSTS:
         raise InputError(f"assign_fast: unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
     A = np.asarray(starts, dtype=float)
     B = np.asarray(goals, dtype=float)
     if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[1] or A.shape[1] == 0:
         raise InputError(f"assign_fast: expected starts and goals of shape (N, 3), got {A.shape} and {B.shape}")
-    if len(A) != len(B):
+    if square and len(A) != len(B):
         raise InputError(f"assign_fast: expected as many slots as UAVs, got {len(B)} slots for {len(A)} UAVs")
     if len(A) == 0:
         raise InputError("assign_fast: no UAVs")
+    if len(B) == 0:
+        raise InputError("assign_fast: no slots")
     if not (np.isfinite(A).all() and np.isfinite(B).all()):
         raise InputError("assign_fast: starts and goals must be finite numbers")
     return A, B
@@ -464,7 +702,10 @@ def _reduce_axes(A, B, cost):
 
 
 def _reduction(A, B, cost):
-    """(reduced A, reduced B, row constants f, column constants g): ``c = c_reduced + f_i + g_j``."""
+    """(reduced A, reduced B, row constants f, column constants g): ``c = c_reduced + f_i + g_j``.
+
+    Dropping them is exact for a square problem (every row and every column is matched once); a rectangular one
+    keeps the row constants of its unmatched rows on their dummy edges (:func:`_assign_rect`)."""
     f, g = np.zeros(len(A)), np.zeros(len(B))
     if cost != "squared":
         return A, B, f, g
@@ -506,9 +747,74 @@ def reverse_warm_start(prev_starts, prev_goals, prev: FastAssignment, starts, go
     return perm, -np.asarray(prev.row_duals, float)[r]
 
 
+_DENSE_MAX_PAIRS = 50_000_000  # the rectangular dense fallback's limit (400 MB of costs; dense.RECTANGULAR_MAX_PAIRS)
+
+
+def _dense_rect(A, B, cost):
+    """scipy's exact rectangular solve: (slot_of_uav with -1 for spares, its total)."""
+    from scipy.optimize import linear_sum_assignment
+
+    c = cost_matrix(A, B, cost)
+    r, s = linear_sum_assignment(c)
+    perm = np.full(len(A), -1, dtype=np.int64)
+    perm[r] = s
+    return perm, float(c[r, s].sum())
+
+
+def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> FastAssignment:
+    """:func:`assign_fast` for N != M (module docstring, "Rectangular problems")."""
+    n_uav, n_slot = len(A), len(B)
+
+    def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None, None)):
+        perm = np.asarray(perm, dtype=np.int64)
+        total = assignment_cost(A, B, perm, cost)
+        lb = min(float(lb), total) if optimal else float(lb)
+        gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
+        perm.setflags(write=False)
+        return FastAssignment(perm, cost, total, lb, bool(optimal), float(gap), int(iterations),
+                              time.perf_counter() - t0, method, bool(swap_stable), *duals)
+
+    fits = n_uav * n_slot <= _DENSE_MAX_PAIRS
+    if min(n_uav, n_slot) <= max(dense_max, 2) and fits:
+        perm, total = _dense_rect(A, B, cost)
+        return finish(perm, total, True, 0, "dense", True)
+    spares = n_uav > n_slot
+    R, C = (A, B) if spares else (B, A)  # rows: the larger side (every column is matched)
+    # constant axes: a column constant g_j is paid once per column in every assignment, so it is dropped; a row
+    # constant f_i only by the matched rows, so it is subtracted from ALL of row i's edges, its dummy edge
+    # included (dummy cost -f_i): every assignment then changes by sum_i f_i, and the row minima over real
+    # columns stay exact nearest-neighbour queries in the reduced coordinates
+    Rr, Cr, f, g = _reduction(R, C, cost)
+    dD = -f
+    scale = _scale(Rr, Cr, cost)
+    deadline = None if max_seconds is None else t0 + max_seconds
+    p0, pD0 = _rect_initial_prices(Rr, Cr, dD, cost, k, scale, deadline)
+    st = _rect_column_generation(Rr, Cr, dD, cost, p0, pD0, k, max_iterations, deadline, scale)
+    if spares:
+        perm = st.sig
+    else:  # rows were the slots
+        perm = np.full(n_uav, -1, dtype=np.int64)
+        on = np.flatnonzero(st.sig >= 0)
+        perm[st.sig[on]] = on
+    # the bound in the original coordinates: the reduction changed every assignment's cost by sum f + sum g
+    lb = st.lb + float(f.sum() + g.sum())
+    if st.certified:
+        return finish(perm, lb, True, st.iterations, "column-generation", True, (st.u + f, st.p - g, st.pD))
+    if fits:  # not certified within the budget: the exact dense solve when it fits
+        perm, total = _dense_rect(A, B, cost)
+        return finish(perm, total, True, st.iterations, "column-generation+dense", True)
+    return finish(perm, lb, False, st.iterations, "column-generation", False)
+
+
 def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterations: int = 30,
                 max_seconds: float | None = None, dense_max: int = _DENSE_MAX, warm=None) -> FastAssignment:
-    """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (N, 3), certified when possible.
+    """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (M, 3), certified when possible.
+
+    M < N: every slot gets one UAV, the other N - M are spares (``-1``); M > N: every UAV gets a slot, M - N stay
+    empty (module docstring, "Rectangular problems"; ``warm`` is ignored there). Rectangular problems with
+    ``min(N, M) <= dense_max`` (and at most 50 M pairs) are solved densely, and so are those the column
+    generation does not certify when they fit; otherwise such a result has ``optimal=False``, its proven gap and
+    ``swap_stable=False``.
 
     ``k``: candidate slots per UAV (and UAVs per slot) per round. ``max_iterations`` / ``max_seconds`` bound
     the column-generation loop; past them the best assignment is swap-stabilised and returned with its gap.
@@ -517,7 +823,9 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
     them over all pairs the answer is that (``method="warm-start"``), otherwise the prices seed the column
     generation. Deterministic."""
     t0 = time.perf_counter()
-    A, B = _validate(starts, goals, cost)
+    A, B = _validate(starts, goals, cost, square=False)
+    if len(A) != len(B):
+        return _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0)
     n = len(A)
     def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None)):
         perm = np.asarray(perm, dtype=np.int64)
