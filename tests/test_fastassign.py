@@ -273,17 +273,18 @@ RECT_CASES = [("planar", 150, 120, 1), ("planar", 120, 150, 2), ("box3d", 300, 2
               ("box3d", 200, 100, 5), ("sphere", 700, 640, 6), ("sphere", 400, 480, 7)]
 
 
-@pytest.mark.parametrize("solver", ["ortools", "lapmod", "dummies"])
+@pytest.mark.parametrize("solver", ["ortools", "lapmod", "flow", "dummies"])
 @pytest.mark.parametrize("cost", ["squared", "distance"])
 @pytest.mark.parametrize("kind,n,m,seed", RECT_CASES)
 def test_rectangular_matches_scipy_optimum(kind, n, m, seed, cost, solver, monkeypatch):
     """Spares (m < n) and empty slots (m > n): the certified total is scipy's rectangular optimum. ``lapmod``:
-    OR-tools absent (scipy's exact sparse solver on the candidates); ``dummies``: the assignment solver with
-    explicit dummy columns instead of the min-cost flow."""
+    OR-tools absent (scipy's exact sparse solver on the candidates); ``flow`` / ``dummies``: OR-tools' min-cost
+    flow / its assignment solver with explicit dummy columns, whatever the size (``ortools``: the default
+    choice)."""
     monkeypatch.setattr(fa, "_BASE", 40)
     use_solver(monkeypatch, "lapmod" if solver == "lapmod" else "ortools")
-    if solver == "dummies":
-        monkeypatch.setattr(fa, "_RECT_SOLVER", "dummies")
+    if solver in ("flow", "dummies"):
+        monkeypatch.setattr(fa, "_RECT_SOLVER", solver)
     a, b = rect_instance(kind, n, m, seed)
     r = assign_fast(a, b, cost, dense_max=0)
     assert r.method == "column-generation"

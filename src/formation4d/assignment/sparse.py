@@ -410,7 +410,7 @@ def _rect_pD(u_real, dD, m):
     return float(np.partition(u_real - dD, m)[m])
 
 
-def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale):
+def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale, max_sweeps=None):
     """Prices ``(p, pD)`` complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on D).
 
     The sweep of :func:`_duals` over columns and the dummy: matched row i lowers ``p[sig(i)]`` to
@@ -418,7 +418,8 @@ def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale):
     the rows it holds), with ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its
     dummy edge (every row has one). Prices decrease monotonically to the largest feasible
     ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
-    negative cycle). Returns None otherwise."""
+    negative cycle). Returns None otherwise, or after ``max_sweeps`` sweeps when given (a cheap refusal of an
+    answer believed suboptimal: a non-optimal ``sig`` runs the full n + m + 2, seconds at 16,000 rows)."""
     by_col = np.argsort(cols, kind="stable")
     col_ptr = np.searchsorted(cols[by_col], np.arange(m + 1))
     rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
@@ -431,7 +432,7 @@ def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale):
     tol = 1e-13 * scale
     u = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, np.arange(n))), pD + dD)
     touched = np.arange(n)
-    for _ in range(n + m + 2):
+    for _ in range(n + m + 2 if max_sweeps is None else min(n + m + 2, max_sweeps)):
         cand = u[touched] - csig[touched]
         mt = matched[touched]
         tm, cm = touched[mt], cand[mt]
@@ -457,16 +458,26 @@ def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale):
     return None
 
 
+def _integer_costs(red, levels):
+    """Non-negative float costs as integers in 0..levels for OR-tools, clipped at 16 times their 90th percentile:
+    a few long edges (the rank matching's, far spares') would otherwise set the scale and leave too few levels
+    for the near-ties of the optimum. Clipping changes only edges an optimum rarely uses; either way the answer
+    is then proved (or refused) in float by the dual sweep."""
+    cap = min(float(red.max()), 16.0 * float(np.quantile(red, 0.9)))
+    if not cap > 0:
+        cap = float(red.max())
+    if not cap > 0:
+        return np.zeros(len(red), np.int64)
+    return np.rint(np.minimum(red, cap) * (levels / cap)).astype(np.int64)
+
+
 def _ortools_flow_solve(n, m, rows, cols, red, red_d):
     """OR-tools' cost-scaling min-cost flow on the candidate edges plus one dummy node of demand n - m that every
-    row can reach at cost ``red_d[i]`` (integer-rounded like :func:`_ortools_solve`; the caller proves the
-    answer in float). Returns ``sig`` (-1 for rows on the dummy) or None."""
+    row can reach at cost ``red_d[i]`` (integer costs by :func:`_integer_costs`; the caller proves the answer in
+    float). Returns ``sig`` (-1 for rows on the dummy) or None."""
     from ortools.graph.python import min_cost_flow
 
-    top = float(max(red.max(), red_d.max()))
-    levels = _ortools_levels(n + m + 1)
-    f = levels / top if top > 0 else 0.0
-    ic = np.rint(np.concatenate([red, red_d]) * f).astype(np.int64)
+    ic = _integer_costs(np.concatenate([red, red_d]), _ortools_levels(n + m + 1))
     tails = np.concatenate([rows, np.arange(n)]).astype(np.int32)
     heads = np.concatenate([n + cols, np.full(n, n + m)]).astype(np.int32)
     g = min_cost_flow.SimpleMinCostFlow()
@@ -484,20 +495,20 @@ def _ortools_flow_solve(n, m, rows, cols, red, red_d):
 
 def _ortools_dummy_solve(n, m, rows, cols, red, red_d, spares=None):
     """The same restricted problem by OR-tools' assignment solver with n - m explicit dummy columns, each joined
-    to the ``spares`` rows (default: the 2 (n - m) + 16 rows with the cheapest dummy edge, plus the rows a
-    rank matching leaves over); an alternative to :func:`_ortools_flow_solve`, kept for the benchmark."""
+    to the ``spares`` rows (default: the 2 (n - m) + 16 rows with the cheapest dummy edge). Faster than the
+    flow when n - m is small (2 of 998 in a re-plan after two losses: 0.09 s against 0.13 s for the whole
+    solve), slower when it is large (benchmarks/assignment_rect.py). Returns ``sig`` or None (also when the
+    restriction leaves no perfect matching)."""
     from ortools.graph.python import linear_sum_assignment
 
     d = n - m
     if spares is None:
         spares = np.argsort(red_d, kind="stable")[:min(n, 2 * d + 16)]
-    top = float(max(red.max(), red_d.max()))
-    f = _ortools_levels(n) / top if top > 0 else 0.0
     sr = np.repeat(spares, d)
     sc = np.tile(np.arange(m, n), len(spares))
     a = linear_sum_assignment.SimpleLinearSumAssignment()
     a.add_arcs_with_cost(np.concatenate([rows, sr]).astype(np.int64), np.concatenate([cols, sc]).astype(np.int64),
-                         np.rint(np.concatenate([red, red_d[sr]]) * f).astype(np.int64))
+                         _integer_costs(np.concatenate([red, red_d[sr]]), _ortools_levels(n)))
     if a.solve() != a.OPTIMAL:
         return None
     sig = np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
@@ -521,7 +532,10 @@ def _scipy_rect_solve(n, m, rows, cols, w):
     return sig
 
 
-_RECT_SOLVER = "flow"  # "flow" (min-cost flow, one dummy node) or "dummies" (assignment, explicit dummies)
+_RECT_SOLVER = "auto"
+"""The restricted problem's OR-tools solver: ``"flow"`` (min-cost flow, one dummy node), ``"dummies"`` (assignment
+solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n - m) (2 (n - m) + 16), are at
+most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
 
 
 def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
@@ -531,12 +545,19 @@ def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
     red_d = pD + dD - u_edge
     lo = min(0.0, red.min(), red_d.min())
     if _have_ortools():
-        solve = _ortools_flow_solve if _RECT_SOLVER == "flow" else _ortools_dummy_solve
-        sig = solve(n, m, rows, cols, red - lo, red_d - lo)
-        if sig is not None and int((sig >= 0).sum()) == m:
-            res = _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale)
+        d = n - m
+        few = d * (2 * d + 16) <= len(rows) // 4
+        solvers = {"flow": [_ortools_flow_solve], "dummies": [_ortools_dummy_solve, _ortools_flow_solve],
+                   "auto": [_ortools_dummy_solve, _ortools_flow_solve] if few else [_ortools_flow_solve]}
+        for solve in solvers[_RECT_SOLVER]:
+            sig = solve(n, m, rows, cols, red - lo, red_d - lo)
+            if sig is None or int((sig >= 0).sum()) != m:
+                continue
+            res = _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale,
+                              max_sweeps=200 + int(20 * np.sqrt(n + m)))
             if res is not None:
                 return sig, res
+            break  # optimal for its integers but not in float: the exact solver
     sig = _scipy_rect_solve(n, m, rows, cols, c_edge - dD[rows] + p[cols])
     return sig, _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale)
 
