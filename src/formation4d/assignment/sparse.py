@@ -35,6 +35,26 @@ and returned with ``optimal=False`` and the proven relative ``gap`` to the optim
 
 Certificates are checked in floating point: "optimal" means every row attains its minimum within
 ``1e-12`` of the instance's cost scale, so the true relative gap is below about ``N * 1e-12``.
+
+**Rectangular problems** (M slots for N UAVs, M != N). The larger side becomes the rows (UAVs when there are
+spares, slots when some stay empty; the costs are symmetric), so every column is matched and |N - M| rows are
+not: the square problem with |N - M| identical dummy columns of cost 0, kept as ONE dummy column of capacity
+|N - M| with one price ``pD``. Row duals ``u_i = min(min_j c_ij + p_j, pD)``; for ANY ``(p, pD)``,
+``LB = sum_i u_i - sum_j p_j - |N - M| pD`` is a lower bound on the optimum, and the assignment is optimal when
+every row attains its ``u_i`` (an unmatched row: ``pD``). The row minima over the real columns are the same exact
+k-d tree queries, the dummy a constant. Prices: half-size subsamples of both sides (so of the dummies too),
+recursively, with ``pD`` the value that leaves the rows with the largest row minima unmatched. The restricted
+problem (candidate edges plus every row's dummy edge) is solved by OR-tools -- its min-cost flow with one dummy
+node of demand |N - M|, or, when the dummies are few, its assignment solver with explicit dummy columns joined
+to the likeliest unmatched rows -- and proved optimal in float by the dual sweep generalised to the dummy (its
+price is the minimum over the rows it holds); scipy's exact sparse LAPJVsp
+(``min_weight_full_bipartite_matching``, no dummies needed) solves it when that proof fails or OR-tools is absent.
+Constant axes: a column constant (every row point at the same coordinate) is paid once per column in every
+assignment and is dropped; a row constant ``f_i`` is paid only by matched rows, so it is subtracted from ALL of
+row i's edges including its dummy edge (dummy cost ``-f_i``: ``u_i = min(min_j c_ij + p_j, pD - f_i)``), which
+is exact -- ground starts flying to an airborne formation with more slots than UAVs (the slots' altitudes decide
+which stay empty) keep their 2D queries. Uncertified within the budget: the dense exact solve when N M is at
+most 50 M pairs, else the best assignment with ``optimal=False`` and its proven gap (not swap-stabilised).
 """
 
 from __future__ import annotations
