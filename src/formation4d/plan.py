@@ -288,7 +288,7 @@ def plan(
     kept = _check_prefix(prefix, n, holds, lost_after_formation if lost.any() else None)  # stages not planned
     load_solver(n)  # import time is not planning time
     if lost.any() or any(len(f) != n for f in checked[kept + 1:]):
-        load_solver(0)  # rectangular stages are solved densely: that solver too
+        load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
     solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
     current = scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), zk)
     occupied, bounds = [checked[0]], []  # planning works in the zone's metric (z x zk)
