@@ -3,6 +3,7 @@
     python benchmarks/scale.py                       # N = 100, 1000, 3000, 5000, 16000 + whole-run comparison
     python benchmarks/scale.py --sizes 100,1000 --cli-sizes 1000
     python benchmarks/scale.py --record                # N = 16000 with the default time law, per step
+    python benchmarks/scale.py --record --shifted      # ... landing on a shifted grid (no warm start)
 
 For each N (each in its own process, so peak memory is its own): assignment, avoidance and verification time,
 peak resident memory, and the speed-up of the verifier's broad phase over an all-pairs exact check of the same
@@ -167,16 +168,21 @@ RECORD_STEPS = (("makespan bound", "formation4d.plan", "makespan_bound"),
                 ("verification", "formation4d.plan", "verify_trajectory"))
 
 
-def record(n: int) -> dict:
+def record(n: int, shifted: bool = False) -> dict:
     """The record-size run: plan + verify of show(n) with the default (flyable) time law, and where the time
     goes. Assignment and avoidance times are the planner's own per-stage figures; the other steps are timed by
-    wrapping the functions plan() calls (only in this process)."""
+    wrapping the functions plan() calls (only in this process). ``shifted``: land on the grid moved by 1.5 m in
+    x and y (not the take-off spots, so the landing is not the take-off flown backwards)."""
     import importlib
+
+    import numpy as np
 
     import formation4d as f4d
     from formation4d.assignment import load_solver
 
     forms = show(n)
+    if shifted:
+        forms[2] = forms[2] + np.array([1.5, 1.5, 0.0])
     load_solver(n)
     spent = {name: 0.0 for name, *_ in RECORD_STEPS}
     for name, mod, fn in RECORD_STEPS:
@@ -204,13 +210,15 @@ def record(n: int) -> dict:
             "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
-def print_record(sizes, repeats):
-    print("record scale: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method and flyable time law "
-          "(3 m/s^2, 2 m/s^2); plan() wall time, each run in a fresh process")
+def print_record(sizes, repeats, shifted=False):
+    print("record scale: ground grid 3 m -> sphere -> ground grid" + (" shifted 1.5 m" if shifted else "")
+          + ", d_safe 2 m, default method and flyable time law (3 m/s^2, 2 m/s^2); plan() wall time, each run in a "
+          "fresh process")
     for n in sizes:
         runs = []
         for _ in range(repeats):
-            r = subprocess.run([sys.executable, __file__, "--record-one", str(n)], capture_output=True, text=True)
+            r = subprocess.run([sys.executable, __file__, "--record-one", str(n)] + (["--shifted"] if shifted else []),
+                               capture_output=True, text=True)
             if r.returncode:
                 print(f"  N={n} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
                 break
@@ -257,6 +265,8 @@ def main():
     ap.add_argument("--record-sizes", default="16000")
     ap.add_argument("--repeats", type=int, default=3, help="record runs per size (the best is broken down)")
     ap.add_argument("--record-one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--shifted", action="store_true", help="record run: land on the grid shifted by 1.5 m (the landing "
+                                                          "is then not the take-off flown backwards)")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--law-one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -267,10 +277,10 @@ def main():
         print(json.dumps(law(args.law_one)))
         return
     if args.record_one:
-        print(json.dumps(record(args.record_one)))
+        print(json.dumps(record(args.record_one, args.shifted)))
         return
     if args.record:
-        print_record([int(x) for x in args.record_sizes.split(",") if x], args.repeats)
+        print_record([int(x) for x in args.record_sizes.split(",") if x], args.repeats, args.shifted)
         return
     if args.time_law:
         print_law([int(x) for x in args.law_sizes.split(",") if x])
