@@ -251,6 +251,84 @@ def plan(
     margins = position_error_m > 0 or start_jitter_s > 0
     zk = limits.vertical_scale  # z x zk: the zone is a sphere (1 without a taller zone)
     planned = replace(limits.scaled(), safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
+    checked, scaled = _checked_formations(formations, names, n, limits, planned, float(position_error_m))
+    policy, parking = _spare_policy(spares, ground_z_m, zk)
+    lost = np.zeros(n, bool)
+    if len(lost_uavs):
+        idx = np.asarray(lost_uavs, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= n:
+            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
+        if lost_after_formation is None or not 0 <= lost_after_formation < len(formations) - 1:
+            raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got "
+                             f"{lost_after_formation!r}")
+        lost[idx] = True
+    kept = _check_prefix(prefix, n, holds, lost_after_formation if lost.any() else None)  # stages not planned
+    load_solver(n)  # import time is not planning time
+    if lost.any() or any(len(f) != n for f in checked[kept + 1:]):
+        load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
+    current = scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), zk)
+    occupied, bounds = [checked[0]], []  # planning works in the zone's metric (z x zk)
+    if prefix is not None:  # the kept stages: the slots they fill, their bounds
+        occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
+        bounds += [s.bound for s in prefix.stages]
+    solved, occupied, bounds = _plan_stages(checked, scaled, kept, current, occupied, bounds, avoid, method, cost,
+                                            planned, limits, lost, lost_after_formation, ground_z_m, policy,
+                                            parking, names, progress)
+    notes = []
+    for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
+        if capt:
+            notes.append(
+                f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the "
+                "assignment minimises the sum of squared distances, so synchronized straight lines are proven safe "
+                "(Turpin, Michael & Kumar 2014); verified anyway"
+            )
+    margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
+    result = _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix,
+                    profile, margin_args)
+    if prefix is not None and prefix.interrupted_at_s is not None:
+        result = _resumed(result, prefix, kept, holds)
+    result = replace(result, settings={
+        "strategy": strategy, "holds_s": holds, "ground_z_m": float(ground_z_m),
+        "spares": policy if policy != "park" else {"park": _zscaled(parking, 1.0 / zk).tolist()},
+        "lost_uavs": [int(i) + 1 for i in np.flatnonzero(lost)], "lost_after_formation": lost_after_formation})
+    if not result.report.ok:
+        raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
+                              report=result.report, plan=result)
+    return result
+
+
+def _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix, profile,
+           margin_args) -> Plan:
+    """The planned stages given their time law and verified: the idealised timing (``accel inf``), or the smooth
+    one -- the asked-for profile with merged phases, else the shared profile, else a phase per grid interval,
+    the first that verifies (a note says when a fallback was used; the last try is returned if none does)."""
+    if not limits.smooth:
+        return _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix)
+    result = None
+    tried = []
+    for prof, merge in ((profile, True), ("shared", True), ("shared", False)):
+        if (prof, merge) in tried or (not merge and all(s[2].phase_breaks is None for s in solved)):
+            continue
+        tried.append((prof, merge))
+        cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
+                       holds=holds, occupied=occupied, bounds=bounds, prefix=prefix)
+        if result is not None and cand.report.ok:
+            cand = replace(cand, notes=cand.notes + (
+                f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
+                f"({result.report.failure()}); used the {prof} profile"
+                + ("" if merge else ", every UAV at rest at every grid instant of its method"),))
+        if result is None or cand.report.ok:
+            result = cand
+        if result.report.ok:
+            break
+    return result
+
+
+def _checked_formations(formations, names, n: int, limits: Limits, planned: Limits, position_error_m: float):
+    """Every formation checked (the start with n slots, the others any number, slots at least the safe distance
+    apart -- in the zone's metric with a taller zone, and d + 2E apart with a position error E) and frozen;
+    returns (as given, z-scaled into the zone's metric)."""
+    zk = limits.vertical_scale
     checked, scaled = [], []
     for k, f in enumerate(formations):
         try:
@@ -275,26 +353,19 @@ def plan(
         arr.setflags(write=False)
         checked.append(arr)
         scaled.append(_zscaled(arr, zk))
-    policy, parking = _spare_policy(spares, ground_z_m, zk)
-    lost = np.zeros(n, bool)
-    if len(lost_uavs):
-        idx = np.asarray(lost_uavs, dtype=np.int64)
-        if idx.min() < 0 or idx.max() >= n:
-            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
-        if lost_after_formation is None or not 0 <= lost_after_formation < len(formations) - 1:
-            raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got "
-                             f"{lost_after_formation!r}")
-        lost[idx] = True
-    kept = _check_prefix(prefix, n, holds, lost_after_formation if lost.any() else None)  # stages not planned
-    load_solver(n)  # import time is not planning time
-    if lost.any() or any(len(f) != n for f in checked[kept + 1:]):
-        load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
-    solved = []  # (k, assignment, motion, goals, starts, assignment time, avoidance time, capt)
-    current = scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), zk)
-    occupied, bounds = [checked[0]], []  # planning works in the zone's metric (z x zk)
-    if prefix is not None:  # the kept stages: the slots they fill, their bounds
-        occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
-        bounds += [s.bound for s in prefix.stages]
+    return checked, scaled
+
+
+def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, method, cost, planned, limits,
+                 lost, lost_after_formation, ground_z_m, policy, parking, names, progress):
+    """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric).
+    Returns ``solved`` -- per stage (k, assignment, motion, starts, goals, assignment time, avoidance time,
+    CAPT holds), in metres -- and ``occupied`` / ``bounds`` extended by the slots each stage fills and its
+    makespan bound (computed once: every time law reuses it)."""
+    n = len(current)
+    zk = limits.vertical_scale
+    occupied, bounds = list(occupied), list(bounds)
+    solved = []
     last = None
     for k in range(kept + 1, len(checked)):
         goals_all = scaled[k]
@@ -332,45 +403,7 @@ def plan(
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
-    notes = []
-    for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
-        if capt:
-            notes.append(
-                f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the "
-                "assignment minimises the sum of squared distances, so synchronized straight lines are proven safe "
-                "(Turpin, Michael & Kumar 2014); verified anyway"
-            )
-    margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
-    if not limits.smooth:
-        result = _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix)
-    else:
-        result = None
-        tried = []
-        for prof, merge in ((profile, True), ("shared", True), ("shared", False)):
-            if (prof, merge) in tried or (not merge and all(s[2].phase_breaks is None for s in solved)):
-                continue
-            tried.append((prof, merge))
-            cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                           holds=holds, occupied=occupied, bounds=bounds, prefix=prefix)
-            if result is not None and cand.report.ok:
-                cand = replace(cand, notes=cand.notes + (
-                    f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
-                    f"({result.report.failure()}); used the {prof} profile"
-                    + ("" if merge else ", every UAV at rest at every grid instant of its method"),))
-            if result is None or cand.report.ok:
-                result = cand
-            if result.report.ok:
-                break
-    if prefix is not None and prefix.interrupted_at_s is not None:
-        result = _resumed(result, prefix, kept, holds)
-    result = replace(result, settings={
-        "strategy": strategy, "holds_s": holds, "ground_z_m": float(ground_z_m),
-        "spares": policy if policy != "park" else {"park": _zscaled(parking, 1.0 / zk).tolist()},
-        "lost_uavs": [int(i) + 1 for i in np.flatnonzero(lost)], "lost_after_formation": lost_after_formation})
-    if not result.report.ok:
-        raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
-                              report=result.report, plan=result)
-    return result
+    return solved, occupied, bounds
 
 
 def _check_prefix(prefix, n: int, holds, lost_after) -> int:
