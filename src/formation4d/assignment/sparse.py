@@ -326,6 +326,24 @@ class _State:
     iterations: int
 
 
+def _track(best, total: float, lb: float, make):
+    """The column generation's best round so far: this round's state (``make(bound)``) if its total is lower (or
+    equal with a higher bound), else the old one; either way the bound kept is the highest seen (every round's
+    bound is valid)."""
+    if best is None or total < best.cost or (total == best.cost and lb > best.lb):
+        return make(max(lb, best.lb if best is not None else -np.inf))
+    best.lb = max(best.lb, lb)
+    return best
+
+
+def _more_candidates(A, B, p, k, cost, key, slack, scale):
+    """The candidate edges ``key`` (row * len(B) + column) plus each violating row's k best columns under the
+    prices ``p`` (they include its row minimiser)."""
+    bad = np.flatnonzero(slack > 1e-12 * scale)
+    uidx, _ = _row_best(A[bad], B, p, k, cost)
+    return np.union1d(key, np.repeat(bad, uidx.shape[1]) * len(B) + uidx.ravel())
+
+
 def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
     n = len(A)
     ar = np.arange(n)
@@ -366,17 +384,11 @@ def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        if best is None or total < best.cost or (total == best.cost and lb > best.lb):
-            best = _State(sig, p.copy(), u, max(lb, best.lb if best else -np.inf), total, certified, it)
-        else:
-            best.lb = max(best.lb, lb)
+        best = _track(best, total, lb, lambda bound: _State(sig, p.copy(), u, bound, total, certified, it))
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        # add each violating row's k best columns under the new prices (they include its row minimiser)
-        bad = np.flatnonzero(slack > 1e-12 * scale)
-        uidx, _ = _row_best(A[bad], B, p, k, cost)
-        key = np.union1d(key, np.repeat(bad, uidx.shape[1]) * n + uidx.ravel())
+        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
 
 
 def _morton_order(P):
@@ -631,16 +643,11 @@ def _rect_column_generation(A, B, dD, cost, p, pD, k, max_iter, deadline, scale)
         lb = float(u.sum() - p.sum() - (n - m) * pD)
         slack = own - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        if best is None or total < best.cost or (total == best.cost and lb > best.lb):
-            best = _RectState(sig, p.copy(), pD, u, max(lb, best.lb if best else -np.inf), total, certified, it)
-        else:
-            best.lb = max(best.lb, lb)
+        best = _track(best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it))
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        bad = np.flatnonzero(slack > 1e-12 * scale)
-        uidx, _ = _row_best(A[bad], B, p, k, cost)
-        key = np.union1d(key, np.repeat(bad, uidx.shape[1]) * m + uidx.ravel())
+        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
 
 
 def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
