@@ -223,11 +223,8 @@ def _ortools_solve(n, rows, cols, red):
     2^62 / (16 (n + 1)^2) -- about 1.1e9 levels at 16,000 UAVs."""
     from ortools.graph.python import linear_sum_assignment
 
-    top = float(red.max())
-    levels = _ortools_levels(n)
-    ic = np.rint(red * (levels / top)).astype(np.int64) if top > 0 else np.zeros(len(red), np.int64)
     a = linear_sum_assignment.SimpleLinearSumAssignment()
-    a.add_arcs_with_cost(rows.astype(np.int64), cols.astype(np.int64), ic)
+    a.add_arcs_with_cost(rows.astype(np.int64), cols.astype(np.int64), _integer_costs(red, _ortools_levels(n)))
     if a.solve() != a.OPTIMAL:
         return None
     return np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
@@ -280,39 +277,11 @@ def _ranges(ptr, which):
 
 
 def _duals(n, rows, cols, c_edge, sig, p0, scale):
-    """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge (vectorised Bellman-Ford).
-
-    Starting from any p0, the sweep p[sig(i)] <- min(p[sig(i)], u_i - c_i,sig(i)), u_i = min_e(c_e + p[col_e])
-    over row i's edges, decreases monotonically to the largest feasible p <= p0; it terminates within n + 1
-    sweeps when the candidate set's assignment ``sig`` is optimal (no negative cycle). Prices only fall, so
-    each sweep lowers u only through the edges into the columns whose price fell in the sweep before, and only
-    those rows are looked at again: the long tail of a sweep sequence costs little. Returns None if it has not
-    converged (``sig`` is not optimal on the candidates, or numerical trouble)."""
-    by_col = np.argsort(cols, kind="stable")
-    col_ptr = np.searchsorted(cols[by_col], np.arange(n + 1))
-    rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
-    p = p0.copy()
-    # the matched edge's cost per row
-    onsig = cols == sig[rows]
-    csig = np.empty(n)
-    csig[rows[onsig]] = c_edge[onsig]
-    tol = 1e-13 * scale
-    u = _segment_min(c_edge + p[cols], np.searchsorted(rows, np.arange(n)))
-    touched = np.arange(n)
-    for _ in range(n + 1):
-        cand = u[touched] - csig[touched]
-        better = cand < p[sig[touched]] - tol
-        if not better.any():
-            return p
-        changed = sig[touched[better]]
-        p[changed] = cand[better]
-        flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
-        r = rows_by_col[flat]
-        np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
-        mark = np.zeros(n, dtype=bool)
-        mark[r] = True
-        touched = np.flatnonzero(mark)
-    return None
+    """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge: the sweep of
+    :func:`_rect_duals` for a square problem (no dummy column: every row matched). None if it has not converged
+    (``sig`` is not optimal on the candidates, or numerical trouble)."""
+    res = _rect_duals(n, n, rows, cols, c_edge, np.full(n, np.inf), sig, p0, np.inf, scale)
+    return None if res is None else res[0]
 
 
 @dataclass
@@ -445,13 +414,15 @@ def _rect_pD(u_real, dD, m):
 def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale, max_sweeps=None):
     """Prices ``(p, pD)`` complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on D).
 
-    The sweep of :func:`_duals` over columns and the dummy: matched row i lowers ``p[sig(i)]`` to
-    ``u_i - c_i,sig(i)``, every unmatched row lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over
-    the rows it holds), with ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its
-    dummy edge (every row has one). Prices decrease monotonically to the largest feasible
+    A vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i - c_i,sig(i)``, every unmatched row
+    lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it holds), with
+    ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its dummy edge (a square
+    problem passes ``dD = pD0 = inf``: no dummy). Prices decrease monotonically to the largest feasible
     ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
-    negative cycle). Returns None otherwise, or after ``max_sweeps`` sweeps when given (a cheap refusal of an
-    answer believed suboptimal: a non-optimal ``sig`` runs the full n + m + 2, seconds at 16,000 rows)."""
+    negative cycle). Prices only fall, so each sweep lowers u only through the edges into the columns whose price
+    fell in the sweep before (or the dummy's), and only those rows are looked at again: the long tail of a sweep
+    sequence costs little. Returns None otherwise, or after ``max_sweeps`` sweeps when given (a cheap refusal of
+    an answer believed suboptimal: a non-optimal ``sig`` runs the full n + m + 2, seconds at 16,000 rows)."""
     by_col = np.argsort(cols, kind="stable")
     col_ptr = np.searchsorted(cols[by_col], np.arange(m + 1))
     rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
@@ -654,7 +625,7 @@ def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
     """Column prices for n > m from a half-size subsample of rows and of columns (so the dummy count halves
     too), recursively as :func:`_initial_prices`; the dummy price then leaves the n - m rows with the largest
     row minima unmatched (:func:`_rect_pD`)."""
-    n, m = len(A), len(B)
+    m = len(B)
     if m <= _BASE:
         p = np.zeros(m)
     else:

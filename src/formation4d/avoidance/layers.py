@@ -167,29 +167,27 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring)."""
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
-    if n > 1:  # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
-        close, _ = moving_pairs_within(starts, goals, safe)
-        if not _straight_conflicts(starts, goals, close, safe).any():
-            note = (f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
-                    "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)")
-            return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
-    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
+    # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
+    close, _ = moving_pairs_within(starts, goals, safe)
+    if not _straight_conflicts(starts, goals, close, safe).any():
+        note = (f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
+                "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)")
+        return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
+    # some pair conflicts: every 3D conflict is among the horizontal candidates, so ``same`` is not all zero
+    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
     ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe)
     move = np.linalg.norm(goals - starts, axis=1)
     orders = [("most conflicts first", np.lexsort((-move, -same))),
               ("longest move first", np.argsort(-move, kind="stable"))]
     best = None
-    if not same.any():  # no pair conflicts on one layer: straight lines are already clear
-        best = (0, 0, "no conflicts", np.zeros(n, dtype=np.int64))
-    else:
-        for name, order in orders:
-            L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
-            if L is not None:
-                cand = (int(L.max()), int((L > 0).sum()), name, L)
-                best = cand if best is None or cand[:2] < best[:2] else best
-            if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
-                break
+    for name, order in orders:
+        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
+        if L is not None:
+            cand = (int(L.max()), int((L > 0).sum()), name, L)
+            best = cand if best is None or cand[:2] < best[:2] else best
+        if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
+            break
     if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
         Lp = paper_rising_numbers(starts, goals, safe)
         if _valid_layers(Lp, starts, goals, pairs, safe, dh):

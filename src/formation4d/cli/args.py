@@ -4,6 +4,7 @@ arguments into planner inputs (formations, names, settings)."""
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,17 @@ def add_start_time(p):
     p.add_argument("--start-time", type=utc_time_of_day, metavar="HH:MM:SS",
                    help="UTC time of day the show starts (ArduPilot missions wait for it and resynchronise at every "
                         "formation on the GPS clock; PX4 has no time-of-day wait)")
+
+
+def seconds(text: str) -> float:
+    """argparse type: a finite number of seconds (any sign; the command checks its range)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
+    return v
 
 
 def non_negative(text: str) -> float:

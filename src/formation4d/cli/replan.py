@@ -17,7 +17,6 @@ whole joined motion is verified and checked against DIR before T. In a hold nobo
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from dataclasses import replace
@@ -35,7 +34,7 @@ from ..timelaw import MakespanBound
 from ..timelaw.brake import Braking, brake_fleet
 from ..trajectory import Trajectory, taylor_shift
 from ..trajectory import join as join_trajectories
-from .args import whole_number
+from .args import seconds, whole_number
 from .plan import plan_files
 
 __all__ = ["add_parser", "cmd_replan", "replan_kwargs", "prefix_from_folder", "replan_plan", "prefix_deviation_m",
@@ -55,16 +54,6 @@ def _uav_list(text: str) -> list[int]:
     return out
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
-    return v
-
-
 def add_parser(subparsers):
     p = subparsers.add_parser("replan", help="re-plan a plan folder around drones lost at a formation: unchanged up "
                                              "to it, then the lost UAVs land and the rest fly on")
@@ -73,7 +62,7 @@ def add_parser(subparsers):
     when = p.add_mutually_exclusive_group(required=True)
     when.add_argument("--at-formation", type=whole_number(0, "a formation number >= 0"), metavar="K",
                       help="the formation at which they are lost (0 = before the first transition)")
-    when.add_argument("--at-time", type=_seconds, metavar="T",
+    when.add_argument("--at-time", type=seconds, metavar="T",
                       help="the instant (seconds of DIR's mission clock) at which they are lost, mid-transition or "
                            "in a hold: every UAV brakes to rest along its path, the lost ones then land below")
     p.add_argument("--out", required=True, metavar="NEW", help="the new plan folder")
