@@ -313,28 +313,27 @@ def _more_candidates(A, B, p, k, cost, key, slack, scale):
     return np.union1d(key, np.repeat(bad, uidx.shape[1]) * len(B) + uidx.ravel())
 
 
+def _first_candidates(A, B, p, k, cost, dummy=None):
+    """The first candidate edges (keys ``row * len(B) + column``, sorted): each row's k best columns under the
+    prices ``p``, each column's k best rows under the row duals (``u`` capped by the dummy edge ``dummy`` (n,)
+    when rows can stay unmatched), and a matching of every column to a distinct row by rank along the widest
+    axis, so the restricted problem is always feasible."""
+    n, m = len(A), len(B)
+    idx, val = _row_best(A, B, p, k, cost)
+    u = val.min(axis=1) if dummy is None else np.minimum(val.min(axis=1), dummy)
+    ridx, _ = _row_best(B, A, -u, k, cost)  # a c-transform on the row side
+    axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
+    ra = np.argsort(A[:, axis], kind="stable")
+    rb = np.argsort(B[:, axis], kind="stable")
+    return np.unique(np.concatenate([np.repeat(np.arange(n), idx.shape[1]) * m + idx.ravel(),
+                                     ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]),
+                                     ra[(np.arange(m) * n) // m] * m + rb]))
+
+
 def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
     n = len(A)
     ar = np.arange(n)
-    # initial candidates: best k columns per row under p; best k rows per column under the row duals
-    keys = []
-
-    def add_candidates(p_cur):
-        idx, val = _row_best(A, B, p_cur, k, cost)
-        keys.append((np.repeat(ar, idx.shape[1]) * n + idx.ravel()))
-        u_cur = val.min(axis=1)
-        # reverse: for column j, rows minimising c_ij - u_i; c-transform on the row side
-        ridx, _ = _row_best(B, A, -u_cur, k, cost)
-        keys.append(ridx.ravel() * n + np.repeat(ar, ridx.shape[1]))
-        return u_cur
-
-    u = add_candidates(p)
-    # a perfect matching must exist in the candidate set: greedy-free guarantee via a cheap permutation
-    # (match rows and columns by rank of their first principal coordinate)
-    axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
-    keys.append(np.argsort(A[:, axis], kind="stable") * n + np.argsort(B[:, axis], kind="stable"))
-    key = np.unique(np.concatenate(keys))
-    keys = [key]
+    key = _first_candidates(A, B, p, k, cost)
     best = None
     it = 0
     while True:
@@ -582,17 +581,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, k, max_iter, deadline, scale)
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
     n, m = len(A), len(B)
     ar = np.arange(n)
-    idx, val = _row_best(A, B, p, k, cost)
-    keys = [np.repeat(ar, idx.shape[1]) * m + idx.ravel()]
-    u = np.minimum(val.min(axis=1), pD + dD)
-    ridx, _ = _row_best(B, A, -u, k, cost)  # each column's k best rows under the row duals
-    keys.append(ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]))
-    # a feasible restricted problem: columns matched to distinct rows by rank along the widest axis
-    axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
-    ra = np.argsort(A[:, axis], kind="stable")
-    rb = np.argsort(B[:, axis], kind="stable")
-    keys.append(ra[(np.arange(m) * n) // m] * m + rb)
-    key = np.unique(np.concatenate(keys))
+    key = _first_candidates(A, B, p, k, cost, pD + dD)
     best = None
     it = 0
     while True:
