@@ -224,13 +224,21 @@ def _threads(jobs: int) -> int:
     return max(1, min(jobs, os.cpu_count() or 1, 4))
 
 
-def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf, max_step_m: float | None = None):
+def _closest_gap(points) -> float:
+    """The smallest distance between two of ``points`` (N >= 2)."""
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(d[:, 1].min())
+
+
+def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf, max_step_m: float | None = None,
+                        ends_in_upper: bool = False):
     """Closest approaches of points moving linearly and synchronously ``a[i] -> b[i]`` (the fraction s of the
     motion shared by all, from 0 to 1): ``(pairs (M, 2) with i < j, distance (M,), s (M,))`` for a set of pairs
     that contains every pair coming within ``reach = max(safe, U)`` of each other, U = the smallest of
     ``upper_m`` and the closest pairs at s = 0 and s = 1 (exact distances at an instant, so upper bounds of the
-    minimum). Every pair left out stays farther apart than ``reach`` throughout, so the returned set holds the
-    overall closest pair (unless ``upper_m`` is already smaller) and every pair closer than ``safe``.
+    minimum; ``ends_in_upper``: the caller already folded them into ``upper_m``). Every pair left out stays
+    farther apart than ``reach`` throughout, so the returned set holds the overall closest pair (unless
+    ``upper_m`` is already smaller) and every pair closer than ``safe``.
 
     Broad phase: the motion is cut into ``m`` sub-intervals in which no point moves more than ``max_step_m``
     (default: twice the safe distance, the fastest balance of trees built and pairs kept at 16,000 UAVs; at
@@ -245,9 +253,8 @@ def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf,
         return none
     safe = float(safe_distance_m)
     upper = float(upper_m)
-    for p in (a, b):
-        d, _ = cKDTree(p).query(p, k=2)
-        upper = min(upper, float(d[:, 1].min()))
+    for p in () if ends_in_upper else (a, b):
+        upper = min(upper, _closest_gap(p))
     reach = max(upper, safe)
     move = np.linalg.norm(b - a, axis=1)
     m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / float(max_step_m or 2 * safe)))))
@@ -308,8 +315,10 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
         if len(pairs):
             dd = np.linalg.norm(pos[pairs[:, 0], 0] - pos[pairs[:, 1], 0], axis=1)
             record(pairs, dd, np.full(len(pairs), times_s[0]))
+    gaps = [_closest_gap(pos[:, k]) for k in range(K)] if K > 1 else []  # each instant once, not per interval
     for k in range(K - 1):
-        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, best[0], max_step_m)
+        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, min(best[0], gaps[k], gaps[k + 1]),
+                                                max_step_m, ends_in_upper=True)
         if len(pairs) == 0:
             continue
         ts = times_s[k] + frac * (times_s[k + 1] - times_s[k])
