@@ -180,7 +180,7 @@ def test_all_pairs_and_broad_phase_agree(seed, monkeypatch):
     exact answer either way."""
     import importlib
 
-    v = importlib.import_module("formation4d.verify")  # the module (the package's ``verify`` is the function)
+    v = importlib.import_module("formation4d.verify.polynomial")
     rng = np.random.default_rng(40 + seed)
     traj = _random_trajectory(rng, 20, 5)
     small = v.min_separation_trajectory(traj, 1.5)
@@ -246,7 +246,7 @@ def test_shared_straight_motion_is_checked_exactly(seed, monkeypatch):
     answer as the piece-by-piece polynomial check (forced by zero margins) and as dense sampling."""
     import importlib
 
-    v = importlib.import_module("formation4d.verify")
+    v = importlib.import_module("formation4d.verify.polynomial")
     monkeypatch.setattr(v, "ALL_PAIRS_MAX", 0)  # the broad-phase branch, where shared runs are used
     rng = np.random.default_rng(70 + seed)
     traj = _shared_trajectory(rng, 40, int(rng.integers(1, 5)))
@@ -275,7 +275,7 @@ def test_shared_runs_split_where_the_motion_is_not_shared(monkeypatch):
 
     from formation4d.trajectory import join
 
-    v = importlib.import_module("formation4d.verify")
+    v = importlib.import_module("formation4d.verify.polynomial")
     rng = np.random.default_rng(5)
     a = _shared_trajectory(rng, 30, 2)
     b = _shared_trajectory(rng, 30, 2)
@@ -300,7 +300,7 @@ def test_plans_verify_the_same_through_shared_runs(monkeypatch):
     """A planned show (shared time law per phase) verifies to the same figures either way."""
     import importlib
 
-    v = importlib.import_module("formation4d.verify")
+    v = importlib.import_module("formation4d.verify.polynomial")
     g = f4d.grid(250, 3.0, altitude_m=0.0)
     pl = f4d.plan([g, f4d.sphere(250, 14.0, altitude_m=24.0), g], 2.0)
     traj = pl.trajectory

@@ -19,7 +19,7 @@ from .formations import check_formation
 from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
                      Limits)
 from .timelaw import makespan_bound, rest_to_rest_times, smooth_stage
-from .verify import verify_timeline, verify_trajectory
+from .verify import DynamicLimits, verify_timeline, verify_trajectory
 
 __all__ = ["METHOD_SPECS", "MethodStageRow", "compare_methods", "path_length_m"]
 
@@ -105,10 +105,7 @@ def compare_methods(formations, safe_distance_m: float, cost: str = "squared", m
             if limits.smooth:
                 for merge in ((True, False) if m.phase_breaks is not None else (False,)):
                     tr, _ = smooth_stage(m.times_s, pos, limits, m.phase_breaks if merge else None)
-                    rep = verify_trajectory(tr, limits.safe_distance_m, speed_mps=limits.speed_mps,
-                                            climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
-                                            climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
-                                            vertical_safe_distance_m=vz)
+                    rep = verify_trajectory(tr, limits.safe_distance_m, (), DynamicLimits.of(limits), vz)
                     duration = tr.duration_s
                     if rep.ok:
                         break

@@ -24,7 +24,8 @@ from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
-from .verify import VerificationReport, scaled_trajectory, timing_margins, verify_trajectory, verify_waypoints
+from .verify import (DynamicLimits, VerificationReport, scaled_trajectory, timing_margins, verify_trajectory,
+                     verify_waypoints)
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -649,10 +650,7 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
-    report = verify_trajectory(traj, safe, formations=occupied, speed_mps=limits.speed_mps,
-                               climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
-                               climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
-                               vertical_safe_distance_m=_vertical(limits, margins))
+    report = verify_trajectory(traj, safe, occupied, DynamicLimits.of(limits), _vertical(limits, margins))
     if margins:
         report = replace(report, margins=timing_margins(scaled_trajectory(traj, limits.vertical_scale),
                                                         limits.safe_distance_m, *margins))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..errors import InputError
 from ..files import SEGMENT_HEADER, read_segments, read_trajectories
 from ..formations import check_formation, from_csv
-from ..verify import verify_trajectory, verify_waypoints
+from ..verify import DynamicLimits, verify_trajectory, verify_waypoints
 from .args import add_limits
 
 __all__ = ["add_parser", "cmd_verify"]
@@ -36,10 +36,8 @@ def cmd_verify(args) -> int:
     if _is_segments(args.trajectories):
         traj = read_segments(args.trajectories)
         forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
-        report = verify_trajectory(traj, args.safe_distance, formations=forms, speed_mps=args.speed,
-                                   climb_speed_mps=args.climb_speed, accel_mps2=args.accel,
-                                   climb_accel_mps2=args.climb_accel, jerk_mps3=args.jerk,
-                                   vertical_safe_distance_m=args.vertical_safe_distance)
+        limits = DynamicLimits(args.speed, args.climb_speed, args.accel, args.climb_accel, args.jerk)
+        report = verify_trajectory(traj, args.safe_distance, forms, limits, args.vertical_safe_distance)
     else:
         if args.accel is not None or args.climb_accel is not None or args.jerk is not None:
             raise InputError(f"{args.trajectories}: acceleration and jerk limits are checked on segments.csv "

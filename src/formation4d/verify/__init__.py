@@ -1,0 +1,100 @@
+"""Independent verification of a plan, from its waypoints alone.
+
+Nothing here reads planner state: the input is the timeline (every UAV's timed waypoints) or the trajectory
+(every UAV's polynomial pieces) and the limits. The separation check is exact in continuous time:
+
+* **Linear timelines** (``trajectories.csv``): on the shared time grid every UAV moves linearly between two
+  consecutive instants. Per interval (:func:`synchronous_closest`), the motion is cut into sub-intervals in
+  which no UAV moves more than twice the safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen
+  the search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
+  ``max(U, d_safe)`` (U = the smallest distance found so far or at the interval's ends -- an upper bound of
+  the minimum), and the closed-form closest approach of each kept pair over the interval is taken.
+* **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
+  every UAV is at ``P_i + S(t) D_i`` with one scalar law S for all (a shared time law: the planner's default)
+  are found from the coefficients and checked as the straight segment from min S to max S -- the relative
+  positions a pair takes are exactly that segment's. Other pieces go through a Bezier-ball broad phase and the
+  exact roots of d|r|^2/dt.
+
+Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its instant are
+exact, and every pair closer than the safe distance is found. Hovering UAVs (holding at a start or a slot while
+others move) are included because every UAV is on the grid all the time.
+
+The room (each module imports only those above it):
+
+* ``report``     -- the result types: ``SeparationResult``, ``FormationCheck``, ``SpeedCheck``, ``MarginCheck``,
+  ``VerificationReport``
+* ``zone``       -- the safety zone's vertical scaling (a taller zone for downwash is a sphere in scaled z)
+* ``linear``     -- timelines and waypoints: ``min_separation``, ``verify_timeline``, ``verify_waypoints``, ...
+* ``polynomial`` -- exact trajectories: shared straight runs, ``min_separation_trajectory``
+* ``dynamics``   -- ``check_dynamics`` against ``DynamicLimits``
+* ``margins``    -- ``timing_margins``: the stated position and timing errors as a conservative bound
+* this package   -- ``verify_trajectory`` and ``verify`` (a plan or waypoints), the public entry points
+"""
+
+from __future__ import annotations
+
+from ..trajectory import Trajectory
+from .dynamics import DynamicLimits, check_dynamics
+from .linear import check_formations, check_speeds, min_separation, synchronous_closest, verify_timeline, \
+    verify_waypoints
+from .margins import timing_margins
+from .polynomial import min_separation_trajectory
+from .report import TOLERANCE_M, FormationCheck, MarginCheck, SeparationResult, SpeedCheck, VerificationReport
+from .zone import scaled_trajectory, vertical_scale
+
+__all__ = [
+    "SeparationResult",
+    "FormationCheck",
+    "SpeedCheck",
+    "VerificationReport",
+    "MarginCheck",
+    "DynamicLimits",
+    "synchronous_closest",
+    "min_separation",
+    "check_formations",
+    "check_speeds",
+    "verify_timeline",
+    "verify_waypoints",
+    "min_separation_trajectory",
+    "check_dynamics",
+    "verify_trajectory",
+    "vertical_scale",
+    "scaled_trajectory",
+    "timing_margins",
+    "verify",
+    "TOLERANCE_M",
+]
+
+
+def verify_trajectory(traj: Trajectory, safe_distance_m, formations=(), limits: DynamicLimits | None = None,
+                      vertical_safe_distance_m=None) -> VerificationReport:
+    """Verify a piecewise-polynomial trajectory exactly: separation (in the zone's metric), formations formed (at
+    breakpoints), and against ``limits`` (None: none) speeds, accelerations, jerk and velocity continuity."""
+    lim = DynamicLimits() if limits is None else limits
+    k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
+    sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
+    forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
+    dyn = check_dynamics(traj, lim.speed_mps, lim.climb_speed_mps, lim.accel_mps2, lim.climb_accel_mps2,
+                         lim.jerk_mps3)
+    return VerificationReport(float(safe_distance_m), sep, forms, dyn, traj.duration_s, traj.n_uavs,
+                              vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m))
+
+
+def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None,
+           climb_speed_mps=None) -> VerificationReport:
+    """Verify a :class:`~formation4d.plan.Plan` or per-UAV ``[(t_s, xyz_m), ...]`` waypoints.
+
+    For a Plan, limits and formations default to the plan's own; only its waypoints are examined.
+    """
+    wps = getattr(plan_or_waypoints, "waypoints", plan_or_waypoints)
+    lim = getattr(plan_or_waypoints, "limits", None)
+    if lim is not None:
+        safe_distance_m = lim.safe_distance_m if safe_distance_m is None else safe_distance_m
+        speed_mps = lim.speed_mps if speed_mps is None else speed_mps
+        climb_speed_mps = lim.climb_speed_mps if climb_speed_mps is None else climb_speed_mps
+        if formations is None:
+            formations = plan_or_waypoints.formations
+    if safe_distance_m is None:
+        raise TypeError("verify() needs safe_distance_m for bare waypoints")
+    return verify_waypoints([w[0] for w in wps], [w[1] for w in wps], safe_distance_m,
+                            formations=formations or (), speed_mps=speed_mps, climb_speed_mps=climb_speed_mps)
