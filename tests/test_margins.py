@@ -84,7 +84,7 @@ def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):
     base = ["plan", str(a), str(b), "--safe-distance", "2", "--method", "straight", "--out", str(out)]
     assert main(base + ["--profile", "shared", "--export", "plan,wpl"]) == 1
     err = capsys.readouterr().err
-    assert "the px4 missions, replayed through the firmware model (formation4d.autopilot) without timing errors, " \
+    assert "the px4 missions, replayed through the firmware model (formation4d.missions) without timing errors, " \
            "bring UAV 1 and UAV 2 within" in err and "re-plan with --profile mission" in err
     assert not (out / "export").exists()
     assert main(base + ["--export", "plan,wpl"]) == 1  # the mission profile does not verify here either

@@ -1,5 +1,5 @@
 """Exported missions flown by an independent replay of the firmware (tests/replay_model.py, written from the
-source-checked facts in /work/notes/firmware_facts.md, sharing no code with formation4d.autopilot/simulate/export).
+source-checked facts in docs/firmware.md, sharing no code with formation4d.missions/simulate/export).
 
 Four mission sets: the demo planned with ``--profile mission --start-jitter-s 0.5`` for PX4 and for ArduPilot
 with ``--start-time 12:00:00`` (absolute UTC gates), and a held-back set the exporter was not written against
@@ -252,7 +252,7 @@ def test_ardupilot_start_gate_passed_rolls_over_a_day(folders):
     assert math.isclose(rm._utc_wait(0.0, 43200.5, 12, 0, 0), 86399.5, abs_tol=1e-6)
 
 
-# Heading (formation4d.autopilot, Heading): PX4 follows a finite NAV_WAYPOINT param4 (FlightTaskAuto::_evaluateTriplets)
+# Heading (docs/firmware.md, Heading): PX4 follows a finite NAV_WAYPOINT param4 (FlightTaskAuto::_evaluateTriplets)
 # and, with a finite yaw, MissionBlock::is_mission_item_reached waits for it unless MIS_YAW_TMT >= FLT_EPSILON;
 # releases with MIS_YAWMODE rewrite the item yaw unless it is 0. ArduPilot Copter ignores param4 and holds the
 # take-off heading with WP_YAW_BEHAVIOR 0.
@@ -290,7 +290,8 @@ def test_missions_fly_one_heading(folders, case):
 def test_first_leg_heading_wait_is_modelled():
     """PX4 waits for a newly commanded heading at most MIS_YAW_TMT after commanding it (newest definition): the
     model lets the first leg's waypoint leave no earlier than that, alongside its hold; ArduPilot never waits."""
-    from formation4d.autopilot import MissionLeg, firmware_params, fly, yaw_wait_bound_s
+    from formation4d.missions import MissionLeg, firmware_params, fly
+    from formation4d.missions.model import yaw_wait_bound_s
 
     px4 = firmware_params("px4")
     assert px4.yaw_timeout_s == 0.1

@@ -19,27 +19,35 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``base`` -- the ``StageMotion`` result and synchronized straight lines
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
+    * ``sequential`` -- the last resort: one UAV at a time through a corridor above everyone
 * ``timelaw/``    -- an avoidance method's timed path made smooth and acceleration-limited
     * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
     * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
-* ``verify``      -- the independent exact check of a plan (from its waypoints or its exact motion), stated
-  margins for position and timing errors
-* ``autopilot``   -- how PX4 and ArduPilot fly a waypoint mission: the documented firmware model
+* ``verify/``     -- the independent exact check of a plan (from its waypoints or its exact motion)
+    * ``report`` -- the result types; ``zone`` -- the safety zone's vertical scaling (downwash)
+    * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs)
+    * ``dynamics`` -- speeds, accelerations, jerk; ``margins`` -- stated position and timing errors
+* ``missions/``   -- PX4 and ArduPilot waypoint missions, pure (no files)
+    * ``facts`` -- the firmware facts as one table, each rule cited once (docs/firmware.md for readers)
+    * ``geodetic`` -- the local frame placed on the Earth; ``model`` -- how a firmware flies a mission
+    * ``encoder`` -- rest points as MAVLink mission items; ``replay`` -- missions read back and flown, Monte Carlo
 * ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
 * ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
 * ``compare``     -- the avoidance methods side by side on the same formations
 
 Edges -- files, pictures, other tools' formats, the command line:
 
-* ``files``       -- reading and writing a plan folder (``trajectories.csv``, ``plan.json``, ...), all or nothing
-* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush
-    * ``geodetic`` -- the local frame placed on the Earth; ``mission`` -- one UAV as a MAVLink mission
+* ``files/``      -- reading and writing a plan folder, all or nothing
+    * ``formats`` -- ``trajectories.csv``, ``segments.csv``, the waypoint tables; ``plan_file`` -- ``plan.json``
+    * ``store`` -- the atomic generation store (manifest, locks, ``write_outputs``)
+* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush (files only; the
+  missions themselves come from ``missions/``)
     * ``source`` -- what the exporters read: rest points, show samples, rows
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
-* ``simulate``    -- exported missions replayed through the firmware model, Monte Carlo
+* ``simulate``    -- exported missions read back from a plan folder and replayed (``missions.replay``)
 * ``plotting/``   -- figures and the interactive view of a plan folder
     * ``data`` -- the folder read back, layer colours, stage routes
     * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..files import write_outputs
+from ..missions.facts import FIRMWARES
 from .args import non_negative, whole_number
 
 __all__ = ["add_parser", "cmd_simulate"]
@@ -21,7 +22,7 @@ def add_parser(subparsers):
     p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
                                                "multicopter model (Monte Carlo) and report separation and lateness")
     p.add_argument("dir", metavar="DIR", help="a plan folder with export/ (formation4d export DIR --format plan,wpl)")
-    p.add_argument("--firmware", choices=("px4", "ardupilot"), required=True,
+    p.add_argument("--firmware", choices=FIRMWARES, required=True,
                    help="the firmware the missions were exported for")
     p.add_argument("--runs", type=whole_number(1, "a whole number of runs >= 1"), default=20,
                    help="Monte Carlo runs (default 20)")

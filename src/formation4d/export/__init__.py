@@ -9,7 +9,8 @@ written under ``DIR/export/``:
 * ``fleet.csv`` -- one table of local and geodetic waypoints (:mod:`.fleet_csv`)
 
 ``<k>`` is the UAV number zero-padded to the width of the fleet size. The local frame is placed on the Earth by
-an origin (:mod:`.geodetic`; default :data:`~.geodetic.DEFAULT_ORIGIN`), which is also every UAV's home altitude.
+an origin (:mod:`formation4d.missions.geodetic`; default
+:data:`~formation4d.missions.geodetic.DEFAULT_ORIGIN`), which is also every UAV's home altitude.
 """
 
 from __future__ import annotations
@@ -19,14 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..autopilot import firmware_params
 from ..errors import InputError
 from ..files import read_plan_json, uav_label, write_outputs
+from ..missions.encoder import Timing, build_mission, flown_mission, formation_gates
+from ..missions.facts import FIRMWARES, firmware_params, param_type
+from ..missions.facts import firmware as firmware_rules
+from ..missions.geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
+from ..missions.replay import check_flown, gate_margins
 from ..trajectory import Trajectory
 from .fleet_csv import fleet_csv_text
-from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
-from .mission import GATE_MARGIN_S, FIRMWARES, build_mission, flown_mission, formation_gates, mission_legs
 from .qgc_plan import plan_json_text
 from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
@@ -86,9 +89,7 @@ def _params_text(fw) -> str:
     """A ``.params`` file (QGroundControl's and Mission Planner's parameter format: ``Vehicle-Id Component-Id Name
     Value Type``, the type a MAV_PARAM_TYPE: 9 = REAL32, 6 = INT32, 2 = INT8, as the firmware declares the
     parameter -- QGroundControl skips a line of another type) setting the firmware's limits to the plan's and its
-    yaw behaviour to a constant heading (:data:`formation4d.autopilot.YAW_PARAMS`)."""
-    from ..autopilot import param_type
-
+    yaw behaviour to a constant heading (:attr:`formation4d.missions.facts.Firmware.yaw_params`)."""
     lines = [f"# formation4d: {fw.firmware} limits and heading behaviour for this plan (load in QGroundControl or "
              "Mission Planner: Parameters > Load from file)", "#", "# Vehicle-Id Component-Id Name Value Type"]
     for name, value in fw.params:
@@ -98,78 +99,14 @@ def _params_text(fw) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _fly_nominal(rest, peaks, fw, forms, gates, t_start, margins):
-    """Every UAV's missions through the firmware model with no timing error: (flown missions, their legs)."""
-    from ..autopilot import MissionLeg, fly
-
-    flown, all_legs = [], []
-    for (t, p), pk in zip(rest, peaks):
-        legs, start_hold, _ = mission_legs(t - t_start, p, pk, fw, np.asarray(forms) - t_start, gates, margins)
-        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
-                           0.0 if gates else None)
-        flown.append(fly(p[0], [first] + legs, fw))
-        all_legs.append([first] + legs)
-    return flown, all_legs
-
-
-def _gate_margins(rest, peaks, fw, forms, t_start):
-    """Per formation the slack to leave before its UTC gate: at least GATE_MARGIN_S after the latest arrival the
-    firmware model predicts (a gate reached late would wait a day)."""
-    margins = np.full(len(forms), GATE_MARGIN_S)
-    margins[0] = 0.0
-    for _ in range(8):
-        flown, legs = _fly_nominal(rest, peaks, fw, forms, True, t_start, margins)
-        gates, _ = formation_gates(np.asarray(forms) - t_start, True, margins)
-        worst = np.full(len(forms), -np.inf)
-        for f, ls in zip(flown, legs):
-            for q, leg in enumerate(ls):
-                if leg.gate_s is not None:
-                    k = int(np.argmin(np.abs(gates - leg.gate_s)))
-                    worst[k] = max(worst[k], f.arrive_s[q] - leg.gate_s)
-        short = worst > -GATE_MARGIN_S + 1e-9
-        short[0] = False
-        if not short.any():
-            return margins
-        margins[short] += worst[short] + GATE_MARGIN_S
-    return margins
-
-
-def _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins=None, notes=()):
-    """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
-    what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
-    with (a shared-profile plan flown as a mission is not the motion that was verified)."""
-    from ..autopilot import flown_trajectory
-    from ..errors import UnsafePlanError
-    from ..verify import min_separation_trajectory
-
-    flown, _ = _fly_nominal(rest, peaks, fw, forms, start_time_s is not None, t_start, margins)
-    safe = float(scenario.get("safe_distance_m") or 0.0)
-    if safe <= 0 or len(flown) < 2:
-        return
-    sep = min_separation_trajectory(flown_trajectory(flown), safe)
-    if sep.violations:
-        tried = any("the mission profile did not verify" in n for n in notes)
-        advice = ("this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
-                  "keeps the safe distance: try another --method or --strategy, or fly it as a timed trajectory "
-                  "(Skybrush, offboard streaming of trajectories.csv)" if tried or scenario.get("profile") == "mission"
-                  else "re-plan with --profile mission so that this is the motion verified")
-        raise UnsafePlanError(
-            f"the {fw.firmware} missions, replayed through the firmware model (formation4d.autopilot) without timing "
-            f"errors, bring UAV {sep.pair[0]} and UAV {sep.pair[1]} within {sep.min_distance_m:.3f} m at t = "
-            f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies each leg at its own speed with the "
-            f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
-            + advice)
-
-
 def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> dict:
     """Every export file of the plan folder ``plan_dir`` as ``{path relative to plan_dir: text or bytes}``.
 
     ``start_time_s`` (seconds after midnight UTC; ArduPilot only) makes the missions wait for the show's start
-    and resynchronise at every formation on the GPS clock (:func:`.mission.flown_mission`)."""
+    and resynchronise at every formation on the GPS clock (:func:`formation4d.missions.encoder.flown_mission`)."""
     plan_dir = Path(plan_dir)
     formats = parse_formats(formats)
-    if firmware not in FIRMWARES:
-        raise InputError(f"--firmware: expected one of {', '.join(FIRMWARES)}, got {firmware!r}")
+    firmware_rules(firmware, "--firmware")
     org = as_origin(origin)
     motion = load_motion(plan_dir)
     wps = motion.rows
@@ -193,8 +130,10 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             rest = rest_points(motion.trajectory)
             peaks = _leg_peaks(motion.trajectory, rest)
             forms = [0.0] + [float(s["end_time_s"]) for s in stages] if stages else []
-            margins = _gate_margins(rest, peaks, fw, forms, t_start) if start_time_s is not None else None
-            gates, _ = formation_gates(np.asarray(forms) - t_start, start_time_s is not None, margins)
+            timing = Timing(tuple(forms), t_start, start_time_s)
+            if start_time_s is not None:
+                timing = Timing(tuple(forms), t_start, start_time_s, gate_margins(rest, peaks, fw, timing))
+            gates, _ = formation_gates(timing.mission_forms_s, timing.gates, timing.gate_margins_s)
             if fw.params:
                 out[f"export/params/{firmware}.params"] = _params_text(fw)
             out["export/missions.json"] = json.dumps({
@@ -209,12 +148,11 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
                              "trajectories.csv")
         if smooth:
-            _check_flown(rest, peaks, fw, forms, start_time_s, t_start, scenario, margins,
-                         [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])))
+            check_flown(rest, peaks, fw, timing, scenario,
+                        [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])))
         for i in range(n):
             if smooth:
-                m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, forms, start_time_s, t_start_s=t_start,
-                                  gate_margins_s=margins)
+                m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, timing)
             else:
                 m = build_mission(*wps[i], org, firmware, t_start_s=t_start)
             k = uav_label(i + 1, n)
@@ -235,5 +173,6 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
 
 def write_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> list:
     """Build the exports of ``plan_dir`` and write them into ``plan_dir/export/`` (all or nothing)."""
-    files = build_exports(plan_dir, origin=origin, formats=formats, firmware=firmware, start_time_s=start_time_s)
+    files = build_exports(plan_dir, origin=origin, formats=formats, firmware=firmware,
+                          start_time_s=start_time_s)
     return write_outputs(plan_dir, files)

@@ -16,7 +16,8 @@ from __future__ import annotations
 import json
 import math
 
-from .mission import MAV, Mission
+from ..missions.encoder import Mission
+from ..missions.facts import MAV
 
 __all__ = ["plan_json_text", "FIRMWARE_TYPE"]
 
@@ -29,7 +30,7 @@ def _num(v: float):
 
 
 def plan_json_text(mission: Mission, firmware: str, cruise_speed_mps: float, hover_speed_mps: float) -> str:
-    """The ``.plan`` text for one UAV's :class:`~formation4d.export.mission.Mission`."""
+    """The ``.plan`` text for one UAV's :class:`~formation4d.missions.encoder.Mission`."""
     items = []
     for k, it in enumerate(mission.items):
         d = {

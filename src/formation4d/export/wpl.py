@@ -8,7 +8,8 @@ line 0 as the planned home position. Latitude and longitude carry 8 decimals (ab
 
 from __future__ import annotations
 
-from .mission import MAV, Mission
+from ..missions.encoder import Mission
+from ..missions.facts import MAV
 
 __all__ = ["wpl_text"]
 

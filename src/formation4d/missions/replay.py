@@ -1,0 +1,315 @@
+"""Missions read back and flown through the firmware model: the exporter's flown-mission check and the Monte-Carlo
+replay behind ``formation4d simulate`` (the file reading is the edge's, :mod:`formation4d.simulate`).
+
+Missions with UTC gates (ArduPilot ``--start-time``) are started before the start time, up to J s apart and the
+last 1 s early; every gate reached after its time is counted (ArduPilot would wait for it until the next day).
+
+Per run every UAV starts its mission at its own offset, uniform in [0, ``start_jitter_s``] (missions started by
+radio), and, with ``position_error_m`` E > 0, flies with a slowly varying position error of at most E: e(t) = E
+sum_k c_k sin(2 pi t / P_k + phi_k) u_k with three random unit directions u_k, weights c_k summing to 1 and
+periods P_k between 20 and 120 s.
+
+Separation: without position error the replayed motion is piecewise polynomial and its minimum is exact
+(:func:`formation4d.verify.min_separation_trajectory`); with it, the minimum over instants every
+``SAMPLE_STEP_S``. Lateness at formation k: when the last UAV reaches its slot, minus the instant the missions
+plan it (the plan's instant, moved by any whole-second rounding of earlier ArduPilot gates).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import InputError, UnsafePlanError
+from ..verify import min_separation_trajectory
+from .encoder import GATE_MARGIN_S, Timing, formation_gates, mission_legs
+from .facts import MAV, FirmwareParams, firmware_params
+from .model import MissionLeg, flown_trajectory, fly
+
+__all__ = ["params_from_values", "read_legs", "fly_nominal", "gate_margins", "check_flown", "MonteCarlo",
+           "RunResult", "Simulation", "monte_carlo", "SAMPLE_STEP_S"]
+
+SAMPLE_STEP_S = 0.05
+"""Sampling step of the separation with position errors, and of the separation-over-time curve."""
+
+
+def params_from_values(firmware: str, values: dict) -> FirmwareParams:
+    """The model's limits: the firmware's defaults with exported parameter values ``{name: value}`` applied (the
+    firmware's :attr:`~.facts.Firmware.params` read back; other names ignored)."""
+    base = firmware_params(firmware)
+    fields = base.__dict__.copy()
+    table = {p.name: p for p in base.rules.params}
+    for name, v in values.items():
+        p = table.get(name)
+        for field in p.read_back() if p is not None else ():
+            fields[field] = float(v) if p.scale == 1.0 else float(v) * (1.0 / p.scale)
+    return FirmwareParams(**fields)
+
+
+def read_legs(items, fw: FirmwareParams, to_enu, start_utc_s, where):
+    """(start position, [MissionLeg]) of one mission's ``items`` ``[(command, frame, [param1..7]), ...]``, read
+    the way the firmware reads them (:mod:`.facts`); ``to_enu(lat, lon, rel_alt)`` places a waypoint, ``where``
+    names the mission in errors."""
+    rules = fw.rules
+    cruise, up, down = fw.cruise_mps, fw.up_mps, fw.down_mps
+    start, legs = None, []
+    heading = None  # the last finite heading commanded (PX4), degrees
+    pending = None  # the last waypoint: (target, acceptance, hold), completed by the delays that follow it
+
+    def close():
+        nonlocal pending
+        if pending is not None:
+            legs.append(MissionLeg(*pending))
+            pending = None
+
+    for cmd, frame, prm in items:
+        if cmd == MAV.CMD_NAV_TAKEOFF:
+            continue
+        if cmd == MAV.CMD_DO_CHANGE_SPEED and prm[1] > 0:
+            if rules.speed_types is None:  # any speed type sets the horizontal cruise speed
+                cruise = min(prm[1], fw.max_xy_mps)
+            else:
+                kind = rules.speed_types.get(int(prm[0]))
+                if kind == "cruise":
+                    cruise = prm[1]
+                elif kind == "up":
+                    up = prm[1]
+                elif kind == "down":
+                    down = prm[1]
+        elif cmd == MAV.CMD_NAV_WAYPOINT:
+            close()
+            target = tuple(to_enu(prm[4], prm[5], prm[6]))
+            hold = rules.hold_kept_s(prm[0])
+            acc = (prm[1] if prm[1] > 0 else fw.acceptance_m) if rules.accepts_in_radius else 0.0
+            if start is None:
+                start = np.asarray(target)
+            # PX4 follows a finite param4 (the heading); a new one may make the waypoint wait for it
+            yaw = prm[3] if rules.waypoint_heading and math.isfinite(prm[3]) else None
+            turns = yaw is not None and yaw != heading
+            heading = yaw if yaw is not None else heading
+            pending = [target, cruise, up, down, acc, hold, None, turns]
+        elif cmd == MAV.CMD_NAV_DELAY and pending is not None:
+            if not rules.utc_gates or prm[0] > 0:
+                pending[5] += rules.delay_kept_s(prm[0])
+            elif any(v >= 0 for v in prm[1:4]):
+                if start_utc_s is None:
+                    raise InputError(f"{where}: a NAV_DELAY waits for a UTC time but missions.json has no start time")
+                h, m, s = (max(int(v), 0) for v in prm[1:4])
+                gate = (h * 3600 + m * 60 + s - start_utc_s) % 86400.0
+                pending[6] = gate if pending[6] is None else max(pending[6], gate)
+    close()
+    if start is None:
+        raise InputError(f"{where}: no NAV_WAYPOINT")
+    # the first waypoint is where mission time 0 finds the UAV: its wait becomes a zero-length first leg
+    return start, legs
+
+
+def fly_nominal(rest, peaks, fw: FirmwareParams, timing: Timing):
+    """Every UAV's missions through the firmware model with no timing error: (flown missions, their legs)."""
+    flown, all_legs = [], []
+    for (t, p), pk in zip(rest, peaks):
+        legs, start_hold, _ = mission_legs(t, p, pk, fw, timing)
+        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
+                           0.0 if timing.gates else None)
+        flown.append(fly(p[0], [first] + legs, fw))
+        all_legs.append([first] + legs)
+    return flown, all_legs
+
+
+def gate_margins(rest, peaks, fw: FirmwareParams, timing: Timing):
+    """Per formation the slack to leave before its UTC gate: at least GATE_MARGIN_S after the latest arrival the
+    firmware model predicts (a gate reached late would wait a day)."""
+    forms = timing.formation_times_s
+    margins = np.full(len(forms), GATE_MARGIN_S)
+    margins[0] = 0.0
+    for _ in range(8):
+        trial = Timing(timing.formation_times_s, timing.t_start_s, timing.start_utc_s, margins)
+        flown, legs = fly_nominal(rest, peaks, fw, trial)
+        gates, _ = formation_gates(trial.mission_forms_s, True, margins)
+        worst = np.full(len(forms), -np.inf)
+        for f, ls in zip(flown, legs):
+            for q, leg in enumerate(ls):
+                if leg.gate_s is not None:
+                    k = int(np.argmin(np.abs(gates - leg.gate_s)))
+                    worst[k] = max(worst[k], f.arrive_s[q] - leg.gate_s)
+        short = worst > -GATE_MARGIN_S + 1e-9
+        short[0] = False
+        if not short.any():
+            return margins
+        margins[short] += worst[short] + GATE_MARGIN_S
+    return margins
+
+
+def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict, notes=()):
+    """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
+    what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
+    with (a shared-profile plan flown as a mission is not the motion that was verified). ``scenario`` is
+    ``plan.json``'s echo (safe distance, profile); ``notes`` its notes."""
+    flown, _ = fly_nominal(rest, peaks, fw, timing)
+    safe = float(scenario.get("safe_distance_m") or 0.0)
+    if safe <= 0 or len(flown) < 2:
+        return
+    sep = min_separation_trajectory(flown_trajectory(flown), safe)
+    if sep.violations:
+        tried = any("the mission profile did not verify" in n for n in notes)
+        advice = ("this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
+                  "keeps the safe distance: try another --method or --strategy, or fly it as a timed trajectory "
+                  "(Skybrush, offboard streaming of trajectories.csv)" if tried or scenario.get("profile") == "mission"
+                  else "re-plan with --profile mission so that this is the motion verified")
+        raise UnsafePlanError(
+            f"the {fw.firmware} missions, replayed through the firmware model (formation4d.missions) without timing "
+            f"errors, bring UAV {sep.pair[0]} and UAV {sep.pair[1]} within {sep.min_distance_m:.3f} m at t = "
+            f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies each leg at its own speed with the "
+            f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
+            + advice)
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """How the replay draws its runs."""
+
+    runs: int = 20
+    start_jitter_s: float = 0.5
+    """Each UAV starts its mission at an offset uniform in [0, this]."""
+    position_error_m: float = 0.0
+    """A slowly varying position error of at most this per UAV (module docstring)."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run: int
+    min_separation_m: float
+    uav_a: int
+    uav_b: int
+    t_s: float
+    max_lateness_s: float
+    lateness_s: tuple
+    """Lateness at every formation after the start."""
+
+
+@dataclass(frozen=True)
+class Simulation:
+    firmware: str
+    safe_distance_m: float
+    runs: tuple
+    median_run: int
+    worst_run: int
+    curves: dict
+    """{run: (t_s, min distance over time)} for the median and the worst run."""
+    missed_gates: int = 0
+    """How many times, over all runs, a UAV reached an ArduPilot UTC gate after its time (it would wait a day)."""
+
+    @property
+    def below_safe_share(self) -> float:
+        return float(np.mean([r.min_separation_m < self.safe_distance_m - 1e-6 for r in self.runs]))
+
+
+def _position_error(rng, n, E):
+    if E <= 0:
+        return None
+    periods = rng.uniform(20.0, 120.0, (n, 3))
+    phases = rng.uniform(0, 2 * np.pi, (n, 3))
+    u = rng.normal(size=(n, 3, 3))
+    u /= np.linalg.norm(u, axis=2, keepdims=True)
+    c = rng.dirichlet(np.ones(3), size=n)
+
+    def at(t):  # (N, M, 3)
+        s = np.sin(2 * np.pi * t[None, None, :] / periods[:, :, None] + phases[:, :, None])  # (N, 3, M)
+        return E * np.einsum("nk,nkm,nkd->nmd", c, s, u)
+
+    return at
+
+
+def _curve(traj, err, t_end):
+    t = np.arange(0.0, t_end + SAMPLE_STEP_S, SAMPLE_STEP_S)
+    out = np.empty(len(t))
+    for a in range(0, len(t), 256):
+        tt = t[a:a + 256]
+        p = traj.positions_at(tt)
+        if err is not None:
+            p = p + err(tt)
+        for m in range(len(tt)):
+            d, _ = cKDTree(p[:, m]).query(p[:, m], k=2)
+            out[a + m] = d[:, 1].min()
+    return t, out
+
+
+def _lateness(missions, flown, slots, assign, planned_arrival):
+    """Per formation after the start: when the last UAV reaches its slot, minus the planned instant."""
+    n = len(missions)
+    where = [-1] * n  # per UAV: the leg that reached the previous formation
+    late = []
+    for k in range(1, min(len(slots), len(assign), len(planned_arrival))):
+        reach = []
+        for i in range(n):
+            if assign[k][i] < 0:  # a spare: not part of this formation
+                continue
+            slot = slots[k][assign[k][i]]
+            legs = missions[i][1]
+            q = next((q for q in range(where[i] + 1, len(legs))
+                      if np.linalg.norm(np.asarray(legs[q].target_m) - slot) < 0.01), None)
+            if where[i] >= 0 and np.linalg.norm(np.asarray(legs[where[i]].target_m) - slot) < 0.01:
+                reach.append(flown[i].arrive_s[where[i]])  # it stays put: already there
+                continue
+            if q is None:
+                reach.append(math.inf)
+                continue
+            where[i] = q
+            reach.append(flown[i].arrive_s[q])
+        late.append(float(max(reach) - planned_arrival[k]))
+    return late
+
+
+
+def monte_carlo(missions, fw: FirmwareParams, meta: dict, plan: dict, mc: MonteCarlo = MonteCarlo(),
+                progress=None) -> Simulation:
+    """Monte Carlo replay (module docstring) of ``missions`` -- per UAV ``(start_m, legs)`` as :func:`read_legs`
+    reads them -- with the export's ``missions.json`` ``meta`` (formation instants, UTC start) and ``plan.json``
+    ``plan`` (safe distance, slots and assignments); ``progress(1)`` after every run."""
+    runs, start_jitter_s, position_error_m, seed = mc.runs, mc.start_jitter_s, mc.position_error_m, mc.seed
+    safe = float(plan["scenario"]["safe_distance_m"])
+    n = len(missions)
+    # the formations: each UAV's slot per formation, and the instants the missions plan them
+    slots = [np.asarray(f["slots"], dtype=float) for f in plan["scenario"]["formations"]]
+    assign = [np.arange(n)] + [np.array([-1 if j is None else j - 1 for j in s["assignment"]["uav_to_slot"]])
+                               for s in plan["stages"]]
+    form_t = np.asarray(meta.get("formation_times_s", []), dtype=float)
+    form_dep = np.asarray(meta.get("formation_departures_s", form_t), dtype=float)
+    planned_arrival = form_t + np.concatenate([[0.0], (form_dep - form_t)[:-1]]) if len(form_t) else form_t
+    rng = np.random.default_rng(seed)
+    results, trajs = [], {}
+    gated = meta.get("start_time_utc_s") is not None
+    missed = 0
+    for r in range(runs):
+        offsets = rng.uniform(0.0, start_jitter_s, n) if start_jitter_s > 0 else np.zeros(n)
+        if gated:  # missions waiting for --start-time are started before it (up to J s apart, the last 1 s early)
+            offsets = offsets - start_jitter_s - 1.0
+        err = _position_error(rng, n, position_error_m)
+        flown = [fly(start, legs, fw, start_offset_s=float(o)) for (start, legs), o in zip(missions, offsets)]
+        missed += sum(len(f.missed_gates) for f in flown)
+        traj = flown_trajectory(flown)
+        t_end = float(traj.times_s[-1])
+        if err is None:
+            sep = min_separation_trajectory(traj, safe)
+            dmin, pair, t_at = sep.min_distance_m, sep.pair, sep.t_s
+        else:
+            t, curve = _curve(traj, err, t_end)
+            k = int(np.argmin(curve))
+            p = traj.positions_at(t[k:k + 1])[:, 0] + err(t[k:k + 1])[:, 0]
+            d, j = cKDTree(p).query(p, k=2)
+            i = int(np.argmin(d[:, 1]))
+            dmin, pair, t_at = float(curve[k]), tuple(sorted((i + 1, int(j[i, 1]) + 1))), float(t[k])
+        late = _lateness(missions, flown, slots, assign, planned_arrival)
+        results.append(RunResult(r, dmin, pair[0], pair[1], t_at, max(late, default=0.0), tuple(late)))
+        trajs[r] = (traj, err, t_end)
+        if progress:
+            progress(1)
+    mins = np.array([x.min_separation_m for x in results])
+    median_run = int(np.argsort(mins)[len(mins) // 2])
+    worst_run = int(np.argmin(mins))
+    curves = {k: _curve(*trajs[k]) for k in dict.fromkeys((median_run, worst_run))}
+    return Simulation(fw.firmware, safe, tuple(results), median_run, worst_run, curves, missed)
