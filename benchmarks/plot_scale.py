@@ -1,6 +1,6 @@
 """Time ``write_figures`` on a 1000-UAV plan (grid on the ground -> sphere at 70 m, straight lines, CAPT cost).
 
-    /work/venv/bin/python benchmarks/plot_scale.py [N] [--out DIR]
+    python benchmarks/plot_scale.py [N] [--out DIR]
 
 Prints the planning time, the time of each figure and of view.html, the total, and the files' sizes.
 """

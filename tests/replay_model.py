@@ -1,12 +1,12 @@
-"""An independent replay of exported missions, written from ``/work/notes/firmware_facts.md`` alone.
+"""An independent replay of exported missions, written from ``docs/firmware.md`` alone.
 
-Deliberately imports nothing from ``formation4d.autopilot``, ``formation4d.simulate`` or ``formation4d.export``:
+Deliberately imports nothing from ``formation4d.missions``, ``formation4d.simulate`` or ``formation4d.export``:
 it reads the files a ground station would upload -- ``export/wpl/*.waypoints`` through pymavlink's
 ``mavwp.MAVWPLoader`` or ``export/qgc/*.plan`` as JSON -- plus ``export/missions.json`` (origin, UTC start,
 formation instants) and ``export/params/<firmware>.params`` (the limits the vehicle is told to fly with), and
-flies every UAV's mission the way the facts file says each firmware reads it.
+flies every UAV's mission the way docs/firmware.md says each firmware reads it.
 
-What is modelled (facts-file section in brackets):
+What is modelled (docs/firmware.md section in brackets):
 
 * **Positions.** Items are ``MAV_FRAME_GLOBAL_RELATIVE_ALT``: latitude, longitude, metres above home; home AMSL
   is the origin's altitude (missions.json ``origin``). Converted to the plan's ENU frame with ``pymap3d``.
@@ -63,7 +63,7 @@ NAV_WAYPOINT, NAV_TAKEOFF, NAV_DELAY, DO_CHANGE_SPEED = 16, 22, 93, 178
 NAV_COMMANDS = {16, 17, 18, 19, 20, 21, 22, 82, 93, 94}  # nav (position/delay) commands in the mission list
 DAY_S = 86400.0
 
-# firmware defaults, from the facts file (used when the .params file does not set a value)
+# firmware defaults, from docs/firmware.md (Q4) (used when the .params file does not set a value)
 PX4_DEFAULTS = {"MPC_XY_CRUISE": 5.0, "MPC_XY_VEL_MAX": 12.0, "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5,
                 "MPC_ACC_HOR": 3.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0, "NAV_ACC_RAD": 2.0,
                 "NAV_MC_ALT_RAD": 0.8, "MPC_JERK_AUTO": 4.0}
