@@ -1,8 +1,11 @@
 """The package's layout, read from the source with ``ast`` (nothing is imported but formation4d itself):
 
 * no import circle between modules (every ``import`` counts, also those inside functions);
-* the core (everything but cli, files, export, plotting and ``__main__``) never imports cli, files, export or
-  plotting; export, plotting and files never import cli;
+* the core (everything but cli, files, export, plotting, simulate and ``__main__``) never imports cli, files,
+  export, plotting or simulate; export, plotting and files never import cli;
+* ``missions/`` is core and pure: it reads and writes no files (no pathlib, os, io, json, csv, shutil, tempfile);
+  reading exported missions back is the edge's (``simulate``), writing them the exporter's;
+* the package docstring's map names every module;
 * the static figures never import plotly and the interactive view never imports matplotlib;
 * every command lives in ``formation4d/cli/`` and is listed in ``formation4d.cli.COMMANDS``.
 
@@ -22,6 +25,9 @@ PACKAGE = "formation4d"
 ROOT = Path(formation4d.__file__).resolve().parent
 EDGE = ("cli", "files", "export", "plotting", "simulate", "__main__")
 """Top-level parts of the package that are not the core."""
+PURE = ("missions",)
+"""Core rooms that touch no file: arrays, dicts and item lists in and out."""
+FILE_MODULES = ("pathlib", "os", "io", "json", "csv", "shutil", "tempfile")
 
 
 @dataclass(frozen=True)
@@ -188,6 +194,20 @@ def _third_party(module: str) -> list[tuple[str, int]]:
         elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
             out.append((node.module.split(".")[0], node.lineno))
     return out
+
+
+def test_pure_rooms_touch_no_file():
+    bad = [f"  {_path(m)}:{line}: imports {lib}" for m in _MODULES if _part(m) in PURE
+           for lib, line in _third_party(m) if lib in FILE_MODULES]
+    assert not bad, ", ".join(PURE) + " must not read or write files:\n" + "\n".join(bad)
+
+
+def test_the_map_names_every_module():
+    """Every module and package of formation4d appears as ````name```` in the package docstring's map."""
+    doc = formation4d.__doc__
+    missing = sorted(m for m in _MODULES if m != PACKAGE and not m.endswith("__main__")
+                     and f"``{m.rpartition('.')[2]}``" not in doc and f"``{m.rpartition('.')[2]}/``" not in doc)
+    assert not missing, "the package docstring's map does not name: " + ", ".join(missing)
 
 
 def test_figures_and_view_keep_to_their_own_library():
