@@ -1,9 +1,9 @@
 """An independent replay of exported missions, written from ``docs/firmware.md`` alone.
 
 Deliberately imports nothing from ``formation4d.missions``, ``formation4d.simulate`` or ``formation4d.export``:
-it reads the files a ground station would upload -- ``export/wpl/*.waypoints`` through pymavlink's
-``mavwp.MAVWPLoader`` or ``export/qgc/*.plan`` as JSON -- plus ``export/missions.json`` (origin, UTC start,
-formation instants) and ``export/params/<firmware>.params`` (the limits the vehicle is told to fly with), and
+it reads the files a ground station would upload -- ``export/<firmware>/wpl/*.waypoints`` through pymavlink's
+``mavwp.MAVWPLoader`` or ``export/<firmware>/qgc/*.plan`` as JSON -- plus ``export/<firmware>/missions.json`` (origin, UTC start,
+formation instants) and ``export/<firmware>/<firmware>.params`` (the limits the vehicle is told to fly with), and
 flies every UAV's mission the way docs/firmware.md says each firmware reads it.
 
 What is modelled (docs/firmware.md section in brackets):
@@ -376,12 +376,17 @@ class MissionSet:
         return len(self.steps)
 
 
-def load(plan_dir, fmt: str = "wpl") -> MissionSet:
-    """Read an exported plan folder (``fmt`` ``wpl`` or ``plan``)."""
+def load(plan_dir, fmt: str = "wpl", firmware: str | None = None) -> MissionSet:
+    """Read an exported plan folder (``fmt`` ``wpl`` or ``plan``): the missions of ``firmware`` under
+    ``export/<firmware>/`` (default: the only firmware exported)."""
     d = Path(plan_dir)
-    meta = json.loads((d / "export" / "missions.json").read_text(encoding="utf-8"))
-    firmware = meta["firmware"]
-    pfile = d / "export" / "params" / f"{firmware}.params"
+    if firmware is None:
+        (found,) = [p.parent.name for p in (d / "export").glob("*/missions.json")]
+        firmware = found
+    exp = d / "export" / firmware
+    meta = json.loads((exp / "missions.json").read_text(encoding="utf-8"))
+    assert meta["firmware"] == firmware
+    pfile = exp / f"{firmware}.params"
     lim = limits_from_params(firmware, read_params_file(pfile) if pfile.exists() else {})
     lat0, lon0, alt0 = meta["origin"]
 
@@ -389,10 +394,10 @@ def load(plan_dir, fmt: str = "wpl") -> MissionSet:
         return pymap3d.geodetic2enu(lat, lon, alt0 + rel_alt, lat0, lon0, alt0)
 
     if fmt == "wpl":
-        files = sorted((d / "export" / "wpl").glob("uav_*.waypoints"))
+        files = sorted((exp / "wpl").glob("uav_*.waypoints"))
         parsed = [read_waypoints_file(f) for f in files]
     else:
-        files = sorted((d / "export" / "qgc").glob("uav_*.plan"))
+        files = sorted((exp / "qgc").glob("uav_*.plan"))
         parsed = [read_plan_file(f) for f in files]
     steps = [parse_mission(items, lim, to_enu) for _, items in parsed]
     plan = json.loads((d / "plan.json").read_text(encoding="utf-8")) if (d / "plan.json").exists() else {}

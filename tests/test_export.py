@@ -118,12 +118,13 @@ def _check_flown(items, t, p, d):
     """A mission of the smooth encoding (export/mission.py ``flown_mission``: one leg per rest point, waits as
     PX4 hold times / ArduPilot NAV_DELAYs), flown by the independent firmware replay (tests/replay_model.py):
     it stops on the plan's corner waypoints (1 cm) and leaves each when the plan says (0.1 s)."""
-    meta = json.loads((d / "export" / "missions.json").read_text())
+    (meta_path,) = (d / "export").glob("*/missions.json")
+    meta = json.loads(meta_path.read_text())
     firmware = meta["firmware"]
     assert meta["origin"] == [ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m]
     assert items[0][0] == 22 and items[0][1] == 3  # takeoff first, relative altitude
     assert all(f == 3 for c, f, _ in items if c == 16)
-    params = rm.read_params_file(d / "export" / "params" / f"{firmware}.params")
+    params = rm.read_params_file(d / "export" / firmware / f"{firmware}.params")
     flight = rm.fly_items(items, firmware, params, meta["origin"])  # mission time 0 = plan time 0
     mt, mp, mh = _moves(t, p)
     assert len(flight.targets) == len(mp)
@@ -139,7 +140,7 @@ def _check_flown(items, t, p, d):
 def test_waypoints_load_in_pymavlink_and_match_plan(exported, firmware):
     d = exported[firmware]
     wps = _corners(d)
-    files = sorted((d / "export" / "wpl").glob("*.waypoints"))
+    files = sorted((d / "export" / firmware / "wpl").glob("*.waypoints"))
     assert [f.name for f in files] == [f"uav_{k:02d}.waypoints" for k in range(1, 13)]
     for (t, p), f in zip(wps, files):
         lines = f.read_text().splitlines()
@@ -236,7 +237,7 @@ def qgc_plan_errors(doc) -> list:
 def test_plan_files_pass_qgroundcontrol_rules_and_match_plan(exported, firmware):
     d = exported[firmware]
     wps = _corners(d)
-    files = sorted((d / "export" / "qgc").glob("*.plan"))
+    files = sorted((d / "export" / firmware / "qgc").glob("*.plan"))
     assert [f.name for f in files] == [f"uav_{k:02d}.plan" for k in range(1, 13)]
     for (t, p), f in zip(wps, files):
         doc = json.loads(f.read_text())
@@ -250,7 +251,7 @@ def test_plan_files_pass_qgroundcontrol_rules_and_match_plan(exported, firmware)
 
 
 def test_qgc_checker_rejects_what_qgroundcontrol_rejects(exported):
-    good = json.loads(next((exported["px4"] / "export" / "qgc").glob("*.plan")).read_text())
+    good = json.loads(next((exported["px4"] / "export" / "px4" / "qgc").glob("*.plan")).read_text())
     assert qgc_plan_errors(good) == []
     cases = {
         "geoFence missing": lambda d: d.pop("geoFence"),
@@ -292,7 +293,7 @@ def test_plan_files_import_in_mavsdk(exported, firmware):
         raw = MissionRaw(system)
         d = exported[firmware]
         wps = _corners(d)
-        for (t, p), f in zip(wps, sorted((d / "export" / "qgc").glob("*.plan"))):
+        for (t, p), f in zip(wps, sorted((d / "export" / firmware / "qgc").glob("*.plan"))):
             data = raw.import_qgroundcontrol_mission(str(f))
             items = list(data.mission_items)
             if firmware == "ardupilot":  # MAVSDK puts the planned home first for ArduPilot
@@ -438,8 +439,8 @@ def _synthetic(tmp_path, n):
 def test_synthetic_waits_diagonals_and_rounding(tmp_path, firmware):
     d, wps = _synthetic(tmp_path, 3)
     files = build_exports(d, origin=ORIGIN, formats=("wpl",), firmware=firmware)  # no plan.json: still works
-    assert sorted(files) == [f"export/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width of "3" is 1
-    (d / "w.waypoints").write_text(files["export/wpl/uav_1.waypoints"])
+    assert sorted(files) == [f"export/{firmware}/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width of "3" is 1
+    (d / "w.waypoints").write_text(files[f"export/{firmware}/wpl/uav_1.waypoints"])
     loader = mavwp.MAVWPLoader()
     loader.load(str(d / "w.waypoints"))
     items = [(w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
@@ -466,7 +467,7 @@ def test_export_command_matches_plan_export(tmp_path, capsys):
     fa = sorted(p.relative_to(a) for p in (a / "export").rglob("*") if p.is_file())
     fb = sorted(p.relative_to(b) for p in (b / "export").rglob("*") if p.is_file())
     assert fa == fb and len(fa) == 25
-    assert Path("export/missions.json") in fa and Path("export/params/px4.params") in fa
+    assert Path("export/px4/missions.json") in fa and Path("export/px4/px4.params") in fa
     for rel in fa:
         assert (a / rel).read_bytes() == (b / rel).read_bytes()
 

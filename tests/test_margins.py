@@ -65,12 +65,18 @@ def test_simulate_writes_its_summary(tmp_path, capsys):
     assert (d / "simulation" / "separation.png").stat().st_size > 10_000
     assert main(["simulate", str(d), "--firmware", "ardupilot"]) == 2
     assert capsys.readouterr().err.strip().endswith(
-        "the missions were exported for 'px4', not 'ardupilot' (re-export with --firmware ardupilot)")
+        f"{d}: no export/ardupilot/missions.json: export the plan first (formation4d export {d} --firmware "
+        "ardupilot --format plan,wpl)")
     bare = tmp_path / "q"
     assert main(["demo", "--no-figures", "--out", str(bare)]) == 0
     capsys.readouterr()
     assert main(["simulate", str(bare), "--firmware", "px4"]) == 2
-    assert "no export/missions.json: export the plan first" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip().endswith(f"{bare}: no export/px4/missions.json: export the plan first "
+                                                    f"(formation4d export {bare} --firmware px4 --format plan,wpl)")
+    assert main(["simulate", str(bare)]) == 2  # no --firmware and nothing exported
+    assert capsys.readouterr().err == (f"formation4d: error: {bare}: no exported missions "
+                                       "(export/<firmware>/missions.json): export the plan first (formation4d export "
+                                       f"{bare} --firmware px4|ardupilot --format plan,wpl)\n")
 
 
 def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):

@@ -169,17 +169,17 @@ def test_simulate_median_separation_matches_replay(folders, case, capsys):
 def _missions(d, firmware):
     meta = rm.load(d).meta
     assert meta["firmware"] == firmware
-    files = sorted((d / "export" / "wpl").glob("uav_*.waypoints"))
+    files = sorted((d / "export" / firmware / "wpl").glob("uav_*.waypoints"))
     assert files
     return meta, [rm.read_waypoints_file(f)[1] for f in files] + \
-        [rm.read_plan_file(f)[1] for f in sorted((d / "export" / "qgc").glob("uav_*.plan"))]
+        [rm.read_plan_file(f)[1] for f in sorted((d / "export" / firmware / "qgc").glob("uav_*.plan"))]
 
 
 @pytest.mark.parametrize("case", ["demo-px4", "held-px4"])
 def test_px4_items_are_what_px4_honours(folders, case):
     d = folders[case]
     meta, missions = _missions(d, "px4")
-    params = rm.read_params_file(d / "export" / "params" / "px4.params")
+    params = rm.read_params_file(d / "export" / "px4" / "px4.params")
     assert params["NAV_ACC_RAD"] == pytest.approx(0.2) and params["NAV_MC_ALT_RAD"] == pytest.approx(0.2)
     for items in missions:
         assert items[0][0] == rm.NAV_TAKEOFF
@@ -221,7 +221,7 @@ def test_ardupilot_items_are_what_ardupilot_honours(folders, case):
 def test_params_file_is_qgc_format(folders, case):
     d = folders[case]
     fw = rm.load(d).firmware
-    text = (d / "export" / "params" / f"{fw}.params").read_text()
+    text = (d / "export" / fw / f"{fw}.params").read_text()
     lines = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
     assert lines
     for ln in lines:
@@ -229,12 +229,12 @@ def test_params_file_is_qgc_format(folders, case):
         name, value, kind = ln.split("\t")[2:]
         if kind != "9":  # integer parameters carry the firmware's own type (QGC skips a mismatch) and no decimals
             assert name in {"MIS_YAWMODE", "MPC_YAW_MODE", "WP_YAW_BEHAVIOR"} and value.lstrip("-").isdigit(), ln
-    names = set(rm.read_params_file(d / "export" / "params" / f"{fw}.params"))
+    names = set(rm.read_params_file(d / "export" / fw / f"{fw}.params"))
     need = {"px4": {"MPC_XY_CRUISE", "MPC_XY_VEL_MAX", "MPC_Z_V_AUTO_UP", "MPC_Z_V_AUTO_DN", "MPC_ACC_HOR",
                     "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "NAV_ACC_RAD", "NAV_MC_ALT_RAD"},
             "ardupilot": {"WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL", "WPNAV_ACCEL_Z"}}[fw]
     assert need <= names
-    assert rm.load(d).meta["params"] == pytest.approx(rm.read_params_file(d / "export" / "params" / f"{fw}.params"))
+    assert rm.load(d).meta["params"] == pytest.approx(rm.read_params_file(d / "export" / fw / f"{fw}.params"))
 
 
 def test_ardupilot_start_gate_passed_rolls_over_a_day(folders):
@@ -267,8 +267,8 @@ def test_missions_fly_one_heading(folders, case):
     d = folders[case]
     fw = rm.load(d).firmware
     meta, missions = _missions(d, fw)
-    params = rm.read_params_file(d / "export" / "params" / f"{fw}.params")
-    text = (d / "export" / "params" / f"{fw}.params").read_text()
+    params = rm.read_params_file(d / "export" / fw / f"{fw}.params")
+    text = (d / "export" / fw / f"{fw}.params").read_text()
     for items in missions:
         yaws = [p[3] for c, _, p in items if c == rm.NAV_WAYPOINT]
         assert len(yaws) >= 2

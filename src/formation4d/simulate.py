@@ -1,8 +1,8 @@
 """Exported missions read back from a plan folder and replayed through the firmware model, Monte Carlo (the edge
 of :mod:`formation4d.missions.replay`, which describes the runs).
 
-Reads only the export files of a plan folder -- ``export/wpl/*.waypoints`` (or ``export/qgc/*.plan``) and
-``export/missions.json`` (firmware, parameters, start time, formation instants) -- plus ``plan.json`` for the
+Reads only the export files of a plan folder -- ``export/<firmware>/wpl/*.waypoints`` (or ``.../qgc/*.plan``) and
+``export/<firmware>/missions.json`` (firmware, parameters, start time, formation instants) -- plus ``plan.json`` for the
 safe distance and which slot each UAV takes (to time the formations).
 """
 
@@ -16,7 +16,29 @@ from .files import read_plan_json
 from .missions.facts import firmware as firmware_rules
 from .missions.replay import MonteCarlo, Simulation, monte_carlo, params_from_values, read_legs
 
-__all__ = ["read_missions", "simulate"]
+__all__ = ["exported_firmwares", "pick_firmware", "read_missions", "simulate"]
+
+
+def exported_firmwares(plan_dir) -> tuple:
+    """The firmwares whose missions the plan folder holds (``export/<firmware>/missions.json``)."""
+    from .missions.facts import FIRMWARES
+
+    return tuple(f for f in FIRMWARES if (Path(plan_dir) / "export" / f / "missions.json").is_file())
+
+
+def pick_firmware(plan_dir, firmware: str | None = None) -> str:
+    """``firmware`` when given, else the one firmware whose missions were exported (one clear line if there are
+    none or several)."""
+    if firmware is not None:
+        return firmware_rules(firmware, "--firmware").name
+    found = exported_firmwares(plan_dir)
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise InputError(f"{plan_dir}: no exported missions (export/<firmware>/missions.json): export the plan first "
+                         f"(formation4d export {plan_dir} --firmware px4|ardupilot --format plan,wpl)")
+    raise InputError(f"{plan_dir}: missions for {' and '.join(found)} were exported: choose one with --firmware "
+                     f"{'|'.join(found)}")
 
 
 def _parse_wpl(path: Path):
@@ -51,11 +73,11 @@ def read_missions(plan_dir, firmware: str):
     """Per UAV ``(start_m, legs)`` from the exported missions, the model's
     :class:`~formation4d.missions.facts.FirmwareParams` and missions.json."""
     plan_dir = Path(plan_dir)
-    exp = plan_dir / "export"
+    exp = plan_dir / "export" / firmware
     meta_path = exp / "missions.json"
     if not meta_path.exists():
-        raise InputError(f"{plan_dir}: no export/missions.json: export the plan first (formation4d export {plan_dir} "
-                         f"--firmware {firmware} --format plan,wpl)")
+        raise InputError(f"{plan_dir}: no export/{firmware}/missions.json: export the plan first (formation4d export "
+                         f"{plan_dir} --firmware {firmware} --format plan,wpl)")
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
@@ -81,10 +103,11 @@ def read_missions(plan_dir, firmware: str):
     return missions, fw, meta
 
 
-def simulate(plan_dir, firmware: str = "px4", runs: int = 20, start_jitter_s: float = 0.5,
+def simulate(plan_dir, firmware: str | None = None, runs: int = 20, start_jitter_s: float = 0.5,
              position_error_m: float = 0.0, seed: int = 0, progress=None) -> Simulation:
-    """Monte Carlo replay of the exported missions of ``plan_dir`` (:mod:`formation4d.missions.replay`)."""
-    firmware_rules(firmware, "--firmware")
+    """Monte Carlo replay of the exported missions of ``plan_dir`` (:mod:`formation4d.missions.replay`);
+    ``firmware`` None: the one exported (:func:`pick_firmware`)."""
+    firmware = pick_firmware(plan_dir, firmware)
     missions, fw, meta = read_missions(plan_dir, firmware)
     plan = read_plan_json(Path(plan_dir) / "plan.json")
     return monte_carlo(missions, fw, meta, plan, MonteCarlo(runs, start_jitter_s, position_error_m, seed), progress)

@@ -13,7 +13,8 @@ def add_parser(subparsers):
     from ..export import FORMATS
 
     p = subparsers.add_parser("export", help="export a planned folder for QGroundControl, Mission Planner, "
-                                             "Google Earth and Skybrush into DIR/export")
+                                             "Google Earth and Skybrush into DIR/export (adds to what is there: "
+                                             "one firmware's missions never remove another's)")
     p.add_argument("dir", metavar="DIR", help="a folder written by `formation4d plan` or `demo`")
     p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]",
                    help="geodetic position of the local origin and home altitude AMSL "
@@ -29,7 +30,7 @@ def add_parser(subparsers):
 def cmd_export(args) -> int:
     from ..errors import InputError
     from ..files import STORE, current_generation, write_outputs
-    from ..export import build_exports, parse_formats
+    from ..export import export_update, parse_formats
 
     formats = parse_formats(args.format)
     d = Path(args.dir)
@@ -37,8 +38,10 @@ def cmd_export(args) -> int:
         raise InputError(f"{d}: no such folder (expected a plan folder holding trajectories.csv)")
     gen = current_generation(d)  # read one plan even if another run replaces it meanwhile
     src = d if gen is None else d / STORE / gen
-    files = build_exports(src, origin=args.origin, formats=formats, firmware=args.firmware,
-                          start_time_s=args.start_time)
-    written = write_outputs(d, files, expect=gen)
+    files, drop, notes = export_update(src, origin=args.origin, formats=formats, firmware=args.firmware,
+                                       start_time_s=args.start_time)
+    for note in notes:
+        print("note: " + note)
+    written = write_outputs(d, files, expect=gen, merge=("export",), drop=drop)  # adds to export/, keeps the rest
     print(f"exported {', '.join(formats)} for {d}: wrote {len(written)} files to {d / 'export'}")
     return 0

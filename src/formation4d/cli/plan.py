@@ -30,13 +30,13 @@ def add_parser(subparsers):
     return p
 
 
-def plan_files(pl, scenario_name, names) -> dict:
-    """Every file of a plan folder, as {relative path: text}."""
+def plan_files(pl, scenario_name, names, origin=None) -> dict:
+    """Every file of a plan folder, as {relative path: text} (``origin`` recorded in plan.json)."""
     n = pl.n_uavs
     files = {
         "trajectories.csv": trajectories_csv(pl.waypoints),
         "segments.csv": segments_csv(pl.trajectory),
-        "plan.json": plan_json(pl, scenario_name, names),
+        "plan.json": plan_json(pl, scenario_name, names, origin),
     }
     for i, (t, p) in enumerate(pl.corners):
         files[f"waypoints/uav_{uav_label(i + 1, n)}.csv"] = waypoint_table_csv(t, p)
@@ -62,7 +62,10 @@ def _writers(args, origin):
         from ..export import build_exports, parse_formats
 
         formats = parse_formats(args.export)
-        origin = args.origin or origin
+        if origin is None:
+            from ..export import DEFAULT_ORIGIN, default_origin_note
+
+            print("note: " + default_origin_note(DEFAULT_ORIGIN))
 
         def export_into(d):  # d is the new generation being written: the exports go straight into it
             for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
@@ -108,6 +111,12 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     n = len(forms[0])
     for k, f in enumerate(forms):  # all input checks before any planning or writing (later ones: any slot count)
         check_formation(f, n if k == 0 else None, settings["safe_distance_m"], names[k])
+    origin = getattr(args, "origin", None) or origin  # --origin over the scenario's; recorded in plan.json
+    if origin is not None:
+        from ..missions.geodetic import as_origin
+
+        o = as_origin(origin)
+        origin = (o.lat_deg, o.lon_deg, o.alt_m)
     writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
     if getattr(args, "export", None) and "profile" not in settings:
         from ..export import parse_formats
@@ -138,7 +147,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
             print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
         raise
     elapsed = time.perf_counter() - t0
-    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
+    written = write_outputs(out, plan_files(pl, scenario_name, names, origin), writers, remove=PLAN_OUTPUTS)
     _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
     print("time law: " + time_law(pl.limits))
     print(pl.report.summary())

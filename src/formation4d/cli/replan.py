@@ -343,7 +343,7 @@ def cmd_replan(args) -> int:
         raise InputError(f"{d}: the re-plan does not keep the plan {until} (off by {dev:.3g} m)")
     elapsed = time.perf_counter() - t0
     scenario_name = doc["scenario"].get("name") or d.name
-    written = write_outputs(out, plan_files(pl, scenario_name, names), remove=PLAN_OUTPUTS)
+    written = write_outputs(out, plan_files(pl, scenario_name, names, doc.get("origin")), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
     print(f"re-planned {n} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost {what}: "
           f"unchanged before it (within {dev:.1e} m); {pl.duration_s:.2f} s of flight, planned and verified in "

@@ -21,9 +21,10 @@ __all__ = ["add_parser", "cmd_simulate"]
 def add_parser(subparsers):
     p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
                                                "multicopter model (Monte Carlo) and report separation and lateness")
-    p.add_argument("dir", metavar="DIR", help="a plan folder with export/ (formation4d export DIR --format plan,wpl)")
-    p.add_argument("--firmware", choices=FIRMWARES, required=True,
-                   help="the firmware the missions were exported for")
+    p.add_argument("dir", metavar="DIR", help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)")
+    p.add_argument("--firmware", choices=FIRMWARES, default=None,
+                   help="the firmware whose exported missions to replay (default: the one exported; required when "
+                        "missions for both were exported)")
     p.add_argument("--runs", type=whole_number(1, "a whole number of runs >= 1"), default=20,
                    help="Monte Carlo runs (default 20)")
     p.add_argument("--start-jitter-s", type=non_negative, default=0.5, metavar="J",
@@ -58,12 +59,13 @@ def _figure(sim, path: Path):
 
 def cmd_simulate(args) -> int:
     from ..errors import require_modules
-    from ..simulate import simulate
+    from ..simulate import pick_firmware, simulate
 
     require_modules("export", "pymap3d", what="replaying missions")
     d = Path(args.dir)
     if not d.is_dir():
         raise InputError(f"{d}: no such folder")
+    args.firmware = pick_firmware(d, args.firmware)
     bar = None
     if args.runs >= 20:
         try:

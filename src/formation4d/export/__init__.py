@@ -2,15 +2,22 @@
 this). Everything is read from the plan folder's ``trajectories.csv`` (and ``plan.json`` when present) and
 written under ``DIR/export/``:
 
-* ``qgc/uav_<k>.plan`` -- QGroundControl plans (:mod:`.qgc_plan`)
-* ``wpl/uav_<k>.waypoints`` -- ``QGC WPL 110`` text missions for Mission Planner / ArduPilot (:mod:`.wpl`)
+* ``<firmware>/qgc/uav_<k>.plan`` -- QGroundControl plans (:mod:`.qgc_plan`)
+* ``<firmware>/wpl/uav_<k>.waypoints`` -- ``QGC WPL 110`` text missions for Mission Planner / ArduPilot
+  (:mod:`.wpl`)
+* ``<firmware>/missions.json`` (what the missions were encoded with: firmware, origin, start time, formation
+  instants, parameters), ``<firmware>/<firmware>.params`` (the parameters to load on every vehicle),
+  ``<firmware>/FIELD.md`` and ``<firmware>/placement.csv`` (the field checklist, :mod:`.field`)
 * ``fleet.kml`` -- Google Earth timed tracks and paths (:mod:`.kml`)
 * ``skybrush.zip`` -- Skybrush Studio's zipped-CSV import (:mod:`.skybrush`)
 * ``fleet.csv`` -- one table of local and geodetic waypoints (:mod:`.fleet_csv`)
 
-``<k>`` is the UAV number zero-padded to the width of the fleet size. The local frame is placed on the Earth by
-an origin (:mod:`formation4d.missions.geodetic`; default
-:data:`~formation4d.missions.geodetic.DEFAULT_ORIGIN`), which is also every UAV's home altitude.
+``<firmware>`` is ``px4`` or ``ardupilot``: the missions of both firmwares coexist, and an export of one never
+touches the other's folder (``formation4d export`` writes with :func:`~formation4d.files.write_outputs`
+``merge``). ``<k>`` is the UAV number zero-padded to the width of the fleet size. The local frame is placed on
+the Earth by an origin (:mod:`formation4d.missions.geodetic`): the one given, else the one recorded in
+``plan.json`` (``plan --origin``, or the scenario's), else :data:`~formation4d.missions.geodetic.DEFAULT_ORIGIN`
+(:func:`resolve_origin` says so); it is also every UAV's home altitude.
 """
 
 from __future__ import annotations
@@ -35,10 +42,37 @@ from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
 from .wpl import wpl_text
 
-__all__ = ["FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic", "geodetic_to_enu",
-           "parse_formats", "build_exports", "write_exports"]
+__all__ = ["FORMATS", "MISSION_FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic",
+           "geodetic_to_enu", "parse_formats", "resolve_origin", "default_origin_note", "mission_dir",
+           "export_update", "build_exports", "write_exports"]
 
 FORMATS = ("plan", "wpl", "kml", "skybrush", "csv")
+MISSION_FORMATS = ("plan", "wpl")
+"""The formats that are missions for one firmware (written under ``export/<firmware>/``)."""
+
+
+def mission_dir(firmware: str) -> str:
+    """The folder, relative to the plan folder, holding one firmware's missions (``export/px4``)."""
+    return f"export/{firmware}"
+
+
+def default_origin_note(org: Origin) -> str:
+    """The line that says the default origin is used."""
+    return (f"no --origin given or recorded in plan.json: the plan is placed at {org.lat_deg:g},{org.lon_deg:g},"
+            f"{org.alt_m:g} (PX4's simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field")
+
+
+def resolve_origin(plan_dir, origin=None) -> tuple:
+    """``(Origin, note)``: ``origin`` when given, else plan.json's ``"origin"``, else the default (``note`` is then
+    :func:`default_origin_note`, else None)."""
+    if origin is not None:
+        return as_origin(origin), None
+    path = Path(plan_dir) / "plan.json"
+    if path.exists():
+        rec = read_plan_json(path).get("origin")
+        if rec is not None:
+            return as_origin(rec), None
+    return DEFAULT_ORIGIN, default_origin_note(DEFAULT_ORIGIN)
 
 
 def parse_formats(text) -> tuple:
@@ -107,7 +141,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
     plan_dir = Path(plan_dir)
     formats = parse_formats(formats)
     firmware_rules(firmware, "--firmware")
-    org = as_origin(origin)
+    org, _ = resolve_origin(plan_dir, origin)
     motion = load_motion(plan_dir)
     wps = motion.rows
     meta = read_plan_json(plan_dir / "plan.json") if (plan_dir / "plan.json").exists() else {}
@@ -122,6 +156,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                      if len(t) > 1), default=5.0) or 5.0
     geo = [(t,) + enu_to_geodetic(p, org) for t, p in wps]
     out = {}
+    md = mission_dir(firmware)
     if "plan" in formats or "wpl" in formats:
         smooth = motion.trajectory is not None
         if smooth:
@@ -135,8 +170,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 timing = Timing(tuple(forms), t_start, start_time_s, gate_margins(rest, peaks, fw, timing))
             gates, _ = formation_gates(timing.mission_forms_s, timing.gates, timing.gate_margins_s)
             if fw.params:
-                out[f"export/params/{firmware}.params"] = _params_text(fw)
-            out["export/missions.json"] = json.dumps({
+                out[f"{md}/{firmware}.params"] = _params_text(fw)
+            out[f"{md}/missions.json"] = json.dumps({
                 "firmware": firmware, "start_time_utc_s": start_time_s,
                 "formation_times_s": [f - t_start for f in forms], "formation_departures_s": gates.tolist(),
                 "params": dict(fw.params), "profile": scenario.get("profile"),
@@ -157,9 +192,9 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 m = build_mission(*wps[i], org, firmware, t_start_s=t_start)
             k = uav_label(i + 1, n)
             if "plan" in formats:
-                out[f"export/qgc/uav_{k}.plan"] = plan_json_text(m, firmware, speed, speed)
+                out[f"{md}/qgc/uav_{k}.plan"] = plan_json_text(m, firmware, speed, speed)
             if "wpl" in formats:
-                out[f"export/wpl/uav_{k}.waypoints"] = wpl_text(m)
+                out[f"{md}/wpl/uav_{k}.waypoints"] = wpl_text(m)
     if "kml" in formats:
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)
@@ -171,8 +206,44 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
     return out
 
 
+def _mission_subdir(fmt: str) -> str:
+    return "qgc" if fmt == "plan" else "wpl"
+
+
+def export_update(src_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None):
+    """What one ``export`` adds to the plan folder whose current files are in ``src_dir``: ``(files, drop, notes)``
+    for :func:`~formation4d.files.write_outputs` (``merge=("export",)``, ``drop``) and the lines to print.
+
+    Exports add up: only the files written now are replaced, plus -- for a mission export -- that firmware's
+    folder as a whole (``drop``), so that no mission file of another encoding stays beside the new
+    ``missions.json``. The firmware's other mission format already there is kept (rebuilt, byte for byte the
+    same) when its missions are the same (equal ``missions.json``); else it is dropped and a note says so."""
+    src_dir = Path(src_dir)
+    formats = parse_formats(formats)
+    _, note = resolve_origin(src_dir, origin)
+    notes = [note] if note else []
+    files = build_exports(src_dir, origin=origin, formats=formats, firmware=firmware, start_time_s=start_time_s)
+    drop = ()
+    md = mission_dir(firmware)
+    if set(formats) & set(MISSION_FORMATS):
+        drop = (md + "/",)
+        others = [f for f in MISSION_FORMATS if f not in formats and (src_dir / md / _mission_subdir(f)).is_dir()]
+        old = src_dir / md / "missions.json"
+        if others:
+            same = old.is_file() and old.read_text(encoding="utf-8") == files.get(f"{md}/missions.json")
+            if same:
+                files = build_exports(src_dir, origin=origin, formats=tuple(formats) + tuple(others),
+                                      firmware=firmware, start_time_s=start_time_s)
+            else:
+                for f in others:
+                    notes.append(f"{md}/{_mission_subdir(f)} removed: its missions were encoded differently (origin "
+                                 f"or start time); export --format {f} --firmware {firmware} again for them")
+    return files, drop, notes
+
+
 def write_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> list:
-    """Build the exports of ``plan_dir`` and write them into ``plan_dir/export/`` (all or nothing)."""
-    files = build_exports(plan_dir, origin=origin, formats=formats, firmware=firmware,
-                          start_time_s=start_time_s)
-    return write_outputs(plan_dir, files)
+    """Build the exports of ``plan_dir`` and add them to ``plan_dir/export/`` (all or nothing;
+    :func:`export_update`)."""
+    files, drop, _ = export_update(plan_dir, origin=origin, formats=formats, firmware=firmware,
+                                   start_time_s=start_time_s)
+    return write_outputs(plan_dir, files, merge=("export",), drop=drop)

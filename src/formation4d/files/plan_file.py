@@ -62,8 +62,9 @@ def time_law(limits) -> str:
             f"{limits.climb_accel_mps2:g} m/s^2 vertical, at rest at every phase boundary")
 
 
-def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
-    """``plan.json`` text for a :class:`~formation4d.plan.Plan`."""
+def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) -> str:
+    """``plan.json`` text for a :class:`~formation4d.plan.Plan`; ``origin`` (LAT, LON, ALT: ``--origin`` or the
+    scenario's) is recorded as ``"origin"`` so that a later ``export`` places the plan there."""
     names = list(formation_names) if formation_names else [f"formation {k}" for k in range(len(plan.formations))]
     lim = plan.limits
     stages = []
@@ -132,6 +133,8 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
         "verification": _report_json(plan.report),
         "notes": list(plan.notes),
     }
+    if origin is not None:
+        doc["origin"] = [float(v) for v in origin]
     return json.dumps(doc, indent=1) + "\n"
 
 
@@ -211,6 +214,10 @@ def check_plan_json(doc, where: str = "plan.json") -> dict:
             bad(f"stages[{k}].rising_numbers", "a list of whole numbers", r)
     if doc.get("verification") is not None and not isinstance(doc["verification"], dict):
         bad("verification", "an object", doc["verification"])
+    if "origin" in doc and not (isinstance(doc["origin"], list) and len(doc["origin"]) == 3
+                                and all(_is_num(v) for v in doc["origin"])
+                                and -90 <= doc["origin"][0] <= 90 and -180 <= doc["origin"][1] <= 180):
+        bad("origin", "[latitude, longitude, altitude] in degrees and metres", doc["origin"])
     if "notes" in doc and not (isinstance(doc["notes"], list) and all(isinstance(x, str) for x in doc["notes"])):
         bad("notes", "a list of strings", doc["notes"])
     return doc

@@ -168,7 +168,8 @@ def check_out_dir(out_dir) -> Path:
     return out_dir
 
 
-def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | None = None) -> list[Path]:
+def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | None = None, merge=(),
+                  drop=()) -> list[Path]:
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
     ``out_dir``, all or nothing, even under ``kill -9``. Returns the paths written.
 
@@ -183,7 +184,12 @@ def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | Non
     serialised by a lock (``.formation4d/lock``); leftovers of killed runs are removed by the next one. With
     ``expect`` (a :func:`current_generation` name read before the work began), nothing is written if another
     run replaced the plan meanwhile (exit 2), so what is added (figures, exports) always belongs to the plan
-    beside it."""
+    beside it.
+
+    ``merge`` names top-level folders (``export``) whose old files are kept file by file: a file rewritten now
+    replaces the old one, every other is carried over, except formation4d's own files (by the old manifest)
+    under a path prefix in ``drop`` (``export/px4/``: that firmware's missions, all replaced together). Files
+    that formation4d did not write (a user's own) are always carried and never listed as formation4d's."""
     out_dir = check_out_dir(out_dir)
     store = out_dir / STORE
     try:
@@ -193,7 +199,7 @@ def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | Non
         raise InputError(f"{out_dir}: cannot create the output folder ({exc.strerror or exc})") from None
     try:
         with _locked(store / "lock"):
-            return _write_generation(out_dir, store, files, writers, set(remove), expect)
+            return _write_generation(out_dir, store, files, writers, set(remove), expect, set(merge), tuple(drop))
     except PermissionError as exc:
         raise InputError(f"{out_dir}: cannot write there ({exc.strerror or exc})") from None
 
@@ -208,7 +214,27 @@ def current_generation(out_dir) -> str | None:
         return None
 
 
-def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set, expect) -> list[Path]:
+def _merge_old(store: Path, gen: Path, name: str, old: dict, drop: tuple) -> set:
+    """Carry the old generation's files under the folder ``name`` that ``gen`` does not rewrite (:func:`write_outputs`
+    ``merge``); returns the carried files formation4d did not write (relative paths)."""
+    ours = set(old.get("files", {})) if isinstance(old.get("files"), dict) else set()
+    base = store / "current"
+    foreign = set()
+    for src in sorted((base / name).rglob("*")):
+        if src.is_dir() and not src.is_symlink():
+            continue
+        rel = str(src.relative_to(base))
+        if (gen / rel).exists() or (rel in ours and rel.startswith(drop)):
+            continue
+        (gen / rel).parent.mkdir(parents=True, exist_ok=True)
+        _carry(src, gen / rel)
+        if rel not in ours:
+            foreign.add(rel)
+    return foreign
+
+
+def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set, expect, merge: set = frozenset(),
+                      drop: tuple = ()) -> list[Path]:
     _clean_stale(out_dir, store)
     old = read_manifest(out_dir)
     gen = Path(tempfile.mkdtemp(prefix="gen-", dir=store))
@@ -227,6 +253,11 @@ def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: 
         tops = {p.name for p in gen.iterdir()}
         if STORE in tops or MANIFEST in tops:
             raise InputError(f"{out_dir}: the names {STORE} and {MANIFEST} are formation4d's own")
+        foreign = set()
+        if old is not None:
+            for name in sorted(merge & tops & set(old["names"])):
+                if (store / "current" / name).is_dir():
+                    foreign |= _merge_old(store, gen, name, old, drop)
         if old is not None:
             for name in old["names"]:
                 src = store / "current" / name
@@ -234,7 +265,7 @@ def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: 
                     _carry(src, gen / name)
                     tops.add(name)
         entries = {str(p.relative_to(gen)): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
-                   for p in sorted(gen.rglob("*")) if p.is_file()}
+                   for p in sorted(gen.rglob("*")) if p.is_file() and str(p.relative_to(gen)) not in foreign}
         manifest = {"formation4d_version": __version__, "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                                      time.gmtime()),
                     "names": sorted(tops | {MANIFEST}), "files": entries}
