@@ -101,3 +101,34 @@ def test_origin_is_recorded_and_reused(demo, tmp_path, capsys):
             "simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field") in capsys.readouterr().out
     rows = list(csv.DictReader((e / "export" / "fleet.csv").read_text().splitlines()))
     assert abs(float(rows[0]["lat_deg"]) - DEFAULT_ORIGIN.lat_deg) < 0.01
+
+
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_field_checklist_lists_every_drone_where_its_mission_starts(demo, tmp_path, firmware):
+    from pymavlink import mavwp
+
+    d = _copy(demo, tmp_path)
+    argv = ["export", str(d), "--firmware", firmware, "--format", "plan,wpl"]
+    assert main(argv + (["--start-time", "12:00:00"] if firmware == "ardupilot" else [])) == 0
+    md = d / "export" / firmware
+    text = (md / "FIELD.md").read_text()
+    rows = list(csv.DictReader((md / "placement.csv").read_text().splitlines()))
+    files = sorted((md / "wpl").glob("uav_*.waypoints"))
+    assert len(rows) == len(files) == 10
+    for row, f in zip(rows, files):
+        loader = mavwp.MAVWPLoader()
+        loader.load(str(f))
+        wp = next(loader.wp(i) for i in range(1, loader.count()) if loader.wp(i).command == 16)  # 0 is home
+        assert row["mission_waypoints"] == f"wpl/{f.name}" and row["mission_plan"] == f"qgc/{f.stem}.plan"
+        assert (md / row["mission_plan"]).is_file()
+        assert abs(float(row["lat_deg"]) - wp.x) < 1e-7 and abs(float(row["lon_deg"]) - wp.y) < 1e-7
+        assert abs(float(row["rel_alt_m"]) - wp.z) < 1e-3
+        assert f"| {row['uav']} | qgc/{f.stem}.plan / wpl/{f.name} | {float(row['lat_deg']):.8f} | " in text
+    pname = "MPC_JERK_AUTO = 80" if firmware == "px4" else "WPNAV_JERK = 20"
+    assert f"Load `{firmware}.params` on **every** vehicle" in text
+    assert f"so the file sets {pname} m/s^3, the firmware's most aggressive value" in text
+    assert "MAV_CMD_MISSION_START" in text and "Planned minimum separation" in text
+    if firmware == "ardupilot":
+        assert "**Latest start: 11:59:" in text and "until that time on the next day" in text
+    else:
+        assert "PX4 has no time-of-day wait" in text

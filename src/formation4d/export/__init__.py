@@ -35,6 +35,7 @@ from ..missions.facts import firmware as firmware_rules
 from ..missions.geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from ..missions.replay import check_flown, gate_margins
 from ..trajectory import Trajectory
+from .field import field_md, placement_csv
 from .fleet_csv import fleet_csv_text
 from .kml import kml_text
 from .qgc_plan import plan_json_text
@@ -185,6 +186,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
         if smooth:
             check_flown(rest, peaks, fw, timing, scenario,
                         [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])))
+        missions, labels, names = [], [], []
         for i in range(n):
             if smooth:
                 m = flown_mission(rest[i][0], rest[i][1], peaks[i], org, fw, timing)
@@ -195,6 +197,16 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 out[f"{md}/qgc/uav_{k}.plan"] = plan_json_text(m, firmware, speed, speed)
             if "wpl" in formats:
                 out[f"{md}/wpl/uav_{k}.waypoints"] = wpl_text(m)
+            missions.append(m)
+            labels.append(k)
+            names.append((f"qgc/uav_{k}.plan" if "plan" in formats else "",
+                          f"wpl/uav_{k}.waypoints" if "wpl" in formats else ""))
+        fwp = fw if smooth else firmware_params(firmware)
+        out[f"{md}/placement.csv"] = placement_csv(labels, missions, names)
+        out[f"{md}/FIELD.md"] = field_md(
+            firmware, fwp, labels, missions, names, scenario, meta.get("verification", {}), start_time_s,
+            scenario.get("jerk_mps3") is not None, t_end - t_start,
+            f"{firmware}.params" if smooth and fw.params else None)
     if "kml" in formats:
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)
