@@ -35,7 +35,7 @@ from ..missions.facts import firmware as firmware_rules
 from ..missions.geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from ..missions.replay import check_flown, gate_margins
 from ..trajectory import Trajectory
-from .field import field_md, placement_csv
+from .field import field_md, ground_notes, placement_csv
 from .fleet_csv import fleet_csv_text
 from .kml import kml_text
 from .qgc_plan import plan_json_text
@@ -172,14 +172,14 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             gates, _ = formation_gates(timing.mission_forms_s, timing.gates, timing.gate_margins_s)
             if fw.params:
                 out[f"{md}/{firmware}.params"] = _params_text(fw)
-            out[f"{md}/missions.json"] = json.dumps({
+            meta_doc = {
                 "firmware": firmware, "start_time_utc_s": start_time_s,
                 "formation_times_s": [f - t_start for f in forms], "formation_departures_s": gates.tolist(),
                 "params": dict(fw.params), "profile": scenario.get("profile"),
                 "origin": [org.lat_deg, org.lon_deg, org.alt_m],
                 "note": "mission time 0 = every UAV at its first waypoint (after take-off); with start_time_utc_s "
                         "the missions wait for that UTC time of day",
-            }, indent=1) + "\n"
+            }
         elif start_time_s is not None:
             raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
                              "trajectories.csv")
@@ -202,11 +202,14 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             names.append((f"qgc/uav_{k}.plan" if "plan" in formats else "",
                           f"wpl/uav_{k}.waypoints" if "wpl" in formats else ""))
         fwp = fw if smooth else firmware_params(firmware)
+        warnings = ground_notes(firmware, labels, missions, [float(p[-1, 2]) for _, p in wps])
+        if smooth:
+            out[f"{md}/missions.json"] = json.dumps({**meta_doc, "warnings": warnings}, indent=1) + "\n"
         out[f"{md}/placement.csv"] = placement_csv(labels, missions, names)
         out[f"{md}/FIELD.md"] = field_md(
             firmware, fwp, labels, missions, names, scenario, meta.get("verification", {}), start_time_s,
             scenario.get("jerk_mps3") is not None, t_end - t_start,
-            f"{firmware}.params" if smooth and fw.params else None)
+            f"{firmware}.params" if smooth and fw.params else None, warnings)
     if "kml" in formats:
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)
@@ -235,6 +238,9 @@ def export_update(src_dir, origin=None, formats=FORMATS, firmware: str = "px4", 
     _, note = resolve_origin(src_dir, origin)
     notes = [note] if note else []
     files = build_exports(src_dir, origin=origin, formats=formats, firmware=firmware, start_time_s=start_time_s)
+    md = mission_dir(firmware)
+    if f"{md}/missions.json" in files:
+        notes += [f"{md}: {w}" for w in json.loads(files[f"{md}/missions.json"]).get("warnings", [])]
     drop = ()
     md = mission_dir(firmware)
     if set(formats) & set(MISSION_FORMATS):

@@ -34,7 +34,7 @@ import numpy as np
 from ..missions.facts import MAV, MISSION_HEADING_DEG, FirmwareParams
 from ..missions.model import MissionLeg, leg_profiles
 
-__all__ = ["PLACEMENT_HEADER", "placement_csv", "takeoff_s", "field_md"]
+__all__ = ["PLACEMENT_HEADER", "placement_csv", "takeoff_s", "ground_notes", "field_md"]
 
 PLACEMENT_HEADER = ("uav", "mission_plan", "mission_waypoints", "lat_deg", "lon_deg", "rel_alt_m", "heading_deg")
 
@@ -58,6 +58,38 @@ def placement_csv(labels, missions, files) -> str:
     return buf.getvalue()
 
 
+def _uav_list(labels) -> str:
+    return ", ".join(labels) if len(labels) <= 6 else f"{', '.join(labels[:5])} and {len(labels) - 5} more"
+
+
+def ground_notes(firmware: str, labels, missions, final_alts_m) -> list:
+    """What a ground start or a ground end does that the plan does not say (one line each): a first waypoint
+    below the firmware's take-off minimum (:attr:`~formation4d.missions.facts.Firmware.takeoff_min_m`) makes the
+    drone climb above it and fly back down before the show; a last waypoint on the ground is a waypoint, not a
+    landing."""
+    from ..missions.facts import firmware as firmware_rules
+
+    rules = firmware_rules(firmware)
+    name = "PX4" if firmware == "px4" else "ArduPilot"
+    param = "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude" if firmware == "px4" else \
+        "ModeAuto::takeoff_start"
+    low = [(k, _first_waypoint(m)[2]) for k, m in zip(labels, missions)
+           if _first_waypoint(m)[2] < rules.takeoff_min_m - 1e-6]
+    out = []
+    if low:
+        lo = min(a for _, a in low)
+        out.append(f"UAV {_uav_list([k for k, _ in low])}: the first waypoint is {round(lo, 1) + 0.0:.1f} m above home, below "
+                   f"{name}'s take-off minimum {rules.takeoff_min_m:g} m ({param}): each climbs to "
+                   f"{rules.takeoff_min_m:g} m and flies back down to it before the show, which the plan does not "
+                   f"include; start the plan's first formation at least {rules.takeoff_min_m:g} m up (the "
+                   "take-off then climbs straight to it)")
+    ground = [k for k, z in zip(labels, final_alts_m) if z < 0.5]
+    if ground:
+        out.append(f"UAV {_uav_list(ground)}: the last waypoint is on the ground, a waypoint and not a landing "
+                   "(no NAV_LAND is written): land and disarm them from the ground station")
+    return out
+
+
 def takeoff_s(height_m: float, fw: FirmwareParams) -> float:
     """The time a vertical climb of ``height_m`` from rest to rest takes under ``fw``'s limits (the flight model,
     :mod:`formation4d.missions.model`): how long the take-off lasts before the mission's first waypoint."""
@@ -69,14 +101,16 @@ def takeoff_s(height_m: float, fw: FirmwareParams) -> float:
 
 
 def field_md(firmware: str, fw: FirmwareParams, labels, missions, files, scenario: dict, verification: dict,
-             start_time_s, jerk_given: bool, duration_s: float, params_file: str | None) -> str:
-    """The checklist text (module docstring for the facts it states)."""
+             start_time_s, jerk_given: bool, duration_s: float, params_file: str | None, warnings=()) -> str:
+    """The checklist text (module docstring for the facts it states); ``warnings`` (:func:`ground_notes`) first."""
     n = len(missions)
     alts = [_first_waypoint(m)[2] for m in missions]
     climb_s = max(takeoff_s(a, fw) for a in alts) if alts else 0.0
     name = "PX4" if firmware == "px4" else "ArduPilot Copter"
     L = [f"# Field checklist: {n} drones, {name}", "",
          "Written by `formation4d export` with the missions beside it; `placement.csv` holds the table below.", ""]
+    if warnings:
+        L += ["## Read first", ""] + [f"- **{w}**" for w in warnings] + [""]
     L += ["## 1. Place the drones", "",
           "Each drone stands under its first waypoint (the take-off is vertical), nose to the heading given "
           f"({MISSION_HEADING_DEG:g} deg = north).", "",

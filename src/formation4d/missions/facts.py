@@ -226,6 +226,13 @@ class Firmware:
     """NAV_WAYPOINT param4 is the heading (PX4); ArduPilot Copter does not store it."""
     yaw_params: tuple
     """The (name, value) pairs that make it hold the mission's heading."""
+    takeoff_min_m: float = 0.0
+    """The least height a landed vehicle's NAV_TAKEOFF climbs to, whatever the item's altitude: PX4
+    ``MIS_TAKEOFF_ALT`` (default 2.5 m, ``src/modules/navigator/mission_params.c``; 10 m in old releases) above the
+    ground, ``Mission::calculate_takeoff_altitude`` (``fmaxf(takeoff_alt, alt + get_takeoff_min_alt())`` when
+    landed); ArduPilot 1 m above a landed vehicle (``ModeAuto::takeoff_start``: ``alt_target_min_cm =
+    current_alt_cm + (land_complete ? 100 : 0)``). A first waypoint lower than this is reached by a climb above it
+    and a descent back down (:func:`formation4d.export.field.ground_notes`)."""
 
     def hold_kept_s(self, param1: float) -> float:
         """The hold the firmware keeps from a NAV_WAYPOINT param1 (a negative one is none)."""
@@ -268,7 +275,7 @@ PX4 = Firmware(
      Param("NAV_MC_ALT_RAD", "alt_acceptance_m")),
     max_jerk_mps3=80.0, speed_types=None, min_cruise_mps=0.5, xy_only_below_mps=0.5, accepts_in_radius=True,
     acceptance_written_m=0.2, hold_in_waypoint=True, min_hold_s=0.01, whole_second_hold=False,
-    delay_steps_per_s=None, utc_gates=False, waypoint_heading=True, yaw_params=_PX4_YAW)
+    delay_steps_per_s=None, utc_gates=False, waypoint_heading=True, yaw_params=_PX4_YAW, takeoff_min_m=2.5)
 
 ARDUPILOT = Firmware(
     "ardupilot",
@@ -282,7 +289,7 @@ ARDUPILOT = Firmware(
     max_jerk_mps3=20.0, speed_types={0: "cruise", 1: "cruise", 2: "up", 3: "down"}, min_cruise_mps=0.1,
     xy_only_below_mps=0.0, accepts_in_radius=False, acceptance_written_m=0.0, hold_in_waypoint=False,
     min_hold_s=0.0, whole_second_hold=True, delay_steps_per_s=1000, utc_gates=True, waypoint_heading=False,
-    yaw_params=_AP_YAW)
+    yaw_params=_AP_YAW, takeoff_min_m=1.0)
 
 FIRMWARE = {"px4": PX4, "ardupilot": ARDUPILOT}
 """The table: every firmware's rules by name."""
