@@ -1,4 +1,4 @@
-"""The compare-methods tables in README: paper vs layers vs stagger on the demo and generated scenarios.
+"""The compare-methods tables in docs/layers.md: paper vs layers vs stagger on the demo and generated scenarios.
 
     python benchmarks/compare_methods.py      # prints Markdown
 

@@ -624,7 +624,7 @@ def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | Non
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
     ``out_dir``, all or nothing, even under ``kill -9``. Returns the paths written.
 
-    Design (README "Output folders"): the new content is written into a fresh generation folder
+    Design (docs/file-formats.md, "Output folders"): the new content is written into a fresh generation folder
     ``out_dir/.formation4d/gen-*``; every top-level name formation4d writes is a relative link
     ``out_dir/NAME -> .formation4d/current/NAME``; one atomic rename of the link ``.formation4d/current`` then
     switches every name from the old generation to the new one at once. So at every instant the folder shows
