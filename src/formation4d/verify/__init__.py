@@ -35,8 +35,8 @@ from __future__ import annotations
 
 from ..trajectory import Trajectory
 from .dynamics import DynamicLimits, check_dynamics
-from .linear import check_formations, check_speeds, min_separation, synchronous_closest, verify_timeline, \
-    verify_waypoints
+from .linear import (check_formations, check_speeds, min_separation, synchronous_closest, verify_timeline,
+                     verify_waypoints)
 from .margins import timing_margins
 from .polynomial import min_separation_trajectory
 from .report import TOLERANCE_M, FormationCheck, MarginCheck, SeparationResult, SpeedCheck, VerificationReport
