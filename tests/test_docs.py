@@ -23,7 +23,7 @@ SRC = REPO / "src" / "formation4d"
 TEST_COMMAND = 'pip install -e ".[test]" && python -m pytest'
 DEMO_COMMAND = 'pip install ".[all]" && formation4d demo'
 
-PENDING = {"docs/firmware.md"}
+PENDING: set = set()
 """Pages linked from the index that another branch is writing (remove a name once its page has landed)."""
 
 
