@@ -221,7 +221,8 @@ def add_outputs(p, figures_default: bool, out_default: str | None = None):
         p.add_argument("--no-figures", dest="figures", action="store_false", help="skip figures and view.html")
     else:
         p.add_argument("--figures", action="store_true", help="also write DIR/figures/*.png and DIR/view.html")
-    p.add_argument("--export", metavar="FORMATS", help="also export (plan,wpl,kml,skybrush,csv or all) into DIR/export")
+    p.add_argument("--export", metavar="FORMATS",
+                   help="also export (plan,wpl,kml,skybrush,csv,crazyswarm or all) into DIR/export")
     p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame for --export")
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4", help="autopilot for .plan/.waypoints (default px4)")
     add_start_time(p)

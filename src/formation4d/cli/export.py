@@ -10,7 +10,7 @@ __all__ = ["add_parser", "cmd_export"]
 
 
 def add_parser(subparsers):
-    from ..export import FORMATS
+    from ..export import EXTRA_FORMATS, FORMATS
 
     p = subparsers.add_parser("export", help="export a planned folder for QGroundControl, Mission Planner, "
                                              "Google Earth and Skybrush into DIR/export")
@@ -19,7 +19,8 @@ def add_parser(subparsers):
                    help="geodetic position of the local origin and home altitude AMSL "
                         "(default 47.397742,8.545594,488: PX4's simulator home)")
     p.add_argument("--format", default="all", metavar="FORMATS",
-                   help=f"comma-separated {','.join(FORMATS)}, or all (default all)")
+                   help=f"comma-separated {','.join(FORMATS + EXTRA_FORMATS)}, or all (default all: all but "
+                        f"{','.join(EXTRA_FORMATS)})")
     p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
                    help="autopilot for .plan/.waypoints (default px4)")
     add_start_time(p)

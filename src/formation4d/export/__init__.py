@@ -7,6 +7,7 @@ written under ``DIR/export/``:
 * ``fleet.kml`` -- Google Earth timed tracks and paths (:mod:`.kml`)
 * ``skybrush.zip`` -- Skybrush Studio's zipped-CSV import (:mod:`.skybrush`)
 * ``fleet.csv`` -- one table of local and geodetic waypoints (:mod:`.fleet_csv`)
+* ``crazyswarm/`` -- Crazyswarm2 trajectories, fleet file and flight script (:mod:`.crazyswarm`; only when named)
 
 ``<k>`` is the UAV number zero-padded to the width of the fleet size. The local frame is placed on the Earth by
 an origin (:mod:`.geodetic`; default :data:`~.geodetic.DEFAULT_ORIGIN`), which is also every UAV's home altitude.
@@ -23,6 +24,7 @@ from ..autopilot import firmware_params
 from ..errors import InputError
 from ..files import read_plan_json, uav_label, write_outputs
 from ..trajectory import Trajectory
+from .crazyswarm import crazyswarm_files
 from .fleet_csv import fleet_csv_text
 from .geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodetic, geodetic_to_enu
 from .kml import kml_text
@@ -32,10 +34,13 @@ from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
 from .wpl import wpl_text
 
-__all__ = ["FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic", "geodetic_to_enu",
+__all__ = ["FORMATS", "EXTRA_FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic", "geodetic_to_enu",
            "parse_formats", "build_exports", "write_exports"]
 
 FORMATS = ("plan", "wpl", "kml", "skybrush", "csv")
+"""What ``all`` exports."""
+EXTRA_FORMATS = ("crazyswarm",)
+"""Exported only when named: indoor-scale Crazyflie trajectories (:mod:`.crazyswarm`)."""
 
 
 def parse_formats(text) -> tuple:
@@ -43,14 +48,13 @@ def parse_formats(text) -> tuple:
     if isinstance(text, (tuple, list)):
         text = ",".join(text)
     names = [s.strip().lower() for s in str(text).split(",") if s.strip()]
+    known = FORMATS + EXTRA_FORMATS
     if not names:
-        raise InputError(f"--export/--format: no format given (expected {', '.join(FORMATS)} or all)")
-    if "all" in names:
-        return FORMATS
-    bad = [s for s in names if s not in FORMATS]
+        raise InputError(f"--export/--format: no format given (expected {', '.join(known)} or all)")
+    bad = [s for s in names if s not in known and s != "all"]
     if bad:
-        raise InputError(f"--export/--format: unknown format {bad[0]!r} (expected {', '.join(FORMATS)} or all)")
-    return tuple(f for f in FORMATS if f in names)
+        raise InputError(f"--export/--format: unknown format {bad[0]!r} (expected {', '.join(known)} or all)")
+    return tuple(f for f in known if f in names or ("all" in names and f in FORMATS))
 
 
 def _plan_limits(scenario: dict):
@@ -230,6 +234,11 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
         out["export/skybrush.zip"] = skybrush_zip_bytes(show, stages, t_start, t_end)
     if "csv" in formats:
         out["export/fleet.csv"] = fleet_csv_text(wps, geo, org.alt_m)
+    if "crazyswarm" in formats:
+        if motion.trajectory is None:
+            raise InputError(f"{plan_dir}: --format crazyswarm needs the exact motion (segments.csv); this folder has "
+                             "only trajectories.csv")
+        out.update(crazyswarm_files(motion.trajectory, scenario, scenario.get("name") or plan_dir.name))
     return out
 
 
