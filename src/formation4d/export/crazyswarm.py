@@ -77,6 +77,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import pprint
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,9 +158,10 @@ class CrazyswarmPlan:
 
 # -- exact pieces --------------------------------------------------------------------------------------------------
 
-def _exact_pieces(traj: Trajectory, i: int, t0_s: float, t1_s: float):
+def _exact_pieces(traj: Trajectory, i: int, t0_s: float, t1_s: float, keep_final_hold: bool = False):
     """UAV ``i``'s cubic pieces ``[(h_s, coeffs (4, 3)), ...]`` on ``[t0_s, t1_s]`` (both shared breakpoints),
-    consecutive pieces that are one polynomial merged, zero-length pieces skipped, the final hold dropped."""
+    consecutive pieces that are one polynomial merged, zero-length pieces skipped, the final hold dropped (unless
+    ``keep_final_hold``)."""
     times = traj.times_s
     k0, k1 = int(np.searchsorted(times, t0_s - 1e-9)), int(np.searchsorted(times, t1_s - 1e-9))
     out = []
@@ -179,7 +181,7 @@ def _exact_pieces(traj: Trajectory, i: int, t0_s: float, t1_s: float):
         c = np.zeros((4, 3))
         c[0] = traj.positions_at([t0_s])[i, 0]
         out.append((0.0, c))
-    while len(out) > 1 and not np.any(out[-1][1][1:]):  # the firmware holds the end position itself
+    while not keep_final_hold and len(out) > 1 and not np.any(out[-1][1][1:]):  # the firmware holds the end itself
         out.pop()
     return out
 
@@ -313,44 +315,71 @@ def _common_rest_times(traj: Trajectory, tol_mps: float = 1e-9):
     return traj.times_s[1:-1][inner]
 
 
-def crazyswarm_plan(traj: Trajectory, max_pieces: int = MAX_PIECES, tol_m: float = TOLERANCE_M) -> CrazyswarmPlan:
-    """Every UAV's trajectory as Crazyflie uploads (module docstring: exact, refit, split, or InputError)."""
+def crazyswarm_plan(traj: Trajectory, max_pieces: int | None = None, tol_m: float = TOLERANCE_M) -> CrazyswarmPlan:
+    """Every UAV's trajectory as Crazyflie uploads of at most ``max_pieces`` (default :data:`MAX_PIECES`) pieces
+    each (module docstring: exact, refit, split, or InputError)."""
+    max_pieces = MAX_PIECES if max_pieces is None else int(max_pieces)
     if traj.n_uavs == 0 or traj.n_pieces == 0:
         raise InputError("--format crazyswarm: the plan has no motion (segments.csv is empty)")
     t_start, t_end = float(traj.times_s[0]), float(traj.times_s[-1])
-    ends = list(_common_rest_times(traj)) + [t_end]
-
-    def part(a, b):
-        ps = [_uav_pieces(traj, i, a, b, max_pieces, tol_m) for i in range(traj.n_uavs)]
-        worst = max(range(traj.n_uavs), key=lambda i: ps[i].n_pieces)
-        return ps, worst
-
-    uploads, a, k = [], t_start, 0
-    while a < t_end:
-        ps, worst = part(a, t_end)
-        if ps[worst].n_pieces <= max_pieces:
-            uploads.append(Upload(a, t_end, tuple(ps)))
-            break
-        while k < len(ends) and ends[k] <= a + 1e-9:
-            k += 1
-        ps, worst = part(a, ends[k])
-        if ps[worst].n_pieces > max_pieces:
-            raise InputError(
-                f"--format crazyswarm: UAV {worst + 1} needs {ps[worst].n_pieces} trajectory pieces from t = {a:.3f} "
-                f"s to t = {ends[k]:.3f} s (refitted within {tol_m * 1000:g} mm) with no instant between at which "
-                f"every UAV is at rest to split the upload at; a Crazyflie holds {max_pieces} pieces "
-                f"({MEMORY_BYTES} bytes of trajectory memory, {PIECE_BYTES} bytes a piece): plan fewer or simpler "
-                "formation changes (e.g. without --jerk) or fly it another way")
-        best = (ends[k], ps)
-        for b in ends[k + 1:]:
-            ps, worst = part(a, b)
-            if ps[worst].n_pieces > max_pieces:
-                break
-            best = (b, ps)
-        uploads.append(Upload(a, best[0], tuple(best[1])))
-        a = best[0]
     pos = traj.positions_at([t_start, t_end])
+    whole = [_uav_pieces(traj, i, t_start, t_end, max_pieces, tol_m) for i in range(traj.n_uavs)]
+    if max(p.n_pieces for p in whole) <= max_pieces:
+        return CrazyswarmPlan((Upload(t_start, t_end, tuple(whole)),), pos[:, 0].copy(), pos[:, 1].copy())
+    # split: chunks between the instants at which every UAV is at rest, each converted (and refitted) once
+    cuts = [t_start] + [float(t) for t in _common_rest_times(traj)] + [t_end]
+    n, m = traj.n_uavs, len(cuts) - 1
+    exact = [[[(h, _pad(c)) for h, c in _exact_pieces(traj, i, cuts[c0], cuts[c0 + 1], keep_final_hold=True)]
+              for i in range(n)] for c0 in range(m)]
+    refits = {}
+
+    def refit(c0, i):
+        if (c0, i) not in refits:
+            refits[c0, i] = _refit(_exact_pieces(traj, i, cuts[c0], cuts[c0 + 1], keep_final_hold=True), tol_m)
+        return refits[c0, i]
+
+    def pieces(i, c0, c1):
+        rows = _joined([exact[c][i] for c in range(c0, c1)])
+        if len(rows) <= max_pieces:
+            return Pieces(np.array([h for h, _ in rows]), np.array([c for _, c in rows]), 0.0, False)
+        fits = [refit(c, i) for c in range(c0, c1)]
+        rows = _joined([f[0] for f in fits])
+        return Pieces(np.array([h for h, _ in rows]), np.array([c for _, c in rows]),
+                      float(max(f[1] for f in fits)), True)
+
+    uploads, c0 = [], 0
+    while c0 < m:
+        best = None
+        for c1 in range(c0 + 1, m + 1):
+            ps = [pieces(i, c0, c1) for i in range(n)]
+            worst = max(range(n), key=lambda i: ps[i].n_pieces)
+            if ps[worst].n_pieces > max_pieces:
+                if best is None:
+                    raise InputError(
+                        f"--format crazyswarm: UAV {worst + 1} needs {ps[worst].n_pieces} trajectory pieces from t = "
+                        f"{cuts[c0]:.3f} s to t = {cuts[c1]:.3f} s (refitted within {tol_m * 1000:g} mm) with no "
+                        f"instant between at which every UAV is at rest to split the upload at; a Crazyflie holds "
+                        f"{max_pieces} pieces ({MEMORY_BYTES} bytes of trajectory memory, {PIECE_BYTES} bytes a piece): "
+                        "plan fewer or simpler formation changes (e.g. without --jerk) or fly it another way")
+                break
+            best = (c1, ps)
+        uploads.append(Upload(cuts[c0], cuts[best[0]], tuple(best[1])))
+        c0 = best[0]
     return CrazyswarmPlan(tuple(uploads), pos[:, 0].copy(), pos[:, 1].copy())
+
+
+def _joined(chunks):
+    """Degree-7 rows of consecutive chunks as one list: equal holds across a cut merged, the final hold dropped."""
+    rows = []
+    for chunk in chunks:
+        for h, c in chunk:
+            if rows and not np.any(c[1:]) and not np.any(rows[-1][1][1:]) and np.array_equal(c[0], rows[-1][1][0]):
+                rows[-1] = (rows[-1][0] + h, rows[-1][1])
+            else:
+                rows.append((h, c))
+    while len(rows) > 1 and not np.any(rows[-1][1][1:]):
+        rows.pop()
+    return rows
 
 
 # -- files ---------------------------------------------------------------------------------------------------------
@@ -435,15 +464,19 @@ def _vertical_check(xy, mask, safe_m: float, what: str):
 def fly_script_text(plan: CrazyswarmPlan, files, name: str, takeoff, land, goto_s: float) -> str:
     """``fly.py``: upload, take off, one broadcast start per upload, land (module docstring)."""
     n = len(plan.start_m)
-    parts = [{"files": fs, "duration_s": round(u.t1_s - u.t0_s, 6)} for u, fs in zip(plan.uploads, files)]
-    parts_text = "[\n" + "".join(f" {p!r},\n" for p in parts) + "]"
-    ends = [[[round(float(v), 6) for v in p] for p in
+    parts = [{"files": fs, "duration_s": round(float(u.t1_s - u.t0_s), 6)} for u, fs in zip(plan.uploads, files)]
+    parts_text = pprint.pformat(parts, width=110, compact=True)
+    ends = [[[round(float(v), 6) + 0.0 for v in p] for p in
              np.array([_part_end(u, i) for i in range(n)])] for u in plan.uploads]
-    start = [[round(float(v), 6) for v in p] for p in plan.start_m]
+    start = [[round(float(v), 6) + 0.0 for v in p] for p in plan.start_m]
     return _SCRIPT.format(
-        name=name, n=n, robots=repr([robot_name(k) for k in range(1, n + 1)]), parts=parts_text, ends=repr(ends),
-        start=repr(start), takeoff_z=repr(takeoff[0]), takeoff_s=takeoff[1], land_z=repr(land[0]), land_s=land[1],
+        name=name, n=n, robots=_fmt([robot_name(k) for k in range(1, n + 1)]), parts=parts_text, ends=_fmt(ends),
+        start=_fmt(start), takeoff_z=_fmt(takeoff[0]), takeoff_s=takeoff[1], land_z=_fmt(land[0]), land_s=land[1],
         goto_s=goto_s, hover_s=HOVER_S)
+
+
+def _fmt(value) -> str:
+    return pprint.pformat(value, width=110, compact=True)
 
 
 def _part_end(upload: Upload, i: int):
@@ -472,12 +505,17 @@ from crazyflie_py.uav_trajectory import Trajectory
 
 HERE = Path(__file__).resolve().parent
 ROBOTS = {robots}
+# one upload per part: each robot's trajectory file and the part's duration, seconds
 PARTS = {parts}
-START = {start}  # first trajectory point of each robot, metres
-PART_ENDS = {ends}  # where each robot rests at the end of each part
-TAKEOFF_Z = {takeoff_z}  # take-off height per robot (None: it starts on the floor and its trajectory climbs)
+# first trajectory point of each robot, metres
+START = {start}
+# where each robot rests at the end of each part
+PART_ENDS = {ends}
+# take-off height per robot (None: it starts on the floor and its trajectory climbs)
+TAKEOFF_Z = {takeoff_z}
 TAKEOFF_S = {takeoff_s}
-LAND_Z = {land_z}  # landing height per robot (None: its trajectory ends on the floor)
+# landing height per robot (None: its trajectory ends on the floor)
+LAND_Z = {land_z}
 LAND_S = {land_s}
 GOTO_S = {goto_s}
 HOVER_S = {hover_s}
