@@ -415,7 +415,7 @@ def test_parse_formats():
     assert parse_formats("all") == FORMATS
     assert parse_formats(" WPL, plan,wpl") == ("plan", "wpl")
     with pytest.raises(InputError, match=r"^--export/--format: unknown format 'kmz' \(expected plan, wpl, kml, "
-                                         r"skybrush, csv or all\)$"):
+                                         r"skybrush, csv, crazyswarm or all\)$"):
         parse_formats("plan,kmz")
     with pytest.raises(InputError, match="no format given"):
         parse_formats(" , ")
@@ -491,7 +491,7 @@ def test_export_command_bad_format_writes_nothing(tmp_path, capsys):
     assert main(["export", str(d), "--format", "kml,shp"]) == 2
     err = capsys.readouterr().err
     assert err == ("formation4d: error: --export/--format: unknown format 'shp' "
-                   "(expected plan, wpl, kml, skybrush, csv or all)\n")
+                   "(expected plan, wpl, kml, skybrush, csv, crazyswarm or all)\n")
     assert not (d / "export").exists()
     assert main(["export", str(tmp_path / "missing")]) == 2
     assert "no such folder" in capsys.readouterr().err
