@@ -66,10 +66,11 @@ take off (land) are at least the safe distance apart horizontally; the export is
 starts (ends) on the floor (z <= :data:`GROUND_Z_M`) flies its own climb (descent): those Crazyflies skip the
 take-off and start the trajectory on the floor.
 
-Clocks: every Crazyflie starts its trajectory when the broadcast arrives; Crazyswarm2 repeats broadcasts
-(``crazyflies.yaml``: ``all.broadcasts.num_repeats: 15``, ``delay_between_repeats_ms: 1``) and every copy received
-restarts the trajectory (``start_trajectory`` sets ``t_begin`` to the time of reception), so the start spread is
-about 15 ms plus radio latency -- plan with ``start_jitter_s`` at least that.
+Clocks: every Crazyflie starts its trajectory when the broadcast reaches it (``start_trajectory`` sets ``t_begin``
+to the time of reception). Crazyswarm2 sends each broadcast several times (``crazyflies.yaml``:
+``all.broadcasts.num_repeats: 15``, ``delay_between_repeats_ms: 1``) and a Crazyflie that receives a later copy
+restarts from it, so the starts spread over up to about 15 ms plus radio latency: plan with ``start_jitter_s`` at
+least that. Broadcasts need Crazyswarm2's default C++ backend (``backend:=cpp``).
 """
 
 from __future__ import annotations
