@@ -63,8 +63,8 @@ that are one polynomial merged (a hover, a cruise cut by another UAV's breakpoin
 
 Take-off and landing are the firmware's vertical moves, so they keep the safe distance only if the Crazyflies that
 take off (land) are at least the safe distance apart horizontally; the export is refused otherwise. A plan that
-starts (ends) on the floor (z <= :data:`GROUND_Z_M`) flies its own climb (descent): those Crazyflies skip the
-take-off and start the trajectory on the floor.
+starts (ends) on the floor (at most :data:`GROUND_Z_M` above the plan's ``ground_z_m``) flies its own climb
+(descent): those Crazyflies skip the take-off and start the trajectory on the floor.
 
 Clocks: every Crazyflie starts its trajectory when the broadcast reaches it (``start_trajectory`` sets ``t_begin``
 to the time of reception). Crazyswarm2 sends each broadcast several times (``crazyflies.yaml``:
@@ -89,7 +89,7 @@ from ..trajectory import Trajectory, taylor_shift
 
 __all__ = ["MEMORY_BYTES", "PIECE_BYTES", "MAX_PIECES", "POLY_DEGREE", "TOLERANCE_M", "GROUND_Z_M", "LAND_Z_M",
            "CSV_HEADER", "Pieces", "Upload", "CrazyswarmPlan", "crazyswarm_plan", "trajectory_csv_text",
-           "crazyflies_yaml_text", "fly_script_text", "crazyswarm_files", "rest_to_rest_duration_s"]
+           "crazyflies_yaml_text", "fly_script_text", "crazyswarm_files", "rest_to_rest_duration_s", "robot_name"]
 
 MEMORY_BYTES = 4096
 """crazyflie-firmware ``TRAJECTORY_MEMORY_SIZE`` (``crtp_commander_high_level.c``)."""
@@ -101,11 +101,15 @@ MAX_PIECES = MEMORY_BYTES // PIECE_BYTES
 """31 uncompressed pieces per upload."""
 TOLERANCE_M = 1e-3
 """Largest deviation from the exact motion a refitted piece may have."""
+FLOAT32_MARGIN_M = 1e-5
+"""Kept below the tolerance for the firmware's single-precision arithmetic (Horner's rule and the piece times in
+float32 move a position by micrometres; the check itself uses the float32 coefficients in double precision)."""
 GROUND_Z_M = 0.05
-"""A first (last) trajectory point at or below this height is on the floor: no take-off (landing descent)."""
+"""A first (last) trajectory point at most this high above the floor is on the floor: no take-off (landing
+descent). The floor is the plan's ``ground_z_m`` (0 unless the scenario sets it)."""
 LAND_Z_M = 0.05
-"""Landing height for Crazyflies that end in the air (crazyswarm2's examples land at 0.06 m: "a few centimeters
-above the initial position", ``Crazyflie.land``)."""
+"""Landing height above the floor for Crazyflies that end in the air (crazyswarm2's examples land at 0.06 m: "a
+few centimeters above the initial position", ``Crazyflie.land``)."""
 HOVER_S = 1.0
 """Pause after take-off, after the ``goTo`` onto the first point, and before landing."""
 CSV_HEADER = ("Duration",) + tuple(f"{axis}^{d}" for axis in ("x", "y", "z", "yaw") for d in range(POLY_DEGREE + 1))
@@ -280,12 +284,13 @@ def _refit(pieces, tol_m: float):
     out, worst, i = [], 0.0, 0
     while i < len(pieces):
         j = i
-        while j + 1 < len(pieces) and _deviation(_fit(pieces[i:j + 2]), pieces[i:j + 2], tol_m=-1.0) <= tol_m:
+        limit = tol_m - FLOAT32_MARGIN_M
+        while j + 1 < len(pieces) and _deviation(_fit(pieces[i:j + 2]), pieces[i:j + 2], tol_m=-1.0) <= limit:
             j += 1
         while j > i:
             a = _fit(pieces[i:j + 1])
-            err = _deviation(a, pieces[i:j + 1], tol_m)
-            if err <= tol_m:
+            err = _deviation(a, pieces[i:j + 1], limit)
+            if err <= limit:
                 break
             j -= 1
         if j == i:
@@ -428,15 +433,14 @@ def _num(v: float) -> str:
 def rest_to_rest_duration_s(distance_m: float, speed_mps: float, accel_mps2: float, floor_s: float = 1.0) -> float:
     """Duration of the firmware's rest-to-rest move over ``distance_m`` (``piecewise_plan_7th_order_no_jerk`` with
     zero velocity and acceleration at both ends: the degree-7 smoothstep, peak speed 35/16 d/T at mid-move and peak
-    acceleration 84 sqrt(3)/25 ... ~ 6.74 d/T^2) that keeps ``speed_mps`` and ``accel_mps2``, rounded up to 0.1 s."""
+    acceleration about 7.51 d/T^2) that keeps ``speed_mps`` and ``accel_mps2``, rounded up to 0.1 s."""
     d = abs(float(distance_m))
     t = max(floor_s, 35.0 / 16.0 * d / speed_mps, math.sqrt(_SMOOTHSTEP_PEAK_ACC * d / accel_mps2))
     return math.ceil(t * 10 - 1e-9) / 10
 
 
 def _smoothstep_peak_acc() -> float:
-    """max |s''| of s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 on [0, 1] (at u = (1 - 1/sqrt(5)) / 2... found exactly
-    from the roots of s''')."""
+    """max |s''| of s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 on [0, 1], at the roots of s'''."""
     s = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20])
     crit = s.deriv(3).roots()
     crit = crit.real[(np.abs(crit.imag) < 1e-12) & (crit.real >= 0) & (crit.real <= 1)]
@@ -487,7 +491,9 @@ def _part_end(upload: Upload, i: int):
 
 
 _SCRIPT = '''#!/usr/bin/env python3
-"""formation4d plan "{name}" for Crazyswarm2: {n} Crazyflies (generated by `formation4d export --format crazyswarm`).
+"""formation4d plan "{name}" for Crazyswarm2: {n} Crazyflies.
+
+Generated by `formation4d export --format crazyswarm` (or `plan --export crazyswarm`).
 
 Run the Crazyswarm2 server with the fleet file next to this script, then this script (see docs/crazyswarm.md):
 
@@ -581,16 +587,17 @@ def crazyswarm_files(traj: Trajectory, scenario: dict, name: str = "") -> dict:
     climb_acc = scenario.get("climb_accel_mps2")
     climb_acc = float(climb_acc) if climb_acc not in (None, "inf") and math.isfinite(float(climb_acc)) else 1.0
     start, end = plan.start_m, plan.end_m
-    flies_up = start[:, 2] > GROUND_Z_M
-    lands = end[:, 2] > GROUND_Z_M
+    floor = float(scenario.get("ground_z_m") or 0.0)
+    flies_up = start[:, 2] > floor + GROUND_Z_M
+    lands = end[:, 2] > floor + GROUND_Z_M
     _vertical_check(start[:, :2], flies_up, safe, "take-off")
     _vertical_check(end[:, :2], lands, safe, "landing")
-    takeoff_s = rest_to_rest_duration_s(float(start[flies_up, 2].max()) if flies_up.any() else 0.0, climb, climb_acc,
-                                        floor_s=2.0)
-    land_s = rest_to_rest_duration_s(float((end[lands, 2] - LAND_Z_M).max()) if lands.any() else 0.0, climb,
+    takeoff_s = rest_to_rest_duration_s(float(start[flies_up, 2].max() - floor) if flies_up.any() else 0.0, climb,
+                                        climb_acc, floor_s=2.0)
+    land_s = rest_to_rest_duration_s(float((end[lands, 2] - floor - LAND_Z_M).max()) if lands.any() else 0.0, climb,
                                      climb_acc, floor_s=2.0)
     initial = start.copy()
-    initial[flies_up, 2] = 0.0
+    initial[flies_up, 2] = floor
     out, files = {}, []
     multi = len(plan.uploads) > 1
     for j, up in enumerate(plan.uploads, start=1):
@@ -601,7 +608,7 @@ def crazyswarm_files(traj: Trajectory, scenario: dict, name: str = "") -> dict:
             names.append(rel)
         files.append(names)
     takeoff = ([round(float(z), 6) if f else None for z, f in zip(start[:, 2], flies_up)], takeoff_s)
-    land = ([LAND_Z_M if f else None for f in lands], land_s)
+    land = ([round(floor + LAND_Z_M, 6) if f else None for f in lands], land_s)
     out["export/crazyswarm/crazyflies.yaml"] = crazyflies_yaml_text(initial)
     out["export/crazyswarm/fly.py"] = fly_script_text(plan, files, name, takeoff, land, goto_s=2.0)
     out["export/crazyswarm/crazyswarm.json"] = json.dumps({
