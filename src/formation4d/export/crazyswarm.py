@@ -255,11 +255,12 @@ def _deviation(a, run, tol_m: float = math.inf):
     worst = _worst(a32, cs, offsets, s)
     if worst > tol_m:
         return worst
-    P = np.polynomial.Polynomial
     crit = []
     for m, (h, c) in enumerate(run):
-        d = [P(a32[:, ax])(P([offsets[m], 1.0])) - P(c[:, ax]) for ax in range(3)]
-        r = (d[0] ** 2 + d[1] ** 2 + d[2] ** 2).deriv().roots()
+        d = _shift7(a32, offsets[m]) - _pad(c)  # the deviation in the piece's own time, (8, 3)
+        sq = sum(np.convolve(d[:, ax], d[:, ax]) for ax in range(3))  # |deviation|^2, degree 14
+        der = sq[1:] * np.arange(1, len(sq))
+        r = np.polynomial.polynomial.polyroots(der) if np.any(der) else np.zeros(0)
         r = r.real[(np.abs(r.imag) < 1e-9) & (r.real >= 0) & (r.real <= h)]
         crit.append(r)
     width = max(len(r) for r in crit)
@@ -267,6 +268,15 @@ def _deviation(a, run, tol_m: float = math.inf):
         grid = np.array([np.concatenate([r, np.full(width - len(r), hs[m])]) for m, r in enumerate(crit)])
         worst = max(worst, _worst(a32, cs, offsets, grid))
     return worst
+
+
+_BINOM = np.array([[math.comb(k, j) for k in range(POLY_DEGREE + 1)] for j in range(POLY_DEGREE + 1)], float)
+
+
+def _shift7(a, h: float):
+    """Coefficients (8, 3) of p(h + s) from those of p(tau) (a Taylor shift of the degree-7 polynomials ``a``)."""
+    k = np.arange(POLY_DEGREE + 1)
+    return (_BINOM * float(h) ** np.clip(k[None, :] - k[:, None], 0, None)) @ a
 
 
 def _worst(a32, cs, offsets, s):
