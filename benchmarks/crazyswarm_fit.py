@@ -3,10 +3,11 @@
     python benchmarks/crazyswarm_fit.py [--instances 12] [--seed 7]
 
 Each instance: 8, 12 or 16 UAVs, 3 to 7 formations drawn at random (grid, circle, line, triangle; sizes, centres,
-heights and headings inside a 4 m x 4 m x 2.5 m room; lines 0.45 m apart, up to 6.75 m long), Crazyflie limits (safe 0.3 m, vertical 0.9 m, 1 m/s,
-1.5 m/s^2), with and without a jerk limit. Printed per instance: the exact pieces per UAV (largest), the pieces
-written (largest), the number of uploads, the refit figure the exporter reports and the deviation from the exact
-motion found by evaluating the written CSV text every millisecond in float32, as the firmware does.
+heights and headings inside a 4 m x 4 m x 2.5 m room; lines 0.45 m apart, up to 6.75 m long), Crazyflie limits
+(safe 0.3 m, vertical 0.9 m, 1 m/s, 1.5 m/s^2), with and without a jerk limit. Printed per instance: the exact
+pieces per UAV (largest), the pieces written (largest), the number of uploads, the refit figure the exporter
+reports and the deviation from the exact motion found by evaluating the written CSV text every millisecond in
+float32, as the firmware does.
 """
 
 from __future__ import annotations

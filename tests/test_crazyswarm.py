@@ -140,7 +140,7 @@ def jerky(tmp_path_factory):
     return d
 
 
-# -- the example, exact --------------------------------------------------------------------------------------------------
+# -- the example, exact ------------------------------------------------------------------------------------------
 
 def test_example_round_trips_through_independent_reader_within_1mm(indoor):
     cs_dir = indoor / "export" / "crazyswarm"
@@ -209,7 +209,7 @@ def test_fleet_file_loads_in_pyyaml_as_crazyswarm2_reads_it(indoor):
     assert doc["all"]["firmware_params"]["commander"]["enHighLevel"] == 1
 
 
-# -- fly.py against a recording stand-in of crazyflie_py -------------------------------------------------------------------
+# -- fly.py against a recording stand-in of crazyflie_py ------------------------------------------------------------
 
 class _Recorder:
     def __init__(self):

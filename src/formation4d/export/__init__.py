@@ -34,8 +34,8 @@ from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
 from .wpl import wpl_text
 
-__all__ = ["FORMATS", "EXTRA_FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic", "geodetic_to_enu",
-           "parse_formats", "build_exports", "write_exports"]
+__all__ = ["FORMATS", "EXTRA_FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin", "enu_to_geodetic",
+           "geodetic_to_enu", "parse_formats", "build_exports", "write_exports"]
 
 FORMATS = ("plan", "wpl", "kml", "skybrush", "csv")
 """What ``all`` exports."""
