@@ -16,6 +16,7 @@ The memory limit: crazyflie-firmware ``TRAJECTORY_MEMORY_SIZE`` 4096 bytes, 132 
 """
 
 import csv
+import itertools
 import json
 import sys
 import types
@@ -128,7 +129,9 @@ def _write_plan(path, forms, **kw):
 def jerky(tmp_path_factory):
     """A jerk-limited indoor plan the exporter was not tuned on: 9 UAVs through 7 formation changes; its S-curves
     need 37 exact pieces per UAV, more than a Crazyflie holds."""
-    grid = lambda: f4d.grid(9, spacing_m=0.7, altitude_m=1.2)  # noqa: E731
+    def grid():
+        return f4d.grid(9, spacing_m=0.7, altitude_m=1.2)
+
     forms = [grid(), f4d.circle(9, radius_m=1.1, center_m=(0.3, 0.2), altitude_m=1.6),
              f4d.line(9, spacing_m=0.45, center_m=(0.0, 0.5), altitude_m=1.2, heading_deg=30.0),
              grid(), f4d.circle(9, radius_m=1.3, altitude_m=1.4), f4d.triangle(9, side_m=2.2, altitude_m=1.0),
@@ -289,7 +292,7 @@ def test_fly_script_uploads_takes_off_starts_once_and_lands(indoor, monkeypatch)
     assert kinds == ["upload"] * n + ["takeoff"] + ["goTo"] * n + ["start"] + ["land"]
     for c, name in zip(rec.calls[:n], info["uploads"][0]["files"]):
         assert c[2:4] == (0, 0)
-        d, coeffs = read_poly_csv(cs_dir / name)
+        d, _ = read_poly_csv(cs_dir / name)
         assert np.array_equal(c[4][:, 0].astype(np.float32), d)
     takeoff = rec.calls[n]
     assert takeoff[1] == "all" and takeoff[2] == pytest.approx(1.0)  # the example's grid is at 1.0 m
@@ -355,7 +358,7 @@ def test_split_into_uploads_at_common_rest_instants(jerky, monkeypatch, tmp_path
     kinds = [c[0] for c in rec.calls]
     starts = [k for k, c in enumerate(kinds) if c == "start"]
     assert len(starts) == parts and kinds[:n] == ["upload"] * n
-    for j, (prev, nxt) in enumerate(zip(starts, starts[1:])):  # hold where each rests, upload the next part, start
+    for j, (prev, nxt) in enumerate(itertools.pairwise(starts)):  # hold where each rests, upload the next part, start
         assert kinds[prev + 1:nxt] == ["goTo"] * n + ["upload"] * n
         up = info["uploads"][j]
         assert rec.calls[prev + 1][-1] - rec.calls[prev][-1] >= up["t1_s"] - up["t0_s"]  # the part has ended

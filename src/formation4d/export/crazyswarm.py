@@ -131,7 +131,7 @@ class Pieces:
 
     @property
     def n_pieces(self) -> int:
-        return int(len(self.durations_s))
+        return len(self.durations_s)
 
     @property
     def bytes(self) -> int:
@@ -218,7 +218,10 @@ def _fit(run):
     a[:3] = c_first[:3]  # position, velocity, acceleration at the start fix the first three coefficients
     # unknowns b_k = a_k H^k (k = 3..7) in u = tau / H: three end conditions, least squares for the rest
     ks = np.arange(3, POLY_DEGREE + 1)
-    base = lambda tau: a[0] + tau * (a[1] + tau * a[2])  # noqa: E731
+
+    def base(tau):
+        return a[0] + tau * (a[1] + tau * a[2])
+
     cons = np.array([np.ones(len(ks)), ks, ks * (ks - 1)], float)
     rhs = np.array([p1 - base(big_h), (v1 - a[1] - 2 * a[2] * big_h) * big_h, (a1 - 2 * a[2]) * big_h ** 2])
     offsets = np.concatenate([[0.0], np.cumsum(hs)[:-1]])
