@@ -43,10 +43,11 @@ Edges -- files, pictures, other tools' formats, the command line:
 * ``files/``      -- reading and writing a plan folder, all or nothing
     * ``formats`` -- ``trajectories.csv``, ``segments.csv``, the waypoint tables; ``plan_file`` -- ``plan.json``
     * ``store`` -- the atomic generation store (manifest, locks, ``write_outputs``)
-* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush (files only; the
+* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth, Skybrush, Crazyswarm2 (files only; the
   missions themselves come from ``missions/``)
     * ``source`` -- what the exporters read: rest points, show samples, rows
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
+    * ``crazyswarm`` -- Crazyswarm2 polynomial trajectories per Crazyflie, its fleet file and fly script
 * ``simulate``    -- exported missions read back from a plan folder and replayed (``missions.replay``)
 * ``plotting/``   -- figures and the interactive view of a plan folder
     * ``data`` -- the folder read back, layer colours, stage routes
