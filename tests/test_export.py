@@ -439,7 +439,8 @@ def _synthetic(tmp_path, n):
 def test_synthetic_waits_diagonals_and_rounding(tmp_path, firmware):
     d, wps = _synthetic(tmp_path, 3)
     files = build_exports(d, origin=ORIGIN, formats=("wpl",), firmware=firmware)  # no plan.json: still works
-    assert sorted(files) == [f"export/{firmware}/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width of "3" is 1
+    assert sorted(files) == sorted([f"export/{firmware}/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width 1
+                                   + [f"export/{firmware}/FIELD.md", f"export/{firmware}/placement.csv"])
     (d / "w.waypoints").write_text(files[f"export/{firmware}/wpl/uav_1.waypoints"])
     loader = mavwp.MAVWPLoader()
     loader.load(str(d / "w.waypoints"))
@@ -463,10 +464,11 @@ def test_export_command_matches_plan_export(tmp_path, capsys):
     assert not (b / "export").exists()
     capsys.readouterr()
     assert main(["export", str(b), "--origin=-35.363261,149.16523,584"]) == 0
-    assert "wrote 25 files" in capsys.readouterr().out  # 10 .plan + 10 .waypoints + kml, zip, csv, missions.json, .params
+    assert "wrote 27 files" in capsys.readouterr().out  # 10 .plan + 10 .waypoints + kml, zip, csv, missions.json,
+    # .params, FIELD.md, placement.csv
     fa = sorted(p.relative_to(a) for p in (a / "export").rglob("*") if p.is_file())
     fb = sorted(p.relative_to(b) for p in (b / "export").rglob("*") if p.is_file())
-    assert fa == fb and len(fa) == 25
+    assert fa == fb and len(fa) == 27
     assert Path("export/px4/missions.json") in fa and Path("export/px4/px4.params") in fa
     for rel in fa:
         assert (a / rel).read_bytes() == (b / rel).read_bytes()

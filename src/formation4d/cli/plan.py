@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -68,8 +69,12 @@ def _writers(args, origin):
             print("note: " + default_origin_note(DEFAULT_ORIGIN))
 
         def export_into(d):  # d is the new generation being written: the exports go straight into it
-            for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
-                                                start_time_s=getattr(args, "start_time", None)).items():
+            files = build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
+                                  start_time_s=getattr(args, "start_time", None))
+            for rel, content in files.items():
+                if rel.endswith("/missions.json"):  # what the firmware will do that the plan does not say
+                    for w in json.loads(content).get("warnings", []):
+                        print(f"note: {rel.rsplit('/', 1)[0]}: {w}")
                 p = Path(d) / rel
                 p.parent.mkdir(parents=True, exist_ok=True)
                 p.write_bytes(content) if isinstance(content, bytes) else p.write_text(content, encoding="utf-8")
