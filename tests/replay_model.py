@@ -2,8 +2,8 @@
 
 Deliberately imports nothing from ``formation4d.missions``, ``formation4d.simulate`` or ``formation4d.export``:
 it reads the files a ground station would upload -- ``export/<firmware>/wpl/*.waypoints`` through pymavlink's
-``mavwp.MAVWPLoader`` or ``export/<firmware>/qgc/*.plan`` as JSON -- plus ``export/<firmware>/missions.json`` (origin, UTC start,
-formation instants) and ``export/<firmware>/<firmware>.params`` (the limits the vehicle is told to fly with), and
+``mavwp.MAVWPLoader`` or ``export/<firmware>/qgc/*.plan`` as JSON -- plus ``export/<firmware>/missions.json``
+(origin, UTC start, formation instants) and ``export/<firmware>/<firmware>.params`` (the limits the vehicle is told to fly with), and
 flies every UAV's mission the way docs/firmware.md says each firmware reads it.
 
 What is modelled (docs/firmware.md section in brackets):

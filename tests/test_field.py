@@ -6,7 +6,6 @@ import csv
 import json
 import shutil
 
-import numpy as np
 import pytest
 
 from formation4d.cli import main
@@ -159,7 +158,8 @@ spacing_m = 4.0
 
 
 @pytest.mark.parametrize("firmware, minimum, source", [
-    ("px4", "2.5", "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude"), ("ardupilot", "1", "ModeAuto::takeoff_start")])
+    ("px4", "2.5", "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude"),
+    ("ardupilot", "1", "ModeAuto::takeoff_start")])
 def test_a_ground_start_and_end_are_said_not_hidden(tmp_path, capsys, firmware, minimum, source):
     """Until the take-off and landing are planned (issue 20 item 1), a show on the ground says what the firmware
     will do with it: the climb to its take-off minimum and back down, and a last waypoint that is not a landing."""

@@ -21,7 +21,8 @@ __all__ = ["add_parser", "cmd_simulate"]
 def add_parser(subparsers):
     p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
                                                "multicopter model (Monte Carlo) and report separation and lateness")
-    p.add_argument("dir", metavar="DIR", help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)")
+    p.add_argument("dir", metavar="DIR",
+                   help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)")
     p.add_argument("--firmware", choices=FIRMWARES, default=None,
                    help="the firmware whose exported missions to replay (default: the one exported; required when "
                         "missions for both were exported)")

@@ -78,7 +78,8 @@ def ground_notes(firmware: str, labels, missions, final_alts_m) -> list:
     out = []
     if low:
         lo = min(a for _, a in low)
-        out.append(f"UAV {_uav_list([k for k, _ in low])}: the first waypoint is {round(lo, 1) + 0.0:.1f} m above home, below "
+        lo = round(lo, 1) + 0.0  # no "-0.0"
+        out.append(f"UAV {_uav_list([k for k, _ in low])}: the first waypoint is {lo:.1f} m above home, below "
                    f"{name}'s take-off minimum {rules.takeoff_min_m:g} m ({param}): each climbs to "
                    f"{rules.takeoff_min_m:g} m and flies back down to it before the show, which the plan does not "
                    f"include; start the plan's first formation at least {rules.takeoff_min_m:g} m up (the "
