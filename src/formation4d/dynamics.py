@@ -54,9 +54,9 @@ from .files import read_plan_json, read_segments
 from .trajectory import Trajectory
 from .verify import SeparationResult, min_separation, min_separation_trajectory
 
-__all__ = ["VEHICLES", "VehicleSpec", "parse_vehicles", "vehicle_params", "TrackingError", "FlightResult",
-           "fly", "fly_folder", "pairs_that_matter", "suggested_position_error_m", "CONTROL_STEP_S", "SUBSTEPS",
-           "SETTLE_S", "FLY_ALL_UP_TO", "MIN_BOUND_M", "GRAVITY_MPS2", "KP_POS", "KD_POS"]
+__all__ = ["VEHICLES", "VehicleSpec", "parse_vehicles", "vehicle_params", "TrackingError", "FlightResult", "fly",
+           "fly_folder", "pairs_that_matter", "summary_lines", "per_uav_csv", "suggested_position_error_m",
+           "CONTROL_STEP_S", "SUBSTEPS", "SETTLE_S", "FLY_ALL_UP_TO", "MIN_BOUND_M", "GRAVITY_MPS2", "KP_POS", "KD_POS"]
 
 CONTROL_STEP_S = 0.01
 """Controller period (s): rotorpy's examples and ``rotorpy.environments`` run at 100 Hz."""
@@ -228,22 +228,26 @@ class _Fleet:
         self.tm_to_f = np.linalg.inv(f_to_tm)
         self.hover_speed = np.sqrt(self.mass * GRAVITY_MPS2 / (4 * self.k_eta))
         self.yaw_coef = self.rotor_dir * self.k_m[:, None]
+        hats = _hat(self.rotor_pos)  # (N, 4, 3, 3): hat(r_k)
+        self.w_to_hub = -hats.reshape(self.n, 12, 3)  # w x r_k = -hat(r_k) w, stacked over the rotors
+        self.hub_moment = hats.transpose(0, 2, 1, 3).reshape(self.n, 3, 12)  # [hat(r_1) ... hat(r_4)]
         self.any_flap = bool(np.any(self.k_flap != 0))
         # quat_dot's G^T as an index/sign table: (G^T w)_r = sum_c w_c q[G_INDEX[c, r]] G_SIGN[c, r]
         self.g_index = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2]])
         self.g_sign = np.array([[1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, -1.0]])
 
 
-_I1, _I2 = [1, 2, 0], [2, 0, 1]
-
-
 def _cross(a, b):
-    """a x b over the last axis (numpy's ``cross`` is several times slower on small arrays)."""
-    return a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
+    """a x b for (N, 3) arrays (numpy's ``cross`` is several times slower on small arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def _mv(M, v):
-    """(N, K, K) @ (N, K) -> (N, K)."""
+    """(N, J, K) @ (N, K) -> (N, J)."""
     return np.matmul(M, v[:, :, None])[:, :, 0]
 
 
@@ -252,15 +256,36 @@ def _mtv(M, v):
     return np.matmul(v[:, None, :], M)[:, 0, :]
 
 
+def _hat(r):
+    """(..., 3, 3) skew matrices with hat(r) b = r x b."""
+    z = np.zeros(r.shape[:-1])
+    return np.stack([np.stack([z, -r[..., 2], r[..., 1]], -1), np.stack([r[..., 2], z, -r[..., 0]], -1),
+                     np.stack([-r[..., 1], r[..., 0], z], -1)], -2)
+
+
+def _quat_to_rot_table():
+    """(16, 9): the rotation matrix of a quaternion [x, y, z, w] is (q q^T).flat @ table / |q|^2 (every entry is
+    a quadratic form of q; dividing by |q|^2 normalises, as scipy's ``from_quat`` does)."""
+    table = np.zeros((4, 4, 3, 3))
+    x, y, z, w = range(4)
+    for (i, j), terms in {(0, 0): [(x, x, 1), (y, y, -1), (z, z, -1), (w, w, 1)],
+                          (1, 1): [(x, x, -1), (y, y, 1), (z, z, -1), (w, w, 1)],
+                          (2, 2): [(x, x, -1), (y, y, -1), (z, z, 1), (w, w, 1)],
+                          (0, 1): [(x, y, 2), (z, w, -2)], (1, 0): [(x, y, 2), (z, w, 2)],
+                          (0, 2): [(x, z, 2), (y, w, 2)], (2, 0): [(x, z, 2), (y, w, -2)],
+                          (1, 2): [(y, z, 2), (x, w, -2)], (2, 1): [(y, z, 2), (x, w, 2)]}.items():
+        for a, b, c in terms:
+            table[a, b, i, j] += c
+    return table.reshape(16, 9)
+
+
+_Q2R = _quat_to_rot_table()
+
+
 def _rot(q):
-    """(N, 3, 3) rotation matrices of quaternions [i, j, k, w] (normalised first, as scipy's ``from_quat``)."""
-    q = q / np.sqrt((q * q).sum(axis=1, keepdims=True))
-    x, y, z, w = q.T
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
-    return R
+    """(N, 3, 3) rotation matrices of quaternions [i, j, k, w] (normalised, as scipy's ``from_quat``)."""
+    qq = (q[:, :, None] * q[:, None, :]).reshape(len(q), 16)
+    return (qq @ _Q2R / (q * q).sum(axis=1)[:, None]).reshape(len(q), 3, 3)
 
 
 def _deriv(f: _Fleet, v, q, w, rotor):
@@ -270,11 +295,11 @@ def _deriv(f: _Fleet, v, q, w, rotor):
     # [q1, -q0, q3, -q2]]
     q_dot = 0.5 * np.matmul(w[:, None, :], q[:, f.g_index] * f.g_sign)[:, 0, :]
     vb = _mtv(R, v)  # body airspeed R^T v
-    local = vb[:, None, :] + _cross(w[:, None, :], f.rotor_pos)  # (N, 4, 3) airspeed at each hub
+    local = vb[:, None, :] + _mv(f.w_to_hub, w).reshape(-1, 4, 3)  # (N, 4, 3) airspeed at each hub: + w x r_k
     # rotor drag (H force) at each hub, thrust (with translational lift) along body z
     forces = (-rotor)[:, :, None] * f.rotor_drag[:, None, :] * local
     forces[:, :, 2] += f.k_eta[:, None] * rotor ** 2 + f.k_h[:, None] * (local[:, :, 0] ** 2 + local[:, :, 1] ** 2)
-    moment = _cross(f.rotor_pos, forces).sum(axis=1)
+    moment = _mv(f.hub_moment, forces.reshape(-1, 12))  # sum_k r_k x F_k
     moment[:, 2] += (f.yaw_coef * rotor ** 2).sum(axis=1)
     if f.any_flap:  # blade flapping: -k_flap omega (v_local x e3)
         moment[:, 0] -= (f.k_flap[:, None] * rotor * local[:, :, 1]).sum(axis=1)
@@ -410,6 +435,8 @@ class FlightResult:
     """Over every flown UAV."""
     tracking_by_vehicle: dict
     """{vehicle name: TrackingError} over the flown UAVs of that vehicle."""
+    tracking_by_uav: tuple
+    """One TrackingError per flown UAV (in the order of ``flown``)."""
     planned: SeparationResult
     """The plan's exact minimum separation over all pairs."""
     flown_separation: SeparationResult
@@ -429,6 +456,53 @@ class FlightResult:
         """Whether the flown minimum is the whole fleet's: every pair not flown stays at least
         ``max(d_safe, planned minimum)`` apart, so a flown minimum at or below that is everyone's."""
         return self.fly_all or self.flown_separation.min_distance_m <= self.threshold_m - 2 * self.bound_m + 1e-9
+
+
+def summary_lines(r: FlightResult) -> list[str]:
+    """What ``formation4d simulate DIR --dynamics`` prints."""
+    counts = ", ".join(f"{name} x{n}" for name, n in
+                       ((name, int(np.sum(np.asarray(r.vehicles)[r.flown - 1] == name))) for name in
+                        dict.fromkeys(np.asarray(r.vehicles)[r.flown - 1].tolist())))
+    n = len(r.vehicles)
+    lines = [f"flew {len(r.flown)} of {n} UAVs through vehicle dynamics ({counts}; rotorpy's multirotor model with "
+             f"drag and its SE3 controller at {1 / CONTROL_STEP_S:g} Hz) in {r.seconds:.1f} s"]
+    if not r.fly_all:
+        lines.append(f"  chosen: the {r.pairs_flown} pairs whose planned distance comes within {r.threshold_m:.2f} m "
+                     f"(max(safe distance, planned minimum) + 2 x {r.bound_m:.3f} m, the tracking-error bound from "
+                     f"{len(r.probes)} probe UAVs); every other pair stays at least "
+                     f"{r.threshold_m - 2 * r.bound_m:.3f} m apart in flight")
+    t = r.tracking
+
+    def err(e: TrackingError):
+        return (f"max {e.max_m:.3f} m, 95th percentile {e.p95_m:.3f} m; along-track up to {e.along_max_m:.3f} m, "
+                f"across-track up to {e.across_max_m:.3f} m")
+
+    lines.append(f"tracking error: {err(t)} (largest: UAV {t.uav} at t = {t.t_s:.2f} s)")
+    if len(r.tracking_by_vehicle) > 1:
+        lines.extend(f"  {name}: {err(e)}" for name, e in r.tracking_by_vehicle.items())
+    p, f = r.planned, r.flown_separation
+    lines.append(f"planned minimum separation {p.min_distance_m:.3f} m (UAV {p.pair[0]} and UAV {p.pair[1]} at "
+                 f"t = {p.t_s:.2f} s)")
+    below = f.min_distance_m < r.safe_distance_m - 1e-6
+    lines.append(f"flown   minimum separation {f.min_distance_m:.3f} m (UAV {f.pair[0]} and UAV {f.pair[1]} at "
+                 f"t = {f.t_s:.2f} s): {f.min_distance_m - p.min_distance_m:+.3f} m, "
+                 f"{'BELOW' if below else 'above'} the safe distance {r.safe_distance_m:g} m"
+                 + ("" if r.exact else f" (over the flown UAVs; the fleet's is between "
+                                        f"{r.threshold_m - 2 * r.bound_m:.3f} m and that)"))
+    if below:
+        lines.append(f"WARNING: {f.violations} flown pair(s) come closer than the safe distance: plan with the "
+                     "position error below, more space, or one vehicle type per formation change")
+    lines.append(f"plan with --position-error-m {r.position_error_m:g} (the largest tracking error, rounded up)")
+    return lines
+
+
+def per_uav_csv(r: FlightResult) -> str:
+    """``simulation/dynamics.csv``: one row per flown UAV with its vehicle and tracking error (metres)."""
+    rows = ["uav,vehicle,max_error_m,p95_error_m,max_along_track_m,max_across_track_m,t_max_s"]
+    for u, e in zip(r.flown, r.tracking_by_uav):
+        rows.append(f"{u},{r.vehicles[u - 1]},{e.max_m:.4f},{e.p95_m:.4f},{e.along_max_m:.4f},{e.across_max_m:.4f},"
+                    f"{e.t_s:.2f}")
+    return "\n".join(rows) + "\n"
 
 
 def suggested_position_error_m(max_error_m: float) -> float:
@@ -560,7 +634,9 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
                                sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
                                                      for i, j, d, t in sep.violating_pairs))
     return FlightResult(tuple(vehicles.names), idx + 1, np.array(probes, dtype=np.int64) + 1, float(bound),
-                        float(threshold), int(pairs), t_s, pos, ref, _tracking(err, vel, idx + 1, t_s), by, planned,
+                        float(threshold), int(pairs), t_s, pos, ref, _tracking(err, vel, idx + 1, t_s), by,
+                        tuple(_tracking(err[k:k + 1], vel[k:k + 1], idx[k:k + 1] + 1, t_s) for k in range(len(idx))),
+                        planned,
                         sep, safe, bool(fly_all), time.perf_counter() - start)
 
 

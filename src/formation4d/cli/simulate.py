@@ -1,5 +1,7 @@
 """``formation4d simulate DIR --firmware px4|ardupilot``: replay the exported missions through the autopilot
-model, Monte Carlo over start jitter and position error; prints and writes ``DIR/simulation/``."""
+model, Monte Carlo over start jitter and position error; prints and writes ``DIR/simulation/``.
+``formation4d simulate DIR --dynamics VEHICLE``: fly the exact trajectories through multicopter dynamics
+(:mod:`formation4d.dynamics`); prints and writes ``DIR/simulation/dynamics.csv``."""
 
 from __future__ import annotations
 
@@ -21,8 +23,16 @@ def add_parser(subparsers):
     p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
                                                "multicopter model (Monte Carlo) and report separation and lateness")
     p.add_argument("dir", metavar="DIR", help="a plan folder with export/ (formation4d export DIR --format plan,wpl)")
-    p.add_argument("--firmware", choices=("px4", "ardupilot"), required=True,
+    p.add_argument("--firmware", choices=("px4", "ardupilot"),
                    help="the firmware the missions were exported for")
+    p.add_argument("--dynamics", metavar="VEHICLES",
+                   help="instead, fly the plan's exact trajectories (segments.csv) through multicopter dynamics with "
+                        "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, crazyflie-brushless, sih) for every "
+                        "UAV, NAME:UAVS entries for a mixed fleet (quad,crazyflie:11-20 or quad:1-5/11-15,sih:6-10/"
+                        "16-20), or a CSV file with header uav,vehicle")
+    p.add_argument("--fly-all", action="store_true",
+                   help="with --dynamics: fly every UAV, not only those of the pairs that can come near the safe "
+                        "distance")
     p.add_argument("--runs", type=whole_number(1, "a whole number of runs >= 1"), default=20,
                    help="Monte Carlo runs (default 20)")
     p.add_argument("--start-jitter-s", type=non_negative, default=0.5, metavar="J",
@@ -55,10 +65,33 @@ def _figure(sim, path: Path):
     plt.close(fig)
 
 
+def _cmd_dynamics(args) -> int:
+    from ..dynamics import fly_folder, per_uav_csv, summary_lines
+    from ..errors import require_modules
+
+    require_modules("dynamics", "rotorpy", what="flying through vehicle dynamics")
+    d = Path(args.dir)
+    result = fly_folder(d, args.dynamics, fly_all=args.fly_all)
+    for line in summary_lines(result):
+        print(line)
+    written = write_outputs(d, {"simulation/dynamics.csv": per_uav_csv(result)})
+    print(f"wrote {len(written)} files to {d / 'simulation'}")
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from ..errors import require_modules
     from ..simulate import simulate
 
+    if args.dynamics is not None:
+        if args.firmware is not None:
+            raise InputError("give --firmware (replay the missions) or --dynamics (fly the trajectories), not both")
+        return _cmd_dynamics(args)
+    if args.firmware is None:
+        raise InputError("simulate needs --firmware px4|ardupilot (replay the exported missions) or --dynamics "
+                         "VEHICLE (fly the trajectories through vehicle dynamics)")
+    if args.fly_all:
+        raise InputError("--fly-all goes with --dynamics")
     require_modules("export", "pymap3d", what="replaying missions")
     d = Path(args.dir)
     if not d.is_dir():
