@@ -28,15 +28,17 @@ once with numpy arrays (a transcription, by hand, of the functions named above) 
 with classic RK4 over ``SUBSTEPS`` sub-steps, the motor lag solved exactly. ``tests/test_dynamics.py`` flies the
 same reference through rotorpy's own ``Multirotor.step`` and ``SE3Control.update`` and pins the agreement.
 
-Which UAVs are flown (:func:`pairs_that_matter`): with every UAV off its plan by at most B, a pair whose planned
-distance never comes below ``T = max(d_safe, planned minimum) + 2 B`` stays at least ``max(d_safe, planned
-minimum)`` apart in flight. So only the UAVs of pairs that come within T are flown. B comes from probes: per
+Which UAVs are flown (:func:`fly`): a fleet of up to ``FLY_ALL_UP_TO`` UAVs is flown whole (a step costs about
+as much for a few UAVs as for all of them). Larger fleets: with every UAV off its plan by at most B, a pair whose
+planned distance never comes within T stays at least T - 2 B apart in flight. So only the UAVs of the pairs that
+come within ``T = max(d_safe, planned minimum) + 2 B`` are flown (:func:`pairs_that_matter`, a superset); if the
+flown minimum m is above T - 2 B, T is widened to m + 2 B and the new pairs flown too, so the minimum reported is
+the whole fleet's and a pair that can come below the safe distance is never left out. B comes from probes: per
 vehicle type, the UAVs with the most demanding references (largest horizontal and vertical speed and
 acceleration: the controller's error grows with the drag, proportional to speed, and with changes of
-acceleration) are flown first and B is 1.5 times the largest error they show (at least ``MIN_BOUND_M``); if
-a UAV flown afterwards tracks worse than B, B is raised and the selection widened until it holds. That the
-probes bound every other UAV is a judgement about this controller, not a proof; ``fly_all=True`` flies every
-UAV and needs none of it.
+acceleration) are flown first and B is 1.5 times the largest error they show (at least ``MIN_BOUND_M``); if a
+UAV flown afterwards tracks worse than B, B is raised and the selection widened until it holds. That the probes
+bound every UAV left out is a judgement about this controller, not a proof; ``fly_all=True`` flies every UAV.
 """
 
 from __future__ import annotations
@@ -80,7 +82,6 @@ KD_POS = np.array([4.0, 4.0, 9.0])
 VEHICLES = {
     "quad": ("hummingbird_params", "AscTec Hummingbird, 0.5 kg, with drag (rotorpy's default vehicle)"),
     "crazyflie": ("crazyflie_params", "Bitcraze Crazyflie 2.x, 30 g"),
-    "crazyflie-brushless": ("crazyfliebrushless_params", "Bitcraze Crazyflie Brushless, 44 g"),
     "sih": ("px4_sihsim_quadx_params", "PX4 SIH quad-X preset, 1 kg, parasitic drag only"),
 }
 """Vehicle names -> (rotorpy parameter module under ``rotorpy.vehicles``, description)."""
@@ -556,6 +557,19 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
     return np.array(sorted(found), dtype=np.int64).reshape(-1, 2)
 
 
+def _flown_separation(flown: dict, t_s, safe: float) -> SeparationResult:
+    """The exact minimum of the flown motion, linear between the control instants (the chord of a path with
+    acceleration <= A over 10 ms is off it by at most A * 1e-4 / 8 m: 0.05 mm at 4 m/s^2), UAVs 1-based."""
+    idx = np.array(sorted(flown), dtype=np.int64)
+    sep = min_separation(t_s, np.stack([flown[i] for i in idx]), safe)
+    if len(idx) < 2:
+        return sep
+    a, b = sep.pair
+    return SeparationResult(sep.min_distance_m, (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1), sep.t_s,
+                            sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
+                                                  for i, j, d, t in sep.violating_pairs))
+
+
 def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all: bool = False,
         planned: SeparationResult | None = None, progress=None, fly_all_up_to: int = None) -> FlightResult:
     """Fly the trajectory ``traj`` through the vehicles' dynamics (module docstring): the UAVs of the pairs that
@@ -606,15 +620,21 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
         probes = _envelope_uavs(traj, names, grid)
         fly_more(probes)
         bound = max(MIN_BOUND_M, 1.5 * errors(probes))
+        threshold = max(safe, planned.min_distance_m) + 2 * bound
         while True:
-            threshold = max(safe, planned.min_distance_m) + 2 * bound
             sel = pairs_that_matter(traj, threshold)
-            chosen = sorted(set(sel.ravel().tolist()) | {planned.pair[0] - 1, planned.pair[1] - 1})
-            fly_more(chosen)
+            fly_more(sorted(set(sel.ravel().tolist()) | {planned.pair[0] - 1, planned.pair[1] - 1}))
             worst = errors(sorted(flown))
-            if worst <= bound:
+            if worst > bound:  # a flown UAV tracked worse than assumed: a wider bound, a wider selection
+                bound = 1.5 * worst
+                threshold = max(threshold, max(safe, planned.min_distance_m) + 2 * bound)
+                continue
+            sep = _flown_separation(flown, t_s, safe)
+            if sep.min_distance_m <= threshold - 2 * bound + 1e-9:
                 break
-            bound = 1.5 * worst
+            # the flown minimum is above what the pairs left out are known to keep: widen T so that they keep it
+            # (one more pass at most: the minimum can only fall as UAVs are added)
+            threshold = sep.min_distance_m + 2 * bound
         pairs = len(sel)
     idx = np.array(sorted(flown), dtype=np.int64)
     pos = np.stack([flown[i] for i in idx])
@@ -627,12 +647,7 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
         mask = names[idx] == name
         if mask.any():
             by[name] = _tracking(err[mask], vel[mask], idx[mask] + 1, t_s)
-    sep = min_separation(t_s, pos, safe)
-    if len(idx) >= 2:
-        a, b = sep.pair
-        sep = SeparationResult(sep.min_distance_m, (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1), sep.t_s,
-                               sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
-                                                     for i, j, d, t in sep.violating_pairs))
+    sep = _flown_separation(flown, t_s, safe)
     return FlightResult(tuple(vehicles.names), idx + 1, np.array(probes, dtype=np.int64) + 1, float(bound),
                         float(threshold), int(pairs), t_s, pos, ref, _tracking(err, vel, idx + 1, t_s), by,
                         tuple(_tracking(err[k:k + 1], vel[k:k + 1], idx[k:k + 1] + 1, t_s) for k in range(len(idx))),

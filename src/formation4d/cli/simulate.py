@@ -27,7 +27,7 @@ def add_parser(subparsers):
                    help="the firmware the missions were exported for")
     p.add_argument("--dynamics", metavar="VEHICLES",
                    help="instead, fly the plan's exact trajectories (segments.csv) through multicopter dynamics with "
-                        "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, crazyflie-brushless, sih) for every "
+                        "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, sih) for every "
                         "UAV, NAME:UAVS entries for a mixed fleet (quad,crazyflie:11-20 or quad:1-5/11-15,sih:6-10/"
                         "16-20), or a CSV file with header uav,vehicle")
     p.add_argument("--fly-all", action="store_true",
