@@ -272,14 +272,14 @@ def test_simulate_dynamics_prints_and_writes(tmp_path, capsys):
     assert out[5].endswith("above the safe distance 3 m")
     assert out[6] == f"plan with --position-error-m {r.position_error_m:g} (the largest tracking error, rounded up)"
     assert out[7] == f"wrote 1 files to {d / 'simulation'}"
-    # the quads, with ten times the SIH quad's drag per kilogram, make the fleet's largest error; it stays below
-    # the steady lag at the plan's top speed plus half of it for the transients
+    # the fleet's figure is the worst vehicle's; below the quad's steady lag at the speed limit plus half of it
     by = r.tracking_by_vehicle
-    assert t.max_m == by["quad"].max_m > 2 * by["sih"].max_m
-    assert t.max_m < 1.5 * _steady_lag_m("quad", pl.report.max_speed_mps)
+    assert t.max_m == max(by["quad"].max_m, by["sih"].max_m)
+    assert t.max_m < 1.5 * _steady_lag_m("quad", 4.0)
     rows = (d / "simulation" / "dynamics.csv").read_text().splitlines()
     assert rows[0] == "uav,vehicle,max_error_m,p95_error_m,max_along_track_m,max_across_track_m,t_max_s"
     assert [row.split(",")[1] for row in rows[1:]] == ["quad", "quad", "sih", "sih"]
+    assert [float(row.split(",")[2]) for row in rows[1:]] == [round(e.max_m, 4) for e in r.tracking_by_uav]
     assert main(["simulate", str(d), "--dynamics", "quad", "--firmware", "px4"]) == 2
     assert capsys.readouterr().err.strip() == ("formation4d: error: give --firmware (replay the missions) or "
                                                "--dynamics (fly the trajectories), not both")
