@@ -20,6 +20,7 @@ from formation4d.cli import main, plan_files  # noqa: E402
 from formation4d.files import write_outputs  # noqa: E402
 from formation4d.geometry import poly_closest_approach  # noqa: E402
 from formation4d.trajectory import from_segments  # noqa: E402
+from formation4d.verify import min_separation  # noqa: E402
 
 
 def _line(start, direction, speed_mps, accel_mps2=2.0, rest_s=1.0, cruise_s=6.0, t0_s=0.0):
@@ -141,6 +142,10 @@ def test_one_vehicle_type_keeps_the_planned_minimum():
     assert 0.3 < r.tracking.max_m < 0.45
     assert abs(r.flown_separation.min_distance_m - r.planned.min_distance_m) < 0.02
     assert abs(r.planned.min_distance_m - pl.report.separation.min_distance_m) < 1e-9
+    # the flown minimum (pair by pair, closed form between instants) is the verifier's on the flown timeline
+    check = min_separation(r.t_s, r.flown_m, sc.settings["safe_distance_m"])
+    assert r.flown_separation.min_distance_m == pytest.approx(check.min_distance_m, abs=1e-9)
+    assert r.flown_separation.pair == check.pair
 
 
 @pytest.mark.parametrize("leader, follower", [("quad", "sih"), ("sih", "quad"), ("quad", "quad")])

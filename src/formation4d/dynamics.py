@@ -557,17 +557,51 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
     return np.array(sorted(found), dtype=np.int64).reshape(-1, 2)
 
 
-def _flown_separation(flown: dict, t_s, safe: float) -> SeparationResult:
-    """The exact minimum of the flown motion, linear between the control instants (the chord of a path with
-    acceleration <= A over 10 ms is off it by at most A * 1e-4 / 8 m: 0.05 mm at 4 m/s^2), UAVs 1-based."""
+def _pairs_min(flown: dict, pairs, t_s, safe: float) -> SeparationResult:
+    """The exact minimum over ``pairs`` (0-based UAV numbers, all flown) of the flown motion taken as linear
+    between the control instants (the chord of a path with acceleration <= A over 10 ms is off it by at most
+    A * 1e-4 / 8 m: 0.05 mm at 4 m/s^2), UAVs 1-based. Per pair and interval the closest approach of the
+    relative segment is closed-form."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    best = (math.inf, (0, 0), 0.0)
+    per_pair = []
+    chunk = max(1, 2_000_000 // max(len(t_s), 1))
+    for a in range(0, len(pairs), chunk):
+        pp = pairs[a:a + chunk]
+        r = np.stack([flown[i] for i in pp[:, 0]]) - np.stack([flown[j] for j in pp[:, 1]])  # (P, M, 3)
+        r0, dr = r[:, :-1], np.diff(r, axis=1)
+        dd = (dr * dr).sum(axis=2)
+        u = np.clip(-np.einsum("pmi,pmi->pm", r0, dr) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        u[dd <= 0] = 0.0
+        dist = np.linalg.norm(r0 + u[..., None] * dr, axis=2)
+        if dist.shape[1] == 0:
+            dist, u = np.linalg.norm(r, axis=2), np.zeros((len(pp), 1))
+        k = np.argmin(dist, axis=1)
+        dmin = dist[np.arange(len(pp)), k]
+        tmin = t_s[k] + u[np.arange(len(pp)), k] * (t_s[1] - t_s[0] if len(t_s) > 1 else 0.0)
+        per_pair.extend(zip(pp.tolist(), dmin.tolist(), tmin.tolist()))
+        w = int(np.argmin(dmin))
+        if dmin[w] < best[0]:
+            best = (float(dmin[w]), (int(pp[w, 0]) + 1, int(pp[w, 1]) + 1), float(tmin[w]))
+    bad = sorted((d, (i + 1, j + 1), t) for (i, j), d, t in per_pair if d < safe - 1e-6)
+    return SeparationResult(best[0], best[1], best[2], len(bad), tuple((i, j, d, t) for d, (i, j), t in bad[:20]))
+
+
+def _flown_separation(flown: dict, t_s, safe: float, pairs=None) -> SeparationResult:
+    """The minimum of the flown motion over ``pairs`` (0-based), or over every pair of flown UAVs."""
     idx = np.array(sorted(flown), dtype=np.int64)
-    sep = min_separation(t_s, np.stack([flown[i] for i in idx]), safe)
-    if len(idx) < 2:
-        return sep
-    a, b = sep.pair
-    return SeparationResult(sep.min_distance_m, (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1), sep.t_s,
-                            sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
-                                                  for i, j, d, t in sep.violating_pairs))
+    if pairs is None:
+        if len(idx) < 2:
+            return SeparationResult(math.inf, (0, 0), 0.0, 0)
+        if len(idx) > FLY_ALL_UP_TO:  # the verifier's broad phase beats all pairs
+            sep = min_separation(t_s, np.stack([flown[i] for i in idx]), safe)
+            a, b = sep.pair
+            return SeparationResult(sep.min_distance_m, (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1), sep.t_s,
+                                    sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
+                                                          for i, j, d, t in sep.violating_pairs))
+        ii, jj = np.triu_indices(len(idx), 1)
+        pairs = np.stack([idx[ii], idx[jj]], axis=1)
+    return _pairs_min(flown, pairs, t_s, safe)
 
 
 def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all: bool = False,
@@ -629,7 +663,9 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
                 bound = 1.5 * worst
                 threshold = max(threshold, max(safe, planned.min_distance_m) + 2 * bound)
                 continue
-            sep = _flown_separation(flown, t_s, safe)
+            # pairs left out keep T - 2 B; flown UAVs that are not a pair within T too: only the pairs within T
+            # can hold the minimum if it is at most T - 2 B, which is what is checked
+            sep = _flown_separation(flown, t_s, safe, np.concatenate([sel, [np.array(planned.pair) - 1]]))
             if sep.min_distance_m <= threshold - 2 * bound + 1e-9:
                 break
             # the flown minimum is above what the pairs left out are known to keep: widen T so that they keep it
@@ -647,7 +683,8 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
         mask = names[idx] == name
         if mask.any():
             by[name] = _tracking(err[mask], vel[mask], idx[mask] + 1, t_s)
-    sep = _flown_separation(flown, t_s, safe)
+    if fly_all:
+        sep = _flown_separation(flown, t_s, safe)
     return FlightResult(tuple(vehicles.names), idx + 1, np.array(probes, dtype=np.int64) + 1, float(bound),
                         float(threshold), int(pairs), t_s, pos, ref, _tracking(err, vel, idx + 1, t_s), by,
                         tuple(_tracking(err[k:k + 1], vel[k:k + 1], idx[k:k + 1] + 1, t_s) for k in range(len(idx))),
