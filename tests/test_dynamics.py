@@ -223,8 +223,8 @@ def test_vehicle_specs():
 
 @pytest.mark.parametrize("spec, message", [
     ("plane", "--dynamics plane: unknown vehicle 'plane'; known: quad, crazyflie, sih"),
-    ("quad,crazyflie", "--dynamics quad,crazyflie: two vehicles without UAVs (quad, crazyflie); say which UAVs fly "
-                       "which, e.g. quad,crazyflie:1-2"),
+    ("quad,crazyflie", ("--dynamics quad,crazyflie: two vehicles without UAVs (quad, crazyflie); say which UAVs "
+                        "fly which, e.g. quad,crazyflie:1-2")),
     ("quad:1-3", "--dynamics quad:1-3: no vehicle for UAV 4 (add a bare NAME for the rest)"),
     ("quad,sih:4-6", "--dynamics quad,sih:4-6: UAVs 4-6 are not within 1..4 (the plan has 4 UAVs)"),
     ("quad:1-2,sih:2-4", "--dynamics quad:1-2,sih:2-4: UAV 2 is given two vehicles"),

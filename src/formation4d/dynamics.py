@@ -465,8 +465,8 @@ def summary_lines(r: FlightResult) -> list[str]:
                        ((name, int(np.sum(np.asarray(r.vehicles)[r.flown - 1] == name))) for name in
                         dict.fromkeys(np.asarray(r.vehicles)[r.flown - 1].tolist())))
     n = len(r.vehicles)
-    lines = [f"flew {len(r.flown)} of {n} UAVs through vehicle dynamics ({counts}; rotorpy's multirotor model with "
-             f"drag and its SE3 controller at {1 / CONTROL_STEP_S:g} Hz) in {r.seconds:.1f} s"]
+    lines = [(f"flew {len(r.flown)} of {n} UAVs through vehicle dynamics ({counts}; rotorpy's multirotor model "
+              f"with drag and its SE3 controller at {1 / CONTROL_STEP_S:g} Hz) in {r.seconds:.1f} s")]
     if not r.fly_all:
         lines.append(f"  chosen: the {r.pairs_flown} pairs whose planned distance comes within {r.threshold_m:.2f} m "
                      f"(max(safe distance, planned minimum) + 2 x {r.bound_m:.3f} m, the tracking-error bound from "
@@ -536,7 +536,7 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
     the nearest sample is at most step/2 away, in which two UAVs with speeds <= v_max change their distance by
     at most v_max step, so querying each sample at ``threshold_m + v_max step`` misses no pair."""
     t0, t1 = float(traj.times_s[0]), float(traj.times_s[-1])
-    probe = np.linspace(t0, t1, max(2, int(math.ceil((t1 - t0) / 0.05)) + 1))
+    probe = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / 0.05) + 1))
     vmax = float(np.linalg.norm(traj.derivative_at(probe, 1), axis=2).max()) * 1.05 + 1e-9
     # the speed between probe instants exceeds the sampled one by at most A * 0.025 s: add that with A bounded
     # from the coefficients
@@ -545,7 +545,7 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
         if traj.n_pieces else 0.0
     vmax += amax * 0.025
     step = float(step_s) if step_s else 0.25 / vmax
-    t = np.linspace(t0, t1, max(2, int(math.ceil((t1 - t0) / step)) + 1))
+    t = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / step) + 1))
     step = float(t[1] - t[0])
     radius = float(threshold_m) + vmax * step
     found = set()
@@ -605,7 +605,7 @@ def _flown_separation(flown: dict, t_s, safe: float, pairs=None) -> SeparationRe
 
 
 def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all: bool = False,
-        planned: SeparationResult | None = None, progress=None, fly_all_up_to: int = None) -> FlightResult:
+        planned: SeparationResult | None = None, progress=None, fly_all_up_to: int | None = None) -> FlightResult:
     """Fly the trajectory ``traj`` through the vehicles' dynamics (module docstring): the UAVs of the pairs that
     matter, or every UAV with ``fly_all`` or when the fleet has at most ``fly_all_up_to`` UAVs (default
     :data:`FLY_ALL_UP_TO`: a step costs about as much for a few UAVs as for all of a small fleet, so probing
@@ -692,7 +692,7 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
                         sep, safe, bool(fly_all), time.perf_counter() - start)
 
 
-def fly_folder(plan_dir, spec: str, fly_all: bool = False, progress=None, fly_all_up_to: int = None) \
+def fly_folder(plan_dir, spec: str, fly_all: bool = False, progress=None, fly_all_up_to: int | None = None) \
         -> FlightResult:
     """:func:`fly` on a plan folder: its ``segments.csv`` and the safe distance of its ``plan.json``; ``spec``
     as ``--dynamics`` takes it (:func:`parse_vehicles`)."""

@@ -69,7 +69,7 @@ def _cmd_dynamics(args) -> int:
     from ..dynamics import fly_folder, per_uav_csv, summary_lines
     from ..errors import require_modules
 
-    require_modules("dynamics", "rotorpy", what="flying through vehicle dynamics")
+    require_modules("dynamics", "rotorpy", what="simulations through vehicle dynamics")
     d = Path(args.dir)
     result = fly_folder(d, args.dynamics, fly_all=args.fly_all)
     for line in summary_lines(result):
