@@ -16,6 +16,8 @@ Figures are printed, never asserted.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
 import tempfile
 import time
@@ -56,7 +58,8 @@ def _folder(name: str, tmp: Path) -> Path:
         args = ["demo", "--no-figures", "--out", str(d)]
     else:
         args = ["plan", str(ROOT / "examples" / f"{name}.toml"), "--out", str(d)]
-    assert main(args) == 0
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(args) == 0
     print(f"planned {name} in {time.perf_counter() - t0:.1f} s")
     return d
 
