@@ -49,6 +49,8 @@ Edges -- files, pictures, other tools' formats, the command line:
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
     * ``crazyswarm`` -- Crazyswarm2 polynomial trajectories per Crazyflie, its fleet file and fly script
 * ``simulate``    -- exported missions read back from a plan folder and replayed (``missions.replay``)
+* ``dynamics``    -- a plan's exact trajectories flown through multicopter dynamics (rotorpy's model and SE3
+  controller, vectorised): tracking error and flown separation
 * ``plotting/``   -- figures and the interactive view of a plan folder
     * ``data`` -- the folder read back, layer colours, stage routes
     * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)
