@@ -1,0 +1,444 @@
+"""Timing envelopes: separation proven for every UAV anywhere between its latest and earliest progress.
+
+A plan says where UAV i is at each instant: p_i(t). What flies is the same path on another clock: started by
+radio a fraction of a second late, flown by a firmware whose profile along a leg is only known within bounds.
+A :class:`TimingEnvelope` states that uncertainty: at real time t UAV i is at p_i(tau) for some plan instant tau
+in its *window* [late_i(t), early_i(t)] (both nondecreasing in t). Start jitter J is the special case
+[t - J, t] (:func:`start_jitter_envelope`): every UAV starts up to J s after the plan's clock (a radio start can
+be late, never early), so any two are at most J apart -- the same as "up to J/2 early or late" around a shifted
+clock, and what ``formation4d simulate`` replays (offsets uniform in [0, J]). A pair is then safe iff
+|p_i(t_i) - p_j(t_j)| >= d for every t and every t_i, t_j in their windows at t; for start jitter: for all t_i, t_j
+with |t_i - t_j| <= J.
+
+**The bound** (:func:`envelope_separation`). Every plan formation4d makes moves each UAV along straight legs,
+forward (rest-to-rest profiles; the phases of :mod:`formation4d.timelaw.smooth`). So over a real-time interval
+[a, b] UAV i is somewhere in p_i([late_i(a), early_i(b)]): the polyline through p_i at the window's ends and at
+the corners of its path inside it -- a few segments, exactly the reachable set. The smallest segment-to-segment
+distance between two such sets (:func:`formation4d.geometry.segment_distance`) is a lower bound of the pair's
+distance over the interval: sound by construction. As the interval shrinks to an instant the sets become exactly
+p_i([late_i(t), early_i(t)]) and the bound becomes the exact windowed distance at t (an attained value: an
+upper bound of the minimum). Real time is cut into intervals of half the widest window; a cKDTree over the
+sets' bounding boxes keeps only pairs whose boxes come within the safe distance; only where the bound fails (or
+near the worst pair) are intervals halved, branch and bound, until the bound holds, or the attained value is
+within ``tolerance_m`` of it, or the interval is ``min_width_s`` short (then the gap is at most the two UAVs'
+speeds times that width).
+
+Legs are read from the trajectory itself, not assumed: consecutive pieces whose motion keeps one direction form
+a leg; every leg is checked to be flown forward along the line through its ends (its pieces' Bezier control
+points, which contain each piece, are measured from that line: the largest distance is carried as a radius and
+subtracted, about 1e-12 m for formation4d's plans). A trajectory that moves backwards along a leg raises
+``ValueError``: the check refuses rather than guesses.
+
+Written by hand: the interval bound on polynomial motion with windows is what this planner needs and no
+library offers it; the distances and the broad phase come from :mod:`formation4d.geometry` (scipy's cKDTree).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import segment_distance
+from .trajectory import Trajectory
+
+__all__ = ["TimingEnvelope", "start_jitter_envelope", "WindowConflict", "EnvelopeCheck", "envelope_separation",
+           "reachable_polylines"]
+
+_DIR_TOL = 1e-12
+"""Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
+(and any deviation from the leg's line is carried as a radius, so the choice never affects soundness)."""
+_BACK_TOL_M = 1e-9
+"""A leg may move backwards along its line by at most this much (round-off) and still count as forward."""
+
+
+@dataclass(frozen=True)
+class TimingEnvelope:
+    """Where along its own planned path each UAV may be: at real time t, UAV i is at p_i(tau) for some plan
+    instant tau in [late_i(t), early_i(t)] (module docstring).
+
+    Stored as offsets from the real clock, piecewise linear in t between ``times_s`` and constant outside, so
+    that late_i(t) = t + interp(t, times_s, late_offset_s[i]) (likewise early). Both functions must be
+    nondecreasing and late <= early."""
+
+    times_s: np.ndarray
+    """(M,) ascending real-time breakpoints of the offsets (M >= 1)."""
+    late_offset_s: np.ndarray
+    """(N, M) or (1, M) (one row for every UAV): late_i(t) - t at the breakpoints, seconds (<= 0 for a delay)."""
+    early_offset_s: np.ndarray
+    """(N, M) or (1, M): early_i(t) - t at the breakpoints, seconds."""
+    label: str = ""
+    """What the envelope stands for, in words (for statements)."""
+
+    def __post_init__(self):
+        t = np.atleast_1d(np.asarray(self.times_s, dtype=float))
+        lo = np.atleast_2d(np.asarray(self.late_offset_s, dtype=float))
+        hi = np.atleast_2d(np.asarray(self.early_offset_s, dtype=float))
+        if t.ndim != 1 or not len(t) or not np.isfinite(t).all() or np.any(np.diff(t) <= 0):
+            raise ValueError(f"envelope: expected ascending finite breakpoints, got {t!r}")
+        if lo.shape[1] != len(t) or hi.shape != lo.shape or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise ValueError(f"envelope: expected (N, {len(t)}) finite offsets, got {lo.shape} and {hi.shape}")
+        if np.any(hi < lo):
+            raise ValueError("envelope: an early bound is before its late bound")
+        for name, off in (("late", lo), ("early", hi)):
+            if len(t) > 1 and np.any(np.diff(t[None, :] + off, axis=1) < -1e-12):
+                raise ValueError(f"envelope: the {name} bound runs backwards in time")
+        object.__setattr__(self, "times_s", t)
+        object.__setattr__(self, "late_offset_s", lo)
+        object.__setattr__(self, "early_offset_s", hi)
+
+    @property
+    def widest_s(self) -> float:
+        """The widest window any UAV has at any instant, seconds."""
+        return float((self.early_offset_s - self.late_offset_s).max())
+
+    def _at(self, off, uav, t):
+        t = np.asarray(t, dtype=float)
+        if len(self.times_s) == 1:
+            return t + off[np.minimum(uav, len(off) - 1), 0] if len(off) > 1 else t + off[0, 0]
+        if len(off) == 1:
+            return t + np.interp(t, self.times_s, off[0])
+        out = np.empty_like(t)
+        for u in np.unique(uav):
+            m = uav == u
+            out[m] = t[m] + np.interp(t[m], self.times_s, off[u])
+        return out
+
+    def late(self, uav, t_s) -> np.ndarray:
+        """late_uav(t) for arrays ``uav`` (int) and ``t_s`` of one shape."""
+        return self._at(self.late_offset_s, np.asarray(uav), t_s)
+
+    def early(self, uav, t_s) -> np.ndarray:
+        """early_uav(t) for arrays ``uav`` (int) and ``t_s`` of one shape."""
+        return self._at(self.early_offset_s, np.asarray(uav), t_s)
+
+    def real_span(self, t0_s: float, t1_s: float) -> tuple[float, float]:
+        """Real instants outside of which every window lies wholly before ``t0_s`` or wholly after ``t1_s``
+        (plan instants): there every UAV holds its first (last) position."""
+        return (float(t0_s - max(self.early_offset_s.max(), 0.0) - 1e-9),
+                float(t1_s - min(self.late_offset_s.min(), 0.0) + 1e-9))
+
+
+def start_jitter_envelope(start_jitter_s: float) -> TimingEnvelope:
+    """Every UAV started up to ``start_jitter_s`` J late against the plan's clock: window [t - J, t]."""
+    J = float(start_jitter_s)
+    if not (math.isfinite(J) and J >= 0):
+        raise ValueError(f"start jitter must be a finite number >= 0, got {start_jitter_s!r}")
+    return TimingEnvelope(np.zeros(1), np.array([[-J]]), np.zeros((1, 1)),
+                          f"every UAV started up to {J:g} s late (any two up to {J:g} s apart)")
+
+
+@dataclass(frozen=True)
+class WindowConflict:
+    """A pair whose envelope bound fails somewhere in [t_from_s, t_to_s] (real time)."""
+
+    pair: tuple[int, int]
+    """The two UAVs, 1-based."""
+    t_from_s: float
+    t_to_s: float
+    worst_m: float
+    """The lower bound there (minus twice the position error)."""
+    proven: bool
+    """True when an attained distance below the safe distance was found (not only a failing bound)."""
+
+
+@dataclass(frozen=True)
+class EnvelopeCheck:
+    """Whether every pair keeps ``safe_distance_m`` for every timing in the envelope (and every position error up
+    to ``position_error_m`` per UAV), by the interval bound of :func:`envelope_separation`. Field names follow
+    :class:`formation4d.verify.MarginCheck`, so the report can hold either."""
+
+    safe_distance_m: float
+    position_error_m: float
+    start_jitter_s: float
+    """The widest window (for start jitter: J)."""
+    worst_m: float
+    """A lower bound of the smallest distance any two UAVs can come to in the envelope (inf: no pair's sets came
+    within ``query_m``)."""
+    attained_m: float
+    """A distance two UAVs really reach for some timing in the envelope (>= ``worst_m``); the true minimum is in
+    between."""
+    pair: tuple[int, int]
+    t_s: float
+    """Real instant (the middle of the interval) where the worst bound was found."""
+    ok: bool
+    conflicts: tuple = ()
+    """:class:`WindowConflict` per failing pair, worst first."""
+    label: str = ""
+    query_m: float = math.inf
+    """Pairs whose sets stay this far apart are not examined (``worst_m`` is then inf)."""
+
+    @property
+    def gap_m(self) -> float:
+        """How far the bound may be below the true minimum: ``attained_m - worst_m``."""
+        return self.attained_m - self.worst_m
+
+    def statement(self) -> str:
+        """One line: what the plan holds under the envelope, with the worst pair."""
+        what = (f"position errors up to {self.position_error_m:g} m and timing errors up to "
+                f"{self.start_jitter_s:g} s" + (f" ({self.label})" if self.label else ""))
+        if not math.isfinite(self.worst_m):
+            return (f"holds {self.safe_distance_m:g} m for {what} (no two UAVs can come within "
+                    f"{self.query_m:.3f} m)")
+        where = f"UAV {self.pair[0]} and UAV {self.pair[1]} at t = {self.t_s:.3f} s"
+        if self.ok:
+            return (f"holds {self.safe_distance_m:g} m for {what} (worst case {self.worst_m:.3f} m, {where}; "
+                    f"windowed bound, within {self.gap_m:.3f} m of an attained timing)")
+        return (f"does NOT hold {self.safe_distance_m:g} m for {what}: {where} could come within "
+                f"{self.worst_m:.3f} m ({len(self.conflicts)} pair(s) fail)")
+
+
+# ---------------------------------------------------------------- legs of a trajectory
+
+
+@dataclass(frozen=True)
+class _Legs:
+    ptr: np.ndarray
+    """(N + 1,) CSR pointers into ``corners_s``."""
+    corners_s: np.ndarray
+    """Per UAV, ascending instants at which its path turns (the ends of its legs inside the trajectory)."""
+    radius_m: np.ndarray
+    """(N,) how far any of the UAV's positions may be from the straight legs through its corners (round-off)."""
+
+
+def _legs(traj: Trajectory) -> _Legs:
+    """Every UAV's legs: maximal runs of pieces moving in one direction, checked to be flown forward."""
+    n, K = traj.n_uavs, traj.n_pieces
+    if K == 0:
+        return _Legs(np.zeros(n + 1, np.int64), np.zeros(0), np.zeros(n))
+    h = traj.durations_s
+    c = traj.coeffs
+    d = np.stack([c[:, :, q] * (h[None, :, None] ** q) for q in (1, 2, 3)], axis=2)  # (N, K, 3 powers, 3)
+    disp = d.sum(axis=2)
+    scale = np.abs(d).sum(axis=(2, 3))
+    length = np.linalg.norm(disp, axis=2)
+    moving = scale > 1e-12 * np.maximum(1.0, np.abs(c[:, :, 0]).max(axis=2))
+    e = np.where(length[..., None] > 0, disp / np.where(length > 0, length, 1.0)[..., None], 0.0)
+    # the direction of the last moving piece before each piece (forward fill)
+    idx = np.where(moving, np.arange(K)[None, :], -1)
+    last = np.maximum.accumulate(idx, axis=1)
+    prev = np.concatenate([np.full((n, 1), -1), last[:, :-1]], axis=1)
+    e_prev = np.take_along_axis(e, np.maximum(prev, 0)[..., None], axis=1)
+    turn = moving & (prev >= 0) & ((e * e_prev).sum(axis=2) < 1.0 - _DIR_TOL)
+    turn[:, 0] = True  # every UAV's first piece starts a leg
+    leg = np.cumsum(turn, axis=1) - 1  # leg number of every piece, per UAV
+    # each leg's line: from its first piece's start to its last piece's end
+    starts = c[:, :, 0]
+    ends = starts + disp
+    g = (np.arange(n)[:, None] * K + leg).ravel()  # a leg id per piece, unique over UAVs
+    pos = np.broadcast_to(np.arange(K), (n, K)).ravel()
+    first = np.full(n * K, K, np.int64)
+    lastp = np.full(n * K, -1, np.int64)
+    np.minimum.at(first, g, pos)
+    np.maximum.at(lastp, g, pos)
+    row = np.repeat(np.arange(n), K)
+    a = starts[row, first[g]].reshape(n, K, 3)
+    b = ends[row, lastp[g]].reshape(n, K, 3)
+    ab = b - a
+    L = np.linalg.norm(ab, axis=2)
+    u = np.where(L[..., None] > 0, ab / np.where(L > 0, L, 1.0)[..., None], 0.0)
+    # Bezier control points of every piece; their distance from the leg's line bounds the piece's
+    ctrl = np.stack([c[:, :, 0], c[:, :, 0] + d[:, :, 0] / 3, c[:, :, 0] + 2 * d[:, :, 0] / 3 + d[:, :, 1] / 3,
+                     ends], axis=2)  # (N, K, 4, 3)
+    rel = ctrl - a[:, :, None]
+    along = (rel * u[:, :, None]).sum(axis=3)
+    perp = np.linalg.norm(rel - along[..., None] * u[:, :, None], axis=3)
+    radius = perp.max(axis=(1, 2))
+    # forward along the leg: the progress's derivative along u is >= 0 on every piece (ends and vertex)
+    bq = (d * u[:, :, None, :]).sum(axis=3)  # (N, K, 3): f(x) = b1 x + b2 x^2 + b3 x^3 on x in [0, 1]
+    fp0, fp1 = bq[..., 0], bq[..., 0] + 2 * bq[..., 1] + 3 * bq[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xv = np.where(np.abs(bq[..., 2]) > 0, -bq[..., 1] / (3 * bq[..., 2]), -1.0)
+    inside = (xv > 0) & (xv < 1)
+    fpv = np.where(inside, bq[..., 0] + 2 * bq[..., 1] * xv + 3 * bq[..., 2] * xv ** 2, np.inf)
+    back = np.minimum.reduce([fp0, fp1, fpv])  # metres per unit x: backwards motion is at most -back
+    bad = moving & (L > 0) & (back < -_BACK_TOL_M)
+    if bad.any():
+        i, k = np.argwhere(bad)[0]
+        raise ValueError(f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
+                         f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
+                         "flown forward")
+    corners = [traj.times_s[np.flatnonzero(turn[i, 1:]) + 1] for i in range(n)]
+    ptr = np.zeros(n + 1, np.int64)
+    ptr[1:] = np.cumsum([len(x) for x in corners])
+    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius)
+
+
+def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(P, 3) position of UAV ``uav[p]`` at plan instant ``t[p]`` (held outside the trajectory)."""
+    if traj.n_pieces == 0:
+        return traj.coeffs[uav, 0, 0] if traj.coeffs.shape[1] else np.zeros((len(uav), 3))
+    tt = np.clip(t, traj.times_s[0], traj.times_s[-1])
+    k = np.clip(np.searchsorted(traj.times_s, tt, side="right") - 1, 0, traj.n_pieces - 1)
+    tau = (tt - traj.times_s[k])[:, None]
+    c = traj.coeffs[uav, k]  # (P, 4, 3)
+    return c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
+
+
+def reachable_polylines(traj: Trajectory, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray:
+    """(P, V, 3) vertices of p_uav([lo, hi]) for every item: the window's ends and the corners between, padded
+    with the last vertex (a point of the set, so padding changes no distance). ``legs`` from :func:`_legs`
+    (None: computed)."""
+    legs = _legs(traj) if legs is None else legs
+    uav = np.asarray(uav, dtype=np.int64)
+    lo = np.asarray(lo_s, dtype=float)
+    hi = np.asarray(hi_s, dtype=float)
+    P = len(uav)
+    first = np.empty(P, np.int64)
+    count = np.empty(P, np.int64)
+    order = np.argsort(uav, kind="stable")
+    us, at = np.unique(uav[order], return_index=True)
+    bounds = np.append(at, P)
+    for u, s, e in zip(us, bounds[:-1], bounds[1:]):
+        idx = order[s:e]
+        cs = legs.corners_s[legs.ptr[u]:legs.ptr[u + 1]]
+        f = np.searchsorted(cs, lo[idx], side="right")
+        g = np.searchsorted(cs, hi[idx], side="left")
+        first[idx] = legs.ptr[u] + f
+        count[idx] = np.maximum(g - f, 0)
+    V = 2 + (int(count.max()) if P else 0)
+    times = np.repeat(hi[:, None], V, axis=1)
+    times[:, 0] = lo
+    for q in range(V - 2):
+        m = count > q
+        times[m, q + 1] = legs.corners_s[first[m] + q]
+    pts = _positions(traj, np.repeat(uav, V), times.ravel())
+    return pts.reshape(P, V, 3)
+
+
+def _pair_bound(va, vb, ra, rb) -> np.ndarray:
+    """(P,) smallest distance between polylines ``va`` (P, Va, 3) and ``vb`` (P, Vb, 3), minus the radii."""
+    out = np.empty(len(va))
+    step = max(1, 2_000_000 // max(1, (va.shape[1] - 1) * (vb.shape[1] - 1) or 1))
+    for s in range(0, len(va), step):
+        a, b = va[s:s + step], vb[s:s + step]
+        if a.shape[1] == 1:
+            a = np.repeat(a, 2, axis=1)
+        if b.shape[1] == 1:
+            b = np.repeat(b, 2, axis=1)
+        dist = segment_distance(a[:, :-1, None], a[:, 1:, None], b[:, None, :-1], b[:, None, 1:])
+        out[s:s + step] = dist.reshape(len(a), -1).min(axis=1)
+    return out - ra - rb
+
+
+# ---------------------------------------------------------------- the check
+
+
+def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: TimingEnvelope,
+                        position_error_m: float = 0.0, interval_s: float | None = None,
+                        min_width_s: float = 1e-3, tolerance_m: float = 0.01, query_m: float | None = None,
+                        tol_m: float = 1e-6) -> EnvelopeCheck:
+    """Bound the smallest distance any two UAVs of ``traj`` can come to for every timing in ``envelope`` (and
+    position errors up to ``position_error_m`` each), and say whether it keeps ``safe_distance_m`` (module
+    docstring). ``interval_s``: the first cut of real time (default: half the widest window, at most 1 s);
+    ``query_m``: pairs whose sets stay this far apart are not examined (default 1.25 x the safe distance);
+    ``tol_m``: slack of the comparison with the safe distance (round-off).
+
+    Sound: ``worst_m`` never exceeds the true minimum. Tight: the interval holding the worst bound is halved
+    until an attained distance (``attained_m``) is within ``tolerance_m`` of it, or it is ``min_width_s`` short.
+    """
+    safe = float(safe_distance_m)
+    err2 = 2.0 * float(position_error_m)
+    need = safe + err2  # the polylines must be this far apart
+    query = (1.25 * safe if query_m is None else float(query_m)) + err2
+    n, T0, T1 = traj.n_uavs, float(traj.times_s[0]), float(traj.times_s[-1])
+    width = envelope.widest_s
+    h = float(interval_s) if interval_s else min(1.0, max(width / 2.0, 0.05))
+    legs = _legs(traj)
+    r = legs.radius_m
+    ta, tb = envelope.real_span(T0, T1)
+    Q = max(1, int(math.ceil((tb - ta) / h)))
+    edges = ta + (tb - ta) * np.arange(Q + 1) / Q
+    uav = np.repeat(np.arange(n), Q)
+    a_s, b_s = np.tile(edges[:-1], n), np.tile(edges[1:], n)
+    verts = reachable_polylines(traj, legs, uav, envelope.late(uav, a_s), envelope.early(uav, b_s))
+    V = verts.shape[1]
+    verts = verts.reshape(n, Q, V, 3)
+    box_lo = verts.min(axis=2) - r[:, None, None]
+    box_hi = verts.max(axis=2) + r[:, None, None]
+    centre, half = (box_lo + box_hi) / 2, (box_hi - box_lo) / 2
+    items_i, items_j, items_q = [], [], []
+    for q in range(Q):  # broad phase per interval: boxes within ``query``
+        rad = float(np.linalg.norm(half[:, q], axis=1).max())
+        pp = cKDTree(centre[:, q]).query_pairs(query + 2 * rad, output_type="ndarray") if n > 1 else \
+            np.empty((0, 2), np.int64)
+        if not len(pp):
+            continue
+        i, j = pp[:, 0], pp[:, 1]
+        gap = np.maximum(np.abs(centre[i, q] - centre[j, q]) - half[i, q] - half[j, q], 0.0)
+        keep = np.linalg.norm(gap, axis=1) < query
+        items_i.append(i[keep])
+        items_j.append(j[keep])
+        items_q.append(np.full(int(keep.sum()), q))
+    if items_i:
+        I, Jn, Qs = (np.concatenate(x).astype(np.int64) for x in (items_i, items_j, items_q))
+    else:
+        I = Jn = Qs = np.zeros(0, np.int64)
+    lb = _pair_bound(verts[I, Qs], verts[Jn, Qs], r[I], r[Jn]) if len(I) else np.zeros(0)
+    A, B = edges[Qs], edges[Qs + 1]
+
+    def bound(i, j, a, b):
+        vi = reachable_polylines(traj, legs, i, envelope.late(i, a), envelope.early(i, b))
+        vj = reachable_polylines(traj, legs, j, envelope.late(j, a), envelope.early(j, b))
+        return _pair_bound(vi, vj, r[i], r[j])
+
+    def attained(i, j, t):  # exact windowed distance at the instant t (no radius: it is attained up to it)
+        vi = reachable_polylines(traj, legs, i, envelope.late(i, t), envelope.early(i, t))
+        vj = reachable_polylines(traj, legs, j, envelope.late(j, t), envelope.early(j, t))
+        return _pair_bound(vi, vj, 0.0, 0.0)
+
+    # branch and bound, vectorised: every round halves the intervals whose bound fails (until a failure is
+    # attained there) or is not yet within ``tolerance_m`` of the best attained distance; children's bounds are
+    # never below their parent's, so the smallest bound over the frontier is always a lower bound of the minimum
+    best_ub, best = math.inf, (0, 0, math.nan)
+    lb_i, lb_j, lb_a, lb_b, lb_v, lb_p = I, Jn, A, B, lb, np.zeros(len(I), bool)
+    frozen = []  # items no longer split: (i, j, a, b, lb, proven)
+    while len(lb_i):
+        mid = (lb_a + lb_b) / 2
+        ub = attained(lb_i, lb_j, mid)
+        if len(ub) and ub.min() < best_ub:
+            k = int(np.argmin(ub))
+            best_ub, best = float(ub[k]), (int(lb_i[k]), int(lb_j[k]), float(mid[k]))
+        lb_p = lb_p | (ub < need - tol_m)
+        split = (lb_b - lb_a > min_width_s) & (((lb_v < need - tol_m) & ~lb_p) | (lb_v < best_ub - tolerance_m))
+        frozen.append(tuple(x[~split] for x in (lb_i, lb_j, lb_a, lb_b, lb_v, lb_p)))
+        if not split.any():
+            break
+        ci, cj, ca, cb, cm, cp = (x[split] for x in (lb_i, lb_j, lb_a, lb_b, mid, lb_p))
+        lb_i, lb_j, lb_p = np.concatenate([ci, ci]), np.concatenate([cj, cj]), np.concatenate([cp, cp])
+        lb_a, lb_b = np.concatenate([ca, cm]), np.concatenate([cm, cb])
+        lb_v = bound(lb_i, lb_j, lb_a, lb_b)
+    fi, fj, fa, fb, fl, fp = (np.concatenate([f[q] for f in frozen]) if frozen else np.zeros(0)
+                              for q in range(6))
+    if len(fl):
+        k = int(np.argmin(fl))
+        worst, pair, t_at = float(fl[k]), (int(fi[k]), int(fj[k])), float((fa[k] + fb[k]) / 2)
+    else:
+        worst, pair, t_at = math.inf, (-1, -1), math.nan
+    attained_m = best_ub
+    if best_ub < worst:  # cannot happen (bound <= attained); guards round-off
+        worst = best_ub
+    bad = fl < need - tol_m
+    fails = (fi[bad], fj[bad], fa[bad], fb[bad], fl[bad], fp[bad])
+    conflicts = _conflicts(*fails, need, tol_m, err2)
+    ok = worst >= need - tol_m and not conflicts
+    return EnvelopeCheck(safe, float(position_error_m), width, worst - err2 if math.isfinite(worst) else worst,
+                         attained_m - err2 if math.isfinite(attained_m) else attained_m,
+                         (pair[0] + 1, pair[1] + 1), float(t_at), bool(ok), conflicts, envelope.label,
+                         query - err2)
+
+
+def _conflicts(i, j, a, b, lb, proven, need, tol_m, err2):
+    """Failing leaves merged per pair: the span, the worst bound, whether a failure was attained."""
+    out = []
+    if not len(i):
+        return ()
+    key = i.astype(np.int64) * (int(max(i.max(), j.max())) + 1) + j.astype(np.int64)
+    for k in np.unique(key):
+        m = key == k
+        out.append(WindowConflict((int(i[m][0]) + 1, int(j[m][0]) + 1), float(a[m].min()), float(b[m].max()),
+                                  float(lb[m].min()) - err2, bool(proven[m].any())))
+    out.sort(key=lambda c: c.worst_m)
+    return tuple(out)

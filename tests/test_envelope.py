@@ -1,0 +1,141 @@
+"""The windowed (timing envelope) separation bound against an independent oracle: dense sampling of the two
+UAVs' plan instants (t_i, t_j) over every window, on small random plans; and against the old crude bound."""
+
+import numpy as np
+import pytest
+
+import formation4d as f4d
+from formation4d.envelope import TimingEnvelope, envelope_separation, start_jitter_envelope
+from formation4d.trajectory import Trajectory, from_timeline
+from formation4d.verify import timing_margins
+
+
+def _sampled_min(traj: Trajectory, lag_lo, lag_hi, dt=0.002, steps=121):
+    """Dense-sampled min over t and over every (t_i, t_j) with t_j - t_i in [lag_lo, lag_hi] of |p_i - p_j|,
+    pair by pair: (N, N) array (inf on the diagonal). The oracle: sampling only ever overestimates the minimum."""
+    t = np.arange(traj.times_s[0] - 1.0, traj.times_s[-1] + 1.0 + lag_hi, dt)
+    p = traj.positions_at(t)
+    n = traj.n_uavs
+    out = np.full((n, n), np.inf)
+    for lag in np.linspace(lag_lo, lag_hi, steps):
+        q = traj.positions_at(t + lag)  # UAV j at t + lag while UAV i is at t
+        d = np.linalg.norm(p[:, None] - q[None, :], axis=3).min(axis=2)
+        out = np.minimum(out, d)
+    np.fill_diagonal(out, np.inf)
+    return out
+
+
+def _random_plan(seed, n, jerk=None, planar=True):
+    rng = np.random.default_rng(seed)
+    forms = []
+    for _ in range(3):
+        while True:
+            pts = rng.uniform(-12, 12, (n, 3))
+            pts[:, 2] = 10.0 if planar else rng.uniform(8, 16, n)
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(n) * 99
+            if d.min() >= 4.0:
+                break
+        forms.append(pts)
+    return f4d.plan(forms, 3.0, cost="distance", jerk_mps3=jerk)
+
+
+@pytest.mark.parametrize("seed,n,jerk,planar,J", [(11, 5, None, True, 0.5), (12, 6, 4.0, False, 0.3),
+                                                  (13, 5, 4.0, True, 0.8)])
+def test_bound_is_sound_and_tight_against_dense_sampling(seed, n, jerk, planar, J):
+    pl = _random_plan(seed, n, jerk, planar)
+    tr = pl.trajectory
+    chk = envelope_separation(tr, 3.0, start_jitter_envelope(J), query_m=1e9)
+    oracle = _sampled_min(tr, -J, J)
+    i, j = chk.pair[0] - 1, chk.pair[1] - 1
+    truth = float(oracle.min())
+    assert chk.worst_m <= truth + 1e-9  # sound
+    # tight: within the stated tolerance, plus what the sampling itself can miss (speeds x half the steps)
+    v = 5.0
+    assert truth - chk.worst_m <= 0.01 + 2 * v * (0.001 + J / 120)
+    assert chk.worst_m <= chk.attained_m + 1e-12 and chk.gap_m <= 0.01 + 1e-9
+    assert oracle[i, j] - chk.worst_m <= 0.01 + 2 * v * (0.001 + J / 120)  # the pair named is the worst one
+    # the exact nominal check is the J = 0 case of the same bound
+    chk0 = envelope_separation(tr, 3.0, start_jitter_envelope(0.0), query_m=1e9)
+    nominal = pl.report.separation.min_distance_m
+    assert nominal - 0.01 - 1e-9 <= chk0.worst_m <= nominal + 1e-9
+
+
+def test_per_uav_windows_of_a_general_envelope():
+    pl = _random_plan(21, 4, None, True)
+    tr = pl.trajectory
+    # UAV 1 up to 0.5 s late, the others up to 0.2 s early: t_j - t_i in [0, 0.7] for i = UAV 1
+    env = TimingEnvelope(np.zeros(1), np.array([[-0.5], [0.0], [0.0], [0.0]]), np.array([[0.0], [0.2], [0.2], [0.2]]))
+    chk = envelope_separation(tr, 3.0, env, query_m=1e9)
+    o_first = _sampled_min(tr, 0.0, 0.7)[0, 1:]  # UAV 1 against the others
+    o_rest = _sampled_min(tr, -0.2, 0.2)[1:, 1:]  # the others among themselves
+    truth = min(float(o_first.min()), float(o_rest.min()))
+    assert chk.worst_m <= truth + 1e-9
+    assert truth - chk.worst_m <= 0.01 + 2 * 5.0 * (0.001 + 0.7 / 120)
+
+
+def test_random_start_offsets_never_beat_the_bound():
+    sc = f4d.demo_scenario()
+    pl = f4d.plan(sc.formations, 5.0, cost="distance")
+    chk = envelope_separation(pl.trajectory, 5.0, start_jitter_envelope(0.5))
+    rng = np.random.default_rng(5)
+    t = np.linspace(-1.0, pl.trajectory.times_s[-1] + 1.5, 8001)
+    for _ in range(10):
+        off = rng.uniform(0.0, 0.5, pl.n_uavs)
+        p = np.stack([pl.trajectory.positions_at(t - o)[k] for k, o in enumerate(off)])
+        i, j = np.triu_indices(pl.n_uavs, 1)
+        assert np.linalg.norm(p[i] - p[j], axis=2).min() >= chk.worst_m - 1e-9
+
+
+def _parallel(gap_m=5.0, length_m=50.0, speed=5.0, accel=3.0):
+    """Two UAVs flying side by side, ``gap_m`` apart, one shared trapezoid along x."""
+    pl = f4d.plan([np.array([[0.0, 0.0, 10.0], [0.0, gap_m, 10.0]]),
+                   np.array([[length_m, 0.0, 10.0], [length_m, gap_m, 10.0]])], 4.0, speed_mps=speed,
+                  accel_mps2=accel)
+    return pl.trajectory
+
+
+def test_parallel_flight_loses_nothing_where_the_crude_bound_loses_half():
+    tr = _parallel()
+    chk = envelope_separation(tr, 4.0, start_jitter_envelope(0.5), query_m=1e9)
+    crude = timing_margins(tr, 4.0, 0.0, 0.5)
+    assert chk.ok and chk.worst_m >= 5.0 - 0.01  # side by side: a clock offset only moves one ahead of the other
+    assert crude.worst_m <= 5.0 - 2 * 0.25 * 5.0 + 1e-6  # J/2 x 5 m/s lost on each side: 2.5 m
+    assert not crude.ok
+    assert chk.statement().startswith("holds 4 m for position errors up to 0 m and timing errors up to 0.5 s "
+                                      "(every UAV started up to 0.5 s late (any two up to 0.5 s apart)) (worst "
+                                      "case 5.000 m, UAV 1 and UAV 2")
+
+
+def test_one_behind_the_other_fails_with_the_pair_and_window():
+    # two UAVs on one line, 5 m apart, 5 m/s: 0.5 s of jitter closes 2.5 m
+    tr = from_timeline([0.0, 10.0], np.array([[[0, 0, 10], [50, 0, 10]], [[5, 0, 10], [55, 0, 10]]], float))
+    chk = envelope_separation(tr, 4.0, start_jitter_envelope(0.5))
+    assert not chk.ok
+    assert abs(chk.worst_m - 2.5) <= 0.01 and chk.attained_m >= chk.worst_m
+    c = chk.conflicts[0]
+    assert c.pair == (1, 2) and c.proven and c.t_from_s < 1.0 and c.t_to_s > 9.0
+    assert "does NOT hold 4 m" in chk.statement() and "1 pair(s) fail" in chk.statement()
+    # position errors are subtracted twice
+    assert abs(envelope_separation(tr, 2.0, start_jitter_envelope(0.5), 0.25).worst_m - 2.0) <= 0.01
+
+
+def test_backwards_motion_is_refused():
+    tr = from_timeline([0.0, 1.0, 2.0], np.array([[[0, 0, 0], [5, 0, 0], [2, 0, 0]], [[0, 9, 0]] * 3], float))
+    # 0 -> 5 -> 2 along x: a reversal is a corner (two legs), fine
+    assert envelope_separation(tr, 3.0, start_jitter_envelope(0.5)).ok
+    c = np.zeros((1, 1, 4, 3))
+    c[0, 0, 1, 0], c[0, 0, 2, 0] = 4.0, -3.0  # x = 4 t - 3 t^2 on [0, 1]: forward then back within one piece
+    with pytest.raises(ValueError, match=r"^envelope: UAV 1 moves backwards along its leg in piece 0 \(t = 0.000 "
+                                         r"to 1.000 s\); the check needs straight legs flown forward$"):
+        envelope_separation(Trajectory(np.array([0.0, 1.0]), c), 1.0, start_jitter_envelope(0.1))
+
+
+@pytest.mark.parametrize("args,msg", [
+    ((np.array([0.0, 0.0]), np.zeros((1, 2)), np.zeros((1, 2))), "expected ascending finite breakpoints"),
+    ((np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2))), r"expected \(N, 1\) finite offsets"),
+    ((np.zeros(1), np.zeros((1, 1)), -np.ones((1, 1))), "an early bound is before its late bound"),
+    ((np.array([0.0, 1.0]), np.array([[0.0, -2.0]]), np.zeros((1, 2))), "the late bound runs backwards in time"),
+])
+def test_bad_envelopes_are_refused(args, msg):
+    with pytest.raises(ValueError, match=msg):
+        TimingEnvelope(*args)
