@@ -24,6 +24,8 @@ from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
+from .envelope import envelope_separation, start_jitter_envelope
+from .timelaw.clearance import StageTiming, clear_timing, hold_at_rests
 from .verify import VerificationReport, scaled_trajectory, timing_margins, verify_trajectory, verify_waypoints
 
 CHORD_TOLERANCE_M = 0.01
@@ -53,6 +55,13 @@ class StagePlan:
     """Mission instants within this stage at which every UAV is at rest (phase boundaries of the time law)."""
     hold_s: float = 0.0
     """How long formation ``index`` is held after it is formed (``end_time_s``), before the next stage starts."""
+    unmargined_s: float | None = None
+    """With a timing margin: how long this stage flies when planned without it (same assignment; exact layer
+    test, no guard holds, no slowing) -- what the margin costs is ``duration_s - unmargined_s``."""
+    guard_s: float = 0.0
+    """Guard holds added inside this stage for the timing margin, seconds (:mod:`formation4d.timelaw.clearance`)."""
+    slowed_phases: int = 0
+    """Phases of this stage slowed down for the timing margin (the last resort)."""
 
     @property
     def leaves_at_s(self) -> float:
@@ -187,9 +196,13 @@ def plan(
     a waypoint mission flies; falls back to ``shared`` where it does not verify).
 
     Margins: with ``position_error_m`` E the UAVs are planned at least d_safe + 2E apart; with
-    ``start_jitter_s`` J the plan must keep d_safe when any UAV runs up to J s early or late (the verifier's
-    conservative bound, :func:`formation4d.verify.timing_margins`; phases are slowed down until it holds).
-    ``report.margins`` states both.
+    ``start_jitter_s`` J the plan must keep d_safe when every UAV runs up to J s late against the plan's clock
+    (any two up to J apart: missions started by radio), proven by the windowed bound
+    :func:`formation4d.envelope.envelope_separation`. The margin is planned cheap first: the altitude layers keep
+    pairs clear for every such timing where they can (:mod:`formation4d.avoidance.clearance`), guard holds go
+    where two phases meet within J for a failing pair, and a phase is slowed only as the last resort, never
+    below what firmware flies (:mod:`formation4d.timelaw.clearance`). ``report.margins`` states both margins;
+    every stage records what the timing margin cost (``unmargined_s``, ``guard_s``, ``slowed_phases``).
 
     ``vertical_safe_distance_m`` DZ (default: the safe distance d) makes every UAV's safety zone an ellipsoid,
     d wide and DZ tall (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2 >= 1. Everything is
@@ -271,9 +284,13 @@ def plan(
     if prefix is not None:  # the kept stages: the slots they fill, their bounds
         occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
         bounds += [s.bound for s in prefix.stages]
-    solved, occupied, bounds = _plan_stages(checked, scaled, kept, current, occupied, bounds, avoid, method, cost,
-                                            planned, limits, lost, lost_after_formation, ground_z_m, policy,
-                                            parking, names, progress)
+    plain = None
+    if start_jitter_s > 0 and method == "layers" and strategy in (None, "altitude"):  # layers clear for the clocks
+        plain, avoid = avoid, functools.partial(avoid, window_s=float(start_jitter_s))
+    solved, occupied, bounds, plains = _plan_stages(
+        checked, scaled, kept, current, occupied, bounds, avoid, method, cost, planned, limits, lost,
+        lost_after_formation, ground_z_m, policy, parking, names, progress,
+        plain=plain if start_jitter_s > 0 else False)
     notes = []
     for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
         if capt:
@@ -284,7 +301,10 @@ def plan(
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
     result = _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix,
-                    profile, margin_args)
+                    profile, margin_args, plains if start_jitter_s > 0 else None)
+    if start_jitter_s > 0:
+        result = _with_unmargined(result, [_unmargined_s(m if m is not None else s[2], planned)
+                                           for m, s in zip(plains, solved)], kept)
     if prefix is not None and prefix.interrupted_at_s is not None:
         result = _resumed(result, prefix, kept, holds)
     result = replace(result, settings={
@@ -298,7 +318,7 @@ def plan(
 
 
 def _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix, profile,
-           margin_args) -> Plan:
+           margin_args, plains=None) -> Plan:
     """The planned stages given their time law and verified: the idealised timing (``accel inf``), or the smooth
     one -- the asked-for profile with merged phases, else the shared profile, else a phase per grid interval,
     the first that verifies (a note says when a fallback was used; the last try is returned if none does)."""
@@ -311,7 +331,7 @@ def _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupi
             continue
         tried.append((prof, merge))
         cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                       holds=holds, occupied=occupied, bounds=bounds, prefix=prefix)
+                       holds=holds, occupied=occupied, bounds=bounds, prefix=prefix, plains=plains)
         if result is not None and cand.report.ok:
             cand = replace(cand, notes=cand.notes + (
                 f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -357,12 +377,15 @@ def _checked_formations(formations, names, n: int, limits: Limits, planned: Limi
 
 
 def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, method, cost, planned, limits,
-                 lost, lost_after_formation, ground_z_m, policy, parking, names, progress):
+                 lost, lost_after_formation, ground_z_m, policy, parking, names, progress, plain=False):
     """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric).
     Returns ``solved`` -- per stage (k, assignment, motion, starts, goals, assignment time, avoidance time,
     CAPT holds), in metres -- and ``occupied`` / ``bounds`` extended by the slots each stage fills and its
-    makespan bound (computed once: every time law reuses it)."""
+    makespan bound (computed once: every time law reuses it). ``plain``: with a timing margin, the avoidance
+    without it (None: the same) -- then the fourth value lists every stage's motion planned without the margin
+    (None where it is the same)."""
     n = len(current)
+    unmargined = []
     zk = limits.vertical_scale
     occupied, bounds = list(occupied), list(bounds)
     solved = []
@@ -392,6 +415,13 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
         except UnsafePlanError as exc:
             raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
+        if plain is not False:
+            other = None if plain is None else plain(current, goals, planned)
+            same = other is None or (other.positions_m.shape == motion.positions_m.shape
+                                     and np.array_equal(other.positions_m, motion.positions_m)
+                                     and np.array_equal(other.times_s, motion.times_s))
+            unmargined.append(None if same else (other if zk == 1.0 else
+                                                 replace(other, positions_m=_zscaled(other.positions_m, 1.0 / zk))))
         capt = (cost == "squared" and a.optimal and len(goals_all) == n
                 and capt_guarantee(current, goals_all, planned.safe_distance_m))
         if zk != 1.0:  # back to metres
@@ -403,7 +433,22 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
-    return solved, occupied, bounds
+    return solved, occupied, bounds, unmargined
+
+
+def _unmargined_s(motion, limits) -> float:
+    """How long a stage's motion flies without a timing margin (the shared profile, merged phases)."""
+    if not limits.smooth:
+        return motion.duration_s
+    return float(smooth_duration_s(motion.times_s, motion.positions_m, limits, motion.phase_breaks))
+
+
+def _with_unmargined(result: Plan, unmargined, kept: int) -> Plan:
+    """``result`` with every planned stage's duration without the timing margin recorded."""
+    stages = list(result.stages)
+    for q, u in enumerate(unmargined):
+        stages[kept + q] = replace(stages[kept + q], unmargined_s=float(u))
+    return replace(result, stages=tuple(stages))
 
 
 def _check_prefix(prefix, n: int, holds, lost_after) -> int:
@@ -599,39 +644,56 @@ def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, oc
 
 
 def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30, holds=None, occupied=None, bounds=None, prefix=None) -> Plan:
-    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
-    ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
-    round by 1.25x) until it holds or ``max_rounds`` are spent."""
-    stretch = [None] * len(solved)
-    for _ in range(max_rounds if margins and margins[1] > 0 else 1):
-        plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked, bounds, prefix)
-        m = plan_.report.margins
-        if m is None or m.ok or not plan_.report.safe:
+            margins=None, max_rounds: int = 40, holds=None, occupied=None, bounds=None, prefix=None,
+            plains=None) -> Plan:
+    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With a start
+    jitter the timing margin is made by :func:`formation4d.timelaw.clearance.clear_timing`: guard holds where
+    a failing pair's window straddles two phases, slower phases only as the last resort. ``plains``: per stage
+    the motion planned without the margin where it differs (the layering kept clear for the clocks costs
+    climbs; clearing the plain one in time may be cheaper): both are cleared, and per stage the shorter wins."""
+    J = margins[1] if margins else 0.0
+    holds = holds or [0.0] * (len(solved) + 1)
+
+    def run(sv):
+        def build(guards, stretch):
+            p, timings = _smooth_once(checked, limits, method, strategy, cost, sv, notes, merge_phases, profile,
+                                      margins, stretch, holds, occupied or checked, bounds, prefix, guards)
+            return p, (p.report.margins if J > 0 else None), timings
+
+        plan_, _check, clr = clear_timing(build, len(sv), J, max_rounds if J > 0 else 1)
+        if J <= 0:
             return plan_
-        slowed = False
-        for k, s in enumerate(plan_.stages[len(plan_.stages) - len(solved):]):  # in flight at the worst instant
-            if s.start_time_s - 1e-9 <= m.t_s <= s.end_time_s + 1e-9:
-                rest = np.asarray(s.rest_times_s)
-                phase = int(np.clip(np.searchsorted(rest, m.t_s) - 1, 0, max(len(rest) - 2, 0)))
-                if stretch[k] is None:
-                    stretch[k] = np.ones(max(len(rest) - 1, 1))
-                stretch[k][phase] *= 1.25
-                slowed = True
-                break
-        if not slowed:
-            return plan_
-    return plan_
+        stages = list(plan_.stages)
+        first = len(stages) - len(sv)
+        for q in range(len(sv)):
+            stages[first + q] = replace(stages[first + q], guard_s=clr.guard_s(q), slowed_phases=clr.slowed(q))
+        return replace(plan_, stages=tuple(stages), notes=plan_.notes + clr.notes)
+
+    best = run(solved)
+    if J <= 0 or not plains or all(m is None for m in plains):
+        return best
+    alt = [s if m is None else (s[0], s[1], m) + tuple(s[3:]) for s, m in zip(solved, plains)]
+    other = run(alt)
+    first = len(best.stages) - len(solved)
+    pick = [(b.duration_s <= o.duration_s + 1e-9) or not other.report.ok
+            for b, o in zip(best.stages[first:], other.stages[first:])]
+    tried = [best, other]
+    if any(pick) and not all(pick):
+        tried.append(run([s if keep else t for s, t, keep in zip(solved, alt, pick)]))
+    good = [p for p in tried if p.report.ok]
+    return min(good or tried[:1], key=lambda p: p.duration_s)
 
 
 def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
-                 holds, occupied, bounds=None, prefix=None):
+                 holds, occupied, bounds=None, prefix=None, guards=None):
     trajs, stages, rests, t0 = _start(solved, holds, prefix)  # the start's hold, or the kept prefix
-    for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
+    timings = []
+    for q, ((k, a, motion, starts, goals, ta, tv, capt), slow) in enumerate(zip(solved, stretch)):
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
+        tr, rest, phase_of = hold_at_rests(tr, rest, guards[q] if guards else {})
+        timings.append(StageTiming(t0, t0 + rest, phase_of))
         tv += time.perf_counter() - c0
         bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
         stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest),
@@ -654,10 +716,12 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
                                climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
                                vertical_safe_distance_m=_vertical(limits, margins))
     if margins:
-        report = replace(report, margins=timing_margins(scaled_trajectory(traj, limits.vertical_scale),
-                                                        limits.safe_distance_m, *margins))
+        zk_traj = scaled_trajectory(traj, limits.vertical_scale)
+        report = replace(report, margins=timing_margins(zk_traj, limits.safe_distance_m, *margins) if margins[1] <= 0
+                         else envelope_separation(zk_traj, limits.safe_distance_m, start_jitter_envelope(margins[1]),
+                                                  margins[0]))
     return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
-                traj, corners, profile, margins)
+                traj, corners, profile, margins), timings
 
 
 def _corners(rest_t, pos, keep_times, tol_m: float = 1e-9):

@@ -45,6 +45,7 @@ from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, point_segment_distance, segment_pairs_within
 from ..params import Limits
 from .base import StageMotion, transit_time_s
+from .clearance import transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
 __all__ = ["layers", "altitude", "offsets", "offset_clearance", "stagger", "hybrid", "hybrid_clearance", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
@@ -78,12 +79,12 @@ def layer_clearance(A, B, dl, dh):
     return offset_clearance(A, B, lift)
 
 
-def _straight_conflicts(starts, goals, pairs, safe):
+def _straight_conflicts(starts, goals, pairs, safe, band=None):
     """(N,) how many candidate pairs of each UAV conflict when nobody is lifted or shifted."""
     same = np.zeros(len(starts), dtype=np.int64)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
-        c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
+        c0 = _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, band, starts, goals, i, j) < safe - _TOL
         np.add.at(same, i[c0], 1)
         np.add.at(same, j[c0], 1)
     return same
@@ -101,7 +102,7 @@ def _csr(n, pairs):
 _UNSET = np.iinfo(np.int64).min
 
 
-def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None):
+def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None, band=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
     (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``."""
     n = len(starts)
@@ -122,7 +123,7 @@ def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None):
         for cand in cands:
             if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
                 continue
-            if layer_clearance(A, B, cand - L[nb], dh).min() >= safe - _TOL:
+            if _clear(A, B, cand, L[nb], dh, band, starts, goals, i, nb).min() >= safe - _TOL:
                 L[i] = cand
                 break
         else:
@@ -130,11 +131,22 @@ def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None):
     return L
 
 
-def _valid_layers(L, starts, goals, pairs, safe, dh):
+def _valid_layers(L, starts, goals, pairs, safe, dh, band=None):
     if len(pairs) == 0:
         return True
     i, j = pairs[:, 0], pairs[:, 1]
-    return bool(layer_clearance(starts[i] - starts[j], goals[i] - goals[j], L[i] - L[j], dh).min() >= safe - _TOL)
+    return bool(_clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, band, starts, goals, i, j).min()
+                >= safe - _TOL)
+
+
+def _clear(A, B, Li, Lj, dh, band, starts, goals, i, j):
+    """The exact layered clearance of pairs (i, j); with a ``band`` (clocks apart, :mod:`.clearance`) also the
+    windowed bound."""
+    out = layer_clearance(A, B, Li - Lj, dh)
+    if band is None:
+        return out
+    si, gi = np.broadcast_to(starts[i], A.shape), np.broadcast_to(goals[i], A.shape)
+    return np.minimum(out, windowed_layer_clearance(si, gi, starts[j], goals[j], Li, Lj, dh, band))
 
 
 def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
@@ -163,26 +175,38 @@ def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
     return StageMotion(times, pos, L.astype(np.int64), np.zeros(len(starts)), "altitude", (note,), phases)
 
 
-def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """One stage with the fewest altitude layers we can find, exact in 4D (module docstring)."""
+def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
+    """One stage with the fewest altitude layers we can find, exact in 4D (module docstring). With ``window_s``
+    J > 0 (clocks up to J apart) the layering first tries to keep every pair clear for every such timing
+    (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law."""
+    if window_s > 0:
+        try:
+            return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s))
+        except UnsafePlanError:
+            pass
+    return _layers(starts, goals, limits, None)
+
+
+def _layers(starts, goals, limits, band):
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
-    close, _ = moving_pairs_within(starts, goals, safe)
-    if not _straight_conflicts(starts, goals, close, safe).any():
+    close, _ = moving_pairs_within(starts, goals, safe) if band is None else segment_pairs_within(starts, goals, safe)
+    if not _straight_conflicts(starts, goals, close, safe, band).any():
         note = (f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
                 "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)")
         return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
     # some pair conflicts: every 3D conflict is among the horizontal candidates, so ``same`` is not all zero
-    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
+    pairs, _ = (moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if band is None
+                else segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL))
     ptr, nbr = _csr(n, pairs)
-    same = _straight_conflicts(starts, goals, pairs, safe)
+    same = _straight_conflicts(starts, goals, pairs, safe, band)
     move = np.linalg.norm(goals - starts, axis=1)
     orders = [("most conflicts first", np.lexsort((-move, -same))),
               ("longest move first", np.argsort(-move, kind="stable"))]
     best = None
     for name, order in orders:
-        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh)
+        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, band=band)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
@@ -190,18 +214,19 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion
             break
     if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
         Lp = paper_rising_numbers(starts, goals, safe)
-        if _valid_layers(Lp, starts, goals, pairs, safe, dh):
+        if _valid_layers(Lp, starts, goals, pairs, safe, dh, band):
             cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
             best = cand if cand[:2] < best[:2] else best
     if best is None:  # 3D: some vertical order must invert; let UAVs also fly below their straight line
-        L = _greedy_layers(orders[0][1], starts, goals, ptr, nbr, safe, dh, floor_m=limits.min_altitude_m)
+        L = _greedy_layers(orders[0][1], starts, goals, ptr, nbr, safe, dh, floor_m=limits.min_altitude_m, band=band)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), orders[0][0] + ", layers below allowed", L)
     if best is None:
         raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
     top, lifted, name, L = best
     note = (f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
-            f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})")
+            + ("" if band is None else "every pair kept clear for the clocks' spread, ")
+            + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})")
     return _layer_motion(starts, goals, L, limits, note)
 
 
@@ -437,7 +462,7 @@ SEARCH_PAIR_TESTS = 2_000
 it keeps the default method within seconds (success or exit 1 within 20 s for N <= 200)."""
 
 
-def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
     """The default: altitude layers; in the rare stage where no layering exists (3D formations whose vertical
     order must invert: i starts below j but ends above it), time offsets, then both together (each search
     bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always succeeds
@@ -445,7 +470,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
     from .sequential import sequential
 
     try:
-        return layers(starts, goals, limits)
+        return layers(starts, goals, limits, window_s)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (offsets, lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS),
