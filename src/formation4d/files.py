@@ -35,6 +35,7 @@ import numpy as np
 from . import __version__
 from .errors import InputError
 from .formations import MAX_COORD_M, MAX_FILE_BYTES, MAX_TIME_S, MAX_UAVS
+from .timelaw.clearance import margin_cost
 
 __all__ = [
     "TRAJECTORY_HEADER",
@@ -294,6 +295,15 @@ def _report_json(report) -> dict:
     }
 
 
+def _with_margin_cost(doc: dict, stages) -> dict:
+    """The report's margins with what the timing margin cost (makespans with and without it, per stage in
+    ``stages[].timing_margin``)."""
+    cost = margin_cost(stages)
+    if cost is not None and doc.get("margins") is not None:
+        doc["margins"].update({"makespan_with_s": cost[0], "makespan_without_s": cost[1], "cost": cost[2]})
+    return doc
+
+
 def _finite_or_none(v):
     return v if math.isfinite(v) else None
 
@@ -347,6 +357,10 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "makespan_over_bound": (None if s.bound is None or s.bound.bound_s <= 0
                                     else (s.end_time_s - s.start_time_s) / s.bound.bound_s),
             "rest_times_s": list(s.rest_times_s),
+            "timing_margin": None if getattr(s, "unmargined_s", None) is None else {
+                "duration_with_s": s.duration_s, "duration_without_s": s.unmargined_s,
+                "cost_s": s.duration_s - s.unmargined_s, "guard_holds_s": s.guard_s,
+                "slowed_phases": s.slowed_phases},
             "capt_safe": s.capt_safe,
             "assignment_time_s": s.assignment_time_s,
             "avoidance_time_s": s.avoidance_time_s,
@@ -375,7 +389,7 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "formations": [{"name": nm, "slots": np.asarray(f).tolist()} for nm, f in zip(names, plan.formations)],
         },
         "stages": stages,
-        "verification": _report_json(plan.report),
+        "verification": _with_margin_cost(_report_json(plan.report), plan.stages),
         "notes": list(plan.notes),
     }
     return json.dumps(doc, indent=1) + "\n"

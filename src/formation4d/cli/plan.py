@@ -14,6 +14,7 @@ from ..formations import check_formation
 from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
 from ..plan import plan
 from ..scenario import formation_holds
+from ..timelaw.clearance import margin_cost
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
@@ -142,6 +143,9 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
     print("time law: " + time_law(pl.limits))
     print(pl.report.summary())
+    cost = margin_cost(pl.stages)
+    if cost is not None:
+        print("margins: " + cost[2])
     for note in pl.notes:
         print("note: " + note)
     print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "

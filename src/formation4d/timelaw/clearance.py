@@ -25,7 +25,8 @@ import numpy as np
 from ..autopilot import PX4_MIN_CRUISE_MPS
 from ..trajectory import Trajectory
 
-__all__ = ["MIN_CRUISE_MPS", "StageTiming", "Clearance", "hold_at_rests", "clear_timing", "phase_peak_speeds"]
+__all__ = ["MIN_CRUISE_MPS", "StageTiming", "Clearance", "hold_at_rests", "clear_timing", "phase_peak_speeds",
+           "margin_cost"]
 
 MIN_CRUISE_MPS = PX4_MIN_CRUISE_MPS
 """Slowing stops before a phase's fastest UAV would fly below this (m/s). PX4 scales only the horizontal part
@@ -175,3 +176,25 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40,
         if not changed:
             break
     return plan_, check, Clearance(tuple(guards), tuple(stretch), rounds, tuple(dict.fromkeys(notes)))
+
+
+def margin_cost(stages):
+    """What the timing margin cost, from the stages of a plan (:class:`formation4d.plan.StagePlan`, those with
+    ``unmargined_s``): ``(with_s, without_s, statement)`` summed over them, or None when no stage records it."""
+    rec = [s for s in stages if getattr(s, "unmargined_s", None) is not None]
+    if not rec:
+        return None
+    with_s = float(sum(s.duration_s for s in rec))
+    without_s = float(sum(s.unmargined_s for s in rec))
+    parts = []
+    for s in rec:
+        how = [f"{s.guard_s:.2f} s of guard holds"] if s.guard_s > 0 else []
+        if s.slowed_phases:
+            how.append(f"{s.slowed_phases} phase(s) slowed")
+        if s.layers_used and s.duration_s > s.unmargined_s + 1e-9 and not how:
+            how.append("layered for the clocks")
+        parts.append(f"stage {s.index} {s.duration_s:.2f} s vs {s.unmargined_s:.2f} s"
+                     + (f" ({', '.join(how)})" if how else ""))
+    ratio = with_s / without_s if without_s > 0 else 1.0
+    return with_s, without_s, (f"the timing margin costs {with_s - without_s:.2f} s of flight: {with_s:.2f} s with it, "
+                               f"{without_s:.2f} s without ({ratio:.3f}x); " + "; ".join(parts))
