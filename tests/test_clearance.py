@@ -1,0 +1,141 @@
+"""Timing margins planned cheap first: the layers' band test against sampling, guard holds, and plans that keep
+a start jitter (replayed with random offsets) at a cost that plan.json and the report state."""
+
+import json
+
+import numpy as np
+import pytest
+
+import formation4d as f4d
+from formation4d.avoidance.clearance import band_clearance, transit_band, windowed_layer_clearance
+from formation4d.cli import main
+from formation4d.envelope import EnvelopeCheck
+from formation4d.params import Limits
+from formation4d.timelaw import rest_to_rest
+from formation4d.timelaw.clearance import hold_at_rests, margin_cost, phase_peak_speeds
+from formation4d.timelaw.smooth import phase_limits, smooth_stage
+
+
+def _inside(poly, pts, tol=0.0):
+    ok = np.ones(len(pts), bool)
+    for k in range(len(poly)):
+        (xa, ya), (xb, yb) = poly[k], poly[(k + 1) % len(poly)]
+        ok &= (xb - xa) * (pts[:, 1] - ya) - (yb - ya) * (pts[:, 0] - xa) >= -tol
+    return ok
+
+
+def test_band_clearance_is_the_polygon_minimum():
+    rng = np.random.default_rng(3)
+    poly = np.array([[0, 0], [0.2, 0], [1, 0.8], [1, 1], [0.8, 1], [0, 0.2]], float)
+    C, U, W = rng.normal(0, 4, (3, 200, 3))
+    got = band_clearance(C, U, W, poly)
+    g = np.linspace(0, 1, 201)
+    X, Y = np.meshgrid(g, g)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    pts = pts[_inside(poly, pts, 1e-12)]
+    d = np.linalg.norm(C[:, None] + pts[None, :, :1] * U[:, None] - pts[None, :, 1:] * W[:, None], axis=2).min(1)
+    assert np.all(got <= d + 1e-9)  # exact minimum: never above a sampled point
+    assert np.all(d - got <= 0.005 * (np.linalg.norm(U, axis=1) + np.linalg.norm(W, axis=1)) + 1e-9)
+    assert np.allclose(band_clearance(C, U, W, None),  # None: the synchronized diagonal
+                       np.linalg.norm(C[:, None] + g[None, :, None] * (U - W)[:, None], axis=2).min(1), atol=1e-3)
+
+
+def test_transit_band_holds_the_progress_pairs_of_clocks_apart():
+    lim = Limits(3.0, 5.0, 2.5)
+    starts = np.array([[0.0, 0, 10], [5.0, 0, 10]])
+    goals = np.array([[30.0, 0, 10], [35.0, 4, 10]])
+    J = 0.5
+    poly = transit_band(starts, goals, lim, J)
+    prof = rest_to_rest(1.0, *phase_limits(goals - starts, lim))
+    t = np.linspace(-1, prof.duration_s + 1, 3001)
+    lag = np.linspace(-J, J, 41)
+    pairs = np.stack([np.column_stack([prof.at(t), prof.at(t + g)]) for g in lag]).reshape(-1, 2)
+    # inside the polygon up to its chords' error (24 samples per edge)
+    assert _inside(poly, pairs, 2e-3).all()
+    assert 0.0 < poly[:, 1].max() - poly[:, 0].min()
+    wide = pairs[:, 1] - pairs[:, 0]
+    assert abs((poly[:, 1] - poly[:, 0]).max() - wide.max()) <= 2e-3  # as wide as the clocks make it
+    assert transit_band(starts, goals, lim, 0.0) is None
+
+
+def test_followers_on_one_line_need_a_layer_under_the_band():
+    # two UAVs 5 m apart on one line at 5 m/s: synchronized they keep 5 m, with 0.5 s of jitter ~2.5 m less
+    s = np.array([[0.0, 0, 10], [5.0, 0, 10]])
+    g = s + [40.0, 0, 0]
+    lim = Limits(4.0, 5.0, 2.5)
+    band = transit_band(s, g, lim, 0.5)
+    same = windowed_layer_clearance(s[:1], g[:1], s[1:], g[1:], 0, 0, 4.0, band)
+    apart = windowed_layer_clearance(s[:1], g[:1], s[1:], g[1:], 1, 0, 4.0, band)
+    assert same[0] < 4.0 <= 5.0 - 1e-9 and apart[0] >= 4.0  # a layer apart the follower is clear
+    motion = f4d.avoidance.layers(s, g, lim, window_s=0.5)
+    assert sorted(motion.rising.tolist()) == [0, 1]
+    assert f4d.avoidance.layers(s, g, lim).rising.tolist() == [0, 0]  # the exact test alone: no lift
+
+
+def test_guard_holds_are_hovers_inserted_at_rest_instants():
+    lim = Limits(3.0, 5.0, 2.5)
+    t = np.array([0.0, 2.0, 4.0])
+    pos = np.array([[[0, 0, 10], [10, 0, 10], [10, 10, 10]], [[0, 5, 10], [10, 5, 10], [10, 15, 10]]], float)
+    tr, rest = smooth_stage(t, pos, lim)
+    tr2, rest2, phase_of = hold_at_rests(tr, rest, {1: 0.4})
+    assert phase_of == (0, None, 1)
+    assert np.allclose(rest2, [rest[0], rest[1], rest[1] + 0.4, rest[2] + 0.4])
+    assert abs(tr2.duration_s - tr.duration_s - 0.4) <= 1e-12
+    probe = np.linspace(0, tr.duration_s, 97)
+    later = np.where(probe > rest[1], probe + 0.4, probe)
+    assert np.allclose(tr2.positions_at(later), tr.positions_at(probe), atol=1e-12)
+    assert np.allclose(tr2.positions_at([rest[1] + 0.2])[:, 0], pos[:, 1])  # hovering at the corner
+    assert np.allclose(phase_peak_speeds(tr2, rest2)[1], 0.0)
+
+
+def _replayed_min(traj, J, runs, seed, dt=0.01):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, traj.times_s[-1] + J + dt, dt)
+    worst = np.inf
+    i, j = np.triu_indices(traj.n_uavs, 1)
+    for _ in range(runs):
+        off = rng.uniform(0.0, J, traj.n_uavs)
+        p = np.stack([traj.positions_at(t - o)[k] for k, o in enumerate(off)])
+        worst = min(worst, float(np.linalg.norm(p[i] - p[j], axis=2).min()))
+    return worst
+
+
+def _followers():
+    """Ten UAVs in two columns that fly along their own columns: followers on one line, time-deconflicted."""
+    start = np.array([[x, y, 10.0] for y in (0.0, 12.0) for x in np.arange(5) * 6.0])
+    return [start, start + [40.0, 3.0, 0.0]]
+
+
+def test_plans_keep_a_start_jitter_at_a_stated_cost(tmp_path, capsys):
+    forms = _followers()
+    base = f4d.plan(forms, 5.0)
+    pl = f4d.plan(forms, 5.0, start_jitter_s=0.5)
+    m = pl.report.margins
+    assert isinstance(m, EnvelopeCheck) and m.ok and m.worst_m >= 5.0 - 1e-6
+    assert not f4d.envelope.envelope_separation(base.trajectory, 5.0, f4d.envelope.start_jitter_envelope(0.5)).ok
+    assert _replayed_min(pl.trajectory, 0.5, 10, 4) >= 5.0  # an independent replay keeps d
+    s = pl.stages[0]
+    # followers kept apart by a layer, not by a crawl: nothing slowed, full speed
+    assert s.layers_used == 2 and s.slowed_phases == 0 and base.stages[0].layers_used == 1
+    assert pl.report.speeds.max_speed_mps == pytest.approx(5.0)
+    assert s.unmargined_s == pytest.approx(base.stages[0].duration_s, abs=1e-9)
+    w, wo, text = margin_cost(pl.stages)
+    assert w == pytest.approx(pl.stages[0].duration_s) and wo == pytest.approx(base.duration_s)
+    assert text.startswith(f"the timing margin costs {w - wo:.2f} s of flight: {w:.2f} s with it, {wo:.2f} s without")
+    # the command says it, and plan.json holds it per stage and in the margins
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    for path, f in ((a, forms[0]), (b, forms[1])):
+        path.write_text("x,y,z\n" + "".join(f"{x},{y},{z}\n" for x, y, z in f))
+    out = tmp_path / "out"
+    assert main(["plan", str(a), str(b), "--safe-distance", "5", "--start-jitter-s", "0.5", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "margins: the timing margin costs" in printed
+    doc = json.loads((out / "plan.json").read_text())
+    tm = doc["stages"][0]["timing_margin"]
+    assert tm["duration_without_s"] == pytest.approx(base.stages[0].duration_s, abs=1e-9)
+    assert tm["duration_with_s"] == pytest.approx(doc["stages"][0]["duration_s"])
+    assert doc["verification"]["margins"]["makespan_without_s"] == pytest.approx(base.duration_s, abs=1e-9)
+    assert doc["verification"]["margins"]["holds"] is True
+    assert main(["plan", str(a), str(b), "--safe-distance", "5", "--out", str(tmp_path / "o2")]) == 0
+    doc2 = json.loads((tmp_path / "o2" / "plan.json").read_text())
+    assert doc2["stages"][0]["timing_margin"] is None and doc2["verification"]["margins"] is None
