@@ -139,3 +139,35 @@ def test_backwards_motion_is_refused():
 def test_bad_envelopes_are_refused(args, msg):
     with pytest.raises(ValueError, match=msg):
         TimingEnvelope(*args)
+
+
+def test_flight_envelope_holds_every_model_of_the_family():
+    from formation4d.envelope import flight_envelope, reachable_polylines
+    from formation4d.geometry import point_segment_distance
+
+    sc = f4d.demo_scenario()
+    shared = f4d.plan(sc.formations, 5.0, cost="distance")
+    flights = [shared.trajectory,  # the same paths flown three ways: as planned, leg by leg, jerk-limited
+               f4d.plan(sc.formations, 5.0, cost="distance", profile="mission").trajectory,
+               f4d.plan(sc.formations, 5.0, cost="distance", jerk_mps3=3.0).trajectory]
+    J = 0.3
+    env = flight_envelope(shared.trajectory, flights, start_jitter_s=J)
+    rng = np.random.default_rng(8)
+    n = shared.n_uavs
+    t = np.linspace(-0.5, max(f.times_s[-1] for f in flights) + 1.0, 700)
+    for f in flights:  # every flight, started up to J late, is inside the envelope's reachable set
+        delay = rng.uniform(0.0, J, n)
+        uav = np.repeat(np.arange(n), len(t))
+        tt = np.tile(t, n)
+        flown = np.stack([f.positions_at(t - delay[i])[i] for i in range(n)]).reshape(-1, 3)
+        poly = reachable_polylines(shared.trajectory, None, uav, env.late(uav, tt), env.early(uav, tt))
+        d = np.min([point_segment_distance(flown, poly[:, k], poly[:, k + 1]) for k in range(poly.shape[1] - 1)]
+                   if poly.shape[1] > 1 else [np.linalg.norm(flown - poly[:, 0], axis=1)], axis=0)
+        assert d.max() <= 1e-4
+    chk = envelope_separation(shared.trajectory, 5.0, env)
+    sampled = min(float(_sampled_min(f, 0.0, 0.0, dt=0.01, steps=1).min()) for f in flights)
+    assert chk.worst_m <= sampled + 1e-9
+    with pytest.raises(ValueError, match=r"^flight_envelope: UAV 1 leaves the planned path by "):
+        moved = Trajectory(flights[0].times_s, flights[0].coeffs.copy())
+        moved.coeffs[0, :, 0, 0] += 1.0
+        flight_envelope(shared.trajectory, [moved])

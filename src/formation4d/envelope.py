@@ -44,8 +44,8 @@ from scipy.spatial import cKDTree
 from .geometry import segment_distance
 from .trajectory import Trajectory
 
-__all__ = ["TimingEnvelope", "start_jitter_envelope", "WindowConflict", "EnvelopeCheck", "envelope_separation",
-           "reachable_polylines"]
+__all__ = ["TimingEnvelope", "start_jitter_envelope", "flight_envelope", "WindowConflict", "EnvelopeCheck",
+           "envelope_separation", "reachable_polylines"]
 
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
@@ -128,6 +128,82 @@ def start_jitter_envelope(start_jitter_s: float) -> TimingEnvelope:
         raise ValueError(f"start jitter must be a finite number >= 0, got {start_jitter_s!r}")
     return TimingEnvelope(np.zeros(1), np.array([[-J]]), np.zeros((1, 1)),
                           f"every UAV started up to {J:g} s late (any two up to {J:g} s apart)")
+
+
+def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
+    """(N, M) distance flown along its own path by every UAV at each of ``times_s`` (ascending, holding every
+    breakpoint and corner of ``traj`` between the first and the last: chords between samples then add up to
+    the path exactly, each leg being straight and flown forward), and the (N, M, 3) positions."""
+    pos = traj.positions_at(times_s)
+    step = np.linalg.norm(np.diff(pos, axis=1), axis=2)
+    return np.concatenate([np.zeros((traj.n_uavs, 1)), np.cumsum(step, axis=1)], axis=1), pos
+
+
+def flight_envelope(traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s: float = 0.05,
+                    tol_m: float = 1e-6, label: str = "") -> TimingEnvelope:
+    """The timing envelope that holds every flight of ``flights`` (each a :class:`Trajectory` of the same
+    fleet on the real clock, flying the *same paths* as the plan ``traj`` on other timings: another firmware
+    model, with or without its jerk limit, accepting waypoints early) and every start of it up to
+    ``start_jitter_s`` late.
+
+    Per UAV, each flight's progress along the path (distance flown) is mapped to the plan instants at which the
+    plan is there; on a real-time grid of ``dt_s`` the window at t_k is bounded by the flights at the grid
+    instants on either side (t_(k-1) - J for the late bound, t_(k+1) for the early one), rounded outwards to
+    the plan's samples: a sound envelope, since every bound is nondecreasing. Raises ``ValueError`` when a
+    flight leaves the plan's path by more than ``tol_m`` (scaled by the path's length)."""
+    J = float(start_jitter_s)
+    flights = list(flights)
+    if not flights:
+        raise ValueError("flight_envelope: no flights given")
+    n = traj.n_uavs
+    legs = _legs(traj)
+    grid_plan = np.unique(np.concatenate([traj.times_s, legs.corners_s,
+                                          np.arange(traj.times_s[0], traj.times_s[-1], dt_s)]))
+    sig_plan, pos_plan = _progress(traj, grid_plan, legs)
+    t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
+    t_grid = np.arange(min(0.0, *(float(f.times_s[0]) for f in flights)) - dt_s, t_end + dt_s, dt_s)
+    M = len(t_grid)
+    late = np.full((n, M), np.inf)
+    early = np.full((n, M), -np.inf)
+    for f in flights:
+        if f.n_uavs != n:
+            raise ValueError(f"flight_envelope: a flight of {f.n_uavs} UAVs for a plan of {n}")
+        fl = _legs(f)
+        probe = np.concatenate([t_grid, t_grid - J])
+        inner = np.concatenate([f.times_s, fl.corners_s])
+        samples = np.unique(np.concatenate([probe, inner]))
+        sig, pos = _progress(f, samples, fl)
+        at = np.searchsorted(samples, t_grid)
+        at_j = np.searchsorted(samples, t_grid - J)
+        for i in range(n):
+            sp = sig_plan[i]
+            length = max(float(sp[-1]), 1.0)
+            # the flight is on the plan's path: where the plan is after the same distance
+            back = np.array([np.interp(sig[i], sp, pos_plan[i, :, a]) for a in range(3)]).T
+            off = float(np.linalg.norm(back - pos[i], axis=1).max())
+            if off > tol_m * length:
+                k = int(np.argmax(np.linalg.norm(back - pos[i], axis=1)))
+                raise ValueError(f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = "
+                                 f"{samples[k]:.3f} s")
+            s_lo = sig[i, at_j] - tol_m * length  # progress at t - J (started late), rounded down
+            s_hi = sig[i, at] + tol_m * length
+            k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
+            k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
+            tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
+            tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
+            late[i] = np.minimum(late[i], tau_lo)
+            early[i] = np.maximum(early[i], tau_hi)
+    # bounds at t_k from the neighbouring grid instants (sound between them), finite where the plan holds
+    T0, T1 = float(traj.times_s[0]), float(traj.times_s[-1])
+    late = np.clip(late, T0 - 1.0, T1 + 1.0)
+    early = np.clip(early, T0 - 1.0, T1 + 1.0)
+    lo = np.concatenate([late[:, :1], late[:, :-1]], axis=1)
+    hi = np.concatenate([early[:, 1:], early[:, -1:]], axis=1)
+    lo = np.minimum.accumulate(lo[:, ::-1], axis=1)[:, ::-1]  # nondecreasing (already, up to rounding)
+    hi = np.maximum.accumulate(hi, axis=1)
+    lo_off, hi_off = lo - t_grid[None], hi - t_grid[None]  # held outside the grid: every UAV there is at rest
+    return TimingEnvelope(t_grid, lo_off, np.maximum(hi_off, lo_off),
+                          label or f"{len(flights)} flight model(s), each started up to {J:g} s late")
 
 
 @dataclass(frozen=True)
