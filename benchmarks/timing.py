@@ -65,6 +65,15 @@ def formation_set(n: int, seed: int, planar: bool = True, k: int = 3):
     return forms, d
 
 
+def _own(traj, i: int, t):
+    """(M, 3) UAV i's exact position at the instants ``t`` (held before and after its trajectory)."""
+    tt = np.clip(t, traj.times_s[0], traj.times_s[-1])
+    k = np.clip(np.searchsorted(traj.times_s, tt, side="right") - 1, 0, traj.n_pieces - 1)
+    tau = (tt - traj.times_s[k])[:, None]
+    c = traj.coeffs[i, k]
+    return c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
+
+
 def replay_min(traj, J: float, runs: int, seed: int, dt: float) -> float:
     """The smallest distance of any two UAVs over ``runs`` replays, each UAV started at an offset uniform in
     [0, J] (it is at p_i(t - o_i) at time t), sampled every ``dt`` s."""
@@ -73,9 +82,7 @@ def replay_min(traj, J: float, runs: int, seed: int, dt: float) -> float:
     worst = math.inf
     for _ in range(runs):
         off = rng.uniform(0.0, J, traj.n_uavs)
-        p = np.empty((traj.n_uavs, len(t), 3))
-        for i in range(traj.n_uavs):  # one UAV at a time: its own clock
-            p[i] = traj.positions_at(t - off[i])[i]
+        p = np.stack([_own(traj, i, t - off[i]) for i in range(traj.n_uavs)])  # each UAV on its own clock
         for q in range(len(t)):
             d, _ = cKDTree(p[:, q]).query(p[:, q], k=2)
             worst = min(worst, float(d[:, 1].min()))

@@ -19,14 +19,18 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``base`` -- the ``StageMotion`` result and synchronized straight lines
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
+    * ``clearance`` -- the layers' pair test when clocks differ (the band of progress fractions)
 * ``timelaw/``    -- an avoidance method's timed path made smooth and acceleration-limited
     * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
     * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
+    * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
 * ``verify``      -- the independent exact check of a plan (from its waypoints or its exact motion), stated
   margins for position and timing errors
+* ``envelope``    -- timing envelopes (start jitter, families of flights): separation proven for every timing in
+  them by a windowed segment-to-segment bound
 * ``autopilot``   -- how PX4 and ArduPilot fly a waypoint mission: the documented firmware model
 * ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
 * ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
