@@ -121,7 +121,7 @@ def test_plans_keep_a_start_jitter_at_a_stated_cost(tmp_path, capsys):
     assert s.unmargined_s == pytest.approx(base.stages[0].duration_s, abs=1e-9)
     w, wo, text = margin_cost(pl.stages)
     assert w == pytest.approx(pl.stages[0].duration_s) and wo == pytest.approx(base.duration_s)
-    assert text.startswith(f"the timing margin costs {w - wo:.2f} s of flight: {w:.2f} s with it, {wo:.2f} s without")
+    assert text.startswith(f"{w - wo:.2f} s of flight for the timing margin: {w:.2f} s with it, {wo:.2f} s without")
     # the command says it, and plan.json holds it per stage and in the margins
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
     for path, f in ((a, forms[0]), (b, forms[1])):
@@ -129,7 +129,7 @@ def test_plans_keep_a_start_jitter_at_a_stated_cost(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["plan", str(a), str(b), "--safe-distance", "5", "--start-jitter-s", "0.5", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "margins: the timing margin costs" in printed
+    assert f"margin cost: {w - wo:.2f} s of flight for the timing margin: " in printed
     doc = json.loads((out / "plan.json").read_text())
     tm = doc["stages"][0]["timing_margin"]
     assert tm["duration_without_s"] == pytest.approx(base.stages[0].duration_s, abs=1e-9)

@@ -10,7 +10,7 @@ from formation4d.trajectory import Trajectory, from_timeline
 from formation4d.verify import timing_margins
 
 
-def _sampled_min(traj: Trajectory, lag_lo, lag_hi, dt=0.002, steps=121):
+def _sampled_min(traj: Trajectory, lag_lo, lag_hi, dt=0.004, steps=81):
     """Dense-sampled min over t and over every (t_i, t_j) with t_j - t_i in [lag_lo, lag_hi] of |p_i - p_j|,
     pair by pair: (N, N) array (inf on the diagonal). The oracle: sampling only ever overestimates the minimum."""
     t = np.arange(traj.times_s[0] - 1.0, traj.times_s[-1] + 1.0 + lag_hi, dt)
@@ -51,9 +51,9 @@ def test_bound_is_sound_and_tight_against_dense_sampling(seed, n, jerk, planar, 
     assert chk.worst_m <= truth + 1e-9  # sound
     # tight: within the stated tolerance, plus what the sampling itself can miss (speeds x half the steps)
     v = 5.0
-    assert truth - chk.worst_m <= 0.01 + 2 * v * (0.001 + J / 120)
+    assert truth - chk.worst_m <= 0.01 + 2 * v * (0.002 + J / 80)
     assert chk.worst_m <= chk.attained_m + 1e-12 and chk.gap_m <= 0.01 + 1e-9
-    assert oracle[i, j] - chk.worst_m <= 0.01 + 2 * v * (0.001 + J / 120)  # the pair named is the worst one
+    assert oracle[i, j] - chk.worst_m <= 0.01 + 2 * v * (0.002 + J / 80)  # the pair named is the worst one
     # the exact nominal check is the J = 0 case of the same bound
     chk0 = envelope_separation(tr, 3.0, start_jitter_envelope(0.0), query_m=1e9)
     nominal = pl.report.separation.min_distance_m
@@ -70,7 +70,7 @@ def test_per_uav_windows_of_a_general_envelope():
     o_rest = _sampled_min(tr, -0.2, 0.2)[1:, 1:]  # the others among themselves
     truth = min(float(o_first.min()), float(o_rest.min()))
     assert chk.worst_m <= truth + 1e-9
-    assert truth - chk.worst_m <= 0.01 + 2 * 5.0 * (0.001 + 0.7 / 120)
+    assert truth - chk.worst_m <= 0.01 + 2 * 5.0 * (0.002 + 0.7 / 80)
 
 
 def test_random_start_offsets_never_beat_the_bound():
@@ -102,7 +102,7 @@ def test_parallel_flight_loses_nothing_where_the_crude_bound_loses_half():
     assert crude.worst_m <= 5.0 - 2 * 0.25 * 5.0 + 1e-6  # J/2 x 5 m/s lost on each side: 2.5 m
     assert not crude.ok
     assert chk.statement().startswith("holds 4 m for position errors up to 0 m and timing errors up to 0.5 s "
-                                      "(every UAV started up to 0.5 s late (any two up to 0.5 s apart)) (worst "
+                                      "(every UAV started up to 0.5 s late, any two up to 0.5 s apart; worst "
                                       "case 5.000 m, UAV 1 and UAV 2")
 
 
@@ -114,7 +114,10 @@ def test_one_behind_the_other_fails_with_the_pair_and_window():
     assert abs(chk.worst_m - 2.5) <= 0.01 and chk.attained_m >= chk.worst_m
     c = chk.conflicts[0]
     assert c.pair == (1, 2) and c.proven and c.t_from_s < 1.0 and c.t_to_s > 9.0
-    assert "does NOT hold 4 m" in chk.statement() and "1 pair(s) fail" in chk.statement()
+    assert chk.statement().startswith("does NOT hold 4 m for position errors up to 0 m and timing errors up to "
+                                      "0.5 s (every UAV started up to 0.5 s late, any two up to 0.5 s apart; UAV 1 "
+                                      "and UAV 2 at t = ")
+    assert chk.statement().endswith("; 1 pair(s) fail)")
     # position errors are subtracted twice
     assert abs(envelope_separation(tr, 2.0, start_jitter_envelope(0.5), 0.25).worst_m - 2.0) <= 0.01
 

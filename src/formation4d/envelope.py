@@ -127,7 +127,7 @@ def start_jitter_envelope(start_jitter_s: float) -> TimingEnvelope:
     if not (math.isfinite(J) and J >= 0):
         raise ValueError(f"start jitter must be a finite number >= 0, got {start_jitter_s!r}")
     return TimingEnvelope(np.zeros(1), np.array([[-J]]), np.zeros((1, 1)),
-                          f"every UAV started up to {J:g} s late (any two up to {J:g} s apart)")
+                          f"every UAV started up to {J:g} s late, any two up to {J:g} s apart")
 
 
 def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
@@ -254,16 +254,17 @@ class EnvelopeCheck:
     def statement(self) -> str:
         """One line: what the plan holds under the envelope, with the worst pair."""
         what = (f"position errors up to {self.position_error_m:g} m and timing errors up to "
-                f"{self.start_jitter_s:g} s" + (f" ({self.label})" if self.label else ""))
+                f"{self.start_jitter_s:g} s")
+        why = f"{self.label}; " if self.label else ""
         if not math.isfinite(self.worst_m):
-            return (f"holds {self.safe_distance_m:g} m for {what} (no two UAVs can come within "
+            return (f"holds {self.safe_distance_m:g} m for {what} ({why}no two UAVs can come within "
                     f"{self.query_m:.3f} m)")
         where = f"UAV {self.pair[0]} and UAV {self.pair[1]} at t = {self.t_s:.3f} s"
         if self.ok:
-            return (f"holds {self.safe_distance_m:g} m for {what} (worst case {self.worst_m:.3f} m, {where}; "
+            return (f"holds {self.safe_distance_m:g} m for {what} ({why}worst case {self.worst_m:.3f} m, {where}; "
                     f"windowed bound, within {self.gap_m:.3f} m of an attained timing)")
-        return (f"does NOT hold {self.safe_distance_m:g} m for {what}: {where} could come within "
-                f"{self.worst_m:.3f} m ({len(self.conflicts)} pair(s) fail)")
+        return (f"does NOT hold {self.safe_distance_m:g} m for {what} ({why}{where} could come within "
+                f"{self.worst_m:.3f} m; {len(self.conflicts)} pair(s) fail)")
 
 
 # ---------------------------------------------------------------- legs of a trajectory

@@ -145,7 +145,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     print(pl.report.summary())
     cost = margin_cost(pl.stages)
     if cost is not None:
-        print("margins: " + cost[2])
+        print("margin cost: " + cost[2])
     for note in pl.notes:
         print("note: " + note)
     print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "

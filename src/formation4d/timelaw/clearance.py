@@ -196,5 +196,5 @@ def margin_cost(stages):
         parts.append(f"stage {s.index} {s.duration_s:.2f} s vs {s.unmargined_s:.2f} s"
                      + (f" ({', '.join(how)})" if how else ""))
     ratio = with_s / without_s if without_s > 0 else 1.0
-    return with_s, without_s, (f"the timing margin costs {with_s - without_s:.2f} s of flight: {with_s:.2f} s with it, "
+    return with_s, without_s, (f"{with_s - without_s:.2f} s of flight for the timing margin: {with_s:.2f} s with it, "
                                f"{without_s:.2f} s without ({ratio:.3f}x); " + "; ".join(parts))
