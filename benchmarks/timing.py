@@ -5,8 +5,9 @@
 
 Every set is a seeded family: a start grid and three formations drawn from grid / circle / line / triangle (for
 more than 30 UAVs grid / two concentric rings; in 3D also sphere, and formations with rows at three heights),
-random centres, headings and spacings (1.5 to 2.2 x the safe distance: 5 m for 10 UAVs, 3 m above). The seeds printed here were not used while the planner's
-timing margin was developed (that used seeds 1 to 5 of the same family).
+random centres, headings and spacings (1.5 to 2.2 x the safe distance: 5 m for 10 UAVs, 3 m above). The seeds
+printed here were not used while the planner's timing margin was developed (that used seeds 1 to 5 and a
+variant of the family with kilometre-long lines for 300 UAVs).
 
 Per set: the makespan planned without a margin (T0) and with ``--start-jitter-s J`` (TJ), the ratio
 (TJ - 2 J S) / T0 against the target 1.3 (S stages: the target is TJ <= 1.3 T0 + 2 J S), the guard holds and
@@ -128,7 +129,8 @@ def main():
         slowed = sum(s.slowed_phases for s in pj.stages)
         rep = replay_min(pj.trajectory, J, args.runs, seed, args.dt)
         worst_ratio, worst_replay = max(worst_ratio, ratio), min(worst_replay, rep - d)
-        print(f"{name:>22} {p0.duration_s:7.2f} {pj.duration_s:7.2f} {ratio:6.3f} {'met' if ratio <= 1.3 else 'MISSED':>6} "
+        verdict = "met" if ratio <= 1.3 else "MISSED"
+        print(f"{name:>22} {p0.duration_s:7.2f} {pj.duration_s:7.2f} {ratio:6.3f} {verdict:>6} "
               f"{guards:8.2f} {slowed:6d} {pj.report.speeds.max_speed_mps:8.3f} {pj.report.margins.worst_m:8.3f} "
               f"{rep:8.3f} {d:4g} {el:7.1f}")
     print(f"worst ratio over the sets: {worst_ratio:.3f} (target <= 1.3); worst replay margin: {worst_replay:+.3f} m "

@@ -84,7 +84,8 @@ def band_clearance(C, U, W, band) -> np.ndarray:
 def windowed_layer_clearance(si, gi, sj, gj, Li, Lj, dh: float, band) -> np.ndarray:
     """(P,) the distance of pairs (i, j) over a three-phase layered stage (climb, transit, descent;
     :mod:`.layers`) when their transit progress fractions may be anywhere in ``band`` (:func:`transit_band`) and
-    their climbs and descents anywhere at all (a lower bound there). ``si``, ``gi``, ``sj``, ``gj`` (P, 3) starts and slots, ``Li``,
+    their climbs and descents anywhere at all (a lower bound there). ``si``, ``gi``, ``sj``, ``gj`` (P, 3)
+    starts and slots, ``Li``,
     ``Lj`` (P,) layers, ``dh`` the layer height."""
     si, gi, sj, gj = (np.asarray(v, dtype=float) for v in (si, gi, sj, gj))
     Li, Lj = np.broadcast_to(np.asarray(Li, float), si.shape[:1]), np.broadcast_to(np.asarray(Lj, float), si.shape[:1])
