@@ -8,8 +8,9 @@ a *guard hold*, placed only at the phase boundaries where a failing pair's windo
 its length J minus the gap already there. *Within a phase*: two UAVs deconflicted only in time (one passes
 behind the other, or they fly one behind the other on one line). The layering keeps most such pairs apart
 (:mod:`formation4d.avoidance.clearance`); where a pair is left, that phase is slowed down (its profile's speed
-shrinks, so the clocks' spread covers less of it), by 1.25x a round, and never so far that the phase's fastest
-UAV flies slower than :data:`MIN_CRUISE_MPS` -- what firmware still flies as commanded.
+shrinks, so the clocks' spread covers less of it), by 1.25x a round, then the last step bisected (slowed no more
+than needed), and never so far that the phase's fastest UAV flies slower than :data:`MIN_CRUISE_MPS` -- what
+firmware still flies as commanded.
 
 :func:`clear_timing` drives the rounds: build the plan with the current guards and stretches, check it with the
 envelope bound, read the failing pairs' windows, add guards or stretches, again -- until it holds, or nothing
@@ -18,6 +19,7 @@ more can be done (the last plan is returned; the caller refuses it as unverified
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +39,9 @@ vertical auto speeds ``MPC_Z_V_AUTO_UP`` / ``_DN`` have a minimum of 0.5 m/s
 
 STRETCH_STEP = 1.25
 """Each round slows a failing phase by this factor."""
+REFINE_STEPS = 3
+"""Once the margin holds, each slowed phase's last step is bisected this many times (geometrically): it is slowed
+no more than needed, to within 1.25^(1/8) (3 %)."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,22 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40,
                              f"({min_cruise_mps:g} m/s) and still fails the timing margin")
         if not changed:
             break
+    if check is not None and check.ok and J > 0:  # slowed only as much as needed: bisect each slowed phase
+        for k in range(n_stages):
+            for q in ([] if stretch[k] is None else np.flatnonzero(stretch[k] > 1.0)):
+                hi = float(stretch[k][q])
+                lo = max(1.0, hi / STRETCH_STEP)
+                for _ in range(REFINE_STEPS):
+                    mid = math.sqrt(lo * hi)
+                    trial = [None if s is None else s.copy() for s in stretch]
+                    trial[k][q] = mid
+                    p2, c2, _t = build([dict(g) for g in guards], trial)
+                    rounds += 1
+                    if c2 is not None and c2.ok:
+                        hi, plan_, check = mid, p2, c2
+                        stretch = trial
+                    else:
+                        lo = mid
     return plan_, check, Clearance(tuple(guards), tuple(stretch), rounds, tuple(dict.fromkeys(notes)))
 
 
