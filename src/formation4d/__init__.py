@@ -20,16 +20,20 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
     * ``sequential`` -- the last resort: one UAV at a time through a corridor above everyone
+    * ``clearance`` -- the layers' pair test when clocks differ (the band of progress fractions)
 * ``timelaw/``    -- an avoidance method's timed path made smooth and acceleration-limited
     * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
     * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
+    * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
 * ``verify/``     -- the independent exact check of a plan (from its waypoints or its exact motion)
     * ``report`` -- the result types; ``zone`` -- the safety zone's vertical scaling (downwash)
     * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs)
     * ``dynamics`` -- speeds, accelerations, jerk; ``margins`` -- stated position and timing errors
+    * ``envelope`` -- timing envelopes (start jitter, families of flights): separation proven for every timing in
+      them by a windowed segment-to-segment bound
 * ``missions/``   -- PX4 and ArduPilot waypoint missions, pure (no files)
     * ``facts`` -- the firmware facts as one table, each rule cited once (docs/firmware.md for readers)
     * ``geodetic`` -- the local frame placed on the Earth; ``model`` -- how a firmware flies a mission
