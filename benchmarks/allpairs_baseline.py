@@ -23,7 +23,7 @@ from formation4d.avoidance.layers import _layer_motion, layer_clearance
 from formation4d.files import trajectories_csv
 from formation4d.formations import from_csv
 from formation4d.geometry import closest_approach
-from formation4d.params import Limits
+from formation4d.settings import Limits
 from formation4d.timeline import join, uav_waypoints
 
 

@@ -10,7 +10,7 @@ import formation4d as f4d
 from formation4d.avoidance.layers import (_hybrid_at, _layer_motion, hybrid_clearance, layer_clearance, layers,
                                           stagger, stagger_clearance)
 from formation4d.cli import main
-from formation4d.params import Limits
+from formation4d.settings import Limits
 from formation4d.timeline import sample
 
 LIM = Limits(2.0, speed_mps=4.0, climb_speed_mps=2.0)
@@ -184,7 +184,7 @@ def _crossing():
 
 def test_auto_chooses_on_what_is_flown():
     from formation4d.avoidance.layers import auto, layers, stagger
-    from formation4d.params import Limits
+    from formation4d.settings import Limits
     from formation4d.timelaw import smooth_duration_s, smooth_stage
 
     a, b = _crossing()

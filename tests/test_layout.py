@@ -20,7 +20,7 @@ import formation4d
 
 PACKAGE = "formation4d"
 ROOT = Path(formation4d.__file__).resolve().parent
-EDGE = ("cli", "files", "export", "plotting", "simulate", "__main__")
+EDGE = ("cli", "files", "export", "plotting", "simulate", "replan", "__main__")
 """Top-level parts of the package that are not the core."""
 
 

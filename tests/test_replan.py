@@ -12,7 +12,7 @@ import formation4d as f4d
 from formation4d.avoidance import StageMotion
 from formation4d.cli import main
 from formation4d.cli.plan import plan_files
-from formation4d.cli.replan import prefix_from_folder, replan_kwargs, replan_plan
+from formation4d.replan import prefix_from_folder, replan_kwargs, replan_plan
 from formation4d.files import PLAN_OUTPUTS, read_plan_json, read_segments, write_outputs
 from formation4d.plan import PlanPrefix
 from formation4d.trajectory import Trajectory
@@ -69,7 +69,7 @@ def test_prefix_path_is_the_whole_sequence_replan(folder, k, lost):
     assert np.array_equal(_rows(plan_files(new, "s", names)["segments.csv"]),  # the same numbers (0.0 == -0.0)
                           _rows(plan_files(whole, "s", names)["segments.csv"]))
     assert [s.index for s in new.stages] == list(range(1, len(forms)))
-    assert new.settings["lost_uavs"] == [u + 1 for u in lost] and new.settings["lost_after_formation"] == k
+    assert new.settings.show.lost_uavs == tuple(lost) and new.settings.show.lost_after_formation == k
 
 
 @pytest.mark.parametrize("k", [0, 1, 2])
@@ -108,7 +108,7 @@ def _across(d, cut):
 def test_a_prefix_that_drifts_from_dir_is_refused(folder, tmp_path, capsys, monkeypatch):
     """The explicit check: a bug that moved the kept motion by 0.1 mm (which the verifier cannot tell: within
     its slot tolerance, nobody closer) is caught, exit 2, nothing written."""
-    import formation4d.cli.replan as rp
+    import formation4d.replan as rp
 
     real = rp.prefix_from_folder
 
@@ -318,7 +318,7 @@ def test_shared_braking_keeps_every_relative_path(tmp_path, extra):
     d = tmp_path / "dir"
     write_outputs(d, plan_files(pl, "s", names), remove=PLAN_OUTPUTS)
     doc, old = _doc_traj(d)
-    from formation4d.cli.replan import replan_at_time
+    from formation4d.replan import replan_at_time
 
     for k in (1, 2, 3):
         t = _mid(doc, k, 0.35)
@@ -339,7 +339,7 @@ def test_mission_profile_brakes_each_uav_at_its_limits(tmp_path):
     forms, names = _show()
     pl = f4d.plan(forms, 2.0, names=names, hold_s=[2.0, 3.0, 0.0, 1.5], profile="mission")
     doc = json.loads(plan_files(pl, "s", names)["plan.json"])
-    from formation4d.cli.replan import replan_at_time
+    from formation4d.replan import replan_at_time
 
     seen = set()
     for k in (1, 2, 3):

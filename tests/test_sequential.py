@@ -11,7 +11,7 @@ import pytest
 from formation4d import plan
 from formation4d.avoidance.sequential import sequential
 from formation4d.cli import main
-from formation4d.params import Limits
+from formation4d.settings import Limits
 from formation4d.verify import verify_timeline
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-from formation4d.params import Limits
+from formation4d.settings import Limits
 from formation4d.timelaw import makespan_bound, rest_to_rest, rest_to_rest_time, smooth_stage, stretched
 from formation4d.timelaw.bound import _relaxed, _times
 from formation4d.verify import min_separation, min_separation_trajectory, verify_waypoints

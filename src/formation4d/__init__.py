@@ -7,7 +7,8 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``formations``  -- formation generators (line, circle, triangle, grid, sphere), CSV reading and checks
 * ``geometry``    -- collision judgement: segment and closest-approach distances, the spatial broad phase
 * ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
-* ``params``      -- the physical limits of one mission (``Limits``)
+* ``settings``    -- what a plan is asked, each setting defined once (default, bounds, unit, help, CLI flag, TOML
+  key, ``plan.json`` echo): ``Limits``, ``Margins``, ``Show``, ``Planner``; ``resolve`` puts flat overrides onto them
 * ``errors``      -- the one exception family (``FormationError`` and its exit statuses)
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
@@ -35,6 +36,8 @@ Core -- pure computation, no files, no CLI, no plotting:
 Edges -- files, pictures, other tools' formats, the command line:
 
 * ``files``       -- reading and writing a plan folder (``trajectories.csv``, ``plan.json``, ...), all or nothing
+* ``replan``      -- a plan folder re-planned around drones lost at a formation or an instant (reads the folder;
+  above ``plan``, below the CLI)
 * ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth and Skybrush
     * ``geodetic`` -- the local frame placed on the Earth; ``mission`` -- one UAV as a MAVLink mission
     * ``source`` -- what the exporters read: rest points, show samples, rows
@@ -53,7 +56,8 @@ API map (each name lives in the module in brackets):
 * formations -- ``line``, ``circle``, ``triangle``, ``grid``, ``sphere``, ``from_csv``  [formations]
 * ``assign(starts, goals, cost) -> Assignment``                                      [assignment]
 * ``segment_distance``, ``closest_approach``                                          [geometry]
-* ``plan(formations, safe_distance_m=..., ...) -> Plan``                              [plan]
+* ``plan(formations, limits, margins, show, planner, **overrides) -> Plan``           [plan]
+* ``Limits``, ``Margins``, ``Show``, ``Planner``, ``Settings``                       [settings]
 * ``verify(plan_or_waypoints, safe_distance_m=..., ...) -> VerificationReport``        [verify]
 * ``load_scenario(path) -> Scenario``, ``demo_scenario()``                            [scenario]
 * errors: ``FormationError`` (base), ``InputError``, ``UnsafePlanError``              [errors]
@@ -65,7 +69,7 @@ from .assignment import Assignment, assign  # noqa: E402
 from .errors import FormationError, InputError, UnsafePlanError  # noqa: E402
 from .formations import circle, from_csv, grid, line, sphere, triangle  # noqa: E402
 from .geometry import closest_approach, segment_distance  # noqa: E402
-from .params import Limits  # noqa: E402
+from .settings import Limits, Margins, Planner, Settings, Show  # noqa: E402
 from .plan import Plan, StagePlan, plan  # noqa: E402
 from .scenario import Scenario, demo_scenario, load_scenario  # noqa: E402
 from .verify import VerificationReport, verify  # noqa: E402
@@ -86,6 +90,10 @@ __all__ = [
     "segment_distance",
     "closest_approach",
     "Limits",
+    "Margins",
+    "Show",
+    "Planner",
+    "Settings",
     "Plan",
     "StagePlan",
     "plan",

@@ -16,8 +16,7 @@ from .assignment import assign, load_solver
 from .avoidance import get_method
 from .errors import UnsafePlanError
 from .formations import check_formation
-from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
-                     Limits)
+from .settings import Limits, resolve, setting_fields
 from .timelaw import makespan_bound, rest_to_rest_times, smooth_stage
 from .verify import verify_timeline, verify_trajectory
 
@@ -62,19 +61,18 @@ def path_length_m(positions_m: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(positions_m, axis=1), axis=2).sum(axis=1)
 
 
-def compare_methods(formations, safe_distance_m: float, cost: str = "squared", methods=METHOD_SPECS,
-                    speed_mps: float = DEFAULT_SPEED_MPS, climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
-                    layer_spacing_m: float | None = None, names=None, accel_mps2: float = DEFAULT_ACCEL_MPS2,
-                    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2, jerk_mps3: float | None = None,
-                    vertical_safe_distance_m: float | None = None):
+def compare_methods(formations, limits: Limits | float, cost: str = "squared", methods=METHOD_SPECS, names=None,
+                    **overrides):
     """Each method on each stage, from the same assignment (so every method starts each stage from the same
     slots), timed by the same time law as :func:`formation4d.plan.plan` (smooth with finite acceleration
     limits). Each stage's motion is verified on its own (separation, speed and acceleration limits) and set
-    against the stage's makespan lower bound. ``names`` label the formations in error messages."""
-    limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
-                    accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
-                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3),
-                    vertical_safe_distance_m=vertical_safe_distance_m)
+    against the stage's makespan lower bound. ``limits`` is a :class:`~formation4d.settings.Limits` or the safe
+    distance; ``overrides`` are limits by name (``speed_mps=8``), as for :func:`formation4d.plan.plan`.
+    ``names`` label the formations in error messages."""
+    other = [k for k in overrides if setting_fields().get(k, ("",))[0] != "limits"]
+    if other:
+        raise TypeError(f"compare_methods() got an unexpected keyword argument {other[0]!r} (it takes limits)")
+    limits = resolve(limits, **overrides).limits
     zk = limits.vertical_scale  # with a taller zone, methods work where z is scaled by zk (plan() does the same)
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
     forms = [check_formation(np.asarray(f, dtype=float) * [1, 1, zk], len(formations[0]), limits.safe_distance_m,

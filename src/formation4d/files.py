@@ -35,6 +35,7 @@ import numpy as np
 from . import __version__
 from .errors import InputError
 from .formations import MAX_COORD_M, MAX_FILE_BYTES, MAX_TIME_S, MAX_UAVS
+from .settings import echo
 
 __all__ = [
     "TRAJECTORY_HEADER",
@@ -294,10 +295,6 @@ def _report_json(report) -> dict:
     }
 
 
-def _finite_or_none(v):
-    return v if math.isfinite(v) else None
-
-
 def time_law(limits) -> str:
     """How the plan is timed, in words (``plan.json`` and the report): which model its figures hold for."""
     if not limits.smooth:
@@ -335,8 +332,7 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
             "layers_used": m.layers_used,
             "max_rising": int(m.rising.max()) if len(m.rising) else 0,
             "delays_s": m.delays_s.tolist(),
-            "spares": [int(u) + 1 for u in s.assignment.spares
-                       if int(u) + 1 not in (getattr(plan, "settings", {}).get("lost_uavs") or ())],
+            "spares": [int(u) + 1 for u in s.assignment.spares if int(u) not in plan.settings.show.lost_uavs],
             "empty_slots": (s.assignment.empty_slots + 1).tolist(),
             "makespan_s": s.end_time_s - s.start_time_s,
             "formed_at_s": s.end_time_s,
@@ -357,21 +353,9 @@ def plan_json(plan, scenario_name: str = "", formation_names=None) -> str:
         "scenario": {
             "name": scenario_name,
             "n_uavs": plan.n_uavs,
-            "method": plan.method,
-            "cost": plan.cost,
-            "safe_distance_m": lim.safe_distance_m,
-            "speed_mps": lim.speed_mps,
-            "climb_speed_mps": lim.climb_speed_mps,
-            "layer_spacing_m": lim.layer_height_m,
-            "vertical_safe_distance_m": lim.vertical_safe_distance_m,
-            "accel_mps2": _finite_or_none(lim.accel_mps2),
-            "climb_accel_mps2": _finite_or_none(lim.climb_accel_mps2),
-            "jerk_mps3": lim.jerk_mps3,
+            **echo(plan.settings),  # every setting, as formation4d.settings defines it (replan reads it back)
             "time_law": time_law(lim),
-            "profile": plan.profile,
-            **getattr(plan, "settings", {}),
-            "position_error_m": None if plan.margins is None else plan.margins[0],
-            "start_jitter_s": None if plan.margins is None else plan.margins[1],
+            **plan.facts,
             "formations": [{"name": nm, "slots": np.asarray(f).tolist()} for nm, f in zip(names, plan.formations)],
         },
         "stages": stages,

@@ -18,8 +18,7 @@ from .assignment import COSTS, Assignment, assign, assignment_from_permutation, 
 from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
-from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
-                     Limits)
+from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
@@ -82,10 +81,10 @@ class Plan:
 
     formations: tuple
     """The formations in order, each (N, 3) slots as given (formation 0 = the start, row i = UAV i)."""
-    limits: Limits
-    method: str
-    strategy: str | None
-    cost: str
+    settings: Settings
+    """What the plan was made with, as flown: the limits, margins, show options (one hold per formation) and the
+    planner's choices (the profile it flies: ``shared`` where ``mission`` did not verify). ``plan.json`` echoes
+    them (:func:`formation4d.settings.echo`), so that ``formation4d replan`` can reproduce the plan."""
     stages: tuple[StagePlan, ...]
     waypoints: tuple
     """Per UAV ``(t_s (K_i,), xyz_m (K_i, 3))``: exactly what ``trajectories.csv`` holds (straight lines between
@@ -99,13 +98,35 @@ class Plan:
     corners: tuple = ()
     """Per UAV ``(t_s, xyz_m)``: the corner waypoints (where the UAV comes to rest or turns), for the per-UAV
     waypoint tables and autopilot missions."""
-    profile: str = "shared"
-    """The time-law profile the plan flies (``shared`` or ``mission``; see :mod:`formation4d.timelaw.smooth`)."""
-    margins: tuple | None = None
-    """``(position_error_m, start_jitter_s)`` the plan was made to keep, or None."""
-    settings: dict = field(default_factory=dict)
-    """The planner's settings that are not limits (strategy, holds, spares, ground height, lost UAVs), echoed in
-    ``plan.json`` so that ``formation4d replan`` can reproduce the plan."""
+    facts: dict = field(default_factory=dict)
+    """What ``plan.json`` records beyond the settings: how a re-plan came about (a loss mid-transition: the
+    instant, the braking, where the lost UAVs landed)."""
+
+    @property
+    def limits(self) -> Limits:
+        return self.settings.limits
+
+    @property
+    def method(self) -> str:
+        return self.settings.planner.method
+
+    @property
+    def strategy(self) -> str | None:
+        return self.settings.planner.strategy
+
+    @property
+    def cost(self) -> str:
+        return self.settings.planner.cost
+
+    @property
+    def profile(self) -> str:
+        """The time-law profile the plan flies (``shared`` or ``mission``; see :mod:`formation4d.timelaw.smooth`)."""
+        return self.settings.planner.profile
+
+    @property
+    def margins(self) -> tuple | None:
+        """``(position_error_m, start_jitter_s)`` the plan was made to keep, or None."""
+        return self.settings.margins.as_tuple()
 
     @property
     def n_uavs(self) -> int:
@@ -144,38 +165,73 @@ class PlanPrefix:
         return float(self.trajectory.times_s[-1]) if self.trajectory is not None else 0.0
 
 
+@dataclass(frozen=True)
+class _Context:
+    """What every stage of one :func:`plan` call shares: the settings as asked, the checked formations (as given
+    and in the zone's metric: z x d / DZ), the limits planned with (scaled, the safe distance grown by twice the
+    position error), one hold per formation, the names, the parking positions (planning frame), which UAVs are
+    lost, the kept prefix."""
+
+    settings: Settings
+    checked: tuple
+    scaled: tuple
+    planned: Limits
+    holds: tuple
+    names: tuple
+    parking: np.ndarray | None = None
+    lost: np.ndarray | None = None
+    prefix: PlanPrefix | None = None
+
+    @property
+    def limits(self) -> Limits:
+        return self.settings.limits
+
+    @property
+    def zk(self) -> float:
+        return self.settings.limits.vertical_scale
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """One planned stage before its time law: the assignment and the avoidance's motion, starts and goals in
+    metres, how long each took, and whether CAPT's theorem proves its straight lines safe."""
+
+    index: int
+    assignment: Assignment
+    motion: StageMotion
+    starts: np.ndarray
+    goals: np.ndarray
+    assignment_time_s: float
+    avoidance_time_s: float
+    capt_safe: bool
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """Every planned stage (after the kept prefix), the slots each formation's plan fills (the prefix's first)
+    and each stage's makespan bound (computed once: every time law reuses it), and the plan's notes."""
+
+    solved: tuple
+    occupied: tuple
+    bounds: tuple
+    notes: tuple = ()
+
+
 def capt_guarantee(starts: np.ndarray, goals: np.ndarray, safe_distance_m: float) -> bool:
     """Whether CAPT's spacing condition holds: every start-start and slot-slot spacing >= sqrt(2) d_safe."""
     need = math.sqrt(2.0) * safe_distance_m - 1e-9
     return closest_pair(starts)[2] >= need and closest_pair(goals)[2] >= need
 
 
-def plan(
-    formations,
-    safe_distance_m: float,
-    speed_mps: float = DEFAULT_SPEED_MPS,
-    climb_speed_mps: float = DEFAULT_CLIMB_SPEED_MPS,
-    method: str = "layers",
-    cost: str = "squared",
-    layer_spacing_m: float | None = None,
-    strategy: str | None = None,
-    names=None,
-    progress=None,
-    accel_mps2: float = DEFAULT_ACCEL_MPS2,
-    climb_accel_mps2: float = DEFAULT_CLIMB_ACCEL_MPS2,
-    jerk_mps3: float | None = None,
-    profile: str = "shared",
-    position_error_m: float = 0.0,
-    start_jitter_s: float = 0.0,
-    vertical_safe_distance_m: float | None = None,
-    hold_s=0.0,
-    spares="home",
-    ground_z_m: float = 0.0,
-    lost_uavs=(),
-    lost_after_formation: int | None = None,
-    prefix: PlanPrefix | None = None,
-) -> Plan:
+def plan(formations, limits: Limits | float | None = None, margins: Margins | None = None, show: Show | None = None,
+         planner: Planner | None = None, *, names=None, progress=None, prefix: PlanPrefix | None = None,
+         **overrides) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
+
+    Settings (:mod:`formation4d.settings`): ``limits`` (a :class:`~formation4d.settings.Limits`, or just the safe
+    distance in metres), ``margins``, ``show`` and ``planner``, each None for its defaults, and flat overrides of
+    any single setting by its name -- ``plan(forms, 2.0, spares="land", method="paper")`` -- put onto its group by
+    :func:`formation4d.settings.resolve` (an override wins over a group given). The names below are the settings'.
 
     ``names`` (optional) labels formations in error messages (e.g. their file names). ``progress`` (optional)
     is called with one line of text per finished stage. ``method`` is ``layers`` (default; ``strategy``
@@ -225,93 +281,74 @@ def plan(
 
     Raises :class:`InputError` on bad input and :class:`UnsafePlanError` when the plan does not verify.
     """
-    for name, v in (("position_error_m", position_error_m), ("start_jitter_s", start_jitter_s)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-    if profile not in PROFILES:
-        raise InputError(f"unknown profile {profile!r}, expected one of {', '.join(PROFILES)}")
-    limits = Limits(float(safe_distance_m), float(speed_mps), float(climb_speed_mps), layer_spacing_m,
-                    accel_mps2=float(accel_mps2), climb_accel_mps2=float(climb_accel_mps2),
-                    jerk_mps3=None if jerk_mps3 is None else float(jerk_mps3),
-                    vertical_safe_distance_m=None if vertical_safe_distance_m is None
-                    else float(vertical_safe_distance_m))
-    avoid = get_method(method, strategy)
-    if method == "layers" and strategy == "auto" and limits.smooth:  # choose on the flown durations
+    s = resolve(limits, margins, show, planner, **overrides)
+    lim, show, chosen = s.limits, s.show, s.planner
+    if chosen.profile not in PROFILES:
+        raise InputError(f"unknown profile {chosen.profile!r}, expected one of {', '.join(PROFILES)}")
+    avoid = get_method(chosen.method, chosen.strategy)
+    if chosen.method == "layers" and chosen.strategy == "auto" and lim.smooth:  # choose on the flown durations
         avoid = functools.partial(avoid, duration_s=lambda m, lim: smooth_duration_s(m.times_s, m.positions_m, lim,
                                                                                      m.phase_breaks))
-    if cost not in COSTS:
-        raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
+    if chosen.cost not in COSTS:
+        raise InputError(f"unknown cost {chosen.cost!r}, expected one of {', '.join(COSTS)}")
     formations = list(formations)
     if len(formations) < 2:
         raise InputError(f"expected a start and at least one formation, got {len(formations)} formation(s)")
-    names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
-    first = np.asarray(formations[0], dtype=float)
-    n = len(first) if first.ndim == 2 else 0
-    holds = _holds(hold_s, len(formations))
-    margins = position_error_m > 0 or start_jitter_s > 0
-    zk = limits.vertical_scale  # z x zk: the zone is a sphere (1 without a taller zone)
-    planned = replace(limits.scaled(), safe_distance_m=limits.safe_distance_m + 2 * float(position_error_m))
-    checked, scaled = _checked_formations(formations, names, n, limits, planned, float(position_error_m))
-    policy, parking = _spare_policy(spares, ground_z_m, zk)
-    lost = np.zeros(n, bool)
-    if len(lost_uavs):
-        idx = np.asarray(lost_uavs, dtype=np.int64)
-        if idx.min() < 0 or idx.max() >= n:
-            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
-        if lost_after_formation is None or not 0 <= lost_after_formation < len(formations) - 1:
-            raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got "
-                             f"{lost_after_formation!r}")
-        lost[idx] = True
-    kept = _check_prefix(prefix, n, holds, lost_after_formation if lost.any() else None)  # stages not planned
+    ctx = _context(formations, s, names, prefix)
+    n = len(ctx.checked[0])
+    kept = _check_prefix(prefix, n, ctx.holds, show.lost_after_formation if ctx.lost.any() else None)
     load_solver(n)  # import time is not planning time
-    if lost.any() or any(len(f) != n for f in checked[kept + 1:]):
+    if ctx.lost.any() or any(len(f) != n for f in ctx.checked[kept + 1:]):
         load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
-    current = scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), zk)
-    occupied, bounds = [checked[0]], []  # planning works in the zone's metric (z x zk)
-    if prefix is not None:  # the kept stages: the slots they fill, their bounds
-        occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
-        bounds += [s.bound for s in prefix.stages]
-    solved, occupied, bounds = _plan_stages(checked, scaled, kept, current, occupied, bounds, avoid, method, cost,
-                                            planned, limits, lost, lost_after_formation, ground_z_m, policy,
-                                            parking, names, progress)
-    notes = []
-    for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
-        if capt:
-            notes.append(
-                f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the "
-                "assignment minimises the sum of squared distances, so synchronized straight lines are proven safe "
-                "(Turpin, Michael & Kumar 2014); verified anyway"
-            )
-    margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
-    result = _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix,
-                    profile, margin_args)
+    current = ctx.scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), ctx.zk)
+    stages = _plan_stages(ctx, kept, current, avoid, progress)
+    result = _timed(ctx, stages)
     if prefix is not None and prefix.interrupted_at_s is not None:
-        result = _resumed(result, prefix, kept, holds)
-    result = replace(result, settings={
-        "strategy": strategy, "holds_s": holds, "ground_z_m": float(ground_z_m),
-        "spares": policy if policy != "park" else {"park": _zscaled(parking, 1.0 / zk).tolist()},
-        "lost_uavs": [int(i) + 1 for i in np.flatnonzero(lost)], "lost_after_formation": lost_after_formation})
+        result = _resumed(result, prefix, kept, ctx.holds)
     if not result.report.ok:
-        raise UnsafePlanError(f"no safe plan with method {method!r}: {result.report.failure()}",
+        raise UnsafePlanError(f"no safe plan with method {chosen.method!r}: {result.report.failure()}",
                               report=result.report, plan=result)
     return result
 
 
-def _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix, profile,
-           margin_args) -> Plan:
+def _context(formations, s: Settings, names, prefix) -> _Context:
+    """The formations checked and the settings turned into what the stages share (:class:`_Context`)."""
+    lim, show = s.limits, s.show
+    names = tuple(names) if names is not None else tuple(f"formation {k}" for k in range(len(formations)))
+    first = np.asarray(formations[0], dtype=float)
+    n = len(first) if first.ndim == 2 else 0
+    holds = show.holds(len(formations))
+    error_m = s.margins.position_error_m
+    zk = lim.vertical_scale  # z x zk: the zone is a sphere (1 without a taller zone)
+    planned = replace(lim.scaled(), safe_distance_m=lim.safe_distance_m + 2 * error_m)
+    checked, scaled = _checked_formations(formations, names, n, lim, planned, error_m)
+    parking = None if show.policy != "park" else _zscaled(np.array(show.spares[1], dtype=float), zk)
+    lost = np.zeros(n, bool)
+    if len(show.lost_uavs):
+        idx = np.asarray(show.lost_uavs, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= n:
+            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
+        k = show.lost_after_formation
+        if k is None or not 0 <= k < len(formations) - 1:
+            raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got {k!r}")
+        lost[idx] = True
+    settings = replace(s, show=replace(show, hold_s=holds))  # as flown: one hold per formation
+    return _Context(settings, tuple(checked), tuple(scaled), planned, holds, names, parking, lost, prefix)
+
+
+def _timed(ctx: _Context, st: _Stages) -> Plan:
     """The planned stages given their time law and verified: the idealised timing (``accel inf``), or the smooth
     one -- the asked-for profile with merged phases, else the shared profile, else a phase per grid interval,
     the first that verifies (a note says when a fallback was used; the last try is returned if none does)."""
-    if not limits.smooth:
-        return _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix)
+    if not ctx.limits.smooth:
+        return _idealised(ctx, st)
     result = None
     tried = []
-    for prof, merge in ((profile, True), ("shared", True), ("shared", False)):
-        if (prof, merge) in tried or (not merge and all(s[2].phase_breaks is None for s in solved)):
+    for prof, merge in ((ctx.settings.planner.profile, True), ("shared", True), ("shared", False)):
+        if (prof, merge) in tried or (not merge and all(s.motion.phase_breaks is None for s in st.solved)):
             continue
         tried.append((prof, merge))
-        cand = _smooth(checked, limits, method, strategy, cost, solved, notes, merge, prof, margin_args,
-                       holds=holds, occupied=occupied, bounds=bounds, prefix=prefix)
+        cand = _smooth(ctx, st, merge, prof)
         if result is not None and cand.report.ok:
             cand = replace(cand, notes=cand.notes + (
                 f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
@@ -356,25 +393,26 @@ def _checked_formations(formations, names, n: int, limits: Limits, planned: Limi
     return checked, scaled
 
 
-def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, method, cost, planned, limits,
-                 lost, lost_after_formation, ground_z_m, policy, parking, names, progress):
-    """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric).
-    Returns ``solved`` -- per stage (k, assignment, motion, starts, goals, assignment time, avoidance time,
-    CAPT holds), in metres -- and ``occupied`` / ``bounds`` extended by the slots each stage fills and its
-    makespan bound (computed once: every time law reuses it)."""
+def _plan_stages(ctx: _Context, kept: int, current, avoid, progress) -> _Stages:
+    """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric),
+    in metres (:class:`_Stages`), with the CAPT notes of every stage (the kept ones too)."""
     n = len(current)
-    zk = limits.vertical_scale
-    occupied, bounds = list(occupied), list(bounds)
-    solved = []
+    zk, planned, cost = ctx.zk, ctx.planned, ctx.settings.planner.cost
+    lost, lost_after = ctx.lost, ctx.settings.show.lost_after_formation
+    occupied, bounds, solved = [ctx.checked[0]], [], []  # planning works in the zone's metric (z x zk)
+    if ctx.prefix is not None:  # the kept stages: the slots they fill, their bounds
+        occupied += [ctx.checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]]
+                     for s in ctx.prefix.stages]
+        bounds += [s.bound for s in ctx.prefix.stages]
     last = None
-    for k in range(kept + 1, len(checked)):
-        goals_all = scaled[k]
+    for k in range(kept + 1, len(ctx.checked)):
+        goals_all = ctx.scaled[k]
         c0 = time.perf_counter()
-        gone = lost if lost.any() and k > lost_after_formation else np.zeros(n, bool)
+        gone = lost if lost.any() and k > lost_after else np.zeros(n, bool)
         if gone.any():  # the lost UAVs take no slot, nor does any slot their landing spots block
             active = np.flatnonzero(~gone)
             landed = np.array(current[gone], dtype=float)
-            landed[:, 2] = ground_z_m * zk
+            landed[:, 2] = ctx.settings.show.ground_z_m * zk
             near = np.linalg.norm(goals_all[:, None] - landed[None], axis=2).min(axis=1)
             free = np.flatnonzero(near >= planned.safe_distance_m - 1e-9)
             sub = assign(current[active], goals_all[free], cost)
@@ -384,26 +422,31 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
         else:
             a = assign(current, goals_all, cost, previous=last)
         last = (current, goals_all, a)  # a stage that flies this one backwards starts from its certificate
-        goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
-                             planned.safe_distance_m, names[k], scaled[0], gone)
+        goals = _stage_goals(ctx, current, goals_all, a, ctx.names[k], gone)
         c1 = time.perf_counter()
         try:
             motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
-            raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
+            raise UnsafePlanError(f"no safe plan with method {ctx.settings.planner.method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
         capt = (cost == "squared" and a.optimal and len(goals_all) == n
                 and capt_guarantee(current, goals_all, planned.safe_distance_m))
         if zk != 1.0:  # back to metres
             motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
-        solved.append((k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1,
-                       capt))
-        occupied.append(checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
-        bounds.append(_bound(solved[-1][3], checked[k], solved[-1][4], limits))  # once: every time law reuses it
+        s = _Solved(k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1, capt)
+        solved.append(s)
+        occupied.append(ctx.checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
+        bounds.append(_bound(s.starts, ctx.checked[k], s.goals, ctx.limits))  # once: every time law reuses it
         current = goals
         if progress:
             progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
-    return solved, occupied, bounds
+    notes = tuple(
+        f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the assignment "
+        "minimises the sum of squared distances, so synchronized straight lines are proven safe (Turpin, Michael & "
+        "Kumar 2014); verified anyway"
+        for k, capt in [(s.index, s.capt_safe) for s in (ctx.prefix.stages if ctx.prefix else ())]
+        + [(s.index, s.capt_safe) for s in solved] if capt)
+    return _Stages(tuple(solved), tuple(occupied), tuple(bounds), notes)
 
 
 def _check_prefix(prefix, n: int, holds, lost_after) -> int:
@@ -419,7 +462,7 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
         raise InputError(f"prefix: it keeps {k} stage(s) of {len(holds) - 1}: nothing is left to plan")
     if any(abs(s.hold_s - holds[s.index]) > 1e-9 for s in prefix.stages):
         raise InputError(f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's "
-                         f"{holds[1:k + 1]}")
+                         f"{list(holds[1:k + 1])}")
     pos = np.asarray(prefix.positions_m, dtype=float)
     if pos.shape != (n, 3) or not np.isfinite(pos).all():
         raise InputError(f"prefix: expected ({n}, 3) finite positions at formation {k}, got shape {pos.shape}")
@@ -456,15 +499,16 @@ def _resumed(result: Plan, prefix: PlanPrefix, kept: int, holds) -> Plan:
     return replace(result, stages=result.stages[:kept] + (s,) + result.stages[kept + 1:])
 
 
-def _start(solved, holds, prefix, timeline: bool = False):
+def _start(ctx: _Context, solved, timeline: bool = False):
     """(pieces, stages, rest instants, t0): what the motion begins with -- the start's hold, or the kept prefix
     (its motion, stages and rest instants) -- and when the first planned stage starts. Pieces are trajectories,
     or ``(times_s, positions_m)`` timelines with ``timeline``."""
+    holds, prefix = ctx.holds, ctx.prefix
     rests = [np.array([0.0, holds[0]])] if holds[0] > 0 else []
     if prefix is None:
         if holds[0] <= 0:
             return [], [], [], holds[0]
-        p0 = solved[0][3]
+        p0 = solved[0].starts
         hover = (np.array([0.0, holds[0]]), np.repeat(p0[:, None], 2, axis=1)) if timeline else _hover(p0, holds[0])
         return [hover], [], rests, holds[0]
     tr = prefix.trajectory
@@ -477,58 +521,26 @@ def _start(solved, holds, prefix, timeline: bool = False):
     return pieces, list(prefix.stages), rests, prefix.leaves_at_s
 
 
-def _holds(hold_s, n_formations: int) -> list:
-    """One hold per formation from ``hold_s`` (a number for every formation but the start, or a sequence)."""
-    if isinstance(hold_s, (int, float)) and not isinstance(hold_s, bool):
-        holds = [0.0] + [float(hold_s)] * (n_formations - 1)
-    else:
-        holds = [float(h) for h in hold_s]
-        if len(holds) != n_formations:
-            raise InputError(f"hold_s: expected one hold per formation ({n_formations}), got {len(holds)}")
-    for k, h in enumerate(holds):
-        if not (math.isfinite(h) and 0 <= h <= 86400):
-            raise InputError(f"hold_s: formation {k}: expected seconds from 0 to 86400, got {h!r}")
-    return holds
-
-
-SPARE_POLICIES = ("home", "land", "hold", "park")
-
-
-def _spare_policy(spares, ground_z_m, zk):
-    """(policy, parking positions in the planning frame or None) from the ``spares`` argument."""
-    if isinstance(spares, str) and spares in ("home", "land", "hold"):
-        policy, parking = spares, None
-    elif isinstance(spares, (tuple, list)) and len(spares) == 2 and spares[0] == "park":
-        parking = np.asarray(spares[1], dtype=float)
-        if parking.ndim != 2 or parking.shape[1] != 3 or not len(parking) or not np.isfinite(parking).all():
-            raise InputError(f"spares: parking positions must be (K, 3) finite numbers, got shape {parking.shape}")
-        policy, parking = "park", _zscaled(parking, zk)
-    else:
-        raise InputError(f"spares: expected home, land, hold or park:FILE.csv, got {spares!r}")
-    if not (isinstance(ground_z_m, (int, float)) and math.isfinite(ground_z_m)):
-        raise InputError(f"ground_z_m must be a finite number, got {ground_z_m!r}")
-    return policy, parking
-
-
-def _stage_goals(current, slots, a, policy, parking, ground_z, cost, safe, name, home, lost=None):
+def _stage_goals(ctx: _Context, current, slots, a, name: str, lost):
     """Every UAV's goal in a stage: its slot, or for a spare where the policy sends it -- or, where that place
     is taken, where it is (hold), else below it (land); the goals checked to be at least the safe distance apart
     (planning frame)."""
+    show = ctx.settings.show
+    policy, parking, ground_z, safe = show.policy, ctx.parking, show.ground_z_m * ctx.zk, ctx.planned.safe_distance_m
     goals = np.array(current, dtype=float)
     used = a.slot_of_uav >= 0
     goals[used] = slots[a.slot_of_uav[used]]
-    lost = np.zeros(len(current), bool) if lost is None else lost
     goals[lost, 2] = ground_z  # lost UAVs land straight below where they are (and stay there)
     spare = np.flatnonzero(~used & ~lost)
     if len(spare):
         if policy == "land":
             goals[spare, 2] = ground_z
         elif policy == "home":
-            goals[spare] = home[spare]
+            goals[spare] = ctx.scaled[0][spare]
         elif policy == "park":
             if len(parking) < len(spare):
                 raise InputError(f"{name}: {len(spare)} spare(s) but only {len(parking)} parking position(s)")
-            goals[spare] = parking[assign(current[spare], parking, cost).slot_of_uav]
+            goals[spare] = parking[assign(current[spare], parking, ctx.settings.planner.cost).slot_of_uav]
     options = {int(u): ["hold", "land"] for u in spare}  # where a spare goes instead when its place is taken
     while len(spare) or lost.any():
         i, j, d = closest_pair(goals)
@@ -574,44 +586,43 @@ def _bound(starts, goals_all, goals, limits) -> MakespanBound:
     return makespan_bound(starts, goals_all, limits, upper_s=upper)
 
 
-def _idealised(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix=None) -> Plan:
-    """Today's constant-speed timing: the methods' grids joined as they are (after the kept ``prefix``, if any),
+def _idealised(ctx: _Context, st: _Stages) -> Plan:
+    """Today's constant-speed timing: the methods' grids joined as they are (after the kept prefix, if any),
     verified from the waypoints."""
-    pieces, stages, _rests, t0 = _start(solved, holds, prefix, timeline=True)
-    for k, a, motion, starts, goals, ta, tv, capt in solved:
-        bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
-        stages.append(StagePlan(k, a, motion, t0, t0 + motion.duration_s, ta, tv, capt, bound,
-                                tuple(t0 + motion.times_s), holds[k]))
+    limits, holds = ctx.limits, ctx.holds
+    pieces, stages, _rests, t0 = _start(ctx, st.solved, timeline=True)
+    for s, bound in zip(st.solved, st.bounds[len(st.bounds) - len(st.solved):]):
+        k, motion = s.index, s.motion
+        stages.append(StagePlan(k, s.assignment, motion, t0, t0 + motion.duration_s, s.assignment_time_s,
+                                s.avoidance_time_s, s.capt_safe, bound, tuple(t0 + motion.times_s), holds[k]))
         pieces.append((motion.times_s, motion.positions_m))
         if holds[k] > 0:
-            pieces.append((np.array([0.0, holds[k]]), np.repeat(goals[:, None], 2, axis=1)))
+            pieces.append((np.array([0.0, holds[k]]), np.repeat(s.goals[:, None], 2, axis=1)))
         t0 += motion.duration_s + holds[k]
     times, pos = join(pieces)
     instants = [0.0, holds[0]] + [t for s in stages for t in (s.end_time_s, s.leaves_at_s)]
     waypoints = tuple(uav_waypoints(times, pos, keep_times=instants))
     report = verify_waypoints(
         [w[0] for w in waypoints], [w[1] for w in waypoints], limits.safe_distance_m,
-        formations=occupied, speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
+        formations=list(st.occupied), speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
         vertical_safe_distance_m=limits.vertical_safe_distance_m,
     )
-    return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
-                from_timeline(times, pos), waypoints)
+    flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile="shared"))  # no profile: none flown
+    return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, from_timeline(times, pos), waypoints)
 
 
-def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases: bool, profile: str = "shared",
-            margins=None, max_rounds: int = 30, holds=None, occupied=None, bounds=None, prefix=None) -> Plan:
-    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With
-    ``margins`` (position error, start jitter) the phases in which the jitter bound fails are slowed down (each
-    round by 1.25x) until it holds or ``max_rounds`` are spent."""
-    stretch = [None] * len(solved)
-    for _ in range(max_rounds if margins and margins[1] > 0 else 1):
-        plan_ = _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins,
-                             stretch, holds or [0.0] * (len(solved) + 1), occupied or checked, bounds, prefix)
+def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_rounds: int = 30) -> Plan:
+    """The smooth time law per stage (:func:`formation4d.timelaw.smooth_stage`), verified exactly. With a start
+    jitter the phases in which the jitter bound fails are slowed down (each round by 1.25x) until it holds or
+    ``max_rounds`` are spent."""
+    stretch = [None] * len(st.solved)
+    for _ in range(max_rounds if ctx.settings.margins.start_jitter_s > 0 else 1):
+        plan_ = _smooth_once(ctx, st, merge_phases, profile, stretch)
         m = plan_.report.margins
         if m is None or m.ok or not plan_.report.safe:
             return plan_
         slowed = False
-        for k, s in enumerate(plan_.stages[len(plan_.stages) - len(solved):]):  # in flight at the worst instant
+        for k, s in enumerate(plan_.stages[len(plan_.stages) - len(st.solved):]):  # in flight at the worst instant
             if s.start_time_s - 1e-9 <= m.t_s <= s.end_time_s + 1e-9:
                 rest = np.asarray(s.rest_times_s)
                 phase = int(np.clip(np.searchsorted(rest, m.t_s) - 1, 0, max(len(rest) - 2, 0)))
@@ -625,22 +636,22 @@ def _smooth(checked, limits, method, strategy, cost, solved, notes, merge_phases
     return plan_
 
 
-def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_phases, profile, margins, stretch,
-                 holds, occupied, bounds=None, prefix=None):
-    trajs, stages, rests, t0 = _start(solved, holds, prefix)  # the start's hold, or the kept prefix
-    for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
+def _smooth_once(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, stretch) -> Plan:
+    limits, holds, margins = ctx.limits, ctx.holds, ctx.settings.margins.as_tuple()
+    trajs, stages, rests, t0 = _start(ctx, st.solved)  # the start's hold, or the kept prefix
+    for s, slow, bound in zip(st.solved, stretch, st.bounds[len(st.bounds) - len(st.solved):]):
+        k, motion = s.index, s.motion
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
-        tv += time.perf_counter() - c0
-        bound = bounds[k - 1] if bounds else _bound(starts, checked[k], goals, limits)
-        stages.append(StagePlan(k, a, motion, t0, t0 + tr.duration_s, ta, tv, capt, bound, tuple(t0 + rest),
-                                holds[k]))
+        tv = s.avoidance_time_s + time.perf_counter() - c0
+        stages.append(StagePlan(k, s.assignment, motion, t0, t0 + tr.duration_s, s.assignment_time_s, tv,
+                                s.capt_safe, bound, tuple(t0 + rest), holds[k]))
         rests.append(t0 + rest)
         trajs.append(tr)
         t0 += tr.duration_s
         if holds[k] > 0:
-            trajs.append(_hover(goals, holds[k]))
+            trajs.append(_hover(s.goals, holds[k]))
             rests.append(np.array([t0 + holds[k]]))
             t0 += holds[k]
     traj = join_trajectories(trajs)
@@ -649,15 +660,15 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
-    report = verify_trajectory(traj, safe, formations=occupied, speed_mps=limits.speed_mps,
+    report = verify_trajectory(traj, safe, formations=list(st.occupied), speed_mps=limits.speed_mps,
                                climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
                                climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,
                                vertical_safe_distance_m=_vertical(limits, margins))
     if margins:
         report = replace(report, margins=timing_margins(scaled_trajectory(traj, limits.vertical_scale),
                                                         limits.safe_distance_m, *margins))
-    return Plan(tuple(checked), limits, method, strategy, cost, tuple(stages), waypoints, report, tuple(notes),
-                traj, corners, profile, margins)
+    flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile=profile))
+    return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners)
 
 
 def _corners(rest_t, pos, keep_times, tol_m: float = 1e-9):

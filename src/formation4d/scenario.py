@@ -37,6 +37,7 @@ import numpy as np
 
 from .errors import FormationError, InputError
 from .formations import SHAPES, from_csv
+from .settings import MAX_HOLD_S, setting_fields
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -46,27 +47,15 @@ else:  # pragma: no cover
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS",
            "parse_spares", "formation_holds"]
 
-_LIMIT_KEYS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2", "climb_accel_mps2",
-               "jerk_mps3", "position_error_m", "start_jitter_s", "vertical_safe_distance_m")
-_MAY_BE_INF = ("accel_mps2", "climb_accel_mps2", "jerk_mps3")
-_PLANNER_KEYS = ("method", "cost", "strategy", "profile", "spares", "hold_s", "ground_z_m")
-_PLANNER_NUMBERS = ("hold_s", "ground_z_m")
+_SETTINGS = setting_fields()
+_KEYS = {table: tuple(name for name, (_g, f) in _SETTINGS.items() if f.metadata["toml"] == table)
+         for table in ("limits", "planner")}
+"""The keys of ``[limits]`` and ``[planner]``: every setting whose definition names that table."""
 
-LIMIT_BOUNDS = {
-    "safe_distance_m": (1e-3, 1e4),
-    "speed_mps": (1e-3, 1e3),
-    "climb_speed_mps": (1e-3, 1e3),
-    "accel_mps2": (1e-3, 1e4),
-    "climb_accel_mps2": (1e-3, 1e4),
-    "jerk_mps3": (1e-3, 1e6),
-    "layer_spacing_m": (1e-3, 1e4),
-    "position_error_m": (0.0, 1e3),
-    "vertical_safe_distance_m": (1e-3, 1e4),
-    "start_jitter_s": (0.0, 60.0),
-}
+LIMIT_BOUNDS = {name: _SETTINGS[name][1].metadata["bounds"] for name in _KEYS["limits"]}
 """Documented bounds of the limits (TOML ``[limits]`` and the CLI flags), inclusive; ``inf`` stays allowed where
 it means "no limit" (accelerations, jerk). Outside them times or distances would lose precision or overflow
-(``--speed 1e11`` makes legs of 1e-10 s)."""
+(``--speed 1e11`` makes legs of 1e-10 s). Stated with each setting (:mod:`formation4d.settings`)."""
 _TOP_KEYS = ("name", "description", "limits", "planner", "formations", "origin")
 
 
@@ -118,34 +107,14 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
     if unknown:
         raise InputError(f"{source}: unknown key {unknown[0]!r} (expected {', '.join(_TOP_KEYS)})")
     settings = {}
-    for table, keys in (("limits", _LIMIT_KEYS), ("planner", _PLANNER_KEYS)):
+    for table, keys in _KEYS.items():
         part = data.get(table, {})
         if not isinstance(part, dict):
             raise InputError(f"{source}: [{table}] must be a table")
         for k, v in part.items():
             if k not in keys:
                 raise InputError(f"{source}: [{table}] has unknown key {k!r} (expected {', '.join(keys)})")
-            if table == "limits" and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                          and (math.isfinite(v) or (k in _MAY_BE_INF and v > 0))):
-                raise InputError(f"{source}: [limits] {k} must be a number{' (or inf)' if k in _MAY_BE_INF else ''}, "
-                                 f"got {v!r}")
-            if table == "limits" and math.isfinite(v):
-                lo, hi = LIMIT_BOUNDS[k]
-                if not lo <= v <= hi:
-                    raise InputError(f"{source}: [limits] {k} must be from {lo:g} to {hi:g} (the documented bound), "
-                                     f"got {v!r}")
-            if table == "planner" and k in _PLANNER_NUMBERS:
-                if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                        and (k != "hold_s" or 0 <= v <= 86400)):
-                    raise InputError(f"{source}: [planner] {k} must be a number"
-                                     + (" of seconds from 0 to 86400" if k == "hold_s" else "") + f", got {v!r}")
-                settings[k] = float(v)
-                continue
-            if table == "planner" and not isinstance(v, str):
-                raise InputError(f"{source}: [planner] {k} must be a string, got {v!r}")
-            if table == "planner" and k == "spares":
-                v = parse_spares(v, base_dir, f"{source}: [planner] spares")
-            settings[k] = float(v) if table == "limits" else v
+            settings[k] = _setting_value(k, v, f"{source}: [{table}] {k}", base_dir)
     for key in ("name", "description"):
         if key in data and not isinstance(data[key], str):
             raise InputError(f"{source}: {key} must be a string, got {data[key]!r}")
@@ -160,8 +129,8 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
         spec = dict(spec)
         hold = spec.pop("hold_s", None)
         if hold is not None and not (isinstance(hold, (int, float)) and not isinstance(hold, bool)
-                                     and math.isfinite(hold) and 0 <= hold <= 86400):
-            raise InputError(f"{source}: formations[{k}] hold_s must be seconds from 0 to 86400, got {hold!r}")
+                                     and math.isfinite(hold) and 0 <= hold <= MAX_HOLD_S):
+            raise InputError(f"{source}: formations[{k}] hold_s must be seconds from 0 to {MAX_HOLD_S:g}, got {hold!r}")
         holds.append(None if hold is None else float(hold))
         if not isinstance(spec.get("name", ""), str):
             raise InputError(f"{source}: formations[{k}] name must be a string, got {spec['name']!r}")
@@ -190,6 +159,29 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
     if any(h is not None for h in holds):
         settings["formation_holds"] = holds
     return Scenario(str(data.get("name", Path(source).stem)), tuple(forms), tuple(names), settings, origin)
+
+
+def _setting_value(name: str, v, where: str, base_dir):
+    """A scenario file's value of the setting ``name``, checked as its definition says (a number within its
+    documented bounds, ``inf`` where allowed; a name; spares)."""
+    meta = _SETTINGS[name][1].metadata
+    is_num = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if meta["kind"] in ("choice", "spares"):
+        if not isinstance(v, str):
+            raise InputError(f"{where} must be a string, got {v!r}")
+        return parse_spares(v, base_dir, where) if meta["kind"] == "spares" else v
+    lo, hi = meta["bounds"] or (-math.inf, math.inf)
+    if meta["toml"] == "planner":  # hold_s, ground_z_m: finite numbers (the hold in seconds within its bounds)
+        if not (is_num and math.isfinite(v) and lo <= v <= hi):
+            raise InputError(f"{where} must be a number" + (f" of seconds from {lo:g} to {hi:g}" if meta["bounds"]
+                                                            else "") + f", got {v!r}")
+        return float(v)
+    inf_ok = meta["inf_ok"]
+    if not (is_num and (math.isfinite(v) or (inf_ok and v > 0))):
+        raise InputError(f"{where} must be a number{' (or inf)' if inf_ok else ''}, got {v!r}")
+    if math.isfinite(v) and not lo <= v <= hi:
+        raise InputError(f"{where} must be from {lo:g} to {hi:g} (the documented bound), got {v!r}")
+    return float(v)
 
 
 def parse_spares(text, base_dir: Path | None = None, where: str = "--spares"):

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import Limits
+from ..settings import Limits
 
 __all__ = ["StageMotion", "straight", "transit_time_s"]
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, point_segment_distance, segment_pairs_within
-from ..params import Limits
+from ..settings import Limits
 from .base import StageMotion, transit_time_s
 from .paper import paper_rising_numbers
 

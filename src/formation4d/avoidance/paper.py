@@ -45,7 +45,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import segment_pairs_within
-from ..params import Limits
+from ..settings import Limits
 from ..timeline import to_grid
 from .base import StageMotion, transit_time_s
 

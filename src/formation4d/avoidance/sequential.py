@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import UnsafePlanError
 from ..geometry import point_segment_distance
-from ..params import Limits
+from ..settings import Limits
 from .base import StageMotion
 
 __all__ = ["sequential", "MAX_SEQUENTIAL_N"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import MISSING
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +14,12 @@ from ..assignment import COSTS
 from ..avoidance import METHODS, STRATEGIES
 from ..errors import InputError
 from ..formations import from_csv
-from ..scenario import LIMIT_BOUNDS, load_scenario, parse_spares
+from ..scenario import load_scenario, parse_spares
+from ..settings import setting_fields
+from ..timelaw import PROFILES
 
-__all__ = ["Parser", "positive_number", "positive_or_inf", "whole_number", "parse_origin", "add_limits", "add_planner", "add_outputs", "add_inputs", "bounded", "BOUNDS",
+__all__ = ["Parser", "positive_number", "whole_number", "parse_origin", "add_limits", "add_planner",
+           "add_outputs", "add_inputs", "add_setting", "bounded", "finite_number", "CHOICES", "LIMIT_FLAGS",
            "resolve_settings", "load_inputs"]
 
 
@@ -83,24 +87,10 @@ def non_negative(text: str) -> float:
     return v
 
 
-def positive_or_inf(text: str) -> float:
-    """argparse type: a positive number, ``inf`` allowed (no limit)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or inf, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number or inf, got {text!r}")
-    return v
-
-
-BOUNDS = LIMIT_BOUNDS
-"""The documented bounds of the limits (:data:`formation4d.scenario.LIMIT_BOUNDS`)."""
-
-
-def bounded(key: str, inf_ok: bool = False):
-    """argparse type: a number within :data:`BOUNDS` ``[key]`` (``inf`` too if ``inf_ok``)."""
-    lo, hi = BOUNDS[key]
+def bounded(name: str, inf_ok: bool = False):
+    """argparse type: a number within the documented bounds of the setting ``name`` (its field in
+    :mod:`formation4d.settings`; ``inf`` too if ``inf_ok``). A lower bound of 0 admits 0."""
+    lo, hi = setting_fields()[name][1].metadata["bounds"]
 
     def parse(text: str) -> float:
         try:
@@ -109,7 +99,9 @@ def bounded(key: str, inf_ok: bool = False):
             raise argparse.ArgumentTypeError(f"expected a number{' or inf' if inf_ok else ''}, got {text!r}") from None
         if inf_ok and v == float("inf"):
             return v
-        if not v > 0:
+        if lo == 0 and not v >= 0:
+            raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+        if lo > 0 and not v > 0:
             raise argparse.ArgumentTypeError(f"expected a positive number{' or inf' if inf_ok else ''}, got {text!r}")
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"expected a number from {lo:g} to {hi:g} (the documented bound"
@@ -117,6 +109,56 @@ def bounded(key: str, inf_ok: bool = False):
         return v
 
     return parse
+
+
+def finite_number(text: str) -> float:
+    """argparse type: a finite number (any sign)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+CHOICES = {"method": sorted(METHODS), "strategy": tuple(STRATEGIES), "cost": COSTS, "profile": PROFILES}
+"""The names a planner choice may take: its registry's keys (the settings define the choice, the registries the
+names)."""
+
+LIMIT_FLAGS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "accel_mps2", "climb_accel_mps2",
+               "vertical_safe_distance_m", "jerk_mps3")
+"""The settings ``verify`` checks (and ``compare-methods`` takes): the limits a motion is held to."""
+
+
+def _default_text(value) -> str:
+    return "none" if value is None else f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def add_setting(p, name: str, checking: bool = False, required: bool = False, help: str | None = None):
+    """The option of the setting ``name``, from its definition (:mod:`formation4d.settings`): its flag, type
+    (bounds, choices), metavar and help (the default named from the field). No argparse default: a flag not given
+    is None, so a scenario file's value or the setting's default applies (:func:`resolve_settings`).
+    ``checking`` (verify) words the default as "not checked unless given"."""
+    f = setting_fields()[name][1]
+    meta = f.metadata
+    kind = meta["kind"]
+    kw = {"dest": name, "required": required}
+    if kind == "choice":
+        kw["choices"] = CHOICES[name]
+    elif kind == "spares":
+        kw["type"] = spares_arg
+    elif meta["bounds"] is not None:
+        kw["type"] = bounded(name, inf_ok=meta["inf_ok"])
+    else:
+        kw["type"] = finite_number
+    if meta["metavar"]:
+        kw["metavar"] = meta["metavar"]
+    value = None if f.default is MISSING else f.default
+    text = help or meta["help"]
+    kw["help"] = text.format(default="not checked unless given" if checking else f"default {_default_text(value)}",
+                             value=_default_text(value))
+    p.add_argument(meta["flag"], **kw)
 
 
 def whole_number(minimum: int, what: str):
@@ -148,59 +190,23 @@ def parse_origin(text: str) -> tuple[float, float, float]:
 
 
 def add_limits(p, required_safe=False, checking=False):
-    """The limit flags; ``checking`` (verify) words them as limits to check, with no defaults applied."""
-    p.add_argument("--safe-distance", type=bounded("safe_distance_m"), required=required_safe, metavar="M",
-                   help="safe distance between UAVs, metres (" + ("required" if required_safe else
-                        "required for formation CSV inputs; a scenario .toml may set [limits] safe_distance_m")
-                        + ")")
-    dflt = (lambda v: "not checked unless given") if checking else (lambda v: f"default {v}")
-    p.add_argument("--speed", type=bounded("speed_mps"), metavar="V", help=f"horizontal speed limit, m/s ({dflt(5)})")
-    p.add_argument("--climb-speed", type=bounded("climb_speed_mps"), metavar="VZ",
-                   help=f"vertical speed limit, m/s ({dflt(2.5)})")
-    p.add_argument("--accel", type=bounded("accel_mps2", inf_ok=True), metavar="A",
-                   help=f"horizontal acceleration limit, m/s^2 ({dflt(3)}); inf = the idealised constant-speed "
-                        "timing (velocity jumps at corners, as in the paper)")
-    p.add_argument("--climb-accel", type=bounded("climb_accel_mps2", inf_ok=True), metavar="AZ",
-                   help=f"vertical acceleration limit, m/s^2 ({dflt(2)})")
-    p.add_argument("--vertical-safe-distance", type=bounded("vertical_safe_distance_m"), metavar="DZ",
-                   help="the safety zone's vertical half-height, metres (downwash: multicopters keep about 3 x the "
-                        "safe distance); two UAVs are separated when (dxy/d)^2 + (dz/DZ)^2 >= 1 (default: the safe "
-                        "distance, a sphere)")
-    p.add_argument("--jerk", type=bounded("jerk_mps3", inf_ok=True), metavar="J",
-                   help="jerk limit, m/s^3, horizontal and vertical each (" + ("not checked unless given" if checking
-                        else "default none: trapezoidal speed profiles; with it, S-curves") + ")")
+    """The limit flags (:data:`LIMIT_FLAGS`); ``checking`` (verify) words them as limits to check, with no
+    defaults applied."""
+    for name in LIMIT_FLAGS:
+        if name == "safe_distance_m":
+            add_setting(p, name, required=required_safe, help="safe distance between UAVs, metres (" + (
+                "required" if required_safe else "required for formation CSV inputs; a scenario .toml may set "
+                "[limits] safe_distance_m") + ")")
+        else:
+            add_setting(p, name, checking=checking)
 
 
 def add_planner(p):
+    """Every setting that has a flag: the limits, then the planner's and the show's."""
     add_limits(p)
-    p.add_argument("--method", choices=sorted(METHODS),
-                   help="avoidance method: layers (exact 4D, fewest layers), paper (Zhang et al. 2022), straight "
-                        "(no avoidance); default: the scenario's, else layers")
-    p.add_argument("--strategy", choices=tuple(STRATEGIES),
-                   help="for --method layers: altitude layers (default; falls back to the others where no layering "
-                        "exists), offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, "
-                        "the shorter of altitude and stagger)")
-    p.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
-    p.add_argument("--layer-spacing", type=bounded("layer_spacing_m"), metavar="M", help="height between altitude layers (default: the safe distance)")
-    p.add_argument("--hold", type=non_negative, metavar="S", dest="hold_s",
-                   help="hold every formation S seconds once formed, before the next transition (default 0; "
-                        "hold_s per formation in a scenario file)")
-    p.add_argument("--spares", type=spares_arg, metavar="home|land|hold|park:FILE.csv",
-                   help="where UAVs go while a formation has fewer slots than the fleet: home (default: back to the "
-                        "spot each took off from), land (descend to --ground-z below where they are), hold (stay "
-                        "put) or park:FILE.csv (parking positions x,y,z)")
-    p.add_argument("--ground-z", type=float, metavar="Z", dest="ground_z_m",
-                   help="ground height spares land at, metres (default 0)")
-    p.add_argument("--profile", choices=("shared", "mission"),
-                   help="time-law profile: shared (default; one speed profile per phase for every UAV, keeps the "
-                        "verified relative paths) or mission (each UAV flies its leg at the full limits and waits at "
-                        "its end, as a waypoint mission does; falls back to shared where it does not verify)")
-    p.add_argument("--position-error-m", type=non_negative, metavar="E",
-                   help="plan the UAVs at least safe distance + 2E apart and state it (GPS about 1 m, RTK 0.02-0.05 m, "
-                        "motion capture 0.001-0.01 m; default 0)")
-    p.add_argument("--start-jitter-s", type=non_negative, metavar="J",
-                   help="keep the safe distance when the UAVs' clocks are up to J s apart (missions started by radio: "
-                        "about 0.5; default 0); phases are slowed down until the verifier's bound holds")
+    for name, (_group, f) in setting_fields().items():
+        if f.metadata["flag"] and name not in LIMIT_FLAGS:
+            add_setting(p, name)
 
 
 def add_inputs(p):
@@ -228,18 +234,13 @@ def add_outputs(p, figures_default: bool, out_default: str | None = None):
 
 
 def resolve_settings(args, scenario_settings: dict) -> dict:
-    """CLI flags override the scenario file, which overrides the defaults."""
+    """The settings given, by name: CLI flags override the scenario file (whose own keys, such as
+    ``formation_holds``, pass through); what neither gives is left to the settings' defaults."""
     s = dict(scenario_settings)
-    for key, attr in (("safe_distance_m", "safe_distance"), ("speed_mps", "speed"), ("climb_speed_mps", "climb_speed"),
-                      ("accel_mps2", "accel"), ("climb_accel_mps2", "climb_accel"), ("jerk_mps3", "jerk"),
-                      ("vertical_safe_distance_m", "vertical_safe_distance"),
-                      ("layer_spacing_m", "layer_spacing"), ("method", "method"), ("cost", "cost"),
-                      ("strategy", "strategy"), ("profile", "profile"), ("position_error_m", "position_error_m"),
-                      ("hold_s", "hold_s"), ("spares", "spares"), ("ground_z_m", "ground_z_m"),
-                      ("start_jitter_s", "start_jitter_s")):
-        v = getattr(args, attr, None)
+    for name in setting_fields():
+        v = getattr(args, name, None)
         if v is not None:
-            s[key] = v
+            s[name] = v
     # an infinite acceleration limit alone means the idealised timing: the other one follows
     inf = float("inf")
     for one, other in (("accel_mps2", "climb_accel_mps2"), ("climb_accel_mps2", "accel_mps2")):

@@ -6,9 +6,9 @@ import csv
 import io
 from pathlib import Path
 
-from ..assignment import COSTS
 from ..files import write_outputs
-from .args import add_limits, load_inputs, positive_number, resolve_settings
+from ..settings import resolve
+from .args import add_limits, add_setting, load_inputs, resolve_settings
 
 __all__ = ["add_parser", "cmd_compare_methods", "method_table"]
 
@@ -17,8 +17,8 @@ def add_parser(subparsers):
     c = subparsers.add_parser("compare-methods", help="compare paper, layers and stagger on the same inputs (table + CSV)")
     c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
     add_limits(c)
-    c.add_argument("--cost", choices=COSTS, help="assignment cost (default: the scenario's, else squared)")
-    c.add_argument("--layer-spacing", type=positive_number, metavar="M", help="height between altitude layers")
+    add_setting(c, "cost")
+    add_setting(c, "layer_spacing_m")
     c.add_argument("--out", required=True, metavar="DIR", help="writes DIR/method_comparison.csv and .md")
     c.set_defaults(func=cmd_compare_methods)
     return c
@@ -48,11 +48,8 @@ def cmd_compare_methods(args) -> int:
     from ..compare import MethodStageRow, compare_methods
 
     forms, names, settings, _, _ = load_inputs(args.inputs)
-    settings = resolve_settings(args, settings)
-    limits = {k: settings[k] for k in ("speed_mps", "climb_speed_mps", "layer_spacing_m", "accel_mps2",
-                                       "climb_accel_mps2", "jerk_mps3", "vertical_safe_distance_m") if k in settings}
-    rows = compare_methods(forms, settings["safe_distance_m"], cost=settings.get("cost", "squared"), names=names,
-                           **limits)
+    s = resolve(**{k: v for k, v in resolve_settings(args, settings).items() if k != "formation_holds"})
+    rows = compare_methods(forms, s.limits, cost=s.planner.cost, names=names)
     print(method_table(rows), end="")
     fields = list(MethodStageRow.__dataclass_fields__)
     buf = io.StringIO()

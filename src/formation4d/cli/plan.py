@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ..errors import UnsafePlanError, require_modules
 from ..files import (PLAN_OUTPUTS, check_out_dir, time_law, plan_json, segments_csv, trajectories_csv, uav_label, waypoint_table_csv,
                      write_outputs)
 from ..formations import check_formation
-from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
+from ..settings import resolve
 from ..plan import plan
 from ..scenario import formation_holds
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
@@ -104,33 +105,26 @@ def _print_stage_table(pl, names):
 
 
 def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
+    """Plan ``forms`` with ``settings`` (the settings given, by name: :func:`.args.resolve_settings`), verify,
+    write the plan folder ``args.out`` (and the figures and exports asked for), print the stage table."""
     out = check_out_dir(Path(args.out))  # an existing file or an unwritable place: exit 2 before planning
+    given = {k: v for k, v in settings.items() if k != "formation_holds"}
+    s = resolve(**{**given, "hold_s": formation_holds(settings, len(forms))})  # bad settings: exit 2 here
     n = len(forms[0])
     for k, f in enumerate(forms):  # all input checks before any planning or writing (later ones: any slot count)
-        check_formation(f, n if k == 0 else None, settings["safe_distance_m"], names[k])
+        check_formation(f, n if k == 0 else None, s.limits.safe_distance_m, names[k])
     writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
     if getattr(args, "export", None) and "profile" not in settings:
         from ..export import parse_formats
 
         if {"plan", "wpl"} & set(parse_formats(args.export)):  # missions fly the mission profile: verify that
-            settings = {**settings, "profile": "mission"}
+            s = replace(s, planner=replace(s.planner, profile="mission"))
             print("note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
                   "the limits, then waits), the motion the missions make the vehicles fly")
     t0 = time.perf_counter()
     progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
     try:
-        pl = plan(forms, settings["safe_distance_m"], speed_mps=settings.get("speed_mps", 5.0),
-                  climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "layers"),
-                  cost=settings.get("cost", "squared"), layer_spacing_m=settings.get("layer_spacing_m"),
-                  strategy=settings.get("strategy"), names=names, progress=progress,
-                  accel_mps2=settings.get("accel_mps2", DEFAULT_ACCEL_MPS2),
-                  climb_accel_mps2=settings.get("climb_accel_mps2", DEFAULT_CLIMB_ACCEL_MPS2),
-                  jerk_mps3=settings.get("jerk_mps3"), profile=settings.get("profile", "shared"),
-                  position_error_m=settings.get("position_error_m", 0.0),
-                  start_jitter_s=settings.get("start_jitter_s", 0.0),
-                  vertical_safe_distance_m=settings.get("vertical_safe_distance_m"),
-                  hold_s=formation_holds(settings, len(forms)), spares=settings.get("spares", "land"),
-                  ground_z_m=settings.get("ground_z_m", 0.0))
+        pl = plan(forms, s.limits, s.margins, s.show, s.planner, names=names, progress=progress)
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
             write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),

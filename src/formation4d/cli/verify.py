@@ -36,19 +36,19 @@ def cmd_verify(args) -> int:
     if _is_segments(args.trajectories):
         traj = read_segments(args.trajectories)
         forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
-        report = verify_trajectory(traj, args.safe_distance, formations=forms, speed_mps=args.speed,
-                                   climb_speed_mps=args.climb_speed, accel_mps2=args.accel,
-                                   climb_accel_mps2=args.climb_accel, jerk_mps3=args.jerk,
-                                   vertical_safe_distance_m=args.vertical_safe_distance)
+        report = verify_trajectory(traj, args.safe_distance_m, formations=forms, speed_mps=args.speed_mps,
+                                   climb_speed_mps=args.climb_speed_mps, accel_mps2=args.accel_mps2,
+                                   climb_accel_mps2=args.climb_accel_mps2, jerk_mps3=args.jerk_mps3,
+                                   vertical_safe_distance_m=args.vertical_safe_distance_m)
     else:
-        if args.accel is not None or args.climb_accel is not None or args.jerk is not None:
+        if args.accel_mps2 is not None or args.climb_accel_mps2 is not None or args.jerk_mps3 is not None:
             raise InputError(f"{args.trajectories}: acceleration and jerk limits are checked on segments.csv "
                              "(the exact motion), not on straight lines between rows")
         wps = read_trajectories(args.trajectories)
         forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
-        report = verify_waypoints([w[0] for w in wps], [w[1] for w in wps], args.safe_distance, formations=forms,
-                                  speed_mps=args.speed, climb_speed_mps=args.climb_speed,
-                                  vertical_safe_distance_m=args.vertical_safe_distance)
+        report = verify_waypoints([w[0] for w in wps], [w[1] for w in wps], args.safe_distance_m, formations=forms,
+                                  speed_mps=args.speed_mps, climb_speed_mps=args.climb_speed_mps,
+                                  vertical_safe_distance_m=args.vertical_safe_distance_m)
     print(report.summary())
     print("VERIFIED" if report.ok else "FAILED")
     return 0 if report.ok else 1

@@ -54,17 +54,17 @@ def parse_formats(text) -> tuple:
 
 
 def _plan_limits(scenario: dict):
-    """The plan's limits from plan.json's scenario echo (None when it does not say: firmware defaults)."""
-    from ..params import Limits
+    """The plan's limits from plan.json's scenario echo (:func:`formation4d.settings.from_echo`; None when it
+    does not say, or the plan is idealised: firmware defaults)."""
+    from ..settings import from_echo
 
+    if scenario.get("speed_mps") is None or scenario.get("climb_speed_mps") is None:  # it does not say
+        return None
     try:
-        acc = scenario.get("accel_mps2")
-        return Limits(float(scenario["safe_distance_m"]), float(scenario["speed_mps"]),
-                      float(scenario["climb_speed_mps"]), accel_mps2=float(acc),
-                      climb_accel_mps2=float(scenario["climb_accel_mps2"]),
-                      jerk_mps3=None if scenario.get("jerk_mps3") is None else float(scenario["jerk_mps3"]))
+        limits = from_echo(scenario).limits
     except (KeyError, TypeError, ValueError, InputError):
         return None
+    return limits if limits.smooth else None
 
 
 def _leg_peaks(traj, rest, samples: int = 64):

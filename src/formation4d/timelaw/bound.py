@@ -21,7 +21,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 from scipy.spatial import cKDTree
 
-from ..params import Limits
+from ..settings import Limits
 from .profiles import rest_to_rest_time
 
 __all__ = ["MakespanBound", "makespan_bound", "rest_to_rest_times", "EXACT_MAX_N"]

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import Limits
+from ..settings import Limits
 from ..trajectory import Trajectory, from_segments
 from .profiles import Profile
 from .smooth import phase_limits

@@ -37,7 +37,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..params import Limits
+from ..settings import Limits
 from ..trajectory import Trajectory, from_segments
 from .profiles import rest_to_rest
 
