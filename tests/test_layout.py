@@ -211,3 +211,32 @@ def test_every_command_lives_in_cli():
     listed = {c.__name__ for c in COMMANDS}
     assert listed == {m for m in defining if _part(m) == "cli"}, (
         f"formation4d.cli.COMMANDS lists {sorted(listed)}, the command modules are {sorted(defining)}")
+
+
+MAX_PARAMETERS = 8
+"""No function takes more than this many named parameters (a ``**overrides`` catch-all that
+:func:`formation4d.settings.resolve` puts onto the setting groups aside): settings travel as objects."""
+OVER_THE_LIMIT = {
+    "formation4d.assignment.sparse": {"_rect_duals", "_rect_solve_and_price", "_rect_column_generation"},
+    "formation4d.avoidance.layers": {"_hybrid_at", "hybrid_clearance"},
+    "formation4d.export": {"_check_flown"},
+    "formation4d.export.mission": {"flown_mission"},
+    "formation4d.verify": {"verify_trajectory"},
+}
+"""Functions still over the limit, in modules other rooms are rebuilding (issue 21); none may join them."""
+
+
+def test_no_function_takes_more_than_eight_parameters():
+    """Outside the command line's argument plumbing (``cli/``)."""
+    bad = []
+    for name, (path, _) in _MODULES.items():
+        if _part(name) == "cli":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                a = node.args
+                count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + (a.vararg is not None)
+                fn = getattr(node, "name", "<lambda>")
+                if count > MAX_PARAMETERS and fn not in OVER_THE_LIMIT.get(name, ()):
+                    bad.append(f"  {_path(name)}:{node.lineno}: {fn} takes {count} parameters")
+    assert not bad, f"functions with more than {MAX_PARAMETERS} parameters:\n" + "\n".join(bad)

@@ -327,7 +327,8 @@ def _context(formations, s: Settings, names, prefix) -> _Context:
     if len(show.lost_uavs):
         idx = np.asarray(show.lost_uavs, dtype=np.int64)
         if idx.min() < 0 or idx.max() >= n:
-            raise InputError(f"lost UAVs must be numbered 1..{n}, got {int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1}")
+            bad = int(idx.max()) + 1 if idx.max() >= n else int(idx.min()) + 1
+            raise InputError(f"lost UAVs must be numbered 1..{n}, got {bad}")
         k = show.lost_after_formation
         if k is None or not 0 <= k < len(formations) - 1:
             raise InputError(f"lost UAVs need the formation they are lost at: 0..{len(formations) - 2}, got {k!r}")
@@ -427,7 +428,8 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, progress) -> _Stages:
         try:
             motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
-            raise UnsafePlanError(f"no safe plan with method {ctx.settings.planner.method!r}: stage {k}: {exc}") from None
+            method = ctx.settings.planner.method
+            raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
         capt = (cost == "squared" and a.optimal and len(goals_all) == n
                 and capt_guarantee(current, goals_all, planned.safe_distance_m))
@@ -552,7 +554,8 @@ def _stage_goals(ctx: _Context, current, slots, a, name: str, lost):
             goals[u] = current[u] if alt == "hold" else np.append(current[u, :2], ground_z)
             continue
         who = lambda w: (f"lost UAV {w + 1} (landing)" if lost[w] else  # noqa: E731
-                         f"spare UAV {w + 1} ({policy})" if not used[w] else f"UAV {w + 1} at slot {a.slot_of_uav[w] + 1}")
+                         f"spare UAV {w + 1} ({policy})" if not used[w] else
+                         f"UAV {w + 1} at slot {a.slot_of_uav[w] + 1}")
         raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
                          f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)")
     return goals

@@ -266,7 +266,8 @@ def _holds(doc: dict) -> list:
     return [float((doc["scenario"].get("holds_s") or [0.0])[0])] + [float(st["hold_s"]) for st in doc["stages"]]
 
 
-def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float, where: str = "DIR") -> tuple[Plan, Braking | None]:
+def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float,
+                   where: str = "DIR") -> tuple[Plan, Braking | None]:
     """The plan whose ``plan.json`` is ``doc`` and ``segments.csv`` motion ``traj``, with ``lost_uavs``
     (0-based) lost at the instant ``t_s`` of its mission clock. Returns ``(plan, braking)``.
 
@@ -294,7 +295,8 @@ def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float, where: st
         before = rest[rest <= t_cut + 1e-9]
         ra, rb = float(before.max()), float(rest[rest > t_cut + 1e-9].min())
     except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{where}: plan.json does not give stage {k}'s rest instants around {t_s:g} s ({exc})") from None
+        raise InputError(f"{where}: plan.json does not give stage {k}'s rest instants around {t_s:g} s "
+                         f"({exc})") from None
     moves = (traj.positions_at([rb]) - traj.positions_at([ra]))[:, 0]
     vel, acc = state[:, 1], 2 * state[:, 2]
     if abs(t_cut - ra) <= 1e-9 * max(1.0, t_cut):  # at a phase boundary: everyone at rest

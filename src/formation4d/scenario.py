@@ -154,7 +154,8 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
         if not (isinstance(origin, list) and len(origin) in (2, 3)
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin)
                 and -90 <= origin[0] <= 90 and -180 <= origin[1] <= 180):
-            raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], got {origin!r}")
+            raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], "
+                             f"got {origin!r}")
         origin = tuple(float(v) for v in origin) + ((0.0,) if len(origin) == 2 else ())
     if any(h is not None for h in holds):
         settings["formation_holds"] = holds

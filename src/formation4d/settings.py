@@ -41,18 +41,23 @@ MAX_HOLD_S = 86400.0
 """The longest hold (a day)."""
 
 
-def _setting(default=MISSING, *, unit: str | None, help: str, flag: str | None = None, metavar: str | None = None,
-             toml: str | None = None, bounds: tuple | None = None, inf_ok: bool = False, kind: str = "number",
-             echo_key: str | None = None, to_json=None, from_json=None):
-    """A dataclass field that is a setting. ``help`` may name ``{default}`` ("default 5") and ``{value}`` ("5");
-    ``flag`` is its command-line option (None: API only), ``toml`` its scenario table (``limits`` or
-    ``planner``; None: not in scenario files); ``bounds`` (lo, hi), inclusive, are the documented bounds the CLI
-    and the scenario files check (``inf`` allowed too when ``inf_ok``); ``kind`` is ``number``, ``choice``,
-    ``spares``, ``holds`` or ``api``. ``plan.json`` echoes it under ``echo_key`` (the field's name) as
-    ``to_json(value, group)`` (the value; ``inf`` as null) and reads it back with ``from_json(json, echo)``."""
-    meta = dict(unit=unit, help=help, flag=flag, metavar=metavar, toml=toml, bounds=bounds, inf_ok=inf_ok,
-                kind=kind, echo_key=echo_key, to_json=to_json, from_json=from_json)
-    return field(default=default, metadata=meta)
+_META = dict(unit=None, help="", flag=None, metavar=None, toml=None, bounds=None, inf_ok=False, kind="number",
+             echo_key=None, to_json=None, from_json=None)
+"""What a setting's definition states, with the defaults of those statements (:func:`_setting`)."""
+
+
+def _setting(default=MISSING, **meta):
+    """A dataclass field that is a setting, ``meta`` stating (keys of :data:`_META`): its ``unit``; its ``help``,
+    which may name ``{default}`` ("default 5") and ``{value}`` ("5"); its command-line option ``flag`` (None: API
+    only) and ``metavar``; its scenario table ``toml`` (``limits`` or ``planner``; None: not in scenario files);
+    its documented ``bounds`` (lo, hi), inclusive, which the CLI and the scenario files check (``inf`` allowed too
+    when ``inf_ok``); its ``kind`` (``number``, ``choice``, ``spares``, ``holds`` or ``api``). ``plan.json``
+    echoes it under ``echo_key`` (the field's name) as ``to_json(value, group)`` (the value; ``inf`` as null) and
+    reads it back with ``from_json(json, echo)``."""
+    unknown = set(meta) - set(_META)
+    if unknown or "unit" not in meta or "help" not in meta:
+        raise TypeError(f"a setting states its unit and help, and only {', '.join(_META)}; got {sorted(meta)}")
+    return field(default=default, metadata={**_META, **meta})
 
 
 def _inf_as_null(v, _group):
@@ -301,7 +306,8 @@ class Show:
             try:
                 object.__setattr__(self, "hold_s", tuple(float(x) for x in h))
             except (TypeError, ValueError):
-                raise InputError(f"hold_s: expected seconds or one number of seconds per formation, got {h!r}") from None
+                raise InputError(f"hold_s: expected seconds or one number of seconds per formation, "
+                                 f"got {h!r}") from None
         s = self.spares
         if isinstance(s, str) and s in ("home", "land", "hold"):
             pass
@@ -360,7 +366,7 @@ class Planner:
     """The assignment's cost: ``squared`` (sum of squared distances) or ``distance``."""
     profile: str = _setting(
         "shared", unit=None, flag="--profile", toml="planner", kind="choice",
-        help="time-law profile: shared (default; one speed profile per phase for every UAV, keeps the verified "
+        help="time-law profile ({default}): shared (one speed profile per phase for every UAV, keeps the verified "
              "relative paths) or mission (each UAV flies its leg at the full limits and waits at its end, as a "
              "waypoint mission does; falls back to shared where it does not verify)")
     """``shared`` (one profile per phase for every UAV) or ``mission`` (each UAV at its own limits, then waits).

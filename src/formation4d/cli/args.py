@@ -65,15 +65,25 @@ def add_start_time(p):
                         "formation on the GPS clock; PX4 has no time-of-day wait)")
 
 
-def seconds(text: str) -> float:
-    """argparse type: a finite number of seconds (any sign; the command checks its range)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
-    return v
+def _finite(what: str):
+    """argparse type: a finite number (any sign); ``what`` words the messages ("seconds", "a number")."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(v):
+            finite = "a finite number" + ("" if what.startswith("a ") else f" of {what}")
+            raise argparse.ArgumentTypeError(f"expected {finite}, got {text!r}")
+        return v
+
+    return parse
+
+
+seconds = _finite("seconds")
+"""argparse type: a finite number of seconds (any sign; the command checks its range)."""
+finite_number = _finite("a number")
+"""argparse type: a finite number (any sign)."""
 
 
 def non_negative(text: str) -> float:
@@ -109,17 +119,6 @@ def bounded(name: str, inf_ok: bool = False):
         return v
 
     return parse
-
-
-def finite_number(text: str) -> float:
-    """argparse type: a finite number (any sign)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
 
 
 CHOICES = {"method": sorted(METHODS), "strategy": tuple(STRATEGIES), "cost": COSTS, "profile": PROFILES}
@@ -185,7 +184,8 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     if len(vals) not in (2, 3) or not all(np.isfinite(vals)):
         raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] in degrees (and metres), got {text!r}")
     if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
-        raise argparse.ArgumentTypeError(f"latitude must be within [-90, 90] and longitude within [-180, 180], got {text!r}")
+        raise argparse.ArgumentTypeError(f"latitude must be within [-90, 90] and longitude within [-180, 180], "
+                                         f"got {text!r}")
     return (vals[0], vals[1], vals[2] if len(vals) == 3 else 0.0)
 
 
@@ -228,8 +228,10 @@ def add_outputs(p, figures_default: bool, out_default: str | None = None):
     else:
         p.add_argument("--figures", action="store_true", help="also write DIR/figures/*.png and DIR/view.html")
     p.add_argument("--export", metavar="FORMATS", help="also export (plan,wpl,kml,skybrush,csv or all) into DIR/export")
-    p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame for --export")
-    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4", help="autopilot for .plan/.waypoints (default px4)")
+    p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]",
+                   help="geodetic origin of the local frame for --export")
+    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot for .plan/.waypoints (default px4)")
     add_start_time(p)
 
 

@@ -14,7 +14,8 @@ __all__ = ["add_parser", "cmd_compare_methods", "method_table"]
 
 
 def add_parser(subparsers):
-    c = subparsers.add_parser("compare-methods", help="compare paper, layers and stagger on the same inputs (table + CSV)")
+    c = subparsers.add_parser("compare-methods",
+                              help="compare paper, layers and stagger on the same inputs (table + CSV)")
     c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
     add_limits(c)
     add_setting(c, "cost")
@@ -57,5 +58,6 @@ def cmd_compare_methods(args) -> int:
     writer.writerow(fields)
     for r in rows:
         writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in (getattr(r, f) for f in fields)])
-    write_outputs(Path(args.out), {"method_comparison.csv": buf.getvalue(), "method_comparison.md": method_table(rows, "md")})
+    write_outputs(Path(args.out), {"method_comparison.csv": buf.getvalue(),
+                                   "method_comparison.md": method_table(rows, "md")})
     return 0

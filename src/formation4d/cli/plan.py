@@ -9,12 +9,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import UnsafePlanError, require_modules
-from ..files import (PLAN_OUTPUTS, check_out_dir, time_law, plan_json, segments_csv, trajectories_csv, uav_label, waypoint_table_csv,
-                     write_outputs)
+from ..files import (PLAN_OUTPUTS, check_out_dir, plan_json, segments_csv, time_law, trajectories_csv, uav_label,
+                     waypoint_table_csv, write_outputs)
 from ..formations import check_formation
-from ..settings import resolve
 from ..plan import plan
 from ..scenario import formation_holds
+from ..settings import resolve
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]

@@ -2,7 +2,8 @@
 formation K -- unchanged up to it, then the lost UAVs land below their slots and the rest fly on; or
 ``--at-time T``: lost at an instant of DIR's mission clock, every UAV braking to rest along its path first.
 
-The arguments and the output only; the re-planning is :mod:`formation4d.replan` (:func:`~formation4d.replan.replan_folder`)."""
+The arguments and the output only; the re-planning is :mod:`formation4d.replan`
+(:func:`~formation4d.replan.replan_folder`)."""
 
 from __future__ import annotations
 
