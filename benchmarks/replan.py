@@ -11,7 +11,7 @@ reports the best and the spread (max - min) of the plan + verify time the comman
 in ...") and of the whole command's wall time (imports, reading DIR, writing the folder included). Beside it,
 in this process, the same re-plan by the old whole-sequence path (``plan()`` on every formation with
 ``lost_uavs`` / ``lost_after_formation``, the prefix re-planned) and by the prefix path
-(:func:`formation4d.cli.replan.replan_plan`, only the stages after K planned, the whole verified).
+(:func:`formation4d.replan.replan_plan`, only the stages after K planned, the whole verified).
 Mid-transition losses: ``formation4d replan DIR --lost 3,17 --at-time T --out NEW`` on the first show, T at 40 %
 of the longest phase of stage 1 and of stage 2 (every UAV brakes to rest, the interrupted stage and the rest are
 re-planned, the whole verified); ``--only-time`` runs just those.
@@ -63,7 +63,7 @@ def run(cmd) -> tuple[float, str]:
 
 def in_process(folder: Path, k: int, runs: int) -> tuple[list, list]:
     """(whole-sequence plan() times, prefix-path times), seconds, for the same re-plan."""
-    from formation4d.cli.replan import replan_kwargs, replan_plan
+    from formation4d.replan import replan_kwargs, replan_plan
     from formation4d.files import read_plan_json, read_segments
     from formation4d.plan import plan
 
