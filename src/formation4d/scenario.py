@@ -1,5 +1,8 @@
 """Scenario files (TOML): formations by shape or CSV, limits and planner settings.
 
+The keys of ``[limits]`` and ``[planner]`` are the settings that :mod:`formation4d.settings` places in those tables,
+checked as their definitions say (``docs/settings.md`` lists them all).
+
 ```toml
 name = "demo"
 [limits]

@@ -28,7 +28,7 @@ from .errors import InputError
 
 __all__ = ["Limits", "Margins", "Show", "Planner", "Settings", "GROUPS", "setting_fields", "resolve", "echo",
            "from_echo", "flat", "DEFAULT_SPEED_MPS", "DEFAULT_CLIMB_SPEED_MPS", "DEFAULT_ACCEL_MPS2",
-           "DEFAULT_CLIMB_ACCEL_MPS2", "SPARE_POLICIES", "MAX_HOLD_S"]
+           "DEFAULT_CLIMB_ACCEL_MPS2", "MAX_HOLD_S"]
 
 DEFAULT_SPEED_MPS = 5.0
 DEFAULT_CLIMB_SPEED_MPS = 2.5
@@ -36,7 +36,6 @@ DEFAULT_ACCEL_MPS2 = 3.0
 """Horizontal acceleration limit: what show planners keep (Skybrush Studio warns above 4 m/s^2)."""
 DEFAULT_CLIMB_ACCEL_MPS2 = 2.0
 """Vertical acceleration limit."""
-SPARE_POLICIES = ("home", "land", "hold", "park")
 MAX_HOLD_S = 86400.0
 """The longest hold (a day)."""
 
