@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..errors import InputError
 from ..files import SEGMENT_HEADER, read_segments, read_trajectories
 from ..formations import check_formation, from_csv
-from ..verify import verify_trajectory, verify_waypoints
+from ..verify import DynamicLimits, verify_trajectory, verify_waypoints
 from .args import add_limits
 
 __all__ = ["add_parser", "cmd_verify"]
@@ -36,10 +36,9 @@ def cmd_verify(args) -> int:
     if _is_segments(args.trajectories):
         traj = read_segments(args.trajectories)
         forms = [check_formation(from_csv(f), None, 0.0, f) for f in args.formation]
-        report = verify_trajectory(traj, args.safe_distance_m, formations=forms, speed_mps=args.speed_mps,
-                                   climb_speed_mps=args.climb_speed_mps, accel_mps2=args.accel_mps2,
-                                   climb_accel_mps2=args.climb_accel_mps2, jerk_mps3=args.jerk_mps3,
-                                   vertical_safe_distance_m=args.vertical_safe_distance_m)
+        limits = DynamicLimits(args.speed_mps, args.climb_speed_mps, args.accel_mps2, args.climb_accel_mps2,
+                               args.jerk_mps3)
+        report = verify_trajectory(traj, args.safe_distance_m, forms, limits, args.vertical_safe_distance_m)
     else:
         if args.accel_mps2 is not None or args.climb_accel_mps2 is not None or args.jerk_mps3 is not None:
             raise InputError(f"{args.trajectories}: acceleration and jerk limits are checked on segments.csv "
