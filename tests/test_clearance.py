@@ -10,7 +10,7 @@ import formation4d as f4d
 from formation4d.avoidance.clearance import band_clearance, transit_band, windowed_layer_clearance
 from formation4d.cli import main
 from formation4d.verify.envelope import EnvelopeCheck, envelope_separation, start_jitter_envelope
-from formation4d.params import Limits
+from formation4d.settings import Limits
 from formation4d.timelaw import rest_to_rest
 from formation4d.timelaw.clearance import hold_at_rests, margin_cost, phase_peak_speeds
 from formation4d.timelaw.smooth import phase_limits, smooth_stage

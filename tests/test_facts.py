@@ -12,7 +12,7 @@ import pytest
 
 from formation4d.missions.facts import ARDUPILOT, PX4, firmware, firmware_params
 from formation4d.missions.replay import params_from_values
-from formation4d.params import Limits
+from formation4d.settings import Limits
 
 
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from ..geometry import point_segment_distance
-from ..params import Limits
+from ..settings import Limits
 from ..timelaw.profiles import rest_to_rest
 from ..timelaw.smooth import phase_limits
 

@@ -37,13 +37,13 @@ and delays together. **auto**: per stage, both; the shorter stage wins, then the
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, point_segment_distance, segment_pairs_within
-from ..params import Limits
+from ..settings import Limits
 from .base import StageMotion, transit_time_s
 from .clearance import transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
@@ -84,7 +84,7 @@ def _straight_conflicts(starts, goals, pairs, safe, band=None):
     same = np.zeros(len(starts), dtype=np.int64)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
-        c0 = _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, band, starts, goals, i, j) < safe - _TOL
+        c0 = _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j) < safe - _TOL
         np.add.at(same, i[c0], 1)
         np.add.at(same, j[c0], 1)
     return same
@@ -102,9 +102,25 @@ def _csr(n, pairs):
 _UNSET = np.iinfo(np.int64).min
 
 
-def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None, band=None):
+@dataclass(frozen=True)
+class _Windowed:
+    """The clocks' band (:mod:`.clearance`) with the stage's starts and goals: what the windowed bound reads."""
+
+    band: object
+    starts: np.ndarray
+    goals: np.ndarray
+
+
+def _windowed(band, starts, goals):
+    return None if band is None else _Windowed(band, starts, goals)
+
+
+def _greedy_layers(order, starts, goals, csr, safe, dh, floor_m=None, band=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
-    (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``."""
+    (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``csr``:
+    the neighbours of every UAV as ``(ptr, nbr)`` (compressed rows)."""
+    ptr, nbr = csr
+    wb = _windowed(band, starts, goals)
     n = len(starts)
     L = np.full(n, _UNSET, dtype=np.int64)
     if floor_m is None:
@@ -123,7 +139,7 @@ def _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, floor_m=None, band=
         for cand in cands:
             if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
                 continue
-            if _clear(A, B, cand, L[nb], dh, band, starts, goals, i, nb).min() >= safe - _TOL:
+            if _clear(A, B, cand, L[nb], dh, wb, i, nb).min() >= safe - _TOL:
                 L[i] = cand
                 break
         else:
@@ -135,18 +151,18 @@ def _valid_layers(L, starts, goals, pairs, safe, dh, band=None):
     if len(pairs) == 0:
         return True
     i, j = pairs[:, 0], pairs[:, 1]
-    return bool(_clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, band, starts, goals, i, j).min()
+    return bool(_clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j).min()
                 >= safe - _TOL)
 
 
-def _clear(A, B, Li, Lj, dh, band, starts, goals, i, j):
-    """The exact layered clearance of pairs (i, j); with a ``band`` (clocks apart, :mod:`.clearance`) also the
-    windowed bound."""
+def _clear(A, B, Li, Lj, dh, wb: _Windowed | None, i, j):
+    """The exact layered clearance of pairs (i, j); with a band (``wb``: clocks apart, :mod:`.clearance`) also
+    the windowed bound."""
     out = layer_clearance(A, B, Li - Lj, dh)
-    if band is None:
+    if wb is None:
         return out
-    si, gi = np.broadcast_to(starts[i], A.shape), np.broadcast_to(goals[i], A.shape)
-    return np.minimum(out, windowed_layer_clearance(si, gi, starts[j], goals[j], Li, Lj, dh, band))
+    si, gi = np.broadcast_to(wb.starts[i], A.shape), np.broadcast_to(wb.goals[i], A.shape)
+    return np.minimum(out, windowed_layer_clearance(si, gi, wb.starts[j], wb.goals[j], Li, Lj, dh, wb.band))
 
 
 def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
@@ -206,7 +222,7 @@ def _layers(starts, goals, limits, band):
               ("longest move first", np.argsort(-move, kind="stable"))]
     best = None
     for name, order in orders:
-        L = _greedy_layers(order, starts, goals, ptr, nbr, safe, dh, band=band)
+        L = _greedy_layers(order, starts, goals, (ptr, nbr), safe, dh, band=band)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
@@ -218,7 +234,7 @@ def _layers(starts, goals, limits, band):
             cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
             best = cand if cand[:2] < best[:2] else best
     if best is None:  # 3D: some vertical order must invert; let UAVs also fly below their straight line
-        L = _greedy_layers(orders[0][1], starts, goals, ptr, nbr, safe, dh, floor_m=limits.min_altitude_m, band=band)
+        L = _greedy_layers(orders[0][1], starts, goals, (ptr, nbr), safe, dh, floor_m=limits.min_altitude_m, band=band)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), orders[0][0] + ", layers below allowed", L)
     if best is None:

@@ -298,7 +298,7 @@ def firmware(name: str, what: str = "firmware") -> Firmware:
 
 
 def firmware_params(name: str, limits=None) -> FirmwareParams:
-    """The firmware's limits: its defaults (``limits`` None) or set to a plan's :class:`~formation4d.params.Limits`.
+    """The firmware's limits: its defaults (``limits`` None) or set to a plan's :class:`~formation4d.settings.Limits`.
 
     Set to a plan: speeds and accelerations equal to the plan's (PX4's ``MPC_XY_VEL_MAX`` at least its default
     12 m/s), the plan's jerk limit -- or, when the plan has none (trapezoids), the largest jerk the firmware

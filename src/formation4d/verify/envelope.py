@@ -36,7 +36,7 @@ library offers it; the distances and the broad phase come from :mod:`formation4d
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -45,7 +45,7 @@ from ..geometry import segment_distance
 from ..trajectory import Trajectory
 
 __all__ = ["TimingEnvelope", "start_jitter_envelope", "flight_envelope", "WindowConflict", "EnvelopeCheck",
-           "envelope_separation", "reachable_polylines"]
+           "envelope_separation", "Refinement", "reachable_polylines"]
 
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
@@ -403,19 +403,35 @@ def _pair_bound(va, vb, ra, rb) -> np.ndarray:
 # ---------------------------------------------------------------- the check
 
 
+@dataclass(frozen=True)
+class Refinement:
+    """How :func:`envelope_separation` cuts time and refines (defaults fit every plan; tests widen ``query_m``)."""
+
+    interval_s: float | None = None
+    """The first cut of real time (default: half the widest window, at most 1 s)."""
+    min_width_s: float = 1e-3
+    """Intervals are not halved below this."""
+    tolerance_m: float = 0.01
+    """Refine until an attained distance is within this of the bound."""
+    query_m: float | None = None
+    """Pairs whose sets stay this far apart are not examined (default 1.25 x the safe distance)."""
+    tol_m: float = 1e-6
+    """Slack of the comparison with the safe distance (round-off)."""
+
+
 def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: TimingEnvelope,
-                        position_error_m: float = 0.0, interval_s: float | None = None,
-                        min_width_s: float = 1e-3, tolerance_m: float = 0.01, query_m: float | None = None,
-                        tol_m: float = 1e-6) -> EnvelopeCheck:
+                        position_error_m: float = 0.0, refine: Refinement = Refinement(), **knobs) -> EnvelopeCheck:
     """Bound the smallest distance any two UAVs of ``traj`` can come to for every timing in ``envelope`` (and
     position errors up to ``position_error_m`` each), and say whether it keeps ``safe_distance_m`` (module
-    docstring). ``interval_s``: the first cut of real time (default: half the widest window, at most 1 s);
-    ``query_m``: pairs whose sets stay this far apart are not examined (default 1.25 x the safe distance);
-    ``tol_m``: slack of the comparison with the safe distance (round-off).
+    docstring). ``refine`` (or its fields as keywords, e.g. ``query_m=``): how time is cut and refined
+    (:class:`Refinement`).
 
     Sound: ``worst_m`` never exceeds the true minimum. Tight: the interval holding the worst bound is halved
     until an attained distance (``attained_m``) is within ``tolerance_m`` of it, or it is ``min_width_s`` short.
     """
+    rf = replace(refine, **knobs) if knobs else refine
+    interval_s, min_width_s, tolerance_m, query_m, tol_m = (rf.interval_s, rf.min_width_s, rf.tolerance_m,
+                                                              rf.query_m, rf.tol_m)
     safe = float(safe_distance_m)
     err2 = 2.0 * float(position_error_m)
     need = safe + err2  # the polylines must be this far apart
@@ -499,7 +515,7 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
         worst = best_ub
     bad = fl < need - tol_m
     fails = (fi[bad], fj[bad], fa[bad], fb[bad], fl[bad], fp[bad])
-    conflicts = _conflicts(*fails, need, tol_m, err2)
+    conflicts = _conflicts(fails, need, tol_m, err2)
     ok = worst >= need - tol_m and not conflicts
     return EnvelopeCheck(safe, float(position_error_m), width, worst - err2 if math.isfinite(worst) else worst,
                          attained_m - err2 if math.isfinite(attained_m) else attained_m,
@@ -507,8 +523,10 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
                          query - err2)
 
 
-def _conflicts(i, j, a, b, lb, proven, need, tol_m, err2):
-    """Failing leaves merged per pair: the span, the worst bound, whether a failure was attained."""
+def _conflicts(fails, need, tol_m, err2):
+    """Failing leaves ``(i, j, a, b, lb, proven)`` merged per pair: the span, the worst bound, whether a failure
+    was attained."""
+    i, j, a, b, lb, proven = fails
     out = []
     if not len(i):
         return ()
