@@ -74,9 +74,10 @@ def test_simulate_writes_its_summary(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith(f"{bare}: no export/px4/missions.json: export the plan first "
                                                     f"(formation4d export {bare} --firmware px4 --format plan,wpl)")
     assert main(["simulate", str(bare)]) == 2  # no --firmware and nothing exported
-    assert capsys.readouterr().err == (f"formation4d: error: {bare}: no exported missions "
-                                       "(export/<firmware>/missions.json): export the plan first (formation4d export "
-                                       f"{bare} --firmware px4|ardupilot --format plan,wpl)\n")
+    assert capsys.readouterr().err == ("formation4d: error: simulate needs --firmware px4|ardupilot and exported "
+                                       f"missions ({bare} has no export/<firmware>/missions.json: formation4d export "
+                                       f"{bare} --format plan,wpl) or --dynamics VEHICLE (fly the trajectories "
+                                       "through vehicle dynamics)\n")
 
 
 def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):

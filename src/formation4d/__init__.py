@@ -7,7 +7,8 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``formations``  -- formation generators (line, circle, triangle, grid, sphere), CSV reading and checks
 * ``geometry``    -- collision judgement: segment and closest-approach distances, the spatial broad phase
 * ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
-* ``params``      -- the physical limits of one mission (``Limits``)
+* ``settings``    -- what a plan is asked, each setting defined once (default, bounds, unit, help, CLI flag, TOML
+  key, ``plan.json`` echo): ``Limits``, ``Margins``, ``Show``, ``Planner``; ``resolve`` puts flat overrides onto them
 * ``errors``      -- the one exception family (``FormationError`` and its exit statuses)
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
@@ -20,16 +21,20 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
     * ``sequential`` -- the last resort: one UAV at a time through a corridor above everyone
+    * ``clearance`` -- the layers' pair test when clocks differ (the band of progress fractions)
 * ``timelaw/``    -- an avoidance method's timed path made smooth and acceleration-limited
     * ``profiles`` -- rest-to-rest profiles (trapezoid; S-curve with a jerk limit)
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
     * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
+    * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
 * ``verify/``     -- the independent exact check of a plan (from its waypoints or its exact motion)
     * ``report`` -- the result types; ``zone`` -- the safety zone's vertical scaling (downwash)
     * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs)
     * ``dynamics`` -- speeds, accelerations, jerk; ``margins`` -- stated position and timing errors
+    * ``envelope`` -- timing envelopes (start jitter, families of flights): separation proven for every timing in
+      them by a windowed segment-to-segment bound
 * ``missions/``   -- PX4 and ArduPilot waypoint missions, pure (no files)
     * ``facts`` -- the firmware facts as one table, each rule cited once (docs/firmware.md for readers)
     * ``geodetic`` -- the local frame placed on the Earth; ``model`` -- how a firmware flies a mission
@@ -43,6 +48,8 @@ Edges -- files, pictures, other tools' formats, the command line:
 * ``files/``      -- reading and writing a plan folder, all or nothing
     * ``formats`` -- ``trajectories.csv``, ``segments.csv``, the waypoint tables; ``plan_file`` -- ``plan.json``
     * ``store`` -- the atomic generation store (manifest, locks, ``write_outputs``)
+* ``replan``      -- a plan folder re-planned around drones lost at a formation or an instant (reads the folder;
+  above ``plan``, below the CLI)
 * ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth, Skybrush, Crazyswarm2 (files only; the
   missions themselves come from ``missions/``)
     * ``source`` -- what the exporters read: rest points, show samples, rows
@@ -50,6 +57,8 @@ Edges -- files, pictures, other tools' formats, the command line:
     * ``crazyswarm`` -- Crazyswarm2 polynomial trajectories per Crazyflie, its fleet file and fly script
     * ``field`` -- the field checklist (``FIELD.md``, ``placement.csv``) written with every mission export
 * ``simulate``    -- exported missions read back from a plan folder and replayed (``missions.replay``)
+* ``dynamics``    -- a plan's exact trajectories flown through multicopter dynamics (rotorpy's model and SE3
+  controller, vectorised): tracking error and flown separation
 * ``plotting/``   -- figures and the interactive view of a plan folder
     * ``data`` -- the folder read back, layer colours, stage routes
     * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)
@@ -63,7 +72,8 @@ API map (each name lives in the module in brackets):
 * formations -- ``line``, ``circle``, ``triangle``, ``grid``, ``sphere``, ``from_csv``  [formations]
 * ``assign(starts, goals, cost) -> Assignment``                                      [assignment]
 * ``segment_distance``, ``closest_approach``                                          [geometry]
-* ``plan(formations, safe_distance_m=..., ...) -> Plan``                              [plan]
+* ``plan(formations, limits, margins, show, planner, **overrides) -> Plan``           [plan]
+* ``Limits``, ``Margins``, ``Show``, ``Planner``, ``Settings``                       [settings]
 * ``verify(plan_or_waypoints, safe_distance_m=..., ...) -> VerificationReport``        [verify]
 * ``load_scenario(path) -> Scenario``, ``demo_scenario()``                            [scenario]
 * errors: ``FormationError`` (base), ``InputError``, ``UnsafePlanError``              [errors]
@@ -75,7 +85,7 @@ from .assignment import Assignment, assign  # noqa: E402
 from .errors import FormationError, InputError, UnsafePlanError  # noqa: E402
 from .formations import circle, from_csv, grid, line, sphere, triangle  # noqa: E402
 from .geometry import closest_approach, segment_distance  # noqa: E402
-from .params import Limits  # noqa: E402
+from .settings import Limits, Margins, Planner, Settings, Show  # noqa: E402
 from .plan import Plan, StagePlan, plan  # noqa: E402
 from .scenario import Scenario, demo_scenario, load_scenario  # noqa: E402
 from .verify import VerificationReport, verify  # noqa: E402
@@ -96,6 +106,10 @@ __all__ = [
     "segment_distance",
     "closest_approach",
     "Limits",
+    "Margins",
+    "Show",
+    "Planner",
+    "Settings",
     "Plan",
     "StagePlan",
     "plan",

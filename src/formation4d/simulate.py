@@ -35,8 +35,9 @@ def pick_firmware(plan_dir, firmware: str | None = None) -> str:
     if len(found) == 1:
         return found[0]
     if not found:
-        raise InputError(f"{plan_dir}: no exported missions (export/<firmware>/missions.json): export the plan first "
-                         f"(formation4d export {plan_dir} --firmware px4|ardupilot --format plan,wpl)")
+        raise InputError(f"simulate needs --firmware px4|ardupilot and exported missions ({plan_dir} has no "
+                         f"export/<firmware>/missions.json: formation4d export {plan_dir} --format plan,wpl) or "
+                         "--dynamics VEHICLE (fly the trajectories through vehicle dynamics)")
     raise InputError(f"{plan_dir}: missions for {' and '.join(found)} were exported: choose one with --firmware "
                      f"{'|'.join(found)}")
 

@@ -12,6 +12,8 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError
 from ..formations import MAX_FILE_BYTES, MAX_UAVS
+from ..settings import echo
+from ..timelaw.clearance import margin_cost
 
 __all__ = ["time_law", "plan_json", "read_plan_json", "check_plan_json"]
 
@@ -48,8 +50,14 @@ def _report_json(report) -> dict:
     }
 
 
-def _finite_or_none(v):
-    return v if math.isfinite(v) else None
+def _with_margin_cost(doc: dict, stages) -> dict:
+    """The report's margins with what the timing margin cost (makespans with and without it, per stage in
+    ``stages[].timing_margin``)."""
+    cost = margin_cost(stages)
+    if cost is not None and doc.get("margins") is not None:
+        doc["margins"].update({"makespan_with_s": cost[0], "makespan_without_s": cost[1], "cost": cost[2]})
+    return doc
+
 
 
 def time_law(limits) -> str:
@@ -90,8 +98,7 @@ def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) 
             "layers_used": m.layers_used,
             "max_rising": int(m.rising.max()) if len(m.rising) else 0,
             "delays_s": m.delays_s.tolist(),
-            "spares": [int(u) + 1 for u in s.assignment.spares
-                       if int(u) + 1 not in (getattr(plan, "settings", {}).get("lost_uavs") or ())],
+            "spares": [int(u) + 1 for u in s.assignment.spares if int(u) not in plan.settings.show.lost_uavs],
             "empty_slots": (s.assignment.empty_slots + 1).tolist(),
             "makespan_s": s.end_time_s - s.start_time_s,
             "formed_at_s": s.end_time_s,
@@ -102,6 +109,10 @@ def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) 
             "makespan_over_bound": (None if s.bound is None or s.bound.bound_s <= 0
                                     else (s.end_time_s - s.start_time_s) / s.bound.bound_s),
             "rest_times_s": list(s.rest_times_s),
+            "timing_margin": None if getattr(s, "unmargined_s", None) is None else {
+                "duration_with_s": s.duration_s, "duration_without_s": s.unmargined_s,
+                "cost_s": s.duration_s - s.unmargined_s, "guard_holds_s": s.guard_s,
+                "slowed_phases": s.slowed_phases},
             "capt_safe": s.capt_safe,
             "assignment_time_s": s.assignment_time_s,
             "avoidance_time_s": s.avoidance_time_s,
@@ -112,25 +123,13 @@ def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) 
         "scenario": {
             "name": scenario_name,
             "n_uavs": plan.n_uavs,
-            "method": plan.method,
-            "cost": plan.cost,
-            "safe_distance_m": lim.safe_distance_m,
-            "speed_mps": lim.speed_mps,
-            "climb_speed_mps": lim.climb_speed_mps,
-            "layer_spacing_m": lim.layer_height_m,
-            "vertical_safe_distance_m": lim.vertical_safe_distance_m,
-            "accel_mps2": _finite_or_none(lim.accel_mps2),
-            "climb_accel_mps2": _finite_or_none(lim.climb_accel_mps2),
-            "jerk_mps3": lim.jerk_mps3,
+            **echo(plan.settings),  # every setting, as formation4d.settings defines it (replan reads it back)
             "time_law": time_law(lim),
-            "profile": plan.profile,
-            **getattr(plan, "settings", {}),
-            "position_error_m": None if plan.margins is None else plan.margins[0],
-            "start_jitter_s": None if plan.margins is None else plan.margins[1],
+            **plan.facts,
             "formations": [{"name": nm, "slots": np.asarray(f).tolist()} for nm, f in zip(names, plan.formations)],
         },
         "stages": stages,
-        "verification": _report_json(plan.report),
+        "verification": _with_margin_cost(_report_json(plan.report), plan.stages),
         "notes": list(plan.notes),
     }
     if origin is not None:

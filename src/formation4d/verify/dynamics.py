@@ -32,7 +32,7 @@ class DynamicLimits:
 
     @classmethod
     def of(cls, limits) -> "DynamicLimits":
-        """The dynamic limits of a plan's :class:`~formation4d.params.Limits` (anything with those fields)."""
+        """The dynamic limits of a plan's :class:`~formation4d.settings.Limits` (anything with those fields)."""
         return cls(limits.speed_mps, limits.climb_speed_mps, limits.accel_mps2, limits.climb_accel_mps2,
                    limits.jerk_mps3)
 
