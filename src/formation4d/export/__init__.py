@@ -37,7 +37,7 @@ from ..missions.geodetic import DEFAULT_ORIGIN, Origin, as_origin, enu_to_geodet
 from ..missions.replay import check_flown, gate_margins
 from ..trajectory import Trajectory
 from .crazyswarm import crazyswarm_files
-from .field import field_md, ground_notes, placement_csv
+from .field import FieldSheet, field_md, ground_notes, placement_csv
 from .fleet_csv import fleet_csv_text
 from .kml import kml_text
 from .qgc_plan import plan_json_text
@@ -210,10 +210,10 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
         if smooth:
             out[f"{md}/missions.json"] = json.dumps({**meta_doc, "warnings": warnings}, indent=1) + "\n"
         out[f"{md}/placement.csv"] = placement_csv(labels, missions, names)
-        out[f"{md}/FIELD.md"] = field_md(
-            firmware, fwp, labels, missions, names, scenario, meta.get("verification", {}), start_time_s,
-            scenario.get("jerk_mps3") is not None, t_end - t_start,
-            f"{firmware}.params" if smooth and fw.params else None, warnings)
+        out[f"{md}/FIELD.md"] = field_md(FieldSheet(
+            firmware, fwp, tuple(labels), tuple(missions), tuple(names), scenario, meta.get("verification", {}),
+            start_time_s, scenario.get("jerk_mps3") is not None, t_end - t_start,
+            f"{firmware}.params" if smooth and fw.params else None, tuple(warnings)))
     if "kml" in formats:
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)

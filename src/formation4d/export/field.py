@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import csv
 import io
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..missions.facts import MAV, MISSION_HEADING_DEG, FirmwareParams
 from ..missions.model import MissionLeg, leg_profiles
 
-__all__ = ["PLACEMENT_HEADER", "placement_csv", "takeoff_s", "ground_notes", "field_md"]
+__all__ = ["PLACEMENT_HEADER", "placement_csv", "takeoff_s", "ground_notes", "FieldSheet", "field_md"]
 
 PLACEMENT_HEADER = ("uav", "mission_plan", "mission_waypoints", "lat_deg", "lon_deg", "rel_alt_m", "heading_deg")
 
@@ -101,9 +103,33 @@ def takeoff_s(height_m: float, fw: FirmwareParams) -> float:
     return float(max((pr.duration_s for pr, _ in leg_profiles(delta, leg, fw)), default=0.0))
 
 
-def field_md(firmware: str, fw: FirmwareParams, labels, missions, files, scenario: dict, verification: dict,
-             start_time_s, jerk_given: bool, duration_s: float, params_file: str | None, warnings=()) -> str:
-    """The checklist text (module docstring for the facts it states); ``warnings`` (:func:`ground_notes`) first."""
+@dataclass(frozen=True)
+class FieldSheet:
+    """What one firmware's checklist is written from."""
+
+    firmware: str
+    fw: FirmwareParams
+    labels: tuple
+    """The UAV labels (``01`` ...)."""
+    missions: tuple
+    files: tuple
+    """Per UAV ``(plan file or "", waypoints file or "")``, relative to ``export/<firmware>/``."""
+    scenario: dict
+    verification: dict
+    start_time_s: float | None
+    jerk_given: bool
+    duration_s: float
+    params_file: str | None
+    warnings: tuple = ()
+    """:func:`ground_notes`, shown first."""
+
+
+def field_md(sheet: FieldSheet) -> str:
+    """The checklist text (module docstring for the facts it states)."""
+    firmware, fw, labels, missions, files = sheet.firmware, sheet.fw, sheet.labels, sheet.missions, sheet.files
+    scenario, verification, start_time_s = sheet.scenario, sheet.verification, sheet.start_time_s
+    jerk_given, duration_s, params_file, warnings = sheet.jerk_given, sheet.duration_s, sheet.params_file, \
+        sheet.warnings
     n = len(missions)
     alts = [_first_waypoint(m)[2] for m in missions]
     climb_s = max(takeoff_s(a, fw) for a in alts) if alts else 0.0
