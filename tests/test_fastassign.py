@@ -92,7 +92,8 @@ def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, solver, mo
     assert r.optimal
     assert r.total_cost == pytest.approx(opt, rel=1e-9)
     assert r.lower_bound <= opt * (1 + 1e-12)
-    assert r.lower_bound == pytest.approx(opt, rel=1e-9)
+    # the certificate holds to 1e-12 of the cost scale (module docstring): an optimum of 0 may get a bound of -1e-12
+    assert r.lower_bound == pytest.approx(opt, rel=1e-9, abs=1e-10)
     assert r.gap == 0.0
     assert all_pairs_swap_stable(a, b, np.asarray(r.slot_of_uav), cost)
     assert r.slot_of_uav.dtype == np.int64 and not r.slot_of_uav.flags.writeable

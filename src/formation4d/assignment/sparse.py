@@ -373,6 +373,15 @@ def _morton_order(P):
     return np.argsort(code, kind="stable")
 
 
+def _centred(sub, full):
+    """The subsample moved so that its centroid is the full cloud's. Every other point of a regular grid in
+    Morton order is the grid's half-density sub-grid shifted by half a spacing; uncorrected, that shift tilts
+    the coarse problem's prices by a linear trend (2 x shift per metre of displacement), and the finer level
+    then starts far from its duals (sum of reduced costs ~60 m^2 per UAV on a 125 x 128 grid flown to a
+    sphere) and needs hundreds of sweeps to re-price."""
+    return sub + (full.mean(axis=0) - sub.mean(axis=0))
+
+
 def _initial_prices(A, B, cost, k, scale, deadline):
     """Column prices from a half-size subsample (recursively), extended by the c-transform.
 
@@ -385,7 +394,7 @@ def _initial_prices(A, B, cost, k, scale, deadline):
     step = int(round(1 / _RATIO))
     ra = _morton_order(A)[::step]
     rb = _morton_order(B)[::step]
-    As, Bs = A[ra], B[rb]
+    As, Bs = _centred(A[ra], A), _centred(B[rb], B)
     ps = _initial_prices(As, Bs, cost, k, scale, deadline)
     st = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale)
     us = st.u
@@ -620,7 +629,7 @@ def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
     else:
         step = int(round(1 / _RATIO))
         ra = _morton_order(A)[::step]
-        As, Bs, dDs = A[ra], B[_morton_order(B)[::step]], dD[ra]
+        As, Bs, dDs = _centred(A[ra], A), _centred(B[_morton_order(B)[::step]], B), dD[ra]
         if len(As) == len(Bs):  # the subsample came out square (its rows' dummy costs do not matter then)
             ps = _initial_prices(As, Bs, cost, k, scale, deadline)
             us = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale).u
