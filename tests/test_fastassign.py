@@ -395,3 +395,47 @@ def test_assign_routes_rectangular_fleets_to_the_sparse_solver(monkeypatch):
     monkeypatch.setattr(dense, "_have_ortools", lambda: False)
     with pytest.raises(InputError, match=r"without lapx and OR-tools"):
         dense.assign(a, b, "squared")
+
+
+def test_coarse_subsample_is_centred_on_the_full_cloud():
+    """A Morton half-subsample of a regular grid is the grid shifted by half a spacing; the coarse level's
+    clouds are moved back onto the full clouds' centroids (that shift tilted the prices and sent a 125 x 128
+    grid -> sphere assignment at 16,000 UAVs past 300 s)."""
+    g = f4d_grid(16000, 3.0, 125)
+    sub = g[fa._morton_order(g)[::2]]
+    assert np.linalg.norm(sub.mean(axis=0) - g.mean(axis=0)) > 1.4  # half a spacing: the bias the fix removes
+    assert np.allclose(fa._centred(sub, g).mean(axis=0), g.mean(axis=0), atol=1e-9)
+
+
+@pytest.mark.parametrize("cols", [25, 40])
+def test_grid_to_floating_sphere_is_exact_with_few_rounds(cols, monkeypatch):
+    """The issue-19 family at small N (a non-square ground grid to a smaller sphere 20 m higher): exact against
+    scipy, certified within 3 rounds at every level of the recursion."""
+    import math
+
+    import formation4d as f4d
+
+    monkeypatch.setattr(fa, "_BASE", 60)
+    rounds = []
+    real = fa._column_generation
+
+    def counted(*a):
+        st = real(*a)
+        rounds.append(st.iterations)
+        return st
+
+    monkeypatch.setattr(fa, "_column_generation", counted)
+    n = 1000
+    a = f4d.grid(n, 3.0, columns=cols)
+    r = 0.95 * math.sqrt(n * 9 / (4 * math.pi))
+    b = f4d.sphere(n, r, altitude_m=r + 30.0)
+    res = assign_fast(a, b, "squared", dense_max=0)
+    assert res.optimal and res.method == "column-generation"
+    assert res.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-9)
+    assert max(rounds) <= 3
+
+
+def f4d_grid(n, spacing, cols):
+    import formation4d as f4d
+
+    return f4d.grid(n, spacing, columns=cols)

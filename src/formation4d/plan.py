@@ -18,6 +18,7 @@ from .assignment import COSTS, Assignment, assign, assignment_from_permutation, 
 from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
+from .progress import emit, reporting, set_stage
 from .params import (DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2, DEFAULT_CLIMB_SPEED_MPS, DEFAULT_SPEED_MPS,
                      Limits)
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -271,9 +272,10 @@ def plan(
     if prefix is not None:  # the kept stages: the slots they fill, their bounds
         occupied += [checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in prefix.stages]
         bounds += [s.bound for s in prefix.stages]
-    solved, occupied, bounds = _plan_stages(checked, scaled, kept, current, occupied, bounds, avoid, method, cost,
-                                            planned, limits, lost, lost_after_formation, ground_z_m, policy,
-                                            parking, names, progress)
+    with reporting(progress):  # the core's steps report through it (formation4d.progress)
+        solved, occupied, bounds = _plan_stages(checked, scaled, kept, current, occupied, bounds, avoid, method,
+                                                cost, planned, limits, lost, lost_after_formation, ground_z_m,
+                                                policy, parking, names, progress)
     notes = []
     for k, *_rest, capt in [(s.index, s.capt_safe) for s in (prefix.stages if prefix else ())] + solved:
         if capt:
@@ -283,8 +285,9 @@ def plan(
                 "(Turpin, Michael & Kumar 2014); verified anyway"
             )
     margin_args = (float(position_error_m), float(start_jitter_s)) if margins else None
-    result = _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix,
-                    profile, margin_args)
+    with reporting(progress):
+        result = _timed(checked, limits, method, strategy, cost, solved, notes, holds, occupied, bounds, prefix,
+                        profile, margin_args)
     if prefix is not None and prefix.interrupted_at_s is not None:
         result = _resumed(result, prefix, kept, holds)
     result = replace(result, settings={
@@ -370,6 +373,8 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
     for k in range(kept + 1, len(checked)):
         goals_all = scaled[k]
         c0 = time.perf_counter()
+        set_stage(k, len(checked) - 1)
+        emit("assignment")
         gone = lost if lost.any() and k > lost_after_formation else np.zeros(n, bool)
         if gone.any():  # the lost UAVs take no slot, nor does any slot their landing spots block
             active = np.flatnonzero(~gone)
@@ -387,6 +392,7 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
         goals = _stage_goals(current, goals_all, a, policy, parking, ground_z_m * zk, cost,
                              planned.safe_distance_m, names[k], scaled[0], gone)
         c1 = time.perf_counter()
+        emit("avoidance")
         try:
             motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
@@ -401,8 +407,8 @@ def _plan_stages(checked, scaled, kept: int, current, occupied, bounds, avoid, m
         occupied.append(checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
         bounds.append(_bound(solved[-1][3], checked[k], solved[-1][4], limits))  # once: every time law reuses it
         current = goals
-        if progress:
-            progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
+        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), "
+                             f"{motion.duration_s:.1f} s")
     return solved, occupied, bounds
 
 
@@ -629,6 +635,8 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
                  holds, occupied, bounds=None, prefix=None):
     trajs, stages, rests, t0 = _start(solved, holds, prefix)  # the start's hold, or the kept prefix
     for (k, a, motion, starts, goals, ta, tv, capt), slow in zip(solved, stretch):
+        set_stage(None)
+        emit("time law", k - 1 - (len(prefix.stages) if prefix else 0), len(solved))
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
@@ -649,6 +657,7 @@ def _smooth_once(checked, limits, method, strategy, cost, solved, notes, merge_p
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
+    emit("verification")
     report = verify_trajectory(traj, safe, formations=occupied, speed_mps=limits.speed_mps,
                                climb_speed_mps=limits.climb_speed_mps, accel_mps2=limits.accel_mps2,
                                climb_accel_mps2=limits.climb_accel_mps2, jerk_mps3=limits.jerk_mps3,

@@ -15,6 +15,7 @@ from ..params import DEFAULT_ACCEL_MPS2, DEFAULT_CLIMB_ACCEL_MPS2
 from ..plan import plan
 from ..scenario import formation_holds
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
+from .progress import ProgressPrinter
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
 
@@ -117,7 +118,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
             print("note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
                   "the limits, then waits), the motion the missions make the vehicles fly")
     t0 = time.perf_counter()
-    progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
+    progress = ProgressPrinter() if n >= 1000 else None
     try:
         pl = plan(forms, settings["safe_distance_m"], speed_mps=settings.get("speed_mps", 5.0),
                   climb_speed_mps=settings.get("climb_speed_mps", 2.5), method=settings.get("method", "layers"),
@@ -137,6 +138,9 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
                                 "plan.unsafe.json": plan_json(exc.plan, scenario_name, names)})
             print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
         raise
+    finally:
+        if progress is not None:
+            progress.close()
     elapsed = time.perf_counter() - t0
     written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
     _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
