@@ -242,8 +242,10 @@ def main():
             d["wall_s"] = wall
             rows.append(d)
             v = d["variant"]
-            print(f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s  peak {d.get('peak_mib', float('nan')):6.0f} MiB  "
-                  f"{'ok' if d.get('ok') else 'FAILED ' + d.get('error', '')}", flush=True)
+            top = sorted(d.get("steps", {}).items(), key=lambda kv: -kv[1])[:3]
+            status = "ok" if d.get("ok") else "FAILED " + d.get("error", "")
+            print(f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s  peak {d.get('peak_mib', math.nan):6.0f} MiB  "
+                  f"{status}  " + ", ".join(f"{k} {t:.1f} s" for k, t in top), flush=True)
         walls = [d["wall_s"] for d in rows]
         peaks = [d.get("peak_mib", math.nan) for d in rows]
         worst = max(rows, key=lambda d: d["wall_s"])
