@@ -17,6 +17,7 @@ from ..scenario import formation_holds
 from ..settings import resolve
 from ..timelaw.clearance import margin_cost
 from .args import add_inputs, add_outputs, add_planner, load_inputs, resolve_settings
+from .progress import ProgressPrinter
 
 __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
 
@@ -123,7 +124,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
             print("note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
                   "the limits, then waits), the motion the missions make the vehicles fly")
     t0 = time.perf_counter()
-    progress = (lambda msg: print(msg, file=sys.stderr)) if n >= 1000 else None
+    progress = ProgressPrinter() if n >= 1000 else None
     try:
         pl = plan(forms, s.limits, s.margins, s.show, s.planner, names=names, progress=progress)
     except UnsafePlanError as exc:
@@ -132,6 +133,9 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
                                 "plan.unsafe.json": plan_json(exc.plan, scenario_name, names)})
             print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
         raise
+    finally:
+        if progress is not None:
+            progress.close()
     elapsed = time.perf_counter() - t0
     written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
     _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
