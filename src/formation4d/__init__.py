@@ -9,6 +9,7 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
 * ``settings``    -- what a plan is asked, each setting defined once (default, bounds, unit, help, CLI flag, TOML
   key, ``plan.json`` echo): ``Limits``, ``Margins``, ``Show``, ``Planner``; ``resolve`` puts flat overrides onto them
+* ``progress``    -- what a long run reports: ``Progress`` events the core emits, a callback installed per run
 * ``errors``      -- the one exception family (``FormationError`` and its exit statuses)
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
@@ -63,6 +64,7 @@ Edges -- files, pictures, other tools' formats, the command line:
     * ``figures`` -- the static PNG figures (matplotlib); ``view`` -- ``view.html`` (plotly)
 * ``cli/``        -- the ``formation4d`` command: ``main`` maps ``FormationError`` to exit statuses
     * ``args`` -- the argument types and groups the commands share
+    * ``progress`` -- the planner's progress rendered on stderr (lines, tqdm bars) for long runs
     * ``demo``, ``plan``, ``verify``, ``export``, ``plot``, ``compare_methods``, ``compare_assignment``,
       ``simulate``, ``replan`` -- one module per command
 
