@@ -56,6 +56,7 @@ Edges -- files, pictures, other tools' formats, the command line:
     * ``source`` -- what the exporters read: rest points, show samples, rows
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
     * ``crazyswarm`` -- Crazyswarm2 polynomial trajectories per Crazyflie, its fleet file and fly script
+    * ``field`` -- the field checklist (``FIELD.md``, ``placement.csv``) written with every mission export
 * ``simulate``    -- exported missions read back from a plan folder and replayed (``missions.replay``)
 * ``dynamics``    -- a plan's exact trajectories flown through multicopter dynamics (rotorpy's model and SE3
   controller, vectorised): tracking error and flown separation

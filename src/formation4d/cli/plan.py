@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import replace
@@ -33,13 +34,13 @@ def add_parser(subparsers):
     return p
 
 
-def plan_files(pl, scenario_name, names) -> dict:
-    """Every file of a plan folder, as {relative path: text}."""
+def plan_files(pl, scenario_name, names, origin=None) -> dict:
+    """Every file of a plan folder, as {relative path: text} (``origin`` recorded in plan.json)."""
     n = pl.n_uavs
     files = {
         "trajectories.csv": trajectories_csv(pl.waypoints),
         "segments.csv": segments_csv(pl.trajectory),
-        "plan.json": plan_json(pl, scenario_name, names),
+        "plan.json": plan_json(pl, scenario_name, names, origin),
     }
     for i, (t, p) in enumerate(pl.corners):
         files[f"waypoints/uav_{uav_label(i + 1, n)}.csv"] = waypoint_table_csv(t, p)
@@ -65,11 +66,18 @@ def _writers(args, origin):
         from ..export import build_exports, parse_formats
 
         formats = parse_formats(args.export)
-        origin = args.origin or origin
+        if origin is None:
+            from ..export import DEFAULT_ORIGIN, default_origin_note
+
+            print("note: " + default_origin_note(DEFAULT_ORIGIN))
 
         def export_into(d):  # d is the new generation being written: the exports go straight into it
-            for rel, content in build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
-                                                start_time_s=getattr(args, "start_time", None)).items():
+            files = build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
+                                  start_time_s=getattr(args, "start_time", None))
+            for rel, content in files.items():
+                if rel.endswith("/missions.json"):  # what the firmware will do that the plan does not say
+                    for w in json.loads(content).get("warnings", []):
+                        print(f"note: {rel.rsplit('/', 1)[0]}: {w}")
                 p = Path(d) / rel
                 p.parent.mkdir(parents=True, exist_ok=True)
                 p.write_bytes(content) if isinstance(content, bytes) else p.write_text(content, encoding="utf-8")
@@ -115,6 +123,12 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
     n = len(forms[0])
     for k, f in enumerate(forms):  # all input checks before any planning or writing (later ones: any slot count)
         check_formation(f, n if k == 0 else None, s.limits.safe_distance_m, names[k])
+    origin = getattr(args, "origin", None) or origin  # --origin over the scenario's; recorded in plan.json
+    if origin is not None:
+        from ..missions.geodetic import as_origin
+
+        o = as_origin(origin)
+        origin = (o.lat_deg, o.lon_deg, o.alt_m)
     writers = _writers(args, origin)  # bad --export / --origin fail here, before any file
     if getattr(args, "export", None) and "profile" not in settings:
         from ..export import parse_formats
@@ -137,7 +151,7 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
         if progress is not None:
             progress.close()
     elapsed = time.perf_counter() - t0
-    written = write_outputs(out, plan_files(pl, scenario_name, names), writers, remove=PLAN_OUTPUTS)
+    written = write_outputs(out, plan_files(pl, scenario_name, names, origin), writers, remove=PLAN_OUTPUTS)
     _print_stage_table(pl, names)  # after writing: a reader that stops early (`| head`) loses no plan
     print("time law: " + time_law(pl.limits))
     print(pl.report.summary())

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..files import PLAN_OUTPUTS, check_out_dir, write_outputs
+from ..files import PLAN_OUTPUTS, check_out_dir, read_plan_json, write_outputs
 from ..replan import replan_folder
 from .args import seconds, whole_number
 from .plan import plan_files
@@ -58,7 +58,8 @@ def cmd_replan(args) -> int:
             f", braked to rest by {b.end_s:.2f} s ({'one shared law' if b.shared else 'each UAV at its limits'})")
         what = (f"at t = {args.at_time:g} s ({'in stage' if r.lost_in == 'stage' else 'in the hold of formation'} {k}"
                 f"{stop})")
-    written = write_outputs(out, plan_files(pl, r.scenario_name, r.names), remove=PLAN_OUTPUTS)
+    origin = read_plan_json(d / "plan.json").get("origin")  # the recorded origin stays with the folder
+    written = write_outputs(out, plan_files(pl, r.scenario_name, r.names, origin), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
     print(f"re-planned {pl.n_uavs} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost {what}: "
           f"unchanged before it (within {r.deviation_m:.1e} m); {pl.duration_s:.2f} s of flight, planned and verified "

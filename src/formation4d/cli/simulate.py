@@ -23,9 +23,11 @@ __all__ = ["add_parser", "cmd_simulate"]
 def add_parser(subparsers):
     p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
                                                "multicopter model (Monte Carlo) and report separation and lateness")
-    p.add_argument("dir", metavar="DIR", help="a plan folder with export/ (formation4d export DIR --format plan,wpl)")
-    p.add_argument("--firmware", choices=FIRMWARES,
-                   help="the firmware the missions were exported for")
+    p.add_argument("dir", metavar="DIR",
+                   help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)")
+    p.add_argument("--firmware", choices=FIRMWARES, default=None,
+                   help="the firmware whose exported missions to replay (default: the one exported; required when "
+                        "missions for both were exported)")
     p.add_argument("--dynamics", metavar="VEHICLES",
                    help="instead, fly the plan's exact trajectories (segments.csv) through multicopter dynamics with "
                         "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, sih) for every "
@@ -82,21 +84,19 @@ def _cmd_dynamics(args) -> int:
 
 def cmd_simulate(args) -> int:
     from ..errors import require_modules
-    from ..simulate import simulate
+    from ..simulate import pick_firmware, simulate
 
     if args.dynamics is not None:
         if args.firmware is not None:
             raise InputError("give --firmware (replay the missions) or --dynamics (fly the trajectories), not both")
         return _cmd_dynamics(args)
-    if args.firmware is None:
-        raise InputError("simulate needs --firmware px4|ardupilot (replay the exported missions) or --dynamics "
-                         "VEHICLE (fly the trajectories through vehicle dynamics)")
     if args.fly_all:
         raise InputError("--fly-all goes with --dynamics")
     require_modules("export", "pymap3d", what="replaying missions")
     d = Path(args.dir)
     if not d.is_dir():
         raise InputError(f"{d}: no such folder")
+    args.firmware = pick_firmware(d, args.firmware)
     bar = None
     if args.runs >= 20:
         try:
