@@ -19,6 +19,7 @@ from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
+from .progress import emit, reporting, set_stage
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
@@ -323,8 +324,9 @@ def plan(formations, limits: Limits | float | None = None, margins: Margins | No
         plain = None
         if chosen.method == "layers" and chosen.strategy in (None, "altitude"):
             plain, avoid = avoid, functools.partial(avoid, window_s=float(jitter_s))
-    stages = _plan_stages(ctx, kept, current, avoid, progress, plain)
-    result = _timed(ctx, stages)
+    with reporting(progress):  # the core's steps report through it (formation4d.progress)
+        stages = _plan_stages(ctx, kept, current, avoid, plain)
+        result = _timed(ctx, stages)
     if jitter_s > 0:
         result = _with_unmargined(result, [_unmargined_s(m if m is not None else sv.motion, ctx.planned)
                                            for m, sv in zip(stages.plains, stages.solved)], kept)
@@ -419,7 +421,7 @@ def _checked_formations(formations, names, n: int, limits: Limits, planned: Limi
     return checked, scaled
 
 
-def _plan_stages(ctx: _Context, kept: int, current, avoid, progress, plain=False) -> _Stages:
+def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stages:
     """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric),
     in metres (:class:`_Stages`), with the CAPT notes of every stage (the kept ones too). ``plain``: with a timing
     margin, the avoidance without it (None: the same) -- then ``plains`` lists every stage's motion planned without
@@ -436,6 +438,8 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, progress, plain=False
     for k in range(kept + 1, len(ctx.checked)):
         goals_all = ctx.scaled[k]
         c0 = time.perf_counter()
+        set_stage(k, len(ctx.checked) - 1)
+        emit("assignment")
         gone = lost if lost.any() and k > lost_after else np.zeros(n, bool)
         if gone.any():  # the lost UAVs take no slot, nor does any slot their landing spots block
             active = np.flatnonzero(~gone)
@@ -452,6 +456,7 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, progress, plain=False
         last = (current, goals_all, a)  # a stage that flies this one backwards starts from its certificate
         goals = _stage_goals(ctx, current, goals_all, a, ctx.names[k], gone)
         c1 = time.perf_counter()
+        emit("avoidance")
         try:
             motion = avoid(current, goals, planned)
         except UnsafePlanError as exc:
@@ -474,8 +479,8 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, progress, plain=False
         occupied.append(ctx.checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
         bounds.append(_bound(s.starts, ctx.checked[k], s.goals, ctx.limits))  # once: every time law reuses it
         current = goals
-        if progress:
-            progress(f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
+        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), "
+                             f"{motion.duration_s:.1f} s")
     notes = tuple(
         f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the assignment "
         "minimises the sum of squared distances, so synchronized straight lines are proven safe (Turpin, Michael & "
@@ -709,6 +714,8 @@ def _smooth_once(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, s
     timings = []
     for q, (s, slow, bound) in enumerate(zip(st.solved, stretch, st.bounds[len(st.bounds) - len(st.solved):])):
         k, motion = s.index, s.motion
+        set_stage(None)
+        emit("time law", q, len(st.solved))
         c0 = time.perf_counter()
         tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
                                 motion.phase_breaks if merge_phases else None, profile, slow)
@@ -730,6 +737,7 @@ def _smooth_once(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, s
     rest_t = np.unique(np.concatenate(rests))
     corners = tuple(_corners(rest_t, traj.positions_at(rest_t), instants))
     safe = limits.safe_distance_m + (2 * margins[0] if margins else 0.0)
+    emit("verification")
     report = verify_trajectory(traj, safe, list(st.occupied), DynamicLimits.of(limits), _vertical(limits, margins))
     if margins:
         zk_traj = scaled_trajectory(traj, limits.vertical_scale)
