@@ -50,7 +50,7 @@ def all_pairs_min(times, pos, chunk=2_000_000):
     best = np.inf
     for k in range(len(times) - 1):
         for c in range(0, len(i), chunk):
-            a, b = i[c:c + chunk], j[c:c + chunk]
+            a, b = i[c : c + chunk], j[c : c + chunk]
             d, _ = closest_approach(pos[a, k], pos[a, k + 1], pos[b, k], pos[b, k + 1])
             best = min(best, float(d.min()))
     return best

@@ -81,8 +81,10 @@ def main():
     same = abs(res.total_squared_m2 - opt) <= 1e-9 * opt
     print(f"replan case, N = 1000: {len(a)} UAVs -> {len(b)} ground slots (best of {args.runs})")
     print(f"  before (dense cdist + linear_sum_assignment): {t_dense:.3f} s")
-    print(f"  after  (formation4d.assign, {res.certificate.method}): {t_new:.3f} s, "
-          f"{'certified optimal' if res.optimal else f'gap {res.gap:.2e}'}, same total as scipy: {same}")
+    print(
+        f"  after  (formation4d.assign, {res.certificate.method}): {t_new:.3f} s, "
+        f"{'certified optimal' if res.optimal else f'gap {res.gap:.2e}'}, same total as scipy: {same}"
+    )
 
     print(f"\nground grid 3 m -> sphere of M slots, squared cost; assign_fast best of {args.runs}, scipy once")
     print(f"{'N':>6} {'M':>6} {'sparse s':>9} {'rounds':>6} {'result':<18} {'scipy s':>8} {'same total':>10}")
@@ -101,13 +103,16 @@ def main():
             a, b = sphere_case(16000, m)
             t, r = best(lambda: fa.assign_fast(a, b, "squared"), 1)
             verdict = "certified optimal" if r.optimal else f"gap {r.gap:.2e}"
-            print(f"{16000:>6} {m:>6} {t:>9.3f} {r.iterations:>6} {verdict:<18} {'(240+ M pairs: not run)':>19}",
-                  flush=True)
+            print(
+                f"{16000:>6} {m:>6} {t:>9.3f} {r.iterations:>6} {verdict:<18} {'(240+ M pairs: not run)':>19}",
+                flush=True,
+            )
 
     print("\nrestricted-problem solver: min-cost flow vs assignment with explicit dummy columns (auto: the default)")
     cases = [("replan 998 -> 996", *replan_instance())] + [
-        (f"{n} -> {m}", *sphere_case(n, m)) for n, m in ((1000, 900), (1000, 1064), (3000, 2936), (3000, 3128),
-                                                        (3000, 2700), (3000, 3300))]
+        (f"{n} -> {m}", *sphere_case(n, m))
+        for n, m in ((1000, 900), (1000, 1064), (3000, 2936), (3000, 3128), (3000, 2700), (3000, 3300))
+    ]
     if not args.no_16000:
         cases += [(f"16000 -> {m}", *sphere_case(16000, m)) for m in (15900, 16250, 15000, 17000)]
     for label, a, b in cases:

@@ -20,8 +20,10 @@ import formation4d as f4d
 from formation4d.assignment.sparse import assign_fast
 
 sizes = [int(x) for x in sys.argv[1:]] or [1000, 3000, 5000, 16000]
-print(f"{'N':>6} {'fast s':>8} {'traced MiB':>10} {'maxRSS MiB':>10} {'rounds':>6} {'result':<22} "
-      f"{'scipy s':>8} {'same cost':>9}")
+print(
+    f"{'N':>6} {'fast s':>8} {'traced MiB':>10} {'maxRSS MiB':>10} {'rounds':>6} {'result':<22} "
+    f"{'scipy s':>8} {'same cost':>9}"
+)
 for n in sizes:
     g = f4d.grid(n, 3.0, altitude_m=0)
     r_m = math.sqrt(n * 9 / (4 * math.pi))

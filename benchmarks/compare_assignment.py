@@ -1,6 +1,6 @@
 """Wall time of the paper's 100,000-trial 10-UAV comparison (prints figures; asserts nothing).
 
-    python benchmarks/compare_assignment.py
+python benchmarks/compare_assignment.py
 """
 
 import time
@@ -18,5 +18,7 @@ for label, run in [
     wall = time.perf_counter() - t0
     print(f"{label}: 100,000 trials, whole run {wall:.2f} s")
     for r in comp.rows:
-        print(f"  {r.method:<10} mean {r.mean_total_m:10.4f} m  time_s {r.time_s:8.4f}  "
-              f"({r.time_per_trial_s * 1e6:7.2f} us/trial)  optimum {r.optimal_fraction:6.1%}")
+        print(
+            f"  {r.method:<10} mean {r.mean_total_m:10.4f} m  time_s {r.time_s:8.4f}  "
+            f"({r.time_per_trial_s * 1e6:7.2f} us/trial)  optimum {r.optimal_fraction:6.1%}"
+        )

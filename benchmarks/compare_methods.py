@@ -7,7 +7,6 @@ demo again under the idealised constant-speed timing (``--accel inf``), the pape
 """
 
 import math
-
 from pathlib import Path
 
 from formation4d.cli import method_table
@@ -35,15 +34,20 @@ def main():
         print(method_table(rows, "md"))
     forms = [from_csv(EX / f"box3d_{k}.csv") for k in range(3)]
     rows = compare_methods(forms, 2.0, cost="squared", speed_mps=8.0, climb_speed_mps=3.0)
-    print("**random 3D boxes (40 UAVs in 30 x 30 x 15 m, d_safe 2 m)** (`formation4d compare-methods "
-          "examples/box3d_0.csv examples/box3d_1.csv examples/box3d_2.csv --safe-distance 2 --speed 8 "
-          "--climb-speed 3 --out DIR`)\n")
+    print(
+        "**random 3D boxes (40 UAVs in 30 x 30 x 15 m, d_safe 2 m)** (`formation4d compare-methods "
+        "examples/box3d_0.csv examples/box3d_1.csv examples/box3d_2.csv --safe-distance 2 --speed 8 "
+        "--climb-speed 3 --out DIR`)\n"
+    )
     print(method_table(rows, "md"))
     sc = load_scenario(EX / "demo.toml")
-    rows = compare_methods(sc.formations, sc.settings["safe_distance_m"], cost="distance",
-                           accel_mps2=math.inf, climb_accel_mps2=math.inf)
-    print("**demo, distance cost, idealised timing** (`formation4d compare-methods examples/demo.toml --cost distance "
-          "--accel inf --out DIR`)\n")
+    rows = compare_methods(
+        sc.formations, sc.settings["safe_distance_m"], cost="distance", accel_mps2=math.inf, climb_accel_mps2=math.inf
+    )
+    print(
+        "**demo, distance cost, idealised timing** (`formation4d compare-methods examples/demo.toml --cost distance "
+        "--accel inf --out DIR`)\n"
+    )
     print(method_table(rows, "md"))
 
 

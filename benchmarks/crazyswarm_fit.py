@@ -27,14 +27,15 @@ def _formation(rng, n):
     c = tuple(rng.uniform(-0.4, 0.4, 2))
     z = float(rng.uniform(0.8, 1.6))
     if kind == "grid":
-        return f4d.grid(n, spacing_m=float(rng.uniform(0.6, 0.8)), center_m=c, altitude_m=z,
-                        heading_deg=float(rng.uniform(0, 90)))
+        return f4d.grid(
+            n, spacing_m=float(rng.uniform(0.6, 0.8)), center_m=c, altitude_m=z, heading_deg=float(rng.uniform(0, 90))
+        )
     if kind == "circle":
-        return f4d.circle(n, radius_m=float(max(rng.uniform(1.0, 1.6), 0.75 * n / (2 * np.pi))), center_m=c,
-                          altitude_m=z)
+        return f4d.circle(
+            n, radius_m=float(max(rng.uniform(1.0, 1.6), 0.75 * n / (2 * np.pi))), center_m=c, altitude_m=z
+        )
     if kind == "line":
-        return f4d.line(n, spacing_m=0.45, center_m=c, altitude_m=z,
-                        heading_deg=float(rng.uniform(0, 180)))
+        return f4d.line(n, spacing_m=0.45, center_m=c, altitude_m=z, heading_deg=float(rng.uniform(0, 180)))
     return f4d.triangle(n, side_m=float(rng.uniform(2.4, 3.2)), center_m=c, altitude_m=z)
 
 
@@ -71,31 +72,48 @@ def main():
         forms = [_formation(rng, n) for _ in range(int(rng.integers(3, 8)))]
         jerk = 4.0 if k % 2 else None
         try:
-            pl = f4d.plan(forms, safe_distance_m=0.3, vertical_safe_distance_m=0.9, speed_mps=1.0,
-                          climb_speed_mps=0.5, accel_mps2=1.5, climb_accel_mps2=1.0, jerk_mps3=jerk)
+            pl = f4d.plan(
+                forms,
+                safe_distance_m=0.3,
+                vertical_safe_distance_m=0.9,
+                speed_mps=1.0,
+                climb_speed_mps=0.5,
+                accel_mps2=1.5,
+                climb_accel_mps2=1.0,
+                jerk_mps3=jerk,
+            )
         except FormationError as exc:
             print(f"{k:2d}: N={n:2d} {len(forms)} formations jerk={jerk}: no plan ({str(exc)[:60]})")
             continue
         traj = pl.trajectory
-        exact = crazyswarm_plan(traj, max_pieces=10 ** 6)
+        exact = crazyswarm_plan(traj, max_pieces=10**6)
         t = time.perf_counter()
         try:
             cp = crazyswarm_plan(traj)
         except FormationError as exc:
-            print(f"{k:2d}: N={n:2d} jerk={jerk}: exact {max(p.n_pieces for p in exact.uploads[0].pieces)} pieces; "
-                  f"refused: {exc}")
+            print(
+                f"{k:2d}: N={n:2d} jerk={jerk}: exact {max(p.n_pieces for p in exact.uploads[0].pieces)} pieces; "
+                f"refused: {exc}"
+            )
             continue
         dt = time.perf_counter() - t
-        dev = max(_flown_deviation(trajectory_csv_text(p), traj, i, u.t0_s, u.t1_s)
-                  for u in cp.uploads for i, p in enumerate(u.pieces))
+        dev = max(
+            _flown_deviation(trajectory_csv_text(p), traj, i, u.t0_s, u.t1_s)
+            for u in cp.uploads
+            for i, p in enumerate(u.pieces)
+        )
         most = max(p.n_pieces for u in cp.uploads for p in u.pieces)
-        print(f"{k:2d}: N={n:2d} {len(forms)} formations jerk={jerk}: {traj.duration_s:5.1f} s, exact "
-              f"{max(p.n_pieces for p in exact.uploads[0].pieces):3d} pieces -> written {most:2d}, "
-              f"{len(cp.uploads)} upload(s), refit figure {cp.max_error_m * 1000:.3f} mm, flown deviation "
-              f"{dev * 1000:.3f} mm, {dt:.1f} s")
+        print(
+            f"{k:2d}: N={n:2d} {len(forms)} formations jerk={jerk}: {traj.duration_s:5.1f} s, exact "
+            f"{max(p.n_pieces for p in exact.uploads[0].pieces):3d} pieces -> written {most:2d}, "
+            f"{len(cp.uploads)} upload(s), refit figure {cp.max_error_m * 1000:.3f} mm, flown deviation "
+            f"{dev * 1000:.3f} mm, {dt:.1f} s"
+        )
         worst_dev, worst_pieces, done = max(worst_dev, dev), max(worst_pieces, most), done + 1
-    print(f"worst over {done} instances: flown deviation {worst_dev * 1000:.3f} mm (tolerance 1 mm), "
-          f"largest upload {worst_pieces} pieces (memory holds 31)")
+    print(
+        f"worst over {done} instances: flown deviation {worst_dev * 1000:.3f} mm (tolerance 1 mm), "
+        f"largest upload {worst_pieces} pieces (memory holds 31)"
+    )
 
 
 if __name__ == "__main__":

@@ -37,15 +37,21 @@ def _spec(fleet: str, n: int) -> str:
 
 def _report(label: str, r) -> None:
     t, p, f = r.tracking, r.planned, r.flown_separation
-    print(f"{label}: flew {len(r.flown)}/{len(r.vehicles)} UAVs in {r.seconds:.1f} s"
-          + ("" if r.fly_all else f" (T = {r.threshold_m:.2f} m, B = {r.bound_m:.3f} m, {r.pairs_flown} pairs)"))
-    print(f"  tracking max {t.max_m:.3f} m (UAV {t.uav}, t = {t.t_s:.1f} s), p95 {t.p95_m:.3f} m, along "
-          f"{t.along_max_m:.3f} m, across {t.across_max_m:.3f} m; per vehicle: "
-          + ", ".join(f"{k} {e.max_m:.3f}/{e.p95_m:.3f}" for k, e in r.tracking_by_vehicle.items()))
-    print(f"  planned min {p.min_distance_m:.3f} m (UAVs {p.pair[0]}-{p.pair[1]}, t = {p.t_s:.2f} s); flown min "
-          f"{f.min_distance_m:.3f} m (UAVs {f.pair[0]}-{f.pair[1]}, t = {f.t_s:.2f} s): "
-          f"{f.min_distance_m - p.min_distance_m:+.3f} m; safe distance {r.safe_distance_m:g} m; "
-          f"--position-error-m {r.position_error_m:g}")
+    print(
+        f"{label}: flew {len(r.flown)}/{len(r.vehicles)} UAVs in {r.seconds:.1f} s"
+        + ("" if r.fly_all else f" (T = {r.threshold_m:.2f} m, B = {r.bound_m:.3f} m, {r.pairs_flown} pairs)")
+    )
+    print(
+        f"  tracking max {t.max_m:.3f} m (UAV {t.uav}, t = {t.t_s:.1f} s), p95 {t.p95_m:.3f} m, along "
+        f"{t.along_max_m:.3f} m, across {t.across_max_m:.3f} m; per vehicle: "
+        + ", ".join(f"{k} {e.max_m:.3f}/{e.p95_m:.3f}" for k, e in r.tracking_by_vehicle.items())
+    )
+    print(
+        f"  planned min {p.min_distance_m:.3f} m (UAVs {p.pair[0]}-{p.pair[1]}, t = {p.t_s:.2f} s); flown min "
+        f"{f.min_distance_m:.3f} m (UAVs {f.pair[0]}-{f.pair[1]}, t = {f.t_s:.2f} s): "
+        f"{f.min_distance_m - p.min_distance_m:+.3f} m; safe distance {r.safe_distance_m:g} m; "
+        f"--position-error-m {r.position_error_m:g}"
+    )
     sys.stdout.flush()
 
 
@@ -75,8 +81,11 @@ def _family(k: int, fleets):
         spacing = float(rng.uniform(4.0, 9.0))
         speed = float(rng.uniform(3.0, 7.0))
         safe = float(rng.uniform(1.5, 3.0))
-        forms = [f4d.grid(n, spacing_m=spacing, altitude_m=10), f4d.circle(n, radius_m=spacing * n / 6, altitude_m=15),
-                 f4d.sphere(n, radius_m=spacing * n ** 0.5 / 2, center_m=(5, 5), altitude_m=25)]
+        forms = [
+            f4d.grid(n, spacing_m=spacing, altitude_m=10),
+            f4d.circle(n, radius_m=spacing * n / 6, altitude_m=15),
+            f4d.sphere(n, radius_m=spacing * n**0.5 / 2, center_m=(5, 5), altitude_m=25),
+        ]
         pl = f4d.plan(forms, safe_distance_m=safe, speed_mps=speed, method="layers")
         for fleet in fleets:
             r = fly(pl.trajectory, parse_vehicles(_spec(fleet, n), n), safe)

@@ -55,7 +55,8 @@ def _torus(n, spacing, factor):
     # area element ~ (R + r cos v): thin out the inner side by warping v (inverse of v + (r / R) sin v)
     for _ in range(8):
         v = v - (v + (r / big) * np.sin(v) - 2 * math.pi * ((k * (math.sqrt(5) - 1) / 2) % 1.0)) / (
-            1 + (r / big) * np.cos(v))
+            1 + (r / big) * np.cos(v)
+        )
     return np.column_stack([(big + r * np.cos(v)) * np.cos(u), (big + r * np.cos(v)) * np.sin(u), r * np.sin(v)])
 
 
@@ -82,10 +83,10 @@ def _text(n, spacing, factor, rng):
     while mask.sum() < n:
         if rng.random() < 0.5:  # horizontal stroke
             y, x = rng.integers(0, h), rng.integers(0, w)
-            mask[max(0, y - 2):y + 2, x:x + rng.integers(w // 20 + 2, w // 4 + 3)] = True
+            mask[max(0, y - 2) : y + 2, x : x + rng.integers(w // 20 + 2, w // 4 + 3)] = True
         else:
             y, x = rng.integers(0, h), rng.integers(0, w)
-            mask[y:y + rng.integers(h // 6 + 2, h // 2 + 3), max(0, x - 2):x + 2] = True
+            mask[y : y + rng.integers(h // 6 + 2, h // 2 + 3), max(0, x - 2) : x + 2] = True
     yy, xx = np.nonzero(mask)
     pts = np.column_stack([xx * s, np.zeros(len(xx)), yy * s])[:n]
     return pts - pts.mean(axis=0)
@@ -109,10 +110,16 @@ def variant(n: int, seed: int, index: int) -> dict:
     cols = max(2, int(round(math.sqrt(n / aspect))))
     extra = int(rng.choice([0, 0, 0, -1, 1]) * rng.integers(1, max(2, n // 50)))  # spares (-) or empty slots (+)
     return {
-        "n": n, "seed": seed, "index": index, "shape": shape,
-        "grid_spacing_m": round(float(rng.uniform(1.5, 4.0)), 3), "grid_columns": cols,
-        "air_spacing_m": round(float(rng.uniform(2.0, 4.0)), 3), "size_factor": round(float(rng.uniform(0.8, 1.3)), 3),
-        "altitude_m": round(float(rng.uniform(5.0, 60.0)), 2), "air_slots": n + extra,
+        "n": n,
+        "seed": seed,
+        "index": index,
+        "shape": shape,
+        "grid_spacing_m": round(float(rng.uniform(1.5, 4.0)), 3),
+        "grid_columns": cols,
+        "air_spacing_m": round(float(rng.uniform(2.0, 4.0)), 3),
+        "size_factor": round(float(rng.uniform(0.8, 1.3)), 3),
+        "altitude_m": round(float(rng.uniform(5.0, 60.0)), 2),
+        "air_slots": n + extra,
         "land_columns": max(2, int(round(math.sqrt(n / rng.uniform(0.4, 1.0))))),
         "land_shift_m": [round(float(x), 2) for x in rng.uniform(-3.0, 3.0, 2)],
         "land_angle_deg": round(float(rng.choice([0.0, rng.uniform(0, 90)])), 2),
@@ -148,10 +155,12 @@ def formations(v: dict):
     return forms, math.floor(d_safe * 1000) / 1000
 
 
-STEPS = (("makespan bound", "formation4d.plan", "makespan_bound"),
-         ("time law", "formation4d.plan", "smooth_stage"),
-         ("trajectory rows", "formation4d.plan", "sample_rows"),
-         ("verification", "formation4d.plan", "verify_trajectory"))
+STEPS = (
+    ("makespan bound", "formation4d.plan", "makespan_bound"),
+    ("time law", "formation4d.plan", "smooth_stage"),
+    ("trajectory rows", "formation4d.plan", "sample_rows"),
+    ("verification", "formation4d.plan", "verify_trajectory"),
+)
 
 
 def run_one(v: dict, show_progress: bool = False) -> dict:
@@ -173,12 +182,17 @@ def run_one(v: dict, show_progress: bool = False) -> dict:
                 return _real(*a, **k)
             finally:
                 spent[_name] += time.perf_counter() - t
+
         setattr(m, fn, timed)
     t0 = time.perf_counter()
     out = {"d_safe_m": d_safe}
     try:
-        pl = f4d.plan(forms, d_safe, cost=v["cost"],
-                      progress=(lambda msg: print(msg, file=sys.stderr, flush=True)) if show_progress else None)
+        pl = f4d.plan(
+            forms,
+            d_safe,
+            cost=v["cost"],
+            progress=(lambda msg: print(msg, file=sys.stderr, flush=True)) if show_progress else None,
+        )
     except UnsafePlanError as exc:
         out.update(ok=False, error=str(exc)[:300])
         pl = None
@@ -188,12 +202,17 @@ def run_one(v: dict, show_progress: bool = False) -> dict:
         for s in pl.stages:
             cert = s.assignment.certificate
             steps[f"stage {s.index} assignment ({cert.method if cert else 'dense'})"] = s.assignment_time_s
-            steps[f"stage {s.index} avoidance ({s.motion.strategy}, {s.motion.layers_used} layers)"] = \
+            steps[f"stage {s.index} avoidance ({s.motion.strategy}, {s.motion.layers_used} layers)"] = (
                 s.avoidance_time_s
+            )
         steps.update(spent)
         steps["everything else"] = out["plan_s"] - sum(steps.values())
-        out.update(ok=bool(pl.report.ok), min_sep_m=pl.report.separation.min_distance_m,
-                   optimal=[bool(s.assignment.optimal) for s in pl.stages], steps=steps)
+        out.update(
+            ok=bool(pl.report.ok),
+            min_sep_m=pl.report.separation.min_distance_m,
+            optimal=[bool(s.assignment.optimal) for s in pl.stages],
+            steps=steps,
+        )
     out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out
 
@@ -220,16 +239,19 @@ def main():
         v = variant(*_parse_id(args.one))
         print(json.dumps({"variant": v, **run_one(v, args.progress)}))
         return
-    print(f"performance fuzz, seed {args.seed}, {args.count} variants per N, default method and time law, each in a "
-          f"fresh process; load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at start")
+    print(
+        f"performance fuzz, seed {args.seed}, {args.count} variants per N, default method and time law, each in a "
+        f"fresh process; load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at start"
+    )
     for n in (int(x) for x in args.sizes.split(",") if x):
         rows = []
         for index in range(args.count):
             ident = f"{n}:{args.seed}:{index}"
             t = time.perf_counter()
             try:
-                r = subprocess.run([sys.executable, __file__, "--one", ident], capture_output=True, text=True,
-                                   timeout=args.timeout)
+                r = subprocess.run(
+                    [sys.executable, __file__, "--one", ident], capture_output=True, text=True, timeout=args.timeout
+                )
                 wall = time.perf_counter() - t
                 if r.returncode or not r.stdout.strip():
                     tail = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else ""
@@ -244,19 +266,26 @@ def main():
             v = d["variant"]
             top = sorted(d.get("steps", {}).items(), key=lambda kv: -kv[1])[:3]
             status = "ok" if d.get("ok") else "FAILED " + d.get("error", "")
-            print(f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s  peak {d.get('peak_mib', math.nan):6.0f} MiB  "
-                  f"{status}  " + ", ".join(f"{k} {t:.1f} s" for k, t in top), flush=True)
+            print(
+                f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s  peak {d.get('peak_mib', math.nan):6.0f} MiB  "
+                f"{status}  " + ", ".join(f"{k} {t:.1f} s" for k, t in top),
+                flush=True,
+            )
         walls = [d["wall_s"] for d in rows]
         peaks = [d.get("peak_mib", math.nan) for d in rows]
         worst = max(rows, key=lambda d: d["wall_s"])
-        print(f"N={n}: whole process median {statistics.median(walls):.2f} s, worst {max(walls):.2f} s; peak memory "
-              f"median {statistics.median(peaks):.0f} MiB, worst {max(peaks):.0f} MiB; "
-              f"{sum(not d.get('ok') for d in rows)} of {len(rows)} without a verified plan")
+        print(
+            f"N={n}: whole process median {statistics.median(walls):.2f} s, worst {max(walls):.2f} s; peak memory "
+            f"median {statistics.median(peaks):.0f} MiB, worst {max(peaks):.0f} MiB; "
+            f"{sum(not d.get('ok') for d in rows)} of {len(rows)} without a verified plan"
+        )
         print(f"  worst instance ({n}:{args.seed}:{worst['variant']['index']}): {json.dumps(worst['variant'])}")
         for name, sec in worst.get("steps", {}).items():
             print(f"    {name:<52} {sec:7.2f} s")
-        print(f"    {'imports and process start (wall - plan)':<52} {worst['wall_s'] - worst.get('plan_s', 0):7.2f} s",
-              flush=True)
+        print(
+            f"    {'imports and process start (wall - plan)':<52} {worst['wall_s'] - worst.get('plan_s', 0):7.2f} s",
+            flush=True,
+        )
     print(f"load {os.getloadavg()[0]:.1f} at the end")
 
 

@@ -30,8 +30,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 KINDS = ("planar", "box3d", "crossing", "swap", "line-circle", "column", "coincident")
-METHODS = (("layers", "altitude"), ("layers", "stagger"), ("layers", "offsets"), ("layers", "auto"),
-           ("paper", None), ("straight", None))
+METHODS = (
+    ("layers", "altitude"),
+    ("layers", "stagger"),
+    ("layers", "offsets"),
+    ("layers", "auto"),
+    ("paper", None),
+    ("straight", None),
+)
 BOUND_S = 20.0
 
 
@@ -87,8 +93,13 @@ def scenario(rng, max_n=200):
         elif kind == "line-circle":
             f = _line(n, sp) if k % 2 == 0 else _circle(n, sp)
         elif kind == "column":
-            f = _line(n, sp, z=float(rng.choice([0.0, 10.0]))) if k % 2 == 0 else np.column_stack(
-                [np.full(n, rng.uniform(0, n * sp)), np.zeros(n), float(rng.choice([0.0, 5.0])) + np.arange(n) * d])
+            f = (
+                _line(n, sp, z=float(rng.choice([0.0, 10.0])))
+                if k % 2 == 0
+                else np.column_stack(
+                    [np.full(n, rng.uniform(0, n * sp)), np.zeros(n), float(rng.choice([0.0, 5.0])) + np.arange(n) * d]
+                )
+            )
             shift[:2] = 0
         else:  # coincident: about half of the next slots are where UAVs start
             if k == 0:
@@ -161,16 +172,35 @@ def run_one(rng, work: Path, max_n=200):
         problem = "exit 3: " + err.getvalue().strip()[:300]
     elif rc == 0:
         problem = oracle(out / "trajectories.csv", forms, d)
-    if problem is None and method == "layers" and (strategy or "altitude") == "altitude" and len(forms[0]) <= 200 \
-            and elapsed > BOUND_S:
+    if (
+        problem is None
+        and method == "layers"
+        and (strategy or "altitude") == "altitude"
+        and len(forms[0]) <= 200
+        and elapsed > BOUND_S
+    ):
         problem = f"took {elapsed:.1f} s (bound {BOUND_S:g} s)"
     if rc == 2 and "error" in err.getvalue():
         detail = err.getvalue().strip().splitlines()[-1][:200]
     else:
         detail = ""
     shutil.rmtree(out, ignore_errors=True)
-    return rc, problem, dict(kind=kind, n=len(forms[0]), stages=len(forms) - 1, d=d, cost=cost, method=method,
-                             strategy=strategy, seconds=round(elapsed, 2), detail=detail), forms
+    return (
+        rc,
+        problem,
+        dict(
+            kind=kind,
+            n=len(forms[0]),
+            stages=len(forms) - 1,
+            d=d,
+            cost=cost,
+            method=method,
+            strategy=strategy,
+            seconds=round(elapsed, 2),
+            detail=detail,
+        ),
+        forms,
+    )
 
 
 def fuzz(count: int, seed: int, max_n: int = 200, keep: Path | None = None, log=print):
@@ -193,8 +223,10 @@ def fuzz(count: int, seed: int, max_n: int = 200, keep: Path | None = None, log=
                     shutil.copytree(work, dst, dirs_exist_ok=True)
             shutil.rmtree(work, ignore_errors=True)
             if (k + 1) % 100 == 0:
-                log(f"{k + 1}/{count}: exit 0 {counts[0]}, 1 {counts[1]}, 2 {counts[2]}, 3 {counts[3]}, "
-                    f"failures {len(failures)}")
+                log(
+                    f"{k + 1}/{count}: exit 0 {counts[0]}, 1 {counts[1]}, 2 {counts[2]}, 3 {counts[3]}, "
+                    f"failures {len(failures)}"
+                )
     return counts, failures
 
 
@@ -207,8 +239,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     counts, failures = fuzz(a.count, a.seed, a.max_n, a.out, log=lambda s: print(s, flush=True))
-    print(f"{a.count} scenarios (seed {a.seed}) in {time.perf_counter() - t0:.0f} s: exit 0 {counts[0]}, "
-          f"exit 1 {counts[1]}, exit 2 {counts[2]}, exit 3 {counts[3]}; {len(failures)} failure(s)")
+    print(
+        f"{a.count} scenarios (seed {a.seed}) in {time.perf_counter() - t0:.0f} s: exit 0 {counts[0]}, "
+        f"exit 1 {counts[1]}, exit 2 {counts[2]}, exit 3 {counts[3]}; {len(failures)} failure(s)"
+    )
     for f in failures:
         print("  " + ", ".join(f"{k}={v}" for k, v in f.items()))
     return 1 if failures else 0

@@ -34,9 +34,11 @@ def main() -> None:
 
     data = plotting.load_plan_dir(out)
     steps = [(f"stage_{s['index']}.png", lambda k=k: plotting.stage_figure(data, k)) for k, s in enumerate(data.stages)]
-    steps += [("mission.png", lambda: plotting.mission_figure(data)),
-              ("top_view.png", lambda: plotting.top_view_figure(data)),
-              ("separation.png", lambda: plotting.separation_figure(data))]
+    steps += [
+        ("mission.png", lambda: plotting.mission_figure(data)),
+        ("top_view.png", lambda: plotting.top_view_figure(data)),
+        ("separation.png", lambda: plotting.separation_figure(data)),
+    ]
     scratch = Path(tempfile.mkdtemp(prefix="plot-scale-figs-"))
     for name, make in steps:
         t = time.perf_counter()

@@ -63,9 +63,9 @@ def run(cmd) -> tuple[float, str]:
 
 def in_process(folder: Path, k: int, runs: int) -> tuple[list, list]:
     """(whole-sequence plan() times, prefix-path times), seconds, for the same re-plan."""
-    from formation4d.replan import replan_kwargs, replan_plan
     from formation4d.files import read_plan_json, read_segments
     from formation4d.plan import plan
+    from formation4d.replan import replan_kwargs, replan_plan
 
     doc = read_plan_json(folder / "plan.json")
     old = read_segments(folder / "segments.csv")
@@ -94,8 +94,19 @@ def at_time(py, folder: Path, runs: int):
         t = rest[i] + 0.4 * (rest[i + 1] - rest[i])
         pv, walls, line = [], [], ""
         for _ in range(runs):
-            wall, out = run(py + ["replan", str(folder), "--lost", LOST, "--at-time", f"{t:.6f}",
-                                  "--out", str(folder.parent / f"lost-t{k}")])
+            wall, out = run(
+                py
+                + [
+                    "replan",
+                    str(folder),
+                    "--lost",
+                    LOST,
+                    "--at-time",
+                    f"{t:.6f}",
+                    "--out",
+                    str(folder.parent / f"lost-t{k}"),
+                ]
+            )
             pv.append(float(re.search(r"planned and verified in ([0-9.]+) s", out).group(1)))
             walls.append(wall)
             line = out.strip().splitlines()[-1]
@@ -117,8 +128,10 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cases = []
-        for label, forms, ks in (("ground -> sphere -> ground", show(n), (1, 0)),
-                                 ("ground -> sphere -> grid 40 m -> ground", four_formations(n), (1, 2))):
+        for label, forms, ks in (
+            ("ground -> sphere -> ground", show(n), (1, 0)),
+            ("ground -> sphere -> grid 40 m -> ground", four_formations(n), (1, 2)),
+        ):
             d = tmp / f"show{len(forms)}"
             d.mkdir()
             wall, out = run(py + ["plan", *write_show(forms, d), "--safe-distance", "2", "--out", str(d / "plan")])
@@ -128,21 +141,36 @@ def main():
                 break
         print(f"\nformation4d replan DIR --lost {LOST} --at-formation K --out NEW; best of {runs} (spread = max - min)")
         rows = []
-        for label, folder, k in ([] if args.only_time else cases):
+        for label, folder, k in [] if args.only_time else cases:
             pv, walls = [], []
             for r in range(runs):
-                wall, out = run(py + ["replan", str(folder), "--lost", LOST, "--at-formation", str(k),
-                                      "--out", str(folder.parent / f"lost{k}")])
+                wall, out = run(
+                    py
+                    + [
+                        "replan",
+                        str(folder),
+                        "--lost",
+                        LOST,
+                        "--at-formation",
+                        str(k),
+                        "--out",
+                        str(folder.parent / f"lost{k}"),
+                    ]
+                )
                 m = re.search(r"planned and verified in ([0-9.]+) s", out)
                 pv.append(float(m.group(1)))
                 walls.append(wall)
             whole, prefix = in_process(folder, k, runs)
             rows.append((label, k, pv, walls, whole, prefix))
-            print(f"  {label}, K = {k}: plan + verify {fmt(pv)}, whole command {fmt(walls)}; in process: "
-                  f"whole-sequence plan() {fmt(whole)}, prefix path {fmt(prefix)}")
+            print(
+                f"  {label}, K = {k}: plan + verify {fmt(pv)}, whole command {fmt(walls)}; in process: "
+                f"whole-sequence plan() {fmt(whole)}, prefix path {fmt(prefix)}"
+            )
         at_time(py, cases[0][1], runs)
-        print("\nplan + verify: what the command prints (the prefix built from DIR, the stages after K planned, the "
-              "whole joined motion verified, the prefix checked); whole command: wall time of the process")
+        print(
+            "\nplan + verify: what the command prints (the prefix built from DIR, the stages after K planned, the "
+            "whole joined motion verified, the prefix checked); whole command: wall time of the process"
+        )
 
 
 if __name__ == "__main__":

@@ -80,15 +80,24 @@ def one(n: int, pair_sample: int = 3_000_000) -> dict:
     best = math.inf
     for k in range(len(times) - 1):
         for c in range(0, len(i), 1_000_000):
-            a, b = i[c:c + 1_000_000], j[c:c + 1_000_000]
+            a, b = i[c : c + 1_000_000], j[c : c + 1_000_000]
             d, _ = closest_approach(pos[a, k], pos[a, k + 1], pos[b, k], pos[b, k + 1])
             best = min(best, float(d.min()))
     allpairs_s = (time.perf_counter() - t2) * n_pairs / len(i)
     return {
-        "n": n, "plan_s": total, "assign_s": assign_s, "avoid_s": avoid_s, "verify_s": plan_verify_s(plan, total, assign_s, avoid_s),
-        "verify_again_s": ours_s, "allpairs_s": allpairs_s, "sampled": len(i) < n_pairs,
-        "speedup": allpairs_s / ours_s, "min_sep_m": sep.min_distance_m, "ok": plan.report.ok,
-        "layers": [s.layers_used for s in plan.stages], "optimal": [s.assignment.optimal for s in plan.stages],
+        "n": n,
+        "plan_s": total,
+        "assign_s": assign_s,
+        "avoid_s": avoid_s,
+        "verify_s": plan_verify_s(plan, total, assign_s, avoid_s),
+        "verify_again_s": ours_s,
+        "allpairs_s": allpairs_s,
+        "sampled": len(i) < n_pairs,
+        "speedup": allpairs_s / ours_s,
+        "min_sep_m": sep.min_distance_m,
+        "ok": plan.report.ok,
+        "layers": [s.layers_used for s in plan.stages],
+        "optimal": [s.assignment.optimal for s in plan.stages],
         "gap": [s.assignment.gap for s in plan.stages],
         "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
@@ -129,10 +138,17 @@ def law(n: int) -> dict:
                 goals = forms[s.index][s.assignment.slot_of_uav]
                 d = goals - current
                 dh, dz = np.linalg.norm(d[:, :2], axis=1).max(), np.abs(d[:, 2]).max()
-                mj.append(max(1.875 * dh / lim.speed_mps, math.sqrt(5.7735 * dh / lim.accel_mps2),
-                              1.875 * dz / lim.climb_speed_mps, math.sqrt(5.7735 * dz / lim.climb_accel_mps2)))
-                mj_sep.append(min_separation(np.array([0.0, 1.0]), np.stack([current, goals], axis=1),
-                                             2.0).min_distance_m)
+                mj.append(
+                    max(
+                        1.875 * dh / lim.speed_mps,
+                        math.sqrt(5.7735 * dh / lim.accel_mps2),
+                        1.875 * dz / lim.climb_speed_mps,
+                        math.sqrt(5.7735 * dz / lim.climb_accel_mps2),
+                    )
+                )
+                mj_sep.append(
+                    min_separation(np.array([0.0, 1.0]), np.stack([current, goals], axis=1), 2.0).min_distance_m
+                )
                 current = goals
             out["minjerk_makespan"] = mj
             out["minjerk_min_sep"] = min(mj_sep)
@@ -141,10 +157,14 @@ def law(n: int) -> dict:
 
 
 def print_law(sizes):
-    print("\ntime law: smooth (3 m/s^2, 2 m/s^2) vs idealised (accel inf), same show, d_safe 2 m; makespans per "
-          "stage; bound = acceleration-aware lower bound (* relaxed above 2000 UAVs)")
-    print(f"{'N':>6} {'ideal s':>8} {'smooth s':>9} {'ratio':>6} {'ideal makespan':>16} {'smooth makespan':>16} "
-          f"{'bound':>14} {'x bound':>10} {'min-jerk':>14} {'rows':>8} {'csv MB':>7} {'min sep':>8} {'mj sep':>7}")
+    print(
+        "\ntime law: smooth (3 m/s^2, 2 m/s^2) vs idealised (accel inf), same show, d_safe 2 m; makespans per "
+        "stage; bound = acceleration-aware lower bound (* relaxed above 2000 UAVs)"
+    )
+    print(
+        f"{'N':>6} {'ideal s':>8} {'smooth s':>9} {'ratio':>6} {'ideal makespan':>16} {'smooth makespan':>16} "
+        f"{'bound':>14} {'x bound':>10} {'min-jerk':>14} {'rows':>8} {'csv MB':>7} {'min sep':>8} {'mj sep':>7}"
+    )
     for n in sizes:
         r = subprocess.run([sys.executable, __file__, "--law-one", str(n)], capture_output=True, text=True)
         if r.returncode:
@@ -154,18 +174,25 @@ def print_law(sizes):
         f = lambda xs: "/".join(f"{x:.1f}" for x in xs)  # noqa: E731
         ratio = "/".join(f"{m / b:.2f}" for m, b in zip(d["smooth_makespan"], d["bound"]))
         star = "" if all(d["bound_exact"]) else "*"
-        print(f"{n:>6} {d['ideal_s']:8.2f} {d['smooth_s']:9.2f} {d['smooth_s'] / d['ideal_s']:5.2f}x "
-              f"{f(d['ideal_makespan']):>16} {f(d['smooth_makespan']):>16} {f(d['bound']) + star:>14} {ratio:>10} "
-              f"{f(d['minjerk_makespan']):>14} {d['rows']:>8} {d['csv_mb']:7.1f} {d['smooth_min_sep']:8.3f} "
-              f"{d['minjerk_min_sep']:7.3f}", flush=True)
-    print("ideal s / smooth s: plan + verify wall time; min sep: the smooth plan's exact minimum separation; mj sep: "
-          "the minimum-jerk straight lines' (no avoidance)")
+        print(
+            f"{n:>6} {d['ideal_s']:8.2f} {d['smooth_s']:9.2f} {d['smooth_s'] / d['ideal_s']:5.2f}x "
+            f"{f(d['ideal_makespan']):>16} {f(d['smooth_makespan']):>16} {f(d['bound']) + star:>14} {ratio:>10} "
+            f"{f(d['minjerk_makespan']):>14} {d['rows']:>8} {d['csv_mb']:7.1f} {d['smooth_min_sep']:8.3f} "
+            f"{d['minjerk_min_sep']:7.3f}",
+            flush=True,
+        )
+    print(
+        "ideal s / smooth s: plan + verify wall time; min sep: the smooth plan's exact minimum separation; mj sep: "
+        "the minimum-jerk straight lines' (no avoidance)"
+    )
 
 
-RECORD_STEPS = (("makespan bound", "formation4d.plan", "makespan_bound"),
-                ("time law", "formation4d.plan", "smooth_stage"),
-                ("trajectory rows", "formation4d.plan", "sample_rows"),
-                ("verification", "formation4d.plan", "verify_trajectory"))
+RECORD_STEPS = (
+    ("makespan bound", "formation4d.plan", "makespan_bound"),
+    ("time law", "formation4d.plan", "smooth_stage"),
+    ("trajectory rows", "formation4d.plan", "sample_rows"),
+    ("verification", "formation4d.plan", "verify_trajectory"),
+)
 
 
 def record(n: int, shifted: bool = False) -> dict:
@@ -195,30 +222,45 @@ def record(n: int, shifted: bool = False) -> dict:
                 return _real(*a, **k)
             finally:
                 spent[_name] += time.perf_counter() - t
+
         setattr(m, fn, timed)
     t0 = time.perf_counter()
     pl = f4d.plan(forms, 2.0)
     total = time.perf_counter() - t0
     steps = {}
     for s in pl.stages:
-        steps[f"stage {s.index} assignment ({s.assignment.certificate.method if s.assignment.certificate else 'dense'})"] = s.assignment_time_s
+        steps[
+            f"stage {s.index} assignment ({s.assignment.certificate.method if s.assignment.certificate else 'dense'})"
+        ] = s.assignment_time_s
         steps[f"stage {s.index} avoidance ({s.motion.strategy})"] = s.avoidance_time_s
     steps.update(spent)
     steps["everything else"] = total - sum(steps.values())
-    return {"n": n, "total_s": total, "ok": pl.report.ok, "min_sep_m": pl.report.separation.min_distance_m,
-            "makespan_s": pl.duration_s, "steps": steps,
-            "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    return {
+        "n": n,
+        "total_s": total,
+        "ok": pl.report.ok,
+        "min_sep_m": pl.report.separation.min_distance_m,
+        "makespan_s": pl.duration_s,
+        "steps": steps,
+        "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
 
 
 def print_record(sizes, repeats, shifted=False):
-    print("record scale: ground grid 3 m -> sphere -> ground grid" + (" shifted 1.5 m" if shifted else "")
-          + ", d_safe 2 m, default method and flyable time law (3 m/s^2, 2 m/s^2); plan() wall time, each run in a "
-          "fresh process")
+    print(
+        "record scale: ground grid 3 m -> sphere -> ground grid"
+        + (" shifted 1.5 m" if shifted else "")
+        + ", d_safe 2 m, default method and flyable time law (3 m/s^2, 2 m/s^2); plan() wall time, each run in a "
+        "fresh process"
+    )
     for n in sizes:
         runs = []
         for _ in range(repeats):
-            r = subprocess.run([sys.executable, __file__, "--record-one", str(n)] + (["--shifted"] if shifted else []),
-                               capture_output=True, text=True)
+            r = subprocess.run(
+                [sys.executable, __file__, "--record-one", str(n)] + (["--shifted"] if shifted else []),
+                capture_output=True,
+                text=True,
+            )
             if r.returncode:
                 print(f"  N={n} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
                 break
@@ -227,8 +269,11 @@ def print_record(sizes, repeats, shifted=False):
             continue
         best = min(runs, key=lambda d: d["total_s"])
         every = ", ".join(f"{d['total_s']:.2f}" for d in runs)
-        print(f"  N={n}: plan + verify {best['total_s']:.2f} s (best of {len(runs)}: {every}), peak {best['peak_mib']:.0f} MiB, verified "
-              f"{best['ok']}, min separation {best['min_sep_m']:.3f} m, makespan {best['makespan_s']:.1f} s")
+        print(
+            f"  N={n}: plan + verify {best['total_s']:.2f} s (best of {len(runs)}: {every}), "
+            f"peak {best['peak_mib']:.0f} MiB, verified "
+            f"{best['ok']}, min separation {best['min_sep_m']:.3f} m, makespan {best['makespan_s']:.1f} s"
+        )
         for name, sec in best["steps"].items():
             print(f"    {name:<44} {sec:6.2f} s")
 
@@ -243,10 +288,32 @@ def cli_runs(n: int) -> dict:
             p.write_text("x,y,z\n" + "".join(f"{x:.6f},{y:.6f},{z:.6f}\n" for x, y, z in f))
             paths.append(str(p))
         for name, cmd in (
-            ("formation4d plan", [sys.executable, "-m", "formation4d", "plan", *paths, "--safe-distance", "2",
-                                  "--out", str(tmp / "ours")]),
-            ("all-pairs baseline", [sys.executable, str(HERE / "allpairs_baseline.py"), *paths, "--safe-distance", "2",
-                                    "--out", str(tmp / "base")]),
+            (
+                "formation4d plan",
+                [
+                    sys.executable,
+                    "-m",
+                    "formation4d",
+                    "plan",
+                    *paths,
+                    "--safe-distance",
+                    "2",
+                    "--out",
+                    str(tmp / "ours"),
+                ],
+            ),
+            (
+                "all-pairs baseline",
+                [
+                    sys.executable,
+                    str(HERE / "allpairs_baseline.py"),
+                    *paths,
+                    "--safe-distance",
+                    "2",
+                    "--out",
+                    str(tmp / "base"),
+                ],
+            ),
         ):
             t = time.perf_counter()
             r = subprocess.run(cmd, capture_output=True, text=True)
@@ -260,13 +327,17 @@ def main():
     ap.add_argument("--cli-sizes", default="1000,3000")
     ap.add_argument("--law-sizes", default="1000,5000,16000")
     ap.add_argument("--time-law", action="store_true", help="only the time-law comparison (for --law-sizes)")
-    ap.add_argument("--record", action="store_true", help="only the record-size run (--record-sizes) and where its "
-                                                         "time goes")
+    ap.add_argument(
+        "--record", action="store_true", help="only the record-size run (--record-sizes) and where its time goes"
+    )
     ap.add_argument("--record-sizes", default="16000")
     ap.add_argument("--repeats", type=int, default=3, help="record runs per size (the best is broken down)")
     ap.add_argument("--record-one", type=int, help=argparse.SUPPRESS)
-    ap.add_argument("--shifted", action="store_true", help="record run: land on the grid shifted by 1.5 m (the landing "
-                                                          "is then not the take-off flown backwards)")
+    ap.add_argument(
+        "--shifted",
+        action="store_true",
+        help="record run: land on the grid shifted by 1.5 m (the landing is then not the take-off flown backwards)",
+    )
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--law-one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -285,10 +356,11 @@ def main():
     if args.time_law:
         print_law([int(x) for x in args.law_sizes.split(",") if x])
         return
-    print("two-stage show: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method (layers), "
-          "squared cost")
-    print(f"{'N':>6} {'plan s':>8} {'assign s':>9} {'avoid s':>8} {'verify s':>9} {'all-pairs s':>12} {'speed-up':>9} "
-          f"{'peak MiB':>9} {'min sep m':>10}  layers  assignment")
+    print("two-stage show: ground grid 3 m -> sphere -> ground grid, d_safe 2 m, default method (layers), squared cost")
+    print(
+        f"{'N':>6} {'plan s':>8} {'assign s':>9} {'avoid s':>8} {'verify s':>9} {'all-pairs s':>12} {'speed-up':>9} "
+        f"{'peak MiB':>9} {'min sep m':>10}  layers  assignment"
+    )
     for n in (int(x) for x in args.sizes.split(",") if x):
         r = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True)
         if r.returncode:
@@ -296,12 +368,17 @@ def main():
             continue
         d = json.loads(r.stdout.strip().splitlines()[-1])
         asg = "exact" if all(d["optimal"]) else "gap " + ", ".join(f"{g:.2e}" for g in d["gap"])
-        print(f"{n:>6} {d['plan_s']:8.2f} {d['assign_s']:9.2f} {d['avoid_s']:8.2f} {d['verify_s']:9.2f} "
-              f"{d['allpairs_s']:11.2f}{'*' if d['sampled'] else ' '} {d['speedup']:8.1f}x {d['peak_mib']:9.0f} "
-              f"{d['min_sep_m']:10.3f}  {d['layers']}  {asg}", flush=True)
-    print("verify s: everything in plan() besides assignment and avoidance (waypoints + exact verification); "
-          "speed-up: all-pairs exact check / broad-phase check of the same timeline; * = all-pairs timed on a "
-          "random sample of 3,000,000 pairs and scaled to all N(N-1)/2")
+        print(
+            f"{n:>6} {d['plan_s']:8.2f} {d['assign_s']:9.2f} {d['avoid_s']:8.2f} {d['verify_s']:9.2f} "
+            f"{d['allpairs_s']:11.2f}{'*' if d['sampled'] else ' '} {d['speedup']:8.1f}x {d['peak_mib']:9.0f} "
+            f"{d['min_sep_m']:10.3f}  {d['layers']}  {asg}",
+            flush=True,
+        )
+    print(
+        "verify s: everything in plan() besides assignment and avoidance (waypoints + exact verification); "
+        "speed-up: all-pairs exact check / broad-phase check of the same timeline; * = all-pairs timed on a "
+        "random sample of 3,000,000 pairs and scaled to all N(N-1)/2"
+    )
     print_law([int(x) for x in args.law_sizes.split(",") if x])
     sizes = [int(x) for x in args.cli_sizes.split(",") if x]
     if sizes:
@@ -309,8 +386,11 @@ def main():
         for n in sizes:
             res = cli_runs(n)
             ours, base = res["formation4d plan"], res["all-pairs baseline"]
-            print(f"  N={n}: formation4d plan {ours[0]:.2f} s (exit {ours[1]}), all-pairs baseline {base[0]:.2f} s "
-                  f"(exit {base[1]}): {base[0] / ours[0]:.1f}x", flush=True)
+            print(
+                f"  N={n}: formation4d plan {ours[0]:.2f} s (exit {ours[1]}), all-pairs baseline {base[0]:.2f} s "
+                f"(exit {base[1]}): {base[0] / ours[0]:.1f}x",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

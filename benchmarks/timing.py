@@ -28,8 +28,14 @@ from scipy.spatial import cKDTree
 
 import formation4d as f4d
 
-HELD_OUT = [(10, True, 7001), (10, False, 7002), (24, True, 7003), (24, False, 7004), (300, True, 7005),
-            (300, False, 7006)]
+HELD_OUT = [
+    (10, True, 7001),
+    (10, False, 7002),
+    (24, True, 7003),
+    (24, False, 7004),
+    (300, True, 7005),
+    (300, False, 7006),
+]
 
 
 def formation_set(n: int, seed: int, planar: bool = True, k: int = 3):
@@ -37,8 +43,9 @@ def formation_set(n: int, seed: int, planar: bool = True, k: int = 3):
     rng = np.random.default_rng(seed)
     d = 5.0 if n <= 12 else 3.0
     sp = d * rng.uniform(1.5, 2.2)
-    kinds = (["grid", "circle", "line", "triangle"] if n <= 30 else ["grid", "grid", "circle"]) + \
-        ([] if planar else ["sphere"])  # no kilometre-long lines and triangles for big fleets
+    kinds = (["grid", "circle", "line", "triangle"] if n <= 30 else ["grid", "grid", "circle"]) + (
+        [] if planar else ["sphere"]
+    )  # no kilometre-long lines and triangles for big fleets
     forms = [f4d.grid(n, sp, altitude_m=10.0)]
     for _ in range(k):
         kind = kinds[rng.integers(len(kinds))]
@@ -106,10 +113,14 @@ def main():
         kinds = {"yes": [True], "no": [False]}.get(args.planar, [True, False])
         sets = [(n, pl, s + 17 * (not pl)) for n, s in zip(sizes, seeds) for pl in kinds]
     J = args.jitter
-    print(f"start jitter J = {J:g} s; target: TJ <= 1.3 x T0 + 2 J per stage; replay: {args.runs} runs, offsets "
-          f"uniform in [0, J], sampled every {args.dt:g} s")
-    print(f"{'set':>22} {'T0 s':>7} {'TJ s':>7} {'ratio':>6} {'target':>6} {'guards s':>8} {'slowed':>6} "
-          f"{'peak m/s':>8} {'bound m':>8} {'replay m':>8} {'d m':>4} {'plan s':>7}")
+    print(
+        f"start jitter J = {J:g} s; target: TJ <= 1.3 x T0 + 2 J per stage; replay: {args.runs} runs, offsets "
+        f"uniform in [0, J], sampled every {args.dt:g} s"
+    )
+    print(
+        f"{'set':>22} {'T0 s':>7} {'TJ s':>7} {'ratio':>6} {'target':>6} {'guards s':>8} {'slowed':>6} "
+        f"{'peak m/s':>8} {'bound m':>8} {'replay m':>8} {'d m':>4} {'plan s':>7}"
+    )
     worst_ratio, worst_replay, failed = 0.0, math.inf, []
     for n, planar, seed in sets:
         name = f"{n} UAVs {'planar' if planar else '3D'} #{seed}"
@@ -130,11 +141,15 @@ def main():
         rep = replay_min(pj.trajectory, J, args.runs, seed, args.dt)
         worst_ratio, worst_replay = max(worst_ratio, ratio), min(worst_replay, rep - d)
         verdict = "met" if ratio <= 1.3 else "MISSED"
-        print(f"{name:>22} {p0.duration_s:7.2f} {pj.duration_s:7.2f} {ratio:6.3f} {verdict:>6} "
-              f"{guards:8.2f} {slowed:6d} {pj.report.speeds.max_speed_mps:8.3f} {pj.report.margins.worst_m:8.3f} "
-              f"{rep:8.3f} {d:4g} {el:7.1f}")
-    print(f"worst ratio over the sets: {worst_ratio:.3f} (target <= 1.3); worst replay margin: {worst_replay:+.3f} m "
-          f"(replayed min separation - d, must be >= 0)" + (f"; no plan for: {', '.join(failed)}" if failed else ""))
+        print(
+            f"{name:>22} {p0.duration_s:7.2f} {pj.duration_s:7.2f} {ratio:6.3f} {verdict:>6} "
+            f"{guards:8.2f} {slowed:6d} {pj.report.speeds.max_speed_mps:8.3f} {pj.report.margins.worst_m:8.3f} "
+            f"{rep:8.3f} {d:4g} {el:7.1f}"
+        )
+    print(
+        f"worst ratio over the sets: {worst_ratio:.3f} (target <= 1.3); worst replay margin: {worst_replay:+.3f} m "
+        f"(replayed min separation - d, must be >= 0)" + (f"; no plan for: {', '.join(failed)}" if failed else "")
+    )
 
 
 if __name__ == "__main__":

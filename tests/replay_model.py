@@ -3,7 +3,8 @@
 Deliberately imports nothing from ``formation4d.missions``, ``formation4d.simulate`` or ``formation4d.export``:
 it reads the files a ground station would upload -- ``export/<firmware>/wpl/*.waypoints`` through pymavlink's
 ``mavwp.MAVWPLoader`` or ``export/<firmware>/qgc/*.plan`` as JSON -- plus ``export/<firmware>/missions.json``
-(origin, UTC start, formation instants) and ``export/<firmware>/<firmware>.params`` (the limits the vehicle is told to fly with), and
+(origin, UTC start, formation instants) and ``export/<firmware>/<firmware>.params`` (the limits the vehicle is
+told to fly with), and
 flies every UAV's mission the way docs/firmware.md says each firmware reads it.
 
 What is modelled (docs/firmware.md section in brackets):
@@ -64,11 +65,27 @@ NAV_COMMANDS = {16, 17, 18, 19, 20, 21, 22, 82, 93, 94}  # nav (position/delay) 
 DAY_S = 86400.0
 
 # firmware defaults, from docs/firmware.md (Q4) (used when the .params file does not set a value)
-PX4_DEFAULTS = {"MPC_XY_CRUISE": 5.0, "MPC_XY_VEL_MAX": 12.0, "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5,
-                "MPC_ACC_HOR": 3.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0, "NAV_ACC_RAD": 2.0,
-                "NAV_MC_ALT_RAD": 0.8, "MPC_JERK_AUTO": 4.0}
-AP_DEFAULTS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0, "WPNAV_ACCEL": 250.0,
-               "WPNAV_ACCEL_Z": 100.0, "WPNAV_RADIUS": 200.0, "WPNAV_JERK": 1.0}
+PX4_DEFAULTS = {
+    "MPC_XY_CRUISE": 5.0,
+    "MPC_XY_VEL_MAX": 12.0,
+    "MPC_Z_V_AUTO_UP": 3.0,
+    "MPC_Z_V_AUTO_DN": 1.5,
+    "MPC_ACC_HOR": 3.0,
+    "MPC_ACC_UP_MAX": 4.0,
+    "MPC_ACC_DOWN_MAX": 3.0,
+    "NAV_ACC_RAD": 2.0,
+    "NAV_MC_ALT_RAD": 0.8,
+    "MPC_JERK_AUTO": 4.0,
+}
+AP_DEFAULTS = {
+    "WPNAV_SPEED": 1000.0,
+    "WPNAV_SPEED_UP": 250.0,
+    "WPNAV_SPEED_DN": 150.0,
+    "WPNAV_ACCEL": 250.0,
+    "WPNAV_ACCEL_Z": 100.0,
+    "WPNAV_RADIUS": 200.0,
+    "WPNAV_JERK": 1.0,
+}
 
 
 def read_params_file(path) -> dict:
@@ -107,14 +124,34 @@ class Limits:
 def limits_from_params(firmware: str, params: dict) -> Limits:
     if firmware == "px4":
         p = {**PX4_DEFAULTS, **params}
-        return Limits("px4", p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"], p["MPC_Z_V_AUTO_UP"], p["MPC_Z_V_AUTO_DN"],
-                      p["MPC_ACC_HOR"], p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"], p["NAV_ACC_RAD"],
-                      p["NAV_MC_ALT_RAD"], p["MPC_JERK_AUTO"])
+        return Limits(
+            "px4",
+            p["MPC_XY_CRUISE"],
+            p["MPC_XY_VEL_MAX"],
+            p["MPC_Z_V_AUTO_UP"],
+            p["MPC_Z_V_AUTO_DN"],
+            p["MPC_ACC_HOR"],
+            p["MPC_ACC_UP_MAX"],
+            p["MPC_ACC_DOWN_MAX"],
+            p["NAV_ACC_RAD"],
+            p["NAV_MC_ALT_RAD"],
+            p["MPC_JERK_AUTO"],
+        )
     if firmware == "ardupilot":
         p = {**AP_DEFAULTS, **params}
-        return Limits("ardupilot", p["WPNAV_SPEED"] / 100, math.inf, p["WPNAV_SPEED_UP"] / 100,
-                      p["WPNAV_SPEED_DN"] / 100, p["WPNAV_ACCEL"] / 100, p["WPNAV_ACCEL_Z"] / 100,
-                      p["WPNAV_ACCEL_Z"] / 100, p["WPNAV_RADIUS"] / 100, 0.0, p["WPNAV_JERK"])
+        return Limits(
+            "ardupilot",
+            p["WPNAV_SPEED"] / 100,
+            math.inf,
+            p["WPNAV_SPEED_UP"] / 100,
+            p["WPNAV_SPEED_DN"] / 100,
+            p["WPNAV_ACCEL"] / 100,
+            p["WPNAV_ACCEL_Z"] / 100,
+            p["WPNAV_ACCEL_Z"] / 100,
+            p["WPNAV_RADIUS"] / 100,
+            0.0,
+            p["WPNAV_JERK"],
+        )
     raise ValueError(f"unknown firmware {firmware!r}")
 
 
@@ -125,16 +162,24 @@ def read_waypoints_file(path):
     loader = mavwp.MAVWPLoader()
     n = loader.load(str(path))
     wps = [loader.wp(i) for i in range(n)]
-    conv = [(int(w.command), int(w.frame), [float(w.param1), float(w.param2), float(w.param3), float(w.param4),
-                                             float(w.x), float(w.y), float(w.z)]) for w in wps]
+    conv = [
+        (
+            int(w.command),
+            int(w.frame),
+            [float(w.param1), float(w.param2), float(w.param3), float(w.param4), float(w.x), float(w.y), float(w.z)],
+        )
+        for w in wps
+    ]
     return conv[0], conv[1:]
 
 
 def read_plan_file(path):
     """``(home, items)`` of a QGroundControl ``.plan`` (null params read as NaN)."""
     m = json.loads(Path(path).read_text(encoding="utf-8"))["mission"]
-    items = [(int(it["command"]), int(it["frame"]), [math.nan if v is None else float(v) for v in it["params"]])
-             for it in m["items"]]
+    items = [
+        (int(it["command"]), int(it["frame"]), [math.nan if v is None else float(v) for v in it["params"]])
+        for it in m["items"]
+    ]
     h = m["plannedHomePosition"]
     return (NAV_WAYPOINT, 0, [0, 0, 0, 0, float(h[0]), float(h[1]), float(h[2])]), items
 
@@ -202,7 +247,7 @@ def parse_mission(items, lim: Limits, to_enu):
             raise NotImplementedError(f"item {idx}: nav command {cmd} not modelled")
     # every waypoint must stop the vehicle (rest-to-rest legs)
     for k, s in enumerate(steps[1:-1], start=1):
-        nxt_nav = next((c for c, _, _ in items[s.item_index + 1:] if c in NAV_COMMANDS), None)
+        nxt_nav = next((c for c, _, _ in items[s.item_index + 1 :] if c in NAV_COMMANDS), None)
         if fw == "px4":
             stops = s.hold_s > FLT_EPSILON or bool(s.waits)
         else:
@@ -237,8 +282,11 @@ def trapezoid_s(tau, length, v, a):
     tau = np.asarray(tau, float)
     t1 = v / a
     T = length / v + t1
-    s = np.where(tau < t1, 0.5 * a * tau ** 2,
-                 np.where(tau < T - t1, 0.5 * a * t1 ** 2 + v * (tau - t1), length - 0.5 * a * (T - tau) ** 2))
+    s = np.where(
+        tau < t1,
+        0.5 * a * tau**2,
+        np.where(tau < T - t1, 0.5 * a * t1**2 + v * (tau - t1), length - 0.5 * a * (T - tau) ** 2),
+    )
     return np.clip(np.where(tau <= 0, 0.0, np.where(tau >= T, length, s)), 0.0, length)
 
 
@@ -247,7 +295,7 @@ def trapezoid_time_at(s_target, length, v, a):
     if s_target <= 0:
         return 0.0
     t1 = v / a
-    d1 = 0.5 * a * t1 ** 2
+    d1 = 0.5 * a * t1**2
     T = length / v + t1
     if s_target <= d1:
         return math.sqrt(2 * s_target / a)
@@ -336,8 +384,10 @@ def fly(steps, lim: Limits, start_s: float, start_utc_s=None) -> Flight:
             arrive[k] = t + dur
             if lim.firmware == "px4" and length > 0:
                 hz = math.hypot(u[0], u[1])
-                r = min(st.radius / hz if hz > 1e-12 else math.inf,
-                        lim.alt_radius / abs(u[2]) if abs(u[2]) > 1e-12 else math.inf)
+                r = min(
+                    st.radius / hz if hz > 1e-12 else math.inf,
+                    lim.alt_radius / abs(u[2]) if abs(u[2]) > 1e-12 else math.inf,
+                )
                 accept[k] = t + trapezoid_time_at(length - r, length, v, a)
             else:
                 accept[k] = arrive[k]

@@ -148,13 +148,20 @@ def test_random_assignment_never_below_optimum():
     [
         (lambda: auction(np.ones((3, 3)), 0.0), "auction: epsilon must be a positive finite number, got 0.0"),
         (lambda: auction(np.ones((3, 3)), math.nan), "auction: epsilon must be a positive finite number, got nan"),
-        (lambda: auction(np.ones((3, 3)), 0.1, theta=1.0),
-         "auction: theta (the epsilon-scaling factor) must be a finite number > 1, got 1.0"),
-        (lambda: auction(np.ones((3, 4)), 0.1), "auction: expected cost matrices of shape (B, N, N) with N >= 1, got (1, 3, 4)"),
+        (
+            lambda: auction(np.ones((3, 3)), 0.1, theta=1.0),
+            "auction: theta (the epsilon-scaling factor) must be a finite number > 1, got 1.0",
+        ),
+        (
+            lambda: auction(np.ones((3, 4)), 0.1),
+            "auction: expected cost matrices of shape (B, N, N) with N >= 1, got (1, 3, 4)",
+        ),
         (lambda: auction(np.ones(3), 0.1), "auction: expected an (N, N) cost matrix, got shape (3,)"),
         (lambda: auction([[1.0, math.inf], [0.0, 1.0]], 0.1), "auction: cost matrix has a non-finite entry"),
-        (lambda: auction_assign(np.zeros((3, 3)), np.zeros((2, 3))),
-         "assignment: expected as many slots as UAVs, got 2 slots for 3 UAVs"),
+        (
+            lambda: auction_assign(np.zeros((3, 3)), np.zeros((2, 3))),
+            "assignment: expected as many slots as UAVs, got 2 slots for 3 UAVs",
+        ),
     ],
 )
 def test_bad_input_messages(call, message):

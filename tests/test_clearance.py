@@ -9,11 +9,11 @@ import pytest
 import formation4d as f4d
 from formation4d.avoidance.clearance import band_clearance, transit_band, windowed_layer_clearance
 from formation4d.cli import main
-from formation4d.verify.envelope import EnvelopeCheck, envelope_separation, start_jitter_envelope
 from formation4d.settings import Limits
 from formation4d.timelaw import rest_to_rest
 from formation4d.timelaw.clearance import hold_at_rests, margin_cost, phase_peak_speeds
 from formation4d.timelaw.smooth import phase_limits, smooth_stage
+from formation4d.verify.envelope import EnvelopeCheck, envelope_separation, start_jitter_envelope
 
 
 def _inside(poly, pts, tol=0.0):
@@ -36,8 +36,11 @@ def test_band_clearance_is_the_polygon_minimum():
     d = np.linalg.norm(C[:, None] + pts[None, :, :1] * U[:, None] - pts[None, :, 1:] * W[:, None], axis=2).min(1)
     assert np.all(got <= d + 1e-9)  # exact minimum: never above a sampled point
     assert np.all(d - got <= 0.005 * (np.linalg.norm(U, axis=1) + np.linalg.norm(W, axis=1)) + 1e-9)
-    assert np.allclose(band_clearance(C, U, W, None),  # None: the synchronized diagonal
-                       np.linalg.norm(C[:, None] + g[None, :, None] * (U - W)[:, None], axis=2).min(1), atol=1e-3)
+    assert np.allclose(
+        band_clearance(C, U, W, None),  # None: the synchronized diagonal
+        np.linalg.norm(C[:, None] + g[None, :, None] * (U - W)[:, None], axis=2).min(1),
+        atol=1e-3,
+    )
 
 
 def test_transit_band_holds_the_progress_pairs_of_clocks_apart():

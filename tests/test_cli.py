@@ -42,7 +42,8 @@ def test_demo_end_to_end(tmp_path, capsys):
     assert sorted(doc["stages"][0]["assignment"]["uav_to_slot"]) == list(range(1, 11))
     assert len(list((out / "waypoints").glob("uav_*.csv"))) == 10
     assert (out / "waypoints" / "uav_01.csv").read_text().splitlines()[0] == (
-        "waypoint_order,waypoint_type,x_m,y_m,altitude_m,fly_time_s,t_s")
+        "waypoint_order,waypoint_type,x_m,y_m,altitude_m,fly_time_s,t_s"
+    )
     # the written trajectories verify on their own, independently of the planner
     wps = read_trajectories(out / "trajectories.csv")
     rep = verify_waypoints([w[0] for w in wps], [w[1] for w in wps], 5.0, speed_mps=5.0, climb_speed_mps=2.5)
@@ -56,8 +57,23 @@ def test_plan_csvs_then_verify(tmp_path, capsys):
     out = tmp_path / "p"
     rc, stdout, err = _run(["plan", f0, f1, "--safe-distance", 2, "--out", out], capsys)
     assert rc == 0, err
-    rc, stdout, _ = _run(["verify", out / "trajectories.csv", "--safe-distance", 2, "--formation", f0,
-                          "--formation", f1, "--speed", 5, "--climb-speed", 2.5], capsys)
+    rc, stdout, _ = _run(
+        [
+            "verify",
+            out / "trajectories.csv",
+            "--safe-distance",
+            2,
+            "--formation",
+            f0,
+            "--formation",
+            f1,
+            "--speed",
+            5,
+            "--climb-speed",
+            2.5,
+        ],
+        capsys,
+    )
     assert rc == 0 and "VERIFIED" in stdout
     # a tighter safe distance than planned for: the verifier says so and exits 1
     rc, stdout, _ = _run(["verify", out / "trajectories.csv", "--safe-distance", 7], capsys)
@@ -72,17 +88,32 @@ def test_scenario_file_plans(tmp_path, capsys):
 
 def test_unsafe_plan_is_refused_and_not_written(tmp_path, capsys):
     out = tmp_path / "u"
-    argv = ["plan", DATA / "box3d_start.csv", DATA / "box3d_goal.csv", "--safe-distance", 2, "--method", "paper",
-            "--cost", "distance", "--out", out]
+    argv = [
+        "plan",
+        DATA / "box3d_start.csv",
+        DATA / "box3d_goal.csv",
+        "--safe-distance",
+        2,
+        "--method",
+        "paper",
+        "--cost",
+        "distance",
+        "--out",
+        out,
+    ]
     rc, stdout, err = _run(argv, capsys)
     assert rc == 1
-    assert err.strip() == ("formation4d: error: no safe plan with method 'paper': UAV 2 and UAV 3 come within "
-                           "1.823 m at t = 3.342 s (safe distance 2 m; 1 pair(s) too close)")  # smooth time law
+    assert err.strip() == (
+        "formation4d: error: no safe plan with method 'paper': UAV 2 and UAV 3 come within "
+        "1.823 m at t = 3.342 s (safe distance 2 m; 1 pair(s) too close)"
+    )  # smooth time law
     assert not out.exists()
     rc, _, err = _run(argv + ["--keep-unsafe"], capsys)
     assert rc == 1
-    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["plan.unsafe.json",
-                                                                                    "trajectories.unsafe.csv"]
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [
+        "plan.unsafe.json",
+        "trajectories.unsafe.csv",
+    ]
     # what was kept really is unsafe
     wps = read_trajectories(out / "trajectories.unsafe.csv")
     assert not verify_waypoints([w[0] for w in wps], [w[1] for w in wps], 2.0).safe
@@ -97,21 +128,53 @@ def test_straight_lines_with_distance_cost_are_unsafe_on_the_demo(tmp_path, caps
 @pytest.mark.parametrize(
     "rows0,rows1,extra,message",
     [
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y\n0,5\n10,5\n", [], "f1.csv: missing column z (header must include x,y,z, got x,y)"),
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,nan\n10,5,0\n", [], "f1.csv: line 2 column z: not a finite number ('nan')"),
+        (
+            "x,y,z\n0,0,0\n10,0,0\n",
+            "x,y\n0,5\n10,5\n",
+            [],
+            "f1.csv: missing column z (header must include x,y,z, got x,y)",
+        ),
+        (
+            "x,y,z\n0,0,0\n10,0,0\n",
+            "x,y,z\n0,5,nan\n10,5,0\n",
+            [],
+            "f1.csv: line 2 column z: not a finite number ('nan')",
+        ),
         # (a formation with more slots than UAVs is no longer an error: issue 13's partial formations)
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n10,5,0\n0,5,0\n", [], "f1.csv: slots 1 and 3 coincide (every slot needs its own place, at least the safe distance 2 m from the others)"),
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n1,5,0\n", [], "f1.csv: slots 1 and 2 are 1.000 m apart, closer than the safe distance 2 m"),
-        ("x,y,z\n0,0,0\n1.5,0,0\n", "x,y,z\n0,5,0\n10,5,0\n", [], "f0.csv: slots 1 and 2 are 1.500 m apart, closer than the safe distance 2 m"),
-        ("x,y,z\n0,0,0\n10,0,0\n", "x,y,z\n0,5,0\n10,5,0\n", ["--layer-spacing", "1"], "layer_spacing_m must be at least the safe distance (2 m), got 1 m"),
+        (
+            "x,y,z\n0,0,0\n10,0,0\n",
+            "x,y,z\n0,5,0\n10,5,0\n0,5,0\n",
+            [],
+            "f1.csv: slots 1 and 3 coincide (every slot needs its own place, "
+            "at least the safe distance 2 m from the others)",
+        ),
+        (
+            "x,y,z\n0,0,0\n10,0,0\n",
+            "x,y,z\n0,5,0\n1,5,0\n",
+            [],
+            "f1.csv: slots 1 and 2 are 1.000 m apart, closer than the safe distance 2 m",
+        ),
+        (
+            "x,y,z\n0,0,0\n1.5,0,0\n",
+            "x,y,z\n0,5,0\n10,5,0\n",
+            [],
+            "f0.csv: slots 1 and 2 are 1.500 m apart, closer than the safe distance 2 m",
+        ),
+        (
+            "x,y,z\n0,0,0\n10,0,0\n",
+            "x,y,z\n0,5,0\n10,5,0\n",
+            ["--layer-spacing", "1"],
+            "layer_spacing_m must be at least the safe distance (2 m), got 1 m",
+        ),
     ],
 )
 def test_bad_input_exit_2_one_line_no_files(tmp_path, capsys, rows0, rows1, extra, message):
     (tmp_path / "f0.csv").write_text(rows0)
     (tmp_path / "f1.csv").write_text(rows1)
     out = tmp_path / "out"
-    rc, stdout, err = _run(["plan", tmp_path / "f0.csv", tmp_path / "f1.csv", "--safe-distance", 2, "--out", out, *extra],
-                           capsys)
+    rc, stdout, err = _run(
+        ["plan", tmp_path / "f0.csv", tmp_path / "f1.csv", "--safe-distance", 2, "--out", out, *extra], capsys
+    )
     assert rc == 2
     assert len(err.strip().splitlines()) == 1
     assert err.strip().startswith("formation4d: error: ") and err.strip().endswith(message)
@@ -126,7 +189,11 @@ def test_bad_arguments_exit_2_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == "formation4d plan: error: argument --safe-distance: expected a positive number, got '-1'"
     rc, _, err = _run(["plan", tmp_path / "only.csv", "--safe-distance", 2, "--out", tmp_path / "o"], capsys)
-    assert rc == 2 and err.strip() == "formation4d: error: expected a start formation and at least one target formation, got 1 file"
+    assert (
+        rc == 2
+        and err.strip()
+        == "formation4d: error: expected a start formation and at least one target formation, got 1 file"
+    )
     _csv(tmp_path / "a.csv", [(0, 0, 0), (9, 0, 0)])
     _csv(tmp_path / "b.csv", [(0, 9, 0), (9, 9, 0)])
     rc, _, err = _run(["plan", tmp_path / "a.csv", tmp_path / "b.csv", "--out", tmp_path / "o"], capsys)
@@ -136,12 +203,20 @@ def test_bad_arguments_exit_2_one_line(tmp_path, capsys):
 
 def test_bad_scenario_file(tmp_path, capsys):
     p = tmp_path / "s.toml"
-    p.write_text('[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "hexagon"\nn = 3\n[[formations]]\nshape="line"\nn=3\nspacing_m=3\n')
+    p.write_text(
+        '[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "hexagon"\nn = 3\n'
+        '[[formations]]\nshape="line"\nn=3\nspacing_m=3\n'
+    )
     rc, _, err = _run(["plan", p, "--out", tmp_path / "o"], capsys)
     assert rc == 2
-    assert err.strip().endswith("s.toml: formations[0] (formation 0): unknown shape 'hexagon', expected one of "
-                                "line, circle, triangle, grid, sphere or a csv = \"file\"")
-    p.write_text('[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "line"\nn = 3\nradius_m = 3\n[[formations]]\nshape="line"\nn=3\nspacing_m=3\n')
+    assert err.strip().endswith(
+        "s.toml: formations[0] (formation 0): unknown shape 'hexagon', expected one of "
+        'line, circle, triangle, grid, sphere or a csv = "file"'
+    )
+    p.write_text(
+        '[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "line"\nn = 3\nradius_m = 3\n'
+        '[[formations]]\nshape="line"\nn=3\nspacing_m=3\n'
+    )
     rc, _, err = _run(["plan", p, "--out", tmp_path / "o"], capsys)
     assert rc == 2 and "shape line takes no parameter 'radius_m'" in err
 
@@ -171,7 +246,9 @@ def test_replanning_into_a_folder_leaves_nothing_stale(tmp_path, capsys):
     out = tmp_path / "p"
     big = [_csv(tmp_path / f"b{k}.csv", [(x * 6.0, k * 20.0, 10) for x in range(12)]) for k in range(2)]
     small = [_csv(tmp_path / f"s{k}.csv", [(x * 6.0, k * 20.0, 10) for x in range(3)]) for k in range(2)]
-    assert _run(["plan", *big, "--safe-distance", 2, "--out", out, "--export", "csv", "--origin", "47,8"], capsys)[0] == 0
+    assert (
+        _run(["plan", *big, "--safe-distance", 2, "--out", out, "--export", "csv", "--origin", "47,8"], capsys)[0] == 0
+    )
     (out / "notes.txt").write_text("mine")  # not ours: must survive
     assert len(list((out / "waypoints").iterdir())) == 12 and (out / "export").is_dir()
     assert _run(["plan", *small, "--safe-distance", 2, "--out", out], capsys)[0] == 0

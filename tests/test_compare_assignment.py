@@ -11,7 +11,6 @@ import pytest
 from scipy.spatial.distance import pdist
 
 from formation4d.assignment import assign
-from formation4d.cli import main
 from formation4d.assignment.comparison import (
     METHODS,
     compare_fixed,
@@ -19,6 +18,7 @@ from formation4d.assignment.comparison import (
     random_instances,
     straight_line_min_separation,
 )
+from formation4d.cli import main
 from formation4d.errors import InputError
 from formation4d.scenario import demo_scenario
 
@@ -36,7 +36,9 @@ def brute_total(a, b, squared=False):
 def held_back():
     """A 7-UAV start and target pair that is in no other file: a bent line to a loose V."""
     a = np.array([[0, 0, 10], [6, 1, 10], [12, 0, 10], [18, 2, 10], [24, 0, 10], [30, 1, 10], [36, 0, 10]], float)
-    b = np.array([[18, 30, 25], [12, 24, 25], [24, 24, 25], [6, 18, 25], [30, 18, 25], [0, 12, 25], [36, 12, 25]], float)
+    b = np.array(
+        [[18, 30, 25], [12, 24, 25], [24, 24, 25], [6, 18, 25], [30, 18, 25], [0, 12, 25], [36, 12, 25]], float
+    )
     return a, b
 
 
@@ -217,16 +219,35 @@ def test_cli_end_to_end(tmp_path, capsys):
 
 def test_cli_demo_both_costs_random_instances_and_progress(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["compare-assignment", "--demo", "--cost", "both", "--trials", "200", "--out", str(out),
-                 "--progress"]) == 0
+    assert (
+        main(["compare-assignment", "--demo", "--cost", "both", "--trials", "200", "--out", str(out), "--progress"])
+        == 0
+    )
     cap = capsys.readouterr()
     assert "compare-assignment" in cap.err  # the tqdm bar, on stderr
     rows = read_rows(out / "assignment_comparison.csv")
     assert [(r["cost"], r["method"]) for r in rows] == [(c, m) for c in ("distance", "squared") for m in METHODS]
     assert float(rows[0]["mean_total_m"]) == pytest.approx(176.99853137964158, abs=1e-9)
     out2 = tmp_path / "rand"
-    assert main(["compare-assignment", "--random-instances", "6", "--safe-distance", "3", "--trials", "300",
-                 "--epsilon", "0.5", "--out", str(out2), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "compare-assignment",
+                "--random-instances",
+                "6",
+                "--safe-distance",
+                "3",
+                "--trials",
+                "300",
+                "--epsilon",
+                "0.5",
+                "--out",
+                str(out2),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert capsys.readouterr().err == ""
     rows = read_rows(out2 / "assignment_comparison.csv")
     assert {r["instance"] for r in rows} == {"random"} and {r["epsilon"] for r in rows} == {"0.5"}
@@ -243,20 +264,34 @@ def test_cli_demo_both_costs_random_instances_and_progress(tmp_path, capsys):
         (["{f0}", "{f1}", "--trials", "1000,abc"], "expected comma-separated whole numbers of trials, got '1000,abc'"),
         (["{f0}", "{f1}", "--trials", "10,-5"], "expected comma-separated whole numbers of trials, got '10,-5'"),
         (["{f0}", "{f1}", "--epsilon", "0"], "argument --epsilon: expected a positive number, got '0'"),
-        (["{f0}"], "formation4d: error: compare-assignment: expected a start and a target formation CSV, got 1 file(s)"),
-        (["{f0}", "{f1}", "--demo"],
-         "formation4d: error: compare-assignment: give exactly one of F0.csv F1.csv, --demo or --random-instances N"),
-        ([], "formation4d: error: compare-assignment: give exactly one of F0.csv F1.csv, --demo or --random-instances N"),
+        (
+            ["{f0}"],
+            "formation4d: error: compare-assignment: expected a start and a target formation CSV, got 1 file(s)",
+        ),
+        (
+            ["{f0}", "{f1}", "--demo"],
+            "formation4d: error: compare-assignment: give exactly one of F0.csv F1.csv, --demo or --random-instances N",
+        ),
+        (
+            [],
+            "formation4d: error: compare-assignment: give exactly one of F0.csv F1.csv, --demo or --random-instances N",
+        ),
         (["--random-instances", "1"], "argument --random-instances: expected a whole number of UAVs >= 2, got '1'"),
         (["{f0}", "{tmp}/missing.csv"], "formation4d: error: {tmp}/missing.csv: no such file"),
-        (["{f0}", "{f1}", "--safe-distance", "7"],
-         "formation4d: error: {f0}: slots 1 and 2 are 6.083 m apart, closer than the safe distance 7 m"),
+        (
+            ["{f0}", "{f1}", "--safe-distance", "7"],
+            "formation4d: error: {f0}: slots 1 and 2 are 6.083 m apart, closer than the safe distance 7 m",
+        ),
     ],
 )
 def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, argv, message):
     a, b = held_back()
-    names = {"f0": write_csv(tmp_path / "F0.csv", a), "f1": write_csv(tmp_path / "F1.csv", b),
-             "f6": write_csv(tmp_path / "F6.csv", b[:6]), "tmp": str(tmp_path)}
+    names = {
+        "f0": write_csv(tmp_path / "F0.csv", a),
+        "f1": write_csv(tmp_path / "F1.csv", b),
+        "f6": write_csv(tmp_path / "F6.csv", b[:6]),
+        "tmp": str(tmp_path),
+    }
     out = tmp_path / "out"
     try:  # argparse errors exit from inside main(); ours come back as its return value
         code = main(["compare-assignment", *[s.format(**names) for s in argv], "--out", str(out)])
@@ -268,4 +303,3 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path, capsys, argv, message):
     assert message.format(**names) in err
     assert not out.exists()
     assert not list(tmp_path.glob(".formation4d-*"))
-

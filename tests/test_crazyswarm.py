@@ -35,13 +35,16 @@ from formation4d.files import read_segments, write_outputs
 from formation4d.trajectory import from_timeline
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "crazyflies.toml"
-HEADER = ("Duration,x^0,x^1,x^2,x^3,x^4,x^5,x^6,x^7,y^0,y^1,y^2,y^3,y^4,y^5,y^6,y^7,z^0,z^1,z^2,z^3,z^4,z^5,z^6,z^7,"
-          "yaw^0,yaw^1,yaw^2,yaw^3,yaw^4,yaw^5,yaw^6,yaw^7")
+HEADER = (
+    "Duration,x^0,x^1,x^2,x^3,x^4,x^5,x^6,x^7,y^0,y^1,y^2,y^3,y^4,y^5,y^6,y^7,z^0,z^1,z^2,z^3,z^4,z^5,z^6,z^7,"
+    "yaw^0,yaw^1,yaw^2,yaw^3,yaw^4,yaw^5,yaw^6,yaw^7"
+)
 TOL_M = 1e-3
 STEP_S = 1e-3  # dense sample times: every millisecond
 
 
 # -- the independent readers -----------------------------------------------------------------------------------------
+
 
 def read_poly_csv(path):
     """(durations float32 (P,), coeffs float32 (P, 4, 8)) as the firmware stores what loadcsv read."""
@@ -81,7 +84,8 @@ def read_segments_oracle(path):
     out = {}
     for r in rows:
         out.setdefault(int(r["uav"]), []).append(
-            [float(r["t0_s"]), float(r["t1_s"])] + [float(r[f"{a}{d}"]) for a in "xyz" for d in range(4)])
+            [float(r["t0_s"]), float(r["t1_s"])] + [float(r[f"{a}{d}"]) for a in "xyz" for d in range(4)]
+        )
     return {u: (np.array(v)[:, 0], np.array(v)[:, 1], np.array(v)[:, 2:].reshape(-1, 3, 4)) for u, v in out.items()}
 
 
@@ -90,8 +94,9 @@ def oracle_positions(seg, t_s):
     t = np.clip(np.asarray(t_s, float), t0[0], t1[-1])
     k = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, len(t0) - 1)
     tau = t - t0[k]
-    return np.stack([c[k, ax, 0] + tau * (c[k, ax, 1] + tau * (c[k, ax, 2] + tau * c[k, ax, 3])) for ax in range(3)],
-                    axis=1)
+    return np.stack(
+        [c[k, ax, 0] + tau * (c[k, ax, 1] + tau * (c[k, ax, 2] + tau * c[k, ax, 3])) for ax in range(3)], axis=1
+    )
 
 
 def worst_deviation(cs_dir, segments_path):
@@ -111,6 +116,7 @@ def worst_deviation(cs_dir, segments_path):
 
 # -- fixtures ----------------------------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def indoor(tmp_path_factory):
     """examples/crazyflies.toml planned and exported for Crazyswarm2 by the CLI."""
@@ -129,21 +135,37 @@ def _write_plan(path, forms, **kw):
 def jerky(tmp_path_factory):
     """A jerk-limited indoor plan the exporter was not tuned on: 9 UAVs through 7 formation changes; its S-curves
     need 37 exact pieces per UAV, more than a Crazyflie holds."""
+
     def grid():
         return f4d.grid(9, spacing_m=0.7, altitude_m=1.2)
 
-    forms = [grid(), f4d.circle(9, radius_m=1.1, center_m=(0.3, 0.2), altitude_m=1.6),
-             f4d.line(9, spacing_m=0.45, center_m=(0.0, 0.5), altitude_m=1.2, heading_deg=30.0),
-             grid(), f4d.circle(9, radius_m=1.3, altitude_m=1.4), f4d.triangle(9, side_m=2.2, altitude_m=1.0),
-             f4d.line(9, spacing_m=0.45, altitude_m=1.5, heading_deg=-60.0), grid()]
-    d = _write_plan(tmp_path_factory.mktemp("jerky") / "plan", forms, safe_distance_m=0.3, speed_mps=1.2,
-                    climb_speed_mps=0.6, accel_mps2=1.5, climb_accel_mps2=1.0, jerk_mps3=4.0,
-                    vertical_safe_distance_m=0.9)
+    forms = [
+        grid(),
+        f4d.circle(9, radius_m=1.1, center_m=(0.3, 0.2), altitude_m=1.6),
+        f4d.line(9, spacing_m=0.45, center_m=(0.0, 0.5), altitude_m=1.2, heading_deg=30.0),
+        grid(),
+        f4d.circle(9, radius_m=1.3, altitude_m=1.4),
+        f4d.triangle(9, side_m=2.2, altitude_m=1.0),
+        f4d.line(9, spacing_m=0.45, altitude_m=1.5, heading_deg=-60.0),
+        grid(),
+    ]
+    d = _write_plan(
+        tmp_path_factory.mktemp("jerky") / "plan",
+        forms,
+        safe_distance_m=0.3,
+        speed_mps=1.2,
+        climb_speed_mps=0.6,
+        accel_mps2=1.5,
+        climb_accel_mps2=1.0,
+        jerk_mps3=4.0,
+        vertical_safe_distance_m=0.9,
+    )
     assert main(["export", str(d), "--format", "crazyswarm"]) == 0
     return d
 
 
 # -- the example, exact ------------------------------------------------------------------------------------------
+
 
 def test_example_round_trips_through_independent_reader_within_1mm(indoor):
     cs_dir = indoor / "export" / "crazyswarm"
@@ -154,7 +176,8 @@ def test_example_round_trips_through_independent_reader_within_1mm(indoor):
     n = len(read_segments_oracle(indoor / "segments.csv"))
     assert n == 12 and info["robots"] == [f"cf{k}" for k in range(1, 13)]
     assert sorted(p.name for p in cs_dir.iterdir()) == sorted(
-        [f"uav_{k:02d}.csv" for k in range(1, 13)] + ["crazyflies.yaml", "crazyswarm.json", "fly.py"])
+        [f"uav_{k:02d}.csv" for k in range(1, 13)] + ["crazyflies.yaml", "crazyswarm.json", "fly.py"]
+    )
 
 
 def test_memory_fit_piece_counts_and_bytes(indoor):
@@ -213,6 +236,7 @@ def test_fleet_file_loads_in_pyyaml_as_crazyswarm2_reads_it(indoor):
 
 
 # -- fly.py against a recording stand-in of crazyflie_py ------------------------------------------------------------
+
 
 class _Recorder:
     def __init__(self):
@@ -297,7 +321,7 @@ def test_fly_script_uploads_takes_off_starts_once_and_lands(indoor, monkeypatch)
     takeoff = rec.calls[n]
     assert takeoff[1] == "all" and takeoff[2] == pytest.approx(1.0)  # the example's grid is at 1.0 m
     seg = read_segments_oracle(indoor / "segments.csv")
-    for c, k in zip(rec.calls[n + 1:2 * n + 1], range(1, n + 1)):  # onto the first trajectory point, absolute
+    for c, k in zip(rec.calls[n + 1 : 2 * n + 1], range(1, n + 1)):  # onto the first trajectory point, absolute
         assert c[5] is False and c[2] == pytest.approx(oracle_positions(seg[k], [0.0])[0], abs=1e-6)
     start = rec.calls[2 * n + 1]
     assert start[2:6] == (0, 1.0, False, False)  # trajectory 0, timescale 1, not reversed, absolute positions
@@ -313,7 +337,7 @@ def test_refit_fits_the_memory_within_1mm(jerky):
     """37 exact pieces per UAV do not fit 31: the export refits them (degree-7 pieces keeping position, velocity
     and acceleration at their ends) into one upload that the independent reader finds within 1 mm of segments.csv."""
     traj = read_segments(jerky / "segments.csv")
-    exact = cs.crazyswarm_plan(traj, max_pieces=10 ** 6)
+    exact = cs.crazyswarm_plan(traj, max_pieces=10**6)
     assert min(p.n_pieces for p in exact.uploads[0].pieces) > 31
     cs_dir = jerky / "export" / "crazyswarm"
     worst, info = worst_deviation(cs_dir, jerky / "segments.csv")
@@ -359,10 +383,10 @@ def test_split_into_uploads_at_common_rest_instants(jerky, monkeypatch, tmp_path
     starts = [k for k, c in enumerate(kinds) if c == "start"]
     assert len(starts) == parts and kinds[:n] == ["upload"] * n
     for j, (prev, nxt) in enumerate(itertools.pairwise(starts)):  # hold where each rests, upload the next part, start
-        assert kinds[prev + 1:nxt] == ["goTo"] * n + ["upload"] * n
+        assert kinds[prev + 1 : nxt] == ["goTo"] * n + ["upload"] * n
         up = info["uploads"][j]
         assert rec.calls[prev + 1][-1] - rec.calls[prev][-1] >= up["t1_s"] - up["t0_s"]  # the part has ended
-        for c, name in zip(rec.calls[prev + 1 + n:nxt], info["uploads"][j + 1]["files"]):
+        for c, name in zip(rec.calls[prev + 1 + n : nxt], info["uploads"][j + 1]["files"]):
             assert np.array_equal(c[4][:, 0].astype(np.float32), read_poly_csv(cs_dir / name)[0])
 
 
@@ -379,19 +403,31 @@ def test_refuses_when_a_stretch_cannot_fit(jerky, capsys, monkeypatch):
 
 
 def test_vertical_take_off_needs_horizontal_spacing():
-    traj = from_timeline([0.0, 2.0], np.array([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]],
-                                                [[0.1, 0.0, 2.0], [0.1, 1.0, 2.0]]]))
-    with pytest.raises(InputError, match=r"^--format crazyswarm: UAV 1 and UAV 2 are 0\.100 m apart horizontally at "
-                                         r"the take-off, and the Crazyflie's take-off is vertical \(safe distance 0\.3 "
-                                         r"m\)"):
+    traj = from_timeline([0.0, 2.0], np.array([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]], [[0.1, 0.0, 2.0], [0.1, 1.0, 2.0]]]))
+    with pytest.raises(
+        InputError,
+        match=r"^--format crazyswarm: UAV 1 and UAV 2 are 0\.100 m apart horizontally at "
+        r"the take-off, and the Crazyflie's take-off is vertical \(safe distance 0\.3 "
+        r"m\)",
+    ):
         cs.crazyswarm_files(traj, {"safe_distance_m": 0.3})
 
 
 def test_ground_start_flies_its_own_climb(tmp_path, monkeypatch):
-    forms = [f4d.grid(4, spacing_m=0.6, altitude_m=0.0), f4d.circle(4, radius_m=0.6, altitude_m=1.0),
-             f4d.grid(4, spacing_m=0.6, altitude_m=0.0)]
-    d = _write_plan(tmp_path / "ground", forms, safe_distance_m=0.3, speed_mps=1.0, climb_speed_mps=0.5,
-                    accel_mps2=1.0, climb_accel_mps2=1.0)
+    forms = [
+        f4d.grid(4, spacing_m=0.6, altitude_m=0.0),
+        f4d.circle(4, radius_m=0.6, altitude_m=1.0),
+        f4d.grid(4, spacing_m=0.6, altitude_m=0.0),
+    ]
+    d = _write_plan(
+        tmp_path / "ground",
+        forms,
+        safe_distance_m=0.3,
+        speed_mps=1.0,
+        climb_speed_mps=0.5,
+        accel_mps2=1.0,
+        climb_accel_mps2=1.0,
+    )
     assert main(["export", str(d), "--format", "crazyswarm"]) == 0
     cs_dir = d / "export" / "crazyswarm"
     worst, info = worst_deviation(cs_dir, d / "segments.csv")
@@ -408,14 +444,15 @@ def test_ground_start_flies_its_own_climb(tmp_path, monkeypatch):
 
 def test_rest_to_rest_duration_keeps_speed_and_acceleration():
     u = np.linspace(0.0, 1.0, 20001)
-    s = 35 * u ** 4 - 84 * u ** 5 + 70 * u ** 6 - 20 * u ** 7  # the firmware's rest-to-rest degree-7 move
+    s = 35 * u**4 - 84 * u**5 + 70 * u**6 - 20 * u**7  # the firmware's rest-to-rest degree-7 move
     for d, v, a in ((1.0, 0.5, 1.0), (0.3, 1.0, 0.2), (2.5, 0.4, 3.0)):
         t = cs.rest_to_rest_duration_s(d, v, a)
         vel = np.gradient(d * s, u * t)
         acc = np.gradient(vel, u * t)
         assert vel.max() <= v * (1 + 1e-6) and np.abs(acc).max() <= a * (1 + 1e-3)
-        assert t == pytest.approx(max(1.0, 35 / 16 * d / v, np.sqrt(np.abs(np.gradient(np.gradient(s, u), u)).max()
-                                                                       * d / a)), abs=0.1)
+        assert t == pytest.approx(
+            max(1.0, 35 / 16 * d / v, np.sqrt(np.abs(np.gradient(np.gradient(s, u), u)).max() * d / a)), abs=0.1
+        )
 
 
 def test_parse_formats_crazyswarm_only_when_named():

@@ -23,7 +23,7 @@ def _spaced(rng, n, box, d, dz, z0):
     pts = []
     while len(pts) < n:
         q = rng.uniform(0, 1, 3) * box + [0, 0, z0]
-        if all(math.hypot(*(q - p)[:2]) ** 2 / d ** 2 + (q - p)[2] ** 2 / dz ** 2 >= 1.05 for p in pts):
+        if all(math.hypot(*(q - p)[:2]) ** 2 / d**2 + (q - p)[2] ** 2 / dz**2 >= 1.05 for p in pts):
             pts.append(q)
     return np.array(pts)
 
@@ -71,8 +71,10 @@ def test_slots_too_close_for_the_zone_are_refused(capsys):
     r = math.sqrt(100 * 9.0 / (4 * math.pi))
     with pytest.raises(f4d.InputError) as exc:
         f4d.plan([ground, f4d.sphere(100, r, altitude_m=r + 10), ground], 2.0, vertical_safe_distance_m=6.0)
-    assert str(exc.value) == ("formation 1: slots 40 and 61 are 1.106 m apart horizontally and 3.554 m vertically: "
-                              "normalised separation 0.810 < 1 (safe distance 2 m horizontally, 6 m vertically)")
+    assert str(exc.value) == (
+        "formation 1: slots 40 and 61 are 1.106 m apart horizontally and 3.554 m vertically: "
+        "normalised separation 0.810 < 1 (safe distance 2 m horizontally, 6 m vertically)"
+    )
 
 
 def test_cli_flag_and_verify(tmp_path, capsys):

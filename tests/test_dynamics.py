@@ -53,11 +53,12 @@ def _steady_lag_m(name, speed_mps):
     plane, hover rotor speed: first order in the tilt)."""
     p = dyn.vehicle_params(name)
     hover = np.sqrt(p["mass"] * 9.81 / (4 * p["k_eta"]))
-    drag = 4 * hover * p["k_d"] * speed_mps + p["c_Dx"] * speed_mps ** 2
+    drag = 4 * hover * p["k_d"] * speed_mps + p["c_Dx"] * speed_mps**2
     return drag / (p["mass"] * dyn.KP_POS[0])
 
 
 # ---- the model is rotorpy's ----
+
 
 @pytest.mark.parametrize("name", list(dyn.VEHICLES))
 def test_model_and_controller_match_rotorpy(name):
@@ -70,8 +71,14 @@ def test_model_and_controller_match_rotorpy(name):
     p = dyn.vehicle_params(name)
     fleet = dyn._Fleet([name])
     hover = float(fleet.hover_speed[0])
-    st = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
-          "rotor_speeds": np.full(4, hover)}
+    st = {
+        "x": np.zeros(3),
+        "v": np.zeros(3),
+        "q": np.array([0, 0, 0, 1.0]),
+        "w": np.zeros(3),
+        "wind": np.zeros(3),
+        "rotor_speeds": np.full(4, hover),
+    }
     veh, ctl = Multirotor(p, initial_state=st), SE3Control(p)
     ours = (np.zeros((1, 3)), np.zeros((1, 3)), np.array([[0, 0, 0, 1.0]]), np.zeros((1, 3)), np.full((1, 4), hover))
     d = np.array([1.0, 0.5, 0.2]) / np.linalg.norm([1.0, 0.5, 0.2])
@@ -80,12 +87,20 @@ def test_model_and_controller_match_rotorpy(name):
         t = k * dyn.CONTROL_STEP_S
         s = max(0.0, t - 0.2)
         x, v, a = (d * s * s, 2 * d * s, 2 * d) if s < 1.5 else (d * (2.25 + 3 * (s - 1.5)), 3 * d, 0 * d)
-        flat = {"x": x, "x_dot": v, "x_ddot": a, "x_dddot": np.zeros(3), "x_ddddot": np.zeros(3), "yaw": 0.0,
-                "yaw_dot": 0.0}
+        flat = {
+            "x": x,
+            "x_dot": v,
+            "x_ddot": a,
+            "x_dddot": np.zeros(3),
+            "x_ddddot": np.zeros(3),
+            "yaw": 0.0,
+            "yaw_dot": 0.0,
+        }
         c = ctl.update(t, st, flat)
         theirs = np.clip(c["cmd_motor_speeds"], p["rotor_speed_min"], p["rotor_speed_max"])
-        mine = dyn._control(fleet, st["x"][None], st["v"][None], st["q"][None], st["w"][None], x[None], v[None],
-                            a[None])[0]
+        mine = dyn._control(
+            fleet, st["x"][None], st["v"][None], st["q"][None], st["w"][None], x[None], v[None], a[None]
+        )[0]
         np.testing.assert_allclose(mine, theirs, rtol=1e-9, atol=1e-9 * hover)
         sd = veh.statedot(st, c, dyn.CONTROL_STEP_S)
         vd, _, wd = dyn._deriv(fleet, st["v"][None], st["q"][None], st["w"][None], st["rotor_speeds"][None])
@@ -99,6 +114,7 @@ def test_model_and_controller_match_rotorpy(name):
 
 
 # ---- one UAV ----
+
 
 def test_a_hovering_uav_stays_put():
     """Started at hover, a held reference is held: the controller commands the hover rotor speed exactly."""
@@ -130,6 +146,7 @@ def test_a_straight_line_lags_by_drag_over_gain(name, speed):
 
 
 # ---- fleets ----
+
 
 def test_one_vehicle_type_keeps_the_planned_minimum():
     """The demo (10 UAVs, shared time law per phase) flown by quads: every UAV lags about 0.38 m at 5 m/s, but
@@ -176,8 +193,11 @@ def test_two_vehicle_types_change_the_flown_minimum(leader, follower):
 def test_pairs_that_matter_against_the_exact_closest_approach():
     """Every pair whose exact planned minimum (per piece, closed form) is below T is found, and no pair found is
     farther than T + 0.3 m (the sampler's slack is 0.25 m of motion)."""
-    forms = [f4d.grid(16, spacing_m=6, altitude_m=10), f4d.circle(16, radius_m=15, altitude_m=12),
-             f4d.sphere(16, radius_m=12, center_m=(5, 5), altitude_m=20)]
+    forms = [
+        f4d.grid(16, spacing_m=6, altitude_m=10),
+        f4d.circle(16, radius_m=15, altitude_m=12),
+        f4d.sphere(16, radius_m=12, center_m=(5, 5), altitude_m=20),
+    ]
     pl = f4d.plan(forms, safe_distance_m=2.0, method="layers")
     traj = pl.trajectory
     n = traj.n_uavs
@@ -214,6 +234,7 @@ def test_flying_the_pairs_that_matter_finds_what_flying_all_finds():
 
 # ---- vehicles per UAV ----
 
+
 def test_vehicle_specs():
     assert dyn.parse_vehicles("quad", 3).names == ("quad",) * 3
     assert dyn.parse_vehicles("quad,crazyflie:2", 3).names == ("quad", "crazyflie", "quad")
@@ -221,15 +242,23 @@ def test_vehicle_specs():
     assert dyn.parse_vehicles("quad,sih:1-2", 3).types == ("sih", "quad")
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("plane", "--dynamics plane: unknown vehicle 'plane'; known: quad, crazyflie, sih"),
-    ("quad,crazyflie", ("--dynamics quad,crazyflie: two vehicles without UAVs (quad, crazyflie); say which UAVs "
-                        "fly which, e.g. quad,crazyflie:1-2")),
-    ("quad:1-3", "--dynamics quad:1-3: no vehicle for UAV 4 (add a bare NAME for the rest)"),
-    ("quad,sih:4-6", "--dynamics quad,sih:4-6: UAVs 4-6 are not within 1..4 (the plan has 4 UAVs)"),
-    ("quad:1-2,sih:2-4", "--dynamics quad:1-2,sih:2-4: UAV 2 is given two vehicles"),
-    ("quad,sih:x", "--dynamics quad,sih:x: expected UAV numbers like 1-10/15, got 'x'"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("plane", "--dynamics plane: unknown vehicle 'plane'; known: quad, crazyflie, sih"),
+        (
+            "quad,crazyflie",
+            (
+                "--dynamics quad,crazyflie: two vehicles without UAVs (quad, crazyflie); say which UAVs "
+                "fly which, e.g. quad,crazyflie:1-2"
+            ),
+        ),
+        ("quad:1-3", "--dynamics quad:1-3: no vehicle for UAV 4 (add a bare NAME for the rest)"),
+        ("quad,sih:4-6", "--dynamics quad,sih:4-6: UAVs 4-6 are not within 1..4 (the plan has 4 UAVs)"),
+        ("quad:1-2,sih:2-4", "--dynamics quad:1-2,sih:2-4: UAV 2 is given two vehicles"),
+        ("quad,sih:x", "--dynamics quad,sih:x: expected UAV numbers like 1-10/15, got 'x'"),
+    ],
+)
 def test_bad_vehicle_specs(spec, message):
     with pytest.raises(f4d.InputError) as exc:
         dyn.parse_vehicles(spec, 4)
@@ -249,11 +278,19 @@ def test_vehicle_csv(tmp_path):
 
 
 def test_suggested_position_error():
-    assert [dyn.suggested_position_error_m(e) for e in (0.0, 0.031, 0.09, 0.1, 0.386, 0.4, 1.02)] == \
-        [0.01, 0.04, 0.09, 0.1, 0.4, 0.4, 1.05]
+    assert [dyn.suggested_position_error_m(e) for e in (0.0, 0.031, 0.09, 0.1, 0.386, 0.4, 1.02)] == [
+        0.01,
+        0.04,
+        0.09,
+        0.1,
+        0.4,
+        0.4,
+        1.05,
+    ]
 
 
 # ---- the command ----
+
 
 def test_simulate_dynamics_prints_and_writes(tmp_path, capsys):
     forms = [f4d.line(4, spacing_m=6, altitude_m=10), f4d.circle(4, radius_m=8, altitude_m=10)]
@@ -263,16 +300,23 @@ def test_simulate_dynamics_prints_and_writes(tmp_path, capsys):
     assert main(["simulate", str(d), "--dynamics", "quad,sih:3-4"]) == 0
     out = capsys.readouterr().out.splitlines()
     r = dyn.fly_folder(d, "quad,sih:3-4")
-    assert re.fullmatch(r"flew 4 of 4 UAVs through vehicle dynamics \(quad x2, sih x2; rotorpy's multirotor model "
-                        r"with drag and its SE3 controller at 100 Hz\) in \d+\.\d s", out[0])
+    assert re.fullmatch(
+        r"flew 4 of 4 UAVs through vehicle dynamics \(quad x2, sih x2; rotorpy's multirotor model "
+        r"with drag and its SE3 controller at 100 Hz\) in \d+\.\d s",
+        out[0],
+    )
     t = r.tracking
-    assert out[1] == (f"tracking error: max {t.max_m:.3f} m, 95th percentile {t.p95_m:.3f} m; along-track up to "
-                      f"{t.along_max_m:.3f} m, across-track up to {t.across_max_m:.3f} m (largest: UAV {t.uav} at "
-                      f"t = {t.t_s:.2f} s)")
+    assert out[1] == (
+        f"tracking error: max {t.max_m:.3f} m, 95th percentile {t.p95_m:.3f} m; along-track up to "
+        f"{t.along_max_m:.3f} m, across-track up to {t.across_max_m:.3f} m (largest: UAV {t.uav} at "
+        f"t = {t.t_s:.2f} s)"
+    )
     assert out[2].startswith("  quad: max ") and out[3].startswith("  sih: max ")
     p, f = r.planned, r.flown_separation
-    assert out[4] == (f"planned minimum separation {p.min_distance_m:.3f} m (UAV {p.pair[0]} and UAV {p.pair[1]} at "
-                      f"t = {p.t_s:.2f} s)")
+    assert out[4] == (
+        f"planned minimum separation {p.min_distance_m:.3f} m (UAV {p.pair[0]} and UAV {p.pair[1]} at "
+        f"t = {p.t_s:.2f} s)"
+    )
     assert out[5].startswith(f"flown   minimum separation {f.min_distance_m:.3f} m (UAV ")
     assert out[5].endswith("above the safe distance 3 m")
     assert out[6] == f"plan with --position-error-m {r.position_error_m:g} (the largest tracking error, rounded up)"
@@ -286,10 +330,12 @@ def test_simulate_dynamics_prints_and_writes(tmp_path, capsys):
     assert [row.split(",")[1] for row in rows[1:]] == ["quad", "quad", "sih", "sih"]
     assert [float(row.split(",")[2]) for row in rows[1:]] == [round(e.max_m, 4) for e in r.tracking_by_uav]
     assert main(["simulate", str(d), "--dynamics", "quad", "--firmware", "px4"]) == 2
-    assert capsys.readouterr().err.strip() == ("formation4d: error: give --firmware (replay the missions) or "
-                                               "--dynamics (fly the trajectories), not both")
+    assert capsys.readouterr().err.strip() == (
+        "formation4d: error: give --firmware (replay the missions) or --dynamics (fly the trajectories), not both"
+    )
     assert main(["simulate", str(d)]) == 2
     assert "simulate needs --firmware px4|ardupilot" in capsys.readouterr().err
     assert main(["simulate", str(d), "--dynamics", "quad:1-3"]) == 2
-    assert capsys.readouterr().err.strip() == ("formation4d: error: --dynamics quad:1-3: no vehicle for UAV 4 (add a "
-                                               "bare NAME for the rest)")
+    assert capsys.readouterr().err.strip() == (
+        "formation4d: error: --dynamics quad:1-3: no vehicle for UAV 4 (add a bare NAME for the rest)"
+    )

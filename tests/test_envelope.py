@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-from formation4d.verify.envelope import TimingEnvelope, envelope_separation, start_jitter_envelope
 from formation4d.trajectory import Trajectory, from_timeline
 from formation4d.verify import timing_margins
+from formation4d.verify.envelope import TimingEnvelope, envelope_separation, start_jitter_envelope
 
 
 def _sampled_min(traj: Trajectory, lag_lo, lag_hi, dt=0.004, steps=81):
@@ -39,8 +39,9 @@ def _random_plan(seed, n, jerk=None, planar=True):
     return f4d.plan(forms, 3.0, cost="distance", jerk_mps3=jerk)
 
 
-@pytest.mark.parametrize("seed,n,jerk,planar,J", [(11, 5, None, True, 0.5), (12, 6, 4.0, False, 0.3),
-                                                  (13, 5, 4.0, True, 0.8)])
+@pytest.mark.parametrize(
+    "seed,n,jerk,planar,J", [(11, 5, None, True, 0.5), (12, 6, 4.0, False, 0.3), (13, 5, 4.0, True, 0.8)]
+)
 def test_bound_is_sound_and_tight_against_dense_sampling(seed, n, jerk, planar, J):
     pl = _random_plan(seed, n, jerk, planar)
     tr = pl.trajectory
@@ -88,9 +89,12 @@ def test_random_start_offsets_never_beat_the_bound():
 
 def _parallel(gap_m=5.0, length_m=50.0, speed=5.0, accel=3.0):
     """Two UAVs flying side by side, ``gap_m`` apart, one shared trapezoid along x."""
-    pl = f4d.plan([np.array([[0.0, 0.0, 10.0], [0.0, gap_m, 10.0]]),
-                   np.array([[length_m, 0.0, 10.0], [length_m, gap_m, 10.0]])], 4.0, speed_mps=speed,
-                  accel_mps2=accel)
+    pl = f4d.plan(
+        [np.array([[0.0, 0.0, 10.0], [0.0, gap_m, 10.0]]), np.array([[length_m, 0.0, 10.0], [length_m, gap_m, 10.0]])],
+        4.0,
+        speed_mps=speed,
+        accel_mps2=accel,
+    )
     return pl.trajectory
 
 
@@ -101,9 +105,11 @@ def test_parallel_flight_loses_nothing_where_the_crude_bound_loses_half():
     assert chk.ok and chk.worst_m >= 5.0 - 0.01  # side by side: a clock offset only moves one ahead of the other
     assert crude.worst_m <= 5.0 - 2 * 0.25 * 5.0 + 1e-6  # J/2 x 5 m/s lost on each side: 2.5 m
     assert not crude.ok
-    assert chk.statement().startswith("holds 4 m for position errors up to 0 m and timing errors up to 0.5 s "
-                                      "(every UAV started up to 0.5 s late, any two up to 0.5 s apart; worst "
-                                      "case 5.000 m, UAV 1 and UAV 2")
+    assert chk.statement().startswith(
+        "holds 4 m for position errors up to 0 m and timing errors up to 0.5 s "
+        "(every UAV started up to 0.5 s late, any two up to 0.5 s apart; worst "
+        "case 5.000 m, UAV 1 and UAV 2"
+    )
 
 
 def test_one_behind_the_other_fails_with_the_pair_and_window():
@@ -114,9 +120,11 @@ def test_one_behind_the_other_fails_with_the_pair_and_window():
     assert abs(chk.worst_m - 2.5) <= 0.01 and chk.attained_m >= chk.worst_m
     c = chk.conflicts[0]
     assert c.pair == (1, 2) and c.proven and c.t_from_s < 1.0 and c.t_to_s > 9.0
-    assert chk.statement().startswith("does NOT hold 4 m for position errors up to 0 m and timing errors up to "
-                                      "0.5 s (every UAV started up to 0.5 s late, any two up to 0.5 s apart; UAV 1 "
-                                      "and UAV 2 at t = ")
+    assert chk.statement().startswith(
+        "does NOT hold 4 m for position errors up to 0 m and timing errors up to "
+        "0.5 s (every UAV started up to 0.5 s late, any two up to 0.5 s apart; UAV 1 "
+        "and UAV 2 at t = "
+    )
     assert chk.statement().endswith("; 1 pair(s) fail)")
     # position errors are subtracted twice
     assert abs(envelope_separation(tr, 2.0, start_jitter_envelope(0.5), 0.25).worst_m - 2.0) <= 0.01
@@ -128,31 +136,39 @@ def test_backwards_motion_is_refused():
     assert envelope_separation(tr, 3.0, start_jitter_envelope(0.5)).ok
     c = np.zeros((1, 1, 4, 3))
     c[0, 0, 1, 0], c[0, 0, 2, 0] = 4.0, -3.0  # x = 4 t - 3 t^2 on [0, 1]: forward then back within one piece
-    with pytest.raises(ValueError, match=r"^envelope: UAV 1 moves backwards along its leg in piece 0 \(t = 0.000 "
-                                         r"to 1.000 s\); the check needs straight legs flown forward$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^envelope: UAV 1 moves backwards along its leg in piece 0 \(t = 0.000 "
+        r"to 1.000 s\); the check needs straight legs flown forward$",
+    ):
         envelope_separation(Trajectory(np.array([0.0, 1.0]), c), 1.0, start_jitter_envelope(0.1))
 
 
-@pytest.mark.parametrize("args,msg", [
-    ((np.array([0.0, 0.0]), np.zeros((1, 2)), np.zeros((1, 2))), "expected ascending finite breakpoints"),
-    ((np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2))), r"expected \(N, 1\) finite offsets"),
-    ((np.zeros(1), np.zeros((1, 1)), -np.ones((1, 1))), "an early bound is before its late bound"),
-    ((np.array([0.0, 1.0]), np.array([[0.0, -2.0]]), np.zeros((1, 2))), "the late bound runs backwards in time"),
-])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        ((np.array([0.0, 0.0]), np.zeros((1, 2)), np.zeros((1, 2))), "expected ascending finite breakpoints"),
+        ((np.zeros(1), np.zeros((1, 2)), np.zeros((1, 2))), r"expected \(N, 1\) finite offsets"),
+        ((np.zeros(1), np.zeros((1, 1)), -np.ones((1, 1))), "an early bound is before its late bound"),
+        ((np.array([0.0, 1.0]), np.array([[0.0, -2.0]]), np.zeros((1, 2))), "the late bound runs backwards in time"),
+    ],
+)
 def test_bad_envelopes_are_refused(args, msg):
     with pytest.raises(ValueError, match=msg):
         TimingEnvelope(*args)
 
 
 def test_flight_envelope_holds_every_model_of_the_family():
-    from formation4d.verify.envelope import flight_envelope, reachable_polylines
     from formation4d.geometry import point_segment_distance
+    from formation4d.verify.envelope import flight_envelope, reachable_polylines
 
     sc = f4d.demo_scenario()
     shared = f4d.plan(sc.formations, 5.0, cost="distance")
-    flights = [shared.trajectory,  # the same paths flown three ways: as planned, leg by leg, jerk-limited
-               f4d.plan(sc.formations, 5.0, cost="distance", profile="mission").trajectory,
-               f4d.plan(sc.formations, 5.0, cost="distance", jerk_mps3=3.0).trajectory]
+    flights = [
+        shared.trajectory,  # the same paths flown three ways: as planned, leg by leg, jerk-limited
+        f4d.plan(sc.formations, 5.0, cost="distance", profile="mission").trajectory,
+        f4d.plan(sc.formations, 5.0, cost="distance", jerk_mps3=3.0).trajectory,
+    ]
     J = 0.3
     env = flight_envelope(shared.trajectory, flights, start_jitter_s=J)
     rng = np.random.default_rng(8)
@@ -164,8 +180,12 @@ def test_flight_envelope_holds_every_model_of_the_family():
         tt = np.tile(t, n)
         flown = np.stack([f.positions_at(t - delay[i])[i] for i in range(n)]).reshape(-1, 3)
         poly = reachable_polylines(shared.trajectory, None, uav, env.late(uav, tt), env.early(uav, tt))
-        d = np.min([point_segment_distance(flown, poly[:, k], poly[:, k + 1]) for k in range(poly.shape[1] - 1)]
-                   if poly.shape[1] > 1 else [np.linalg.norm(flown - poly[:, 0], axis=1)], axis=0)
+        d = np.min(
+            [point_segment_distance(flown, poly[:, k], poly[:, k + 1]) for k in range(poly.shape[1] - 1)]
+            if poly.shape[1] > 1
+            else [np.linalg.norm(flown - poly[:, 0], axis=1)],
+            axis=0,
+        )
         assert d.max() <= 1e-4
     chk = envelope_separation(shared.trajectory, 5.0, env)
     sampled = min(float(_sampled_min(f, 0.0, 0.0, dt=0.01, steps=1).min()) for f in flights)

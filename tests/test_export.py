@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 import pytest
+import replay_model as rm
 from lxml import etree
 from pymavlink import mavwp
 
@@ -23,15 +24,16 @@ from formation4d.errors import InputError
 from formation4d.export import FORMATS, Origin, build_exports, parse_formats, write_exports
 from formation4d.files import read_segments, read_trajectories, trajectories_csv, write_outputs
 
-import replay_model as rm
-
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)  # not the default: ArduPilot's SITL home (CMAC, Canberra)
 
 
 def _plan_folder(path):
     """A plan of formations the exporter was not written against: 12 UAVs, grid -> sphere -> circle."""
-    forms = [f4d.grid(12, spacing_m=8, altitude_m=15), f4d.sphere(12, radius_m=14, center_m=(30, 10), altitude_m=30),
-             f4d.circle(12, radius_m=20, center_m=(-20, 40), altitude_m=25)]
+    forms = [
+        f4d.grid(12, spacing_m=8, altitude_m=15),
+        f4d.sphere(12, radius_m=14, center_m=(30, 10), altitude_m=30),
+        f4d.circle(12, radius_m=20, center_m=(-20, 40), altitude_m=25),
+    ]
     pl = f4d.plan(forms, safe_distance_m=4, method="paper", cost="squared")
     write_outputs(path, plan_files(pl, "held-back", ["grid", "sphere", "circle"]))
     return path
@@ -52,8 +54,12 @@ def _corners(d):
     out = []
     for f in sorted((d / "waypoints").glob("uav_*.csv")):
         rows = list(csv.DictReader(f.read_text().splitlines()))
-        out.append((np.array([float(r["t_s"]) for r in rows]),
-                    np.array([[float(r["x_m"]), float(r["y_m"]), float(r["altitude_m"])] for r in rows])))
+        out.append(
+            (
+                np.array([float(r["t_s"]) for r in rows]),
+                np.array([[float(r["x_m"]), float(r["y_m"]), float(r["altitude_m"])] for r in rows]),
+            )
+        )
     return out
 
 
@@ -78,8 +84,9 @@ def _fly(items):
             speeds[int(prm[0])] = prm[1]
         elif cmd == 16:
             assert frame == 3
-            e = pymap3d.geodetic2enu(prm[4], prm[5], prm[6] + ORIGIN.alt_m, ORIGIN.lat_deg, ORIGIN.lon_deg,
-                                     ORIGIN.alt_m)
+            e = pymap3d.geodetic2enu(
+                prm[4], prm[5], prm[6] + ORIGIN.alt_m, ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m
+            )
             e = np.array(e, float)
             if pos:
                 d = e - pos[-1]
@@ -156,8 +163,10 @@ def test_waypoints_load_in_pymavlink_and_match_plan(exported, firmware):
         assert home.z == ORIGIN.alt_m
         hx = pymap3d.geodetic2enu(home.x, home.y, home.z, ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)
         assert np.hypot(hx[0] - p[0, 0], hx[1] - p[0, 1]) < 0.01  # home is the ground under the start
-        items = [(w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
-                 for w in (loader.wp(i) for i in range(1, loader.count()))]
+        items = [
+            (w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
+            for w in (loader.wp(i) for i in range(1, loader.count()))
+        ]
         _check_flown(items, t, p, d)
 
 
@@ -199,8 +208,13 @@ def qgc_plan_errors(doc) -> list:
     if m.get("version") != 2:
         err.append("mission version must be 2")
     home = m.get("plannedHomePosition")
-    if not (isinstance(home, list) and len(home) == 3 and all(_num(v) for v in home)
-            and -90 <= home[0] <= 90 and -180 <= home[1] <= 180):
+    if not (
+        isinstance(home, list)
+        and len(home) == 3
+        and all(_num(v) for v in home)
+        and -90 <= home[0] <= 90
+        and -180 <= home[1] <= 180
+    ):
         err.append("plannedHomePosition must be [lat, lon, alt]")
     if not _num(m.get("firmwareType")):
         err.append("firmwareType missing")
@@ -222,8 +236,10 @@ def qgc_plan_errors(doc) -> list:
         if "doJumpId" in it and not _num(it["doJumpId"]):
             err.append(f"item {i}: doJumpId must be a number")
         alt_keys = [k in it for k in ("AltitudeMode", "Altitude", "AMSLAltAboveTerrain")]
-        if any(alt_keys) and not (all(alt_keys) and all(_num(it[k], null_ok=True)
-                                                         for k in ("AltitudeMode", "Altitude", "AMSLAltAboveTerrain"))):
+        if any(alt_keys) and not (
+            all(alt_keys)
+            and all(_num(it[k], null_ok=True) for k in ("AltitudeMode", "Altitude", "AMSLAltAboveTerrain"))
+        ):
             err.append(f"item {i}: AltitudeMode, Altitude, AMSLAltAboveTerrain go together")
     g, r = doc["geoFence"], doc["rallyPoints"]
     if g.get("version") != 2 or not isinstance(g.get("circles"), list) or not isinstance(g.get("polygons"), list):
@@ -245,8 +261,9 @@ def test_plan_files_pass_qgroundcontrol_rules_and_match_plan(exported, firmware)
         m = doc["mission"]
         assert (m["firmwareType"], m["vehicleType"]) == ((12 if firmware == "px4" else 3), 2)
         assert [it["doJumpId"] for it in m["items"]] == list(range(1, len(m["items"]) + 1))
-        items = [(it["command"], it["frame"], [math.nan if v is None else v for v in it["params"]])
-                 for it in m["items"]]
+        items = [
+            (it["command"], it["frame"], [math.nan if v is None else v for v in it["params"]]) for it in m["items"]
+        ]
         _check_flown(items, t, p, d)
 
 
@@ -258,7 +275,9 @@ def test_qgc_checker_rejects_what_qgroundcontrol_rejects(exported):
         "version must be 1": lambda d: d.update(version=2),
         "plannedHomePosition must be [lat, lon, alt]": lambda d: d["mission"].update(plannedHomePosition=[1, 2]),
         "item 0: params must be 7 numbers or nulls": lambda d: d["mission"]["items"][0]["params"].pop(),
-        "item 1: AltitudeMode, Altitude, AMSLAltAboveTerrain go together": lambda d: d["mission"]["items"][1].pop("Altitude"),
+        "item 1: AltitudeMode, Altitude, AMSLAltAboveTerrain go together": lambda d: d["mission"]["items"][1].pop(
+            "Altitude"
+        ),
         "rallyPoints must be version 2 with points": lambda d: d["rallyPoints"].update(version=1),
     }
     for msg, breakit in cases.items():
@@ -299,8 +318,10 @@ def test_plan_files_import_in_mavsdk(exported, firmware):
             if firmware == "ardupilot":  # MAVSDK puts the planned home first for ArduPilot
                 assert items[0].command == 16
                 items = items[1:]
-            conv = [(it.command, it.frame, [it.param1, it.param2, it.param3, it.param4, it.x * 1e-7, it.y * 1e-7, it.z])
-                    for it in items]
+            conv = [
+                (it.command, it.frame, [it.param1, it.param2, it.param3, it.param4, it.x * 1e-7, it.y * 1e-7, it.z])
+                for it in items
+            ]
             _check_flown(conv, t, p, d)  # int32 1e-7 degree positions still within 1 cm
     finally:
         stop.set()
@@ -324,14 +345,18 @@ def test_kml_parses_in_fastkml_validates_and_matches_plan(exported):
     wps = read_trajectories(exported["px4"] / "trajectories.csv")
     assert len(tracks) == len(lines) == len(wps)
     from datetime import datetime
+
     for (t, p), tr, ln in zip(wps, tracks, lines):
         assert tr.find("k:altitudeMode", ns).text == ln.find("k:altitudeMode", ns).text == "relativeToGround"
         when = [datetime.fromisoformat(w.text.replace("Z", "+00:00")) for w in tr.findall("k:when", ns)]
         secs = np.array([(w - when[0]).total_seconds() for w in when]) + t[0]
         assert np.abs(secs - t).max() < 0.01
         coords = np.array([[float(v) for v in c.text.split()] for c in tr.findall("gx:coord", ns)])
-        enu = np.array(pymap3d.geodetic2enu(coords[:, 1], coords[:, 0], coords[:, 2] + ORIGIN.alt_m,
-                                            ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)).T
+        enu = np.array(
+            pymap3d.geodetic2enu(
+                coords[:, 1], coords[:, 0], coords[:, 2] + ORIGIN.alt_m, ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m
+            )
+        ).T
         assert np.abs(enu - p).max() < 0.01
         lcoords = np.array([[float(v) for v in c.split(",")] for c in ln.find("k:coordinates", ns).text.split()])
         assert np.abs(lcoords - coords[:, :]).max() < 1e-8
@@ -401,7 +426,9 @@ def test_fleet_csv_round_trip(exported):
     assert len(rows) == sum(len(t) for t, _ in wps)
     tr = list(csv.DictReader((d / "trajectories.csv").read_text().splitlines()))
     for r, q in zip(rows, tr):
-        assert [r[k] for k in ("uav", "t_s", "x_m", "y_m", "z_m")] == [q[k] for k in ("uav", "t_s", "x_m", "y_m", "z_m")]
+        assert [r[k] for k in ("uav", "t_s", "x_m", "y_m", "z_m")] == [
+            q[k] for k in ("uav", "t_s", "x_m", "y_m", "z_m")
+        ]
     lat = np.array([float(r["lat_deg"]) for r in rows])
     lon = np.array([float(r["lon_deg"]) for r in rows])
     rel = np.array([float(r["rel_alt_m"]) for r in rows])
@@ -415,8 +442,11 @@ def test_fleet_csv_round_trip(exported):
 def test_parse_formats():
     assert parse_formats("all") == FORMATS
     assert parse_formats(" WPL, plan,wpl") == ("plan", "wpl")
-    with pytest.raises(InputError, match=r"^--export/--format: unknown format 'kmz' \(expected plan, wpl, kml, "
-                                         r"skybrush, csv, crazyswarm or all\)$"):
+    with pytest.raises(
+        InputError,
+        match=r"^--export/--format: unknown format 'kmz' \(expected plan, wpl, kml, "
+        r"skybrush, csv, crazyswarm or all\)$",
+    ):
         parse_formats("plan,kmz")
     with pytest.raises(InputError, match="no format given"):
         parse_formats(" , ")
@@ -439,13 +469,17 @@ def _synthetic(tmp_path, n):
 def test_synthetic_waits_diagonals_and_rounding(tmp_path, firmware):
     d, wps = _synthetic(tmp_path, 3)
     files = build_exports(d, origin=ORIGIN, formats=("wpl",), firmware=firmware)  # no plan.json: still works
-    assert sorted(files) == sorted([f"export/{firmware}/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width 1
-                                   + [f"export/{firmware}/FIELD.md", f"export/{firmware}/placement.csv"])
+    assert sorted(files) == sorted(
+        [f"export/{firmware}/wpl/uav_{k}.waypoints" for k in (1, 2, 3)]  # width 1
+        + [f"export/{firmware}/FIELD.md", f"export/{firmware}/placement.csv"]
+    )
     (d / "w.waypoints").write_text(files[f"export/{firmware}/wpl/uav_1.waypoints"])
     loader = mavwp.MAVWPLoader()
     loader.load(str(d / "w.waypoints"))
-    items = [(w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
-             for w in (loader.wp(i) for i in range(1, loader.count()))]
+    items = [
+        (w.command, w.frame, [w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z])
+        for w in (loader.wp(i) for i in range(1, loader.count()))
+    ]
     # takeoff, wp(hold 1.25), climb 1.5 m/s, ground 5 m/s, wp(hold 1), descent 1.5 m/s, wp
     assert [c for c, _, _ in items] == [22, 16, 178, 178, 16, 178, 16]
     assert [it[2][0] for it in items if it[0] == 178] == [2, 1, 3]
@@ -474,11 +508,14 @@ def test_export_command_matches_plan_export(tmp_path, capsys):
         assert (a / rel).read_bytes() == (b / rel).read_bytes()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--export", "all", "--origin", "95,0"], "argument --origin: latitude must be within [-90, 90]"),
-    (["--export", "all", "--origin", "1,two"], "argument --origin: expected LAT,LON[,ALT]"),
-    (["--export", "plan,gpx"], "unknown format 'gpx'"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--export", "all", "--origin", "95,0"], "argument --origin: latitude must be within [-90, 90]"),
+        (["--export", "all", "--origin", "1,two"], "argument --origin: expected LAT,LON[,ALT]"),
+        (["--export", "plan,gpx"], "unknown format 'gpx'"),
+    ],
+)
 def test_bad_origin_or_format_exit_2_nothing_written(tmp_path, capsys, argv, message):
     out = tmp_path / "never"
     with pytest.raises(SystemExit) if "--origin" in argv else _no_raise():
@@ -493,8 +530,10 @@ def test_export_command_bad_format_writes_nothing(tmp_path, capsys):
     d, _ = _synthetic(tmp_path, 2)
     assert main(["export", str(d), "--format", "kml,shp"]) == 2
     err = capsys.readouterr().err
-    assert err == ("formation4d: error: --export/--format: unknown format 'shp' "
-                   "(expected plan, wpl, kml, skybrush, csv, crazyswarm or all)\n")
+    assert err == (
+        "formation4d: error: --export/--format: unknown format 'shp' "
+        "(expected plan, wpl, kml, skybrush, csv, crazyswarm or all)\n"
+    )
     assert not (d / "export").exists()
     assert main(["export", str(tmp_path / "missing")]) == 2
     assert "no such folder" in capsys.readouterr().err

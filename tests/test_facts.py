@@ -21,8 +21,17 @@ def test_the_parameters_written_read_back_as_the_limits(name, jerk):
     lim = Limits(2.0, speed_mps=4.2, climb_speed_mps=1.7, accel_mps2=2.6, climb_accel_mps2=1.3, jerk_mps3=jerk)
     written = firmware_params(name, lim)
     read = params_from_values(name, dict(written.params))
-    for field in ("cruise_mps", "max_xy_mps", "up_mps", "down_mps", "accel_xy_mps2", "accel_up_mps2",
-                  "accel_down_mps2", "jerk_mps3", "acceptance_m"):
+    for field in (
+        "cruise_mps",
+        "max_xy_mps",
+        "up_mps",
+        "down_mps",
+        "accel_xy_mps2",
+        "accel_up_mps2",
+        "accel_down_mps2",
+        "jerk_mps3",
+        "acceptance_m",
+    ):
         assert getattr(read, field) == pytest.approx(getattr(written, field), rel=1e-12), field
     assert read.jerk_mps3 == pytest.approx(3.0 if jerk else (80.0 if name == "px4" else 20.0))
 

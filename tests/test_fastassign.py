@@ -9,8 +9,8 @@ from scipy.spatial.distance import cdist
 
 import formation4d as f4d
 import formation4d.assignment.sparse as fa
-from formation4d.errors import InputError
 from formation4d.assignment.sparse import assign_fast, improving_swaps, lower_bound, swap_stabilize
+from formation4d.errors import InputError
 
 
 def dense_cost(a, b, cost):
@@ -51,8 +51,9 @@ def instance(kind, n, seed):
     raise ValueError(kind)
 
 
-CASES = [(kind, n, seed) for kind in ("planar", "box3d", "sphere", "lines")
-         for n, seed in ((60, 1), (150, 2), (300, 3))]
+CASES = [
+    (kind, n, seed) for kind in ("planar", "box3d", "sphere", "lines") for n, seed in ((60, 1), (150, 2), (300, 3))
+]
 
 
 def use_solver(monkeypatch, solver):
@@ -270,8 +271,15 @@ def check_rect(a, b, r, cost):
     assert r.lower_bound == pytest.approx(opt, rel=1e-9)
 
 
-RECT_CASES = [("planar", 150, 120, 1), ("planar", 120, 150, 2), ("box3d", 300, 297, 3), ("box3d", 297, 300, 4),
-              ("box3d", 200, 100, 5), ("sphere", 700, 640, 6), ("sphere", 400, 480, 7)]
+RECT_CASES = [
+    ("planar", 150, 120, 1),
+    ("planar", 120, 150, 2),
+    ("box3d", 300, 297, 3),
+    ("box3d", 297, 300, 4),
+    ("box3d", 200, 100, 5),
+    ("sphere", 700, 640, 6),
+    ("sphere", 400, 480, 7),
+]
 
 
 @pytest.mark.parametrize("solver", ["ortools", "lapmod", "flow", "dummies"])
@@ -349,8 +357,12 @@ def test_rectangular_constant_axes_respect_the_unmatched_side(monkeypatch):
     air = np.column_stack([rng.uniform(0, 40, (300, 2)), rng.choice([0.0, 20.0, 35.0], 300)])
     level = np.column_stack([rng.uniform(0, 40, (240, 2)), np.full(240, 40.0)])
     check_rect(air, level, assign_fast(air, level, "squared", dense_max=0), "squared")
-    check_rect(air, np.vstack([level, level[:80] + [0.5, 0.5, 0]]),
-               assign_fast(air, np.vstack([level, level[:80] + [0.5, 0.5, 0]]), "squared", dense_max=0), "squared")
+    check_rect(
+        air,
+        np.vstack([level, level[:80] + [0.5, 0.5, 0]]),
+        assign_fast(air, np.vstack([level, level[:80] + [0.5, 0.5, 0]]), "squared", dense_max=0),
+        "squared",
+    )
     _, perm_naive = lsa_rect(air[:, :2], level[:, :2], "squared")
     on = perm_naive >= 0
     naive_total = float(dense_cost(air, level, "squared")[on, perm_naive[on]].sum())

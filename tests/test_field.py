@@ -47,8 +47,10 @@ def test_two_exports_in_a_row_keep_both(demo, tmp_path, capsys):
     assert not any(f.startswith("export/ardupilot/qgc/") for f in after)
     capsys.readouterr()
     assert main(["simulate", str(d), "--runs", "1"]) == 2  # both firmwares exported: ask which
-    assert capsys.readouterr().err == (f"formation4d: error: {d}: missions for px4 and ardupilot were exported: "
-                                       "choose one with --firmware px4|ardupilot\n")
+    assert capsys.readouterr().err == (
+        f"formation4d: error: {d}: missions for px4 and ardupilot were exported: "
+        "choose one with --firmware px4|ardupilot\n"
+    )
     assert main(["simulate", str(d), "--runs", "1", "--firmware", "ardupilot"]) == 0
     assert "1 runs of the ardupilot missions" in capsys.readouterr().out
 
@@ -64,8 +66,10 @@ def test_one_format_then_another_of_the_same_firmware(demo, tmp_path, capsys):
     # another encoding (a UTC start): the .plan files of the old encoding cannot stay beside it, and it says so
     assert main(["export", str(d), "--firmware", "ardupilot", "--format", "wpl", "--start-time", "12:00:00"]) == 0
     out = capsys.readouterr().out
-    assert ("note: export/ardupilot/qgc removed: its missions were encoded differently (origin or start time); "
-            "export --format plan --firmware ardupilot again for them") in out
+    assert (
+        "note: export/ardupilot/qgc removed: its missions were encoded differently (origin or start time); "
+        "export --format plan --firmware ardupilot again for them"
+    ) in out
     assert not any(f.endswith(".plan") for f in _files(d))
     assert main(["simulate", str(d), "--runs", "1"]) == 0  # one firmware: taken from missions.json
 
@@ -96,8 +100,10 @@ def test_origin_is_recorded_and_reused(demo, tmp_path, capsys):
     assert "origin" not in json.loads((e / "plan.json").read_text())
     capsys.readouterr()
     assert main(["export", str(e), "--format", "csv"]) == 0
-    assert ("note: no --origin given or recorded in plan.json: the plan is placed at 47.3977,8.54559,488 (PX4's "
-            "simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field") in capsys.readouterr().out
+    assert (
+        "note: no --origin given or recorded in plan.json: the plan is placed at 47.3977,8.54559,488 (PX4's "
+        "simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field"
+    ) in capsys.readouterr().out
     rows = list(csv.DictReader((e / "export" / "fleet.csv").read_text().splitlines()))
     assert abs(float(rows[0]["lat_deg"]) - DEFAULT_ORIGIN.lat_deg) < 0.01
 
@@ -157,9 +163,13 @@ spacing_m = 4.0
 """
 
 
-@pytest.mark.parametrize("firmware, minimum, source", [
-    ("px4", "2.5", "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude"),
-    ("ardupilot", "1", "ModeAuto::takeoff_start")])
+@pytest.mark.parametrize(
+    "firmware, minimum, source",
+    [
+        ("px4", "2.5", "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude"),
+        ("ardupilot", "1", "ModeAuto::takeoff_start"),
+    ],
+)
 def test_a_ground_start_and_end_are_said_not_hidden(tmp_path, capsys, firmware, minimum, source):
     """Until the take-off and landing are planned (issue 20 item 1), a show on the ground says what the firmware
     will do with it: the climb to its take-off minimum and back down, and a last waypoint that is not a landing."""
@@ -171,12 +181,16 @@ def test_a_ground_start_and_end_are_said_not_hidden(tmp_path, capsys, firmware, 
     assert main(["export", str(d), "--firmware", firmware, "--format", "wpl"]) == 0
     out = capsys.readouterr().out
     name = "PX4" if firmware == "px4" else "ArduPilot"
-    first = (f"UAV 1, 2, 3, 4, 5 and 4 more: the first waypoint is 0.0 m above home, below {name}'s take-off "
-             f"minimum {minimum} m ({source}): each climbs to {minimum} m and flies back down to it before the "
-             f"show, which the plan does not include; start the plan's first formation at least {minimum} m up "
-             "(the take-off then climbs straight to it)")
-    last = ("UAV 1, 2, 3, 4, 5 and 4 more: the last waypoint is on the ground, a waypoint and not a landing (no "
-            "NAV_LAND is written): land and disarm them from the ground station")
+    first = (
+        f"UAV 1, 2, 3, 4, 5 and 4 more: the first waypoint is 0.0 m above home, below {name}'s take-off "
+        f"minimum {minimum} m ({source}): each climbs to {minimum} m and flies back down to it before the "
+        f"show, which the plan does not include; start the plan's first formation at least {minimum} m up "
+        "(the take-off then climbs straight to it)"
+    )
+    last = (
+        "UAV 1, 2, 3, 4, 5 and 4 more: the last waypoint is on the ground, a waypoint and not a landing (no "
+        "NAV_LAND is written): land and disarm them from the ground station"
+    )
     assert f"note: export/{firmware}: {first}\n" in out and f"note: export/{firmware}: {last}\n" in out
     meta = json.loads((d / "export" / firmware / "missions.json").read_text())
     assert meta["warnings"] == [first, last]

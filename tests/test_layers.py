@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-from formation4d.avoidance.layers import (_hybrid_at, _layer_motion, hybrid_clearance, layer_clearance, layers,
-                                          stagger, stagger_clearance)
+from formation4d.avoidance.layers import (
+    _hybrid_at,
+    _layer_motion,
+    hybrid_clearance,
+    layer_clearance,
+    layers,
+    stagger,
+    stagger_clearance,
+)
 from formation4d.cli import main
 from formation4d.settings import Limits
 from formation4d.timeline import sample
@@ -45,7 +52,10 @@ def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
         d = rng.uniform(0, 3, size=2)
         duration = 8.0
         t = np.linspace(0, duration, 20001)
-        p = [np.stack([np.clip((tt - d[u]) / (duration - d[u]), 0, 1) * (g[u] - s[u]) + s[u] for tt in t]) for u in (0, 1)]
+        p = [
+            np.stack([np.clip((tt - d[u]) / (duration - d[u]), 0, 1) * (g[u] - s[u]) + s[u] for tt in t])
+            for u in (0, 1)
+        ]
         want = np.linalg.norm(p[0] - p[1], axis=1).min()
         got = stagger_clearance(s[:1], g[:1], d[:1], s[1:], g[1:], d[1:], duration)[0]
         assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
@@ -56,8 +66,22 @@ def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
         end_all = tc_all + tt + extra
         ts = np.linspace(0, end_all + tc_all, 20001)
         # shift the pair's own schedule (tc = max L dh / vz) into the longer one: same relative motion
-        pa = np.stack([_hybrid_at(s[u:u + 1].repeat(len(ts), 0), g[u:u + 1].repeat(len(ts), 0), np.full(len(ts), L[u]),
-                                  np.full(len(ts), d[u]), dh, vz, tc_all, end_all, ts) for u in (0, 1)])
+        pa = np.stack(
+            [
+                _hybrid_at(
+                    s[u : u + 1].repeat(len(ts), 0),
+                    g[u : u + 1].repeat(len(ts), 0),
+                    np.full(len(ts), L[u]),
+                    np.full(len(ts), d[u]),
+                    dh,
+                    vz,
+                    tc_all,
+                    end_all,
+                    ts,
+                )
+                for u in (0, 1)
+            ]
+        )
         want = np.linalg.norm(pa[0] - pa[1], axis=1).min()
         got = hybrid_clearance(s[:1], g[:1], L[:1], d[:1], s[1:], g[1:], L[1:], d[1:], dh, vz, tt, extra)[0]
         assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
@@ -169,8 +193,9 @@ def test_dense_3d_cloud_needs_sideways_offsets():
     m = offsets(a, b[pl.stages[0].assignment.slot_of_uav], Limits(2.0))
     shift = np.linalg.norm(m.positions_m[:, 1] - m.positions_m[:, 0], axis=1)
     assert 0 < (shift > 0).sum() < 120 and shift.max() <= 4.0 + 1e-9
-    rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(120)], safe_distance_m=2.0, speed_mps=5.0,
-                     climb_speed_mps=2.5)
+    rep = f4d.verify(
+        [(m.times_s, m.positions_m[i]) for i in range(120)], safe_distance_m=2.0, speed_mps=5.0, climb_speed_mps=2.5
+    )
     assert rep.ok
 
 
@@ -193,18 +218,24 @@ def test_auto_chooses_on_what_is_flown():
     for fn in (layers, stagger):
         m = fn(a, b, lim)
         est = smooth_duration_s(m.times_s, m.positions_m, lim, m.phase_breaks)
-        assert est == pytest.approx(smooth_stage(m.times_s, m.positions_m, lim, m.phase_breaks)[0].duration_s,
-                                    abs=1e-9)  # the estimate is what smooth_stage flies
+        assert est == pytest.approx(
+            smooth_stage(m.times_s, m.positions_m, lim, m.phase_breaks)[0].duration_s, abs=1e-9
+        )  # the estimate is what smooth_stage flies
         flown[m.strategy] = (m.duration_s, est)
     assert flown["stagger"][0] < flown["altitude"][0] and flown["stagger"][1] > flown["altitude"][1]
     assert auto(a, b, lim).strategy == "stagger"  # the idealised durations
-    by_flight = auto(a, b, lim, duration_s=lambda m, li: smooth_duration_s(m.times_s, m.positions_m, li,
-                                                                           m.phase_breaks))
+    by_flight = auto(
+        a, b, lim, duration_s=lambda m, li: smooth_duration_s(m.times_s, m.positions_m, li, m.phase_breaks)
+    )
     assert by_flight.strategy == "altitude"
-    assert by_flight.notes[-1] == (f"auto: chose altitude ({flown['altitude'][1]:.2f} s flown, 2 layer(s)) over "
-                                   f"stagger ({flown['stagger'][1]:.2f} s flown, 1 layer(s))")
+    assert by_flight.notes[-1] == (
+        f"auto: chose altitude ({flown['altitude'][1]:.2f} s flown, 2 layer(s)) over "
+        f"stagger ({flown['stagger'][1]:.2f} s flown, 1 layer(s))"
+    )
     # plan() compares the flown durations with the smooth time law, the idealised ones with --accel inf
     smooth = f4d.plan([a, b], 2.0, strategy="auto").stages[0].motion.notes[-1]
     ideal = f4d.plan([a, b], 2.0, strategy="auto", accel_mps2=math.inf, climb_accel_mps2=math.inf)
     assert smooth.startswith("auto: chose") and " s flown, " in smooth
-    assert ideal.stages[0].motion.notes[-1].startswith("auto: chose") and "flown" not in ideal.stages[0].motion.notes[-1]
+    assert (
+        ideal.stages[0].motion.notes[-1].startswith("auto: chose") and "flown" not in ideal.stages[0].motion.notes[-1]
+    )

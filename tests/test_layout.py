@@ -86,7 +86,7 @@ def imports(modules=None) -> list[Import]:
             elif isinstance(node, ast.ImportFrom):
                 if node.level:
                     base = package.split(".")
-                    base = base[:len(base) - (node.level - 1)]
+                    base = base[: len(base) - (node.level - 1)]
                     base = ".".join(base + ([node.module] if node.module else []))
                 else:
                     base = node.module or ""
@@ -95,8 +95,7 @@ def imports(modules=None) -> list[Import]:
             for t in dict.fromkeys(targets):
                 target = _known(t, modules)
                 if target is not None and target != name:
-                    edges.append(Import(name, target, node.lineno,
-                                        ast.get_source_segment(text, node).splitlines()[0]))
+                    edges.append(Import(name, target, node.lineno, ast.get_source_segment(text, node).splitlines()[0]))
     return edges
 
 
@@ -169,19 +168,20 @@ def _part(module: str) -> str:
 
 def test_no_import_circle():
     cycles = find_cycles(imports())
-    assert not cycles, "import circle(s):\n" + "\n".join(
-        "  " + "\n    ".join(str(e) for e in c) for c in cycles)
+    assert not cycles, "import circle(s):\n" + "\n".join("  " + "\n    ".join(str(e) for e in c) for c in cycles)
 
 
 def test_core_never_imports_the_edge():
     bad = [e for e in imports() if _part(e.source) not in EDGE and _part(e.target) in EDGE]
-    assert not bad, ("core modules must not import " + ", ".join(EDGE) + ":\n"
-                     + "\n".join(f"  {e}" for e in bad))
+    assert not bad, "core modules must not import " + ", ".join(EDGE) + ":\n" + "\n".join(f"  {e}" for e in bad)
 
 
 def test_export_plotting_and_files_never_import_the_cli():
-    bad = [e for e in imports() if _part(e.source) in ("export", "plotting", "files")
-           and _part(e.target) in ("cli", "__main__")]
+    bad = [
+        e
+        for e in imports()
+        if _part(e.source) in ("export", "plotting", "files") and _part(e.target) in ("cli", "__main__")
+    ]
     assert not bad, "export, plotting and files must not import the CLI:\n" + "\n".join(f"  {e}" for e in bad)
 
 
@@ -197,23 +197,38 @@ def _third_party(module: str) -> list[tuple[str, int]]:
 
 
 def test_pure_rooms_touch_no_file():
-    bad = [f"  {_path(m)}:{line}: imports {lib}" for m in _MODULES if _part(m) in PURE
-           for lib, line in _third_party(m) if lib in FILE_MODULES]
+    bad = [
+        f"  {_path(m)}:{line}: imports {lib}"
+        for m in _MODULES
+        if _part(m) in PURE
+        for lib, line in _third_party(m)
+        if lib in FILE_MODULES
+    ]
     assert not bad, ", ".join(PURE) + " must not read or write files:\n" + "\n".join(bad)
 
 
 def test_the_map_names_every_module():
     """Every module and package of formation4d appears as ````name```` in the package docstring's map."""
     doc = formation4d.__doc__
-    missing = sorted(m for m in _MODULES if m != PACKAGE and not m.endswith("__main__")
-                     and f"``{m.rpartition('.')[2]}``" not in doc and f"``{m.rpartition('.')[2]}/``" not in doc)
+    missing = sorted(
+        m
+        for m in _MODULES
+        if m != PACKAGE
+        and not m.endswith("__main__")
+        and f"``{m.rpartition('.')[2]}``" not in doc
+        and f"``{m.rpartition('.')[2]}/``" not in doc
+    )
     assert not missing, "the package docstring's map does not name: " + ", ".join(missing)
 
 
 def test_figures_and_view_keep_to_their_own_library():
     rules = {f"{PACKAGE}.plotting.figures": ("plotly",), f"{PACKAGE}.plotting.view": ("matplotlib", "mpl_toolkits")}
-    bad = [f"  {_path(m)}:{line}: imports {lib}" for m, libs in rules.items()
-           for lib, line in _third_party(m) if lib in libs]
+    bad = [
+        f"  {_path(m)}:{line}: imports {lib}"
+        for m, libs in rules.items()
+        for lib, line in _third_party(m)
+        if lib in libs
+    ]
     assert not bad, "figures must not import plotly, the view not matplotlib:\n" + "\n".join(bad)
 
 
@@ -223,14 +238,16 @@ def test_every_command_lives_in_cli():
     defining = set()
     for name, (path, _) in _MODULES.items():
         tree = ast.parse(path.read_text(encoding="utf-8"))
-        if any(isinstance(n, ast.FunctionDef) and (n.name == "add_parser" or n.name.startswith("cmd_"))
-               for n in tree.body):
+        if any(
+            isinstance(n, ast.FunctionDef) and (n.name == "add_parser" or n.name.startswith("cmd_")) for n in tree.body
+        ):
             defining.add(name)
     outside = sorted(m for m in defining if _part(m) != "cli")
     assert not outside, f"commands outside formation4d/cli/: {', '.join(outside)}"
     listed = {c.__name__ for c in COMMANDS}
     assert listed == {m for m in defining if _part(m) == "cli"}, (
-        f"formation4d.cli.COMMANDS lists {sorted(listed)}, the command modules are {sorted(defining)}")
+        f"formation4d.cli.COMMANDS lists {sorted(listed)}, the command modules are {sorted(defining)}"
+    )
 
 
 MAX_PARAMETERS = 8

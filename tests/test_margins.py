@@ -47,8 +47,11 @@ def test_plans_keep_the_margins_they_state():
     rng = np.random.default_rng(2)
     for _ in range(10):
         assert _shifted_min(pl.trajectory, rng.uniform(0.0, 0.5, pl.n_uavs)) >= 5.0 + 0.5 - 1e-6
-    with pytest.raises(f4d.InputError, match=r"closer than the safe distance 8 m \(the safe distance 5 m plus twice "
-                                             r"the position error 1.5 m\)$"):
+    with pytest.raises(
+        f4d.InputError,
+        match=r"closer than the safe distance 8 m \(the safe distance 5 m plus twice "
+        r"the position error 1.5 m\)$",
+    ):
         f4d.plan(sc.formations, 5.0, position_error_m=1.5)
 
 
@@ -64,20 +67,33 @@ def test_simulate_writes_its_summary(tmp_path, capsys):
     assert rows[0] == ["run", "min_separation_m", "uav_a", "uav_b", "t_s", "max_lateness_s"] and len(rows) == 4
     assert (d / "simulation" / "separation.png").stat().st_size > 10_000
     assert main(["simulate", str(d), "--firmware", "ardupilot"]) == 2
-    assert capsys.readouterr().err.strip().endswith(
-        f"{d}: no export/ardupilot/missions.json: export the plan first (formation4d export {d} --firmware "
-        "ardupilot --format plan,wpl)")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            f"{d}: no export/ardupilot/missions.json: export the plan first (formation4d export {d} --firmware "
+            "ardupilot --format plan,wpl)"
+        )
+    )
     bare = tmp_path / "q"
     assert main(["demo", "--no-figures", "--out", str(bare)]) == 0
     capsys.readouterr()
     assert main(["simulate", str(bare), "--firmware", "px4"]) == 2
-    assert capsys.readouterr().err.strip().endswith(f"{bare}: no export/px4/missions.json: export the plan first "
-                                                    f"(formation4d export {bare} --firmware px4 --format plan,wpl)")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            f"{bare}: no export/px4/missions.json: export the plan first "
+            f"(formation4d export {bare} --firmware px4 --format plan,wpl)"
+        )
+    )
     assert main(["simulate", str(bare)]) == 2  # no --firmware and nothing exported
-    assert capsys.readouterr().err == ("formation4d: error: simulate needs --firmware px4|ardupilot and exported "
-                                       f"missions ({bare} has no export/<firmware>/missions.json: formation4d export "
-                                       f"{bare} --format plan,wpl) or --dynamics VEHICLE (fly the trajectories "
-                                       "through vehicle dynamics)\n")
+    assert capsys.readouterr().err == (
+        "formation4d: error: simulate needs --firmware px4|ardupilot and exported "
+        f"missions ({bare} has no export/<firmware>/missions.json: formation4d export "
+        f"{bare} --format plan,wpl) or --dynamics VEHICLE (fly the trajectories "
+        "through vehicle dynamics)\n"
+    )
 
 
 def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):
@@ -91,8 +107,12 @@ def test_missions_that_would_not_fly_as_verified_are_refused(tmp_path, capsys):
     base = ["plan", str(a), str(b), "--safe-distance", "2", "--method", "straight", "--out", str(out)]
     assert main(base + ["--profile", "shared", "--export", "plan,wpl"]) == 1
     err = capsys.readouterr().err
-    assert "the px4 missions, replayed through the firmware model (formation4d.missions) without timing errors, " \
-           "bring UAV 1 and UAV 2 within" in err and "re-plan with --profile mission" in err
+    assert (
+        "the px4 missions, replayed through the firmware model (formation4d.missions) without timing errors, "
+        "bring UAV 1 and UAV 2 within"
+        in err
+        and "re-plan with --profile mission" in err
+    )
     assert not (out / "export").exists()
     assert main(base + ["--export", "plan,wpl"]) == 1  # the mission profile does not verify here either
     err = capsys.readouterr().err

@@ -19,13 +19,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import replay_model as rm
 
 import formation4d as f4d
 from formation4d.cli import main, plan_files
 from formation4d.export import Origin, write_exports
 from formation4d.files import write_outputs
-
-import replay_model as rm
 
 JITTER_S = 0.5
 RUNS = 20
@@ -35,10 +34,14 @@ CASES = ("demo-px4", "demo-ardupilot-gated", "held-px4", "held-ardupilot")
 
 
 def _held_back_plan():
-    forms = [f4d.grid(12, spacing_m=8, altitude_m=15), f4d.sphere(12, radius_m=14, center_m=(30, 10), altitude_m=30),
-             f4d.circle(12, radius_m=20, center_m=(-20, 40), altitude_m=25)]
-    return f4d.plan(forms, safe_distance_m=4, method="paper", cost="squared", profile="mission",
-                    start_jitter_s=JITTER_S)
+    forms = [
+        f4d.grid(12, spacing_m=8, altitude_m=15),
+        f4d.sphere(12, radius_m=14, center_m=(30, 10), altitude_m=30),
+        f4d.circle(12, radius_m=20, center_m=(-20, 40), altitude_m=25),
+    ]
+    return f4d.plan(
+        forms, safe_distance_m=4, method="paper", cost="squared", profile="mission", start_jitter_s=JITTER_S
+    )
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +50,12 @@ def folders(tmp_path_factory):
     out = {}
     demo = ["demo", "--no-figures", "--profile", "mission", "--start-jitter-s", str(JITTER_S), "--export", "plan,wpl"]
     assert main(demo + ["--out", str(root / "demo-px4"), "--firmware", "px4"]) == 0
-    assert main(demo + ["--out", str(root / "demo-ardupilot-gated"), "--firmware", "ardupilot",
-                        "--start-time", "12:00:00"]) == 0
+    assert (
+        main(
+            demo + ["--out", str(root / "demo-ardupilot-gated"), "--firmware", "ardupilot", "--start-time", "12:00:00"]
+        )
+        == 0
+    )
     out["demo-px4"], out["demo-ardupilot-gated"] = root / "demo-px4", root / "demo-ardupilot-gated"
     pl = _held_back_plan()
     for name, fw in (("held-px4", "px4"), ("held-ardupilot", "ardupilot")):
@@ -149,10 +156,15 @@ def test_zero_jitter_replay_realises_the_plan(folders, case):
 
 
 # ---- formation4d simulate against this replay ---------------------------------------------------------------
-@pytest.mark.parametrize("case", [
-    "demo-px4", "held-px4", "held-ardupilot",
-    "demo-ardupilot-gated",
-])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "demo-px4",
+        "held-px4",
+        "held-ardupilot",
+        "demo-ardupilot-gated",
+    ],
+)
 def test_simulate_median_separation_matches_replay(folders, case, capsys):
     d = folders[case]
     ms, runs = _runs(folders, case)
@@ -171,8 +183,9 @@ def _missions(d, firmware):
     assert meta["firmware"] == firmware
     files = sorted((d / "export" / firmware / "wpl").glob("uav_*.waypoints"))
     assert files
-    return meta, [rm.read_waypoints_file(f)[1] for f in files] + \
-        [rm.read_plan_file(f)[1] for f in sorted((d / "export" / firmware / "qgc").glob("uav_*.plan"))]
+    return meta, [rm.read_waypoints_file(f)[1] for f in files] + [
+        rm.read_plan_file(f)[1] for f in sorted((d / "export" / firmware / "qgc").glob("uav_*.plan"))
+    ]
 
 
 @pytest.mark.parametrize("case", ["demo-px4", "held-px4"])
@@ -230,9 +243,20 @@ def test_params_file_is_qgc_format(folders, case):
         if kind != "9":  # integer parameters carry the firmware's own type (QGC skips a mismatch) and no decimals
             assert name in {"MIS_YAWMODE", "MPC_YAW_MODE", "WP_YAW_BEHAVIOR"} and value.lstrip("-").isdigit(), ln
     names = set(rm.read_params_file(d / "export" / fw / f"{fw}.params"))
-    need = {"px4": {"MPC_XY_CRUISE", "MPC_XY_VEL_MAX", "MPC_Z_V_AUTO_UP", "MPC_Z_V_AUTO_DN", "MPC_ACC_HOR",
-                    "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "NAV_ACC_RAD", "NAV_MC_ALT_RAD"},
-            "ardupilot": {"WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL", "WPNAV_ACCEL_Z"}}[fw]
+    need = {
+        "px4": {
+            "MPC_XY_CRUISE",
+            "MPC_XY_VEL_MAX",
+            "MPC_Z_V_AUTO_UP",
+            "MPC_Z_V_AUTO_DN",
+            "MPC_ACC_HOR",
+            "MPC_ACC_UP_MAX",
+            "MPC_ACC_DOWN_MAX",
+            "NAV_ACC_RAD",
+            "NAV_MC_ALT_RAD",
+        },
+        "ardupilot": {"WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL", "WPNAV_ACCEL_Z"},
+    }[fw]
     assert need <= names
     assert rm.load(d).meta["params"] == pytest.approx(rm.read_params_file(d / "export" / fw / f"{fw}.params"))
 

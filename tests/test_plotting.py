@@ -71,6 +71,7 @@ def _route_colours(fig):
 
 # ------------------------------------------------------------------------------------------ colours
 
+
 def test_layer_colours_one_distinct_colour_per_layer_flown():
     cm = layer_colours([2, 1, 0, 0, 1, 0, 0, 2, 1, 0])
     assert sorted(cm) == [0, 1, 2]
@@ -92,6 +93,7 @@ def test_layer_colours_rejects_bad_numbers():
 
 
 # ------------------------------------------------------------------------------------------ the demo
+
 
 def test_demo_writes_figures_and_view_by_default(demo_dir):
     for name in FIGURES:
@@ -150,6 +152,7 @@ def test_colour_count_follows_rising_numbers_with_gaps(demo_data):
 
 # ------------------------------------------------------------------------------------------ separation
 
+
 def test_min_distance_curve_matches_all_pairs_oracle(demo_dir, demo_data):
     t = np.linspace(0, demo_data.duration_s, 97)
     curve = plotting.min_distance_curve(demo_data.waypoints, t)
@@ -179,16 +182,34 @@ def test_separation_grid_holds_the_exact_minimum(demo_data):
 
 # ------------------------------------------------------------------------------------------ thinning
 
+
 def _synthetic(n, duration_s=40.0):
     rng = np.random.default_rng(7)
     a = rng.uniform(-100, 100, (n, 3))
     b = rng.uniform(-100, 100, (n, 3))
     wps = [(np.array([0.0, duration_s]), np.stack([a[i], b[i]])) for i in range(n)]
-    doc = {"scenario": {"name": "synthetic", "n_uavs": n, "safe_distance_m": 0.1, "layer_spacing_m": 2.0,
-                        "formations": [{"name": "a", "slots": a.tolist()}, {"name": "b", "slots": b.tolist()}]},
-           "stages": [{"index": 1, "from": "a", "to": "b", "start_time_s": 0.0, "end_time_s": duration_s,
-                       "strategy": "straight", "rising_numbers": (np.arange(n) % 4).tolist(), "layers_used": 4}],
-           "verification": {}}
+    doc = {
+        "scenario": {
+            "name": "synthetic",
+            "n_uavs": n,
+            "safe_distance_m": 0.1,
+            "layer_spacing_m": 2.0,
+            "formations": [{"name": "a", "slots": a.tolist()}, {"name": "b", "slots": b.tolist()}],
+        },
+        "stages": [
+            {
+                "index": 1,
+                "from": "a",
+                "to": "b",
+                "start_time_s": 0.0,
+                "end_time_s": duration_s,
+                "strategy": "straight",
+                "rising_numbers": (np.arange(n) % 4).tolist(),
+                "layers_used": 4,
+            }
+        ],
+        "verification": {},
+    }
     return PlanData(wps, doc)
 
 
@@ -207,6 +228,7 @@ def test_big_fleets_are_thinned():
 
 
 # ------------------------------------------------------------------------------------------ view.html
+
 
 def _decode(v):
     if isinstance(v, dict) and "bdata" in v:
@@ -262,10 +284,25 @@ def _chromium(args, timeout=120):
         pytest.skip("chromium is not installed (Debian: apt-get install chromium); .ci/run installs it")
     profile = tempfile.mkdtemp(prefix="f4d-chromium-")
     try:
-        return subprocess.run([str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                               "--no-first-run", "--disable-background-networking", "--disable-component-update",
-                               "--disable-sync", f"--user-data-dir={profile}", "--window-size=1200,900", *args],
-                              capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(
+            [
+                str(CHROMIUM),
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                f"--user-data-dir={profile}",
+                "--window-size=1200,900",
+                *args,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     finally:
         shutil.rmtree(profile, ignore_errors=True)
 
@@ -294,7 +331,8 @@ def test_view_plays_in_headless_chromium(demo_dir, demo_data, tmp_path):
         "setTimeout(function(){var k=gd.layout.meta.formation4d.uav_trace;var t=gd._fullData[k];"
         "var p=document.createElement('pre');p.id='probe';"
         "p.textContent=JSON.stringify({x:Array.from(t.x),y:Array.from(t.y),z:Array.from(t.z)});"
-        "document.body.appendChild(p);},1000);},500);</script>")
+        "document.body.appendChild(p);},1000);},500);</script>"
+    )
     page = tmp_path / "probe.html"
     page.write_text(html.replace("</body>", probe + "\n</body>"), encoding="utf-8")
     r = _chromium(["--virtual-time-budget=5000", "--dump-dom", page.as_uri()])
@@ -308,6 +346,7 @@ def test_view_plays_in_headless_chromium(demo_dir, demo_data, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ plot command
+
 
 def test_plot_command_writes_into_an_existing_folder(demo_dir, tmp_path, capsys):
     d = tmp_path / "p"
@@ -332,8 +371,7 @@ def test_plot_command_bad_input_exits_2_and_writes_nothing(demo_dir, tmp_path, c
     doc["scenario"]["n_uavs"] = 11
     (d / "plan.json").write_text(json.dumps(doc))
     assert main(["plot", str(d)]) == 2
-    assert capsys.readouterr().err == (f"formation4d: error: {d / 'plan.json'}: 11 UAVs, but trajectories.csv "
-                                       "has 10\n")
+    assert capsys.readouterr().err == (f"formation4d: error: {d / 'plan.json'}: 11 UAVs, but trajectories.csv has 10\n")
     assert sorted(p.name for p in d.iterdir()) == ["plan.json", "trajectories.csv"]
     (d / "plan.json").unlink()
     assert main(["plot", str(d)]) == 2
@@ -347,12 +385,15 @@ def test_missing_plot_libraries_is_one_line_not_a_traceback(demo_dir, tmp_path, 
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "plotly" else real(name, *a))
     # issue 12: demo plans and writes anyway, says the figures were skipped and how to get them, exit 0
     assert main(["demo", "--out", str(tmp_path / "d")]) == 0
-    assert capsys.readouterr().err == ("note: figures skipped (plotly not installed); for figures and view.html: "
-                                       "pip install 'formation4d[plot]', then formation4d plot DIR\n")
+    assert capsys.readouterr().err == (
+        "note: figures skipped (plotly not installed); for figures and view.html: "
+        "pip install 'formation4d[plot]', then formation4d plot DIR\n"
+    )
     assert (tmp_path / "d" / "trajectories.csv").exists() and not (tmp_path / "d" / "figures").exists()
     # asked for explicitly (plan --figures), missing libraries are still exit 2 before any work
     assert main(["plan", str(demo_dir / "trajectories.csv"), "--figures", "--out", str(tmp_path / "e")]) == 2
     assert main(["plot", str(tmp_path / "d")]) == 2
-    assert capsys.readouterr().err.endswith("formation4d: error: figures need plotly: pip install "
-                                            "'formation4d[plot]' (or pass --no-figures)\n")
+    assert capsys.readouterr().err.endswith(
+        "formation4d: error: figures need plotly: pip install 'formation4d[plot]' (or pass --no-figures)\n"
+    )
     assert not (tmp_path / "e").exists()

@@ -12,8 +12,17 @@ def test_plan_reports_each_stage_and_step_in_order():
     seen = []
     f4d.plan(forms, 2.0, progress=seen.append)
     steps = [(e.stage, e.step) for e in seen]
-    assert steps == [(1, "assignment"), (1, "avoidance"), (1, "done"), (2, "assignment"), (2, "avoidance"),
-                     (2, "done"), (None, "time law"), (None, "time law"), (None, "verification")]
+    assert steps == [
+        (1, "assignment"),
+        (1, "avoidance"),
+        (1, "done"),
+        (2, "assignment"),
+        (2, "avoidance"),
+        (2, "done"),
+        (None, "time law"),
+        (None, "time law"),
+        (None, "verification"),
+    ]
     assert all(isinstance(e, Progress) for e in seen)
     assert [e.stages for e in seen[:6]] == [2] * 6
     assert [(e.done, e.total) for e in seen if e.step == "time law"] == [(0, 2), (1, 2)]
@@ -34,8 +43,13 @@ def test_emit_outside_a_run_reports_nothing_and_runs_do_not_leak():
 def test_printer_prints_one_line_per_step_and_a_bar_for_counted_steps():
     out = io.StringIO()
     pr = ProgressPrinter(out)
-    for e in (Progress("assignment", 1, 2), Progress("assignment", 1, 2), Progress("avoidance", 1, 2),
-              Progress("time law", None, None, 0, 2), Progress("time law", None, None, 1, 2)):
+    for e in (
+        Progress("assignment", 1, 2),
+        Progress("assignment", 1, 2),
+        Progress("avoidance", 1, 2),
+        Progress("time law", None, None, 0, 2),
+        Progress("time law", None, None, 1, 2),
+    ):
         pr(e)
     pr.close()
     text = out.getvalue()

@@ -36,8 +36,13 @@ def scenarios(draw):
 def test_default_plan_always_verifies(case):
     planar, forms = case
     plan = f4d.plan(forms, SAFE)  # default: layers method, squared cost
-    rep = verify(plan.waypoints, safe_distance_m=SAFE, formations=forms, speed_mps=plan.limits.speed_mps,
-                 climb_speed_mps=plan.limits.climb_speed_mps)
+    rep = verify(
+        plan.waypoints,
+        safe_distance_m=SAFE,
+        formations=forms,
+        speed_mps=plan.limits.speed_mps,
+        climb_speed_mps=plan.limits.climb_speed_mps,
+    )
     assert rep.ok, rep.summary()
     assert rep.separation.min_distance_m >= SAFE - 1e-6
     # every UAV reaches its slot of every formation at the stage instant

@@ -12,9 +12,9 @@ import formation4d as f4d
 from formation4d.avoidance import StageMotion
 from formation4d.cli import main
 from formation4d.cli.plan import plan_files
-from formation4d.replan import prefix_from_folder, replan_kwargs, replan_plan
 from formation4d.files import PLAN_OUTPUTS, read_plan_json, read_segments, write_outputs
 from formation4d.plan import PlanPrefix
+from formation4d.replan import prefix_from_folder, replan_kwargs, replan_plan
 from formation4d.trajectory import Trajectory
 
 TIMING = ("assignment_time_s", "avoidance_time_s")  # how long planning took: the only facts allowed to differ
@@ -66,8 +66,10 @@ def test_prefix_path_is_the_whole_sequence_replan(folder, k, lost):
     assert _facts(new, names) == _facts(whole, names)
     t = _instants(new.trajectory, whole.trajectory)
     assert np.abs(new.trajectory.positions_at(t) - whole.trajectory.positions_at(t)).max() < 1e-9
-    assert np.array_equal(_rows(plan_files(new, "s", names)["segments.csv"]),  # the same numbers (0.0 == -0.0)
-                          _rows(plan_files(whole, "s", names)["segments.csv"]))
+    assert np.array_equal(
+        _rows(plan_files(new, "s", names)["segments.csv"]),  # the same numbers (0.0 == -0.0)
+        _rows(plan_files(whole, "s", names)["segments.csv"]),
+    )
     assert [s.index for s in new.stages] == list(range(1, len(forms)))
     assert new.settings.show.lost_uavs == tuple(lost) and new.settings.show.lost_after_formation == k
 
@@ -101,8 +103,11 @@ def test_prefix_is_dirs_own_motion_exactly(folder, tmp_path, capsys, k):
 
 def _across(d, cut):
     """Rows of d's segments.csv that run across ``cut`` (a hover merged over the junction)."""
-    return {r for r in (d / "segments.csv").read_text().splitlines()[1:]
-            if float(r.split(",")[1]) < cut < float(r.split(",")[2])}
+    return {
+        r
+        for r in (d / "segments.csv").read_text().splitlines()[1:]
+        if float(r.split(",")[1]) < cut < float(r.split(",")[2])
+    }
 
 
 def test_a_prefix_that_drifts_from_dir_is_refused(folder, tmp_path, capsys, monkeypatch):
@@ -193,8 +198,10 @@ def test_prefix_checks(folder):
     with pytest.raises(f4d.InputError, match=r"^prefix: it keeps 2 stage\(s\) of 2: nothing is left to plan$"):
         f4d.plan(forms[:3], names=names[:3], prefix=p, **{**kw, "hold_s": kw["hold_s"][:3]})
     pl = f4d.plan(forms, names=names, prefix=p, **kw)  # no loss: formation 3 re-planned from the kept prefix
-    assert pl.report.ok and np.abs(pl.trajectory.positions_at([pl.duration_s]) -
-                                   old.positions_at([old.times_s[-1]])).max() < 1e-9
+    assert (
+        pl.report.ok
+        and np.abs(pl.trajectory.positions_at([pl.duration_s]) - old.positions_at([old.times_s[-1]])).max() < 1e-9
+    )
 
 
 def test_replan_of_a_plan_made_with_a_position_error(tmp_path, capsys):
@@ -216,6 +223,7 @@ def test_replan_of_a_plan_made_with_a_position_error(tmp_path, capsys):
 
 # ---- drones lost mid-transition: formation4d replan DIR --lost ... --at-time T ----------------------------------
 
+
 def _doc_traj(folder):
     return read_plan_json(folder / "plan.json"), read_segments(folder / "segments.csv")
 
@@ -223,10 +231,13 @@ def _doc_traj(folder):
 def _limits(doc):
     sc = doc["scenario"]
     inf = float("inf")
-    return dict(speed_mps=sc["speed_mps"], climb_speed_mps=sc["climb_speed_mps"],
-                accel_mps2=inf if sc["accel_mps2"] is None else sc["accel_mps2"],
-                climb_accel_mps2=inf if sc["climb_accel_mps2"] is None else sc["climb_accel_mps2"],
-                jerk_mps3=sc.get("jerk_mps3"))
+    return dict(
+        speed_mps=sc["speed_mps"],
+        climb_speed_mps=sc["climb_speed_mps"],
+        accel_mps2=inf if sc["accel_mps2"] is None else sc["accel_mps2"],
+        climb_accel_mps2=inf if sc["climb_accel_mps2"] is None else sc["climb_accel_mps2"],
+        jerk_mps3=sc.get("jerk_mps3"),
+    )
 
 
 def _mid(doc, k, frac=0.4):
@@ -266,7 +277,7 @@ def test_mid_transition_loss(folder, tmp_path, capsys, k, frac):
         assert sc["braking"]["law"].startswith("one shared law") and stop_s > t
     assert b["verification"]["ok"] and len(b["verification"]["formations"]) == 4
     assert [s["index"] for s in b["stages"]] == [1, 2, 3]
-    for sa, sb in zip(doc["stages"][:k - 1], b["stages"][:k - 1]):
+    for sa, sb in zip(doc["stages"][: k - 1], b["stages"][: k - 1]):
         assert sa["start_time_s"] == sb["start_time_s"] and sa["assignment"] == sb["assignment"]
     st = b["stages"][k - 1]  # the interrupted stage: from when formation k-1 was left, re-planned from T
     assert st["start_time_s"] == doc["stages"][k - 1]["start_time_s"]
@@ -279,7 +290,7 @@ def test_mid_transition_loss(folder, tmp_path, capsys, k, frac):
         assert np.abs(path[:, :2] - stopped[u - 1, :2]).max() < 1e-9  # straight down, and stays
         assert path[-1, 2] == pytest.approx(sc["ground_z_m"], abs=1e-9)
         assert sc["lost_landed_m"][str(u)] == pytest.approx([*stopped[u - 1, :2], sc["ground_z_m"]], abs=1e-9)
-        assert all(s["assignment"]["uav_to_slot"][u - 1] is None for s in b["stages"][k - 1:])
+        assert all(s["assignment"]["uav_to_slot"][u - 1] is None for s in b["stages"][k - 1 :])
     assert len(after) and (new / "trajectories.csv").exists() and len(list((new / "waypoints").iterdir())) == 16
 
 
@@ -400,8 +411,10 @@ def test_bad_loss_time(folder, tmp_path, capsys, t):
     out = tmp_path / "new"
     assert main(["replan", str(folder), "--lost", "3", "--at-time", t, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == (f"formation4d: error: --at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s "
-                   f"(its end), got {float(t):g} s")
+    assert err == (
+        f"formation4d: error: --at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s "
+        f"(its end), got {float(t):g} s"
+    )
     assert not (out / "plan.json").exists()
 
 
@@ -412,5 +425,18 @@ def test_loss_time_in_the_last_hold_and_both_options(folder, tmp_path, capsys):
     assert main(["replan", str(folder), "--lost", "3", "--at-time", repr(t), "--out", str(tmp_path / "n")]) == 2
     assert "holds its last formation (3" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
-        main(["replan", str(folder), "--lost", "3", "--at-time", "5", "--at-formation", "1", "--out", str(tmp_path / "n")])
+        main(
+            [
+                "replan",
+                str(folder),
+                "--lost",
+                "3",
+                "--at-time",
+                "5",
+                "--at-formation",
+                "1",
+                "--out",
+                str(tmp_path / "n"),
+            ]
+        )
     assert exc.value.code == 2

@@ -47,15 +47,29 @@ def good_plan(tmp_path, pair, capsys):
 
 # ----------------------------------------------------------------------------------- bad CLI arguments / bounds
 
-@pytest.mark.parametrize("flag,value,message", [
-    ("--speed", "1e11", "argument --speed: expected a number from 0.001 to 1000 (the documented bound), got '1e11'"),
-    ("--speed", "-1", "argument --speed: expected a positive number, got '-1'"),
-    ("--safe-distance", "1e300", "argument --safe-distance: expected a number from 0.001 to 10000 (the documented "
-                                 "bound), got '1e300'"),
-    ("--climb-speed", "nan", "argument --climb-speed: expected a positive number, got 'nan'"),
-    ("--accel", "1e9", "argument --accel: expected a number from 0.001 to 10000 (the documented bound; or inf), "
-                       "got '1e9'"),
-])
+
+@pytest.mark.parametrize(
+    "flag,value,message",
+    [
+        (
+            "--speed",
+            "1e11",
+            "argument --speed: expected a number from 0.001 to 1000 (the documented bound), got '1e11'",
+        ),
+        ("--speed", "-1", "argument --speed: expected a positive number, got '-1'"),
+        (
+            "--safe-distance",
+            "1e300",
+            "argument --safe-distance: expected a number from 0.001 to 10000 (the documented bound), got '1e300'",
+        ),
+        ("--climb-speed", "nan", "argument --climb-speed: expected a positive number, got 'nan'"),
+        (
+            "--accel",
+            "1e9",
+            "argument --accel: expected a number from 0.001 to 10000 (the documented bound; or inf), got '1e9'",
+        ),
+    ],
+)
 def test_limit_out_of_bounds_is_exit_2_naming_the_bound(pair, tmp_path, capsys, flag, value, message):
     argv = ["plan", *pair, "--safe-distance", 2, "--out", tmp_path / "o"]
     argv += [flag, value]
@@ -70,8 +84,11 @@ def test_limit_out_of_bounds_is_exit_2_naming_the_bound(pair, tmp_path, capsys, 
 def test_out_is_an_existing_file(pair, tmp_path, capsys, command):
     f = tmp_path / "afile"
     f.write_text("mine")
-    argv = {"plan": ["plan", *pair, "--safe-distance", 2], "demo": ["demo", "--no-figures"],
-            "compare-methods": ["compare-methods", *pair, "--safe-distance", 2]}[command] + ["--out", f]
+    argv = {
+        "plan": ["plan", *pair, "--safe-distance", 2],
+        "demo": ["demo", "--no-figures"],
+        "compare-methods": ["compare-methods", *pair, "--safe-distance", 2],
+    }[command] + ["--out", f]
     rc, _, err = _run(argv, capsys)
     assert rc == 2
     assert err == f"formation4d: error: {f}: exists and is not a folder (expected an output folder)\n"
@@ -104,22 +121,39 @@ def test_out_not_writable(pair, tmp_path, capsys):
 _TWO = '[[formations]]\ncsv = "a.csv"\n[[formations]]\ncsv = "b.csv"\n'
 
 
-@pytest.mark.parametrize("text,message", [
-    ("formations = [1, 2]\n", "formations[0] must be a table ([[formations]] with shape = ... or csv = ...), got 1"),
-    ("[limits]\nsafe_distance_m = 2\n[[formations]]\ncsv = 5\n[[formations]]\ncsv = \"b.csv\"\n",
-     "formations[0] (formation 0): csv must be a file name (a string), got 5"),
-    ("[limits]\nsafe_distance_m = 2\n[planner]\nmethod = ['paper']\n" + _TWO,
-     "[planner] method must be a string, got ['paper']"),
-    ("[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = 'line'\nn = 1000000000\nspacing_m = 3\n"
-     "[[formations]]\nshape = 'line'\nn = 2\nspacing_m = 3\n",
-     "formations[0] (formation 0): n = 1000000000 is more than the fleet-size bound of 20000 UAVs"),
-    ("[limits]\nsafe_distance_m = 2\nspeed_mps = 1e11\n" + _TWO,
-     "[limits] speed_mps must be from 0.001 to 1000 (the documented bound), got 100000000000.0"),
-    ("name = 5\n[limits]\nsafe_distance_m = 2\n" + _TWO, "name must be a string, got 5"),
-    ("[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = ['line']\n[[formations]]\ncsv = \"b.csv\"\n",
-     "formations[0] (formation 0): unknown shape ['line'], expected one of line, circle, triangle, grid, sphere or "
-     "a csv = \"file\""),
-])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        (
+            "formations = [1, 2]\n",
+            "formations[0] must be a table ([[formations]] with shape = ... or csv = ...), got 1",
+        ),
+        (
+            '[limits]\nsafe_distance_m = 2\n[[formations]]\ncsv = 5\n[[formations]]\ncsv = "b.csv"\n',
+            "formations[0] (formation 0): csv must be a file name (a string), got 5",
+        ),
+        (
+            "[limits]\nsafe_distance_m = 2\n[planner]\nmethod = ['paper']\n" + _TWO,
+            "[planner] method must be a string, got ['paper']",
+        ),
+        (
+            "[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = 'line'\nn = 1000000000\nspacing_m = 3\n"
+            "[[formations]]\nshape = 'line'\nn = 2\nspacing_m = 3\n",
+            "formations[0] (formation 0): n = 1000000000 is more than the fleet-size bound of 20000 UAVs",
+        ),
+        (
+            "[limits]\nsafe_distance_m = 2\nspeed_mps = 1e11\n" + _TWO,
+            "[limits] speed_mps must be from 0.001 to 1000 (the documented bound), got 100000000000.0",
+        ),
+        ("name = 5\n[limits]\nsafe_distance_m = 2\n" + _TWO, "name must be a string, got 5"),
+        (
+            "[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = ['line']\n[[formations]]\ncsv = \"b.csv\"\n",
+            "formations[0] (formation 0): unknown shape ['line'], expected one of line, circle, triangle, grid, "
+            "sphere or "
+            'a csv = "file"',
+        ),
+    ],
+)
 def test_bad_scenario_toml(pair, tmp_path, capsys, text, message):
     s = tmp_path / "s.toml"
     s.write_text(text)
@@ -131,21 +165,35 @@ def test_bad_scenario_toml(pair, tmp_path, capsys, text, message):
 
 # ----------------------------------------------------------------------------------- plan.json read back
 
-@pytest.mark.parametrize("doc,message", [
-    ([1], "the document: expected a JSON object, got [1]"),
-    ({"scenario": None}, "scenario: expected an object, got null"),
-    ({"scenario": {"n_uavs": 2, "safe_distance_m": 2}, "stages": "x"}, 'stages: expected a list, got "x"'),
-    ({"scenario": {"n_uavs": 2, "safe_distance_m": 2}, "stages": [1, 2]}, "stages[0]: expected an object, got 1"),
-    ({"scenario": {"n_uavs": 2, "safe_distance_m": 2, "speed_mps": "fast"}},
-     'scenario.speed_mps: expected a positive number or null, got "fast"'),
-    ({"scenario": {"n_uavs": 2, "safe_distance_m": 2, "speed_mps": -5}},
-     "scenario.speed_mps: expected a positive number or null, got -5"),
-    ({"scenario": {"n_uavs": 10 ** 30, "safe_distance_m": 2}},
-     "scenario.n_uavs: expected a whole number from 1 to 20000, got 1000000000000000000000000000000"),
-    ({"scenario": {"n_uavs": 2, "safe_distance_m": 2},
-      "stages": [{"index": 1, "start_time_s": 5, "end_time_s": 1}]},
-     "stages[0].end_time_s: expected at least start_time_s (5), got 1"),
-])
+
+@pytest.mark.parametrize(
+    "doc,message",
+    [
+        ([1], "the document: expected a JSON object, got [1]"),
+        ({"scenario": None}, "scenario: expected an object, got null"),
+        ({"scenario": {"n_uavs": 2, "safe_distance_m": 2}, "stages": "x"}, 'stages: expected a list, got "x"'),
+        ({"scenario": {"n_uavs": 2, "safe_distance_m": 2}, "stages": [1, 2]}, "stages[0]: expected an object, got 1"),
+        (
+            {"scenario": {"n_uavs": 2, "safe_distance_m": 2, "speed_mps": "fast"}},
+            'scenario.speed_mps: expected a positive number or null, got "fast"',
+        ),
+        (
+            {"scenario": {"n_uavs": 2, "safe_distance_m": 2, "speed_mps": -5}},
+            "scenario.speed_mps: expected a positive number or null, got -5",
+        ),
+        (
+            {"scenario": {"n_uavs": 10**30, "safe_distance_m": 2}},
+            "scenario.n_uavs: expected a whole number from 1 to 20000, got 1000000000000000000000000000000",
+        ),
+        (
+            {
+                "scenario": {"n_uavs": 2, "safe_distance_m": 2},
+                "stages": [{"index": 1, "start_time_s": 5, "end_time_s": 1}],
+            },
+            "stages[0].end_time_s: expected at least start_time_s (5), got 1",
+        ),
+    ],
+)
 def test_export_of_a_malformed_plan_json(good_plan, tmp_path, capsys, doc, message):
     d = tmp_path / "e"
     d.mkdir()
@@ -159,14 +207,22 @@ def test_export_of_a_malformed_plan_json(good_plan, tmp_path, capsys, doc, messa
 
 # ------------------------------------------------------------------------------------------ verify inputs
 
-@pytest.mark.parametrize("text,message", [
-    ("uav,t_s,x_m,y_m,z_m\n1,0,1e300,0,0\n1,1,0,0,0\n", "line 2 column x_m: 1e+300 is beyond the bound of 1e+06 m"),
-    ("uav,t_s,x_m,y_m,z_m\n1,1e300,0,0,0\n", "line 2 column t_s: 1e+300 is beyond the bound of 1e+07 s"),
-    ("uav,t_s,x_m,y_m,z_m\n" + str(10 ** 30) + ",0,1,0,0\n",
-     "line 2 column uav: expected a UAV number from 1 to 20000 (the fleet-size bound), got " + str(10 ** 30)),
-    ("uav,t_s,x_m,y_m,z_m\n0,0,1,0,0\n",
-     "line 2 column uav: expected a UAV number from 1 to 20000 (the fleet-size bound), got 0"),
-])
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("uav,t_s,x_m,y_m,z_m\n1,0,1e300,0,0\n1,1,0,0,0\n", "line 2 column x_m: 1e+300 is beyond the bound of 1e+06 m"),
+        ("uav,t_s,x_m,y_m,z_m\n1,1e300,0,0,0\n", "line 2 column t_s: 1e+300 is beyond the bound of 1e+07 s"),
+        (
+            "uav,t_s,x_m,y_m,z_m\n" + str(10**30) + ",0,1,0,0\n",
+            "line 2 column uav: expected a UAV number from 1 to 20000 (the fleet-size bound), got " + str(10**30),
+        ),
+        (
+            "uav,t_s,x_m,y_m,z_m\n0,0,1,0,0\n",
+            "line 2 column uav: expected a UAV number from 1 to 20000 (the fleet-size bound), got 0",
+        ),
+    ],
+)
 def test_verify_bad_trajectories(tmp_path, capsys, text, message):
     f = tmp_path / "t.csv"
     f.write_text(text)
@@ -182,8 +238,10 @@ def test_verify_bad_segments(good_plan, tmp_path, capsys):
     f.write_text("\n".join([lines[0], ",".join(["1e30"] + cells[1:])] + lines[2:]) + "\n")
     rc, _, err = _run(["verify", f, "--safe-distance", 1], capsys)
     assert rc == 2
-    assert err == (f"formation4d: error: {f}: line 2 column uav: expected a UAV number from 1 to 20000 (the "
-                   "fleet-size bound), got 1e30\n")
+    assert err == (
+        f"formation4d: error: {f}: line 2 column uav: expected a UAV number from 1 to 20000 (the "
+        "fleet-size bound), got 1e30\n"
+    )
     f.write_text("\n".join([lines[0], ",".join(cells[:3] + ["1e300"] + cells[4:])] + lines[2:]) + "\n")
     rc, _, err = _run(["verify", f, "--safe-distance", 1], capsys)
     assert rc == 2
@@ -192,13 +250,24 @@ def test_verify_bad_segments(good_plan, tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------------------- formations
 
-@pytest.mark.parametrize("rows,message", [
-    ([(0, 20, 10), (10, 20, 10), (0, 20, 10)], "slots 1 and 3 coincide (every slot needs its own place, at least the "
-                                               "safe distance 2 m from the others)"),
-    ([(0, 20, 10), (10, 20, 10), (1, 20, 10)], "slots 1 and 3 are 1.000 m apart, closer than the safe distance 2 m"),
-    ([(0, 20, 10), (10, 20, 10), (3e6, 20, 10)], "row 3 column x: 3e+06 m is beyond the bound of 1e+06 m from the "
-                                                 "origin"),
-])
+
+@pytest.mark.parametrize(
+    "rows,message",
+    [
+        (
+            [(0, 20, 10), (10, 20, 10), (0, 20, 10)],
+            "slots 1 and 3 coincide (every slot needs its own place, at least the safe distance 2 m from the others)",
+        ),
+        (
+            [(0, 20, 10), (10, 20, 10), (1, 20, 10)],
+            "slots 1 and 3 are 1.000 m apart, closer than the safe distance 2 m",
+        ),
+        (
+            [(0, 20, 10), (10, 20, 10), (3e6, 20, 10)],
+            "row 3 column x: 3e+06 m is beyond the bound of 1e+06 m from the origin",
+        ),
+    ],
+)
 def test_bad_target_formation(tmp_path, capsys, rows, message):
     a = _csv(tmp_path / "a.csv", [(0, 0, 10), (10, 0, 10), (20, 0, 10)])
     b = _csv(tmp_path / "b.csv", rows)
@@ -214,6 +283,7 @@ def test_times_closer_than_a_nanosecond_still_ascend():
 
 
 # ------------------------------------------------------------------------------------------ exit 3: bugs
+
 
 def test_internal_error_is_exit_3_one_line_traceback_only_with_debug(pair, tmp_path, capsys, monkeypatch):
     import formation4d.cli.plan as cli_plan
@@ -232,6 +302,7 @@ def test_internal_error_is_exit_3_one_line_traceback_only_with_debug(pair, tmp_p
 
 
 # ------------------------------------------------------------------------------------- manifest, user files
+
 
 def test_user_files_stay_and_only_our_names_are_replaced(pair, tmp_path, capsys):
     out = tmp_path / "o"
@@ -273,6 +344,7 @@ def test_stale_generations_of_killed_runs_are_cleaned(pair, tmp_path, capsys):
 
 
 # -------------------------------------------------------------------------- kill -9 and concurrent writers
+
 
 def _fleet(tmp_path, n, dx):
     k = np.arange(n)
@@ -320,8 +392,11 @@ def test_sigkill_at_random_instants_never_loses_the_plan(tmp_path):
     for k in range(60):  # until 24 runs were killed (a loaded machine finishes some runs before the kill)
         if kills >= 24:
             break
-        p = subprocess.Popen(_cli("plan", *plans[k % 2], "--safe-distance", 2, "--out", out),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            _cli("plan", *plans[k % 2], "--safe-distance", 2, "--out", out),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(rng.uniform(0.2, 0.9) * full)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
@@ -351,8 +426,11 @@ def test_two_concurrent_runs_into_one_folder(tmp_path):
             try:
                 seen.append(_check_complete(out / STORE / name))
             except Exception as exc:  # noqa: BLE001 - collected and asserted below
-                live = {os.readlink(out / STORE / link) for link in ("current", "previous")
-                        if (out / STORE / link).is_symlink()}
+                live = {
+                    os.readlink(out / STORE / link)
+                    for link in ("current", "previous")
+                    if (out / STORE / link).is_symlink()
+                }
                 if name in live:  # a generation retired by two switches during a slow read is fine; not this
                     problems.append(repr(exc))
 
@@ -360,8 +438,14 @@ def test_two_concurrent_runs_into_one_folder(tmp_path):
     t.start()
     try:
         for _ in range(4):
-            ps = [subprocess.Popen(_cli("plan", *plans[k], "--safe-distance", 2, "--out", out),
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for k in (0, 1)]
+            ps = [
+                subprocess.Popen(
+                    _cli("plan", *plans[k], "--safe-distance", 2, "--out", out),
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                )
+                for k in (0, 1)
+            ]
             for p in ps:
                 _, err = p.communicate()
                 assert p.returncode == 0, err

@@ -48,11 +48,14 @@ def _line_to_column(n, spacing, cx, z_line, z_col, d=5.0):
     return line, col
 
 
-@pytest.mark.parametrize("n,spacing,cx,z_col,cost", [
-    (4, 5.0, 7.5, 0.0, "distance"),   # searched 39-102 s and exited 1 before issue 12
-    (4, 7.0, 7.5, 0.0, "squared"),
-    (5, 5.0, 0.0, 0.0, "squared"),
-])
+@pytest.mark.parametrize(
+    "n,spacing,cx,z_col,cost",
+    [
+        (4, 5.0, 7.5, 0.0, "distance"),  # searched 39-102 s and exited 1 before issue 12
+        (4, 7.0, 7.5, 0.0, "squared"),
+        (5, 5.0, 0.0, 0.0, "squared"),
+    ],
+)
 def test_line_to_a_column_spaced_exactly_d_safe_is_planned_within_20_s(tmp_path, n, spacing, cx, z_col, cost):
     line, col = _line_to_column(n, spacing, cx, 10.0, z_col)
     files = []

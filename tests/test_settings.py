@@ -14,8 +14,18 @@ from formation4d.cli.args import resolve_settings
 from formation4d.files import read_plan_json
 from formation4d.replan import replan_settings
 from formation4d.scenario import parse_scenario
-from formation4d.settings import GROUPS, Limits, Margins, Planner, Settings, Show, echo, from_echo, resolve, \
-    setting_fields
+from formation4d.settings import (
+    GROUPS,
+    Limits,
+    Margins,
+    Planner,
+    Settings,
+    Show,
+    echo,
+    from_echo,
+    resolve,
+    setting_fields,
+)
 
 SAFE = 2.0
 START = f4d.grid(4, 4.0, altitude_m=0.0)
@@ -33,8 +43,10 @@ def _csvs(tmp_path):
 
 def _toml(tmp_path, paths, planner=""):
     p = tmp_path / "s.toml"
-    p.write_text(f'[limits]\nsafe_distance_m = {SAFE}\n{planner}\n'
-                 + "".join(f'[[formations]]\nname = "f{k}.csv"\ncsv = "{q}"\n' for k, q in enumerate(paths)))
+    p.write_text(
+        f"[limits]\nsafe_distance_m = {SAFE}\n{planner}\n"
+        + "".join(f'[[formations]]\nname = "f{k}.csv"\ncsv = "{q}"\n' for k, q in enumerate(paths))
+    )
     return str(p)
 
 
@@ -67,8 +79,11 @@ def test_cli_toml_and_api_defaults_agree_for_every_setting(tmp_path):
     pl = f4d.plan([START, RING], SAFE)
     defaults = Settings(Limits(SAFE))
     want = echo(Settings(defaults.limits, defaults.margins, Show(hold_s=(0.0, 0.0)), defaults.planner))
-    api = {k: v for k, v in json.loads(f4d.cli.plan_files(pl, "", None)["plan.json"])["scenario"].items()
-           if k not in ("name", "formations")}
+    api = {
+        k: v
+        for k, v in json.loads(f4d.cli.plan_files(pl, "", None)["plan.json"])["scenario"].items()
+        if k not in ("name", "formations")
+    }
     cli, toml = _echo(tmp_path / "cli"), _echo(tmp_path / "toml")
     assert cli == toml == api
     assert {k: cli[k] for k in want} == want and set(want) <= set(cli)
@@ -97,28 +112,49 @@ def test_argparse_and_scenarios_add_no_default_of_their_own():
             assert f"default {shown}" in a.help or f"else {shown}" in a.help, (name, a.help)
     args = plan_parser.parse_args(["a.csv", "b.csv", "--out", "x", "--safe-distance", "2"])
     assert resolve_settings(args, {}) == {"safe_distance_m": 2.0}
-    sc = parse_scenario('[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "line"\nn = 2\nspacing_m = 3.0\n'
-                        '[[formations]]\nshape = "line"\nn = 2\nspacing_m = 4.0\n')
+    sc = parse_scenario(
+        '[limits]\nsafe_distance_m = 2\n[[formations]]\nshape = "line"\nn = 2\nspacing_m = 3.0\n'
+        '[[formations]]\nshape = "line"\nn = 2\nspacing_m = 4.0\n'
+    )
     assert sc.settings == {"safe_distance_m": 2.0}
     assert resolve(**sc.settings) == resolve(**resolve_settings(args, {})) == Settings(Limits(2.0))
     assert "(default home)" in actions["spares"].help
 
 
-NON_DEFAULT = dict(safe_distance_m=2.5, speed_mps=6.0, climb_speed_mps=3.0, layer_spacing_m=9.0, accel_mps2=2.5,
-                   climb_accel_mps2=1.5, jerk_mps3=4.0, vertical_safe_distance_m=4.0, position_error_m=0.1,
-                   start_jitter_s=0.2, hold_s=3.0, spares="land", ground_z_m=-1.0, method="paper", strategy=None,
-                   cost="distance", profile="mission")
+NON_DEFAULT = dict(
+    safe_distance_m=2.5,
+    speed_mps=6.0,
+    climb_speed_mps=3.0,
+    layer_spacing_m=9.0,
+    accel_mps2=2.5,
+    climb_accel_mps2=1.5,
+    jerk_mps3=4.0,
+    vertical_safe_distance_m=4.0,
+    position_error_m=0.1,
+    start_jitter_s=0.2,
+    hold_s=3.0,
+    spares="land",
+    ground_z_m=-1.0,
+    method="paper",
+    strategy=None,
+    cost="distance",
+    profile="mission",
+)
 
 
 def test_every_flag_and_every_scenario_key_reach_their_setting(tmp_path):
     """Each setting with a flag or a TOML key, given a value that is not its default, arrives at that field."""
     toml_keys = {n: v for n, v in NON_DEFAULT.items() if setting_fields()[n][1].metadata["toml"] and v is not None}
-    limits = "".join(f"{k} = {v!r}\n" for k, v in toml_keys.items()
-                     if setting_fields()[k][1].metadata["toml"] == "limits")
-    planner = "".join(f"{k} = {json.dumps(v)}\n" for k, v in toml_keys.items()
-                      if setting_fields()[k][1].metadata["toml"] == "planner")
-    sc = parse_scenario(f"[limits]\n{limits}[planner]\n{planner}[[formations]]\nshape = \"line\"\nn = 2\n"
-                        "spacing_m = 9.0\n[[formations]]\nshape = \"line\"\nn = 2\nspacing_m = 12.0\n")
+    limits = "".join(
+        f"{k} = {v!r}\n" for k, v in toml_keys.items() if setting_fields()[k][1].metadata["toml"] == "limits"
+    )
+    planner = "".join(
+        f"{k} = {json.dumps(v)}\n" for k, v in toml_keys.items() if setting_fields()[k][1].metadata["toml"] == "planner"
+    )
+    sc = parse_scenario(
+        f'[limits]\n{limits}[planner]\n{planner}[[formations]]\nshape = "line"\nn = 2\n'
+        'spacing_m = 9.0\n[[formations]]\nshape = "line"\nn = 2\nspacing_m = 12.0\n'
+    )
     want = resolve(**NON_DEFAULT)
     assert resolve(**sc.settings) == want
     argv = []
@@ -135,15 +171,25 @@ def test_every_flag_and_every_scenario_key_reach_their_setting(tmp_path):
             assert getattr(getattr(want, group), name) != dflt, name
 
 
-@pytest.mark.parametrize("s", [
-    Settings(Limits(2.0)),
-    Settings(Limits(2.0, accel_mps2=math.inf, climb_accel_mps2=math.inf), Margins(0.25, 0.0),
-             Show(hold_s=(1.0, 2.0, 0.0), spares="hold", ground_z_m=3.5), Planner("paper", None, "distance")),
-    Settings(Limits(5.0, 4.0, 2.0, layer_spacing_m=16.0, jerk_mps3=3.0, vertical_safe_distance_m=15.0),
-             Margins(0.0, 0.5), Show(hold_s=(0.0, 6.0), spares=("park", [[0.0, 1.0, 0.0], [3.0, 1.0, 0.0]])),
-             Planner("layers", "stagger", "squared", "mission")),
-    Settings(Limits(2.0), show=Show(lost_uavs=(4, 1), lost_after_formation=1)),
-])
+@pytest.mark.parametrize(
+    "s",
+    [
+        Settings(Limits(2.0)),
+        Settings(
+            Limits(2.0, accel_mps2=math.inf, climb_accel_mps2=math.inf),
+            Margins(0.25, 0.0),
+            Show(hold_s=(1.0, 2.0, 0.0), spares="hold", ground_z_m=3.5),
+            Planner("paper", None, "distance"),
+        ),
+        Settings(
+            Limits(5.0, 4.0, 2.0, layer_spacing_m=16.0, jerk_mps3=3.0, vertical_safe_distance_m=15.0),
+            Margins(0.0, 0.5),
+            Show(hold_s=(0.0, 6.0), spares=("park", [[0.0, 1.0, 0.0], [3.0, 1.0, 0.0]])),
+            Planner("layers", "stagger", "squared", "mission"),
+        ),
+        Settings(Limits(2.0), show=Show(lost_uavs=(4, 1), lost_after_formation=1)),
+    ],
+)
 def test_echo_round_trips_to_the_same_settings(s):
     """plan.json's echo (through JSON text) reads back to exactly the settings it records."""
     assert from_echo(json.loads(json.dumps(echo(s)))) == s
@@ -153,8 +199,19 @@ def test_a_plans_echo_round_trips_through_replan(tmp_path):
     """A plan folder written with non-default settings: replan reads the same Settings back from plan.json, and
     planning with them reproduces the plan's echo."""
     forms = [START, RING, START]
-    pl = f4d.plan(forms, 2.0, names=["a", "b", "c"], hold_s=[1.0, 2.0, 0.5], spares="land", ground_z_m=-0.5,
-                  position_error_m=0.05, jerk_mps3=5.0, cost="distance", speed_mps=4.0, layer_spacing_m=3.0)
+    pl = f4d.plan(
+        forms,
+        2.0,
+        names=["a", "b", "c"],
+        hold_s=[1.0, 2.0, 0.5],
+        spares="land",
+        ground_z_m=-0.5,
+        position_error_m=0.05,
+        jerk_mps3=5.0,
+        cost="distance",
+        speed_mps=4.0,
+        layer_spacing_m=3.0,
+    )
     d = tmp_path / "p"
     d.mkdir()
     (d / "plan.json").write_text(f4d.cli.plan_files(pl, "p", ["a", "b", "c"])["plan.json"])
@@ -166,8 +223,14 @@ def test_a_plans_echo_round_trips_through_replan(tmp_path):
 
 
 def test_resolve_puts_each_override_on_its_group():
-    s = resolve(Limits(2.0, speed_mps=7.0), show=Show(spares="hold"), speed_mps=8.0, spares="land", cost="distance",
-                position_error_m=0.5)
+    s = resolve(
+        Limits(2.0, speed_mps=7.0),
+        show=Show(spares="hold"),
+        speed_mps=8.0,
+        spares="land",
+        cost="distance",
+        position_error_m=0.5,
+    )
     assert s.limits.speed_mps == 8.0 and s.limits.safe_distance_m == 2.0  # the override wins over the group
     assert s.show.spares == "land" and s.planner.cost == "distance" and s.margins.position_error_m == 0.5
     assert resolve(3) == resolve(safe_distance_m=3.0) == Settings(Limits(3.0))
@@ -179,17 +242,23 @@ def test_resolve_puts_each_override_on_its_group():
         f4d.plan([START, RING], 2.0, speed=3.0)
 
 
-@pytest.mark.parametrize("kw, message", [
-    (dict(position_error_m=-1.0), "position_error_m must be a finite number >= 0, got -1.0"),
-    (dict(start_jitter_s=math.nan), "start_jitter_s must be a finite number >= 0, got nan"),
-    (dict(spares="away"), "spares: expected home, land, hold or park:FILE.csv, got 'away'"),
-    (dict(spares=("park", [[0.0, 1.0]])), r"spares: parking positions must be (K, 3) finite numbers, got shape (1, 2)"),
-    (dict(ground_z_m=math.inf), "ground_z_m must be a finite number, got inf"),
-    (dict(hold_s=[1.0, 2.0, 3.0]), "hold_s: expected one hold per formation (2), got 3"),
-    (dict(hold_s=-1.0), "hold_s: formation 1: expected seconds from 0 to 86400, got -1.0"),
-    (dict(speed_mps=0.0), "speed_mps must be a positive finite number, got 0.0"),
-    (dict(profile="fast"), "unknown profile 'fast', expected one of shared, mission"),
-])
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(position_error_m=-1.0), "position_error_m must be a finite number >= 0, got -1.0"),
+        (dict(start_jitter_s=math.nan), "start_jitter_s must be a finite number >= 0, got nan"),
+        (dict(spares="away"), "spares: expected home, land, hold or park:FILE.csv, got 'away'"),
+        (
+            dict(spares=("park", [[0.0, 1.0]])),
+            r"spares: parking positions must be (K, 3) finite numbers, got shape (1, 2)",
+        ),
+        (dict(ground_z_m=math.inf), "ground_z_m must be a finite number, got inf"),
+        (dict(hold_s=[1.0, 2.0, 3.0]), "hold_s: expected one hold per formation (2), got 3"),
+        (dict(hold_s=-1.0), "hold_s: formation 1: expected seconds from 0 to 86400, got -1.0"),
+        (dict(speed_mps=0.0), "speed_mps must be a positive finite number, got 0.0"),
+        (dict(profile="fast"), "unknown profile 'fast', expected one of shared, mission"),
+    ],
+)
 def test_bad_settings_say_what_and_where(kw, message):
     with pytest.raises(f4d.InputError) as exc:
         f4d.plan([START, RING], 2.0, **kw)
@@ -201,13 +270,23 @@ def settings_table() -> str:
     rows = ["| setting | group | default | unit | bounds | CLI flag | scenario key |", "|---|---|---|---|---|---|---|"]
     for name, (group, f) in setting_fields().items():
         m = f.metadata
-        default = "required" if f.default is MISSING else "none" if f.default is None else (
-            f"{f.default:g}" if isinstance(f.default, float) else str(f.default) if f.default != () else "none")
-        bounds = "" if m["bounds"] is None else f"{m['bounds'][0]:g} .. {m['bounds'][1]:g}" + (
-            " or inf" if m["inf_ok"] else "")
-        rows.append(f"| `{name}` | {group} | {default} | {m['unit'] or ''} | {bounds} | "
-                    f"{'`' + m['flag'] + '`' if m['flag'] else 'API only'} | "
-                    f"{'`[' + m['toml'] + '] ' + name + '`' if m['toml'] else ''} |")
+        default = (
+            "required"
+            if f.default is MISSING
+            else "none"
+            if f.default is None
+            else (f"{f.default:g}" if isinstance(f.default, float) else str(f.default) if f.default != () else "none")
+        )
+        bounds = (
+            ""
+            if m["bounds"] is None
+            else f"{m['bounds'][0]:g} .. {m['bounds'][1]:g}" + (" or inf" if m["inf_ok"] else "")
+        )
+        rows.append(
+            f"| `{name}` | {group} | {default} | {m['unit'] or ''} | {bounds} | "
+            f"{'`' + m['flag'] + '`' if m['flag'] else 'API only'} | "
+            f"{'`[' + m['toml'] + '] ' + name + '`' if m['toml'] else ''} |"
+        )
     return "\n".join(rows) + "\n"
 
 

@@ -71,8 +71,11 @@ def test_spares_whose_place_is_taken_go_elsewhere_lost_ones_cannot():
     assert pl.report.ok and _dense_min(pl.trajectory) >= 2.0 - 1e-6
     top, bottom = int(np.argmax(sphere[:, 2])), int(np.argmin(sphere[:, 2]))
     stacked = [u for u in range(30) if pl.stages[0].assignment.slot_of_uav[u] in (top, bottom)]
-    with pytest.raises(f4d.InputError, match=r"^formation 2: lost UAV \d+ \(landing\) and lost UAV \d+ \(landing\) would "
-                                             r"end 0\.\d+ m apart"):
+    with pytest.raises(
+        f4d.InputError,
+        match=r"^formation 2: lost UAV \d+ \(landing\) and lost UAV \d+ \(landing\) would "
+        r"end 0\.\d+ m apart",
+    ):
         f4d.plan([f4d.grid(30, 3.0), sphere, ring], 2.0, lost_uavs=stacked, lost_after_formation=1)
 
 

@@ -1,8 +1,8 @@
 """The smooth time law: profiles within their limits, plans that fly as verified, the makespan bound."""
 
 import itertools
-from pathlib import Path
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,10 +24,18 @@ def _dense(profile, samples=200001):
     return t, s, v, a
 
 
-@pytest.mark.parametrize("distance, v, a, j", [
-    (10.0, 5.0, 3.0, None), (1.0, 5.0, 3.0, None), (100.0, 8.0, 3.0, 2.0), (10.0, 5.0, 3.0, 4.0),
-    (0.5, 5.0, 3.0, 4.0), (0.01, 2.5, 2.0, 10.0), (1.0, 1.0, INF, None),
-])
+@pytest.mark.parametrize(
+    "distance, v, a, j",
+    [
+        (10.0, 5.0, 3.0, None),
+        (1.0, 5.0, 3.0, None),
+        (100.0, 8.0, 3.0, 2.0),
+        (10.0, 5.0, 3.0, 4.0),
+        (0.5, 5.0, 3.0, 4.0),
+        (0.01, 2.5, 2.0, 10.0),
+        (1.0, 1.0, INF, None),
+    ],
+)
 def test_profiles_stay_within_their_limits(distance, v, a, j):
     p = rest_to_rest(distance, v, a, j)
     t, s, vel, acc = _dense(p)
@@ -85,8 +93,11 @@ def _check_flyable(pl, tol=1e-6):
 @pytest.mark.parametrize("method", ["layers", "paper", "straight"])
 def test_demo_plans_are_flyable_and_keep_their_separation(method):
     sc = f4d.demo_scenario()
-    ideal = f4d.plan(sc.formations, 5.0, method=method, cost="distance", accel_mps2=INF, climb_accel_mps2=INF) \
-        if method != "straight" else None
+    ideal = (
+        f4d.plan(sc.formations, 5.0, method=method, cost="distance", accel_mps2=INF, climb_accel_mps2=INF)
+        if method != "straight"
+        else None
+    )
     pl = f4d.plan(sc.formations, 5.0, method=method if method != "straight" else "layers", cost="distance")
     _check_flyable(pl)
     if ideal is not None:  # one shared profile per phase: the same relative paths, so the same minimum
@@ -208,8 +219,11 @@ def test_cli_limits_and_plan_json(tmp_path, capsys):
     assert sc["time_law"].startswith("idealised: constant speed per leg")
     assert [round(s["makespan_s"], 2) for s in doc["stages"]] == [14.27, 11.03]
     toml = tmp_path / "s.toml"
-    toml.write_text((Path("examples/demo.toml").read_text()
-                     .replace("[limits]", "[limits]\naccel_mps2 = 2.0\nclimb_accel_mps2 = 1.0\njerk_mps3 = 3.0")))
+    toml.write_text(
+        Path("examples/demo.toml")
+        .read_text()
+        .replace("[limits]", "[limits]\naccel_mps2 = 2.0\nclimb_accel_mps2 = 1.0\njerk_mps3 = 3.0")
+    )
     assert main(["plan", str(toml), "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
     assert "time law: smooth: S-curve, jerk <= 3 m/s^3, acceleration <= 2 m/s^2 horizontal and 1 m/s^2 vertical" in out
@@ -226,9 +240,17 @@ def test_cli_limits_and_plan_json(tmp_path, capsys):
 @pytest.mark.parametrize("accel", [3.0, INF])
 def test_holds_are_hovers_in_the_timeline(accel):
     sc = f4d.demo_scenario()
-    base = f4d.plan(sc.formations, 5.0, cost="distance", accel_mps2=accel, climb_accel_mps2=accel if accel == INF else 2.0)
-    pl = f4d.plan(sc.formations, 5.0, cost="distance", hold_s=[2.0, 5.0, 3.0], accel_mps2=accel,
-                  climb_accel_mps2=accel if accel == INF else 2.0)
+    base = f4d.plan(
+        sc.formations, 5.0, cost="distance", accel_mps2=accel, climb_accel_mps2=accel if accel == INF else 2.0
+    )
+    pl = f4d.plan(
+        sc.formations,
+        5.0,
+        cost="distance",
+        hold_s=[2.0, 5.0, 3.0],
+        accel_mps2=accel,
+        climb_accel_mps2=accel if accel == INF else 2.0,
+    )
     s1, s2 = pl.stages
     assert s1.start_time_s == 2.0 and s2.start_time_s == pytest.approx(s1.end_time_s + 5.0)
     assert [s.duration_s for s in pl.stages] == pytest.approx([s.duration_s for s in base.stages])

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-
 from formation4d.cli import main
 from formation4d.errors import InputError
 from formation4d.files import read_segments, segments_csv
@@ -52,8 +51,11 @@ def test_exact_minimum_matches_dense_sampling(seed):
     # every pair closer than the safe distance is counted
     ts = np.linspace(traj.times_s[0], traj.times_s[-1], 20001)
     pos = traj.positions_at(ts)
-    close = sum(1 for a, b in itertools.combinations(range(traj.n_uavs), 2)
-                if np.linalg.norm(pos[a] - pos[b], axis=1).min() < 1.5 - 1e-6)
+    close = sum(
+        1
+        for a, b in itertools.combinations(range(traj.n_uavs), 2)
+        if np.linalg.norm(pos[a] - pos[b], axis=1).min() < 1.5 - 1e-6
+    )
     assert res.violations >= close
     assert res.violations - close <= 1  # a pair within sampling resolution of the boundary at most
 
@@ -124,8 +126,12 @@ def test_per_uav_breakpoints_merge_onto_one_grid():
     c2a = np.array([[[5, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 0]]], float)
     c2b = taylor_shift(c2a, 1.0)
     c2b[:, 2] = (0, 0.3, 0)
-    traj = from_segments([(np.array([0.0]), np.array([3.0]), c1),
-                          (np.array([0.0, 1.0]), np.array([1.0, 2.0]), np.concatenate([c2a, c2b]))])
+    traj = from_segments(
+        [
+            (np.array([0.0]), np.array([3.0]), c1),
+            (np.array([0.0, 1.0]), np.array([1.0, 2.0]), np.concatenate([c2a, c2b])),
+        ]
+    )
     assert traj.times_s.tolist() == [0.0, 1.0, 2.0, 3.0]
     ts = np.linspace(0, 3, 301)
     ref1 = c1[0, 0] + ts[:, None] * c1[0, 1] + ts[:, None] ** 2 * c1[0, 2] + ts[:, None] ** 3 * c1[0, 3]
@@ -136,16 +142,21 @@ def test_per_uav_breakpoints_merge_onto_one_grid():
     assert len(seg[0][0]) == 1 and len(seg[1][0]) == 3  # UAV 1 merged back to one piece; UAV 2's hold kept
 
 
-@pytest.mark.parametrize("text, message", [
-    ("uav,t_s,x_m\n1,0,0\n", "expected the header uav,t0_s,t1_s,x0,"),
-    ("{h}\n1,0,1,a" + ",0" * 11 + "\n", "line 2 column x0: not a number ('a')"),
-    ("{h}\n1,0,1" + ",0" * 12 + "\n1,1.5,2" + ",0" * 12 + "\n",
-     "line 3: UAV 1 segment starts at 1.5 s, not where the previous one ends (1 s)"),
-    ("{h}\n1,0,1,0,1" + ",0" * 10 + "\n1,1,2" + ",0" * 12 + "\n", "line 3: UAV 1 jumps 1.000 m between segments"),
-    ("{h}\n2,0,1" + ",0" * 12 + "\n", "UAVs must be numbered 1..1, missing UAV 1"),
-    ("{h}\n1,1,1" + ",0" * 12 + "\n", "line 2: t1_s must be after t0_s"),
-    ("{h}\n1,0,1,inf" + ",0" * 11 + "\n", "line 2 column x0: not a finite number ('inf')"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("uav,t_s,x_m\n1,0,0\n", "expected the header uav,t0_s,t1_s,x0,"),
+        ("{h}\n1,0,1,a" + ",0" * 11 + "\n", "line 2 column x0: not a number ('a')"),
+        (
+            "{h}\n1,0,1" + ",0" * 12 + "\n1,1.5,2" + ",0" * 12 + "\n",
+            "line 3: UAV 1 segment starts at 1.5 s, not where the previous one ends (1 s)",
+        ),
+        ("{h}\n1,0,1,0,1" + ",0" * 10 + "\n1,1,2" + ",0" * 12 + "\n", "line 3: UAV 1 jumps 1.000 m between segments"),
+        ("{h}\n2,0,1" + ",0" * 12 + "\n", "UAVs must be numbered 1..1, missing UAV 1"),
+        ("{h}\n1,1,1" + ",0" * 12 + "\n", "line 2: t1_s must be after t0_s"),
+        ("{h}\n1,0,1,inf" + ",0" * 11 + "\n", "line 2 column x0: not a finite number ('inf')"),
+    ],
+)
 def test_bad_segments_files_are_refused(tmp_path, text, message):
     from formation4d.files import SEGMENT_HEADER
 
@@ -160,8 +171,22 @@ def test_verify_command_reads_segments(tmp_path, capsys):
     out = tmp_path / "p"
     assert main(["demo", "--no-figures", "--out", str(out)]) == 0
     capsys.readouterr()
-    rc = main(["verify", str(out / "segments.csv"), "--safe-distance", "5", "--speed", "5", "--climb-speed", "2.5",
-               "--accel", "3", "--climb-accel", "2"])
+    rc = main(
+        [
+            "verify",
+            str(out / "segments.csv"),
+            "--safe-distance",
+            "5",
+            "--speed",
+            "5",
+            "--climb-speed",
+            "2.5",
+            "--accel",
+            "3",
+            "--climb-accel",
+            "2",
+        ]
+    )
     stdout = capsys.readouterr().out
     assert rc == 0 and "VERIFIED" in stdout and "max acceleration 3.000 m/s^2 (limit 3)" in stdout
     rc = main(["verify", str(out / "segments.csv"), "--safe-distance", "5", "--accel", "2.5"])
@@ -169,9 +194,14 @@ def test_verify_command_reads_segments(tmp_path, capsys):
     assert rc == 1 and "horizontal acceleration 3.000 m/s^2 > 2.5 m/s^2" in stdout
     rc = main(["verify", str(out / "trajectories.csv"), "--safe-distance", "5", "--accel", "3"])
     assert rc == 2
-    assert capsys.readouterr().err.strip().endswith(
-        "acceleration and jerk limits are checked on segments.csv (the exact motion), not on straight lines "
-        "between rows")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            "acceleration and jerk limits are checked on segments.csv (the exact motion), not on straight lines "
+            "between rows"
+        )
+    )
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -234,7 +264,7 @@ def _shared_trajectory(rng, n, laws, spread=8.0, move=10.0):
     s0 = 0.0
     for k in range(laws):
         h = t[k + 1] - t[k]
-        sc = np.array([s0, *rng.normal(size=3) / np.array([h, h * h, h ** 3])])
+        sc = np.array([s0, *rng.normal(size=3) / np.array([h, h * h, h**3])])
         c[:, k] = P[:, None, :] * (np.arange(4) == 0)[None, :, None] + sc[None, :, None] * D[:, None, :]
         s0 = float(np.polyval(sc[::-1], h))
     return Trajectory(t, c)

@@ -51,8 +51,8 @@ Edges -- files, pictures, other tools' formats, the command line:
     * ``store`` -- the atomic generation store (manifest, locks, ``write_outputs``)
 * ``replan``      -- a plan folder re-planned around drones lost at a formation or an instant (reads the folder;
   above ``plan``, below the CLI)
-* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth, Skybrush, Crazyswarm2 (files only; the
-  missions themselves come from ``missions/``)
+* ``export/``     -- a plan folder for QGroundControl, Mission Planner, Google Earth, Skybrush, Crazyswarm2
+  (files only; the missions themselves come from ``missions/``)
     * ``source`` -- what the exporters read: rest points, show samples, rows
     * ``qgc_plan``, ``wpl``, ``kml``, ``skybrush``, ``fleet_csv`` -- one writer per format
     * ``crazyswarm`` -- Crazyswarm2 polynomial trajectories per Crazyflie, its fleet file and fly script
@@ -87,9 +87,9 @@ from .assignment import Assignment, assign  # noqa: E402
 from .errors import FormationError, InputError, UnsafePlanError  # noqa: E402
 from .formations import circle, from_csv, grid, line, sphere, triangle  # noqa: E402
 from .geometry import closest_approach, segment_distance  # noqa: E402
-from .settings import Limits, Margins, Planner, Settings, Show  # noqa: E402
 from .plan import Plan, StagePlan, plan  # noqa: E402
 from .scenario import Scenario, demo_scenario, load_scenario  # noqa: E402
+from .settings import Limits, Margins, Planner, Settings, Show  # noqa: E402
 from .verify import VerificationReport, verify  # noqa: E402
 
 __all__ = [

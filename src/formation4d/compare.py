@@ -61,8 +61,9 @@ def path_length_m(positions_m: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(positions_m, axis=1), axis=2).sum(axis=1)
 
 
-def compare_methods(formations, limits: Limits | float, cost: str = "squared", methods=METHOD_SPECS, names=None,
-                    **overrides):
+def compare_methods(
+    formations, limits: Limits | float, cost: str = "squared", methods=METHOD_SPECS, names=None, **overrides
+):
     """Each method on each stage, from the same assignment (so every method starts each stage from the same
     slots), timed by the same time law as :func:`formation4d.plan.plan` (smooth with finite acceleration
     limits). Each stage's motion is verified on its own (separation, speed and acceleration limits) and set
@@ -75,8 +76,10 @@ def compare_methods(formations, limits: Limits | float, cost: str = "squared", m
     limits = resolve(limits, **overrides).limits
     zk = limits.vertical_scale  # with a taller zone, methods work where z is scaled by zk (plan() does the same)
     names = list(names) if names is not None else [f"formation {k}" for k in range(len(formations))]
-    forms = [check_formation(np.asarray(f, dtype=float) * [1, 1, zk], len(formations[0]), limits.safe_distance_m,
-                             names[k]) for k, f in enumerate(formations)]
+    forms = [
+        check_formation(np.asarray(f, dtype=float) * [1, 1, zk], len(formations[0]), limits.safe_distance_m, names[k])
+        for k, f in enumerate(formations)
+    ]
     vz = limits.vertical_safe_distance_m
     unscale = np.array([1.0, 1.0, 1.0 / zk])
     load_solver(len(forms[0]))  # import time is not planning time
@@ -101,7 +104,7 @@ def compare_methods(formations, limits: Limits | float, cost: str = "squared", m
             duration, rep = m.duration_s, None
             pos = m.positions_m * unscale
             if limits.smooth:
-                for merge in ((True, False) if m.phase_breaks is not None else (False,)):
+                for merge in (True, False) if m.phase_breaks is not None else (False,):
                     tr, _ = smooth_stage(m.times_s, pos, limits, m.phase_breaks if merge else None)
                     rep = verify_trajectory(tr, limits.safe_distance_m, (), DynamicLimits.of(limits), vz)
                     duration = tr.duration_s
@@ -109,13 +112,32 @@ def compare_methods(formations, limits: Limits | float, cost: str = "squared", m
                         break
             elapsed = t_assign + time.perf_counter() - t1
             if rep is None:
-                rep = verify_timeline(m.times_s, pos, limits.safe_distance_m, speed_mps=limits.speed_mps,
-                                      climb_speed_mps=limits.climb_speed_mps, vertical_safe_distance_m=vz)
+                rep = verify_timeline(
+                    m.times_s,
+                    pos,
+                    limits.safe_distance_m,
+                    speed_mps=limits.speed_mps,
+                    climb_speed_mps=limits.climb_speed_mps,
+                    vertical_safe_distance_m=vz,
+                )
             straight = np.linalg.norm(d, axis=1)
             extra = float((path_length_m(pos) - straight).sum())
-            rows.append(MethodStageRow(k, label, True, rep.ok, m.layers_used, int(np.abs(m.rising).max()), extra,
-                                       duration, rep.separation.min_distance_m, elapsed,
-                                       "" if rep.ok else rep.failure(), bound,
-                                       duration / bound if bound > 0 else float("nan")))
+            rows.append(
+                MethodStageRow(
+                    k,
+                    label,
+                    True,
+                    rep.ok,
+                    m.layers_used,
+                    int(np.abs(m.rising).max()),
+                    extra,
+                    duration,
+                    rep.separation.min_distance_m,
+                    elapsed,
+                    "" if rep.ok else rep.failure(),
+                    bound,
+                    duration / bound if bound > 0 else float("nan"),
+                )
+            )
         current = goals
     return tuple(rows)

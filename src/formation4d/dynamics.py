@@ -56,9 +56,28 @@ from .files import read_plan_json, read_segments
 from .trajectory import Trajectory
 from .verify import SeparationResult, min_separation, min_separation_trajectory
 
-__all__ = ["VEHICLES", "VehicleSpec", "parse_vehicles", "vehicle_params", "TrackingError", "FlightResult", "fly",
-           "fly_folder", "pairs_that_matter", "summary_lines", "per_uav_csv", "suggested_position_error_m",
-           "CONTROL_STEP_S", "SUBSTEPS", "SETTLE_S", "FLY_ALL_UP_TO", "MIN_BOUND_M", "GRAVITY_MPS2", "KP_POS", "KD_POS"]
+__all__ = [
+    "VEHICLES",
+    "VehicleSpec",
+    "parse_vehicles",
+    "vehicle_params",
+    "TrackingError",
+    "FlightResult",
+    "fly",
+    "fly_folder",
+    "pairs_that_matter",
+    "summary_lines",
+    "per_uav_csv",
+    "suggested_position_error_m",
+    "CONTROL_STEP_S",
+    "SUBSTEPS",
+    "SETTLE_S",
+    "FLY_ALL_UP_TO",
+    "MIN_BOUND_M",
+    "GRAVITY_MPS2",
+    "KP_POS",
+    "KD_POS",
+]
 
 CONTROL_STEP_S = 0.01
 """Controller period (s): rotorpy's examples and ``rotorpy.environments`` run at 100 Hz."""
@@ -141,8 +160,10 @@ def parse_vehicles(spec: str, n_uavs: int) -> VehicleSpec:
         _check_name(name.strip(), where)
         if not sep:
             if default is not None:
-                raise InputError(f"{where}: two vehicles without UAVs ({default}, {name}); say which UAVs fly "
-                                 f"which, e.g. {default},{name}:1-{max(1, n_uavs // 2)}")
+                raise InputError(
+                    f"{where}: two vehicles without UAVs ({default}, {name}); say which UAVs fly "
+                    f"which, e.g. {default},{name}:1-{max(1, n_uavs // 2)}"
+                )
             default = name.strip()
             continue
         for u in _uav_list(uavs.strip(), n_uavs, where):
@@ -190,8 +211,9 @@ def vehicle_params(name: str) -> dict:
         mod = importlib.import_module(f"rotorpy.vehicles.{module}")
     except ModuleNotFoundError as exc:
         if exc.name and exc.name.split(".")[0] == "rotorpy":
-            raise InputError("flying through vehicle dynamics needs rotorpy: pip install 'formation4d[dynamics]'") \
-                from None
+            raise InputError(
+                "flying through vehicle dynamics needs rotorpy: pip install 'formation4d[dynamics]'"
+            ) from None
         raise
     return dict(mod.quad_params)
 
@@ -208,8 +230,12 @@ class _Fleet:
 
         self.n = len(P)
         self.mass = col("mass")
-        self.inertia = np.array([[[p["Ixx"], p["Ixy"], p["Ixz"]], [p["Ixy"], p["Iyy"], p["Iyz"]],
-                                  [p["Ixz"], p["Iyz"], p["Izz"]]] for p in P])
+        self.inertia = np.array(
+            [
+                [[p["Ixx"], p["Ixy"], p["Ixz"]], [p["Ixy"], p["Iyy"], p["Iyz"]], [p["Ixz"], p["Iyz"], p["Izz"]]]
+                for p in P
+            ]
+        )
         self.inv_inertia = np.linalg.inv(self.inertia)
         self.c_d = np.stack([col("c_Dx", 0.0), col("c_Dy", 0.0), col("c_Dz", 0.0)], axis=1)
         self.rotor_pos = np.array([[p["rotor_pos"][k] for k in p["rotor_pos"]] for p in P])  # (N, 4, 3)
@@ -224,8 +250,14 @@ class _Fleet:
         self.kp_att, self.kd_att = col("kp_att", 310.0), col("kd_att", 57.0)  # SE3Control's defaults
         # control allocation, as rotorpy builds it: [1; (r x e3)_xy; k_m / k_eta * dir] per rotor
         e3 = np.array([0.0, 0.0, 1.0])
-        f_to_tm = np.concatenate([np.ones((self.n, 1, 4)), np.cross(self.rotor_pos, e3)[:, :, :2].transpose(0, 2, 1),
-                                  ((self.k_m / self.k_eta)[:, None] * self.rotor_dir)[:, None, :]], axis=1)
+        f_to_tm = np.concatenate(
+            [
+                np.ones((self.n, 1, 4)),
+                np.cross(self.rotor_pos, e3)[:, :, :2].transpose(0, 2, 1),
+                ((self.k_m / self.k_eta)[:, None] * self.rotor_dir)[:, None, :],
+            ],
+            axis=1,
+        )
         self.tm_to_f = np.linalg.inv(f_to_tm)
         self.hover_speed = np.sqrt(self.mass * GRAVITY_MPS2 / (4 * self.k_eta))
         self.yaw_coef = self.rotor_dir * self.k_m[:, None]
@@ -260,8 +292,14 @@ def _mtv(M, v):
 def _hat(r):
     """(..., 3, 3) skew matrices with hat(r) b = r x b."""
     z = np.zeros(r.shape[:-1])
-    return np.stack([np.stack([z, -r[..., 2], r[..., 1]], -1), np.stack([r[..., 2], z, -r[..., 0]], -1),
-                     np.stack([-r[..., 1], r[..., 0], z], -1)], -2)
+    return np.stack(
+        [
+            np.stack([z, -r[..., 2], r[..., 1]], -1),
+            np.stack([r[..., 2], z, -r[..., 0]], -1),
+            np.stack([-r[..., 1], r[..., 0], z], -1),
+        ],
+        -2,
+    )
 
 
 def _quat_to_rot_table():
@@ -269,12 +307,17 @@ def _quat_to_rot_table():
     a quadratic form of q; dividing by |q|^2 normalises, as scipy's ``from_quat`` does)."""
     table = np.zeros((4, 4, 3, 3))
     x, y, z, w = range(4)
-    for (i, j), terms in {(0, 0): [(x, x, 1), (y, y, -1), (z, z, -1), (w, w, 1)],
-                          (1, 1): [(x, x, -1), (y, y, 1), (z, z, -1), (w, w, 1)],
-                          (2, 2): [(x, x, -1), (y, y, -1), (z, z, 1), (w, w, 1)],
-                          (0, 1): [(x, y, 2), (z, w, -2)], (1, 0): [(x, y, 2), (z, w, 2)],
-                          (0, 2): [(x, z, 2), (y, w, 2)], (2, 0): [(x, z, 2), (y, w, -2)],
-                          (1, 2): [(y, z, 2), (x, w, -2)], (2, 1): [(y, z, 2), (x, w, 2)]}.items():
+    for (i, j), terms in {
+        (0, 0): [(x, x, 1), (y, y, -1), (z, z, -1), (w, w, 1)],
+        (1, 1): [(x, x, -1), (y, y, 1), (z, z, -1), (w, w, 1)],
+        (2, 2): [(x, x, -1), (y, y, -1), (z, z, 1), (w, w, 1)],
+        (0, 1): [(x, y, 2), (z, w, -2)],
+        (1, 0): [(x, y, 2), (z, w, 2)],
+        (0, 2): [(x, z, 2), (y, w, 2)],
+        (2, 0): [(x, z, 2), (y, w, -2)],
+        (1, 2): [(y, z, 2), (x, w, -2)],
+        (2, 1): [(y, z, 2), (x, w, 2)],
+    }.items():
         for a, b, c in terms:
             table[a, b, i, j] += c
     return table.reshape(16, 9)
@@ -299,9 +342,9 @@ def _deriv(f: _Fleet, v, q, w, rotor):
     local = vb[:, None, :] + _mv(f.w_to_hub, w).reshape(-1, 4, 3)  # (N, 4, 3) airspeed at each hub: + w x r_k
     # rotor drag (H force) at each hub, thrust (with translational lift) along body z
     forces = (-rotor)[:, :, None] * f.rotor_drag[:, None, :] * local
-    forces[:, :, 2] += f.k_eta[:, None] * rotor ** 2 + f.k_h[:, None] * (local[:, :, 0] ** 2 + local[:, :, 1] ** 2)
+    forces[:, :, 2] += f.k_eta[:, None] * rotor**2 + f.k_h[:, None] * (local[:, :, 0] ** 2 + local[:, :, 1] ** 2)
     moment = _mv(f.hub_moment, forces.reshape(-1, 12))  # sum_k r_k x F_k
-    moment[:, 2] += (f.yaw_coef * rotor ** 2).sum(axis=1)
+    moment[:, 2] += (f.yaw_coef * rotor**2).sum(axis=1)
     if f.any_flap:  # blade flapping: -k_flap omega (v_local x e3)
         moment[:, 0] -= (f.k_flap[:, None] * rotor * local[:, :, 1]).sum(axis=1)
         moment[:, 1] += (f.k_flap[:, None] * rotor * local[:, :, 0]).sum(axis=1)
@@ -364,13 +407,18 @@ def _fly_uavs(traj: Trajectory, idx, names, t_s, substeps: int = SUBSTEPS):
     sub = Trajectory(traj.times_s, traj.coeffs[np.asarray(idx)])
     f = _Fleet(names)
     p0 = sub.positions_at(t_s[:1])[:, 0]
-    state = (p0.copy(), np.zeros_like(p0), np.tile([0.0, 0.0, 0.0, 1.0], (f.n, 1)), np.zeros_like(p0),
-             np.repeat(f.hover_speed[:, None], 4, axis=1))
+    state = (
+        p0.copy(),
+        np.zeros_like(p0),
+        np.tile([0.0, 0.0, 0.0, 1.0], (f.n, 1)),
+        np.zeros_like(p0),
+        np.repeat(f.hover_speed[:, None], 4, axis=1),
+    )
     out = np.empty((f.n, len(t_s), 3))
     dt = float(t_s[1] - t_s[0]) if len(t_s) > 1 else CONTROL_STEP_S
     chunk = 2000
     for a in range(0, len(t_s), chunk):
-        tt = t_s[a:a + chunk]
+        tt = t_s[a : a + chunk]
         rx, rv, ra = (sub.derivative_at(tt, order) for order in (0, 1, 2))
         for m in range(len(tt)):
             out[:, a + m] = state[0]
@@ -405,9 +453,14 @@ def _tracking(err, vel, uavs, t_s) -> TrackingError:
     along = np.einsum("fmi,fmi->fm", err, u)
     across = np.linalg.norm(err - along[..., None] * u, axis=2)
     i, m = np.unravel_index(int(np.argmax(d)), d.shape)
-    return TrackingError(float(d.max()), float(np.percentile(d, 95)),
-                         float(np.abs(along[moving]).max()) if moving.any() else 0.0,
-                         float(across[moving].max()) if moving.any() else 0.0, int(uavs[i]), float(t_s[m]))
+    return TrackingError(
+        float(d.max()),
+        float(np.percentile(d, 95)),
+        float(np.abs(along[moving]).max()) if moving.any() else 0.0,
+        float(across[moving].max()) if moving.any() else 0.0,
+        int(uavs[i]),
+        float(t_s[m]),
+    )
 
 
 @dataclass(frozen=True)
@@ -461,38 +514,59 @@ class FlightResult:
 
 def summary_lines(r: FlightResult) -> list[str]:
     """What ``formation4d simulate DIR --dynamics`` prints."""
-    counts = ", ".join(f"{name} x{n}" for name, n in
-                       ((name, int(np.sum(np.asarray(r.vehicles)[r.flown - 1] == name))) for name in
-                        dict.fromkeys(np.asarray(r.vehicles)[r.flown - 1].tolist())))
+    counts = ", ".join(
+        f"{name} x{n}"
+        for name, n in (
+            (name, int(np.sum(np.asarray(r.vehicles)[r.flown - 1] == name)))
+            for name in dict.fromkeys(np.asarray(r.vehicles)[r.flown - 1].tolist())
+        )
+    )
     n = len(r.vehicles)
-    lines = [(f"flew {len(r.flown)} of {n} UAVs through vehicle dynamics ({counts}; rotorpy's multirotor model "
-              f"with drag and its SE3 controller at {1 / CONTROL_STEP_S:g} Hz) in {r.seconds:.1f} s")]
+    lines = [
+        (
+            f"flew {len(r.flown)} of {n} UAVs through vehicle dynamics ({counts}; rotorpy's multirotor model "
+            f"with drag and its SE3 controller at {1 / CONTROL_STEP_S:g} Hz) in {r.seconds:.1f} s"
+        )
+    ]
     if not r.fly_all:
-        lines.append(f"  chosen: the {r.pairs_flown} pairs whose planned distance comes within {r.threshold_m:.2f} m "
-                     f"(max(safe distance, planned minimum) + 2 x {r.bound_m:.3f} m, the tracking-error bound from "
-                     f"{len(r.probes)} probe UAVs); every other pair stays at least "
-                     f"{r.threshold_m - 2 * r.bound_m:.3f} m apart in flight")
+        lines.append(
+            f"  chosen: the {r.pairs_flown} pairs whose planned distance comes within {r.threshold_m:.2f} m "
+            f"(max(safe distance, planned minimum) + 2 x {r.bound_m:.3f} m, the tracking-error bound from "
+            f"{len(r.probes)} probe UAVs); every other pair stays at least "
+            f"{r.threshold_m - 2 * r.bound_m:.3f} m apart in flight"
+        )
     t = r.tracking
 
     def err(e: TrackingError):
-        return (f"max {e.max_m:.3f} m, 95th percentile {e.p95_m:.3f} m; along-track up to {e.along_max_m:.3f} m, "
-                f"across-track up to {e.across_max_m:.3f} m")
+        return (
+            f"max {e.max_m:.3f} m, 95th percentile {e.p95_m:.3f} m; along-track up to {e.along_max_m:.3f} m, "
+            f"across-track up to {e.across_max_m:.3f} m"
+        )
 
     lines.append(f"tracking error: {err(t)} (largest: UAV {t.uav} at t = {t.t_s:.2f} s)")
     if len(r.tracking_by_vehicle) > 1:
         lines.extend(f"  {name}: {err(e)}" for name, e in r.tracking_by_vehicle.items())
     p, f = r.planned, r.flown_separation
-    lines.append(f"planned minimum separation {p.min_distance_m:.3f} m (UAV {p.pair[0]} and UAV {p.pair[1]} at "
-                 f"t = {p.t_s:.2f} s)")
+    lines.append(
+        f"planned minimum separation {p.min_distance_m:.3f} m (UAV {p.pair[0]} and UAV {p.pair[1]} at "
+        f"t = {p.t_s:.2f} s)"
+    )
     below = f.min_distance_m < r.safe_distance_m - 1e-6
-    lines.append(f"flown   minimum separation {f.min_distance_m:.3f} m (UAV {f.pair[0]} and UAV {f.pair[1]} at "
-                 f"t = {f.t_s:.2f} s): {f.min_distance_m - p.min_distance_m:+.3f} m, "
-                 f"{'BELOW' if below else 'above'} the safe distance {r.safe_distance_m:g} m"
-                 + ("" if r.exact else f" (over the flown UAVs; the fleet's is between "
-                                        f"{r.threshold_m - 2 * r.bound_m:.3f} m and that)"))
+    lines.append(
+        f"flown   minimum separation {f.min_distance_m:.3f} m (UAV {f.pair[0]} and UAV {f.pair[1]} at "
+        f"t = {f.t_s:.2f} s): {f.min_distance_m - p.min_distance_m:+.3f} m, "
+        f"{'BELOW' if below else 'above'} the safe distance {r.safe_distance_m:g} m"
+        + (
+            ""
+            if r.exact
+            else f" (over the flown UAVs; the fleet's is between {r.threshold_m - 2 * r.bound_m:.3f} m and that)"
+        )
+    )
     if below:
-        lines.append(f"WARNING: {f.violations} flown pair(s) come closer than the safe distance: plan with the "
-                     "position error below, more space, or one vehicle type per formation change")
+        lines.append(
+            f"WARNING: {f.violations} flown pair(s) come closer than the safe distance: plan with the "
+            "position error below, more space, or one vehicle type per formation change"
+        )
     lines.append(f"plan with --position-error-m {r.position_error_m:g} (the largest tracking error, rounded up)")
     return lines
 
@@ -501,8 +575,9 @@ def per_uav_csv(r: FlightResult) -> str:
     """``simulation/dynamics.csv``: one row per flown UAV with its vehicle and tracking error (metres)."""
     rows = ["uav,vehicle,max_error_m,p95_error_m,max_along_track_m,max_across_track_m,t_max_s"]
     for u, e in zip(r.flown, r.tracking_by_uav):
-        rows.append(f"{u},{r.vehicles[u - 1]},{e.max_m:.4f},{e.p95_m:.4f},{e.along_max_m:.4f},{e.across_max_m:.4f},"
-                    f"{e.t_s:.2f}")
+        rows.append(
+            f"{u},{r.vehicles[u - 1]},{e.max_m:.4f},{e.p95_m:.4f},{e.along_max_m:.4f},{e.across_max_m:.4f},{e.t_s:.2f}"
+        )
     return "\n".join(rows) + "\n"
 
 
@@ -517,8 +592,12 @@ def _envelope_uavs(traj: Trajectory, names, t_grid) -> list[int]:
     """Per vehicle type, the UAVs (0-based) with the largest horizontal and vertical speed and acceleration."""
     v = traj.derivative_at(t_grid, 1)
     a = traj.derivative_at(t_grid, 2)
-    keys = [np.linalg.norm(v[..., :2], axis=2).max(axis=1), np.abs(v[..., 2]).max(axis=1),
-            np.linalg.norm(a[..., :2], axis=2).max(axis=1), np.abs(a[..., 2]).max(axis=1)]
+    keys = [
+        np.linalg.norm(v[..., :2], axis=2).max(axis=1),
+        np.abs(v[..., 2]).max(axis=1),
+        np.linalg.norm(a[..., :2], axis=2).max(axis=1),
+        np.abs(a[..., 2]).max(axis=1),
+    ]
     names = np.asarray(names)
     out = set()
     for name in dict.fromkeys(names.tolist()):
@@ -540,9 +619,16 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
     vmax = float(np.linalg.norm(traj.derivative_at(probe, 1), axis=2).max()) * 1.05 + 1e-9
     # the speed between probe instants exceeds the sampled one by at most A * 0.025 s: add that with A bounded
     # from the coefficients
-    amax = float(np.max(np.linalg.norm(2 * traj.coeffs[:, :, 2], axis=2)
-                        + np.linalg.norm(6 * traj.coeffs[:, :, 3], axis=2) * traj.durations_s[None, :])) \
-        if traj.n_pieces else 0.0
+    amax = (
+        float(
+            np.max(
+                np.linalg.norm(2 * traj.coeffs[:, :, 2], axis=2)
+                + np.linalg.norm(6 * traj.coeffs[:, :, 3], axis=2) * traj.durations_s[None, :]
+            )
+        )
+        if traj.n_pieces
+        else 0.0
+    )
     vmax += amax * 0.025
     step = float(step_s) if step_s else 0.25 / vmax
     t = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / step) + 1))
@@ -550,7 +636,7 @@ def pairs_that_matter(traj: Trajectory, threshold_m: float, step_s: float | None
     radius = float(threshold_m) + vmax * step
     found = set()
     for a in range(0, len(t), 500):
-        pos = traj.positions_at(t[a:a + 500])
+        pos = traj.positions_at(t[a : a + 500])
         for m in range(pos.shape[1]):
             pairs = cKDTree(pos[:, m]).query_pairs(radius, output_type="ndarray")
             found.update(map(tuple, pairs.tolist()))
@@ -567,7 +653,7 @@ def _pairs_min(flown: dict, pairs, t_s, safe: float) -> SeparationResult:
     per_pair = []
     chunk = max(1, 2_000_000 // max(len(t_s), 1))
     for a in range(0, len(pairs), chunk):
-        pp = pairs[a:a + chunk]
+        pp = pairs[a : a + chunk]
         r = np.stack([flown[i] for i in pp[:, 0]]) - np.stack([flown[j] for j in pp[:, 1]])  # (P, M, 3)
         r0, dr = r[:, :-1], np.diff(r, axis=1)
         dd = (dr * dr).sum(axis=2)
@@ -596,16 +682,27 @@ def _flown_separation(flown: dict, t_s, safe: float, pairs=None) -> SeparationRe
         if len(idx) > FLY_ALL_UP_TO:  # the verifier's broad phase beats all pairs
             sep = min_separation(t_s, np.stack([flown[i] for i in idx]), safe)
             a, b = sep.pair
-            return SeparationResult(sep.min_distance_m, (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1), sep.t_s,
-                                    sep.violations, tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t)
-                                                          for i, j, d, t in sep.violating_pairs))
+            return SeparationResult(
+                sep.min_distance_m,
+                (int(idx[a - 1]) + 1, int(idx[b - 1]) + 1),
+                sep.t_s,
+                sep.violations,
+                tuple((int(idx[i - 1]) + 1, int(idx[j - 1]) + 1, d, t) for i, j, d, t in sep.violating_pairs),
+            )
         ii, jj = np.triu_indices(len(idx), 1)
         pairs = np.stack([idx[ii], idx[jj]], axis=1)
     return _pairs_min(flown, pairs, t_s, safe)
 
 
-def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all: bool = False,
-        planned: SeparationResult | None = None, progress=None, fly_all_up_to: int | None = None) -> FlightResult:
+def fly(
+    traj: Trajectory,
+    vehicles: VehicleSpec,
+    safe_distance_m: float,
+    fly_all: bool = False,
+    planned: SeparationResult | None = None,
+    progress=None,
+    fly_all_up_to: int | None = None,
+) -> FlightResult:
     """Fly the trajectory ``traj`` through the vehicles' dynamics (module docstring): the UAVs of the pairs that
     matter, or every UAV with ``fly_all`` or when the fleet has at most ``fly_all_up_to`` UAVs (default
     :data:`FLY_ALL_UP_TO`: a step costs about as much for a few UAVs as for all of a small fleet, so probing
@@ -640,7 +737,7 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
     def errors(idx):
         for i in idx:
             if i not in worst_error:
-                ref = Trajectory(traj.times_s, traj.coeffs[i:i + 1]).positions_at(t_s)[0]
+                ref = Trajectory(traj.times_s, traj.coeffs[i : i + 1]).positions_at(t_s)[0]
                 worst_error[i] = float(np.linalg.norm(flown[i] - ref, axis=1).max())
         return max((worst_error[i] for i in idx), default=0.0)
 
@@ -685,15 +782,30 @@ def fly(traj: Trajectory, vehicles: VehicleSpec, safe_distance_m: float, fly_all
             by[name] = _tracking(err[mask], vel[mask], idx[mask] + 1, t_s)
     if fly_all:
         sep = _flown_separation(flown, t_s, safe)
-    return FlightResult(tuple(vehicles.names), idx + 1, np.array(probes, dtype=np.int64) + 1, float(bound),
-                        float(threshold), int(pairs), t_s, pos, ref, _tracking(err, vel, idx + 1, t_s), by,
-                        tuple(_tracking(err[k:k + 1], vel[k:k + 1], idx[k:k + 1] + 1, t_s) for k in range(len(idx))),
-                        planned,
-                        sep, safe, bool(fly_all), time.perf_counter() - start)
+    return FlightResult(
+        tuple(vehicles.names),
+        idx + 1,
+        np.array(probes, dtype=np.int64) + 1,
+        float(bound),
+        float(threshold),
+        int(pairs),
+        t_s,
+        pos,
+        ref,
+        _tracking(err, vel, idx + 1, t_s),
+        by,
+        tuple(_tracking(err[k : k + 1], vel[k : k + 1], idx[k : k + 1] + 1, t_s) for k in range(len(idx))),
+        planned,
+        sep,
+        safe,
+        bool(fly_all),
+        time.perf_counter() - start,
+    )
 
 
-def fly_folder(plan_dir, spec: str, fly_all: bool = False, progress=None, fly_all_up_to: int | None = None) \
-        -> FlightResult:
+def fly_folder(
+    plan_dir, spec: str, fly_all: bool = False, progress=None, fly_all_up_to: int | None = None
+) -> FlightResult:
     """:func:`fly` on a plan folder: its ``segments.csv`` and the safe distance of its ``plan.json``; ``spec``
     as ``--dynamics`` takes it (:func:`parse_vehicles`)."""
     d = Path(plan_dir)
@@ -702,5 +814,11 @@ def fly_folder(plan_dir, spec: str, fly_all: bool = False, progress=None, fly_al
     doc = read_plan_json(d / "plan.json")
     traj = read_segments(d / "segments.csv")
     vehicles = parse_vehicles(spec, traj.n_uavs)
-    return fly(traj, vehicles, float(doc["scenario"]["safe_distance_m"]), fly_all=fly_all, progress=progress,
-               fly_all_up_to=fly_all_up_to)
+    return fly(
+        traj,
+        vehicles,
+        float(doc["scenario"]["safe_distance_m"]),
+        fly_all=fly_all,
+        progress=progress,
+        fly_all_up_to=fly_all_up_to,
+    )

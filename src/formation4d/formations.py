@@ -116,8 +116,14 @@ def triangle(n: int, side_m: float, center_m=(0.0, 0.0), altitude_m: float = 0.0
     return _place(local, center_m, altitude_m, heading_deg)
 
 
-def grid(n: int, spacing_m: float, center_m=(0.0, 0.0), altitude_m: float = 0.0, heading_deg: float = 0.0,
-         columns: int | None = None):
+def grid(
+    n: int,
+    spacing_m: float,
+    center_m=(0.0, 0.0),
+    altitude_m: float = 0.0,
+    heading_deg: float = 0.0,
+    columns: int | None = None,
+):
     """n slots on a horizontal square grid, row by row (``columns`` defaults to ceil(sqrt(n))), centred."""
     n = _check_n(n)
     spacing_m = _check_size("spacing_m", spacing_m)
@@ -170,8 +176,10 @@ def as_points(points, where: str = "points") -> np.ndarray:
     far = np.argwhere(np.abs(arr) > MAX_COORD_M)
     if len(far):
         r, c = far[0]
-        raise InputError(f"{where}: row {r + 1} column {'xyz'[c]}: {arr[r, c]:g} m is beyond the bound of "
-                         f"{MAX_COORD_M:g} m from the origin")
+        raise InputError(
+            f"{where}: row {r + 1} column {'xyz'[c]}: {arr[r, c]:g} m is beyond the bound of "
+            f"{MAX_COORD_M:g} m from the origin"
+        )
     return arr.copy()
 
 
@@ -195,7 +203,9 @@ def from_csv(path) -> np.ndarray:
     header = [c.strip().lower() for c in rows[0]]
     missing = [c for c in ("x", "y", "z") if c not in header]
     if missing:
-        raise InputError(f"{path}: missing column {','.join(missing)} (header must include x,y,z, got {','.join(header)})")
+        raise InputError(
+            f"{path}: missing column {','.join(missing)} (header must include x,y,z, got {','.join(header)})"
+        )
     idx = [header.index(c) for c in ("x", "y", "z")]
     if len(rows) == 1:
         raise InputError(f"{path}: no slots after the header")
@@ -238,10 +248,13 @@ def check_formation(points, n_uavs: int | None, safe_distance_m: float, where: s
         raise InputError(f"{where}: expected {n_uavs} slots (one per UAV), got {len(arr)}")
     i, j, d = closest_pair(arr)
     if d == 0.0:
-        raise InputError(f"{where}: slots {i + 1} and {j + 1} coincide (every slot needs its own place, at least "
-                         f"the safe distance {safe_distance_m:g} m from the others)")
+        raise InputError(
+            f"{where}: slots {i + 1} and {j + 1} coincide (every slot needs its own place, at least "
+            f"the safe distance {safe_distance_m:g} m from the others)"
+        )
     if d < safe_distance_m - 1e-9:
         raise InputError(
-            f"{where}: slots {i + 1} and {j + 1} are {d:.3f} m apart, closer than the safe distance {safe_distance_m:g} m"
+            f"{where}: slots {i + 1} and {j + 1} are {d:.3f} m apart, "
+            f"closer than the safe distance {safe_distance_m:g} m"
         )
     return arr

@@ -113,7 +113,7 @@ def real_roots_unit(c: np.ndarray) -> np.ndarray:
         sel = np.flatnonzero(deg == d)
         if len(sel) == 0:
             continue
-        monic = c[sel, :d + 1] / c[sel, d:d + 1]
+        monic = c[sel, : d + 1] / c[sel, d : d + 1]
         if d == 1:
             roots = -monic[:, :1].astype(complex)
         elif d == 2:  # closed form: u^2 + b u + c0 (the common case: a shared profile's g'(u))
@@ -134,7 +134,7 @@ def real_roots_unit(c: np.ndarray) -> np.ndarray:
             df = np.zeros_like(r)
             for k in range(d1 - 1, -1, -1):
                 df = df * r + f
-                f = f * r + cc[:, k:k + 1]
+                f = f * r + cc[:, k : k + 1]
             step = np.where(np.abs(df) > 0, f / np.where(np.abs(df) > 0, df, 1.0), 0.0)
             r = np.where(np.abs(step) < 1e-3, r - step, r)
         r = np.where((r >= -1e-9) & (r <= 1 + 1e-9), np.clip(r, 0.0, 1.0), np.nan)
@@ -187,7 +187,7 @@ def poly_closest_approach(r_coeffs, h_s):
         cand_g = np.where(np.isnan(cand), np.nan, 0.0)
         uu = np.nan_to_num(cand)
         for k in range(d1 - 1, -1, -1):
-            cand_g = cand_g * uu + g[:, k:k + 1]
+            cand_g = cand_g * uu + g[:, k : k + 1]
         cand_g = np.where(np.isnan(cand), np.nan, cand_g)
         gmin, gmax = np.nanmin(cand_g, axis=1), np.nanmax(cand_g, axis=1)
         gstar = np.clip(-np.einsum("pi,pi->p", r0, e_c) / np.where(ee_c > 0, ee_c, 1.0), gmin, gmax)
@@ -304,4 +304,3 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     dist, _ = closest_approach(a[pairs[:, 0]] - a[pairs[:, 1]], b[pairs[:, 0]] - b[pairs[:, 1]], pad, pad)
     close = dist < radius
     return pairs[close], dist[close]
-

@@ -18,15 +18,21 @@ from .assignment import COSTS, Assignment, assign, assignment_from_permutation, 
 from .avoidance import StageMotion, get_method
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
-from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .progress import emit, reporting, set_stage
+from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
+from .timelaw.clearance import StageTiming, clear_timing, hold_at_rests
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
 from .trajectory import join as join_trajectories
-from .timelaw.clearance import StageTiming, clear_timing, hold_at_rests
-from .verify import (DynamicLimits, VerificationReport, scaled_trajectory, timing_margins, verify_trajectory,
-                     verify_waypoints)
+from .verify import (
+    DynamicLimits,
+    VerificationReport,
+    scaled_trajectory,
+    timing_margins,
+    verify_trajectory,
+    verify_waypoints,
+)
 from .verify.envelope import envelope_separation, start_jitter_envelope
 
 CHORD_TOLERANCE_M = 0.01
@@ -236,9 +242,18 @@ def capt_guarantee(starts: np.ndarray, goals: np.ndarray, safe_distance_m: float
     return closest_pair(starts)[2] >= need and closest_pair(goals)[2] >= need
 
 
-def plan(formations, limits: Limits | float | None = None, margins: Margins | None = None, show: Show | None = None,
-         planner: Planner | None = None, *, names=None, progress=None, prefix: PlanPrefix | None = None,
-         **overrides) -> Plan:
+def plan(
+    formations,
+    limits: Limits | float | None = None,
+    margins: Margins | None = None,
+    show: Show | None = None,
+    planner: Planner | None = None,
+    *,
+    names=None,
+    progress=None,
+    prefix: PlanPrefix | None = None,
+    **overrides,
+) -> Plan:
     """Plan a mission through ``formations`` (a sequence of (N, 3) arrays; the first is the start).
 
     Settings (:mod:`formation4d.settings`): ``limits`` (a :class:`~formation4d.settings.Limits`, or just the safe
@@ -304,8 +319,9 @@ def plan(formations, limits: Limits | float | None = None, margins: Margins | No
         raise InputError(f"unknown profile {chosen.profile!r}, expected one of {', '.join(PROFILES)}")
     avoid = get_method(chosen.method, chosen.strategy)
     if chosen.method == "layers" and chosen.strategy == "auto" and lim.smooth:  # choose on the flown durations
-        avoid = functools.partial(avoid, duration_s=lambda m, lim: smooth_duration_s(m.times_s, m.positions_m, lim,
-                                                                                     m.phase_breaks))
+        avoid = functools.partial(
+            avoid, duration_s=lambda m, lim: smooth_duration_s(m.times_s, m.positions_m, lim, m.phase_breaks)
+        )
     if chosen.cost not in COSTS:
         raise InputError(f"unknown cost {chosen.cost!r}, expected one of {', '.join(COSTS)}")
     formations = list(formations)
@@ -315,7 +331,7 @@ def plan(formations, limits: Limits | float | None = None, margins: Margins | No
     n = len(ctx.checked[0])
     kept = _check_prefix(prefix, n, ctx.holds, show.lost_after_formation if ctx.lost.any() else None)
     load_solver(n)  # import time is not planning time
-    if ctx.lost.any() or any(len(f) != n for f in ctx.checked[kept + 1:]):
+    if ctx.lost.any() or any(len(f) != n for f in ctx.checked[kept + 1 :]):
         load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
     current = ctx.scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), ctx.zk)
     jitter_s = s.margins.start_jitter_s
@@ -328,13 +344,20 @@ def plan(formations, limits: Limits | float | None = None, margins: Margins | No
         stages = _plan_stages(ctx, kept, current, avoid, plain)
         result = _timed(ctx, stages)
     if jitter_s > 0:
-        result = _with_unmargined(result, [_unmargined_s(m if m is not None else sv.motion, ctx.planned)
-                                           for m, sv in zip(stages.plains, stages.solved)], kept)
+        result = _with_unmargined(
+            result,
+            [
+                _unmargined_s(m if m is not None else sv.motion, ctx.planned)
+                for m, sv in zip(stages.plains, stages.solved)
+            ],
+            kept,
+        )
     if prefix is not None and prefix.interrupted_at_s is not None:
         result = _resumed(result, prefix, kept, ctx.holds)
     if not result.report.ok:
-        raise UnsafePlanError(f"no safe plan with method {chosen.method!r}: {result.report.failure()}",
-                              report=result.report, plan=result)
+        raise UnsafePlanError(
+            f"no safe plan with method {chosen.method!r}: {result.report.failure()}", report=result.report, plan=result
+        )
     return result
 
 
@@ -378,10 +401,15 @@ def _timed(ctx: _Context, st: _Stages) -> Plan:
         tried.append((prof, merge))
         cand = _smooth(ctx, st, merge, prof)
         if result is not None and cand.report.ok:
-            cand = replace(cand, notes=cand.notes + (
-                f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
-                f"({result.report.failure()}); used the {prof} profile"
-                + ("" if merge else ", every UAV at rest at every grid instant of its method"),))
+            cand = replace(
+                cand,
+                notes=cand.notes
+                + (
+                    f"time law: the {tried[0][0]} profile{'' if tried[0][1] else ' per grid interval'} did not verify "
+                    f"({result.report.failure()}); used the {prof} profile"
+                    + ("" if merge else ", every UAV at rest at every grid instant of its method"),
+                ),
+            )
         if result is None or cand.report.ok:
             result = cand
         if result.report.ok:
@@ -397,8 +425,9 @@ def _checked_formations(formations, names, n: int, limits: Limits, planned: Limi
     checked, scaled = [], []
     for k, f in enumerate(formations):
         try:
-            arr = check_formation(f, len(np.atleast_2d(f)) if k else n, limits.safe_distance_m if zk == 1.0 else 0.0,
-                                  names[k])
+            arr = check_formation(
+                f, len(np.atleast_2d(f)) if k else n, limits.safe_distance_m if zk == 1.0 else 0.0, names[k]
+            )
             if zk != 1.0 or position_error_m > 0:
                 check_formation(_zscaled(arr, zk), len(arr), planned.safe_distance_m, names[k])
         except InputError as exc:
@@ -409,11 +438,15 @@ def _checked_formations(formations, names, n: int, limits: Limits, planned: Limi
                     f"{names[k]}: slots {i + 1} and {j + 1} are {math.hypot(d[0], d[1]):.3f} m apart horizontally and "
                     f"{abs(d[2]):.3f} m vertically: normalised separation {dist / planned.safe_distance_m:.3f} < 1 "
                     f"(safe distance {limits.safe_distance_m:g} m horizontally, {limits.vertical_safe_m:g} m "
-                    "vertically" + (f", each plus twice the position error {position_error_m:g} m"
-                                    if position_error_m else "") + ")") from None
+                    "vertically"
+                    + (f", each plus twice the position error {position_error_m:g} m" if position_error_m else "")
+                    + ")"
+                ) from None
             if position_error_m > 0:
-                raise InputError(f"{exc} (the safe distance {limits.safe_distance_m:g} m plus twice the position "
-                                 f"error {position_error_m:g} m)") from None
+                raise InputError(
+                    f"{exc} (the safe distance {limits.safe_distance_m:g} m plus twice the position "
+                    f"error {position_error_m:g} m)"
+                ) from None
             raise
         arr.setflags(write=False)
         checked.append(arr)
@@ -431,8 +464,9 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
     lost, lost_after = ctx.lost, ctx.settings.show.lost_after_formation
     occupied, bounds, solved, unmargined = [ctx.checked[0]], [], [], []  # planning works in the zone's metric (z x zk)
     if ctx.prefix is not None:  # the kept stages: the slots they fill, their bounds
-        occupied += [ctx.checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]]
-                     for s in ctx.prefix.stages]
+        occupied += [
+            ctx.checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in ctx.prefix.stages
+        ]
         bounds += [s.bound for s in ctx.prefix.stages]
     last = None
     for k in range(kept + 1, len(ctx.checked)):
@@ -465,13 +499,22 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
         c2 = time.perf_counter()
         if plain is not False:
             other = None if plain is None else plain(current, goals, planned)
-            same = other is None or (other.positions_m.shape == motion.positions_m.shape
-                                     and np.array_equal(other.positions_m, motion.positions_m)
-                                     and np.array_equal(other.times_s, motion.times_s))
-            unmargined.append(None if same else (other if zk == 1.0 else
-                                                 replace(other, positions_m=_zscaled(other.positions_m, 1.0 / zk))))
-        capt = (cost == "squared" and a.optimal and len(goals_all) == n
-                and capt_guarantee(current, goals_all, planned.safe_distance_m))
+            same = other is None or (
+                other.positions_m.shape == motion.positions_m.shape
+                and np.array_equal(other.positions_m, motion.positions_m)
+                and np.array_equal(other.times_s, motion.times_s)
+            )
+            unmargined.append(
+                None
+                if same
+                else (other if zk == 1.0 else replace(other, positions_m=_zscaled(other.positions_m, 1.0 / zk)))
+            )
+        capt = (
+            cost == "squared"
+            and a.optimal
+            and len(goals_all) == n
+            and capt_guarantee(current, goals_all, planned.safe_distance_m)
+        )
         if zk != 1.0:  # back to metres
             motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
         s = _Solved(k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1, capt)
@@ -479,14 +522,15 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
         occupied.append(ctx.checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
         bounds.append(_bound(s.starts, ctx.checked[k], s.goals, ctx.limits))  # once: every time law reuses it
         current = goals
-        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), "
-                             f"{motion.duration_s:.1f} s")
+        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
     notes = tuple(
         f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the assignment "
         "minimises the sum of squared distances, so synchronized straight lines are proven safe (Turpin, Michael & "
         "Kumar 2014); verified anyway"
         for k, capt in [(s.index, s.capt_safe) for s in (ctx.prefix.stages if ctx.prefix else ())]
-        + [(s.index, s.capt_safe) for s in solved] if capt)
+        + [(s.index, s.capt_safe) for s in solved]
+        if capt
+    )
     return _Stages(tuple(solved), tuple(occupied), tuple(bounds), notes, tuple(unmargined))
 
 
@@ -517,8 +561,9 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
     if k > len(holds) - 2:
         raise InputError(f"prefix: it keeps {k} stage(s) of {len(holds) - 1}: nothing is left to plan")
     if any(abs(s.hold_s - holds[s.index]) > 1e-9 for s in prefix.stages):
-        raise InputError(f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's "
-                         f"{list(holds[1:k + 1])}")
+        raise InputError(
+            f"prefix: its holds {[s.hold_s for s in prefix.stages]} are not the mission's {list(holds[1 : k + 1])}"
+        )
     pos = np.asarray(prefix.positions_m, dtype=float)
     if pos.shape != (n, 3) or not np.isfinite(pos).all():
         raise InputError(f"prefix: expected ({n}, 3) finite positions at formation {k}, got shape {pos.shape}")
@@ -527,14 +572,18 @@ def _check_prefix(prefix, n: int, holds, lost_after) -> int:
     if tr is None and end > 0:
         raise InputError(f"prefix: formation {k} is left at {end:g} s, but the prefix has no trajectory")
     if cut is not None and not (tr is not None and end - 1e-9 <= cut <= tr.times_s[-1] + 1e-9):
-        raise InputError(f"prefix: interrupted at {cut:g} s, expected an instant from {end:g} s (formation {k} left) "
-                         "to the end of its motion")
+        raise InputError(
+            f"prefix: interrupted at {cut:g} s, expected an instant from {end:g} s (formation {k} left) "
+            "to the end of its motion"
+        )
     if cut is not None:
         end = float(tr.times_s[-1])  # the braking's end
     if tr is not None:
         if tr.n_uavs != n or tr.times_s[0] != 0.0 or abs(tr.times_s[-1] - end) > 1e-9 * max(1.0, end):
-            raise InputError(f"prefix: expected the motion of {n} UAVs from 0 s to {end:g} s (formation {k} left), "
-                             f"got {tr.n_uavs} UAVs from {tr.times_s[0]:g} s to {tr.times_s[-1]:g} s")
+            raise InputError(
+                f"prefix: expected the motion of {n} UAVs from 0 s to {end:g} s (formation {k} left), "
+                f"got {tr.n_uavs} UAVs from {tr.times_s[0]:g} s to {tr.times_s[-1]:g} s"
+            )
         off = float(np.abs(tr.positions_at([tr.times_s[-1]])[:, 0] - pos).max())
         if off > 1e-6:
             raise InputError(f"prefix: the positions at formation {k} are {off:.3g} m from where its motion ends")
@@ -548,11 +597,18 @@ def _resumed(result: Plan, prefix: PlanPrefix, kept: int, holds) -> Plan:
     the whole stage: from when formation K was left, its rest instants before the loss first, no bound."""
     s = result.stages[kept]
     rest = np.unique(np.concatenate([np.asarray(prefix.rest_times_s, dtype=float), s.rest_times_s]))
-    note = (f"stage {s.index} re-planned from t = {prefix.interrupted_at_s:g} s: flown as planned until then, every "
-            f"UAV braked to rest by {prefix.leaves_at_s:g} s, then planned from where they stopped")
-    s = replace(s, start_time_s=prefix.stages[-1].leaves_at_s if kept else holds[0], rest_times_s=tuple(rest.tolist()),
-                bound=None, motion=replace(s.motion, notes=tuple(s.motion.notes) + (note,)))
-    return replace(result, stages=result.stages[:kept] + (s,) + result.stages[kept + 1:])
+    note = (
+        f"stage {s.index} re-planned from t = {prefix.interrupted_at_s:g} s: flown as planned until then, every "
+        f"UAV braked to rest by {prefix.leaves_at_s:g} s, then planned from where they stopped"
+    )
+    s = replace(
+        s,
+        start_time_s=prefix.stages[-1].leaves_at_s if kept else holds[0],
+        rest_times_s=tuple(rest.tolist()),
+        bound=None,
+        motion=replace(s.motion, notes=tuple(s.motion.notes) + (note,)),
+    )
+    return replace(result, stages=result.stages[:kept] + (s,) + result.stages[kept + 1 :])
 
 
 def _start(ctx: _Context, solved, timeline: bool = False):
@@ -607,11 +663,18 @@ def _stage_goals(ctx: _Context, current, slots, a, name: str, lost):
             alt = options[int(u)].pop(0)
             goals[u] = current[u] if alt == "hold" else np.append(current[u, :2], ground_z)
             continue
-        who = lambda w: (f"lost UAV {w + 1} (landing)" if lost[w] else  # noqa: E731
-                         f"spare UAV {w + 1} ({policy})" if not used[w] else
-                         f"UAV {w + 1} at slot {a.slot_of_uav[w] + 1}")
-        raise InputError(f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
-                         f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)")
+        who = lambda w: (
+            f"lost UAV {w + 1} (landing)"
+            if lost[w]
+            # noqa: E731
+            else f"spare UAV {w + 1} ({policy})"
+            if not used[w]
+            else f"UAV {w + 1} at slot {a.slot_of_uav[w] + 1}"
+        )
+        raise InputError(
+            f"{name}: {who(i)} and {who(j)} would end {d:.3f} m apart, closer than the safe distance "
+            f"{safe:g} m; send the spares elsewhere (--spares home|land|hold|park:FILE.csv)"
+        )
     return goals
 
 
@@ -648,10 +711,23 @@ def _idealised(ctx: _Context, st: _Stages) -> Plan:
     verified from the waypoints."""
     limits, holds = ctx.limits, ctx.holds
     pieces, stages, _rests, t0 = _start(ctx, st.solved, timeline=True)
-    for s, bound in zip(st.solved, st.bounds[len(st.bounds) - len(st.solved):]):
+    for s, bound in zip(st.solved, st.bounds[len(st.bounds) - len(st.solved) :]):
         k, motion = s.index, s.motion
-        stages.append(StagePlan(k, s.assignment, motion, t0, t0 + motion.duration_s, s.assignment_time_s,
-                                s.avoidance_time_s, s.capt_safe, bound, tuple(t0 + motion.times_s), holds[k]))
+        stages.append(
+            StagePlan(
+                k,
+                s.assignment,
+                motion,
+                t0,
+                t0 + motion.duration_s,
+                s.assignment_time_s,
+                s.avoidance_time_s,
+                s.capt_safe,
+                bound,
+                tuple(t0 + motion.times_s),
+                holds[k],
+            )
+        )
         pieces.append((motion.times_s, motion.positions_m))
         if holds[k] > 0:
             pieces.append((np.array([0.0, holds[k]]), np.repeat(s.goals[:, None], 2, axis=1)))
@@ -660,8 +736,12 @@ def _idealised(ctx: _Context, st: _Stages) -> Plan:
     instants = [0.0, holds[0]] + [t for s in stages for t in (s.end_time_s, s.leaves_at_s)]
     waypoints = tuple(uav_waypoints(times, pos, keep_times=instants))
     report = verify_waypoints(
-        [w[0] for w in waypoints], [w[1] for w in waypoints], limits.safe_distance_m,
-        formations=list(st.occupied), speed_mps=limits.speed_mps, climb_speed_mps=limits.climb_speed_mps,
+        [w[0] for w in waypoints],
+        [w[1] for w in waypoints],
+        limits.safe_distance_m,
+        formations=list(st.occupied),
+        speed_mps=limits.speed_mps,
+        climb_speed_mps=limits.climb_speed_mps,
         vertical_safe_distance_m=limits.vertical_safe_distance_m,
     )
     flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile="shared"))  # no profile: none flown
@@ -696,8 +776,10 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
     alt = replace(st, solved=tuple(s if m is None else replace(s, motion=m) for s, m in zip(st.solved, st.plains)))
     other = run(alt)
     first = len(best.stages) - len(st.solved)
-    pick = [(b.duration_s <= o.duration_s + 1e-9) or not other.report.ok
-            for b, o in zip(best.stages[first:], other.stages[first:])]
+    pick = [
+        (b.duration_s <= o.duration_s + 1e-9) or not other.report.ok
+        for b, o in zip(best.stages[first:], other.stages[first:])
+    ]
     tried = [best, other]
     if any(pick) and not all(pick):
         mixed = tuple(s if keep else t for s, t, keep in zip(st.solved, alt.solved, pick))
@@ -712,18 +794,32 @@ def _smooth_once(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, s
     limits, holds, margins = ctx.limits, ctx.holds, ctx.settings.margins.as_tuple()
     trajs, stages, rests, t0 = _start(ctx, st.solved)  # the start's hold, or the kept prefix
     timings = []
-    for q, (s, slow, bound) in enumerate(zip(st.solved, stretch, st.bounds[len(st.bounds) - len(st.solved):])):
+    for q, (s, slow, bound) in enumerate(zip(st.solved, stretch, st.bounds[len(st.bounds) - len(st.solved) :])):
         k, motion = s.index, s.motion
         set_stage(None)
         emit("time law", q, len(st.solved))
         c0 = time.perf_counter()
-        tr, rest = smooth_stage(motion.times_s, motion.positions_m, limits,
-                                motion.phase_breaks if merge_phases else None, profile, slow)
+        tr, rest = smooth_stage(
+            motion.times_s, motion.positions_m, limits, motion.phase_breaks if merge_phases else None, profile, slow
+        )
         tr, rest, phase_of = hold_at_rests(tr, rest, guards[q] if guards else {})
         timings.append(StageTiming(t0, t0 + rest, phase_of))
         tv = s.avoidance_time_s + time.perf_counter() - c0
-        stages.append(StagePlan(k, s.assignment, motion, t0, t0 + tr.duration_s, s.assignment_time_s, tv,
-                                s.capt_safe, bound, tuple(t0 + rest), holds[k]))
+        stages.append(
+            StagePlan(
+                k,
+                s.assignment,
+                motion,
+                t0,
+                t0 + tr.duration_s,
+                s.assignment_time_s,
+                tv,
+                s.capt_safe,
+                bound,
+                tuple(t0 + rest),
+                holds[k],
+            )
+        )
         rests.append(t0 + rest)
         trajs.append(tr)
         t0 += tr.duration_s
@@ -741,9 +837,12 @@ def _smooth_once(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, s
     report = verify_trajectory(traj, safe, list(st.occupied), DynamicLimits.of(limits), _vertical(limits, margins))
     if margins:
         zk_traj = scaled_trajectory(traj, limits.vertical_scale)
-        report = replace(report, margins=timing_margins(zk_traj, limits.safe_distance_m, *margins) if margins[1] <= 0
-                         else envelope_separation(zk_traj, limits.safe_distance_m, start_jitter_envelope(margins[1]),
-                                                  margins[0]))
+        report = replace(
+            report,
+            margins=timing_margins(zk_traj, limits.safe_distance_m, *margins)
+            if margins[1] <= 0
+            else envelope_separation(zk_traj, limits.safe_distance_m, start_jitter_envelope(margins[1]), margins[0]),
+        )
     flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile=profile))
     return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings
 

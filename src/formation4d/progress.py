@@ -77,4 +77,3 @@ def emit(step: str, done: int = 0, total: int | None = None, message: str = "") 
         return
     stage, stages = _WHERE.get()
     sink(Progress(step, stage, stages, int(done), None if total is None else int(total), message))
-

@@ -38,8 +38,19 @@ from .timelaw.brake import Braking, brake_fleet
 from .trajectory import Trajectory, taylor_shift
 from .trajectory import join as join_trajectories
 
-__all__ = ["Replan", "replan_folder", "replan_settings", "replan_kwargs", "prefix_from_folder", "replan_plan",
-           "prefix_deviation_m", "locate_time", "replan_at_time", "loss_facts", "PREFIX_TOLERANCE_M"]
+__all__ = [
+    "Replan",
+    "replan_folder",
+    "replan_settings",
+    "replan_kwargs",
+    "prefix_from_folder",
+    "replan_plan",
+    "prefix_deviation_m",
+    "locate_time",
+    "replan_at_time",
+    "loss_facts",
+    "PREFIX_TOLERANCE_M",
+]
 
 PREFIX_TOLERANCE_M = 1e-6
 """How far (at most) the re-planned motion may be from DIR's anywhere up to formation K."""
@@ -54,11 +65,15 @@ def replan_settings(doc: dict, where: str) -> tuple[list, list, Settings]:
         names = [str(f["name"]) for f in sc["formations"]]
         settings = from_echo(sc)
     except (KeyError, TypeError, ValueError, InputError) as exc:
-        raise InputError(f"{where}: plan.json does not say how the plan was made ({exc}); re-plan it with this "
-                         "version of formation4d first") from None
+        raise InputError(
+            f"{where}: plan.json does not say how the plan was made ({exc}); re-plan it with this "
+            "version of formation4d first"
+        ) from None
     if settings.show.lost_uavs:
-        raise InputError(f"{where}: this plan already lost UAV(s) {[u + 1 for u in settings.show.lost_uavs]}; "
-                         "re-plan from the original")
+        raise InputError(
+            f"{where}: this plan already lost UAV(s) {[u + 1 for u in settings.show.lost_uavs]}; "
+            "re-plan from the original"
+        )
     return forms, names, settings
 
 
@@ -107,8 +122,10 @@ def replan_folder(folder, lost_uavs, at_formation: int | None = None, at_time_s:
     n = len(forms[0])
     k = at_formation
     if k is not None and k >= len(forms) - 1:
-        raise InputError(f"--at-formation: the plan has formations 0..{len(forms) - 1}; after formation {k} nothing "
-                         "is left to re-plan")
+        raise InputError(
+            f"--at-formation: the plan has formations 0..{len(forms) - 1}; after formation {k} nothing "
+            "is left to re-plan"
+        )
     if lost_uavs[-1] > n:
         raise InputError(f"--lost: the plan has UAVs 1..{n}, got {lost_uavs[-1]}")
     where_ = "formation"
@@ -152,14 +169,15 @@ def _cut_state(traj: Trajectory, t_s: float, where: str):
     velocity, half the acceleration, a sixth of the jerk -- the right-hand values at a breakpoint)."""
     times = traj.times_s
     if not times[0] - 1e-9 <= t_s < times[-1]:
-        raise InputError(f"{where}: segments.csv runs from {times[0]:g} s to {times[-1]:g} s; the re-plan starts at "
-                         f"{t_s:g} s")
+        raise InputError(
+            f"{where}: segments.csv runs from {times[0]:g} s to {times[-1]:g} s; the re-plan starts at {t_s:g} s"
+        )
     j = int(np.argmin(np.abs(times - t_s)))
     if abs(times[j] - t_s) <= 1e-9 * max(1.0, abs(t_s)):
-        head = Trajectory(times[:j + 1].copy(), traj.coeffs[:, :j].copy()) if j > 0 else None
+        head = Trajectory(times[: j + 1].copy(), traj.coeffs[:, :j].copy()) if j > 0 else None
         return head, np.array(traj.coeffs[:, j])
     p = int(np.searchsorted(times, t_s) - 1)
-    head = Trajectory(np.append(times[:p + 1], t_s), traj.coeffs[:, :p + 1].copy())
+    head = Trajectory(np.append(times[: p + 1], t_s), traj.coeffs[:, : p + 1].copy())
     return head, taylor_shift(traj.coeffs[:, p], t_s - times[p])
 
 
@@ -173,21 +191,44 @@ def _stage(st: dict, forms, traj: Trajectory, n: int) -> StagePlan:
     if len(slot) != n or slot.max(initial=-1) >= m or slot.min(initial=-1) < -1:
         raise ValueError(f"stage {k}: uav_to_slot is not {n} slot numbers of 1..{m} (or null)")
     slot.setflags(write=False)
-    asg = Assignment(slot, str(a["cost"]), float(a["total_distance_m"]), float(a["total_squared_m2"]),
-                     bool(a["optimal"]), float(a["gap"]), None if m == n else m)
+    asg = Assignment(
+        slot,
+        str(a["cost"]),
+        float(a["total_distance_m"]),
+        float(a["total_squared_m2"]),
+        bool(a["optimal"]),
+        float(a["gap"]),
+        None if m == n else m,
+    )
     start_s = float(st["start_time_s"])
     rest = np.asarray(st["rest_times_s"], dtype=float)
-    motion = StageMotion(rest - start_s, traj.positions_at(rest), np.asarray(st["rising_numbers"], dtype=np.int64),
-                         np.asarray(st["delays_s"], dtype=float), str(st["strategy"]),
-                         tuple(str(x) for x in st["notes"]))
+    motion = StageMotion(
+        rest - start_s,
+        traj.positions_at(rest),
+        np.asarray(st["rising_numbers"], dtype=np.int64),
+        np.asarray(st["delays_s"], dtype=float),
+        str(st["strategy"]),
+        tuple(str(x) for x in st["notes"]),
+    )
     bound = None if st.get("bound_s") is None else MakespanBound(float(st["bound_s"]), bool(st["bound_exact"]))
-    return StagePlan(k, asg, motion, start_s, float(st["end_time_s"]), float(st["assignment_time_s"]),
-                     float(st["avoidance_time_s"]), bool(st["capt_safe"]), bound, tuple(rest.tolist()),
-                     float(st["hold_s"]))
+    return StagePlan(
+        k,
+        asg,
+        motion,
+        start_s,
+        float(st["end_time_s"]),
+        float(st["assignment_time_s"]),
+        float(st["avoidance_time_s"]),
+        bool(st["capt_safe"]),
+        bound,
+        tuple(rest.tolist()),
+        float(st["hold_s"]),
+    )
 
 
-def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, where: str = "DIR",
-                       hold_until_s: float | None = None) -> PlanPrefix:
+def prefix_from_folder(
+    doc: dict, traj: Trajectory, at_formation: int, forms, where: str = "DIR", hold_until_s: float | None = None
+) -> PlanPrefix:
     """The first ``at_formation`` (K) stages of the plan whose ``plan.json`` is ``doc`` and ``segments.csv``
     motion ``traj``, kept as they are: stages 1..K as ``plan.json`` records them, ``traj`` up to the instant the
     UAVs leave formation K (``leaves_at_s``; the start's hold for K = 0), and the positions there -- exactly the
@@ -204,8 +245,10 @@ def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, wh
             stages = stages[:-1] + (replace(stages[-1], hold_s=hold_until_s - stages[-1].end_time_s),)
         leave_s = stages[-1].leaves_at_s if k else float(holds[0] if hold_until_s is None else hold_until_s)
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise InputError(f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
-                         "formation4d first") from None
+        raise InputError(
+            f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
+            "formation4d first"
+        ) from None
     head, at = _cut(traj, leave_s, where)
     if k:
         used = stages[-1].assignment.slot_of_uav >= 0
@@ -216,8 +259,10 @@ def prefix_from_folder(doc: dict, traj: Trajectory, at_formation: int, forms, wh
     off = np.linalg.norm(exact - at, axis=1)
     if off.max() > PREFIX_TOLERANCE_M:
         u = int(np.argmax(off))
-        raise InputError(f"{where}: segments.csv does not put UAV {u + 1} at its place in formation {k} (off by "
-                         f"{off[u]:.3g} m at {leave_s:g} s): segments.csv and plan.json disagree")
+        raise InputError(
+            f"{where}: segments.csv does not put UAV {u + 1} at its place in formation {k} (off by "
+            f"{off[u]:.3g} m at {leave_s:g} s): segments.csv and plan.json disagree"
+        )
     return PlanPrefix(stages, head, exact)
 
 
@@ -242,11 +287,14 @@ def locate_time(doc: dict, t_s: float, where: str = "DIR") -> tuple[str, int]:
         wait = float((doc["scenario"].get("holds_s") or [0.0])[0])
         spans = [(float(st["end_time_s"]), float(st["leaves_at_s"])) for st in stages]
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise InputError(f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
-                         "formation4d first") from None
+        raise InputError(
+            f"{where}: plan.json does not describe its stages ({exc}); re-plan it with this version of "
+            "formation4d first"
+        ) from None
     if not 0 < t_s < end:
-        raise InputError(f"--at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s (its end), "
-                         f"got {t_s:g} s")
+        raise InputError(
+            f"--at-time: expected an instant of the plan's mission clock, 0 < T < {end:g} s (its end), got {t_s:g} s"
+        )
     tol = 1e-9 * max(1.0, end)
     if t_s <= wait + tol:
         return "hold", 0
@@ -255,8 +303,10 @@ def locate_time(doc: dict, t_s: float, where: str = "DIR") -> tuple[str, int]:
             return "stage", k
         if t_s <= leaves + tol:
             if k == len(spans):
-                raise InputError(f"--at-time: at {t_s:g} s the plan holds its last formation ({k}, formed at "
-                                 f"{formed:g} s): nothing is left to re-plan")
+                raise InputError(
+                    f"--at-time: at {t_s:g} s the plan holds its last formation ({k}, formed at "
+                    f"{formed:g} s): nothing is left to re-plan"
+                )
             return "hold", k
     raise InputError(f"--at-time: {t_s:g} s is after the plan's last stage")  # (not reached: t_s < end)
 
@@ -266,8 +316,9 @@ def _holds(doc: dict) -> list:
     return [float((doc["scenario"].get("holds_s") or [0.0])[0])] + [float(st["hold_s"]) for st in doc["stages"]]
 
 
-def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float,
-                   where: str = "DIR") -> tuple[Plan, Braking | None]:
+def replan_at_time(
+    doc: dict, traj: Trajectory, lost_uavs, t_s: float, where: str = "DIR"
+) -> tuple[Plan, Braking | None]:
     """The plan whose ``plan.json`` is ``doc`` and ``segments.csv`` motion ``traj``, with ``lost_uavs``
     (0-based) lost at the instant ``t_s`` of its mission clock. Returns ``(plan, braking)``.
 
@@ -295,8 +346,9 @@ def replan_at_time(doc: dict, traj: Trajectory, lost_uavs, t_s: float,
         before = rest[rest <= t_cut + 1e-9]
         ra, rb = float(before.max()), float(rest[rest > t_cut + 1e-9].min())
     except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{where}: plan.json does not give stage {k}'s rest instants around {t_s:g} s "
-                         f"({exc})") from None
+        raise InputError(
+            f"{where}: plan.json does not give stage {k}'s rest instants around {t_s:g} s ({exc})"
+        ) from None
     moves = (traj.positions_at([rb]) - traj.positions_at([ra]))[:, 0]
     vel, acc = state[:, 1], 2 * state[:, 2]
     if abs(t_cut - ra) <= 1e-9 * max(1.0, t_cut):  # at a phase boundary: everyone at rest
@@ -315,26 +367,45 @@ def loss_facts(pl: Plan, lost_uavs, t_s: float, braking: Braking | None, where_:
     where every lost UAV landed) and a note saying the same."""
     end = pl.trajectory.positions_at([pl.trajectory.times_s[-1]])[:, 0]
     landed = {str(int(u) + 1): [float(v) for v in end[u]] for u in lost_uavs}
-    law = "none (everyone at rest)" if braking is None or braking.trajectory is None else (
-        "one shared law (the phase's shared profile)" if braking.shared else "each UAV at its own limits")
-    facts = {"lost_at_s": float(t_s), "lost_in": f"stage {k}" if where_ == "stage" else f"formation {k} hold",
-             "braking": {"law": law, "from_s": float(t_s if braking is None else braking.start_s),
-                         "until_s": float(t_s if braking is None else braking.end_s)},
-             "lost_landed_m": landed}
+    law = (
+        "none (everyone at rest)"
+        if braking is None or braking.trajectory is None
+        else ("one shared law (the phase's shared profile)" if braking.shared else "each UAV at its own limits")
+    )
+    facts = {
+        "lost_at_s": float(t_s),
+        "lost_in": f"stage {k}" if where_ == "stage" else f"formation {k} hold",
+        "braking": {
+            "law": law,
+            "from_s": float(t_s if braking is None else braking.start_s),
+            "until_s": float(t_s if braking is None else braking.end_s),
+        },
+        "lost_landed_m": landed,
+    }
     who = ", ".join(str(int(u) + 1) for u in lost_uavs)
     if where_ == "stage":
-        note = (f"UAV(s) {who} lost at t = {t_s:g} s in stage {k}: every UAV braked to rest along its path "
-                f"({law}) by {facts['braking']['until_s']:g} s; stage {k} re-planned from there, the lost UAVs landing "
-                "below where they stopped")
+        note = (
+            f"UAV(s) {who} lost at t = {t_s:g} s in stage {k}: every UAV braked to rest along its path "
+            f"({law}) by {facts['braking']['until_s']:g} s; stage {k} re-planned from there, the lost UAVs landing "
+            "below where they stopped"
+        )
     else:
-        note = (f"UAV(s) {who} lost at t = {t_s:g} s in formation {k}'s hold: the hold ends there; stage {k + 1} "
-                "re-planned from it, the lost UAVs landing below their slots")
+        note = (
+            f"UAV(s) {who} lost at t = {t_s:g} s in formation {k}'s hold: the hold ends there; stage {k + 1} "
+            "re-planned from it, the lost UAVs landing below their slots"
+        )
     return replace(pl, facts={**pl.facts, **facts}, notes=tuple(pl.notes) + (note,))
 
 
 def prefix_deviation_m(new: Trajectory, old: Trajectory, until_s: float) -> float:
     """The largest distance between two motions of the same fleet from 0 s to ``until_s``: at every
     breakpoint of either in that span and 257 evenly spaced instants."""
-    t = np.concatenate([new.times_s[new.times_s <= until_s], old.times_s[old.times_s <= until_s],
-                        np.linspace(0.0, until_s, 257), [0.0, until_s]])
+    t = np.concatenate(
+        [
+            new.times_s[new.times_s <= until_s],
+            old.times_s[old.times_s <= until_s],
+            np.linspace(0.0, until_s, 257),
+            [0.0, until_s],
+        ]
+    )
     return float(np.abs(new.positions_at(np.unique(t)) - old.positions_at(np.unique(t))).max())

@@ -47,12 +47,22 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "demo_scenario", "demo_scenario_text", "LIMIT_BOUNDS",
-           "parse_spares", "formation_holds"]
+__all__ = [
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "demo_scenario",
+    "demo_scenario_text",
+    "LIMIT_BOUNDS",
+    "parse_spares",
+    "formation_holds",
+]
 
 _SETTINGS = setting_fields()
-_KEYS = {table: tuple(name for name, (_g, f) in _SETTINGS.items() if f.metadata["toml"] == table)
-         for table in ("limits", "planner")}
+_KEYS = {
+    table: tuple(name for name, (_g, f) in _SETTINGS.items() if f.metadata["toml"] == table)
+    for table in ("limits", "planner")
+}
 """The keys of ``[limits]`` and ``[planner]``: every setting whose definition names that table."""
 
 LIMIT_BOUNDS = {name: _SETTINGS[name][1].metadata["bounds"] for name in _KEYS["limits"]}
@@ -78,7 +88,7 @@ class Scenario:
 def _shape_formation(spec: dict, where: str) -> np.ndarray:
     shape = spec.get("shape")
     if not isinstance(shape, str) or shape not in SHAPES:
-        raise InputError(f"{where}: unknown shape {shape!r}, expected one of {', '.join(SHAPES)} or a csv = \"file\"")
+        raise InputError(f'{where}: unknown shape {shape!r}, expected one of {", ".join(SHAPES)} or a csv = "file"')
     fn = SHAPES[shape]
     params = inspect.signature(fn).parameters
     kwargs = {}
@@ -127,12 +137,18 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
     forms, names, holds = [], [], []
     for k, spec in enumerate(specs):
         if not isinstance(spec, dict):
-            raise InputError(f"{source}: formations[{k}] must be a table ([[formations]] with shape = ... or "
-                             f"csv = ...), got {spec!r}")
+            raise InputError(
+                f"{source}: formations[{k}] must be a table ([[formations]] with shape = ... or "
+                f"csv = ...), got {spec!r}"
+            )
         spec = dict(spec)
         hold = spec.pop("hold_s", None)
-        if hold is not None and not (isinstance(hold, (int, float)) and not isinstance(hold, bool)
-                                     and math.isfinite(hold) and 0 <= hold <= MAX_HOLD_S):
+        if hold is not None and not (
+            isinstance(hold, (int, float))
+            and not isinstance(hold, bool)
+            and math.isfinite(hold)
+            and 0 <= hold <= MAX_HOLD_S
+        ):
             raise InputError(f"{source}: formations[{k}] hold_s must be seconds from 0 to {MAX_HOLD_S:g}, got {hold!r}")
         holds.append(None if hold is None else float(hold))
         if not isinstance(spec.get("name", ""), str):
@@ -154,11 +170,16 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: Path | None = 
         names.append(name)
     origin = data.get("origin")
     if origin is not None:
-        if not (isinstance(origin, list) and len(origin) in (2, 3)
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin)
-                and -90 <= origin[0] <= 90 and -180 <= origin[1] <= 180):
-            raise InputError(f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], "
-                             f"got {origin!r}")
+        if not (
+            isinstance(origin, list)
+            and len(origin) in (2, 3)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin)
+            and -90 <= origin[0] <= 90
+            and -180 <= origin[1] <= 180
+        ):
+            raise InputError(
+                f"{source}: origin must be [lat_deg, lon_deg] or [lat_deg, lon_deg, alt_m], got {origin!r}"
+            )
         origin = tuple(float(v) for v in origin) + ((0.0,) if len(origin) == 2 else ())
     if any(h is not None for h in holds):
         settings["formation_holds"] = holds
@@ -177,8 +198,11 @@ def _setting_value(name: str, v, where: str, base_dir):
     lo, hi = meta["bounds"] or (-math.inf, math.inf)
     if meta["toml"] == "planner":  # hold_s, ground_z_m: finite numbers (the hold in seconds within its bounds)
         if not (is_num and math.isfinite(v) and lo <= v <= hi):
-            raise InputError(f"{where} must be a number" + (f" of seconds from {lo:g} to {hi:g}" if meta["bounds"]
-                                                            else "") + f", got {v!r}")
+            raise InputError(
+                f"{where} must be a number"
+                + (f" of seconds from {lo:g} to {hi:g}" if meta["bounds"] else "")
+                + f", got {v!r}"
+            )
         return float(v)
     inf_ok = meta["inf_ok"]
     if not (is_num and (math.isfinite(v) or (inf_ok and v > 0))):

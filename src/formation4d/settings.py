@@ -26,9 +26,24 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Limits", "Margins", "Show", "Planner", "Settings", "GROUPS", "setting_fields", "resolve", "echo",
-           "from_echo", "flat", "DEFAULT_SPEED_MPS", "DEFAULT_CLIMB_SPEED_MPS", "DEFAULT_ACCEL_MPS2",
-           "DEFAULT_CLIMB_ACCEL_MPS2", "MAX_HOLD_S"]
+__all__ = [
+    "Limits",
+    "Margins",
+    "Show",
+    "Planner",
+    "Settings",
+    "GROUPS",
+    "setting_fields",
+    "resolve",
+    "echo",
+    "from_echo",
+    "flat",
+    "DEFAULT_SPEED_MPS",
+    "DEFAULT_CLIMB_SPEED_MPS",
+    "DEFAULT_ACCEL_MPS2",
+    "DEFAULT_CLIMB_ACCEL_MPS2",
+    "MAX_HOLD_S",
+]
 
 DEFAULT_SPEED_MPS = 5.0
 DEFAULT_CLIMB_SPEED_MPS = 2.5
@@ -40,8 +55,19 @@ MAX_HOLD_S = 86400.0
 """The longest hold (a day)."""
 
 
-_META = dict(unit=None, help="", flag=None, metavar=None, toml=None, bounds=None, inf_ok=False, kind="number",
-             echo_key=None, to_json=None, from_json=None)
+_META = dict(
+    unit=None,
+    help="",
+    flag=None,
+    metavar=None,
+    toml=None,
+    bounds=None,
+    inf_ok=False,
+    kind="number",
+    echo_key=None,
+    to_json=None,
+    from_json=None,
+)
 """What a setting's definition states, with the defaults of those statements (:func:`_setting`)."""
 
 
@@ -72,8 +98,12 @@ def _number_or_none(v, _echo):
 
 
 def _positive(name, value, finite=True):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0 and (
-        math.isfinite(value) if finite else not math.isnan(value))
+    ok = (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and value > 0
+        and (math.isfinite(value) if finite else not math.isnan(value))
+    )
     if not ok:
         raise InputError(f"{name} must be a positive {'finite number' if finite else 'number or inf'}, got {value!r}")
 
@@ -95,46 +125,101 @@ class Limits:
     """Safety distance and speed limits shared by planner and verifier."""
 
     safe_distance_m: float = _setting(
-        unit="m", flag="--safe-distance", metavar="M", toml="limits", bounds=(1e-3, 1e4),
-        help="safe distance between UAVs, metres")
+        unit="m",
+        flag="--safe-distance",
+        metavar="M",
+        toml="limits",
+        bounds=(1e-3, 1e4),
+        help="safe distance between UAVs, metres",
+    )
     """No two UAVs may ever be closer than this (centre to centre)."""
     speed_mps: float = _setting(
-        DEFAULT_SPEED_MPS, unit="m/s", flag="--speed", metavar="V", toml="limits", bounds=(1e-3, 1e3),
-        help="horizontal speed limit, m/s ({default})")
+        DEFAULT_SPEED_MPS,
+        unit="m/s",
+        flag="--speed",
+        metavar="V",
+        toml="limits",
+        bounds=(1e-3, 1e3),
+        help="horizontal speed limit, m/s ({default})",
+    )
     """Horizontal (cruise) speed limit."""
     climb_speed_mps: float = _setting(
-        DEFAULT_CLIMB_SPEED_MPS, unit="m/s", flag="--climb-speed", metavar="VZ", toml="limits", bounds=(1e-3, 1e3),
-        help="vertical speed limit, m/s ({default})")
+        DEFAULT_CLIMB_SPEED_MPS,
+        unit="m/s",
+        flag="--climb-speed",
+        metavar="VZ",
+        toml="limits",
+        bounds=(1e-3, 1e3),
+        help="vertical speed limit, m/s ({default})",
+    )
     """Vertical speed limit, climbing and descending."""
     layer_spacing_m: float | None = _setting(
-        None, unit="m", flag="--layer-spacing", metavar="M", toml="limits", bounds=(1e-3, 1e4),
+        None,
+        unit="m",
+        flag="--layer-spacing",
+        metavar="M",
+        toml="limits",
+        bounds=(1e-3, 1e4),
         help="height between altitude layers (default: the safe distance)",
-        to_json=lambda v, lim: lim.layer_height_m, from_json=lambda v, sc: _default_spacing(v, sc))
+        to_json=lambda v, lim: lim.layer_height_m,
+        from_json=lambda v, sc: _default_spacing(v, sc),
+    )
     """Height between altitude layers; ``None`` means the safe distance (the paper's choice). ``plan.json``
     records the height the layers had (the vertical safe distance when it was not set)."""
-    min_altitude_m: float = _setting(
-        0.0, unit="m", help="no layer takes a UAV below this height")
+    min_altitude_m: float = _setting(0.0, unit="m", help="no layer takes a UAV below this height")
     """No layer takes a UAV below this height (z of the local frame; 0 = the origin's ground level)."""
     accel_mps2: float = _setting(
-        DEFAULT_ACCEL_MPS2, unit="m/s^2", flag="--accel", metavar="A", toml="limits", bounds=(1e-3, 1e4), inf_ok=True,
+        DEFAULT_ACCEL_MPS2,
+        unit="m/s^2",
+        flag="--accel",
+        metavar="A",
+        toml="limits",
+        bounds=(1e-3, 1e4),
+        inf_ok=True,
         help="horizontal acceleration limit, m/s^2 ({default}); inf = the idealised constant-speed timing (velocity "
-             "jumps at corners, as in the paper)", to_json=_inf_as_null, from_json=_null_as_inf)
+        "jumps at corners, as in the paper)",
+        to_json=_inf_as_null,
+        from_json=_null_as_inf,
+    )
     """Horizontal acceleration limit; ``inf`` = the idealised constant-speed timing (velocity jumps at corners)."""
     climb_accel_mps2: float = _setting(
-        DEFAULT_CLIMB_ACCEL_MPS2, unit="m/s^2", flag="--climb-accel", metavar="AZ", toml="limits", bounds=(1e-3, 1e4),
-        inf_ok=True, help="vertical acceleration limit, m/s^2 ({default})", to_json=_inf_as_null,
-        from_json=_null_as_inf)
+        DEFAULT_CLIMB_ACCEL_MPS2,
+        unit="m/s^2",
+        flag="--climb-accel",
+        metavar="AZ",
+        toml="limits",
+        bounds=(1e-3, 1e4),
+        inf_ok=True,
+        help="vertical acceleration limit, m/s^2 ({default})",
+        to_json=_inf_as_null,
+        from_json=_null_as_inf,
+    )
     """Vertical acceleration limit (``inf`` together with ``accel_mps2``)."""
     jerk_mps3: float | None = _setting(
-        None, unit="m/s^3", flag="--jerk", metavar="J", toml="limits", bounds=(1e-3, 1e6), inf_ok=True,
+        None,
+        unit="m/s^3",
+        flag="--jerk",
+        metavar="J",
+        toml="limits",
+        bounds=(1e-3, 1e6),
+        inf_ok=True,
         help="jerk limit, m/s^3, horizontal and vertical each ({default}: trapezoidal speed profiles; with it, "
-             "S-curves)", from_json=_number_or_none)
+        "S-curves)",
+        from_json=_number_or_none,
+    )
     """Jerk limit (horizontal and vertical each), or ``None`` for none (trapezoidal speed profiles)."""
     vertical_safe_distance_m: float | None = _setting(
-        None, unit="m", flag="--vertical-safe-distance", metavar="DZ", toml="limits", bounds=(1e-3, 1e4),
+        None,
+        unit="m",
+        flag="--vertical-safe-distance",
+        metavar="DZ",
+        toml="limits",
+        bounds=(1e-3, 1e4),
         help="the safety zone's vertical half-height, metres (downwash: multicopters keep about 3 x the safe "
-             "distance); two UAVs are separated when (dxy/d)^2 + (dz/DZ)^2 >= 1 (default: the safe distance, a "
-             "sphere)", from_json=_number_or_none)
+        "distance); two UAVs are separated when (dxy/d)^2 + (dz/DZ)^2 >= 1 (default: the safe distance, a "
+        "sphere)",
+        from_json=_number_or_none,
+    )
     """The safety zone's vertical half-height (downwash): two UAVs are separated when (dxy / d)^2 + (dz / DZ)^2
     >= 1. ``None`` = the safe distance (a sphere)."""
 
@@ -153,8 +238,10 @@ class Limits:
         if v is not None and v == self.safe_distance_m:
             object.__setattr__(self, "vertical_safe_distance_m", None)
         if math.isinf(self.accel_mps2) != math.isinf(self.climb_accel_mps2):
-            raise InputError("accel_mps2 and climb_accel_mps2 must both be finite (smooth time law) or both inf "
-                             f"(idealised timing), got {self.accel_mps2:g} and {self.climb_accel_mps2:g}")
+            raise InputError(
+                "accel_mps2 and climb_accel_mps2 must both be finite (smooth time law) or both inf "
+                f"(idealised timing), got {self.accel_mps2:g} and {self.climb_accel_mps2:g}"
+            )
         if self.jerk_mps3 is not None and math.isinf(self.jerk_mps3):
             object.__setattr__(self, "jerk_mps3", None)
         if self.jerk_mps3 is not None and math.isinf(self.accel_mps2):
@@ -180,15 +267,20 @@ class Limits:
         """d / DZ: scaling z by it makes the safety zone a sphere of radius d."""
         return 1.0 if self.vertical_safe_distance_m is None else self.safe_distance_m / self.vertical_safe_distance_m
 
-    def scaled(self) -> "Limits":
+    def scaled(self) -> Limits:
         """These limits in the scaled frame (z x d / DZ) where the zone is a sphere: vertical speed, acceleration,
         layer spacing and floor scaled alike (the same motion, measured in scaled metres). Identity for a sphere."""
         k = self.vertical_scale
         if k == 1.0:
             return self
-        return replace(self, climb_speed_mps=self.climb_speed_mps * k, climb_accel_mps2=self.climb_accel_mps2 * k,
-                       layer_spacing_m=None if self.layer_spacing_m is None else self.layer_spacing_m * k,
-                       min_altitude_m=self.min_altitude_m * k, vertical_safe_distance_m=None)
+        return replace(
+            self,
+            climb_speed_mps=self.climb_speed_mps * k,
+            climb_accel_mps2=self.climb_accel_mps2 * k,
+            layer_spacing_m=None if self.layer_spacing_m is None else self.layer_spacing_m * k,
+            min_altitude_m=self.min_altitude_m * k,
+            vertical_safe_distance_m=None,
+        )
 
     @property
     def layer_height_m(self) -> float:
@@ -228,15 +320,30 @@ class Margins:
     """The errors a plan is made to tolerate (stated in ``report.margins``)."""
 
     position_error_m: float = _setting(
-        0.0, unit="m", flag="--position-error-m", metavar="E", toml="limits", bounds=(0.0, 1e3),
+        0.0,
+        unit="m",
+        flag="--position-error-m",
+        metavar="E",
+        toml="limits",
+        bounds=(0.0, 1e3),
         help="plan the UAVs at least safe distance + 2E apart and state it (GPS about 1 m, RTK 0.02-0.05 m, motion "
-             "capture 0.001-0.01 m; {default})", to_json=_margin_json, from_json=_zero_if_null)
+        "capture 0.001-0.01 m; {default})",
+        to_json=_margin_json,
+        from_json=_zero_if_null,
+    )
     """E: every UAV may be up to E off its planned position; the UAVs are planned at least d + 2E apart."""
     start_jitter_s: float = _setting(
-        0.0, unit="s", flag="--start-jitter-s", metavar="J", toml="limits", bounds=(0.0, 60.0),
+        0.0,
+        unit="s",
+        flag="--start-jitter-s",
+        metavar="J",
+        toml="limits",
+        bounds=(0.0, 60.0),
         help="keep the safe distance when the UAVs' clocks are up to J s apart (missions started by radio: about "
-             "0.5; {default}); phases are slowed down until the verifier's bound holds",
-        to_json=_margin_json, from_json=_zero_if_null)
+        "0.5; {default}); phases are slowed down until the verifier's bound holds",
+        to_json=_margin_json,
+        from_json=_zero_if_null,
+    )
     """J: the UAVs' clocks may be up to J apart; phases are slowed down until the verifier's bound holds."""
 
     def __post_init__(self):
@@ -271,30 +378,58 @@ class Show:
     """How the show runs around its formations: holds, spares, the ground, drones lost."""
 
     hold_s: float | tuple = _setting(
-        0.0, unit="s", flag="--hold", metavar="S", toml="planner", bounds=(0.0, MAX_HOLD_S), kind="holds",
-        echo_key="holds_s", help="hold every formation S seconds once formed, before the next transition "
-                                 "({default}; hold_s per formation in a scenario file)",
+        0.0,
+        unit="s",
+        flag="--hold",
+        metavar="S",
+        toml="planner",
+        bounds=(0.0, MAX_HOLD_S),
+        kind="holds",
+        echo_key="holds_s",
+        help="hold every formation S seconds once formed, before the next transition "
+        "({default}; hold_s per formation in a scenario file)",
         to_json=lambda v, _s: list(v) if isinstance(v, tuple) else v,
-        from_json=lambda v, _sc: tuple(float(h) for h in v) if isinstance(v, list) else float(v or 0.0))
+        from_json=lambda v, _sc: tuple(float(h) for h in v) if isinstance(v, list) else float(v or 0.0),
+    )
     """How long every formation after the start is held once formed (a number), or one number per formation
     (the first: a wait at the start before the first transition). ``plan.json`` records one per formation."""
     spares: str | tuple = _setting(
-        "home", unit=None, flag="--spares", metavar="home|land|hold|park:FILE.csv", toml="planner", kind="spares",
+        "home",
+        unit=None,
+        flag="--spares",
+        metavar="home|land|hold|park:FILE.csv",
+        toml="planner",
+        kind="spares",
         help="where UAVs go while a formation has fewer slots than the fleet ({default}): home (back to the spot "
-             "each took off from), land (descend to --ground-z below where they are), hold (stay put) or "
-             "park:FILE.csv (parking positions x,y,z)", to_json=_spares_json, from_json=_spares_read)
+        "each took off from), land (descend to --ground-z below where they are), hold (stay put) or "
+        "park:FILE.csv (parking positions x,y,z)",
+        to_json=_spares_json,
+        from_json=_spares_read,
+    )
     """Where spares go: ``home`` (back to the spot each took off from), ``land`` (descend to ``ground_z_m``),
     ``hold`` (stay where they are) or ``("park", P)`` with parking positions P (K, 3)."""
     ground_z_m: float = _setting(
-        0.0, unit="m", flag="--ground-z", metavar="Z", toml="planner",
-        help="ground height spares land at, metres ({default})", from_json=_zero_if_null)
+        0.0,
+        unit="m",
+        flag="--ground-z",
+        metavar="Z",
+        toml="planner",
+        help="ground height spares land at, metres ({default})",
+        from_json=_zero_if_null,
+    )
     """The ground height spares and lost UAVs land at."""
     lost_uavs: tuple = _setting(
-        (), unit=None, kind="api", help="UAVs lost (0-based; plan.json: 1-based)",
-        to_json=lambda v, _s: [u + 1 for u in v], from_json=lambda v, _sc: tuple(int(u) - 1 for u in v or ()))
+        (),
+        unit=None,
+        kind="api",
+        help="UAVs lost (0-based; plan.json: 1-based)",
+        to_json=lambda v, _s: [u + 1 for u in v],
+        from_json=lambda v, _sc: tuple(int(u) - 1 for u in v or ()),
+    )
     """UAVs (0-based) lost at formation ``lost_after_formation``: from there they land below their slot."""
     lost_after_formation: int | None = _setting(
-        None, unit=None, kind="api", help="the formation the lost UAVs are lost at")
+        None, unit=None, kind="api", help="the formation the lost UAVs are lost at"
+    )
     """The formation at which ``lost_uavs`` are lost."""
 
     def __post_init__(self):
@@ -305,8 +440,9 @@ class Show:
             try:
                 object.__setattr__(self, "hold_s", tuple(float(x) for x in h))
             except (TypeError, ValueError):
-                raise InputError(f"hold_s: expected seconds or one number of seconds per formation, "
-                                 f"got {h!r}") from None
+                raise InputError(
+                    f"hold_s: expected seconds or one number of seconds per formation, got {h!r}"
+                ) from None
         s = self.spares
         if isinstance(s, str) and s in ("home", "land", "hold"):
             pass
@@ -349,25 +485,45 @@ class Planner:
     """Which method plans the avoidance, with which strategy, assignment cost and time-law profile."""
 
     method: str = _setting(
-        "layers", unit=None, flag="--method", toml="planner", kind="choice",
+        "layers",
+        unit=None,
+        flag="--method",
+        toml="planner",
+        kind="choice",
         help="avoidance method: layers (exact 4D, fewest layers), paper (Zhang et al. 2022), straight (no avoidance);"
-             " default: the scenario's, else {value}")
+        " default: the scenario's, else {value}",
+    )
     """``layers`` (exact 4D avoidance), ``paper`` (Zhang et al. 2022) or ``straight`` (no avoidance)."""
     strategy: str | None = _setting(
-        None, unit=None, flag="--strategy", toml="planner", kind="choice",
+        None,
+        unit=None,
+        flag="--strategy",
+        toml="planner",
+        kind="choice",
         help="for --method layers: altitude layers (default; falls back to the others where no layering exists), "
-             "offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, the shorter of "
-             "altitude and stagger)")
+        "offsets (shifts along 26 directions), stagger (departure delays) or auto (per stage, the shorter of "
+        "altitude and stagger)",
+    )
     """For ``layers``: ``altitude`` (None: the default), ``offsets``, ``stagger`` or ``auto``."""
     cost: str = _setting(
-        "squared", unit=None, flag="--cost", toml="planner", kind="choice",
-        help="assignment cost (default: the scenario's, else {value})")
+        "squared",
+        unit=None,
+        flag="--cost",
+        toml="planner",
+        kind="choice",
+        help="assignment cost (default: the scenario's, else {value})",
+    )
     """The assignment's cost: ``squared`` (sum of squared distances) or ``distance``."""
     profile: str = _setting(
-        "shared", unit=None, flag="--profile", toml="planner", kind="choice",
+        "shared",
+        unit=None,
+        flag="--profile",
+        toml="planner",
+        kind="choice",
         help="time-law profile ({default}): shared (one speed profile per phase for every UAV, keeps the verified "
-             "relative paths) or mission (each UAV flies its leg at the full limits and waits at its end, as a "
-             "waypoint mission does; falls back to shared where it does not verify)")
+        "relative paths) or mission (each UAV flies its leg at the full limits and waits at its end, as a "
+        "waypoint mission does; falls back to shared where it does not verify)",
+    )
     """``shared`` (one profile per phase for every UAV) or ``mission`` (each UAV at its own limits, then waits).
     A plan's settings say the profile it flies (``shared`` where ``mission`` did not verify)."""
 

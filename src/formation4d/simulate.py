@@ -35,11 +35,14 @@ def pick_firmware(plan_dir, firmware: str | None = None) -> str:
     if len(found) == 1:
         return found[0]
     if not found:
-        raise InputError(f"simulate needs --firmware px4|ardupilot and exported missions ({plan_dir} has no "
-                         f"export/<firmware>/missions.json: formation4d export {plan_dir} --format plan,wpl) or "
-                         "--dynamics VEHICLE (fly the trajectories through vehicle dynamics)")
-    raise InputError(f"{plan_dir}: missions for {' and '.join(found)} were exported: choose one with --firmware "
-                     f"{'|'.join(found)}")
+        raise InputError(
+            f"simulate needs --firmware px4|ardupilot and exported missions ({plan_dir} has no "
+            f"export/<firmware>/missions.json: formation4d export {plan_dir} --format plan,wpl) or "
+            "--dynamics VEHICLE (fly the trajectories through vehicle dynamics)"
+        )
+    raise InputError(
+        f"{plan_dir}: missions for {' and '.join(found)} were exported: choose one with --firmware {'|'.join(found)}"
+    )
 
 
 def _parse_wpl(path: Path):
@@ -63,8 +66,10 @@ def _parse_plan(path: Path):
         doc = json.loads(path.read_text(encoding="utf-8"))
         m = doc["mission"]
         home = m["plannedHomePosition"]
-        items = [(int(it["command"]), int(it["frame"]), [0.0 if v is None else float(v) for v in it["params"]])
-                 for it in m["items"]]
+        items = [
+            (int(it["command"]), int(it["frame"]), [0.0 if v is None else float(v) for v in it["params"]])
+            for it in m["items"]
+        ]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path}: not a QGroundControl .plan ({exc})") from None
     return [0, 0, 0, 0, float(home[0]), float(home[1]), float(home[2])], items
@@ -77,15 +82,19 @@ def read_missions(plan_dir, firmware: str):
     exp = plan_dir / "export" / firmware
     meta_path = exp / "missions.json"
     if not meta_path.exists():
-        raise InputError(f"{plan_dir}: no export/{firmware}/missions.json: export the plan first (formation4d export "
-                         f"{plan_dir} --firmware {firmware} --format plan,wpl)")
+        raise InputError(
+            f"{plan_dir}: no export/{firmware}/missions.json: export the plan first (formation4d export "
+            f"{plan_dir} --firmware {firmware} --format plan,wpl)"
+        )
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(f"{meta_path}: cannot read ({exc})") from None
     if meta.get("firmware") != firmware:
-        raise InputError(f"{meta_path}: the missions were exported for {meta.get('firmware')!r}, not {firmware!r} "
-                         f"(re-export with --firmware {firmware})")
+        raise InputError(
+            f"{meta_path}: the missions were exported for {meta.get('firmware')!r}, not {firmware!r} "
+            f"(re-export with --firmware {firmware})"
+        )
     files = sorted((exp / "wpl").glob("uav_*.waypoints")) or sorted((exp / "qgc").glob("uav_*.plan"))
     if not files:
         raise InputError(f"{exp}: no uav_*.waypoints or uav_*.plan missions")
@@ -104,8 +113,15 @@ def read_missions(plan_dir, firmware: str):
     return missions, fw, meta
 
 
-def simulate(plan_dir, firmware: str | None = None, runs: int = 20, start_jitter_s: float = 0.5,
-             position_error_m: float = 0.0, seed: int = 0, progress=None) -> Simulation:
+def simulate(
+    plan_dir,
+    firmware: str | None = None,
+    runs: int = 20,
+    start_jitter_s: float = 0.5,
+    position_error_m: float = 0.0,
+    seed: int = 0,
+    progress=None,
+) -> Simulation:
     """Monte Carlo replay of the exported missions of ``plan_dir`` (:mod:`formation4d.missions.replay`);
     ``firmware`` None: the one exported (:func:`pick_firmware`)."""
     firmware = pick_firmware(plan_dir, firmware)

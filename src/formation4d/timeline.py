@@ -18,8 +18,9 @@ def to_grid(per_uav_times, per_uav_points, extra_times=()):
 
     A UAV holds its first position before its first waypoint and its last after its last.
     """
-    times = np.unique(np.concatenate([np.asarray(t, dtype=float) for t in per_uav_times]
-                                     + [np.asarray(extra_times, float)]))
+    times = np.unique(
+        np.concatenate([np.asarray(t, dtype=float) for t in per_uav_times] + [np.asarray(extra_times, float)])
+    )
     return times, positions_at(list(zip(per_uav_times, per_uav_points)), times)
 
 

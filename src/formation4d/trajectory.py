@@ -17,8 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Trajectory", "from_timeline", "join", "taylor_shift", "per_uav_segments", "from_segments",
-           "sample_rows", "DEGREE"]
+__all__ = [
+    "Trajectory",
+    "from_timeline",
+    "join",
+    "taylor_shift",
+    "per_uav_segments",
+    "from_segments",
+    "sample_rows",
+    "DEGREE",
+]
 
 DEGREE = 3
 """Highest polynomial degree a trajectory holds (cubic: jerk-limited S-curves)."""
@@ -93,8 +101,11 @@ class Trajectory:
     @property
     def degree(self) -> int:
         """The highest degree with a nonzero coefficient."""
-        nz = np.flatnonzero(np.abs(self.coeffs).reshape(self.n_uavs * self.n_pieces, 4, 3).max(axis=(0, 2)) > 0) \
-            if self.n_pieces and self.n_uavs else []
+        nz = (
+            np.flatnonzero(np.abs(self.coeffs).reshape(self.n_uavs * self.n_pieces, 4, 3).max(axis=(0, 2)) > 0)
+            if self.n_pieces and self.n_uavs
+            else []
+        )
         return int(nz[-1]) if len(nz) else 0
 
 
@@ -137,8 +148,7 @@ def taylor_shift(coeffs, h):
     c = np.asarray(coeffs, dtype=float)
     h = np.asarray(h, dtype=float)[..., None]
     c0, c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :], c[..., 3, :]
-    return np.stack([c0 + h * (c1 + h * (c2 + h * c3)), c1 + h * (2 * c2 + 3 * h * c3), c2 + 3 * h * c3, c3],
-                    axis=-2)
+    return np.stack([c0 + h * (c1 + h * (c2 + h * c3)), c1 + h * (2 * c2 + 3 * h * c3), c2 + 3 * h * c3, c3], axis=-2)
 
 
 def per_uav_segments(traj: Trajectory, rel_tol: float = 1e-12):

@@ -147,12 +147,14 @@ def auction(cost, epsilon: float = DEFAULT_EPSILON, theta: float = DEFAULT_THETA
     perm = slot[0]
     perm.setflags(write=False)
     n = len(perm)
-    return AuctionResult(perm, float(c[np.arange(n), perm].sum()), float(epsilon), float(n * epsilon),
-                         prices[0], int(rounds))
+    return AuctionResult(
+        perm, float(c[np.arange(n), perm].sum()), float(epsilon), float(n * epsilon), prices[0], int(rounds)
+    )
 
 
-def auction_assign(starts, goals, cost: str = "distance", epsilon: float = DEFAULT_EPSILON,
-                   theta: float = DEFAULT_THETA) -> Assignment:
+def auction_assign(
+    starts, goals, cost: str = "distance", epsilon: float = DEFAULT_EPSILON, theta: float = DEFAULT_THETA
+) -> Assignment:
     """Like :func:`formation4d.assignment.assign` but solved by the auction.
 
     ``optimal`` is False (the auction only guarantees the bound) and ``gap`` is the relative bound

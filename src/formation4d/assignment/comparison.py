@@ -154,8 +154,9 @@ def straight_line_min_separation(starts, goals, slot_of_uav) -> np.ndarray:
     return d.min(axis=1)
 
 
-def random_instances(n_uavs: int, count: int, safe_distance_m: float, rng: np.random.Generator,
-                     altitude_m: float = RANDOM_ALTITUDE_M):
+def random_instances(
+    n_uavs: int, count: int, safe_distance_m: float, rng: np.random.Generator, altitude_m: float = RANDOM_ALTITUDE_M
+):
     """``count`` random (start, target) formation pairs of ``n_uavs`` slots each: two (count, N, 3) arrays.
 
     Distribution: a square grid of G x G cells, G = ceil(sqrt(2 N)), cell pitch 2 d (d = ``safe_distance_m``),
@@ -202,9 +203,21 @@ class _Acc:
         opt = np.concatenate(self.opt)
         sep = np.concatenate(self.sep)
         hit = c <= opt + 1e-9 * np.maximum(1.0, np.abs(opt))
-        return MethodStats(method, cost, int(trials), float(tot.mean()), float(tot.min()), float(tot.max()),
-                           float(self.time_s), float(c.mean()), float(opt.mean()), float(np.maximum(c - opt, 0).mean()),
-                           int(hit.sum()), float(sep.min()), float(sep.mean()))
+        return MethodStats(
+            method,
+            cost,
+            int(trials),
+            float(tot.mean()),
+            float(tot.min()),
+            float(tot.max()),
+            float(self.time_s),
+            float(c.mean()),
+            float(opt.mean()),
+            float(np.maximum(c - opt, 0).mean()),
+            int(hit.sum()),
+            float(sep.min()),
+            float(sep.mean()),
+        )
 
 
 def _run(instances, n, trials, cost, epsilon, theta, rng, progress):
@@ -217,6 +230,7 @@ def _run(instances, n, trials, cost, epsilon, theta, rng, progress):
         m = min(CHUNK, trials - done)
         starts, goals, C, D = instances(m)
         Cb = np.broadcast_to(C, (m, n, n))
+
         def hungarian():  # one scipy call per trial, solved anew every time
             p = np.empty((m, n), dtype=np.int64)
             for k in range(m):
@@ -224,8 +238,11 @@ def _run(instances, n, trials, cost, epsilon, theta, rng, progress):
                 p[k, r] = c
             return p
 
-        solvers = {"hungarian": hungarian, "auction": lambda: auction_batch(Cb, epsilon, theta),
-                   "random": lambda: random_permutations(n, m, rng)}
+        solvers = {
+            "hungarian": hungarian,
+            "auction": lambda: auction_batch(Cb, epsilon, theta),
+            "random": lambda: random_permutations(n, m, rng),
+        }
         perms = {}
         for meth, solve in solvers.items():
             t0 = time.perf_counter()
@@ -254,8 +271,16 @@ def _rng(seed, *key):
     return np.random.default_rng([seed, *key])
 
 
-def compare_fixed(starts, goals, trials=PAPER_TRIALS, costs=("distance",), epsilon: float = DEFAULT_EPSILON,
-                  seed: int = 0, theta: float = DEFAULT_THETA, progress=None) -> Comparison:
+def compare_fixed(
+    starts,
+    goals,
+    trials=PAPER_TRIALS,
+    costs=("distance",),
+    epsilon: float = DEFAULT_EPSILON,
+    seed: int = 0,
+    theta: float = DEFAULT_THETA,
+    progress=None,
+) -> Comparison:
     """Compare the three methods on one start formation (row i = UAV i) and one target formation.
 
     ``progress``, if given, is called with a number of trials each time one method finished a batch (the run
@@ -278,9 +303,16 @@ def compare_fixed(starts, goals, trials=PAPER_TRIALS, costs=("distance",), epsil
     return Comparison("fixed", n, costs, trials, epsilon, seed, tuple(rows))
 
 
-def compare_random_instances(n_uavs: int, trials=PAPER_TRIALS, costs=("distance",), safe_distance_m: float = 5.0,
-                             epsilon: float = DEFAULT_EPSILON, seed: int = 0, theta: float = DEFAULT_THETA,
-                             progress=None) -> Comparison:
+def compare_random_instances(
+    n_uavs: int,
+    trials=PAPER_TRIALS,
+    costs=("distance",),
+    safe_distance_m: float = 5.0,
+    epsilon: float = DEFAULT_EPSILON,
+    seed: int = 0,
+    theta: float = DEFAULT_THETA,
+    progress=None,
+) -> Comparison:
     """Compare the three methods with fresh :func:`random_instances` in every trial.
 
     For one trial count the same instances are used for every cost (and every method).

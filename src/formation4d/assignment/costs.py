@@ -74,8 +74,9 @@ def cost_matrix(starts: np.ndarray, goals: np.ndarray, cost: str) -> np.ndarray:
     raise InputError(f"unknown cost {cost!r}, expected one of {', '.join(COSTS)}")
 
 
-def assignment_from_permutation(starts, goals, slot_of_uav, cost: str, optimal=True, gap=0.0,
-                                certificate=None) -> Assignment:
+def assignment_from_permutation(
+    starts, goals, slot_of_uav, cost: str, optimal=True, gap=0.0, certificate=None
+) -> Assignment:
     """Wrap a permutation (``-1`` for spares) as an :class:`Assignment`, computing its totals over the UAVs
     that fly to a slot."""
     perm = np.asarray(slot_of_uav, dtype=np.int64)

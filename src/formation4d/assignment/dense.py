@@ -53,8 +53,10 @@ def load_solver(n: int) -> None:
     """Import the solver a fleet of ``n`` UAVs will use (scipy.optimize takes ~0.1 s to import), so that callers
     timing :func:`assign` measure solving, not importing."""
     if n > DENSE_MAX_N and _have_lapx():
-        from . import sparse  # noqa: F401
         from scipy.sparse.csgraph import min_weight_full_bipartite_matching  # noqa: F401  (rectangular fallback)
+
+        from . import sparse  # noqa: F401
+
         if _have_ortools():
             from ortools.graph.python import min_cost_flow  # noqa: F401
     else:
@@ -82,10 +84,12 @@ def assign(starts, goals, cost: str = "squared", previous=None) -> Assignment:
             r = assign_fast(starts, goals, cost, dense_max=DENSE_MAX_N)
             return assignment_from_permutation(starts, goals, r.slot_of_uav, cost, r.optimal, r.gap, r)
         if big:
-            raise InputError(f"assignment: {len(starts)} UAVs to {len(goals)} slots is "
-                             f"{len(starts) * len(goals):,} pairs; without lapx and OR-tools, formations with "
-                             f"more or fewer slots than UAVs are solved densely, at most "
-                             f"{RECTANGULAR_MAX_PAIRS:,} pairs")
+            raise InputError(
+                f"assignment: {len(starts)} UAVs to {len(goals)} slots is "
+                f"{len(starts) * len(goals):,} pairs; without lapx and OR-tools, formations with "
+                f"more or fewer slots than UAVs are solved densely, at most "
+                f"{RECTANGULAR_MAX_PAIRS:,} pairs"
+            )
     if len(starts) == len(goals) and len(starts) > DENSE_MAX_N and _have_lapx():
         from .sparse import assign_fast, reverse_warm_start
 

@@ -69,11 +69,18 @@ from scipy.spatial.distance import cdist
 from ..errors import InputError
 from .costs import COSTS, cost_matrix
 
-__all__ = ["FastAssignment", "assign_fast", "assignment_cost", "lower_bound", "swap_stabilize",
-           "improving_swaps", "reverse_warm_start"]
+__all__ = [
+    "FastAssignment",
+    "assign_fast",
+    "assignment_cost",
+    "lower_bound",
+    "swap_stabilize",
+    "improving_swaps",
+    "reverse_warm_start",
+]
 
-_DENSE_MAX = 600        # below this a dense solve is faster than anything clever
-_BASE = 300            # multiscale recursion stops here (prices from plain nearest neighbours)
+_DENSE_MAX = 600  # below this a dense solve is faster than anything clever
+_BASE = 300  # multiscale recursion stops here (prices from plain nearest neighbours)
 _RATIO = 0.5
 _COARSE_ITERS = 10
 _CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk
@@ -209,7 +216,7 @@ def _have_ortools() -> bool:
 
 def _ortools_levels(n):
     """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`)."""
-    return min(1e12, 2.0 ** 62 / (16.0 * (n + 1) ** 2))
+    return min(1e12, 2.0**62 / (16.0 * (n + 1) ** 2))
 
 
 def _ortools_solve(n, rows, cols, red):
@@ -257,8 +264,7 @@ def _sparse_solve(n, key, red):
     if top > 0:  # lapmod wants values below lap.LARGE (1e6); scaling keeps the optimum
         red *= 1e5 / top
     ii = np.searchsorted(rows, np.arange(n + 1)).astype(np.int32)
-    x, _ = lap.lapmod(n, np.ascontiguousarray(red, dtype=np.float64), ii, cols.astype(np.int32),
-                      return_cost=False)
+    x, _ = lap.lapmod(n, np.ascontiguousarray(red, dtype=np.float64), ii, cols.astype(np.int32), return_cost=False)
     return np.asarray(x, dtype=np.int64)
 
 
@@ -325,9 +331,15 @@ def _first_candidates(A, B, p, k, cost, dummy=None):
     axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
     ra = np.argsort(A[:, axis], kind="stable")
     rb = np.argsort(B[:, axis], kind="stable")
-    return np.unique(np.concatenate([np.repeat(np.arange(n), idx.shape[1]) * m + idx.ravel(),
-                                     ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]),
-                                     ra[(np.arange(m) * n) // m] * m + rb]))
+    return np.unique(
+        np.concatenate(
+            [
+                np.repeat(np.arange(n), idx.shape[1]) * m + idx.ravel(),
+                ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]),
+                ra[(np.arange(m) * n) // m] * m + rb,
+            ]
+        )
+    )
 
 
 def _column_generation(A, B, cost, p, k, max_iter, deadline, scale):
@@ -514,12 +526,15 @@ def _ortools_dummy_solve(n, m, rows, cols, red, red_d, spares=None):
 
     d = n - m
     if spares is None:
-        spares = np.argsort(red_d, kind="stable")[:min(n, 2 * d + 16)]
+        spares = np.argsort(red_d, kind="stable")[: min(n, 2 * d + 16)]
     sr = np.repeat(spares, d)
     sc = np.tile(np.arange(m, n), len(spares))
     a = linear_sum_assignment.SimpleLinearSumAssignment()
-    a.add_arcs_with_cost(np.concatenate([rows, sr]).astype(np.int64), np.concatenate([cols, sc]).astype(np.int64),
-                         _integer_costs(np.concatenate([red, red_d[sr]]), _ortools_levels(n)))
+    a.add_arcs_with_cost(
+        np.concatenate([rows, sr]).astype(np.int64),
+        np.concatenate([cols, sc]).astype(np.int64),
+        _integer_costs(np.concatenate([red, red_d[sr]]), _ortools_levels(n)),
+    )
     if a.solve() != a.OPTIMAL:
         return None
     sig = np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
@@ -558,14 +573,18 @@ def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
     if _have_ortools():
         d = n - m
         few = d * (2 * d + 16) <= len(rows) // 4
-        solvers = {"flow": [_ortools_flow_solve], "dummies": [_ortools_dummy_solve, _ortools_flow_solve],
-                   "auto": [_ortools_dummy_solve, _ortools_flow_solve] if few else [_ortools_flow_solve]}
+        solvers = {
+            "flow": [_ortools_flow_solve],
+            "dummies": [_ortools_dummy_solve, _ortools_flow_solve],
+            "auto": [_ortools_dummy_solve, _ortools_flow_solve] if few else [_ortools_flow_solve],
+        }
         for solve in solvers[_RECT_SOLVER]:
             sig = solve(n, m, rows, cols, red - lo, red_d - lo)
             if sig is None or int((sig >= 0).sum()) != m:
                 continue
-            res = _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale,
-                              max_sweeps=200 + int(20 * np.sqrt(n + m)))
+            res = _rect_duals(
+                n, m, rows, cols, c_edge, dD, sig, p, pD, scale, max_sweeps=200 + int(20 * np.sqrt(n + m))
+            )
             if res is not None:
                 return sig, res
             break  # optimal for its integers but not in float: the exact solver
@@ -788,8 +807,19 @@ def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> F
         lb = min(float(lb), total) if optimal else float(lb)
         gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
         perm.setflags(write=False)
-        return FastAssignment(perm, cost, total, lb, bool(optimal), float(gap), int(iterations),
-                              time.perf_counter() - t0, method, bool(swap_stable), *duals)
+        return FastAssignment(
+            perm,
+            cost,
+            total,
+            lb,
+            bool(optimal),
+            float(gap),
+            int(iterations),
+            time.perf_counter() - t0,
+            method,
+            bool(swap_stable),
+            *duals,
+        )
 
     fits = n_uav * n_slot <= _DENSE_MAX_PAIRS
     if min(n_uav, n_slot) <= max(dense_max, 2) and fits:
@@ -823,8 +853,17 @@ def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> F
     return finish(perm, lb, False, st.iterations, "column-generation", False)
 
 
-def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterations: int = 30,
-                max_seconds: float | None = None, dense_max: int = _DENSE_MAX, warm=None) -> FastAssignment:
+def assign_fast(
+    starts,
+    goals,
+    cost: str = "squared",
+    *,
+    k: int = 16,
+    max_iterations: int = 30,
+    max_seconds: float | None = None,
+    dense_max: int = _DENSE_MAX,
+    warm=None,
+) -> FastAssignment:
     """Minimum-cost assignment of UAVs at ``starts`` (N, 3) to slots ``goals`` (M, 3), certified when possible.
 
     M < N: every slot gets one UAV, the other N - M are spares (``-1``); M > N: every UAV gets a slot, M - N stay
@@ -844,14 +883,26 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
     if len(A) != len(B):
         return _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0)
     n = len(A)
+
     def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None)):
         perm = np.asarray(perm, dtype=np.int64)
         total = assignment_cost(A, B, perm, cost)
         lb = min(float(lb), total) if optimal else float(lb)
         gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
         perm.setflags(write=False)
-        return FastAssignment(perm, cost, total, lb, bool(optimal), float(gap), int(iterations),
-                              time.perf_counter() - t0, method, bool(swap_stable), *duals)
+        return FastAssignment(
+            perm,
+            cost,
+            total,
+            lb,
+            bool(optimal),
+            float(gap),
+            int(iterations),
+            time.perf_counter() - t0,
+            method,
+            bool(swap_stable),
+            *duals,
+        )
 
     if n <= 2:
         if n == 1:
@@ -877,8 +928,7 @@ def assign_fast(starts, goals, cost: str = "squared", *, k: int = 16, max_iterat
             u, _ = _row_min(Ar, Br, p, cost)
             slack = _pair_cost(Ar, Br, np.arange(n), perm, cost) + p[perm] - u
             if np.all(slack <= 1e-12 * scale):
-                return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "warm-start", True,
-                              (u + f, p - g))
+                return finish(perm, assignment_cost(A, B, perm, cost), True, 0, "warm-start", True, (u + f, p - g))
             p0 = p
         else:
             p0 = _initial_prices(Ar, Br, cost, k, scale, deadline)

@@ -11,7 +11,18 @@ from .layers import STRATEGIES, auto, layers, stagger
 from .paper import paper
 from .sequential import sequential
 
-__all__ = ["StageMotion", "METHODS", "STRATEGIES", "straight", "paper", "layers", "stagger", "auto", "sequential", "get_method"]
+__all__ = [
+    "StageMotion",
+    "METHODS",
+    "STRATEGIES",
+    "straight",
+    "paper",
+    "layers",
+    "stagger",
+    "auto",
+    "sequential",
+    "get_method",
+]
 
 METHODS = {"layers": layers, "paper": paper, "straight": straight}
 """Method by name: ``paper`` (Zhang et al. 2022, faithful) and ``straight`` (synchronized straight lines, no

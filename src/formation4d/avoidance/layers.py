@@ -18,11 +18,11 @@ Placement (documented heuristic): UAVs in order of most same-layer conflicts fir
 each takes the lowest layer L >= 0 at which its whole move -- climb, hover, transit, descent, hover -- is clear
 of every UAV already placed. When that needs two or more layers up, and the fleet has at most
 ``MAX_ORDERINGS_N`` UAVs, a second order (longest move first) is tried and the paper's own layering is checked
-under this exact model; the lowest top layer wins (then the fewest lifted UAVs). On planar cases the paper's layering is always valid here (its same-layer
-pairs are spatially clear, and different layers are >= dh apart in transit), so this method never climbs
-higher than the paper's. Where no layering with L >= 0 exists (3D formations whose vertical order must invert),
-layers below the straight line are allowed as well (0, 1, -1, 2, -2, ...), never below
-``Limits.min_altitude_m``.
+under this exact model; the lowest top layer wins (then the fewest lifted UAVs). On planar cases the paper's
+layering is always valid here (its same-layer pairs are spatially clear, and different layers are >= dh apart
+in transit), so this method never climbs higher than the paper's. Where no layering with L >= 0 exists (3D
+formations whose vertical order must invert), layers below the straight line are allowed as well (0, 1, -1, 2,
+-2, ...), never below ``Limits.min_altitude_m``.
 
 **Time offsets** (strategy ``stagger``): nobody climbs; UAV i waits k_i tau at its start (tau = d_safe / v, the
 time to fly one safe distance) and then flies its straight line so that *every* UAV still reaches its slot at
@@ -48,8 +48,21 @@ from .base import StageMotion, transit_time_s
 from .clearance import transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
-__all__ = ["layers", "altitude", "offsets", "offset_clearance", "stagger", "hybrid", "hybrid_clearance", "auto", "STRATEGIES", "layer_clearance", "stagger_clearance", "MAX_LAYERS",
-           "MAX_ORDERINGS_N"]
+__all__ = [
+    "layers",
+    "altitude",
+    "offsets",
+    "offset_clearance",
+    "stagger",
+    "hybrid",
+    "hybrid_clearance",
+    "auto",
+    "STRATEGIES",
+    "layer_clearance",
+    "stagger_clearance",
+    "MAX_LAYERS",
+    "MAX_ORDERINGS_N",
+]
 
 MAX_LAYERS = 64
 """Give up (no safe plan) rather than stack more layers than this in one stage."""
@@ -64,11 +77,13 @@ def offset_clearance(A, B, dH):
     """Exact minimum distance over a stage of pairs with relative start A, relative slot B and relative offset
     dH (each (P, 3)): the distance from the origin to the polyline A -> A + dH -> B + dH -> B."""
     origin = np.zeros_like(A)
-    return np.minimum.reduce([
-        point_segment_distance(origin, A, A + dH),
-        point_segment_distance(origin, A + dH, B + dH),
-        point_segment_distance(origin, B + dH, B),
-    ])
+    return np.minimum.reduce(
+        [
+            point_segment_distance(origin, A, A + dH),
+            point_segment_distance(origin, A + dH, B + dH),
+            point_segment_distance(origin, B + dH, B),
+        ]
+    )
 
 
 def layer_clearance(A, B, dl, dh):
@@ -84,7 +99,10 @@ def _straight_conflicts(starts, goals, pairs, safe, band=None):
     same = np.zeros(len(starts), dtype=np.int64)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
-        c0 = _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j) < safe - _TOL
+        c0 = (
+            _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j)
+            < safe - _TOL
+        )
         np.add.at(same, i[c0], 1)
         np.add.at(same, j[c0], 1)
     return same
@@ -129,7 +147,7 @@ def _greedy_layers(order, starts, goals, csr, safe, dh, floor_m=None, band=None)
         cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
     low = np.minimum(starts[:, 2], goals[:, 2])
     for i in order:
-        nb = nbr[ptr[i]:ptr[i + 1]]
+        nb = nbr[ptr[i] : ptr[i + 1]]
         nb = nb[L[nb] != _UNSET]
         if len(nb) == 0:
             L[i] = 0
@@ -151,8 +169,10 @@ def _valid_layers(L, starts, goals, pairs, safe, dh, band=None):
     if len(pairs) == 0:
         return True
     i, j = pairs[:, 0], pairs[:, 1]
-    return bool(_clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j).min()
-                >= safe - _TOL)
+    return bool(
+        _clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j).min()
+        >= safe - _TOL
+    )
 
 
 def _clear(A, B, Li, Lj, dh, wb: _Windowed | None, i, j):
@@ -209,17 +229,24 @@ def _layers(starts, goals, limits, band):
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
     close, _ = moving_pairs_within(starts, goals, safe) if band is None else segment_pairs_within(starts, goals, safe)
     if not _straight_conflicts(starts, goals, close, safe, band).any():
-        note = (f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
-                "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)")
+        note = (
+            f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
+            "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
+        )
         return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
     # some pair conflicts: every 3D conflict is among the horizontal candidates, so ``same`` is not all zero
-    pairs, _ = (moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL) if band is None
-                else segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL))
+    pairs, _ = (
+        moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
+        if band is None
+        else segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
+    )
     ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe, band)
     move = np.linalg.norm(goals - starts, axis=1)
-    orders = [("most conflicts first", np.lexsort((-move, -same))),
-              ("longest move first", np.argsort(-move, kind="stable"))]
+    orders = [
+        ("most conflicts first", np.lexsort((-move, -same))),
+        ("longest move first", np.argsort(-move, kind="stable")),
+    ]
     best = None
     for name, order in orders:
         L = _greedy_layers(order, starts, goals, (ptr, nbr), safe, dh, band=band)
@@ -240,9 +267,11 @@ def _layers(starts, goals, limits, band):
     if best is None:
         raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
     top, lifted, name, L = best
-    note = (f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
-            + ("" if band is None else "every pair kept clear for the clocks' spread, ")
-            + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})")
+    note = (
+        f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
+        + ("" if band is None else "every pair kept clear for the clocks' spread, ")
+        + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})"
+    )
     return _layer_motion(starts, goals, L, limits, note)
 
 
@@ -255,8 +284,9 @@ OFFSET_STEPS = (0.25, 0.5, 1.0, 1.5, 2.0)
 def _offset_candidates(h: float) -> np.ndarray:
     """Zero, then ``OFFSET_STEPS`` x h along the 26 directions of a cube's neighbours; shortest first, upward
     first."""
-    d = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
-                 dtype=float)
+    d = np.array(
+        [(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)], dtype=float
+    )
     d /= np.linalg.norm(d, axis=1)[:, None]
     c = np.concatenate([np.zeros((1, 3))] + [k * h * d for k in OFFSET_STEPS])
     return c[np.lexsort((np.abs(c[:, 0]) + np.abs(c[:, 1]), -c[:, 2], np.round(np.linalg.norm(c, axis=1), 9)))]
@@ -284,7 +314,7 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     H = np.zeros((n, 3))
     placed = np.zeros(n, bool)
     for i in order:
-        nb = nbr[ptr[i]:ptr[i + 1]]
+        nb = nbr[ptr[i] : ptr[i + 1]]
         nb = nb[placed[nb]]
         A = starts[i] - starts[nb]
         B = goals[i] - goals[nb]
@@ -298,8 +328,17 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
             raise UnsafePlanError(f"offsets: no shift of up to {2 * h:g} m keeps every pair {safe:g} m apart")
         placed[i] = True
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
-    tc = float(np.max(np.maximum(np.linalg.norm(H[:, :2], axis=1) / limits.speed_mps,
-                                 np.abs(H[:, 2]) / limits.climb_speed_mps))) if n else 0.0
+    tc = (
+        float(
+            np.max(
+                np.maximum(
+                    np.linalg.norm(H[:, :2], axis=1) / limits.speed_mps, np.abs(H[:, 2]) / limits.climb_speed_mps
+                )
+            )
+        )
+        if n
+        else 0.0
+    )
     times = np.unique([0.0, tc, tc + tt, 2 * tc + tt])
     pos = np.stack([starts, starts + H, goals + H, goals], axis=1)
     if len(times) < 4:  # no shifts (tc = 0) or no move (tt = 0): drop the repeated instants
@@ -307,12 +346,15 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
         pos = pos[:, keep]
     rising = np.rint(H[:, 2] / h).astype(np.int64)
     shifted = int((np.linalg.norm(H, axis=1) > 0).sum())
-    note = (f"offsets: {len(pairs)} candidate pair(s), {int(same.sum() // 2)} conflict(s) unshifted; {shifted} UAV(s) "
-            f"shifted by up to {float(np.linalg.norm(H, axis=1).max()):.2f} m")
+    note = (
+        f"offsets: {len(pairs)} candidate pair(s), {int(same.sum() // 2)} conflict(s) unshifted; {shifted} UAV(s) "
+        f"shifted by up to {float(np.linalg.norm(H, axis=1).max()):.2f} m"
+    )
     return StageMotion(times, pos, rising, np.zeros(n), "offsets", (note,))
 
 
 # ---------------------------------------------------------------- time offsets
+
 
 def _positions_at(starts, goals, depart, duration, t):
     """Positions at times t (P,) of UAVs departing at ``depart`` (P,) and arriving at ``duration``."""
@@ -352,7 +394,7 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
         k_of = np.full(n, -1, dtype=np.int64)
         ok = True
         for i in order:
-            nb = nbr[ptr[i]:ptr[i + 1]]
+            nb = nbr[ptr[i] : ptr[i + 1]]
             nb = nb[k_of[nb] >= 0]
             if len(nb) == 0:
                 k_of[i] = 0
@@ -362,8 +404,14 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
                 if max_pair_tests is not None and tests > max_pair_tests:
                     raise UnsafePlanError(f"stagger: gave up after {max_pair_tests} exact pair tests")
                 d = stagger_clearance(
-                    np.broadcast_to(starts[i], (len(nb), 3)), np.broadcast_to(goals[i], (len(nb), 3)),
-                    np.full(len(nb), k * tau), starts[nb], goals[nb], k_of[nb] * tau, duration)
+                    np.broadcast_to(starts[i], (len(nb), 3)),
+                    np.broadcast_to(goals[i], (len(nb), 3)),
+                    np.full(len(nb), k * tau),
+                    starts[nb],
+                    goals[nb],
+                    k_of[nb] * tau,
+                    duration,
+                )
                 if d.min() >= safe - _TOL:
                     k_of[i] = k
                     break
@@ -373,25 +421,32 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
         if ok:
             break
     else:
-        raise UnsafePlanError(f"stagger: no departure offsets within {MAX_DELAY_STEPS} x {tau:g} s keep every pair "
-                              f"{safe:g} m apart")
+        raise UnsafePlanError(
+            f"stagger: no departure offsets within {MAX_DELAY_STEPS} x {tau:g} s keep every pair {safe:g} m apart"
+        )
     delays = k_of * tau
     times = np.unique(np.concatenate([np.arange(K + 1) * tau, [duration]])) if duration > 0 else np.array([0.0])
     pos = np.stack([_positions_at(starts, goals, delays, duration, np.full(n, t)) for t in times], axis=1)
-    note = (f"stagger: tau {tau:g} s (d_safe / speed), {len(pairs)} candidate pair(s) from the spatial broad phase, "
-            f"{int((k_of > 0).sum())} UAV(s) delayed, longest delay {K} tau")
+    note = (
+        f"stagger: tau {tau:g} s (d_safe / speed), {len(pairs)} candidate pair(s) from the spatial broad phase, "
+        f"{int((k_of > 0).sum())} UAV(s) delayed, longest delay {K} tau"
+    )
     return StageMotion(times, pos, np.zeros(n, dtype=np.int64), delays, "stagger", (note,))
 
 
 # ---------------------------------------------------------------- layers and offsets together
+
 
 def _hybrid_at(s, g, L, delay, dh, vz, tc, tt_end, t):
     """Positions at times t (P,) under the layer schedule with a departure delay: climb L dh at vz (then hover)
     until tc; hover until tc + delay; fly the lifted line to arrive at tt_end; descend, mirrored, by
     tt_end + tc."""
     lift = L * dh
-    z = np.where(t <= tc, np.minimum(lift, vz * t),
-                 np.where(t >= tt_end, np.minimum(lift, vz * np.maximum(0.0, tt_end + tc - t)), lift))
+    z = np.where(
+        t <= tc,
+        np.minimum(lift, vz * t),
+        np.where(t >= tt_end, np.minimum(lift, vz * np.maximum(0.0, tt_end + tc - t)), lift),
+    )
     f = np.clip((t - tc - delay) / np.maximum(tt_end - tc - delay, 1e-12), 0.0, 1.0)
     p = s + f[:, None] * (g - s)
     p[:, 2] += z
@@ -404,8 +459,21 @@ def hybrid_clearance(si, gi, Li, di, sj, gj, Lj, dj, dh, vz, tt, extra):
     because a longer climb phase only adds hovering."""
     tc = np.maximum(Li, Lj) * dh / vz
     end = tc + tt + extra
-    knots = np.stack([np.zeros_like(tc), Li * dh / vz, Lj * dh / vz, tc, tc + di, tc + dj, end,
-                      end + tc - Li * dh / vz, end + tc - Lj * dh / vz, end + tc], axis=1)
+    knots = np.stack(
+        [
+            np.zeros_like(tc),
+            Li * dh / vz,
+            Lj * dh / vz,
+            tc,
+            tc + di,
+            tc + dj,
+            end,
+            end + tc - Li * dh / vz,
+            end + tc - Lj * dh / vz,
+            end + tc,
+        ],
+        axis=1,
+    )
     knots.sort(axis=1)
     best = np.full(len(tc), np.inf)
     prev = None
@@ -439,7 +507,7 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
         L = np.full(n, -1, dtype=np.int64)
         k_of = np.zeros(n, dtype=np.int64)
         for i in order:
-            nb = nbr[ptr[i]:ptr[i + 1]]
+            nb = nbr[ptr[i] : ptr[i + 1]]
             nb = nb[L[nb] >= 0]
             m = len(nb)
             placed = False
@@ -448,10 +516,24 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
                     tests += m + 1
                     if max_pair_tests is not None and tests > max_pair_tests:
                         raise UnsafePlanError(f"layers + delays: gave up after {max_pair_tests} exact pair tests")
-                    if m == 0 or hybrid_clearance(
-                            np.broadcast_to(starts[i], (m, 3)), np.broadcast_to(goals[i], (m, 3)), np.full(m, cand_l),
-                            np.full(m, cand_k * tau), starts[nb], goals[nb], L[nb], k_of[nb] * tau, dh, vz, tt,
-                            K * tau).min() >= safe - _TOL:
+                    if (
+                        m == 0
+                        or hybrid_clearance(
+                            np.broadcast_to(starts[i], (m, 3)),
+                            np.broadcast_to(goals[i], (m, 3)),
+                            np.full(m, cand_l),
+                            np.full(m, cand_k * tau),
+                            starts[nb],
+                            goals[nb],
+                            L[nb],
+                            k_of[nb] * tau,
+                            dh,
+                            vz,
+                            tt,
+                            K * tau,
+                        ).min()
+                        >= safe - _TOL
+                    ):
                         L[i], k_of[i], placed = cand_l, cand_k, True
                         break
                 if placed:
@@ -466,10 +548,14 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
     tc = top * dh / vz
     delays = k_of * tau
     end = tc + tt + K * tau
-    times = np.unique(np.concatenate([np.arange(top + 1) * dh / vz, tc + delays, [end], end + tc - np.arange(top + 1) * dh / vz]))
+    times = np.unique(
+        np.concatenate([np.arange(top + 1) * dh / vz, tc + delays, [end], end + tc - np.arange(top + 1) * dh / vz])
+    )
     pos = np.stack([_hybrid_at(starts, goals, L, delays, dh, vz, tc, end, np.full(n, t)) for t in times], axis=1)
-    note = (f"layers + delays: {int((L > 0).sum())} UAV(s) lifted (top layer {top}), {int((k_of > 0).sum())} "
-            f"delayed (longest {K} x {tau:g} s)")
+    note = (
+        f"layers + delays: {int((L > 0).sum())} UAV(s) lifted (top layer {top}), {int((k_of > 0).sum())} "
+        f"delayed (longest {K} x {tau:g} s)"
+    )
     return StageMotion(times, pos, L, delays, "layers+stagger", (note,))
 
 
@@ -489,8 +575,12 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
         return layers(starts, goals, limits, window_s)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
-    tries = (offsets, lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS),
-             lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS), sequential)
+    tries = (
+        offsets,
+        lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS),
+        lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS),
+        sequential,
+    )
     for name, fn in zip(("offsets", "stagger", "hybrid", "sequential"), tries):
         try:
             m = fn(starts, goals, limits)
@@ -518,14 +608,16 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None)
         from .sequential import sequential
 
         m = sequential(starts, goals, limits)
-        return replace(m, notes=m.notes + ("auto: neither altitude layers nor time offsets keep every pair apart; "
-                                           "used sequential",))
+        return replace(
+            m,
+            notes=m.notes + ("auto: neither altitude layers nor time offsets keep every pair apart; used sequential",),
+        )
     best = min(found, key=lambda m: (round(length(m), 9), m.layers_used))
     other = [m for m in found if m is not best]
     kind = "" if duration_s is None else " flown"
-    why = (f"auto: chose {best.strategy} ({length(best):.2f} s{kind}, {best.layers_used} layer(s))"
-           + (f" over {other[0].strategy} ({length(other[0]):.2f} s{kind}, {other[0].layers_used} layer(s))"
-              if other else ""))
+    why = f"auto: chose {best.strategy} ({length(best):.2f} s{kind}, {best.layers_used} layer(s))" + (
+        f" over {other[0].strategy} ({length(other[0]):.2f} s{kind}, {other[0].layers_used} layer(s))" if other else ""
+    )
     return replace(best, notes=best.notes + (why,))
 
 

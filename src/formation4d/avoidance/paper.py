@@ -85,8 +85,9 @@ def paper(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     per_t, per_p = [], []
     for i in range(n):
         t = np.array([0.0, climb[i], window_start, duration - window_start, duration - climb[i], duration])
-        p = np.stack([starts[i], starts[i] + lift[i], starts[i] + lift[i], goals[i] + lift[i], goals[i] + lift[i],
-                      goals[i]])
+        p = np.stack(
+            [starts[i], starts[i] + lift[i], starts[i] + lift[i], goals[i] + lift[i], goals[i] + lift[i], goals[i]]
+        )
         per_t.append(t)
         per_p.append(p)
     times, pos = to_grid(per_t, per_p)
@@ -95,6 +96,9 @@ def paper(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
         f"{int((rising > 0).sum())} UAV(s) lifted, highest rising number {top}",
     )
     # climb, shared transit window, descent: z-only climbs keep each pair's relative path, so one phase each
-    phases = tuple(np.unique(np.searchsorted(times, [0.0, window_start, duration - window_start, duration])
-                             .clip(0, len(times) - 1)).tolist())
+    phases = tuple(
+        np.unique(
+            np.searchsorted(times, [0.0, window_start, duration - window_start, duration]).clip(0, len(times) - 1)
+        ).tolist()
+    )
     return StageMotion(times, pos, rising, np.zeros(n), "paper", notes, phases)

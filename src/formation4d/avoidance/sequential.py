@@ -59,9 +59,13 @@ def _parking(starts, n, spacing, height):
     cols = int(math.ceil(math.sqrt(n)))
     k = np.arange(n)
     centre = starts[:, :2].mean(axis=0)
-    spots = np.column_stack([centre[0] + (k % cols - (cols - 1) / 2) * spacing,
-                             centre[1] + (k // cols - (int(math.ceil(n / cols)) - 1) / 2) * spacing,
-                             np.full(n, height)])
+    spots = np.column_stack(
+        [
+            centre[0] + (k % cols - (cols - 1) / 2) * spacing,
+            centre[1] + (k // cols - (int(math.ceil(n / cols)) - 1) / 2) * spacing,
+            np.full(n, height),
+        ]
+    )
     d = ((starts[:, None, :2] - spots[None, :, :2]) ** 2).sum(axis=2)
     rows, cols_ = linear_sum_assignment(d)
     out = np.empty_like(spots)
@@ -98,8 +102,9 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
         climb_ok = (climb_vs_start | ~others_start).all(axis=1) & (climb_vs_goal | ~arrived[None, :]).all(axis=1)
         desc_ok = (desc_vs_start | ~others_start).all(axis=1) & (desc_vs_goal | ~arrived[None, :]).all(axis=1)
         # arriving must not block a climb or a descent still to come
-        no_block = ((climb_vs_goal | ~(at_start[:, None] & ~eye)).all(axis=0)
-                    & (desc_vs_goal | ~(~arrived[:, None] & ~eye)).all(axis=0))
+        no_block = (climb_vs_goal | ~(at_start[:, None] & ~eye)).all(axis=0) & (
+            desc_vs_goal | ~(~arrived[:, None] & ~eye)
+        ).all(axis=0)
         arrive_ok = desc_ok & no_block
         cand = np.flatnonzero(parked & arrive_ok)
         kind = "unpark"
@@ -117,8 +122,10 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
         if kind == "direct":  # a straight line is one leg instead of three, when it is clear of everyone hovering
             here = np.where(arrived[:, None], goals, np.where(at_start[:, None], starts, spots))
             others = np.arange(n) != i
-            if not others.any() or point_segment_distance(here[others], starts[i][None], goals[i][None]).min() \
-                    >= safe - _TOL:
+            if (
+                not others.any()
+                or point_segment_distance(here[others], starts[i][None], goals[i][None]).min() >= safe - _TOL
+            ):
                 kind = "straight"
         moves.append((i, kind))
         if kind == "park":
@@ -146,7 +153,10 @@ def sequential(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMo
     positions = np.stack(frames, axis=1)
     n_park = sum(1 for _, k in moves if k == "park")
     n_line = sum(1 for _, k in moves if k == "straight")
-    note = (f"sequential: one UAV at a time, {n_line} in a clear straight line, {n - n_park - n_line} through a "
-            f"corridor at {hc:g} m, {n_park} via a parking spot at {hp:g} m (safe by construction, verified)")
-    return StageMotion(np.asarray(times), positions, np.zeros(n, dtype=np.int64), np.zeros(n), "sequential",
-                       (note,), None)
+    note = (
+        f"sequential: one UAV at a time, {n_line} in a clear straight line, {n - n_park - n_line} through a "
+        f"corridor at {hc:g} m, {n_park} via a parking spot at {hp:g} m (safe by construction, verified)"
+    )
+    return StageMotion(
+        np.asarray(times), positions, np.zeros(n, dtype=np.int64), np.zeros(n), "sequential", (note,), None
+    )

@@ -18,9 +18,23 @@ from ..scenario import load_scenario, parse_spares
 from ..settings import setting_fields
 from ..timelaw import PROFILES
 
-__all__ = ["Parser", "positive_number", "whole_number", "parse_origin", "add_limits", "add_planner",
-           "add_outputs", "add_inputs", "add_setting", "bounded", "finite_number", "CHOICES", "LIMIT_FLAGS",
-           "resolve_settings", "load_inputs"]
+__all__ = [
+    "Parser",
+    "positive_number",
+    "whole_number",
+    "parse_origin",
+    "add_limits",
+    "add_planner",
+    "add_outputs",
+    "add_inputs",
+    "add_setting",
+    "bounded",
+    "finite_number",
+    "CHOICES",
+    "LIMIT_FLAGS",
+    "resolve_settings",
+    "load_inputs",
+]
 
 
 class Parser(argparse.ArgumentParser):
@@ -60,13 +74,18 @@ def utc_time_of_day(text: str) -> float:
 
 
 def add_start_time(p):
-    p.add_argument("--start-time", type=utc_time_of_day, metavar="HH:MM:SS",
-                   help="UTC time of day the show starts (ArduPilot missions wait for it and resynchronise at every "
-                        "formation on the GPS clock; PX4 has no time-of-day wait)")
+    p.add_argument(
+        "--start-time",
+        type=utc_time_of_day,
+        metavar="HH:MM:SS",
+        help="UTC time of day the show starts (ArduPilot missions wait for it and resynchronise at every "
+        "formation on the GPS clock; PX4 has no time-of-day wait)",
+    )
 
 
 def _finite(what: str):
     """argparse type: a finite number (any sign); ``what`` words the messages ("seconds", "a number")."""
+
     def parse(text: str) -> float:
         try:
             v = float(text)
@@ -114,8 +133,10 @@ def bounded(name: str, inf_ok: bool = False):
         if lo > 0 and not v > 0:
             raise argparse.ArgumentTypeError(f"expected a positive number{' or inf' if inf_ok else ''}, got {text!r}")
         if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"expected a number from {lo:g} to {hi:g} (the documented bound"
-                                             f"{'; or inf' if inf_ok else ''}), got {text!r}")
+            raise argparse.ArgumentTypeError(
+                f"expected a number from {lo:g} to {hi:g} (the documented bound"
+                f"{'; or inf' if inf_ok else ''}), got {text!r}"
+            )
         return v
 
     return parse
@@ -125,8 +146,15 @@ CHOICES = {"method": sorted(METHODS), "strategy": tuple(STRATEGIES), "cost": COS
 """The names a planner choice may take: its registry's keys (the settings define the choice, the registries the
 names)."""
 
-LIMIT_FLAGS = ("safe_distance_m", "speed_mps", "climb_speed_mps", "accel_mps2", "climb_accel_mps2",
-               "vertical_safe_distance_m", "jerk_mps3")
+LIMIT_FLAGS = (
+    "safe_distance_m",
+    "speed_mps",
+    "climb_speed_mps",
+    "accel_mps2",
+    "climb_accel_mps2",
+    "vertical_safe_distance_m",
+    "jerk_mps3",
+)
 """The settings ``verify`` checks (and ``compare-methods`` takes): the limits a motion is held to."""
 
 
@@ -155,13 +183,16 @@ def add_setting(p, name: str, checking: bool = False, required: bool = False, he
         kw["metavar"] = meta["metavar"]
     value = None if f.default is MISSING else f.default
     text = help or meta["help"]
-    kw["help"] = text.format(default="not checked unless given" if checking else f"default {_default_text(value)}",
-                             value=_default_text(value))
+    kw["help"] = text.format(
+        default="not checked unless given" if checking else f"default {_default_text(value)}",
+        value=_default_text(value),
+    )
     p.add_argument(meta["flag"], **kw)
 
 
 def whole_number(minimum: int, what: str):
     """argparse type: a whole number >= ``minimum``; ``what`` words the message."""
+
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -184,8 +215,9 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     if len(vals) not in (2, 3) or not all(np.isfinite(vals)):
         raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] in degrees (and metres), got {text!r}")
     if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
-        raise argparse.ArgumentTypeError(f"latitude must be within [-90, 90] and longitude within [-180, 180], "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"latitude must be within [-90, 90] and longitude within [-180, 180], got {text!r}"
+        )
     return (vals[0], vals[1], vals[2] if len(vals) == 3 else 0.0)
 
 
@@ -194,9 +226,18 @@ def add_limits(p, required_safe=False, checking=False):
     defaults applied."""
     for name in LIMIT_FLAGS:
         if name == "safe_distance_m":
-            add_setting(p, name, required=required_safe, help="safe distance between UAVs, metres (" + (
-                "required" if required_safe else "required for formation CSV inputs; a scenario .toml may set "
-                "[limits] safe_distance_m") + ")")
+            add_setting(
+                p,
+                name,
+                required=required_safe,
+                help="safe distance between UAVs, metres ("
+                + (
+                    "required"
+                    if required_safe
+                    else "required for formation CSV inputs; a scenario .toml may set [limits] safe_distance_m"
+                )
+                + ")",
+            )
         else:
             add_setting(p, name, checking=checking)
 
@@ -211,28 +252,44 @@ def add_planner(p):
 
 def add_inputs(p):
     """The positional inputs of the planning commands."""
-    p.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml",
-                   help="either two or more formation CSVs (header x,y,z, metres, local east-north-up; the first is "
-                        "the start, its row k is UAV k; each further file is the next formation; needs "
-                        "--safe-distance) or one scenario .toml (formations by shape or CSV, limits, planner)")
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="F.csv|SCENARIO.toml",
+        help="either two or more formation CSVs (header x,y,z, metres, local east-north-up; the first is "
+        "the start, its row k is UAV k; each further file is the next formation; needs "
+        "--safe-distance) or one scenario .toml (formations by shape or CSV, limits, planner)",
+    )
 
 
 def add_outputs(p, figures_default: bool, out_default: str | None = None):
-    p.add_argument("--out", required=out_default is None, default=out_default, metavar="DIR",
-                   help="output folder" + (f" (default {out_default})" if out_default else "")
-                        + "; formation4d replaces only what it wrote there before (its manifest)")
-    p.add_argument("--keep-unsafe", action="store_true",
-                   help="if the plan fails verification, still write it as DIR/trajectories.unsafe.csv for inspection")
+    p.add_argument(
+        "--out",
+        required=out_default is None,
+        default=out_default,
+        metavar="DIR",
+        help="output folder"
+        + (f" (default {out_default})" if out_default else "")
+        + "; formation4d replaces only what it wrote there before (its manifest)",
+    )
+    p.add_argument(
+        "--keep-unsafe",
+        action="store_true",
+        help="if the plan fails verification, still write it as DIR/trajectories.unsafe.csv for inspection",
+    )
     if figures_default:
         p.add_argument("--no-figures", dest="figures", action="store_false", help="skip figures and view.html")
     else:
         p.add_argument("--figures", action="store_true", help="also write DIR/figures/*.png and DIR/view.html")
-    p.add_argument("--export", metavar="FORMATS",
-                   help="also export (plan,wpl,kml,skybrush,csv,crazyswarm or all) into DIR/export")
-    p.add_argument("--origin", type=parse_origin, metavar="LAT,LON[,ALT]",
-                   help="geodetic origin of the local frame for --export")
-    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
-                   help="autopilot for .plan/.waypoints (default px4)")
+    p.add_argument(
+        "--export", metavar="FORMATS", help="also export (plan,wpl,kml,skybrush,csv,crazyswarm or all) into DIR/export"
+    )
+    p.add_argument(
+        "--origin", type=parse_origin, metavar="LAT,LON[,ALT]", help="geodetic origin of the local frame for --export"
+    )
+    p.add_argument(
+        "--firmware", choices=("px4", "ardupilot"), default="px4", help="autopilot for .plan/.waypoints (default px4)"
+    )
     add_start_time(p)
 
 

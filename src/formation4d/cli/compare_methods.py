@@ -14,8 +14,9 @@ __all__ = ["add_parser", "cmd_compare_methods", "method_table"]
 
 
 def add_parser(subparsers):
-    c = subparsers.add_parser("compare-methods",
-                              help="compare paper, layers and stagger on the same inputs (table + CSV)")
+    c = subparsers.add_parser(
+        "compare-methods", help="compare paper, layers and stagger on the same inputs (table + CSV)"
+    )
     c.add_argument("inputs", nargs="+", metavar="F.csv|SCENARIO.toml")
     add_limits(c)
     add_setting(c, "cost")
@@ -27,16 +28,39 @@ def add_parser(subparsers):
 
 def method_table(rows, fmt="text") -> str:
     """The compare-methods table as aligned text or Markdown."""
-    head = ["stage", "method", "safe", "layers", "max rising", "extra dist (m)", "duration (s)", "bound (s)",
-            "x bound", "min sep (m)", "plan time (ms)"]
+    head = [
+        "stage",
+        "method",
+        "safe",
+        "layers",
+        "max rising",
+        "extra dist (m)",
+        "duration (s)",
+        "bound (s)",
+        "x bound",
+        "min sep (m)",
+        "plan time (ms)",
+    ]
     body = []
     for r in rows:
         if not r.planned:
             body.append([str(r.stage), r.method, "no plan", "-", "-", "-", "-", f"{r.bound_s:.2f}", "-", "-", "-"])
             continue
-        body.append([str(r.stage), r.method, "yes" if r.safe else "NO", str(r.layers_used), str(r.max_rising),
-                     f"{r.extra_distance_m:.1f}", f"{r.duration_s:.2f}", f"{r.bound_s:.2f}",
-                     f"{r.makespan_over_bound:.2f}", f"{r.min_separation_m:.3f}", f"{r.planning_time_s * 1000:.1f}"])
+        body.append(
+            [
+                str(r.stage),
+                r.method,
+                "yes" if r.safe else "NO",
+                str(r.layers_used),
+                str(r.max_rising),
+                f"{r.extra_distance_m:.1f}",
+                f"{r.duration_s:.2f}",
+                f"{r.bound_s:.2f}",
+                f"{r.makespan_over_bound:.2f}",
+                f"{r.min_separation_m:.3f}",
+                f"{r.planning_time_s * 1000:.1f}",
+            ]
+        )
     if fmt == "md":
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(b) + " |" for b in body]
@@ -58,6 +82,7 @@ def cmd_compare_methods(args) -> int:
     writer.writerow(fields)
     for r in rows:
         writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in (getattr(r, f) for f in fields)])
-    write_outputs(Path(args.out), {"method_comparison.csv": buf.getvalue(),
-                                   "method_comparison.md": method_table(rows, "md")})
+    write_outputs(
+        Path(args.out), {"method_comparison.csv": buf.getvalue(), "method_comparison.md": method_table(rows, "md")}
+    )
     return 0

@@ -10,8 +10,17 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import UnsafePlanError, require_modules
-from ..files import (PLAN_OUTPUTS, check_out_dir, plan_json, segments_csv, time_law, trajectories_csv, uav_label,
-                     waypoint_table_csv, write_outputs)
+from ..files import (
+    PLAN_OUTPUTS,
+    check_out_dir,
+    plan_json,
+    segments_csv,
+    time_law,
+    trajectories_csv,
+    uav_label,
+    waypoint_table_csv,
+    write_outputs,
+)
 from ..formations import check_formation
 from ..plan import plan
 from ..scenario import formation_holds
@@ -24,9 +33,12 @@ __all__ = ["add_parser", "cmd_plan", "run_plan", "plan_files"]
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("plan", help="plan from formation CSVs (F0 = start, row k = UAV k) or one scenario .toml",
-                              description="Plan, verify and write a plan folder. Inputs: two or more formation CSVs "
-                                          "(then --safe-distance is required) or one scenario .toml.")
+    p = subparsers.add_parser(
+        "plan",
+        help="plan from formation CSVs (F0 = start, row k = UAV k) or one scenario .toml",
+        description="Plan, verify and write a plan folder. Inputs: two or more formation CSVs "
+        "(then --safe-distance is required) or one scenario .toml.",
+    )
     add_inputs(p)
     add_planner(p)
     add_outputs(p, figures_default=False)
@@ -54,8 +66,11 @@ def _writers(args, origin):
 
         missing = [m for m in ("matplotlib", "plotly") if importlib.util.find_spec(m) is None]
         if missing and getattr(args, "figures_optional", False):  # demo: plan and write anyway, say so
-            print(f"note: figures skipped ({' and '.join(missing)} not installed); for figures and view.html: "
-                  "pip install 'formation4d[plot]', then formation4d plot DIR", file=sys.stderr)
+            print(
+                f"note: figures skipped ({' and '.join(missing)} not installed); for figures and view.html: "
+                "pip install 'formation4d[plot]', then formation4d plot DIR",
+                file=sys.stderr,
+            )
         else:
             from ..plotting import require_plot_libraries, write_figures  # the edge: only when asked
 
@@ -72,8 +87,13 @@ def _writers(args, origin):
             print("note: " + default_origin_note(DEFAULT_ORIGIN))
 
         def export_into(d):  # d is the new generation being written: the exports go straight into it
-            files = build_exports(d, origin=origin, formats=formats, firmware=args.firmware,
-                                  start_time_s=getattr(args, "start_time", None))
+            files = build_exports(
+                d,
+                origin=origin,
+                formats=formats,
+                firmware=args.firmware,
+                start_time_s=getattr(args, "start_time", None),
+            )
             for rel, content in files.items():
                 if rel.endswith("/missions.json"):  # what the firmware will do that the plan does not say
                     for w in json.loads(content).get("warnings", []):
@@ -93,25 +113,37 @@ def _print_stage_table(pl, names):
         how = pl.method if pl.method != "layers" else f"layers: {pl.strategy or 'altitude'}"
         used = "" if s.motion.strategy in (pl.method, pl.strategy or "altitude") else f", used {s.motion.strategy}"
         print(f"stage {s.index}: {names[s.index - 1]} -> {names[s.index]}  [{how}{used}]")
-        print(f"  assignment ({a.cost} cost{'' if a.optimal else f', within {a.gap:.2%} of optimum'}):"
-              f" total distance {a.total_distance_m:.4f} m")
+        print(
+            f"  assignment ({a.cost} cost{'' if a.optimal else f', within {a.gap:.2%} of optimum'}):"
+            f" total distance {a.total_distance_m:.4f} m"
+        )
         if n <= 20 and a.matrix.shape[1] <= 20:
             print("  assignment matrix (rows UAVs, columns slots):")
             print("    " + " ".join(f"{j + 1:>2}" for j in range(a.matrix.shape[1])))
             for i, row in enumerate(a.matrix):
                 print(f"  {i + 1:>2} " + " ".join(f"{v:>2}" for v in row))
             print("  rising numbers: " + " ".join(f"{i + 1}:{r}" for i, r in enumerate(s.rising)))
-        bound = "" if s.bound is None or s.bound.bound_s <= 0 else (
-            f" (lower bound {s.bound.bound_s:.2f} s{'' if s.bound.exact else ', relaxed'}: "
-            f"{s.duration_s / s.bound.bound_s:.2f}x)")
+        bound = (
+            ""
+            if s.bound is None or s.bound.bound_s <= 0
+            else (
+                f" (lower bound {s.bound.bound_s:.2f} s{'' if s.bound.exact else ', relaxed'}: "
+                f"{s.duration_s / s.bound.bound_s:.2f}x)"
+            )
+        )
         if len(a.spares) or len(a.empty_slots):
-            print(f"  spares: {', '.join(str(u + 1) for u in a.spares) or 'none'}; empty slots: "
-                  f"{', '.join(str(j + 1) for j in a.empty_slots) or 'none'}")
-        print(f"  layers used {s.layers_used}, highest rising number {int(s.rising.max())}, "
-              f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s{bound}"
-              + (f", held {s.hold_s:g} s" if s.hold_s else ""))
-        print(f"  planning time {s.planning_time_s * 1000:.1f} ms (assignment {s.assignment_time_s * 1000:.1f} ms,"
-              f" avoidance {s.avoidance_time_s * 1000:.1f} ms)")
+            print(
+                f"  spares: {', '.join(str(u + 1) for u in a.spares) or 'none'}; empty slots: "
+                f"{', '.join(str(j + 1) for j in a.empty_slots) or 'none'}"
+            )
+        print(
+            f"  layers used {s.layers_used}, highest rising number {int(s.rising.max())}, "
+            f"{s.start_time_s:.2f} s -> {s.end_time_s:.2f} s{bound}" + (f", held {s.hold_s:g} s" if s.hold_s else "")
+        )
+        print(
+            f"  planning time {s.planning_time_s * 1000:.1f} ms (assignment {s.assignment_time_s * 1000:.1f} ms,"
+            f" avoidance {s.avoidance_time_s * 1000:.1f} ms)"
+        )
 
 
 def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
@@ -135,16 +167,23 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
 
         if {"plan", "wpl"} & set(parse_formats(args.export)):  # missions fly the mission profile: verify that
             s = replace(s, planner=replace(s.planner, profile="mission"))
-            print("note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
-                  "the limits, then waits), the motion the missions make the vehicles fly")
+            print(
+                "note: waypoint missions are exported, so the plan uses --profile mission (each UAV flies its leg at "
+                "the limits, then waits), the motion the missions make the vehicles fly"
+            )
     t0 = time.perf_counter()
     progress = ProgressPrinter() if n >= 1000 else None
     try:
         pl = plan(forms, s.limits, s.margins, s.show, s.planner, names=names, progress=progress)
     except UnsafePlanError as exc:
         if args.keep_unsafe and exc.plan is not None:
-            write_outputs(out, {"trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),
-                                "plan.unsafe.json": plan_json(exc.plan, scenario_name, names)})
+            write_outputs(
+                out,
+                {
+                    "trajectories.unsafe.csv": trajectories_csv(exc.plan.waypoints),
+                    "plan.unsafe.json": plan_json(exc.plan, scenario_name, names),
+                },
+            )
             print(f"unsafe plan kept for inspection: {out / 'trajectories.unsafe.csv'}", file=sys.stderr)
         raise
     finally:
@@ -160,8 +199,10 @@ def run_plan(args, forms, names, settings, scenario_name, origin) -> int:
         print("margin cost: " + cost[2])
     for note in pl.notes:
         print("note: " + note)
-    print(f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "
-          f"{elapsed:.3f} s; wrote {len(written)} files to {out}")
+    print(
+        f"planned and verified {n} UAVs, {len(pl.stages)} stage(s), {pl.duration_s:.2f} s of flight in "
+        f"{elapsed:.3f} s; wrote {len(written)} files to {out}"
+    )
     return 0
 
 

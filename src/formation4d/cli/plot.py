@@ -32,6 +32,8 @@ def cmd_plot(args) -> int:
     load_plan_dir(src)  # bad input fails here, before any file is written
     t0 = time.perf_counter()
     written = write_outputs(plan_dir, {}, [lambda tmp: write_figures(src, out_dir=tmp)], expect=gen)
-    print(f"wrote {len(written)} files to {plan_dir} in {time.perf_counter() - t0:.2f} s: "
-          + ", ".join(str(p.relative_to(plan_dir)) for p in written))
+    print(
+        f"wrote {len(written)} files to {plan_dir} in {time.perf_counter() - t0:.2f} s: "
+        + ", ".join(str(p.relative_to(plan_dir)) for p in written)
+    )
     return 0

@@ -28,8 +28,7 @@ class ProgressPrinter:
                     tqdm = None
                 if tqdm is not None:
                     where = f"stage {event.stage}/{event.stages}" if event.stage else "plan"
-                    self._bar = tqdm(total=event.total, desc=f"{where}: {event.step}", file=self.stream,
-                                     leave=False)
+                    self._bar = tqdm(total=event.total, desc=f"{where}: {event.step}", file=self.stream, leave=False)
             if self._bar is None:
                 print(str(event), file=self.stream, flush=True)
         if self._bar is not None:

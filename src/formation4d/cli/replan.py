@@ -30,16 +30,27 @@ def _uav_list(text: str) -> list[int]:
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("replan", help="re-plan a plan folder around drones lost at a formation: unchanged up "
-                                             "to it, then the lost UAVs land and the rest fly on")
+    p = subparsers.add_parser(
+        "replan",
+        help="re-plan a plan folder around drones lost at a formation: unchanged up "
+        "to it, then the lost UAVs land and the rest fly on",
+    )
     p.add_argument("dir", metavar="DIR", help="a folder written by formation4d plan or demo")
     p.add_argument("--lost", type=_uav_list, required=True, metavar="3,17", help="the lost UAVs (1-based)")
     when = p.add_mutually_exclusive_group(required=True)
-    when.add_argument("--at-formation", type=whole_number(0, "a formation number >= 0"), metavar="K",
-                      help="the formation at which they are lost (0 = before the first transition)")
-    when.add_argument("--at-time", type=seconds, metavar="T",
-                      help="the instant (seconds of DIR's mission clock) at which they are lost, mid-transition or "
-                           "in a hold: every UAV brakes to rest along its path, the lost ones then land below")
+    when.add_argument(
+        "--at-formation",
+        type=whole_number(0, "a formation number >= 0"),
+        metavar="K",
+        help="the formation at which they are lost (0 = before the first transition)",
+    )
+    when.add_argument(
+        "--at-time",
+        type=seconds,
+        metavar="T",
+        help="the instant (seconds of DIR's mission clock) at which they are lost, mid-transition or "
+        "in a hold: every UAV brakes to rest along its path, the lost ones then land below",
+    )
     p.add_argument("--out", required=True, metavar="NEW", help="the new plan folder")
     p.set_defaults(func=cmd_replan)
     return p
@@ -54,14 +65,22 @@ def cmd_replan(args) -> int:
         what = f"at formation {k} (t = {r.kept_until_s:.2f} s)"
     else:
         b = r.braking
-        stop = "" if b is None or b.trajectory is None else (
-            f", braked to rest by {b.end_s:.2f} s ({'one shared law' if b.shared else 'each UAV at its limits'})")
-        what = (f"at t = {args.at_time:g} s ({'in stage' if r.lost_in == 'stage' else 'in the hold of formation'} {k}"
-                f"{stop})")
+        stop = (
+            ""
+            if b is None or b.trajectory is None
+            else (f", braked to rest by {b.end_s:.2f} s ({'one shared law' if b.shared else 'each UAV at its limits'})")
+        )
+        what = (
+            f"at t = {args.at_time:g} s ({'in stage' if r.lost_in == 'stage' else 'in the hold of formation'} {k}"
+            f"{stop})"
+        )
     origin = read_plan_json(d / "plan.json").get("origin")  # the recorded origin stays with the folder
     written = write_outputs(out, plan_files(pl, r.scenario_name, r.names, origin), remove=PLAN_OUTPUTS)
     print(pl.report.summary())
-    print(f"re-planned {pl.n_uavs} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost {what}: "
-          f"unchanged before it (within {r.deviation_m:.1e} m); {pl.duration_s:.2f} s of flight, planned and verified "
-          f"in {r.planning_time_s:.3f} s; wrote {len(written)} files to {out}", file=sys.stdout)
+    print(
+        f"re-planned {pl.n_uavs} UAVs with UAV(s) {', '.join(map(str, args.lost))} lost {what}: "
+        f"unchanged before it (within {r.deviation_m:.1e} m); {pl.duration_s:.2f} s of flight, planned and verified "
+        f"in {r.planning_time_s:.3f} s; wrote {len(written)} files to {out}",
+        file=sys.stdout,
+    )
     return 0

@@ -21,27 +21,51 @@ __all__ = ["add_parser", "cmd_simulate"]
 
 
 def add_parser(subparsers):
-    p = subparsers.add_parser("simulate", help="replay the exported missions through a documented PX4 / ArduPilot "
-                                               "multicopter model (Monte Carlo) and report separation and lateness")
-    p.add_argument("dir", metavar="DIR",
-                   help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)")
-    p.add_argument("--firmware", choices=FIRMWARES, default=None,
-                   help="the firmware whose exported missions to replay (default: the one exported; required when "
-                        "missions for both were exported)")
-    p.add_argument("--dynamics", metavar="VEHICLES",
-                   help="instead, fly the plan's exact trajectories (segments.csv) through multicopter dynamics with "
-                        "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, sih) for every "
-                        "UAV, NAME:UAVS entries for a mixed fleet (quad,crazyflie:11-20 or quad:1-5/11-15,sih:6-10/"
-                        "16-20), or a CSV file with header uav,vehicle")
-    p.add_argument("--fly-all", action="store_true",
-                   help="with --dynamics: fly every UAV, not only those of the pairs that can come near the safe "
-                        "distance")
-    p.add_argument("--runs", type=whole_number(1, "a whole number of runs >= 1"), default=20,
-                   help="Monte Carlo runs (default 20)")
-    p.add_argument("--start-jitter-s", type=non_negative, default=0.5, metavar="J",
-                   help="each UAV starts its mission at an offset uniform in [0, J] s (default 0.5)")
-    p.add_argument("--position-error-m", type=non_negative, default=0.0, metavar="E",
-                   help="a slowly varying position error of at most E m per UAV (default 0)")
+    p = subparsers.add_parser(
+        "simulate",
+        help="replay the exported missions through a documented PX4 / ArduPilot "
+        "multicopter model (Monte Carlo) and report separation and lateness",
+    )
+    p.add_argument(
+        "dir", metavar="DIR", help="a plan folder with exported missions (formation4d export DIR --format plan,wpl)"
+    )
+    p.add_argument(
+        "--firmware",
+        choices=FIRMWARES,
+        default=None,
+        help="the firmware whose exported missions to replay (default: the one exported; required when "
+        "missions for both were exported)",
+    )
+    p.add_argument(
+        "--dynamics",
+        metavar="VEHICLES",
+        help="instead, fly the plan's exact trajectories (segments.csv) through multicopter dynamics with "
+        "an SE3 controller (rotorpy): a vehicle (quad, crazyflie, sih) for every "
+        "UAV, NAME:UAVS entries for a mixed fleet (quad,crazyflie:11-20 or quad:1-5/11-15,sih:6-10/"
+        "16-20), or a CSV file with header uav,vehicle",
+    )
+    p.add_argument(
+        "--fly-all",
+        action="store_true",
+        help="with --dynamics: fly every UAV, not only those of the pairs that can come near the safe distance",
+    )
+    p.add_argument(
+        "--runs", type=whole_number(1, "a whole number of runs >= 1"), default=20, help="Monte Carlo runs (default 20)"
+    )
+    p.add_argument(
+        "--start-jitter-s",
+        type=non_negative,
+        default=0.5,
+        metavar="J",
+        help="each UAV starts its mission at an offset uniform in [0, J] s (default 0.5)",
+    )
+    p.add_argument(
+        "--position-error-m",
+        type=non_negative,
+        default=0.0,
+        metavar="E",
+        help="a slowly varying position error of at most E m per UAV (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.set_defaults(func=cmd_simulate)
     return p
@@ -54,8 +78,10 @@ def _figure(sim, path: Path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 4))
-    for run, (label, colour) in ((sim.median_run, ("median run", "tab:blue")),
-                                 (sim.worst_run, ("worst run", "tab:red"))):
+    for run, (label, colour) in (
+        (sim.median_run, ("median run", "tab:blue")),
+        (sim.worst_run, ("worst run", "tab:red")),
+    ):
         t, d = sim.curves[run]
         ax.plot(t, d, color=colour, lw=1.2, label=f"{label} ({run}): min {d.min():.2f} m")
     ax.axhline(sim.safe_distance_m, color="red", ls="--", lw=1, label=f"safe distance {sim.safe_distance_m:g} m")
@@ -106,9 +132,15 @@ def cmd_simulate(args) -> int:
         except ImportError:
             bar = None
     try:
-        sim = simulate(d, args.firmware, runs=args.runs, start_jitter_s=args.start_jitter_s,
-                       position_error_m=args.position_error_m, seed=args.seed,
-                       progress=bar.update if bar is not None else None)
+        sim = simulate(
+            d,
+            args.firmware,
+            runs=args.runs,
+            start_jitter_s=args.start_jitter_s,
+            position_error_m=args.position_error_m,
+            seed=args.seed,
+            progress=bar.update if bar is not None else None,
+        )
     finally:
         if bar is not None:
             bar.close()
@@ -119,17 +151,27 @@ def cmd_simulate(args) -> int:
         w.writerow([r.run, f"{r.min_separation_m:.4f}", r.uav_a, r.uav_b, f"{r.t_s:.3f}", f"{r.max_lateness_s:.3f}"])
     mins = np.array([r.min_separation_m for r in sim.runs])
     med, worst = sim.runs[sim.median_run], sim.runs[sim.worst_run]
-    print(f"{len(sim.runs)} runs of the {args.firmware} missions (start jitter up to {args.start_jitter_s:g} s, "
-          f"position error up to {args.position_error_m:g} m, seed {args.seed})")
-    print(f"median min separation {med.min_separation_m:.3f} m (run {med.run}: UAV {med.uav_a} and UAV {med.uav_b} "
-          f"at t = {med.t_s:.2f} s)")
-    print(f"worst  min separation {worst.min_separation_m:.3f} m (run {worst.run}: UAV {worst.uav_a} and UAV "
-          f"{worst.uav_b} at t = {worst.t_s:.2f} s)")
-    print(f"runs below the safe distance {sim.safe_distance_m:g} m: {int((mins < sim.safe_distance_m - 1e-6).sum())} "
-          f"of {len(mins)} ({sim.below_safe_share:.0%})")
+    print(
+        f"{len(sim.runs)} runs of the {args.firmware} missions (start jitter up to {args.start_jitter_s:g} s, "
+        f"position error up to {args.position_error_m:g} m, seed {args.seed})"
+    )
+    print(
+        f"median min separation {med.min_separation_m:.3f} m (run {med.run}: UAV {med.uav_a} and UAV {med.uav_b} "
+        f"at t = {med.t_s:.2f} s)"
+    )
+    print(
+        f"worst  min separation {worst.min_separation_m:.3f} m (run {worst.run}: UAV {worst.uav_a} and UAV "
+        f"{worst.uav_b} at t = {worst.t_s:.2f} s)"
+    )
+    print(
+        f"runs below the safe distance {sim.safe_distance_m:g} m: {int((mins < sim.safe_distance_m - 1e-6).sum())} "
+        f"of {len(mins)} ({sim.below_safe_share:.0%})"
+    )
     if sim.missed_gates:
-        print(f"WARNING: {sim.missed_gates} UTC gate(s) reached after their time over all runs: ArduPilot would wait "
-              "for that time of day tomorrow")
+        print(
+            f"WARNING: {sim.missed_gates} UTC gate(s) reached after their time over all runs: ArduPilot would wait "
+            "for that time of day tomorrow"
+        )
     late = np.array([r.lateness_s for r in sim.runs]) if sim.runs and sim.runs[0].lateness_s else np.zeros((0, 0))
     for k in range(late.shape[1] if late.ndim == 2 else 0):
         print(f"formation {k + 1}: lateness median {np.median(late[:, k]):+.2f} s, worst {late[:, k].max():+.2f} s")

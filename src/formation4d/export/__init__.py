@@ -45,9 +45,24 @@ from .skybrush import skybrush_zip_bytes
 from .source import load_motion, rest_points, show_samples
 from .wpl import wpl_text
 
-__all__ = ["FORMATS", "EXTRA_FORMATS", "MISSION_FORMATS", "FIRMWARES", "Origin", "DEFAULT_ORIGIN", "as_origin",
-           "enu_to_geodetic", "geodetic_to_enu", "parse_formats", "resolve_origin", "default_origin_note",
-           "mission_dir", "export_update", "build_exports", "write_exports"]
+__all__ = [
+    "FORMATS",
+    "EXTRA_FORMATS",
+    "MISSION_FORMATS",
+    "FIRMWARES",
+    "Origin",
+    "DEFAULT_ORIGIN",
+    "as_origin",
+    "enu_to_geodetic",
+    "geodetic_to_enu",
+    "parse_formats",
+    "resolve_origin",
+    "default_origin_note",
+    "mission_dir",
+    "export_update",
+    "build_exports",
+    "write_exports",
+]
 
 FORMATS = ("plan", "wpl", "kml", "skybrush", "csv")
 """What ``all`` exports."""
@@ -64,8 +79,10 @@ def mission_dir(firmware: str) -> str:
 
 def default_origin_note(org: Origin) -> str:
     """The line that says the default origin is used."""
-    return (f"no --origin given or recorded in plan.json: the plan is placed at {org.lat_deg:g},{org.lon_deg:g},"
-            f"{org.alt_m:g} (PX4's simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field")
+    return (
+        f"no --origin given or recorded in plan.json: the plan is placed at {org.lat_deg:g},{org.lon_deg:g},"
+        f"{org.alt_m:g} (PX4's simulator home, Zurich); give --origin LAT,LON[,ALT] for the flying field"
+    )
 
 
 def resolve_origin(plan_dir, origin=None) -> tuple:
@@ -118,7 +135,7 @@ def _leg_peaks(traj, rest, samples: int = 64):
             continue
         u = np.linspace(0.0, 1.0, samples)
         ts = (t[:-1, None] + u[None, :] * np.diff(t)[:, None]).reshape(-1)
-        one = Trajectory(traj.times_s, traj.coeffs[i:i + 1])  # this UAV only, not the whole fleet per UAV
+        one = Trajectory(traj.times_s, traj.coeffs[i : i + 1])  # this UAV only, not the whole fleet per UAV
         v = one.derivative_at(np.minimum(ts, traj.times_s[-1] - 1e-12), 1)[0].reshape(len(t) - 1, samples, 3)
         out.append(np.column_stack([np.linalg.norm(v[..., :2], axis=2).max(axis=1), np.abs(v[..., 2]).max(axis=1)]))
     return out
@@ -129,8 +146,12 @@ def _params_text(fw) -> str:
     Value Type``, the type a MAV_PARAM_TYPE: 9 = REAL32, 6 = INT32, 2 = INT8, as the firmware declares the
     parameter -- QGroundControl skips a line of another type) setting the firmware's limits to the plan's and its
     yaw behaviour to a constant heading (:attr:`formation4d.missions.facts.Firmware.yaw_params`)."""
-    lines = [f"# formation4d: {fw.firmware} limits and heading behaviour for this plan (load in QGroundControl or "
-             "Mission Planner: Parameters > Load from file)", "#", "# Vehicle-Id Component-Id Name Value Type"]
+    lines = [
+        f"# formation4d: {fw.firmware} limits and heading behaviour for this plan (load in QGroundControl or "
+        "Mission Planner: Parameters > Load from file)",
+        "#",
+        "# Vehicle-Id Component-Id Name Value Type",
+    ]
     for name, value in fw.params:
         kind = param_type(name)
         text = f"{int(value)}" if kind != 9 else f"{value:.6f}"
@@ -157,8 +178,13 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
     t_end = max(float(t[-1]) for t, _ in wps)
     speed = scenario.get("speed_mps")
     if not speed:
-        speed = max((float(np.max(np.hypot(*np.diff(p[:, :2], axis=0).T) / np.diff(t))) for t, p in wps
-                     if len(t) > 1), default=5.0) or 5.0
+        speed = (
+            max(
+                (float(np.max(np.hypot(*np.diff(p[:, :2], axis=0).T) / np.diff(t))) for t, p in wps if len(t) > 1),
+                default=5.0,
+            )
+            or 5.0
+        )
     geo = [(t,) + enu_to_geodetic(p, org) for t, p in wps]
     out = {}
     md = mission_dir(firmware)
@@ -177,19 +203,29 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             if fw.params:
                 out[f"{md}/{firmware}.params"] = _params_text(fw)
             meta_doc = {
-                "firmware": firmware, "start_time_utc_s": start_time_s,
-                "formation_times_s": [f - t_start for f in forms], "formation_departures_s": gates.tolist(),
-                "params": dict(fw.params), "profile": scenario.get("profile"),
+                "firmware": firmware,
+                "start_time_utc_s": start_time_s,
+                "formation_times_s": [f - t_start for f in forms],
+                "formation_departures_s": gates.tolist(),
+                "params": dict(fw.params),
+                "profile": scenario.get("profile"),
                 "origin": [org.lat_deg, org.lon_deg, org.alt_m],
                 "note": "mission time 0 = every UAV at its first waypoint (after take-off); with start_time_utc_s "
-                        "the missions wait for that UTC time of day",
+                "the missions wait for that UTC time of day",
             }
         elif start_time_s is not None:
-            raise InputError(f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only "
-                             "trajectories.csv")
+            raise InputError(
+                f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only trajectories.csv"
+            )
         if smooth:
-            check_flown(rest, peaks, fw, timing, scenario,
-                        [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])))
+            check_flown(
+                rest,
+                peaks,
+                fw,
+                timing,
+                scenario,
+                [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])),
+            )
         missions, labels, names = [], [], []
         for i in range(n):
             if smooth:
@@ -203,17 +239,30 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 out[f"{md}/wpl/uav_{k}.waypoints"] = wpl_text(m)
             missions.append(m)
             labels.append(k)
-            names.append((f"qgc/uav_{k}.plan" if "plan" in formats else "",
-                          f"wpl/uav_{k}.waypoints" if "wpl" in formats else ""))
+            names.append(
+                (f"qgc/uav_{k}.plan" if "plan" in formats else "", f"wpl/uav_{k}.waypoints" if "wpl" in formats else "")
+            )
         fwp = fw if smooth else firmware_params(firmware)
         warnings = ground_notes(firmware, labels, missions, [float(p[-1, 2]) for _, p in wps])
         if smooth:
             out[f"{md}/missions.json"] = json.dumps({**meta_doc, "warnings": warnings}, indent=1) + "\n"
         out[f"{md}/placement.csv"] = placement_csv(labels, missions, names)
-        out[f"{md}/FIELD.md"] = field_md(FieldSheet(
-            firmware, fwp, tuple(labels), tuple(missions), tuple(names), scenario, meta.get("verification", {}),
-            start_time_s, scenario.get("jerk_mps3") is not None, t_end - t_start,
-            f"{firmware}.params" if smooth and fw.params else None, tuple(warnings)))
+        out[f"{md}/FIELD.md"] = field_md(
+            FieldSheet(
+                firmware,
+                fwp,
+                tuple(labels),
+                tuple(missions),
+                tuple(names),
+                scenario,
+                meta.get("verification", {}),
+                start_time_s,
+                scenario.get("jerk_mps3") is not None,
+                t_end - t_start,
+                f"{firmware}.params" if smooth and fw.params else None,
+                tuple(warnings),
+            )
+        )
     if "kml" in formats:
         title = f"formation4d: {scenario.get('name') or plan_dir.name}"
         out["export/fleet.kml"] = kml_text(geo, title)
@@ -224,8 +273,10 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
         out["export/fleet.csv"] = fleet_csv_text(wps, geo, org.alt_m)
     if "crazyswarm" in formats:
         if motion.trajectory is None:
-            raise InputError(f"{plan_dir}: --format crazyswarm needs the exact motion (segments.csv); this folder has "
-                             "only trajectories.csv")
+            raise InputError(
+                f"{plan_dir}: --format crazyswarm needs the exact motion (segments.csv); this folder has "
+                "only trajectories.csv"
+            )
         out.update(crazyswarm_files(motion.trajectory, scenario, scenario.get("name") or plan_dir.name))
     return out
 
@@ -259,18 +310,26 @@ def export_update(src_dir, origin=None, formats=FORMATS, firmware: str = "px4", 
         if others:
             same = old.is_file() and old.read_text(encoding="utf-8") == files.get(f"{md}/missions.json")
             if same:
-                files = build_exports(src_dir, origin=origin, formats=tuple(formats) + tuple(others),
-                                      firmware=firmware, start_time_s=start_time_s)
+                files = build_exports(
+                    src_dir,
+                    origin=origin,
+                    formats=tuple(formats) + tuple(others),
+                    firmware=firmware,
+                    start_time_s=start_time_s,
+                )
             else:
                 for f in others:
-                    notes.append(f"{md}/{_mission_subdir(f)} removed: its missions were encoded differently (origin "
-                                 f"or start time); export --format {f} --firmware {firmware} again for them")
+                    notes.append(
+                        f"{md}/{_mission_subdir(f)} removed: its missions were encoded differently (origin "
+                        f"or start time); export --format {f} --firmware {firmware} again for them"
+                    )
     return files, drop, notes
 
 
 def write_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4", start_time_s=None) -> list:
     """Build the exports of ``plan_dir`` and add them to ``plan_dir/export/`` (all or nothing;
     :func:`export_update`)."""
-    files, drop, _ = export_update(plan_dir, origin=origin, formats=formats, firmware=firmware,
-                                   start_time_s=start_time_s)
+    files, drop, _ = export_update(
+        plan_dir, origin=origin, formats=formats, firmware=firmware, start_time_s=start_time_s
+    )
     return write_outputs(plan_dir, files, merge=("export",), drop=drop)

@@ -87,9 +87,26 @@ from ..errors import InputError
 from ..files import uav_label
 from ..trajectory import Trajectory, taylor_shift
 
-__all__ = ["MEMORY_BYTES", "PIECE_BYTES", "MAX_PIECES", "POLY_DEGREE", "TOLERANCE_M", "GROUND_Z_M", "LAND_Z_M",
-           "CSV_HEADER", "Pieces", "Upload", "CrazyswarmPlan", "crazyswarm_plan", "trajectory_csv_text",
-           "crazyflies_yaml_text", "fly_script_text", "crazyswarm_files", "rest_to_rest_duration_s", "robot_name"]
+__all__ = [
+    "MEMORY_BYTES",
+    "PIECE_BYTES",
+    "MAX_PIECES",
+    "POLY_DEGREE",
+    "TOLERANCE_M",
+    "GROUND_Z_M",
+    "LAND_Z_M",
+    "CSV_HEADER",
+    "Pieces",
+    "Upload",
+    "CrazyswarmPlan",
+    "crazyswarm_plan",
+    "trajectory_csv_text",
+    "crazyflies_yaml_text",
+    "fly_script_text",
+    "crazyswarm_files",
+    "rest_to_rest_duration_s",
+    "robot_name",
+]
 
 MEMORY_BYTES = 4096
 """crazyflie-firmware ``TRAJECTORY_MEMORY_SIZE`` (``crtp_commander_high_level.c``)."""
@@ -163,6 +180,7 @@ class CrazyswarmPlan:
 
 # -- exact pieces --------------------------------------------------------------------------------------------------
 
+
 def _exact_pieces(traj: Trajectory, i: int, t0_s: float, t1_s: float, keep_final_hold: bool = False):
     """UAV ``i``'s cubic pieces ``[(h_s, coeffs (4, 3)), ...]`` on ``[t0_s, t1_s]`` (both shared breakpoints),
     consecutive pieces that are one polynomial merged, zero-length pieces skipped, the final hold dropped (unless
@@ -193,7 +211,7 @@ def _exact_pieces(traj: Trajectory, i: int, t0_s: float, t1_s: float, keep_final
 
 def _pad(c):
     out = np.zeros((POLY_DEGREE + 1, 3))
-    out[:len(c)] = c
+    out[: len(c)] = c
     return out
 
 
@@ -206,6 +224,7 @@ def _end_state(h, c):
 
 
 # -- refit ---------------------------------------------------------------------------------------------------------
+
 
 def _fit(run):
     """One degree-7 polynomial (8, 3) over the pieces ``run`` keeping position, velocity and acceleration at both
@@ -223,12 +242,13 @@ def _fit(run):
         return a[0] + tau * (a[1] + tau * a[2])
 
     cons = np.array([np.ones(len(ks)), ks, ks * (ks - 1)], float)
-    rhs = np.array([p1 - base(big_h), (v1 - a[1] - 2 * a[2] * big_h) * big_h, (a1 - 2 * a[2]) * big_h ** 2])
+    rhs = np.array([p1 - base(big_h), (v1 - a[1] - 2 * a[2] * big_h) * big_h, (a1 - 2 * a[2]) * big_h**2])
     offsets = np.concatenate([[0.0], np.cumsum(hs)[:-1]])
-    taus = (offsets[:, None] + (_NODES[None, :] + 1) / 2 * hs[:, None])  # (M, 8)
+    taus = offsets[:, None] + (_NODES[None, :] + 1) / 2 * hs[:, None]  # (M, 8)
     w = (_WEIGHTS[None, :] * hs[:, None] / 2).reshape(-1)
-    target = np.concatenate([_cubic_at(c, taus[m] - offsets[m]) for m, (_, c) in enumerate(run)]) \
-        - base(taus.reshape(-1)[:, None])
+    target = np.concatenate([_cubic_at(c, taus[m] - offsets[m]) for m, (_, c) in enumerate(run)]) - base(
+        taus.reshape(-1)[:, None]
+    )
     u = taus.reshape(-1) / big_h
     basis = u[:, None] ** ks[None, :]
     sw = np.sqrt(w)[:, None]
@@ -298,17 +318,17 @@ def _refit(pieces, tol_m: float):
     while i < len(pieces):
         j = i
         limit = tol_m - FLOAT32_MARGIN_M
-        while j + 1 < len(pieces) and _deviation(_fit(pieces[i:j + 2]), pieces[i:j + 2], tol_m=-1.0) <= limit:
+        while j + 1 < len(pieces) and _deviation(_fit(pieces[i : j + 2]), pieces[i : j + 2], tol_m=-1.0) <= limit:
             j += 1
         while j > i:
-            a = _fit(pieces[i:j + 1])
-            err = _deviation(a, pieces[i:j + 1], limit)
+            a = _fit(pieces[i : j + 1])
+            err = _deviation(a, pieces[i : j + 1], limit)
             if err <= limit:
                 break
             j -= 1
         if j == i:
             a, err = _pad(pieces[i][1]), 0.0
-        out.append((float(sum(h for h, _ in pieces[i:j + 1])), a))
+        out.append((float(sum(h for h, _ in pieces[i : j + 1])), a))
         worst = max(worst, err)
         i = j + 1
     return out, worst
@@ -329,7 +349,7 @@ def _common_rest_times(traj: Trajectory, tol_mps: float = 1e-9):
     c = traj.coeffs
     h = traj.durations_s[None, :, None]
     v_right = np.linalg.norm(c[:, :, 1], axis=2).max(axis=0)
-    v_left = np.linalg.norm(c[:, :, 1] + 2 * c[:, :, 2] * h + 3 * c[:, :, 3] * h ** 2, axis=2).max(axis=0)
+    v_left = np.linalg.norm(c[:, :, 1] + 2 * c[:, :, 2] * h + 3 * c[:, :, 3] * h**2, axis=2).max(axis=0)
     inner = np.maximum(v_left[:-1], v_right[1:]) <= tol_mps
     return traj.times_s[1:-1][inner]
 
@@ -348,8 +368,13 @@ def crazyswarm_plan(traj: Trajectory, max_pieces: int | None = None, tol_m: floa
     # split: chunks between the instants at which every UAV is at rest, each converted (and refitted) once
     cuts = [t_start] + [float(t) for t in _common_rest_times(traj)] + [t_end]
     n, m = traj.n_uavs, len(cuts) - 1
-    exact = [[[(h, _pad(c)) for h, c in _exact_pieces(traj, i, cuts[c0], cuts[c0 + 1], keep_final_hold=True)]
-              for i in range(n)] for c0 in range(m)]
+    exact = [
+        [
+            [(h, _pad(c)) for h, c in _exact_pieces(traj, i, cuts[c0], cuts[c0 + 1], keep_final_hold=True)]
+            for i in range(n)
+        ]
+        for c0 in range(m)
+    ]
     refits = {}
 
     def refit(c0, i):
@@ -363,8 +388,9 @@ def crazyswarm_plan(traj: Trajectory, max_pieces: int | None = None, tol_m: floa
             return Pieces(np.array([h for h, _ in rows]), np.array([c for _, c in rows]), 0.0, False)
         fits = [refit(c, i) for c in range(c0, c1)]
         rows = _joined([f[0] for f in fits])
-        return Pieces(np.array([h for h, _ in rows]), np.array([c for _, c in rows]),
-                      float(max(f[1] for f in fits)), True)
+        return Pieces(
+            np.array([h for h, _ in rows]), np.array([c for _, c in rows]), float(max(f[1] for f in fits)), True
+        )
 
     uploads, c0 = [], 0
     while c0 < m:
@@ -380,7 +406,8 @@ def crazyswarm_plan(traj: Trajectory, max_pieces: int | None = None, tol_m: floa
                         f"instant between at which every UAV is at rest to split the upload at; a Crazyflie holds "
                         f"{max_pieces} pieces ({MEMORY_BYTES} bytes of trajectory memory, {PIECE_BYTES} bytes a "
                         "piece): "
-                        "plan fewer or simpler formation changes (e.g. without --jerk) or fly it another way")
+                        "plan fewer or simpler formation changes (e.g. without --jerk) or fly it another way"
+                    )
                 break
             best = (c1, ps)
         uploads.append(Upload(cuts[c0], cuts[best[0]], tuple(best[1])))
@@ -404,6 +431,7 @@ def _joined(chunks):
 
 # -- files ---------------------------------------------------------------------------------------------------------
 
+
 def trajectory_csv_text(pieces: Pieces) -> str:
     """The Crazyswarm2 polynomial CSV of one Crazyflie's upload (numbers in full: shortest round-trip form)."""
     buf = io.StringIO()
@@ -422,20 +450,50 @@ def robot_name(k: int) -> str:
 
 def crazyflies_yaml_text(initial_m) -> str:
     """``crazyflies.yaml`` for Crazyflies at ``initial_m`` (N, 3) (module docstring)."""
-    lines = ["# formation4d: one Crazyflie per UAV of the plan (UAV k = cfk). Edit each uri to your Crazyflie's",
-             "# radio address; initial_position is where it stands before take-off (metres, motion-capture frame).",
-             "fileversion: 2", "robots:"]
+    lines = [
+        "# formation4d: one Crazyflie per UAV of the plan (UAV k = cfk). Edit each uri to your Crazyflie's",
+        "# radio address; initial_position is where it stands before take-off (metres, motion-capture frame).",
+        "fileversion: 2",
+        "robots:",
+    ]
     for k, p in enumerate(np.asarray(initial_m, float), start=1):
-        lines += [f"  {robot_name(k)}:", "    enabled: true", f"    uri: radio://0/80/2M/E7E7E7E7{k:02X}",
-                  f"    initial_position: [{_num(p[0])}, {_num(p[1])}, {_num(p[2])}]", "    type: cf21"]
-    lines += ["robot_types:", "  cf21:", "    motion_capture:", "      tracking: \"librigidbodytracker\"",
-              "      marker: default_single_marker", "      dynamics: default", "    big_quad: false",
-              "    battery:", "      voltage_warning: 3.8  # V", "      voltage_critical: 3.7  # V",
-              "all:", "  firmware_logging:", "    enabled: true", "    default_topics:", "      pose:",
-              "        frequency: 10  # Hz", "  firmware_params:", "    commander:", "      enHighLevel: 1",
-              "    stabilizer:", "      estimator: 2  # kalman", "      controller: 2  # mellinger",
-              "    locSrv:", "      extPosStdDev: 1e-3", "      extQuatStdDev: 0.5e-1",
-              "  broadcasts:", "    num_repeats: 15", "    delay_between_repeats_ms: 1"]
+        lines += [
+            f"  {robot_name(k)}:",
+            "    enabled: true",
+            f"    uri: radio://0/80/2M/E7E7E7E7{k:02X}",
+            f"    initial_position: [{_num(p[0])}, {_num(p[1])}, {_num(p[2])}]",
+            "    type: cf21",
+        ]
+    lines += [
+        "robot_types:",
+        "  cf21:",
+        "    motion_capture:",
+        '      tracking: "librigidbodytracker"',
+        "      marker: default_single_marker",
+        "      dynamics: default",
+        "    big_quad: false",
+        "    battery:",
+        "      voltage_warning: 3.8  # V",
+        "      voltage_critical: 3.7  # V",
+        "all:",
+        "  firmware_logging:",
+        "    enabled: true",
+        "    default_topics:",
+        "      pose:",
+        "        frequency: 10  # Hz",
+        "  firmware_params:",
+        "    commander:",
+        "      enHighLevel: 1",
+        "    stabilizer:",
+        "      estimator: 2  # kalman",
+        "      controller: 2  # mellinger",
+        "    locSrv:",
+        "      extPosStdDev: 1e-3",
+        "      extQuatStdDev: 0.5e-1",
+        "  broadcasts:",
+        "    num_repeats: 15",
+        "    delay_between_repeats_ms: 1",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -474,10 +532,12 @@ def _vertical_check(xy, mask, safe_m: float, what: str):
     d[np.arange(len(idx)), np.arange(len(idx))] = np.inf
     a, b = np.unravel_index(np.argmin(d), d.shape)
     if d[a, b] < safe_m - 1e-9:
-        raise InputError(f"--format crazyswarm: UAV {idx[a] + 1} and UAV {idx[b] + 1} are {d[a, b]:.3f} m apart "
-                         f"horizontally at the {what}, and the Crazyflie's {what} is vertical (safe distance "
-                         f"{safe_m:g} m): start (end) the plan with the UAVs at least that far apart horizontally, "
-                         "or on the floor")
+        raise InputError(
+            f"--format crazyswarm: UAV {idx[a] + 1} and UAV {idx[b] + 1} are {d[a, b]:.3f} m apart "
+            f"horizontally at the {what}, and the Crazyflie's {what} is vertical (safe distance "
+            f"{safe_m:g} m): start (end) the plan with the UAVs at least that far apart horizontally, "
+            "or on the floor"
+        )
 
 
 def fly_script_text(plan: CrazyswarmPlan, files, name: str, takeoff, land, goto_s: float) -> str:
@@ -485,13 +545,25 @@ def fly_script_text(plan: CrazyswarmPlan, files, name: str, takeoff, land, goto_
     n = len(plan.start_m)
     parts = [{"files": fs, "duration_s": round(float(u.t1_s - u.t0_s), 6)} for u, fs in zip(plan.uploads, files)]
     parts_text = pprint.pformat(parts, width=110, compact=True)
-    ends = [[[round(float(v), 6) + 0.0 for v in p] for p in
-             np.array([_part_end(u, i) for i in range(n)])] for u in plan.uploads]
+    ends = [
+        [[round(float(v), 6) + 0.0 for v in p] for p in np.array([_part_end(u, i) for i in range(n)])]
+        for u in plan.uploads
+    ]
     start = [[round(float(v), 6) + 0.0 for v in p] for p in plan.start_m]
     return _SCRIPT.format(
-        name=name, n=n, robots=_fmt([robot_name(k) for k in range(1, n + 1)]), parts=parts_text, ends=_fmt(ends),
-        start=_fmt(start), takeoff_z=_fmt(takeoff[0]), takeoff_s=takeoff[1], land_z=_fmt(land[0]), land_s=land[1],
-        goto_s=goto_s, hover_s=HOVER_S)
+        name=name,
+        n=n,
+        robots=_fmt([robot_name(k) for k in range(1, n + 1)]),
+        parts=parts_text,
+        ends=_fmt(ends),
+        start=_fmt(start),
+        takeoff_z=_fmt(takeoff[0]),
+        takeoff_s=takeoff[1],
+        land_z=_fmt(land[0]),
+        land_s=land[1],
+        goto_s=goto_s,
+        hover_s=HOVER_S,
+    )
 
 
 def _fmt(value) -> str:
@@ -606,10 +678,12 @@ def crazyswarm_files(traj: Trajectory, scenario: dict, name: str = "") -> dict:
     lands = end[:, 2] > floor + GROUND_Z_M
     _vertical_check(start[:, :2], flies_up, safe, "take-off")
     _vertical_check(end[:, :2], lands, safe, "landing")
-    takeoff_s = rest_to_rest_duration_s(float(start[flies_up, 2].max() - floor) if flies_up.any() else 0.0, climb,
-                                        climb_acc, floor_s=2.0)
-    land_s = rest_to_rest_duration_s(float((end[lands, 2] - floor - LAND_Z_M).max()) if lands.any() else 0.0, climb,
-                                     climb_acc, floor_s=2.0)
+    takeoff_s = rest_to_rest_duration_s(
+        float(start[flies_up, 2].max() - floor) if flies_up.any() else 0.0, climb, climb_acc, floor_s=2.0
+    )
+    land_s = rest_to_rest_duration_s(
+        float((end[lands, 2] - floor - LAND_Z_M).max()) if lands.any() else 0.0, climb, climb_acc, floor_s=2.0
+    )
     initial = start.copy()
     initial[flies_up, 2] = floor
     out, files = {}, []
@@ -625,18 +699,35 @@ def crazyswarm_files(traj: Trajectory, scenario: dict, name: str = "") -> dict:
     land = ([round(floor + LAND_Z_M, 6) if f else None for f in lands], land_s)
     out["export/crazyswarm/crazyflies.yaml"] = crazyflies_yaml_text(initial)
     out["export/crazyswarm/fly.py"] = fly_script_text(plan, files, name, takeoff, land, goto_s=2.0)
-    out["export/crazyswarm/crazyswarm.json"] = json.dumps({
-        "robots": [robot_name(k) for k in range(1, n + 1)],
-        "memory_bytes": MEMORY_BYTES, "piece_bytes": PIECE_BYTES, "max_pieces": MAX_PIECES,
-        "tolerance_m": TOLERANCE_M, "max_error_m": plan.max_error_m,
-        "uploads": [{"t0_s": u.t0_s, "t1_s": u.t1_s, "files": fs,
-                     "pieces": [p.n_pieces for p in u.pieces], "bytes": [p.bytes for p in u.pieces],
-                     "refit": [p.refit for p in u.pieces], "max_error_m": [p.max_error_m for p in u.pieces]}
-                    for u, fs in zip(plan.uploads, files)],
-        "takeoff": {"height_m": takeoff[0], "duration_s": takeoff_s},
-        "land": {"height_m": land[0], "duration_s": land_s},
-        "initial_position_m": initial.round(6).tolist(),
-        "note": "trajectory time 0 = the plan's first instant; every trajectory starts at one broadcast "
+    out["export/crazyswarm/crazyswarm.json"] = (
+        json.dumps(
+            {
+                "robots": [robot_name(k) for k in range(1, n + 1)],
+                "memory_bytes": MEMORY_BYTES,
+                "piece_bytes": PIECE_BYTES,
+                "max_pieces": MAX_PIECES,
+                "tolerance_m": TOLERANCE_M,
+                "max_error_m": plan.max_error_m,
+                "uploads": [
+                    {
+                        "t0_s": u.t0_s,
+                        "t1_s": u.t1_s,
+                        "files": fs,
+                        "pieces": [p.n_pieces for p in u.pieces],
+                        "bytes": [p.bytes for p in u.pieces],
+                        "refit": [p.refit for p in u.pieces],
+                        "max_error_m": [p.max_error_m for p in u.pieces],
+                    }
+                    for u, fs in zip(plan.uploads, files)
+                ],
+                "takeoff": {"height_m": takeoff[0], "duration_s": takeoff_s},
+                "land": {"height_m": land[0], "duration_s": land_s},
+                "initial_position_m": initial.round(6).tolist(),
+                "note": "trajectory time 0 = the plan's first instant; every trajectory starts at one broadcast "
                 "(startTrajectory, relative=False: absolute positions in the motion-capture frame, metres)",
-    }, indent=1) + "\n"
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     return out

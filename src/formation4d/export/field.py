@@ -73,23 +73,29 @@ def ground_notes(firmware: str, labels, missions, final_alts_m) -> list:
 
     rules = firmware_rules(firmware)
     name = "PX4" if firmware == "px4" else "ArduPilot"
-    param = "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude" if firmware == "px4" else \
-        "ModeAuto::takeoff_start"
-    low = [(k, _first_waypoint(m)[2]) for k, m in zip(labels, missions)
-           if _first_waypoint(m)[2] < rules.takeoff_min_m - 1e-6]
+    param = "MIS_TAKEOFF_ALT, Mission::calculate_takeoff_altitude" if firmware == "px4" else "ModeAuto::takeoff_start"
+    low = [
+        (k, _first_waypoint(m)[2])
+        for k, m in zip(labels, missions)
+        if _first_waypoint(m)[2] < rules.takeoff_min_m - 1e-6
+    ]
     out = []
     if low:
         lo = min(a for _, a in low)
         lo = round(lo, 1) + 0.0  # no "-0.0"
-        out.append(f"UAV {_uav_list([k for k, _ in low])}: the first waypoint is {lo:.1f} m above home, below "
-                   f"{name}'s take-off minimum {rules.takeoff_min_m:g} m ({param}): each climbs to "
-                   f"{rules.takeoff_min_m:g} m and flies back down to it before the show, which the plan does not "
-                   f"include; start the plan's first formation at least {rules.takeoff_min_m:g} m up (the "
-                   "take-off then climbs straight to it)")
+        out.append(
+            f"UAV {_uav_list([k for k, _ in low])}: the first waypoint is {lo:.1f} m above home, below "
+            f"{name}'s take-off minimum {rules.takeoff_min_m:g} m ({param}): each climbs to "
+            f"{rules.takeoff_min_m:g} m and flies back down to it before the show, which the plan does not "
+            f"include; start the plan's first formation at least {rules.takeoff_min_m:g} m up (the "
+            "take-off then climbs straight to it)"
+        )
     ground = [k for k, z in zip(labels, final_alts_m) if z < 0.5]
     if ground:
-        out.append(f"UAV {_uav_list(ground)}: the last waypoint is on the ground, a waypoint and not a landing "
-                   "(no NAV_LAND is written): land and disarm them from the ground station")
+        out.append(
+            f"UAV {_uav_list(ground)}: the last waypoint is on the ground, a waypoint and not a landing "
+            "(no NAV_LAND is written): land and disarm them from the ground station"
+        )
     return out
 
 
@@ -128,86 +134,135 @@ def field_md(sheet: FieldSheet) -> str:
     """The checklist text (module docstring for the facts it states)."""
     firmware, fw, labels, missions, files = sheet.firmware, sheet.fw, sheet.labels, sheet.missions, sheet.files
     scenario, verification, start_time_s = sheet.scenario, sheet.verification, sheet.start_time_s
-    jerk_given, duration_s, params_file, warnings = sheet.jerk_given, sheet.duration_s, sheet.params_file, \
-        sheet.warnings
+    jerk_given, duration_s, params_file, warnings = (
+        sheet.jerk_given,
+        sheet.duration_s,
+        sheet.params_file,
+        sheet.warnings,
+    )
     n = len(missions)
     alts = [_first_waypoint(m)[2] for m in missions]
     climb_s = max(takeoff_s(a, fw) for a in alts) if alts else 0.0
     name = "PX4" if firmware == "px4" else "ArduPilot Copter"
-    L = [f"# Field checklist: {n} drones, {name}", "",
-         "Written by `formation4d export` with the missions beside it; `placement.csv` holds the table below.", ""]
+    L = [
+        f"# Field checklist: {n} drones, {name}",
+        "",
+        "Written by `formation4d export` with the missions beside it; `placement.csv` holds the table below.",
+        "",
+    ]
     if warnings:
         L += ["## Read first", ""] + [f"- **{w}**" for w in warnings] + [""]
-    L += ["## 1. Place the drones", "",
-          "Each drone stands under its first waypoint (the take-off is vertical), nose to the heading given "
-          f"({MISSION_HEADING_DEG:g} deg = north).", "",
-          "| UAV | mission file | latitude | longitude | first altitude (m) | heading (deg) |",
-          "|---|---|---|---|---|---|"]
+    L += [
+        "## 1. Place the drones",
+        "",
+        "Each drone stands under its first waypoint (the take-off is vertical), nose to the heading given "
+        f"({MISSION_HEADING_DEG:g} deg = north).",
+        "",
+        "| UAV | mission file | latitude | longitude | first altitude (m) | heading (deg) |",
+        "|---|---|---|---|---|---|",
+    ]
     for k, m, (fp, fw_) in zip(labels, missions, files):
         lat, lon, alt = _first_waypoint(m)
-        L.append(f"| {k} | {' / '.join(f for f in (fp, fw_) if f)} | {lat:.8f} | {lon:.8f} | {alt:.2f} | "
-                 f"{MISSION_HEADING_DEG:g} |")
+        L.append(
+            f"| {k} | {' / '.join(f for f in (fp, fw_) if f)} | {lat:.8f} | {lon:.8f} | {alt:.2f} | "
+            f"{MISSION_HEADING_DEG:g} |"
+        )
     L += ["", "## 2. Load the parameters on every vehicle", ""]
     if params_file:
         jerk = [v for p, v in fw.params if p in ("MPC_JERK_AUTO", "WPNAV_JERK")]
-        L.append(f"Load `{params_file}` on **every** vehicle (QGroundControl: Vehicle Setup > Parameters > Tools > "
-                 "Load from file; Mission Planner: Config > Full Parameter List > Load from file). It sets the "
-                 "speed, acceleration and jerk limits the plan was verified with and a constant heading.")
+        L.append(
+            f"Load `{params_file}` on **every** vehicle (QGroundControl: Vehicle Setup > Parameters > Tools > "
+            "Load from file; Mission Planner: Config > Full Parameter List > Load from file). It sets the "
+            "speed, acceleration and jerk limits the plan was verified with and a constant heading."
+        )
         if not jerk_given and jerk:
             pname = "MPC_JERK_AUTO" if firmware == "px4" else "WPNAV_JERK"
-            L.append(f"The plan has no jerk limit (planned without `--jerk`), so the file sets {pname} = "
-                     f"{jerk[0]:g} m/s^3, the firmware's most aggressive value; plan with `--jerk` for a gentler "
-                     "one that the plan then respects.")
+            L.append(
+                f"The plan has no jerk limit (planned without `--jerk`), so the file sets {pname} = "
+                f"{jerk[0]:g} m/s^3, the firmware's most aggressive value; plan with `--jerk` for a gentler "
+                "one that the plan then respects."
+            )
         L.append("Give every vehicle its own MAVLink system id (PX4 `MAV_SYS_ID`, ArduPilot `SYSID_THISMAV`).")
-    L += ["", "## 3. Upload each mission to its drone", "",
-          "Upload the file named in the table to the drone of that number (QGroundControl Plan view > File > Open, "
-          "then Upload; Mission Planner: Flight Plan > Load WP File, then Write WPs).", "",
-          "## 4. Start the fleet", ""]
+    L += [
+        "",
+        "## 3. Upload each mission to its drone",
+        "",
+        "Upload the file named in the table to the drone of that number (QGroundControl Plan view > File > Open, "
+        "then Upload; Mission Planner: Flight Plan > Load WP File, then Write WPs).",
+        "",
+        "## 4. Start the fleet",
+        "",
+    ]
     if firmware == "px4":
-        L.append("Send MAV_CMD_MISSION_START to every vehicle at once (PX4 arms and starts the mission on this one "
-                 "command; in QGroundControl's multi-vehicle view: Start Mission per vehicle, or a script that "
-                 "sends the command to all system ids).")
-        L.append("PX4 has no time-of-day wait: the missions keep the plan's timing from the moment each one starts, "
-                 "so start them together; the plan's clearances allow the start spread they were planned with "
-                 f"(--start-jitter-s {scenario.get('start_jitter_s') or 0:g} s).")
+        L.append(
+            "Send MAV_CMD_MISSION_START to every vehicle at once (PX4 arms and starts the mission on this one "
+            "command; in QGroundControl's multi-vehicle view: Start Mission per vehicle, or a script that "
+            "sends the command to all system ids)."
+        )
+        L.append(
+            "PX4 has no time-of-day wait: the missions keep the plan's timing from the moment each one starts, "
+            "so start them together; the plan's clearances allow the start spread they were planned with "
+            f"(--start-jitter-s {scenario.get('start_jitter_s') or 0:g} s)."
+        )
     else:
-        L.append("Arm every vehicle (e.g. in GUIDED or LOITER), then send MAV_CMD_MISSION_START to every vehicle "
-                 "(ArduPilot switches to AUTO and starts the mission; each mission begins with a take-off).")
-    L.append("Each mission begins with a take-off straight up to its first waypoint's altitude. A landed PX4 "
-             "takes off to at least MIS_TAKEOFF_ALT (2.5 m by default) and ArduPilot at least 1 m, even if the "
-             "first waypoint is lower.")
+        L.append(
+            "Arm every vehicle (e.g. in GUIDED or LOITER), then send MAV_CMD_MISSION_START to every vehicle "
+            "(ArduPilot switches to AUTO and starts the mission; each mission begins with a take-off)."
+        )
+    L.append(
+        "Each mission begins with a take-off straight up to its first waypoint's altitude. A landed PX4 "
+        "takes off to at least MIS_TAKEOFF_ALT (2.5 m by default) and ArduPilot at least 1 m, even if the "
+        "first waypoint is lower."
+    )
     if firmware == "ardupilot":
-        L.append(f"The longest climb takes about {climb_s:.1f} s at the loaded vertical limits (an estimate: "
-                 "formation4d does not model the take-off itself).")
+        L.append(
+            f"The longest climb takes about {climb_s:.1f} s at the loaded vertical limits (an estimate: "
+            "formation4d does not model the take-off itself)."
+        )
     if start_time_s is not None:
         h, rem = divmod(int(round(start_time_s)), 3600)
         latest = (start_time_s - climb_s - 5.0) % 86400.0
         lh, lrem = divmod(int(latest), 3600)
-        L += ["", f"Show start (--start-time): {h:02d}:{rem // 60:02d}:{rem % 60:02d} UTC (GPS time). Every mission "
-              "takes off, flies to its first waypoint and waits there for that time.",
-              f"**Latest start: {lh:02d}:{lrem // 60:02d}:{lrem % 60:02d} UTC** (the show start minus the longest "
-              f"take-off, {climb_s:.1f} s, and 5 s for commands and arming). A drone that reaches its first "
-              "waypoint after the show start waits there until that time on the next day: land it and re-export "
-              "with a later --start-time."]
-    L += ["", "## 5. The end", "",
-          f"The show lasts {duration_s:.1f} s from the first waypoint. The last item is a waypoint: the missions do "
-          "not land the drones."]
+        L += [
+            "",
+            f"Show start (--start-time): {h:02d}:{rem // 60:02d}:{rem % 60:02d} UTC (GPS time). Every mission "
+            "takes off, flies to its first waypoint and waits there for that time.",
+            f"**Latest start: {lh:02d}:{lrem // 60:02d}:{lrem % 60:02d} UTC** (the show start minus the longest "
+            f"take-off, {climb_s:.1f} s, and 5 s for commands and arming). A drone that reaches its first "
+            "waypoint after the show start waits there until that time on the next day: land it and re-export "
+            "with a later --start-time.",
+        ]
+    L += [
+        "",
+        "## 5. The end",
+        "",
+        f"The show lasts {duration_s:.1f} s from the first waypoint. The last item is a waypoint: the missions do "
+        "not land the drones.",
+    ]
     if firmware == "ardupilot":
-        L.append("ArduPilot loiters at the last waypoint when the mission ends (LAND if it cannot loiter); land "
-                 "them from the ground station (e.g. LAND or RTL per vehicle, mind the spacing).")
+        L.append(
+            "ArduPilot loiters at the last waypoint when the mission ends (LAND if it cannot loiter); land "
+            "them from the ground station (e.g. LAND or RTL per vehicle, mind the spacing)."
+        )
     else:
-        L.append("PX4's behaviour after the last item is not checked by formation4d: expect it to hold there, and "
-                 "land the drones from the ground station.")
+        L.append(
+            "PX4's behaviour after the last item is not checked by formation4d: expect it to hold there, and "
+            "land the drones from the ground station."
+        )
     v = verification or {}
     L += ["", "## 6. What holds", ""]
     if v.get("min_separation_m") is not None:
-        L.append(f"- Planned minimum separation {v['min_separation_m']:.3f} m (safe distance "
-                 f"{v.get('safe_distance_m', scenario.get('safe_distance_m'))} m), verified exactly on the plan.")
+        L.append(
+            f"- Planned minimum separation {v['min_separation_m']:.3f} m (safe distance "
+            f"{v.get('safe_distance_m', scenario.get('safe_distance_m'))} m), verified exactly on the plan."
+        )
     mg = v.get("margins")
     if mg:
         L.append(f"- {mg.get('statement')}")
-    L.append(f"- The missions were replayed through formation4d's {name} model (formation4d.missions; limits "
-             "from the params file) before writing: they stop at every planned waypoint and leave when the plan "
-             "says. Wind, tracking error and the take-off's own timing are not in that model; `formation4d "
-             "simulate DIR` replays them with start jitter and position error.")
+    L.append(
+        f"- The missions were replayed through formation4d's {name} model (formation4d.missions; limits "
+        "from the params file) before writing: they stop at every planned waypoint and leave when the plan "
+        "says. Wind, tracking error and the take-off's own timing are not in that model; `formation4d "
+        "simulate DIR` replays them with start jitter and position error."
+    )
     return "\n".join(L) + "\n"

@@ -7,12 +7,12 @@ Columns: ``uav`` (1-based), ``t_s``, ``x_m``, ``y_m``, ``z_m`` (as in ``trajecto
 from __future__ import annotations
 
 import io
-
 import math
 
 
 def _fmt(v: float) -> str:
     return f"{v:.9f}".rstrip("0").rstrip(".") if math.isfinite(v) else str(v)
+
 
 __all__ = ["FLEET_HEADER", "fleet_csv_text"]
 
@@ -25,6 +25,8 @@ def fleet_csv_text(waypoints, geo, origin_alt_m: float) -> str:
     buf.write(",".join(FLEET_HEADER) + "\n")
     for i, ((t, p), (_, lat, lon, alt)) in enumerate(zip(waypoints, geo)):
         for k in range(len(t)):
-            buf.write(f"{i + 1},{_fmt(t[k])},{_fmt(p[k][0])},{_fmt(p[k][1])},{_fmt(p[k][2])},"
-                      f"{lat[k]:.9f},{lon[k]:.9f},{alt[k]:.6f},{alt[k] + origin_alt_m:.6f}\n")
+            buf.write(
+                f"{i + 1},{_fmt(t[k])},{_fmt(p[k][0])},{_fmt(p[k][1])},{_fmt(p[k][2])},"
+                f"{lat[k]:.9f},{lon[k]:.9f},{alt[k]:.6f},{alt[k] + origin_alt_m:.6f}\n"
+            )
     return buf.getvalue()

@@ -20,8 +20,16 @@ from ..files import uav_label
 
 __all__ = ["skybrush_zip_bytes", "LAYER_COLORS", "layer_at"]
 
-LAYER_COLORS = ((255, 255, 255), (255, 64, 64), (64, 160, 255), (64, 255, 96), (255, 200, 0), (200, 64, 255),
-                (0, 230, 230), (255, 128, 0))
+LAYER_COLORS = (
+    (255, 255, 255),
+    (255, 64, 64),
+    (64, 160, 255),
+    (64, 255, 96),
+    (255, 200, 0),
+    (200, 64, 255),
+    (0, 230, 230),
+    (255, 128, 0),
+)
 """RGB per rising number (cycled past the last)."""
 
 

@@ -59,7 +59,7 @@ def rest_points(traj: Trajectory, tol_mps: float = 1e-9, tol_m: float = 1e-9):
     h = traj.durations_s[None, :, None]
     c = traj.coeffs
     v_right = np.linalg.norm(c[:, :, 1], axis=2)  # (N, K) at each piece's start
-    v_left = np.linalg.norm(c[:, :, 1] + 2 * c[:, :, 2] * h + 3 * c[:, :, 3] * h ** 2, axis=2)  # at its end
+    v_left = np.linalg.norm(c[:, :, 1] + 2 * c[:, :, 2] * h + 3 * c[:, :, 3] * h**2, axis=2)  # at its end
     zero = np.zeros((traj.n_uavs, 1))
     v = np.maximum(np.concatenate([zero, v_left], axis=1), np.concatenate([v_right, zero], axis=1))
     pos = traj.at_breaks()
@@ -80,8 +80,10 @@ def show_step_s(traj: Trajectory, tol_m: float = CHORD_TOLERANCE_M) -> float:
     """1/k s, the coarsest step (k >= 4 whole) whose chords stay within ``tol_m`` of the motion."""
     c = traj.coeffs
     h = traj.durations_s[None, :, None]
-    acc = max(float(np.linalg.norm(2 * c[:, :, 2], axis=2).max(initial=0.0)),
-              float(np.linalg.norm(2 * c[:, :, 2] + 6 * c[:, :, 3] * h, axis=2).max(initial=0.0)))
+    acc = max(
+        float(np.linalg.norm(2 * c[:, :, 2], axis=2).max(initial=0.0)),
+        float(np.linalg.norm(2 * c[:, :, 2] + 6 * c[:, :, 3] * h, axis=2).max(initial=0.0)),
+    )
     step = SHOW_STEP_S if acc <= 0 else min(SHOW_STEP_S, float(np.sqrt(8 * tol_m / acc)))
     return 1.0 / math.ceil(1.0 / step - 1e-12)
 

@@ -29,8 +29,7 @@ def _line(seq: int, current: int, frame: int, command: int, params, autocontinue
 def wpl_text(mission: Mission) -> str:
     """The ``.waypoints`` text for one UAV's mission (home on line 0)."""
     lat, lon, alt = mission.home
-    lines = ["QGC WPL 110",
-             _line(0, 1, MAV.FRAME_GLOBAL, MAV.CMD_NAV_WAYPOINT, (0, 0, 0, 0, lat, lon, alt), True)]
+    lines = ["QGC WPL 110", _line(0, 1, MAV.FRAME_GLOBAL, MAV.CMD_NAV_WAYPOINT, (0, 0, 0, 0, lat, lon, alt), True)]
     for k, it in enumerate(mission.items):
         lines.append(_line(k + 1, 0, it.frame, it.command, it.params, it.autocontinue))
     return "\n".join(lines) + "\n"

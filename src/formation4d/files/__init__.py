@@ -14,8 +14,16 @@ The room: ``formats`` (the CSV tables), ``plan_file`` (``plan.json``), ``store``
 
 from __future__ import annotations
 
-from .formats import (SEGMENT_HEADER, TRAJECTORY_HEADER, read_segments, read_trajectories, segments_csv,
-                      trajectories_csv, uav_label, waypoint_table_csv)
+from .formats import (
+    SEGMENT_HEADER,
+    TRAJECTORY_HEADER,
+    read_segments,
+    read_trajectories,
+    segments_csv,
+    trajectories_csv,
+    uav_label,
+    waypoint_table_csv,
+)
 from .plan_file import check_plan_json, plan_json, read_plan_json, time_law
 from .store import MANIFEST, PLAN_OUTPUTS, STORE, check_out_dir, current_generation, read_manifest, write_outputs
 

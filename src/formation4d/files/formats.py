@@ -13,8 +13,16 @@ import numpy as np
 from ..errors import InputError
 from ..formations import MAX_COORD_M, MAX_FILE_BYTES, MAX_TIME_S, MAX_UAVS
 
-__all__ = ["TRAJECTORY_HEADER", "uav_label", "trajectories_csv", "read_trajectories", "SEGMENT_HEADER",
-           "segments_csv", "read_segments", "waypoint_table_csv"]
+__all__ = [
+    "TRAJECTORY_HEADER",
+    "uav_label",
+    "trajectories_csv",
+    "read_trajectories",
+    "SEGMENT_HEADER",
+    "segments_csv",
+    "read_segments",
+    "waypoint_table_csv",
+]
 
 
 TRAJECTORY_HEADER = ("uav", "t_s", "x_m", "y_m", "z_m")
@@ -74,8 +82,10 @@ def read_trajectories(path):
         except ValueError:
             raise InputError(f"{path}: line {line_no} column uav: not an integer ({row[idx[0]]!r})") from None
         if not 1 <= uav <= MAX_UAVS:
-            raise InputError(f"{path}: line {line_no} column uav: expected a UAV number from 1 to {MAX_UAVS} "
-                             f"(the fleet-size bound), got {row[idx[0]].strip()[:40]}")
+            raise InputError(
+                f"{path}: line {line_no} column uav: expected a UAV number from 1 to {MAX_UAVS} "
+                f"(the fleet-size bound), got {row[idx[0]].strip()[:40]}"
+            )
         vals = []
         for name, i in zip(TRAJECTORY_HEADER[1:], idx[1:]):
             try:
@@ -86,8 +96,10 @@ def read_trajectories(path):
                 raise InputError(f"{path}: line {line_no} column {name}: not a finite number ({row[i]!r})")
             bound = MAX_TIME_S if name == "t_s" else MAX_COORD_M
             if abs(v) > bound:
-                raise InputError(f"{path}: line {line_no} column {name}: {v:g} is beyond the bound of "
-                                 f"{bound:g} {'s' if name == 't_s' else 'm'}")
+                raise InputError(
+                    f"{path}: line {line_no} column {name}: {v:g} is beyond the bound of "
+                    f"{bound:g} {'s' if name == 't_s' else 'm'}"
+                )
             vals.append(v)
         if uav not in data:
             data[uav] = []
@@ -167,14 +179,18 @@ def read_segments(path):
     wrong = (uav != np.round(uav)) | (uav < 1) | (uav > MAX_UAVS)
     if wrong.any():
         bad = int(np.flatnonzero(wrong)[0])
-        raise InputError(f"{path}: line {bad + 2} column uav: expected a UAV number from 1 to {MAX_UAVS} "
-                         f"(the fleet-size bound), got {rows[bad + 1][0].strip()[:40]}")
+        raise InputError(
+            f"{path}: line {bad + 2} column uav: expected a UAV number from 1 to {MAX_UAVS} "
+            f"(the fleet-size bound), got {rows[bad + 1][0].strip()[:40]}"
+        )
     limit = np.array([MAX_TIME_S, MAX_TIME_S] + [MAX_COORD_M] * 12)
     over = np.abs(data[:, 1:]) > limit
     if over.any():
         r, c = np.argwhere(over)[0]
-        raise InputError(f"{path}: line {r + 2} column {SEGMENT_HEADER[c + 1]}: {data[r, c + 1]:g} is beyond the "
-                         f"bound of {limit[c]:g}")
+        raise InputError(
+            f"{path}: line {r + 2} column {SEGMENT_HEADER[c + 1]}: {data[r, c + 1]:g} is beyond the "
+            f"bound of {limit[c]:g}"
+        )
     change = np.flatnonzero(np.diff(uav) != 0) + 1
     firsts = np.concatenate([[0], change])
     ids = uav[firsts].astype(np.int64)
@@ -190,21 +206,22 @@ def read_segments(path):
     segments = [None] * len(ids)
     bounds = np.append(firsts, len(data))
     for k, uid in enumerate(ids):
-        block = data[bounds[k]:bounds[k + 1]]
+        block = data[bounds[k] : bounds[k + 1]]
         t0, t1 = block[:, 1], block[:, 2]
         c = block[:, 3:].reshape(len(block), 3, 4).transpose(0, 2, 1)
         if len(block) > 1:
             gap = np.flatnonzero(np.abs(t0[1:] - t1[:-1]) > 1e-9 * np.maximum(1.0, np.abs(t1[:-1])))
             if len(gap):
-                raise InputError(f"{path}: line {bounds[k] + gap[0] + 3}: UAV {uid} segment starts at "
-                                 f"{t0[gap[0] + 1]:g} s, not where the previous one ends ({t1[gap[0]]:g} s)")
+                raise InputError(
+                    f"{path}: line {bounds[k] + gap[0] + 3}: UAV {uid} segment starts at "
+                    f"{t0[gap[0] + 1]:g} s, not where the previous one ends ({t1[gap[0]]:g} s)"
+                )
             h = (t1 - t0)[:-1, None]
             end = c[:-1, 0] + h * (c[:-1, 1] + h * (c[:-1, 2] + h * c[:-1, 3]))
             jump = np.linalg.norm(end - c[1:, 0], axis=1)
             if jump.max() > 1e-3:
                 j = int(np.argmax(jump))
-                raise InputError(f"{path}: line {bounds[k] + j + 3}: UAV {uid} jumps {jump[j]:.3f} m between "
-                                 "segments")
+                raise InputError(f"{path}: line {bounds[k] + j + 3}: UAV {uid} jumps {jump[j]:.3f} m between segments")
         segments[uid - 1] = (t0, t1, c)
     return from_segments(segments)
 
@@ -219,8 +236,6 @@ def _read_text(path: Path) -> str:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read ({exc})") from None
-
-
 
 
 def waypoint_table_csv(t_s, xyz_m) -> str:

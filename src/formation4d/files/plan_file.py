@@ -32,7 +32,8 @@ def _report_json(report) -> dict:
         "violations": s.violations,
         "violating_pairs": [list(v) for v in s.violating_pairs],
         "formations": [
-            {"index": f.index, "formed": f.formed, "t_s": f.t_s, "max_error_m": f.max_error_m} for f in report.formations
+            {"index": f.index, "formed": f.formed, "t_s": f.t_s, "max_error_m": f.max_error_m}
+            for f in report.formations
         ],
         "max_speed_mps": None if report.speeds is None else report.speeds.max_speed_mps,
         "max_climb_speed_mps": None if report.speeds is None else report.speeds.max_climb_speed_mps,
@@ -43,10 +44,17 @@ def _report_json(report) -> dict:
         "max_velocity_jump_mps": None if report.speeds is None else report.speeds.max_velocity_jump_mps,
         "duration_s": report.duration_s,
         "n_uavs": report.n_uavs,
-        "margins": None if report.margins is None else {
-            "position_error_m": report.margins.position_error_m, "start_jitter_s": report.margins.start_jitter_s,
-            "worst_case_m": report.margins.worst_m, "pair": list(report.margins.pair), "t_s": report.margins.t_s,
-            "holds": report.margins.ok, "statement": report.margins.statement()},
+        "margins": None
+        if report.margins is None
+        else {
+            "position_error_m": report.margins.position_error_m,
+            "start_jitter_s": report.margins.start_jitter_s,
+            "worst_case_m": report.margins.worst_m,
+            "pair": list(report.margins.pair),
+            "t_s": report.margins.t_s,
+            "holds": report.margins.ok,
+            "statement": report.margins.statement(),
+        },
     }
 
 
@@ -59,15 +67,17 @@ def _with_margin_cost(doc: dict, stages) -> dict:
     return doc
 
 
-
 def time_law(limits) -> str:
     """How the plan is timed, in words (``plan.json`` and the report): which model its figures hold for."""
     if not limits.smooth:
         return "idealised: constant speed per leg, velocity jumps at corners (acceleration unlimited)"
-    shape = (f"S-curve, jerk <= {limits.jerk_mps3:g} m/s^3" if limits.jerk_mps3 is not None
-             else "trapezoidal speed profile")
-    return (f"smooth: {shape}, acceleration <= {limits.accel_mps2:g} m/s^2 horizontal and "
-            f"{limits.climb_accel_mps2:g} m/s^2 vertical, at rest at every phase boundary")
+    shape = (
+        f"S-curve, jerk <= {limits.jerk_mps3:g} m/s^3" if limits.jerk_mps3 is not None else "trapezoidal speed profile"
+    )
+    return (
+        f"smooth: {shape}, acceleration <= {limits.accel_mps2:g} m/s^2 horizontal and "
+        f"{limits.climb_accel_mps2:g} m/s^2 vertical, at rest at every phase boundary"
+    )
 
 
 def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) -> str:
@@ -78,46 +88,56 @@ def plan_json(plan, scenario_name: str = "", formation_names=None, origin=None) 
     stages = []
     for s in plan.stages:
         m = s.motion
-        stages.append({
-            "index": s.index,
-            "from": names[s.index - 1],
-            "to": names[s.index],
-            "start_time_s": s.start_time_s,
-            "end_time_s": s.end_time_s,
-            "duration_s": s.end_time_s - s.start_time_s,
-            "strategy": m.strategy,
-            "assignment": {
-                "cost": s.assignment.cost,
-                "uav_to_slot": [int(j) + 1 if j >= 0 else None for j in s.assignment.slot_of_uav],
-                "total_distance_m": s.assignment.total_distance_m,
-                "total_squared_m2": s.assignment.total_squared_m2,
-                "optimal": s.assignment.optimal,
-                "gap": s.assignment.gap,
-            },
-            "rising_numbers": m.rising.tolist(),
-            "layers_used": m.layers_used,
-            "max_rising": int(m.rising.max()) if len(m.rising) else 0,
-            "delays_s": m.delays_s.tolist(),
-            "spares": [int(u) + 1 for u in s.assignment.spares if int(u) not in plan.settings.show.lost_uavs],
-            "empty_slots": (s.assignment.empty_slots + 1).tolist(),
-            "makespan_s": s.end_time_s - s.start_time_s,
-            "formed_at_s": s.end_time_s,
-            "hold_s": s.hold_s,
-            "leaves_at_s": s.leaves_at_s,
-            "bound_s": None if s.bound is None else s.bound.bound_s,
-            "bound_exact": None if s.bound is None else s.bound.exact,
-            "makespan_over_bound": (None if s.bound is None or s.bound.bound_s <= 0
-                                    else (s.end_time_s - s.start_time_s) / s.bound.bound_s),
-            "rest_times_s": list(s.rest_times_s),
-            "timing_margin": None if getattr(s, "unmargined_s", None) is None else {
-                "duration_with_s": s.duration_s, "duration_without_s": s.unmargined_s,
-                "cost_s": s.duration_s - s.unmargined_s, "guard_holds_s": s.guard_s,
-                "slowed_phases": s.slowed_phases},
-            "capt_safe": s.capt_safe,
-            "assignment_time_s": s.assignment_time_s,
-            "avoidance_time_s": s.avoidance_time_s,
-            "notes": list(m.notes),
-        })
+        stages.append(
+            {
+                "index": s.index,
+                "from": names[s.index - 1],
+                "to": names[s.index],
+                "start_time_s": s.start_time_s,
+                "end_time_s": s.end_time_s,
+                "duration_s": s.end_time_s - s.start_time_s,
+                "strategy": m.strategy,
+                "assignment": {
+                    "cost": s.assignment.cost,
+                    "uav_to_slot": [int(j) + 1 if j >= 0 else None for j in s.assignment.slot_of_uav],
+                    "total_distance_m": s.assignment.total_distance_m,
+                    "total_squared_m2": s.assignment.total_squared_m2,
+                    "optimal": s.assignment.optimal,
+                    "gap": s.assignment.gap,
+                },
+                "rising_numbers": m.rising.tolist(),
+                "layers_used": m.layers_used,
+                "max_rising": int(m.rising.max()) if len(m.rising) else 0,
+                "delays_s": m.delays_s.tolist(),
+                "spares": [int(u) + 1 for u in s.assignment.spares if int(u) not in plan.settings.show.lost_uavs],
+                "empty_slots": (s.assignment.empty_slots + 1).tolist(),
+                "makespan_s": s.end_time_s - s.start_time_s,
+                "formed_at_s": s.end_time_s,
+                "hold_s": s.hold_s,
+                "leaves_at_s": s.leaves_at_s,
+                "bound_s": None if s.bound is None else s.bound.bound_s,
+                "bound_exact": None if s.bound is None else s.bound.exact,
+                "makespan_over_bound": (
+                    None
+                    if s.bound is None or s.bound.bound_s <= 0
+                    else (s.end_time_s - s.start_time_s) / s.bound.bound_s
+                ),
+                "rest_times_s": list(s.rest_times_s),
+                "timing_margin": None
+                if getattr(s, "unmargined_s", None) is None
+                else {
+                    "duration_with_s": s.duration_s,
+                    "duration_without_s": s.unmargined_s,
+                    "cost_s": s.duration_s - s.unmargined_s,
+                    "guard_holds_s": s.guard_s,
+                    "slowed_phases": s.slowed_phases,
+                },
+                "capt_safe": s.capt_safe,
+                "assignment_time_s": s.assignment_time_s,
+                "avoidance_time_s": s.avoidance_time_s,
+                "notes": list(m.notes),
+            }
+        )
     doc = {
         "formation4d_version": __version__,
         "scenario": {
@@ -164,6 +184,7 @@ def _is_num(v) -> bool:
 def check_plan_json(doc, where: str = "plan.json") -> dict:
     """Check the fields of a ``plan.json`` document that formation4d reads back (plots, exports): the types,
     that limits are positive, counts within bounds, times finite and in order. Returns ``doc``."""
+
     def bad(field, expected, got):
         raise InputError(f"{where}: {field}: expected {expected}, got {json.dumps(got)[:60]}")
 
@@ -208,14 +229,19 @@ def check_plan_json(doc, where: str = "plan.json") -> dict:
         if st["end_time_s"] < st["start_time_s"]:
             bad(f"stages[{k}].end_time_s", f"at least start_time_s ({st['start_time_s']:g})", st["end_time_s"])
         r = st.get("rising_numbers")
-        if r is not None and not (isinstance(r, list) and all(isinstance(v, int) and not isinstance(v, bool)
-                                                                and abs(v) <= 10 ** 6 for v in r)):
+        if r is not None and not (
+            isinstance(r, list) and all(isinstance(v, int) and not isinstance(v, bool) and abs(v) <= 10**6 for v in r)
+        ):
             bad(f"stages[{k}].rising_numbers", "a list of whole numbers", r)
     if doc.get("verification") is not None and not isinstance(doc["verification"], dict):
         bad("verification", "an object", doc["verification"])
-    if "origin" in doc and not (isinstance(doc["origin"], list) and len(doc["origin"]) == 3
-                                and all(_is_num(v) for v in doc["origin"])
-                                and -90 <= doc["origin"][0] <= 90 and -180 <= doc["origin"][1] <= 180):
+    if "origin" in doc and not (
+        isinstance(doc["origin"], list)
+        and len(doc["origin"]) == 3
+        and all(_is_num(v) for v in doc["origin"])
+        and -90 <= doc["origin"][0] <= 90
+        and -180 <= doc["origin"][1] <= 180
+    ):
         bad("origin", "[latitude, longitude, altitude] in degrees and metres", doc["origin"])
     if "notes" in doc and not (isinstance(doc["notes"], list) and all(isinstance(x, str) for x in doc["notes"])):
         bad("notes", "a list of strings", doc["notes"])

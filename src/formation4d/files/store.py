@@ -24,12 +24,20 @@ except ImportError:  # pragma: no cover - not on Windows: no lock
 from .. import __version__
 from ..errors import InputError
 
-__all__ = ["PLAN_OUTPUTS", "STORE", "MANIFEST", "read_manifest", "check_out_dir", "write_outputs",
-           "current_generation"]
+__all__ = ["PLAN_OUTPUTS", "STORE", "MANIFEST", "read_manifest", "check_out_dir", "write_outputs", "current_generation"]
 
 
-PLAN_OUTPUTS = ("trajectories.csv", "segments.csv", "plan.json", "waypoints", "figures", "view.html", "export",
-                "trajectories.unsafe.csv", "plan.unsafe.json")
+PLAN_OUTPUTS = (
+    "trajectories.csv",
+    "segments.csv",
+    "plan.json",
+    "waypoints",
+    "figures",
+    "view.html",
+    "export",
+    "trajectories.unsafe.csv",
+    "plan.unsafe.json",
+)
 """Every name a plan folder can hold; writing a new plan drops the old plan's entries among them (only those
 formation4d wrote, by its manifest), so nothing derived from an older plan (figures, exports, waypoint tables of
 UAVs that no longer exist) survives beside it."""
@@ -71,8 +79,11 @@ def read_manifest(out_dir) -> dict | None:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if not (isinstance(doc, dict) and isinstance(doc.get("names"), list)
-            and all(isinstance(n, str) and n and "/" not in n and n not in (".", "..", STORE) for n in doc["names"])):
+    if not (
+        isinstance(doc, dict)
+        and isinstance(doc.get("names"), list)
+        and all(isinstance(n, str) and n and "/" not in n and n not in (".", "..", STORE) for n in doc["names"])
+    ):
         return None
     return doc
 
@@ -121,6 +132,7 @@ def _clean_stale(out_dir: Path, store: Path) -> None:
 def _carry(src: Path, dst: Path) -> None:
     """Bring ``src`` (a file or folder of the current generation) into the new one: hard links (files are never
     changed in place, so sharing them is safe), a copy where links are not possible."""
+
     def link(a, b):
         try:
             os.link(a, b)
@@ -168,8 +180,9 @@ def check_out_dir(out_dir) -> Path:
     return out_dir
 
 
-def write_outputs(out_dir, files: dict, writers=(), remove=(), expect: str | None = None, merge=(),
-                  drop=()) -> list[Path]:
+def write_outputs(
+    out_dir, files: dict, writers=(), remove=(), expect: str | None = None, merge=(), drop=()
+) -> list[Path]:
     """Write ``files`` ({relative path: text or bytes}) and run ``writers`` (callables taking a folder) into
     ``out_dir``, all or nothing, even under ``kill -9``. Returns the paths written.
 
@@ -233,8 +246,9 @@ def _merge_old(store: Path, gen: Path, name: str, old: dict, drop: tuple) -> set
     return foreign
 
 
-def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: set, expect, merge: set = frozenset(),
-                      drop: tuple = ()) -> list[Path]:
+def _write_generation(
+    out_dir: Path, store: Path, files: dict, writers, remove: set, expect, merge: set = frozenset(), drop: tuple = ()
+) -> list[Path]:
     _clean_stale(out_dir, store)
     old = read_manifest(out_dir)
     gen = Path(tempfile.mkdtemp(prefix="gen-", dir=store))
@@ -264,18 +278,23 @@ def _write_generation(out_dir: Path, store: Path, files: dict, writers, remove: 
                 if name not in tops and name not in remove and name != MANIFEST and (src.exists() or src.is_symlink()):
                     _carry(src, gen / name)
                     tops.add(name)
-        entries = {str(p.relative_to(gen)): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
-                   for p in sorted(gen.rglob("*")) if p.is_file() and str(p.relative_to(gen)) not in foreign}
-        manifest = {"formation4d_version": __version__, "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
-                                                                                     time.gmtime()),
-                    "names": sorted(tops | {MANIFEST}), "files": entries}
+        entries = {
+            str(p.relative_to(gen)): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+            for p in sorted(gen.rglob("*"))
+            if p.is_file() and str(p.relative_to(gen)) not in foreign
+        }
+        manifest = {
+            "formation4d_version": __version__,
+            "written_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "names": sorted(tops | {MANIFEST}),
+            "files": entries,
+        }
         (gen / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
         for name in sorted(tops | {MANIFEST}):
             _point(out_dir, store, name)
         before = current_generation(out_dir)
         if expect is not None and before != expect:
-            raise InputError(f"{out_dir}: the plan was replaced while this command ran; nothing written, run it "
-                             "again")
+            raise InputError(f"{out_dir}: the plan was replaced while this command ran; nothing written, run it again")
         link = store / f"current-{uuid.uuid4().hex[:8]}"
         os.symlink(gen.name, link)
         os.replace(link, store / "current")  # the switch: one atomic rename

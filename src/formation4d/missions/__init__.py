@@ -18,5 +18,13 @@ Reading and writing mission files is the edge's: ``formation4d.export`` writes `
 from .facts import FIRMWARE, FIRMWARES, Firmware, FirmwareParams, firmware_params
 from .model import FlownMission, MissionLeg, fly
 
-__all__ = ["FIRMWARE", "FIRMWARES", "Firmware", "FirmwareParams", "firmware_params", "FlownMission", "MissionLeg",
-           "fly"]
+__all__ = [
+    "FIRMWARE",
+    "FIRMWARES",
+    "Firmware",
+    "FirmwareParams",
+    "firmware_params",
+    "FlownMission",
+    "MissionLeg",
+    "fly",
+]

@@ -53,8 +53,17 @@ from .facts import firmware as firmware_rules
 from .geodetic import Origin, enu_to_geodetic
 from .model import MissionLeg, accepted_after_s, leg_profiles
 
-__all__ = ["MissionItem", "Mission", "Timing", "build_mission", "flown_mission", "mission_legs", "formation_gates",
-           "GATE_MARGIN_S", "MOVE_EPS_M"]
+__all__ = [
+    "MissionItem",
+    "Mission",
+    "Timing",
+    "build_mission",
+    "flown_mission",
+    "mission_legs",
+    "formation_gates",
+    "GATE_MARGIN_S",
+    "MOVE_EPS_M",
+]
 
 MOVE_EPS_M = 1e-6
 """A leg shorter than this (metres) is a wait, not a move."""
@@ -127,11 +136,19 @@ def build_mission(t_s, xyz_m, origin: Origin, firmware: str = "px4", t_start_s: 
     (lat, lon, alt), home = _home(p, origin)
 
     def wp(k, hold):
-        return [MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-                [hold, 0.0, 0.0, fw.waypoint_yaw_deg(k == 0), float(lat[k]), float(lon[k]), float(alt[k])]]
+        return [
+            MAV.CMD_NAV_WAYPOINT,
+            MAV.FRAME_GLOBAL_RELATIVE_ALT,
+            [hold, 0.0, 0.0, fw.waypoint_yaw_deg(k == 0), float(lat[k]), float(lon[k]), float(alt[k])],
+        ]
 
-    items = [[MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-              [0.0, 0.0, 0.0, 0.0, float(lat[0]), float(lon[0]), float(alt[0])]]]
+    items = [
+        [
+            MAV.CMD_NAV_TAKEOFF,
+            MAV.FRAME_GLOBAL_RELATIVE_ALT,
+            [0.0, 0.0, 0.0, 0.0, float(lat[0]), float(lon[0]), float(alt[0])],
+        ]
+    ]
     holds = [max(0.0, float(t[0] - t_start_s))]  # planned hold of the latest waypoint
     items.append(wp(0, 0.0))
     last_wp = len(items) - 1
@@ -217,8 +234,11 @@ def mission_legs(rest_t, rest_p, peaks, fw: FirmwareParams, timing: Timing = Tim
             if len(at):
                 gate = float(gate_t[at[-1]])
         hold = 0.0 if leave is None else leave - (gate if gate is not None else reached)
-        legs.append(MissionLeg(tuple(p[k]), cruise, up, down, acc, max(hold, 0.0), gate,
-                               turns=(n == 0 and rules.waypoint_heading)))
+        legs.append(
+            MissionLeg(
+                tuple(p[k]), cruise, up, down, acc, max(hold, 0.0), gate, turns=(n == 0 and rules.waypoint_heading)
+            )
+        )
     start_hold = shift_at(t[moves[0] - 1]) - t[0] if moves else 0.0
     return legs, max(start_hold, 0.0), gate_t
 
@@ -230,8 +250,10 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw: FirmwareParams, tim
     rules = fw.rules
     gates = timing.gates
     if gates and not rules.utc_gates:
-        raise InputError("--start-time needs --firmware ardupilot: PX4 has no mission item that waits until a time "
-                         "of day (its NAV_DELAY takes relative seconds only)")
+        raise InputError(
+            "--start-time needs --firmware ardupilot: PX4 has no mission item that waits until a time "
+            "of day (its NAV_DELAY takes relative seconds only)"
+        )
     p = np.asarray(rest_p, dtype=float)
     legs, start_hold, _ = mission_legs(rest_t, p, peaks, fw, timing)
     (lat, lon, alt), home = _home(p, origin)
@@ -251,8 +273,13 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw: FirmwareParams, tim
     def waypoint(at, hold_s, acceptance_m, first):
         """The NAV_WAYPOINT and the waits after it: its own hold (PX4) or NAV_DELAYs (ArduPilot)."""
         if rules.hold_in_waypoint:
-            return [[MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT,
-                     [max(hold_s, rules.min_hold_s), acceptance_m, 0.0, rules.waypoint_yaw_deg(first), *at]]]
+            return [
+                [
+                    MAV.CMD_NAV_WAYPOINT,
+                    MAV.FRAME_GLOBAL_RELATIVE_ALT,
+                    [max(hold_s, rules.min_hold_s), acceptance_m, 0.0, rules.waypoint_yaw_deg(first), *at],
+                ]
+            ]
         out = [[MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *at]]]
         if first and gates:
             out.append(utc_gate(0.0))

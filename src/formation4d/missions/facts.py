@@ -89,8 +89,22 @@ from dataclasses import dataclass
 
 from ..errors import InputError
 
-__all__ = ["MAV", "Param", "Firmware", "PX4", "ARDUPILOT", "FIRMWARE", "FIRMWARES", "firmware", "FirmwareParams",
-           "firmware_params", "param_type", "whole_seconds_at_least", "MISSION_HEADING_DEG", "PX4_YAW_TIMEOUT_S"]
+__all__ = [
+    "MAV",
+    "Param",
+    "Firmware",
+    "PX4",
+    "ARDUPILOT",
+    "FIRMWARE",
+    "FIRMWARES",
+    "firmware",
+    "FirmwareParams",
+    "firmware_params",
+    "param_type",
+    "whole_seconds_at_least",
+    "MISSION_HEADING_DEG",
+    "PX4_YAW_TIMEOUT_S",
+]
 
 
 class MAV:
@@ -150,7 +164,7 @@ class Param:
     sets: tuple = None
     """The fields the value sets when read back (default: ``(field,)``; none for a floored ceiling)."""
 
-    def value(self, fw: "FirmwareParams") -> float:
+    def value(self, fw: FirmwareParams) -> float:
         v = getattr(fw, self.field) * self.scale
         return v if self.floor is None else max(v, self.floor)
 
@@ -185,7 +199,7 @@ class FirmwareParams:
     """PX4 MIS_YAW_TMT as set (:data:`PX4_YAW_TIMEOUT_S`); 0 for ArduPilot (yaw never gates a waypoint)."""
 
     @property
-    def rules(self) -> "Firmware":
+    def rules(self) -> Firmware:
         """How this firmware reads and flies a mission (:data:`FIRMWARE`)."""
         return FIRMWARE[self.firmware]
 
@@ -267,29 +281,65 @@ PX4 = Firmware(
     # multicopter_autonomous_params.c, multicopter_position_control_limits_params.c; NAV_ACC_RAD 2 m on
     # multicopters (rc.mc_defaults), NAV_MC_ALT_RAD 0.8 m (navigator_params.yaml)
     FirmwareParams("px4", 5.0, 12.0, 3.0, 1.5, 3.0, 4.0, 3.0, 4.0, 2.0, 0.8, _PX4_YAW, PX4_YAW_TIMEOUT_S),
-    (Param("MPC_XY_CRUISE", "cruise_mps"), Param("MPC_XY_VEL_MAX", "max_xy_mps"), Param("MPC_Z_V_AUTO_UP", "up_mps"),
-     Param("MPC_Z_V_AUTO_DN", "down_mps"), Param("MPC_Z_VEL_MAX_UP", "up_mps", floor=3.0),
-     Param("MPC_Z_VEL_MAX_DN", "down_mps", floor=1.5), Param("MPC_ACC_HOR", "accel_xy_mps2"),
-     Param("MPC_ACC_UP_MAX", "accel_up_mps2"), Param("MPC_ACC_DOWN_MAX", "accel_down_mps2"),
-     Param("MPC_JERK_AUTO", "jerk_mps3"), Param("NAV_ACC_RAD", "acceptance_m"),
-     Param("NAV_MC_ALT_RAD", "alt_acceptance_m")),
-    max_jerk_mps3=80.0, speed_types=None, min_cruise_mps=0.5, xy_only_below_mps=0.5, accepts_in_radius=True,
-    acceptance_written_m=0.2, hold_in_waypoint=True, min_hold_s=0.01, whole_second_hold=False,
-    delay_steps_per_s=None, utc_gates=False, waypoint_heading=True, yaw_params=_PX4_YAW, takeoff_min_m=2.5)
+    (
+        Param("MPC_XY_CRUISE", "cruise_mps"),
+        Param("MPC_XY_VEL_MAX", "max_xy_mps"),
+        Param("MPC_Z_V_AUTO_UP", "up_mps"),
+        Param("MPC_Z_V_AUTO_DN", "down_mps"),
+        Param("MPC_Z_VEL_MAX_UP", "up_mps", floor=3.0),
+        Param("MPC_Z_VEL_MAX_DN", "down_mps", floor=1.5),
+        Param("MPC_ACC_HOR", "accel_xy_mps2"),
+        Param("MPC_ACC_UP_MAX", "accel_up_mps2"),
+        Param("MPC_ACC_DOWN_MAX", "accel_down_mps2"),
+        Param("MPC_JERK_AUTO", "jerk_mps3"),
+        Param("NAV_ACC_RAD", "acceptance_m"),
+        Param("NAV_MC_ALT_RAD", "alt_acceptance_m"),
+    ),
+    max_jerk_mps3=80.0,
+    speed_types=None,
+    min_cruise_mps=0.5,
+    xy_only_below_mps=0.5,
+    accepts_in_radius=True,
+    acceptance_written_m=0.2,
+    hold_in_waypoint=True,
+    min_hold_s=0.01,
+    whole_second_hold=False,
+    delay_steps_per_s=None,
+    utc_gates=False,
+    waypoint_heading=True,
+    yaw_params=_PX4_YAW,
+    takeoff_min_m=2.5,
+)
 
 ARDUPILOT = Firmware(
     "ardupilot",
     # libraries/AC_WPNav/AC_WPNav.cpp: WPNAV_SPEED 10, _UP 2.5, _DN 1.5 m/s, WPNAV_ACCEL 2.5, _Z 1 m/s^2,
     # WPNAV_JERK 1 m/s^3, WPNAV_RADIUS 2 m
     FirmwareParams("ardupilot", 10.0, math.inf, 2.5, 1.5, 2.5, 1.0, 1.0, 1.0, 2.0, 0.0, _AP_YAW, 0.0),
-    (Param("WPNAV_SPEED", "cruise_mps", 100.0), Param("WPNAV_SPEED_UP", "up_mps", 100.0),
-     Param("WPNAV_SPEED_DN", "down_mps", 100.0), Param("WPNAV_ACCEL", "accel_xy_mps2", 100.0),
-     Param("WPNAV_ACCEL_Z", "accel_up_mps2", 100.0, sets=("accel_up_mps2", "accel_down_mps2")),
-     Param("WPNAV_JERK", "jerk_mps3"), Param("WPNAV_RADIUS", "acceptance_m", 100.0)),
-    max_jerk_mps3=20.0, speed_types={0: "cruise", 1: "cruise", 2: "up", 3: "down"}, min_cruise_mps=0.1,
-    xy_only_below_mps=0.0, accepts_in_radius=False, acceptance_written_m=0.0, hold_in_waypoint=False,
-    min_hold_s=0.0, whole_second_hold=True, delay_steps_per_s=1000, utc_gates=True, waypoint_heading=False,
-    yaw_params=_AP_YAW, takeoff_min_m=1.0)
+    (
+        Param("WPNAV_SPEED", "cruise_mps", 100.0),
+        Param("WPNAV_SPEED_UP", "up_mps", 100.0),
+        Param("WPNAV_SPEED_DN", "down_mps", 100.0),
+        Param("WPNAV_ACCEL", "accel_xy_mps2", 100.0),
+        Param("WPNAV_ACCEL_Z", "accel_up_mps2", 100.0, sets=("accel_up_mps2", "accel_down_mps2")),
+        Param("WPNAV_JERK", "jerk_mps3"),
+        Param("WPNAV_RADIUS", "acceptance_m", 100.0),
+    ),
+    max_jerk_mps3=20.0,
+    speed_types={0: "cruise", 1: "cruise", 2: "up", 3: "down"},
+    min_cruise_mps=0.1,
+    xy_only_below_mps=0.0,
+    accepts_in_radius=False,
+    acceptance_written_m=0.0,
+    hold_in_waypoint=False,
+    min_hold_s=0.0,
+    whole_second_hold=True,
+    delay_steps_per_s=1000,
+    utc_gates=True,
+    waypoint_heading=False,
+    yaw_params=_AP_YAW,
+    takeoff_min_m=1.0,
+)
 
 FIRMWARE = {"px4": PX4, "ardupilot": ARDUPILOT}
 """The table: every firmware's rules by name."""

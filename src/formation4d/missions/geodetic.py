@@ -56,7 +56,9 @@ def as_origin(origin) -> Origin:
     if not all(math.isfinite(v) for v in vals):
         raise InputError(f"origin: values must be finite numbers, got {vals!r}")
     if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
-        raise InputError(f"origin: latitude must be within [-90, 90] and longitude within [-180, 180], got {vals[0]:g}, {vals[1]:g}")
+        raise InputError(
+            f"origin: latitude must be within [-90, 90] and longitude within [-180, 180], got {vals[0]:g}, {vals[1]:g}"
+        )
     return Origin(*vals)
 
 
@@ -74,7 +76,12 @@ def geodetic_to_enu(lat_deg, lon_deg, rel_alt_m, origin: Origin) -> np.ndarray:
     """Inverse of :func:`enu_to_geodetic`: local ENU metres (..., 3)."""
     import pymap3d
 
-    e, n, u = pymap3d.geodetic2enu(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
-                                   np.asarray(rel_alt_m, float) + origin.alt_m, origin.lat_deg, origin.lon_deg,
-                                   origin.alt_m)
+    e, n, u = pymap3d.geodetic2enu(
+        np.asarray(lat_deg, float),
+        np.asarray(lon_deg, float),
+        np.asarray(rel_alt_m, float) + origin.alt_m,
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.alt_m,
+    )
     return np.stack([np.asarray(e, float), np.asarray(n, float), np.asarray(u, float)], axis=-1)

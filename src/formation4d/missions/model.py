@@ -16,8 +16,16 @@ import numpy as np
 from ..timelaw.profiles import Profile, rest_to_rest
 from .facts import FirmwareParams
 
-__all__ = ["MissionLeg", "FlownMission", "fly", "flown_trajectory", "leg_profiles", "acceptance_time_s",
-           "accepted_after_s", "yaw_wait_bound_s"]
+__all__ = [
+    "MissionLeg",
+    "FlownMission",
+    "fly",
+    "flown_trajectory",
+    "leg_profiles",
+    "acceptance_time_s",
+    "accepted_after_s",
+    "yaw_wait_bound_s",
+]
 
 
 @dataclass(frozen=True)
@@ -90,8 +98,10 @@ def leg_profiles(delta, leg: MissionLeg, fw: FirmwareParams):
         # clampToXYNorm: the xy part alone is scaled, the axes no longer share one line
         dh = np.array([delta[0], delta[1], 0.0])
         dz = np.array([0.0, 0.0, delta[2]])
-        return [(rest_to_rest(float(np.linalg.norm(dh)), vxy, fw.accel_xy_mps2, fw.jerk_mps3), dh / np.linalg.norm(dh)),
-                (rest_to_rest(abs(float(delta[2])), vz, az, fw.jerk_mps3), dz / abs(float(delta[2])))]
+        return [
+            (rest_to_rest(float(np.linalg.norm(dh)), vxy, fw.accel_xy_mps2, fw.jerk_mps3), dh / np.linalg.norm(dh)),
+            (rest_to_rest(abs(float(delta[2])), vz, az, fw.jerk_mps3), dz / abs(float(delta[2]))),
+        ]
 
     def along(h_lim, z_lim):
         return min(h_lim / h if h > 1e-12 else math.inf, z_lim / z if z > 1e-12 else math.inf)
@@ -165,11 +175,17 @@ def fly(start_m, legs, fw: FirmwareParams, start_offset_s: float = 0.0, t0_s: fl
                         if a >= prof.duration_s:
                             cc[0] += (prof.distance) * u
                             continue
-                        k = int(np.clip(np.searchsorted(prof.breaks_s, a, side="right") - 1, 0, len(prof.durations_s) - 1))
+                        k = int(
+                            np.clip(np.searchsorted(prof.breaks_s, a, side="right") - 1, 0, len(prof.durations_s) - 1)
+                        )
                         tau = a - prof.breaks_s[k]
                         c = prof.coeffs[k]
-                        shifted = [c[0] + tau * (c[1] + tau * (c[2] + tau * c[3])), c[1] + tau * (2 * c[2] + 3 * tau * c[3]),
-                                   c[2] + 3 * tau * c[3], c[3]]
+                        shifted = [
+                            c[0] + tau * (c[1] + tau * (c[2] + tau * c[3])),
+                            c[1] + tau * (2 * c[2] + 3 * tau * c[3]),
+                            c[2] + 3 * tau * c[3],
+                            c[3],
+                        ]
                         for d in range(4):
                             cc[d] += shifted[d] * u
                     cc[0] += pos

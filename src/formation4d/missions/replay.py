@@ -29,8 +29,18 @@ from .encoder import GATE_MARGIN_S, Timing, formation_gates, mission_legs
 from .facts import MAV, FirmwareParams, firmware_params
 from .model import MissionLeg, flown_trajectory, fly
 
-__all__ = ["params_from_values", "read_legs", "fly_nominal", "gate_margins", "check_flown", "MonteCarlo",
-           "RunResult", "Simulation", "monte_carlo", "SAMPLE_STEP_S"]
+__all__ = [
+    "params_from_values",
+    "read_legs",
+    "fly_nominal",
+    "gate_margins",
+    "check_flown",
+    "MonteCarlo",
+    "RunResult",
+    "Simulation",
+    "monte_carlo",
+    "SAMPLE_STEP_S",
+]
 
 SAMPLE_STEP_S = 0.05
 """Sampling step of the separation with position errors, and of the separation-over-time curve."""
@@ -112,8 +122,9 @@ def fly_nominal(rest, peaks, fw: FirmwareParams, timing: Timing):
     flown, all_legs = [], []
     for (t, p), pk in zip(rest, peaks):
         legs, start_hold, _ = mission_legs(t, p, pk, fw, timing)
-        first = MissionLeg(tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold,
-                           0.0 if timing.gates else None)
+        first = MissionLeg(
+            tuple(p[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold, 0.0 if timing.gates else None
+        )
         flown.append(fly(p[0], [first] + legs, fw))
         all_legs.append([first] + legs)
     return flown, all_legs
@@ -155,16 +166,20 @@ def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict,
     sep = min_separation_trajectory(flown_trajectory(flown), safe)
     if sep.violations:
         tried = any("the mission profile did not verify" in n for n in notes)
-        advice = ("this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
-                  "keeps the safe distance: try another --method or --strategy, or fly it as a timed trajectory "
-                  "(Skybrush, offboard streaming of trajectories.csv)" if tried or scenario.get("profile") == "mission"
-                  else "re-plan with --profile mission so that this is the motion verified")
+        advice = (
+            "this plan's mission profile did not verify either (plan.json notes), so no waypoint mission of it "
+            "keeps the safe distance: try another --method or --strategy, or fly it as a timed trajectory "
+            "(Skybrush, offboard streaming of trajectories.csv)"
+            if tried or scenario.get("profile") == "mission"
+            else "re-plan with --profile mission so that this is the motion verified"
+        )
         raise UnsafePlanError(
             f"the {fw.firmware} missions, replayed through the firmware model (formation4d.missions) without timing "
             f"errors, bring UAV {sep.pair[0]} and UAV {sep.pair[1]} within {sep.min_distance_m:.3f} m at t = "
             f"{sep.t_s:.3f} s (safe distance {safe:g} m): a waypoint mission flies each leg at its own speed with the "
             f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
-            + advice)
+            + advice
+        )
 
 
 @dataclass(frozen=True)
@@ -228,7 +243,7 @@ def _curve(traj, err, t_end):
     t = np.arange(0.0, t_end + SAMPLE_STEP_S, SAMPLE_STEP_S)
     out = np.empty(len(t))
     for a in range(0, len(t), 256):
-        tt = t[a:a + 256]
+        tt = t[a : a + 256]
         p = traj.positions_at(tt)
         if err is not None:
             p = p + err(tt)
@@ -250,8 +265,14 @@ def _lateness(missions, flown, slots, assign, planned_arrival):
                 continue
             slot = slots[k][assign[k][i]]
             legs = missions[i][1]
-            q = next((q for q in range(where[i] + 1, len(legs))
-                      if np.linalg.norm(np.asarray(legs[q].target_m) - slot) < 0.01), None)
+            q = next(
+                (
+                    q
+                    for q in range(where[i] + 1, len(legs))
+                    if np.linalg.norm(np.asarray(legs[q].target_m) - slot) < 0.01
+                ),
+                None,
+            )
             if where[i] >= 0 and np.linalg.norm(np.asarray(legs[where[i]].target_m) - slot) < 0.01:
                 reach.append(flown[i].arrive_s[where[i]])  # it stays put: already there
                 continue
@@ -264,9 +285,9 @@ def _lateness(missions, flown, slots, assign, planned_arrival):
     return late
 
 
-
-def monte_carlo(missions, fw: FirmwareParams, meta: dict, plan: dict, mc: MonteCarlo = MonteCarlo(),
-                progress=None) -> Simulation:
+def monte_carlo(
+    missions, fw: FirmwareParams, meta: dict, plan: dict, mc: MonteCarlo = MonteCarlo(), progress=None
+) -> Simulation:
     """Monte Carlo replay (module docstring) of ``missions`` -- per UAV ``(start_m, legs)`` as :func:`read_legs`
     reads them -- with the export's ``missions.json`` ``meta`` (formation instants, UTC start) and ``plan.json``
     ``plan`` (safe distance, slots and assignments); ``progress(1)`` after every run."""
@@ -275,8 +296,9 @@ def monte_carlo(missions, fw: FirmwareParams, meta: dict, plan: dict, mc: MonteC
     n = len(missions)
     # the formations: each UAV's slot per formation, and the instants the missions plan them
     slots = [np.asarray(f["slots"], dtype=float) for f in plan["scenario"]["formations"]]
-    assign = [np.arange(n)] + [np.array([-1 if j is None else j - 1 for j in s["assignment"]["uav_to_slot"]])
-                               for s in plan["stages"]]
+    assign = [np.arange(n)] + [
+        np.array([-1 if j is None else j - 1 for j in s["assignment"]["uav_to_slot"]]) for s in plan["stages"]
+    ]
     form_t = np.asarray(meta.get("formation_times_s", []), dtype=float)
     form_dep = np.asarray(meta.get("formation_departures_s", form_t), dtype=float)
     planned_arrival = form_t + np.concatenate([[0.0], (form_dep - form_t)[:-1]]) if len(form_t) else form_t
@@ -299,7 +321,7 @@ def monte_carlo(missions, fw: FirmwareParams, meta: dict, plan: dict, mc: MonteC
         else:
             t, curve = _curve(traj, err, t_end)
             k = int(np.argmin(curve))
-            p = traj.positions_at(t[k:k + 1])[:, 0] + err(t[k:k + 1])[:, 0]
+            p = traj.positions_at(t[k : k + 1])[:, 0] + err(t[k : k + 1])[:, 0]
             d, j = cKDTree(p).query(p, k=2)
             i = int(np.argmin(d[:, 1]))
             dmin, pair, t_at = float(curve[k]), tuple(sorted((i + 1, int(j[i, 1]) + 1))), float(t[k])

@@ -17,9 +17,19 @@ from pathlib import Path
 
 from ..errors import require_modules
 from .data import PlanData, layer_colours, layer_palette, load_plan_dir, stage_routes
-from .figures import (LABEL_LIMIT, SEPARATION_BUDGET, SEPARATION_MAX_SAMPLES, SEPARATION_MIN_SAMPLES,
-                      min_distance_curve, mission_figure, separation_figure, separation_times, stage_figure,
-                      top_view_figure, write_static_figures)
+from .figures import (
+    LABEL_LIMIT,
+    SEPARATION_BUDGET,
+    SEPARATION_MAX_SAMPLES,
+    SEPARATION_MIN_SAMPLES,
+    min_distance_curve,
+    mission_figure,
+    separation_figure,
+    separation_times,
+    stage_figure,
+    top_view_figure,
+    write_static_figures,
+)
 from .view import VIEW_MAX_FRAMES, VIEW_MIN_FRAMES, VIEW_POINT_BUDGET, view_figure, view_html, view_times, write_view
 
 __all__ = [

@@ -87,12 +87,15 @@ def load_plan_dir(plan_dir) -> PlanData:
     for s in stages:
         r = s.get("rising_numbers")
         if not isinstance(r, list) or len(r) != n_plan:
-            raise InputError(f"{where}: stage {s.get('index')}: expected {n_plan} rising numbers, "
-                             f"got {len(r) if isinstance(r, list) else r!r}")
+            raise InputError(
+                f"{where}: stage {s.get('index')}: expected {n_plan} rising numbers, "
+                f"got {len(r) if isinstance(r, list) else r!r}"
+            )
     return PlanData(wps, doc)
 
 
 # --------------------------------------------------------------------------------------------- colours
+
 
 def layer_palette(max_rising: int) -> list:
     """RGBA colours for rising numbers ``0..max_rising`` (one per altitude layer, all distinct).
@@ -133,6 +136,7 @@ def layer_label(c: int, spacing_m: float) -> str:
 
 
 # --------------------------------------------------------------------------------------------- geometry
+
 
 def stage_routes(waypoints, t0_s: float, t1_s: float) -> list:
     """Each UAV's route over ``[t0_s, t1_s]`` as a (K, 3) polyline: its position at t0, its waypoints strictly

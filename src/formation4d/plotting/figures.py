@@ -74,7 +74,7 @@ def min_distance_curve(waypoints, t_s, chunk: int = 256, z_scale: float = 1.0) -
     if len(waypoints) < 2:
         return out
     for a in range(0, len(t_s), chunk):
-        pos = positions_at(waypoints, t_s[a:a + chunk])
+        pos = positions_at(waypoints, t_s[a : a + chunk])
         pos[..., 2] *= z_scale
         for j in range(pos.shape[1]):
             d, _ = cKDTree(pos[:, j]).query(pos[:, j], k=2)
@@ -83,6 +83,7 @@ def min_distance_curve(waypoints, t_s, chunk: int = 256, z_scale: float = 1.0) -
 
 
 # --------------------------------------------------------------------------------------------- matplotlib
+
 
 def _new_figure(w_in: float, h_in: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -133,8 +134,16 @@ def _side_legend(fig, handles, title):
     """The legend in a column right of the 3D axes (which keep the left 76 % of the figure)."""
     many = len(handles) > 16
     fig.subplots_adjust(left=0.0, right=0.76, bottom=0.02, top=0.95)
-    fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.75, 0.93), fontsize=6.5 if many else 8,
-               ncol=2 if len(handles) > 30 else 1, title=title, title_fontsize=8, frameon=False)
+    fig.legend(
+        handles=handles,
+        loc="upper left",
+        bbox_to_anchor=(0.75, 0.93),
+        fontsize=6.5 if many else 8,
+        ncol=2 if len(handles) > 30 else 1,
+        title=title,
+        title_fontsize=8,
+        frameon=False,
+    )
 
 
 def stage_figure(data: PlanData, stage_pos: int):
@@ -151,13 +160,22 @@ def stage_figure(data: PlanData, stage_pos: int):
     fig = _new_figure(11.0, 7.0)
     ax = fig.add_subplot(projection="3d")
     lw = 1.8 if n <= 50 else 0.9 if n <= 300 else 0.4
-    ax.add_collection3d(_routes_collection_3d(routes, [cmap[int(c)] for c in rising], linewidths=lw,
-                                              alpha=1.0 if n <= 300 else 0.6))
+    ax.add_collection3d(
+        _routes_collection_3d(routes, [cmap[int(c)] for c in rising], linewidths=lw, alpha=1.0 if n <= 300 else 0.6)
+    )
     starts = np.array([r[0] for r in routes])
     slots = data.slots(stage_pos + 1)
     ms = _marker_size(n)
-    ax.scatter(*starts.T, s=ms, marker="o", facecolors="white", edgecolors="black", linewidths=0.8,
-               depthshade=False, label="start")
+    ax.scatter(
+        *starts.T,
+        s=ms,
+        marker="o",
+        facecolors="white",
+        edgecolors="black",
+        linewidths=0.8,
+        depthshade=False,
+        label="start",
+    )
     ax.scatter(*slots.T, s=ms, marker="^", color="black", depthshade=False, label="slot")
     if n <= LABEL_LIMIT:
         fs = _label_size(n)
@@ -171,10 +189,15 @@ def stage_figure(data: PlanData, stage_pos: int):
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("altitude (m)")
-    ax.set_title(f"Stage {s['index']}: {s['from']} \u2192 {s['to']}  ({n} UAVs, {s.get('strategy', '')}, "
-                 f"{int(s['layers_used'])} layer(s), t = {t0:.1f}\u2013{t1:.1f} s)", fontsize=10)
-    extra = [Line2D([], [], ls="", marker="o", mfc="white", mec="black", label=f"start ({s['from']})"),
-             Line2D([], [], ls="", marker="^", color="black", label=f"slot ({s['to']})")]
+    ax.set_title(
+        f"Stage {s['index']}: {s['from']} \u2192 {s['to']}  ({n} UAVs, {s.get('strategy', '')}, "
+        f"{int(s['layers_used'])} layer(s), t = {t0:.1f}\u2013{t1:.1f} s)",
+        fontsize=10,
+    )
+    extra = [
+        Line2D([], [], ls="", marker="o", mfc="white", mec="black", label=f"start ({s['from']})"),
+        Line2D([], [], ls="", marker="^", color="black", label=f"slot ({s['to']})"),
+    ]
     _side_legend(fig, _layer_handles(cmap, data.layer_spacing_m, extra), "altitude layer (rising number)")
     if n <= LABEL_LIMIT:
         fig.text(0.01, 0.01, "numbers: UAV at its start (black) and at its slot (grey)", fontsize=7, color="dimgray")
@@ -202,19 +225,44 @@ def mission_figure(data: PlanData):
         routes = stage_routes(data.waypoints, float(s["start_time_s"]), float(s["end_time_s"]))
         pts.append(np.concatenate(routes))
         ls = _STAGE_STYLES[k % len(_STAGE_STYLES)]
-        ax.add_collection3d(_routes_collection_3d(routes, [pal[int(c)] for c in data.rising(k)], linewidths=lw,
-                                                  linestyles=ls, alpha=1.0 if n <= 300 else 0.5))
-        stage_handles.append(Line2D([], [], color="gray", ls=ls, label=f"stage {s['index']}: {s['from']} \u2192 {s['to']}"))
+        ax.add_collection3d(
+            _routes_collection_3d(
+                routes,
+                [pal[int(c)] for c in data.rising(k)],
+                linewidths=lw,
+                linestyles=ls,
+                alpha=1.0 if n <= 300 else 0.5,
+            )
+        )
+        stage_handles.append(
+            Line2D([], [], color="gray", ls=ls, label=f"stage {s['index']}: {s['from']} \u2192 {s['to']}")
+        )
     ms = _marker_size(n)
     form_handles = []
     for k, name in enumerate(data.formation_names):
         sl = data.slots(k)
         pts.append(sl)
         mk = _FORMATION_MARKERS[k % len(_FORMATION_MARKERS)]
-        ax.scatter(*sl.T, s=ms, marker=mk, facecolors="white" if k == 0 else "black", edgecolors="black",
-                   linewidths=0.7, depthshade=False)
-        form_handles.append(Line2D([], [], ls="", marker=mk, mfc="white" if k == 0 else "black", mec="black",
-                                   label=f"formation {k}: {name}"))
+        ax.scatter(
+            *sl.T,
+            s=ms,
+            marker=mk,
+            facecolors="white" if k == 0 else "black",
+            edgecolors="black",
+            linewidths=0.7,
+            depthshade=False,
+        )
+        form_handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker=mk,
+                mfc="white" if k == 0 else "black",
+                mec="black",
+                label=f"formation {k}: {name}",
+            )
+        )
     if n <= LABEL_LIMIT:
         start = data.slots(0)
         for i, p in enumerate(start):
@@ -225,8 +273,11 @@ def mission_figure(data: PlanData):
     ax.set_zlabel("altitude (m)")
     ax.set_title(f"Whole mission: {len(data.stages)} stage(s), {n} UAVs, {data.duration_s:.1f} s", fontsize=11)
     cmap = {c: pal[c] for c in used}
-    _side_legend(fig, _layer_handles(cmap, data.layer_spacing_m, stage_handles + form_handles),
-                 "altitude layer / stage / formation")
+    _side_legend(
+        fig,
+        _layer_handles(cmap, data.layer_spacing_m, stage_handles + form_handles),
+        "altitude layer / stage / formation",
+    )
     return fig
 
 
@@ -256,14 +307,26 @@ def top_view_figure(data: PlanData):
         used.update(int(c) for c in rising)
         # higher layers drawn on top
         order = np.argsort(rising, kind="stable")
-        lc = LineCollection([routes[i][:, :2] for i in order], colors=[pal[int(rising[i])] for i in order],
-                            linewidths=lw, alpha=1.0 if n <= 300 else 0.6)
+        lc = LineCollection(
+            [routes[i][:, :2] for i in order],
+            colors=[pal[int(rising[i])] for i in order],
+            linewidths=lw,
+            alpha=1.0 if n <= 300 else 0.6,
+        )
         lc.set_gid("routes")
         ax.add_collection(lc)
         starts = np.array([r[0] for r in routes])
         slots = data.slots(k + 1)
-        ax.scatter(starts[:, 0], starts[:, 1], s=ms, marker="o", facecolors="white", edgecolors="black",
-                   linewidths=0.7, zorder=3)
+        ax.scatter(
+            starts[:, 0],
+            starts[:, 1],
+            s=ms,
+            marker="o",
+            facecolors="white",
+            edgecolors="black",
+            linewidths=0.7,
+            zorder=3,
+        )
         ax.scatter(slots[:, 0], slots[:, 1], s=ms, marker="^", color="black", zorder=4)
         if n <= LABEL_LIMIT:
             for i, p in enumerate(starts):
@@ -275,10 +338,17 @@ def top_view_figure(data: PlanData):
         ax.set_ylabel("y north (m)")
         ax.set_title(f"stage {s['index']}: {s['from']} \u2192 {s['to']} ({int(s['layers_used'])} layer(s))", fontsize=9)
     cmap = {c: pal[c] for c in sorted(used)}
-    extra = [Line2D([], [], ls="", marker="o", mfc="white", mec="black", label="start"),
-             Line2D([], [], ls="", marker="^", color="black", label="slot")]
-    fig.legend(handles=_layer_handles(cmap, data.layer_spacing_m, extra), loc="lower center",
-               ncol=ncol, fontsize=8, frameon=False)
+    extra = [
+        Line2D([], [], ls="", marker="o", mfc="white", mec="black", label="start"),
+        Line2D([], [], ls="", marker="^", color="black", label="slot"),
+    ]
+    fig.legend(
+        handles=_layer_handles(cmap, data.layer_spacing_m, extra),
+        loc="lower center",
+        ncol=ncol,
+        fontsize=8,
+        frameon=False,
+    )
     fig.suptitle(f"Top view of the routes ({n} UAVs)", fontsize=11)
     fig.tight_layout(rect=(0, legend_in / fig_h, 1, 1 - 0.35 / fig_h))
     return fig
@@ -297,31 +367,56 @@ def separation_figure(data: PlanData, t_s=None, dmin_m=None):
     fig = _new_figure(10.0, 4.8)
     ax = fig.add_subplot()
     finite = np.isfinite(dmin_m)
-    ax.plot(t_s[finite], dmin_m[finite], color="tab:blue", lw=1.3, label="min distance between any two UAVs",
-            gid="min-distance")
+    ax.plot(
+        t_s[finite],
+        dmin_m[finite],
+        color="tab:blue",
+        lw=1.3,
+        label="min distance between any two UAVs",
+        gid="min-distance",
+    )
     ax.axhline(safe, color="tab:red", ls="--", lw=1.2, label=f"safe distance {safe:g} m")
     top = float(np.nanmax(dmin_m[finite])) if finite.any() else 2 * safe
     ax.axhspan(0, safe, color="tab:red", alpha=0.07, lw=0)
     for s in data.stages:
         t0 = float(s["start_time_s"])
         ax.axvline(t0, color="0.4", ls=":", lw=1.0)
-        ax.text(t0, 1.0, f" stage {s['index']}", transform=ax.get_xaxis_transform(), va="top", ha="left",
-                fontsize=8, color="0.3")
+        ax.text(
+            t0,
+            1.0,
+            f" stage {s['index']}",
+            transform=ax.get_xaxis_transform(),
+            va="top",
+            ha="left",
+            fontsize=8,
+            color="0.3",
+        )
     ax.axvline(float(data.stages[-1]["end_time_s"]), color="0.4", ls=":", lw=1.0, label="stage boundaries")
     v = data.plan.get("verification") or {}
     if v.get("min_separation_m") is not None:
         d, t = float(v["min_separation_m"]), float(v["t_s"])
         pair = v.get("pair", ["?", "?"])
-        ax.plot([t], [d], marker="o", ms=8, mfc="none", mec="black", mew=1.5, ls="", gid="exact-minimum",
-                label=f"exact minimum {d:.3f} m (UAV {pair[0]} & {pair[1]}, t = {t:.2f} s)")
+        ax.plot(
+            [t],
+            [d],
+            marker="o",
+            ms=8,
+            mfc="none",
+            mec="black",
+            mew=1.5,
+            ls="",
+            gid="exact-minimum",
+            label=f"exact minimum {d:.3f} m (UAV {pair[0]} & {pair[1]}, t = {t:.2f} s)",
+        )
     elif not finite.any():
         ax.text(0.5, 0.5, "one UAV: no pairs to separate", transform=ax.transAxes, ha="center")
     ax.set_ylim(0, max(top, safe) * 1.15)
     ax.set_xlim(0, max(data.duration_s, 1e-9))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("distance (m)" if not vz else f"distance with z scaled by {safe:g}/{vz:g} (m)")
-    ax.set_title(f"Minimum separation over time ({data.n_uavs} UAVs, nearest neighbour at {len(t_s)} instants)",
-                 fontsize=10)
+    ax.set_title(
+        f"Minimum separation over time ({data.n_uavs} UAVs, nearest neighbour at {len(t_s)} instants)", fontsize=10
+    )
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -329,6 +424,7 @@ def separation_figure(data: PlanData, t_s=None, dmin_m=None):
 
 
 # --------------------------------------------------------------------------------------------- writing
+
 
 def _save(fig, path: Path):
     path.parent.mkdir(parents=True, exist_ok=True)

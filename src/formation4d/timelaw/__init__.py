@@ -9,6 +9,16 @@ from .bound import MakespanBound, makespan_bound, rest_to_rest_times
 from .profiles import Profile, rest_to_rest, rest_to_rest_time, stretched
 from .smooth import PROFILES, leg_profile, smooth_duration_s, smooth_stage
 
-__all__ = ["Profile", "rest_to_rest", "rest_to_rest_time", "stretched", "smooth_stage", "smooth_duration_s", "PROFILES",
-           "leg_profile", "MakespanBound",
-           "makespan_bound", "rest_to_rest_times"]
+__all__ = [
+    "Profile",
+    "rest_to_rest",
+    "rest_to_rest_time",
+    "stretched",
+    "smooth_stage",
+    "smooth_duration_s",
+    "PROFILES",
+    "leg_profile",
+    "MakespanBound",
+    "makespan_bound",
+    "rest_to_rest_times",
+]

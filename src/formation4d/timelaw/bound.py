@@ -41,9 +41,10 @@ class MakespanBound:
 
 def rest_to_rest_times(dh_m, dz_m, limits: Limits) -> np.ndarray:
     """The shortest rest-to-rest flight time for horizontal and vertical displacements (arrays)."""
-    return np.maximum(rest_to_rest_time(np.abs(dh_m), limits.speed_mps, limits.accel_mps2, limits.jerk_mps3),
-                      rest_to_rest_time(np.abs(dz_m), limits.climb_speed_mps, limits.climb_accel_mps2,
-                                        limits.jerk_mps3))
+    return np.maximum(
+        rest_to_rest_time(np.abs(dh_m), limits.speed_mps, limits.accel_mps2, limits.jerk_mps3),
+        rest_to_rest_time(np.abs(dz_m), limits.climb_speed_mps, limits.climb_accel_mps2, limits.jerk_mps3),
+    )
 
 
 def _times(starts, slots, limits):
@@ -97,8 +98,9 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
     the smallest vertical offset to any candidate (sorted z); and of the smallest horizontal offset (a 2D
     cKDTree). Each is a valid lower bound because the flight time grows with both offsets."""
     out = 0.0
-    sides = ([(starts, slots)] if len(starts) <= len(slots) else []) + \
-        ([(slots, starts)] if len(slots) <= len(starts) else [])  # only the side that must all be matched
+    sides = ([(starts, slots)] if len(starts) <= len(slots) else []) + (
+        [(slots, starts)] if len(slots) <= len(starts) else []
+    )  # only the side that must all be matched
     for a, b in sides:
         kk = min(k, len(b))
         dist, idx = cKDTree(b).query(a, k=kk)
@@ -111,8 +113,11 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
             near = np.minimum(near, far)
         zs = np.sort(b[:, 2])
         pos = np.clip(np.searchsorted(zs, a[:, 2]), 1, len(zs) - 1) if len(zs) > 1 else np.zeros(len(a), int)
-        dz = np.minimum(np.abs(zs[pos] - a[:, 2]), np.abs(zs[pos - 1] - a[:, 2])) if len(zs) > 1 \
+        dz = (
+            np.minimum(np.abs(zs[pos] - a[:, 2]), np.abs(zs[pos - 1] - a[:, 2]))
+            if len(zs) > 1
             else np.abs(zs[0] - a[:, 2])
+        )
         dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1)
         floor = np.maximum(near, np.maximum(rest_to_rest_times(0.0, dz, limits), rest_to_rest_times(dh, 0.0, limits)))
         out = max(out, float(floor.max()))

@@ -67,7 +67,7 @@ def _integrate(w: float, spec) -> Profile:
             continue
         coeffs.append((s, v, acc / 2.0, jerk / 6.0))
         durs.append(dur)
-        s, v = s + v * dur + acc * dur ** 2 / 2 + jerk * dur ** 3 / 6, v + acc * dur + jerk * dur ** 2 / 2
+        s, v = s + v * dur + acc * dur**2 / 2 + jerk * dur**3 / 6, v + acc * dur + jerk * dur**2 / 2
     return Profile(np.asarray(durs, dtype=float), np.asarray(coeffs, dtype=float).reshape(-1, 4), s)
 
 
@@ -98,8 +98,9 @@ def _common(x: np.ndarray, d: np.ndarray, rel_tol: float):
     return c if float(np.abs(x - c * d).max()) <= rel_tol * scale + 1e-12 else None
 
 
-def brake_fleet(t_s: float, positions_m, velocities_mps, accels_mps2, moves_m, limits: Limits,
-                rel_tol: float = 1e-7) -> Braking:
+def brake_fleet(
+    t_s: float, positions_m, velocities_mps, accels_mps2, moves_m, limits: Limits, rel_tol: float = 1e-7
+) -> Braking:
     """Brake every UAV to rest from its state at ``t_s`` (positions, velocities, accelerations (N, 3)) along its
     phase move ``moves_m`` (N, 3) (D_i: where the phase takes it, end minus start), within ``limits``.
 
@@ -123,12 +124,11 @@ def brake_fleet(t_s: float, positions_m, velocities_mps, accels_mps2, moves_m, l
             c[:, :, k] = prof.coeffs[None, :, k, None] * d[:, None, :]
         times = t_s + np.concatenate([[0.0], np.cumsum(prof.durations_s)])
         tr = Trajectory(times, c)
-        return Braking(tr, tr.positions_at([times[-1]])[:, 0], True, t_s, float(times[-1]),
-                       np.full(n, prof.distance))
+        return Braking(tr, tr.positions_at([times[-1]])[:, 0], True, t_s, float(times[-1]), np.full(n, prof.distance))
     profs, dirs = [], []
     for i in range(n):
         di = d[i]
-        wi, ai = _common(v[i:i + 1], di[None], rel_tol), _common(acc[i:i + 1], di[None], rel_tol)
+        wi, ai = _common(v[i : i + 1], di[None], rel_tol), _common(acc[i : i + 1], di[None], rel_tol)
         if wi is None:  # not moving along its phase move: along its velocity
             di = v[i]
             wi, ai = 1.0, float(acc[i] @ v[i]) / float(v[i] @ v[i])
@@ -154,6 +154,10 @@ def brake_fleet(t_s: float, positions_m, velocities_mps, accels_mps2, moves_m, l
             cc, t0 = np.concatenate([cc, hover]), np.append(t0, end)
         segs.append((t0[:-1], t0[1:], cc))
     tr = from_segments(segs)
-    dist = np.array([p.distance * (np.linalg.norm(di) / max(np.linalg.norm(d[i]), 1e-300) if np.any(d[i]) else 0.0)
-                     for i, (p, di) in enumerate(zip(profs, dirs))])
+    dist = np.array(
+        [
+            p.distance * (np.linalg.norm(di) / max(np.linalg.norm(d[i]), 1e-300) if np.any(d[i]) else 0.0)
+            for i, (p, di) in enumerate(zip(profs, dirs))
+        ]
+    )
     return Braking(tr, tr.positions_at([end])[:, 0], False, t_s, end, dist)

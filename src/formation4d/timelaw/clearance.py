@@ -27,8 +27,15 @@ import numpy as np
 from ..missions.facts import PX4
 from ..trajectory import Trajectory
 
-__all__ = ["MIN_CRUISE_MPS", "StageTiming", "Clearance", "hold_at_rests", "clear_timing", "phase_peak_speeds",
-           "margin_cost"]
+__all__ = [
+    "MIN_CRUISE_MPS",
+    "StageTiming",
+    "Clearance",
+    "hold_at_rests",
+    "clear_timing",
+    "phase_peak_speeds",
+    "margin_cost",
+]
 
 MIN_CRUISE_MPS = PX4.min_cruise_mps
 """Slowing stops before a phase's fastest UAV would fly below this (m/s). PX4 scales only the horizontal part
@@ -95,7 +102,7 @@ def hold_at_rests(traj: Trajectory, rest_s: np.ndarray, guards: dict):
         hover = np.zeros((coeffs.shape[0], 1, 4, 3))
         hover[:, 0, 0] = Trajectory(times, coeffs).positions_at([t])[:, 0]
         coeffs = np.concatenate([coeffs[:, :k], hover, coeffs[:, k:]], axis=1)
-        times = np.concatenate([times[:k + 1], [times[k] + h], times[k + 1:] + h])
+        times = np.concatenate([times[: k + 1], [times[k] + h], times[k + 1 :] + h])
         new_rest = [r + h if r > t + 1e-12 else r for r in new_rest]
         new_rest.insert(q + 1, t + h)
         phase_of.insert(q, None)
@@ -117,8 +124,7 @@ def phase_peak_speeds(traj: Trajectory, rest_s) -> np.ndarray:
     return out
 
 
-def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40,
-                 min_cruise_mps: float = MIN_CRUISE_MPS):
+def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, min_cruise_mps: float = MIN_CRUISE_MPS):
     """Add guard holds and (last) stretches until ``build``'s plan keeps the envelope (module docstring).
 
     ``build(guards, stretch)`` -- per stage a dict {phase: hold seconds} and a stretch array or None -- returns
@@ -176,13 +182,15 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40,
                 stretch[k][q] = new
                 changed = True
             else:
-                notes.append(f"stage {k + 1}: phase {q + 1} is at the slowest speed firmware flies "
-                             f"({min_cruise_mps:g} m/s) and still fails the timing margin")
+                notes.append(
+                    f"stage {k + 1}: phase {q + 1} is at the slowest speed firmware flies "
+                    f"({min_cruise_mps:g} m/s) and still fails the timing margin"
+                )
         if not changed:
             break
     if check is not None and check.ok and J > 0:  # slowed only as much as needed: bisect each slowed phase
         for k in range(n_stages):
-            for q in ([] if stretch[k] is None else np.flatnonzero(stretch[k] > 1.0)):
+            for q in [] if stretch[k] is None else np.flatnonzero(stretch[k] > 1.0):
                 hi = float(stretch[k][q])
                 lo = max(1.0, hi / STRETCH_STEP)
                 for _ in range(REFINE_STEPS):
@@ -214,8 +222,15 @@ def margin_cost(stages):
             how.append(f"{s.slowed_phases} phase(s) slowed")
         if s.layers_used and s.duration_s > s.unmargined_s + 1e-9 and not how:
             how.append("layered for the clocks")
-        parts.append(f"stage {s.index} {s.duration_s:.2f} s vs {s.unmargined_s:.2f} s"
-                     + (f" ({', '.join(how)})" if how else ""))
+        parts.append(
+            f"stage {s.index} {s.duration_s:.2f} s vs {s.unmargined_s:.2f} s" + (f" ({', '.join(how)})" if how else "")
+        )
     ratio = with_s / without_s if without_s > 0 else 1.0
-    return with_s, without_s, (f"{with_s - without_s:.2f} s of flight for the timing margin: {with_s:.2f} s with it, "
-                               f"{without_s:.2f} s without ({ratio:.3f}x); " + "; ".join(parts))
+    return (
+        with_s,
+        without_s,
+        (
+            f"{with_s - without_s:.2f} s of flight for the timing margin: {with_s:.2f} s with it, "
+            f"{without_s:.2f} s without ({ratio:.3f}x); " + "; ".join(parts)
+        ),
+    )

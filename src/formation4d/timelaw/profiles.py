@@ -68,8 +68,7 @@ def _pieces(spec) -> Profile:
             a, jerk = accel, 0.0
         coeffs.append((s, v, a / 2.0, jerk / 6.0))
         durs.append(dur)
-        s, v, a = (s + v * dur + a * dur ** 2 / 2 + jerk * dur ** 3 / 6, v + a * dur + jerk * dur ** 2 / 2,
-                   a + jerk * dur)
+        s, v, a = (s + v * dur + a * dur**2 / 2 + jerk * dur**3 / 6, v + a * dur + jerk * dur**2 / 2, a + jerk * dur)
     return Profile(np.asarray(durs, dtype=float), np.asarray(coeffs, dtype=float).reshape(-1, 4), s)
 
 
@@ -156,7 +155,7 @@ def rest_to_rest_time(distance, v, a, j=None) -> np.ndarray:
     t_a = 2.0 * (vp_a / a + a / j)
     vp_j = np.cbrt((d * math.sqrt(j) / 2.0) ** 2)
     t_j = 4.0 * np.sqrt(vp_j / j)
-    small = d < 2.0 * a ** 3 / j ** 2
+    small = d < 2.0 * a**3 / j**2
     return np.where(reached, d / v + t_acc, np.where(small, t_j, t_a))
 
 

@@ -65,8 +65,11 @@ def phase_limits(delta_m: np.ndarray, limits: Limits):
     d3 = float(np.linalg.norm(delta_m, axis=1).max()) if len(delta_m) else 0.0
     # the jerk limit bounds the norm of the 3D jerk vector (as the verifier checks it): normalise by the longest
     # 3D move, not by the horizontal and vertical ones apart (a diagonal move would get up to sqrt(2) j)
-    return (norm(limits.speed_mps, limits.climb_speed_mps), norm(limits.accel_mps2, limits.climb_accel_mps2),
-            None if j is None else (j / d3 if d3 > 0 else math.inf))
+    return (
+        norm(limits.speed_mps, limits.climb_speed_mps),
+        norm(limits.accel_mps2, limits.climb_accel_mps2),
+        None if j is None else (j / d3 if d3 > 0 else math.inf),
+    )
 
 
 def leg_profile(delta_m: np.ndarray, limits: Limits):
@@ -83,8 +86,9 @@ def leg_profile(delta_m: np.ndarray, limits: Limits):
         return min(h_lim / h if h > 1e-12 else math.inf, z_lim / z if z > 1e-12 else math.inf)
 
     j = limits.jerk_mps3  # the 3D jerk norm is the along-track jerk: j itself
-    prof = rest_to_rest(length, along(limits.speed_mps, limits.climb_speed_mps),
-                        along(limits.accel_mps2, limits.climb_accel_mps2), j)
+    prof = rest_to_rest(
+        length, along(limits.speed_mps, limits.climb_speed_mps), along(limits.accel_mps2, limits.climb_accel_mps2), j
+    )
     return prof, u
 
 
@@ -127,8 +131,14 @@ def smooth_duration_s(times_s: np.ndarray, positions_m: np.ndarray, limits: Limi
     return total
 
 
-def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, phase_breaks=None,
-                 profile: str = "shared", stretch=None):
+def smooth_stage(
+    times_s: np.ndarray,
+    positions_m: np.ndarray,
+    limits: Limits,
+    phase_breaks=None,
+    profile: str = "shared",
+    stretch=None,
+):
     """The smooth trajectory of one stage (module docstring).
 
     ``times_s`` (K,) and ``positions_m`` (N, K, 3) are the method's idealised grid, ``phase_breaks`` the grid
@@ -149,10 +159,18 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
     t = 0.0
     for q, (a, b) in enumerate(zip(breaks[:-1], breaks[1:])):
         slow = 1.0 if stretch is None or q >= len(stretch) else float(stretch[q])
-        lim_q = limits if slow == 1.0 else replace(
-            limits, speed_mps=limits.speed_mps / slow, climb_speed_mps=limits.climb_speed_mps / slow,
-            accel_mps2=limits.accel_mps2 / slow ** 2, climb_accel_mps2=limits.climb_accel_mps2 / slow ** 2,
-            jerk_mps3=None if limits.jerk_mps3 is None else limits.jerk_mps3 / slow ** 3)
+        lim_q = (
+            limits
+            if slow == 1.0
+            else replace(
+                limits,
+                speed_mps=limits.speed_mps / slow,
+                climb_speed_mps=limits.climb_speed_mps / slow,
+                accel_mps2=limits.accel_mps2 / slow**2,
+                climb_accel_mps2=limits.climb_accel_mps2 / slow**2,
+                jerk_mps3=None if limits.jerk_mps3 is None else limits.jerk_mps3 / slow**3,
+            )
+        )
         p0, p1 = positions_m[:, a], positions_m[:, b]
         delta = p1 - p0
         if not np.any(np.abs(delta) > 0):
@@ -191,7 +209,8 @@ def smooth_stage(times_s: np.ndarray, positions_m: np.ndarray, limits: Limits, p
         c[:, 0, 0] = positions_m[:, -1] if K else 0.0
         return Trajectory(np.array([0.0, 0.0]), c), np.array([0.0])
     if profile == "mission":
-        per_uav = [(np.array([s[0] for s in si]), np.array([s[1] for s in si]), np.array([s[2] for s in si]))
-                   for si in segs]
+        per_uav = [
+            (np.array([s[0] for s in si]), np.array([s[1] for s in si]), np.array([s[2] for s in si])) for si in segs
+        ]
         return from_segments(per_uav), np.asarray(rests)
     return Trajectory(np.asarray(times, dtype=float), np.concatenate(coeffs, axis=1)), np.asarray(rests)

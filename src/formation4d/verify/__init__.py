@@ -35,8 +35,14 @@ from __future__ import annotations
 
 from ..trajectory import Trajectory
 from .dynamics import DynamicLimits, check_dynamics
-from .linear import (check_formations, check_speeds, min_separation, synchronous_closest, verify_timeline,
-                     verify_waypoints)
+from .linear import (
+    check_formations,
+    check_speeds,
+    min_separation,
+    synchronous_closest,
+    verify_timeline,
+    verify_waypoints,
+)
 from .margins import timing_margins
 from .polynomial import min_separation_trajectory
 from .report import TOLERANCE_M, FormationCheck, MarginCheck, SeparationResult, SpeedCheck, VerificationReport
@@ -66,22 +72,30 @@ __all__ = [
 ]
 
 
-def verify_trajectory(traj: Trajectory, safe_distance_m, formations=(), limits: DynamicLimits | None = None,
-                      vertical_safe_distance_m=None) -> VerificationReport:
+def verify_trajectory(
+    traj: Trajectory, safe_distance_m, formations=(), limits: DynamicLimits | None = None, vertical_safe_distance_m=None
+) -> VerificationReport:
     """Verify a piecewise-polynomial trajectory exactly: separation (in the zone's metric), formations formed (at
     breakpoints), and against ``limits`` (None: none) speeds, accelerations, jerk and velocity continuity."""
     lim = DynamicLimits() if limits is None else limits
     k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
     sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
     forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
-    dyn = check_dynamics(traj, lim.speed_mps, lim.climb_speed_mps, lim.accel_mps2, lim.climb_accel_mps2,
-                         lim.jerk_mps3)
-    return VerificationReport(float(safe_distance_m), sep, forms, dyn, traj.duration_s, traj.n_uavs,
-                              vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m))
+    dyn = check_dynamics(traj, lim.speed_mps, lim.climb_speed_mps, lim.accel_mps2, lim.climb_accel_mps2, lim.jerk_mps3)
+    return VerificationReport(
+        float(safe_distance_m),
+        sep,
+        forms,
+        dyn,
+        traj.duration_s,
+        traj.n_uavs,
+        vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m),
+    )
 
 
-def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None,
-           climb_speed_mps=None) -> VerificationReport:
+def verify(
+    plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=None, climb_speed_mps=None
+) -> VerificationReport:
     """Verify a :class:`~formation4d.plan.Plan` or per-UAV ``[(t_s, xyz_m), ...]`` waypoints.
 
     For a Plan, limits and formations default to the plan's own; only its waypoints are examined.
@@ -96,5 +110,11 @@ def verify(plan_or_waypoints, safe_distance_m=None, formations=None, speed_mps=N
             formations = plan_or_waypoints.formations
     if safe_distance_m is None:
         raise TypeError("verify() needs safe_distance_m for bare waypoints")
-    return verify_waypoints([w[0] for w in wps], [w[1] for w in wps], safe_distance_m,
-                            formations=formations or (), speed_mps=speed_mps, climb_speed_mps=climb_speed_mps)
+    return verify_waypoints(
+        [w[0] for w in wps],
+        [w[1] for w in wps],
+        safe_distance_m,
+        formations=formations or (),
+        speed_mps=speed_mps,
+        climb_speed_mps=climb_speed_mps,
+    )

@@ -31,35 +31,52 @@ class DynamicLimits:
     """Norm of the 3D jerk vector."""
 
     @classmethod
-    def of(cls, limits) -> "DynamicLimits":
+    def of(cls, limits) -> DynamicLimits:
         """The dynamic limits of a plan's :class:`~formation4d.settings.Limits` (anything with those fields)."""
-        return cls(limits.speed_mps, limits.climb_speed_mps, limits.accel_mps2, limits.climb_accel_mps2,
-                   limits.jerk_mps3)
+        return cls(
+            limits.speed_mps, limits.climb_speed_mps, limits.accel_mps2, limits.climb_accel_mps2, limits.jerk_mps3
+        )
+
 
 def _max_norm_quadratic(c0, c1, c2, h):
     """Largest |c0 + c1 tau + c2 tau^2| over tau in [0, h] for vectors (M, D): endpoints and the real roots of
     the cubic d|.|^2/dtau."""
-    u1, u2 = c1 * h[:, None], c2 * (h ** 2)[:, None]
-    df = np.stack([np.einsum("md,md->m", c0, u1), np.einsum("md,md->m", u1, u1) + 2 * np.einsum("md,md->m", c0, u2),
-                   3 * np.einsum("md,md->m", u1, u2), 2 * np.einsum("md,md->m", u2, u2)], axis=1)
+    u1, u2 = c1 * h[:, None], c2 * (h**2)[:, None]
+    df = np.stack(
+        [
+            np.einsum("md,md->m", c0, u1),
+            np.einsum("md,md->m", u1, u1) + 2 * np.einsum("md,md->m", c0, u2),
+            3 * np.einsum("md,md->m", u1, u2),
+            2 * np.einsum("md,md->m", u2, u2),
+        ],
+        axis=1,
+    )
     cand = np.concatenate([np.zeros((len(h), 1)), np.ones((len(h), 1)), real_roots_unit(df)], axis=1)
     uu = np.nan_to_num(cand)[..., None]
-    vals = np.linalg.norm(c0[:, None] + uu * u1[:, None] + uu ** 2 * u2[:, None], axis=2)
+    vals = np.linalg.norm(c0[:, None] + uu * u1[:, None] + uu**2 * u2[:, None], axis=2)
     vals = np.where(np.isnan(cand), -np.inf, vals)
     k = np.argmax(vals, axis=1)
     return vals[np.arange(len(h)), k], cand[np.arange(len(h)), k] * h
 
 
-def check_dynamics(traj: Trajectory, speed_mps=None, climb_speed_mps=None, accel_mps2=None,
-                   climb_accel_mps2=None, jerk_mps3=None, rel_tol: float = 1e-6) -> SpeedCheck:
+def check_dynamics(
+    traj: Trajectory,
+    speed_mps=None,
+    climb_speed_mps=None,
+    accel_mps2=None,
+    climb_accel_mps2=None,
+    jerk_mps3=None,
+    rel_tol: float = 1e-6,
+) -> SpeedCheck:
     """Exact largest horizontal and vertical speed and acceleration, jerk, and velocity jumps of a
     piecewise-polynomial trajectory, against the limits (``None`` or inf: not limited). Velocity must be
     continuous (a UAV at rest before its first and after its last piece) whenever an acceleration limit is
     finite."""
     n, K = traj.n_uavs, traj.n_pieces
     if K == 0 or n == 0:
-        return SpeedCheck(0.0, 0.0, speed_mps, climb_speed_mps, True, "", 0.0, 0.0, 0.0, 0.0,
-                          accel_mps2, climb_accel_mps2, jerk_mps3)
+        return SpeedCheck(
+            0.0, 0.0, speed_mps, climb_speed_mps, True, "", 0.0, 0.0, 0.0, 0.0, accel_mps2, climb_accel_mps2, jerk_mps3
+        )
     h = np.broadcast_to(traj.durations_s, (n, K)).reshape(-1)
     c = traj.coeffs.reshape(n * K, DEGREE + 1, 3)
     v0, v1, v2 = c[:, 1], 2 * c[:, 2], 3 * c[:, 3]  # velocity = v0 + v1 tau + v2 tau^2
@@ -72,16 +89,20 @@ def check_dynamics(traj: Trajectory, speed_mps=None, climb_speed_mps=None, accel
     # velocity at every breakpoint, from the left and from the right (at rest outside the trajectory)
     hk = traj.durations_s[None, :, None]
     cc = traj.coeffs
-    v_left = cc[:, :, 1] + 2 * cc[:, :, 2] * hk + 3 * cc[:, :, 3] * hk ** 2  # end of each piece
+    v_left = cc[:, :, 1] + 2 * cc[:, :, 2] * hk + 3 * cc[:, :, 3] * hk**2  # end of each piece
     v_right = cc[:, :, 1]
     zero = np.zeros((n, 1, 3))
     jumps = np.linalg.norm(np.concatenate([v_right, zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
     smooth_needed = any(v is not None and math.isfinite(v) for v in (accel_mps2, climb_accel_mps2))
     ok, worst, ratio_best = True, "", 0.0
     piece_of = lambda m: divmod(int(m), K)  # noqa: E731
-    checks = [(vh, vh_t, speed_mps, "horizontal speed", "m/s"), (vz, vz_t, climb_speed_mps, "vertical speed", "m/s"),
-              (ah, None, accel_mps2, "horizontal acceleration", "m/s^2"),
-              (az, None, climb_accel_mps2, "vertical acceleration", "m/s^2"), (jerk, None, jerk_mps3, "jerk", "m/s^3")]
+    checks = [
+        (vh, vh_t, speed_mps, "horizontal speed", "m/s"),
+        (vz, vz_t, climb_speed_mps, "vertical speed", "m/s"),
+        (ah, None, accel_mps2, "horizontal acceleration", "m/s^2"),
+        (az, None, climb_accel_mps2, "vertical acceleration", "m/s^2"),
+        (jerk, None, jerk_mps3, "jerk", "m/s^3"),
+    ]
     for arr, at, lim, label, unit in checks:
         if lim is None or not math.isfinite(lim):
             continue
@@ -92,14 +113,29 @@ def check_dynamics(traj: Trajectory, speed_mps=None, climb_speed_mps=None, accel
             if r > ratio_best:
                 ratio_best = r
                 i, k = piece_of(m)
-                when = (f"at t = {traj.times_s[k] + at[m]:.3f} s" if at is not None
-                        else f"between t = {traj.times_s[k]:.3f} s and {traj.times_s[k + 1]:.3f} s")
+                when = (
+                    f"at t = {traj.times_s[k] + at[m]:.3f} s"
+                    if at is not None
+                    else f"between t = {traj.times_s[k]:.3f} s and {traj.times_s[k + 1]:.3f} s"
+                )
                 worst = f"UAV {i + 1} {label} {arr[m]:.3f} {unit} > {lim:g} {unit} {when}"
     jump = float(jumps.max())
     if smooth_needed and jump > 1e-6 and ok:
         i, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
         ok = False
         worst = f"UAV {i + 1} velocity jumps by {jump:.3f} m/s at t = {traj.times_s[k]:.3f} s"
-    return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst, float(ah.max()),
-                      float(az.max()), float(jerk.max()), jump, accel_mps2, climb_accel_mps2, jerk_mps3)
-
+    return SpeedCheck(
+        float(vh.max()),
+        float(vz.max()),
+        speed_mps,
+        climb_speed_mps,
+        ok,
+        worst,
+        float(ah.max()),
+        float(az.max()),
+        float(jerk.max()),
+        jump,
+        accel_mps2,
+        climb_accel_mps2,
+        jerk_mps3,
+    )

@@ -44,8 +44,16 @@ from scipy.spatial import cKDTree
 from ..geometry import segment_distance
 from ..trajectory import Trajectory
 
-__all__ = ["TimingEnvelope", "start_jitter_envelope", "flight_envelope", "WindowConflict", "EnvelopeCheck",
-           "envelope_separation", "Refinement", "reachable_polylines"]
+__all__ = [
+    "TimingEnvelope",
+    "start_jitter_envelope",
+    "flight_envelope",
+    "WindowConflict",
+    "EnvelopeCheck",
+    "envelope_separation",
+    "Refinement",
+    "reachable_polylines",
+]
 
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
@@ -117,8 +125,10 @@ class TimingEnvelope:
     def real_span(self, t0_s: float, t1_s: float) -> tuple[float, float]:
         """Real instants outside of which every window lies wholly before ``t0_s`` or wholly after ``t1_s``
         (plan instants): there every UAV holds its first (last) position."""
-        return (float(t0_s - max(self.early_offset_s.max(), 0.0) - 1e-9),
-                float(t1_s - min(self.late_offset_s.min(), 0.0) + 1e-9))
+        return (
+            float(t0_s - max(self.early_offset_s.max(), 0.0) - 1e-9),
+            float(t1_s - min(self.late_offset_s.min(), 0.0) + 1e-9),
+        )
 
 
 def start_jitter_envelope(start_jitter_s: float) -> TimingEnvelope:
@@ -126,8 +136,12 @@ def start_jitter_envelope(start_jitter_s: float) -> TimingEnvelope:
     J = float(start_jitter_s)
     if not (math.isfinite(J) and J >= 0):
         raise ValueError(f"start jitter must be a finite number >= 0, got {start_jitter_s!r}")
-    return TimingEnvelope(np.zeros(1), np.array([[-J]]), np.zeros((1, 1)),
-                          f"every UAV started up to {J:g} s late, any two up to {J:g} s apart")
+    return TimingEnvelope(
+        np.zeros(1),
+        np.array([[-J]]),
+        np.zeros((1, 1)),
+        f"every UAV started up to {J:g} s late, any two up to {J:g} s apart",
+    )
 
 
 def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
@@ -139,8 +153,9 @@ def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
     return np.concatenate([np.zeros((traj.n_uavs, 1)), np.cumsum(step, axis=1)], axis=1), pos
 
 
-def flight_envelope(traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s: float = 0.05,
-                    tol_m: float = 1e-6, label: str = "") -> TimingEnvelope:
+def flight_envelope(
+    traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s: float = 0.05, tol_m: float = 1e-6, label: str = ""
+) -> TimingEnvelope:
     """The timing envelope that holds every flight of ``flights`` (each a :class:`Trajectory` of the same
     fleet on the real clock, flying the *same paths* as the plan ``traj`` on other timings: another firmware
     model, with or without its jerk limit, accepting waypoints early) and every start of it up to
@@ -157,8 +172,9 @@ def flight_envelope(traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s
         raise ValueError("flight_envelope: no flights given")
     n = traj.n_uavs
     legs = _legs(traj)
-    grid_plan = np.unique(np.concatenate([traj.times_s, legs.corners_s,
-                                          np.arange(traj.times_s[0], traj.times_s[-1], dt_s)]))
+    grid_plan = np.unique(
+        np.concatenate([traj.times_s, legs.corners_s, np.arange(traj.times_s[0], traj.times_s[-1], dt_s)])
+    )
     sig_plan, pos_plan = _progress(traj, grid_plan, legs)
     t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
     t_grid = np.arange(min(0.0, *(float(f.times_s[0]) for f in flights)) - dt_s, t_end + dt_s, dt_s)
@@ -183,8 +199,9 @@ def flight_envelope(traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s
             off = float(np.linalg.norm(back - pos[i], axis=1).max())
             if off > tol_m * length:
                 k = int(np.argmax(np.linalg.norm(back - pos[i], axis=1)))
-                raise ValueError(f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = "
-                                 f"{samples[k]:.3f} s")
+                raise ValueError(
+                    f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
+                )
             s_lo = sig[i, at_j] - tol_m * length  # progress at t - J (started late), rounded down
             s_hi = sig[i, at] + tol_m * length
             k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
@@ -202,8 +219,12 @@ def flight_envelope(traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s
     lo = np.minimum.accumulate(lo[:, ::-1], axis=1)[:, ::-1]  # nondecreasing (already, up to rounding)
     hi = np.maximum.accumulate(hi, axis=1)
     lo_off, hi_off = lo - t_grid[None], hi - t_grid[None]  # held outside the grid: every UAV there is at rest
-    return TimingEnvelope(t_grid, lo_off, np.maximum(hi_off, lo_off),
-                          label or f"{len(flights)} flight model(s), each started up to {J:g} s late")
+    return TimingEnvelope(
+        t_grid,
+        lo_off,
+        np.maximum(hi_off, lo_off),
+        label or f"{len(flights)} flight model(s), each started up to {J:g} s late",
+    )
 
 
 @dataclass(frozen=True)
@@ -253,18 +274,22 @@ class EnvelopeCheck:
 
     def statement(self) -> str:
         """One line: what the plan holds under the envelope, with the worst pair."""
-        what = (f"position errors up to {self.position_error_m:g} m and timing errors up to "
-                f"{self.start_jitter_s:g} s")
+        what = f"position errors up to {self.position_error_m:g} m and timing errors up to {self.start_jitter_s:g} s"
         why = f"{self.label}; " if self.label else ""
         if not math.isfinite(self.worst_m):
-            return (f"holds {self.safe_distance_m:g} m for {what} ({why}no two UAVs can come within "
-                    f"{self.query_m:.3f} m)")
+            return (
+                f"holds {self.safe_distance_m:g} m for {what} ({why}no two UAVs can come within {self.query_m:.3f} m)"
+            )
         where = f"UAV {self.pair[0]} and UAV {self.pair[1]} at t = {self.t_s:.3f} s"
         if self.ok:
-            return (f"holds {self.safe_distance_m:g} m for {what} ({why}worst case {self.worst_m:.3f} m, {where}; "
-                    f"windowed bound, within {self.gap_m:.3f} m of an attained timing)")
-        return (f"does NOT hold {self.safe_distance_m:g} m for {what} ({why}{where} could come within "
-                f"{self.worst_m:.3f} m; {len(self.conflicts)} pair(s) fail)")
+            return (
+                f"holds {self.safe_distance_m:g} m for {what} ({why}worst case {self.worst_m:.3f} m, {where}; "
+                f"windowed bound, within {self.gap_m:.3f} m of an attained timing)"
+            )
+        return (
+            f"does NOT hold {self.safe_distance_m:g} m for {what} ({why}{where} could come within "
+            f"{self.worst_m:.3f} m; {len(self.conflicts)} pair(s) fail)"
+        )
 
 
 # ---------------------------------------------------------------- legs of a trajectory
@@ -317,8 +342,9 @@ def _legs(traj: Trajectory) -> _Legs:
     L = np.linalg.norm(ab, axis=2)
     u = np.where(L[..., None] > 0, ab / np.where(L > 0, L, 1.0)[..., None], 0.0)
     # Bezier control points of every piece; their distance from the leg's line bounds the piece's
-    ctrl = np.stack([c[:, :, 0], c[:, :, 0] + d[:, :, 0] / 3, c[:, :, 0] + 2 * d[:, :, 0] / 3 + d[:, :, 1] / 3,
-                     ends], axis=2)  # (N, K, 4, 3)
+    ctrl = np.stack(
+        [c[:, :, 0], c[:, :, 0] + d[:, :, 0] / 3, c[:, :, 0] + 2 * d[:, :, 0] / 3 + d[:, :, 1] / 3, ends], axis=2
+    )  # (N, K, 4, 3)
     rel = ctrl - a[:, :, None]
     along = (rel * u[:, :, None]).sum(axis=3)
     perp = np.linalg.norm(rel - along[..., None] * u[:, :, None], axis=3)
@@ -329,14 +355,16 @@ def _legs(traj: Trajectory) -> _Legs:
     with np.errstate(divide="ignore", invalid="ignore"):
         xv = np.where(np.abs(bq[..., 2]) > 0, -bq[..., 1] / (3 * bq[..., 2]), -1.0)
     inside = (xv > 0) & (xv < 1)
-    fpv = np.where(inside, bq[..., 0] + 2 * bq[..., 1] * xv + 3 * bq[..., 2] * xv ** 2, np.inf)
+    fpv = np.where(inside, bq[..., 0] + 2 * bq[..., 1] * xv + 3 * bq[..., 2] * xv**2, np.inf)
     back = np.minimum.reduce([fp0, fp1, fpv])  # metres per unit x: backwards motion is at most -back
     bad = moving & (L > 0) & (back < -_BACK_TOL_M)
     if bad.any():
         i, k = np.argwhere(bad)[0]
-        raise ValueError(f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
-                         f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
-                         "flown forward")
+        raise ValueError(
+            f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
+            f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
+            "flown forward"
+        )
     corners = [traj.times_s[np.flatnonzero(turn[i, 1:]) + 1] for i in range(n)]
     ptr = np.zeros(n + 1, np.int64)
     ptr[1:] = np.cumsum([len(x) for x in corners])
@@ -370,7 +398,7 @@ def reachable_polylines(traj: Trajectory, legs: _Legs | None, uav, lo_s, hi_s) -
     bounds = np.append(at, P)
     for u, s, e in zip(us, bounds[:-1], bounds[1:]):
         idx = order[s:e]
-        cs = legs.corners_s[legs.ptr[u]:legs.ptr[u + 1]]
+        cs = legs.corners_s[legs.ptr[u] : legs.ptr[u + 1]]
         f = np.searchsorted(cs, lo[idx], side="right")
         g = np.searchsorted(cs, hi[idx], side="left")
         first[idx] = legs.ptr[u] + f
@@ -390,13 +418,13 @@ def _pair_bound(va, vb, ra, rb) -> np.ndarray:
     out = np.empty(len(va))
     step = max(1, 2_000_000 // max(1, (va.shape[1] - 1) * (vb.shape[1] - 1) or 1))
     for s in range(0, len(va), step):
-        a, b = va[s:s + step], vb[s:s + step]
+        a, b = va[s : s + step], vb[s : s + step]
         if a.shape[1] == 1:
             a = np.repeat(a, 2, axis=1)
         if b.shape[1] == 1:
             b = np.repeat(b, 2, axis=1)
         dist = segment_distance(a[:, :-1, None], a[:, 1:, None], b[:, None, :-1], b[:, None, 1:])
-        out[s:s + step] = dist.reshape(len(a), -1).min(axis=1)
+        out[s : s + step] = dist.reshape(len(a), -1).min(axis=1)
     return out - ra - rb
 
 
@@ -419,8 +447,14 @@ class Refinement:
     """Slack of the comparison with the safe distance (round-off)."""
 
 
-def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: TimingEnvelope,
-                        position_error_m: float = 0.0, refine: Refinement = Refinement(), **knobs) -> EnvelopeCheck:
+def envelope_separation(
+    traj: Trajectory,
+    safe_distance_m: float,
+    envelope: TimingEnvelope,
+    position_error_m: float = 0.0,
+    refine: Refinement = Refinement(),
+    **knobs,
+) -> EnvelopeCheck:
     """Bound the smallest distance any two UAVs of ``traj`` can come to for every timing in ``envelope`` (and
     position errors up to ``position_error_m`` each), and say whether it keeps ``safe_distance_m`` (module
     docstring). ``refine`` (or its fields as keywords, e.g. ``query_m=``): how time is cut and refined
@@ -430,8 +464,13 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
     until an attained distance (``attained_m``) is within ``tolerance_m`` of it, or it is ``min_width_s`` short.
     """
     rf = replace(refine, **knobs) if knobs else refine
-    interval_s, min_width_s, tolerance_m, query_m, tol_m = (rf.interval_s, rf.min_width_s, rf.tolerance_m,
-                                                              rf.query_m, rf.tol_m)
+    interval_s, min_width_s, tolerance_m, query_m, tol_m = (
+        rf.interval_s,
+        rf.min_width_s,
+        rf.tolerance_m,
+        rf.query_m,
+        rf.tol_m,
+    )
     safe = float(safe_distance_m)
     err2 = 2.0 * float(position_error_m)
     need = safe + err2  # the polylines must be this far apart
@@ -455,8 +494,11 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
     items_i, items_j, items_q = [], [], []
     for q in range(Q):  # broad phase per interval: boxes within ``query``
         rad = float(np.linalg.norm(half[:, q], axis=1).max())
-        pp = cKDTree(centre[:, q]).query_pairs(query + 2 * rad, output_type="ndarray") if n > 1 else \
-            np.empty((0, 2), np.int64)
+        pp = (
+            cKDTree(centre[:, q]).query_pairs(query + 2 * rad, output_type="ndarray")
+            if n > 1
+            else np.empty((0, 2), np.int64)
+        )
         if not len(pp):
             continue
         i, j = pp[:, 0], pp[:, 1]
@@ -466,10 +508,10 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
         items_j.append(j[keep])
         items_q.append(np.full(int(keep.sum()), q))
     if items_i:
-        I, Jn, Qs = (np.concatenate(x).astype(np.int64) for x in (items_i, items_j, items_q))
+        Ia, Jn, Qs = (np.concatenate(x).astype(np.int64) for x in (items_i, items_j, items_q))
     else:
-        I = Jn = Qs = np.zeros(0, np.int64)
-    lb = _pair_bound(verts[I, Qs], verts[Jn, Qs], r[I], r[Jn]) if len(I) else np.zeros(0)
+        Ia = Jn = Qs = np.zeros(0, np.int64)
+    lb = _pair_bound(verts[Ia, Qs], verts[Jn, Qs], r[Ia], r[Jn]) if len(Ia) else np.zeros(0)
     A, B = edges[Qs], edges[Qs + 1]
 
     def bound(i, j, a, b):
@@ -485,15 +527,15 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
     # branch and bound, vectorised: every round halves the intervals whose bound fails (until a failure is
     # attained there) or is not yet within ``tolerance_m`` of the best attained distance; children's bounds are
     # never below their parent's, so the smallest bound over the frontier is always a lower bound of the minimum
-    best_ub, best = math.inf, (0, 0, math.nan)
-    lb_i, lb_j, lb_a, lb_b, lb_v, lb_p = I, Jn, A, B, lb, np.zeros(len(I), bool)
+    best_ub = math.inf
+    lb_i, lb_j, lb_a, lb_b, lb_v, lb_p = Ia, Jn, A, B, lb, np.zeros(len(Ia), bool)
     frozen = []  # items no longer split: (i, j, a, b, lb, proven)
     while len(lb_i):
         mid = (lb_a + lb_b) / 2
         ub = attained(lb_i, lb_j, mid)
         if len(ub) and ub.min() < best_ub:
             k = int(np.argmin(ub))
-            best_ub, best = float(ub[k]), (int(lb_i[k]), int(lb_j[k]), float(mid[k]))
+            best_ub = float(ub[k])
         lb_p = lb_p | (ub < need - tol_m)
         split = (lb_b - lb_a > min_width_s) & (((lb_v < need - tol_m) & ~lb_p) | (lb_v < best_ub - tolerance_m))
         frozen.append(tuple(x[~split] for x in (lb_i, lb_j, lb_a, lb_b, lb_v, lb_p)))
@@ -503,8 +545,7 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
         lb_i, lb_j, lb_p = np.concatenate([ci, ci]), np.concatenate([cj, cj]), np.concatenate([cp, cp])
         lb_a, lb_b = np.concatenate([ca, cm]), np.concatenate([cm, cb])
         lb_v = bound(lb_i, lb_j, lb_a, lb_b)
-    fi, fj, fa, fb, fl, fp = (np.concatenate([f[q] for f in frozen]) if frozen else np.zeros(0)
-                              for q in range(6))
+    fi, fj, fa, fb, fl, fp = (np.concatenate([f[q] for f in frozen]) if frozen else np.zeros(0) for q in range(6))
     if len(fl):
         k = int(np.argmin(fl))
         worst, pair, t_at = float(fl[k]), (int(fi[k]), int(fj[k])), float((fa[k] + fb[k]) / 2)
@@ -517,10 +558,19 @@ def envelope_separation(traj: Trajectory, safe_distance_m: float, envelope: Timi
     fails = (fi[bad], fj[bad], fa[bad], fb[bad], fl[bad], fp[bad])
     conflicts = _conflicts(fails, need, tol_m, err2)
     ok = worst >= need - tol_m and not conflicts
-    return EnvelopeCheck(safe, float(position_error_m), width, worst - err2 if math.isfinite(worst) else worst,
-                         attained_m - err2 if math.isfinite(attained_m) else attained_m,
-                         (pair[0] + 1, pair[1] + 1), float(t_at), bool(ok), conflicts, envelope.label,
-                         query - err2)
+    return EnvelopeCheck(
+        safe,
+        float(position_error_m),
+        width,
+        worst - err2 if math.isfinite(worst) else worst,
+        attained_m - err2 if math.isfinite(attained_m) else attained_m,
+        (pair[0] + 1, pair[1] + 1),
+        float(t_at),
+        bool(ok),
+        conflicts,
+        envelope.label,
+        query - err2,
+    )
 
 
 def _conflicts(fails, need, tol_m, err2):
@@ -533,7 +583,14 @@ def _conflicts(fails, need, tol_m, err2):
     key = i.astype(np.int64) * (int(max(i.max(), j.max())) + 1) + j.astype(np.int64)
     for k in np.unique(key):
         m = key == k
-        out.append(WindowConflict((int(i[m][0]) + 1, int(j[m][0]) + 1), float(a[m].min()), float(b[m].max()),
-                                  float(lb[m].min()) - err2, bool(proven[m].any())))
+        out.append(
+            WindowConflict(
+                (int(i[m][0]) + 1, int(j[m][0]) + 1),
+                float(a[m].min()),
+                float(b[m].max()),
+                float(lb[m].min()) - err2,
+                bool(proven[m].any()),
+            )
+        )
     out.sort(key=lambda c: c.worst_m)
     return tuple(out)

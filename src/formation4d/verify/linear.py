@@ -15,8 +15,15 @@ from ..timeline import to_grid
 from .report import TOLERANCE_M, FormationCheck, SeparationResult, SpeedCheck, VerificationReport
 from .zone import scaled_z, vertical_scale
 
-__all__ = ["synchronous_closest", "min_separation", "check_formations", "check_speeds", "verify_timeline",
-           "verify_waypoints"]
+__all__ = [
+    "synchronous_closest",
+    "min_separation",
+    "check_formations",
+    "check_speeds",
+    "verify_timeline",
+    "verify_waypoints",
+]
+
 
 def _static_min(points, safe):
     """Exact minimum and close pairs of points at one instant."""
@@ -38,8 +45,14 @@ def _closest_gap(points) -> float:
     return float(d[:, 1].min())
 
 
-def synchronous_closest(a, b, safe_distance_m: float, upper_m: float = math.inf, max_step_m: float | None = None,
-                        ends_in_upper: bool = False):
+def synchronous_closest(
+    a,
+    b,
+    safe_distance_m: float,
+    upper_m: float = math.inf,
+    max_step_m: float | None = None,
+    ends_in_upper: bool = False,
+):
     """Closest approaches of points moving linearly and synchronously ``a[i] -> b[i]`` (the fraction s of the
     motion shared by all, from 0 to 1): ``(pairs (M, 2) with i < j, distance (M,), s (M,))`` for a set of pairs
     that contains every pair coming within ``reach = max(safe, U)`` of each other, U = the smallest of
@@ -125,8 +138,9 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
             record(pairs, dd, np.full(len(pairs), times_s[0]))
     gaps = [_closest_gap(pos[:, k]) for k in range(K)] if K > 1 else []  # each instant once, not per interval
     for k in range(K - 1):
-        pairs, dist, frac = synchronous_closest(pos[:, k], pos[:, k + 1], safe, min(best[0], gaps[k], gaps[k + 1]),
-                                                max_step_m, ends_in_upper=True)
+        pairs, dist, frac = synchronous_closest(
+            pos[:, k], pos[:, k + 1], safe, min(best[0], gaps[k], gaps[k + 1]), max_step_m, ends_in_upper=True
+        )
         if len(pairs) == 0:
             continue
         ts = times_s[k] + frac * (times_s[k + 1] - times_s[k])
@@ -135,9 +149,7 @@ def min_separation(times_s, positions_m, safe_distance_m: float, max_step_m: flo
         record(pairs, dist, ts)
     d, (i, j), t = best
     worst = sorted(((v[0], k, v[1]) for k, v in viol.items()))[:20]
-    return SeparationResult(
-        d, (i + 1, j + 1), t, len(viol), tuple((k[0] + 1, k[1] + 1, dd, tt) for dd, k, tt in worst)
-    )
+    return SeparationResult(d, (i + 1, j + 1), t, len(viol), tuple((k[0] + 1, k[1] + 1, dd, tt) for dd, k, tt in worst))
 
 
 def check_formations(times_s, positions_m, formations, tol_m: float = 1e-3) -> tuple[FormationCheck, ...]:
@@ -207,8 +219,15 @@ def check_speeds(times_s, positions_m, speed_mps=None, climb_speed_mps=None, rel
     return SpeedCheck(float(vh.max()), float(vz.max()), speed_mps, climb_speed_mps, ok, worst)
 
 
-def verify_timeline(times_s, positions_m, safe_distance_m, formations=(), speed_mps=None,
-                    climb_speed_mps=None, vertical_safe_distance_m=None) -> VerificationReport:
+def verify_timeline(
+    times_s,
+    positions_m,
+    safe_distance_m,
+    formations=(),
+    speed_mps=None,
+    climb_speed_mps=None,
+    vertical_safe_distance_m=None,
+) -> VerificationReport:
     """Verify a timeline on a shared grid: separation (in the zone's metric), formations formed, speeds."""
     k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
     sep = min_separation(times_s, scaled_z(positions_m, k), safe_distance_m)
@@ -216,8 +235,12 @@ def verify_timeline(times_s, positions_m, safe_distance_m, formations=(), speed_
     speeds = check_speeds(times_s, positions_m, speed_mps, climb_speed_mps)
     times_s = np.asarray(times_s, dtype=float)
     return VerificationReport(
-        float(safe_distance_m), sep, forms, speeds,
-        float(times_s[-1] - times_s[0]) if len(times_s) else 0.0, int(np.shape(positions_m)[0]),
+        float(safe_distance_m),
+        sep,
+        forms,
+        speeds,
+        float(times_s[-1] - times_s[0]) if len(times_s) else 0.0,
+        int(np.shape(positions_m)[0]),
         vertical_safe_distance_m=None if k == 1.0 else float(vertical_safe_distance_m),
     )
 

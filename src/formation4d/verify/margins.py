@@ -22,8 +22,9 @@ def _piece_speed(traj: Trajectory) -> np.ndarray:
     return v.reshape(n, K)
 
 
-def timing_margins(traj: Trajectory, safe_distance_m: float, position_error_m: float = 0.0,
-                   start_jitter_s: float = 0.0) -> MarginCheck:
+def timing_margins(
+    traj: Trajectory, safe_distance_m: float, position_error_m: float = 0.0, start_jitter_s: float = 0.0
+) -> MarginCheck:
     """The smallest distance two UAVs can come to when UAV i is really at p_i(t + d_i) + e_i(t), with every clock
     offset d_i in one window of width J = ``start_jitter_s`` (UAVs started up to J s apart, e.g. by radio; any
     two are at most J apart in time) and |e_i| <= E = ``position_error_m``.
@@ -42,9 +43,15 @@ def timing_margins(traj: Trajectory, safe_distance_m: float, position_error_m: f
         lo = np.searchsorted(traj.times_s[1:], traj.times_s[:-1] - J, side="right")
         hi = np.searchsorted(traj.times_s[:-1], traj.times_s[1:] + J, side="left")
         for k in range(K):
-            margins[:, k] = J * speed[:, lo[k]:max(hi[k], lo[k] + 1)].max(axis=1)
+            margins[:, k] = J * speed[:, lo[k] : max(hi[k], lo[k] + 1)].max(axis=1)
     margins += float(position_error_m)
     sep = min_separation_trajectory(traj, safe_distance_m, margins_m=margins[:, :K] if K else None)
-    return MarginCheck(float(safe_distance_m), float(position_error_m), float(start_jitter_s), sep.min_distance_m,
-                       sep.pair, sep.t_s,
-                       sep.min_distance_m >= float(safe_distance_m) - TOLERANCE_M)
+    return MarginCheck(
+        float(safe_distance_m),
+        float(position_error_m),
+        float(start_jitter_s),
+        sep.min_distance_m,
+        sep.pair,
+        sep.t_s,
+        sep.min_distance_m >= float(safe_distance_m) - TOLERANCE_M,
+    )

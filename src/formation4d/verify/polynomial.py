@@ -51,23 +51,29 @@ class _SharedRun:
     def range(self, h):
         """The smallest and largest value S takes (ends of pieces and the real roots of S' inside them)."""
         vals = []
-        for row, hk in zip(self.S, h[self.k0:self.k1]):
+        for row, hk in zip(self.S, h[self.k0 : self.k1]):
             taus = [0.0, hk]
-            crit = real_roots_unit(np.array([[row[1] * hk, 2 * row[2] * hk * hk, 3 * row[3] * hk ** 3]]))[0]
+            crit = real_roots_unit(np.array([[row[1] * hk, 2 * row[2] * hk * hk, 3 * row[3] * hk**3]]))[0]
             taus += [float(u) * hk for u in crit if not np.isnan(u)]
-            vals += [row[0] + row[1] * t + row[2] * t * t + row[3] * t ** 3 for t in taus]
+            vals += [row[0] + row[1] * t + row[2] * t * t + row[3] * t**3 for t in taus]
         return min(vals), max(vals)
 
     def first_time(self, value, times_s, h):
         """The earliest instant in the run at which S equals each of ``value`` (M,) (within round-off)."""
         value = np.asarray(value, dtype=float)
         out = np.full(len(value), np.nan)
-        for q, (row, hk) in enumerate(zip(self.S, h[self.k0:self.k1])):
+        for q, (row, hk) in enumerate(zip(self.S, h[self.k0 : self.k1])):
             todo = np.flatnonzero(np.isnan(out))
             if len(todo) == 0:
                 break
-            c = np.column_stack([np.full(len(todo), row[0]) - value[todo], np.full(len(todo), row[1] * hk),
-                                 np.full(len(todo), row[2] * hk * hk), np.full(len(todo), row[3] * hk ** 3)])
+            c = np.column_stack(
+                [
+                    np.full(len(todo), row[0]) - value[todo],
+                    np.full(len(todo), row[1] * hk),
+                    np.full(len(todo), row[2] * hk * hk),
+                    np.full(len(todo), row[3] * hk**3),
+                ]
+            )
             r = real_roots_unit(c)
             first = np.nanmin(np.where(np.isnan(r), np.inf, r), axis=1)
             hit = np.isfinite(first)
@@ -84,8 +90,8 @@ def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
     """The shared form of pieces k0 .. k1 - 1 if it reproduces them within ``SHARED_TOL_M``, else None."""
     h = traj.durations_s
     P = X[:, k0]
-    disp = X[:, k0 + 1:k1 + 1] - X[:, k0:k1]  # (N, pieces, 3)
-    D = disp[:, int(np.argmax((disp ** 2).sum(axis=(0, 2))))]  # the piece that moves the most sets the direction
+    disp = X[:, k0 + 1 : k1 + 1] - X[:, k0:k1]  # (N, pieces, 3)
+    D = disp[:, int(np.argmax((disp**2).sum(axis=(0, 2))))]  # the piece that moves the most sets the direction
     dd = float((D * D).sum())
     dmax = float(np.linalg.norm(D, axis=1).max())
     S = np.zeros((k1 - k0, DEGREE + 1))
@@ -136,8 +142,9 @@ def _shared_runs(traj: Trajectory) -> list[_SharedRun]:
     return runs
 
 
-def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
-                              max_step_m: float | None = None, margins_m=None) -> SeparationResult:
+def min_separation_trajectory(
+    traj: Trajectory, safe_distance_m: float, max_step_m: float | None = None, margins_m=None
+) -> SeparationResult:
     """Exact minimum pairwise distance of a piecewise-polynomial trajectory.
 
     Runs of one shared straight motion (``P_i + S(t) D_i`` for all UAVs, found by :func:`_shared_runs` from the
@@ -201,9 +208,8 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
         # of the segment from S = min S to S = max S, so the linear closest approach is exact there
         for run in _shared_runs(traj):
             lo, hi = run.range(h)
-            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0],
-                                                    max_step_m)
-            covered[run.k0:run.k1] = True
+            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0], max_step_m)
+            covered[run.k0 : run.k1] = True
             if len(pairs) == 0:
                 continue
             w = int(np.argmin(dist))
@@ -222,8 +228,11 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
         c = traj.coeffs[:, k]
         mk = None if margins_m is None else np.asarray(margins_m, dtype=float)[:, k]
         mmax = 0.0 if mk is None else float(mk.max())
-        reach_bound = (np.linalg.norm(c[:, 1], axis=1) * h[k] + np.linalg.norm(c[:, 2], axis=1) * h[k] ** 2
-                       + np.linalg.norm(c[:, 3], axis=1) * h[k] ** 3)
+        reach_bound = (
+            np.linalg.norm(c[:, 1], axis=1) * h[k]
+            + np.linalg.norm(c[:, 2], axis=1) * h[k] ** 2
+            + np.linalg.norm(c[:, 3], axis=1) * h[k] ** 3
+        )
         m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(reach_bound.max()) / step))))
         w = h[k] / m
         for q in range(m):
@@ -249,7 +258,11 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
             ts = traj.times_s[k] + q * w + tau
             wbest = int(np.argmin(dist))
             if dist[wbest] < best[0] - 1e-12 or (abs(dist[wbest] - best[0]) <= 1e-12 and ts[wbest] < best[2]):
-                best = [float(dist[wbest]), tuple(sorted((int(pairs[wbest, 0]), int(pairs[wbest, 1])))), float(ts[wbest])]
+                best = [
+                    float(dist[wbest]),
+                    tuple(sorted((int(pairs[wbest, 0]), int(pairs[wbest, 1])))),
+                    float(ts[wbest]),
+                ]
             bad = dist < safe - TOLERANCE_M
             for (i, j), d, t in zip(np.sort(pairs[bad], axis=1), dist[bad], ts[bad]):
                 key = (int(i), int(j))
@@ -257,6 +270,6 @@ def min_separation_trajectory(traj: Trajectory, safe_distance_m: float,
                     viol[key] = (float(d), float(t))
     d, (i, j), t = best
     worst = sorted(((v[0], key, v[1]) for key, v in viol.items()))[:20]
-    return SeparationResult(d, (i + 1, j + 1), t, len(viol),
-                            tuple((key[0] + 1, key[1] + 1, dd, tt) for dd, key, tt in worst))
-
+    return SeparationResult(
+        d, (i + 1, j + 1), t, len(viol), tuple((key[0] + 1, key[1] + 1, dd, tt) for dd, key, tt in worst)
+    )

@@ -83,12 +83,16 @@ class MarginCheck:
         """One line: "holds 2 m for position errors up to 0.5 m and timing errors up to 0.3 s ..." or not."""
         safe_distance_m = self.safe_distance_m
         if self.ok:
-            return (f"holds {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and timing "
-                    f"errors up to {self.start_jitter_s:g} s (worst case {self.worst_m:.3f} m, UAV {self.pair[0]} "
-                    f"and UAV {self.pair[1]} at t = {self.t_s:.3f} s; conservative bound)")
-        return (f"does NOT hold {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and "
-                f"timing errors up to {self.start_jitter_s:g} s: UAV {self.pair[0]} and UAV {self.pair[1]} could come "
-                f"within {self.worst_m:.3f} m at t = {self.t_s:.3f} s")
+            return (
+                f"holds {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and timing "
+                f"errors up to {self.start_jitter_s:g} s (worst case {self.worst_m:.3f} m, UAV {self.pair[0]} "
+                f"and UAV {self.pair[1]} at t = {self.t_s:.3f} s; conservative bound)"
+            )
+        return (
+            f"does NOT hold {safe_distance_m:g} m for position errors up to {self.position_error_m:g} m and "
+            f"timing errors up to {self.start_jitter_s:g} s: UAV {self.pair[0]} and UAV {self.pair[1]} could come "
+            f"within {self.worst_m:.3f} m at t = {self.t_s:.3f} s"
+        )
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,7 @@ class VerificationReport:
     def min_normalised_separation(self) -> float:
         """The minimum separation over the safe distance (>= 1 is safe), in the zone's own metric."""
         return self.separation.min_distance_m / self.safe_distance_m
+
     @property
     def safe(self) -> bool:
         return self.separation.violations == 0
@@ -150,14 +155,16 @@ class VerificationReport:
         lines = []
         if s.pair[0] > 0 and self.vertical_safe_distance_m is not None:
             lines.append(
-                f"minimum normalised separation {self.min_normalised_separation:.3f} (>= 1) between UAV {s.pair[0]} and "
+                f"minimum normalised separation {self.min_normalised_separation:.3f} (>= 1) "
+                f"between UAV {s.pair[0]} and "
                 f"UAV {s.pair[1]} at t = {s.t_s:.3f} s (safe distance {self.safe_distance_m:g} m horizontally, "
                 f"{self.vertical_safe_distance_m:g} m vertically): "
                 + ("SAFE" if self.safe else f"UNSAFE, {s.violations} pair(s) too close")
             )
         elif s.pair[0] > 0:
             lines.append(
-                f"min separation {s.min_distance_m:.3f} m between UAV {s.pair[0]} and UAV {s.pair[1]} at t = {s.t_s:.3f} s"
+                f"min separation {s.min_distance_m:.3f} m between UAV {s.pair[0]} and UAV {s.pair[1]} "
+                f"at t = {s.t_s:.3f} s"
                 f" (safe distance {self.safe_distance_m:g} m): "
                 + ("SAFE" if self.safe else f"UNSAFE, {s.violations} pair(s) too close")
             )
@@ -167,23 +174,30 @@ class VerificationReport:
             if f.formed:
                 lines.append(f"formation {f.index} formed at t = {f.t_s:.3f} s (max slot error {f.max_error_m:.2e} m)")
             else:
-                lines.append(f"formation {f.index} NOT formed at any instant (closest: max slot error {f.max_error_m:.3f} m)")
+                lines.append(
+                    f"formation {f.index} NOT formed at any instant (closest: max slot error {f.max_error_m:.3f} m)"
+                )
         if self.speeds is not None:
             sp = self.speeds
             lim = lambda v: "none" if v is None else f"{v:g}"  # noqa: E731
             acc = ""
             if sp.max_accel_mps2 is not None:
-                acc = (f"; max acceleration {sp.max_accel_mps2:.3f} m/s^2 (limit {lim(sp.accel_limit_mps2)}), "
-                       f"vertical {sp.max_climb_accel_mps2:.3f} m/s^2 (limit {lim(sp.climb_accel_limit_mps2)})"
-                       + (f", max jerk {sp.max_jerk_mps3:.3f} m/s^3 (limit {lim(sp.jerk_limit_mps3)})"
-                          if sp.jerk_limit_mps3 is not None else "")
-                       + f", velocity continuous within {sp.max_velocity_jump_mps:.1e} m/s")
+                acc = (
+                    f"; max acceleration {sp.max_accel_mps2:.3f} m/s^2 (limit {lim(sp.accel_limit_mps2)}), "
+                    f"vertical {sp.max_climb_accel_mps2:.3f} m/s^2 (limit {lim(sp.climb_accel_limit_mps2)})"
+                    + (
+                        f", max jerk {sp.max_jerk_mps3:.3f} m/s^3 (limit {lim(sp.jerk_limit_mps3)})"
+                        if sp.jerk_limit_mps3 is not None
+                        else ""
+                    )
+                    + f", velocity continuous within {sp.max_velocity_jump_mps:.1e} m/s"
+                )
             lines.append(
                 f"max speed {sp.max_speed_mps:.3f} m/s (limit {lim(sp.speed_limit_mps)}), "
                 f"max climb/descent {sp.max_climb_speed_mps:.3f} m/s (limit {lim(sp.climb_speed_limit_mps)})"
-                + acc + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
+                + acc
+                + ("" if sp.ok else f": EXCEEDED by {sp.worst}")
             )
         if self.margins is not None:
             lines.append("margins: " + self.margins.statement())
         return "\n".join(lines)
-
