@@ -8,6 +8,7 @@ import pytest
 
 import formation4d as f4d
 from formation4d.avoidance.layers import (
+    HybridMove,
     _hybrid_at,
     _layer_motion,
     hybrid_clearance,
@@ -69,10 +70,12 @@ def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
         pa = np.stack(
             [
                 _hybrid_at(
-                    s[u : u + 1].repeat(len(ts), 0),
-                    g[u : u + 1].repeat(len(ts), 0),
-                    np.full(len(ts), L[u]),
-                    np.full(len(ts), d[u]),
+                    HybridMove(
+                        s[u : u + 1].repeat(len(ts), 0),
+                        g[u : u + 1].repeat(len(ts), 0),
+                        np.full(len(ts), L[u]),
+                        np.full(len(ts), d[u]),
+                    ),
                     dh,
                     vz,
                     tc_all,
@@ -83,7 +86,9 @@ def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
             ]
         )
         want = np.linalg.norm(pa[0] - pa[1], axis=1).min()
-        got = hybrid_clearance(s[:1], g[:1], L[:1], d[:1], s[1:], g[1:], L[1:], d[1:], dh, vz, tt, extra)[0]
+        got = hybrid_clearance(
+            HybridMove(s[:1], g[:1], L[:1], d[:1]), HybridMove(s[1:], g[1:], L[1:], d[1:]), dh, vz, tt, extra
+        )[0]
         assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
 
 

@@ -253,11 +253,8 @@ def test_every_command_lives_in_cli():
 MAX_PARAMETERS = 8
 """No function takes more than this many named parameters (a ``**overrides`` catch-all that
 :func:`formation4d.settings.resolve` puts onto the setting groups aside): settings travel as objects."""
-OVER_THE_LIMIT = {
-    "formation4d.assignment.sparse": {"_rect_duals", "_rect_solve_and_price", "_rect_column_generation"},
-    "formation4d.avoidance.layers": {"_hybrid_at", "hybrid_clearance"},
-}
-"""Functions still over the limit, in modules another branch is rebuilding (issue 21); none may join them."""
+OVER_THE_LIMIT: dict = {}
+"""Functions allowed over the limit (none)."""
 
 
 def test_no_function_takes_more_than_eight_parameters():

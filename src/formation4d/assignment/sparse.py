@@ -286,7 +286,7 @@ def _duals(n, rows, cols, c_edge, sig, p0, scale):
     """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge: the sweep of
     :func:`_rect_duals` for a square problem (no dummy column: every row matched). None if it has not converged
     (``sig`` is not optimal on the candidates, or numerical trouble)."""
-    res = _rect_duals(n, n, rows, cols, c_edge, np.full(n, np.inf), sig, p0, np.inf, scale)
+    res = _rect_duals(_Edges(n, n, rows, cols, c_edge, np.full(n, np.inf)), sig, p0, np.inf, scale)
     return None if res is None else res[0]
 
 
@@ -431,7 +431,31 @@ def _rect_pD(u_real, dD, m):
     return float(np.partition(u_real - dD, m)[m])
 
 
-def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale, max_sweeps=None):
+@dataclass(frozen=True)
+class _Edges:
+    """The candidate-restricted problem: n rows, m columns, the candidate edges (``rows``, ``cols``, their costs
+    ``c_edge``) and every row's dummy cost ``dD`` (inf for a square problem: no dummy)."""
+
+    n: int
+    m: int
+    rows: np.ndarray
+    cols: np.ndarray
+    c_edge: np.ndarray
+    dD: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Run:
+    """How a column generation runs: ``k`` nearest candidates per row, at most ``max_iter`` rounds, the
+    wall-clock ``deadline`` (or None), the problem's cost ``scale`` (tolerances)."""
+
+    k: int
+    max_iter: int
+    deadline: float | None
+    scale: float
+
+
+def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     """Prices ``(p, pD)`` complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on D).
 
     A vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i - c_i,sig(i)``, every unmatched row
@@ -443,6 +467,7 @@ def _rect_duals(n, m, rows, cols, c_edge, dD, sig, p0, pD0, scale, max_sweeps=No
     fell in the sweep before (or the dummy's), and only those rows are looked at again: the long tail of a sweep
     sequence costs little. Returns None otherwise, or after ``max_sweeps`` sweeps when given (a cheap refusal of
     an answer believed suboptimal: a non-optimal ``sig`` runs the full n + m + 2, seconds at 16,000 rows)."""
+    n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
     by_col = np.argsort(cols, kind="stable")
     col_ptr = np.searchsorted(cols[by_col], np.arange(m + 1))
     rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
@@ -564,9 +589,10 @@ solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n
 most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
 
 
-def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
+def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale):
     """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`:
     OR-tools (min-cost flow) proved in float by :func:`_rect_duals`, scipy's exact sparse solver otherwise."""
+    n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
     red = c_edge + p[cols] - u_edge[rows]
     red_d = pD + dD - u_edge
     lo = min(0.0, red.min(), red_d.min())
@@ -582,14 +608,12 @@ def _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale):
             sig = solve(n, m, rows, cols, red - lo, red_d - lo)
             if sig is None or int((sig >= 0).sum()) != m:
                 continue
-            res = _rect_duals(
-                n, m, rows, cols, c_edge, dD, sig, p, pD, scale, max_sweeps=200 + int(20 * np.sqrt(n + m))
-            )
+            res = _rect_duals(g, sig, p, pD, scale, max_sweeps=200 + int(20 * np.sqrt(n + m)))
             if res is not None:
                 return sig, res
             break  # optimal for its integers but not in float: the exact solver
     sig = _scipy_rect_solve(n, m, rows, cols, c_edge - dD[rows] + p[cols])
-    return sig, _rect_duals(n, m, rows, cols, c_edge, dD, sig, p, pD, scale)
+    return sig, _rect_duals(g, sig, p, pD, scale)
 
 
 @dataclass
@@ -604,9 +628,10 @@ class _RectState:
     iterations: int
 
 
-def _rect_column_generation(A, B, dD, cost, p, pD, k, max_iter, deadline, scale):
+def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
+    k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n, m = len(A), len(B)
     ar = np.arange(n)
     key = _first_candidates(A, B, p, k, cost, pD + dD)
@@ -618,7 +643,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, k, max_iter, deadline, scale)
         cols = key % m
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, ar)), pD + dD)
-        sig, res = _rect_solve_and_price(n, m, rows, cols, c_edge, dD, p, pD, u_edge, scale)
+        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale)
         if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
             p, pD = res
         on = sig >= 0
@@ -654,7 +679,7 @@ def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
             us = _column_generation(As, Bs, cost, ps, k, _COARSE_ITERS, deadline, scale).u
         else:
             ps, pDs = _rect_initial_prices(As, Bs, dDs, cost, k, scale, deadline)
-            us = _rect_column_generation(As, Bs, dDs, cost, ps, pDs, k, _COARSE_ITERS, deadline, scale).u
+            us = _rect_column_generation(As, Bs, dDs, cost, ps, pDs, _Run(k, _COARSE_ITERS, deadline, scale)).u
         v, _ = _row_min(B, As, -us, cost)  # c-transform, as in _initial_prices
         p = -v
     return p, _rect_pD(_row_min(A, B, p, cost)[0], dD, m)
@@ -836,7 +861,7 @@ def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> F
     scale = _scale(Rr, Cr, cost)
     deadline = None if max_seconds is None else t0 + max_seconds
     p0, pD0 = _rect_initial_prices(Rr, Cr, dD, cost, k, scale, deadline)
-    st = _rect_column_generation(Rr, Cr, dD, cost, p0, pD0, k, max_iterations, deadline, scale)
+    st = _rect_column_generation(Rr, Cr, dD, cost, p0, pD0, _Run(k, max_iterations, deadline, scale))
     if spares:
         perm = st.sig
     else:  # rows were the slots

@@ -56,6 +56,7 @@ __all__ = [
     "stagger",
     "hybrid",
     "hybrid_clearance",
+    "HybridMove",
     "auto",
     "STRATEGIES",
     "layer_clearance",
@@ -437,10 +438,22 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
 # ---------------------------------------------------------------- layers and offsets together
 
 
-def _hybrid_at(s, g, L, delay, dh, vz, tc, tt_end, t):
+@dataclass(frozen=True)
+class HybridMove:
+    """UAV moves under layers and delays (arrays over pairs or UAVs): starts and goals (P, 3), layers (P,), and
+    departure delays (P,) in seconds."""
+
+    starts: np.ndarray
+    goals: np.ndarray
+    layer: np.ndarray
+    delay_s: np.ndarray
+
+
+def _hybrid_at(move: HybridMove, dh, vz, tc, tt_end, t):
     """Positions at times t (P,) under the layer schedule with a departure delay: climb L dh at vz (then hover)
     until tc; hover until tc + delay; fly the lifted line to arrive at tt_end; descend, mirrored, by
     tt_end + tc."""
+    s, g, L, delay = move.starts, move.goals, move.layer, move.delay_s
     lift = L * dh
     z = np.where(
         t <= tc,
@@ -453,10 +466,11 @@ def _hybrid_at(s, g, L, delay, dh, vz, tc, tt_end, t):
     return p
 
 
-def hybrid_clearance(si, gi, Li, di, sj, gj, Lj, dj, dh, vz, tt, extra):
-    """Exact minimum distance of pairs with layers L and delays d (arrays over pairs) when every transit ends
-    ``tt + extra`` after the climb phase. Only the pair's own top layer sets the climb phase, which is exact
-    because a longer climb phase only adds hovering."""
+def hybrid_clearance(a: HybridMove, b: HybridMove, dh, vz, tt, extra):
+    """Exact minimum distance of pairs (``a`` and ``b``: their moves, layers L and delays d, arrays over pairs)
+    when every transit ends ``tt + extra`` after the climb phase. Only the pair's own top layer sets the climb
+    phase, which is exact because a longer climb phase only adds hovering."""
+    Li, di, Lj, dj = a.layer, a.delay_s, b.layer, b.delay_s
     tc = np.maximum(Li, Lj) * dh / vz
     end = tc + tt + extra
     knots = np.stack(
@@ -479,7 +493,7 @@ def hybrid_clearance(si, gi, Li, di, sj, gj, Lj, dj, dh, vz, tt, extra):
     prev = None
     for q in range(knots.shape[1]):
         t = knots[:, q]
-        cur = (_hybrid_at(si, gi, Li, di, dh, vz, tc, end, t), _hybrid_at(sj, gj, Lj, dj, dh, vz, tc, end, t))
+        cur = (_hybrid_at(a, dh, vz, tc, end, t), _hybrid_at(b, dh, vz, tc, end, t))
         if prev is not None:
             d, _ = closest_approach(prev[0], cur[0], prev[1], cur[1])
             best = np.minimum(best, d)
@@ -519,14 +533,13 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
                     if (
                         m == 0
                         or hybrid_clearance(
-                            np.broadcast_to(starts[i], (m, 3)),
-                            np.broadcast_to(goals[i], (m, 3)),
-                            np.full(m, cand_l),
-                            np.full(m, cand_k * tau),
-                            starts[nb],
-                            goals[nb],
-                            L[nb],
-                            k_of[nb] * tau,
+                            HybridMove(
+                                np.broadcast_to(starts[i], (m, 3)),
+                                np.broadcast_to(goals[i], (m, 3)),
+                                np.full(m, cand_l),
+                                np.full(m, cand_k * tau),
+                            ),
+                            HybridMove(starts[nb], goals[nb], L[nb], k_of[nb] * tau),
                             dh,
                             vz,
                             tt,
@@ -551,7 +564,8 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
     times = np.unique(
         np.concatenate([np.arange(top + 1) * dh / vz, tc + delays, [end], end + tc - np.arange(top + 1) * dh / vz])
     )
-    pos = np.stack([_hybrid_at(starts, goals, L, delays, dh, vz, tc, end, np.full(n, t)) for t in times], axis=1)
+    everyone = HybridMove(starts, goals, L, delays)
+    pos = np.stack([_hybrid_at(everyone, dh, vz, tc, end, np.full(n, t)) for t in times], axis=1)
     note = (
         f"layers + delays: {int((L > 0).sum())} UAV(s) lifted (top layer {top}), {int((k_of > 0).sum())} "
         f"delayed (longest {K} x {tau:g} s)"
