@@ -155,35 +155,19 @@ def formations(v: dict):
     return forms, math.floor(d_safe * 1000) / 1000
 
 
-STEPS = (
-    ("makespan bound", "formation4d.plan", "makespan_bound"),
-    ("time law", "formation4d.plan", "smooth_stage"),
-    ("trajectory rows", "formation4d.plan", "sample_rows"),
-    ("verification", "formation4d.plan", "verify_trajectory"),
-)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scale import RECORD_STEPS as STEPS  # noqa: E402  (the same steps, timed the same way)
+from scale import time_steps  # noqa: E402
 
 
 def run_one(v: dict, show_progress: bool = False) -> dict:
     """Plan + verify one variant in this process (default method and time law); where the time went."""
-    import importlib
 
     import formation4d as f4d
     from formation4d.errors import UnsafePlanError
 
     forms, d_safe = formations(v)
-    spent = {name: 0.0 for name, *_ in STEPS}
-    for name, mod, fn in STEPS:
-        m = importlib.import_module(mod)
-        real = getattr(m, fn)
-
-        def timed(*a, _real=real, _name=name, **k):
-            t = time.perf_counter()
-            try:
-                return _real(*a, **k)
-            finally:
-                spent[_name] += time.perf_counter() - t
-
-        setattr(m, fn, timed)
+    spent = time_steps(STEPS)
     t0 = time.perf_counter()
     out = {"d_safe_m": d_safe}
     try:

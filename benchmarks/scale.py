@@ -195,24 +195,13 @@ RECORD_STEPS = (
 )
 
 
-def record(n: int, shifted: bool = False) -> dict:
-    """The record-size run: plan + verify of show(n) with the default (flyable) time law, and where the time
-    goes. Assignment and avoidance times are the planner's own per-stage figures; the other steps are timed by
-    wrapping the functions plan() calls (only in this process). ``shifted``: land on the grid moved by 1.5 m in
-    x and y (not the take-off spots, so the landing is not the take-off flown backwards)."""
+def time_steps(steps) -> dict:
+    """Wrap each ``(name, module, function)`` of ``steps`` (the functions plan() calls) so that its wall time adds
+    up in the returned ``{name: seconds}`` (in this process only)."""
     import importlib
 
-    import numpy as np
-
-    import formation4d as f4d
-    from formation4d.assignment import load_solver
-
-    forms = show(n)
-    if shifted:
-        forms[2] = forms[2] + np.array([1.5, 1.5, 0.0])
-    load_solver(n)
-    spent = {name: 0.0 for name, *_ in RECORD_STEPS}
-    for name, mod, fn in RECORD_STEPS:
+    spent = {name: 0.0 for name, *_ in steps}
+    for name, mod, fn in steps:
         m = importlib.import_module(mod)
         real = getattr(m, fn)
 
@@ -224,6 +213,25 @@ def record(n: int, shifted: bool = False) -> dict:
                 spent[_name] += time.perf_counter() - t
 
         setattr(m, fn, timed)
+    return spent
+
+
+def record(n: int, shifted: bool = False) -> dict:
+    """The record-size run: plan + verify of show(n) with the default (flyable) time law, and where the time
+    goes. Assignment and avoidance times are the planner's own per-stage figures; the other steps are timed by
+    wrapping the functions plan() calls (only in this process). ``shifted``: land on the grid moved by 1.5 m in
+    x and y (not the take-off spots, so the landing is not the take-off flown backwards)."""
+
+    import numpy as np
+
+    import formation4d as f4d
+    from formation4d.assignment import load_solver
+
+    forms = show(n)
+    if shifted:
+        forms[2] = forms[2] + np.array([1.5, 1.5, 0.0])
+    load_solver(n)
+    spent = time_steps(RECORD_STEPS)
     t0 = time.perf_counter()
     pl = f4d.plan(forms, 2.0)
     total = time.perf_counter() - t0

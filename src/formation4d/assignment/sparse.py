@@ -822,11 +822,11 @@ def _dense_rect(A, B, cost):
     return perm, float(c[r, s].sum())
 
 
-def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> FastAssignment:
-    """:func:`assign_fast` for N != M (module docstring, "Rectangular problems")."""
-    n_uav, n_slot = len(A), len(B)
+def _finisher(A, B, cost, t0):
+    """The :class:`FastAssignment` maker of one call: ``finish(perm, lb, optimal, iterations, method, swap_stable,
+    duals=())`` costs ``perm`` exactly, caps a proved bound at the cost, and times the call from ``t0``."""
 
-    def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None, None)):
+    def finish(perm, lb, optimal, iterations, method, swap_stable, duals=()):
         perm = np.asarray(perm, dtype=np.int64)
         total = assignment_cost(A, B, perm, cost)
         lb = min(float(lb), total) if optimal else float(lb)
@@ -845,6 +845,15 @@ def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> F
             bool(swap_stable),
             *duals,
         )
+
+    return finish
+
+
+def _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0) -> FastAssignment:
+    """:func:`assign_fast` for N != M (module docstring, "Rectangular problems")."""
+    n_uav, n_slot = len(A), len(B)
+
+    finish = _finisher(A, B, cost, t0)
 
     fits = n_uav * n_slot <= _DENSE_MAX_PAIRS
     if min(n_uav, n_slot) <= max(dense_max, 2) and fits:
@@ -909,25 +918,7 @@ def assign_fast(
         return _assign_rect(A, B, cost, k, max_iterations, max_seconds, dense_max, t0)
     n = len(A)
 
-    def finish(perm, lb, optimal, iterations, method, swap_stable, duals=(None, None)):
-        perm = np.asarray(perm, dtype=np.int64)
-        total = assignment_cost(A, B, perm, cost)
-        lb = min(float(lb), total) if optimal else float(lb)
-        gap = 0.0 if optimal or total <= 0 else max(0.0, (total - lb) / total)
-        perm.setflags(write=False)
-        return FastAssignment(
-            perm,
-            cost,
-            total,
-            lb,
-            bool(optimal),
-            float(gap),
-            int(iterations),
-            time.perf_counter() - t0,
-            method,
-            bool(swap_stable),
-            *duals,
-        )
+    finish = _finisher(A, B, cost, t0)
 
     if n <= 2:
         if n == 1:
