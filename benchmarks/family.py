@@ -13,7 +13,8 @@ and either cost. The safe distance is 2 m or, when a formation is closer than th
 formation is spaced at least d_safe apart: the planner must never answer "no safe plan").
 
 Each variant runs in a fresh process (its peak resident memory is its own); the parent measures the whole
-process wall time, imports included. Per N it prints the median and the WORST whole-process time and peak
+process wall time, imports included, and its CPU time (user + system: on a loaded machine the closer figure to
+the quiet wall time, though threads count twice). Per N it prints the median and the WORST whole-process time and peak
 memory, the number that exited non-zero, the worst instance's parameters and where its time went per step
 (each stage's assignment and avoidance; the makespan bound, the time law, the trajectory rows and the
 verification, timed by wrapping the functions plan() calls, as ``benchmarks/scale.py --record`` does).
@@ -232,6 +233,7 @@ def main():
         for index in range(args.count):
             ident = f"{n}:{args.seed}:{index}"
             t = time.perf_counter()
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             try:
                 r = subprocess.run(
                     [sys.executable, __file__, "--one", ident], capture_output=True, text=True, timeout=args.timeout
@@ -245,21 +247,26 @@ def main():
             except subprocess.TimeoutExpired:
                 wall = time.perf_counter() - t
                 d = {"variant": variant(n, args.seed, index), "ok": False, "error": f"killed after {args.timeout} s"}
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
             d["wall_s"] = wall
+            d["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
             rows.append(d)
             v = d["variant"]
             top = sorted(d.get("steps", {}).items(), key=lambda kv: -kv[1])[:3]
             status = "ok" if d.get("ok") else "FAILED " + d.get("error", "")
             print(
-                f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s  peak {d.get('peak_mib', math.nan):6.0f} MiB  "
+                f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s (cpu {d['cpu_s']:7.2f} s)  "
+                f"peak {d.get('peak_mib', math.nan):6.0f} MiB  "
                 f"{status}  " + ", ".join(f"{k} {t:.1f} s" for k, t in top),
                 flush=True,
             )
         walls = [d["wall_s"] for d in rows]
+        cpus = [d["cpu_s"] for d in rows]
         peaks = [d.get("peak_mib", math.nan) for d in rows]
         worst = max(rows, key=lambda d: d["wall_s"])
         print(
-            f"N={n}: whole process median {statistics.median(walls):.2f} s, worst {max(walls):.2f} s; peak memory "
+            f"N={n}: whole process median {statistics.median(walls):.2f} s, worst {max(walls):.2f} s (CPU time: median "
+            f"{statistics.median(cpus):.2f} s, worst {max(cpus):.2f} s); peak memory "
             f"median {statistics.median(peaks):.0f} MiB, worst {max(peaks):.0f} MiB; "
             f"{sum(not d.get('ok') for d in rows)} of {len(rows)} without a verified plan"
         )
