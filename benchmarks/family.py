@@ -7,15 +7,18 @@
 
 Every variant is a three-formation show: a ground grid of any shape (rows x columns not square, spacing
 1.5-4 m) -> a shape in the air (sphere, torus, cube surface, a planar text/logo-like pattern standing upright,
-a random cloud; 0.8-1.3x its natural size, centre 5-60 m above the ground) -> a landing grid (another size,
-shifted and rotated). Some variants have spares (the air shape has fewer slots than UAVs) or empty slots (more),
-and either cost. The safe distance is 2 m or, when a formation is closer than that, its closest pair (so every
-formation is spaced at least d_safe apart: the planner must never answer "no safe plan").
+a random cloud, i.e. a jittered 3D lattice; 0.8-1.3x its natural size, its lowest slot 5-60 m above the ground)
+-> a landing grid (another size, shifted and rotated). One variant in three (``then``, drawn from a stream of its
+own) flies on from the first shape to a second one before landing -- an air-to-air stage, such as the torus ->
+3D lattice show that ran out of methods at 16,000. Some variants have spares (the air shape has fewer slots
+than UAVs) or empty slots (more), and either cost. The safe distance is 2 m or, when a formation is closer than
+that, its closest pair (so every formation is spaced at least d_safe apart: the planner must never answer "no
+safe plan").
 
 Each variant runs in a fresh process (its peak resident memory is its own); the parent measures the whole
 process wall time, imports included, and its CPU time (user + system: on a loaded machine the closer figure to
-the quiet wall time, though threads count twice). Per N it prints the median and the WORST whole-process time and peak
-memory, the number that exited non-zero, the worst instance's parameters and where its time went per step
+the quiet wall time, though threads count twice). Per N it prints the median and the WORST whole-process time and
+peak memory, the number that exited non-zero, the worst instance's parameters and where its time went per step
 (each stage's assignment and avoidance; the makespan bound, the time law, the trajectory rows and the
 verification, timed by wrapping the functions plan() calls, as ``benchmarks/scale.py --record`` does).
 Figures are printed, never asserted. Report figures from a seed you did not develop on.
@@ -110,6 +113,15 @@ def variant(n: int, seed: int, index: int) -> dict:
     aspect = rng.uniform(0.4, 1.0)
     cols = max(2, int(round(math.sqrt(n / aspect))))
     extra = int(rng.choice([0, 0, 0, -1, 1]) * rng.integers(1, max(2, n // 50)))  # spares (-) or empty slots (+)
+    second = np.random.default_rng([seed, n, index, 2])  # its own stream: the parameters above stay as they were
+    then = None
+    if second.random() < 1 / 3:
+        then = {
+            "shape": str(second.choice(SHAPES)),
+            "air_spacing_m": round(float(second.uniform(2.0, 4.0)), 3),
+            "size_factor": round(float(second.uniform(0.8, 1.3)), 3),
+            "altitude_m": round(float(second.uniform(5.0, 60.0)), 2),
+        }
     return {
         "n": n,
         "seed": seed,
@@ -126,32 +138,40 @@ def variant(n: int, seed: int, index: int) -> dict:
         "land_angle_deg": round(float(rng.choice([0.0, rng.uniform(0, 90)])), 2),
         "cost": str(rng.choice(["squared", "squared", "distance"])),
         "shape_seed": int(rng.integers(0, 2**31)),
+        "then": then,
     }
 
 
-def formations(v: dict):
-    """The three formations of a variant and its safe distance."""
+def _air(shape, m, s, fac, altitude_m, rng):
+    """``m`` slots of ``shape`` (spacing ``s``, size factor ``fac``), its lowest slot ``altitude_m`` up."""
     import formation4d as f4d
+
+    if shape == "sphere":
+        air = f4d.sphere(m, fac * math.sqrt(m * s * s / (4 * math.pi)))
+    elif shape == "torus":
+        air = _torus(m, s, fac)
+    elif shape == "cube":
+        air = _cube(m, s, fac)
+    elif shape == "text":
+        air = _text(m, s, fac, rng)
+    else:
+        air = _cloud(m, s, fac, rng)
+    return air - np.array([0.0, 0.0, air[:, 2].min()]) + np.array([0.0, 0.0, altitude_m])
+
+
+def formations(v: dict):
+    """The formations of a variant (three, or four with ``then``) and its safe distance."""
     from formation4d.formations import closest_pair
 
     n, m = v["n"], v["air_slots"]
     rng = np.random.default_rng(v["shape_seed"])
-    s, fac = v["air_spacing_m"], v["size_factor"]
-    if v["shape"] == "sphere":
-        radius = fac * math.sqrt(m * s * s / (4 * math.pi))
-        air = f4d.sphere(m, radius)
-    elif v["shape"] == "torus":
-        air = _torus(m, s, fac)
-    elif v["shape"] == "cube":
-        air = _cube(m, s, fac)
-    elif v["shape"] == "text":
-        air = _text(m, s, fac, rng)
-    else:
-        air = _cloud(m, s, fac, rng)
-    air = air - np.array([0.0, 0.0, air[:, 2].min()]) + np.array([0.0, 0.0, v["altitude_m"]])
+    air = _air(v["shape"], m, v["air_spacing_m"], v["size_factor"], v["altitude_m"], rng)
     ground = _grid(n, v["grid_spacing_m"], v["grid_columns"])
     land = _grid(n, v["grid_spacing_m"], v["land_columns"], v["land_angle_deg"], tuple(v["land_shift_m"]))
     forms = [ground, air, land]
+    then = v.get("then")
+    if then:  # a second shape in the air: an air-to-air stage (every UAV moves between two 3D formations)
+        forms.insert(2, _air(then["shape"], m, then["air_spacing_m"], then["size_factor"], then["altitude_m"], rng))
     d_safe = min(2.0, min(closest_pair(f)[2] for f in forms))
     return forms, math.floor(d_safe * 1000) / 1000
 
@@ -200,6 +220,10 @@ def run_one(v: dict, show_progress: bool = False) -> dict:
         )
     out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out
+
+
+def _shapes(v: dict) -> str:
+    return v["shape"] + (">" + v["then"]["shape"] if v.get("then") else "")
 
 
 def _parse_id(text):
@@ -255,7 +279,7 @@ def main():
             top = sorted(d.get("steps", {}).items(), key=lambda kv: -kv[1])[:3]
             status = "ok" if d.get("ok") else "FAILED " + d.get("error", "")
             print(
-                f"  N={n} #{index:<2} {v['shape']:<6} {wall:7.2f} s (cpu {d['cpu_s']:7.2f} s)  "
+                f"  N={n} #{index:<2} {_shapes(v):<12} {wall:7.2f} s (cpu {d['cpu_s']:7.2f} s)  "
                 f"peak {d.get('peak_mib', math.nan):6.0f} MiB  "
                 f"{status}  " + ", ".join(f"{k} {t:.1f} s" for k, t in top),
                 flush=True,
