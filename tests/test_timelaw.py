@@ -160,7 +160,7 @@ def test_bound_is_the_bottleneck_assignment(matcher, monkeypatch):
     import sys
 
     if matcher == "scipy":  # OR-tools absent: its import fails
-        monkeypatch.setitem(sys.modules, "ortools.graph.python.linear_sum_assignment", None)
+        monkeypatch.setitem(sys.modules, "ortools.graph.python.max_flow", None)
     else:
         pytest.importorskip("ortools")
     rng = np.random.default_rng(0)
@@ -181,7 +181,7 @@ def test_bound_is_the_bottleneck_assignment(matcher, monkeypatch):
 
 def test_bound_near_its_threshold_is_exact():
     """A random planar 800-UAV stage near the bottleneck (where scipy's Hopcroft-Karp took 3.8 s per test; the
-    square test is by OR-tools now): the bound checked against the matching at the bound itself."""
+    test is OR-tools' max flow): the bound checked against Hopcroft-Karp's matching at the bound itself."""
     pytest.importorskip("ortools")
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import maximum_bipartite_matching

@@ -4,9 +4,8 @@ No plan can finish a stage sooner than the smallest, over all assignments of UAV
 rest-to-rest flight of one UAV: a UAV whose horizontal displacement is D_h and vertical D_z needs at least
 max(T(D_h; v, a, j), T(D_z; v_z, a_z, j)), whatever path it takes (its motion projected on the displacement's
 direction is itself rest to rest within the same limits). The smallest such maximum is a bottleneck
-assignment: found exactly (a binary search over the sorted flight times, each step a perfect-matching test:
-OR-tools' assignment solver for square stages when installed, else ``scipy.sparse.csgraph.maximum_bipartite_matching``)
-up to ``EXACT_MAX_N`` UAVs; above that a relaxed bound
+assignment: found exactly (a binary search over the sorted flight times, each step a perfect-matching test: a
+unit-capacity maximum flow, :func:`_matchable`) up to ``EXACT_MAX_N`` UAVs; above that a relaxed bound
 that is still valid (every UAV must reach some slot and every slot be reached: the largest of the per-UAV and
 per-slot smallest flight times, with a cKDTree giving a provable floor for slots beyond the k nearest).
 """
@@ -72,22 +71,29 @@ def _bottleneck(T: np.ndarray, hi: float) -> float:
 def _matchable(allowed: np.ndarray) -> bool:
     """Whether the bipartite graph ``allowed`` (N, M) matches every vertex of its smaller side.
 
-    Square graphs go to OR-tools' assignment solver when it is installed (zero costs: it answers OPTIMAL exactly
-    when a perfect matching exists, in ~10 ms at 800 UAVs, where scipy's Hopcroft-Karp took up to 3.8 s near
-    the bottleneck threshold); otherwise ``scipy.sparse.csgraph.maximum_bipartite_matching``."""
+    A unit-capacity maximum flow (OR-tools' push-relabel ``SimpleMaxFlow``, when installed: the ``fast`` extra),
+    else ``scipy.sparse.csgraph.maximum_bipartite_matching`` (Hopcroft-Karp). The tests a binary search needs
+    lie just below the bottleneck, where each of the other exact tests has a slow family of its own -- measured
+    over a whole search (CPU seconds, load ~6): a random planar 800-UAV stage, Hopcroft-Karp 10.0 s, a 0/1 linear
+    sum assignment 1.8 s, max flow 0.4 s; the same at 2000 UAVs, Hopcroft-Karp and the 0/1 assignment past
+    minutes, max flow 1.5 s; a ground grid rising to a torus at 1500 UAVs (1.85 million allowed flights),
+    Hopcroft-Karp 51 s, max flow 3.5 s. OR-tools' zero-cost assignment solver, used before, took 0.7 s for each
+    infeasible test of a 600-UAV stage in the air."""
     n, m = allowed.shape
     rows, cols = np.nonzero(allowed)
-    if n == m:
-        try:
-            from ortools.graph.python import linear_sum_assignment
-        except ImportError:
-            pass
-        else:
-            a = linear_sum_assignment.SimpleLinearSumAssignment()
-            a.add_arcs_with_cost(rows.astype(np.int64), cols.astype(np.int64), np.zeros(len(rows), np.int64))
-            return a.solve() == a.OPTIMAL
-    g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, m))
-    return int((maximum_bipartite_matching(g, perm_type="column") >= 0).sum()) == min(n, m)
+    try:
+        from ortools.graph.python import max_flow
+    except ImportError:
+        g = csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, m))
+        return int((maximum_bipartite_matching(g, perm_type="column") >= 0).sum()) == min(n, m)
+    flow = max_flow.SimpleMaxFlow()
+    source, sink = n + m, n + m + 1
+    tails = np.concatenate([np.full(n, source), rows, n + np.arange(m)])
+    heads = np.concatenate([np.arange(n), n + cols, np.full(m, sink)])
+    flow.add_arcs_with_capacity(tails.astype(np.int32), heads.astype(np.int32), np.ones(len(tails), np.int64))
+    if flow.solve(source, sink) != flow.OPTIMAL:
+        raise RuntimeError(f"OR-tools max flow failed on a {n} x {m} matching test")
+    return int(flow.optimal_flow()) == min(n, m)
 
 
 def _relaxed(starts, slots, limits, k: int = 16) -> float:
