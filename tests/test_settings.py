@@ -135,6 +135,7 @@ NON_DEFAULT = dict(
     hold_s=3.0,
     spares="land",
     ground_z_m=-1.0,
+    firmware="ardupilot",
     method="paper",
     strategy=None,
     cost="distance",
@@ -296,3 +297,65 @@ def test_the_docs_table_of_settings_is_their_definitions():
     text = (Path(__file__).resolve().parents[1] / "docs" / "settings.md").read_text(encoding="utf-8")
     table = text.split("<!-- settings table -->\n", 2)[1]
     assert table == settings_table(), "docs/settings.md is stale: paste tests/test_settings.py settings_table()"
+
+
+GATED_TOML = '[limits]\nsafe_distance_m = 2.0\n[planner]\nfirmware = "ardupilot"\nstart_time_utc_s = {start}\n'
+
+
+@pytest.mark.parametrize("start", ["12:30:05", '"12:30:05"', "45005"])
+def test_firmware_and_start_time_in_a_scenario_file(start, tmp_path, capsys):
+    """[planner] firmware and start_time_utc_s (a TOML time, the text HH:MM:SS or whole seconds) reach the same
+    Show as --firmware ardupilot --start-time 12:30:05; a flag overrides the file; the echo reads back."""
+    paths = _csvs(tmp_path)
+    text = GATED_TOML.format(start=start) + "".join(
+        f'[[formations]]\nname = "f{k}"\ncsv = "{q}"\n' for k, q in enumerate(paths)
+    )
+    sc = parse_scenario(text)
+    assert sc.settings == {"safe_distance_m": 2.0, "firmware": "ardupilot", "start_time_utc_s": 45005.0}
+    want = Settings(Limits(2.0), show=Show(firmware="ardupilot", start_time_utc_s=45005.0))
+    assert resolve(**sc.settings) == want and from_echo(json.loads(json.dumps(echo(want)))) == want
+    plan_parser = build_parser()._subparsers._group_actions[0].choices["plan"]
+    flags = plan_parser.parse_args(["a.csv", "b.csv", "--out", "x", "--safe-distance", "2", "--firmware", "ardupilot"])
+    assert resolve(**resolve_settings(flags, {}), start_time_utc_s=45005.0) == want
+    later = plan_parser.parse_args(["s.toml", "--out", "x", "--start-time", "13:00:00"])
+    assert resolve(**resolve_settings(later, sc.settings)).show.start_time_utc_s == 46800.0  # the flag wins
+    if start == "45005":  # one plan from the file: plan.json echoes the firmware and the start time
+        (tmp_path / "s.toml").write_text(text)
+        assert main(["plan", str(tmp_path / "s.toml"), "--out", str(tmp_path / "p")]) == 0
+        sc_echo = _echo(tmp_path / "p")
+        assert sc_echo["firmware"] == "ardupilot" and sc_echo["start_time_utc_s"] == 45005.0
+        show = replan_settings(read_plan_json(tmp_path / "p" / "plan.json"), str(tmp_path / "p"))[2].show
+        assert (show.firmware, show.start_time_utc_s) == ("ardupilot", 45005.0) and show.gated
+
+
+@pytest.mark.parametrize(
+    "planner, message",
+    [
+        (
+            'firmware = "ardupilot"\nstart_time_utc_s = 12:30:00.5',
+            "s.toml: [planner] start_time_utc_s must be a UTC time of day HH:MM:SS (whole seconds) or whole seconds "
+            "after midnight (0 to 86399), got datetime.time(12, 30, 0, 500000)",
+        ),
+        (
+            'firmware = "ardupilot"\nstart_time_utc_s = "25:00:00"',
+            "s.toml: [planner] start_time_utc_s must be a UTC time of day HH:MM:SS (whole seconds) or whole seconds "
+            "after midnight (0 to 86399), got '25:00:00'",
+        ),
+        (
+            'firmware = "ardupilot"\nstart_time_utc_s = 86400',
+            "s.toml: [planner] start_time_utc_s must be a UTC time of day HH:MM:SS (whole seconds) or whole seconds "
+            "after midnight (0 to 86399), got 86400",
+        ),
+        ("firmware = 4", "s.toml: [planner] firmware must be a string, got 4"),
+        ('firmware = "inav"', "firmware: expected one of px4, ardupilot, got 'inav'"),
+        ("start_time_utc_s = 45000", "--start-time needs --firmware ardupilot: PX4 has no mission item that waits"),
+    ],
+)
+def test_a_bad_firmware_or_start_time_in_a_scenario_file_is_one_line_exit_2(planner, message, tmp_path, capsys):
+    paths = _csvs(tmp_path)
+    toml = _toml(tmp_path, paths, "[planner]\n" + planner)
+    assert main(["plan", toml, "--out", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("formation4d: error: ")
+    assert err[len("formation4d: error: ") :].startswith(message.replace("s.toml", toml)), err
+    assert not (tmp_path / "p").exists()

@@ -13,6 +13,8 @@ climb_speed_mps = 2.5      # vertical limit
 [planner]
 method = "paper"           # see `formation4d plan --help`
 cost = "distance"          # or "squared"
+# firmware = "ardupilot"   # px4 | ardupilot: what the plan and its missions are made for
+# start_time_utc_s = 12:30:00  # UTC time of day the show starts (ardupilot: its gates); or whole seconds
 [[formations]]             # the first is the start; row k = UAV k
 name = "one-line"
 shape = "line"             # line | circle | triangle | grid | sphere
@@ -29,6 +31,7 @@ csv = "mine.csv"           # relative to the scenario file; header x,y,z
 
 from __future__ import annotations
 
+import datetime
 import inspect
 import math
 import sys
@@ -40,7 +43,7 @@ import numpy as np
 
 from .errors import FormationError, InputError
 from .formations import SHAPES, from_csv
-from .settings import MAX_HOLD_S, setting_fields
+from .settings import MAX_HOLD_S, setting_fields, time_of_day_s
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -195,6 +198,8 @@ def _setting_value(name: str, v, where: str, base_dir):
         if not isinstance(v, str):
             raise InputError(f"{where} must be a string, got {v!r}")
         return parse_spares(v, base_dir, where) if meta["kind"] == "spares" else v
+    if meta["kind"] == "time_of_day":
+        return _time_of_day(v, where)
     lo, hi = meta["bounds"] or (-math.inf, math.inf)
     if meta["toml"] == "planner":  # hold_s, ground_z_m: finite numbers (the hold in seconds within its bounds)
         if not (is_num and math.isfinite(v) and lo <= v <= hi):
@@ -210,6 +215,25 @@ def _setting_value(name: str, v, where: str, base_dir):
     if math.isfinite(v) and not lo <= v <= hi:
         raise InputError(f"{where} must be from {lo:g} to {hi:g} (the documented bound), got {v!r}")
     return float(v)
+
+
+def _time_of_day(v, where: str) -> float:
+    """A UTC time of day: a TOML time (``12:30:00``, whole seconds, no offset), the text ``"12:30:00"`` or whole
+    seconds after midnight (0 to 86399) -> seconds after midnight."""
+    if isinstance(v, datetime.time) and v.microsecond == 0 and v.tzinfo is None:
+        return float(v.hour * 3600 + v.minute * 60 + v.second)
+    if isinstance(v, str):
+        try:
+            return time_of_day_s(v)
+        except ValueError:
+            pass
+    elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 <= v < 86400:
+        if v == int(v):
+            return float(v)
+    raise InputError(
+        f"{where} must be a UTC time of day HH:MM:SS (whole seconds) or whole seconds after midnight (0 to 86399), "
+        f"got {v!r}"
+    )
 
 
 def parse_spares(text, base_dir: Path | None = None, where: str = "--spares"):

@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_ACCEL_MPS2",
     "DEFAULT_CLIMB_ACCEL_MPS2",
     "MAX_HOLD_S",
+    "time_of_day_s",
 ]
 
 DEFAULT_SPEED_MPS = 5.0
@@ -86,6 +87,19 @@ def _setting(default=MISSING, **meta):
     if unknown or "unit" not in meta or "help" not in meta:
         raise TypeError(f"a setting states its unit and help, and only {', '.join(_META)}; got {sorted(meta)}")
     return field(default=default, metadata={**_META, **meta})
+
+
+def time_of_day_s(text: str) -> float:
+    """``HH:MM:SS`` (a UTC time of day, whole seconds) -> seconds after midnight; ``ValueError`` otherwise (the
+    one parser of ``--start-time`` and the scenario files' ``start_time_utc_s``)."""
+    parts = text.split(":") if isinstance(text, str) else ()
+    try:
+        h, m, s = (int(p) for p in parts)
+    except ValueError:
+        h = m = s = -1
+    if len(parts) != 3 or not (0 <= h <= 23 and 0 <= m <= 59 and 0 <= s <= 59):
+        raise ValueError(f"expected a UTC time of day HH:MM:SS, got {text!r}")
+    return float(h * 3600 + m * 60 + s)
 
 
 def _inf_as_null(v, _group):
@@ -438,6 +452,7 @@ class Show:
         None,
         unit=None,
         flag="--firmware",
+        toml="planner",
         kind="choice",
         help="autopilot the plan is made for and its missions are exported for: px4 or ardupilot (default: none "
         "named; a mission export then writes px4)",
@@ -449,6 +464,7 @@ class Show:
         unit="s",
         flag="--start-time",
         metavar="HH:MM:SS",
+        toml="planner",
         kind="time_of_day",
         bounds=(0.0, 86399.0),
         help="UTC time of day the show starts (--firmware ardupilot: the missions wait for it and for every "
@@ -458,7 +474,8 @@ class Show:
     )
     """Seconds after midnight UTC (whole seconds) at the plan's t = 0, or None. Only with ``firmware``
     ``ardupilot``: every formation's departure becomes a UTC gate, which the plan holds as a hover at the
-    formation (:attr:`gated`; :func:`formation4d.plan.plan`)."""
+    formation (:attr:`gated`; :func:`formation4d.plan.plan`). A scenario file gives it as
+    ``start_time_utc_s = 12:30:00`` (a TOML time), ``"12:30:00"`` or whole seconds (:func:`time_of_day_s`)."""
 
     def __post_init__(self):
         h = self.hold_s

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..formations import from_csv
 from ..missions.facts import FIRMWARES
 from ..scenario import load_scenario, parse_spares
-from ..settings import setting_fields
+from ..settings import setting_fields, time_of_day_s
 from ..timelaw import PROFILES
 
 __all__ = [
@@ -64,15 +64,11 @@ def spares_arg(text: str):
 
 
 def utc_time_of_day(text: str) -> float:
-    """argparse type: ``HH:MM:SS`` (UTC) -> seconds after midnight."""
-    parts = text.split(":")
+    """argparse type: ``HH:MM:SS`` (UTC) -> seconds after midnight (:func:`formation4d.settings.time_of_day_s`)."""
     try:
-        h, m, s = (int(p) for p in parts)
-    except ValueError:
-        h = m = s = -1
-    if len(parts) != 3 or not (0 <= h <= 23 and 0 <= m <= 59 and 0 <= s <= 59):
-        raise argparse.ArgumentTypeError(f"expected a UTC time of day HH:MM:SS, got {text!r}")
-    return float(h * 3600 + m * 60 + s)
+        return time_of_day_s(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_start_time(p):
