@@ -18,9 +18,22 @@ from formation4d.cli import main, plan_files
 from formation4d.errors import InputError
 from formation4d.export import Origin, write_exports
 from formation4d.files import write_outputs
-from formation4d.missions.encoder import GATE_MARGIN_S, Timing, leg_peaks, rest_points
-from formation4d.missions.facts import GPS_CLOCK_ERROR_S, firmware_params
+from formation4d.missions.encoder import (
+    GATE_MARGIN_S,
+    Timing,
+    gate_margin_s,
+    leg_peaks,
+    legs_per_formation,
+    rest_points,
+)
+from formation4d.missions.facts import (
+    ARDUPILOT_LOOP_S,
+    ARDUPILOT_SNAP_LAG_S,
+    GPS_CLOCK_ERROR_S,
+    firmware_params,
+)
 from formation4d.missions.replay import gate_slack
+from formation4d.timelaw.profiles import rest_to_rest
 from formation4d.trajectory import from_timeline
 from formation4d.verify.envelope import envelope_separation, staged_jitter_envelope, start_jitter_envelope
 
@@ -129,6 +142,55 @@ def test_every_gate_leaves_the_firmware_model_its_margin(gated):
         Timing(tuple(forms), 0.0, START_S, (0.0,) * 3),
     )
     assert slack[1] >= GATE_MARGIN_S - 1e-9  # the S-curve model's latest arrival is a full margin before the gate
+
+
+def _raised_cosine_leg_s(length_m, v_mps, a_mps2, jerk_mps3, tj_s, dt_s=1e-4):
+    """An independent oracle: how long ArduPilot's S-curve takes over a rest-to-rest leg that reaches its speed and
+    acceleration (``SCurve::calculate_path``: the jerk ramps as a raised cosine over ``tj``, holds its peak, ramps
+    back; the peak lowered to ``a / tj`` where ``jerk tj`` exceeds ``a``), integrated numerically."""
+    jp = min(jerk_mps3, a_mps2 / tj_s)
+    ramp = jp / 2 * (1 - np.cos(np.pi * np.arange(round(tj_s / dt_s)) * dt_s / tj_s))
+    group = np.concatenate([ramp, np.full(round(max(a_mps2 / jp - tj_s, 0.0) / dt_s), jp), ramp[::-1]])
+    dv = 2 * np.sum(np.cumsum(group) * dt_s) * dt_s  # speed gained by the ramp up and down of the acceleration
+    jerk = np.concatenate([group, np.zeros(round((v_mps - dv) / a_mps2 / dt_s)), -group])
+    vel = np.cumsum(np.cumsum(jerk) * dt_s) * dt_s
+    speeding_up_m = np.sum(vel) * dt_s
+    assert speeding_up_m * 2 < length_m and abs(vel[-1] - v_mps) < 1e-2
+    return 2 * len(jerk) * dt_s + (length_m - 2 * speeding_up_m) / vel[-1]
+
+
+@pytest.mark.parametrize(
+    "leg, lag_s",
+    [((50.0, 5.0, 3.0, 4.0), 0.301), ((20.0, 5.0, 3.0, 20.0), 0.518), ((10.0, 2.5, 2.0, 20.0), 0.568)],
+)
+def test_the_snap_lag_bounds_ardupilots_s_curve_behind_the_models(leg, lag_s):
+    """ArduPilot's snap-limited S-curve (its defaults: ATC_INPUT_TC 0.15 s, ATC_ACCEL_R/P_MAX 1100 deg/s^2) ends a
+    leg later than the constant-jerk S-curve the model flies, by less than ARDUPILOT_SNAP_LAG_S."""
+    length, v, a, j = leg
+    snap = 0.5 * min(j * math.pi / (2 * 0.15), math.radians(1100.0) * 9.80665)  # AC_WPNav::calc_scurve_jerk_and_snap
+    tj = j * math.pi / (2 * snap)
+    lag = _raised_cosine_leg_s(length, v, a, j, tj) - rest_to_rest(length, v, a, j).duration_s
+    assert lag == pytest.approx(lag_s, abs=2e-3) and 0 < lag < ARDUPILOT_SNAP_LAG_S
+    assert ARDUPILOT_SNAP_LAG_S == pytest.approx(0.6675, abs=1e-4)
+
+
+def test_the_gate_margin_covers_the_clock_the_loop_and_the_snap_lag_of_every_leg():
+    assert GATE_MARGIN_S >= GPS_CLOCK_ERROR_S + 2 * ARDUPILOT_LOOP_S + ARDUPILOT_SNAP_LAG_S
+    assert gate_margin_s([0, 1, 2, 3]).tolist() == pytest.approx([1.0, 1.0, 1.6675, 2.3349], abs=1e-4)
+    forms = _forms() + [_forms()[0]]  # the paper's layers: three legs (climb, move, descend) before a gate
+    pl = f4d.plan(forms, safe_distance_m=4, method="paper", firmware="ardupilot", start_time_utc_s=START_S)
+    rest = rest_points(pl.trajectory)
+    at = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in pl.stages]
+    legs = legs_per_formation(rest, at)
+    assert legs.tolist() == [0, 1, 3, 3]
+    slack = gate_slack(
+        rest,
+        leg_peaks(pl.trajectory, rest),
+        firmware_params("ardupilot", pl.limits),
+        Timing(tuple(at), 0.0, START_S, (0.0,) * len(at)),
+    )
+    assert slack[2] >= gate_margin_s(3) - 1e-9 > GATE_MARGIN_S + 1  # one margin would have gated it at 23 s
+    assert [s.gate_at_s for s in pl.stages] == [7.0, 24.0, None]
 
 
 def test_each_stage_keeps_the_clock_spread_that_applies_to_it(gated):

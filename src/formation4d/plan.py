@@ -451,12 +451,13 @@ def _gate_at(ctx: _Context, arrival_s: float, k: int) -> float | None:
 
 
 def _gated(ctx: _Context, st: _Stages, result: Plan, rounds: int = 3) -> Plan:
-    """``result`` with every UTC gate at least :data:`~formation4d.missions.encoder.GATE_MARGIN_S` after the
-    latest arrival the ArduPilot model (:mod:`formation4d.missions.model`, the missions' own encoding) predicts:
-    where the firmware arrives later than planned, that formation's margin grows by the shortfall and the plan is
+    """``result`` with every UTC gate at least :func:`~formation4d.missions.encoder.gate_margin_s` (1 s for a
+    stage of one leg per UAV, more per further leg) after the latest arrival the ArduPilot model
+    (:mod:`formation4d.missions.model`, the missions' own encoding) predicts: where the firmware arrives later
+    than planned, that formation's margin grows by the shortfall and the plan is
     timed again (the stages' motion is the same; only the hovers at the gates change). So the missions' gates are
     the plan's instants, and plan.json, the view, Skybrush and the missions share one timeline."""
-    from .missions.encoder import Timing, leg_peaks, rest_points
+    from .missions.encoder import Timing, gate_margin_s, leg_peaks, legs_per_formation, rest_points
     from .missions.facts import firmware_params
     from .missions.replay import gate_slack
 
@@ -476,10 +477,11 @@ def _gated(ctx: _Context, st: _Stages, result: Plan, rounds: int = 3) -> Plan:
                 for s in result.stages
             ]
         )
-        short = gated & (slack < GATE_MARGIN_S - 1e-9)
+        need = gate_margin_s(legs_per_formation(rest, forms))  # more legs before a gate: more snap lag
+        short = gated & (slack < need - 1e-9)
         if not short.any():
             return result
-        margins[short] += GATE_MARGIN_S - slack[short]
+        margins[short] += need[short] - slack[short]
         result = _timed(replace(ctx, gate_margins=tuple(margins.tolist())), st)
     return result
 

@@ -57,7 +57,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..trajectory import Trajectory
-from .facts import MAV, FirmwareParams, whole_seconds_at_least
+from .facts import ARDUPILOT_SNAP_LAG_S, MAV, FirmwareParams, whole_seconds_at_least
 from .facts import firmware as firmware_rules
 from .geodetic import Origin, enu_to_geodetic
 from .model import MissionLeg, accepted_after_s, leg_profiles
@@ -74,6 +74,8 @@ __all__ = [
     "rest_points",
     "leg_peaks",
     "GATE_MARGIN_S",
+    "gate_margin_s",
+    "legs_per_formation",
     "MOVE_EPS_M",
 ]
 
@@ -81,9 +83,51 @@ MOVE_EPS_M = 1e-6
 """A leg shorter than this (metres) is a wait, not a move."""
 
 GATE_MARGIN_S = 1.0
-"""Slack before every formation's UTC gate (ArduPilot): a UAV that reaches a gate after its time would wait for
-that time tomorrow, so gates are set this much after the latest predicted arrival (covering missions started up
-to ~0.5 s apart and the firmware's own timing), then rounded up to a whole second."""
+"""Slack before every formation's UTC gate (ArduPilot), seconds, after the latest arrival the firmware model
+predicts (:mod:`.model`, flown from the previous gate; :func:`formation4d.missions.replay.gate_slack`), for a
+stage in which each UAV flies one leg (more legs: :func:`gate_margin_s`); the gate is then rounded up to a whole
+second. It must cover every way a UAV can reach its gate later than the model says, because a gate reached
+after its time waits for that time tomorrow: ``AP_RTC::get_time_utc`` (called once, as ``ModeAuto::do_nav_delay``
+starts the item, with the millisecond field 0) rolls a time of day already passed over to the next day.
+
+- *Start jitter*: none. The start is a gate too (every mission's first NAV_DELAY waits for the start time), so a
+  radio start's spread ends there; from then on each UAV leaves every gate on its own GPS-set clock.
+- *The clock*: :data:`~.facts.GPS_CLOCK_ERROR_S` (0.05 s; it holds the millisecond rounding and a loop). A UAV
+  times both gates of a stage on its own clock, so a constant offset cancels; what is left is the clock's step
+  when ``AP_RTC::set_utc_usec`` re-sets it from a later fix, bounded by the same figure.
+- *The firmware's timing*: two item boundaries (leaving the previous gate, starting this one), one main-loop
+  period each (:data:`~.facts.ARDUPILOT_LOOP_S`): 0.005 s.
+- *What the model does not fly*: ArduPilot's snap limit makes a leg finish up to
+  :data:`~.facts.ARDUPILOT_SNAP_LAG_S` (0.667 s) after the model's constant-jerk S-curve. The model is the latest
+  of the motions the plan is certified for (the same legs without the jerk limit arrive earlier), so this is the
+  one part of the family above it.
+
+Sum: 0.05 + 0.005 + 0.667 = 0.722 s for one leg. The whole second keeps the remaining 0.278 s for what no model
+here holds (settling into the exported 0.2 m ``WPNAV_RADIUS`` after the S-curve ends, wind): the value stays 1 s
+because the derivation does not ask for more, and nothing smaller is derived for that remainder."""
+
+
+def gate_margin_s(legs):
+    """The slack a formation's UTC gate needs after the model's latest arrival, seconds, when some UAV flies
+    ``legs`` legs (rest to rest) from the previous gate to it: :data:`GATE_MARGIN_S` for one, and
+    :data:`~.facts.ARDUPILOT_SNAP_LAG_S` more for every further leg (the snap lag adds up leg by leg; the clock
+    and the item boundaries do not). ``legs`` may be an array; fewer than one counts as one."""
+    return GATE_MARGIN_S + np.maximum(np.asarray(legs, dtype=float) - 1.0, 0.0) * ARDUPILOT_SNAP_LAG_S
+
+
+def legs_per_formation(rest, formation_times_s) -> np.ndarray:
+    """Per formation k the most legs (moves between consecutive rest points, :func:`rest_points`) any UAV ends
+    after formation k - 1's instant and by formation k's (plan clock); 0 for formation 0."""
+    forms = np.asarray(formation_times_s, dtype=float)
+    out = np.zeros(len(forms), dtype=int)
+    for t, p in rest:
+        moves = np.linalg.norm(np.diff(p, axis=0), axis=1) > MOVE_EPS_M
+        ends = t[1:][moves]
+        k = np.searchsorted(forms, ends - 1e-9)  # a leg ending at formation k's instant belongs to k
+        counts = np.bincount(k[k < len(forms)], minlength=len(forms))
+        out = np.maximum(out, counts)
+    out[0] = 0
+    return out
 
 
 @dataclass(frozen=True)

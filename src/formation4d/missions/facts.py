@@ -111,6 +111,8 @@ __all__ = [
     "param_type",
     "whole_seconds_at_least",
     "GPS_CLOCK_ERROR_S",
+    "ARDUPILOT_LOOP_S",
+    "ARDUPILOT_SNAP_LAG_S",
     "MISSION_HEADING_DEG",
     "PX4_YAW_TIMEOUT_S",
 ]
@@ -145,6 +147,43 @@ does, else ``millis() - last_gps_time_ms``), which ``AP_GPS::update_instance`` h
 a few tens of milliseconds for a serial receiver, alike on vehicles with the same receiver), the millisecond of
 ``get_time_utc`` and NAV_DELAY's ``uint32_t`` ms countdown (``ModeAuto::do_nav_delay`` / ``verify_nav_delay``),
 and one main-loop period (2.5 ms at Copter's 400 Hz). GPS time itself is kept to well under a microsecond."""
+
+ARDUPILOT_LOOP_S = 0.0025
+"""Copter's main-loop period (``SCHED_LOOP_RATE`` 400 Hz): ``AP_Mission::update`` runs once a loop, verifies the
+current item and starts the next one in the same call (``ModeAuto::do_nav_delay`` sets ``nav_delay_time_start_ms
+= millis()`` as it starts), so each item boundary costs at most one period."""
+
+_ARDUPILOT_INPUT_TC_S = 0.15
+"""``ATC_INPUT_TC``'s Copter default (``AC_ATTITUDE_CONTROL_INPUT_TC_DEFAULT``: 0.15 s, 0.1 s in newer releases;
+``AC_AttitudeControl.cpp``). The exports do not set it: it is the airframe's tuning."""
+_ARDUPILOT_ACCEL_RP_MAX_RADSS = math.radians(1100.0)
+"""``ATC_ACCEL_R_MAX`` / ``ATC_ACCEL_P_MAX``'s default, 110000 cdeg/s^2
+(``AC_ATTITUDE_CONTROL_ACCEL_RP_MAX_DEFAULT_CDSS``)."""
+_GRAVITY_MSS = 9.80665
+
+
+def _snap_lag_s(jerk_mps3: float) -> float:
+    """The most one rest-to-rest leg of ArduPilot's S-curve can finish after the constant-jerk S-curve the model
+    flies (:mod:`.model`; same speed, acceleration and jerk limits): ``2 tj``.
+
+    ``AC_WPNav::calc_scurve_jerk_and_snap`` sets the snap limit ``Sm = 0.5 min(Jm pi / (2 max(ATC_INPUT_TC,
+    0.1)), ATC_ACCEL_RP_MAX g)``, and ``SCurve::calculate_path`` ramps the jerk as a raised cosine over ``tj = Jm
+    pi / (2 Sm)`` -- so ``tj = max(2 max(ATC_INPUT_TC, 0.1), Jm pi / (ATC_ACCEL_RP_MAX g))``. Every change of
+    acceleration then takes ``tj`` longer than at constant jerk, or, where ``Jm tj`` exceeds the acceleration
+    ``A`` (the peak jerk is lowered to ``A / tj``), ``2 tj - A / Jm``: a leg that reaches its limits finishes
+    that much later (by a numerical comparison of the two profiles: 0.30 s at Jm 4 m/s^3, 0.52 s at Jm 20 and
+    A 3 m/s^2, 0.57 s at Jm 20 and A 2); ``2 tj`` bounds both."""
+    tj = max(
+        2.0 * max(_ARDUPILOT_INPUT_TC_S, 0.1), jerk_mps3 * math.pi / (_ARDUPILOT_ACCEL_RP_MAX_RADSS * _GRAVITY_MSS)
+    )
+    return 2.0 * tj
+
+
+ARDUPILOT_SNAP_LAG_S = _snap_lag_s(20.0)
+"""How much later than the model (:mod:`.model`, which does not fly ArduPilot's snap limit) ArduPilot may finish
+one leg, seconds: :func:`_snap_lag_s` at the largest jerk an export writes (``WPNAV_JERK`` 20 m/s^3, the most it
+accepts; a plan's own ``--jerk`` is lower) with the attitude controller's defaults: 2 x 0.334 s = 0.667 s. An
+airframe tuned softer (``ATC_INPUT_TC`` above 0.167 s) lags more."""
 
 MISSION_HEADING_DEG = 0.0
 """The heading every exported PX4 waypoint after the first asks for (degrees from north; NAV_WAYPOINT param4)."""
