@@ -53,10 +53,7 @@ def test_stagger_and_hybrid_clearances_match_dense_sampling(rng):
         d = rng.uniform(0, 3, size=2)
         duration = 8.0
         t = np.linspace(0, duration, 20001)
-        p = [
-            np.stack([np.clip((tt - d[u]) / (duration - d[u]), 0, 1) * (g[u] - s[u]) + s[u] for tt in t])
-            for u in (0, 1)
-        ]
+        p = [np.clip((t - d[u]) / (duration - d[u]), 0, 1)[:, None] * (g[u] - s[u]) + s[u] for u in (0, 1)]
         want = np.linalg.norm(p[0] - p[1], axis=1).min()
         got = stagger_clearance(s[:1], g[:1], d[:1], s[1:], g[1:], d[1:], duration)[0]
         assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)

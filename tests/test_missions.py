@@ -28,6 +28,7 @@ from formation4d.files import write_outputs
 
 JITTER_S = 0.5
 RUNS = 20
+SIM_RUNS = 5
 LEAD_S = 1.0
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)
 CASES = ("demo-px4", "demo-ardupilot-gated", "held-px4", "held-ardupilot")
@@ -166,15 +167,21 @@ def test_zero_jitter_replay_realises_the_plan(folders, case):
     ],
 )
 def test_simulate_median_separation_matches_replay(folders, case, capsys):
+    """``formation4d simulate --runs 5 --seed 0`` and this replay fly the same five sets of start offsets (drawn
+    as simulate draws them: ``default_rng(seed).uniform(0, J, n)`` per run, gated missions started J + 1 s before
+    the UTC start), so their medians agree to 0.1 m (the S-curve and the trapezoid models) with no sampling noise
+    between them."""
     d = folders[case]
-    ms, runs = _runs(folders, case)
-    assert main(["simulate", str(d), "--firmware", ms.firmware, "--runs", str(RUNS), "--seed", "0"]) == 0
+    ms = rm.load(d)
+    assert main(["simulate", str(d), "--firmware", ms.firmware, "--runs", str(SIM_RUNS), "--seed", "0"]) == 0
     capsys.readouterr()
     rows = list(csv.DictReader((d / "simulation" / "summary.csv").read_text().splitlines()))
-    assert len(rows) == RUNS
+    assert len(rows) == SIM_RUNS
     theirs = float(np.median([float(r["min_separation_m"]) for r in rows]))
-    ours = float(np.median([r.min_separation_m for r in runs]))
-    assert abs(theirs - ours) <= 0.5, (theirs, ours)
+    rng = np.random.default_rng(0)
+    lead = JITTER_S + 1.0 if ms.meta.get("start_time_utc_s") is not None else 0.0
+    ours = float(np.median([rm.run(ms, rng.uniform(0.0, JITTER_S, ms.n) - lead).min_separation_m for _ in rows]))
+    assert abs(theirs - ours) <= 0.1, (theirs, ours)
 
 
 # ---- what each firmware honours, pinned --------------------------------------------------------------------
