@@ -9,7 +9,6 @@ import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -380,78 +379,97 @@ def _cli(*args):
     return [sys.executable, "-m", "formation4d", *map(str, args)]
 
 
+def _forked(argv) -> int:
+    """``formation4d ARGV`` (``main``) in a forked child, its output discarded; returns the child's pid. The child
+    has everything imported already, so it starts planning at once: a kill lands in the planning and the writing
+    (a fresh interpreter spends most of its run importing numpy and scipy). Each child is its own process, as
+    with ``python -m formation4d``: kill -9 stops it without any cleanup, and concurrent children take the
+    folder's lock against each other."""
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        rc = 3
+        try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+            sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - the child exits below
+            rc = main([str(a) for a in argv])
+        finally:
+            os._exit(rc)
+    return pid
+
+
+def _exit_code(pid) -> int:
+    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+
+
 def test_sigkill_at_random_instants_never_loses_the_plan(tmp_path):
     out = tmp_path / "o"
     plans = [_fleet(tmp_path, 300, 40.0), _fleet(tmp_path, 320, 50.0)]
-    subprocess.run(_cli("plan", *plans[0], "--safe-distance", 2, "--out", out), check=True, capture_output=True)
+    argv = [["plan", *plans[k], "--safe-distance", 2, "--out", out] for k in (0, 1)]
+    assert _exit_code(_forked(argv[0])) == 0
     t0 = time.perf_counter()
-    subprocess.run(_cli("plan", *plans[1], "--safe-distance", 2, "--out", out), check=True, capture_output=True)
+    assert _exit_code(_forked(argv[1])) == 0
     full = time.perf_counter() - t0
     rng = random.Random(12)
     kills = mid_write = 0
     for k in range(60):  # until 24 runs were killed (a loaded machine finishes some runs before the kill)
         if kills >= 24:
             break
-        p = subprocess.Popen(
-            _cli("plan", *plans[k % 2], "--safe-distance", 2, "--out", out),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
+        pid = _forked(argv[k % 2])
         time.sleep(rng.uniform(0.2, 0.9) * full)
-        if p.poll() is None:
-            p.send_signal(signal.SIGKILL)
+        if os.waitpid(pid, os.WNOHANG) == (0, 0):
+            os.kill(pid, signal.SIGKILL)
             kills += 1
-        p.wait()
+        os.waitpid(pid, 0)
         mid_write += not _store_is_clean(out)
         assert _check_complete(out) in (300, 320)
     assert kills >= 20
-    # the next run cleans up what the killed ones left
+    # the next run -- the command itself, a fresh interpreter -- cleans up what the killed ones left
     subprocess.run(_cli("plan", *plans[0], "--safe-distance", 2, "--out", out), check=True, capture_output=True)
     assert _check_complete(out) == 300
     assert _store_is_clean(out)
     print(f"{kills} kills, {mid_write} left a half-written generation; the plan was complete after every one")
 
 
+def _careful_reader(out, stop, results):
+    """A careful reader, in a process of its own: resolves the current generation once, reads the whole plan
+    from it, again and again until ``stop``; sends back (plans seen, problems)."""
+    seen, problems = [], []
+    while not stop.is_set():
+        if not ((out / "trajectories.csv").exists() and (out / "plan.json").exists()):
+            problems.append("a plan file was missing")
+        name = os.readlink(out / STORE / "current")
+        try:
+            seen.append(_check_complete(out / STORE / name))
+        except Exception as exc:  # noqa: BLE001 - collected and asserted below
+            live = {
+                os.readlink(out / STORE / link) for link in ("current", "previous") if (out / STORE / link).is_symlink()
+            }
+            if name in live:  # a generation retired by two switches during a slow read is fine; not this
+                problems.append(repr(exc))
+    results.send((seen, problems))
+
+
 def test_two_concurrent_runs_into_one_folder(tmp_path):
+    import multiprocessing
+
     out = tmp_path / "o"
     plans = [_fleet(tmp_path, 200, 40.0), _fleet(tmp_path, 220, 50.0)]
-    subprocess.run(_cli("plan", *plans[0], "--safe-distance", 2, "--out", out), check=True, capture_output=True)
-    seen, stop, problems = [], threading.Event(), []
-
-    def reader():  # a careful reader: resolves the current generation once, reads the whole plan from it
-        while not stop.is_set():
-            if not ((out / "trajectories.csv").exists() and (out / "plan.json").exists()):
-                problems.append("a plan file was missing")
-            name = os.readlink(out / STORE / "current")
-            try:
-                seen.append(_check_complete(out / STORE / name))
-            except Exception as exc:  # noqa: BLE001 - collected and asserted below
-                live = {
-                    os.readlink(out / STORE / link)
-                    for link in ("current", "previous")
-                    if (out / STORE / link).is_symlink()
-                }
-                if name in live:  # a generation retired by two switches during a slow read is fine; not this
-                    problems.append(repr(exc))
-
-    t = threading.Thread(target=reader)
-    t.start()
+    assert _exit_code(_forked(["plan", *plans[0], "--safe-distance", 2, "--out", out])) == 0
+    ctx = multiprocessing.get_context("fork")
+    stop = ctx.Event()
+    results, send = ctx.Pipe(duplex=False)
+    reader = ctx.Process(target=_careful_reader, args=(out, stop, send))
+    reader.start()
     try:
         for _ in range(4):
-            ps = [
-                subprocess.Popen(
-                    _cli("plan", *plans[k], "--safe-distance", 2, "--out", out),
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.PIPE,
-                )
-                for k in (0, 1)
-            ]
-            for p in ps:
-                _, err = p.communicate()
-                assert p.returncode == 0, err
+            pids = [_forked(["plan", *plans[k], "--safe-distance", 2, "--out", out]) for k in (0, 1)]
+            assert [_exit_code(pid) for pid in pids] == [0, 0]
     finally:
         stop.set()
-        t.join()
+        seen, problems = results.recv()
+        reader.join()
     assert not problems, problems[:3]
     assert _check_complete(out) in (200, 220) and seen
     assert _store_is_clean(out)
