@@ -28,12 +28,19 @@ def _random_trajectory(rng, n, pieces, spread=6.0, scale=(1.0, 0.5, 0.2)):
 
 
 def _dense_min(traj, samples=20001):
+    """The smallest distance of any pair at ``samples`` evenly spaced instants (pairs taken a few at a time: a
+    40-UAV fleet's 780 pairs at once would be 370 MB)."""
     ts = np.linspace(traj.times_s[0], traj.times_s[-1], samples)
     p = traj.positions_at(ts)
     i, j = np.triu_indices(traj.n_uavs, 1)
-    d = np.linalg.norm(p[i] - p[j], axis=2)
-    k = np.unravel_index(np.argmin(d), d.shape)
-    return float(d[k]), (int(i[k[0]]) + 1, int(j[k[0]]) + 1), float(ts[k[1]])
+    best = (np.inf, None, None)
+    for c in range(0, len(i), 32):
+        a, b = i[c : c + 32], j[c : c + 32]
+        d2 = np.einsum("pkd,pkd->pk", p[a] - p[b], p[a] - p[b])
+        k = np.unravel_index(np.argmin(d2), d2.shape)
+        if d2[k] < best[0]:
+            best = (float(d2[k]), (int(a[k[0]]) + 1, int(b[k[0]]) + 1), float(ts[k[1]]))
+    return float(np.sqrt(best[0])), best[1], best[2]
 
 
 @pytest.mark.parametrize("seed", range(8))
