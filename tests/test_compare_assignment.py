@@ -133,7 +133,8 @@ def test_min_separation_against_dense_sampling():
     s = np.linspace(0.0, 1.0, 20001)[:, None, None]
     for k, p in enumerate(perms):
         pos = a[None] + s * (b[p] - a)[None]  # (S, N, 3)
-        dense = min(pdist(x).min() for x in pos)
+        i, j = np.triu_indices(len(a), 1)
+        dense = float(np.linalg.norm(pos[:, i] - pos[:, j], axis=2).min())  # every pair at every sample
         assert dense - 1e-3 <= got[k] <= dense + 1e-12
 
 

@@ -1,5 +1,7 @@
 """Real shows: formations with fewer or more slots than the fleet (spares, empty slots), holds, the show file."""
 
+import contextlib
+import io
 import json
 from pathlib import Path
 
@@ -79,9 +81,18 @@ def test_spares_whose_place_is_taken_go_elsewhere_lost_ones_cannot():
         f4d.plan([f4d.grid(30, 3.0), sphere, ring], 2.0, lost_uavs=stacked, lost_after_formation=1)
 
 
-def test_replan_keeps_the_past_and_lands_the_lost(tmp_path, capsys):
-    d, new = tmp_path / "p", tmp_path / "q"
-    assert main(["plan", str(EXAMPLES / "show.toml"), "--out", str(d)]) == 0
+@pytest.fixture(scope="module")
+def show(tmp_path_factory):
+    """examples/show.toml planned once through the CLI: (its folder, what it printed)."""
+    out = tmp_path_factory.mktemp("show") / "show"
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert main(["plan", str(EXAMPLES / "show.toml"), "--out", str(out)]) == 0
+    return out, text.getvalue()
+
+
+def test_replan_keeps_the_past_and_lands_the_lost(show, tmp_path, capsys):
+    d, new = show[0], tmp_path / "q"
     assert main(["replan", str(d), "--lost", "5,40", "--at-formation", "2", "--out", str(new)]) == 0
     out = capsys.readouterr().out
     assert "re-planned 196 UAVs with UAV(s) 5, 40 lost at formation 2" in out and "unchanged before it" in out
@@ -103,10 +114,8 @@ def test_replan_keeps_the_past_and_lands_the_lost(tmp_path, capsys):
     assert "this plan already lost UAV(s) [5, 40]; re-plan from the original" in capsys.readouterr().err
 
 
-def test_show_file(tmp_path, capsys):
-    out = tmp_path / "show"
-    assert main(["plan", str(EXAMPLES / "show.toml"), "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+def test_show_file(show, tmp_path, capsys):
+    out, text = show
     assert "spares: " in text and "held 10 s" in text and "held 6 s" in text
     doc = json.loads((out / "plan.json").read_text())
     stages = doc["stages"]
