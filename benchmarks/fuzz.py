@@ -130,13 +130,17 @@ def oracle(path: Path, forms, d, tol=0.02 + 1e-6):
     times = np.unique(np.concatenate([p[:, 0] for p in per]))
     dense = np.unique(np.concatenate([times] + [times[:-1] + f * np.diff(times) for f in np.linspace(0, 1, 10)[1:-1]]))
 
-    def at(t):
-        return np.column_stack([[np.interp(t, p[:, 0], p[:, c]) for p in per] for c in (1, 2, 3)])
+    def track(ts):
+        """Every UAV at every instant of ``ts``, (M, N, 3), interpolated a block of instants at a time."""
+        for a in range(0, len(ts), 2048):
+            block = ts[a : a + 2048]
+            yield from np.stack(
+                [np.column_stack([np.interp(block, p[:, 0], p[:, c]) for c in (1, 2, 3)]) for p in per], axis=1
+            )
 
-    if np.max(np.abs(at(times[0]) - forms[0])) > 1e-3:
+    if np.max(np.abs(next(track(times[:1])) - forms[0])) > 1e-3:
         return "UAV k does not start at row k of the start formation"
-    for t in dense:
-        pos = at(t)
+    for t, pos in zip(dense, track(dense)):
         close = cKDTree(pos).query_pairs(d - tol)
         if close:
             i, j = min(close)
@@ -144,7 +148,7 @@ def oracle(path: Path, forms, d, tol=0.02 + 1e-6):
     # every formation formed at some row instant (the stage instants)
     for k, f in enumerate(forms[1:], 1):
         tree = cKDTree(f)
-        if not any(np.all(tree.query(at(t))[0] <= 1e-3) and len(set(tree.query(at(t))[1])) == n for t in times):
+        if not any(np.all(q[0] <= 1e-3) and len(set(q[1])) == n for q in map(tree.query, track(times))):
             return f"formation {k} never formed"
     return None
 
