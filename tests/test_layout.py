@@ -16,6 +16,7 @@ but that implicit step is not an edge here; only the imports written in the sour
 from __future__ import annotations
 
 import ast
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,13 +72,27 @@ def _known(name: str, modules) -> str | None:
     return None
 
 
+@functools.cache
+def _parsed(path: Path):
+    """``(source lines, ast)`` of one file, read and parsed once for every test of this module."""
+    text = path.read_text(encoding="utf-8")
+    return text.splitlines(), ast.parse(text, filename=str(path))
+
+
+def _first_line(lines, node) -> str:
+    """The first line of ``node``'s source (what ``ast.get_source_segment(...).splitlines()[0]`` gives, without
+    splitting the file again for every node; offsets are UTF-8 bytes)."""
+    line = lines[node.lineno - 1].encode("utf-8")
+    return line[node.col_offset : node.end_col_offset if node.end_lineno == node.lineno else None].decode("utf-8")
+
+
 def imports(modules=None) -> list[Import]:
     """Every intra-package import written in the source (module level and inside functions)."""
-    modules = _MODULES if modules is None else modules
+    if modules is None:
+        return list(_package_imports())
     edges = []
     for name, (path, is_pkg) in modules.items():
-        text = path.read_text(encoding="utf-8")
-        tree = ast.parse(text, filename=str(path))
+        lines, tree = _parsed(path)
         package = name if is_pkg else name.rpartition(".")[0]
         for node in ast.walk(tree):
             targets = []
@@ -95,8 +110,13 @@ def imports(modules=None) -> list[Import]:
             for t in dict.fromkeys(targets):
                 target = _known(t, modules)
                 if target is not None and target != name:
-                    edges.append(Import(name, target, node.lineno, ast.get_source_segment(text, node).splitlines()[0]))
+                    edges.append(Import(name, target, node.lineno, _first_line(lines, node)))
     return edges
+
+
+@functools.cache
+def _package_imports() -> tuple:
+    return tuple(imports(_MODULES))
 
 
 def find_cycles(edges: list[Import]) -> list[list[Import]]:
@@ -186,7 +206,7 @@ def test_export_plotting_and_files_never_import_the_cli():
 
 
 def _third_party(module: str) -> list[tuple[str, int]]:
-    tree = ast.parse(_MODULES[module][0].read_text(encoding="utf-8"))
+    tree = _parsed(_MODULES[module][0])[1]
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -237,7 +257,7 @@ def test_every_command_lives_in_cli():
 
     defining = set()
     for name, (path, _) in _MODULES.items():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _parsed(path)[1]
         if any(
             isinstance(n, ast.FunctionDef) and (n.name == "add_parser" or n.name.startswith("cmd_")) for n in tree.body
         ):
@@ -263,7 +283,7 @@ def test_no_function_takes_more_than_eight_parameters():
     for name, (path, _) in _MODULES.items():
         if _part(name) == "cli":
             continue
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in ast.walk(_parsed(path)[1]):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
                 a = node.args
                 count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + (a.vararg is not None)
