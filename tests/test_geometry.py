@@ -10,7 +10,8 @@ def _dense_segment_distance(m1, n1, c1, d1, k=401):
     s = np.linspace(0, 1, k)
     a = m1 + s[:, None] * (n1 - m1)
     b = c1 + s[:, None] * (d1 - c1)
-    return np.min(np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+    r = a[:, None, :] - b[None, :, :]
+    return np.sqrt(np.min(np.einsum("ijk,ijk->ij", r, r)))  # every sample pair; the root of the least only
 
 
 def _dense_closest_approach(p0, p1, q0, q1, k=20001):
