@@ -19,8 +19,9 @@ def _sampled_min(traj: Trajectory, lag_lo, lag_hi, dt=0.004, steps=81):
     out = np.full((n, n), np.inf)
     for lag in np.linspace(lag_lo, lag_hi, steps):
         q = traj.positions_at(t + lag)  # UAV j at t + lag while UAV i is at t
-        d = np.linalg.norm(p[:, None] - q[None, :], axis=3).min(axis=2)
-        out = np.minimum(out, d)
+        r = p[:, None] - q[None, :]
+        out = np.minimum(out, np.einsum("ijmk,ijmk->ijm", r, r).min(axis=2))  # squared: the root once, below
+    out = np.sqrt(out)
     np.fill_diagonal(out, np.inf)
     return out
 
