@@ -2,6 +2,7 @@
 the margins they state, and simulate's files and messages."""
 
 import csv
+import shutil
 
 import numpy as np
 import pytest
@@ -76,9 +77,10 @@ def test_simulate_writes_its_summary(tmp_path, capsys):
             "ardupilot --format plan,wpl)"
         )
     )
-    bare = tmp_path / "q"
-    assert main(["demo", "--no-figures", "--out", str(bare)]) == 0
-    capsys.readouterr()
+    bare = tmp_path / "q"  # the same plan, not exported
+    bare.mkdir()
+    for name in ("plan.json", "trajectories.csv", "segments.csv"):
+        shutil.copy(d / name, bare / name)
     assert main(["simulate", str(bare), "--firmware", "px4"]) == 2
     assert (
         capsys.readouterr()
