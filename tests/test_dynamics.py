@@ -127,22 +127,35 @@ def test_a_hovering_uav_stays_put():
         assert r.position_error_m == 0.01
 
 
-@pytest.mark.parametrize("name, speed", [("quad", 5.0), ("quad", 3.0), ("crazyflie", 1.0), ("sih", 5.0)])
-def test_a_straight_line_lags_by_drag_over_gain(name, speed):
+LAG_CASES = [("quad", 5.0), ("quad", 3.0), ("crazyflie", 1.0), ("sih", 5.0)]
+
+
+@pytest.fixture(scope="module")
+def lines_flown():
+    """The lag test's four straight lines flown as one fleet, 21 m apart (every UAV's rigid body, motors and
+    controller are its own and the step is fixed, so each flies exactly as it would alone): one flight for all."""
+    lines = [_line((0, 30 * k, 10), (1, 1, 0), speed, cruise_s=6.0) for k, (_, speed) in enumerate(LAG_CASES)]
+    r = dyn.fly(from_segments(lines), dyn.VehicleSpec(tuple(n for n, _ in LAG_CASES)), safe_distance_m=1.0)
+    assert r.fly_all and r.flown.tolist() == [1, 2, 3, 4]
+    return r
+
+
+@pytest.mark.parametrize("k", range(len(LAG_CASES)), ids=[f"{n}-{v:g}" for n, v in LAG_CASES])
+def test_a_straight_line_lags_by_drag_over_gain(lines_flown, k):
     """In the cruise of a straight horizontal line the error is along-track and equals the steady lag
     drag / (m K_p) within 5% (the tilt raises the rotor speed by 1 / cos(tilt), a few per cent at these
     speeds, and translational lift and the settling from the acceleration are left out of the formula)."""
-    traj = from_segments([_line((0, 0, 10), (1, 1, 0), speed, cruise_s=6.0)])
-    r = dyn.fly(traj, dyn.VehicleSpec((name,)), safe_distance_m=1.0)
+    name, speed = LAG_CASES[k]
+    r = lines_flown
     lag = _steady_lag_m(name, speed)
     t0 = 1.0 + speed / 2.0
     cruise = (r.t_s > t0 + 4.0) & (r.t_s < t0 + 6.0)  # the last 2 s of the cruise: settled
-    err = r.flown_m[0, cruise] - r.planned_m[0, cruise]
+    err = r.flown_m[k, cruise] - r.planned_m[k, cruise]
     along = err @ (np.array([1.0, 1.0, 0.0]) / np.sqrt(2))
     assert np.all(along < 0)  # behind, not ahead
     assert np.abs(-along / lag - 1).max() < 0.05, (along.min(), along.max(), lag)
     assert np.linalg.norm(err - along[:, None] * np.array([1, 1, 0]) / np.sqrt(2), axis=1).max() < 0.1 * lag
-    assert r.tracking.along_max_m >= 0.95 * lag
+    assert r.tracking_by_uav[k].along_max_m >= 0.95 * lag
 
 
 # ---- fleets ----
