@@ -462,6 +462,7 @@ def test_two_concurrent_runs_into_one_folder(tmp_path):
     results, send = ctx.Pipe(duplex=False)
     reader = ctx.Process(target=_careful_reader, args=(out, stop, send))
     reader.start()
+    send.close()  # the reader's end only: should it die, recv() below raises instead of waiting forever
     try:
         for _ in range(4):
             pids = [_forked(["plan", *plans[k], "--safe-distance", 2, "--out", out]) for k in (0, 1)]
