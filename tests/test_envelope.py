@@ -144,6 +144,24 @@ def test_backwards_motion_is_refused():
         envelope_separation(Trajectory(np.array([0.0, 1.0]), c), 1.0, start_jitter_envelope(0.1))
 
 
+def test_a_braking_piece_stretched_past_rest_by_round_off_is_still_forward():
+    # the smallest instance found (departures: a wait rounded to 1e-9 s): a mission phase whose UAV 1 ends its
+    # leg 4e-10 s before the phase, so its braking piece is stretched to the phase's end and steps back ~1e-9 m
+    from formation4d.settings import Limits
+    from formation4d.timelaw.smooth import leg_profile, mission_phase
+
+    lim = Limits(safe_distance_m=2.0)
+    p0 = np.array([[0.0, 0.0, 10.0], [20.0, 3.0, 10.0]])
+    p1 = np.array([[20.0, 0.0, 10.0], [20.0, 3.0, 10.0]])
+    leg = leg_profile(p1[0] - p0[0], lim)[0].duration_s
+    tr = mission_phase(p0, p1, 1.0 + leg + 4e-10, lim, [1.0, 0.0])
+    c, h = tr.coeffs[0, -1], tr.durations_s[-1]
+    assert (c[1] + 2 * c[2] * h)[0] < -1e-10  # it really ends moving backwards (round-off)
+    chk = envelope_separation(tr, 2.0, start_jitter_envelope(0.5), query_m=4.0)  # was: "moves backwards ..."
+    assert chk.ok and 3.0 - 0.01 <= chk.worst_m <= 3.0  # UAV 2 stands 3 m from UAV 1's end
+    assert chk.worst_m <= float(_sampled_min(tr, -0.5, 0.5).min()) + 1e-9
+
+
 @pytest.mark.parametrize(
     "args,msg",
     [

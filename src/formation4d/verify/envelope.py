@@ -27,7 +27,11 @@ speeds times that width).
 Legs are read from the trajectory itself, not assumed: consecutive pieces whose motion keeps one direction form
 a leg; every leg is checked to be flown forward along the line through its ends (its pieces' Bezier control
 points, which contain each piece, are measured from that line: the largest distance is carried as a radius and
-subtracted, about 1e-12 m for formation4d's plans). A trajectory that moves backwards along a leg raises
+subtracted, about 1e-12 m for formation4d's plans). Round-off may make a leg step back a little -- a mission
+leg's braking piece stretched by a nanosecond to end exactly at its phase's end runs a fraction of a nanometre past
+rest -- so each piece's backward travel is bounded (by the most negative derivative of its progress along the
+line) and summed per leg; that much is carried in the radius too (the UAV is then within it of the polyline
+through its window's ends). A trajectory that moves backwards along a leg by more than :data:`_BACK_TOL_M` raises
 ``ValueError``: the check refuses rather than guesses.
 
 Written by hand: the interval bound on polynomial motion with windows is what this planner needs and no
@@ -60,8 +64,9 @@ __all__ = [
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
 (and any deviation from the leg's line is carried as a radius, so the choice never affects soundness)."""
-_BACK_TOL_M = 1e-9
-"""A leg may move backwards along its line by at most this much (round-off) and still count as forward."""
+_BACK_TOL_M = 1e-6
+"""A leg may move backwards along its line by at most this much in all (round-off, carried as a radius) and still
+count as forward."""
 
 
 @dataclass(frozen=True)
@@ -393,9 +398,13 @@ def _legs(traj: Trajectory) -> _Legs:
     inside = (xv > 0) & (xv < 1)
     fpv = np.where(inside, bq[..., 0] + 2 * bq[..., 1] * xv + 3 * bq[..., 2] * xv**2, np.inf)
     back = np.minimum.reduce([fp0, fp1, fpv])  # metres per unit x: backwards motion is at most -back
-    bad = moving & (L > 0) & (back < -_BACK_TOL_M)
+    step_back = np.where(moving & (L > 0), np.maximum(-back, 0.0), 0.0)  # (N, K) metres, per piece
+    leg_back = np.zeros(n * K)
+    np.add.at(leg_back, g, step_back.ravel())
+    per_piece = leg_back[g].reshape(n, K)  # each piece's leg's total backward travel
+    bad = per_piece > _BACK_TOL_M
     if bad.any():
-        i, k = np.argwhere(bad)[0]
+        i, k = np.argwhere(bad & (step_back > 0))[0]
         raise ValueError(
             f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
             f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
@@ -404,7 +413,7 @@ def _legs(traj: Trajectory) -> _Legs:
     corners = [traj.times_s[np.flatnonzero(turn[i, 1:]) + 1] for i in range(n)]
     ptr = np.zeros(n + 1, np.int64)
     ptr[1:] = np.cumsum([len(x) for x in corners])
-    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius)
+    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius + per_piece.max(axis=1))
 
 
 def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
