@@ -270,7 +270,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 f"{plan_dir}: --start-time needs a smooth plan (segments.csv); this folder has only trajectories.csv"
             )
         if smooth:
-            check_flown(
+            certified = check_flown(
                 rest,
                 peaks,
                 fw,
@@ -278,6 +278,8 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 scenario,
                 [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])),
             )
+            if certified is not None:  # what simulate says the plan was certified for
+                meta_doc["family"] = {"ok": certified.ok, "statement": certified.statement()}
         missions, labels, names = [], [], []
         for i in range(n):
             if smooth:

@@ -18,7 +18,7 @@ plan it (the plan's instant, moved by any whole-second rounding of earlier ArduP
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError, UnsafePlanError
 from ..verify import min_separation_trajectory
 from .encoder import GATE_MARGIN_S, Timing, formation_gates, mission_legs
+from .family import family_check, family_flights, witness
 from .facts import MAV, FirmwareParams, firmware_params
 from .model import MissionLeg, flown_trajectory, fly
 
@@ -191,12 +192,17 @@ def gate_margins(rest, peaks, fw: FirmwareParams, timing: Timing, held=None):
 def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict, notes=()):
     """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
     what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
-    with (a shared-profile plan flown as a mission is not the motion that was verified). ``scenario`` is
-    ``plan.json``'s echo (safe distance, profile); ``notes`` its notes."""
+    with (a shared-profile plan flown as a mission is not the motion that was verified); then certify them for
+    the whole family of firmware flights (:mod:`.family`: with or without the jerk limit, PX4's acceptance,
+    rounding), every UAV started up to the plan's start jitter J late (``scenario["start_jitter_s"]``; with UTC
+    gates the GPS clock error). ``scenario`` is ``plan.json``'s echo (safe distance, profile, start jitter);
+    ``notes`` its notes. Returns the family's :class:`~formation4d.verify.envelope.EnvelopeCheck` (None for
+    fewer than two UAVs or no safe distance); raises :class:`UnsafePlanError` with one line naming the pair, the
+    instant and which check failed."""
     flown, _ = fly_nominal(rest, peaks, fw, timing)
     safe = float(scenario.get("safe_distance_m") or 0.0)
     if safe <= 0 or len(flown) < 2:
-        return
+        return None
     sep = min_separation_trajectory(flown_trajectory(flown), safe)
     if sep.violations:
         tried = any("the mission profile did not verify" in n for n in notes)
@@ -214,6 +220,31 @@ def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict,
             f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
             + advice
         )
+    return _check_family(rest, peaks, fw, timing, safe, float(scenario.get("start_jitter_s") or 0.0))
+
+
+def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, start_jitter_s: float):
+    """The family certification of :func:`check_flown` (the nominal flight passed)."""
+    fam = family_flights(rest, peaks, fw, timing, start_jitter_s)
+    chk = replace(family_check(fam, safe, fam.label(fw.firmware)), start_jitter_s=fam.jitter_s)
+    if chk.ok:
+        return chk
+    c = chk.conflicts[0] if chk.conflicts else None
+    pair, t0, t1 = (c.pair, c.t_from_s, c.t_to_s) if c else (chk.pair, chk.t_s, chk.t_s)
+    d, t_at, (fa, da), (fb, db) = witness(fam, pair, t0, t1, safe)
+    how = lambda f, dl: f"{f} flight" + (f" started {dl:g} s late" if dl > 0 else "")  # noqa: E731
+    attained = (
+        f"attained: UAV {pair[0]} on {how(fa, da)} and UAV {pair[1]} on {how(fb, db)} come within {d:.3f} m at "
+        f"t = {t_at:.3f} s"
+        if d < safe - 1e-6
+        else f"the envelope's lower bound fails; no extreme flight sampled comes closer than {d:.3f} m"
+    )
+    raise UnsafePlanError(
+        f"the {fw.firmware} missions keep {safe:g} m as the firmware model flies them, but not for {fam.label(fw.firmware)}:"
+        f" UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between t = {t0:.3f} and {t1:.3f} s "
+        f"({attained}); re-plan with --profile mission (and --start-jitter-s) so that the planner makes room for the "
+        "whole family"
+    )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,208 @@
+"""The family of firmware flights of one fleet's missions, and the timing envelope that holds all of them.
+
+What a firmware does along a leg is known only within bounds, so the missions are certified for every flight
+of a *family* (:data:`FAMILY`), not for one model (:func:`.replay.fly_nominal`):
+
+* **the jerk limit**: a leg may be flown as the S-curve with the jerk limit the params file sets (the model) or
+  as the trapezoid without one (the independent replay, ``tests/replay_model.py``) -- or anything between: an
+  S-curve's velocity is the trapezoid's averaged over a window of a / j, so its progress is never ahead of the
+  trapezoid's (and a smaller window is ahead of a wider one);
+* **acceptance** (PX4, :attr:`~.facts.Firmware.accepts_in_radius`): the hold timer may start on entering the
+  written acceptance radius (param2; the model) or only at the leg's end; a waypoint heading may gate it for up to
+  :func:`.model.yaw_wait_bound_s` or not at all;
+* **rounding**: every speed, acceleration and wait reaches the vehicle as a float32 (MAVLink ``MISSION_ITEM_INT``
+  param1..param4 are ``float``, ``message_definitions/v1.0/common.xml``, generated ``mavlink_msg_mission_item_int.h``;
+  a REAL32 parameter likewise), relative error at most 2^-24 each time, after the ``.params`` file's 6 decimals
+  (:data:`PARAMS_ABS`); ArduPilot keeps a NAV_DELAY in whole milliseconds, rounded down
+  (:meth:`~.facts.Firmware.delay_kept_s`), and every relative wait is written at least
+  :attr:`~.facts.Firmware.min_hold_s` (PX4) or 1 ms (ArduPilot).
+
+Every one of these moves a UAV's progress one way: a faster leg, an earlier acceptance, a shorter wait all make
+it *earlier*, and a leg that starts earlier ends earlier (waits are relative, or gates that no earlier arrival
+passes). So along each UAV's path every flight of the family -- any mix, leg by leg -- lies between two flights:
+the *earliest* (every leg a trapezoid at the limits rounded up, accepted at the radius, no heading wait, every
+wait rounded down) and the *latest* (every leg the S-curve at the limits rounded down, accepted at the leg's end,
+the longest heading wait, every wait rounded up) (:func:`family_flights`). Started up to J s late (radio starts;
+with UTC gates the GPS clock error), every flight of the family is inside
+:func:`formation4d.verify.envelope.flight_envelope` of those two (and the model's), and
+:func:`formation4d.verify.envelope.envelope_separation` proves the pair distances for all of them
+(:func:`family_check`).
+
+Written by hand on formation4d's own model (:mod:`.model`): no library models the firmwares' mission timing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..trajectory import Trajectory
+from ..verify.envelope import Refinement, envelope_separation, flight_envelope
+from .encoder import Timing, mission_legs
+from .facts import GPS_CLOCK_ERROR_S, FirmwareParams
+from .model import MissionLeg, flown_trajectory, fly
+
+__all__ = [
+    "FAMILY",
+    "FLOAT32_REL",
+    "PARAMS_ABS",
+    "ENVELOPE_STEP_S",
+    "Family",
+    "family_text",
+    "family_params",
+    "family_flights",
+    "family_check",
+    "witness",
+]
+
+FLOAT32_REL = 2.0**-23
+"""Relative rounding allowed on every number the vehicle reads: two float32 roundings (2^-24 each)."""
+PARAMS_ABS = 5e-7
+"""Absolute rounding of a ``.params`` value written with 6 decimals (``formation4d.export``)."""
+ENVELOPE_STEP_S = 0.02
+"""Real-time grid of the family's envelope (:func:`~formation4d.verify.envelope.flight_envelope`)."""
+
+FAMILY = "every leg flown with or without its jerk limit (S-curve or trapezoid){}, speeds, accelerations and waits as rounded by the encoding"
+"""The family, in words (statements, ``missions.json``, ``simulate``): :func:`family_text`."""
+
+
+def family_text(firmware: str) -> str:
+    """:data:`FAMILY` for one firmware (PX4: with its acceptance)."""
+    accept = ", the hold timed from entering the acceptance radius or from the leg's end" if firmware == "px4" else ""
+    return FAMILY.format(accept)
+
+
+def _up(x: float) -> float:
+    return x if not math.isfinite(x) else x * (1.0 + FLOAT32_REL) + PARAMS_ABS
+
+
+def _down(x: float, floor: float = 0.0) -> float:
+    if not math.isfinite(x):
+        return x
+    return max(x * (1.0 - FLOAT32_REL) - PARAMS_ABS, floor) if x > floor else x
+
+
+def family_params(fw: FirmwareParams) -> tuple[FirmwareParams, FirmwareParams]:
+    """``(earliest, latest)``: the firmware's limits for the family's two extreme flights (module docstring)."""
+    speeds = ("cruise_mps", "max_xy_mps", "up_mps", "down_mps")
+    accels = ("accel_xy_mps2", "accel_up_mps2", "accel_down_mps2")
+    opt = ("takeoff_mps", "land_mps")
+    floor = fw.rules.xy_only_below_mps  # never below PX4's xy-only rule: the path itself would change
+    early = {f: _up(getattr(fw, f)) for f in speeds + accels}
+    late = {f: _down(getattr(fw, f), floor if f == "cruise_mps" else 0.0) for f in speeds + accels}
+    for f in opt:
+        v = getattr(fw, f)
+        early[f], late[f] = (None, None) if v is None else (_up(v), _down(v))
+    return (
+        replace(fw, jerk_mps3=None, **early),
+        replace(fw, alt_acceptance_m=0.0, **late),
+    )
+
+
+def _wait_bounds(hold_s: float, fw: FirmwareParams) -> tuple[float, float]:
+    """``(shortest, longest)`` relative wait the firmware may keep from a written wait of ``hold_s``."""
+    rules = fw.rules
+    if hold_s <= 0:
+        return 0.0, 0.0
+    step = 1.0 / rules.delay_steps_per_s if (rules.delay_steps_per_s and not rules.hold_in_waypoint) else 0.0
+    least_written = rules.min_hold_s if rules.hold_in_waypoint else 0.001
+    lo = max(hold_s * (1.0 - FLOAT32_REL) - step, 0.0)
+    hi = max(hold_s, least_written) * (1.0 + FLOAT32_REL)
+    return lo, hi
+
+
+def _extreme_legs(legs, fw: FirmwareParams, early: bool) -> list:
+    """One UAV's legs for the earliest (``early``) or the latest flight."""
+    floor = fw.rules.xy_only_below_mps
+    out = []
+    for leg in legs:
+        lo, hi = _wait_bounds(leg.hold_s, fw)
+        if early:
+            out.append(
+                replace(
+                    leg, cruise_mps=_up(leg.cruise_mps), up_mps=_up(leg.up_mps), down_mps=_up(leg.down_mps),
+                    hold_s=lo, turns=False,
+                )
+            )  # fmt: skip
+        else:
+            out.append(
+                replace(
+                    leg, cruise_mps=_down(leg.cruise_mps, floor), up_mps=_down(leg.up_mps),
+                    down_mps=_down(leg.down_mps), hold_s=hi, acceptance_m=0.0,
+                )
+            )  # fmt: skip
+    return out
+
+
+@dataclass(frozen=True)
+class Family:
+    """A fleet's missions flown three ways (each a :class:`~formation4d.trajectory.Trajectory` on the fleet
+    clock): as the model flies them, and the family's earliest and latest flights (module docstring)."""
+
+    nominal: Trajectory
+    earliest: Trajectory
+    latest: Trajectory
+    jitter_s: float
+    """The clocks' spread the family is certified for: J, or with UTC gates the GPS clock error (when smaller)."""
+    jerk_mps3: float | None
+    """The jerk limit the latest flight keeps (the params file's)."""
+
+    def label(self, firmware: str) -> str:
+        return f"the {firmware} family ({family_text(firmware)}), each UAV started up to {self.jitter_s:g} s late"
+
+
+def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter_s: float = 0.0) -> Family:
+    """The missions of ``rest`` / ``peaks`` (as :func:`.replay.fly_nominal` takes them) flown by the model and by
+    the family's earliest and latest flights; ``start_jitter_s`` J: radio starts up to J apart (with UTC gates
+    only the GPS clock error remains, :data:`~.facts.GPS_CLOCK_ERROR_S`, or J when smaller)."""
+    fast, slow = family_params(fw)
+    flights = ([], [], [])
+    for (rt, rp), pk in zip(rest, peaks):
+        legs, start_hold, _ = mission_legs(rt, rp, pk, fw, timing)
+        first = MissionLeg(
+            tuple(rp[0]), fw.cruise_mps, fw.up_mps, fw.down_mps, 0.0, start_hold, 0.0 if timing.gates else None
+        )
+        own = [first] + legs
+        flights[0].append(fly(rp[0], own, fw))
+        flights[1].append(fly(rp[0], _extreme_legs(own, fw, True), fast))
+        flights[2].append(fly(rp[0], _extreme_legs(own, fw, False), slow))
+    J = float(start_jitter_s)
+    if timing.gates:
+        J = min(J, GPS_CLOCK_ERROR_S) if J > 0 else GPS_CLOCK_ERROR_S
+    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3)
+
+
+def family_check(family: Family, safe_distance_m: float, label: str = "", refine: Refinement = Refinement()):
+    """Separation for every flight of ``family`` (:class:`Family`), each UAV started up to its ``jitter_s`` late:
+    an :class:`~formation4d.verify.envelope.EnvelopeCheck` on the model's flight with the envelope of all three
+    (:func:`~formation4d.verify.envelope.flight_envelope`; sound: ``worst_m`` never exceeds the true minimum)."""
+    flights = (family.nominal, family.earliest, family.latest)
+    env = flight_envelope(family.nominal, flights, family.jitter_s, dt_s=ENVELOPE_STEP_S, label=label)
+    return envelope_separation(family.nominal, safe_distance_m, env, refine=refine)
+
+
+def witness(family: Family, pair, t_from_s: float, t_to_s: float, safe_distance_m: float, steps: int = 401):
+    """Which extreme flights come closest for ``pair`` (1-based) over [t_from_s, t_to_s] (real time): the
+    smallest sampled distance over the family's three flights per UAV, each started on time or ``jitter_s``
+    late. Returns ``(distance_m, t_s, (flight of the first, its delay), (flight of the second, its delay))``
+    -- an attained distance (an upper bound of the minimum)."""
+    i, j = pair[0] - 1, pair[1] - 1
+    J = family.jitter_s
+    t = np.linspace(t_from_s - J, t_to_s + J, steps)
+    named = (("the model's", family.nominal), ("the earliest", family.earliest), ("the latest", family.latest))
+    best = (math.inf, math.nan, None, None)
+    delays = (0.0, J) if J > 0 else (0.0,)
+    for na, fa in named:
+        for da in delays:
+            pa = Trajectory(fa.times_s, fa.coeffs[i : i + 1]).positions_at(t - da)[0]
+            for nb, fb in named:
+                for db in delays:
+                    pb = Trajectory(fb.times_s, fb.coeffs[j : j + 1]).positions_at(t - db)[0]
+                    d = np.linalg.norm(pa - pb, axis=1)
+                    k = int(np.argmin(d))
+                    if d[k] < best[0]:
+                        best = (float(d[k]), float(t[k]), (na, da), (nb, db))
+    return best
+
