@@ -64,7 +64,10 @@ PARAMS_ABS = 5e-7
 ENVELOPE_STEP_S = 0.02
 """Real-time grid of the family's envelope (:func:`~formation4d.verify.envelope.flight_envelope`)."""
 
-FAMILY = "every leg flown with or without its jerk limit (S-curve or trapezoid){}, speeds, accelerations and waits as rounded by the encoding"
+FAMILY = (
+    "every leg flown with or without its jerk limit (S-curve or trapezoid){}, speeds, accelerations and waits as "
+    "rounded by the encoding"
+)
 """The family, in words (statements, ``missions.json``, ``simulate``): :func:`family_text`."""
 
 

@@ -26,8 +26,8 @@ from scipy.spatial import cKDTree
 from ..errors import InputError, UnsafePlanError
 from ..verify import min_separation_trajectory
 from .encoder import GATE_MARGIN_S, Timing, formation_gates, mission_legs
-from .family import family_check, family_flights, witness
 from .facts import MAV, FirmwareParams, firmware_params
+from .family import family_check, family_flights, witness
 from .model import MissionLeg, flown_trajectory, fly
 
 __all__ = [
@@ -240,8 +240,8 @@ def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, 
         else f"the envelope's lower bound fails; no extreme flight sampled comes closer than {d:.3f} m"
     )
     raise UnsafePlanError(
-        f"the {fw.firmware} missions keep {safe:g} m as the firmware model flies them, but not for {fam.label(fw.firmware)}:"
-        f" UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between t = {t0:.3f} and {t1:.3f} s "
+        f"the {fw.firmware} missions keep {safe:g} m as the firmware model flies them, but not for "
+        f"{fam.label(fw.firmware)}: UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between t = {t0:.3f} and {t1:.3f} s "
         f"({attained}); re-plan with --profile mission (and --start-jitter-s) so that the planner makes room for the "
         "whole family"
     )
