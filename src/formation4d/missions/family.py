@@ -208,4 +208,3 @@ def witness(family: Family, pair, t_from_s: float, t_to_s: float, safe_distance_
                     if d[k] < best[0]:
                         best = (float(d[k]), float(t[k]), (na, da), (nb, db))
     return best
-

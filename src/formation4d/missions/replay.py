@@ -241,7 +241,8 @@ def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, 
     )
     raise UnsafePlanError(
         f"the {fw.firmware} missions keep {safe:g} m as the firmware model flies them, but not for "
-        f"{fam.label(fw.firmware)}: UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between t = {t0:.3f} and {t1:.3f} s "
+        f"{fam.label(fw.firmware)}: UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between "
+        f"t = {t0:.3f} and {t1:.3f} s "
         f"({attained}); re-plan with --profile mission (and --start-jitter-s) so that the planner makes room for the "
         "whole family"
     )
