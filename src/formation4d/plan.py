@@ -21,6 +21,7 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
 from .missions.facts import GPS_CLOCK_ERROR_S, whole_seconds_at_least
+from .missions.family import ENVELOPE_STEP_S, family_text, plan_families
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -37,7 +38,7 @@ from .verify import (
     verify_trajectory,
     verify_waypoints,
 )
-from .verify.envelope import envelope_separation, staged_jitter_envelope
+from .verify.envelope import envelope_separation, flight_envelope, staged_jitter_envelope
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -1036,7 +1037,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
         check = envelope_separation(
             scaled_trajectory(traj, limits.vertical_scale),
             limits.safe_distance_m,
-            _jitter_envelope(ctx, stages),
+            _margin_envelope(ctx, stages, traj, profile),
             margins[0],
             focus=_focus_spans(focus, timings, margins[1]),
         )
@@ -1060,7 +1061,9 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
             report,
             margins=timing_margins(zk_traj, limits.safe_distance_m, *margins)
             if margins[1] <= 0
-            else envelope_separation(zk_traj, limits.safe_distance_m, _jitter_envelope(ctx, stages), margins[0]),
+            else envelope_separation(
+                zk_traj, limits.safe_distance_m, _margin_envelope(ctx, stages, traj, profile), margins[0]
+            ),
         )
     return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings, report.margins
 
@@ -1091,6 +1094,27 @@ def _jitter_envelope(ctx: _Context, stages) -> object:
             f"every formation's gate: clocks up to {max(js):g} s apart (GPS time)"
         )
     return staged_jitter_envelope(js, spans, label)
+
+
+def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
+    """The envelope the timing margin is proven for: the start jitter (:func:`_jitter_envelope`) or, under the
+    mission profile, every flight of the firmware family of the plan's missions, each UAV up to J late
+    (:mod:`formation4d.missions.family`; both firmwares' unless the plan names one), in the planning metric."""
+    if profile != "mission":
+        return _jitter_envelope(ctx, stages)
+    show = ctx.settings.show
+    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in stages]
+    start = show.start_time_utc_s if show.gated else None
+    fams = plan_families(traj, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    z = ctx.limits.vertical_scale
+    flights = [scaled_trajectory(f, z) for fam in fams for f in (fam.nominal, fam.earliest, fam.latest)]
+    names = show.firmware or "px4 and ardupilot"
+    label = (
+        f"the {names} missions' family ({family_text(show.firmware or 'px4')}), each UAV started up to "
+        f"{fams[0].jitter_s:g} s late"
+    )
+    env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, ENVELOPE_STEP_S, label=label)
+    return replace(env, stated_s=fams[0].jitter_s)
 
 
 def _focus_spans(focus, timings, jitter_s: float):

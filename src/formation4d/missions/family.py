@@ -7,9 +7,11 @@ of a *family* (:data:`FAMILY`), not for one model (:func:`.replay.fly_nominal`):
   as the trapezoid without one (the independent replay, ``tests/replay_model.py``) -- or anything between: an
   S-curve's velocity is the trapezoid's averaged over a window of a / j, so its progress is never ahead of the
   trapezoid's (and a smaller window is ahead of a wider one);
-* **acceptance** (PX4, :attr:`~.facts.Firmware.accepts_in_radius`): the hold timer may start on entering the
-  written acceptance radius (param2; the model) or only at the leg's end; a waypoint heading may gate it for up to
-  :func:`.model.yaw_wait_bound_s` or not at all;
+* **acceptance** (PX4, :attr:`~.facts.Firmware.accepts_in_radius`): the hold timer starts on entering the written
+  acceptance radius (param2), early, while the vehicle still brakes -- when that is depends on the profile (the
+  trapezoid enters it sooner), and each extreme flight takes it on its own profile; a waypoint heading may gate
+  the waypoint for up to :func:`.model.yaw_wait_bound_s` (the newest ``MIS_YAW_TMT``) or not at all (released
+  firmware);
 * **rounding**: every speed, acceleration and wait reaches the vehicle as a float32 (MAVLink ``MISSION_ITEM_INT``
   param1..param4 are ``float``, ``message_definitions/v1.0/common.xml``, generated ``mavlink_msg_mission_item_int.h``;
   a REAL32 parameter likewise), relative error at most 2^-24 each time, after the ``.params`` file's 6 decimals
@@ -40,8 +42,8 @@ import numpy as np
 
 from ..trajectory import Trajectory
 from ..verify.envelope import Refinement, envelope_separation, flight_envelope
-from .encoder import Timing, mission_legs
-from .facts import GPS_CLOCK_ERROR_S, FirmwareParams
+from .encoder import Timing, leg_peaks, mission_legs, rest_points
+from .facts import FIRMWARES, GPS_CLOCK_ERROR_S, FirmwareParams, firmware_params
 from .model import MissionLeg, flown_trajectory, fly
 
 __all__ = [
@@ -54,6 +56,7 @@ __all__ = [
     "family_params",
     "family_flights",
     "family_check",
+    "plan_families",
     "witness",
 ]
 
@@ -73,7 +76,7 @@ FAMILY = (
 
 def family_text(firmware: str) -> str:
     """:data:`FAMILY` for one firmware (PX4: with its acceptance)."""
-    accept = ", the hold timed from entering the acceptance radius or from the leg's end" if firmware == "px4" else ""
+    accept = ", its hold timed from entering the acceptance radius on either profile" if firmware == "px4" else ""
     return FAMILY.format(accept)
 
 
@@ -100,7 +103,7 @@ def family_params(fw: FirmwareParams) -> tuple[FirmwareParams, FirmwareParams]:
         early[f], late[f] = (None, None) if v is None else (_up(v), _down(v))
     return (
         replace(fw, jerk_mps3=None, **early),
-        replace(fw, alt_acceptance_m=0.0, **late),
+        replace(fw, **late),
     )
 
 
@@ -133,7 +136,7 @@ def _extreme_legs(legs, fw: FirmwareParams, early: bool) -> list:
             out.append(
                 replace(
                     leg, cruise_mps=_down(leg.cruise_mps, floor), up_mps=_down(leg.up_mps),
-                    down_mps=_down(leg.down_mps), hold_s=hi, acceptance_m=0.0,
+                    down_mps=_down(leg.down_mps), hold_s=hi,
                 )
             )  # fmt: skip
     return out
@@ -177,12 +180,31 @@ def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter
     return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3)
 
 
+def plan_families(traj: Trajectory, limits, firmware, formation_times_s, start_utc_s, start_jitter_s: float):
+    """The :class:`Family` of the missions a plan's trajectory ``traj`` (plan clock from 0) encodes for
+    ``firmware`` (None: one family per firmware of :data:`~.facts.FIRMWARES`, the plan not saying which), with the
+    plan's :class:`~formation4d.settings.Limits`, its formation instants (formation 0 first; a gated formation's
+    instant is its UTC gate) and UTC start (ArduPilot gates; None: relative waits): what the planner certifies
+    before the export does (:func:`.replay.check_flown`), take-offs and landings flown as ordinary legs."""
+    rest = rest_points(traj)
+    peaks = leg_peaks(traj, rest)
+    forms = tuple(float(t) for t in formation_times_s)
+    out = []
+    for name in FIRMWARES if firmware is None else (firmware,):
+        fw = firmware_params(name, limits)
+        gated = start_utc_s is not None and fw.rules.utc_gates
+        timing = Timing(forms, 0.0, start_utc_s if gated else None, (0.0,) * len(forms) if gated else None)
+        out.append(family_flights(rest, peaks, fw, timing, start_jitter_s))
+    return out
+
+
 def family_check(family: Family, safe_distance_m: float, label: str = "", refine: Refinement = Refinement()):
     """Separation for every flight of ``family`` (:class:`Family`), each UAV started up to its ``jitter_s`` late:
     an :class:`~formation4d.verify.envelope.EnvelopeCheck` on the model's flight with the envelope of all three
     (:func:`~formation4d.verify.envelope.flight_envelope`; sound: ``worst_m`` never exceeds the true minimum)."""
     flights = (family.nominal, family.earliest, family.latest)
     env = flight_envelope(family.nominal, flights, family.jitter_s, dt_s=ENVELOPE_STEP_S, label=label)
+    env = replace(env, stated_s=family.jitter_s)
     return envelope_separation(family.nominal, safe_distance_m, env, refine=refine)
 
 

@@ -18,7 +18,7 @@ plan it (the plan's instant, moved by any whole-second rounding of earlier ArduP
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -226,7 +226,7 @@ def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict,
 def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, start_jitter_s: float):
     """The family certification of :func:`check_flown` (the nominal flight passed)."""
     fam = family_flights(rest, peaks, fw, timing, start_jitter_s)
-    chk = replace(family_check(fam, safe, fam.label(fw.firmware)), start_jitter_s=fam.jitter_s)
+    chk = family_check(fam, safe, fam.label(fw.firmware))
     if chk.ok:
         return chk
     c = chk.conflicts[0] if chk.conflicts else None

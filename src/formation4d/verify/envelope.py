@@ -86,6 +86,9 @@ class TimingEnvelope:
     """(N, M) or (1, M): early_i(t) - t at the breakpoints, seconds."""
     label: str = ""
     """What the envelope stands for, in words (for statements)."""
+    stated_s: float | None = None
+    """The timing error the envelope stands for, seconds, as statements give it (None: :attr:`widest_s`; a
+    family of flights states its start jitter, its windows also spanning the hovers)."""
 
     def __post_init__(self):
         t = np.atleast_1d(np.asarray(self.times_s, dtype=float))
@@ -626,7 +629,7 @@ def envelope_separation(
     return EnvelopeCheck(
         safe,
         float(position_error_m),
-        width,
+        width if envelope.stated_s is None else float(envelope.stated_s),
         worst - err2 if math.isfinite(worst) else worst,
         attained_m - err2 if math.isfinite(attained_m) else attained_m,
         (pair[0] + 1, pair[1] + 1),
