@@ -21,7 +21,7 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
 from .missions.facts import GPS_CLOCK_ERROR_S, whole_seconds_at_least
-from .missions.family import ENVELOPE_STEP_S, family_text, plan_families
+from .missions.family import ENVELOPE_STEP_S, family_text, plan_families, stage_spreads
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -876,7 +876,8 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         # a mission phase is flown at the firmware's limits: it is never slowed (its accelerations are the
         # vehicle's parameters, not the plan's), only held apart by guard holds and departures
         floor = math.inf if mission else MIN_CRUISE_MPS
-        plan_, _check, clr = clear_timing(build, len(sv.solved), windows, max_rounds if J > 0 else 1, floor)
+        win = _family_windows(ctx, sv, law, windows) if mission and J > 0 else windows
+        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor)
         if mission:
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps))
         if J <= 0:
@@ -920,6 +921,19 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         tried.append(run(replace(st, solved=mixed)))
     good = [p for p in tried if p.report.ok]
     return min(good or tried[-1:], key=lambda p: p.duration_s)
+
+
+def _family_windows(ctx: _Context, st: _Stages, law: _Law, windows) -> tuple:
+    """Per planned stage the clocks' spread the mission profile's timing margin must cover: the widest spread of
+    the firmware family's flights of one UAV there (:func:`formation4d.missions.family.stage_spreads`; the
+    relative waits of a mission carry every leg's difference into the next), at least the stage's own."""
+    p, timings, _ = _smooth_once(ctx, st, law, [None] * len(st.solved), focus=((), ()))
+    show = ctx.settings.show
+    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in p.stages]
+    start = show.start_time_utc_s if show.gated else None
+    fams = plan_families(p.trajectory, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    spans = [(float(tm.rest_s[0]), float(tm.rest_s[-1])) for tm in timings]
+    return tuple(float(max(w, s)) for w, s in zip(windows, stage_spreads(fams, spans)))
 
 
 def _windows(ctx: _Context, st: _Stages) -> tuple:

@@ -57,6 +57,7 @@ __all__ = [
     "family_flights",
     "family_check",
     "plan_families",
+    "stage_spreads",
     "witness",
 ]
 
@@ -154,6 +155,9 @@ class Family:
     """The clocks' spread the family is certified for: J, or with UTC gates the GPS clock error (when smaller)."""
     jerk_mps3: float | None
     """The jerk limit the latest flight keeps (the params file's)."""
+    spreads: tuple = ()
+    """Per UAV ``(departs_s, spread_s)``: each leg's departure as the model flies it and how much later the latest
+    flight, started J late, leaves or arrives than the earliest (:func:`stage_spreads`)."""
 
     def label(self, firmware: str) -> str:
         return f"the {firmware} family ({family_text(firmware)}), each UAV started up to {self.jitter_s:g} s late"
@@ -177,7 +181,30 @@ def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter
     J = float(start_jitter_s)
     if timing.gates:
         J = min(J, GPS_CLOCK_ERROR_S) if J > 0 else GPS_CLOCK_ERROR_S
-    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3)
+    spreads = tuple(
+        (
+            nom.depart_s,
+            J + np.maximum(slow_.depart_s - fast_.depart_s, slow_.arrive_s - fast_.arrive_s)
+            if len(nom.depart_s)
+            else np.zeros(0),
+        )
+        for nom, fast_, slow_ in zip(*flights)
+    )
+    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3, spreads)
+
+
+def stage_spreads(families, spans_s) -> np.ndarray:
+    """Per real-time span ``(t0_s, t1_s)`` (a stage) the widest timing spread of any UAV's leg that leaves inside
+    it, over ``families``: how far apart the family's flights of one UAV, started up to J late, can be there
+    (at least J) -- the clocks' spread the timing margin must cover for the family."""
+    out = np.array([max((f.jitter_s for f in families), default=0.0)] * len(spans_s), dtype=float)
+    for fam in families:
+        for dep, spread in fam.spreads:
+            for k, (a, b) in enumerate(spans_s):
+                m = (dep >= a - 1e-9) & (dep <= b + 1e-9)
+                if m.any():
+                    out[k] = max(out[k], float(spread[m].max()))
+    return out
 
 
 def plan_families(traj: Trajectory, limits, firmware, formation_times_s, start_utc_s, start_jitter_s: float):
