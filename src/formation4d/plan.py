@@ -947,16 +947,35 @@ def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
     spread (:func:`stage_jitters`)."""
     zk, safe = ctx.zk, ctx.planned.safe_distance_m
     windows = _windows(ctx, st)
+    family = _family_limits(ctx) if ctx.settings.margins.start_jitter_s > 0 else ()
     out = []
     for s, J in zip(st.solved, windows):
         set_stage(s.index, len(ctx.checked) - 1)
         m = s.motion
         out.append(
             choose_departures(
-                m.times_s, _zscaled(m.positions_m, zk), ctx.planned, m.phase_breaks if merge_phases else None, safe, J
+                m.times_s,
+                _zscaled(m.positions_m, zk),
+                ctx.planned,
+                m.phase_breaks if merge_phases else None,
+                safe,
+                J,
+                family,
             )
         )
     return out
+
+
+def _family_limits(ctx: _Context) -> tuple:
+    """The planning limits of the family's other profiles (:mod:`formation4d.missions.family`): without a jerk
+    limit, and with the jerk limit the firmware flies (the plan's, else the firmware's largest: both firmwares'
+    smallest when the plan names none), the plan's own profile left out."""
+    from .missions.facts import FIRMWARE
+
+    own = ctx.planned.jerk_mps3
+    names = (ctx.settings.show.firmware,) if ctx.settings.show.firmware else tuple(FIRMWARE)
+    flown = own if own is not None else min(FIRMWARE[n].max_jerk_mps3 for n in names)
+    return tuple(replace(ctx.planned, jerk_mps3=j) for j in dict.fromkeys((None, flown)) if j != own)
 
 
 def _departure_notes(st: _Stages, deps) -> tuple:

@@ -156,6 +156,7 @@ def cmd_simulate(args) -> int:
         f"position error up to {args.position_error_m:g} m, seed {args.seed})"
     )
     print("model: " + _model_line(args.dir, args.firmware))
+    print("certified: " + _family_line(args.dir, args.firmware))
     print(
         f"median min separation {med.min_separation_m:.3f} m (run {med.run}: UAV {med.uav_a} and UAV {med.uav_b} "
         f"at t = {med.t_s:.2f} s)"
@@ -190,6 +191,19 @@ def cmd_simulate(args) -> int:
     written = write_outputs(d, {"simulation/summary.csv": buf.getvalue()}, [make_dir] + writers)
     print(f"wrote {len(written)} files to {d / 'simulation'}")
     return 0
+
+
+def _family_line(plan_dir, firmware: str) -> str:
+    """What the export certified the missions for (missions.json ``family``: every flight of the firmware family,
+    :mod:`formation4d.missions.family`), or that it did not."""
+    from ..simulate import read_missions
+
+    _m, _fw, meta = read_missions(plan_dir, firmware)
+    fam = meta.get("family")
+    if not fam:
+        return "not certified for the firmware family (exported before formation4d certified it: export again)"
+    head = "the plan was certified for the whole firmware family, not only this model: " if fam.get("ok") else ""
+    return head + f"it {fam['statement']}"
 
 
 def _model_line(plan_dir, firmware: str) -> str:

@@ -19,7 +19,10 @@ other UAV can meet it there, whatever the timing: two legs farther apart than d 
 (failing pairs, how much the phase grows, -worst distance); the better of the two moves is made, even when it only
 trades one failing pair for another (a UAV never returns to a wait it failed at: a tabu list). Rounds repeat until
 the stage verifies, nothing changes, or :data:`MAX_ROUNDS`; the best state seen is kept.
-Failures across a phase boundary (a window straddling two phases) are the guard holds'
+With the firmware family (``family``: the same legs flown with or without the jerk limit, as
+:mod:`formation4d.missions.family` bounds them) every candidate is judged for all its flights at once, inside one
+:func:`~formation4d.verify.envelope.flight_envelope`. Failures across a phase boundary (a window straddling two
+phases) are the guard holds'
 (:mod:`formation4d.timelaw.clearance`). The whole plan is verified exactly afterwards anyway.
 
 Written by hand: a greedy search over a handful of delays per failing pair, judged by formation4d's own exact
@@ -36,7 +39,7 @@ import numpy as np
 from ..geometry import segment_distance, segment_pairs_within
 from ..progress import emit
 from ..settings import Limits
-from ..verify.envelope import Refinement, envelope_separation, start_jitter_envelope
+from ..verify.envelope import Refinement, envelope_separation, flight_envelope, start_jitter_envelope
 from ..verify.polynomial import min_separation_trajectory
 from .profiles import rest_to_rest
 from .smooth import leg_profile, mission_phase, phase_limits
@@ -52,6 +55,8 @@ MAX_OPTIONS = 16
 """With a start jitter, a UAV's waits are also tried in steps of J/2, at most this many (coarser on long slacks)."""
 MAX_ROUNDS = 12
 """Rounds of the search per stage (each: one build and one exact check of the whole stage)."""
+FAMILY_STEP_S = 0.02
+"""Real-time grid of a phase's family envelope (:func:`~formation4d.verify.envelope.flight_envelope`)."""
 _COARSE = Refinement(tolerance_m=0.05, min_width_s=0.01)
 """How finely the candidates' envelope bound is refined (sound either way; the stage is checked finely)."""
 
@@ -90,12 +95,19 @@ def mission_phases(times_s, positions_m, limits: Limits, phase_breaks=None):
     return out
 
 
-def _score(sub, safe_m: float, window_s: float):
-    """(failing pairs, -worst distance) of a small phase trajectory: smaller is better."""
-    if window_s > 0:
+def _score(subs, safe_m: float, window_s: float):
+    """(failing pairs, -worst distance) of a small phase flown as ``subs`` (the plan's profile first, then the
+    family's other profiles of the same legs and waits): smaller is better."""
+    sub = subs[0]
+    if window_s > 0 or len(subs) > 1:
+        env = (
+            start_jitter_envelope(window_s)
+            if len(subs) == 1
+            else flight_envelope(sub, subs, window_s, dt_s=FAMILY_STEP_S)
+        )
         try:
-            chk = envelope_separation(sub, safe_m, start_jitter_envelope(window_s), refine=_COARSE)
-        except ValueError:  # the bound cannot read the legs (round-off at a piece): not proven, so failing
+            chk = envelope_separation(sub, safe_m, env, refine=_COARSE)
+        except ValueError:  # the bound cannot read the legs: not proven, so failing
             return (1 << 30, math.inf)
         return (len(chk.conflicts), -float(chk.worst_m))
     sep = min_separation_trajectory(sub, safe_m)
@@ -109,10 +121,14 @@ def choose_departures(
     phase_breaks,
     safe_distance_m: float,
     window_s: float = 0.0,
+    family=(),
 ) -> Departures:
     """The departures (module docstring) of one stage's mission-profile motion: ``times_s`` (K,),
     ``positions_m`` (N, K, 3) and ``phase_breaks`` as :func:`~formation4d.timelaw.smooth.smooth_stage` takes
-    them, ``window_s`` the start jitter J (0: the exact check only)."""
+    them, ``window_s`` the start jitter J (0 and no family: the exact check only). ``family``: further
+    :class:`~formation4d.settings.Limits` the firmwares may fly the same legs with (another jerk limit, none):
+    every candidate is then judged for all of them at once, each UAV up to J late
+    (:func:`~formation4d.verify.envelope.flight_envelope`; :mod:`formation4d.missions.family`)."""
     n = positions_m.shape[0]
     phases = mission_phases(times_s, positions_m, limits, phase_breaks)
     P = len(phases)
@@ -120,6 +136,7 @@ def choose_departures(
     legs = np.array([p[3] for p in phases]).reshape(P, n)
     waits = np.zeros((P, n))
     safe, J = float(safe_distance_m), float(window_s)
+    models = (limits, *family)
     step = J if J > 0 else 0.5
     failure, rounds = "", 0
     near_cache = {}
@@ -154,7 +171,7 @@ def choose_departures(
         def judged(w):
             ws = waits[q, sub].copy()
             ws[0] = w
-            fails_, worst = _score(mission_phase(p0, p1, base[q], limits, ws), safe, J)
+            fails_, worst = _score([mission_phase(p0, p1, base[q], lim, ws) for lim in models], safe, J)
             return (fails_, round(max(w + legs[q, u] - top, 0.0), 9), worst)
 
         now = judged(float(waits[q, u]))
@@ -182,10 +199,11 @@ def choose_departures(
             for i, j in pairs:
                 key = (q, int(i), int(j), float(waits[q, i]), float(waits[q, j]))
                 if key not in checked:
-                    tr = mission_phase(
-                        positions_m[[i, j], a], positions_m[[i, j], b], base[q], limits, waits[q, [i, j]]
-                    )
-                    checked[key] = _score(tr, safe, J)
+                    trs = [
+                        mission_phase(positions_m[[i, j], a], positions_m[[i, j], b], base[q], lim, waits[q, [i, j]])
+                        for lim in models
+                    ]
+                    checked[key] = _score(trs, safe, J)
                 if checked[key][0]:
                     out.append((q, int(i), int(j), -checked[key][1]))
         return out
