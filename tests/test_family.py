@@ -70,7 +70,7 @@ def test_replays_jerk_free_and_jerk_limited_keep_the_safe_distance(show):
         offsets = rng.uniform(0.0, JITTER_S, ms.n)
         if ms.meta.get("start_time_utc_s") is not None:
             offsets = offsets - 1.0  # missions with a start gate are started before it
-        worst = min(worst, rm.run(ms, offsets, step_s=0.02).min_separation_m)
+        worst = min(worst, rm.run(ms, offsets).min_separation_m)
     assert worst >= SAFE_M - 1e-6
     sim = simulate(d, fw, runs=10, start_jitter_s=JITTER_S, seed=7)  # the firmware model: S-curves, exact minimum
     assert min(r.min_separation_m for r in sim.runs) >= SAFE_M - 1e-6

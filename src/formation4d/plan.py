@@ -1142,10 +1142,7 @@ def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
     z = ctx.limits.vertical_scale
     flights = [scaled_trajectory(f, z) for fam in fams for f in (fam.nominal, fam.earliest, fam.latest)]
     names = show.firmware or "px4 and ardupilot"
-    label = (
-        f"the {names} missions' family ({family_text(show.firmware or 'px4')}), each UAV started up to "
-        f"{fams[0].jitter_s:g} s late"
-    )
+    label = f"the {names} missions' family ({family_text(show.firmware or 'px4')}), {fams[0].clocks}"
     env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, ENVELOPE_STEP_S, label=label)
     return replace(env, stated_s=fams[0].jitter_s)
 

@@ -155,12 +155,24 @@ class Family:
     """The clocks' spread the family is certified for: J, or with UTC gates the GPS clock error (when smaller)."""
     jerk_mps3: float | None
     """The jerk limit the latest flight keeps (the params file's)."""
+    gated: bool = False
+    """ArduPilot's UTC gates: every clock re-synchronised to GPS time at the start and at every formation."""
     spreads: tuple = ()
     """Per UAV ``(departs_s, spread_s)``: each leg's departure as the model flies it and how much later the latest
     flight, started J late, leaves or arrives than the earliest (:func:`stage_spreads`)."""
 
     def label(self, firmware: str) -> str:
-        return f"the {firmware} family ({family_text(firmware)}), each UAV started up to {self.jitter_s:g} s late"
+        return f"the {firmware} family ({family_text(firmware)}), {self.clocks}"
+
+    @property
+    def clocks(self) -> str:
+        """The clocks' spread, in words."""
+        if self.gated:
+            return (
+                f"every clock up to {self.jitter_s:g} s off, re-synchronised at ArduPilot's UTC gates (GPS time) at "
+                "the start and every formation"
+            )
+        return f"each UAV started up to {self.jitter_s:g} s late"
 
 
 def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter_s: float = 0.0) -> Family:
@@ -190,7 +202,7 @@ def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter
         )
         for nom, fast_, slow_ in zip(*flights)
     )
-    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3, spreads)
+    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3, bool(timing.gates), spreads)
 
 
 def stage_spreads(families, spans_s) -> np.ndarray:
