@@ -44,6 +44,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``facts`` -- the firmware facts as one table, each rule cited once (docs/firmware.md for readers)
     * ``geodetic`` -- the local frame placed on the Earth; ``model`` -- how a firmware flies a mission
     * ``encoder`` -- rest points as MAVLink mission items; ``replay`` -- missions read back and flown, Monte Carlo
+    * ``family`` -- the family of firmware flights (with or without the jerk limit, acceptance, rounding) between
+      its earliest and latest flight: the timing envelope the plan and the export certify
 * ``plan``        -- the whole mission: assignment and avoidance per stage, joined, verified
 * ``scenario``    -- scenario files (TOML) and the embedded demo (``data/demo.toml``)
 * ``compare``     -- the avoidance methods side by side on the same formations

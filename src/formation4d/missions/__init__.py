@@ -8,6 +8,8 @@ only those above it:
 * ``geodetic`` -- the local frame placed on the Earth (WGS84, pymap3d)
 * ``model``    -- how a firmware flies a leg and a whole mission (:func:`~.model.fly`), in closed form
 * ``encoder``  -- a plan's rest points as MAVLink mission items (:func:`~.encoder.flown_mission`)
+* ``family``   -- the family of firmware flights (jerk limit or none, acceptance, rounding) bounded by its
+  earliest and latest flight, and the timing envelope that certifies it
 * ``replay``   -- missions read back as the firmware reads them, the exporter's flown-mission check and the
   Monte-Carlo replay behind ``formation4d simulate``
 
