@@ -188,7 +188,7 @@ def staged_jitter_envelope(jitters_s, resyncs_s=(), label: str = "") -> TimingEn
     return TimingEnvelope(np.array(times), np.array([late]), np.zeros((1, len(times))), text)
 
 
-def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
+def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs | None = None):
     """(N, M) distance flown along its own path by every UAV at each of ``times_s`` (ascending, holding every
     breakpoint and corner of ``traj`` between the first and the last: chords between samples then add up to
     the path exactly, each leg being straight and flown forward), and the (N, M, 3) positions."""
@@ -219,41 +219,45 @@ def flight_envelope(
     grid_plan = np.unique(
         np.concatenate([traj.times_s, legs.corners_s, np.arange(traj.times_s[0], traj.times_s[-1], dt_s)])
     )
-    sig_plan, pos_plan = _progress(traj, grid_plan, legs)
     t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
     t_grid = np.arange(min(0.0, *(float(f.times_s[0]) for f in flights)) - dt_s, t_end + dt_s, dt_s)
     M = len(t_grid)
     late = np.full((n, M), np.inf)
     early = np.full((n, M), -np.inf)
+    probes = []  # per flight: its sample instants and where the grid (and the grid J earlier) falls in them
     for f in flights:
         if f.n_uavs != n:
             raise ValueError(f"flight_envelope: a flight of {f.n_uavs} UAVs for a plan of {n}")
-        fl = _legs(f)
-        probe = np.concatenate([t_grid, t_grid - J])
-        inner = np.concatenate([f.times_s, fl.corners_s])
-        samples = np.unique(np.concatenate([probe, inner]))
-        sig, pos = _progress(f, samples, fl)
-        at = np.searchsorted(samples, t_grid)
-        at_j = np.searchsorted(samples, t_grid - J)
-        for i in range(n):
-            sp = sig_plan[i]
-            length = max(float(sp[-1]), 1.0)
-            # the flight is on the plan's path: where the plan is after the same distance
-            back = np.array([np.interp(sig[i], sp, pos_plan[i, :, a]) for a in range(3)]).T
-            off = float(np.linalg.norm(back - pos[i], axis=1).max())
-            if off > tol_m * length:
-                k = int(np.argmax(np.linalg.norm(back - pos[i], axis=1)))
-                raise ValueError(
-                    f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
-                )
-            s_lo = sig[i, at_j] - tol_m * length  # progress at t - J (started late), rounded down
-            s_hi = sig[i, at] + tol_m * length
-            k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
-            k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
-            tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
-            tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
-            late[i] = np.minimum(late[i], tau_lo)
-            early[i] = np.maximum(early[i], tau_hi)
+        inner = np.concatenate([f.times_s, _legs(f).corners_s])
+        samples = np.unique(np.concatenate([t_grid, t_grid - J, inner]))
+        probes.append((samples, np.searchsorted(samples, t_grid), np.searchsorted(samples, t_grid - J)))
+    chunk = max(1, int(4_000_000 // max(1, len(grid_plan) + max(len(x[0]) for x in probes))))
+    for c0 in range(0, n, chunk):  # a few UAVs at a time: memory stays bounded on long shows of big fleets
+        rows = slice(c0, min(n, c0 + chunk))
+        sig_plan, pos_plan = _progress(Trajectory(traj.times_s, traj.coeffs[rows]), grid_plan, None)
+        for f, (samples, at, at_j) in zip(flights, probes):
+            sig, pos = _progress(Trajectory(f.times_s, f.coeffs[rows]), samples, None)
+            for ii in range(sig.shape[0]):
+                i = c0 + ii
+                sp = sig_plan[ii]
+                length = max(float(sp[-1]), 1.0)
+                # the flight is on the plan's path: where the plan is after the same distance
+                back = np.array([np.interp(sig[ii], sp, pos_plan[ii, :, a]) for a in range(3)]).T
+                miss = np.linalg.norm(back - pos[ii], axis=1)
+                off = float(miss.max())
+                if off > tol_m * length:
+                    k = int(np.argmax(miss))
+                    raise ValueError(
+                        f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
+                    )
+                s_lo = sig[ii, at_j] - tol_m * length  # progress at t - J (started late), rounded down
+                s_hi = sig[ii, at] + tol_m * length
+                k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
+                k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
+                tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
+                tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
+                late[i] = np.minimum(late[i], tau_lo)
+                early[i] = np.maximum(early[i], tau_hi)
     # bounds at t_k from the neighbouring grid instants (sound between them), finite where the plan holds
     T0, T1 = float(traj.times_s[0]), float(traj.times_s[-1])
     late = np.clip(late, T0 - 1.0, T1 + 1.0)
