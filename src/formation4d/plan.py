@@ -947,7 +947,7 @@ def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
     spread (:func:`stage_jitters`)."""
     zk, safe = ctx.zk, ctx.planned.safe_distance_m
     windows = _windows(ctx, st)
-    family = _family_limits(ctx) if ctx.settings.margins.start_jitter_s > 0 else ()
+    family = _family_limits(ctx)  # the family of flights: certified by the export whatever J is
     out = []
     for s, J in zip(st.solved, windows):
         set_stage(s.index, len(ctx.checked) - 1)
