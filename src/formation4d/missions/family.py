@@ -108,13 +108,13 @@ def family_params(fw: FirmwareParams) -> tuple[FirmwareParams, FirmwareParams]:
     )
 
 
-def _wait_bounds(hold_s: float, fw: FirmwareParams) -> tuple[float, float]:
-    """``(shortest, longest)`` relative wait the firmware may keep from a written wait of ``hold_s``."""
+def _wait_bounds(hold_s: float, fw: FirmwareParams, gated: bool) -> tuple[float, float]:
+    """``(shortest, longest)`` relative wait the firmware may keep from the wait ``hold_s`` the model plans. The
+    encoder writes every waypoint's wait at least PX4's :attr:`~.facts.Firmware.min_hold_s` or ArduPilot's 1 ms
+    NAV_DELAY (:func:`.encoder.flown_mission`; after a UTC gate only a wait > 0)."""
     rules = fw.rules
-    if hold_s <= 0:
-        return 0.0, 0.0
     step = 1.0 / rules.delay_steps_per_s if (rules.delay_steps_per_s and not rules.hold_in_waypoint) else 0.0
-    least_written = rules.min_hold_s if rules.hold_in_waypoint else 0.001
+    least_written = 0.0 if gated else (rules.min_hold_s if rules.hold_in_waypoint else 0.001)
     lo = max(hold_s * (1.0 - FLOAT32_REL) - step, 0.0)
     hi = max(hold_s, least_written) * (1.0 + FLOAT32_REL)
     return lo, hi
@@ -125,7 +125,7 @@ def _extreme_legs(legs, fw: FirmwareParams, early: bool) -> list:
     floor = fw.rules.xy_only_below_mps
     out = []
     for leg in legs:
-        lo, hi = _wait_bounds(leg.hold_s, fw)
+        lo, hi = _wait_bounds(leg.hold_s, fw, leg.gate_s is not None)
         if early:
             out.append(
                 replace(
