@@ -10,6 +10,7 @@ Small fleets (6 UAVs, two stages): the module runs in a few seconds.
 
 import json
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ from formation4d.geometry import point_segment_distance
 from formation4d.missions.encoder import Timing, leg_peaks, mission_legs, rest_points
 from formation4d.missions.facts import firmware_params
 from formation4d.missions.family import family_check, family_flights, family_params
-from formation4d.missions.model import MissionLeg, flown_trajectory, fly
+from formation4d.missions.model import FlownMission, MissionLeg, flown_trajectory, fly
 from formation4d.missions.replay import check_flown
 from formation4d.simulate import simulate
 from formation4d.verify.envelope import flight_envelope, reachable_polylines
@@ -91,7 +92,7 @@ def _mixed(rest, peaks, fw, timing, rng):
     """Every UAV's missions flown leg by leg by a random member of the family: each leg a trapezoid or an S-curve
     with twice the jerk limit (between the two extremes), as that firmware model flies it."""
     fast, _slow = family_params(fw)
-    between = firmware_params(fw.firmware, None).__class__(**{**fw.__dict__, "jerk_mps3": 2 * fw.jerk_mps3})
+    between = replace(fw, jerk_mps3=2 * fw.jerk_mps3)
     out = []
     for rt, rp, pk in ((r[0], r[1], p) for r, p in zip(rest, peaks)):
         legs, start_hold, _ = mission_legs(rt, rp, pk, fw, timing)
@@ -102,7 +103,7 @@ def _mixed(rest, peaks, fw, timing, rng):
             f = fly(pos, [leg], model, t0_s=t0)
             segs += list(f.segments)
             pos, t0 = np.asarray(leg.target_m, float), float(f.segments[-1][1])
-        out.append(type(f)(tuple(segs), np.zeros(0), np.zeros(0)))
+        out.append(FlownMission(tuple(segs), np.zeros(0), np.zeros(0)))
     return flown_trajectory(out)
 
 

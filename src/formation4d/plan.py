@@ -20,7 +20,7 @@ from .avoidance.ground import ground_legs, with_ground_legs
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
-from .missions.facts import GPS_CLOCK_ERROR_S, whole_seconds_at_least
+from .missions.facts import FIRMWARE, GPS_CLOCK_ERROR_S, whole_seconds_at_least
 from .missions.family import ENVELOPE_STEP_S, family_text, plan_families, stage_spreads
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
@@ -970,8 +970,6 @@ def _family_limits(ctx: _Context) -> tuple:
     """The planning limits of the family's other profiles (:mod:`formation4d.missions.family`): without a jerk
     limit, and with the jerk limit the firmware flies (the plan's, else the firmware's largest: both firmwares'
     smallest when the plan names none), the plan's own profile left out."""
-    from .missions.facts import FIRMWARE
-
     own = ctx.planned.jerk_mps3
     names = (ctx.settings.show.firmware,) if ctx.settings.show.firmware else tuple(FIRMWARE)
     flown = own if own is not None else min(FIRMWARE[n].max_jerk_mps3 for n in names)
