@@ -20,7 +20,8 @@ from .avoidance.ground import ground_legs, with_ground_legs
 from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
-from .missions.facts import GPS_CLOCK_ERROR_S, whole_seconds_at_least
+from .missions.facts import FIRMWARE, GPS_CLOCK_ERROR_S, whole_seconds_at_least
+from .missions.family import ENVELOPE_STEP_S, family_text, plan_families, stage_spreads
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -37,7 +38,7 @@ from .verify import (
     verify_trajectory,
     verify_waypoints,
 )
-from .verify.envelope import envelope_separation, staged_jitter_envelope
+from .verify.envelope import envelope_separation, flight_envelope, staged_jitter_envelope
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -877,7 +878,8 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         # a mission phase is flown at the firmware's limits: it is never slowed (its accelerations are the
         # vehicle's parameters, not the plan's), only held apart by guard holds and departures
         floor = math.inf if mission else MIN_CRUISE_MPS
-        plan_, _check, clr = clear_timing(build, len(sv.solved), windows, max_rounds if J > 0 else 1, floor)
+        win = _family_windows(ctx, sv, law, windows) if mission and J > 0 else windows
+        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor)
         if mission:
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps))
         if J <= 0:
@@ -923,6 +925,19 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
     return min(good or tried[-1:], key=lambda p: p.duration_s)
 
 
+def _family_windows(ctx: _Context, st: _Stages, law: _Law, windows) -> tuple:
+    """Per planned stage the clocks' spread the mission profile's timing margin must cover: the widest spread of
+    the firmware family's flights of one UAV there (:func:`formation4d.missions.family.stage_spreads`; the
+    relative waits of a mission carry every leg's difference into the next), at least the stage's own."""
+    p, timings, _ = _smooth_once(ctx, st, law, [None] * len(st.solved), focus=((), ()))
+    show = ctx.settings.show
+    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in p.stages]
+    start = show.start_time_utc_s if show.gated else None
+    fams = plan_families(p.trajectory, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    spans = [(float(tm.rest_s[0]), float(tm.rest_s[-1])) for tm in timings]
+    return tuple(float(max(w, s)) for w, s in zip(windows, stage_spreads(fams, spans)))
+
+
 def _windows(ctx: _Context, st: _Stages) -> tuple:
     """The clocks' spread of each stage ``st`` plans (:func:`stage_jitters`; the kept prefix's are before them)."""
     return tuple(ctx.jitters[len(ctx.jitters) - len(st.solved) :])
@@ -934,16 +949,33 @@ def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
     spread (:func:`stage_jitters`)."""
     zk, safe = ctx.zk, ctx.planned.safe_distance_m
     windows = _windows(ctx, st)
+    family = _family_limits(ctx)  # the family of flights: certified by the export whatever J is
     out = []
     for s, J in zip(st.solved, windows):
         set_stage(s.index, len(ctx.checked) - 1)
         m = s.motion
         out.append(
             choose_departures(
-                m.times_s, _zscaled(m.positions_m, zk), ctx.planned, m.phase_breaks if merge_phases else None, safe, J
+                m.times_s,
+                _zscaled(m.positions_m, zk),
+                ctx.planned,
+                m.phase_breaks if merge_phases else None,
+                safe,
+                J,
+                family,
             )
         )
     return out
+
+
+def _family_limits(ctx: _Context) -> tuple:
+    """The planning limits of the family's other profiles (:mod:`formation4d.missions.family`): without a jerk
+    limit, and with the jerk limit the firmware flies (the plan's, else the firmware's largest: both firmwares'
+    smallest when the plan names none), the plan's own profile left out."""
+    own = ctx.planned.jerk_mps3
+    names = (ctx.settings.show.firmware,) if ctx.settings.show.firmware else tuple(FIRMWARE)
+    flown = own if own is not None else min(FIRMWARE[n].max_jerk_mps3 for n in names)
+    return tuple(replace(ctx.planned, jerk_mps3=j) for j in dict.fromkeys((None, flown)) if j != own)
 
 
 def _departure_notes(st: _Stages, deps) -> tuple:
@@ -1038,7 +1070,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
         check = envelope_separation(
             scaled_trajectory(traj, limits.vertical_scale),
             limits.safe_distance_m,
-            _jitter_envelope(ctx, stages),
+            _margin_envelope(ctx, stages, traj, profile),
             margins[0],
             focus=_focus_spans(focus, timings, margins[1]),
         )
@@ -1062,7 +1094,9 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
             report,
             margins=timing_margins(zk_traj, limits.safe_distance_m, *margins)
             if margins[1] <= 0
-            else envelope_separation(zk_traj, limits.safe_distance_m, _jitter_envelope(ctx, stages), margins[0]),
+            else envelope_separation(
+                zk_traj, limits.safe_distance_m, _margin_envelope(ctx, stages, traj, profile), margins[0]
+            ),
         )
     return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings, report.margins
 
@@ -1093,6 +1127,24 @@ def _jitter_envelope(ctx: _Context, stages) -> object:
             f"every formation's gate: clocks up to {max(js):g} s apart (GPS time)"
         )
     return staged_jitter_envelope(js, spans, label)
+
+
+def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
+    """The envelope the timing margin is proven for: the start jitter (:func:`_jitter_envelope`) or, under the
+    mission profile, every flight of the firmware family of the plan's missions, each UAV up to J late
+    (:mod:`formation4d.missions.family`; both firmwares' unless the plan names one), in the planning metric."""
+    if profile != "mission":
+        return _jitter_envelope(ctx, stages)
+    show = ctx.settings.show
+    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in stages]
+    start = show.start_time_utc_s if show.gated else None
+    fams = plan_families(traj, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    z = ctx.limits.vertical_scale
+    flights = [scaled_trajectory(f, z) for fam in fams for f in (fam.nominal, fam.earliest, fam.latest)]
+    names = show.firmware or "px4 and ardupilot"
+    label = f"the {names} missions' family ({family_text(show.firmware or 'px4')}), {fams[0].clocks}"
+    env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, ENVELOPE_STEP_S, label=label)
+    return replace(env, stated_s=fams[0].jitter_s)
 
 
 def _focus_spans(focus, timings, jitter_s: float):

@@ -27,7 +27,11 @@ speeds times that width).
 Legs are read from the trajectory itself, not assumed: consecutive pieces whose motion keeps one direction form
 a leg; every leg is checked to be flown forward along the line through its ends (its pieces' Bezier control
 points, which contain each piece, are measured from that line: the largest distance is carried as a radius and
-subtracted, about 1e-12 m for formation4d's plans). A trajectory that moves backwards along a leg raises
+subtracted, about 1e-12 m for formation4d's plans). Round-off may make a leg step back a little -- a mission
+leg's braking piece stretched by a nanosecond to end exactly at its phase's end runs a fraction of a nanometre past
+rest -- so each piece's backward travel is bounded (by the most negative derivative of its progress along the
+line) and summed per leg; that much is carried in the radius too (the UAV is then within it of the polyline
+through its window's ends). A trajectory that moves backwards along a leg by more than :data:`_BACK_TOL_M` raises
 ``ValueError``: the check refuses rather than guesses.
 
 Written by hand: the interval bound on polynomial motion with windows is what this planner needs and no
@@ -60,8 +64,9 @@ __all__ = [
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
 (and any deviation from the leg's line is carried as a radius, so the choice never affects soundness)."""
-_BACK_TOL_M = 1e-9
-"""A leg may move backwards along its line by at most this much (round-off) and still count as forward."""
+_BACK_TOL_M = 1e-6
+"""A leg may move backwards along its line by at most this much in all (round-off, carried as a radius) and still
+count as forward."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,9 @@ class TimingEnvelope:
     """(N, M) or (1, M): early_i(t) - t at the breakpoints, seconds."""
     label: str = ""
     """What the envelope stands for, in words (for statements)."""
+    stated_s: float | None = None
+    """The timing error the envelope stands for, seconds, as statements give it (None: :attr:`widest_s`; a
+    family of flights states its start jitter, its windows also spanning the hovers)."""
 
     def __post_init__(self):
         t = np.atleast_1d(np.asarray(self.times_s, dtype=float))
@@ -180,7 +188,7 @@ def staged_jitter_envelope(jitters_s, resyncs_s=(), label: str = "") -> TimingEn
     return TimingEnvelope(np.array(times), np.array([late]), np.zeros((1, len(times))), text)
 
 
-def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs):
+def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs | None = None):
     """(N, M) distance flown along its own path by every UAV at each of ``times_s`` (ascending, holding every
     breakpoint and corner of ``traj`` between the first and the last: chords between samples then add up to
     the path exactly, each leg being straight and flown forward), and the (N, M, 3) positions."""
@@ -211,41 +219,45 @@ def flight_envelope(
     grid_plan = np.unique(
         np.concatenate([traj.times_s, legs.corners_s, np.arange(traj.times_s[0], traj.times_s[-1], dt_s)])
     )
-    sig_plan, pos_plan = _progress(traj, grid_plan, legs)
     t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
     t_grid = np.arange(min(0.0, *(float(f.times_s[0]) for f in flights)) - dt_s, t_end + dt_s, dt_s)
     M = len(t_grid)
     late = np.full((n, M), np.inf)
     early = np.full((n, M), -np.inf)
+    probes = []  # per flight: its sample instants and where the grid (and the grid J earlier) falls in them
     for f in flights:
         if f.n_uavs != n:
             raise ValueError(f"flight_envelope: a flight of {f.n_uavs} UAVs for a plan of {n}")
-        fl = _legs(f)
-        probe = np.concatenate([t_grid, t_grid - J])
-        inner = np.concatenate([f.times_s, fl.corners_s])
-        samples = np.unique(np.concatenate([probe, inner]))
-        sig, pos = _progress(f, samples, fl)
-        at = np.searchsorted(samples, t_grid)
-        at_j = np.searchsorted(samples, t_grid - J)
-        for i in range(n):
-            sp = sig_plan[i]
-            length = max(float(sp[-1]), 1.0)
-            # the flight is on the plan's path: where the plan is after the same distance
-            back = np.array([np.interp(sig[i], sp, pos_plan[i, :, a]) for a in range(3)]).T
-            off = float(np.linalg.norm(back - pos[i], axis=1).max())
-            if off > tol_m * length:
-                k = int(np.argmax(np.linalg.norm(back - pos[i], axis=1)))
-                raise ValueError(
-                    f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
-                )
-            s_lo = sig[i, at_j] - tol_m * length  # progress at t - J (started late), rounded down
-            s_hi = sig[i, at] + tol_m * length
-            k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
-            k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
-            tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
-            tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
-            late[i] = np.minimum(late[i], tau_lo)
-            early[i] = np.maximum(early[i], tau_hi)
+        inner = np.concatenate([f.times_s, _legs(f).corners_s])
+        samples = np.unique(np.concatenate([t_grid, t_grid - J, inner]))
+        probes.append((samples, np.searchsorted(samples, t_grid), np.searchsorted(samples, t_grid - J)))
+    chunk = max(1, int(4_000_000 // max(1, len(grid_plan) + max(len(x[0]) for x in probes))))
+    for c0 in range(0, n, chunk):  # a few UAVs at a time: memory stays bounded on long shows of big fleets
+        rows = slice(c0, min(n, c0 + chunk))
+        sig_plan, pos_plan = _progress(Trajectory(traj.times_s, traj.coeffs[rows]), grid_plan, None)
+        for f, (samples, at, at_j) in zip(flights, probes):
+            sig, pos = _progress(Trajectory(f.times_s, f.coeffs[rows]), samples, None)
+            for ii in range(sig.shape[0]):
+                i = c0 + ii
+                sp = sig_plan[ii]
+                length = max(float(sp[-1]), 1.0)
+                # the flight is on the plan's path: where the plan is after the same distance
+                back = np.array([np.interp(sig[ii], sp, pos_plan[ii, :, a]) for a in range(3)]).T
+                miss = np.linalg.norm(back - pos[ii], axis=1)
+                off = float(miss.max())
+                if off > tol_m * length:
+                    k = int(np.argmax(miss))
+                    raise ValueError(
+                        f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
+                    )
+                s_lo = sig[ii, at_j] - tol_m * length  # progress at t - J (started late), rounded down
+                s_hi = sig[ii, at] + tol_m * length
+                k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
+                k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
+                tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
+                tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
+                late[i] = np.minimum(late[i], tau_lo)
+                early[i] = np.maximum(early[i], tau_hi)
     # bounds at t_k from the neighbouring grid instants (sound between them), finite where the plan holds
     T0, T1 = float(traj.times_s[0]), float(traj.times_s[-1])
     late = np.clip(late, T0 - 1.0, T1 + 1.0)
@@ -393,9 +405,13 @@ def _legs(traj: Trajectory) -> _Legs:
     inside = (xv > 0) & (xv < 1)
     fpv = np.where(inside, bq[..., 0] + 2 * bq[..., 1] * xv + 3 * bq[..., 2] * xv**2, np.inf)
     back = np.minimum.reduce([fp0, fp1, fpv])  # metres per unit x: backwards motion is at most -back
-    bad = moving & (L > 0) & (back < -_BACK_TOL_M)
+    step_back = np.where(moving & (L > 0), np.maximum(-back, 0.0), 0.0)  # (N, K) metres, per piece
+    leg_back = np.zeros(n * K)
+    np.add.at(leg_back, g, step_back.ravel())
+    per_piece = leg_back[g].reshape(n, K)  # each piece's leg's total backward travel
+    bad = per_piece > _BACK_TOL_M
     if bad.any():
-        i, k = np.argwhere(bad)[0]
+        i, k = np.argwhere(bad & (step_back > 0))[0]
         raise ValueError(
             f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
             f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
@@ -404,7 +420,7 @@ def _legs(traj: Trajectory) -> _Legs:
     corners = [traj.times_s[np.flatnonzero(turn[i, 1:]) + 1] for i in range(n)]
     ptr = np.zeros(n + 1, np.int64)
     ptr[1:] = np.cumsum([len(x) for x in corners])
-    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius)
+    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius + per_piece.max(axis=1))
 
 
 def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -617,7 +633,7 @@ def envelope_separation(
     return EnvelopeCheck(
         safe,
         float(position_error_m),
-        width,
+        width if envelope.stated_s is None else float(envelope.stated_s),
         worst - err2 if math.isfinite(worst) else worst,
         attained_m - err2 if math.isfinite(attained_m) else attained_m,
         (pair[0] + 1, pair[1] + 1),
