@@ -34,8 +34,9 @@ placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
 **altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations)
 it falls back to layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
-``offsets`` (shifts in any of 26 directions, same exact test), then ``stagger``, then layers and delays
-together, then :mod:`.sequential`. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
+``offsets`` (shifts in any of 26 directions, same exact test), then ``stagger``, then the stage flown
+through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together, then
+:mod:`.sequential`. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
 """
 
 from __future__ import annotations
@@ -568,9 +569,10 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     """The default: altitude layers; in a stage where no layering exists (3D formations whose vertical order
     must invert: i starts below j but ends above it), layers flown in waves (:mod:`.waves`: only the conflicting
     clusters ordered in time), then offsets (for fleets of at most ``MAX_ORDERINGS_N`` both, the shorter stage
-    wins), time offsets, then both together (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at
-    a time (:mod:`.sequential`, which always succeeds on formations spaced at least d_safe apart, up to its
-    bound)."""
+    wins), time offsets, then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers
+    and delays together (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time
+    (:mod:`.sequential`, which always succeeds on formations spaced at least d_safe apart, up to its bound)."""
+    from .relay import relay
     from .sequential import sequential
     from .waves import waves
 
@@ -582,6 +584,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
         ("waves", waves),
         ("offsets", offsets),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
+        ("relay", relay),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
@@ -619,13 +622,19 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None)
             found.append(fn(starts, goals, limits))
         except UnsafePlanError:
             continue
-    if not found:  # as for altitude: layers in waves, and last one UAV at a time
+    if not found:  # as for altitude: layers in waves, a relay grid, and last one UAV at a time
+        from .relay import relay
         from .sequential import sequential
         from .waves import waves
 
-        try:
-            m = waves(starts, goals, limits)
-        except UnsafePlanError:
+        m = None
+        for fn in (waves, relay):
+            try:
+                m = fn(starts, goals, limits)
+                break
+            except UnsafePlanError:
+                continue
+        if m is None:
             m = sequential(starts, goals, limits)
         return replace(
             m,

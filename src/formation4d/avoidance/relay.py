@@ -1,0 +1,108 @@
+"""An air-to-air stage flown as two: every UAV to a flat relay grid, then from the grid to its slot.
+
+Between two 3D formations (a cloud to an upright text, a cube to a sphere) many UAVs stand in vertical columns
+at both ends, and a column whose vertical order must invert has no layering; where the inverting clusters are
+large, ordering them in waves (:mod:`.waves`) fails too. The ground stages of the same show do layer: a flat
+grid spaced at least d_safe apart is the easy end of a stage (every column of the 3D formation is left or
+entered from one side, lowest first). So this method flies the stage through a flat grid at one height:
+
+1. *to the grid*: starts -> relay spots, one :func:`.layers.layers` stage (or :mod:`.waves` where layers fail);
+2. *from the grid*: relay spots -> slots, the same.
+
+The grid is square, ``RELAY_SPACING`` x d_safe apart, centred horizontally over the two formations, one
+layer height ``dh`` below the lower of the two formations' lowest points (or, where that is below
+``Limits.min_altitude_m``, ``dh`` above the higher one's highest point). Each UAV takes the spot nearest the
+horizontal midpoint of its move (a squared-distance assignment in the plane, so the relay moves do not cross
+needlessly). The stage is the two sub-stages one after the other; each sub-stage's motion and its phase
+breaks are kept unchanged, and the whole is verified like every other plan (the exact check of the planner),
+so the method is exact in 4D by the sub-stages' own exactness. It fails (:class:`UnsafePlanError`) only if a
+sub-stage has neither a layering nor a wave ordering.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import UnsafePlanError
+from ..settings import Limits
+from .base import StageMotion
+
+__all__ = ["relay", "relay_spots", "RELAY_SPACING"]
+
+RELAY_SPACING = 1.5
+"""The relay grid's spacing, in d_safe (>= 1: the grid is itself a safe formation; wider layers more easily)."""
+
+
+def relay_spots(starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bool = True) -> np.ndarray:
+    """(N, 3) each UAV's relay spot (module docstring): a flat square grid ``RELAY_SPACING`` d_safe apart,
+    ``dh`` below both formations (``below``) or above both, each UAV on the spot nearest its move's
+    horizontal midpoint."""
+    from ..assignment import assign
+
+    n = len(starts)
+    both = np.concatenate([starts, goals])
+    dh = limits.layer_height_m
+    z = float(both[:, 2].min()) - dh if below else float(both[:, 2].max()) + dh
+    s = RELAY_SPACING * limits.safe_distance_m
+    cols = int(math.ceil(math.sqrt(n)))
+    k = np.arange(n)
+    grid = np.stack([(k % cols) * s, (k // cols) * s, np.full(n, z)], axis=1)
+    grid[:, :2] += both[:, :2].mean(axis=0) - grid[:, :2].mean(axis=0)
+    mid = 0.5 * (starts + goals)
+    mid[:, 2] = z
+    perm = np.asarray(assign(mid, grid, "squared").slot_of_uav)
+    return grid[perm]
+
+
+def _leg(starts, goals, limits):
+    from .layers import layers
+    from .waves import waves
+
+    try:
+        return layers(starts, goals, limits)
+    except UnsafePlanError as exc:
+        first = str(exc)
+    try:
+        return waves(starts, goals, limits)
+    except UnsafePlanError as exc:
+        raise UnsafePlanError(f"{first}; {exc}") from None
+
+
+def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+    """One stage through a flat relay grid (module docstring)."""
+    n = len(starts)
+    if n == 0:
+        return StageMotion(np.zeros(1), goals[:, None, :].copy(), np.zeros(0, np.int64), np.zeros(0), "relay")
+    both = np.concatenate([starts, goals])
+    sides = [True] if float(both[:, 2].min()) - limits.layer_height_m >= limits.min_altitude_m else []
+    why = []
+    for below in sides + [False]:
+        mid = relay_spots(starts, goals, limits, below)
+        try:
+            a = _leg(starts, mid, limits)
+            b = _leg(mid, goals, limits)
+        except UnsafePlanError as exc:
+            why.append(f"{'below' if below else 'above'}: {exc}")
+            continue
+        return _join(a, b, below)
+    raise UnsafePlanError("relay grid: " + "; ".join(why))
+
+
+def _join(a: StageMotion, b: StageMotion, below: bool) -> StageMotion:
+    """Sub-stage ``a`` then ``b`` on one clock (b's first instant is a's last: every UAV at its relay spot)."""
+    times = np.concatenate([a.times_s, a.duration_s + b.times_s[1:]])
+    pos = np.concatenate([a.positions_m, b.positions_m[:, 1:]], axis=1)
+    ka = len(a.times_s) - 1
+    pa = range(len(a.times_s)) if a.phase_breaks is None else a.phase_breaks
+    pb = range(len(b.times_s)) if b.phase_breaks is None else b.phase_breaks
+    breaks = tuple(sorted(set(pa) | {ka + q for q in pb} | {0, ka, len(times) - 1}))
+    rising = np.where(np.abs(a.rising) >= np.abs(b.rising), a.rising, b.rising).astype(np.int64)
+    note = (
+        f"relay grid {'below' if below else 'above'} both formations: to the grid {a.duration_s:.2f} s "
+        f"({a.strategy}), from it {b.duration_s:.2f} s ({b.strategy})"
+    )
+    return StageMotion(
+        times, pos, rising, np.zeros(len(rising)), "relay", (note,) + a.notes + b.notes, breaks
+    )
