@@ -31,8 +31,9 @@ from .base import StageMotion
 
 __all__ = ["relay", "relay_spots", "RELAY_SPACING"]
 
-RELAY_SPACING = 1.5
-"""The relay grid's spacing, in d_safe (>= 1: the grid is itself a safe formation; wider layers more easily)."""
+RELAY_SPACING = 2.0
+"""The relay grid's spacing, in d_safe (>= 1: the grid is itself a safe formation; a wider grid needs fewer
+layers: on a 1500-UAV cloud -> text stage 1.5 d_safe gave 9 + 5 layers, 58.5 s; 2 d_safe 8 + 4, 55.8 s)."""
 
 
 def relay_spots(starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bool = True) -> np.ndarray:
@@ -103,6 +104,4 @@ def _join(a: StageMotion, b: StageMotion, below: bool) -> StageMotion:
         f"relay grid {'below' if below else 'above'} both formations: to the grid {a.duration_s:.2f} s "
         f"({a.strategy}), from it {b.duration_s:.2f} s ({b.strategy})"
     )
-    return StageMotion(
-        times, pos, rising, np.zeros(len(rising)), "relay", (note,) + a.notes + b.notes, breaks
-    )
+    return StageMotion(times, pos, rising, np.zeros(len(rising)), "relay", (note,) + a.notes + b.notes, breaks)
