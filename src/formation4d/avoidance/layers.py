@@ -584,7 +584,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
         ("waves", waves),
         ("offsets", offsets),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
-        ("relay", relay),
+        ("relay", lambda s, g, lim: relay(s, g, lim, (layers, waves))),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
@@ -628,7 +628,7 @@ def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None)
         from .waves import waves
 
         m = None
-        for fn in (waves, relay):
+        for fn in (waves, lambda s, g, lim: relay(s, g, lim, (layers, waves))):
             try:
                 m = fn(starts, goals, limits)
                 break

@@ -57,22 +57,20 @@ def relay_spots(starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bo
     return grid[perm]
 
 
-def _leg(starts, goals, limits):
-    from .layers import layers
-    from .waves import waves
-
-    try:
-        return layers(starts, goals, limits)
-    except UnsafePlanError as exc:
-        first = str(exc)
-    try:
-        return waves(starts, goals, limits)
-    except UnsafePlanError as exc:
-        raise UnsafePlanError(f"{first}; {exc}") from None
+def _leg(starts, goals, limits, legs):
+    why = []
+    for fn in legs:
+        try:
+            return fn(starts, goals, limits)
+        except UnsafePlanError as exc:
+            why.append(str(exc))
+    raise UnsafePlanError("; ".join(why))
 
 
-def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """One stage through a flat relay grid (module docstring)."""
+def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageMotion:
+    """One stage through a flat relay grid (module docstring). ``legs``: the methods tried in turn for each
+    sub-stage (:func:`.layers.altitude` passes ``(layers, waves)``; this module does not import them, which
+    keeps the imports one way)."""
     n = len(starts)
     if n == 0:
         return StageMotion(np.zeros(1), goals[:, None, :].copy(), np.zeros(0, np.int64), np.zeros(0), "relay")
@@ -82,8 +80,8 @@ def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     for below in sides + [False]:
         mid = relay_spots(starts, goals, limits, below)
         try:
-            a = _leg(starts, mid, limits)
-            b = _leg(mid, goals, limits)
+            a = _leg(starts, mid, limits, legs)
+            b = _leg(mid, goals, limits, legs)
         except UnsafePlanError as exc:
             why.append(f"{'below' if below else 'above'}: {exc}")
             continue
