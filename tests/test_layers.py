@@ -244,3 +244,54 @@ def test_auto_chooses_on_what_is_flown():
     assert (
         ideal.stages[0].motion.notes[-1].startswith("auto: chose") and "flown" not in ideal.stages[0].motion.notes[-1]
     )
+
+
+def _crossing_fleet(rng, n=160):
+    """A grid flown to a raised, shuffled grid of two heights: many crossings, some of them conflicts."""
+    side = int(math.ceil(math.sqrt(n)))
+    grid = np.array([(x * 2.5, y * 2.5, 0.0) for x in range(side) for y in range(side)])[:n]
+    goals = grid[rng.permutation(n)] + rng.uniform(-1, 1, 3) * [3, 3, 0] + [0, 0, 13]
+    goals[::2] += [0.4, 0.3, 2.1]  # every other slot higher and aside: lifting one UAV can meet another
+    return grid + [0, 0, 10], goals
+
+
+def test_horizontal_rows_asked_one_by_one_hold_every_close_pair(rng):
+    """The rows the placement asks for one UAV at a time (a box test, then the closest approach) against dense
+    sampling: every pair whose sampled horizontal distance dips below the radius is in its UAV's row, and
+    none in a row stays farther than the radius (plus the sampling's error) throughout."""
+    from formation4d.avoidance.layers import _Rows
+
+    s, g = _crossing_fleet(rng, 90)
+    rows = _Rows(s, g, 2.0)
+    u = np.linspace(0, 1, 2001)[:, None, None]
+    p = (s[None, :, :2] + u * (g - s)[None, :, :2]).transpose(1, 0, 2)  # (N, T, 2)
+    dense = np.array([np.linalg.norm(p - p[i], axis=2).min(axis=1) for i in range(len(s))])
+    step = np.linalg.norm((g - s)[:, :2], axis=1).max() / 2000  # two UAVs' sampling error at most
+    for i in rng.permutation(len(s))[:40]:
+        row = set(rows.row(int(i)).tolist())
+        want = set(np.flatnonzero(dense[i] < 2.0 - 1e-9).tolist()) - {int(i)}  # ties at the radius: round-off
+        assert want <= row
+        assert all(dense[i, j] < 2.0 + 2 * step for j in row)
+    assert len(rows.asked) == 40 and rows.pairs is None  # asked one by one, no broad phase run
+
+
+def test_placement_shortcut_and_lazy_rows_change_no_layer(rng):
+    """The placement with rows asked as needed and layer 0 taken without a test where nothing placed can
+    conflict gives the same layers as the full horizontal broad phase with every UAV tested, in every order."""
+    from formation4d.avoidance.layers import _greedy_layers, _Rows, _straight_conflict_mask
+    from formation4d.geometry import moving_pairs_within
+
+    lifted = 0
+    for _ in range(4):
+        s, g = _crossing_fleet(rng)
+        close, _ = moving_pairs_within(s, g, 2.0)
+        conflicts = close[_straight_conflict_mask(s, g, close, 2.0)]
+        full = _Rows(s, g, 2.0 + 1e-6, pairs=moving_pairs_within(s[:, :2], g[:, :2], 2.0 + 1e-6)[0])
+        for order in (rng.permutation(len(s)), np.arange(len(s))[::-1]):
+            lazy = _Rows(s, g, 2.0 + 1e-6, conflicts=conflicts)
+            want = _greedy_layers(order, s, g, full, 2.0, 2.0)
+            got = _greedy_layers(order, s, g, lazy, 2.0, 2.0)
+            assert (want is None and got is None) or np.array_equal(want, got)
+            lifted += 0 if want is None else int((want != 0).sum())
+            assert len(lazy.asked) < len(s)  # most UAVs placed without their row
+    assert lifted > 0

@@ -83,17 +83,24 @@ def layer_clearance(A, B, dl, dh):
     return offset_clearance(A, B, lift)
 
 
+def _straight_conflict_mask(starts, goals, pairs, safe, band=None):
+    """(P,) bool: which candidate pairs conflict when nobody is lifted or shifted."""
+    if not len(pairs):
+        return np.zeros(0, dtype=bool)
+    i, j = pairs[:, 0], pairs[:, 1]
+    return (
+        _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j)
+        < safe - _TOL
+    )
+
+
 def _straight_conflicts(starts, goals, pairs, safe, band=None):
     """(N,) how many candidate pairs of each UAV conflict when nobody is lifted or shifted."""
     same = np.zeros(len(starts), dtype=np.int64)
     if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        c0 = (
-            _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j)
-            < safe - _TOL
-        )
-        np.add.at(same, i[c0], 1)
-        np.add.at(same, j[c0], 1)
+        c0 = _straight_conflict_mask(starts, goals, pairs, safe, band)
+        np.add.at(same, pairs[c0, 0], 1)
+        np.add.at(same, pairs[c0, 1], 1)
     return same
 
 
@@ -113,11 +120,60 @@ def _windowed(band, starts, goals):
     return None if band is None else _Windowed(band, starts, goals)
 
 
-def _greedy_layers(order, starts, goals, csr, safe, dh, floor_m=None, band=None):
+class _Rows:
+    """Every UAV's horizontal neighbours: the UAVs whose horizontal synchronized closest approach comes within
+    ``radius_m`` (the only pairs some layering can bring into conflict, lifting changes z only). A UAV's row is
+    computed when the placement first asks for it (a box test over the fleet, then the exact closest approach);
+    once many are asked, all at once by the broad phase (:func:`~formation4d.geometry.moving_pairs_within`).
+    ``conflicts``: the rows of the pairs in conflict at one layer (straight lines, exact), or None (a band:
+    then every row is read)."""
+
+    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None):
+        self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
+        self.n, self.radius_m = len(starts), float(radius_m)
+        self.lo, self.hi = np.minimum(self.a, self.b), np.maximum(self.a, self.b)
+        self.conflicts = None if conflicts is None else _csr(self.n, conflicts)
+        self.asked: dict[int, np.ndarray] = {}
+        self.pairs = pairs
+        self.csr = None if pairs is None else _csr(self.n, pairs)
+
+    def row(self, i: int) -> np.ndarray:
+        if self.csr is None and len(self.asked) >= self.n // 8 + 64:
+            self.all_pairs()
+        if self.csr is not None:
+            ptr, nbr = self.csr
+            return nbr[ptr[i] : ptr[i + 1]]
+        got = self.asked.get(i)
+        if got is None:
+            r, lo, hi = self.radius_m, self.lo, self.hi
+            near = (lo[:, 0] <= hi[i, 0] + r) & (lo[i, 0] <= hi[:, 0] + r)
+            near &= (lo[:, 1] <= hi[i, 1] + r) & (lo[i, 1] <= hi[:, 1] + r)
+            near[i] = False
+            j = np.flatnonzero(near)
+            first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
+            pad = np.zeros((len(j), 2))
+            dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
+            got = self.asked[i] = j[dist < r]
+        return got
+
+    def all_pairs(self) -> np.ndarray:
+        if self.pairs is None:
+            self.pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
+            self.csr = _csr(self.n, self.pairs)
+        return self.pairs
+
+    def described(self) -> str:
+        if self.pairs is not None:
+            return f"{len(self.pairs)} candidate pair(s) from the horizontal broad phase"
+        return f"horizontal neighbours of the {len(self.asked)} UAV(s) not clear on their straight line"
+
+
+def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, band=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
-    (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``csr``:
-    the neighbours of every UAV as ``(ptr, nbr)`` (compressed rows)."""
-    ptr, nbr = csr
+    (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``rows``:
+    the neighbours of every UAV (:class:`_Rows`). Without a band, a UAV none of whose placed neighbours is off
+    its line and none of whose straight conflicts is placed takes layer 0 without a test: that is what the test
+    finds (at layer difference 0 the layer test is the straight one)."""
     wb = _windowed(band, starts, goals)
     n = len(starts)
     L = np.full(n, _UNSET, dtype=np.int64)
@@ -127,9 +183,16 @@ def _greedy_layers(order, starts, goals, csr, safe, dh, floor_m=None, band=None)
         cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
     low = np.minimum(starts[:, 2], goals[:, 2])
     cands_arr = np.array(cands, dtype=np.int64)
+    fast = wb is None and rows.conflicts is not None
+    off_line = np.zeros(n, dtype=np.int64)  # placed neighbours at a layer other than 0
+    cptr, cnbr = rows.conflicts if fast else (None, None)
     for i in order:
-        nb = nbr[ptr[i] : ptr[i + 1]]
-        nb = nb[L[nb] != _UNSET]
+        if fast and off_line[i] == 0 and (floor_m is None or low[i] >= floor_m - _TOL):
+            if not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
+                L[i] = 0
+                continue
+        row = rows.row(i)
+        nb = row[L[row] != _UNSET]
         if len(nb) == 0:
             L[i] = 0
             continue
@@ -147,15 +210,17 @@ def _greedy_layers(order, starts, goals, csr, safe, dh, floor_m=None, band=None)
             if found is None:
                 return None
             L[i] = found
-            continue
-        for cand in cands:
-            if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
-                continue
-            if _clear(A, B, cand, L[nb], dh, wb, i, nb).min() >= safe - _TOL:
-                L[i] = cand
-                break
         else:
-            return None
+            for cand in cands:
+                if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
+                    continue
+                if _clear(A, B, cand, L[nb], dh, wb, i, nb).min() >= safe - _TOL:
+                    L[i] = cand
+                    break
+            else:
+                return None
+        if L[i] != 0:
+            off_line[row] += 1
     return L
 
 
@@ -211,20 +276,22 @@ def _layers(starts, goals, limits, band):
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
     close, _ = moving_pairs_within(starts, goals, safe) if band is None else segment_pairs_within(starts, goals, safe)
-    if not _straight_conflicts(starts, goals, close, safe, band).any():
+    conflicting = _straight_conflict_mask(starts, goals, close, safe, band)
+    if not conflicting.any():
         note = (
             f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
             "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
         )
         return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
-    # some pair conflicts: every 3D conflict is among the horizontal candidates, so ``same`` is not all zero
-    pairs, _ = (
-        moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
-        if band is None
-        else segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
-    )
-    ptr, nbr = _csr(n, pairs)
-    same = _straight_conflicts(starts, goals, pairs, safe, band)
+    # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
+    # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
+    if band is None:
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting])
+        same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
+    else:
+        pairs, _ = segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
+        rows = _Rows(starts, goals, safe + _TOL, pairs=pairs)
+        same = _straight_conflicts(starts, goals, pairs, safe, band)
     move = np.linalg.norm(goals - starts, axis=1)
     orders = [
         ("most conflicts first", np.lexsort((-move, -same))),
@@ -235,7 +302,7 @@ def _layers(starts, goals, limits, band):
     ]
     best = None
     for name, order in orders:
-        L = _greedy_layers(order, starts, goals, (ptr, nbr), safe, dh, band=band)
+        L = _greedy_layers(order, starts, goals, rows, safe, dh, band=band)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
@@ -243,11 +310,11 @@ def _layers(starts, goals, limits, band):
             break
     if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
         Lp = paper_rising_numbers(starts, goals, safe)
-        if _valid_layers(Lp, starts, goals, pairs, safe, dh, band):
+        if _valid_layers(Lp, starts, goals, rows.all_pairs(), safe, dh, band):
             cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
             best = cand if cand[:2] < best[:2] else best
     for name, order in (orders[0], orders[2]) if best is None else ():  # 3D: also below the straight line
-        L = _greedy_layers(order, starts, goals, (ptr, nbr), safe, dh, floor_m=limits.min_altitude_m, band=band)
+        L = _greedy_layers(order, starts, goals, rows, safe, dh, floor_m=limits.min_altitude_m, band=band)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), name + ", layers below allowed", L)
             break
@@ -255,7 +322,7 @@ def _layers(starts, goals, limits, band):
         raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
     top, lifted, name, L = best
     note = (
-        f"layers: {len(pairs)} candidate pair(s) from the horizontal broad phase, "
+        f"layers: {rows.described()}, "
         + ("" if band is None else "every pair kept clear for the clocks' spread, ")
         + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})"
     )
