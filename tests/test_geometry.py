@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from formation4d.geometry import closest_approach, point_segment_distance, segment_distance, segment_pairs_within
+from formation4d.geometry import (
+    closest_approach,
+    moving_pairs_within,
+    point_segment_distance,
+    segment_distance,
+    segment_pairs_within,
+)
+from formation4d.verify import synchronous_closest
 
 
 def _dense_segment_distance(m1, n1, c1, d1, k=401):
@@ -100,3 +107,52 @@ def test_segment_pairs_within_matches_all_pairs(rng):
     want = {(int(x), int(y)) for x, y, d in zip(i, j, full) if d < 4.0}
     assert {tuple(map(int, p)) for p in pairs} == want
     assert len(want) > 10
+
+
+def _mixed_fleet(rng, n, dims, long_m):
+    """A crowd of short movers (a few metres) around a few long ones (``long_m``) that cross it: the long moves
+    set the sub-intervals, the short ones most of the close pairs."""
+    a = rng.uniform(0, 60, size=(n, dims))
+    b = a + rng.normal(0, 3, size=(n, dims))
+    far = rng.choice(n, size=max(2, n // 50), replace=False)
+    direction = rng.normal(size=(len(far), dims))
+    b[far] = a[far] + long_m * direction / np.linalg.norm(direction, axis=1)[:, None]
+    a[far[: len(far) // 2]] -= 0.5 * (b - a)[far[: len(far) // 2]]  # some start outside, crossing it all
+    return a, b
+
+
+def _all_pairs_closest(a, b):
+    i, j = np.triu_indices(len(a), 1)
+    d, _ = closest_approach(a[i], b[i], a[j], b[j])
+    return i, j, d
+
+
+@pytest.mark.parametrize("n, dims, long_m", [(300, 3, 150.0), (300, 2, 150.0), (1200, 3, 700.0)])
+def test_moving_pairs_within_matches_all_pairs(rng, n, dims, long_m):
+    """Every pair whose synchronized closest approach is below the radius, against all pairs (the last case
+    on threads, many sub-intervals); each distance the exact one."""
+    a, b = _mixed_fleet(rng, n, dims, long_m)
+    pairs, dist = moving_pairs_within(a, b, 2.0)
+    i, j, full = _all_pairs_closest(a, b)
+    want = full < 2.0
+    order = np.argsort(pairs[:, 0] * n + pairs[:, 1])
+    assert np.array_equal(pairs[order], np.column_stack([i[want], j[want]]))  # triu order: sorted keys
+    assert want.sum() > 20 and np.allclose(dist[order], full[want], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("upper_m", [np.inf, 3.0])
+def test_synchronous_closest_holds_every_pair_within_reach(rng, upper_m):
+    """The verifier's broad phase: every pair coming within max(safe, U) (U = ``upper_m`` or a closer pair at
+    either end) is returned with its exact closest approach, against all pairs."""
+    a, b = _mixed_fleet(rng, 400, 3, 200.0)
+    pairs, dist, frac = synchronous_closest(a, b, 1.5, upper_m)
+    i, j, full = _all_pairs_closest(a, b)
+    ends = min(np.linalg.norm(p[i] - p[j], axis=1).min() for p in (a, b))
+    reach = max(min(upper_m, ends), 1.5)
+    need = full < reach
+    key = pairs[:, 0] * len(a) + pairs[:, 1]
+    at = np.searchsorted(np.sort(key), i[need] * len(a) + j[need])
+    srt = np.argsort(key)
+    assert need.sum() > 5 and np.array_equal(key[srt][at], i[need] * len(a) + j[need])
+    assert np.allclose(dist[srt][at], full[need], rtol=0, atol=1e-9)
+    assert np.all((frac >= 0) & (frac <= 1))
