@@ -156,3 +156,22 @@ def test_synchronous_closest_holds_every_pair_within_reach(rng, upper_m):
     assert need.sum() > 5 and np.array_equal(key[srt][at], i[need] * len(a) + j[need])
     assert np.allclose(dist[srt][at], full[need], rtol=0, atol=1e-9)
     assert np.all((frac >= 0) & (frac <= 1))
+
+
+def test_moving_pairs_within_reuses_candidates_only_for_the_same_relative_motions(rng):
+    """A stage re-planned from shifted starts (the take-off legs) reuses the kept candidates and answers
+    exactly what a fresh broad phase does; shifting one UAV alone is not the same relative motion: no reuse."""
+    from formation4d import geometry
+
+    a, b = _mixed_fleet(rng, 300, 3, 150.0)
+    moving_pairs_within(a, b, 2.0)
+    kept = geometry._RECENT[-1][3]
+    up = a + [0.0, 0.0, 2.5]
+    assert geometry._reusable(up, b - [1.0, 0.0, 0.0], 2.0) is kept
+    pairs, dist = moving_pairs_within(up, b, 2.0)
+    i, j, full = _all_pairs_closest(up, b)
+    assert np.array_equal(pairs, np.column_stack([i, j])[full < 2.0]) and np.allclose(dist, full[full < 2.0])
+    one = up.copy()
+    one[7] += [0.0, 0.0, 1.0]
+    assert geometry._reusable(one, b, 2.0) is None
+    assert geometry._reusable(up, b, 2.5) is None  # another radius

@@ -276,6 +276,27 @@ def within_on(rel0, rel_step, window, radius: float) -> np.ndarray:
     return np.einsum("ij,ij->i", gap, gap) < radius * radius
 
 
+_RECENT: list = []
+"""The last broad phases of :func:`moving_pairs_within`: (starts, goals, radius, candidate pairs), newest last."""
+REUSE_SLACK_M = 1e-6
+"""The broad phase keeps the pairs within ``radius`` + this, so a call whose relative motions differ from a kept
+one's by at most a quarter of it (one shift of every start, one of every goal) can reuse its candidates."""
+
+
+def _reusable(a, b, radius):
+    """The candidate pairs of a kept broad phase whose relative motions are those of ``a -> b`` to within a
+    quarter of ``REUSE_SLACK_M`` (every start shifted by one vector, every goal by one: the take-off and landing
+    legs re-plan a stage so), or None."""
+    tol = REUSE_SLACK_M / 4
+    for ka, kb, kr, pairs in reversed(_RECENT):
+        if kr != radius or ka.shape != a.shape:
+            continue
+        da, db = a - ka, b - kb
+        if np.abs(da - da[0]).max() <= tol and np.abs(db - db[0]).max() <= tol:
+            return pairs
+    return None
+
+
 def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     """Pairs (i < j) of points moving linearly and synchronously a[i] -> b[i] that come closer than ``radius``.
 
@@ -283,7 +304,10 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     sub-intervals in which no point moves more than ``2 radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
     long moves each sub-interval is longer and the search radius grows with it); a cKDTree over each
     sub-interval's midpoints (on threads for large fleets) yields the pairs within ``radius`` + the two points'
-    half-moves; :func:`closest_approach` decides exactly.
+    half-moves; :func:`closest_approach` decides exactly. The candidates (the pairs within ``radius`` +
+    ``REUSE_SLACK_M`` in some sub-interval) of the last two calls are kept: a call whose every start is shifted
+    by one vector and every goal by one (the same relative motions, to round-off) starts from them, and decides
+    exactly just the same, so its answer is the one computed from scratch.
     Returns ``(pairs (M, 2), distances (M,))``, each pair's closest approach over the whole motion.
     """
     a = np.asarray(a, dtype=float)
@@ -291,18 +315,36 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     n = len(a)
     if n < 2:
         return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    radius = float(radius)
+    pairs = _reusable(a, b, radius)
+    if pairs is None:
+        pairs = _moving_candidates(a, b, radius, radius + REUSE_SLACK_M)
+        _RECENT.append((a.copy(), b.copy(), radius, pairs))
+        del _RECENT[:-2]
+    if len(pairs) == 0:
+        return pairs, np.empty(0)
+    pad = np.zeros((len(pairs), a.shape[1]))
+    dist, _ = closest_approach(a[pairs[:, 0]] - a[pairs[:, 1]], b[pairs[:, 0]] - b[pairs[:, 1]], pad, pad)
+    close = dist < radius
+    return pairs[close], dist[close]
+
+
+def _moving_candidates(a, b, radius, keep_m):
+    """(M, 2) the pairs (i < j) that come within ``keep_m`` (>= ``radius``, which sets the sub-intervals) in some
+    sub-interval (:func:`moving_pairs_within`): every pair that comes within ``keep_m``, and few others."""
+    n = len(a)
     move = np.linalg.norm(b - a, axis=1)
     m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / (2 * radius)))))
     half = move / (2 * m)
-    search = radius + 2 * float(half.max())
+    search = keep_m + 2 * float(half.max())
 
     d = b - a
 
-    def keys(q):  # pairs of sub-interval q that come within ``radius`` there, as keys i * n + j
+    def keys(q):  # pairs of sub-interval q that come within ``keep_m`` there, as keys i * n + j
         mid = a + ((q + 0.5) / m) * d
         pp = candidate_pairs(mid, search)
         i, j = pp[:, 0], pp[:, 1]
-        keep = within_on(a[i] - a[j], d[i] - d[j], (q / m, (q + 1) / m), radius)
+        keep = within_on(a[i] - a[j], d[i] - d[j], (q / m, (q + 1) / m), keep_m)
         return i[keep] * n + j[keep]
 
     workers = max(1, min(m, os.cpu_count() or 1, 4)) if n * m >= 200_000 else 1
@@ -312,10 +354,4 @@ def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     else:
         found = [keys(q) for q in range(m)]
     key = np.unique(np.concatenate(found))
-    pairs = np.column_stack([key // n, key % n])
-    if len(pairs) == 0:
-        return pairs, np.empty(0)
-    pad = np.zeros((len(pairs), a.shape[1]))
-    dist, _ = closest_approach(a[pairs[:, 0]] - a[pairs[:, 1]], b[pairs[:, 0]] - b[pairs[:, 1]], pad, pad)
-    close = dist < radius
-    return pairs[close], dist[close]
+    return np.column_stack([key // n, key % n])

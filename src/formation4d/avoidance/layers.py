@@ -185,10 +185,14 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
     cands_arr = np.array(cands, dtype=np.int64)
     fast = wb is None and rows.conflicts is not None
     off_line = np.zeros(n, dtype=np.int64)  # placed neighbours at a layer other than 0
-    cptr, cnbr = rows.conflicts if fast else (None, None)
-    for i in order:
-        if fast and off_line[i] == 0 and (floor_m is None or low[i] >= floor_m - _TOL):
-            if not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
+    cptr, cnbr = rows.conflicts if fast else (np.zeros(n + 1, dtype=np.int64), None)
+    shortcut = (np.diff(cptr) > 0).astype(np.int64) if fast else np.full(n, 2)  # 0: no conflict, 1: some
+    if fast and floor_m is not None:
+        shortcut[low < floor_m - _TOL] = 2  # layer 0 not allowed: tested
+    shortcut = shortcut.tolist()
+    for i in order.tolist():
+        if shortcut[i] < 2 and off_line[i] == 0:
+            if shortcut[i] == 0 or not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
                 L[i] = 0
                 continue
         row = rows.row(i)
