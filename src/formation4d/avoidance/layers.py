@@ -12,7 +12,9 @@ start_j, B = slot_i - slot_j and H = dL dh z^, it is the polyline A -> A + H -> 
 synchronized transit and the descent; the parts where both climb or descend together keep A or B fixed). So
 the pair is clear iff the distance from the origin to that polyline is >= d_safe: an exact test in closed form.
 It can fail only if the *horizontal* relative motion comes within d_safe (lifting changes z only), which gives
-a layer-independent broad phase (:func:`formation4d.geometry.moving_pairs_within` on x, y).
+a layer-independent broad phase (:func:`formation4d.geometry.moving_pairs_within` on x, y). It is read only
+where needed (:class:`_Rows`): a UAV none of whose placed neighbours is off its line and none of whose
+straight-line conflicts (the 3D broad phase) is placed takes layer 0 without a test, which is what the test finds.
 
 Placement (documented heuristic): UAVs in order of most same-layer conflicts first, then longest move first;
 each takes the lowest layer L >= 0 at which its whole move -- climb, hover, transit, descent, hover -- is clear
