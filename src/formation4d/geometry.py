@@ -11,6 +11,8 @@
   derivative of |r|^2; in closed form when the relative motion stays on one line.
 * :func:`candidate_pairs` / :func:`segment_pairs_within` -- a cKDTree broad phase so that only pairs that can be
   close are tested exactly.
+* :func:`moving_pairs_within` -- the same for points moving synchronously along straight lines (sub-intervals,
+  a cKDTree each); the candidates of its last two calls are kept for a call with the same relative motions.
 """
 
 from __future__ import annotations
