@@ -295,3 +295,15 @@ def test_placement_shortcut_and_lazy_rows_change_no_layer(rng):
             lifted += 0 if want is None else int((want != 0).sum())
             assert len(lazy.asked) < len(s)  # most UAVs placed without their row
     assert lifted > 0
+
+
+def test_hybrid_gives_up_before_its_broad_phase_when_the_bound_cannot_hold():
+    """Each UAV the layers + delays search places costs at least one pair test: with more UAVs than its bound
+    it gives up at once, with the message the search itself gives, and within the bound it still searches."""
+    from formation4d.avoidance.layers import hybrid
+
+    starts = np.array([[x * 3.0, 0.0, 10.0] for x in range(6)])
+    goals = starts[::-1] + [0.0, 0.5, 0.0]
+    with pytest.raises(f4d.UnsafePlanError, match=r"^layers \+ delays: gave up after 5 exact pair tests$"):
+        hybrid(starts, goals, LIM, 5)
+    assert hybrid(starts, goals, LIM, 100_000).strategy == "layers+stagger"

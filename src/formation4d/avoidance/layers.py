@@ -566,6 +566,8 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
     ``max_pair_tests`` bounds the search as in :func:`stagger`."""
     n = len(starts)
     tests = 0
+    if max_pair_tests is not None and n > max_pair_tests:  # every UAV placed costs a test: the search gives up
+        raise UnsafePlanError(f"layers + delays: gave up after {max_pair_tests} exact pair tests")
     safe, dh, vz = limits.safe_distance_m, limits.layer_height_m, limits.climb_speed_mps
     tau = safe / limits.speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
