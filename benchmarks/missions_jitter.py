@@ -44,7 +44,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import replay_model as rm  # noqa: E402
 from timing import add_set_arguments, chosen_sets, formation_set  # noqa: E402
 
-HELD_OUT = [(10, True, 9001), (10, False, 9002), (24, True, 9003), (24, False, 9004), (300, True, 9005)]
+HELD_OUT = [
+    (10, True, 9501),
+    (10, False, 9502),
+    (24, True, 9503),
+    (24, False, 9504),
+    (300, True, 9505),
+    (300, False, 9506),
+]
+START_TIME = "12:00:00"
 
 
 def _write(forms, folder: Path) -> list:
@@ -57,22 +65,62 @@ def _write(forms, folder: Path) -> list:
 
 
 def _cli(argv) -> tuple:
+    """``(exit code, last stderr line, CPU s)`` of ``formation4d`` run in-process."""
     err = io.StringIO()
+    u0 = time.process_time()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         code = cli_main(argv)
-    return code, err.getvalue().strip().splitlines()[-1:] or [""]
+    return code, (err.getvalue().strip().splitlines()[-1:] or [""])[0], time.process_time() - u0
 
 
-def _replay(out: Path, firmware: str, J: float, runs: int, seed: int):
-    """(min separation over runs, worst lateness) of the independent replay."""
+def _offsets(rng, n: int, J: float, gated: bool) -> np.ndarray:
+    """Every mission's start on the fleet clock: uniform in [0, J]; missions waiting for ``--start-time`` are
+    started before it (docs/missions.md, starting the fleet: a UAV at its first gate after the time of day waits
+    a day), so [-J - 1, -1], as ``formation4d simulate`` and tests/test_gates.py start them."""
+    o = rng.uniform(0.0, J, n)
+    return o - J - 1.0 if gated else o
+
+
+def _replay(out: Path, firmware: str, J: float, runs: int, seed: int, ends) -> dict:
+    """The independent replay over ``runs`` runs: the smallest separation (exact, with its pair, instant and
+    run), the worst |arrival - plan.json's end_time_s| over the formations, the gates missed."""
     ms = rm.load(out, "wpl", firmware)
+    shift = rm.planned_formation_arrivals(ms.meta)[1:] - ends  # missions.json's instants against plan.json's
     rng = np.random.default_rng(seed)
-    sep, late = math.inf, -math.inf
-    for _ in range(runs):
-        r = rm.run(ms, rng.uniform(0.0, J, ms.n))
-        sep = min(sep, r.min_separation_m)
-        late = max(late, float(np.max(np.abs(r.lateness_s))) if len(r.lateness_s) else 0.0)
-    return sep, late
+    got = {"sep": math.inf, "late": 0.0, "missed": 0, "at": "", "cpu": 0.0}
+    u0 = time.process_time()
+    for k in range(runs):
+        r = rm.run(ms, _offsets(rng, ms.n, J, ms.meta.get("start_time_utc_s") is not None))
+        if r.min_separation_m < got["sep"]:
+            got.update(sep=r.min_separation_m, at=f"run {k} UAVs {r.pair[0]}-{r.pair[1]} t={r.t_min_s:.2f}")
+        if len(r.lateness_s):
+            got["late"] = max(got["late"], float(np.max(np.abs(r.lateness_s + shift))))
+        got["missed"] += sum(f.missed_gates for f in r.flights)
+    got["cpu"] = time.process_time() - u0
+    return got
+
+
+def _jerk(out: Path, firmware: str, J: float, runs: int, seed: int, ends) -> dict:
+    """``formation4d simulate`` (the exporter's own S-curve model, not independent): the same figures."""
+    u0 = time.process_time()
+    sim = simulate(out, firmware, runs=runs, start_jitter_s=J, seed=seed)
+    meta = json.loads((out / "export" / firmware / "missions.json").read_text("utf-8"))
+    shift = rm.planned_formation_arrivals(meta)[1:] - ends
+    worst = min(sim.runs, key=lambda r: r.min_separation_m)
+    late = max((float(np.max(np.abs(np.asarray(r.lateness_s) + shift))) for r in sim.runs if r.lateness_s), default=0)
+    return {
+        "sep": worst.min_separation_m,
+        "late": late,
+        "missed": sim.missed_gates,
+        "at": f"run {worst.run} UAVs {worst.uav_a}-{worst.uav_b} t={worst.t_s:.2f}",
+        "cpu": time.process_time() - u0,
+    }
+
+
+HEAD = (
+    f"{'set':>17} {'fw':>4} {'exit':>4} {'T0 s':>7} {'TJ s':>7} {'ratio':>6} {'sep-d m':>8} {'late s':>6} "
+    f"{'miss':>4} {'jerk sep-d':>10} {'j late':>6} {'j miss':>6} {'cpu0 s':>6} {'cpuJ s':>6} {'cpuR s':>6}  worst pair"
+)
 
 
 def main():
@@ -81,55 +129,67 @@ def main():
     args = ap.parse_args()
     sets = chosen_sets(args, HELD_OUT, 9101)
     J = args.jitter
-    print(f"J = {J:g} s; replay: {args.runs} runs, offsets uniform in [0, J]; target TJ <= 1.3 T0 + 2 J S")
     print(
-        f"{'set':>20} {'fw':>9} {'exit':>4} {'T0 s':>7} {'TJ s':>7} {'ratio':>6} {'sep-d m':>8} {'late s':>6} "
-        f"{'jerk sep-d':>10} {'jerk late':>9} {'plan s':>6}  note"
+        f"J = {J:g} s; {args.runs} runs, offsets uniform in [0, J] (--start-time: in [-J-1, -1]); "
+        f"target: exit 0, sep-d >= 0, |late| <= 1 s, ratio (TJ - 2 J S) / T0 <= 1.3"
     )
-    worst = {"exit": 0, "ratio": 0.0, "sep": math.inf, "late": 0.0, "jsep": math.inf, "jlate": 0.0}
+    print(HEAD)
+    worst = {"exit": 0, "ratio": 0.0, "sep": math.inf, "late": 0.0, "jsep": math.inf, "jlate": 0.0, "miss": 0}
+    where = {}
     for n, planar, seed in sets:
         forms, d = formation_set(n, seed, planar)
         name = f"{n} {'planar' if planar else '3D'} #{seed}"
+        u0 = time.process_time()
         try:
             T0 = f4d.plan(forms, d).duration_s
         except f4d.FormationError:
             T0 = math.nan
+        cpu0 = time.process_time() - u0
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             files = _write(forms, tmp)
-            for fw, extra in (("px4", []), ("ardupilot", ["--start-time", "12:00:00"])):
+            for fw, extra in (("px4", []), ("ardupilot", ["--start-time", START_TIME])):
                 out = tmp / fw
                 argv = ["plan", *files, "--safe-distance", f"{d:g}", "--start-jitter-s", f"{J:g}"]
                 argv += ["--export", "plan,wpl", "--firmware", fw, "--out", str(out), *extra]
-                c0 = time.perf_counter()
-                code, last = _cli(argv)
-                el = time.perf_counter() - c0
-                worst["exit"] = max(worst["exit"], code)
+                code, last, cpu = _cli(argv)
+                label = f"{name:>17} {fw[:4]:>4} {code:4d} {T0:7.2f}"
+                if code > worst["exit"]:
+                    worst["exit"], where["exit"] = code, f"{name} {fw}"
                 if code != 0:
                     print(
-                        f"{name:>20} {fw:>9} {code:4d} {T0:7.2f} {'':>7} {'':>6} {'':>8} {'':>6} {'':>10} {'':>9} "
-                        f"{el:6.0f}  {last[0][:150]}"
+                        f"{label} {'':>7} {'':>6} {'':>8} {'':>6} {'':>4} {'':>10} {'':>6} {'':>6} {cpu0:6.1f} "
+                        f"{cpu:6.1f} {'':>6}  {last[:160]}"
                     )
                     continue
                 meta = json.loads((out / "plan.json").read_text("utf-8"))
-                TJ = float(meta["stages"][-1]["end_time_s"])
-                S = len(meta["stages"])
+                ends = np.array([float(st["end_time_s"]) for st in meta["stages"]])
+                TJ, S = float(meta["stages"][-1]["end_time_s"]), len(meta["stages"])
                 ratio = (TJ - 2 * J * S) / T0
-                sep, late = _replay(out, fw, J, args.runs, seed)
-                sim = simulate(out, fw, runs=args.runs, start_jitter_s=J, seed=seed)
-                jsep = min(r.min_separation_m for r in sim.runs)
-                jlate = max(max(abs(x) for x in r.lateness_s) if r.lateness_s else 0.0 for r in sim.runs)
-                for k, v in (("ratio", ratio), ("late", late), ("jlate", jlate)):
-                    worst[k] = max(worst[k], v)
-                worst["sep"], worst["jsep"] = min(worst["sep"], sep - d), min(worst["jsep"], jsep - d)
+                ind = _replay(out, fw, J, args.runs, seed, ends)
+                jer = _jerk(out, fw, J, args.runs, seed, ends)
+                for key, v, better in (
+                    ("ratio", ratio, max),
+                    ("sep", ind["sep"] - d, min),
+                    ("late", ind["late"], max),
+                    ("jsep", jer["sep"] - d, min),
+                    ("jlate", jer["late"], max),
+                    ("miss", ind["missed"] + jer["missed"], max),
+                ):
+                    if better(worst[key], v) != worst[key]:
+                        worst[key], where[key] = v, f"{name} {fw}"
                 print(
-                    f"{name:>20} {fw:>9} {code:4d} {T0:7.2f} {TJ:7.2f} {ratio:6.3f} {sep - d:+8.3f} {late:6.2f} "
-                    f"{jsep - d:+10.3f} {jlate:9.2f} {el:6.0f}  {meta['scenario'].get('profile')}"
+                    f"{label} {TJ:7.2f} {ratio:6.3f} {ind['sep'] - d:+8.3f} {ind['late']:6.2f} {ind['missed']:4d} "
+                    f"{jer['sep'] - d:+10.3f} {jer['late']:6.2f} {jer['missed']:6d} {cpu0:6.1f} {cpu:6.1f} "
+                    f"{ind['cpu'] + jer['cpu']:6.1f}  {ind['at']}; jerk {jer['at']}",
+                    flush=True,
                 )
+    w = {k: f" ({where[k]})" if k in where else "" for k in worst}
     print(
-        f"worst over the sets: exit {worst['exit']}, ratio {worst['ratio']:.3f} (<= 1.3), replay separation - d "
-        f"{worst['sep']:+.3f} m (>= 0), lateness {worst['late']:.2f} s (<= 1), with the jerk limit (simulate) "
-        f"{worst['jsep']:+.3f} m and {worst['jlate']:.2f} s"
+        f"worst over the sets: exit {worst['exit']}{w['exit']}; ratio {worst['ratio']:.3f} (<= 1.3){w['ratio']}; "
+        f"sep-d {worst['sep']:+.3f} m{w['sep']}, late {worst['late']:.2f} s{w['late']} (jerk-free, independent); "
+        f"sep-d {worst['jsep']:+.3f} m{w['jsep']}, late {worst['jlate']:.2f} s{w['jlate']} (jerk-limited, "
+        f"simulate); gates missed {worst['miss']}{w['miss']}"
     )
 
 

@@ -108,13 +108,15 @@ def add_set_arguments(ap) -> None:
 
 
 def chosen_sets(args, held_out, first_seed: int, kinds=(True, False)) -> list:
-    """``(n, planar, seed)`` per set: ``held_out`` unless ``--sizes`` is given, then each size planar and/or 3D
-    (``kinds``) with its ``--seeds`` entry (default ``first_seed``, ``first_seed + 1``, ...; 3D sets take the
-    seed + 17)."""
-    if not args.sizes:
+    """``(n, planar, seed)`` per set: ``held_out`` unless ``--sizes`` or ``--seeds`` is given, then each size
+    planar and/or 3D (``kinds``) with its ``--seeds`` entry (default ``first_seed``, ``first_seed + 1``, ...; 3D
+    sets take the seed + 17). ``--seeds`` without ``--sizes``: the held-out sets' sizes (each once, in order)."""
+    if not args.sizes and not args.seeds:
         return held_out
-    sizes = [int(x) for x in args.sizes.split(",")]
+    sizes = [int(x) for x in args.sizes.split(",")] if args.sizes else list(dict.fromkeys(n for n, _, _ in held_out))
     seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [first_seed + k for k in range(len(sizes))]
+    if len(seeds) != len(sizes):
+        raise SystemExit(f"--seeds: {len(seeds)} seeds for {len(sizes)} sizes ({', '.join(map(str, sizes))})")
     return [(n, pl, s + 17 * (not pl)) for n, s in zip(sizes, seeds) for pl in kinds]
 
 

@@ -393,6 +393,9 @@ class Flight:
     this much *earlier* in this jerk-free replay than the plan says."""
     early_holds: int = 0
     """PX4 waypoints whose hold ran out while the UAV was still braking (next leg waits for rest)."""
+    missed_gates: int = 0
+    """ArduPilot UTC gates reached after their time of day: each waits a whole period (a day when the hour is
+    given) before the UAV flies on, as ``AP_RTC::get_time_utc`` rolls a passed time over."""
 
     def positions(self, t) -> np.ndarray:
         """(T, 3) positions at fleet times ``t``."""
@@ -408,9 +411,39 @@ class Flight:
             out[m] = self.targets[k] + s[:, None] * self.units[k]
         return out
 
+    def pieces(self):
+        """``(starts, c0, c1, c2)``: the motion as pieces of quadratics, position ``c0 + c1 tau + c2 tau^2`` at
+        ``tau`` s after ``starts[k]`` until ``starts[k + 1]`` (the last one for ever; before ``starts[0]`` it is at
+        ``c0[0]``): per leg its trapezoid's acceleration, cruise and braking, then the rest at its end."""
+        starts, c0, c1, c2 = [-math.inf], [self.targets[0]], [np.zeros(3)], [np.zeros(3)]
+        z = np.zeros(3)
+        for k, (length, v, a, dur) in enumerate(self.legs):
+            if length <= 0:
+                continue
+            t0, p0, u = float(self.depart[k]), self.targets[k], self.units[k]
+            t1 = v / a
+            d1 = 0.5 * a * t1 * t1
+            for ts, q0, q1, q2 in (
+                (t0, p0, z, 0.5 * a * u),
+                (t0 + t1, p0 + d1 * u, v * u, z),
+                (t0 + dur - t1, p0 + (length - d1) * u, v * u, -0.5 * a * u),
+                (t0 + dur, self.targets[k + 1], z, z),
+            ):
+                if ts <= starts[-1]:  # a triangle's empty cruise
+                    starts[-1], c0[-1], c1[-1], c2[-1] = ts, q0, q1, q2
+                else:
+                    starts.append(ts), c0.append(q0), c1.append(q1), c2.append(q2)
+        return np.asarray(starts), np.asarray(c0, float), np.asarray(c1, float), np.asarray(c2, float)
+
 
 def _utc_wait(now_fleet_s, start_utc_s, h, m, s):
     """ArduPilot ``get_time_utc``: seconds from now until hour:min:sec (-1 = ignore), rolling over if passed."""
+    return _utc_gate(now_fleet_s, start_utc_s, h, m, s)[0]
+
+
+def _utc_gate(now_fleet_s, start_utc_s, h, m, s):
+    """``(wait, passed)``: :func:`_utc_wait` and whether the time of day had already passed in its period (the
+    wait then is the roll-over: the rest of the period)."""
     if h != -1:
         period, target = DAY_S, h * 3600 + max(m, 0) * 60 + max(s, 0)
     elif m != -1:
@@ -418,11 +451,12 @@ def _utc_wait(now_fleet_s, start_utc_s, h, m, s):
     elif s != -1:
         period, target = 60.0, float(s)
     else:
-        return 0.0
+        return 0.0, False
     now = (start_utc_s + now_fleet_s) % period
     now = math.floor(now * 1000.0 + 1e-6) / 1000.0  # the RTC in ms
     delay = (target - now) % period
-    return 0.0 if abs(delay - period) < 1e-9 else delay
+    delay = 0.0 if abs(delay - period) < 1e-9 else delay
+    return delay, target < now - 1e-9
 
 
 def fly(steps, lim: Limits, start_s: float, start_utc_s=None) -> Flight:
@@ -434,7 +468,7 @@ def fly(steps, lim: Limits, start_s: float, start_utc_s=None) -> Flight:
     accept = np.zeros(n)
     legs = np.zeros((max(n - 1, 0), 4))
     units = np.zeros((max(n - 1, 0), 3))
-    early = 0
+    early = missed = 0
     lead = np.zeros(n)
     lag = 0.0
     t = float(start_s)
@@ -469,12 +503,14 @@ def fly(steps, lim: Limits, start_s: float, start_utc_s=None) -> Flight:
             else:
                 if start_utc_s is None:
                     raise ValueError("an absolute NAV_DELAY needs missions.json start_time_utc_s")
-                leave += _utc_wait(leave, start_utc_s, *w[1:])
+                wait, passed = _utc_gate(leave, start_utc_s, *w[1:])
+                leave += wait
+                missed += passed
                 lag = 0.0  # on the fleet clock again
         depart[k] = leave
         lead[k] = lag
         t = leave
-    return Flight(targets, depart, arrive, accept, legs, units, lead, early)
+    return Flight(targets, depart, arrive, accept, legs, units, lead, early, missed)
 
 
 # ---- a fleet ------------------------------------------------------------------------------------------------
@@ -561,8 +597,9 @@ def sample_times(flights, step_s: float = 0.05) -> np.ndarray:
     return np.unique(np.concatenate([np.arange(t0, t1 + step_s, step_s), ev]))
 
 
-def min_separation(flights, step_s: float = 0.05):
-    """``(d_min, (uav_a, uav_b) 1-based, t)``: a nearest-neighbour query (cKDTree) at every sampled instant."""
+def min_separation_sampled(flights, step_s: float = 0.05):
+    """``(d_min, (uav_a, uav_b) 1-based, t)`` over :func:`sample_times` (a nearest-neighbour query per instant):
+    the slow oracle of :func:`min_separation`."""
     t = sample_times(flights, step_s)
     p = positions(flights, t)
     best = (math.inf, (0, 0), math.nan)
@@ -571,6 +608,164 @@ def min_separation(flights, step_s: float = 0.05):
         i = int(np.argmin(d[:, 1]))
         if d[i, 1] < best[0]:
             best = (float(d[i, 1]), tuple(sorted((i + 1, int(j[i, 1]) + 1))), float(t[m]))
+    return best
+
+
+class _Pieces:
+    """Every UAV's :meth:`Flight.pieces` end to end (piece ``k`` of UAV ``i`` is ``first[i] + k``)."""
+
+    def __init__(self, flights):
+        parts = [f.pieces() for f in flights]
+        self.count = np.array([len(q[0]) for q in parts])
+        self.first = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        self.starts = np.concatenate([q[0] for q in parts])
+        last = self.first + self.count - 1
+        self.ends = np.append(self.starts[1:], math.inf)
+        self.ends[last] = math.inf
+        self.c0, self.c1, self.c2 = (np.concatenate([q[m] for q in parts]) for m in (1, 2, 3))
+        self.per_uav = [q[0] for q in parts]
+
+    def index(self, i: int, t) -> np.ndarray:
+        """The global piece index of UAV ``i`` at the instants ``t`` (the last piece starting at or before)."""
+        return self.first[i] + np.searchsorted(self.per_uav[i], t, side="right") - 1
+
+    def at(self, k, t) -> np.ndarray:
+        tau = np.where(np.isfinite(self.starts[k]), t - self.starts[k], 0.0)[..., None]
+        return self.c0[k] + tau * (self.c1[k] + tau * self.c2[k])
+
+
+def _windows(flights, window_s: float) -> np.ndarray:
+    """The broad phase's window edges: every interval in which some UAV flies, cut into pieces of at most
+    ``window_s``; an interval in which every UAV rests is one window."""
+    moving = sorted(
+        (float(f.depart[k]), float(f.arrive[k + 1])) for f in flights for k in range(len(f.legs)) if f.legs[k][0] > 0
+    )
+    if not moving:
+        return np.array([min(f.arrive[0] for f in flights)] * 2)
+    merged = [list(moving[0])]
+    for a, b in moving[1:]:
+        if a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    edges = [np.linspace(a, b, max(int(math.ceil((b - a) / window_s)), 1) + 1) for a, b in merged]
+    return np.unique(np.concatenate(edges))
+
+
+def _quartic_min(A, B, C, L):
+    """Per row ``(min over tau in [0, L] of |A + B tau + C tau^2|^2, argmin)``: the endpoints and the real parts
+    of the roots of the derivative's cubic (clipped into [0, L]; a point of the interval is never below its
+    minimum, so a complex root's real part costs nothing)."""
+    k3 = 2.0 * np.einsum("ij,ij->i", C, C)
+    k2 = 3.0 * np.einsum("ij,ij->i", B, C)
+    k1 = np.einsum("ij,ij->i", B, B) + 2.0 * np.einsum("ij,ij->i", A, C)
+    k0 = np.einsum("ij,ij->i", A, B)
+    Ls = np.maximum(L, 1e-300)
+    g3, g2, g1, g0 = k3 * Ls**3, k2 * Ls**2, k1 * Ls, k0  # in u = tau / L on [0, 1]
+    scale = np.maximum.reduce([np.abs(g3), np.abs(g2), np.abs(g1), np.abs(g0)]) + 1e-300
+    roots = np.full((len(A), 3), 0.0)
+    cub = np.abs(g3) > 1e-9 * scale
+    if cub.any():
+        n = int(cub.sum())
+        m = np.zeros((n, 3, 3))
+        m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = -g2[cub] / g3[cub], -g1[cub] / g3[cub], -g0[cub] / g3[cub]
+        m[:, 1, 0] = m[:, 2, 1] = 1.0
+        roots[cub] = np.linalg.eigvals(m).real
+    quad = ~cub & (np.abs(g2) > 1e-9 * scale)
+    if quad.any():
+        a, b, c = g2[quad], g1[quad], g0[quad]
+        sq = np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))
+        roots[quad, 0], roots[quad, 1] = (-b + sq) / (2 * a), (-b - sq) / (2 * a)
+    lin = ~cub & ~quad & (np.abs(g1) > 1e-12 * scale)
+    roots[lin, 0] = -g0[lin] / g1[lin]
+    u = np.concatenate([np.zeros((len(A), 1)), np.ones((len(A), 1)), np.clip(roots, 0.0, 1.0)], axis=1)
+    tau = u * L[:, None]
+    r = A[:, None, :] + tau[..., None] * (B[:, None, :] + tau[..., None] * C[:, None, :])
+    f = np.einsum("ijk,ijk->ij", r, r)
+    best = np.argmin(f, axis=1)
+    rows = np.arange(len(A))
+    return f[rows, best], tau[rows, best]
+
+
+def min_separation(flights, window_s: float = 0.5):
+    """``(d_min, (uav_a, uav_b) 1-based, t)``, exact: the smallest distance of any two UAVs at any instant.
+
+    Every UAV's motion is piecewise quadratic (:meth:`Flight.pieces`), along one straight line per leg with a
+    monotone progress, so over a time window it stays inside the box of its positions at the window's ends and
+    at its piece boundaries in between. Broad phase: an upper bound (the nearest neighbours at the window edges),
+    then per window the pairs whose boxes come closer than it (a cKDTree over the box centres). Narrow phase:
+    per candidate pair and window, on every sub-interval where both UAVs are on one piece each, the minimum of
+    the quartic squared distance in closed form (:func:`_quartic_min`)."""
+    n = len(flights)
+    if n < 2:
+        return math.inf, (0, 0), math.nan
+    pc = _Pieces(flights)
+    edges = _windows(flights, window_s)
+    E, W = len(edges), len(edges) - 1
+    kedge = np.stack([pc.index(i, edges) for i in range(n)])  # (n, E)
+    pe = pc.at(kedge, edges[None, :])  # (n, E, 3)
+    best = (math.inf, (0, 0), math.nan)
+    for e in range(E):  # the upper bound, attained
+        d, j = cKDTree(pe[:, e]).query(pe[:, e], k=2)
+        i = int(np.argmin(d[:, 1]))
+        if d[i, 1] < best[0]:
+            best = (float(d[i, 1]), tuple(sorted((i + 1, int(j[i, 1]) + 1))), float(edges[e]))
+    ub = best[0]
+    if W == 0:
+        return best
+    lo = np.minimum(pe[:, :-1], pe[:, 1:])
+    hi = np.maximum(pe[:, :-1], pe[:, 1:])
+    for i in range(n):  # the piece boundaries inside each window
+        st = pc.per_uav[i][1:]
+        w = np.searchsorted(edges, st, side="right") - 1
+        inside = (w >= 0) & (w < W) & (st > edges[np.clip(w, 0, W - 1)])
+        if inside.any():
+            q = pc.c0[pc.first[i] + 1 : pc.first[i] + pc.count[i]][inside]
+            np.minimum.at(lo[i], w[inside], q)
+            np.maximum.at(hi[i], w[inside], q)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    reach = 2.0 * np.linalg.norm(half, axis=2).max(axis=0)  # (W,)
+    cand = []
+    for w in range(W):
+        pairs = cKDTree(centre[:, w]).query_pairs(ub + reach[w] + 1e-9, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        a, b = pairs[:, 0], pairs[:, 1]
+        gap = np.maximum(np.abs(centre[a, w] - centre[b, w]) - half[a, w] - half[b, w], 0.0)
+        keep = np.einsum("ij,ij->i", gap, gap) <= (ub + 1e-9) ** 2
+        if keep.any():
+            cand.append(np.column_stack([a[keep], b[keep], np.full(int(keep.sum()), w)]))
+    if not cand:
+        return best
+    cand = np.concatenate(cand)
+    ui, uj, Wc = cand[:, 0], cand[:, 1], cand[:, 2]
+    ta, tb = edges[Wc], edges[Wc + 1]
+    # each UAV's pieces overlapping its window: from the one at ta to the last starting before tb
+    ka_i, ka_j = kedge[ui, Wc], kedge[uj, Wc]
+    nb = np.stack([np.searchsorted(pc.per_uav[i], edges, side="left") - 1 + pc.first[i] for i in range(n)])
+    ni = np.maximum(nb[ui, Wc + 1] - ka_i + 1, 1)
+    nj = np.maximum(nb[uj, Wc + 1] - ka_j + 1, 1)
+    combos = ni * nj
+    row = np.repeat(np.arange(len(cand)), combos)
+    local = np.arange(len(row)) - np.repeat(np.cumsum(combos) - combos, combos)
+    pi = ka_i[row] + local // nj[row]
+    pj = ka_j[row] + local % nj[row]
+    s0 = np.maximum.reduce([ta[row], pc.starts[pi], pc.starts[pj]])
+    s1 = np.minimum.reduce([tb[row], pc.ends[pi], pc.ends[pj]])
+    ok = s1 >= s0
+    row, pi, pj, s0, s1 = row[ok], pi[ok], pj[ok], s0[ok], s1[ok]
+
+    def shifted(k):  # the piece's coefficients about s0
+        dl = np.where(np.isfinite(pc.starts[k]), s0 - pc.starts[k], 0.0)[:, None]
+        return pc.c0[k] + dl * (pc.c1[k] + dl * pc.c2[k]), pc.c1[k] + 2.0 * dl * pc.c2[k], pc.c2[k]
+
+    (ai, bi, ci), (aj, bj, cj) = shifted(pi), shifted(pj)
+    f, tau = _quartic_min(ai - aj, bi - bj, ci - cj, s1 - s0)
+    m = int(np.argmin(f))
+    d = math.sqrt(max(float(f[m]), 0.0))
+    if d < best[0]:
+        r = row[m]
+        best = (d, (int(ui[r]) + 1, int(uj[r]) + 1), float(s0[m] + tau[m]))
     return best
 
 
@@ -606,7 +801,7 @@ def formation_lateness(ms: MissionSet, flights) -> np.ndarray:
     return np.asarray(late)
 
 
-def run(ms: MissionSet, offsets_s, step_s: float = 0.05) -> Run:
+def run(ms: MissionSet, offsets_s) -> Run:
     flights = replay(ms, offsets_s)
-    d, pair, t = min_separation(flights, step_s)
+    d, pair, t = min_separation(flights)
     return Run(flights, np.asarray(offsets_s), d, pair, t, formation_lateness(ms, flights))
