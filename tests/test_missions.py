@@ -269,11 +269,48 @@ def test_ardupilot_start_gate_passed_rolls_over_a_day(folders):
     early = rm.fly(ms.steps[0], lim, -0.3, ms.meta["start_time_utc_s"])
     assert 0.0 <= early.depart[0] < 60.0
     assert late.depart[0] - early.depart[0] == pytest.approx(86400.0, abs=1e-3)
+    assert (late.missed_gates, early.missed_gates) == (1, 0)
     assert rm._utc_wait(0.0, 43200.0, 12, 0, 0) == 0.0
     assert rm._utc_wait(0.0, 43199.25, 12, 0, 0) == pytest.approx(0.75)
     assert rm._utc_wait(0.0, 43200.5, -1, -1, 0) == pytest.approx(59.5)  # seconds only: the next minute
     assert rm._utc_wait(0.0, 43200.5, -1, -1, -1) == 0.0  # nothing set: no wait
     assert math.isclose(rm._utc_wait(0.0, 43200.5, 12, 0, 0), 86399.5, abs_tol=1e-6)
+
+
+def _flight(points, lim, start_s=0.0, hold_s=1.0, waits=(), utc=None):
+    """The replay model's flight through ``points`` (rest to rest, ``hold_s`` at each), started at ``start_s``."""
+    steps = [rm.Step(np.asarray(q, float), lim.cruise, lim.up, lim.down, 0.0, hold_s) for q in points]
+    steps[0].waits = list(waits)
+    return rm.fly(steps, lim, start_s, utc)
+
+
+def test_replay_min_separation_is_exact():
+    """The replay's separation (broad phase over windowed boxes, closed-form quartic per candidate pair) against a
+    symmetric crossing solved by hand and against dense sampling of a random fleet."""
+    lim = rm.limits_from_params("ardupilot", {})  # 10 m/s, 2.5 m/s^2
+    a = _flight([(-20, 0, 10), (20, 0, 10)], lim)
+    b = _flight([(20, 3, 10), (-20, 3, 10)], lim)
+    d, pair, t = rm.min_separation([a, b])
+    assert (d, pair) == (pytest.approx(3.0, abs=1e-9), (1, 2))
+    assert t == pytest.approx(a.depart[0] + a.legs[0][3] / 2, abs=1e-6)  # both halfway, 3 m apart
+    rng = np.random.default_rng(77)
+    box = ((-25, -25, 8), (25, 25, 14))
+    fleet = [_flight(rng.uniform(*box, (4, 3)), lim, rng.uniform(0, 2), rng.uniform(0, 1)) for _ in range(24)]
+    d, pair, t = rm.min_separation(fleet)
+    ds, pair_s, ts = rm.min_separation_sampled(fleet, 0.005)
+    assert d <= ds + 1e-9 and ds - d < 2e-3, (d, ds)
+    assert pair == pair_s and t == pytest.approx(ts, abs=0.01)
+
+
+def test_replay_min_separation_after_a_missed_gate():
+    """A UAV that reaches its UTC gate late waits a day, then flies past a UAV at rest: found exactly, a day on."""
+    lim = rm.limits_from_params("ardupilot", {})
+    still = _flight([(0, 0, 10)], lim)
+    late = _flight([(-20, 2, 10), (20, 2, 10)], lim, 0.3, 0.0, [("utc", 12, 0, 0)], 43200.0)
+    assert late.missed_gates == 1
+    d, pair, t = rm.min_separation([still, late])
+    assert (d, pair) == (pytest.approx(2.0, abs=1e-9), (1, 2))
+    assert t == pytest.approx(late.depart[0] + late.legs[0][3] / 2, abs=1e-6) and t > 86400.0
 
 
 # Heading (docs/firmware.md, Heading): PX4 follows a finite NAV_WAYPOINT param4 (FlightTaskAuto::_evaluateTriplets)
