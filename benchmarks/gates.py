@@ -14,8 +14,8 @@ writes the folder and the ArduPilot missions (``.waypoints``), and prints:
 * ``gates ~ plan``: the largest difference between a UTC gate encoded in any mission (read back by pymavlink,
   tests/replay_model.py) and plan.json's departure instant of that formation (must be 0);
 * an independent replay (tests/replay_model.py: trapezoids without a jerk limit, every mission started at an
-  offset uniform in [0, J] before the start time, ``--runs`` runs): the smallest separation sampled every 0.05 s
-  and the largest |arrival - plan.json's end_time_s| over the formations (``late s``).
+  offset uniform in [0, J] before the start time, ``--runs`` runs): the smallest separation (exact,
+  ``replay_model.min_separation``) and the largest |arrival - plan.json's end_time_s| over the formations (``late s``).
 
 The last line gives the worst over the sets. Figures are printed, never asserted.
 """

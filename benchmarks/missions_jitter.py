@@ -2,23 +2,29 @@
 replay the exported files independently, print the worst over held-out sets.
 
     python benchmarks/missions_jitter.py                          # the held-out sets below, J = 0.5 s
-    python benchmarks/missions_jitter.py --sizes 10,24 --seeds 9101,9102 --runs 10
+    python benchmarks/missions_jitter.py --sizes 10,24 --seeds 9401,9402 --runs 10
+    python benchmarks/missions_jitter.py --seeds 9401,9402,9403   # 10, 24 and 300 UAVs, planar and 3D
 
-Per set (the seeded family of ``benchmarks/timing.py``: a start grid and three formations, planar or 3D; seeds
-not used while the mission profile's departures were developed, which used 8101 to 8103):
+Per set (the seeded family of ``benchmarks/timing.py``: a start grid and three formations, planar or 3D; the
+default sets 9501-9506 were drawn after the script and the replay were written, on 9401-9403 and 9301-9302):
 
 1. ``formation4d plan FILES --safe-distance D --start-jitter-s J --export plan,wpl --firmware px4`` and
-   ``... --firmware ardupilot --start-time 12:00:00`` (in-process ``formation4d.cli.main``): the exit codes.
+   ``... --firmware ardupilot --start-time 12:00:00`` (in-process ``formation4d.cli.main``): the exit codes,
+   and the CPU seconds of that command (``cpuJ``) next to ``formation4d.plan`` without a margin (``cpu0``).
 2. An independent replay of the EXPORTED missions (``tests/replay_model.py``: pymavlink reads the ``.waypoints``
    files, trapezoids at the params file's limits -- 3 m/s^2 PX4 / 2.5 ArduPilot by default, no jerk limit), every
-   UAV started at an offset uniform in [0, J], ``--runs`` runs: the smallest separation (dense sampling) minus
-   D, and the worst lateness at a formation against the formation instants of plan.json (missions.json).
+   UAV started at an offset uniform in [0, J] (missions waiting for ``--start-time`` in [-J - 1, -1]: they are
+   started before it, docs/missions.md), ``--runs`` runs: the smallest separation minus D (exact: the replay's
+   piecewise-quadratic motion, :func:`replay_model.min_separation`), with its run, pair and instant; the worst
+   |arrival - plan.json's end_time_s| at a formation (``late``); UTC gates reached after their time (``miss``:
+   each waits a day).
 3. The same with the jerk limit: ``formation4d simulate`` (the exporter's own firmware model, S-curves with the
-   params file's jerk) -- not independent, printed next to it.
+   params file's jerk; exact separation) -- not independent, printed next to it (``jerk``, ``j``).
 4. The makespan with the margin (TJ, plan.json) against the plan without one (T0: ``formation4d.plan`` with the
-   shared profile, no margin): the target is TJ <= 1.3 T0 + 2 J S (S stages).
+   shared profile, no margin): ``ratio`` = (TJ - 2 J S) / T0, the target 1.3 (S stages).
 
-Figures are printed, never asserted; the last line is the worst over the sets.
+``cpuR`` is the CPU seconds of both replays. Figures are printed, never asserted; the last line is the worst over
+the sets, each with the set and firmware where it occurred.
 """
 
 from __future__ import annotations
