@@ -178,3 +178,25 @@ def test_a_departure_delay_keeps_a_follower_behind_for_every_lag():
         f = envelope_separation(tr2, 4.0, env, focus=([0], [(0.0, 3.0)]))
         assert f.ok is ok and f.attained_m == pytest.approx(reached, abs=1e-6)
         assert envelope_separation(tr2, 4.0, env, focus=([], None)).ok
+
+
+def test_a_delay_within_a_short_legs_slack_costs_no_time():
+    # the mission profile: UAV 1 flies 10 m, UAV 2 40 m, each rest to rest at 5 m/s and 3 m/s^2 (UAV 1 done at
+    # 10/5 + 5/3 s, then it waits ~6 s at its end). A delay inside that slack leaves the phase as long as it was;
+    # 1 s past the slack lengthens it by 1 s. UAV 1 flies the same leg later, UAV 2 is on time either way.
+    s = np.array([[0.0, 0, 10], [0.0, 20, 10]])
+    lim = Limits(4.0, 5.0, 2.5)
+    tr, rest = smooth_stage(
+        np.array([0.0, 8.0]), np.stack([s, s + [[10.0, 0, 0], [40.0, 0, 0]]], axis=1), lim, None, "mission"
+    )
+    stop = 10.0 / 5.0 + 5.0 / 3.0
+    assert rest[1] == pytest.approx(40.0 / 5.0 + 5.0 / 3.0, abs=1e-9)
+    assert np.allclose(tr.positions_at([stop])[0, 0], [10.0, 0, 10], atol=1e-9)
+    slack = rest[1] - stop
+    for delay, longer in ((slack / 2, 0.0), (slack + 1.0, 1.0)):
+        tr2, rest2, own = delay_phases(tr, rest, (0,), {0: np.array([delay, 0.0])})
+        assert np.allclose(rest2, [0.0, rest[1] + longer], atol=1e-9) and tr2.duration_s == pytest.approx(rest2[1])
+        probe = np.linspace(0.0, stop, 41)
+        assert np.allclose(tr2.positions_at(probe + delay)[0], tr.positions_at(probe)[0], atol=1e-9)  # same leg
+        assert np.allclose(tr2.positions_at(probe)[1], tr.positions_at(probe)[1], atol=1e-9)  # the other on time
+        assert np.allclose(own[0], [delay, stop + delay][: 2 if longer == 0 else 1], atol=1e-9)  # its own rests

@@ -9,7 +9,8 @@ its length J minus the gap already there. *Within a phase*: two UAVs deconflicte
 behind the other, or they fly one behind the other on one line). There one of the two waits at the phase's start
 while the others go (:func:`delay_phases`): the smallest multiple of J / :data:`DELAY_GRAIN` after which the pair
 keeps its distance for every lag in [-J, J] (sampled, :func:`_delay_choice`), so the pair keeps the order it was
-planned with whatever the clocks do; the phase grows by its largest delay. Only past :data:`MAX_DELAY_STEPS` x J
+planned with whatever the clocks do; the phase grows only where a delayed UAV then arrives after the phase's end
+(a UAV with a short leg spends its own slack). Only past :data:`MAX_DELAY_STEPS` x J
 for one UAV is that phase slowed down (its profile's speed shrinks, so the clocks' spread covers less of it), by
 1.25x a round, then the last step bisected (slowed no more than needed), and never so far that the phase's fastest
 UAV flies slower than :data:`MIN_CRUISE_MPS` -- what firmware still flies as commanded.
@@ -91,7 +92,8 @@ class Clearance:
         return float(sum(self.guards[k].values()))
 
     def delay_s(self, k: int) -> float:
-        """How much longer stage k is for its per-UAV delays (each delayed phase grows by its largest delay)."""
+        """The per-UAV delays of stage k: per delayed phase its largest, summed -- at most how much longer the stage
+        is for them (a phase grows only as far as a delayed UAV arrives after its end, :func:`delay_phases`)."""
         if not self.delays:
             return 0.0
         return float(sum(float(np.max(d)) for d in self.delays[k].values()))
@@ -140,7 +142,9 @@ def delay_phases(traj: Trajectory, rest_s, phase_of, delays: dict):
     """``traj`` (one stage, every UAV at rest at each of ``rest_s``; ``phase_of`` as :func:`hold_at_rests`
     returns it) with *per-UAV departure delays*: in the interval flying phase q, UAV i waits ``delays[q][i]``
     seconds at the interval's start, flies its own motion of the interval unchanged, and waits out the rest;
-    the interval grows by the largest delay, the fleet is at rest at both its ends as before. Returns
+    the interval grows only as far as a delayed UAV's motion then ends after it (by the largest of each UAV's
+    own end of motion there plus its delay, minus the interval's end, if positive: a UAV with a short leg
+    spends its slack first), the fleet is at rest at both its ends as before. Returns
     ``(trajectory, rest instants, per-UAV instants)``: the new rest instants and per UAV the instants (from the
     stage's start) at which it starts or stops moving inside a delayed interval -- its own rest points.
 
@@ -151,24 +155,30 @@ def delay_phases(traj: Trajectory, rest_s, phase_of, delays: dict):
     if not delays or not n:
         return traj, rest, tuple(np.zeros(0) for _ in range(n))
     m_of = {q: m for m, q in enumerate(phase_of) if q is not None}
-    grow = np.zeros(len(rest) - 1)  # per interval: its largest delay
+    t = traj.times_s
+    moves = np.abs(traj.coeffs[:, :, 1:]).max(axis=(2, 3)) > 0.0  # (N, P) the pieces in which a UAV moves
+    grow = np.zeros(len(rest) - 1)  # per interval: how much later its delayed UAVs now finish than it did
     dly = np.zeros((n, len(rest) - 1))
+    stop = np.tile(rest[1:], (n, 1))  # per UAV and interval: when its own motion there ends (plan instants)
     for q, d in delays.items():
         if q in m_of:
+            m = m_of[q]
             d = np.maximum(np.asarray(d, dtype=float), 0.0)
-            dly[:, m_of[q]] = d
-            grow[m_of[q]] = float(d.max()) if len(d) else 0.0
-    if not np.any(grow > 0):
+            dly[:, m] = d
+            inside = (t[:-1] >= rest[m] - 1e-12) & (t[1:] <= rest[m + 1] + 1e-12)
+            stop[:, m] = np.where(moves & inside, t[1:], rest[m]).max(axis=1) if inside.any() else rest[m]
+            grow[m] = max(float((stop[:, m] + d).max()) - rest[m + 1], 0.0) if len(d) else 0.0
+    if not np.any(dly > 0):
         return traj, rest, tuple(np.zeros(0) for _ in range(n))
     before = np.concatenate([[0.0], np.cumsum(grow)])  # how much later every original rest instant comes
-    t = traj.times_s
     pos = traj.positions_at(rest)  # (N, R, 3)
     new_rest = rest + before
     cuts = [new_rest]
     for m in range(len(rest) - 1):  # every piece's ends, moved by each delay of its interval
         inside = t[(t >= rest[m] - 1e-12) & (t <= rest[m + 1] + 1e-12)]
         for d in np.unique(dly[:, m]):
-            cuts.append(inside + before[m] + d)
+            c = inside + before[m] + d
+            cuts.append(c[c <= new_rest[m + 1] + 1e-12])  # past it: that UAV is done, at rest
     T = np.unique(np.concatenate(cuts))
     T = T[np.concatenate([[True], np.diff(T) > 1e-12])]
     mid = (T[:-1] + T[1:]) / 2
@@ -187,10 +197,10 @@ def delay_phases(traj: Trajectory, rest_s, phase_of, delays: dict):
     moving = np.abs(pos[:, 1:] - pos[:, :-1]).max(axis=2) > 1e-9  # (N, R - 1)
     for i in range(n):
         own = []
-        for m in np.flatnonzero(grow > 0):
+        for m in np.flatnonzero(dly.max(axis=0) > 0):
             if moving[i, m]:  # it flies in this interval: its own rests
                 lo, hi = new_rest[m], new_rest[m + 1]
-                own += [x for x in (lo + dly[i, m], rest[m + 1] + before[m] + dly[i, m]) if lo + 1e-9 < x < hi - 1e-9]
+                own += [x for x in (lo + dly[i, m], stop[i, m] + before[m] + dly[i, m]) if lo + 1e-9 < x < hi - 1e-9]
         instants.append(np.asarray(own))
     return Trajectory(T, coeffs), new_rest, tuple(instants)
 
