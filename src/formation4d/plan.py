@@ -74,7 +74,8 @@ class StagePlan:
     slowed_phases: int = 0
     """Phases of this stage slowed down for the timing margin (the last resort)."""
     delay_s: float = 0.0
-    """How much longer this stage is for per-UAV departure delays (each delayed phase grows by its largest)."""
+    """The per-UAV departure delays of this stage, per delayed phase its largest, summed: at most how much longer
+    the stage is for them (a phase grows only as far as a delayed UAV arrives after its end)."""
     delayed_uavs: int = 0
     """How many departures (UAV, phase) of this stage wait for the timing margin."""
     gate_at_s: float | None = None
