@@ -132,8 +132,15 @@ HEAD = (
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_set_arguments(ap)
+    ap.add_argument(
+        "--jerk-runs",
+        type=int,
+        default=None,
+        help="runs of formation4d simulate (default: --runs; 0: skipped -- at 300 UAVs it costs ~40 CPU s a run)",
+    )
     args = ap.parse_args()
     sets = chosen_sets(args, HELD_OUT, 9101)
+    jerk_runs = args.runs if args.jerk_runs is None else args.jerk_runs
     J = args.jitter
     print(
         f"J = {J:g} s; {args.runs} runs, offsets uniform in [0, J] (--start-time: in [-J-1, -1]); "
@@ -173,7 +180,11 @@ def main():
                 TJ, S = float(meta["stages"][-1]["end_time_s"]), len(meta["stages"])
                 ratio = (TJ - 2 * J * S) / T0
                 ind = _replay(out, fw, J, args.runs, seed, ends)
-                jer = _jerk(out, fw, J, args.runs, seed, ends)
+                jer = (
+                    _jerk(out, fw, J, jerk_runs, seed, ends)
+                    if jerk_runs > 0
+                    else {"sep": math.nan, "late": math.nan, "missed": 0, "at": "not run", "cpu": 0.0}
+                )
                 for key, v, better in (
                     ("ratio", ratio, max),
                     ("sep", ind["sep"] - d, min),
