@@ -58,21 +58,29 @@ CASES = [
 
 def use_solver(monkeypatch, solver):
     """``ortools`` (the default when installed), ``lapmod`` (OR-tools absent) or ``coarse``: OR-tools with the
-    reduced costs rounded to 8 integer levels, so its answers are often suboptimal in float and the exact
-    lapmod fallback must catch them."""
+    reduced costs rounded to 8 integer levels, so its answers are often suboptimal in float and the dual sweep
+    must repair them (cancel negative cycles) or, failing that, the exact lapmod fallback; ``coarse-lapmod``:
+    the same without the repair, so lapmod must catch them."""
     if solver == "lapmod":
         monkeypatch.setattr(fa, "_have_ortools", lambda: False)
-    elif solver == "coarse":
+    elif solver.startswith("coarse"):
         pytest.importorskip("ortools")
-        calls = {"lapmod": 0}
+        calls = {"lapmod": 0, "repair": 0}
         real = fa._sparse_solve
+        real_cancel = fa._cancel_negative_cycles
 
         def counted(*a):
             calls["lapmod"] += 1
             return real(*a)
 
+        def cancel(*a):
+            out = real_cancel(*a) if solver == "coarse" else None
+            calls["repair"] += out is not None
+            return out
+
         monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
         monkeypatch.setattr(fa, "_sparse_solve", counted)
+        monkeypatch.setattr(fa, "_cancel_negative_cycles", cancel)
         return calls
     else:
         pytest.importorskip("ortools")
@@ -98,8 +106,19 @@ def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, solver, mo
     assert r.gap == 0.0
     assert all_pairs_swap_stable(a, b, np.asarray(r.slot_of_uav), cost)
     assert r.slot_of_uav.dtype == np.int64 and not r.slot_of_uav.flags.writeable
-    if calls is not None and kind != "lines":  # 8 levels cannot tell the near-ties apart: lapmod had to step in
-        assert calls["lapmod"] > 0
+    if calls is not None and kind != "lines":  # 8 levels cannot tell the near-ties apart: a repair had to step in
+        assert calls["repair"] + calls["lapmod"] > 0
+
+
+@pytest.mark.parametrize("kind,n,seed", [("planar", 150, 2), ("box3d", 300, 3)])
+def test_unrepaired_coarse_answers_fall_back_to_lapmod(kind, n, seed, monkeypatch):
+    """Without the sweep's cycle cancelling, OR-tools' coarse answers are refused and lapmod solves exactly."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    calls = use_solver(monkeypatch, "coarse-lapmod")
+    a, b = instance(kind, n, seed)
+    r = assign_fast(a, b, "squared", dense_max=0)
+    assert r.optimal and r.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-9)
+    assert calls["lapmod"] > 0 and calls["repair"] == 0
 
 
 @pytest.mark.parametrize("cost", ["squared", "distance"])
@@ -300,23 +319,31 @@ def test_rectangular_matches_scipy_optimum(kind, n, m, seed, cost, solver, monke
     check_rect(a, b, r, cost)
 
 
-def test_rectangular_coarse_integers_fall_back_to_the_exact_solver(monkeypatch):
-    """OR-tools on 8 integer levels is often suboptimal in float: the sweep refuses it, scipy solves exactly."""
+@pytest.mark.parametrize("repair", [True, False])
+def test_rectangular_coarse_integers_are_repaired_or_solved_exactly(repair, monkeypatch):
+    """OR-tools on 8 integer levels is often suboptimal in float: the sweep cancels its negative cycles (through
+    the dummy too) or, without that repair, refuses it and scipy solves exactly; the optimum either way."""
     pytest.importorskip("ortools")
     monkeypatch.setattr(fa, "_BASE", 40)
     monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
-    calls = {"scipy": 0}
-    real = fa._scipy_rect_solve
+    calls = {"scipy": 0, "repair": 0}
+    real, real_cancel = fa._scipy_rect_solve, fa._cancel_negative_cycles
 
     def counted(*a):
         calls["scipy"] += 1
         return real(*a)
 
+    def cancel(*a):
+        out = real_cancel(*a) if repair else None
+        calls["repair"] += out is not None
+        return out
+
     monkeypatch.setattr(fa, "_scipy_rect_solve", counted)
+    monkeypatch.setattr(fa, "_cancel_negative_cycles", cancel)
     for n, m in ((300, 280), (280, 300)):
         a, b = rect_instance("box3d", n, m, 9)
         check_rect(a, b, assign_fast(a, b, "squared", dense_max=0), "squared")
-    assert calls["scipy"] > 0
+    assert (calls["repair"] > 0) if repair else (calls["scipy"] > 0 and calls["repair"] == 0)
 
 
 @pytest.mark.parametrize("cost", ["squared", "distance"])
@@ -479,3 +506,51 @@ def test_column_generation_rounds_report_progress(square, monkeypatch):
     assert events[-1].message == f"column generation round {r.iterations}: certified optimal"
     assert all("UAVs off their dual minimum, gap <= " in e.message for e in events[:-1])
     assert r.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
+
+
+def _all_pairs(n, m):
+    rows = np.repeat(np.arange(n), m)
+    return rows, np.tile(np.arange(m), n)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dual_sweep_cancels_negative_cycles_to_the_optimum(seed):
+    """From a random (far from optimal) permutation on the full edge set, the sweep finds negative cycles and
+    cancels them: it returns scipy's optimum and prices for which that optimum is complementary-slack on every
+    edge (checked on the dense matrix), instead of refusing after n + m + 2 sweeps."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.uniform(0, 30, (40, 3)), rng.uniform(0, 30, (40, 3))
+    c = dense_cost(a, b, "squared")
+    rows, cols = _all_pairs(40, 40)
+    sig0 = rng.permutation(40)
+    res = fa._duals(40, rows, cols, c.ravel(), sig0, np.zeros(40), float(c.max()))
+    assert res is not None
+    sig, p = res
+    assert c[np.arange(40), sig].sum() == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
+    assert c[np.arange(40), sig0].sum() > c[np.arange(40), sig].sum() * (1 + 1e-3)  # it had to improve
+    slack = c + p[None, :] - (c[np.arange(40), sig] + p[sig])[:, None]
+    assert slack.min() >= -1e-12 * c.max()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dual_sweep_cancels_cycles_through_the_dummy(seed):
+    """The same with spares (more rows than columns, one dummy column): cycles through the dummy swap which rows
+    are unmatched; the result is scipy's rectangular optimum with a certificate on every edge."""
+    rng = np.random.default_rng(seed)
+    n, m = 40, 31
+    a, b = rng.uniform(0, 30, (n, 3)), rng.uniform(0, 30, (m, 3))
+    c = dense_cost(a, b, "squared")
+    rows, cols = _all_pairs(n, m)
+    sig0 = np.full(n, -1)
+    sig0[rng.permutation(n)[:m]] = np.arange(m)
+    g = fa._Edges(n, m, rows, cols, c.ravel(), np.zeros(n))
+    res = fa._rect_duals(g, sig0, np.zeros(m), 0.0, float(c.max()))
+    assert res is not None
+    sig, p, pD = res
+    on = sig >= 0
+    assert sorted(sig[on].tolist()) == list(range(m))
+    total = c[np.flatnonzero(on), sig[on]].sum()
+    assert total == pytest.approx(lsa_rect(a, b, "squared")[0], rel=1e-12)
+    own = np.where(on, c[np.arange(n), np.maximum(sig, 0)] + p[np.maximum(sig, 0)], pD)
+    u = np.minimum((c + p[None, :]).min(axis=1), pD)
+    assert np.all(own - u <= 1e-12 * c.max())

@@ -260,11 +260,12 @@ def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
     if _have_ortools():
         sig = _ortools_solve(n, rows, cols, red)
         if sig is not None:
-            p_new = _duals(n, rows, cols, c_edge, sig, p, scale)
-            if p_new is not None:
-                return sig, p_new
+            res = _duals(n, rows, cols, c_edge, sig, p, scale, max_sweeps=_sweep_cap(n, n))
+            if res is not None:
+                return res
     sig = _sparse_solve(n, key, red)
-    return sig, _duals(n, rows, cols, c_edge, sig, p, scale)
+    res = _duals(n, rows, cols, c_edge, sig, p, scale)
+    return (sig, None) if res is None else res
 
 
 def _sparse_solve(n, key, red):
@@ -297,12 +298,18 @@ def _ranges(ptr, which):
     return flat, starts
 
 
-def _duals(n, rows, cols, c_edge, sig, p0, scale):
-    """Prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge: the sweep of
-    :func:`_rect_duals` for a square problem (no dummy column: every row matched). None if it has not converged
-    (``sig`` is not optimal on the candidates, or numerical trouble)."""
-    res = _rect_duals(_Edges(n, n, rows, cols, c_edge, np.full(n, np.inf)), sig, p0, np.inf, scale)
-    return None if res is None else res[0]
+def _duals(n, rows, cols, c_edge, sig, p0, scale, max_sweeps=None):
+    """``(sig, p)``: prices p with c_ij + p_j >= c_i,sig(i) + p_sig(i) on every candidate edge, for ``sig`` or
+    ``sig`` improved by cancelling negative cycles: the sweep of :func:`_rect_duals` for a square problem (no
+    dummy column: every row matched). None if it has not converged (numerical trouble, or ``max_sweeps``)."""
+    res = _rect_duals(_Edges(n, n, rows, cols, c_edge, np.full(n, np.inf)), sig, p0, np.inf, scale, max_sweeps)
+    return None if res is None else res[:2]
+
+
+def _sweep_cap(n, m):
+    """Sweeps granted to the proof of OR-tools' answer before the exact solver takes over: a converging sweep
+    takes tens to a few hundred at 16,000 rows, and negative cycles are cancelled on the way."""
+    return 200 + int(20 * np.sqrt(n + m))
 
 
 @dataclass
@@ -486,7 +493,9 @@ class _Run:
 
 
 def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
-    """Prices ``(p, pD)`` complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on D).
+    """``(sig, p, pD)``: prices complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on
+    D), and that optimum -- ``sig`` itself, or ``sig`` improved by cancelling negative cycles when it was not
+    optimal in float (OR-tools' answer for rounded integer costs can miss near-ties by less than one level).
 
     A vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i - c_i,sig(i)``, every unmatched row
     lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it holds), with
@@ -495,58 +504,143 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
     negative cycle). Prices only fall, so each sweep lowers u only through the edges into the columns whose price
     fell in the sweep before (or the dummy's), and only those rows are looked at again: the long tail of a sweep
-    sequence costs little. Returns None otherwise, or after ``max_sweeps`` sweeps when given (a cheap refusal of
-    an answer believed suboptimal: a non-optimal ``sig`` runs the full n + m + 2, seconds at 16,000 rows)."""
+    sequence costs little.
+
+    A ``sig`` that is not optimal has a negative cycle, around which the sweep would lower prices by its small
+    weight per lap for all n + m + 2 sweeps (minutes at 16,000 rows). So the sweep keeps, per column (and D), the
+    edge that last lowered its price (its row's minimiser then), and every :data:`_CYCLE_CHECK` sweeps looks for a
+    cycle among those edges (:func:`_cancel_negative_cycles`; Bellman-Ford's predecessor graph has a cycle within
+    n + m + 2 sweeps when a negative cycle exists, and every cycle in it is negative). Each cancelled cycle lowers
+    the cost strictly, and the sweep goes on from the prices it has (any start converges to the largest feasible
+    prices below it). Returns None when no proof came within n + m + 2 sweeps since the last cancellation, or
+    after ``max_sweeps`` sweeps in all when given."""
     n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
     by_col = np.argsort(cols, kind="stable")
     col_ptr = np.searchsorted(cols[by_col], np.arange(m + 1))
     rows_by_col, c_by_col, cols_by_col = rows[by_col], c_edge[by_col], cols[by_col]
+    row_ptr = np.searchsorted(rows, np.arange(n + 1))
     p = p0.copy()
     pD = float(pD0)
-    matched = sig >= 0
-    onsig = cols == sig[rows]
-    csig = np.array(dD, dtype=float)  # the matched edge's cost per row; the dummy edge's for unmatched rows
-    csig[rows[onsig]] = c_edge[onsig]
-    tol = 1e-13 * scale
-    u = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, np.arange(n))), pD + dD)
-    touched = np.arange(n)
-    for _ in range(n + m + 2 if max_sweeps is None else min(n + m + 2, max_sweeps)):
-        cand = u[touched] - csig[touched]
-        mt = matched[touched]
-        tm, cm = touched[mt], cand[mt]
-        better = cm < p[sig[tm]] - tol
-        spare_cand = cand[~mt]
-        new_pD = float(spare_cand.min()) if len(spare_cand) else pD
-        d_falls = new_pD < pD - tol
-        if not better.any() and not d_falls:
-            return p, pD
-        changed = sig[tm[better]]
-        p[changed] = cm[better]
-        mark = np.zeros(n, dtype=bool)
-        if len(changed):
-            flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
-            r = rows_by_col[flat]
-            np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
-            mark[r] = True
-        if d_falls:  # every row's dummy edge got cheaper; only rows whose minimum it now is change
-            pD = new_pD
-            mark |= u > pD + dD
-            np.minimum(u, pD + dD, out=u)
-        touched = np.flatnonzero(mark)
-    return None
+    sig = np.array(sig, dtype=np.int64)
+    tol = _SWEEP_TOL * scale
+    budget = np.inf if max_sweeps is None else max_sweeps
+    while True:
+        matched = sig >= 0
+        onsig = cols == sig[rows]
+        csig = np.array(dD, dtype=float)  # the matched edge's cost per row; the dummy edge's for unmatched rows
+        csig[rows[onsig]] = c_edge[onsig]
+        # the predecessor graph: node (a column, or D = m) -> the node whose edge last lowered its price, that
+        # edge's cost minus the own edge's, and the row it belongs to; unset nodes point to themselves
+        succ, weight, owner = np.arange(m + 1), np.zeros(m + 1), np.full(m + 1, -1, dtype=np.int64)
+        u = np.minimum(_segment_min(c_edge + p[cols], row_ptr[:-1]), pD + dD)
+        touched = np.arange(n)
+        limit = int(min(n + m + 2, budget))
+        for sweep in range(limit):
+            cand = u[touched] - csig[touched]
+            mt = matched[touched]
+            tm, cm = touched[mt], cand[mt]
+            better = cm < p[sig[tm]] - tol
+            spare, spare_cand = touched[~mt], cand[~mt]
+            new_pD = float(spare_cand.min()) if len(spare_cand) else pD
+            d_falls = new_pD < pD - tol
+            if not better.any() and not d_falls:
+                return sig, p, pD
+            who = tm[better]
+            if d_falls:
+                who = np.append(who, spare[np.argmin(spare_cand)])
+            node = np.where(sig[who] >= 0, sig[who], m)
+            succ[node], cost_used = _row_argmin(g, who, p, pD, row_ptr)
+            weight[node] = cost_used - csig[who]
+            owner[node] = who
+            changed = sig[tm[better]]
+            p[changed] = cm[better]
+            mark = np.zeros(n, dtype=bool)
+            if len(changed):
+                flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
+                r = rows_by_col[flat]
+                np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
+                mark[r] = True
+            if d_falls:  # every row's dummy edge got cheaper; only rows whose minimum it now is change
+                pD = new_pD
+                mark |= u > pD + dD
+                np.minimum(u, pD + dD, out=u)
+            touched = np.flatnonzero(mark)
+            if (sweep + 1) % _CYCLE_CHECK == 0 or sweep + 1 == limit:
+                better_sig = _cancel_negative_cycles(sig, succ, weight, owner, tol)
+                if better_sig is not None:
+                    budget -= sweep + 1
+                    sig = better_sig
+                    break
+        else:
+            return None
+
+
+_CYCLE_CHECK = 4
+"""Sweeps of :func:`_rect_duals` between two searches for a negative cycle (a search is a pointer doubling over
+the columns, about a millisecond at 8,000: cheaper than a sweep; cycles show after about as many sweeps as they
+have rows)."""
+
+
+def _row_argmin(g: _Edges, which, p, pD, row_ptr):
+    """For the rows ``which``: the node their minimum ``min(min_e c_e + p[col_e], pD + dD_i)`` is attained at (a
+    column, or m for the dummy edge) and that edge's cost."""
+    flat, starts = _ranges(row_ptr, which)  # every row has candidate edges
+    vals = g.c_edge[flat] + p[g.cols[flat]]
+    best = np.minimum.reduceat(vals, starts)
+    seg = np.repeat(np.arange(len(which)), np.diff(np.append(starts, len(flat))))
+    hit = np.flatnonzero(vals <= best[seg])
+    first = hit[np.concatenate([[True], seg[hit[1:]] != seg[hit[:-1]]])]  # the first minimiser of each row
+    node, cost = g.cols[flat[first]], g.c_edge[flat[first]]
+    to_d = pD + g.dD[which] < best
+    return np.where(to_d, g.m, node), np.where(to_d, g.dD[which], cost)
+
+
+def _cancel_negative_cycles(sig, succ, weight, owner, tol):
+    """``sig`` with every negative cycle of the predecessor graph ``succ`` (node -> node, the dummy is node m,
+    ``weight``: the predecessor edge's cost minus its row's own, ``owner``: that row) cancelled, or None if there
+    is none. The cycles of the functional graph are found by pointer doubling; on a cycle of total weight below
+    ``-tol`` every owner row moves to its predecessor edge's node (the columns on the cycle are rotated among its
+    rows; D's row takes a column and the row whose edge led to D becomes unmatched), which lowers the cost by
+    that weight."""
+    m1 = len(succ)
+    far, label, jump = succ.copy(), np.arange(m1), succ.copy()
+    for _ in range(int(np.ceil(np.log2(m1 + 1))) + 1):
+        far = far[far]
+        label = np.minimum(label, label[jump])
+        jump = jump[jump]
+    on = np.zeros(m1, dtype=bool)
+    on[far] = True  # at least m1 steps from anywhere: on a cycle
+    nodes = np.flatnonzero(on & (owner >= 0))
+    total = np.bincount(label[nodes], weights=weight[nodes], minlength=m1)
+    length = np.bincount(label[nodes], minlength=m1)
+    full = length[label[nodes]] == np.bincount(label[np.flatnonzero(on)], minlength=m1)[label[nodes]]
+    neg = nodes[full & (total[label[nodes]] < -tol)]
+    if len(neg) == 0:
+        return None
+    out = sig.copy()
+    out[owner[neg]] = np.where(succ[neg] == m1 - 1, -1, succ[neg])
+    return out
 
 
 def _integer_costs(red, levels):
-    """Non-negative float costs as integers in 0..levels for OR-tools, clipped at 16 times their 90th percentile:
-    a few long edges (the rank matching's, far spares') would otherwise set the scale and leave too few levels
-    for the near-ties of the optimum. Clipping changes only edges an optimum rarely uses; either way the answer
-    is then proved (or refused) in float by the dual sweep."""
-    cap = min(float(red.max()), 16.0 * float(np.quantile(red, 0.9)))
-    if not cap > 0:
-        cap = float(red.max())
+    """Non-negative float costs as integers in 0..levels for OR-tools, scaled by their maximum. (Clipping the long
+    edges to refine the levels for the near-ties, as this did once, is worse: when the prices are still far off,
+    the restricted optimum needs long edges, the clipped ones look all alike to OR-tools, and its answer is off
+    by hundreds of cycles -- 27 s of repair at 8,000 rows of a grid flown to a cube's faces, 0.6 s unclipped.)
+    Near-ties that the rounding merges leave short float-negative cycles, which the dual sweep cancels; either
+    way the answer is then proved (or improved, or refused) in float by the sweep."""
+    cap = float(red.max())
     if not cap > 0:
         return np.zeros(len(red), np.int64)
-    return np.rint(np.minimum(red, cap) * (levels / cap)).astype(np.int64)
+    return np.rint(red * (levels / cap)).astype(np.int64)
+
+
+_CERT_TOL = 1e-12
+"""The certificate's tolerance, relative to the cost scale: certified when every row's own edge is within
+``_CERT_TOL * scale`` of its minimum (module docstring)."""
+_SWEEP_TOL = 0.25e-12
+"""The dual sweep's tolerance (relative to the cost scale): the prices it returns are feasible on the candidate
+edges within it, a quarter of the certificate's, so a proof on the candidates carries to the certificate."""
 
 
 def _ortools_flow_solve(n, m, rows, cols, red, red_d):
@@ -638,12 +732,13 @@ def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale):
             sig = solve(n, m, rows, cols, red - lo, red_d - lo)
             if sig is None or int((sig >= 0).sum()) != m:
                 continue
-            res = _rect_duals(g, sig, p, pD, scale, max_sweeps=200 + int(20 * np.sqrt(n + m)))
+            res = _rect_duals(g, sig, p, pD, scale, max_sweeps=_sweep_cap(n, m))
             if res is not None:
-                return sig, res
-            break  # optimal for its integers but not in float: the exact solver
+                return res[0], res[1:]
+            break  # no proof within the cap: the exact solver
     sig = _scipy_rect_solve(n, m, rows, cols, c_edge - dD[rows] + p[cols])
-    return sig, _rect_duals(g, sig, p, pD, scale)
+    res = _rect_duals(g, sig, p, pD, scale)
+    return (sig, None) if res is None else (res[0], res[1:])
 
 
 @dataclass
