@@ -21,6 +21,9 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a vectorised Bellman-Ford warm-started
    from the previous prices finds them (and, by converging at all, proves ``sigma`` optimal on the candidates).
+   OR-tools' optimum for rounded integer costs may miss float near-ties: the sweep then finds the negative
+   cycles in its predecessor graph and cancels them (each lowers the cost), so a float-suboptimal answer is
+   repaired in milliseconds instead of sweeping n + m + 2 times and solving again.
 5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
    the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
    nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
@@ -254,7 +257,8 @@ def _ortools_solve(n, rows, cols, red):
 
 def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
     """The candidate-restricted optimum and complementary-slack prices for it: OR-tools first (fast), proved
-    optimal in float by the dual sweep; lapmod (exact in float) when that proof fails or OR-tools is absent."""
+    optimal in float by the dual sweep (which repairs it by cycle cancelling when it is not); lapmod (exact in
+    float) when that proof fails within :func:`_sweep_cap` sweeps or OR-tools is absent."""
     red = c_edge + p[cols] - u_edge[rows]
     red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
     if _have_ortools():
@@ -533,6 +537,7 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
         # edge's cost minus the own edge's, and the row it belongs to; unset nodes point to themselves
         succ, weight, owner = np.arange(m + 1), np.zeros(m + 1), np.full(m + 1, -1, dtype=np.int64)
         u = np.minimum(_segment_min(c_edge + p[cols], row_ptr[:-1]), pD + dD)
+        arg, arg_cost = _row_argmin(g, np.arange(n), p, pD, row_ptr)  # where u is attained, kept up to date below
         touched = np.arange(n)
         limit = int(min(n + m + 2, budget))
         for sweep in range(limit):
@@ -549,8 +554,8 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
             if d_falls:
                 who = np.append(who, spare[np.argmin(spare_cand)])
             node = np.where(sig[who] >= 0, sig[who], m)
-            succ[node], cost_used = _row_argmin(g, who, p, pD, row_ptr)
-            weight[node] = cost_used - csig[who]
+            succ[node] = arg[who]
+            weight[node] = arg_cost[who] - csig[who]
             owner[node] = who
             changed = sig[tm[better]]
             p[changed] = cm[better]
@@ -558,11 +563,18 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
             if len(changed):
                 flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
                 r = rows_by_col[flat]
-                np.minimum.at(u, r, c_by_col[flat] + p[cols_by_col[flat]])
+                vals = c_by_col[flat] + p[cols_by_col[flat]]
+                low = vals < u[r]
+                np.minimum.at(u, r, vals)
+                hit = np.flatnonzero(low & (vals <= u[r]))
+                arg[r[hit]] = cols_by_col[flat[hit]]
+                arg_cost[r[hit]] = c_by_col[flat[hit]]
                 mark[r] = True
             if d_falls:  # every row's dummy edge got cheaper; only rows whose minimum it now is change
                 pD = new_pD
-                mark |= u > pD + dD
+                to_d = u > pD + dD
+                mark |= to_d
+                arg[to_d], arg_cost[to_d] = m, dD[to_d]
                 np.minimum(u, pD + dD, out=u)
             touched = np.flatnonzero(mark)
             if (sweep + 1) % _CYCLE_CHECK == 0 or sweep + 1 == limit:
