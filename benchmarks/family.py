@@ -286,7 +286,7 @@ def main():
             )
         walls = [d["wall_s"] for d in rows]
         cpus = [d["cpu_s"] for d in rows]
-        peaks = [d.get("peak_mib", math.nan) for d in rows]
+        peaks = [d["peak_mib"] for d in rows if "peak_mib" in d] or [math.nan]  # a killed variant has none
         worst = max(rows, key=lambda d: d["wall_s"])
         print(
             f"N={n}: whole process median {statistics.median(walls):.2f} s, worst {max(walls):.2f} s (CPU time: median "
