@@ -21,7 +21,7 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
 from .missions.facts import FIRMWARE, GPS_CLOCK_ERROR_S, whole_seconds_at_least
-from .missions.family import ENVELOPE_STEP_S, family_text, plan_families, stage_spreads
+from .missions.family import family_text, plan_families, stage_spreads
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -38,7 +38,7 @@ from .verify import (
     verify_trajectory,
     verify_waypoints,
 )
-from .verify.envelope import envelope_separation, flight_envelope, staged_jitter_envelope
+from .verify.envelope import FAMILY_STEP_S, envelope_separation, flight_envelope, staged_jitter_envelope
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -931,10 +931,7 @@ def _family_windows(ctx: _Context, st: _Stages, law: _Law, windows) -> tuple:
     the firmware family's flights of one UAV there (:func:`formation4d.missions.family.stage_spreads`; the
     relative waits of a mission carry every leg's difference into the next), at least the stage's own."""
     p, timings, _ = _smooth_once(ctx, st, law, [None] * len(st.solved), focus=((), ()))
-    show = ctx.settings.show
-    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in p.stages]
-    start = show.start_time_utc_s if show.gated else None
-    fams = plan_families(p.trajectory, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    fams = _families(ctx, p.stages, p.trajectory)
     spans = [(float(tm.rest_s[0]), float(tm.rest_s[-1])) for tm in timings]
     return tuple(float(max(w, s)) for w, s in zip(windows, stage_spreads(fams, spans)))
 
@@ -1130,6 +1127,15 @@ def _jitter_envelope(ctx: _Context, stages) -> object:
     return staged_jitter_envelope(js, spans, label)
 
 
+def _families(ctx: _Context, stages, traj: Trajectory) -> list:
+    """The firmware families (:func:`formation4d.missions.family.plan_families`) of the missions ``traj`` encodes:
+    the plan's firmware (else both), its formation instants (a gated formation's at its UTC gate), its start."""
+    show = ctx.settings.show
+    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in stages]
+    start = show.start_time_utc_s if show.gated else None
+    return plan_families(traj, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+
+
 def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
     """The envelope the timing margin is proven for: the start jitter (:func:`_jitter_envelope`) or, under the
     mission profile, every flight of the firmware family of the plan's missions, each UAV up to J late
@@ -1137,14 +1143,12 @@ def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
     if profile != "mission":
         return _jitter_envelope(ctx, stages)
     show = ctx.settings.show
-    forms = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in stages]
-    start = show.start_time_utc_s if show.gated else None
-    fams = plan_families(traj, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
+    fams = _families(ctx, stages, traj)
     z = ctx.limits.vertical_scale
     flights = [scaled_trajectory(f, z) for fam in fams for f in (fam.nominal, fam.earliest, fam.latest)]
     names = show.firmware or "px4 and ardupilot"
     label = f"the {names} missions' family ({family_text(show.firmware or 'px4')}), {fams[0].clocks}"
-    env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, ENVELOPE_STEP_S, label=label)
+    env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, FAMILY_STEP_S, label=label)
     return replace(env, stated_s=fams[0].jitter_s)
 
 

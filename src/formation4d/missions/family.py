@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..trajectory import Trajectory
-from ..verify.envelope import Refinement, envelope_separation, flight_envelope
+from ..verify.envelope import FAMILY_STEP_S, Refinement, envelope_separation, flight_envelope
 from .encoder import Timing, leg_peaks, mission_legs, rest_points
 from .facts import FIRMWARES, GPS_CLOCK_ERROR_S, FirmwareParams, firmware_params
 from .model import MissionLeg, flown_trajectory, fly
@@ -50,7 +50,6 @@ __all__ = [
     "FAMILY",
     "FLOAT32_REL",
     "PARAMS_ABS",
-    "ENVELOPE_STEP_S",
     "Family",
     "family_text",
     "family_params",
@@ -65,8 +64,6 @@ FLOAT32_REL = 2.0**-23
 """Relative rounding allowed on every number the vehicle reads: two float32 roundings (2^-24 each)."""
 PARAMS_ABS = 5e-7
 """Absolute rounding of a ``.params`` value written with 6 decimals (``formation4d.export``)."""
-ENVELOPE_STEP_S = 0.02
-"""Real-time grid of the family's envelope (:func:`~formation4d.verify.envelope.flight_envelope`)."""
 
 FAMILY = (
     "every leg flown with or without its jerk limit (S-curve or trapezoid){}, speeds, accelerations and waits as "
@@ -242,7 +239,7 @@ def family_check(family: Family, safe_distance_m: float, label: str = "", refine
     an :class:`~formation4d.verify.envelope.EnvelopeCheck` on the model's flight with the envelope of all three
     (:func:`~formation4d.verify.envelope.flight_envelope`; sound: ``worst_m`` never exceeds the true minimum)."""
     flights = (family.nominal, family.earliest, family.latest)
-    env = flight_envelope(family.nominal, flights, family.jitter_s, dt_s=ENVELOPE_STEP_S, label=label)
+    env = flight_envelope(family.nominal, flights, family.jitter_s, dt_s=FAMILY_STEP_S, label=label)
     env = replace(env, stated_s=family.jitter_s)
     return envelope_separation(family.nominal, safe_distance_m, env, refine=refine)
 

@@ -39,7 +39,7 @@ import numpy as np
 from ..geometry import segment_distance, segment_pairs_within
 from ..progress import emit
 from ..settings import Limits
-from ..verify.envelope import Refinement, envelope_separation, flight_envelope, start_jitter_envelope
+from ..verify.envelope import FAMILY_STEP_S, Refinement, envelope_separation, flight_envelope, start_jitter_envelope
 from ..verify.polynomial import min_separation_trajectory
 from .profiles import rest_to_rest
 from .smooth import leg_profile, mission_phase, phase_limits
@@ -55,8 +55,6 @@ MAX_OPTIONS = 16
 """With a start jitter, a UAV's waits are also tried in steps of J/2, at most this many (coarser on long slacks)."""
 MAX_ROUNDS = 12
 """Rounds of the search per stage (each: one build and one exact check of the whole stage)."""
-FAMILY_STEP_S = 0.02
-"""Real-time grid of a phase's family envelope (:func:`~formation4d.verify.envelope.flight_envelope`)."""
 _COARSE = Refinement(tolerance_m=0.05, min_width_s=0.01)
 """How finely the candidates' envelope bound is refined (sound either way; the stage is checked finely)."""
 

@@ -59,7 +59,12 @@ __all__ = [
     "envelope_separation",
     "Refinement",
     "reachable_polylines",
+    "FAMILY_STEP_S",
 ]
+
+FAMILY_STEP_S = 0.02
+"""Real-time grid of a family of flights' envelope (:func:`flight_envelope`), as the planner and the export build
+them (:mod:`formation4d.timelaw.departures`, :mod:`formation4d.missions.family`)."""
 
 _DIR_TOL = 1e-12
 """Relative tolerance on direction changes between pieces (1 - cos of the angle); smaller changes share a leg
@@ -188,7 +193,7 @@ def staged_jitter_envelope(jitters_s, resyncs_s=(), label: str = "") -> TimingEn
     return TimingEnvelope(np.array(times), np.array([late]), np.zeros((1, len(times))), text)
 
 
-def _progress(traj: Trajectory, times_s: np.ndarray, legs: _Legs | None = None):
+def _progress(traj: Trajectory, times_s: np.ndarray):
     """(N, M) distance flown along its own path by every UAV at each of ``times_s`` (ascending, holding every
     breakpoint and corner of ``traj`` between the first and the last: chords between samples then add up to
     the path exactly, each leg being straight and flown forward), and the (N, M, 3) positions."""
@@ -234,9 +239,9 @@ def flight_envelope(
     chunk = max(1, int(4_000_000 // max(1, len(grid_plan) + max(len(x[0]) for x in probes))))
     for c0 in range(0, n, chunk):  # a few UAVs at a time: memory stays bounded on long shows of big fleets
         rows = slice(c0, min(n, c0 + chunk))
-        sig_plan, pos_plan = _progress(Trajectory(traj.times_s, traj.coeffs[rows]), grid_plan, None)
+        sig_plan, pos_plan = _progress(Trajectory(traj.times_s, traj.coeffs[rows]), grid_plan)
         for f, (samples, at, at_j) in zip(flights, probes):
-            sig, pos = _progress(Trajectory(f.times_s, f.coeffs[rows]), samples, None)
+            sig, pos = _progress(Trajectory(f.times_s, f.coeffs[rows]), samples)
             for ii in range(sig.shape[0]):
                 i = c0 + ii
                 sp = sig_plan[ii]
