@@ -8,6 +8,7 @@ their sources are the facts table (:mod:`.facts`).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -128,10 +129,18 @@ def acceptance_time_s(prof: Profile, u, radius_m: float, alt_radius_m: float) ->
     target = prof.distance - left
     if target <= 0:
         return 0.0
+    # bisection on s(t) = Profile.at, evaluated in Python floats (the same operations, bit for bit: 60 calls
+    # of the array method were most of a 300-UAV replay's flight model)
+    breaks = prof.breaks_s.tolist()
+    rows = prof.coeffs.tolist()
+    last = len(rows) - 1
     lo, hi = 0.0, prof.duration_s
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if prof.at(mid) >= target:
+        k = min(max(bisect.bisect_right(breaks, mid) - 1, 0), last)
+        tau = mid - breaks[k]
+        c0, c1, c2, c3 = rows[k]
+        if c0 + tau * (c1 + tau * (c2 + tau * c3)) >= target:
             hi = mid
         else:
             lo = mid

@@ -12,8 +12,9 @@ Nothing here reads planner state: the input is the timeline (every UAV's timed w
 * **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
   every UAV is at ``P_i + S(t) D_i`` with one scalar law S for all (a shared time law: the planner's default)
   are found from the coefficients and checked as the straight segment from min S to max S -- the relative
-  positions a pair takes are exactly that segment's. Other pieces go through a Bezier-ball broad phase and the
-  exact roots of d|r|^2/dt.
+  positions a pair takes are exactly that segment's. Other pieces go pair by pair (small fleets, few pieces) or
+  through a windowed broad phase (reach balls per window and per piece, a cKDTree), then the exact roots of
+  d|r|^2/dt.
 
 Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its instant are
 exact, and every pair closer than the safe distance is found. Hovering UAVs (holding at a start or a slot while

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import MAX_SUBINTERVALS, poly_closest_approach, real_roots_unit
-from ..trajectory import DEGREE, Trajectory, taylor_shift
+from ..trajectory import DEGREE, Trajectory, _end_values, taylor_shift
 from .linear import _static_min, synchronous_closest
 from .report import TOLERANCE_M, SeparationResult
 
@@ -23,13 +23,141 @@ had at the piece's start, which the piece before checked). Beyond, the broad pha
 Both are exact; this one is faster for small fleets and for plans that move a few UAVs at a time."""
 
 
-def _bezier_radius(c, w):
-    """Bounding spheres of cubic pieces over [0, w]: centres (the point at w / 2) and radii (the farthest
-    Bezier control point from it; the curve lies in the control points' convex hull). ``c`` (N, 4, 3)."""
-    b = c * (w ** np.arange(4))[None, :, None]
-    ctrl = np.stack([b[:, 0], b[:, 0] + b[:, 1] / 3, b[:, 0] + 2 * b[:, 1] / 3 + b[:, 2] / 3, b.sum(axis=1)], axis=1)
-    centre = b[:, 0] + 0.5 * b[:, 1] + 0.25 * b[:, 2] + 0.125 * b[:, 3]
-    return centre, np.linalg.norm(ctrl - centre[:, None], axis=2).max(axis=1)
+ALL_PAIR_PIECES_MAX = 400_000
+"""The pair-by-pair check is also limited to this many (pair, moving piece) tests: a replayed fleet whose UAVs
+start at their own instants has a shared breakpoint wherever any UAV changes its motion (thousands of short
+pieces), and then the windowed broad phase (:func:`_window_candidates`) is far cheaper, and as exact."""
+
+CELLS_PER_WINDOW = 256
+"""At most this many cells (pieces, or sub-intervals of a long piece) share one broad-phase window."""
+
+
+def _reach(c, w):
+    """(N, C) how far each cubic ``c`` (N, C, 4, 3) can stray from its start over [0, w] (C,): |c1| w + |c2| w^2
+    + |c3| w^3 (the triangle inequality on the power basis)."""
+    sq = np.einsum("nkda,nkda->nkd", c[:, :, 1:], c[:, :, 1:])
+    return np.sqrt(sq[:, :, 0]) * w + np.sqrt(sq[:, :, 1]) * w**2 + np.sqrt(sq[:, :, 2]) * w**3
+
+
+def _cells(traj: Trajectory, pieces, step: float):
+    """The broad phase's cells: each piece of ``pieces`` whole, or cut into sub-intervals in which no UAV strays
+    more than about ``step`` (at most ``MAX_SUBINTERVALS``). Returns ``(piece, offset_s, width_s, reach_m)`` per
+    cell, ``reach_m`` a bound of the farthest any UAV moves in the cell."""
+    h = traj.durations_s[pieces]
+    reach = np.empty(len(pieces))
+    size = max(1, 1_000_000 // traj.n_uavs)
+    for a in range(0, len(pieces), size):  # in chunks: no copy of the whole coefficient array
+        reach[a : a + size] = _reach(traj.coeffs[:, pieces[a : a + size]], h[a : a + size]).max(axis=0)
+    m = np.minimum(MAX_SUBINTERVALS, np.maximum(1, np.ceil(reach / step))).astype(np.int64)
+    piece = np.repeat(pieces, m)
+    first = np.repeat(np.cumsum(m) - m, m)
+    q = np.arange(len(piece)) - first
+    width = np.repeat(h / m, m)
+    return piece, q * width, width, np.repeat(reach / m, m)
+
+
+def _window_candidates(traj: Trajectory, pieces, safe: float, step: float, margins=None):
+    """The windowed broad phase: ``(piece, i, j)`` arrays, sorted by piece and then pair (i < j), of every pair
+    and piece among ``pieces`` in which the pair can come within max(U, safe) (minus its margins), U an upper
+    bound of the minimum (exact distances of pairs at instants: each window's and each cell's start).
+
+    The pieces are cut into cells (:func:`_cells`) and consecutive cells grouped into windows in which no UAV
+    moves more than about ``step``. In a cell a UAV stays within its reach (:func:`_reach`) of where the cell
+    starts; in a window, within the sum of its cells' reaches of where the window starts. A cKDTree over the
+    window's start positions and those balls give the window's candidate pairs; per cell a candidate is kept
+    where its two cell balls come within max(U, safe) (+ ``TOLERANCE_M``). A pair and piece left out is farther
+    apart than that throughout the piece. Without margins, a piece in which both UAVs of a pair are at rest is
+    left out too unless it is the first of ``pieces`` (the pair keeps the distance it had at the piece's start,
+    which the piece before checked), as the pair-by-pair check does."""
+    n = traj.n_uavs
+    pieces = np.asarray(pieces, dtype=np.int64)
+    empty = (np.zeros(0, np.int64),) * 3
+    if len(pieces) == 0:
+        return empty
+    piece, off, width, reach = _cells(traj, pieces, step)
+    cap = max(1, min(CELLS_PER_WINDOW, 1_000_000 // n))
+    window = np.floor(np.cumsum(reach) / step).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, window[1:] != window[:-1]])
+    bounds = []
+    for a, b in zip(starts.tolist(), np.r_[starts[1:], len(piece)].tolist()):
+        bounds += [(x, min(x + cap, b)) for x in range(a, b, cap)]
+    marg = None if margins is None else np.asarray(margins, dtype=float)
+    first_piece = pieces[0]
+    upper = math.inf
+    keys = []
+    for a, b in bounds:
+        kc, o = piece[a:b], off[a:b]
+        cq = traj.coeffs[:, kc]  # (N, C, 4, 3)
+        if np.any(o > 0):  # sub-intervals of a long piece: their polynomials from their own start
+            cq = taylor_shift(cq, np.broadcast_to(o[None, :], cq.shape[:2]))
+        start = cq[:, :, 0]  # (N, C, 3)
+        rc = _reach(cq, width[a:b])  # (N, C)
+        mc = None if marg is None else marg[:, kc]  # (N, C)
+        rw = rc.sum(axis=1)
+        wm = np.zeros(n) if mc is None else mc.max(axis=1)
+        tree = cKDTree(start[:, 0])
+        d0, j0 = tree.query(start[:, 0], k=2)  # the closest pair at the window's start: an upper bound
+        v0 = d0[:, 1] if mc is None else d0[:, 1] - mc[:, 0] - mc[j0[:, 1], 0]
+        upper = min(upper, float(v0.min()))
+        reach_m = max(upper, safe)
+        radius = reach_m + 2 * float(rw.max()) + 2 * float(wm.max()) + TOLERANCE_M
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        i, j = pairs[:, 0], pairs[:, 1]
+        gap = np.linalg.norm(start[i, 0] - start[j, 0], axis=1)
+        near = gap - rw[i] - rw[j] - wm[i] - wm[j] <= reach_m + TOLERANCE_M
+        i, j = i[near], j[near]
+        if len(i) == 0:
+            continue
+        # the candidates' distances at every cell's start tighten U; then each cell's balls decide
+        dstart = np.linalg.norm(start[i] - start[j], axis=2)  # (P, C)
+        if mc is not None:
+            dstart = dstart - mc[i] - mc[j]
+        upper = min(upper, float(dstart.min()))
+        reach_m = max(upper, safe)
+        keep = dstart - rc[i] - rc[j] <= reach_m + TOLERANCE_M
+        if mc is None:  # both at rest: the distance the piece before ended with
+            mv = rc > 0
+            keep &= mv[i] | mv[j] | (kc == first_piece)[None, :]
+        p, c = np.nonzero(keep)
+        if len(p):
+            keys.append((kc[c] * n + i[p]) * n + j[p])
+    if not keys:
+        return empty
+    key = np.unique(np.concatenate(keys))
+    return key // (n * n), (key // n) % n, key % n
+
+
+def _exact_candidates(traj: Trajectory, k, i, j, safe: float, best, viol, margins=None, chunk: int = 200_000):
+    """Each candidate pair's exact minimum over its piece (:func:`poly_closest_approach`, the pair-by-pair check's
+    kernel), folded into ``best`` and ``viol`` piece by piece in time order, pairs in order within a piece, with
+    the pair-by-pair check's rule (the smallest; at equal distance, within 1e-12 m, the earliest)."""
+    if len(k) == 0:
+        return
+    h = traj.durations_s
+    dist = np.empty(len(k))
+    tau = np.empty(len(k))
+    for a in range(0, len(k), chunk):
+        s = slice(a, a + chunk)
+        dist[s], tau[s] = poly_closest_approach(traj.coeffs[i[s], k[s]] - traj.coeffs[j[s], k[s]], h[k[s]])
+    if margins is not None:
+        m = np.asarray(margins, dtype=float)
+        dist = dist - m[i, k] - m[j, k]
+    ts = traj.times_s[k] + tau
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    mins = np.minimum.reduceat(dist, starts)
+    ends = np.r_[starts[1:], len(k)]
+    for a, b, dmin in zip(starts.tolist(), ends.tolist(), mins.tolist()):
+        if dmin > best[0] + 1e-12:
+            continue
+        w = a + int(np.argmin(dist[a:b]))
+        if dist[w] < best[0] - 1e-12 or (abs(dist[w] - best[0]) <= 1e-12 and ts[w] < best[2]):
+            best[:] = [float(dist[w]), (int(i[w]), int(j[w])), float(ts[w])]
+    for q in np.flatnonzero(dist < safe - TOLERANCE_M):
+        key = (int(i[q]), int(j[q]))
+        if key not in viol or dist[q] < viol[key][0]:
+            viol[key] = (float(dist[q]), float(ts[q]))
 
 
 SHARED_TOL_M = 1e-9
@@ -86,11 +214,12 @@ class _SharedRun:
         return out
 
 
-def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
-    """The shared form of pieces k0 .. k1 - 1 if it reproduces them within ``SHARED_TOL_M``, else None."""
+def _fit_run(traj: Trajectory, k0: int, k1: int, X, x0: int = 0) -> _SharedRun | None:
+    """The shared form of pieces k0 .. k1 - 1 if it reproduces them within ``SHARED_TOL_M``, else None. ``X``
+    holds the positions at the breakpoints from ``x0`` on."""
     h = traj.durations_s
-    P = X[:, k0]
-    disp = X[:, k0 + 1 : k1 + 1] - X[:, k0:k1]  # (N, pieces, 3)
+    P = X[:, k0 - x0]
+    disp = X[:, k0 - x0 + 1 : k1 - x0 + 1] - X[:, k0 - x0 : k1 - x0]  # (N, pieces, 3)
     D = disp[:, int(np.argmax((disp**2).sum(axis=(0, 2))))]  # the piece that moves the most sets the direction
     dd = float((D * D).sum())
     dmax = float(np.linalg.norm(D, axis=1).max())
@@ -109,36 +238,67 @@ def _fit_run(traj: Trajectory, k0: int, k1: int, X) -> _SharedRun | None:
     return _SharedRun(k0, k1, P, D, S)
 
 
+def _maybe_shared(traj: Trajectory) -> np.ndarray:
+    """(K,) bool: the pieces that can be one shared straight motion on their own. A necessary condition, cheap
+    for thousands of pieces: the motion coefficients of degree d = 1..3 (scaled by h^d, metres) are columns b_d of
+    length 3N, and a shared motion makes them parallel up to what :func:`_fit_run` lets through, rho = sqrt(N)
+    ``SHARED_TOL_M`` per column: |b_d ^ b_e| <= rho (|b_d| + |b_e| + 3 rho); twice that, plus 1e-7 |b_d| |b_e|
+    for the round-off of the Gram matrix, is allowed. A piece left out is checked polynomially instead."""
+    n, K = traj.n_uavs, traj.n_pieces
+    h = traj.durations_s
+    rho = math.sqrt(n) * SHARED_TOL_M
+    out = np.ones(K, dtype=bool)
+    size = max(1, 2_000_000 // max(n, 1))
+    for a in range(0, K, size):
+        hk = h[a : a + size]
+        cols = traj.coeffs[:, a : a + size, 1:].transpose(1, 2, 0, 3).reshape(len(hk), DEGREE, -1)  # (k, 3, 3N)
+        powers = hk[:, None] ** np.arange(1, DEGREE + 1)  # the columns in metres: b_d = c_d h^d
+        g = (cols @ cols.transpose(0, 2, 1)) * powers[:, :, None] * powers[:, None, :]  # (k, 3, 3) Gram matrices
+        norm = np.sqrt(np.maximum(np.diagonal(g, axis1=1, axis2=2), 0.0))  # (k, 3)
+        ok = np.ones(len(hk), dtype=bool)
+        for d, e in ((0, 1), (0, 2), (1, 2)):
+            wedge = np.sqrt(np.maximum(g[:, d, d] * g[:, e, e] - g[:, d, e] ** 2, 0.0))
+            allow = 2 * rho * (norm[:, d] + norm[:, e] + 3 * rho) + 1e-7 * norm[:, d] * norm[:, e]
+            ok &= wedge <= allow
+        out[a : a + size] = ok
+    return out
+
+
 def _shared_runs(traj: Trajectory) -> list[_SharedRun]:
     """Maximal runs of consecutive pieces that are one shared straight motion (``_SharedRun``): found from the
     coefficients alone -- each piece's displacement parallel to the run's, with one common ratio for all UAVs --
-    and then fitted and checked piece by piece. A shared time law per phase (the planner's default) gives one
-    run per phase."""
+    and then fitted and checked piece by piece, within the stretches of pieces that can be shared at all
+    (:func:`_maybe_shared`). A shared time law per phase (the planner's default) gives one run per phase."""
     K = traj.n_pieces
     if K == 0:
         return []
-    X = traj.at_breaks()
-    disp = X[:, 1:] - X[:, :-1]
-    runs, k0 = [], 0
-    while k0 < K:
-        ref = disp[:, k0]
-        k1 = k0 + 1
-        while k1 < K:
-            nxt = disp[:, k1]
-            rr = float((ref * ref).sum())
-            beta = float((nxt * ref).sum()) / rr if rr > 0 else 0.0
-            if rr > 0 and float(np.linalg.norm(nxt - beta * ref, axis=1).max()) > SHARED_TOL_M:
-                break
-            if rr == 0:
-                ref = nxt
-            k1 += 1
-        run = _fit_run(traj, k0, k1, X)
-        if run is None and k1 - k0 > 1:  # the pieces are parallel but not one law: fit them one by one
-            run = _fit_run(traj, k0, k0 + 1, X)
+    possible = _maybe_shared(traj)
+    edges = np.flatnonzero(np.diff(np.r_[0, possible.astype(np.int8), 0]))
+    runs = []
+    for s0, s1 in zip(edges[::2].tolist(), edges[1::2].tolist()):  # a stretch of possible pieces s0 .. s1 - 1
+        c = traj.coeffs[:, s0:s1]
+        X = np.concatenate([c[:, :, 0], _end_values(c[:, -1:], traj.durations_s[s1 - 1 : s1])], axis=1)
+        disp = X[:, 1:] - X[:, :-1]
+        k0 = s0
+        while k0 < s1:
+            ref = disp[:, k0 - s0]
             k1 = k0 + 1
-        if run is not None:
-            runs.append(run)
-        k0 = k1
+            while k1 < s1:
+                nxt = disp[:, k1 - s0]
+                rr = float((ref * ref).sum())
+                beta = float((nxt * ref).sum()) / rr if rr > 0 else 0.0
+                if rr > 0 and float(np.linalg.norm(nxt - beta * ref, axis=1).max()) > SHARED_TOL_M:
+                    break
+                if rr == 0:
+                    ref = nxt
+                k1 += 1
+            run = _fit_run(traj, k0, k1, X, s0)
+            if run is None and k1 - k0 > 1:  # the pieces are parallel but not one law: fit them one by one
+                run = _fit_run(traj, k0, k0 + 1, X, s0)
+                k1 = k0 + 1
+            if run is not None:
+                runs.append(run)
+            k0 = k1
     return runs
 
 
@@ -152,13 +312,15 @@ def min_separation_trajectory(
     with :func:`synchronous_closest`: S is continuous, so a pair's relative position takes exactly the values
     of that segment, and the closest approach's instant is the first at which S reaches the minimising value.
 
-    Every other piece is one polynomial per UAV. It is cut into sub-intervals in which no UAV strays more than about
-    one safe distance (at most ``MAX_SUBINTERVALS``); per sub-interval each UAV's arc lies in a ball (centre:
-    its position at the middle; radius: the farthest of its Bezier control points), a cKDTree over the centres
-    yields every pair whose balls come within max(U, d_safe) (U = the smallest centre distance, an upper bound
-    of the minimum there), and :func:`~formation4d.geometry.poly_closest_approach` gives each such pair's exact
-    minimum. Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its
-    instant are exact (to float round-off), and every pair closer than the safe distance is found.
+    Every other piece is one polynomial per UAV. A small fleet over few pieces (``ALL_PAIRS_MAX`` pairs,
+    ``ALL_PAIR_PIECES_MAX`` pair-piece tests) is checked pair by pair; otherwise a windowed broad phase
+    (:func:`_window_candidates`: per window of consecutive pieces, or of sub-intervals of a long one, each UAV's
+    motion bounded by balls around where it starts, a cKDTree, then each piece's balls) picks every pair and piece
+    that can come within max(U, d_safe), U an upper bound of the minimum (exact distances at instants), and
+    :func:`~formation4d.geometry.poly_closest_approach` gives each its exact minimum -- the pair-by-pair kernel,
+    folded in the same order, so over whole pieces the answer is the pair-by-pair check's bit for bit. Pairs
+    left out are provably farther apart than the minimum found, so the minimum, its pair and its instant are
+    exact (to float round-off), and every pair closer than the safe distance is found.
 
     ``margins_m`` (N, K), if given, is subtracted per UAV and piece: the result is then the minimum over pairs and
     instants of distance - m_i - m_j (what :func:`timing_margins` uses), found just as exactly.
@@ -177,7 +339,9 @@ def min_separation_trajectory(
         best = [d, (i, j), float(traj.times_s[0])]
         for a, b in pairs:
             viol[(int(a), int(b))] = (float(np.linalg.norm(p[a] - p[b])), float(traj.times_s[0]))
-    if n * (n - 1) // 2 <= ALL_PAIRS_MAX:  # a small fleet: pair by pair over whole pieces, no broad phase
+    positive = np.flatnonzero(h > 0)
+    pair_by_pair = n * (n - 1) // 2 <= ALL_PAIRS_MAX and n * (n - 1) // 2 * len(positive) <= ALL_PAIR_PIECES_MAX
+    if pair_by_pair:  # a small fleet: pair by pair over whole pieces, no broad phase
         ii, jj = np.triu_indices(n, 1)
         moving = np.abs(traj.coeffs[:, :, 1:]).max(axis=(2, 3)) > 0  # (N, K)
         pending = []  # (piece, pair indices into ii/jj)
@@ -202,72 +366,32 @@ def min_separation_trajectory(
                 key = (int(pi[q]), int(pj[q]))
                 if key not in viol or dist[q] < viol[key][0]:
                     viol[key] = (float(dist[q]), float(ts[q]))
-    covered = np.zeros(traj.n_pieces, dtype=bool)
-    if n * (n - 1) // 2 > ALL_PAIRS_MAX and margins_m is None:
-        # runs of one shared straight motion P + S(t) D: the relative positions a pair takes are exactly those
-        # of the segment from S = min S to S = max S, so the linear closest approach is exact there
-        for run in _shared_runs(traj):
-            lo, hi = run.range(h)
-            pairs, dist, frac = synchronous_closest(run.P + lo * run.D, run.P + hi * run.D, safe, best[0], max_step_m)
-            covered[run.k0 : run.k1] = True
-            if len(pairs) == 0:
-                continue
-            w = int(np.argmin(dist))
-            bad = np.flatnonzero(dist < safe - TOLERANCE_M)
-            want = np.concatenate([[w], bad])
-            ts = run.first_time(lo + frac[want] * (hi - lo), traj.times_s, h)
-            if dist[w] < best[0] - 1e-12 or (abs(dist[w] - best[0]) <= 1e-12 and ts[0] < best[2]):
-                best = [float(dist[w]), (int(pairs[w, 0]), int(pairs[w, 1])), float(ts[0])]
-            for q, t in zip(bad, ts[1:]):
-                key = (int(pairs[q, 0]), int(pairs[q, 1]))
-                if key not in viol or dist[q] < viol[key][0]:
-                    viol[key] = (float(dist[q]), float(t))
-    for k in range(traj.n_pieces) if n * (n - 1) // 2 > ALL_PAIRS_MAX else ():
-        if h[k] <= 0 or covered[k]:
-            continue
-        c = traj.coeffs[:, k]
-        mk = None if margins_m is None else np.asarray(margins_m, dtype=float)[:, k]
-        mmax = 0.0 if mk is None else float(mk.max())
-        reach_bound = (
-            np.linalg.norm(c[:, 1], axis=1) * h[k]
-            + np.linalg.norm(c[:, 2], axis=1) * h[k] ** 2
-            + np.linalg.norm(c[:, 3], axis=1) * h[k] ** 3
-        )
-        m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(reach_bound.max()) / step))))
-        w = h[k] / m
-        for q in range(m):
-            cq = taylor_shift(c, q * w) if q else c
-            centre, rad = _bezier_radius(cq, w)
-            tree = cKDTree(centre)
-            dnn, _ = tree.query(centre, k=2)
-            u = float(dnn[:, 1].min())
-            reach = max(u, safe)
-            pairs = tree.query_pairs(reach + 2 * float(rad.max()) + 2 * mmax, output_type="ndarray")
-            if len(pairs) == 0:
-                continue
-            gap = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
-            slack = reach + rad[pairs[:, 0]] + rad[pairs[:, 1]] + TOLERANCE_M
-            if mk is not None:
-                slack = slack + mk[pairs[:, 0]] + mk[pairs[:, 1]]
-            pairs = pairs[gap <= slack]
-            if len(pairs) == 0:
-                continue
-            dist, tau = poly_closest_approach(cq[pairs[:, 0]] - cq[pairs[:, 1]], w)
-            if mk is not None:  # margins are constant per piece: the closest approach also minimises d - m_i - m_j
-                dist = dist - mk[pairs[:, 0]] - mk[pairs[:, 1]]
-            ts = traj.times_s[k] + q * w + tau
-            wbest = int(np.argmin(dist))
-            if dist[wbest] < best[0] - 1e-12 or (abs(dist[wbest] - best[0]) <= 1e-12 and ts[wbest] < best[2]):
-                best = [
-                    float(dist[wbest]),
-                    tuple(sorted((int(pairs[wbest, 0]), int(pairs[wbest, 1])))),
-                    float(ts[wbest]),
-                ]
-            bad = dist < safe - TOLERANCE_M
-            for (i, j), d, t in zip(np.sort(pairs[bad], axis=1), dist[bad], ts[bad]):
-                key = (int(i), int(j))
-                if key not in viol or d < viol[key][0]:
-                    viol[key] = (float(d), float(t))
+    if not pair_by_pair:
+        covered = np.zeros(traj.n_pieces, dtype=bool)
+        if n * (n - 1) // 2 > ALL_PAIRS_MAX and margins_m is None:
+            # runs of one shared straight motion P + S(t) D: the relative positions a pair takes are exactly
+            # those of the segment from S = min S to S = max S, so the linear closest approach is exact there
+            for run in _shared_runs(traj):
+                lo, hi = run.range(h)
+                pairs, dist, frac = synchronous_closest(
+                    run.P + lo * run.D, run.P + hi * run.D, safe, best[0], max_step_m
+                )
+                covered[run.k0 : run.k1] = True
+                if len(pairs) == 0:
+                    continue
+                w = int(np.argmin(dist))
+                bad = np.flatnonzero(dist < safe - TOLERANCE_M)
+                want = np.concatenate([[w], bad])
+                ts = run.first_time(lo + frac[want] * (hi - lo), traj.times_s, h)
+                if dist[w] < best[0] - 1e-12 or (abs(dist[w] - best[0]) <= 1e-12 and ts[0] < best[2]):
+                    best = [float(dist[w]), (int(pairs[w, 0]), int(pairs[w, 1])), float(ts[0])]
+                for q, t in zip(bad, ts[1:]):
+                    key = (int(pairs[q, 0]), int(pairs[q, 1]))
+                    if key not in viol or dist[q] < viol[key][0]:
+                        viol[key] = (float(dist[q]), float(t))
+        todo = positive[~covered[positive]]
+        k, i, j = _window_candidates(traj, todo, safe, step, margins_m)
+        _exact_candidates(traj, k, i, j, safe, best, viol, margins_m)
     d, (i, j), t = best
     worst = sorted(((v[0], key, v[1]) for key, v in viol.items()))[:20]
     return SeparationResult(
