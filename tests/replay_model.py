@@ -48,7 +48,10 @@ What is modelled (docs/firmware.md section in brackets):
   ArduPilot 1 m), PX4 at ``MPC_TKO_SPEED`` with the vertical acceleration at most ``MPC_TKO_SPEED /
   MPC_TKO_RAMP_T`` (``FlightTaskAuto::_updateTrajConstraints``), ArduPilot with ``WPNAV_SPEED_UP`` /
   ``WPNAV_ACCEL_Z`` (``_AutoTakeoff::run``); a NAV_WAYPOINT at the take-off's position is where it ends (its
-  hold and radius). NAV_LAND descends straight down to its position, PX4 at ``MPC_LAND_SPEED`` (which must equal
+  hold and radius). NAV_DELAYs before that NAV_TAKEOFF are waited for on the ground, in order (ArduPilot's start
+  gate: a landed vehicle takes AUTO when the first navigation command is a take-off, and
+  ``AP_Mission::starts_with_takeoff_cmd`` skips NAV_DELAYs looking for it). NAV_LAND descends straight down
+  to its position, PX4 at ``MPC_LAND_SPEED`` (which must equal
   ``MPC_Z_V_AUTO_DN`` here: between MPC_LAND_ALT2 and ALT1 the speed is blended, not modelled, raises), ArduPilot
   at ``LAND_SPEED`` below ``LAND_ALT_LOW`` (``Mode::land_run_vertical_control``; a landing that starts above it
   is sqrt-controlled towards it: not modelled, raises),
@@ -244,12 +247,13 @@ def parse_mission(items, lim: Limits, to_enu, landed: bool = False):
     vxy, vup, vdown = lim.cruise, lim.up, lim.down
     steps = []
     climbing = False  # the take-off step, until the waypoint at its top
+    before = []  # NAV_DELAYs before a flown take-off: waited for on the ground
     for idx, (cmd, frame, p) in enumerate(items):
         if cmd == NAV_TAKEOFF:
             if landed and not steps:
                 ground = np.array(to_enu(p[4], p[5], 0.0))
                 top = np.array(to_enu(p[4], p[5], max(p[6], TAKEOFF_MIN_M[fw])))
-                steps.append(Step(ground, vxy, vup, vdown, 0.0, 0.0, [], idx))
+                steps.append(Step(ground, vxy, vup, vdown, 0.0, 0.0, before, idx))
                 radius = lim.alt_radius if fw == "px4" else 0.0
                 steps.append(Step(top, vxy, lim.tko_speed, vdown, radius, 0.0, [], idx, "takeoff", lim.tko_acc))
                 climbing = True
@@ -301,14 +305,15 @@ def parse_mission(items, lim: Limits, to_enu, landed: bool = False):
         elif cmd == NAV_DELAY:
             if frame != 2:
                 raise NotImplementedError(f"item {idx}: NAV_DELAY must be MAV_FRAME_MISSION")
-            if not steps:
+            if not steps and not landed:
                 raise NotImplementedError(f"item {idx}: NAV_DELAY before the first waypoint")
+            waits = steps[-1].waits if steps else before  # before the take-off: on the ground
             if fw == "px4":
-                steps[-1].waits.append(("rel", max(p[0], 0.0)))  # params 2-4 never read
+                waits.append(("rel", max(p[0], 0.0)))  # params 2-4 never read
             elif p[0] > 0:
-                steps[-1].waits.append(("rel", math.floor(p[0] * 1000.0) / 1000.0))
+                waits.append(("rel", math.floor(p[0] * 1000.0) / 1000.0))
             else:
-                steps[-1].waits.append(("utc", int(p[1]), int(p[2]), int(p[3])))
+                waits.append(("utc", int(p[1]), int(p[2]), int(p[3])))
         elif cmd in NAV_COMMANDS:
             raise NotImplementedError(f"item {idx}: nav command {cmd} not modelled")
     # every waypoint must stop the vehicle (rest-to-rest legs)

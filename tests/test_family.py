@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import replay_model as rm
+from fleets import six_uav_forms
 
 import formation4d as f4d
 from formation4d.cli import main, plan_files
@@ -35,18 +36,10 @@ SAFE_M = 4.0
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)
 
 
-def _forms():
-    return [
-        f4d.grid(6, spacing_m=8, altitude_m=15),
-        f4d.circle(6, radius_m=14, center_m=(10, 5), altitude_m=20),
-        f4d.line(6, spacing_m=7, center_m=(-5, 20), altitude_m=15),
-    ]
-
-
 @pytest.fixture(scope="module", params=["px4", "ardupilot"])
 def show(request, tmp_path_factory):
     fw = request.param
-    pl = f4d.plan(_forms(), safe_distance_m=SAFE_M, profile="mission", start_jitter_s=JITTER_S, firmware=fw)
+    pl = f4d.plan(six_uav_forms(), safe_distance_m=SAFE_M, profile="mission", start_jitter_s=JITTER_S, firmware=fw)
     d = tmp_path_factory.mktemp(f"family-{fw}") / "plan"
     write_outputs(d, plan_files(pl, "family", ["grid", "circle", "line"]))
     write_exports(d, origin=ORIGIN, formats=("wpl",), firmware=fw)
@@ -108,7 +101,7 @@ def _mixed(rest, peaks, fw, timing, rng):
 
 
 def test_the_family_envelope_holds_flights_it_was_not_built_from():
-    pl = f4d.plan(_forms(), safe_distance_m=SAFE_M, profile="mission", start_jitter_s=JITTER_S, firmware="px4")
+    pl = f4d.plan(six_uav_forms(), safe_distance_m=SAFE_M, profile="mission", start_jitter_s=JITTER_S, firmware="px4")
     fw = firmware_params("px4", pl.settings.limits)
     rest = rest_points(pl.trajectory)
     peaks = leg_peaks(pl.trajectory, rest)
@@ -135,7 +128,7 @@ def test_the_family_envelope_holds_flights_it_was_not_built_from():
 
 
 def test_the_export_check_names_the_pair_the_span_and_the_bound_that_failed():
-    pl = f4d.plan(_forms(), safe_distance_m=SAFE_M, profile="mission")  # no margin planned
+    pl = f4d.plan(six_uav_forms(), safe_distance_m=SAFE_M, profile="mission")  # no margin planned
     rest = rest_points(pl.trajectory)
     peaks = leg_peaks(pl.trajectory, rest)
     fw = firmware_params("px4", pl.settings.limits)

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 import replay_model as rm
+from fleets import six_uav_forms
 
 import formation4d as f4d
 from formation4d.cli import main, plan_files
@@ -42,19 +43,11 @@ JITTER_S = 0.5
 ORIGIN = Origin(-35.363261, 149.165230, 584.0)
 
 
-def _forms():
-    return [
-        f4d.grid(6, spacing_m=8, altitude_m=15),
-        f4d.circle(6, radius_m=14, center_m=(10, 5), altitude_m=20),
-        f4d.line(6, spacing_m=7, center_m=(-5, 20), altitude_m=15),
-    ]
-
-
 @pytest.fixture(scope="module")
 def gated(tmp_path_factory):
     """A gated plan (mission profile, J = 0.5 s) and its ArduPilot export, written the way `plan` writes them."""
     pl = f4d.plan(
-        _forms(),
+        six_uav_forms(),
         safe_distance_m=4,
         profile="mission",
         start_jitter_s=JITTER_S,
@@ -177,7 +170,9 @@ def test_the_snap_lag_bounds_ardupilots_s_curve_behind_the_models(leg, lag_s):
 def test_the_gate_margin_covers_the_clock_the_loop_and_the_snap_lag_of_every_leg():
     assert GATE_MARGIN_S >= GPS_CLOCK_ERROR_S + 2 * ARDUPILOT_LOOP_S + ARDUPILOT_SNAP_LAG_S
     assert gate_margin_s([0, 1, 2, 3]).tolist() == pytest.approx([1.0, 1.0, 1.6675, 2.3349], abs=1e-4)
-    forms = _forms() + [_forms()[0]]  # the paper's layers: three legs (climb, move, descend) before a gate
+    forms = six_uav_forms() + [
+        six_uav_forms()[0]
+    ]  # the paper's layers: three legs (climb, move, descend) before a gate
     pl = f4d.plan(forms, safe_distance_m=4, method="paper", firmware="ardupilot", start_time_utc_s=START_S)
     rest = rest_points(pl.trajectory)
     at = [0.0] + [s.end_time_s if s.gate_at_s is None else s.gate_at_s for s in pl.stages]
@@ -201,7 +196,7 @@ def test_each_stage_keeps_the_clock_spread_that_applies_to_it(gated):
     doc = json.loads((d / "plan.json").read_text())
     assert [st["timing_jitter_s"] for st in doc["stages"]] == [GPS_CLOCK_ERROR_S] * 2
     assert doc["verification"]["margins"]["start_jitter_s"] == GPS_CLOCK_ERROR_S
-    plain = f4d.plan(_forms(), safe_distance_m=4, profile="mission", start_jitter_s=JITTER_S, firmware="px4")
+    plain = f4d.plan(six_uav_forms(), safe_distance_m=4, profile="mission", start_jitter_s=JITTER_S, firmware="px4")
     assert [s.jitter_s for s in plain.stages] == [JITTER_S] * 2 and plain.stages[0].gate_at_s is None
 
 
@@ -256,7 +251,7 @@ def test_start_time_needs_ardupilot_and_the_smooth_time_law(capsys, tmp_path):
         f4d.Show(firmware="ardupilot", start_time_utc_s=1.5)
     with pytest.raises(InputError, match=r"^--start-time needs the smooth time law"):
         f4d.plan(
-            _forms(),
+            six_uav_forms(),
             4.0,
             accel_mps2=math.inf,
             climb_accel_mps2=math.inf,
@@ -267,3 +262,67 @@ def test_start_time_needs_ardupilot_and_the_smooth_time_law(capsys, tmp_path):
     assert main(argv) == 2
     assert "--start-time needs --firmware ardupilot" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_a_show_from_the_ground_waits_for_the_start_on_the_ground_then_takes_off(tmp_path):
+    """A gated plan whose start formation is on the ground: every mission's first item is the start gate, a
+    NAV_DELAY before its NAV_TAKEOFF (ArduPilot: AP_Mission::starts_with_takeoff_cmd skips NAV_DELAYs, so AUTO is
+    taken on the ground), the take-off is flown from the start time, and the independent replay reaches every
+    formation at plan.json's instants with every gate met."""
+    pl = f4d.plan(
+        six_uav_forms(start_altitude_m=0.0),
+        safe_distance_m=4,
+        profile="mission",
+        start_jitter_s=JITTER_S,
+        firmware="ardupilot",
+        start_time_utc_s=START_S,
+    )
+    d = tmp_path / "plan"
+    write_outputs(d, plan_files(pl, "ground-gates", ["grid", "circle", "line"]))
+    write_exports(d, origin=ORIGIN, formats=("wpl",), firmware="ardupilot")
+    doc = json.loads((d / "plan.json").read_text())
+    ms = rm.load(d, "wpl", "ardupilot")
+    assert ms.meta["takeoff_uavs"] == [1, 2, 3, 4, 5, 6] and ms.meta["warnings"] == []
+    departures = [st["gate_at_s"] for st in doc["stages"] if st["gate_at_s"] is not None]
+    for steps in ms.steps:
+        assert [s.kind for s in steps[:2]] == ["waypoint", "takeoff"] and steps[0].target[2] == pytest.approx(
+            0, abs=1e-5
+        )
+        assert steps[0].waits == [("utc", 12, 0, 0)]  # waited for on the ground, before the take-off
+        utc = [
+            h * 3600 + m * 60 + s - START_S
+            for st in steps
+            for kind, *hms in st.waits
+            if kind == "utc"
+            for h, m, s in [hms]
+        ]
+        assert utc == [0.0] + departures
+    forms = [np.asarray(f["slots"], float) for f in doc["scenario"]["formations"]]
+    rng = np.random.default_rng(180)
+    for run in range(3):  # started 1 s to 1.5 s before the start time, up to J apart: on the ground
+        flights = rm.replay(ms, rng.uniform(0.0, JITTER_S, ms.n) - JITTER_S - 1.0)
+        assert all(f.missed_gates == 0 and 0.0 <= f.depart[0] < 1e-3 for f in flights)
+        for k, st in enumerate(doc["stages"], start=1):
+            slot = forms[k][np.asarray(st["assignment"]["uav_to_slot"]) - 1]
+            reach = [min(f.arrive[np.linalg.norm(f.targets - s, axis=1) < 0.01]) for f, s in zip(flights, slot)]
+            assert max(reach) == pytest.approx(st["end_time_s"], abs=0.01), (run, k, max(reach), st["end_time_s"])
+        assert rm.min_separation(flights)[0] >= 4.0
+
+
+def test_a_plan_not_made_for_the_gates_gets_the_margin_of_its_legs():
+    """Exported with --start-time, a plan made without the gates gets gate_margin_s of the legs flown to each
+    formation (ArduPilot's snap lag per further leg), not a flat second: the paper's layers fly three legs."""
+    from formation4d.missions.replay import gate_margins
+
+    forms = six_uav_forms() + [six_uav_forms()[0]]
+    pl = f4d.plan(forms, safe_distance_m=4, method="paper", profile="mission")
+    rest, fw = rest_points(pl.trajectory), firmware_params("ardupilot", pl.limits)
+    peaks = leg_peaks(pl.trajectory, rest)
+    at = [0.0] + [s.end_time_s for s in pl.stages]
+    need = gate_margin_s(legs_per_formation(rest, at))
+    assert need.tolist() == pytest.approx([1.0, 1.0, gate_margin_s(3), gate_margin_s(3)])
+    margins = gate_margins(rest, peaks, fw, Timing(tuple(at), 0.0, START_S))
+    slack = gate_slack(rest, peaks, fw, Timing(tuple(at), 0.0, START_S, tuple(margins)))
+    assert np.all(slack[1:-1] >= need[1:-1] - 1e-9)
+    flat = gate_slack(rest, peaks, fw, Timing(tuple(at), 0.0, START_S, (0.0,) + (GATE_MARGIN_S,) * 3))
+    assert np.any(flat[1:-1] < need[1:-1] - 1e-9)  # what one second per gate left

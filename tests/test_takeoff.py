@@ -177,33 +177,59 @@ def test_the_take_off_and_landing_fly_as_planned(show, firmware):
         assert flown.arrive_s[-1] - flown.depart_s[-1] == pytest.approx(t[-1] - t[-2], abs=1e-5)
 
 
-def test_with_a_utc_start_the_missions_still_say_what_the_firmware_does(show, tmp_path, capsys):
-    """ArduPilot's --start-time gates wait at the first waypoint: such missions keep the take-off before mission
-    time 0 (not flown from the plan) and end with a waypoint, and the export says what the firmware then does."""
+def test_with_a_utc_start_every_uav_waits_on_the_ground_and_takes_off_at_the_start(show, tmp_path, capsys):
+    """ArduPilot's --start-time gate is a NAV_DELAY before the NAV_TAKEOFF (a landed vehicle takes AUTO when the
+    first navigation command is a take-off, and AP_Mission::starts_with_takeoff_cmd skips NAV_DELAYs): each UAV
+    waits on the ground for the start time, takes off then as the plan does, and still lands with NAV_LAND --
+    read back through pymavlink, flown by the exporter's model and by the independent replay."""
     d = tmp_path / "p"
     shutil.copytree(show, d, symlinks=True)
     capsys.readouterr()
     assert main(["export", str(d), "--firmware", "ardupilot", "--format", "wpl", "--start-time", "12:00:00"]) == 0
     out = capsys.readouterr().out
-    first = (
-        "UAV 1, 2, 3, 4, 5 and 4 more: the first waypoint is 0.0 m above home, below ArduPilot's take-off "
-        "minimum 1 m (ModeAuto::takeoff_start): each climbs to 1 m and flies back down to it before the "
-        "show, which the plan does not include; start the plan's first formation at least 1 m up "
-        "(the take-off then climbs straight to it)"
-    )
-    last = (
-        "UAV 1, 2, 3, 4, 5 and 4 more: the last waypoint is on the ground, a waypoint and not a landing (no "
-        "NAV_LAND is written): land and disarm them from the ground station"
-    )
-    assert f"note: export/ardupilot: {first}\n" in out and f"note: export/ardupilot: {last}\n" in out
+    assert "below ArduPilot's take-off minimum" not in out and "not a landing" not in out
     meta = json.loads((d / "export" / "ardupilot" / "missions.json").read_text())
     gates = (
         "the plan was made without --firmware ardupilot --start-time: the missions' UTC gates move the formations' "
         "departures later than plan.json says (missions.json formation_departures_s); plan with them to hold the "
         "gates in the plan"
     )
-    assert meta["warnings"] == [gates, first, last] and "takeoff_uavs" not in meta
-    assert f"- **{first}**" in (d / "export" / "ardupilot" / "FIELD.md").read_text()
+    assert meta["warnings"] == [gates]
+    assert meta["takeoff_uavs"] == list(range(1, 10)) and meta["landing_uavs"] == list(range(1, 10))
+    for k in range(1, 10):
+        loader = mavwp.MAVWPLoader()
+        n = loader.load(str(d / "export" / "ardupilot" / "wpl" / f"uav_{k}.waypoints"))
+        w = [loader.wp(i) for i in range(1, n)]
+        assert (int(w[0].command), w[0].param1, w[0].param2, w[0].param3, w[0].param4) == (
+            MAV.CMD_NAV_DELAY,
+            -1,
+            12,
+            0,
+            0,
+        )
+        assert int(w[1].command) == MAV.CMD_NAV_TAKEOFF and w[1].z == pytest.approx(2.5, abs=1e-4)
+        assert int(w[2].command) == MAV.CMD_NAV_WAYPOINT and w[2].z == pytest.approx(2.5, abs=1e-4)
+        assert int(w[-1].command) == MAV.CMD_NAV_LAND
+        assert (
+            "Every mission waits for that time on the ground, before its take-off."
+            in (d / "export" / "ardupilot" / "FIELD.md").read_text()
+        )
+    # the exporter's model: started early, every UAV waits on the ground and reaches the top when the plan says
+    rest = rest_points(read_segments(d / "segments.csv"))
+    missions, fw, _ = read_missions(d, "ardupilot")
+    for (t, p), (start, legs) in zip(rest, missions):
+        assert start.tolist() == pytest.approx(p[0].tolist(), abs=1e-3)  # the file keeps 7 decimals of a degree
+        assert (legs[0].gate_s, legs[0].hold_s, legs[1].kind) == (0.0, 0.0, "takeoff")
+        flown = fly(start, legs, fw, start_offset_s=-1.3)
+        assert flown.depart_s[1] == 0.0 and flown.arrive_s[1] == pytest.approx(t[1], abs=1e-5)
+    # the independent replay: the same, jerk-free (a little sooner), and safe
+    ms = rm.load(d, "wpl", "ardupilot")
+    assert [s.waits for s in (st[0] for st in ms.steps)] == [[("utc", 12, 0, 0)]] * 9
+    assert [s.kind for s in ms.steps[0][:2]] == ["waypoint", "takeoff"]
+    r = rm.run(ms, np.random.default_rng(20).uniform(-1.5, -1.0, ms.n))
+    assert all(0.0 <= f.depart[0] < 1e-3 and f.missed_gates == 0 for f in r.flights)  # the RTC in ms
+    assert all(f.arrive[1] <= t[1] + 1e-9 and f.arrive[1] > t[1] - 0.5 for f, (t, _) in zip(r.flights, rest))
+    assert r.min_separation_m >= 2.0
 
 
 def test_a_take_off_into_a_uav_above_is_not_planned_as_its_own_phase():

@@ -141,7 +141,7 @@ def _plan_limits(scenario: dict):
 
 def _ground_uavs(rest, ground_z_m) -> tuple:
     """``([UAVs that take off], [UAVs that land])`` (1-based) in their missions (:func:`ground_moves`; none when
-    ``ground_z_m`` is None: with UTC gates)."""
+    ``ground_z_m`` is None)."""
     ups, downs = [], []
     for i, (_, p) in enumerate(rest):
         moves = [k for k in range(1, len(p)) if np.linalg.norm(p[k] - p[k - 1]) >= MOVE_EPS_M]
@@ -210,9 +210,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
             held = [False] + [s.get("gate_at_s") is not None for s in stages]  # gates the plan holds
             if start_time_s is None and any(held) and scenario.get("firmware") == firmware:
                 start_time_s = scenario.get("start_time_utc_s")  # the plan's own start time
-            ups, downs = _ground_uavs(
-                rest, None if start_time_s is not None else float(scenario.get("ground_z_m") or 0)
-            )
+            ups, downs = _ground_uavs(rest, float(scenario.get("ground_z_m") or 0))
             ground = bool(ups or downs)
             fw = firmware_params(firmware, lim, ground=ground)
             forms = (
@@ -220,11 +218,11 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 if stages
                 else []
             )
-            ground_z = float(scenario.get("ground_z_m") or 0.0) if ground else None  # ground: no UTC gates
+            ground_z = float(scenario.get("ground_z_m") or 0.0) if ground else None
             timing = Timing(tuple(forms), t_start, start_time_s, None, ground_z)
             if start_time_s is not None:
                 margins = gate_margins(rest, peaks, fw, timing, held if stages else None)
-                timing = Timing(tuple(forms), t_start, start_time_s, tuple(margins))
+                timing = Timing(tuple(forms), t_start, start_time_s, tuple(margins), ground_z)
                 moved = [k for k in range(1, len(forms)) if held[k] and margins[k] > 0]
                 if not any(held[1:]):
                     mission_notes.append(
@@ -264,6 +262,12 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                     "mission time 0 = the missions' start: the UAVs in takeoff_uavs stand on the ground and take off "
                     "then (NAV_TAKEOFF, part of the plan), the others are at their first waypoint; the UAVs in "
                     "landing_uavs end with NAV_LAND"
+                    + (
+                        "; with start_time_utc_s every mission waits for that UTC time first (the UAVs in "
+                        "takeoff_uavs on the ground: a NAV_DELAY before their NAV_TAKEOFF)"
+                        if start_time_s is not None
+                        else ""
+                    )
                 )
         elif start_time_s is not None:
             raise InputError(

@@ -233,9 +233,16 @@ def field_md(sheet: FieldSheet) -> str:
             f"The take-off is part of the plan: {who} stands on the ground when its mission starts and climbs "
             "straight up (NAV_TAKEOFF, at the plan's vertical speed: the params file sets the take-off speed) to "
             "the altitude of its first waypoint, at least 2.5 m (PX4's MIS_TAKEOFF_ALT default; ArduPilot's "
-            "minimum is 1 m), then flies the show. Start all missions together: the mission's start is the "
-            "plan's start. The motors' spool-up before the climb (about a second) is not in the plan; it is "
-            "alike on every drone."
+            "minimum is 1 m), then flies the show. "
+            + (
+                "Start every mission before the show start: each waits for it on the ground (its first item is a "
+                "NAV_DELAY to the start time, before the NAV_TAKEOFF; AP_Mission::starts_with_takeoff_cmd skips "
+                "it) and takes off then. "
+                if start_time_s is not None
+                else "Start all missions together: the mission's start is the plan's start. "
+            )
+            + "The motors' spool-up before the climb (about a second) is not in the plan; it is alike on every "
+            "drone."
         )
     else:
         L.append(
@@ -248,7 +255,18 @@ def field_md(sheet: FieldSheet) -> str:
             f"The longest climb takes about {climb_s:.1f} s at the loaded vertical limits (an estimate: "
             "formation4d does not model the take-off itself)."
         )
-    if start_time_s is not None:
+    if start_time_s is not None and len(sheet.takeoff_uavs) == n:  # every start gate before its take-off
+        h, rem = divmod(int(round(start_time_s)), 3600)
+        lh, lrem = divmod(int((start_time_s - 5.0) % 86400.0), 3600)
+        L += [
+            "",
+            f"Show start (--start-time): {h:02d}:{rem // 60:02d}:{rem % 60:02d} UTC (GPS time). Every mission "
+            "waits for that time on the ground, before its take-off.",
+            f"**Latest start: {lh:02d}:{lrem // 60:02d}:{lrem % 60:02d} UTC** (the show start minus 5 s for "
+            "commands and arming). A drone started after the show start waits until that time on the next "
+            "day: disarm it and re-export with a later --start-time.",
+        ]
+    elif start_time_s is not None:
         h, rem = divmod(int(round(start_time_s)), 3600)
         latest = (start_time_s - climb_s - 5.0) % 86400.0
         lh, lrem = divmod(int(latest), 3600)

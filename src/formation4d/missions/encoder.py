@@ -8,7 +8,11 @@ honours (the rules and their sources: :mod:`.facts`):
    A UAV whose plan *starts on the ground* with a vertical climb (the plan's take-off,
    :mod:`formation4d.avoidance.ground`; :attr:`Timing.ground_z_m`) instead gets ``NAV_TAKEOFF`` to the top of that
    climb and its ``NAV_WAYPOINT`` there (with the wait before the next leg): no waypoint on the ground, and
-   mission time 0 is the take-off, flown by the model (:mod:`.facts`, Take-off and landing).
+   mission time 0 is the take-off, flown by the model (:mod:`.facts`, Take-off and landing). With a UTC start
+   time the start gate is a ``NAV_DELAY`` *before* the ``NAV_TAKEOFF``: the UAV, armed in AUTO on the ground,
+   waits for the show's start and takes off then (ArduPilot accepts AUTO on the ground only when the mission
+   starts with a take-off, ``ModeAuto::init``, and ``AP_Mission::starts_with_takeoff_cmd`` /
+   ``is_takeoff_next`` skip NAV_DELAYs while looking for it, ``libraries/AP_Mission/AP_Mission.cpp``).
    One whose plan *ends on the ground* with a vertical descent ends with ``NAV_LAND`` (21) at its ground slot
    (the descent flown at the land speed the params file sets) instead of a last waypoint.
 2. One leg per *rest point* of the plan (where the time law brings the UAV to rest): ``DO_CHANGE_SPEED`` (178)
@@ -168,7 +172,8 @@ class Timing:
     """The ground height: a UAV whose plan starts there (within
     :data:`~formation4d.avoidance.ground.GROUND_TOLERANCE_M`) with a vertical climb takes off in its mission
     (NAV_TAKEOFF flown from mission time 0), one whose plan ends there with a vertical descent lands (NAV_LAND).
-    None: neither (every mission starts at its first waypoint and ends with a waypoint). Not with UTC gates."""
+    None: neither (every mission starts at its first waypoint and ends with a waypoint). With UTC gates the
+    start gate is a NAV_DELAY before the NAV_TAKEOFF: the UAV waits on the ground and takes off at the start."""
 
     @property
     def gates(self) -> bool:
@@ -312,7 +317,7 @@ def mission_legs(rest_t, rest_p, peaks, fw: FirmwareParams, timing: Timing = Tim
         return x + (shifts[k[-1]] if len(k) else 0.0)
 
     moves = [k for k in range(1, len(t)) if np.linalg.norm(p[k] - p[k - 1]) >= MOVE_EPS_M]
-    up_first, down_last = ground_moves(p, moves, None if gates else timing.ground_z_m)
+    up_first, down_last = ground_moves(p, moves, timing.ground_z_m)
     legs = []
     cruise = fw.cruise_mps
     up, down = fw.up_mps, fw.down_mps
@@ -395,8 +400,9 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw: FirmwareParams, tim
         h, rem = divmod(int(round(tod)), 3600)
         return [MAV.CMD_NAV_DELAY, MAV.FRAME_MISSION, [-1.0, float(h), float(rem // 60), float(rem % 60), 0, 0, 0]]
 
-    def waypoint(at, hold_s, acceptance_m, first):
-        """The NAV_WAYPOINT and the waits after it: its own hold (PX4) or NAV_DELAYs (ArduPilot)."""
+    def waypoint(at, hold_s, acceptance_m, first, start_gate=True):
+        """The NAV_WAYPOINT and the waits after it: its own hold (PX4) or NAV_DELAYs (ArduPilot); the first
+        waypoint of a gated mission that did not take off from its gate (``start_gate``) holds the start gate."""
         if rules.hold_in_waypoint:
             return [
                 [
@@ -406,15 +412,28 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw: FirmwareParams, tim
                 ]
             ]
         out = [[MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *at]]]
-        if first and gates:
+        if first and gates and start_gate:
             out.append(utc_gate(0.0))
             return out + ([delay(hold_s)] if hold_s > 0 else [])
         return out + [delay(hold_s)]
 
+    def gated(leg):
+        """A waypoint that waits for its formation's UTC gate, then for its relative wait (ArduPilot)."""
+        at = where(leg.target_m)
+        out = [[MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *at]]]
+        out.append(utc_gate(leg.gate_s))
+        return out + ([delay(leg.hold_s)] if leg.hold_s > 0 else [])
+
     if legs and legs[0].kind == "takeoff":  # NAV_TAKEOFF to the top of the planned climb, its waypoint there
         top = where(legs[0].target_m)
-        items = [[MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *top]]]
-        items += waypoint(top, legs[0].hold_s, legs[0].acceptance_m, True)
+        # with UTC gates the start gate comes first, on the ground: ArduPilot starts AUTO on the ground when the
+        # first navigation command is a take-off, and AP_Mission::starts_with_takeoff_cmd skips NAV_DELAYs
+        items = [utc_gate(0.0)] if gates else []
+        items.append([MAV.CMD_NAV_TAKEOFF, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *top]])
+        if legs[0].gate_s is not None:
+            items += gated(legs[0])
+        else:
+            items += waypoint(top, legs[0].hold_s, legs[0].acceptance_m, True, start_gate=False)
         legs = legs[1:]
     else:
         first = (float(lat[0]), float(lon[0]), float(alt[0]))
@@ -438,11 +457,7 @@ def flown_mission(rest_t, rest_p, peaks, origin: Origin, fw: FirmwareParams, tim
                 items.append(_speed(MAV.SPEED_TYPE_DESCENT_SPEED, cruise[2]))
         prev = cruise
         if leg.gate_s is not None:  # only with gates (ArduPilot): the gate, then the relative wait after it
-            at = where(leg.target_m)
-            items.append([MAV.CMD_NAV_WAYPOINT, MAV.FRAME_GLOBAL_RELATIVE_ALT, [0.0, 0.0, 0.0, 0.0, *at]])
-            items.append(utc_gate(leg.gate_s))
-            if leg.hold_s > 0:
-                items.append(delay(leg.hold_s))
+            items += gated(leg)
         else:
             items += waypoint(where(leg.target_m), leg.hold_s, leg.acceptance_m, False)
     return Mission(home, tuple(MissionItem(c, f, tuple(pr)) for c, f, pr in items), 0.0)

@@ -18,14 +18,14 @@ plan it (the plan's instant, moved by any whole-second rounding of earlier ArduP
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, UnsafePlanError
 from ..verify import min_separation_trajectory
-from .encoder import GATE_MARGIN_S, Timing, formation_gates, mission_legs
+from .encoder import Timing, formation_gates, gate_margin_s, legs_per_formation, mission_legs
 from .facts import MAV, FirmwareParams, firmware_params
 from .family import family_check, family_flights, witness
 from .model import MissionLeg, flown_trajectory, fly
@@ -68,12 +68,27 @@ def read_legs(items, fw: FirmwareParams, to_enu, start_utc_s, where, landed: boo
     ``takeoff_uavs``), so NAV_TAKEOFF is flown -- straight up from ``to_enu(lat, lon, 0)`` to the item's altitude,
     at least :attr:`~.facts.Firmware.takeoff_min_m` -- and a NAV_WAYPOINT right above merges into it (its hold
     and acceptance); else the take-off happens before mission time 0 and mission time 0 is at the first
-    waypoint. NAV_LAND is a descent to its position, done at the ground."""
+    waypoint. NAV_DELAYs before a flown NAV_TAKEOFF (ArduPilot's start gate: the vehicle waits on the ground,
+    ``AP_Mission::starts_with_takeoff_cmd`` skips them) become a zero-length first leg on the ground, its waits.
+    NAV_LAND is a descent to its position, done at the ground."""
     rules = fw.rules
     cruise, up, down = fw.cruise_mps, fw.up_mps, fw.down_mps
     start, legs = None, []
     heading = None  # the last finite heading commanded (PX4), degrees
     pending = None  # the last waypoint: (target, acceptance, hold), completed by the delays that follow it
+
+    def delayed(hold, gate, prm):
+        """``(hold, gate)`` after a NAV_DELAY: a relative wait adds to the hold; a UTC time of day (ArduPilot) is an
+        absolute gate on the fleet clock."""
+        if not rules.utc_gates or prm[0] > 0:
+            return hold + rules.delay_kept_s(prm[0]), gate
+        if any(v >= 0 for v in prm[1:4]):
+            if start_utc_s is None:
+                raise InputError(f"{where}: a NAV_DELAY waits for a UTC time but missions.json has no start time")
+            h, m, s = (max(int(v), 0) for v in prm[1:4])
+            at = (h * 3600 + m * 60 + s - start_utc_s) % 86400.0
+            return hold, at if gate is None else max(gate, at)
+        return hold, gate
 
     def close():
         nonlocal pending
@@ -82,13 +97,19 @@ def read_legs(items, fw: FirmwareParams, to_enu, start_utc_s, where, landed: boo
             pending = None
 
     takeoff = None  # the take-off leg, until a waypoint right above it has merged into it
+    ground_wait = None  # NAV_DELAYs before a flown take-off: [hold, gate] on the ground
     for cmd, frame, prm in items:
         if cmd == MAV.CMD_NAV_TAKEOFF:
             if landed and start is None:
                 start = np.asarray(to_enu(prm[4], prm[5], 0.0), dtype=float)
+                if ground_wait is not None:  # the start gate, waited for on the ground
+                    legs.append(MissionLeg(tuple(start), cruise, up, down, 0.0, *ground_wait))
                 top = np.asarray(to_enu(prm[4], prm[5], max(prm[6], rules.takeoff_min_m)), dtype=float)
                 pending = [tuple(top), cruise, up, down, 0.0, 0.0, None, False, "takeoff"]
                 takeoff = top
+            continue
+        if cmd == MAV.CMD_NAV_DELAY and landed and start is None:  # no waypoint yet: it waits on the ground
+            ground_wait = list(delayed(*(ground_wait or (0.0, None)), prm))
             continue
         if cmd == MAV.CMD_NAV_LAND:
             close()
@@ -124,14 +145,7 @@ def read_legs(items, fw: FirmwareParams, to_enu, start_utc_s, where, landed: boo
             heading = yaw if yaw is not None else heading
             pending = [target, cruise, up, down, acc, hold, None, turns]
         elif cmd == MAV.CMD_NAV_DELAY and pending is not None:
-            if not rules.utc_gates or prm[0] > 0:
-                pending[5] += rules.delay_kept_s(prm[0])
-            elif any(v >= 0 for v in prm[1:4]):
-                if start_utc_s is None:
-                    raise InputError(f"{where}: a NAV_DELAY waits for a UTC time but missions.json has no start time")
-                h, m, s = (max(int(v), 0) for v in prm[1:4])
-                gate = (h * 3600 + m * 60 + s - start_utc_s) % 86400.0
-                pending[6] = gate if pending[6] is None else max(pending[6], gate)
+            pending[5], pending[6] = delayed(pending[5], pending[6], prm)
     close()
     if start is None:
         raise InputError(f"{where}: no NAV_WAYPOINT")
@@ -155,7 +169,7 @@ def fly_nominal(rest, peaks, fw: FirmwareParams, timing: Timing):
 def gate_slack(rest, peaks, fw: FirmwareParams, timing: Timing) -> np.ndarray:
     """Per formation the least time any UAV the firmware model flies (no timing error) is at its UTC gate before
     the gate opens: gate minus the latest predicted arrival (inf where no UAV is gated; formation 0, the start,
-    is inf). A gate needs :data:`~.encoder.GATE_MARGIN_S` of it (a gate reached late waits a day)."""
+    is inf). A gate needs :func:`~.encoder.gate_margin_s` of it (a gate reached late waits a day)."""
     forms = timing.formation_times_s
     flown, legs = fly_nominal(rest, peaks, fw, timing)
     gates, _ = formation_gates(timing.mission_forms_s, True, timing.gate_margins_s)
@@ -170,22 +184,25 @@ def gate_slack(rest, peaks, fw: FirmwareParams, timing: Timing) -> np.ndarray:
 
 
 def gate_margins(rest, peaks, fw: FirmwareParams, timing: Timing, held=None):
-    """Per formation the slack to leave before its UTC gate: at least GATE_MARGIN_S after the latest arrival the
-    firmware model predicts (a gate reached late would wait a day). ``held`` (per formation, bool): formations
-    whose instant in ``timing`` already is their gate (a plan made with the gates holds them): their margin
-    starts at 0 and grows only where the model needs it."""
+    """Per formation the slack to leave before its UTC gate: at least :func:`~.encoder.gate_margin_s` after the
+    latest arrival the firmware model predicts -- 1 s for a stage in which every UAV flies one leg, ArduPilot's snap
+    lag more for every further leg some UAV flies to the formation (:func:`~.encoder.legs_per_formation`), the
+    same need a plan made with the gates is held to -- since a gate reached late would wait a day. ``held`` (per
+    formation, bool): formations whose instant in ``timing`` already is their gate (a plan made with the gates
+    holds them): their margin starts at 0 and grows only where the model needs it."""
     forms = timing.formation_times_s
-    margins = np.full(len(forms), GATE_MARGIN_S)
+    need = gate_margin_s(legs_per_formation(rest, forms))
+    margins = need.copy()
     if held is not None:
         margins[np.asarray(held, dtype=bool)] = 0.0
     margins[0] = 0.0
     for _ in range(8):
-        trial = Timing(timing.formation_times_s, timing.t_start_s, timing.start_utc_s, tuple(margins))
+        trial = replace(timing, gate_margins_s=tuple(margins.tolist()))
         slack = gate_slack(rest, peaks, fw, trial)
-        short = slack < GATE_MARGIN_S - 1e-9
+        short = slack < need - 1e-9
         if not short.any():
             return margins
-        margins[short] += GATE_MARGIN_S - slack[short]
+        margins[short] += need[short] - slack[short]
     return margins
 
 
