@@ -74,6 +74,7 @@ def _window_candidates(traj: Trajectory, pieces, safe: float, step: float, margi
     empty = (np.zeros(0, np.int64),) * 3
     if len(pieces) == 0:
         return empty
+    step = step if step > 0 else 1.0  # a safe distance of 0: any window length is sound
     piece, off, width, reach = _cells(traj, pieces, step)
     cap = max(1, min(CELLS_PER_WINDOW, 1_000_000 // n))
     window = np.floor(np.cumsum(reach) / step).astype(np.int64)
@@ -110,19 +111,26 @@ def _window_candidates(traj: Trajectory, pieces, safe: float, step: float, margi
         i, j = i[near], j[near]
         if len(i) == 0:
             continue
+        size = max(1, 2_000_000 // len(kc))  # candidates at a time: (P, C, 3) arrays of bounded size
+
+        def at_starts(ii, jj):  # exact distances at every cell's start (minus margins): (P, C)
+            d = np.linalg.norm(start[ii] - start[jj], axis=2)
+            return d if mc is None else d - mc[ii] - mc[jj]
+
         # the candidates' distances at every cell's start tighten U; then each cell's balls decide
-        dstart = np.linalg.norm(start[i] - start[j], axis=2)  # (P, C)
-        if mc is not None:
-            dstart = dstart - mc[i] - mc[j]
-        upper = min(upper, float(dstart.min()))
+        for q in range(0, len(i), size):
+            upper = min(upper, float(at_starts(i[q : q + size], j[q : q + size]).min()))
         reach_m = max(upper, safe)
-        keep = dstart - rc[i] - rc[j] <= reach_m + TOLERANCE_M
-        if mc is None:  # both at rest: the distance the piece before ended with
-            mv = rc > 0
-            keep &= mv[i] | mv[j] | (kc == first_piece)[None, :]
-        p, c = np.nonzero(keep)
-        if len(p):
-            keys.append((kc[c] * n + i[p]) * n + j[p])
+        # both at rest (the pair-by-pair check's test): the distance the piece before ended with
+        mv = None if mc is not None else np.abs(cq[:, :, 1:]).max(axis=(2, 3)) > 0
+        for q in range(0, len(i), size):
+            ii, jj = i[q : q + size], j[q : q + size]
+            keep = at_starts(ii, jj) - rc[ii] - rc[jj] <= reach_m + TOLERANCE_M
+            if mv is not None:
+                keep &= mv[ii] | mv[jj] | (kc == first_piece)[None, :]
+            p, c = np.nonzero(keep)
+            if len(p):
+                keys.append((kc[c] * n + ii[p]) * n + jj[p])
     if not keys:
         return empty
     key = np.unique(np.concatenate(keys))
