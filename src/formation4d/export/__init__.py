@@ -232,8 +232,9 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                     )
                 elif moved:
                     mission_notes.append(
-                        f"the ArduPilot model reaches formation(s) {', '.join(map(str, moved))} less than "
-                        f"{GATE_MARGIN_S:g} s before the plan's gate: those gates are later than plan.json says "
+                        f"the ArduPilot model reaches formation(s) {', '.join(map(str, moved))} less than the "
+                        f"gate margin ({GATE_MARGIN_S:g} s, more for a stage of several legs: gate_margin_s) before "
+                        "the plan's gate: those gates are later than plan.json says "
                         "(missions.json formation_departures_s)"
                     )
             gates, _ = formation_gates(timing.mission_forms_s, timing.gates, timing.gate_margins_s)
