@@ -137,12 +137,15 @@ def _window_candidates(traj: Trajectory, pieces, safe: float, step: float, margi
     return key // (n * n), (key // n) % n, key % n
 
 
-def _exact_candidates(traj: Trajectory, k, i, j, safe: float, best, viol, margins=None, chunk: int = 200_000):
-    """Each candidate pair's exact minimum over its piece (:func:`poly_closest_approach`, the pair-by-pair check's
-    kernel), folded into ``best`` and ``viol`` piece by piece in time order, pairs in order within a piece, with
-    the pair-by-pair check's rule (the smallest; at equal distance, within 1e-12 m, the earliest)."""
+def _exact_candidates(traj: Trajectory, candidates, safe: float, best, viol, margins=None):
+    """Each candidate's exact minimum over its piece (``candidates`` = (piece, i, j) arrays;
+    :func:`poly_closest_approach`, the pair-by-pair check's kernel), folded into ``best`` and ``viol`` piece by piece
+    in time order, pairs in order within a piece, with the pair-by-pair check's rule (the smallest; at equal
+    distance, within 1e-12 m, the earliest)."""
+    k, i, j = candidates
     if len(k) == 0:
         return
+    chunk = 200_000  # pair-pieces per call of the kernel
     h = traj.durations_s
     dist = np.empty(len(k))
     tau = np.empty(len(k))
@@ -398,8 +401,7 @@ def min_separation_trajectory(
                     if key not in viol or dist[q] < viol[key][0]:
                         viol[key] = (float(dist[q]), float(t))
         todo = positive[~covered[positive]]
-        k, i, j = _window_candidates(traj, todo, safe, step, margins_m)
-        _exact_candidates(traj, k, i, j, safe, best, viol, margins_m)
+        _exact_candidates(traj, _window_candidates(traj, todo, safe, step, margins_m), safe, best, viol, margins_m)
     d, (i, j), t = best
     worst = sorted(((v[0], key, v[1]) for key, v in viol.items()))[:20]
     return SeparationResult(
