@@ -159,20 +159,63 @@ def test_synchronous_closest_holds_every_pair_within_reach(rng, upper_m):
     assert np.all((frac >= 0) & (frac <= 1))
 
 
-def test_moving_pairs_within_reuses_candidates_only_for_the_same_relative_motions(rng):
-    """A stage re-planned from shifted starts (the take-off legs) reuses the kept candidates and answers
-    exactly what a fresh broad phase does; shifting one UAV alone is not the same relative motion: no reuse."""
+def _shows(rng, n, dims):
+    """Moving fleets that stress the kinetic broad phase, each (a, b): a grid rising to a sphere's side (the
+    neighbours move together a long way), the same with fast movers crossing it and a tenth of the fleet at
+    rest, random crossings (nothing moves together) and a fleet that does not move at all, some UAVs sharing
+    one spot."""
+    side = int(np.ceil(np.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n] * 2.1
+    grid = np.column_stack([g, np.zeros(n)])[:, :dims] if dims == 3 else g.astype(float)
+    up = grid * 1.3 + 80.0 + rng.normal(0, 0.4, grid.shape)
+    yield "rising", grid, up
+    a, b = grid.copy(), up.copy()
+    fast = rng.choice(n, n // 20, replace=False)
+    b[fast] = rng.uniform(-40, 160, (len(fast), dims))
+    rest = rng.choice(n, n // 10, replace=False)
+    b[rest] = a[rest]
+    yield "fast movers", a, b
+    a = rng.uniform(0, 30, (n, dims))
+    yield "random crossings", a, rng.uniform(0, 30, (n, dims))
+    a = rng.uniform(0, 25, (n, dims))
+    a[: n // 10] = a[n // 10 : 2 * (n // 10)]
+    yield "at rest", a, a.copy()
+
+
+@pytest.mark.parametrize("dims", [3, 2])
+@pytest.mark.parametrize("path", ["kinetic", "sliced", "default"])
+def test_moving_candidates_are_exactly_the_all_pairs_answer(rng, monkeypatch, dims, path):
+    """The broad phase against brute force on every pair: the kinetic traversal alone (no budget), the sliced
+    fallback alone, and the default choice between them return exactly the pairs whose synchronized closest
+    approach is below the radius, fast movers, UAVs at rest and UAVs sharing a spot included."""
     from formation4d import geometry
 
-    a, b = _mixed_fleet(rng, 300, 3, 150.0)
-    moving_pairs_within(a, b, 2.0)
-    kept = geometry._RECENT[-1][3]
-    up = a + [0.0, 0.0, 2.5]
-    assert geometry._reusable(up, b - [1.0, 0.0, 0.0], 2.0) is kept
-    pairs, dist = moving_pairs_within(up, b, 2.0)
-    i, j, full = _all_pairs_closest(up, b)
-    assert np.array_equal(pairs, np.column_stack([i, j])[full < 2.0]) and np.allclose(dist, full[full < 2.0])
-    one = up.copy()
-    one[7] += [0.0, 0.0, 1.0]
-    assert geometry._reusable(one, b, 2.0) is None
-    assert geometry._reusable(up, b, 2.5) is None  # another radius
+    if path != "default":
+        monkeypatch.setattr(geometry, "_BUDGET", 1e12 if path == "kinetic" else 0.0)
+    for name, a, b in _shows(rng, 700, dims):
+        pairs = geometry.moving_candidates(a, b, 2.0)
+        i, j, full = _all_pairs_closest(a, b)
+        want = geometry.within_on(a[i] - a[j], (b - a)[i] - (b - a)[j], (0.0, 1.0), 2.0)
+        assert want.sum() >= 60, name
+        assert np.array_equal(pairs, np.column_stack([i[want], j[want]])), name
+        if path == "kinetic":  # the traversal itself, also where the caller would not use it (no motion)
+            ki, kj = geometry._kinetic(a, b, 2.0, None)
+            key = np.unique(ki * len(a) + kj)
+            assert len(key) == len(ki) and np.isin(i[want] * len(a) + j[want], key).all(), name
+        got, dist = moving_pairs_within(a, b, 2.0)
+        close = full < 2.0
+        assert np.array_equal(got, np.column_stack([i[close], j[close]]))
+        assert np.allclose(dist, full[close], rtol=0, atol=1e-9)
+
+
+def test_kinetic_traversal_prunes_fleets_that_move_together(rng):
+    """The kinetic broad phase does not cut time: a fleet rising 200 m together (100 sub-intervals for a
+    sliced search) is pruned as if at rest -- few candidates per UAV, one tree."""
+    from formation4d import geometry
+
+    a = np.column_stack([rng.uniform(0, 120, (3000, 2)), np.zeros(3000)])
+    b = a * 1.05 + [0.0, 0.0, 200.0]
+    i, j = geometry._kinetic(a, b, 2.0, None)
+    assert len(set(zip(i.tolist(), j.tolist()))) == len(i) and np.all(i < j)
+    assert len(i) < 20 * len(a)
+    assert geometry._kinetic(a, b, 2.0, 10) is None  # over its budget: the caller searches otherwise

@@ -11,8 +11,9 @@
   derivative of |r|^2; in closed form when the relative motion stays on one line.
 * :func:`candidate_pairs` / :func:`segment_pairs_within` -- a cKDTree broad phase so that only pairs that can be
   close are tested exactly.
-* :func:`moving_pairs_within` -- the same for points moving synchronously along straight lines (sub-intervals,
-  a cKDTree each); the candidates of its last two calls are kept for a call with the same relative motions.
+* :func:`moving_candidates` / :func:`moving_pairs_within` -- the same for points moving synchronously along
+  straight lines: a kinetic broad phase (one k-d tree over (start, end), node boxes interpolated over the
+  motion), whose cost does not grow with the length of the motion where neighbours move together.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ __all__ = [
     "real_roots_unit",
     "candidate_pairs",
     "segment_pairs_within",
+    "moving_candidates",
     "moving_pairs_within",
     "within_on",
     "MAX_SUBINTERVALS",
@@ -278,82 +280,195 @@ def within_on(rel0, rel_step, window, radius: float) -> np.ndarray:
     return np.einsum("ij,ij->i", gap, gap) < radius * radius
 
 
-_RECENT: list = []
-"""The last broad phases of :func:`moving_pairs_within`: (starts, goals, radius, candidate pairs), newest last."""
-REUSE_SLACK_M = 1e-6
-"""The broad phase keeps the pairs within ``radius`` + this, so a call whose relative motions differ from a kept
-one's by at most a quarter of it (one shift of every start, one of every goal) can reuse its candidates."""
+_LEAF = 4
+"""Points per leaf of the kinetic broad phase's k-d tree (at most; more than half of it)."""
+_BUDGET = 0.5
+"""The kinetic broad phase gives up after this many node-pair tests per point and per sub-interval a sliced
+search would cut the motion into (motions that do not move together, such as random crossings, where the
+node boxes stay wide): the sliced search (:func:`_sliced`) then runs, so the kinetic attempt costs it at most a
+fraction."""
 
 
-def _reusable(a, b, radius):
-    """The candidate pairs of a kept broad phase whose relative motions are those of ``a -> b`` to within a
-    quarter of ``REUSE_SLACK_M`` (every start shifted by one vector, every goal by one: the take-off and landing
-    legs re-plan a stage so), or None."""
-    tol = REUSE_SLACK_M / 4
-    for ka, kb, kr, pairs in reversed(_RECENT):
-        if kr != radius or ka.shape != a.shape:
-            continue
-        da, db = a - ka, b - kb
-        if np.abs(da - da[0]).max() <= tol and np.abs(db - db[0]).max() <= tol:
-            return pairs
-    return None
+def _may_meet(lo_a, hi_a, lo_b, hi_b, dim: int, r: float) -> np.ndarray:
+    """(P,) bool, False only where no point of node A and none of node B come within ``r`` in every coordinate
+    at one fraction s in [0, 1] of a motion along which each point moves linearly from the first ``dim`` columns
+    of a node's box (lo, hi: (P, 2 dim)) to the last ``dim``. Their relative position at s lies in the box
+    interpolated linearly between the relative boxes at s = 0 and s = 1, so each bound gives one linear
+    constraint c0 + s c1 <= 0 on s; the pair can meet only if the constraints and 0 <= s <= 1 leave some s."""
+    d0_lo, d0_hi = lo_a[:, :dim] - hi_b[:, :dim], hi_a[:, :dim] - lo_b[:, :dim]
+    d1_lo, d1_hi = lo_a[:, dim:] - hi_b[:, dim:], hi_a[:, dim:] - lo_b[:, dim:]
+    c0 = np.concatenate([d0_lo - r, -d0_hi - r], axis=1)
+    c1 = np.concatenate([d1_lo - d0_lo, d0_hi - d1_hi], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -c0 / c1
+    s_max = np.min(np.where(c1 > 0, t, np.inf), axis=1, initial=1.0)
+    s_min = np.max(np.where(c1 < 0, t, -np.inf), axis=1, initial=0.0)
+    return ~np.any((c1 == 0) & (c0 > 0), axis=1) & (s_min <= s_max + 1e-9)
+
+
+def _reduce_ranges(xs: np.ndarray, start: np.ndarray, end: np.ndarray):
+    """Per range [start, end) of the rows of ``xs`` (non-empty, increasing, disjoint): (lo, hi) of each column."""
+    idx = np.column_stack([start, end]).ravel()
+    if idx[-1] == len(xs):
+        idx = idx[:-1]
+    return np.minimum.reduceat(xs, idx, axis=0)[::2], np.maximum.reduceat(xs, idx, axis=0)[::2]
+
+
+def _kd_tree(x: np.ndarray):
+    """A k-d tree over the rows of ``x`` (N, K): ``(perm, start, end, left, right, lo, hi)``, node q covering the
+    rows ``perm[start[q]:end[q]]`` with box lo[q], hi[q] and children left[q], right[q] (-1 at a leaf, which
+    holds at most ``_LEAF`` rows). A node is split along its widest coordinate at the middle of its box (so a
+    point whose motion is unlike its neighbours' is soon alone in a node), its smaller side holding at least a
+    sixteenth of it (so the tree stays about log N deep)."""
+    n = len(x)
+    rank = np.empty(x.shape, dtype=np.int64)  # rank[i, c]: row i's place in the order of column c
+    rank[np.argsort(x, axis=0, kind="stable"), np.arange(x.shape[1])] = np.arange(n)[:, None]
+    perm = np.arange(n)
+    starts, ends, lefts, rights, los, his = [], [], [], [], [], []
+    start, end = np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64)
+    first = 0  # id of this level's first node
+    while len(start):
+        lo, hi = _reduce_ranges(x[perm], start, end)
+        size = end - start
+        inner = np.flatnonzero(size > _LEAF)
+        left = np.full(len(start), -1, dtype=np.int64)
+        right = np.full(len(start), -1, dtype=np.int64)
+        starts.append(start), ends.append(end), los.append(lo), his.append(hi), lefts.append(left)
+        rights.append(right)
+        if len(inner) == 0:
+            break
+        s0, sz = start[inner], size[inner]
+        widest = np.argmax(hi[inner] - lo[inner], axis=1)
+        node = np.repeat(np.arange(len(inner)), sz)
+        place = np.repeat(s0 - np.cumsum(sz) + sz, sz) + np.arange(int(sz.sum()))  # rows of the inner nodes
+        order = np.argsort(node * n + rank[perm[place], widest[node]], kind="stable")
+        perm[place] = perm[place][order]
+        value = x[perm[place], widest[node]]
+        cut = 0.5 * (lo[inner, widest] + hi[inner, widest])
+        below = np.bincount(node, weights=value < cut[node], minlength=len(inner)).astype(np.int64)
+        least = np.maximum(1, sz // 16)
+        below = np.clip(below, least, sz - least)
+        nxt = first + len(start)
+        left[inner] = nxt + 2 * np.arange(len(inner))
+        right[inner] = left[inner] + 1
+        start = np.column_stack([s0, s0 + below]).ravel()
+        end = np.column_stack([s0 + below, s0 + sz]).ravel()
+        first = nxt
+    cat = np.concatenate
+    return perm, cat(starts), cat(ends), cat(lefts), cat(rights), cat(los), cat(his)
+
+
+def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None):
+    """Candidate pairs ``(i, j)``, i < j, each once: a superset of the pairs of points moving linearly and
+    synchronously ``p0 -> p1`` that come within ``r`` in every coordinate at one instant; None once more than
+    ``budget`` pairs of nodes have been tested (the caller then searches otherwise).
+
+    A k-d tree over the (start, end) rows (:func:`_kd_tree`) and a dual traversal: a pair of distinct nodes is
+    dropped when they cannot meet (:func:`_may_meet`), otherwise the wider of the two (a node with itself: both
+    halves) is split, until both are leaves; the leaf pairs left give the candidates."""
+    n, dim = p0.shape
+    perm, start, end, left, right, lo, hi = _kd_tree(np.hstack([p0, p1]))
+    span = (hi - lo).max(axis=1)
+    leaf = left < 0
+    na = np.zeros(1, dtype=np.int64)
+    nb = np.zeros(1, dtype=np.int64)
+    done_a, done_b = [], []
+    tested = 0
+    while len(na):
+        fin = leaf[na] & leaf[nb]
+        done_a.append(na[fin]), done_b.append(nb[fin])
+        na, nb = na[~fin], nb[~fin]
+        same = na == nb
+        sa = na[same]
+        da, db = na[~same], nb[~same]
+        flip = leaf[da] | (~leaf[db] & (span[db] > span[da]))  # split b: da stays
+        keep_a, split_b = np.where(flip, da, db), np.where(flip, db, da)
+        na = np.concatenate([left[sa], right[sa], left[sa], keep_a, keep_a])
+        nb = np.concatenate([left[sa], right[sa], right[sa], left[split_b], right[split_b]])
+        two = np.flatnonzero(na != nb)
+        ok = np.ones(len(na), dtype=bool)
+        ok[two] = _may_meet(lo[na[two]], hi[na[two]], lo[nb[two]], hi[nb[two]], dim, r)
+        na, nb = na[ok], nb[ok]
+        tested += len(two)
+        if budget is not None and tested > budget:
+            return None
+    na, nb = np.concatenate(done_a), np.concatenate(done_b)
+    slot = np.arange(_LEAF)
+    member = np.where(slot < (end - start)[:, None], start[:, None] + slot, -1)  # places in perm, -1 past end
+    pi = np.repeat(member[na], _LEAF, axis=1)
+    pj = np.tile(member[nb], (1, _LEAF))
+    ok = (pi >= 0) & (pj >= 0) & ((na != nb)[:, None] | (pi < pj))
+    i, j = perm[pi[ok]], perm[pj[ok]]
+    return np.minimum(i, j), np.maximum(i, j)
+
+
+def _sliced(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> np.ndarray:
+    """Keys i * N + j of the pairs (i < j) of points moving ``a + s d`` that come closer than ``radius`` for some s
+    in [0, 1], a pair once per sub-interval it does so in: the motion cut into ``m`` sub-intervals, a cKDTree
+    over each one's midpoints (radius + the two farthest half-moves; on threads for large fleets), :func:`within_on`
+    on each candidate."""
+    n = len(a)
+    m = max(1, m)
+    search = radius + float(np.linalg.norm(d, axis=1).max()) / m
+
+    def keys(q):
+        pp = candidate_pairs(a + ((q + 0.5) / m) * d, search)
+        i, j = pp[:, 0], pp[:, 1]
+        keep = within_on(a[i] - a[j], d[i] - d[j], (q / m, (q + 1) / m), radius)
+        return i[keep] * n + j[keep]
+
+    workers = max(1, min(m, os.cpu_count() or 1, 4)) if n * m >= 200_000 else 1
+    if workers == 1:
+        return np.concatenate([keys(q) for q in range(m)])
+    with ThreadPoolExecutor(workers) as ex:  # cKDTree releases the GIL
+        return np.concatenate(list(ex.map(keys, range(m))))
+
+
+def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float | None = None) -> np.ndarray:
+    """(M, 2) the pairs (i < j), sorted, of points moving linearly and synchronously ``a[i] -> b[i]`` (any
+    dimension) that come closer than ``radius`` at some fraction s in [0, 1] of the motion (:func:`within_on`
+    over [0, 1]) -- exactly those.
+
+    Broad phase (kinetic): a k-d tree over each point's (start, end) and a dual traversal that keeps a pair of
+    nodes only if their boxes, interpolated linearly over the motion, come within ``radius`` in every coordinate
+    at one instant (:func:`_kinetic`). Points that move together are pruned as if they were at rest, however far
+    they move, so the cost does not grow with the length of the motion. Where the motions do not move together
+    (random crossings: the nodes' boxes stay wide) the traversal gives up within a budget (``_BUDGET``) and a
+    sliced search (:func:`_sliced`, sub-intervals in which no point moves more than ``step_m``, default
+    ``2 radius``) answers instead; so does it for short motions (at most two sub-intervals)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = len(a)
+    radius = float(radius)
+    if n < 2 or not radius > 0:
+        return np.empty((0, 2), dtype=np.int64)
+    d = b - a
+    step = float(step_m or 2 * radius)
+    steps = min(MAX_SUBINTERVALS, int(math.ceil(float(np.linalg.norm(d, axis=1).max()) / step)))
+    r = radius * (1 + 1e-9) + 1e-9  # round-off of the boxes' differences only ever adds candidates
+    got = _kinetic(a, b, r, int(_BUDGET * steps * n)) if steps > 2 else None
+    if got is None:
+        key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
+    else:
+        i, j = got
+        key = np.sort((i * n + j)[within_on(a[i] - a[j], d[i] - d[j], (0.0, 1.0), radius)])
+    return np.column_stack([key // n, key % n])
 
 
 def moving_pairs_within(a: np.ndarray, b: np.ndarray, radius: float):
     """Pairs (i < j) of points moving linearly and synchronously a[i] -> b[i] that come closer than ``radius``.
 
-    Works in any dimension (pass x, y only for a horizontal test). Broad phase: the motion is cut into
-    sub-intervals in which no point moves more than ``2 radius`` (at most ``MAX_SUBINTERVALS`` of them: for very
-    long moves each sub-interval is longer and the search radius grows with it); a cKDTree over each
-    sub-interval's midpoints (on threads for large fleets) yields the pairs within ``radius`` + the two points'
-    half-moves; :func:`closest_approach` decides exactly. The candidates (the pairs within ``radius`` +
-    ``REUSE_SLACK_M`` in some sub-interval) of the last two calls are kept: a call whose every start is shifted
-    by one vector and every goal by one (the same relative motions, to round-off) starts from them, and decides
-    exactly just the same, so its answer is the one computed from scratch.
-    Returns ``(pairs (M, 2), distances (M,))``, each pair's closest approach over the whole motion.
+    Works in any dimension (pass x, y only for a horizontal test). Broad phase: :func:`moving_candidates`;
+    :func:`closest_approach` then gives each pair's distance (and decides exactly).
+    Returns ``(pairs (M, 2), distances (M,))``, sorted by pair, each pair's closest approach over the whole motion.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    n = len(a)
-    if n < 2:
-        return np.empty((0, 2), dtype=np.int64), np.empty(0)
     radius = float(radius)
-    pairs = _reusable(a, b, radius)
-    if pairs is None:
-        pairs = _moving_candidates(a, b, radius, radius + REUSE_SLACK_M)
-        _RECENT.append((a.copy(), b.copy(), radius, pairs))
-        del _RECENT[:-2]
+    pairs = moving_candidates(a, b, radius)
     if len(pairs) == 0:
         return pairs, np.empty(0)
     pad = np.zeros((len(pairs), a.shape[1]))
     dist, _ = closest_approach(a[pairs[:, 0]] - a[pairs[:, 1]], b[pairs[:, 0]] - b[pairs[:, 1]], pad, pad)
     close = dist < radius
     return pairs[close], dist[close]
-
-
-def _moving_candidates(a, b, radius, keep_m):
-    """(M, 2) the pairs (i < j) that come within ``keep_m`` (>= ``radius``, which sets the sub-intervals) in some
-    sub-interval (:func:`moving_pairs_within`): every pair that comes within ``keep_m``, and few others."""
-    n = len(a)
-    move = np.linalg.norm(b - a, axis=1)
-    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / (2 * radius)))))
-    half = move / (2 * m)
-    search = keep_m + 2 * float(half.max())
-
-    d = b - a
-
-    def keys(q):  # pairs of sub-interval q that come within ``keep_m`` there, as keys i * n + j
-        mid = a + ((q + 0.5) / m) * d
-        pp = candidate_pairs(mid, search)
-        i, j = pp[:, 0], pp[:, 1]
-        keep = within_on(a[i] - a[j], d[i] - d[j], (q / m, (q + 1) / m), keep_m)
-        return i[keep] * n + j[keep]
-
-    workers = max(1, min(m, os.cpu_count() or 1, 4)) if n * m >= 200_000 else 1
-    if workers > 1:  # cKDTree releases the GIL: sub-intervals on threads
-        with ThreadPoolExecutor(workers) as ex:
-            found = list(ex.map(keys, range(m)))
-    else:
-        found = [keys(q) for q in range(m)]
-    key = np.unique(np.concatenate(found))
-    return np.column_stack([key // n, key % n])

@@ -4,13 +4,11 @@ time grid; the separation, formations and speeds checked exactly (the package do
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import MAX_SUBINTERVALS, closest_approach, within_on
+from ..geometry import closest_approach, moving_candidates
 from ..timeline import to_grid
 from .report import TOLERANCE_M, FormationCheck, SeparationResult, SpeedCheck, VerificationReport
 from .zone import scaled_z, vertical_scale
@@ -32,11 +30,6 @@ def _static_min(points, safe):
     i = int(np.argmin(d[:, 1]))
     pairs = tree.query_pairs(safe - TOLERANCE_M, output_type="ndarray")
     return float(d[i, 1]), (min(i, int(j[i, 1])), max(i, int(j[i, 1]))), pairs
-
-
-def _threads(jobs: int) -> int:
-    """Worker threads for a broad phase of ``jobs`` k-d tree queries (cKDTree releases the GIL)."""
-    return max(1, min(jobs, os.cpu_count() or 1, 4))
 
 
 def _closest_gap(points) -> float:
@@ -61,11 +54,10 @@ def synchronous_closest(
     farther apart than ``reach`` throughout, so the returned set holds the overall closest pair (unless
     ``upper_m`` is already smaller) and every pair closer than ``safe``.
 
-    Broad phase: the motion is cut into ``m`` sub-intervals in which no point moves more than ``max_step_m``
-    (default: twice the safe distance, the fastest balance of trees built and pairs kept at 16,000 UAVs; at
-    most ``MAX_SUBINTERVALS``); at each sub-interval's middle, a cKDTree keeps
-    the pairs whose centres are within ``reach`` plus the two points' half-moves (on threads). The kept pairs'
-    closest approach over the whole motion is then exact (:func:`~formation4d.geometry.closest_approach`)."""
+    Broad phase: :func:`~formation4d.geometry.moving_candidates` (kinetic, or sub-intervals in which no point
+    moves more than ``max_step_m``, default twice the safe distance) gives exactly the pairs coming within
+    ``reach`` + ``TOLERANCE_M``; their closest approach over the whole motion is then exact
+    (:func:`~formation4d.geometry.closest_approach`)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     n = len(a)
@@ -77,31 +69,9 @@ def synchronous_closest(
     for p in () if ends_in_upper else (a, b):
         upper = min(upper, _closest_gap(p))
     reach = max(upper, safe)
-    d = b - a
-    move = np.linalg.norm(d, axis=1)
-    m = min(MAX_SUBINTERVALS, max(1, int(math.ceil(float(move.max()) / float(max_step_m or 2 * safe)))))
-    half = move / (2 * m)
-    radius = reach + 2 * float(half.max()) + TOLERANCE_M
-
-    def keys(q):
-        mid = a + ((q + 0.5) / m) * (b - a)
-        pairs = cKDTree(mid).query_pairs(radius, output_type="ndarray")
-        if len(pairs) == 0:
-            return np.empty(0, dtype=np.int64)
-        i, j = pairs[:, 0], pairs[:, 1]
-        keep = within_on(a[i] - a[j], d[i] - d[j], (q / m, (q + 1) / m), reach + TOLERANCE_M)
-        return i[keep].astype(np.int64) * n + j[keep]
-
-    workers = _threads(m) if n * m >= 200_000 else 1
-    if workers > 1:
-        with ThreadPoolExecutor(workers) as ex:
-            found = list(ex.map(keys, range(m)))
-    else:
-        found = [keys(q) for q in range(m)]
-    key = np.unique(np.concatenate(found))
-    if len(key) == 0:
+    pairs = moving_candidates(a, b, reach + TOLERANCE_M, max_step_m or 2 * safe)
+    if len(pairs) == 0:
         return none
-    pairs = np.column_stack([key // n, key % n])
     dist, frac = closest_approach(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
     return pairs, dist, frac
 
