@@ -4,11 +4,12 @@ Nothing here reads planner state: the input is the timeline (every UAV's timed w
 (every UAV's polynomial pieces) and the limits. The separation check is exact in continuous time:
 
 * **Linear timelines** (``trajectories.csv``): on the shared time grid every UAV moves linearly between two
-  consecutive instants. Per interval (:func:`synchronous_closest`), the motion is cut into sub-intervals in
-  which no UAV moves more than twice the safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen
-  the search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
-  ``max(U, d_safe)`` (U = the smallest distance found so far or at the interval's ends -- an upper bound of
-  the minimum), and the closed-form closest approach of each kept pair over the interval is taken.
+  consecutive instants. Per interval (:func:`synchronous_closest`), a kinetic broad phase
+  (:func:`formation4d.geometry.moving_candidates`: one k-d tree over every UAV's (start, end), node boxes
+  interpolated over the interval; sub-intervals with a cKDTree each where the motions do not move together)
+  keeps exactly the pairs that come within ``max(U, d_safe)`` (U = the smallest distance found so far or at the
+  interval's ends -- an upper bound of the minimum), and the closed-form closest approach of each kept pair over
+  the interval is taken.
 * **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
   every UAV is at ``P_i + S(t) D_i`` with one scalar law S for all (a shared time law: the planner's default)
   are found from the coefficients and checked as the straight segment from min S to max S -- the relative

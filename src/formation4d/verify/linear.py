@@ -136,19 +136,35 @@ def check_formations(times_s, positions_m, formations, tol_m: float = 1e-3) -> t
         slot_tree = None if fewer else cKDTree(slots)
         found = None
         best_err = math.inf
-        for k in range(k_from, len(times_s)):
-            if fewer:  # nearest UAV to every slot
-                d, j = cKDTree(pos[:, k]).query(slots)
-                distinct = len(np.unique(j)) == len(slots)
-            else:  # nearest slot to every UAV
-                d, j = slot_tree.query(pos[:, k])
-                distinct = len(np.unique(j)) == pos.shape[0]
-            err = float(d.max())
-            if err <= tol_m and distinct:
-                found = k
-                best_err = err
+        # a necessary condition first: the first slot holds a UAV (fewer) or the first UAV holds a slot; only the
+        # instants that pass it get the full test (a cKDTree each). Where none passes that, the formation is not
+        # formed and the full test of every instant gives the smallest error (``best_err``).
+        for probe in (True, False):
+            best_err = math.inf
+            for k in range(k_from, len(times_s)):
+                if (
+                    probe
+                    and fewer
+                    and np.einsum("ij,ij->i", pos[:, k] - slots[0], pos[:, k] - slots[0]).min()
+                    > (tol_m * (1 + 1e-6)) ** 2
+                ):
+                    continue
+                if probe and not fewer and slot_tree.query(pos[0, k])[0] > tol_m * (1 + 1e-6):
+                    continue
+                if fewer:  # nearest UAV to every slot
+                    d, j = cKDTree(pos[:, k]).query(slots)
+                    distinct = len(np.unique(j)) == len(slots)
+                else:  # nearest slot to every UAV
+                    d, j = slot_tree.query(pos[:, k])
+                    distinct = len(np.unique(j)) == pos.shape[0]
+                err = float(d.max())
+                if err <= tol_m and distinct:
+                    found = k
+                    best_err = err
+                    break
+                best_err = min(best_err, err)
+            if found is not None:
                 break
-            best_err = min(best_err, err)
         if found is None:
             out.append(FormationCheck(idx, False, None, best_err))
         else:
