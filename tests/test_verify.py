@@ -81,3 +81,36 @@ def test_check_formations_and_speeds():
     sp = check_speeds(times, pos, speed_mps=1.0, climb_speed_mps=2.5)
     assert sp.max_speed_mps == pytest.approx(1.0) and sp.max_climb_speed_mps == pytest.approx(3.0)
     assert not sp.ok and sp.worst == "UAV 2 vertical 3.000 m/s > 2.5 m/s between t = 0.000 s and 10.000 s"
+
+
+def _formed_brute(times, pos, slots, tol=1e-3):
+    """Reference: the first instant at which every slot (fewer slots than UAVs) holds a different UAV, or
+    every UAV a different slot (more), by all pairwise distances; otherwise the smallest error over instants."""
+    best = np.inf
+    for k in range(len(times)):
+        d = np.linalg.norm(pos[:, k][:, None] - slots[None], axis=2)  # (UAV, slot)
+        near = d.min(axis=0) if len(slots) <= len(pos) else d.min(axis=1)
+        who = d.argmin(axis=0) if len(slots) <= len(pos) else d.argmin(axis=1)
+        if near.max() <= tol and len(np.unique(who)) == len(who):
+            return float(times[k]), float(near.max())
+        best = min(best, float(near.max()))
+    return None, best
+
+
+def test_check_formations_matches_brute_force(rng):
+    """The necessary-condition shortcut (first slot held / first UAV on a slot) changes no answer: the instant
+    and the error against all distances, formed or not, with spares and with empty slots."""
+    checked = 0
+    for trial in range(60):
+        n, k = int(rng.integers(5, 30)), int(rng.integers(2, 9))
+        pos = rng.uniform(0, 10, (n, k, 3))
+        m = int(rng.integers(n - 3, n + 4))
+        at = int(rng.integers(0, k))
+        slots = pos[rng.permutation(n)[:m], at] if m <= n else np.vstack([pos[:, at], rng.uniform(0, 10, (m - n, 3))])
+        slots = slots + rng.normal(0, [0.0, 2e-4, 5e-3][trial % 3], slots.shape)
+        (fc,) = check_formations(np.arange(k, dtype=float), pos, [slots])
+        t_ref, err_ref = _formed_brute(np.arange(k, dtype=float), pos, slots)
+        assert fc.formed == (t_ref is not None) and fc.t_s == t_ref
+        assert fc.max_error_m == pytest.approx(err_ref, rel=1e-12, abs=1e-15)
+        checked += fc.formed
+    assert 20 < checked < 60  # both outcomes exercised
