@@ -282,6 +282,8 @@ def within_on(rel0, rel_step, window, radius: float) -> np.ndarray:
 
 _LEAF = 4
 """Points per leaf of the kinetic broad phase's k-d tree (at most; more than half of it)."""
+_CHUNK = 65536
+"""Leaf pairs expanded to point pairs at a time by the kinetic broad phase."""
 _BUDGET = 0.5
 """The kinetic broad phase gives up after this many node-pair tests per point and per sub-interval a sliced
 search would cut the motion into (motions that do not move together, such as random crossings, where the
@@ -358,14 +360,15 @@ def _kd_tree(x: np.ndarray):
     return perm, cat(starts), cat(ends), cat(lefts), cat(rights), cat(los), cat(his)
 
 
-def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None):
+def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=None):
     """Candidate pairs ``(i, j)``, i < j, each once: a superset of the pairs of points moving linearly and
     synchronously ``p0 -> p1`` that come within ``r`` in every coordinate at one instant; None once more than
     ``budget`` pairs of nodes have been tested (the caller then searches otherwise).
 
     A k-d tree over the (start, end) rows (:func:`_kd_tree`) and a dual traversal: a pair of distinct nodes is
     dropped when they cannot meet (:func:`_may_meet`), otherwise the wider of the two (a node with itself: both
-    halves) is split, until both are leaves; the leaf pairs left give the candidates."""
+    halves) is split, until both are leaves; the leaf pairs left give the candidates, ``keep(i, j)`` (a bool
+    mask) applied to them a chunk at a time."""
     n, dim = p0.shape
     perm, start, end, left, right, lo, hi = _kd_tree(np.hstack([p0, p1]))
     span = (hi - lo).max(axis=1)
@@ -395,11 +398,19 @@ def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None):
     na, nb = np.concatenate(done_a), np.concatenate(done_b)
     slot = np.arange(_LEAF)
     member = np.where(slot < (end - start)[:, None], start[:, None] + slot, -1)  # places in perm, -1 past end
-    pi = np.repeat(member[na], _LEAF, axis=1)
-    pj = np.tile(member[nb], (1, _LEAF))
-    ok = (pi >= 0) & (pj >= 0) & ((na != nb)[:, None] | (pi < pj))
-    i, j = perm[pi[ok]], perm[pj[ok]]
-    return np.minimum(i, j), np.maximum(i, j)
+    out_i, out_j = [], []
+    for c in range(0, len(na), _CHUNK):  # leaf pairs -> point pairs, a chunk at a time (bounded memory)
+        ca, cb = na[c : c + _CHUNK], nb[c : c + _CHUNK]
+        pi = np.repeat(member[ca], _LEAF, axis=1)
+        pj = np.tile(member[cb], (1, _LEAF))
+        ok = (pi >= 0) & (pj >= 0) & ((ca != cb)[:, None] | (pi < pj))
+        i, j = perm[pi[ok]], perm[pj[ok]]
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        if keep is not None:
+            sel = keep(i, j)
+            i, j = i[sel], j[sel]
+        out_i.append(i), out_j.append(j)
+    return np.concatenate(out_i), np.concatenate(out_j)
 
 
 def _sliced(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> np.ndarray:
@@ -446,12 +457,15 @@ def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float
     step = float(step_m or 2 * radius)
     steps = min(MAX_SUBINTERVALS, int(math.ceil(float(np.linalg.norm(d, axis=1).max()) / step)))
     r = radius * (1 + 1e-9) + 1e-9  # round-off of the boxes' differences only ever adds candidates
-    got = _kinetic(a, b, r, int(_BUDGET * steps * n)) if steps > 2 else None
+
+    def near(i, j):
+        return within_on(a[i] - a[j], d[i] - d[j], (0.0, 1.0), radius)
+
+    got = _kinetic(a, b, r, int(_BUDGET * steps * n), near) if steps > 2 else None
     if got is None:
         key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
     else:
-        i, j = got
-        key = np.sort((i * n + j)[within_on(a[i] - a[j], d[i] - d[j], (0.0, 1.0), radius)])
+        key = np.sort(got[0] * n + got[1])
     return np.column_stack([key // n, key % n])
 
 
