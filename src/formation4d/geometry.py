@@ -281,7 +281,7 @@ def within_on(rel0, rel_step, window, radius: float) -> np.ndarray:
 
 
 _LEAF = 4
-"""Points per leaf of the kinetic broad phase's k-d tree (at most; more than half of it)."""
+"""Points per leaf of the kinetic broad phase's k-d tree (at most)."""
 _CHUNK = 65536
 """Leaf pairs expanded to point pairs at a time by the kinetic broad phase."""
 _BUDGET = 0.5
