@@ -75,6 +75,8 @@ from scipy.spatial.distance import cdist
 from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
+from .scan import chunks as _chunks
+from .scan import row_best
 
 __all__ = [
     "FastAssignment",
@@ -90,7 +92,6 @@ _DENSE_MAX = 600  # below this a dense solve is faster than anything clever
 _BASE = 300  # multiscale recursion stops here (prices from plain nearest neighbours)
 _RATIO = 0.5
 _COARSE_ITERS = 10
-_CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk
 
 
 @dataclass(frozen=True)
@@ -155,12 +156,6 @@ def _unique(keys):
     return s[np.concatenate([[True], s[1:] != s[:-1]])]
 
 
-def _chunks(n_rows, n_cols):
-    step = max(1, _CHUNK_ELEMS // max(1, n_cols))
-    for s in range(0, n_rows, step):
-        yield s, min(n_rows, s + step)
-
-
 # --------------------------------------------------------------------------- best columns under prices
 
 
@@ -182,7 +177,8 @@ def _flatten_prices(A, B, p):
 
 
 def _row_best(A, B, p, k, cost):
-    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k))."""
+    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): a lifted
+    k-d tree query for the squared cost, an exact dense scan (:func:`.scan.row_best`) for the distance cost."""
     n = len(B)
     k = min(k, n)
     if cost == "squared":
@@ -191,19 +187,9 @@ def _row_best(A, B, p, k, cost):
         tree = cKDTree(np.column_stack([B, lift]))
         _, idx = tree.query(np.column_stack([Aq, np.zeros(len(A))]), k=k, workers=-1)
         idx = idx.reshape(len(A), k)
-    else:
-        idx = np.empty((len(A), k), dtype=np.int64)
-        for s, e in _chunks(len(A), n):
-            c = cdist(A[s:e], B) + p[None, :]
-            if k == 1 < n:  # the row minimum (every certificate check): argmin is several times faster
-                part = c.argmin(axis=1)[:, None]
-            elif k < n:
-                part = np.argpartition(c, k - 1, axis=1)[:, :k]
-            else:
-                part = np.broadcast_to(np.arange(n), (e - s, n)).copy()
-            idx[s:e] = part
-    val = _pair_cost(A, B, np.repeat(np.arange(len(A)), k), idx.ravel(), cost).reshape(len(A), k) + p[idx]
-    return idx, val
+        val = _pair_cost(A, B, np.repeat(np.arange(len(A)), k), idx.ravel(), cost).reshape(len(A), k) + p[idx]
+        return idx, val
+    return row_best(A, B, p, k)  # an exact scan (compiled when numba is installed)
 
 
 def _row_min(A, B, p, cost):

@@ -1,0 +1,163 @@
+"""Exact dense scans for the distance cost: every row's k best columns under column prices.
+
+For rows ``a_i`` and columns ``b_j`` with prices ``p_j``, :func:`row_best` returns, for every row, the ``k``
+columns minimising ``|a_i - b_j| + p_j`` over ALL columns (no pruning, no approximation) and their values. The
+sparse assignment (:mod:`.sparse`) asks for this in every certificate round (k = 1: the row minima of the LP
+bound), for its first candidates (k = 16) and for the c-transform of its prices, so at 16,000 UAVs it is
+1.9 billion pair evaluations per stage.
+
+Two implementations with the same answer:
+
+* **Compiled** (numba, in the ``fast`` extra): rows in parallel; each row keeps its k best so far and a threshold
+  ``t`` (the k-th best value). A column can enter only if ``|a - b_j| + p_j < t``, i.e. ``t - p_j > 0`` and
+  ``|a - b_j|^2 < (t - p_j)^2``: a multiply and a compare instead of a square root. Blocks of columns are
+  screened that way, vectorised, against a slightly loosened threshold (``t`` plus a margin far above the
+  rounding of either side, so no column that could enter is missed); a block with a hit is evaluated exactly,
+  column by column, with the same float64 formula as the numpy path (``sqrt(dx*dx + dy*dy + dz*dz) + p``, no
+  fast-math, so the values are bit-for-bit those of :func:`row_best_numpy`). The threshold starts from an exact
+  evaluation of an evenly strided sample of the columns, so few blocks hit. Ties are broken by the lower column
+  index (as ``argmin``).
+* **numpy** (the fallback when numba is absent, and the reference the tests pin the compiled scan against):
+  chunked ``cdist`` plus ``argmin`` / ``argpartition``.
+
+Points of more than three coordinates use the numpy path; fewer are padded with zeros (which adds exact zeros).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+__all__ = ["row_best", "row_best_compiled", "row_best_numpy", "have_numba", "chunks", "COMPILED_MIN_PAIRS"]
+
+_CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk (the numpy path)
+_BLOCK = 128
+"""Columns screened together by the compiled scan before a hit is looked at exactly."""
+_SAMPLE = 256
+"""Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
+COMPILED_MIN_PAIRS = 1 << 24
+"""Calls with fewer pairs take the numpy path (below about 0.1 s of numpy scanning): the compiled scan's first
+call in a process loads numba and its cached machine code, about 0.5-1 s of CPU, which pays off only at scale
+(4,000 UAVs and up)."""
+_SCREEN_ULPS = 64.0
+"""The float32 screen's margin in float32 units of the magnitudes in play (coordinate radius R about the centre,
+spread S of the prices and thresholds about their mid-range): the screen's rounding is at most about
+(15 R + 7 S) 2^-24 (see :func:`row_best`), so 64 (R + S) 2^-24 screens out no column that could enter."""
+
+
+def chunks(n_rows, n_cols):
+    """Row ranges ``(start, end)`` of a chunked dense pass: about :data:`_CHUNK_ELEMS` elements each."""
+    step = max(1, _CHUNK_ELEMS // max(1, n_cols))
+    for s in range(0, n_rows, step):
+        yield s, min(n_rows, s + step)
+
+
+def row_best_numpy(A, B, p, k):
+    """For every row of ``A``: the ``k`` columns of ``B`` minimising ``|a - b_j| + p_j`` and their values, as
+    ``(idx (n, k) int64, val (n, k))``, by chunked dense ``cdist``. With k = 1 the argmin (lowest index on
+    ties); else the k smallest in no particular order (``argpartition``)."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    m = len(B)
+    k = min(k, m)
+    idx = np.empty((len(A), k), dtype=np.int64)
+    for s, e in chunks(len(A), m):
+        c = cdist(A[s:e], B) + p[None, :]
+        if k == 1 < m:  # argmin is several times faster than argpartition
+            part = c.argmin(axis=1)[:, None]
+        elif k < m:
+            part = np.argpartition(c, k - 1, axis=1)[:, :k]
+        else:
+            part = np.broadcast_to(np.arange(m), (e - s, m)).copy()
+        idx[s:e] = part
+    rows = np.repeat(np.arange(len(A)), k)
+    val = np.sqrt(((A[rows] - B[idx.ravel()]) ** 2).sum(axis=1)).reshape(len(A), k) + p[idx]
+    return idx, val
+
+
+def _morton(P):
+    """Indices of the points in Z-order (10 bits an axis): contiguous runs are compact in space."""
+    lo = P.min(axis=0)
+    span = np.ptp(P, axis=0)
+    q = np.minimum(((P - lo) / np.where(span > 0, span, 1.0) * 1024).astype(np.int64), 1023)
+    code = np.zeros(len(P), dtype=np.int64)
+    for b in range(10):
+        for a in range(P.shape[1]):
+            code |= ((q[:, a] >> b) & 1) << (b * P.shape[1] + a)
+    return np.argsort(code, kind="stable")
+
+
+def have_numba() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def row_best(A, B, p, k):
+    """:func:`row_best_numpy`'s answer (the same columns up to ties, the same values): by the compiled scan when
+    numba is installed, the call has at least :data:`COMPILED_MIN_PAIRS` pairs and the points at most three
+    coordinates; else by the numpy path."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    k = min(k, len(B))
+    if A.shape[1] > 3 or k >= len(B) or len(A) * len(B) < COMPILED_MIN_PAIRS or not have_numba():
+        return row_best_numpy(A, B, p, k)
+    return row_best_compiled(A, B, p, k)
+
+
+def row_best_compiled(A, B, p, k):
+    """The compiled scan (module docstring) for points of at most three coordinates and ``k < len(B)``; columns
+    sorted by (value, index). Needs numba."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    n, m = len(A), len(B)
+    d = A.shape[1]
+    if n == 0 or d > 3 or k >= m:
+        return row_best_numpy(A, B, p, k)
+    from ._scan_kernels import best_columns
+
+    order = _morton(B)  # contiguous blocks of columns compact in space: the near-minimal ones fall in few blocks
+    A3 = np.zeros((n, 3))
+    A3[:, :d] = A
+    B3 = np.zeros((m, 3))
+    B3[:, :d] = B[order]
+    po = np.ascontiguousarray(p[order])
+    # the float32 screen: coordinates about the common centre, prices about their mid-range
+    lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
+    hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
+    centre = 0.5 * (lo + hi)
+    radius = float(np.max(hi - centre))  # every coordinate within it of the centre
+    shift = 0.5 * float(po.max() + po.min())
+    spread = 2.0 * np.sqrt(3.0) * radius + 0.5 * float(po.max() - po.min())  # bounds |threshold - shift|, |p - shift|
+    if not radius + spread < 1e15:  # far outside any show: the numpy path (float32 squares could overflow)
+        return row_best_numpy(A, B, p, k)
+    margin = _SCREEN_ULPS * 2.0**-24 * (radius + spread)
+    A32 = (A3 - centre).astype(np.float32)
+    B32 = (B3 - centre).astype(np.float32)
+    cols64 = [np.ascontiguousarray(B3[:, c]) for c in range(3)]
+    cols32 = [np.ascontiguousarray(B32[:, c]) for c in range(3)]
+    idx = np.empty((n, k), dtype=np.int64)
+    val = np.empty((n, k))
+    stride = max(1, m // _SAMPLE)
+    best_columns(
+        A3,
+        *cols64,
+        po,
+        A32,
+        *cols32,
+        (po - shift).astype(np.float32),
+        shift,
+        order,
+        k,
+        margin,
+        stride,
+        _BLOCK,
+        idx,
+        val,
+    )
+    return idx, val
