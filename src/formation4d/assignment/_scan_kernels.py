@@ -34,63 +34,88 @@ def _exact(ax, ay, az, bx, by, bz, p, j):
     return np.sqrt(dx * dx + dy * dy + dz * dz) + p[j]
 
 
-@njit(parallel=True, cache=True)
-def best_columns(A, bx, by, bz, p, A32, bx32, by32, bz32, p32, shift, col, k, margin, stride, block, idx, val):
-    """For every row i of A (n, 3): the k columns j (coordinates ``bx``, ``by``, ``bz``, each (m,) contiguous, in
-    screening order) with the smallest ``|a_i - b_j| + p_j``, sorted by (value, original index ``col[j]``), into
-    idx (n, k) (the original indices) and val (n, k).
+@njit(cache=True, inline="always")
+def _block(s, e, row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl):
+    """Screen the columns s:e of one row against the float32 threshold ``tl``; if any passes, evaluate the ones
+    that pass exactly and insert those that belong. Returns the new (count, threshold)."""
+    ax, ay, az, qx, qy, qz = row
+    bx, by, bz, p = b64
+    xs = b32[0][s:e]
+    ys = b32[1][s:e]
+    zs = b32[2][s:e]
+    ps = b32[3][s:e]
+    hit = False  # an OR of booleans: LLVM vectorises it 8 float32 lanes wide (an int64 count: 4)
+    for q in range(e - s):
+        dx = qx - xs[q]
+        dy = qy - ys[q]
+        dz = qz - zs[q]
+        d2 = dx * dx + dy * dy + dz * dz
+        r = tl - ps[q]
+        hit |= (r > np.float32(0.0)) & (d2 < r * r)
+    if not hit:
+        return cnt, tl
+    for q in range(e - s):
+        dx = qx - xs[q]
+        dy = qy - ys[q]
+        dz = qz - zs[q]
+        d2 = dx * dx + dy * dy + dz * dz
+        r = tl - ps[q]
+        j = s + q
+        if not (r > np.float32(0.0) and d2 < r * r) or j % stride == 0:  # out, or in the sample already
+            continue
+        v = _exact(ax, ay, az, bx, by, bz, p, j)
+        c = col[j]
+        if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
+            cnt = _insert(bv, bi, cnt, k, v, c)
+            if cnt == k:
+                tl = np.float32(bv[k - 1] - shift + margin)
+    return cnt, tl
 
-    ``A32``, ``bx32`` .. ``p32``: the float32 copies the screen runs on (coordinates moved to a common centre,
-    prices less ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of
-    the float64 values (see :mod:`.scan`). ``stride``: every stride-th column is evaluated first; ``block``:
-    columns screened at once. (The screen indexes block slices from 0: with indices LLVM cannot prove
-    non-negative, numba's wraparound keeps it from vectorising the loads.)"""
+
+@njit(parallel=True, cache=True)
+def best_columns(A, A32, b64, b32, boxes, shift, col, pos, k, margin, stride, block, idx, val):
+    """For every row i of A (n, 3): the k columns j (``b64`` = (x, y, z, p), each (m,) contiguous, in screening
+    order) with the smallest ``|a_i - b_j| + p_j``, sorted by (value, original index ``col[j]``), into idx (n, k)
+    (the original indices) and val (n, k); ``pos`` is ``col``'s inverse.
+
+    ``A32``, ``b32``: the float32 copies the screen runs on (coordinates moved to a common centre, prices less
+    ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of the float64
+    values (see :mod:`.scan`). ``stride``: every stride-th column is evaluated first, then the blocks of the best
+    four of those, then the rest; ``block``: columns screened at once. (The screen indexes block slices from 0:
+    with indices LLVM cannot prove non-negative, numba's wraparound keeps it from vectorising the loads.)"""
     n = A.shape[0]
+    bx, by, bz, p = b64
     m = bx.shape[0]
     for i in prange(n):
-        ax = A[i, 0]
-        ay = A[i, 1]
-        az = A[i, 2]
-        qx = A32[i, 0]
-        qy = A32[i, 1]
-        qz = A32[i, 2]
+        row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
         bi = idx[i]
         bv = val[i]
         cnt = 0
         for j in range(0, m, stride):
-            v = _exact(ax, ay, az, bx, by, bz, p, j)
+            v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
             c = col[j]
             if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
                 cnt = _insert(bv, bi, cnt, k, v, c)
         tl = np.float32(bv[k - 1] - shift + margin) if cnt == k else np.float32(np.inf)
-        for s in range(0, m, block):
-            e = min(m, s + block)
-            xs = bx32[s:e]
-            ys = by32[s:e]
-            zs = bz32[s:e]
-            ps = p32[s:e]
-            hit = False  # an OR of booleans: LLVM vectorises it 8 float32 lanes wide (an int64 count: 4)
-            for q in range(e - s):
-                dx = qx - xs[q]
-                dy = qy - ys[q]
-                dz = qz - zs[q]
-                d2 = dx * dx + dy * dy + dz * dz
-                r = tl - ps[q]
-                hit |= (r > np.float32(0.0)) & (d2 < r * r)
-            if not hit:
-                continue
-            for q in range(e - s):
-                dx = qx - xs[q]
-                dy = qy - ys[q]
-                dz = qz - zs[q]
-                d2 = dx * dx + dy * dy + dz * dz
-                r = tl - ps[q]
-                j = s + q
-                if not (r > np.float32(0.0) and d2 < r * r) or j % stride == 0:  # out, or in the sample already
+        first = np.full(4, -1, dtype=np.int64)  # the blocks of the sample's best: likely to hold the k best
+        for q in range(min(4, cnt)):
+            first[q] = pos[bi[q]] // block
+        for t in range(4 + (m + block - 1) // block):  # one call site: _block is inlined once
+            if t < 4:
+                b = first[t]
+                if b < 0 or (t > 0 and b == first[0]) or (t > 1 and b == first[1]) or (t > 2 and b == first[2]):
                     continue
-                v = _exact(ax, ay, az, bx, by, bz, p, j)
-                c = col[j]
-                if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
-                    cnt = _insert(bv, bi, cnt, k, v, c)
-                    if cnt == k:
-                        tl = np.float32(bv[k - 1] - shift + margin)
+            else:
+                b = t - 4
+                if b == first[0] or b == first[1] or b == first[2] or b == first[3]:
+                    continue
+            if cnt == k:  # the block's bound: no column in it can enter when dist(a, box) + min p >= threshold
+                r = bv[k - 1] + margin - boxes[b, 6]
+                gx = max(boxes[b, 0] - row[0], row[0] - boxes[b, 3], 0.0)
+                gy = max(boxes[b, 1] - row[1], row[1] - boxes[b, 4], 0.0)
+                gz = max(boxes[b, 2] - row[2], row[2] - boxes[b, 5], 0.0)
+                if r <= 0.0 or gx * gx + gy * gy + gz * gz >= r * r:
+                    continue
+            cnt, tl = _block(
+                b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl
+            )

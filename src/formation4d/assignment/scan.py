@@ -31,14 +31,14 @@ from scipy.spatial.distance import cdist
 __all__ = ["row_best", "row_best_compiled", "row_best_numpy", "have_numba", "chunks", "COMPILED_MIN_PAIRS"]
 
 _CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk (the numpy path)
-_BLOCK = 128
+_BLOCK = 64
 """Columns screened together by the compiled scan before a hit is looked at exactly."""
 _SAMPLE = 256
 """Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
-COMPILED_MIN_PAIRS = 1 << 24
-"""Calls with fewer pairs take the numpy path (below about 0.1 s of numpy scanning): the compiled scan's first
+COMPILED_MIN_PAIRS = 1 << 23
+"""Calls with fewer pairs (below about 0.05 s of numpy scanning) take the numpy path: the compiled scan's first
 call in a process loads numba and its cached machine code, about 0.5-1 s of CPU, which pays off only at scale
-(4,000 UAVs and up)."""
+(about 3,000 UAVs and up, where a stage's scans take the numpy path 0.5 s and more)."""
 _SCREEN_ULPS = 64.0
 """The float32 screen's margin in float32 units of the magnitudes in play (coordinate radius R about the centre,
 spread S of the prices and thresholds about their mid-range): the screen's rounding is at most about
@@ -139,25 +139,14 @@ def row_best_compiled(A, B, p, k):
     margin = _SCREEN_ULPS * 2.0**-24 * (radius + spread)
     A32 = (A3 - centre).astype(np.float32)
     B32 = (B3 - centre).astype(np.float32)
-    cols64 = [np.ascontiguousarray(B3[:, c]) for c in range(3)]
-    cols32 = [np.ascontiguousarray(B32[:, c]) for c in range(3)]
+    b64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3)) + (po,)
+    b32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3)) + ((po - shift).astype(np.float32),)
+    pos = np.empty(m, dtype=np.int64)
+    pos[order] = np.arange(m)
+    nb = -(-m // _BLOCK)
+    pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)  # repeat the last
+    boxes = np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)])
     idx = np.empty((n, k), dtype=np.int64)
     val = np.empty((n, k))
-    stride = max(1, m // _SAMPLE)
-    best_columns(
-        A3,
-        *cols64,
-        po,
-        A32,
-        *cols32,
-        (po - shift).astype(np.float32),
-        shift,
-        order,
-        k,
-        margin,
-        stride,
-        _BLOCK,
-        idx,
-        val,
-    )
+    best_columns(A3, A32, b64, b32, boxes, shift, order, pos, k, margin, max(1, m // _SAMPLE), _BLOCK, idx, val)
     return idx, val
