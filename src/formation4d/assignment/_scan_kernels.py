@@ -12,14 +12,18 @@ __all__ = ["best_columns"]
 
 @njit(cache=True, inline="always")
 def _insert(bv, bi, cnt, k, v, j):
-    """Insert (v, j) into the list bv/bi of cnt entries sorted by (value, index), keeping at most k; returns the
-    new count. The caller has checked that (v, j) belongs in it."""
+    """Insert (v, j) into the list bv/bi of cnt entries sorted by (value, index), keeping at most k, unless it is
+    there already (a column evaluated twice); returns the new count. The caller has checked that (v, j) belongs
+    in it."""
     pos = cnt if cnt < k else k - 1
     while pos > 0 and (bv[pos - 1] > v or (bv[pos - 1] == v and bi[pos - 1] > j)):
-        if pos < k:
-            bv[pos] = bv[pos - 1]
-            bi[pos] = bi[pos - 1]
         pos -= 1
+    if pos > 0 and bv[pos - 1] == v and bi[pos - 1] == j:
+        return cnt
+    last = cnt if cnt < k else k - 1
+    for q in range(last, pos, -1):
+        bv[q] = bv[q - 1]
+        bi[q] = bi[q - 1]
     bv[pos] = v
     bi[pos] = j
     return cnt + 1 if cnt < k else k
@@ -35,7 +39,7 @@ def _exact(ax, ay, az, bx, by, bz, p, j):
 
 
 @njit(cache=True, inline="always")
-def _block(s, e, row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl):
+def _block(s, e, row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl):
     """Screen the columns s:e of one row against the float32 threshold ``tl``; if any passes, evaluate the ones
     that pass exactly and insert those that belong. Returns the new (count, threshold)."""
     ax, ay, az, qx, qy, qz = row
@@ -60,9 +64,9 @@ def _block(s, e, row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl):
         dz = qz - zs[q]
         d2 = dx * dx + dy * dy + dz * dz
         r = tl - ps[q]
-        j = s + q
-        if not (r > np.float32(0.0) and d2 < r * r) or j % stride == 0:  # out, or in the sample already
+        if not (r > np.float32(0.0) and d2 < r * r):
             continue
+        j = s + q
         v = _exact(ax, ay, az, bx, by, bz, p, j)
         c = col[j]
         if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
@@ -73,49 +77,64 @@ def _block(s, e, row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl):
 
 
 @njit(parallel=True, cache=True)
-def best_columns(A, A32, b64, b32, boxes, shift, col, pos, k, margin, stride, block, idx, val):
+def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margin, stride, block, idx, val):
     """For every row i of A (n, 3): the k columns j (``b64`` = (x, y, z, p), each (m,) contiguous, in screening
     order) with the smallest ``|a_i - b_j| + p_j``, sorted by (value, original index ``col[j]``), into idx (n, k)
     (the original indices) and val (n, k); ``pos`` is ``col``'s inverse.
 
     ``A32``, ``b32``: the float32 copies the screen runs on (coordinates moved to a common centre, prices less
     ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of the float64
-    values (see :mod:`.scan`). ``stride``: every stride-th column is evaluated first, then the blocks of the best
-    four of those, then the rest; ``block``: columns screened at once. (The screen indexes block slices from 0:
-    with indices LLVM cannot prove non-negative, numba's wraparound keeps it from vectorising the loads.)"""
+    values (see :mod:`.scan`); ``boxes`` (m / block, 7): each block's bounding box and least price.
+
+    The rows are taken in the order ``rows`` (compact in space), in chunks of ``chunk`` run in parallel. A row
+    first evaluates exactly the k best columns of the row before it in its chunk (its neighbour: their k-th
+    value is a tight starting threshold) and every ``stride``-th column, then screens the blocks of the best
+    four of those, then the rest. Every row's answer is the unique k smallest under (value, index), whatever
+    was evaluated first. (The screen indexes block slices from 0: with indices LLVM cannot prove non-negative,
+    numba's wraparound keeps it from vectorising the loads.)"""
     n = A.shape[0]
     bx, by, bz, p = b64
     m = bx.shape[0]
-    for i in prange(n):
-        row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
-        bi = idx[i]
-        bv = val[i]
-        cnt = 0
-        for j in range(0, m, stride):
-            v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
-            c = col[j]
-            if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
-                cnt = _insert(bv, bi, cnt, k, v, c)
-        tl = np.float32(bv[k - 1] - shift + margin) if cnt == k else np.float32(np.inf)
-        first = np.full(4, -1, dtype=np.int64)  # the blocks of the sample's best: likely to hold the k best
-        for q in range(min(4, cnt)):
-            first[q] = pos[bi[q]] // block
-        for t in range(4 + (m + block - 1) // block):  # one call site: _block is inlined once
-            if t < 4:
-                b = first[t]
-                if b < 0 or (t > 0 and b == first[0]) or (t > 1 and b == first[1]) or (t > 2 and b == first[2]):
-                    continue
+    nb = (m + block - 1) // block
+    for c0 in prange((n + chunk - 1) // chunk):
+        first = np.full(4, -1, dtype=np.int64)  # the blocks of the best columns so far: likely to hold the k best
+        for ii in range(c0 * chunk, min(n, c0 * chunk + chunk)):
+            i = rows[ii]
+            row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
+            bi = idx[i]
+            bv = val[i]
+            cnt = 0
+            if ii > c0 * chunk:  # the neighbour's k best
+                prev = idx[rows[ii - 1]]
+                for q in range(k):
+                    j = pos[prev[q]]
+                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and prev[q] < bi[k - 1]):
+                        cnt = _insert(bv, bi, cnt, k, v, prev[q])
             else:
-                b = t - 4
-                if b == first[0] or b == first[1] or b == first[2] or b == first[3]:
-                    continue
-            if cnt == k:  # the block's bound: no column in it can enter when dist(a, box) + min p >= threshold
-                r = bv[k - 1] + margin - boxes[b, 6]
-                gx = max(boxes[b, 0] - row[0], row[0] - boxes[b, 3], 0.0)
-                gy = max(boxes[b, 1] - row[1], row[1] - boxes[b, 4], 0.0)
-                gz = max(boxes[b, 2] - row[2], row[2] - boxes[b, 5], 0.0)
-                if r <= 0.0 or gx * gx + gy * gy + gz * gz >= r * r:
-                    continue
-            cnt, tl = _block(
-                b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, stride, bv, bi, cnt, tl
-            )
+                for j in range(0, m, stride):
+                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and col[j] < bi[k - 1]):
+                        cnt = _insert(bv, bi, cnt, k, v, col[j])
+            tl = np.float32(bv[k - 1] - shift + margin) if cnt == k else np.float32(np.inf)
+            for q in range(4):
+                first[q] = pos[bi[q]] // block if q < cnt else -1
+            for t in range(4 + nb):  # one call site: _block is inlined once
+                if t < 4:
+                    b = first[t]
+                    if b < 0 or (t > 0 and b == first[0]) or (t > 1 and b == first[1]) or (t > 2 and b == first[2]):
+                        continue
+                else:
+                    b = t - 4
+                    if b == first[0] or b == first[1] or b == first[2] or b == first[3]:
+                        continue
+                if cnt == k:  # the block's bound: no column in it can enter when dist(a, box) + min p >= threshold
+                    r = bv[k - 1] + margin - boxes[b, 6]
+                    gx = max(boxes[b, 0] - row[0], row[0] - boxes[b, 3], 0.0)
+                    gy = max(boxes[b, 1] - row[1], row[1] - boxes[b, 4], 0.0)
+                    gz = max(boxes[b, 2] - row[2], row[2] - boxes[b, 5], 0.0)
+                    if r <= 0.0 or gx * gx + gy * gy + gz * gz >= r * r:
+                        continue
+                cnt, tl = _block(
+                    b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl
+                )

@@ -33,7 +33,10 @@ __all__ = ["row_best", "row_best_compiled", "row_best_numpy", "have_numba", "chu
 _CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk (the numpy path)
 _BLOCK = 64
 """Columns screened together by the compiled scan before a hit is looked at exactly."""
-_SAMPLE = 256
+_CHUNK_ROWS = 64
+"""Rows taken one after the other (in space-filling order, each starting from its neighbour's answer) per
+parallel task."""
+_SAMPLE = 64
 """Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
 COMPILED_MIN_PAIRS = 1 << 23
 """Calls with fewer pairs (below about 0.05 s of numpy scanning) take the numpy path: the compiled scan's first
@@ -148,5 +151,7 @@ def row_best_compiled(A, B, p, k):
     boxes = np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)])
     idx = np.empty((n, k), dtype=np.int64)
     val = np.empty((n, k))
-    best_columns(A3, A32, b64, b32, boxes, shift, order, pos, k, margin, max(1, m // _SAMPLE), _BLOCK, idx, val)
+    rows = _morton(A3)
+    stride = max(1, m // _SAMPLE)
+    best_columns(A3, A32, rows, _CHUNK_ROWS, b64, b32, boxes, shift, order, pos, k, margin, stride, _BLOCK, idx, val)
     return idx, val
