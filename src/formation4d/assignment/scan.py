@@ -1,24 +1,33 @@
-"""Exact dense scans for the distance cost: every row's k best columns under column prices.
+"""Exact scans for the distance cost: every row's k best columns under column prices, over ALL columns.
 
 For rows ``a_i`` and columns ``b_j`` with prices ``p_j``, :func:`row_best` returns, for every row, the ``k``
-columns minimising ``|a_i - b_j| + p_j`` over ALL columns (no pruning, no approximation) and their values. The
-sparse assignment (:mod:`.sparse`) asks for this in every certificate round (k = 1: the row minima of the LP
-bound), for its first candidates (k = 16) and for the c-transform of its prices, so at 16,000 UAVs it is
-1.9 billion pair evaluations per stage.
+columns minimising ``|a_i - b_j| + p_j`` over all columns (exactly: no approximation, and nothing is skipped that
+a proof does not rule out) and their values. The sparse assignment (:mod:`.sparse`) asks for this in every
+certificate round (k = 1: the row minima of the LP bound), for its first candidates (k = 16) and for the
+c-transform of its prices: at 16,000 UAVs 1.9 billion pairs per stage, 79 % of the stage's time on the numpy path.
 
 Two implementations with the same answer:
 
-* **Compiled** (numba, in the ``fast`` extra): rows in parallel; each row keeps its k best so far and a threshold
-  ``t`` (the k-th best value). A column can enter only if ``|a - b_j| + p_j < t``, i.e. ``t - p_j > 0`` and
-  ``|a - b_j|^2 < (t - p_j)^2``: a multiply and a compare instead of a square root. Blocks of columns are
-  screened that way, vectorised, against a slightly loosened threshold (``t`` plus a margin far above the
-  rounding of either side, so no column that could enter is missed); a block with a hit is evaluated exactly,
-  column by column, with the same float64 formula as the numpy path (``sqrt(dx*dx + dy*dy + dz*dz) + p``, no
-  fast-math, so the values are bit-for-bit those of :func:`row_best_numpy`). The threshold starts from an exact
-  evaluation of an evenly strided sample of the columns, so few blocks hit. Ties are broken by the lower column
-  index (as ``argmin``).
-* **numpy** (the fallback when numba is absent, and the reference the tests pin the compiled scan against):
-  chunked ``cdist`` plus ``argmin`` / ``argpartition``.
+* **Compiled** (numba, in the ``fast`` extra; :mod:`._scan_kernels`). Every row keeps its k best so far, sorted by
+  (value, index), and their k-th value ``t``; a column can enter only if ``|a - b_j| + p_j <= t``.
+
+  - *Screen*: ``t - p_j > 0`` and ``|a - b_j|^2 < (t - p_j)^2`` -- multiplies and compares, no square root --
+    in float32 (8 lanes of AVX2) on coordinates moved to a common centre and prices less their mid-range,
+    against ``t`` loosened by a margin of 64 float32 units of the magnitudes in play (:data:`_SCREEN_ULPS`),
+    several times the screen's worst rounding: no column that could enter is screened out. Only the columns
+    that pass are evaluated exactly, in float64 with the numpy path's formula and order
+    (``sqrt(dx*dx + dy*dy + dz*dz) + p``, no fast-math), so the values are bit-for-bit :func:`row_best_numpy`'s.
+  - *Blocks*: columns in Morton (Z-curve) order, in blocks of :data:`_BLOCK`; a block whose bound
+    ``dist(a, its bounding box) + its least price`` exceeds the loosened threshold is skipped unscreened (the
+    bound is below every column's value in it).
+  - *Threshold*: rows in Morton order, in chunks of :data:`_CHUNK_ROWS` run in parallel; a row first evaluates
+    its predecessor's k best columns (a neighbour's: a tight start), the chunk's first row an evenly strided
+    sample, then the blocks of its four best so far, then the rest.
+
+  The answer is the unique k smallest under (value, index) whatever was evaluated first, so it does not depend
+  on the order, the chunks or the threads; k = 1 returns the lowest-index minimiser, as ``argmin``.
+* **numpy** (the fallback when numba is absent, for small calls, and the reference the tests pin the compiled
+  scan against): chunked ``cdist`` plus ``argmin`` / ``argpartition``.
 
 Points of more than three coordinates use the numpy path; fewer are padded with zeros (which adds exact zeros).
 """
@@ -44,8 +53,10 @@ call in a process loads numba and its cached machine code, about 0.5-1 s of CPU,
 (about 3,000 UAVs and up, where a stage's scans take the numpy path 0.5 s and more)."""
 _SCREEN_ULPS = 64.0
 """The float32 screen's margin in float32 units of the magnitudes in play (coordinate radius R about the centre,
-spread S of the prices and thresholds about their mid-range): the screen's rounding is at most about
-(15 R + 7 S) 2^-24 (see :func:`row_best`), so 64 (R + S) 2^-24 screens out no column that could enter."""
+spread S of the prices and thresholds about their mid-range): the screen's rounding -- the coordinates' and
+prices' conversion, the differences, the sum of squares, the threshold's conversion and difference, its square --
+is at most about (15 R + 7 S) 2^-24, and the float64 values' about 1e-16 (R + S), so 64 (R + S) 2^-24 screens
+out no column that could enter."""
 
 
 def chunks(n_rows, n_cols):

@@ -11,7 +11,7 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
 2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
-   it is a chunked dense scan.
+   it is an exact scan over all columns (:mod:`.scan`: compiled with numba when installed, else numpy).
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
    amount) by OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
