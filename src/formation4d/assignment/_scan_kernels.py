@@ -84,7 +84,7 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
 
     ``A32``, ``b32``: the float32 copies the screen runs on (coordinates moved to a common centre, prices less
     ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of the float64
-    values (see :mod:`.scan`); ``boxes`` (m / block, 7): each block's bounding box and least price.
+    values (see :mod:`.scan`); ``boxes`` (7, m / block): each block's bounding box and least price.
 
     The rows are taken in the order ``rows`` (compact in space), in chunks of ``chunk`` run in parallel. A row
     first evaluates exactly the k best columns of the row before it in its chunk (its neighbour: their k-th
@@ -96,13 +96,20 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
     bx, by, bz, p = b64
     m = bx.shape[0]
     nb = (m + block - 1) // block
+    lox, loy, loz, hix, hiy, hiz, pmin = boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6]
     for c0 in prange((n + chunk - 1) // chunk):
         first = np.full(4, -1, dtype=np.int64)  # the blocks of the best columns so far: likely to hold the k best
+        bound = np.empty(nb)  # every block's lower bound for the row, dist(a, box) + least price
         for ii in range(c0 * chunk, min(n, c0 * chunk + chunk)):
             i = rows[ii]
             row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
             bi = idx[i]
             bv = val[i]
+            for b in range(nb):  # vectorised
+                gx = max(lox[b] - row[0], row[0] - hix[b], 0.0)
+                gy = max(loy[b] - row[1], row[1] - hiy[b], 0.0)
+                gz = max(loz[b] - row[2], row[2] - hiz[b], 0.0)
+                bound[b] = np.sqrt(gx * gx + gy * gy + gz * gz) + pmin[b]
             cnt = 0
             if ii > c0 * chunk:  # the neighbour's k best
                 prev = idx[rows[ii - 1]]
@@ -128,13 +135,8 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
                     b = t - 4
                     if b == first[0] or b == first[1] or b == first[2] or b == first[3]:
                         continue
-                if cnt == k:  # the block's bound: no column in it can enter when dist(a, box) + min p >= threshold
-                    r = bv[k - 1] + margin - boxes[b, 6]
-                    gx = max(boxes[b, 0] - row[0], row[0] - boxes[b, 3], 0.0)
-                    gy = max(boxes[b, 1] - row[1], row[1] - boxes[b, 4], 0.0)
-                    gz = max(boxes[b, 2] - row[2], row[2] - boxes[b, 5], 0.0)
-                    if r <= 0.0 or gx * gx + gy * gy + gz * gz >= r * r:
-                        continue
+                if cnt == k and bound[b] >= bv[k - 1] + margin:  # no column in the block can enter
+                    continue
                 cnt, tl = _block(
                     b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl
                 )

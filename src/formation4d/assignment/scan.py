@@ -47,10 +47,12 @@ _CHUNK_ROWS = 64
 parallel task."""
 _SAMPLE = 64
 """Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
-COMPILED_MIN_PAIRS = 1 << 23
-"""Calls with fewer pairs (below about 0.05 s of numpy scanning) take the numpy path: the compiled scan's first
-call in a process loads numba and its cached machine code, about 0.5-1 s of CPU, which pays off only at scale
-(about 3,000 UAVs and up, where a stage's scans take the numpy path 0.5 s and more)."""
+COMPILED_MIN_PAIRS = 1 << 21
+"""Calls with fewer pairs (about 1,450 x 1,450; below about 0.02 s of numpy scanning) take the numpy path: the
+compiled scan's first call in a process loads numba and its cached machine code, 0.3-0.8 s of CPU, which pays
+off from about 3,000 UAVs (a stage's scans take the numpy path 0.5 s and more there) and costs a fleet of
+1,450-3,000 a few tenths of a second once; below this size the numpy scan is cheap enough, and the coarse levels
+of a large fleet's prices (2,000 x 2,000 at 16,000 UAVs: 0.1 s a scan on the numpy path) are compiled."""
 _SCREEN_ULPS = 64.0
 """The float32 screen's margin in float32 units of the magnitudes in play (coordinate radius R about the centre,
 spread S of the prices and thresholds about their mid-range): the screen's rounding -- the coordinates' and
@@ -159,7 +161,7 @@ def row_best_compiled(A, B, p, k):
     pos[order] = np.arange(m)
     nb = -(-m // _BLOCK)
     pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)  # repeat the last
-    boxes = np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)])
+    boxes = np.ascontiguousarray(np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)]).T)
     idx = np.empty((n, k), dtype=np.int64)
     val = np.empty((n, k))
     rows = _morton(A3)
