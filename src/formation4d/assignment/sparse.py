@@ -178,7 +178,7 @@ def _flatten_prices(A, B, p):
 
 def _row_best(A, B, p, k, cost):
     """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): a lifted
-    k-d tree query for the squared cost, an exact dense scan (:func:`.scan.row_best`) for the distance cost."""
+    k-d tree query for the squared cost, an exact scan of all columns (:func:`.scan.row_best`) for distance."""
     n = len(B)
     k = min(k, n)
     if cost == "squared":
