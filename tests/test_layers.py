@@ -109,11 +109,15 @@ def test_crossing_lifted_by_the_paper_but_not_in_4d():
 
 def test_column_swap_needs_a_layer_below_or_offsets():
     """UAV 1 starts 3 m below UAV 2 in one column and must end 3 m above it, 1 m aside: no layering above the
-    line exists; the planner still finds a verified plan."""
+    line exists; in their vertical plane, one sidesteps out of it instead; the planner finds a verified plan."""
+    from formation4d.avoidance.layers import _layers
+
     starts = np.array([[0.0, 0, 10], [0.0, 0, 13]])
     goals = np.array([[1.0, 0, 13], [1.0, 0, 10]])
     with pytest.raises(f4d.UnsafePlanError, match="no layering within 64 layers"):
-        layers(starts, goals, LIM)
+        _layers(starts, goals, LIM, None)  # altitude layers only
+    m = layers(starts, goals, LIM)
+    assert "layers stacked along (0, 1, 0)" in m.notes[0] and sorted(m.rising.tolist()) == [0, 1]
     pl = f4d.plan([starts, goals], 2.0, speed_mps=4.0, climb_speed_mps=2.0, cost="distance")
     assert pl.report.ok
 
@@ -304,3 +308,49 @@ def test_hybrid_gives_up_before_its_broad_phase_when_the_bound_cannot_hold():
     with pytest.raises(f4d.UnsafePlanError, match=r"^layers \+ delays: gave up after 5 exact pair tests$"):
         hybrid(starts, goals, LIM, 5)
     assert hybrid(starts, goals, LIM, 100_000).strategy == "layers+stagger"
+
+
+def _upright_text_swap(cols=12, rows=5, spacing=2.0):
+    """An upright grid in the x-z plane (y = 0) to the same grid mirrored left-right (its columns reversed): in
+    the plane, every row's UAVs cross one another."""
+    k = np.arange(cols * rows)
+    starts = np.stack([(k % cols) * spacing, np.zeros(len(k)), 10.0 + (k // cols) * spacing], axis=1)
+    goals = starts.copy()
+    goals[:, 0] = (cols - 1) * spacing - starts[:, 0] + 0.5
+    return starts, goals
+
+
+def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
+    """Formations in one vertical plane: the layers stack along the plane's normal, not up (in the plane), so the
+    UAVs pass beside each other; fewer layers than altitude layers, clearances exact against dense sampling."""
+    from formation4d.avoidance.layers import _layers, plane_axis
+
+    s, g = _upright_text_swap()
+    assert np.array_equal(plane_axis(s, g, 2.0), [0.0, 1.0, 0.0])
+    assert plane_axis(s + [[0.0, 0.0, 0.0]] * len(s), g + rng.uniform(0, 2.1, (len(g), 3)) * [0, 1, 0], 2.0) is None
+    m = layers(s, g, LIM)
+    assert "layers stacked along (0, 1, 0)" in m.notes[0]
+    z = _layers(s, g, LIM, None)  # altitude layers: within the plane
+    assert np.abs(m.rising).max() < np.abs(z.rising).max()
+    # the sidestep moves horizontally only: every UAV's height is on its own straight line at every instant
+    f = (m.positions_m[:, :, 0] - s[:, None, 0]) / (g[:, None, 0] - s[:, None, 0])
+    assert np.allclose(m.positions_m[:, :, 2], s[:, None, 2])
+    assert np.all((f > -1e-9) & (f < 1 + 1e-9))
+    rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(len(s))], safe_distance_m=2.0)
+    assert rep.ok and rep.separation.min_distance_m >= 2.0 - 1e-6
+    # the pair test along the axis against the emitted motion, pair by pair
+    for _ in range(30):
+        i, j = rng.choice(len(s), 2, replace=False)
+        want = _dense_pair_min(m.times_s, m.positions_m, i, j)
+        got = layer_clearance(
+            (s[i] - s[j])[None], (g[i] - g[j])[None], np.array([m.rising[i] - m.rising[j]]), 2.0, np.array([0, 1.0, 0])
+        )[0]
+        assert got <= want + 1e-9 and got == pytest.approx(want, abs=2e-3)
+    # through the planner (optimal assignment, smooth time law): a 12 x 5 upright grid to a 6 x 10 one
+    k = np.arange(60)
+    wide = np.stack([(k % 12) * 2.0, np.zeros(60), 10.0 + (k // 12) * 2.0], axis=1)
+    tall = np.stack([11.0 + (k % 6) * 2.0, np.zeros(60), 12.0 + (k // 6) * 2.0], axis=1)
+    pl = f4d.plan([wide, tall], 2.0)
+    (st,) = pl.stages
+    assert pl.report.ok and pl.report.separation.min_distance_m >= 2.0 - 1e-9
+    assert "layers stacked along (0, 1, 0)" in st.motion.notes[0] and st.motion.layers_used == 2

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-from formation4d.avoidance.layers import altitude, layers
+from formation4d.avoidance.layers import _layers, altitude, layers
 from formation4d.avoidance.waves import waves
 from formation4d.settings import Limits
 
@@ -45,7 +45,8 @@ def test_an_inverted_column_is_ordered_in_two_waves():
     starts = np.array([[0.0, 0, 0], [0.0, 0, 3]])  # UAV 1 on the ground below UAV 2,
     goals = np.array([[5.0, 0, 10], [5.0, 0, 7]])  # ending 3 m above it, 5 m aside
     with pytest.raises(f4d.UnsafePlanError, match="no layering within 64 layers"):
-        layers(starts, goals, LIM)
+        _layers(starts, goals, LIM, None)  # altitude layers (in their vertical plane, one sidesteps instead)
+    assert "layers stacked along (0, 1, 0)" in layers(starts, goals, LIM).notes[0]
     m = waves(starts, goals, LIM)
     assert m.strategy == "layers+waves"
     # UAV 2 flies first (wave 0); UAV 1 then, one layer (2 m) up, past UAV 2 at its slot
@@ -73,14 +74,16 @@ def test_waves_match_the_exact_verifier_and_dense_sampling(seed):
 
 
 def test_a_column_swap_cannot_be_ordered():
-    """Each UAV's slot is 1 m from the other's start: neither can go first, so waves give up (offsets plan it)."""
+    """Each UAV's slot is 1 m from the other's start: neither can go first, so waves give up (the default
+    strategy's layers plan it: one UAV steps out of the pair's vertical plane)."""
     starts = np.array([[0.0, 0, 10], [0.0, 0, 13]])
     goals = np.array([[1.0, 0, 13], [1.0, 0, 10]])
     with pytest.raises(
         f4d.UnsafePlanError, match="waves: no order of a conflicting cluster of 2 UAV.s. in 5 waves keeps every pair"
     ):
         waves(starts, goals, LIM)
-    assert altitude(starts, goals, LIM).strategy == "offsets"
+    m = altitude(starts, goals, LIM)
+    assert m.strategy == "altitude" and "layers stacked along (0, 1, 0)" in m.notes[0]
 
 
 def test_altitude_orders_in_waves_or_offsets_whichever_flies_shorter():

@@ -10,7 +10,7 @@ import numpy as np
 from ..geometry import point_segment_distance
 from ..settings import Limits
 
-__all__ = ["StageMotion", "straight", "transit_time_s", "offset_clearance", "MAX_LAYERS"]
+__all__ = ["StageMotion", "straight", "transit_time_s", "offset_clearance", "lift_rate_mps", "MAX_LAYERS"]
 
 MAX_LAYERS = 64
 """Give up (no safe plan) rather than stack more layers than this in one stage."""
@@ -85,8 +85,18 @@ def _csr(n, pairs):
     return np.cumsum(ptr), both[:, 1]
 
 
-def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
-    dh, vz = limits.layer_height_m, limits.climb_speed_mps
+def lift_rate_mps(axis, limits: Limits) -> float:
+    """The speed of a lift along the unit vector ``axis`` (None: straight up) under both speed limits."""
+    if axis is None:
+        return limits.climb_speed_mps
+    a = np.asarray(axis, dtype=float)
+    return 1.0 / max(float(np.hypot(a[0], a[1])) / limits.speed_mps, abs(float(a[2])) / limits.climb_speed_mps)
+
+
+def _layer_motion(starts, goals, L, limits: Limits, note: str, axis=None) -> StageMotion:
+    """The three-phase layer schedule (:mod:`.layers`); ``axis`` the unit vector the layers are stacked along
+    (None: z, altitude layers; a horizontal one for formations in one vertical plane)."""
+    dh, vz = limits.layer_height_m, lift_rate_mps(axis, limits)
     tt = float(transit_time_s(starts, goals, limits).max()) if len(starts) else 0.0
     top = int(np.abs(L).max()) if len(L) else 0
     tc = top * dh / vz
@@ -103,9 +113,12 @@ def _layer_motion(starts, goals, L, limits: Limits, note: str) -> StageMotion:
         else:
             z_off, f = lift, (t - tc) / tt
         pos[:, k] = starts + f * (goals - starts)
-        pos[:, k, 2] += z_off
+        if axis is None:
+            pos[:, k, 2] += z_off
+        else:
+            pos[:, k] += z_off[:, None] * np.asarray(axis, dtype=float)
     if len(times) == 1:
         pos[:, 0] = goals
-    # climb, transit, descent: z-only climbs and descents keep each pair's relative path (A -> A + H) as one phase
+    # climb, transit, descent: lifts along one axis keep each pair's relative path (A -> A + H) as one phase
     phases = tuple(np.unique(np.searchsorted(times, [0.0, tc, tc + tt, times[-1]])).tolist())
     return StageMotion(times, pos, L.astype(np.int64), np.zeros(len(starts)), "altitude", (note,), phases)

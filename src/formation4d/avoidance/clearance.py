@@ -81,16 +81,20 @@ def band_clearance(C, U, W, band) -> np.ndarray:
     return np.where(inside, np.minimum(best, val), best)
 
 
-def windowed_layer_clearance(si, gi, sj, gj, Li, Lj, dh: float, band) -> np.ndarray:
+def windowed_layer_clearance(si, gi, sj, gj, Li, Lj, dh: float, band, axis=None) -> np.ndarray:
     """(P,) the distance of pairs (i, j) over a three-phase layered stage (climb, transit, descent;
     :mod:`.layers`) when their transit progress fractions may be anywhere in ``band`` (:func:`transit_band`) and
     their climbs and descents anywhere at all (a lower bound there). ``si``, ``gi``, ``sj``, ``gj`` (P, 3)
     starts and slots, ``Li``,
-    ``Lj`` (P,) layers, ``dh`` the layer height."""
+    ``Lj`` (P,) layers, ``dh`` the layer height, ``axis`` the unit vector the layers stack along (None: z; the
+    bound is the same along any axis: the lifts move both UAVs along it)."""
     si, gi, sj, gj = (np.asarray(v, dtype=float) for v in (si, gi, sj, gj))
     Li, Lj = np.broadcast_to(np.asarray(Li, float), si.shape[:1]), np.broadcast_to(np.asarray(Lj, float), si.shape[:1])
     z = np.zeros_like(si)
-    z[:, 2] = 1.0
+    if axis is None:
+        z[:, 2] = 1.0
+    else:
+        z[:] = np.asarray(axis, dtype=float)
     origin = np.zeros_like(si)
     lo = np.minimum(0.0, Li) * dh - np.maximum(0.0, Lj) * dh  # the height difference z_i - z_j can be anything
     hi = np.maximum(0.0, Li) * dh - np.minimum(0.0, Lj) * dh  # between these while the two climb or descend

@@ -46,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
@@ -78,12 +79,49 @@ MAX_ORDERINGS_N = 2000
 _TOL = 1e-6
 
 
-def layer_clearance(A, B, dl, dh):
+def layer_clearance(A, B, dl, dh, axis=None):
     """Exact minimum distance over a stage of pairs with relative start A, relative slot B (each (P, 3)) and
-    layer difference ``dl`` (P,), under the three-phase schedule (module docstring)."""
-    lift = np.zeros_like(A)
-    lift[:, 2] = dl * dh
-    return offset_clearance(A, B, lift)
+    layer difference ``dl`` (P,), under the three-phase schedule (module docstring); ``axis`` the unit vector
+    the layers stack along (None: z)."""
+    return offset_clearance(A, B, _lift(np.broadcast_to(dl, A.shape[:-1]), dh, axis))
+
+
+def _lift(dl, dh, axis):
+    """(..., 3) the lift of layer differences ``dl`` (...) of height ``dh`` along ``axis`` (None: z)."""
+    dl = np.asarray(dl)
+    if axis is None:
+        out = np.zeros(dl.shape + (3,))
+        out[..., 2] = dl * dh
+        return out
+    return (dl * dh)[..., None] * np.asarray(axis, dtype=float)
+
+
+def plane_axis(starts: np.ndarray, goals: np.ndarray, safe_distance_m: float):
+    """The horizontal unit normal of the vertical plane both formations stand in (an upright text to an upright
+    text), or None. The rule: the horizontal footprint of all starts and slots is narrower than
+    ``safe_distance_m`` across its main direction. Altitude layers there shift UAVs *within* the plane, and every
+    UAV has the horizontal neighbours of its whole column; layers stacked along the normal step out of the plane,
+    as altitude layers step out of a level formation."""
+    pts = np.concatenate([starts[:, :2], goals[:, :2]])
+    if len(pts) < 3:
+        return None
+    c = pts - pts.mean(axis=0)
+    _, vec = np.linalg.eigh(c.T @ c)
+    normal = vec[:, 0]  # the direction of least spread
+    across = c @ normal
+    if float(across.max() - across.min()) >= safe_distance_m:
+        return None
+    normal = np.where(np.abs(normal) < 1e-12, 0.0, normal)
+    normal /= np.linalg.norm(normal)
+    return np.array([normal[0], normal[1], 0.0])
+
+
+def _basis(axis):
+    """(3, 2) an orthonormal basis of the plane normal to ``axis`` (None: x, y)."""
+    if axis is None:
+        return None
+    along = np.array([-axis[1], axis[0], 0.0])
+    return np.column_stack([along, [0.0, 0.0, 1.0]])
 
 
 def _straight_conflict_mask(starts, goals, pairs, safe, band=None):
@@ -131,17 +169,25 @@ class _Rows:
     ``conflicts``: the rows of the pairs in conflict at one layer (straight lines, exact), or None (a band:
     then every row is read)."""
 
-    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None):
-        self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
+    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None, basis=None):
+        if basis is None:  # altitude layers: the horizontal motion
+            self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
+        else:  # layers along another axis: the motion projected on the plane normal to it
+            self.a, self.b = np.ascontiguousarray(starts @ basis), np.ascontiguousarray(goals @ basis)
         self.n, self.radius_m = len(starts), float(radius_m)
         self.lo, self.hi = np.minimum(self.a, self.b), np.maximum(self.a, self.b)
         self.conflicts = None if conflicts is None else _csr(self.n, conflicts)
+        # rows are read one by one until this many are asked, then all at once; where the UAVs in straight-line
+        # conflict alone are that many (the later UAV of each conflicting pair is asked, and lifts spread), all at once
+        self.lazy = self.n // 8 + 64
+        if conflicts is not None and len(np.unique(conflicts)) >= self.lazy:
+            self.lazy = 0
         self.asked: dict[int, np.ndarray] = {}
         self.pairs = pairs
         self.csr = None if pairs is None else _csr(self.n, pairs)
 
     def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.n // 8 + 64:
+        if self.csr is None and len(self.asked) >= self.lazy:
             self.all_pairs()
         if self.csr is not None:
             ptr, nbr = self.csr
@@ -171,7 +217,7 @@ class _Rows:
         return f"horizontal neighbours of the {len(self.asked)} UAV(s) not clear on their straight line"
 
 
-def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, band=None):
+def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, band=None, axis=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
     (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``rows``:
     the neighbours of every UAV (:class:`_Rows`). Without a band, a UAV none of whose placed neighbours is off
@@ -185,6 +231,7 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
     else:
         cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
     low = np.minimum(starts[:, 2], goals[:, 2])
+    dz = dh if axis is None else dh * float(axis[2])  # how far up one layer lifts
     cands_arr = np.array(cands, dtype=np.int64)
     fast = wb is None and rows.conflicts is not None
     off_line = np.zeros(n, dtype=np.int64)  # placed neighbours at a layer other than 0
@@ -192,8 +239,27 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
     shortcut = (np.diff(cptr) > 0).astype(np.int64) if fast else np.full(n, 2)  # 0: no conflict, 1: some
     if fast and floor_m is not None:
         shortcut[low < floor_m - _TOL] = 2  # layer 0 not allowed: tested
-    shortcut = shortcut.tolist()
-    for i in order.tolist():
+    short_arr, shortcut = shortcut, shortcut.tolist()
+    order_list = order.tolist()
+    for p, i in enumerate(order_list):
+        if wb is None and rows.csr is not None:  # every row known: the rest in batches of independent UAVs
+            ok = _place_batched(
+                order[p:],
+                starts,
+                goals,
+                rows,
+                L,
+                off_line,
+                short_arr,
+                (cptr, cnbr),
+                (low, dz),
+                cands_arr,
+                floor_m,
+                dh,
+                safe,
+                axis,
+            )
+            return L if ok else None
         if shortcut[i] < 2 and off_line[i] == 0:
             if shortcut[i] == 0 or not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
                 L[i] = 0
@@ -210,18 +276,19 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
                 A,
                 B,
                 L[nb],
-                cands_arr if floor_m is None else cands_arr[low[i] + cands_arr * dh >= floor_m - _TOL],
+                cands_arr if floor_m is None else cands_arr[low[i] + cands_arr * dz >= floor_m - _TOL],
                 dh,
                 safe,
+                axis,
             )
             if found is None:
                 return None
             L[i] = found
         else:
             for cand in cands:
-                if cand < 0 and low[i] + cand * dh < floor_m - _TOL:
+                if cand < 0 and low[i] + cand * dz < floor_m - _TOL:
                     continue
-                if _clear(A, B, cand, L[nb], dh, wb, i, nb).min() >= safe - _TOL:
+                if _clear(A, B, cand, L[nb], dh, wb, i, nb, axis).min() >= safe - _TOL:
                     L[i] = cand
                     break
             else:
@@ -231,14 +298,137 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
     return L
 
 
-def _first_clear(A, B, Lnb, cands, dh, safe):
+def _gather(ptr, nbr, members):
+    """The CSR rows of ``members`` flattened: (the index into ``members`` of each entry, the entry)."""
+    counts = ptr[members + 1] - ptr[members]
+    owner = np.repeat(np.arange(len(members)), counts)
+    start = np.repeat(ptr[members] - (np.cumsum(counts) - counts), counts)
+    return owner, nbr[start + np.arange(len(owner))]
+
+
+_BATCH_TESTS = 2_000_000
+"""At most this many (pair, layer) clearances evaluated in one array by the batched placement."""
+
+
+def _place_batched(rest, starts, goals, rows, L, off_line, shortcut, conflicts, floor, cands, floor_m, dh, safe, axis):
+    """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order), once every row is known, with the
+    same result: consecutive UAVs none of which is another's neighbour decide independently (each reads only
+    the layers of neighbours placed before it, all placed before the run, and its ``off_line`` count, which only
+    a neighbour changes), so each such run is placed in a few array operations. Updates ``L`` and ``off_line``
+    in place; False where some UAV has no clear layer."""
+    ptr, nbr = rows.csr
+    cptr, cnbr = conflicts
+    low, dz = floor
+    n = len(L)
+    pos = np.full(n, -1, dtype=np.int64)
+    pos[rest] = np.arange(len(rest))
+    # prev[p]: the latest position (in rest) of a neighbour of rest[p] that comes before it, else -1
+    owner, nb = _gather(ptr, nbr, rest)
+    earlier = (pos[nb] >= 0) & (pos[nb] < owner)
+    prev = np.full(len(rest), -1, dtype=np.int64)
+    np.maximum.at(prev, owner[earlier], pos[nb[earlier]])
+    start = 0
+    while start < len(rest):
+        later = np.flatnonzero(prev[start:] >= start)
+        end = start + int(later[0]) if len(later) else len(rest)
+        if not _place_run(
+            rest[start:end],
+            starts,
+            goals,
+            (ptr, nbr),
+            L,
+            off_line,
+            shortcut,
+            (cptr, cnbr),
+            low,
+            dz,
+            cands,
+            floor_m,
+            dh,
+            safe,
+            axis,
+        ):
+            return False
+        start = end
+    return True
+
+
+def _place_run(members, starts, goals, csr, L, off_line, shortcut, conflicts, low, dz, cands, floor_m, dh, safe, axis):
+    """One run of independent UAVs (:func:`_place_batched`)."""
+    ptr, nbr = csr
+    m = len(members)
+    take0 = np.zeros(m, bool)
+    if conflicts[1] is not None:
+        cptr, cnbr = conflicts
+        short = (shortcut[members] < 2) & (off_line[members] == 0)
+        co, cn = _gather(cptr, cnbr, members)
+        placed_conflict = np.bincount(co[L[cn] != _UNSET], minlength=m) > 0
+        take0 = short & ((shortcut[members] == 0) | ~placed_conflict)
+    L[members[take0]] = 0
+    todo = np.flatnonzero(~take0)
+    if not len(todo):
+        return True
+    owner, nb = _gather(ptr, nbr, members[todo])
+    keep = L[nb] != _UNSET
+    owner, nb = owner[keep], nb[keep]
+    has = np.bincount(owner, minlength=len(todo)) > 0
+    L[members[todo[~has]]] = 0
+    if not len(owner):
+        return True
+    ii = members[todo][owner]
+    A, B = starts[ii] - starts[nb], goals[ii] - goals[nb]
+    # the candidate layers each UAV may take (the floor), the first of them tried alone, as _first_clear does
+    allowed = np.ones((len(todo), len(cands)), bool)
+    if floor_m is not None:
+        allowed = low[members[todo]][:, None] + cands[None, :] * dz >= floor_m - _TOL
+    first = np.argmax(allowed, axis=1)
+    if not allowed.any(axis=1)[has].all():
+        return False
+    lift = _lift(cands[first[owner]] - L[nb], dh, axis)
+    ok_pair = offset_clearance(A, B, lift) >= safe - _TOL
+    bad = np.bincount(owner[~ok_pair], minlength=len(todo)) > 0
+    chosen = np.where(has & ~bad, cands[first], _UNSET)
+    retry = np.flatnonzero(has & bad)
+    if len(retry):
+        sel = np.flatnonzero(np.isin(owner, retry))
+        clear = np.ones((len(todo), len(cands)), bool)  # (UAV, candidate): clear of every placed neighbour
+        step = max(1, _BATCH_TESTS // len(cands))
+        for k in range(0, len(sel), step):
+            q = sel[k : k + step]
+            lift = _lift(cands[None, :] - L[nb[q]][:, None], dh, axis)
+            ok = (
+                offset_clearance(
+                    np.broadcast_to(A[q][:, None], lift.shape), np.broadcast_to(B[q][:, None], lift.shape), lift
+                )
+                >= safe - _TOL
+            )
+            runs, at = np.unique(owner[q], return_index=True)  # the pairs come sorted by their UAV
+            clear[runs] &= np.logical_and.reduceat(ok, at, axis=0)
+        clear &= allowed
+        clear[np.arange(len(todo)), first] = False  # already tried alone
+        got = clear[retry].any(axis=1)
+        if not got.all():
+            return False
+        chosen[retry] = cands[np.argmax(clear[retry], axis=1)]
+    L[members[todo[has]]] = chosen[has]
+    off = members[todo[has]][chosen[has] != 0]
+    if len(off):
+        _, rows_off = _gather(ptr, nbr, off)
+        np.add.at(off_line, rows_off, 1)
+    return True
+
+
+def _first_clear(A, B, Lnb, cands, dh, safe, axis=None):
     """The first layer of ``cands`` at which a UAV with relative starts A and slots B (P, 3) to placed UAVs at
     layers ``Lnb`` is clear of all of them (None if none): the first tried alone, the rest in one array."""
     for chunk in (cands[:1], cands[1:]):
         if not len(chunk):
             continue
-        lift = np.zeros((len(chunk), len(A), 3))
-        lift[..., 2] = (chunk[:, None] - Lnb[None, :]) * dh
+        if axis is None:
+            lift = np.zeros((len(chunk), len(A), 3))
+            lift[..., 2] = (chunk[:, None] - Lnb[None, :]) * dh
+        else:
+            lift = _lift(chunk[:, None] - Lnb[None, :], dh, axis)
         ok = offset_clearance(np.broadcast_to(A, lift.shape), np.broadcast_to(B, lift.shape), lift).min(axis=1)
         ok = ok >= safe - _TOL
         if ok.any():
@@ -246,39 +436,58 @@ def _first_clear(A, B, Lnb, cands, dh, safe):
     return None
 
 
-def _valid_layers(L, starts, goals, pairs, safe, dh, band=None):
+def _valid_layers(L, starts, goals, pairs, safe, dh, band=None, axis=None):
     if len(pairs) == 0:
         return True
     i, j = pairs[:, 0], pairs[:, 1]
     return bool(
-        _clear(starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j).min()
+        _clear(
+            starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j, axis
+        ).min()
         >= safe - _TOL
     )
 
 
-def _clear(A, B, Li, Lj, dh, wb: _Windowed | None, i, j):
+def _clear(A, B, Li, Lj, dh, wb: _Windowed | None, i, j, axis=None):
     """The exact layered clearance of pairs (i, j); with a band (``wb``: clocks apart, :mod:`.clearance`) also
     the windowed bound."""
-    out = layer_clearance(A, B, Li - Lj, dh)
+    out = layer_clearance(A, B, np.asarray(Li) - np.asarray(Lj), dh, axis)
     if wb is None:
         return out
     si, gi = np.broadcast_to(wb.starts[i], A.shape), np.broadcast_to(wb.goals[i], A.shape)
-    return np.minimum(out, windowed_layer_clearance(si, gi, wb.starts[j], wb.goals[j], Li, Lj, dh, wb.band))
+    return np.minimum(out, windowed_layer_clearance(si, gi, wb.starts[j], wb.goals[j], Li, Lj, dh, wb.band, axis=axis))
 
 
 def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring). With ``window_s``
     J > 0 (clocks up to J apart) the layering first tries to keep every pair clear for every such timing
     (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law."""
+    axis = plane_axis(starts, goals, limits.safe_distance_m)
+    found, why = [], None
+    for ax in (axis, None) if axis is not None else (None,):  # formations in one vertical plane: its normal first
+        try:
+            found.append(_banded(starts, goals, limits, window_s, ax))
+        except UnsafePlanError as exc:
+            why = exc
+            continue
+        if len(starts) > MAX_ORDERINGS_N:
+            break
+    if not found:
+        raise why
+    # the lowest top layer wins, then the fewest lifted UAVs, then the shorter stage
+    return min(found, key=lambda m: (int(np.abs(m.rising).max()), int((m.rising != 0).sum()), m.duration_s))
+
+
+def _banded(starts, goals, limits, window_s, axis):
     if window_s > 0:
         try:
-            return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s))
+            return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s), axis)
         except UnsafePlanError:
             pass
-    return _layers(starts, goals, limits, None)
+    return _layers(starts, goals, limits, None, axis)
 
 
-def _layers(starts, goals, limits, band):
+def _layers(starts, goals, limits, band, axis=None):
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
@@ -290,14 +499,16 @@ def _layers(starts, goals, limits, band):
             "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
         )
         return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
+    basis = _basis(axis)
     # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
     if band is None:
-        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting])
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis)
         same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
     else:
-        pairs, _ = segment_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
-        rows = _Rows(starts, goals, safe + _TOL, pairs=pairs)
+        flat = (lambda p: p[:, :2]) if basis is None else (lambda p: p @ basis)
+        pairs, _ = segment_pairs_within(flat(starts), flat(goals), safe + _TOL)
+        rows = _Rows(starts, goals, safe + _TOL, pairs=pairs, basis=basis)
         same = _straight_conflicts(starts, goals, pairs, safe, band)
     move = np.linalg.norm(goals - starts, axis=1)
     orders = [
@@ -305,35 +516,49 @@ def _layers(starts, goals, limits, band):
         ("longest move first", np.argsort(-move, kind="stable")),
         # lowest first (start z + slot z): where slots or starts stand in columns, the lower UAV takes the lower
         # layer, so a column of a 3D formation is entered from below and left from above without inverting
-        ("lowest first", np.lexsort((-move, -same, starts[:, 2] + goals[:, 2]))),
+        ("lowest first", np.lexsort((-move, -same, _height(starts, axis) + _height(goals, axis)))),
     ]
     best = None
     for name, order in orders:
-        L = _greedy_layers(order, starts, goals, rows, safe, dh, band=band)
+        L = _greedy_layers(order, starts, goals, rows, safe, dh, band=band, axis=axis)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
         if best is not None and (best[0] <= 1 or n > MAX_ORDERINGS_N):  # one layer up cannot be beaten
             break
-    if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N:
+    if best is not None and best[0] >= 2 and n <= MAX_ORDERINGS_N and axis is None:
         Lp = paper_rising_numbers(starts, goals, safe)
         if _valid_layers(Lp, starts, goals, rows.all_pairs(), safe, dh, band):
             cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
             best = cand if cand[:2] < best[:2] else best
     for name, order in (orders[0], orders[2]) if best is None else ():  # 3D: also below the straight line
-        L = _greedy_layers(order, starts, goals, rows, safe, dh, floor_m=limits.min_altitude_m, band=band)
+        L = _greedy_layers(order, starts, goals, rows, safe, dh, floor_m=limits.min_altitude_m, band=band, axis=axis)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), name + ", layers below allowed", L)
             break
     if best is None:
-        raise UnsafePlanError(f"layers: no layering within {MAX_LAYERS} layers keeps every pair {safe:g} m apart")
+        raise UnsafePlanError(
+            f"layers: no layering within {MAX_LAYERS} layers{_along(axis)} keeps every pair {safe:g} m apart"
+        )
     top, lifted, name, L = best
     note = (
         f"layers: {rows.described()}, "
         + ("" if band is None else "every pair kept clear for the clocks' spread, ")
         + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})"
+        + _along(axis)
     )
-    return _layer_motion(starts, goals, L, limits, note)
+    return _layer_motion(starts, goals, L, limits, note, axis)
+
+
+def _height(p, axis):
+    """(N,) how far along the layers' axis each point stands (z for altitude layers)."""
+    return p[:, 2] if axis is None else p @ axis
+
+
+def _along(axis) -> str:
+    if axis is None:
+        return ""
+    return f", layers stacked along ({axis[0]:.3g}, {axis[1]:.3g}, 0), the normal of the formations' vertical plane"
 
 
 # ---------------------------------------------------------------- offsets in any direction
@@ -367,27 +592,34 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     safe, h = limits.safe_distance_m, limits.layer_height_m
     cands = _offset_candidates(h)
     reach = float(np.linalg.norm(cands, axis=1).max())
+    low = np.minimum(starts[:, 2], goals[:, 2])
+    allowed = low[:, None] + cands[None, :, 2] >= limits.min_altitude_m - _TOL  # (UAV, shift): above the floor
+    move = np.linalg.norm(goals - starts, axis=1)
+    fail = f"offsets: no shift of up to {2 * h:g} m keeps every pair {safe:g} m apart"
+    H = np.zeros((n, 3))
+    placed = np.zeros(n, bool)
+    # the conflict core first: the UAVs in straight-line conflict come first in the placement order (most
+    # conflicts first) and are placed among themselves only, so their greedy, on the pairs among them alone,
+    # decides exactly as the whole fleet's does; where it fails, offsets fail, before the wide broad phase
+    close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
+    core = np.flatnonzero(_straight_conflicts(starts, goals, close, safe))
+    if 0 < len(core) < n:
+        sub, _ = moving_pairs_within(starts[core], goals[core], safe + 2 * reach)
+        sptr, snbr = _csr(len(core), sub)
+        same_core = _straight_conflicts(starts[core], goals[core], sub, safe)
+        core_order = np.lexsort((-move[core], -same_core))
+        Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
+        if not _offset_greedy(
+            core_order, starts[core], goals[core], (sptr, snbr), cands, allowed[core], Hc, placed_c, safe
+        ):
+            raise UnsafePlanError(fail)
+        H[core], placed[core] = Hc, True
     pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe)
-    order = np.lexsort((-np.linalg.norm(goals - starts, axis=1), -same))
-    low = np.minimum(starts[:, 2], goals[:, 2])
-    H = np.zeros((n, 3))
-    placed = np.zeros(n, bool)
-    for i in order:
-        nb = nbr[ptr[i] : ptr[i + 1]]
-        nb = nb[placed[nb]]
-        A = starts[i] - starts[nb]
-        B = goals[i] - goals[nb]
-        for c in cands:
-            if low[i] + c[2] < limits.min_altitude_m - _TOL:
-                continue
-            if len(nb) == 0 or offset_clearance(A, B, c - H[nb]).min() >= safe - _TOL:
-                H[i] = c
-                break
-        else:
-            raise UnsafePlanError(f"offsets: no shift of up to {2 * h:g} m keeps every pair {safe:g} m apart")
-        placed[i] = True
+    order = np.lexsort((-move, -same))
+    if not _offset_greedy(order[placed[order].sum() :], starts, goals, (ptr, nbr), cands, allowed, H, placed, safe):
+        raise UnsafePlanError(fail)
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
     tc = (
         float(
@@ -412,6 +644,37 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
         f"shifted by up to {float(np.linalg.norm(H, axis=1).max()):.2f} m"
     )
     return StageMotion(times, pos, rising, np.zeros(n), "offsets", (note,))
+
+
+def _offset_greedy(order, starts, goals, csr, cands, allowed, H, placed, safe) -> bool:
+    """Give each UAV of ``order`` the first shift of ``cands`` it may take (``allowed``) that is clear of every
+    placed neighbour (the first tried alone, then all the others at once); ``H`` and ``placed`` updated in place.
+    False at the first UAV with none."""
+    ptr, nbr = csr
+    for i in order.tolist():
+        nb = nbr[ptr[i] : ptr[i + 1]]
+        nb = nb[placed[nb]]
+        ok_c = np.flatnonzero(allowed[i])
+        if not len(ok_c):
+            return False
+        if len(nb) == 0:
+            H[i] = cands[ok_c[0]]
+            placed[i] = True
+            continue
+        A, B = starts[i] - starts[nb], goals[i] - goals[nb]
+        for chunk in (ok_c[:1], ok_c[1:]):
+            if not len(chunk):
+                continue
+            dH = cands[chunk][:, None, :] - H[nb][None, :, :]
+            clear = offset_clearance(np.broadcast_to(A, dH.shape), np.broadcast_to(B, dH.shape), dH).min(axis=1)
+            ok = clear >= safe - _TOL
+            if ok.any():
+                H[i] = cands[chunk[int(np.argmax(ok))]]
+                break
+        else:
+            return False
+        placed[i] = True
+    return True
 
 
 # ---------------------------------------------------------------- time offsets
@@ -575,6 +838,14 @@ def hybrid(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_tests
     flat_s, flat_g = starts.copy(), goals.copy()
     flat_s[:, 2] = 0.0
     flat_g[:, 2] = 0.0
+    if max_pair_tests is not None and n > 1:
+        # the pass that succeeds tests every UAV against every placed candidate at least once: n + (candidate
+        # pairs) tests, and the candidates include every pair of starts (or of slots) within d_safe horizontally
+        # (3D formations standing in columns have many): where those alone exceed the bound, give up before the
+        # broad phase
+        least = n + max(len(cKDTree(p[:, :2]).query_pairs(safe, output_type="ndarray")) for p in (starts, goals))
+        if least > max_pair_tests:
+            raise UnsafePlanError(f"layers + delays: gave up after {max_pair_tests} exact pair tests")
     pairs, _ = segment_pairs_within(flat_s, flat_g, safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
     order = np.lexsort((-np.linalg.norm(goals - starts, axis=1), -np.diff(ptr)))
