@@ -618,7 +618,9 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
-    if not _offset_greedy(order[placed[order].sum() :], starts, goals, (ptr, nbr), cands, allowed, H, placed, safe):
+    if not _offset_greedy(
+        order[placed[order].sum() :], starts, goals, (ptr, nbr), cands, allowed, H, placed, safe, same
+    ):
         raise UnsafePlanError(fail)
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
     tc = (
@@ -646,14 +648,20 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     return StageMotion(times, pos, rising, np.zeros(n), "offsets", (note,))
 
 
-def _offset_greedy(order, starts, goals, csr, cands, allowed, H, placed, safe) -> bool:
+def _offset_greedy(order, starts, goals, csr, cands, allowed, H, placed, safe, same=None) -> bool:
     """Give each UAV of ``order`` the first shift of ``cands`` it may take (``allowed``) that is clear of every
     placed neighbour (the first tried alone, then all the others at once); ``H`` and ``placed`` updated in place.
-    False at the first UAV with none."""
+    False at the first UAV with none. ``same``: each UAV's straight-line conflicts; a UAV with none whose placed
+    neighbours are all unshifted takes the zero shift (``cands[0]``) untested: that is what the test finds."""
     ptr, nbr = csr
+    free = None if same is None or np.any(cands[0]) else ((same == 0) & allowed[:, 0]).tolist()
     for i in order.tolist():
         nb = nbr[ptr[i] : ptr[i + 1]]
         nb = nb[placed[nb]]
+        if free is not None and free[i] and not H[nb].any():
+            H[i] = cands[0]
+            placed[i] = True
+            continue
         ok_c = np.flatnonzero(allowed[i])
         if not len(ok_c):
             return False
