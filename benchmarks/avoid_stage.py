@@ -4,7 +4,7 @@ to the next), the default strategy timed in CPU seconds.
     python benchmarks/avoid_stage.py 16000:61:3 2          # variant 16000:61:3 (benchmarks/family.py), stage 2
     python benchmarks/avoid_stage.py 16000:61:4 1 --relay  # stage 1 flown through the relay grid, verified
 
-The stage's starts are the formation as given (the UAVs of stage k - 1's slots, spares dropped), its goals the
+The stage's starts are formation k - 1 as given (all its slots; starts left without a slot dropped), its goals the
 assigned slots; the planner's take-off re-plan of a ground stage is not repeated. Prints the assignment's and
 the avoidance's CPU time (``time.process_time``: threads count in full) and what the avoidance chose.
 """
