@@ -161,6 +161,10 @@ def _windowed(band, starts, goals):
     return None if band is None else _Windowed(band, starts, goals)
 
 
+_ROW_WINDOWS = 8
+"""A row read alone box-tests the fleet over this many parts of the shared motion (long moves: small boxes)."""
+
+
 class _Rows:
     """Every UAV's horizontal neighbours: the UAVs whose horizontal synchronized closest approach comes within
     ``radius_m`` (the only pairs some layering can bring into conflict, lifting changes z only). A UAV's row is
@@ -175,7 +179,11 @@ class _Rows:
         else:  # layers along another axis: the motion projected on the plane normal to it
             self.a, self.b = np.ascontiguousarray(starts @ basis), np.ascontiguousarray(goals @ basis)
         self.n, self.radius_m = len(starts), float(radius_m)
-        self.lo, self.hi = np.minimum(self.a, self.b), np.maximum(self.a, self.b)
+        # the boxes of each UAV's track over ``_ROW_WINDOWS`` equal parts of the shared motion: a pair can come
+        # within the radius only where both are in the same part, so it must overlap (expanded) in one of them
+        f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
+        ends = self.a[None] + f * (self.b - self.a)[None]
+        self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
         self.conflicts = None if conflicts is None else _csr(self.n, conflicts)
         # rows are read one by one until this many are asked, then all at once; where the UAVs in straight-line
         # conflict alone are that many (the later UAV of each conflicting pair is asked, and lifts spread), all at once
@@ -194,9 +202,16 @@ class _Rows:
             return nbr[ptr[i] : ptr[i + 1]]
         got = self.asked.get(i)
         if got is None:
-            r, lo, hi = self.radius_m, self.lo, self.hi
-            near = (lo[:, 0] <= hi[i, 0] + r) & (lo[i, 0] <= hi[:, 0] + r)
-            near &= (lo[:, 1] <= hi[i, 1] + r) & (lo[i, 1] <= hi[:, 1] + r)
+            r, lo, hi = self.radius_m + 1e-9, self.lo, self.hi  # (+ 1e-9 m: round-off of the parts' ends)
+            near = np.zeros(self.n, bool)
+            for w in range(_ROW_WINDOWS):
+                lw, hw = lo[w], hi[w]
+                near |= (
+                    (lw[:, 0] <= hw[i, 0] + r)
+                    & (lw[i, 0] <= hw[:, 0] + r)
+                    & (lw[:, 1] <= hw[i, 1] + r)
+                    & (lw[i, 1] <= hw[:, 1] + r)
+                )
             near[i] = False
             j = np.flatnonzero(near)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
