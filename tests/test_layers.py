@@ -354,3 +354,28 @@ def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
     (st,) = pl.stages
     assert pl.report.ok and pl.report.separation.min_distance_m >= 2.0 - 1e-9
     assert "layers stacked along (0, 1, 0)" in st.motion.notes[0] and st.motion.layers_used == 2
+
+
+def test_placement_in_runs_gives_the_one_by_one_layers(rng):
+    """Once every row is known the greedy places runs of mutually independent UAVs in array operations: the
+    same layers as placing them one by one (rows read alone, never all at once), above the line and below it."""
+    from formation4d.avoidance.layers import _greedy_layers, _Rows, _straight_conflict_mask
+    from formation4d.geometry import moving_pairs_within
+
+    lifted = 0
+    for n in (150, 260):
+        s, g = _crossing_fleet(rng, n)
+        close, _ = moving_pairs_within(s, g, 2.0)
+        conflicts = close[_straight_conflict_mask(s, g, close, 2.0)]
+        full = _Rows(s, g, 2.0 + 1e-6, conflicts=conflicts)
+        full.all_pairs()
+        for order in (rng.permutation(n), np.argsort(s[:, 2] + g[:, 2], kind="stable")):
+            for floor in (None, 0.0):
+                alone = _Rows(s, g, 2.0 + 1e-6, conflicts=conflicts)
+                alone.lazy = n + 1  # never the broad phase: every row read alone, every UAV placed alone
+                want = _greedy_layers(order, s, g, alone, 2.0, 2.0, floor_m=floor)
+                got = _greedy_layers(order, s, g, full, 2.0, 2.0, floor_m=floor)
+                assert want is not None and np.array_equal(want, got)
+                assert alone.csr is None
+                lifted += int((want != 0).sum())
+    assert lifted > 50

@@ -82,3 +82,19 @@ def test_the_planner_verifies_a_relay_stage_within_a_few_times_its_bound():
     assert pl.report.ok and pl.report.separation.min_distance_m >= D_SAFE - 1e-9
     # flown (smooth time law): 16.05 s against a 4.44 s bound (a 64-UAV stage: the relay's climbs dominate)
     assert st.end_time_s - st.start_time_s <= 4.0 * st.bound.bound_s
+
+
+def test_offsets_fail_on_the_conflict_core_before_the_wide_broad_phase(monkeypatch):
+    """The lattice's inverting columns have no shifts: offsets fail on the UAVs in straight-line conflict alone,
+    without the broad phase at d_safe + 4 dh over the whole fleet."""
+    import importlib
+
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    starts, goals = _lattice_to_plane()
+    goals = goals[np.asarray(assign(starts, goals, "distance").slot_of_uav)]
+    calls = []
+    real = lay.moving_pairs_within
+    monkeypatch.setattr(lay, "moving_pairs_within", lambda a, b, r: calls.append((len(a), r)) or real(a, b, r))
+    with pytest.raises(f4d.UnsafePlanError, match=r"^offsets: no shift of up to 3.328 m keeps every pair"):
+        lay.offsets(starts, goals, LIM)
+    assert calls[0] == (64, D_SAFE) and len(calls) == 2 and calls[1][0] < 64
