@@ -19,7 +19,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from formation4d.avoidance.layers import _layer_motion, layer_clearance
+from formation4d.avoidance.base import layer_motion
+from formation4d.avoidance.layers import layer_clearance
 from formation4d.files import trajectories_csv
 from formation4d.formations import from_csv
 from formation4d.geometry import closest_approach
@@ -41,7 +42,7 @@ def greedy_all_pairs(starts, goals, limits):
                 break
         else:
             raise SystemExit("no layering found")
-    return _layer_motion(starts, goals, L, limits, "all-pairs greedy")
+    return layer_motion(starts, goals, L, limits, "all-pairs greedy")
 
 
 def all_pairs_min(times, pos, chunk=2_000_000):

@@ -10,9 +10,9 @@ import formation4d as f4d
 from formation4d.avoidance.layers import (
     HybridMove,
     _hybrid_at,
-    _layer_motion,
     hybrid_clearance,
     layer_clearance,
+    layer_motion,
     layers,
     stagger,
     stagger_clearance,
@@ -39,7 +39,7 @@ def test_layer_clearance_matches_the_emitted_motion(rng):
         s3 = np.vstack([s, [500, 500, 0]])
         g3 = np.vstack([g, [500, 520, 0]])
         L3 = np.append(L, 5)
-        m = _layer_motion(s3, g3, L3, LIM, "")
+        m = layer_motion(s3, g3, L3, LIM, "")
         want = _dense_pair_min(m.times_s, m.positions_m, 0, 1)
         got = layer_clearance((s[0] - s[1])[None], (g[0] - g[1])[None], np.array([L[0] - L[1]]), LIM.layer_height_m)[0]
         assert got <= want + 1e-9

@@ -10,7 +10,15 @@ import numpy as np
 from ..geometry import point_segment_distance
 from ..settings import Limits
 
-__all__ = ["StageMotion", "straight", "transit_time_s", "offset_clearance", "lift_rate_mps", "MAX_LAYERS"]
+__all__ = [
+    "StageMotion",
+    "straight",
+    "transit_time_s",
+    "offset_clearance",
+    "lift_rate_mps",
+    "layer_motion",
+    "MAX_LAYERS",
+]
 
 MAX_LAYERS = 64
 """Give up (no safe plan) rather than stack more layers than this in one stage."""
@@ -93,7 +101,7 @@ def lift_rate_mps(axis, limits: Limits) -> float:
     return 1.0 / max(float(np.hypot(a[0], a[1])) / limits.speed_mps, abs(float(a[2])) / limits.climb_speed_mps)
 
 
-def _layer_motion(starts, goals, L, limits: Limits, note: str, axis=None) -> StageMotion:
+def layer_motion(starts, goals, L, limits: Limits, note: str, axis=None) -> StageMotion:
     """The three-phase layer schedule (:mod:`.layers`); ``axis`` the unit vector the layers are stacked along
     (None: z, altitude layers; a horizontal one for formations in one vertical plane)."""
     dh, vz = limits.layer_height_m, lift_rate_mps(axis, limits)

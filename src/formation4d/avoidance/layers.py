@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, _layer_motion, offset_clearance, transit_time_s
+from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance, transit_time_s
 from .clearance import transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -513,7 +513,7 @@ def _layers(starts, goals, limits, band, axis=None):
             f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
             "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
         )
-        return _layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
+        return layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
     basis = _basis(axis)
     # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
@@ -562,7 +562,7 @@ def _layers(starts, goals, limits, band, axis=None):
         + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})"
         + _along(axis)
     )
-    return _layer_motion(starts, goals, L, limits, note, axis)
+    return layer_motion(starts, goals, L, limits, note, axis)
 
 
 def _height(p, axis):

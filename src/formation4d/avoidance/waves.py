@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, _layer_motion, offset_clearance
+from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -207,7 +207,7 @@ def _wave_motion(starts, goals, W, L, limits: Limits, counts_: tuple) -> StageMo
         movers = W == w
         to = cur.copy()
         to[movers] = goals[movers]
-        m = _layer_motion(cur, to, np.where(movers, L, 0), limits, "")
+        m = layer_motion(cur, to, np.where(movers, L, 0), limits, "")
         t0, base = float(times[-1][-1]), sum(len(t) for t in times) - 1
         delays[movers] = t0
         times.append(t0 + m.times_s[1:])
