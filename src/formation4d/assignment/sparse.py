@@ -255,10 +255,16 @@ def _ortools_solve(n, rows, cols, red):
     return np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
 
 
-def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
-    """The candidate-restricted optimum and complementary-slack prices for it: OR-tools first (fast), proved
-    optimal in float by the dual sweep (which repairs it by cycle cancelling when it is not); lapmod (exact in
-    float) when that proof fails within :func:`_sweep_cap` sweeps or OR-tools is absent."""
+def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, warm=None):
+    """The candidate-restricted optimum and complementary-slack prices for it: the previous round's optimum
+    ``warm`` repaired by the dual sweep's cycle cancelling when given (every edge of it is still a candidate; the
+    edges added since make short negative cycles), else OR-tools (fast), proved optimal in float by the dual sweep
+    (which repairs it by cycle cancelling when it is not); lapmod (exact in float) when that proof fails within
+    :func:`_sweep_cap` sweeps or OR-tools is absent."""
+    if warm is not None:
+        res = _duals(n, rows, cols, c_edge, warm, p, scale, max_sweeps=_sweep_cap(n, n))
+        if res is not None:
+            return res
     red = c_edge + p[cols] - u_edge[rows]
     red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
     if _have_ortools():
@@ -327,45 +333,107 @@ class _State:
     iterations: int
 
 
-def _track(best, total: float, lb: float, make):
+def _track(best, total: float, lb: float, make, certified: bool = False):
     """The column generation's best round so far: this round's state (``make(bound)``) if its total is lower (or
-    equal with a higher bound), else the old one; either way the bound kept is the highest seen (every round's
-    bound is valid)."""
-    if best is None or total < best.cost or (total == best.cost and lb > best.lb):
+    equal, and it is ``certified`` or has a higher bound), else the old one; either way the bound kept is the
+    highest seen (every round's bound is valid)."""
+    if best is None or total < best.cost or (total == best.cost and (certified or lb > best.lb)):
         return make(max(lb, best.lb if best is not None else -np.inf))
     best.lb = max(best.lb, lb)
     return best
 
 
-def _more_candidates(A, B, p, k, cost, key, slack, scale):
+@dataclass(frozen=True)
+class _Twins:
+    """The identical points of one side (rows or columns): ``points`` the distinct ones, ``group`` (n,) each
+    point's distinct one, ``start`` (G + 1,) the CSR pointer of the groups into ``by_group`` (the point indices
+    sorted by group)."""
+
+    points: np.ndarray
+    group: np.ndarray
+    start: np.ndarray
+    by_group: np.ndarray
+
+
+def _twins(P):
+    """:class:`_Twins` of the points ``P``, or None when they are all distinct.
+
+    With the squared cost and every start on the ground the vertical axis is dropped exactly
+    (:func:`_reduction`), and slots stacked vertically become identical columns: 52 per point of a cube's side
+    faces at 16,000, a whole stroke's height for text standing upright."""
+    order = np.lexsort(P.T[::-1])
+    s = P[order]
+    new = np.concatenate([[True], np.any(s[1:] != s[:-1], axis=1)])
+    if new.all():
+        return None
+    gs = np.cumsum(new) - 1
+    group = np.empty(len(P), dtype=np.int64)
+    group[order] = gs
+    return _Twins(s[new], group, np.append(np.flatnonzero(new), len(P)), order)
+
+
+_TWIN_SPREAD = 4
+"""Members of an identical group joined to a row that has the group among its best (:func:`_best_columns`)."""
+
+
+def _best_columns(A, B, p, k, cost, twins, salt=0):
+    """``(row, column)`` pairs: every row's k best columns under the prices ``p`` (:func:`_row_best`); with
+    identical columns (``twins``, :func:`_twins`), its k best distinct ones instead, each by its cheapest
+    member and :data:`_TWIN_SPREAD` - 1 more members that vary with the row (and ``salt``).
+
+    A nearest-neighbour query returns the same k of a larger identical group to every row: with 52 identical
+    columns per point of a cube's side faces and k = 16, the rows near such a point all saw the same 16 of its
+    columns and its columns the same 16 rows, so the restricted problem could not match them locally, its optimum
+    took long edges and its duals -- the next round's prices -- were far off (22 rounds at 16,000 on a grid flown
+    to a cube, nearly every row off its minimum for the first ten); and k columns at one point are a single
+    choice of position where the prices' error asks for several. Distinct points with members spread over the
+    rows keep the candidate graph locally matchable. Only which edges are candidates changes: the certificate is
+    over all columns."""
+    n = len(A)
+    if twins is None:
+        idx, _ = _row_best(A, B, p, k, cost)
+        return np.repeat(np.arange(n), idx.shape[1]), idx.ravel()
+    g_count = len(twins.points)
+    pg = np.full(g_count, np.inf)
+    np.minimum.at(pg, twins.group, p)
+    by = twins.by_group[np.lexsort((p[twins.by_group], twins.group[twins.by_group]))]  # cheapest first per group
+    gidx, _ = _row_best(A, twins.points, pg, k, cost)
+    kq = gidx.shape[1]
+    rows = np.repeat(np.arange(n), kq)
+    g = gidx.ravel()
+    lo, size = twins.start[g], np.diff(twins.start)[g]
+    picks = [by[lo]]  # the cheapest member: the row's minimum over the group
+    h = (rows * 40503 + g * 9973 + salt * 7919) % 1000003
+    for t in range(1, _TWIN_SPREAD):
+        picks.append(by[lo + (h + t * 7) % size])
+    return np.tile(rows, len(picks)), np.concatenate(picks)
+
+
+def _more_candidates(A, B, p, k, cost, key, slack, scale, twins=None, salt=0):
     """The candidate edges ``key`` (row * len(B) + column) plus each violating row's k best columns under the
-    prices ``p`` (they include its row minimiser)."""
-    bad = np.flatnonzero(slack > 1e-12 * scale)
-    uidx, _ = _row_best(A[bad], B, p, k, cost)
-    return _unique(np.concatenate([key, np.repeat(bad, uidx.shape[1]) * len(B) + uidx.ravel()]))
+    prices ``p`` (they include its row minimiser; :func:`_best_columns`, with the columns' ``twins``)."""
+    bad = np.flatnonzero(slack > _CERT_TOL * scale)
+    r, c = _best_columns(A[bad], B, p, k, cost, twins, salt)
+    return _unique(np.concatenate([key, bad[r] * len(B) + c]))
 
 
-def _first_candidates(A, B, p, k, cost, dummy=None):
+def _first_candidates(A, B, p, k, cost, twins=(None, None), dummy=None):
     """The first candidate edges (keys ``row * len(B) + column``, sorted): each row's k best columns under the
     prices ``p``, each column's k best rows under the row duals (``u`` capped by the dummy edge ``dummy`` (n,)
-    when rows can stay unmatched), and a matching of every column to a distinct row by rank along the widest
-    axis, so the restricted problem is always feasible."""
+    when rows can stay unmatched), both by :func:`_best_columns` with ``twins`` = (the rows', the columns'
+    :func:`_twins`), and a matching of every column to a distinct row by rank along the widest axis, so the
+    restricted problem is always feasible."""
     n, m = len(A), len(B)
-    idx, val = _row_best(A, B, p, k, cost)
-    u = val.min(axis=1) if dummy is None else np.minimum(val.min(axis=1), dummy)
-    ridx, _ = _row_best(B, A, -u, k, cost)  # a c-transform on the row side
+    r, c = _best_columns(A, B, p, k, cost, twins[1])
+    u = np.full(n, np.inf)
+    np.minimum.at(u, r, _pair_cost(A, B, r, c, cost) + p[c])
+    if dummy is not None:
+        u = np.minimum(u, dummy)
+    cc, rr = _best_columns(B, A, -u, k, cost, twins[0])  # a c-transform on the row side
     axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
     ra = np.argsort(A[:, axis], kind="stable")
     rb = np.argsort(B[:, axis], kind="stable")
-    return _unique(
-        np.concatenate(
-            [
-                np.repeat(np.arange(n), idx.shape[1]) * m + idx.ravel(),
-                ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]),
-                ra[(np.arange(m) * n) // m] * m + rb,
-            ]
-        )
-    )
+    return _unique(np.concatenate([r * m + c, rr * m + cc, ra[(np.arange(m) * n) // m] * m + rb]))
 
 
 def _report_round(it, max_iter, slack, scale, best):
@@ -382,7 +450,8 @@ def _column_generation(A, B, cost, p, run: _Run):
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n = len(A)
     ar = np.arange(n)
-    key = _first_candidates(A, B, p, k, cost)
+    twins = (_twins(A), _twins(B))
+    key = _first_candidates(A, B, p, k, cost, twins)
     best = None
     it = 0
     while True:
@@ -391,7 +460,7 @@ def _column_generation(A, B, cost, p, run: _Run):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale)
+        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, None if best is None else sig)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
@@ -401,13 +470,13 @@ def _column_generation(A, B, cost, p, run: _Run):
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        best = _track(best, total, lb, lambda bound: _State(sig, p.copy(), u, bound, total, certified, it))
+        best = _track(best, total, lb, lambda bound: _State(sig, p.copy(), u, bound, total, certified, it), certified)
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
+        key = _more_candidates(A, B, p, k, cost, key, slack, scale, twins[1], it)
 
 
 def _morton_order(P):
@@ -771,7 +840,8 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n, m = len(A), len(B)
     ar = np.arange(n)
-    key = _first_candidates(A, B, p, k, cost, pD + dD)
+    twins = (_twins(A), _twins(B))
+    key = _first_candidates(A, B, p, k, cost, twins, pD + dD)
     best = None
     it = 0
     while True:
@@ -793,13 +863,13 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         lb = float(u.sum() - p.sum() - (n - m) * pD)
         slack = own - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        best = _track(best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it))
+        best = _track(best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it), certified)
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
+        key = _more_candidates(A, B, p, k, cost, key, slack, scale, twins[1], it)
 
 
 def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
