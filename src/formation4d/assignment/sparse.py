@@ -446,13 +446,143 @@ def _report_round(it, max_iter, slack, scale, best):
 
 
 def _column_generation(A, B, cost, p, run: _Run):
+    """Column generation for a square problem (module docstring, steps 2-5), from the prices ``p``; with
+    identical columns (or rows) as a transport problem over the distinct ones (:func:`_grouped`)."""
+    if _have_ortools():
+        twins = _twins(B)
+        if twins is not None:
+            return _grouped(A, twins, cost, p, run)
+        twins = _twins(A)
+        if twins is not None:  # identical rows: the transposed problem (the costs are symmetric)
+            u, _ = _row_min(A, B, p, cost)
+            st = _grouped(B, twins, cost, -u, run)
+            sig = np.empty(len(A), dtype=np.int64)
+            sig[st.sig] = np.arange(len(B))
+            # the transposed certificate (u', p') reads u = -p', p = -u' here (module docstring, step 5)
+            return _State(sig, -st.u, -st.p, st.lb, st.cost, st.certified, st.iterations)
+    return _member_column_generation(A, B, cost, p, run)
+
+
+def _grouped(A, twins: _Twins, cost, p, run: _Run):
+    """Column generation for a square problem whose columns repeat (:func:`_twins`), as a transport problem: the
+    G distinct columns, column g holding as many rows as it has copies, one price each.
+
+    Identical columns are interchangeable, so an optimum of the transport problem gives every copy a row, and its
+    certificate -- ``u_i = min_g c_ig + p_g`` attained at every row's column, ``LB = sum_i u_i - sum_g cap_g p_g``
+    -- is the assignment's with every copy at its group's price (an optimal assignment's duals price identical
+    columns alike anyway). The restricted problem is OR-tools' min-cost flow (columns of demand ``cap_g``) proved in
+    float by :func:`_rect_duals` with capacities. Kept apart, 52 identical columns a point (a cube's side faces
+    at 16,000 with the vertical axis dropped) made the nearest-neighbour candidates unmatchable locally and took
+    22 rounds; merged they are one column with a capacity and the k best columns of a row are k distinct
+    points."""
+    k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
+    n = len(A)
+    B = twins.points
+    G = len(B)
+    cap = np.diff(twins.start)
+    ar = np.arange(n)
+    pg = np.full(G, np.inf)
+    np.minimum.at(pg, twins.group, p)
+    key = _grouped_first_candidates(A, twins, cap, pg, k, cost)
+    best = sig = None
+    it = 0
+    while True:
+        it += 1
+        rows = key // G
+        cols = key % G
+        c_edge = _pair_cost(A, B, rows, cols, cost)
+        g = _Edges(n, G, rows, cols, c_edge, np.full(n, np.inf), True)
+        u_edge = _segment_min(c_edge + pg[cols], np.searchsorted(rows, ar))
+        sig, res = _transport_solve_and_price(g, cap, pg, u_edge, scale, sig)
+        if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
+            pg = res
+        csig = _pair_cost(A, B, ar, sig, cost)
+        total = float(csig.sum())
+        u, _ = _row_min(A, B, pg, cost)
+        lb = float(u.sum() - (cap * pg).sum())
+        slack = csig + pg[sig] - u
+        certified = bool(np.all(slack <= _CERT_TOL * scale))
+        best = _track(best, total, lb, lambda bound: _State(sig, pg.copy(), u, bound, total, certified, it), certified)
+        if run.report:
+            _report_round(it, max_iter, slack, scale, best)
+        if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+            best.iterations = it
+            members = np.empty(n, dtype=np.int64)  # the rows of column g take its copies, in row order
+            members[np.argsort(best.sig, kind="stable")] = twins.by_group
+            best.sig, best.p = members, best.p[twins.group]
+            return best
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        idx, _ = _row_best(A[bad], B, pg, k, cost)
+        key = _unique(np.concatenate([key, np.repeat(bad, idx.shape[1]) * G + idx.ravel()]))
+
+
+def _grouped_first_candidates(A, twins: _Twins, cap, pg, k, cost):
+    """The first candidate edges of :func:`_grouped` (keys ``row * G + column``): each row's k best columns under
+    the prices ``pg``, each column's ``k + cap - 1`` best rows under the row duals, and a matching of every copy to
+    a distinct row by rank along the widest axis (the restricted problem is always feasible)."""
+    n, B = len(A), twins.points
+    G = len(B)
+    idx, val = _row_best(A, B, pg, k, cost)
+    u = val.min(axis=1)
+    parts = [np.repeat(np.arange(n), idx.shape[1]) * G + idx.ravel()]
+    for c in np.unique(cap):  # a column holding c rows wants c rows more than one that holds one
+        which = np.flatnonzero(cap == c)
+        ridx, _ = _row_best(B[which], A, -u, min(n, k + int(c) - 1), cost)
+        parts.append(ridx.ravel() * G + np.repeat(which, ridx.shape[1]))
+    Bm = B[twins.group]
+    axis = np.argmax(np.ptp(np.vstack([A, Bm]), axis=0))
+    ra = np.argsort(A[:, axis], kind="stable")
+    rb = np.argsort(Bm[:, axis], kind="stable")
+    parts.append(ra * G + twins.group[rb])
+    return _unique(np.concatenate(parts))
+
+
+def _ortools_transport_solve(n, m, rows, cols, red, cap):
+    """OR-tools' cost-scaling min-cost flow on the candidate edges, n rows of supply 1, m columns of demand
+    ``cap`` (integer costs by :func:`_integer_costs`; the caller proves the answer in float). ``sig`` or None."""
+    from ortools.graph.python import min_cost_flow
+
+    g = min_cost_flow.SimpleMinCostFlow()
+    g.add_arcs_with_capacity_and_unit_cost(
+        rows.astype(np.int32),
+        (n + cols).astype(np.int32),
+        np.ones(len(rows), np.int64),
+        _integer_costs(red, _ortools_levels(n + m)),
+    )
+    g.set_nodes_supplies(np.arange(n + m, dtype=np.int32), np.concatenate([np.ones(n, np.int64), -cap]))
+    if g.solve() != g.OPTIMAL:
+        return None
+    flow = g.flows(np.arange(len(rows), dtype=np.int32))
+    sig = np.full(n, -1, dtype=np.int64)
+    on = flow > 0
+    sig[rows[on]] = cols[on]
+    return sig if (sig >= 0).all() else None
+
+
+def _transport_solve_and_price(g: _Edges, cap, p, u_edge, scale, warm=None):
+    """``(sig, p)`` for :func:`_grouped`'s restricted problem, as :func:`_solve_and_price`: the previous round's
+    optimum ``warm`` repaired by the sweep, else OR-tools' flow proved (or repaired) by it; ``p`` None on
+    numerical trouble."""
+    if warm is not None:
+        res = _rect_duals(g, warm, p, np.inf, scale, max_sweeps=_sweep_cap(g.n, g.m))
+        if res is not None:
+            return res[0], res[1]
+    red = g.c_edge + p[g.cols] - u_edge[g.rows]
+    sig = _ortools_transport_solve(g.n, g.m, g.rows, g.cols, red - min(0.0, red.min()), cap)
+    if sig is None:
+        raise ValueError("assign_fast: OR-tools found no transport on the candidate edges")
+    res = _rect_duals(g, sig, p, np.inf, scale)
+    return (sig, None) if res is None else (res[0], res[1])
+
+
+def _member_column_generation(A, B, cost, p, run: _Run):
     """Column generation for a square problem (module docstring, steps 2-5), from the prices ``p``."""
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n = len(A)
     ar = np.arange(n)
     twins = (_twins(A), _twins(B))
     key = _first_candidates(A, B, p, k, cost, twins)
-    best = None
+    best = sig = None
     it = 0
     while True:
         it += 1
@@ -460,7 +590,7 @@ def _column_generation(A, B, cost, p, run: _Run):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, None if best is None else sig)
+        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, sig)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
@@ -550,6 +680,9 @@ class _Edges:
     cols: np.ndarray
     c_edge: np.ndarray
     dD: np.ndarray
+    capacity: bool = False
+    """Columns may hold several rows (a transport problem: identical columns merged, :func:`_grouped`); a
+    column's price is then the minimum over the rows it holds, as the dummy's."""
 
 
 @dataclass(frozen=True)
@@ -619,15 +752,19 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
             d_falls = new_pD < pD - tol
             if not better.any() and not d_falls:
                 return sig, p, pD
-            who = tm[better]
+            who, cw = tm[better], cm[better]
+            if g.capacity:  # one row per column: the one that lowers its price most (the minimum)
+                order = np.lexsort((cw, sig[who]))
+                first = np.concatenate([[True], sig[who[order[1:]]] != sig[who[order[:-1]]]])
+                who, cw = who[order[first]], cw[order[first]]
+            changed = sig[who]
+            p[changed] = cw
             if d_falls:
                 who = np.append(who, spare[np.argmin(spare_cand)])
             node = np.where(sig[who] >= 0, sig[who], m)
             succ[node] = arg[who]
             weight[node] = arg_cost[who] - csig[who]
             owner[node] = who
-            changed = sig[tm[better]]
-            p[changed] = cm[better]
             mark = np.zeros(n, dtype=bool)
             if len(changed):
                 flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
@@ -794,10 +931,15 @@ solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n
 most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
 
 
-def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale):
-    """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`:
-    OR-tools (min-cost flow) proved in float by :func:`_rect_duals`, scipy's exact sparse solver otherwise."""
+def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
+    """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`: the
+    previous round's optimum ``warm`` repaired by :func:`_rect_duals` when given, else OR-tools (min-cost flow)
+    proved in float by it, scipy's exact sparse solver otherwise."""
     n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
+    if warm is not None:
+        res = _rect_duals(g, warm, p, pD, scale, max_sweeps=_sweep_cap(n, m))
+        if res is not None:
+            return res[0], res[1:]
     red = c_edge + p[cols] - u_edge[rows]
     red_d = pD + dD - u_edge
     lo = min(0.0, red.min(), red_d.min())
@@ -842,7 +984,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     ar = np.arange(n)
     twins = (_twins(A), _twins(B))
     key = _first_candidates(A, B, p, k, cost, twins, pD + dD)
-    best = None
+    best = sig = None
     it = 0
     while True:
         it += 1
@@ -850,7 +992,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         cols = key % m
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, ar)), pD + dD)
-        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale)
+        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale, sig)
         if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
             p, pD = res
         on = sig >= 0
@@ -863,7 +1005,9 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         lb = float(u.sum() - p.sum() - (n - m) * pD)
         slack = own - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        best = _track(best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it), certified)
+        best = _track(
+            best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it), certified
+        )
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
