@@ -554,3 +554,85 @@ def test_dual_sweep_cancels_cycles_through_the_dummy(seed):
     own = np.where(on, c[np.arange(n), np.maximum(sig, 0)] + p[np.maximum(sig, 0)], pD)
     u = np.minimum((c + p[None, :]).min(axis=1), pD)
     assert np.all(own - u <= 1e-12 * c.max())
+
+
+def _cube_surface(n, spacing, factor):
+    """n slots on a cube's surface (benchmarks/family.py's cube): its side faces stack slots vertically."""
+    per = math.ceil(n / 6)
+    m = math.ceil(math.sqrt(per))
+    side = factor * m * spacing
+    t = (np.arange(m) + 0.5) / m * side - side / 2
+    a, b = [x.ravel() for x in np.meshgrid(t, t)]
+    h = np.full_like(a, side / 2)
+    faces = [np.column_stack(c) for c in ((a, b, h), (a, b, -h), (a, h, b), (a, -h, b), (h, a, b), (-h, a, b))]
+    return np.vstack(faces)[:n] + [0.0, 0.0, 60.0]
+
+
+@pytest.mark.parametrize("backwards", [False, True])
+def test_stacked_slots_are_one_column_and_certify_in_one_round(backwards, monkeypatch):
+    """Ground grid -> cube surface, squared cost: with the vertical axis dropped the side faces' slots are
+    identical columns (up to 14 per point here). Kept apart they took 4 rounds at 800 UAVs (22 at 16,000); merged
+    into one column of that capacity every level certifies in one round, exact against scipy, and identical slots
+    get one price. Flown backwards (cube -> grid) the identical points are the rows."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    rounds = []
+    real = fa._column_generation
+
+    def counted(*a):
+        st = real(*a)
+        rounds.append(st.iterations)
+        return st
+
+    monkeypatch.setattr(fa, "_column_generation", counted)
+    n = 800
+    a, b = f4d.grid(n, 1.8, altitude_m=0.0), _cube_surface(n, 2.2, 0.8)
+    if backwards:
+        a, b = b, a
+    assert fa._twins(fa._reduce_axes(a, b, "squared")[1 - int(backwards)]) is not None  # identical after the drop
+    res = assign_fast(a, b, "squared", dense_max=0)
+    assert res.optimal and res.method == "column-generation"
+    assert res.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
+    assert max(rounds) == 1 and len(rounds) >= 5  # every level of the recursion
+    # the duals in the reduced problem (the dropped height's constant z^2 taken off again) price copies alike
+    side, duals = (a, res.row_duals - a[:, 2] ** 2) if backwards else (b, res.prices + b[:, 2] ** 2)
+    _, group = np.unique(side[:, :2], axis=0, return_inverse=True)
+    for g in np.unique(group):
+        assert np.ptp(duals[group == g]) <= 1e-9 * np.abs(duals).max()
+
+
+@pytest.mark.parametrize("solver", ["ortools", "coarse", "coarse-lapmod", "lapmod"])
+def test_stacked_slots_exact_with_every_solver(solver, monkeypatch):
+    """The merged (transport) problem stays exact when OR-tools' integer answer is off in float (8 levels): the
+    capacitated sweep repairs it, or (repair disabled) scipy solves the copies exactly; without OR-tools the
+    copies stay apart (the assignment solvers)."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    use_solver(monkeypatch, solver)
+    a, b = f4d.grid(300, 1.8, altitude_m=0.0), _cube_surface(300, 2.2, 0.8)
+    for s, g in ((a, b), (b, a)):
+        res = assign_fast(s, g, "squared", dense_max=0)
+        assert res.optimal
+        assert sorted(res.slot_of_uav.tolist()) == list(range(300))
+        assert res.total_cost == pytest.approx(lsa_optimum(s, g, "squared"), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dual_sweep_with_capacities_reaches_the_transport_optimum(seed):
+    """Columns holding several rows (a transport problem): from a random feasible assignment the capacitated
+    sweep cancels cycles to scipy's optimum of the problem with every copy spelled out, with one price per column
+    that certifies every edge."""
+    rng = np.random.default_rng(seed)
+    cap = np.array([1, 2, 3, 5, 7, 4, 8, 10])
+    n, m = int(cap.sum()), len(cap)
+    a, b = rng.uniform(0, 30, (n, 2)), rng.uniform(0, 30, (m, 2))
+    c = dense_cost(a, b, "squared")
+    rows, cols = _all_pairs(n, m)
+    sig0 = rng.permutation(np.repeat(np.arange(m), cap))
+    g = fa._Edges(n, m, rows, cols, c.ravel(), np.full(n, np.inf), True)
+    res = fa._rect_duals(g, sig0, np.zeros(m), np.inf, float(c.max()))
+    assert res is not None
+    sig, p, _ = res
+    assert np.array_equal(np.bincount(sig, minlength=m), cap)
+    copies = np.repeat(np.arange(m), cap)
+    assert c[np.arange(n), sig].sum() == pytest.approx(lsa_optimum(a, b[copies], "squared"), rel=1e-12)
+    slack = c + p[None, :] - (c[np.arange(n), sig] + p[sig])[:, None]
+    assert slack.min() >= -1e-12 * c.max()

@@ -451,20 +451,23 @@ def _column_generation(A, B, cost, p, run: _Run):
     if _have_ortools():
         twins = _twins(B)
         if twins is not None:
-            return _grouped(A, twins, cost, p, run)
-        twins = _twins(A)
-        if twins is not None:  # identical rows: the transposed problem (the costs are symmetric)
+            st = _grouped(A, twins, cost, p, run)
+            if st is not None:
+                return st
+        elif (twins := _twins(A)) is not None:  # identical rows: the transposed problem (the costs are symmetric)
             u, _ = _row_min(A, B, p, cost)
             st = _grouped(B, twins, cost, -u, run)
-            sig = np.empty(len(A), dtype=np.int64)
-            sig[st.sig] = np.arange(len(B))
-            # the transposed certificate (u', p') reads u = -p', p = -u' here (module docstring, step 5)
-            return _State(sig, -st.u, -st.p, st.lb, st.cost, st.certified, st.iterations)
+            if st is not None:
+                sig = np.empty(len(A), dtype=np.int64)
+                sig[st.sig] = np.arange(len(B))
+                # the transposed certificate (u', p') reads u = -p', p = -u' here (module docstring, step 5)
+                return _State(sig, -st.u, -st.p, st.lb, st.cost, st.certified, st.iterations)
     return _member_column_generation(A, B, cost, p, run)
 
 
 def _grouped(A, twins: _Twins, cost, p, run: _Run):
-    """Column generation for a square problem whose columns repeat (:func:`_twins`), as a transport problem: the
+    """Column generation for a square problem whose columns repeat (:func:`_twins`), as a transport problem (None
+    when OR-tools' answer finds no proof within :func:`_sweep_cap` sweeps: the caller keeps the copies apart): the
     G distinct columns, column g holding as many rows as it has copies, one price each.
 
     Identical columns are interchangeable, so an optimum of the transport problem gives every copy a row, and its
@@ -493,9 +496,10 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run):
         c_edge = _pair_cost(A, B, rows, cols, cost)
         g = _Edges(n, G, rows, cols, c_edge, np.full(n, np.inf), True)
         u_edge = _segment_min(c_edge + pg[cols], np.searchsorted(rows, ar))
-        sig, res = _transport_solve_and_price(g, cap, pg, u_edge, scale, sig)
-        if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
-            pg = res
+        res = _transport_solve_and_price(g, cap, pg, u_edge, scale, sig)
+        if res is None:
+            return None
+        sig, pg = res
         csig = _pair_cost(A, B, ar, sig, cost)
         total = float(csig.sum())
         u, _ = _row_min(A, B, pg, cost)
@@ -561,18 +565,20 @@ def _ortools_transport_solve(n, m, rows, cols, red, cap):
 
 def _transport_solve_and_price(g: _Edges, cap, p, u_edge, scale, warm=None):
     """``(sig, p)`` for :func:`_grouped`'s restricted problem, as :func:`_solve_and_price`: the previous round's
-    optimum ``warm`` repaired by the sweep, else OR-tools' flow proved (or repaired) by it; ``p`` None on
-    numerical trouble."""
+    optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None when neither
+    gives a proof (the caller then keeps the copies apart)."""
+    cap_sweeps = _sweep_cap(g.n, g.m)
     if warm is not None:
-        res = _rect_duals(g, warm, p, np.inf, scale, max_sweeps=_sweep_cap(g.n, g.m))
+        res = _rect_duals(g, warm, p, np.inf, scale, max_sweeps=cap_sweeps)
         if res is not None:
             return res[0], res[1]
     red = g.c_edge + p[g.cols] - u_edge[g.rows]
     sig = _ortools_transport_solve(g.n, g.m, g.rows, g.cols, red - min(0.0, red.min()), cap)
-    if sig is None:
-        raise ValueError("assign_fast: OR-tools found no transport on the candidate edges")
-    res = _rect_duals(g, sig, p, np.inf, scale)
-    return (sig, None) if res is None else (res[0], res[1])
+    if sig is not None:
+        res = _rect_duals(g, sig, p, np.inf, scale, max_sweeps=cap_sweeps)
+        if res is not None:
+            return res[0], res[1]
+    return None
 
 
 def _member_column_generation(A, B, cost, p, run: _Run):
