@@ -477,8 +477,11 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run):
     float by :func:`_rect_duals` with capacities. Kept apart, 52 identical columns a point (a cube's side faces
     at 16,000 with the vertical axis dropped) made the nearest-neighbour candidates unmatchable locally and took
     22 rounds; merged they are one column with a capacity and the k best columns of a row are k distinct
-    points."""
-    k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
+    points. Half the k of the columns kept apart (at least 4): a distinct point holds several rows, and at
+    16,000 k = 8 certified the cube and text shows in the same 1-2 rounds as k = 16, a third faster (OR-tools' flow
+    takes most of the time and grows with the edges)."""
+    max_iter, deadline, scale = run.max_iter, run.deadline, run.scale
+    k = max(4, run.k // 2)
     n = len(A)
     B = twins.points
     G = len(B)
