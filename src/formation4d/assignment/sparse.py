@@ -30,7 +30,11 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
 
 With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on
-the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving.
+the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving. Slots stacked
+vertically then become identical columns; a square problem merges them into one column of that capacity and
+solves the transport problem (OR-tools' min-cost flow, the dual sweep with capacities, one price per point:
+:func:`_grouped`), identical starts by the transposed problem. From the second round on, the restricted problem
+starts from the previous round's optimum, repaired by the sweep's cycle cancelling.
 
 If the loop has not certified within ``max_iterations`` / ``max_seconds``, the best assignment found is made
 pairwise-swap-stable (no exchange of two UAVs' slots lowers the cost -- all CAPT's separation proof needs)
