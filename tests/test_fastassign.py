@@ -636,3 +636,17 @@ def test_dual_sweep_with_capacities_reaches_the_transport_optimum(seed):
     assert c[np.arange(n), sig].sum() == pytest.approx(lsa_optimum(a, b[copies], "squared"), rel=1e-12)
     slack = c + p[None, :] - (c[np.arange(n), sig] + p[sig])[:, None]
     assert slack.min() >= -1e-12 * c.max()
+
+
+@pytest.mark.parametrize("solver", ["ortools", "coarse", "coarse-lapmod"])
+def test_stacked_slots_with_spares_are_exact(solver, monkeypatch):
+    """Spares (fewer cube slots than UAVs): the merged columns sit beside the dummy column of the rectangular
+    problem; exact against scipy's rectangular optimum, the spares' certificate included."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    use_solver(monkeypatch, solver)
+    a, b = f4d.grid(320, 1.8, altitude_m=0.0), _cube_surface(290, 2.2, 0.8)
+    res = assign_fast(a, b, "squared", dense_max=0)
+    assert res.optimal and res.method == "column-generation"
+    on = res.slot_of_uav >= 0
+    assert sorted(res.slot_of_uav[on].tolist()) == list(range(290))
+    assert res.total_cost == pytest.approx(lsa_rect(a, b, "squared")[0], rel=1e-12)

@@ -469,7 +469,7 @@ def _column_generation(A, B, cost, p, run: _Run):
     return _member_column_generation(A, B, cost, p, run)
 
 
-def _grouped(A, twins: _Twins, cost, p, run: _Run):
+def _grouped(A, twins: _Twins, cost, p, run: _Run, dD=None, pD=np.inf):
     """Column generation for a square problem whose columns repeat (:func:`_twins`), as a transport problem (None
     when OR-tools' answer finds no proof within :func:`_sweep_cap` sweeps: the caller keeps the copies apart): the
     G distinct columns, column g holding as many rows as it has copies, one price each.
@@ -483,17 +483,23 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run):
     22 rounds; merged they are one column with a capacity and the k best columns of a row are k distinct
     points. Half the k of the columns kept apart (at least 4): a distinct point holds several rows, and at
     16,000 k = 8 certified the cube and text shows in the same 1-2 rounds as k = 16, a third faster (OR-tools' flow
-    takes most of the time and grows with the edges)."""
+    takes most of the time and grows with the edges).
+
+    With ``dD`` (n,) the columns' copies are fewer than the rows (spares, :func:`_rect_column_generation`): the
+    unmatched rows go to the dummy column (price ``pD``, row i's cost ``dD[i]``) as there; returns a
+    :class:`_RectState` then."""
     max_iter, deadline, scale = run.max_iter, run.deadline, run.scale
     k = max(4, run.k // 2)
     n = len(A)
     B = twins.points
     G = len(B)
     cap = np.diff(twins.start)
+    spare = n - int(cap.sum())
+    dD = np.full(n, np.inf) if dD is None else dD
     ar = np.arange(n)
     pg = np.full(G, np.inf)
     np.minimum.at(pg, twins.group, p)
-    key = _grouped_first_candidates(A, twins, cap, pg, k, cost)
+    key = _grouped_first_candidates(A, twins, cap, pg, k, cost, pD + dD)
     best = sig = None
     it = 0
     while True:
@@ -501,40 +507,49 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run):
         rows = key // G
         cols = key % G
         c_edge = _pair_cost(A, B, rows, cols, cost)
-        g = _Edges(n, G, rows, cols, c_edge, np.full(n, np.inf), True)
-        u_edge = _segment_min(c_edge + pg[cols], np.searchsorted(rows, ar))
-        res = _transport_solve_and_price(g, cap, pg, u_edge, scale, sig)
+        g = _Edges(n, G, rows, cols, c_edge, dD, True)
+        u_edge = np.minimum(_segment_min(c_edge + pg[cols], np.searchsorted(rows, ar)), pD + dD)
+        res = _transport_solve_and_price(g, cap, pg, pD, u_edge, scale, sig)
         if res is None:
             return None
-        sig, pg = res
-        csig = _pair_cost(A, B, ar, sig, cost)
-        total = float(csig.sum())
-        u, _ = _row_min(A, B, pg, cost)
-        lb = float(u.sum() - (cap * pg).sum())
-        slack = csig + pg[sig] - u
+        sig, pg, pD = res
+        on = sig >= 0
+        c_on = _pair_cost(A, B, ar[on], sig[on], cost)
+        own = pD + dD
+        own[on] = c_on + pg[sig[on]]
+        total = float(c_on.sum() + dD[~on].sum())
+        u_real, _ = _row_min(A, B, pg, cost)
+        u = np.minimum(u_real, pD + dD)
+        lb = float(u.sum() - (cap * pg).sum() - (spare * pD if spare else 0.0))
+        slack = own - u
         certified = bool(np.all(slack <= _CERT_TOL * scale))
-        best = _track(best, total, lb, lambda bound: _State(sig, pg.copy(), u, bound, total, certified, it), certified)
+        best = _track(
+            best, total, lb, lambda bound: _RectState(sig, pg.copy(), pD, u, bound, total, certified, it), certified
+        )
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
-            best.iterations = it
-            members = np.empty(n, dtype=np.int64)  # the rows of column g take its copies, in row order
-            members[np.argsort(best.sig, kind="stable")] = twins.by_group
-            best.sig, best.p = members, best.p[twins.group]
-            return best
+            members = np.full(n, -1, dtype=np.int64)  # the rows of column g take its copies, in row order
+            held = np.flatnonzero(best.sig >= 0)
+            members[held[np.argsort(best.sig[held], kind="stable")]] = twins.by_group
+            p_members = best.p[twins.group]
+            if spare:
+                return _RectState(members, p_members, best.pD, best.u, best.lb, best.cost, best.certified, it)
+            return _State(members, p_members, best.u, best.lb, best.cost, best.certified, it)
         bad = np.flatnonzero(slack > _CERT_TOL * scale)
         idx, _ = _row_best(A[bad], B, pg, k, cost)
         key = _unique(np.concatenate([key, np.repeat(bad, idx.shape[1]) * G + idx.ravel()]))
 
 
-def _grouped_first_candidates(A, twins: _Twins, cap, pg, k, cost):
+def _grouped_first_candidates(A, twins: _Twins, cap, pg, k, cost, dummy):
     """The first candidate edges of :func:`_grouped` (keys ``row * G + column``): each row's k best columns under
-    the prices ``pg``, each column's ``k + cap - 1`` best rows under the row duals, and a matching of every copy to
-    a distinct row by rank along the widest axis (the restricted problem is always feasible)."""
+    the prices ``pg``, each column's ``k + cap - 1`` best rows under the row duals (capped by the dummy edge
+    ``dummy`` (n,)), and a matching of every copy to a distinct row by rank along the widest axis (the restricted
+    problem is always feasible)."""
     n, B = len(A), twins.points
     G = len(B)
     idx, val = _row_best(A, B, pg, k, cost)
-    u = val.min(axis=1)
+    u = np.minimum(val.min(axis=1), dummy)
     parts = [np.repeat(np.arange(n), idx.shape[1]) * G + idx.ravel()]
     for c in np.unique(cap):  # a column holding c rows wants c rows more than one that holds one
         which = np.flatnonzero(cap == c)
@@ -544,47 +559,58 @@ def _grouped_first_candidates(A, twins: _Twins, cap, pg, k, cost):
     axis = np.argmax(np.ptp(np.vstack([A, Bm]), axis=0))
     ra = np.argsort(A[:, axis], kind="stable")
     rb = np.argsort(Bm[:, axis], kind="stable")
-    parts.append(ra * G + twins.group[rb])
+    parts.append(ra[(np.arange(len(Bm)) * n) // len(Bm)] * G + twins.group[rb])
     return _unique(np.concatenate(parts))
 
 
-def _ortools_transport_solve(n, m, rows, cols, red, cap):
+def _ortools_transport_solve(n, m, rows, cols, red, cap, red_d=None):
     """OR-tools' cost-scaling min-cost flow on the candidate edges, n rows of supply 1, m columns of demand
-    ``cap`` (integer costs by :func:`_integer_costs`; the caller proves the answer in float). ``sig`` or None."""
+    ``cap`` and, with ``red_d`` (n,), one dummy node of demand n - sum(cap) that every row reaches at that cost
+    (integer costs by :func:`_integer_costs`; the caller proves the answer in float). ``sig`` (-1: on the dummy)
+    or None."""
     from ortools.graph.python import min_cost_flow
 
+    spare = n - int(cap.sum())
+    tails, heads, red_all = rows, n + cols, red
+    if spare:
+        tails = np.concatenate([rows, np.arange(n)])
+        heads = np.concatenate([n + cols, np.full(n, n + m)])
+        red_all = np.concatenate([red, red_d])
     g = min_cost_flow.SimpleMinCostFlow()
     g.add_arcs_with_capacity_and_unit_cost(
-        rows.astype(np.int32),
-        (n + cols).astype(np.int32),
-        np.ones(len(rows), np.int64),
-        _integer_costs(red, _ortools_levels(n + m)),
+        tails.astype(np.int32),
+        heads.astype(np.int32),
+        np.ones(len(tails), np.int64),
+        _integer_costs(red_all, _ortools_levels(n + m + 1)),
     )
-    g.set_nodes_supplies(np.arange(n + m, dtype=np.int32), np.concatenate([np.ones(n, np.int64), -cap]))
+    supply = np.concatenate([np.ones(n, np.int64), -cap, [-spare] if spare else []]).astype(np.int64)
+    g.set_nodes_supplies(np.arange(len(supply), dtype=np.int32), supply)
     if g.solve() != g.OPTIMAL:
         return None
     flow = g.flows(np.arange(len(rows), dtype=np.int32))
     sig = np.full(n, -1, dtype=np.int64)
     on = flow > 0
     sig[rows[on]] = cols[on]
-    return sig if (sig >= 0).all() else None
+    return sig if int((sig >= 0).sum()) == n - spare else None
 
 
-def _transport_solve_and_price(g: _Edges, cap, p, u_edge, scale, warm=None):
-    """``(sig, p)`` for :func:`_grouped`'s restricted problem, as :func:`_solve_and_price`: the previous round's
-    optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None when neither
-    gives a proof (the caller then keeps the copies apart)."""
+def _transport_solve_and_price(g: _Edges, cap, p, pD, u_edge, scale, warm=None):
+    """``(sig, p, pD)`` for :func:`_grouped`'s restricted problem, as :func:`_rect_solve_and_price`: the previous
+    round's optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None when
+    neither gives a proof (the caller then keeps the copies apart)."""
     cap_sweeps = _sweep_cap(g.n, g.m)
     if warm is not None:
-        res = _rect_duals(g, warm, p, np.inf, scale, max_sweeps=cap_sweeps)
+        res = _rect_duals(g, warm, p, pD, scale, max_sweeps=cap_sweeps)
         if res is not None:
-            return res[0], res[1]
+            return res
     red = g.c_edge + p[g.cols] - u_edge[g.rows]
-    sig = _ortools_transport_solve(g.n, g.m, g.rows, g.cols, red - min(0.0, red.min()), cap)
+    red_d = pD + g.dD - u_edge
+    lo = min(0.0, red.min(), red_d.min() if np.isfinite(pD) else 0.0)
+    sig = _ortools_transport_solve(g.n, g.m, g.rows, g.cols, red - lo, cap, red_d - lo)
     if sig is not None:
-        res = _rect_duals(g, sig, p, np.inf, scale, max_sweeps=cap_sweeps)
+        res = _rect_duals(g, sig, p, pD, scale, max_sweeps=cap_sweeps)
         if res is not None:
-            return res[0], res[1]
+            return res
     return None
 
 
@@ -766,7 +792,7 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
             if not better.any() and not d_falls:
                 return sig, p, pD
             who, cw = tm[better], cm[better]
-            if g.capacity:  # one row per column: the one that lowers its price most (the minimum)
+            if g.capacity and len(who):  # one row per column: the one that lowers its price most (the minimum)
                 order = np.lexsort((cw, sig[who]))
                 first = np.concatenate([[True], sig[who[order[1:]]] != sig[who[order[:-1]]]])
                 who, cw = who[order[first]], cw[order[first]]
@@ -992,10 +1018,14 @@ class _RectState:
 def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
+    twins = (_twins(A), _twins(B))
+    if twins[1] is not None and _have_ortools():  # identical columns: one column each, of that capacity
+        st = _grouped(A, twins[1], cost, p, run, dD, pD)
+        if st is not None:
+            return st
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n, m = len(A), len(B)
     ar = np.arange(n)
-    twins = (_twins(A), _twins(B))
     key = _first_candidates(A, B, p, k, cost, twins, pD + dD)
     best = sig = None
     it = 0
