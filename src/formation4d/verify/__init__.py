@@ -4,16 +4,18 @@ Nothing here reads planner state: the input is the timeline (every UAV's timed w
 (every UAV's polynomial pieces) and the limits. The separation check is exact in continuous time:
 
 * **Linear timelines** (``trajectories.csv``): on the shared time grid every UAV moves linearly between two
-  consecutive instants. Per interval (:func:`synchronous_closest`), the motion is cut into sub-intervals in
-  which no UAV moves more than twice the safe distance (at most ``MAX_SUBINTERVALS``; longer pieces only widen
-  the search); a cKDTree over each sub-interval's midpoints keeps every pair that can come within
-  ``max(U, d_safe)`` (U = the smallest distance found so far or at the interval's ends -- an upper bound of
-  the minimum), and the closed-form closest approach of each kept pair over the interval is taken.
+  consecutive instants. Per interval (:func:`synchronous_closest`), a kinetic broad phase
+  (:func:`formation4d.geometry.moving_candidates`: one k-d tree over every UAV's (start, end), node boxes
+  interpolated over the interval; sub-intervals with a cKDTree each where the motions do not move together)
+  keeps exactly the pairs that come within ``max(U, d_safe)`` (U = the smallest distance found so far or at the
+  interval's ends -- an upper bound of the minimum), and the closed-form closest approach of each kept pair over
+  the interval is taken.
 * **Polynomial trajectories** (``segments.csv``, :func:`min_separation_trajectory`): runs of pieces in which
   every UAV is at ``P_i + S(t) D_i`` with one scalar law S for all (a shared time law: the planner's default)
   are found from the coefficients and checked as the straight segment from min S to max S -- the relative
-  positions a pair takes are exactly that segment's. Other pieces go through a Bezier-ball broad phase and the
-  exact roots of d|r|^2/dt.
+  positions a pair takes are exactly that segment's. Other pieces go pair by pair (small fleets, few pieces) or
+  through a windowed broad phase (reach balls per window and per piece, a cKDTree), then the exact roots of
+  d|r|^2/dt.
 
 Pairs left out are provably farther apart than the minimum found, so the minimum, its pair and its instant are
 exact, and every pair closer than the safe distance is found. Hovering UAVs (holding at a start or a slot while

@@ -1,0 +1,142 @@
+"""numba kernels of :mod:`.scan` (imported only when numba is installed; compiled once, cached on disk).
+
+No fast-math: every value is computed with the float64 operations, in the order, of the numpy path."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["best_columns"]
+
+
+@njit(cache=True, inline="always")
+def _insert(bv, bi, cnt, k, v, j):
+    """Insert (v, j) into the list bv/bi of cnt entries sorted by (value, index), keeping at most k, unless it is
+    there already (a column evaluated twice); returns the new count. The caller has checked that (v, j) belongs
+    in it."""
+    pos = cnt if cnt < k else k - 1
+    while pos > 0 and (bv[pos - 1] > v or (bv[pos - 1] == v and bi[pos - 1] > j)):
+        pos -= 1
+    if pos > 0 and bv[pos - 1] == v and bi[pos - 1] == j:
+        return cnt
+    last = cnt if cnt < k else k - 1
+    for q in range(last, pos, -1):
+        bv[q] = bv[q - 1]
+        bi[q] = bi[q - 1]
+    bv[pos] = v
+    bi[pos] = j
+    return cnt + 1 if cnt < k else k
+
+
+@njit(cache=True, inline="always")
+def _exact(ax, ay, az, bx, by, bz, p, j):
+    """``|a - b_j| + p_j`` in float64, the numpy path's operations in its order."""
+    dx = ax - bx[j]
+    dy = ay - by[j]
+    dz = az - bz[j]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) + p[j]
+
+
+@njit(cache=True, inline="always")
+def _block(s, e, row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl):
+    """Screen the columns s:e of one row against the float32 threshold ``tl``; if any passes, evaluate the ones
+    that pass exactly and insert those that belong. Returns the new (count, threshold)."""
+    ax, ay, az, qx, qy, qz = row
+    bx, by, bz, p = b64
+    xs = b32[0][s:e]
+    ys = b32[1][s:e]
+    zs = b32[2][s:e]
+    ps = b32[3][s:e]
+    hit = False  # an OR of booleans: LLVM vectorises it 8 float32 lanes wide (an int64 count: 4)
+    for q in range(e - s):
+        dx = qx - xs[q]
+        dy = qy - ys[q]
+        dz = qz - zs[q]
+        d2 = dx * dx + dy * dy + dz * dz
+        r = tl - ps[q]
+        hit |= (r > np.float32(0.0)) & (d2 < r * r)
+    if not hit:
+        return cnt, tl
+    for q in range(e - s):
+        dx = qx - xs[q]
+        dy = qy - ys[q]
+        dz = qz - zs[q]
+        d2 = dx * dx + dy * dy + dz * dz
+        r = tl - ps[q]
+        if not (r > np.float32(0.0) and d2 < r * r):
+            continue
+        j = s + q
+        v = _exact(ax, ay, az, bx, by, bz, p, j)
+        c = col[j]
+        if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
+            cnt = _insert(bv, bi, cnt, k, v, c)
+            if cnt == k:
+                tl = np.float32(bv[k - 1] - shift + margin)
+    return cnt, tl
+
+
+@njit(parallel=True, cache=True)
+def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margin, stride, block, idx, val):
+    """For every row i of A (n, 3): the k columns j (``b64`` = (x, y, z, p), each (m,) contiguous, in screening
+    order) with the smallest ``|a_i - b_j| + p_j``, sorted by (value, original index ``col[j]``), into idx (n, k)
+    (the original indices) and val (n, k); ``pos`` is ``col``'s inverse.
+
+    ``A32``, ``b32``: the float32 copies the screen runs on (coordinates moved to a common centre, prices less
+    ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of the float64
+    values (see :mod:`.scan`); ``boxes`` (7, m / block): each block's bounding box and least price.
+
+    The rows are taken in the order ``rows`` (compact in space), in chunks of ``chunk`` run in parallel. A row
+    first evaluates exactly the k best columns of the row before it in its chunk (its neighbour: their k-th
+    value is a tight starting threshold) and every ``stride``-th column, then screens the blocks of the best
+    four of those, then the rest. Every row's answer is the unique k smallest under (value, index), whatever
+    was evaluated first. (The screen indexes block slices from 0: with indices LLVM cannot prove non-negative,
+    numba's wraparound keeps it from vectorising the loads.)"""
+    n = A.shape[0]
+    bx, by, bz, p = b64
+    m = bx.shape[0]
+    nb = (m + block - 1) // block
+    lox, loy, loz, hix, hiy, hiz, pmin = boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6]
+    for c0 in prange((n + chunk - 1) // chunk):
+        first = np.full(4, -1, dtype=np.int64)  # the blocks of the best columns so far: likely to hold the k best
+        bound = np.empty(nb)  # every block's lower bound for the row, dist(a, box) + least price
+        for ii in range(c0 * chunk, min(n, c0 * chunk + chunk)):
+            i = rows[ii]
+            row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
+            bi = idx[i]
+            bv = val[i]
+            for b in range(nb):  # vectorised
+                gx = max(lox[b] - row[0], row[0] - hix[b], 0.0)
+                gy = max(loy[b] - row[1], row[1] - hiy[b], 0.0)
+                gz = max(loz[b] - row[2], row[2] - hiz[b], 0.0)
+                bound[b] = np.sqrt(gx * gx + gy * gy + gz * gz) + pmin[b]
+            cnt = 0
+            if ii > c0 * chunk:  # the neighbour's k best
+                prev = idx[rows[ii - 1]]
+                for q in range(k):
+                    j = pos[prev[q]]
+                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and prev[q] < bi[k - 1]):
+                        cnt = _insert(bv, bi, cnt, k, v, prev[q])
+            else:
+                for j in range(0, m, stride):
+                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and col[j] < bi[k - 1]):
+                        cnt = _insert(bv, bi, cnt, k, v, col[j])
+            tl = np.float32(bv[k - 1] - shift + margin) if cnt == k else np.float32(np.inf)
+            for q in range(4):
+                first[q] = pos[bi[q]] // block if q < cnt else -1
+            for t in range(4 + nb):  # one call site: _block is inlined once
+                if t < 4:
+                    b = first[t]
+                    if b < 0 or (t > 0 and b == first[0]) or (t > 1 and b == first[1]) or (t > 2 and b == first[2]):
+                        continue
+                else:
+                    b = t - 4
+                    if b == first[0] or b == first[1] or b == first[2] or b == first[3]:
+                        continue
+                if cnt == k and bound[b] >= bv[k - 1] + margin:  # no column in the block can enter
+                    continue
+                cnt, tl = _block(
+                    b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl
+                )

@@ -1,0 +1,170 @@
+"""Exact scans for the distance cost: every row's k best columns under column prices, over ALL columns.
+
+For rows ``a_i`` and columns ``b_j`` with prices ``p_j``, :func:`row_best` returns, for every row, the ``k``
+columns minimising ``|a_i - b_j| + p_j`` over all columns (exactly: no approximation, and nothing is skipped that
+a proof does not rule out) and their values. The sparse assignment (:mod:`.sparse`) asks for this in every
+certificate round (k = 1: the row minima of the LP bound), for its first candidates (k = 16) and for the
+c-transform of its prices: at 16,000 UAVs 1.9 billion pairs per stage, 79 % of the stage's time on the numpy path.
+
+Two implementations with the same answer:
+
+* **Compiled** (numba, in the ``fast`` extra; :mod:`._scan_kernels`). Every row keeps its k best so far, sorted by
+  (value, index), and their k-th value ``t``; a column can enter only if ``|a - b_j| + p_j <= t``.
+
+  - *Screen*: ``t - p_j > 0`` and ``|a - b_j|^2 < (t - p_j)^2`` -- multiplies and compares, no square root --
+    in float32 (8 lanes of AVX2) on coordinates moved to a common centre and prices less their mid-range,
+    against ``t`` loosened by a margin of 64 float32 units of the magnitudes in play (:data:`_SCREEN_ULPS`),
+    several times the screen's worst rounding: no column that could enter is screened out. Only the columns
+    that pass are evaluated exactly, in float64 with the numpy path's formula and order
+    (``sqrt(dx*dx + dy*dy + dz*dz) + p``, no fast-math), so the values are bit-for-bit :func:`row_best_numpy`'s.
+  - *Blocks*: columns in Morton (Z-curve) order, in blocks of :data:`_BLOCK`; a block whose bound
+    ``dist(a, its bounding box) + its least price`` exceeds the loosened threshold is skipped unscreened (the
+    bound is below every column's value in it).
+  - *Threshold*: rows in Morton order, in chunks of :data:`_CHUNK_ROWS` run in parallel; a row first evaluates
+    its predecessor's k best columns (a neighbour's: a tight start), the chunk's first row an evenly strided
+    sample, then the blocks of its four best so far, then the rest.
+
+  The answer is the unique k smallest under (value, index) whatever was evaluated first, so it does not depend
+  on the order, the chunks or the threads; k = 1 returns the lowest-index minimiser, as ``argmin``.
+* **numpy** (the fallback when numba is absent, for small calls, and the reference the tests pin the compiled
+  scan against): chunked ``cdist`` plus ``argmin`` / ``argpartition``.
+
+Points of more than three coordinates use the numpy path; fewer are padded with zeros (which adds exact zeros).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+__all__ = ["row_best", "row_best_compiled", "row_best_numpy", "have_numba", "chunks", "COMPILED_MIN_PAIRS"]
+
+_CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk (the numpy path)
+_BLOCK = 64
+"""Columns screened together by the compiled scan before a hit is looked at exactly."""
+_CHUNK_ROWS = 64
+"""Rows taken one after the other (in space-filling order, each starting from its neighbour's answer) per
+parallel task."""
+_SAMPLE = 64
+"""Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
+COMPILED_MIN_PAIRS = 1 << 21
+"""Calls with fewer pairs (about 1,450 x 1,450; below about 0.02 s of numpy scanning) take the numpy path: the
+compiled scan's first call in a process loads numba and its cached machine code, 0.3-0.8 s of CPU, which pays
+off from about 3,000 UAVs (a stage's scans take the numpy path 0.5 s and more there) and costs a fleet of
+1,450-3,000 a few tenths of a second once; below this size the numpy scan is cheap enough, and the coarse levels
+of a large fleet's prices (2,000 x 2,000 at 16,000 UAVs: 0.1 s a scan on the numpy path) are compiled."""
+_SCREEN_ULPS = 64.0
+"""The float32 screen's margin in float32 units of the magnitudes in play (coordinate radius R about the centre,
+spread S of the prices and thresholds about their mid-range): the screen's rounding -- the coordinates' and
+prices' conversion, the differences, the sum of squares, the threshold's conversion and difference, its square --
+is at most about (15 R + 7 S) 2^-24, and the float64 values' about 1e-16 (R + S), so 64 (R + S) 2^-24 screens
+out no column that could enter."""
+
+
+def chunks(n_rows, n_cols):
+    """Row ranges ``(start, end)`` of a chunked dense pass: about :data:`_CHUNK_ELEMS` elements each."""
+    step = max(1, _CHUNK_ELEMS // max(1, n_cols))
+    for s in range(0, n_rows, step):
+        yield s, min(n_rows, s + step)
+
+
+def row_best_numpy(A, B, p, k):
+    """For every row of ``A``: the ``k`` columns of ``B`` minimising ``|a - b_j| + p_j`` and their values, as
+    ``(idx (n, k) int64, val (n, k))``, by chunked dense ``cdist``. With k = 1 the argmin (lowest index on
+    ties); else the k smallest in no particular order (``argpartition``)."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    m = len(B)
+    k = min(k, m)
+    idx = np.empty((len(A), k), dtype=np.int64)
+    for s, e in chunks(len(A), m):
+        c = cdist(A[s:e], B) + p[None, :]
+        if k == 1 < m:  # argmin is several times faster than argpartition
+            part = c.argmin(axis=1)[:, None]
+        elif k < m:
+            part = np.argpartition(c, k - 1, axis=1)[:, :k]
+        else:
+            part = np.broadcast_to(np.arange(m), (e - s, m)).copy()
+        idx[s:e] = part
+    rows = np.repeat(np.arange(len(A)), k)
+    val = np.sqrt(((A[rows] - B[idx.ravel()]) ** 2).sum(axis=1)).reshape(len(A), k) + p[idx]
+    return idx, val
+
+
+def _morton(P):
+    """Indices of the points in Z-order (10 bits an axis): contiguous runs are compact in space."""
+    lo = P.min(axis=0)
+    span = np.ptp(P, axis=0)
+    q = np.minimum(((P - lo) / np.where(span > 0, span, 1.0) * 1024).astype(np.int64), 1023)
+    code = np.zeros(len(P), dtype=np.int64)
+    for b in range(10):
+        for a in range(P.shape[1]):
+            code |= ((q[:, a] >> b) & 1) << (b * P.shape[1] + a)
+    return np.argsort(code, kind="stable")
+
+
+def have_numba() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def row_best(A, B, p, k):
+    """:func:`row_best_numpy`'s answer (the same columns up to ties, the same values): by the compiled scan when
+    numba is installed, the call has at least :data:`COMPILED_MIN_PAIRS` pairs and the points at most three
+    coordinates; else by the numpy path."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    k = min(k, len(B))
+    if A.shape[1] > 3 or k >= len(B) or len(A) * len(B) < COMPILED_MIN_PAIRS or not have_numba():
+        return row_best_numpy(A, B, p, k)
+    return row_best_compiled(A, B, p, k)
+
+
+def row_best_compiled(A, B, p, k):
+    """The compiled scan (module docstring) for points of at most three coordinates and ``k < len(B)``; columns
+    sorted by (value, index). Needs numba."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    p = np.asarray(p, float)
+    n, m = len(A), len(B)
+    d = A.shape[1]
+    if n == 0 or d > 3 or k >= m:
+        return row_best_numpy(A, B, p, k)
+    from ._scan_kernels import best_columns
+
+    order = _morton(B)  # contiguous blocks of columns compact in space: the near-minimal ones fall in few blocks
+    A3 = np.zeros((n, 3))
+    A3[:, :d] = A
+    B3 = np.zeros((m, 3))
+    B3[:, :d] = B[order]
+    po = np.ascontiguousarray(p[order])
+    # the float32 screen: coordinates about the common centre, prices about their mid-range
+    lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
+    hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
+    centre = 0.5 * (lo + hi)
+    radius = float(np.max(hi - centre))  # every coordinate within it of the centre
+    shift = 0.5 * float(po.max() + po.min())
+    spread = 2.0 * np.sqrt(3.0) * radius + 0.5 * float(po.max() - po.min())  # bounds |threshold - shift|, |p - shift|
+    if not radius + spread < 1e15:  # far outside any show: the numpy path (float32 squares could overflow)
+        return row_best_numpy(A, B, p, k)
+    margin = _SCREEN_ULPS * 2.0**-24 * (radius + spread)
+    A32 = (A3 - centre).astype(np.float32)
+    B32 = (B3 - centre).astype(np.float32)
+    b64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3)) + (po,)
+    b32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3)) + ((po - shift).astype(np.float32),)
+    pos = np.empty(m, dtype=np.int64)
+    pos[order] = np.arange(m)
+    nb = -(-m // _BLOCK)
+    pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)  # repeat the last
+    boxes = np.ascontiguousarray(np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)]).T)
+    idx = np.empty((n, k), dtype=np.int64)
+    val = np.empty((n, k))
+    rows = _morton(A3)
+    stride = max(1, m // _SAMPLE)
+    best_columns(A3, A32, rows, _CHUNK_ROWS, b64, b32, boxes, shift, order, pos, k, margin, stride, _BLOCK, idx, val)
+    return idx, val
