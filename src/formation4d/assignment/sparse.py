@@ -245,7 +245,7 @@ def _ortools_solve(n, rows, cols, red):
     return np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
 
 
-def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, warm=None):
+def _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, warm=None):
     """The candidate-restricted optimum and complementary-slack prices for it: the previous round's optimum
     ``warm`` repaired by the dual sweep's cycle cancelling when given (every edge of it is still a candidate; the
     edges added since make short negative cycles), else OR-tools (fast), proved optimal in float by the dual sweep
@@ -263,7 +263,7 @@ def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, warm=None):
             res = _duals(n, rows, cols, c_edge, sig, p, scale, max_sweeps=_sweep_cap(n, n))
             if res is not None:
                 return res
-    sig = _sparse_solve(n, key, red)
+    sig = _sparse_solve(n, rows * n + cols, red)  # the candidate keys, sorted
     res = _duals(n, rows, cols, c_edge, sig, p, scale)
     return (sig, None) if res is None else res
 
@@ -399,11 +399,11 @@ def _best_columns(A, B, p, k, cost, twins, salt=0):
     return np.tile(rows, len(picks)), np.concatenate(picks)
 
 
-def _more_candidates(A, B, p, k, cost, key, slack, scale, twins=None, salt=0):
-    """The candidate edges ``key`` (row * len(B) + column) plus each violating row's k best columns under the
-    prices ``p`` (they include its row minimiser; :func:`_best_columns`, with the columns' ``twins``)."""
-    bad = np.flatnonzero(slack > _CERT_TOL * scale)
-    r, c = _best_columns(A[bad], B, p, k, cost, twins, salt)
+def _more_candidates(A, B, p, k, cost, key, bad, spread=(None, 0)):
+    """The candidate edges ``key`` (row * len(B) + column) plus each violating row's (``bad``) k best columns under
+    the prices ``p`` (they include its row minimiser; :func:`_best_columns` with ``spread`` = (the columns'
+    twins, the salt))."""
+    r, c = _best_columns(A[bad], B, p, k, cost, *spread)
     return _unique(np.concatenate([key, bad[r] * len(B) + c]))
 
 
@@ -615,7 +615,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale, sig)
+        sig, p_new = _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, sig)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
@@ -631,7 +631,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale, twins[1], it)
+        key = _more_candidates(A, B, p, k, cost, key, np.flatnonzero(slack > _CERT_TOL * scale), (twins[1], it))
 
 
 def _morton_order(P):
@@ -1042,7 +1042,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale, twins[1], it)
+        key = _more_candidates(A, B, p, k, cost, key, np.flatnonzero(slack > _CERT_TOL * scale), (twins[1], it))
 
 
 def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
