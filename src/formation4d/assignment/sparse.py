@@ -323,6 +323,14 @@ class _State:
     iterations: int
 
 
+def _warm(sig, off: int):
+    """The next round's start: ``sig`` (repaired by the dual sweep, :func:`_solve_and_price`) when at most
+    1/64 of its rows were off their minimum, else None (a fresh OR-tools solve: with many rows off the repair
+    takes longer than OR-tools and its proof, 0.49 s against 0.25 s at 4,000 distance-cost UAVs with empty slots;
+    with few off it takes a fraction, 0.2 s against 2 s at 16,000)."""
+    return sig if off <= len(sig) // 64 else None
+
+
 def _track(best, total: float, lb: float, make, certified: bool = False):
     """The column generation's best round so far: this round's state (``make(bound)``) if its total is lower (or
     equal, and it is ``certified`` or has a higher bound), else the old one; either way the bound kept is the
@@ -486,7 +494,7 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run, dD=None, pD=np.inf):
     pg = np.full(G, np.inf)
     np.minimum.at(pg, twins.group, p)
     key = _grouped_first_candidates(A, twins, cap, pg, k, cost, pD + dD)
-    best = sig = None
+    best = warm = None
     it = 0
     while True:
         it += 1
@@ -495,7 +503,7 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run, dD=None, pD=np.inf):
         c_edge = _pair_cost(A, B, rows, cols, cost)
         g = _Edges(n, G, rows, cols, c_edge, dD, True)
         u_edge = np.minimum(_segment_min(c_edge + pg[cols], np.searchsorted(rows, ar)), pD + dD)
-        res = _transport_solve_and_price(g, cap, pg, pD, u_edge, scale, sig)
+        res = _transport_solve_and_price(g, cap, pg, pD, u_edge, scale, warm)
         if res is None:
             return None
         sig, pg, pD = res
@@ -523,6 +531,7 @@ def _grouped(A, twins: _Twins, cost, p, run: _Run, dD=None, pD=np.inf):
                 return _RectState(members, p_members, best.pD, best.u, best.lb, best.cost, best.certified, it)
             return _State(members, p_members, best.u, best.lb, best.cost, best.certified, it)
         bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
         idx, _ = _row_best(A[bad], B, pg, k, cost)
         key = _unique(np.concatenate([key, np.repeat(bad, idx.shape[1]) * G + idx.ravel()]))
 
@@ -607,7 +616,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
     ar = np.arange(n)
     twins = (_twins(A), _twins(B))
     key = _first_candidates(A, B, p, k, cost, twins)
-    best = sig = None
+    best = warm = None
     it = 0
     while True:
         it += 1
@@ -615,7 +624,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig, p_new = _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, sig)
+        sig, p_new = _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, warm)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
@@ -631,7 +640,9 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, np.flatnonzero(slack > _CERT_TOL * scale), (twins[1], it))
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
+        key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
 def _morton_order(P):
@@ -1013,7 +1024,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     n, m = len(A), len(B)
     ar = np.arange(n)
     key = _first_candidates(A, B, p, k, cost, twins, pD + dD)
-    best = sig = None
+    best = warm = None
     it = 0
     while True:
         it += 1
@@ -1021,7 +1032,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         cols = key % m
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, ar)), pD + dD)
-        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale, sig)
+        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale, warm)
         if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
             p, pD = res
         on = sig >= 0
@@ -1042,7 +1053,9 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, np.flatnonzero(slack > _CERT_TOL * scale), (twins[1], it))
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
+        key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
 def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
