@@ -30,7 +30,11 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
 
 With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on
-the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving.
+the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving. Slots stacked
+vertically then become identical columns; a square problem merges them into one column of that capacity and
+solves the transport problem (OR-tools' min-cost flow, the dual sweep with capacities, one price per point:
+:func:`_grouped`), identical starts by the transposed problem. From the second round on, the restricted problem
+starts from the previous round's optimum, repaired by the sweep's cycle cancelling.
 
 If the loop has not certified within ``max_iterations`` / ``max_seconds``, the best assignment found is made
 pairwise-swap-stable (no exchange of two UAVs' slots lowers the cost -- all CAPT's separation proof needs)
@@ -241,10 +245,16 @@ def _ortools_solve(n, rows, cols, red):
     return np.fromiter((a.right_mate(i) for i in range(n)), dtype=np.int64, count=n)
 
 
-def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
-    """The candidate-restricted optimum and complementary-slack prices for it: OR-tools first (fast), proved
-    optimal in float by the dual sweep (which repairs it by cycle cancelling when it is not); lapmod (exact in
-    float) when that proof fails within :func:`_sweep_cap` sweeps or OR-tools is absent."""
+def _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, warm=None):
+    """The candidate-restricted optimum and complementary-slack prices for it: the previous round's optimum
+    ``warm`` repaired by the dual sweep's cycle cancelling when given (every edge of it is still a candidate; the
+    edges added since make short negative cycles), else OR-tools (fast), proved optimal in float by the dual sweep
+    (which repairs it by cycle cancelling when it is not); lapmod (exact in float) when that proof fails within
+    :func:`_sweep_cap` sweeps or OR-tools is absent."""
+    if warm is not None:
+        res = _duals(n, rows, cols, c_edge, warm, p, scale, max_sweeps=_sweep_cap(n, n))
+        if res is not None:
+            return res
     red = c_edge + p[cols] - u_edge[rows]
     red -= min(0.0, red.min())  # non-negative (the minimum is ~0 by construction)
     if _have_ortools():
@@ -253,7 +263,7 @@ def _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale):
             res = _duals(n, rows, cols, c_edge, sig, p, scale, max_sweeps=_sweep_cap(n, n))
             if res is not None:
                 return res
-    sig = _sparse_solve(n, key, red)
+    sig = _sparse_solve(n, rows * n + cols, red)  # the candidate keys, sorted
     res = _duals(n, rows, cols, c_edge, sig, p, scale)
     return (sig, None) if res is None else res
 
@@ -313,45 +323,115 @@ class _State:
     iterations: int
 
 
-def _track(best, total: float, lb: float, make):
+def _warm(sig, off: int):
+    """The next round's start: ``sig`` (repaired by the dual sweep, :func:`_solve_and_price`) when at most
+    1/64 of its rows were off their minimum, else None (a fresh OR-tools solve: with many rows off the repair
+    takes longer than OR-tools and its proof, 0.49 s against 0.25 s at 4,000 distance-cost UAVs with empty slots;
+    with few off it takes a fraction, 0.2 s against 2 s at 16,000)."""
+    return sig if off <= len(sig) // 64 else None
+
+
+def _track(best, total: float, lb: float, make, certified: bool = False):
     """The column generation's best round so far: this round's state (``make(bound)``) if its total is lower (or
-    equal with a higher bound), else the old one; either way the bound kept is the highest seen (every round's
-    bound is valid)."""
-    if best is None or total < best.cost or (total == best.cost and lb > best.lb):
+    equal, and it is ``certified`` or has a higher bound), else the old one; either way the bound kept is the
+    highest seen (every round's bound is valid)."""
+    if best is None or total < best.cost or (total == best.cost and (certified or lb > best.lb)):
         return make(max(lb, best.lb if best is not None else -np.inf))
     best.lb = max(best.lb, lb)
     return best
 
 
-def _more_candidates(A, B, p, k, cost, key, slack, scale):
-    """The candidate edges ``key`` (row * len(B) + column) plus each violating row's k best columns under the
-    prices ``p`` (they include its row minimiser)."""
-    bad = np.flatnonzero(slack > 1e-12 * scale)
-    uidx, _ = _row_best(A[bad], B, p, k, cost)
-    return _unique(np.concatenate([key, np.repeat(bad, uidx.shape[1]) * len(B) + uidx.ravel()]))
+@dataclass(frozen=True)
+class _Twins:
+    """The identical points of one side (rows or columns): ``points`` the distinct ones, ``group`` (n,) each
+    point's distinct one, ``start`` (G + 1,) the CSR pointer of the groups into ``by_group`` (the point indices
+    sorted by group)."""
+
+    points: np.ndarray
+    group: np.ndarray
+    start: np.ndarray
+    by_group: np.ndarray
 
 
-def _first_candidates(A, B, p, k, cost, dummy=None):
+def _twins(P):
+    """:class:`_Twins` of the points ``P``, or None when they are all distinct.
+
+    With the squared cost and every start on the ground the vertical axis is dropped exactly
+    (:func:`_reduction`), and slots stacked vertically become identical columns: 52 per point of a cube's side
+    faces at 16,000, a whole stroke's height for text standing upright."""
+    order = np.lexsort(P.T[::-1])
+    s = P[order]
+    new = np.concatenate([[True], np.any(s[1:] != s[:-1], axis=1)])
+    if new.all():
+        return None
+    gs = np.cumsum(new) - 1
+    group = np.empty(len(P), dtype=np.int64)
+    group[order] = gs
+    return _Twins(s[new], group, np.append(np.flatnonzero(new), len(P)), order)
+
+
+_TWIN_SPREAD = 4
+"""Members of an identical group joined to a row that has the group among its best (:func:`_best_columns`)."""
+
+
+def _best_columns(A, B, p, k, cost, twins, salt=0):
+    """``(row, column)`` pairs: every row's k best columns under the prices ``p`` (:func:`_row_best`); with
+    identical columns (``twins``, :func:`_twins`), its k best distinct ones instead, each by its cheapest
+    member and :data:`_TWIN_SPREAD` - 1 more members that vary with the row (and ``salt``).
+
+    A nearest-neighbour query returns the same k of a larger identical group to every row: with 52 identical
+    columns per point of a cube's side faces and k = 16, the rows near such a point all saw the same 16 of its
+    columns and its columns the same 16 rows, so the restricted problem could not match them locally, its optimum
+    took long edges and its duals -- the next round's prices -- were far off (22 rounds at 16,000 on a grid flown
+    to a cube, nearly every row off its minimum for the first ten); and k columns at one point are a single
+    choice of position where the prices' error asks for several. Distinct points with members spread over the
+    rows keep the candidate graph locally matchable. Only which edges are candidates changes: the certificate is
+    over all columns."""
+    n = len(A)
+    if twins is None:
+        idx, _ = _row_best(A, B, p, k, cost)
+        return np.repeat(np.arange(n), idx.shape[1]), idx.ravel()
+    g_count = len(twins.points)
+    pg = np.full(g_count, np.inf)
+    np.minimum.at(pg, twins.group, p)
+    by = twins.by_group[np.lexsort((p[twins.by_group], twins.group[twins.by_group]))]  # cheapest first per group
+    gidx, _ = _row_best(A, twins.points, pg, k, cost)
+    kq = gidx.shape[1]
+    rows = np.repeat(np.arange(n), kq)
+    g = gidx.ravel()
+    lo, size = twins.start[g], np.diff(twins.start)[g]
+    picks = [by[lo]]  # the cheapest member: the row's minimum over the group
+    h = (rows * 40503 + g * 9973 + salt * 7919) % 1000003
+    for t in range(1, _TWIN_SPREAD):
+        picks.append(by[lo + (h + t * 7) % size])
+    return np.tile(rows, len(picks)), np.concatenate(picks)
+
+
+def _more_candidates(A, B, p, k, cost, key, bad, spread=(None, 0)):
+    """The candidate edges ``key`` (row * len(B) + column) plus each violating row's (``bad``) k best columns under
+    the prices ``p`` (they include its row minimiser; :func:`_best_columns` with ``spread`` = (the columns'
+    twins, the salt))."""
+    r, c = _best_columns(A[bad], B, p, k, cost, *spread)
+    return _unique(np.concatenate([key, bad[r] * len(B) + c]))
+
+
+def _first_candidates(A, B, p, k, cost, twins=(None, None), dummy=None):
     """The first candidate edges (keys ``row * len(B) + column``, sorted): each row's k best columns under the
     prices ``p``, each column's k best rows under the row duals (``u`` capped by the dummy edge ``dummy`` (n,)
-    when rows can stay unmatched), and a matching of every column to a distinct row by rank along the widest
-    axis, so the restricted problem is always feasible."""
+    when rows can stay unmatched), both by :func:`_best_columns` with ``twins`` = (the rows', the columns'
+    :func:`_twins`), and a matching of every column to a distinct row by rank along the widest axis, so the
+    restricted problem is always feasible."""
     n, m = len(A), len(B)
-    idx, val = _row_best(A, B, p, k, cost)
-    u = val.min(axis=1) if dummy is None else np.minimum(val.min(axis=1), dummy)
-    ridx, _ = _row_best(B, A, -u, k, cost)  # a c-transform on the row side
+    r, c = _best_columns(A, B, p, k, cost, twins[1])
+    u = np.full(n, np.inf)
+    np.minimum.at(u, r, _pair_cost(A, B, r, c, cost) + p[c])
+    if dummy is not None:
+        u = np.minimum(u, dummy)
+    cc, rr = _best_columns(B, A, -u, k, cost, twins[0])  # a c-transform on the row side
     axis = np.argmax(np.ptp(np.vstack([A, B]), axis=0))
     ra = np.argsort(A[:, axis], kind="stable")
     rb = np.argsort(B[:, axis], kind="stable")
-    return _unique(
-        np.concatenate(
-            [
-                np.repeat(np.arange(n), idx.shape[1]) * m + idx.ravel(),
-                ridx.ravel() * m + np.repeat(np.arange(m), ridx.shape[1]),
-                ra[(np.arange(m) * n) // m] * m + rb,
-            ]
-        )
-    )
+    return _unique(np.concatenate([r * m + c, rr * m + cc, ra[(np.arange(m) * n) // m] * m + rb]))
 
 
 def _report_round(it, max_iter, slack, scale, best):
@@ -364,12 +444,179 @@ def _report_round(it, max_iter, slack, scale, best):
 
 
 def _column_generation(A, B, cost, p, run: _Run):
+    """Column generation for a square problem (module docstring, steps 2-5), from the prices ``p``; with
+    identical columns (or rows) as a transport problem over the distinct ones (:func:`_grouped`)."""
+    if _have_ortools():
+        twins = _twins(B)
+        if twins is not None:
+            st = _grouped(A, twins, cost, p, run)
+            if st is not None:
+                return st
+        elif (twins := _twins(A)) is not None:  # identical rows: the transposed problem (the costs are symmetric)
+            u, _ = _row_min(A, B, p, cost)
+            st = _grouped(B, twins, cost, -u, run)
+            if st is not None:
+                sig = np.empty(len(A), dtype=np.int64)
+                sig[st.sig] = np.arange(len(B))
+                # the transposed certificate (u', p') reads u = -p', p = -u' here (module docstring, step 5)
+                return _State(sig, -st.u, -st.p, st.lb, st.cost, st.certified, st.iterations)
+    return _member_column_generation(A, B, cost, p, run)
+
+
+def _grouped(A, twins: _Twins, cost, p, run: _Run, dD=None, pD=np.inf):
+    """Column generation for a square problem whose columns repeat (:func:`_twins`), as a transport problem (None
+    when OR-tools' answer finds no proof within :func:`_sweep_cap` sweeps: the caller keeps the copies apart): the
+    G distinct columns, column g holding as many rows as it has copies, one price each.
+
+    Identical columns are interchangeable, so an optimum of the transport problem gives every copy a row, and its
+    certificate -- ``u_i = min_g c_ig + p_g`` attained at every row's column, ``LB = sum_i u_i - sum_g cap_g p_g``
+    -- is the assignment's with every copy at its group's price (an optimal assignment's duals price identical
+    columns alike anyway). The restricted problem is OR-tools' min-cost flow (columns of demand ``cap_g``) proved in
+    float by :func:`_rect_duals` with capacities. Kept apart, 52 identical columns a point (a cube's side faces
+    at 16,000 with the vertical axis dropped) made the nearest-neighbour candidates unmatchable locally and took
+    22 rounds; merged they are one column with a capacity and the k best columns of a row are k distinct
+    points. Half the k of the columns kept apart (at least 4): a distinct point holds several rows, and at
+    16,000 k = 8 certified the cube and text shows in the same 1-2 rounds as k = 16, a third faster (OR-tools' flow
+    takes most of the time and grows with the edges).
+
+    With ``dD`` (n,) the columns' copies are fewer than the rows (spares, :func:`_rect_column_generation`): the
+    unmatched rows go to the dummy column (price ``pD``, row i's cost ``dD[i]``) as there; returns a
+    :class:`_RectState` then."""
+    max_iter, deadline, scale = run.max_iter, run.deadline, run.scale
+    k = max(4, run.k // 2)
+    n = len(A)
+    B = twins.points
+    G = len(B)
+    cap = np.diff(twins.start)
+    spare = n - int(cap.sum())
+    dD = np.full(n, np.inf) if dD is None else dD
+    ar = np.arange(n)
+    pg = np.full(G, np.inf)
+    np.minimum.at(pg, twins.group, p)
+    key = _grouped_first_candidates(A, twins, cap, pg, k, cost, pD + dD)
+    best = warm = None
+    it = 0
+    while True:
+        it += 1
+        rows = key // G
+        cols = key % G
+        c_edge = _pair_cost(A, B, rows, cols, cost)
+        g = _Edges(n, G, rows, cols, c_edge, dD, True)
+        u_edge = np.minimum(_segment_min(c_edge + pg[cols], np.searchsorted(rows, ar)), pD + dD)
+        res = _transport_solve_and_price(g, cap, pg, pD, u_edge, scale, warm)
+        if res is None:
+            return None
+        sig, pg, pD = res
+        on = sig >= 0
+        c_on = _pair_cost(A, B, ar[on], sig[on], cost)
+        own = pD + dD
+        own[on] = c_on + pg[sig[on]]
+        total = float(c_on.sum() + dD[~on].sum())
+        u_real, _ = _row_min(A, B, pg, cost)
+        u = np.minimum(u_real, pD + dD)
+        lb = float(u.sum() - (cap * pg).sum() - (spare * pD if spare else 0.0))
+        slack = own - u
+        certified = bool(np.all(slack <= _CERT_TOL * scale))
+        best = _track(
+            best, total, lb, lambda bound: _RectState(sig, pg.copy(), pD, u, bound, total, certified, it), certified
+        )
+        if run.report:
+            _report_round(it, max_iter, slack, scale, best)
+        if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
+            members = np.full(n, -1, dtype=np.int64)  # the rows of column g take its copies, in row order
+            held = np.flatnonzero(best.sig >= 0)
+            members[held[np.argsort(best.sig[held], kind="stable")]] = twins.by_group
+            p_members = best.p[twins.group]
+            if spare:
+                return _RectState(members, p_members, best.pD, best.u, best.lb, best.cost, best.certified, it)
+            return _State(members, p_members, best.u, best.lb, best.cost, best.certified, it)
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
+        idx, _ = _row_best(A[bad], B, pg, k, cost)
+        key = _unique(np.concatenate([key, np.repeat(bad, idx.shape[1]) * G + idx.ravel()]))
+
+
+def _grouped_first_candidates(A, twins: _Twins, cap, pg, k, cost, dummy):
+    """The first candidate edges of :func:`_grouped` (keys ``row * G + column``): each row's k best columns under
+    the prices ``pg``, each column's ``k + cap - 1`` best rows under the row duals (capped by the dummy edge
+    ``dummy`` (n,)), and a matching of every copy to a distinct row by rank along the widest axis (the restricted
+    problem is always feasible)."""
+    n, B = len(A), twins.points
+    G = len(B)
+    idx, val = _row_best(A, B, pg, k, cost)
+    u = np.minimum(val.min(axis=1), dummy)
+    parts = [np.repeat(np.arange(n), idx.shape[1]) * G + idx.ravel()]
+    for c in np.unique(cap):  # a column holding c rows wants c rows more than one that holds one
+        which = np.flatnonzero(cap == c)
+        ridx, _ = _row_best(B[which], A, -u, min(n, k + int(c) - 1), cost)
+        parts.append(ridx.ravel() * G + np.repeat(which, ridx.shape[1]))
+    Bm = B[twins.group]
+    axis = np.argmax(np.ptp(np.vstack([A, Bm]), axis=0))
+    ra = np.argsort(A[:, axis], kind="stable")
+    rb = np.argsort(Bm[:, axis], kind="stable")
+    parts.append(ra[(np.arange(len(Bm)) * n) // len(Bm)] * G + twins.group[rb])
+    return _unique(np.concatenate(parts))
+
+
+def _ortools_transport_solve(n, m, rows, cols, red, cap, red_d=None):
+    """OR-tools' cost-scaling min-cost flow on the candidate edges, n rows of supply 1, m columns of demand
+    ``cap`` and, with ``red_d`` (n,), one dummy node of demand n - sum(cap) that every row reaches at that cost
+    (integer costs by :func:`_integer_costs`; the caller proves the answer in float). ``sig`` (-1: on the dummy)
+    or None."""
+    from ortools.graph.python import min_cost_flow
+
+    spare = n - int(cap.sum())
+    tails, heads, red_all = rows, n + cols, red
+    if spare:
+        tails = np.concatenate([rows, np.arange(n)])
+        heads = np.concatenate([n + cols, np.full(n, n + m)])
+        red_all = np.concatenate([red, red_d])
+    g = min_cost_flow.SimpleMinCostFlow()
+    g.add_arcs_with_capacity_and_unit_cost(
+        tails.astype(np.int32),
+        heads.astype(np.int32),
+        np.ones(len(tails), np.int64),
+        _integer_costs(red_all, _ortools_levels(n + m + 1)),
+    )
+    supply = np.concatenate([np.ones(n, np.int64), -cap, [-spare] if spare else []]).astype(np.int64)
+    g.set_nodes_supplies(np.arange(len(supply), dtype=np.int32), supply)
+    if g.solve() != g.OPTIMAL:
+        return None
+    flow = g.flows(np.arange(len(rows), dtype=np.int32))
+    sig = np.full(n, -1, dtype=np.int64)
+    on = flow > 0
+    sig[rows[on]] = cols[on]
+    return sig if int((sig >= 0).sum()) == n - spare else None
+
+
+def _transport_solve_and_price(g: _Edges, cap, p, pD, u_edge, scale, warm=None):
+    """``(sig, p, pD)`` for :func:`_grouped`'s restricted problem, as :func:`_rect_solve_and_price`: the previous
+    round's optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None when
+    neither gives a proof (the caller then keeps the copies apart)."""
+    cap_sweeps = _sweep_cap(g.n, g.m)
+    if warm is not None:
+        res = _rect_duals(g, warm, p, pD, scale, max_sweeps=cap_sweeps)
+        if res is not None:
+            return res
+    red = g.c_edge + p[g.cols] - u_edge[g.rows]
+    red_d = pD + g.dD - u_edge
+    lo = min(0.0, red.min(), red_d.min() if np.isfinite(pD) else 0.0)
+    sig = _ortools_transport_solve(g.n, g.m, g.rows, g.cols, red - lo, cap, red_d - lo)
+    if sig is not None:
+        res = _rect_duals(g, sig, p, pD, scale, max_sweeps=cap_sweeps)
+        if res is not None:
+            return res
+    return None
+
+
+def _member_column_generation(A, B, cost, p, run: _Run):
     """Column generation for a square problem (module docstring, steps 2-5), from the prices ``p``."""
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n = len(A)
     ar = np.arange(n)
-    key = _first_candidates(A, B, p, k, cost)
-    best = None
+    twins = (_twins(A), _twins(B))
+    key = _first_candidates(A, B, p, k, cost, twins)
+    best = warm = None
     it = 0
     while True:
         it += 1
@@ -377,7 +624,7 @@ def _column_generation(A, B, cost, p, run: _Run):
         cols = key % n
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = _segment_min(c_edge + p[cols], np.searchsorted(rows, ar))
-        sig, p_new = _solve_and_price(n, key, rows, cols, c_edge, p, u_edge, scale)
+        sig, p_new = _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, warm)
         if p_new is None:  # numerical trouble: keep the old prices (the bound stays valid)
             p_new = p
         p = p_new
@@ -387,13 +634,15 @@ def _column_generation(A, B, cost, p, run: _Run):
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        best = _track(best, total, lb, lambda bound: _State(sig, p.copy(), u, bound, total, certified, it))
+        best = _track(best, total, lb, lambda bound: _State(sig, p.copy(), u, bound, total, certified, it), certified)
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
+        key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
 def _morton_order(P):
@@ -467,6 +716,9 @@ class _Edges:
     cols: np.ndarray
     c_edge: np.ndarray
     dD: np.ndarray
+    capacity: bool = False
+    """Columns may hold several rows (a transport problem: identical columns merged, :func:`_grouped`); a
+    column's price is then the minimum over the rows it holds, as the dummy's."""
 
 
 @dataclass(frozen=True)
@@ -536,15 +788,19 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
             d_falls = new_pD < pD - tol
             if not better.any() and not d_falls:
                 return sig, p, pD
-            who = tm[better]
+            who, cw = tm[better], cm[better]
+            if g.capacity and len(who):  # one row per column: the one that lowers its price most (the minimum)
+                order = np.lexsort((cw, sig[who]))
+                first = np.concatenate([[True], sig[who[order[1:]]] != sig[who[order[:-1]]]])
+                who, cw = who[order[first]], cw[order[first]]
+            changed = sig[who]
+            p[changed] = cw
             if d_falls:
                 who = np.append(who, spare[np.argmin(spare_cand)])
             node = np.where(sig[who] >= 0, sig[who], m)
             succ[node] = arg[who]
             weight[node] = arg_cost[who] - csig[who]
             owner[node] = who
-            changed = sig[tm[better]]
-            p[changed] = cm[better]
             mark = np.zeros(n, dtype=bool)
             if len(changed):
                 flat, _ = _ranges(col_ptr, changed)  # every column is some row's match: its range is not empty
@@ -711,10 +967,15 @@ solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n
 most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
 
 
-def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale):
-    """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`:
-    OR-tools (min-cost flow) proved in float by :func:`_rect_duals`, scipy's exact sparse solver otherwise."""
+def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
+    """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`: the
+    previous round's optimum ``warm`` repaired by :func:`_rect_duals` when given, else OR-tools (min-cost flow)
+    proved in float by it, scipy's exact sparse solver otherwise."""
     n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
+    if warm is not None:
+        res = _rect_duals(g, warm, p, pD, scale, max_sweeps=_sweep_cap(n, m))
+        if res is not None:
+            return res[0], res[1:]
     red = c_edge + p[cols] - u_edge[rows]
     red_d = pD + dD - u_edge
     lo = min(0.0, red.min(), red_d.min())
@@ -754,11 +1015,16 @@ class _RectState:
 def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
+    twins = (_twins(A), _twins(B))
+    if twins[1] is not None and _have_ortools():  # identical columns: one column each, of that capacity
+        st = _grouped(A, twins[1], cost, p, run, dD, pD)
+        if st is not None:
+            return st
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n, m = len(A), len(B)
     ar = np.arange(n)
-    key = _first_candidates(A, B, p, k, cost, pD + dD)
-    best = None
+    key = _first_candidates(A, B, p, k, cost, twins, pD + dD)
+    best = warm = None
     it = 0
     while True:
         it += 1
@@ -766,7 +1032,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         cols = key % m
         c_edge = _pair_cost(A, B, rows, cols, cost)
         u_edge = np.minimum(_segment_min(c_edge + p[cols], np.searchsorted(rows, ar)), pD + dD)
-        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale)
+        sig, res = _rect_solve_and_price(_Edges(n, m, rows, cols, c_edge, dD), p, pD, u_edge, scale, warm)
         if res is not None:  # else numerical trouble: keep the old prices (the bound stays valid)
             p, pD = res
         on = sig >= 0
@@ -779,13 +1045,17 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
         lb = float(u.sum() - p.sum() - (n - m) * pD)
         slack = own - u
         certified = bool(np.all(slack <= 1e-12 * scale))
-        best = _track(best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it))
+        best = _track(
+            best, total, lb, lambda bound: _RectState(sig, p.copy(), pD, u, bound, total, certified, it), certified
+        )
         if run.report:
             _report_round(it, max_iter, slack, scale, best)
         if certified or it >= max_iter or (deadline is not None and time.perf_counter() > deadline):
             best.iterations = it
             return best
-        key = _more_candidates(A, B, p, k, cost, key, slack, scale)
+        bad = np.flatnonzero(slack > _CERT_TOL * scale)
+        warm = _warm(sig, len(bad))
+        key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
 def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
