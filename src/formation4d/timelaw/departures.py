@@ -36,10 +36,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import segment_distance, segment_pairs_within
+from ..geometry import point_segment_distance, segment_pairs_within
 from ..progress import emit
 from ..settings import Limits
-from ..verify.envelope import FAMILY_STEP_S, Refinement, envelope_separation, flight_envelope, start_jitter_envelope
+from ..verify.envelope import (
+    FAMILY_STEP_S,
+    Refinement,
+    flight_envelope,
+    leg_table,
+    shifted_pair_bounds,
+    start_jitter_envelope,
+)
 from ..verify.polynomial import min_separation_trajectory
 from .profiles import rest_to_rest
 from .smooth import leg_profile, mission_phase, phase_limits
@@ -55,8 +62,11 @@ MAX_OPTIONS = 16
 """With a start jitter, a UAV's waits are also tried in steps of J/2, at most this many (coarser on long slacks)."""
 MAX_ROUNDS = 12
 """Rounds of the search per stage (each: one build and one exact check of the whole stage)."""
-_COARSE = Refinement(tolerance_m=0.05, min_width_s=0.01)
+_COARSE = Refinement(tolerance_m=math.inf, min_width_s=0.01)
 """How finely the candidates' envelope bound is refined (sound either way; the stage is checked finely)."""
+_BATCH = 6
+"""A UAV's candidate waits are judged this many at a time (ascending: the search stops at the first that clears
+its pairs without lengthening the phase)."""
 
 
 @dataclass(frozen=True)
@@ -93,23 +103,186 @@ def mission_phases(times_s, positions_m, limits: Limits, phase_breaks=None):
     return out
 
 
-def _score(subs, safe_m: float, window_s: float):
-    """(failing pairs, -worst distance) of a small phase flown as ``subs`` (the plan's profile first, then the
-    family's other profiles of the same legs and waits): smaller is better."""
-    sub = subs[0]
-    if window_s > 0 or len(subs) > 1:
-        env = (
-            start_jitter_envelope(window_s)
-            if len(subs) == 1
-            else flight_envelope(sub, subs, window_s, dt_s=FAMILY_STEP_S)
-        )
+_PAD_M = 1e-3
+"""A danger zone's reach is padded by this much (round-off; the legs' radii are added too)."""
+_ARC_PAD_M = 1e-5
+"""... and its arc along the leg by this much (a leg may step back by round-off, 1e-6 m: verify.envelope)."""
+_TAU_STEP_S = 0.005
+"""Plan-time samples of each leg's progress, for the instants of its danger zone (sound at any step)."""
+
+
+def _danger_arcs(a0, a1, b0, b1, reach_m):
+    """Per pair, the arc ``[lo, hi]`` along leg a0 -> a1 (metres from a0) where the leg comes within ``reach_m``
+    of segment b0-b1 (``lo > hi``: nowhere). The distance to a segment is convex along a line, so the set is one
+    interval: its nearest point by ternary search, its ends by bisection, each rounded outwards."""
+    L = np.linalg.norm(a1 - a0, axis=1)
+    u = np.where(L[:, None] > 0, (a1 - a0) / np.where(L > 0, L, 1.0)[:, None], 0.0)
+
+    def f(s):
+        return point_segment_distance(a0 + s[:, None] * u, b0, b1)
+
+    lo, hi = np.zeros(len(L)), L.copy()
+    for _ in range(60):  # ternary search: the nearest point (convex)
+        m1, m2 = lo + (hi - lo) / 3, hi - (hi - lo) / 3
+        left = f(m1) <= f(m2)
+        lo, hi = np.where(left, lo, m1), np.where(left, m2, hi)
+    s_min = (lo + hi) / 2
+    inside = f(s_min) < reach_m
+    ends = []
+    for end in (np.zeros(len(L)), L):  # bisection between the nearest point (in) and the leg's end (out)
+        near, far = s_min.copy(), end.copy()
+        for _ in range(50):
+            mid = (near + far) / 2
+            m_in = f(mid) < reach_m
+            near, far = np.where(m_in, mid, near), np.where(m_in, far, mid)
+        ends.append(np.where(f(end) < reach_m, end, far))  # ``far`` is out: the arc lies inside it
+    return np.where(inside, ends[0], np.inf), np.where(inside, ends[1], -np.inf), L
+
+
+def _enter_s(t_g, bound_g, off_g, tau_s: float) -> float:
+    """The earliest real instant at which a window bound (nondecreasing; ``bound_g`` = ``t_g`` + ``off_g`` on the
+    grid, offsets held outside it) can reach plan instant ``tau_s``, rounded down to the grid."""
+    if tau_s == -np.inf:
+        return -np.inf
+    k = int(np.searchsorted(bound_g, tau_s, side="left")) - 1  # the last grid instant before it
+    if k < 0:
+        return float(tau_s - off_g[0])
+    if k == len(t_g) - 1:
+        return float(max(t_g[-1], tau_s - off_g[-1]))
+    return float(t_g[k])
+
+
+def _leave_s(t_g, bound_g, off_g, tau_s: float) -> float:
+    """The latest real instant at which a window bound can still be at or before plan instant ``tau_s``,
+    rounded up to the grid."""
+    if tau_s == np.inf:
+        return np.inf
+    k = int(np.searchsorted(bound_g, tau_s, side="right"))  # the first grid instant past it
+    if k == 0:
+        return float(tau_s - off_g[0])
+    if k == len(t_g):
+        return float(max(t_g[-1], tau_s - off_g[-1]))
+    return float(t_g[k])
+
+
+class _PhaseJudge:
+    """One phase's close pairs judged alone for any waits. The phase flown by every UAV at wait 0 and its envelope
+    (start jitter J; with a family, every flight of it, each UAV up to J late) are built once: a UAV waiting w is
+    that motion and its window delayed by w, exactly (:func:`~formation4d.verify.envelope.shifted_pair_bounds`,
+    the bound of :func:`~formation4d.verify.envelope.envelope_separation`). Before that, a sound filter per pair:
+    the real-time span in which each of its UAVs can be in its *danger zone* -- the arc of its leg that comes
+    within the safe distance of the other's leg (:func:`_danger_arcs`) -- at wait 0; delayed by the waits, two
+    disjoint spans need no test (no conflict is possible unless both are in theirs at once). Without a jitter and
+    a family the pair is checked exactly (:func:`~formation4d.verify.polynomial.min_separation_trajectory`).
+    Results are kept per (pair, waits): ``(fails, worst distance)``."""
+
+    def __init__(self, p0, p1, duration_s: float, models, safe_m: float, window_s: float, pairs):
+        n = len(p0)
+        self.p0, self.p1, self.duration_s, self.models = p0, p1, float(duration_s), models
+        self.safe_m, self.exact = float(safe_m), window_s <= 0 and len(models) == 1
+        self.traj = mission_phase(p0, p1, duration_s, models[0], np.zeros(n))
+        if len(models) == 1:
+            self.env = start_jitter_envelope(window_s)
+        else:
+            flights = [self.traj] + [mission_phase(p0, p1, duration_s, lim, np.zeros(n)) for lim in models[1:]]
+            self.env = flight_envelope(self.traj, flights, window_s, dt_s=FAMILY_STEP_S)
         try:
-            chk = envelope_separation(sub, safe_m, env, refine=_COARSE)
-        except ValueError:  # the bound cannot read the legs: not proven, so failing
-            return (1 << 30, math.inf)
-        return (len(chk.conflicts), -float(chk.worst_m))
-    sep = min_separation_trajectory(sub, safe_m)
-    return (sep.violations, -float(sep.min_distance_m))
+            self.legs = leg_table(self.traj)
+        except ValueError:  # the bound cannot read the legs: nothing is proven, every pair fails
+            self.legs = None
+        self.span_s = self.env.real_span(float(self.traj.times_s[0]), float(self.traj.times_s[-1]))
+        self.results = {}
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self.index = {(int(i), int(j)): k for k, (i, j) in enumerate(pairs)}
+        self.zones = self._zones(pairs)  # (P, 2, 2): per pair, for its first and second UAV, (enter, leave) s
+
+    def _zones(self, pairs):
+        out = np.empty((len(pairs), 2, 2))
+        if not len(pairs):
+            return out
+        n = len(self.p0)
+        r = np.zeros(n) if self.legs is None else self.legs.radius_m
+        i, j = pairs[:, 0], pairs[:, 1]
+        reach = self.safe_m + r[i] + r[j] + _PAD_M
+        tau = np.unique(np.concatenate([self.traj.times_s, np.arange(0.0, float(self.traj.times_s[-1]), _TAU_STEP_S)]))
+        d = self.p1 - self.p0
+        length = np.linalg.norm(d, axis=1)
+        u = np.where(length[:, None] > 0, d / np.where(length > 0, length, 1.0)[:, None], 0.0)
+        users = np.unique(pairs)
+        prog = np.zeros((n, len(tau)))
+        pos = self.traj.positions_at(tau)  # (N, M, 3)
+        prog[users] = np.maximum.accumulate(
+            np.einsum("nmk,nk->nm", pos[users] - self.p0[users, None], u[users]), axis=1
+        )
+        env, tg = self.env, self.env.times_s
+        for side, (a, b) in enumerate(((i, j), (j, i))):
+            lo, hi, L = _danger_arcs(self.p0[a], self.p1[a], self.p0[b], self.p1[b], reach)
+            for k in range(len(pairs)):
+                if lo[k] > hi[k]:  # never in danger: an empty span
+                    out[k, side] = (np.inf, -np.inf)
+                    continue
+                w = int(a[k])
+                s_lo = -np.inf if lo[k] <= 1e-9 else lo[k] - _ARC_PAD_M
+                s_hi = np.inf if hi[k] >= L[k] - 1e-9 else hi[k] + _ARC_PAD_M
+                kb = int(np.searchsorted(prog[w], s_lo, side="left")) - 1  # the last sample before the arc
+                ka = int(np.searchsorted(prog[w], s_hi, side="right"))  # the first past it
+                t_lo = tau[kb] if kb >= 0 else -np.inf
+                t_hi = tau[ka] if ka < len(tau) else np.inf
+                lo_off = env.late_offset_s[min(w, len(env.late_offset_s) - 1)]
+                hi_off = env.early_offset_s[min(w, len(env.early_offset_s) - 1)]
+                out[k, side] = (_enter_s(tg, tg + hi_off, hi_off, t_lo), _leave_s(tg, tg + lo_off, lo_off, t_hi))
+        return out
+
+    def judge(self, items):
+        """``[(i, w_i, j, w_j), ...]`` (i < j, a close pair) -> ``[(fails, worst distance), ...]``."""
+        keys = [(int(i), round(float(wi), 9), int(j), round(float(wj), 9)) for i, wi, j, wj in items]
+        todo = [k for k in dict.fromkeys(keys) if k not in self.results]
+        if todo:
+            self._compute(todo)
+        return [self.results[k] for k in keys]
+
+    def _compute(self, todo):
+        test, t0s, t1s = [], [], []
+        for key in todo:
+            i, wi, j, wj = key
+            z = self.zones[self.index[(i, j)]]
+            t0, t1 = max(z[0, 0] + wi, z[1, 0] + wj), min(z[0, 1] + wi, z[1, 1] + wj)
+            t0, t1 = max(t0, self.span_s[0] + min(wi, wj)), min(t1, self.span_s[1] + max(wi, wj))
+            if t1 <= t0 and self.legs is not None:
+                self.results[key] = (False, math.inf)  # never both in their danger zones: clear
+                continue
+            test.append(key)
+            t0s.append(t0)
+            t1s.append(t1)
+        if not test:
+            return
+        if self.legs is None:
+            for key in test:
+                self.results[key] = (True, -math.inf)
+            return
+        if self.exact:
+            for key in test:
+                i, wi, j, wj = key
+                sub = mission_phase(self.p0[[i, j]], self.p1[[i, j]], self.duration_s, self.models[0], [wi, wj])
+                sep = min_separation_trajectory(sub, self.safe_m)
+                self.results[key] = (bool(sep.violations), float(sep.min_distance_m))
+            return
+        arr = np.array(test, dtype=float)
+        ok, worst = shifted_pair_bounds(
+            self.traj,
+            self.safe_m,
+            self.env,
+            arr[:, 0].astype(np.int64),
+            arr[:, 2].astype(np.int64),
+            arr[:, 1],
+            arr[:, 3],
+            np.array(t0s),
+            np.array(t1s),
+            refine=_COARSE,
+            legs=self.legs,
+        )
+        for key, o, w in zip(test, ok, worst):
+            self.results[key] = (not bool(o), float(w))
 
 
 def choose_departures(
@@ -137,17 +310,25 @@ def choose_departures(
     models = (limits, *family)
     step = J if J > 0 else 0.5
     failure, rounds = "", 0
-    near_cache = {}
     tabu = set()
     best_seen = None
+    last = math.inf  # failing pairs in the previous round
 
-    def near(q, i):  # the UAVs whose leg in phase q comes within the safe distance of UAV i's
-        if (q, i) not in near_cache:
+    close = []  # per phase: the pairs whose legs come within the safe distance (only they can meet there)
+    for _d, a, b, lg in phases:
+        close.append(segment_pairs_within(positions_m[:, a], positions_m[:, b], safe)[0] if lg.any() else [])
+    nbrs = [{} for _ in range(P)]  # per phase and UAV: the UAVs of its close pairs
+    for q, pairs in enumerate(close):
+        for i, j in pairs:
+            nbrs[q].setdefault(int(i), []).append(int(j))
+            nbrs[q].setdefault(int(j), []).append(int(i))
+    judges = {}
+
+    def judge(q) -> _PhaseJudge:
+        if q not in judges:
             _d, a, b, _l = phases[q]
-            p0, p1 = positions_m[:, a], positions_m[:, b]
-            d = segment_distance(p0[i][None], p1[i][None], p0, p1)
-            near_cache[(q, i)] = set(np.flatnonzero(d < safe + 1e-9).tolist())
-        return near_cache[(q, i)]
+            judges[q] = _PhaseJudge(positions_m[:, a], positions_m[:, b], base[q], models, safe, J, close[q])
+        return judges[q]
 
     def options(q, i):  # ascending: the least change first
         slack = max(base[q] - legs[q, i], 0.0)
@@ -159,51 +340,83 @@ def choose_departures(
             own += np.linspace(0.0, top, int(min(MAX_OPTIONS, np.ceil(top / (J / 2)))) + 1).tolist()
         return sorted(set(round(w, 9) for w in own))
 
+    def scores(q, u, ws):
+        """UAV u's pairs in phase q judged alone with u waiting each of ``ws``, its neighbours at their current
+        waits: per wait (failing pairs, how much the phase grows, -worst distance)."""
+        vs = nbrs[q].get(u, [])
+        items = []
+        for w in ws:
+            for v in vs:
+                items.append((u, w, v, waits[q, v]) if u < v else (v, waits[q, v], u, w))
+        got = judge(q).judge(items)
+        top = max(base[q], float((waits[q] + legs[q]).max()))
+        out = []
+        for k, w in enumerate(ws):
+            res = got[k * len(vs) : (k + 1) * len(vs)]
+            worst = min((r[1] for r in res), default=math.inf)
+            out.append((sum(r[0] for r in res), round(max(w + legs[q, u] - top, 0.0), 9), -worst))
+        return out
+
     def best_move(q, u):
         """UAV u's best other wait in phase q against its neighbours at their current waits, not a tabu one:
         ``(score, wait, current score)`` (wait None when there is no other)."""
-        sub = np.array([u] + sorted(near(q, u) - {u}))
-        p0, p1 = positions_m[sub, phases[q][1]], positions_m[sub, phases[q][2]]
-        top = max(base[q], float((waits[q] + legs[q]).max()))
-
-        def judged(w):
-            ws = waits[q, sub].copy()
-            ws[0] = w
-            fails_, worst = _score([mission_phase(p0, p1, base[q], lim, ws) for lim in models], safe, J)
-            return (fails_, round(max(w + legs[q, u] - top, 0.0), 9), worst)
-
-        now = judged(float(waits[q, u]))
+        now = scores(q, u, [float(waits[q, u])])[0]
+        cand = [w for w in options(q, u) if abs(w - waits[q, u]) > 1e-12 and (q, u, round(w, 9)) not in tabu]
         best = (None, None)
-        for w in options(q, u):
-            if abs(w - waits[q, u]) <= 1e-12 or (q, u, round(w, 9)) in tabu:
-                continue
-            sc = judged(w)
-            if best[0] is None or sc < best[0]:
-                best = (sc, w)
-            if sc[0] == 0 and sc[1] == 0:
-                break  # ascending: the least change that clears it
+        for c0 in range(0, len(cand), _BATCH):  # ascending, a few at a time: the least change that clears it
+            chunk = cand[c0 : c0 + _BATCH]
+            for sc, w in zip(scores(q, u, chunk), chunk):
+                if best[0] is None or sc < best[0]:
+                    best = (sc, w)
+                if sc[0] == 0 and sc[1] == 0:
+                    return sc, w, now
         return best[0], best[1], now
 
-    close = []  # per phase: the pairs whose legs come within the safe distance (only they can meet there)
-    for _d, a, b, lg in phases:
-        close.append(segment_pairs_within(positions_m[:, a], positions_m[:, b], safe)[0] if lg.any() else [])
-    checked = {}
+    def joint_move(q, u, v):
+        """UAVs u and v (neighbours) moved at once in phase q, every pair of their waits on their grids judged over
+        both neighbourhoods (the others at their current waits): ``(score, w_u, w_v, current score)``, the best
+        pair of waits that differs from the current one (None when there is none)."""
+        wu = sorted({float(waits[q, u]), *options(q, u)})
+        wv = sorted({float(waits[q, v]), *options(q, v)})
+        top = max(base[q], float((waits[q] + legs[q]).max()))
+
+        def alone(a, ws, other):  # a's pairs except the one with ``other``, per wait: (fails, worst)
+            vs = [x for x in nbrs[q].get(a, []) if x != other]
+            got = judge(q).judge([(a, w, x, waits[q, x]) if a < x else (x, waits[q, x], a, w) for w in ws for x in vs])
+            k = len(vs)
+            return [
+                (
+                    sum(r[0] for r in got[m * k : (m + 1) * k]),
+                    min((r[1] for r in got[m * k : (m + 1) * k]), default=math.inf),
+                )
+                for m in range(len(ws))
+            ]
+
+        fu, fv = alone(u, wu, v), alone(v, wv, u)
+        lo, hi = (u, v) if u < v else (v, u)
+        grid = [(a, b) for a in range(len(wu)) for b in range(len(wv))]
+        both = judge(q).judge([(lo, wu[a], hi, wv[b]) if u < v else (lo, wv[b], hi, wu[a]) for a, b in grid])
+        best, now = None, None
+        for (a, b), r in zip(grid, both):
+            sc = (
+                fu[a][0] + fv[b][0] + r[0],
+                round(max(wu[a] + legs[q, u] - top, wv[b] + legs[q, v] - top, 0.0), 9),
+                -min(fu[a][1], fv[b][1], r[1]),
+            )
+            if wu[a] == waits[q, u] and wv[b] == waits[q, v]:
+                now = sc
+            elif best is None or sc < best[0]:
+                best = (sc, wu[a], wv[b])
+        return (None, None, None, now) if best is None else (*best, now)
 
     def failing():
-        """Every (phase, i, j) that fails with the current waits (pairs judged alone, results kept)."""
+        """Every (phase, i, j, worst distance) that fails with the current waits (pairs judged alone)."""
         out = []
         for q, pairs in enumerate(close):
-            a, b = phases[q][1], phases[q][2]
-            for i, j in pairs:
-                key = (q, int(i), int(j), float(waits[q, i]), float(waits[q, j]))
-                if key not in checked:
-                    trs = [
-                        mission_phase(positions_m[[i, j], a], positions_m[[i, j], b], base[q], lim, waits[q, [i, j]])
-                        for lim in models
-                    ]
-                    checked[key] = _score(trs, safe, J)
-                if checked[key][0]:
-                    out.append((q, int(i), int(j), -checked[key][1]))
+            if not len(pairs):
+                continue
+            got = judge(q).judge([(i, waits[q, i], j, waits[q, j]) for i, j in pairs])
+            out += [(q, int(i), int(j), r[1]) for (i, j), r in zip(pairs, got) if r[0]]
         return out
 
     for rounds in range(1, MAX_ROUNDS + 1):
@@ -222,6 +435,8 @@ def choose_departures(
             break
         changed = False
         done = set()
+        stalled = len(fails) >= last  # the last round did not lower the count: plateau moves alone go round
+        last = len(fails)
         for q, i, j, _w in fails:  # min-conflicts: per failing pair the better move of its two UAVs
             if (q, i) in done or (q, j) in done:
                 continue  # one of them moved this round already
@@ -229,10 +444,27 @@ def choose_departures(
             for u in (i, j):
                 sc, w, now = best_move(q, u)
                 if w is not None and sc[0] <= now[0]:  # fewer failing pairs, or a trade (plateau move)
-                    moves.append((sc, u, w))
+                    moves.append((sc[0] - now[0], sc, u, w))
+            if stalled and not any(m[0] < 0 for m in moves):  # no single move helps: two neighbours at once
+                pair = None
+                for u in (i, j):
+                    for v in nbrs[q].get(u, []):
+                        if (q, v) in done or (u == j and v == i):
+                            continue
+                        sc, a, b, now = joint_move(q, u, v)
+                        if a is not None and sc[0] < now[0] and (pair is None or (sc[0] - now[0], sc) < pair[:2]):
+                            pair = (sc[0] - now[0], sc, u, v, a, b)
+                if pair is not None:
+                    _g, _sc, u, v, a, b = pair
+                    for x, w in ((u, a), (v, b)):
+                        tabu.add((q, x, round(float(waits[q, x]), 9)))
+                        waits[q, x] = w
+                        done.add((q, x))
+                    changed = True
+                    continue
             if not moves:
                 continue
-            sc, u, w = min(moves)
+            _g, sc, u, w = min(moves, key=lambda m: m[1])
             tabu.add((q, u, round(float(waits[q, u]), 9)))  # no way back to where it failed
             waits[q, u] = w
             done.add((q, u))

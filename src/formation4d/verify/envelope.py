@@ -60,6 +60,8 @@ __all__ = [
     "Refinement",
     "reachable_polylines",
     "FAMILY_STEP_S",
+    "leg_table",
+    "shifted_pair_bounds",
 ]
 
 FAMILY_STEP_S = 0.02
@@ -591,38 +593,34 @@ def envelope_separation(
     lb = _pair_bound(verts[Ia, Qs], verts[Jn, Qs], r[Ia], r[Jn]) if len(Ia) else np.zeros(0)
     A, B = edges[qs[Qs]], edges[qs[Qs] + 1]
 
-    def bound(i, j, a, b):
+    def bound(k, a, b):
+        i, j = Ia[k], Jn[k]
         vi = reachable_polylines(traj, legs, i, envelope.late(i, a), envelope.early(i, b))
         vj = reachable_polylines(traj, legs, j, envelope.late(j, a), envelope.early(j, b))
         return _pair_bound(vi, vj, r[i], r[j])
 
-    def attained(i, j, t):  # exact windowed distance at the instant t (no radius: it is attained up to it)
+    def attained(k, t):  # exact windowed distance at the instant t (no radius: it is attained up to it)
+        i, j = Ia[k], Jn[k]
         vi = reachable_polylines(traj, legs, i, envelope.late(i, t), envelope.early(i, t))
         vj = reachable_polylines(traj, legs, j, envelope.late(j, t), envelope.early(j, t))
         return _pair_bound(vi, vj, 0.0, 0.0)
 
-    # branch and bound, vectorised: every round halves the intervals whose bound fails (until a failure is
-    # attained there) or is not yet within ``tolerance_m`` of the best attained distance; children's bounds are
-    # never below their parent's, so the smallest bound over the frontier is always a lower bound of the minimum
-    best_ub = math.inf
-    lb_i, lb_j, lb_a, lb_b, lb_v, lb_p = Ia, Jn, A, B, lb, np.zeros(len(Ia), bool)
-    frozen = []  # items no longer split: (i, j, a, b, lb, proven)
-    while len(lb_i):
-        mid = (lb_a + lb_b) / 2
-        ub = attained(lb_i, lb_j, mid)
-        if len(ub) and ub.min() < best_ub:
-            k = int(np.argmin(ub))
-            best_ub = float(ub[k])
-        lb_p = lb_p | (ub < need - tol_m)
-        split = (lb_b - lb_a > min_width_s) & (((lb_v < need - tol_m) & ~lb_p) | (lb_v < best_ub - tolerance_m))
-        frozen.append(tuple(x[~split] for x in (lb_i, lb_j, lb_a, lb_b, lb_v, lb_p)))
-        if not split.any():
-            break
-        ci, cj, ca, cb, cm, cp = (x[split] for x in (lb_i, lb_j, lb_a, lb_b, mid, lb_p))
-        lb_i, lb_j, lb_p = np.concatenate([ci, ci]), np.concatenate([cj, cj]), np.concatenate([cp, cp])
-        lb_a, lb_b = np.concatenate([ca, cm]), np.concatenate([cm, cb])
-        lb_v = bound(lb_i, lb_j, lb_a, lb_b)
-    fi, fj, fa, fb, fl, fp = (np.concatenate([f[q] for f in frozen]) if frozen else np.zeros(0) for q in range(6))
+    fk, fa, fb, fl, fp, best = _branch_and_bound(
+        bound,
+        attained,
+        np.arange(len(Ia)),
+        A,
+        B,
+        lb,
+        np.zeros(len(Ia), np.int64),
+        1,
+        need,
+        tol_m,
+        min_width_s,
+        tolerance_m,
+    )
+    best_ub = float(best[0])
+    fi, fj = Ia[fk], Jn[fk]
     if len(fl):
         k = int(np.argmin(fl))
         worst, pair, t_at = float(fl[k]), (int(fi[k]), int(fj[k])), float((fa[k] + fb[k]) / 2)
@@ -648,6 +646,106 @@ def envelope_separation(
         envelope.label,
         query - err2,
     )
+
+
+def leg_table(traj: Trajectory):
+    """Every UAV's legs as :func:`envelope_separation` reads them (checked to be flown forward; ``ValueError`` if
+    not): computed once, for :func:`shifted_pair_bounds` on the same trajectory."""
+    return _legs(traj)
+
+
+def shifted_pair_bounds(
+    traj: Trajectory,
+    safe_distance_m: float,
+    envelope: TimingEnvelope,
+    i,
+    j,
+    shift_i_s,
+    shift_j_s,
+    t0_s,
+    t1_s,
+    refine: Refinement = Refinement(),
+    legs=None,
+):
+    """Per item k the bound of :func:`envelope_separation` for one pair, each UAV delayed: UAV ``i[k]`` of
+    ``traj`` waiting ``shift_i_s[k]`` longer at its start (at real time t it is where the undelayed UAV is at
+    t - shift, its window likewise: ``envelope`` at t - shift), UAV ``j[k]`` ``shift_j_s[k]``, over the real-time
+    span [``t0_s[k]``, ``t1_s[k]``]. Every UAV of ``traj`` must be at rest before its start (it is held there).
+    Returns ``(ok (P,), worst_m (P,))``: whether the pair keeps ``safe_distance_m`` over the span for every timing
+    in the envelope, and a lower bound of its distance there (inf for an empty span). The same interval bound and
+    refinement as :func:`envelope_separation` (sound: ``worst_m`` never exceeds the true minimum); what the
+    departure search (:mod:`formation4d.timelaw.departures`) judges many candidate waits with at once, one trajectory
+    and one envelope built for all of them. ``legs``: :func:`leg_table` of ``traj`` (None: computed)."""
+    rf = refine
+    i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
+    si, sj = np.asarray(shift_i_s, float), np.asarray(shift_j_s, float)
+    t0, t1 = np.asarray(t0_s, float), np.asarray(t1_s, float)
+    P = len(i)
+    need = float(safe_distance_m)
+    ok, worst = np.ones(P, bool), np.full(P, math.inf)
+    live = np.flatnonzero(t1 > t0)
+    if not len(live):
+        return ok, worst
+    legs = _legs(traj) if legs is None else legs
+    r = legs.radius_m
+    h = float(rf.interval_s) if rf.interval_s else min(1.0, max(envelope.widest_s / 2.0, 0.05))
+    Q = np.maximum(1, np.ceil((t1[live] - t0[live]) / h)).astype(np.int64)
+    it = np.repeat(live, Q)
+    q = np.arange(len(it)) - np.repeat(np.cumsum(Q) - Q, Q)
+    span = (t1 - t0)[it] / np.repeat(Q, Q)
+    A = t0[it] + span * q
+    B = np.where(q == np.repeat(Q, Q) - 1, t1[it], A + span)
+
+    def verts(u, s, lo_t, hi_t):
+        return reachable_polylines(traj, legs, u, envelope.late(u, lo_t - s), envelope.early(u, hi_t - s))
+
+    def bound(k, a, b):
+        vi, vj = verts(i[k], si[k], a, b), verts(j[k], sj[k], a, b)
+        return _pair_bound(vi, vj, r[i[k]], r[j[k]])
+
+    def attained(k, t):
+        return _pair_bound(verts(i[k], si[k], t, t), verts(j[k], sj[k], t, t), 0.0, 0.0)
+
+    fk, _fa, _fb, fl, _fp, best = _branch_and_bound(
+        bound, attained, it, A, B, bound(it, A, B), np.arange(P), P, need, rf.tol_m, rf.min_width_s, rf.tolerance_m
+    )
+    np.minimum.at(worst, fk, fl)
+    worst = np.minimum(worst, best)  # bound <= attained; guards round-off
+    bad = fl < need - rf.tol_m
+    ok[fk[bad]] = False
+    ok &= ~(worst < need - rf.tol_m)
+    return ok, worst
+
+
+def _branch_and_bound(bound, attained, items, a_s, b_s, lb, group, n_groups, need, tol_m, min_width_s, tolerance_m):
+    """The refinement of :func:`envelope_separation`, vectorised: every round halves the intervals [a, b] whose
+    bound fails (until a failure is attained there) or is not yet within ``tolerance_m`` of the best distance
+    attained in their ``group`` (one per item: envelope_separation's whole check is one group); children's bounds
+    are never below their parent's, so the smallest bound over the frontier is always a lower bound of the
+    minimum. ``bound(items, a, b)`` and ``attained(items, t)`` evaluate item ids. Returns the leaves
+    ``(items, a, b, lb, proven)`` and the best attained distance per group."""
+    best_ub = np.full(n_groups, math.inf)
+    lb_k, lb_a, lb_b, lb_v, lb_p = items, a_s, b_s, lb, np.zeros(len(items), bool)
+    frozen = []  # leaves no longer split: (item, a, b, lb, proven)
+    while len(lb_k):
+        mid = (lb_a + lb_b) / 2
+        ub = attained(lb_k, mid)
+        np.minimum.at(best_ub, group[lb_k], ub)
+        lb_p = lb_p | (ub < need - tol_m)
+        split = (lb_b - lb_a > min_width_s) & (
+            ((lb_v < need - tol_m) & ~lb_p) | (lb_v < best_ub[group[lb_k]] - tolerance_m)
+        )
+        frozen.append(tuple(x[~split] for x in (lb_k, lb_a, lb_b, lb_v, lb_p)))
+        if not split.any():
+            break
+        ck, ca, cb, cm, cp = (x[split] for x in (lb_k, lb_a, lb_b, mid, lb_p))
+        lb_k, lb_p = np.concatenate([ck, ck]), np.concatenate([cp, cp])
+        lb_a, lb_b = np.concatenate([ca, cm]), np.concatenate([cm, cb])
+        lb_v = bound(lb_k, lb_a, lb_b)
+    if not frozen:
+        z = np.zeros(0)
+        return np.zeros(0, np.int64), z, z, z, np.zeros(0, bool), best_ub
+    return (*(np.concatenate([f[q] for f in frozen]) for q in range(5)), best_ub)
 
 
 def _conflicts(fails, need, tol_m, err2):
