@@ -32,7 +32,7 @@ verifiers; no library schedules rest-to-rest legs against an exact 4D separation
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -62,6 +62,14 @@ MAX_OPTIONS = 16
 """With a start jitter, a UAV's waits are also tried in steps of J/2, at most this many (coarser on long slacks)."""
 MAX_ROUNDS = 12
 """Rounds of the search per stage (each: one build and one exact check of the whole stage)."""
+CLUSTER_GRID_S = 0.05
+"""The exact search over a failing cluster (after the rounds) tries every wait on this grid."""
+CLUSTER_CAPS_S = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+"""... first within every UAV's slack, then with the phase lengthened by each of these in turn."""
+MAX_CLUSTER = 10
+"""The exact search takes a failing pair's UAVs and their neighbours, at most this many UAVs (then 1, 2, 3 hops)."""
+MAX_NODES = 5_000
+"""... and gives up on a cluster after this many steps of its depth-first search."""
 _COARSE = Refinement(tolerance_m=math.inf, min_width_s=0.01)
 """How finely the candidates' envelope bound is refined (sound either way; the stage is checked finely)."""
 _BATCH = 6
@@ -174,7 +182,8 @@ class _PhaseJudge:
     within the safe distance of the other's leg (:func:`_danger_arcs`) -- at wait 0; delayed by the waits, two
     disjoint spans need no test (no conflict is possible unless both are in theirs at once). Without a jitter and
     a family the pair is checked exactly (:func:`~formation4d.verify.polynomial.min_separation_trajectory`).
-    Results are kept per (pair, waits): ``(fails, worst distance)``."""
+    Results are kept per (pair, waits): ``(fails, distance)`` -- for a failing pair a distance it is seen to reach,
+    else a lower bound of its distance (inf: filtered)."""
 
     def __init__(self, p0, p1, duration_s: float, models, safe_m: float, window_s: float, pairs):
         n = len(p0)
@@ -190,6 +199,7 @@ class _PhaseJudge:
             self.legs = leg_table(self.traj)
         except ValueError:  # the bound cannot read the legs: nothing is proven, every pair fails
             self.legs = None
+        self.refine = replace(_COARSE, interval_s=min(1.0, max(self.env.widest_s / 2.0, 0.05)))
         self.span_s = self.env.real_span(float(self.traj.times_s[0]), float(self.traj.times_s[-1]))
         self.results = {}
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -268,7 +278,7 @@ class _PhaseJudge:
                 self.results[key] = (bool(sep.violations), float(sep.min_distance_m))
             return
         arr = np.array(test, dtype=float)
-        ok, worst = shifted_pair_bounds(
+        ok, worst, reached = shifted_pair_bounds(
             self.traj,
             self.safe_m,
             self.env,
@@ -278,11 +288,11 @@ class _PhaseJudge:
             arr[:, 3],
             np.array(t0s),
             np.array(t1s),
-            refine=_COARSE,
+            refine=self.refine,
             legs=self.legs,
         )
-        for key, o, w in zip(test, ok, worst):
-            self.results[key] = (not bool(o), float(w))
+        for key, o, w, m in zip(test, ok, worst, reached):  # failing: the distance it is seen to reach
+            self.results[key] = (False, float(w)) if o else (True, float(m))
 
 
 def choose_departures(
@@ -419,6 +429,129 @@ def choose_departures(
             out += [(q, int(i), int(j), r[1]) for (i, j), r in zip(pairs, got) if r[0]]
         return out
 
+    def cluster_waits(q, cl):
+        """New waits (grid :data:`CLUSTER_GRID_S`) for the UAVs ``cl`` of phase q under which none of their pairs
+        fails (the other UAVs at their waits), the phase lengthened by the first of :data:`CLUSTER_CAPS_S` that
+        allows it, each UAV as close to its wait as the search finds; None when there is none. A pair's judgement
+        depends only on the difference of its two waits (both motions and windows delayed alike), so each pair in
+        the cluster is judged once per difference on the grid; a depth-first search with forward checking."""
+        g, inside = CLUSTER_GRID_S, set(cl)
+        rest = [x for x in range(n) if x not in inside and legs[q, x] > 0]
+        top = max(base[q], float((waits[q, rest] + legs[q, rest]).max()) if rest else 0.0)
+        jd = judge(q)
+        table = {}  # (u, v, k): whether u waiting w and v waiting w + k g clears their pair
+
+        def allowed(u, v, ks):
+            todo = sorted({k for k in ks if (u, v, k) not in table})
+            if todo:
+                lo, hi = (u, v) if u < v else (v, u)
+                items = []
+                for k in todo:
+                    wu, wv = max(0.0, -k * g), max(0.0, k * g)
+                    items.append((lo, wu, hi, wv) if u < v else (lo, wv, hi, wu))
+                for k, r in zip(todo, jd.judge(items)):
+                    table[(u, v, k)] = not r[0]
+            return table
+
+        links = {u: [v for v in nbrs[q].get(u, []) if v in inside] for u in cl}
+        i, j = cl[0], cl[1]  # the failing pair: can any difference of waits clear it, alone?
+        reach = [int(round((max(top - legs[q, x], 0.0) + CLUSTER_CAPS_S[-1]) / g)) for x in (i, j)]
+        allowed(i, j, range(-reach[0], reach[1] + 1))
+        if not any(table[(i, j, k)] for k in range(-reach[0], reach[1] + 1)):
+            return None
+        for cap in CLUSTER_CAPS_S:
+            dom = {}
+            for u in cl:
+                if legs[q, u] <= 0:
+                    dom[u] = [0.0]
+                    continue
+                ws = np.arange(0.0, max(top - legs[q, u], 0.0) + cap + 1e-9, g)
+                out = [x for x in nbrs[q].get(u, []) if x not in inside]
+                if out:  # against the UAVs outside the cluster, at their waits
+                    items = [(u, w, x, waits[q, x]) if u < x else (x, waits[q, x], u, w) for w in ws for x in out]
+                    bad = np.array([r[0] for r in jd.judge(items)]).reshape(len(ws), len(out)).any(axis=1)
+                    ws = ws[~bad]
+                dom[u] = sorted(ws.tolist(), key=lambda w, u=u: (abs(w - waits[q, u]), w))
+            if any(not d for d in dom.values()):
+                continue
+            idx = {u: np.array([int(round(w / g)) for w in dom[u]], dtype=np.int64) for u in cl}
+            tabs = {}  # (u, v): (smallest difference, allowed per difference k_v - k_u)
+            for u in cl:
+                for v in links[u]:
+                    k0 = int(idx[v].min() - idx[u].max())
+                    ks = range(k0, int(idx[v].max() - idx[u].min()) + 1)
+                    allowed(u, v, ks)
+                    tabs[(u, v)] = (k0, np.array([table[(u, v, k)] for k in ks], dtype=bool))
+            nodes = [0]
+
+            def dfs(assign, doms):
+                nodes[0] += 1
+                if nodes[0] > MAX_NODES:
+                    return None
+                free = [u for u in cl if u not in assign]
+                if not free:
+                    return dict(assign)
+                u = min(free, key=lambda x: len(doms[x]))
+                for ku in doms[u]:
+                    nd, ok = {}, True
+                    for v in links[u]:
+                        if v in assign:
+                            continue
+                        k0, tab = tabs[(u, v)]
+                        dv = doms[v]
+                        nd[v] = dv[tab[dv - ku - k0]]
+                        if not len(nd[v]):
+                            ok = False
+                            break
+                    if ok:
+                        got = dfs({**assign, u: int(ku)}, {**doms, **nd})
+                        if got is not None or nodes[0] > MAX_NODES:
+                            return got
+                return None
+
+            got = dfs({}, idx)
+            if got is not None:
+                return {u: k * g for u, k in got.items()}
+            if nodes[0] > MAX_NODES:
+                return None
+        return None
+
+    def repair(state, why):
+        """The exact search (:func:`cluster_waits`) over each failing pair's cluster, kept where the stage then has
+        fewer failing pairs: ``(waits, failure)``."""
+        nonlocal waits
+        waits = state.copy()
+        fails = failing()
+        seen = set()
+        for q, i, j, _w in list(fails):
+            if (q, i, j) in seen:
+                continue
+            seen.add((q, i, j))
+            for hops in (1, 2, 3):
+                cl, edge = [i, j], [i, j]
+                for _h in range(hops):
+                    edge = [v for u in edge for v in nbrs[q].get(u, []) if v not in cl]
+                    for v in dict.fromkeys(edge):
+                        if len(cl) < MAX_CLUSTER and v not in cl:
+                            cl.append(v)
+                got = cluster_waits(q, cl)
+                if got is None:
+                    if len(cl) >= MAX_CLUSTER:
+                        break
+                    continue
+                old = waits.copy()
+                for u, w in got.items():
+                    waits[q, u] = w
+                now = failing()
+                if len(now) < len(fails):
+                    fails = now
+                    break
+                waits = old
+        if not fails:
+            return waits, ""
+        f = min(fails, key=lambda f: f[3])
+        return waits, f"UAV {f[1] + 1} and UAV {f[2] + 1} in phase {f[0] + 1} ({f[3]:.3f} m; {len(fails)} pair(s) fail)"
+
     for rounds in range(1, MAX_ROUNDS + 1):
         fails = failing()
         emit("departures", rounds - 1, MAX_ROUNDS, message=f"{len(fails)} failing pair(s)" if fails else "")
@@ -472,5 +605,7 @@ def choose_departures(
         if not changed:
             break
     _k, waits, failure = best_seen  # the best state seen (the last round may have undone a fix)
+    if failure:  # what the moves could not clear: an exact search over each failing cluster
+        waits, failure = repair(waits, failure)
     dur = np.maximum(base, (waits + legs).max(axis=1) if n else 0.0)
     return Departures(waits, int((waits > 0).sum()), float((dur - base).sum()), rounds, not failure, failure)

@@ -125,11 +125,12 @@ class TimingEnvelope:
             return t + off[np.minimum(uav, len(off) - 1), 0] if len(off) > 1 else t + off[0, 0]
         if len(off) == 1:
             return t + np.interp(t, self.times_s, off[0])
-        out = np.empty_like(t)
-        for u in np.unique(uav):
-            m = uav == u
-            out[m] = t[m] + np.interp(t[m], self.times_s, off[u])
-        return out
+        # per UAV its row, linearly between the breakpoints and held outside them (np.interp, vectorised over rows)
+        ts = self.times_s
+        k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
+        f = np.clip((t - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0)
+        y0, y1 = off[uav, k], off[uav, k + 1]
+        return t + (y0 + f * (y1 - y0))
 
     def late(self, uav, t_s) -> np.ndarray:
         """late_uav(t) for arrays ``uav`` (int) and ``t_s`` of one shape."""
@@ -671,8 +672,10 @@ def shifted_pair_bounds(
     ``traj`` waiting ``shift_i_s[k]`` longer at its start (at real time t it is where the undelayed UAV is at
     t - shift, its window likewise: ``envelope`` at t - shift), UAV ``j[k]`` ``shift_j_s[k]``, over the real-time
     span [``t0_s[k]``, ``t1_s[k]``]. Every UAV of ``traj`` must be at rest before its start (it is held there).
-    Returns ``(ok (P,), worst_m (P,))``: whether the pair keeps ``safe_distance_m`` over the span for every timing
-    in the envelope, and a lower bound of its distance there (inf for an empty span). The same interval bound and
+    Returns ``(ok (P,), worst_m (P,), attained_m (P,))``: whether the pair keeps ``safe_distance_m`` over the span
+    for every timing in the envelope, a lower bound of its distance there and a distance it does reach for some
+    timing in the envelope (both inf for an empty span). A pair that is seen to fail is not refined further: its
+    ``worst_m`` is then sound but loose. The same interval bound and
     refinement as :func:`envelope_separation` (sound: ``worst_m`` never exceeds the true minimum); what the
     departure search (:mod:`formation4d.timelaw.departures`) judges many candidate waits with at once, one trajectory
     and one envelope built for all of them. ``legs``: :func:`leg_table` of ``traj`` (None: computed)."""
@@ -707,24 +710,41 @@ def shifted_pair_bounds(
         return _pair_bound(verts(i[k], si[k], t, t), verts(j[k], sj[k], t, t), 0.0, 0.0)
 
     fk, _fa, _fb, fl, _fp, best = _branch_and_bound(
-        bound, attained, it, A, B, bound(it, A, B), np.arange(P), P, need, rf.tol_m, rf.min_width_s, rf.tolerance_m
+        bound,
+        attained,
+        it,
+        A,
+        B,
+        bound(it, A, B),
+        np.arange(P),
+        P,
+        need,
+        rf.tol_m,
+        rf.min_width_s,
+        rf.tolerance_m,
+        settle=True,
     )
     np.minimum.at(worst, fk, fl)
     worst = np.minimum(worst, best)  # bound <= attained; guards round-off
     bad = fl < need - rf.tol_m
     ok[fk[bad]] = False
     ok &= ~(worst < need - rf.tol_m)
-    return ok, worst
+    return ok, worst, best
 
 
-def _branch_and_bound(bound, attained, items, a_s, b_s, lb, group, n_groups, need, tol_m, min_width_s, tolerance_m):
+def _branch_and_bound(
+    bound, attained, items, a_s, b_s, lb, group, n_groups, need, tol_m, min_width_s, tolerance_m, settle=False
+):
     """The refinement of :func:`envelope_separation`, vectorised: every round halves the intervals [a, b] whose
     bound fails (until a failure is attained there) or is not yet within ``tolerance_m`` of the best distance
     attained in their ``group`` (one per item: envelope_separation's whole check is one group); children's bounds
     are never below their parent's, so the smallest bound over the frontier is always a lower bound of the
     minimum. ``bound(items, a, b)`` and ``attained(items, t)`` evaluate item ids. Returns the leaves
-    ``(items, a, b, lb, proven)`` and the best attained distance per group."""
+    ``(items, a, b, lb, proven)`` and the best attained distance per group. ``settle``: a group in which a failure
+    is attained is not refined further (whether it fails is all that is asked; its bound stays sound, only loose).
+    """
     best_ub = np.full(n_groups, math.inf)
+    settled = np.zeros(n_groups, bool)  # groups with a failure attained (``settle``: no leaf of theirs split on)
     lb_k, lb_a, lb_b, lb_v, lb_p = items, a_s, b_s, lb, np.zeros(len(items), bool)
     frozen = []  # leaves no longer split: (item, a, b, lb, proven)
     while len(lb_k):
@@ -735,6 +755,9 @@ def _branch_and_bound(bound, attained, items, a_s, b_s, lb, group, n_groups, nee
         split = (lb_b - lb_a > min_width_s) & (
             ((lb_v < need - tol_m) & ~lb_p) | (lb_v < best_ub[group[lb_k]] - tolerance_m)
         )
+        if settle:
+            settled[group[lb_k[lb_p]]] = True
+            split &= ~settled[group[lb_k]]
         frozen.append(tuple(x[~split] for x in (lb_k, lb_a, lb_b, lb_v, lb_p)))
         if not split.any():
             break
