@@ -4,6 +4,7 @@ replay the exported files independently, print the worst over held-out sets.
     python benchmarks/missions_jitter.py                          # the held-out sets below, J = 0.5 s
     python benchmarks/missions_jitter.py --sizes 10,24 --seeds 9401,9402 --runs 10
     python benchmarks/missions_jitter.py --seeds 9401,9402,9403   # 10, 24 and 300 UAVs, planar and 3D
+    python benchmarks/missions_jitter.py --held-out 300 --jerk-runs 0   # only the held-out 300-UAV sets
 
 Per set (the seeded family of ``benchmarks/timing.py``: a start grid and three formations, planar or 3D; the
 default sets 9501-9506 were drawn after the script and the replay were written, on 9401-9403 and 9301-9302):
@@ -138,8 +139,17 @@ def main():
         default=None,
         help="runs of formation4d simulate (default: --runs; 0: skipped -- at 300 UAVs it costs ~40 CPU s a run)",
     )
+    ap.add_argument(
+        "--held-out",
+        default=None,
+        help="comma-separated fleet sizes: only the held-out sets of these sizes (e.g. 10,24 or 300)",
+    )
     args = ap.parse_args()
-    sets = chosen_sets(args, HELD_OUT, 9101)
+    held = HELD_OUT
+    if args.held_out:
+        keep = {int(x) for x in args.held_out.split(",")}
+        held = [s for s in HELD_OUT if s[0] in keep]
+    sets = chosen_sets(args, held, 9101)
     jerk_runs = args.runs if args.jerk_runs is None else args.jerk_runs
     J = args.jitter
     print(

@@ -435,6 +435,8 @@ def choose_departures(
         allows it, each UAV as close to its wait as the search finds; None when there is none. A pair's judgement
         depends only on the difference of its two waits (both motions and windows delayed alike), so each pair in
         the cluster is judged once per difference on the grid; a depth-first search with forward checking."""
+        if not CLUSTER_CAPS_S:
+            return None
         g, inside = CLUSTER_GRID_S, set(cl)
         rest = [x for x in range(n) if x not in inside and legs[q, x] > 0]
         top = max(base[q], float((waits[q, rest] + legs[q, rest]).max()) if rest else 0.0)
