@@ -15,6 +15,7 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
     * ``dense`` -- ``assign``: the exact solver (scipy), handing big fleets to ``sparse``
     * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx)
+    * ``scan`` -- the distance cost's exact k-best scans over all columns (numba kernels in ``_scan_kernels``)
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
 * ``avoidance/``  -- one stage's straight moves turned into a timed motion
