@@ -9,6 +9,7 @@ from scipy.spatial.distance import cdist
 
 import formation4d as f4d
 import formation4d.assignment.sparse as fa
+from formation4d.assignment.scan import have_numba
 from formation4d.assignment.sparse import assign_fast, improving_swaps, lower_bound, swap_stabilize
 from formation4d.errors import InputError
 
@@ -56,38 +57,59 @@ CASES = [
 ]
 
 
+def count_repairs(monkeypatch, calls, repair=True, numpy=False):
+    """Count the dual sweeps that cancelled a negative cycle into ``calls["repair"]``, in the compiled sweep (when
+    numba is installed and not ``numpy``) or the numpy one; without ``repair`` the numpy sweep, its cancelling off."""
+    if numpy or not repair or not have_numba():
+        monkeypatch.setattr(fa, "have_numba", lambda: False)
+        real_cancel = fa._cancel_negative_cycles
+
+        def cancel(*a):
+            out = real_cancel(*a) if repair else None
+            calls["repair"] += out is not None
+            return out
+
+        monkeypatch.setattr(fa, "_cancel_negative_cycles", cancel)
+        return
+    from formation4d.assignment import _sweep_kernels
+
+    real_sweep = _sweep_kernels.dual_sweep
+
+    def sweep(*a):
+        out = real_sweep(*a)
+        calls["repair"] += out[1] > 0
+        return out
+
+    monkeypatch.setattr(_sweep_kernels, "dual_sweep", sweep)
+
+
 def use_solver(monkeypatch, solver):
     """``ortools`` (the default when installed), ``lapmod`` (OR-tools absent) or ``coarse``: OR-tools with the
     reduced costs rounded to 8 integer levels, so its answers are often suboptimal in float and the dual sweep
-    must repair them (cancel negative cycles) or, failing that, the exact lapmod fallback; ``coarse-lapmod``:
-    the same without the repair, so lapmod must catch them."""
+    must repair them (cancel negative cycles: the compiled sweep when numba is installed, ``coarse-numpy`` the
+    numpy sweep) or, failing that, the exact lapmod fallback; ``coarse-lapmod``: the same without the repair (the
+    numpy sweep with its cycle cancelling off), so lapmod must catch them."""
     if solver == "lapmod":
         monkeypatch.setattr(fa, "_have_ortools", lambda: False)
     elif solver.startswith("coarse"):
         pytest.importorskip("ortools")
         calls = {"lapmod": 0, "repair": 0}
         real = fa._sparse_solve
-        real_cancel = fa._cancel_negative_cycles
 
         def counted(*a):
             calls["lapmod"] += 1
             return real(*a)
 
-        def cancel(*a):
-            out = real_cancel(*a) if solver == "coarse" else None
-            calls["repair"] += out is not None
-            return out
-
         monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
         monkeypatch.setattr(fa, "_sparse_solve", counted)
-        monkeypatch.setattr(fa, "_cancel_negative_cycles", cancel)
+        count_repairs(monkeypatch, calls, repair=solver != "coarse-lapmod", numpy=solver != "coarse")
         return calls
     else:
         pytest.importorskip("ortools")
     return None
 
 
-@pytest.mark.parametrize("solver", ["ortools", "lapmod", "coarse"])
+@pytest.mark.parametrize("solver", ["ortools", "lapmod", "coarse", "coarse-numpy"])
 @pytest.mark.parametrize("cost", ["squared", "distance"])
 @pytest.mark.parametrize("kind,n,seed", CASES)
 def test_column_generation_matches_scipy_optimum(kind, n, seed, cost, solver, monkeypatch):
@@ -319,27 +341,23 @@ def test_rectangular_matches_scipy_optimum(kind, n, m, seed, cost, solver, monke
     check_rect(a, b, r, cost)
 
 
-@pytest.mark.parametrize("repair", [True, False])
-def test_rectangular_coarse_integers_are_repaired_or_solved_exactly(repair, monkeypatch):
-    """OR-tools on 8 integer levels is often suboptimal in float: the sweep cancels its negative cycles (through
-    the dummy too) or, without that repair, refuses it and scipy solves exactly; the optimum either way."""
+@pytest.mark.parametrize("repair,numpy", [(True, False), (True, True), (False, True)])
+def test_rectangular_coarse_integers_are_repaired_or_solved_exactly(repair, numpy, monkeypatch):
+    """OR-tools on 8 integer levels is often suboptimal in float: the sweep (compiled, or ``numpy``) cancels its
+    negative cycles (through the dummy too) or, without that repair, refuses it and scipy solves exactly; the
+    optimum either way."""
     pytest.importorskip("ortools")
     monkeypatch.setattr(fa, "_BASE", 40)
     monkeypatch.setattr(fa, "_ortools_levels", lambda n: 8.0)
     calls = {"scipy": 0, "repair": 0}
-    real, real_cancel = fa._scipy_rect_solve, fa._cancel_negative_cycles
+    real = fa._scipy_rect_solve
 
     def counted(*a):
         calls["scipy"] += 1
         return real(*a)
 
-    def cancel(*a):
-        out = real_cancel(*a) if repair else None
-        calls["repair"] += out is not None
-        return out
-
     monkeypatch.setattr(fa, "_scipy_rect_solve", counted)
-    monkeypatch.setattr(fa, "_cancel_negative_cycles", cancel)
+    count_repairs(monkeypatch, calls, repair, numpy)
     for n, m in ((300, 280), (280, 300)):
         a, b = rect_instance("box3d", n, m, 9)
         check_rect(a, b, assign_fast(a, b, "squared", dense_max=0), "squared")
@@ -508,16 +526,27 @@ def test_column_generation_rounds_report_progress(square, monkeypatch):
     assert r.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
 
 
+SWEEPS = ["compiled", "numpy"] if have_numba() else ["numpy"]
+"""The dual sweep's implementations: the compiled label-correcting search (numba) and the numpy sweep."""
+
+
+def use_sweep(monkeypatch, sweep):
+    if sweep == "numpy":
+        monkeypatch.setattr(fa, "have_numba", lambda: False)
+
+
 def _all_pairs(n, m):
     rows = np.repeat(np.arange(n), m)
     return rows, np.tile(np.arange(m), n)
 
 
+@pytest.mark.parametrize("sweep", SWEEPS)
 @pytest.mark.parametrize("seed", range(4))
-def test_dual_sweep_cancels_negative_cycles_to_the_optimum(seed):
+def test_dual_sweep_cancels_negative_cycles_to_the_optimum(seed, sweep, monkeypatch):
     """From a random (far from optimal) permutation on the full edge set, the sweep finds negative cycles and
     cancels them: it returns scipy's optimum and prices for which that optimum is complementary-slack on every
     edge (checked on the dense matrix), instead of refusing after n + m + 2 sweeps."""
+    use_sweep(monkeypatch, sweep)
     rng = np.random.default_rng(seed)
     a, b = rng.uniform(0, 30, (40, 3)), rng.uniform(0, 30, (40, 3))
     c = dense_cost(a, b, "squared")
@@ -532,10 +561,12 @@ def test_dual_sweep_cancels_negative_cycles_to_the_optimum(seed):
     assert slack.min() >= -1e-12 * c.max()
 
 
+@pytest.mark.parametrize("sweep", SWEEPS)
 @pytest.mark.parametrize("seed", range(4))
-def test_dual_sweep_cancels_cycles_through_the_dummy(seed):
+def test_dual_sweep_cancels_cycles_through_the_dummy(seed, sweep, monkeypatch):
     """The same with spares (more rows than columns, one dummy column): cycles through the dummy swap which rows
     are unmatched; the result is scipy's rectangular optimum with a certificate on every edge."""
+    use_sweep(monkeypatch, sweep)
     rng = np.random.default_rng(seed)
     n, m = 40, 31
     a, b = rng.uniform(0, 30, (n, 3)), rng.uniform(0, 30, (m, 3))
@@ -615,11 +646,13 @@ def test_stacked_slots_exact_with_every_solver(solver, monkeypatch):
         assert res.total_cost == pytest.approx(lsa_optimum(s, g, "squared"), rel=1e-12)
 
 
+@pytest.mark.parametrize("sweep", SWEEPS)
 @pytest.mark.parametrize("seed", range(4))
-def test_dual_sweep_with_capacities_reaches_the_transport_optimum(seed):
+def test_dual_sweep_with_capacities_reaches_the_transport_optimum(seed, sweep, monkeypatch):
     """Columns holding several rows (a transport problem): from a random feasible assignment the capacitated
     sweep cancels cycles to scipy's optimum of the problem with every copy spelled out, with one price per column
     that certifies every edge."""
+    use_sweep(monkeypatch, sweep)
     rng = np.random.default_rng(seed)
     cap = np.array([1, 2, 3, 5, 7, 4, 8, 10])
     n, m = int(cap.sum()), len(cap)

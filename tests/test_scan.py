@@ -11,13 +11,13 @@ from formation4d.assignment.sparse import assign_fast, lower_bound
 numba = pytest.importorskip("numba")
 
 
-def check_same(A, B, p, k):
+def check_same(A, B, p, k, squared=False):
     """The compiled scan's k best columns are the numpy scan's up to ties: every value equal to 1e-12 of the
     scale, every returned column's dense value equal to its returned value, and (k = 1) the lowest-index argmin
-    wherever the minimum is unique within 1e-12."""
-    ic, vc = scan.row_best_compiled(A, B, p, k)
-    i0, v0 = scan.row_best_numpy(A, B, p, k)
-    dense = cdist(A, B) + p[None, :]
+    wherever the minimum is unique within 1e-12; the same for the squared cost with ``squared``."""
+    ic, vc = scan.row_best_compiled(A, B, p, k, squared)
+    i0, v0 = scan.row_best_numpy(A, B, p, k, squared)
+    dense = cdist(A, B, "sqeuclidean" if squared else "euclidean") + p[None, :]
     tol = 1e-12 * max(1.0, np.abs(dense).max())
     assert ic.shape == vc.shape == (len(A), k)
     assert np.all(np.diff(vc, axis=1) >= 0)  # sorted
@@ -41,6 +41,33 @@ def test_compiled_scan_matches_numpy_with_prices(seed, k):
     B = rng.uniform(-40, 40, (m, 3)) + [0, 0, 30]
     for p in (np.zeros(m), rng.normal(0, 40, m), -np.linalg.norm(B - [0, 0, 30], axis=1)):
         check_same(A, B, p, k)
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("k", [1, 16])
+def test_compiled_squared_scan_matches_numpy(seed, k):
+    """The squared cost's scan (screen ``|a - b|^2 < t - p``): prices with a quadratic trend and a residual (a
+    transport's), random prices, near-ties everywhere (``p_j = -|a0 - b_j|^2``: every column ties for rows at
+    a0), far from the origin, planar; values bit-for-bit sparse's ``_pair_cost`` + p."""
+    from formation4d.assignment.sparse import _pair_cost
+
+    rng = np.random.default_rng(seed)
+    n, m = 600, 800
+    A = rng.uniform(-60, 60, (n, 3))
+    B = rng.uniform(-40, 40, (m, 3)) + [0, 0, 30]
+    a0 = A[0]
+    A[:30] = a0
+    for p in (
+        -0.6 * (B**2).sum(axis=1) + B @ [3.0, -1.0, 2.0] + rng.normal(0, 30, m),
+        rng.normal(0, 400, m),
+        -((B - a0) ** 2).sum(axis=1),
+    ):
+        ic, vc = check_same(A, B, p, k, squared=True)
+        rows = np.repeat(np.arange(n), k)
+        assert np.array_equal(vc.ravel(), _pair_cost(A, B, rows, ic.ravel(), "squared") + p[ic.ravel()])
+    far = [4.5e5, 5.3e6, 120.0]
+    check_same(A + far, B + far, rng.normal(0, 50, m) + 1e4, k, squared=True)
+    check_same(A[:, :2], B[:, :2], rng.normal(0, 50, m), k, squared=True)
 
 
 def test_compiled_scan_near_ties_everywhere():
@@ -95,21 +122,23 @@ def test_row_best_dispatch(monkeypatch):
     assert calls == ["compiled"]
 
 
-def test_assign_fast_distance_on_the_compiled_scan_is_the_dense_optimum(monkeypatch, seed=1):
-    """assign_fast with every distance-cost scan compiled: the certified optimum equals scipy's dense optimum,
-    square and rectangular, and lower_bound equals the brute-force bound."""
+@pytest.mark.parametrize("cost", ["distance", "squared"])
+def test_assign_fast_on_the_compiled_scan_is_the_dense_optimum(monkeypatch, cost, seed=1):
+    """assign_fast with every scan compiled (the squared cost's too, in place of its k-d tree): the certified
+    optimum equals scipy's dense optimum, square and rectangular, and lower_bound equals the brute-force bound."""
     monkeypatch.setattr(scan, "COMPILED_MIN_PAIRS", 0)
     rng = np.random.default_rng(seed)
     n = 700
-    A = np.column_stack([rng.uniform(0, 80, (n, 2)), np.zeros(n)])
+    metric = "sqeuclidean" if cost == "squared" else "euclidean"
+    A = np.column_stack([rng.uniform(0, 80, (n, 2)), rng.uniform(0, 5, n)])
     B = rng.normal(0, 15, (n + 40, 3)) + [40, 40, 30]
     for m in (n, n + 40, n - 30):
-        c = cdist(A, B[:m])
+        c = cdist(A, B[:m], metric)
         r, s = linear_sum_assignment(c)
         opt = float(c[r, s].sum())
-        res = assign_fast(A, B[:m], "distance")
+        res = assign_fast(A, B[:m], cost)
         assert res.optimal and res.method == "column-generation"
         assert res.total_cost == pytest.approx(opt, rel=1e-12)
     p = rng.normal(0, 20, n)
-    brute = (cdist(A, B[:n]) + p[None, :]).min(axis=1).sum() - p.sum()
-    assert lower_bound(A, B[:n], p, "distance") == pytest.approx(brute, rel=1e-12)
+    brute = (cdist(A, B[:n], metric) + p[None, :]).min(axis=1).sum() - p.sum()
+    assert lower_bound(A, B[:n], p, cost) == pytest.approx(brute, rel=1e-12)

@@ -14,8 +14,9 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
     * ``dense`` -- ``assign``: the exact solver (scipy), handing big fleets to ``sparse``
-    * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx)
-    * ``scan`` -- the distance cost's exact k-best scans over all columns (numba kernels in ``_scan_kernels``)
+    * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx; its dual sweep
+      compiled in ``_sweep_kernels``)
+    * ``scan`` -- the exact k-best scans over all columns, both costs (numba kernels in ``_scan_kernels``)
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
 * ``avoidance/``  -- one stage's straight moves turned into a timed motion

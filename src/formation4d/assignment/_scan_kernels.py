@@ -1,6 +1,7 @@
 """numba kernels of :mod:`.scan` (imported only when numba is installed; compiled once, cached on disk).
 
-No fast-math: every value is computed with the float64 operations, in the order, of the numpy path."""
+No fast-math: every value is computed with the float64 operations, in the order, of the numpy path (for the
+squared cost: of :func:`formation4d.assignment.sparse._pair_cost`'s ``((a - b) ** 2).sum() + p``)."""
 
 from __future__ import annotations
 
@@ -30,32 +31,44 @@ def _insert(bv, bi, cnt, k, v, j):
 
 
 @njit(cache=True, inline="always")
-def _exact(ax, ay, az, bx, by, bz, p, j):
-    """``|a - b_j| + p_j`` in float64, the numpy path's operations in its order."""
-    dx = ax - bx[j]
-    dy = ay - by[j]
-    dz = az - bz[j]
-    return np.sqrt(dx * dx + dy * dy + dz * dz) + p[j]
+def _exact(row, b64, j, squared):
+    """``|a - b_j| + p_j`` (``|a - b_j|^2 + p_j`` when ``squared``) in float64, the numpy path's operations in its
+    order."""
+    bx, by, bz, p = b64
+    dx = row[0] - bx[j]
+    dy = row[1] - by[j]
+    dz = row[2] - bz[j]
+    d2 = dx * dx + dy * dy + dz * dz
+    return (d2 if squared else np.sqrt(d2)) + p[j]
 
 
 @njit(cache=True, inline="always")
-def _block(s, e, row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl):
-    """Screen the columns s:e of one row against the float32 threshold ``tl``; if any passes, evaluate the ones
-    that pass exactly and insert those that belong. Returns the new (count, threshold)."""
-    ax, ay, az, qx, qy, qz = row
-    bx, by, bz, p = b64
+def _block(span, row, b64, b32, col, conf, best):
+    """Screen the columns ``span`` = (s, e) of one row against the float32 threshold of ``best`` = (bv, bi, cnt,
+    tl); if any passes, evaluate the ones that pass exactly and insert those that belong. ``conf`` = (k, shift,
+    margin, squared). Returns the new (count, threshold)."""
+    s, e = span
+    k, shift, margin, squared = conf
+    bv, bi, cnt, tl = best
+    qx, qy, qz = row[3], row[4], row[5]
     xs = b32[0][s:e]
     ys = b32[1][s:e]
     zs = b32[2][s:e]
     ps = b32[3][s:e]
     hit = False  # an OR of booleans: LLVM vectorises it 8 float32 lanes wide (an int64 count: 4)
-    for q in range(e - s):
-        dx = qx - xs[q]
-        dy = qy - ys[q]
-        dz = qz - zs[q]
-        d2 = dx * dx + dy * dy + dz * dz
-        r = tl - ps[q]
-        hit |= (r > np.float32(0.0)) & (d2 < r * r)
+    if squared:  # |a - b|^2 < t - p
+        for q in range(e - s):
+            dx = qx - xs[q]
+            dy = qy - ys[q]
+            dz = qz - zs[q]
+            hit |= dx * dx + dy * dy + dz * dz < tl - ps[q]
+    else:  # |a - b|^2 < (t - p)^2 with t - p > 0
+        for q in range(e - s):
+            dx = qx - xs[q]
+            dy = qy - ys[q]
+            dz = qz - zs[q]
+            r = tl - ps[q]
+            hit |= (r > np.float32(0.0)) & (dx * dx + dy * dy + dz * dz < r * r)
     if not hit:
         return cnt, tl
     for q in range(e - s):
@@ -64,10 +77,10 @@ def _block(s, e, row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl):
         dz = qz - zs[q]
         d2 = dx * dx + dy * dy + dz * dz
         r = tl - ps[q]
-        if not (r > np.float32(0.0) and d2 < r * r):
+        if not (d2 < r if squared else (r > np.float32(0.0) and d2 < r * r)):
             continue
         j = s + q
-        v = _exact(ax, ay, az, bx, by, bz, p, j)
+        v = _exact(row, b64, j, squared)
         c = col[j]
         if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and c < bi[k - 1]):
             cnt = _insert(bv, bi, cnt, k, v, c)
@@ -77,10 +90,11 @@ def _block(s, e, row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl):
 
 
 @njit(parallel=True, cache=True)
-def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margin, stride, block, idx, val):
+def best_columns(A, A32, b64, b32, boxes, order, conf, out):
     """For every row i of A (n, 3): the k columns j (``b64`` = (x, y, z, p), each (m,) contiguous, in screening
-    order) with the smallest ``|a_i - b_j| + p_j``, sorted by (value, original index ``col[j]``), into idx (n, k)
-    (the original indices) and val (n, k); ``pos`` is ``col``'s inverse.
+    order) with the smallest ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when ``squared``), sorted by (value,
+    original index ``col[j]``), into ``out`` = (idx (n, k) (the original indices), val (n, k)); ``order`` =
+    (rows, col, pos), ``pos`` is ``col``'s inverse; ``conf`` = (chunk, k, stride, block, shift, margin, squared).
 
     ``A32``, ``b32``: the float32 copies the screen runs on (coordinates moved to a common centre, prices less
     ``shift``); ``margin``: the screen's loosening, above every rounding of the float32 screen and of the float64
@@ -92,9 +106,12 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
     four of those, then the rest. Every row's answer is the unique k smallest under (value, index), whatever
     was evaluated first. (The screen indexes block slices from 0: with indices LLVM cannot prove non-negative,
     numba's wraparound keeps it from vectorising the loads.)"""
+    rows, col, pos = order
+    chunk, k, stride, block, shift, margin, squared = conf
+    idx, val = out
+    bconf = (k, shift, margin, squared)
     n = A.shape[0]
-    bx, by, bz, p = b64
-    m = bx.shape[0]
+    m = b64[0].shape[0]
     nb = (m + block - 1) // block
     lox, loy, loz, hix, hiy, hiz, pmin = boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6]
     for c0 in prange((n + chunk - 1) // chunk):
@@ -109,18 +126,19 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
                 gx = max(lox[b] - row[0], row[0] - hix[b], 0.0)
                 gy = max(loy[b] - row[1], row[1] - hiy[b], 0.0)
                 gz = max(loz[b] - row[2], row[2] - hiz[b], 0.0)
-                bound[b] = np.sqrt(gx * gx + gy * gy + gz * gz) + pmin[b]
+                g2 = gx * gx + gy * gy + gz * gz
+                bound[b] = (g2 if squared else np.sqrt(g2)) + pmin[b]
             cnt = 0
             if ii > c0 * chunk:  # the neighbour's k best
                 prev = idx[rows[ii - 1]]
                 for q in range(k):
                     j = pos[prev[q]]
-                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    v = _exact(row, b64, j, squared)
                     if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and prev[q] < bi[k - 1]):
                         cnt = _insert(bv, bi, cnt, k, v, prev[q])
             else:
                 for j in range(0, m, stride):
-                    v = _exact(row[0], row[1], row[2], bx, by, bz, p, j)
+                    v = _exact(row, b64, j, squared)
                     if cnt < k or v < bv[k - 1] or (v == bv[k - 1] and col[j] < bi[k - 1]):
                         cnt = _insert(bv, bi, cnt, k, v, col[j])
             tl = np.float32(bv[k - 1] - shift + margin) if cnt == k else np.float32(np.inf)
@@ -137,6 +155,5 @@ def best_columns(A, A32, rows, chunk, b64, b32, boxes, shift, col, pos, k, margi
                         continue
                 if cnt == k and bound[b] >= bv[k - 1] + margin:  # no column in the block can enter
                     continue
-                cnt, tl = _block(
-                    b * block, min(m, b * block + block), row, b64, b32, col, k, shift, margin, bv, bi, cnt, tl
-                )
+                span = (b * block, min(m, b * block + block))
+                cnt, tl = _block(span, row, b64, b32, col, bconf, (bv, bi, cnt, tl))

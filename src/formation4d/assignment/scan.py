@@ -1,10 +1,16 @@
-"""Exact scans for the distance cost: every row's k best columns under column prices, over ALL columns.
+"""Exact scans: every row's k best columns under column prices, over ALL columns.
 
-For rows ``a_i`` and columns ``b_j`` with prices ``p_j``, :func:`row_best` returns, for every row, the ``k``
-columns minimising ``|a_i - b_j| + p_j`` over all columns (exactly: no approximation, and nothing is skipped that
-a proof does not rule out) and their values. The sparse assignment (:mod:`.sparse`) asks for this in every
-certificate round (k = 1: the row minima of the LP bound), for its first candidates (k = 16) and for the
-c-transform of its prices: at 16,000 UAVs 1.9 billion pairs per stage, 79 % of the stage's time on the numpy path.
+For rows ``a_i`` and columns ``b_j`` with prices ``p_j``, :func:`row_best` returns, for every row, the ``k`` columns
+minimising ``|a_i - b_j| + p_j`` (or, with ``squared``, ``|a_i - b_j|^2 + p_j``) over all columns (exactly: no
+approximation, and nothing is skipped that a proof does not rule out) and their values. The sparse assignment
+(:mod:`.sparse`) asks for this in every certificate round (k = 1: the row minima of the LP bound), for its first
+candidates (k = 16) and for the c-transform of its prices: at 16,000 UAVs 1.9 billion pairs per stage, 79 % of the
+stage's time on the numpy path.
+
+The squared cost takes the same compiled scan (screen ``|a - b_j|^2 < t - p_j``, block bound
+``dist(a, box)^2 + least price``) where it applies (:func:`compiled_applies`); :mod:`.sparse` keeps its lifted k-d
+tree query for the other calls. The k-d tree had to search far when the prices are not close to quadratic (a
+text flown into a cloud, air to air): 1.1-2.6 s a query at 16,100 x 16,100 where the scan takes 0.1-0.3 s.
 
 Two implementations with the same answer:
 
@@ -37,7 +43,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.distance import cdist
 
-__all__ = ["row_best", "row_best_compiled", "row_best_numpy", "have_numba", "chunks", "COMPILED_MIN_PAIRS"]
+__all__ = [
+    "row_best",
+    "row_best_compiled",
+    "row_best_numpy",
+    "have_numba",
+    "compiled_applies",
+    "chunks",
+    "COMPILED_MIN_PAIRS",
+]
 
 _CHUNK_ELEMS = 1 << 22  # 4 Mi float64 (32 MB) per dense chunk (the numpy path)
 _BLOCK = 64
@@ -58,7 +72,8 @@ _SCREEN_ULPS = 64.0
 spread S of the prices and thresholds about their mid-range): the screen's rounding -- the coordinates' and
 prices' conversion, the differences, the sum of squares, the threshold's conversion and difference, its square --
 is at most about (15 R + 7 S) 2^-24, and the float64 values' about 1e-16 (R + S), so 64 (R + S) 2^-24 screens
-out no column that could enter."""
+out no column that could enter. For the squared cost R stands for 12 R^2 (the largest squared distance; the
+squared distances' rounding is below about 6 x 12 R^2 2^-24)."""
 
 
 def chunks(n_rows, n_cols):
@@ -68,10 +83,10 @@ def chunks(n_rows, n_cols):
         yield s, min(n_rows, s + step)
 
 
-def row_best_numpy(A, B, p, k):
-    """For every row of ``A``: the ``k`` columns of ``B`` minimising ``|a - b_j| + p_j`` and their values, as
-    ``(idx (n, k) int64, val (n, k))``, by chunked dense ``cdist``. With k = 1 the argmin (lowest index on
-    ties); else the k smallest in no particular order (``argpartition``)."""
+def row_best_numpy(A, B, p, k, squared=False):
+    """For every row of ``A``: the ``k`` columns of ``B`` minimising ``|a - b_j| + p_j`` (``|a - b_j|^2 + p_j``
+    when ``squared``) and their values, as ``(idx (n, k) int64, val (n, k))``, by chunked dense ``cdist``. With
+    k = 1 the argmin (lowest index on ties); else the k smallest in no particular order (``argpartition``)."""
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     p = np.asarray(p, float)
@@ -79,7 +94,7 @@ def row_best_numpy(A, B, p, k):
     k = min(k, m)
     idx = np.empty((len(A), k), dtype=np.int64)
     for s, e in chunks(len(A), m):
-        c = cdist(A[s:e], B) + p[None, :]
+        c = cdist(A[s:e], B, "sqeuclidean" if squared else "euclidean") + p[None, :]
         if k == 1 < m:  # argmin is several times faster than argpartition
             part = c.argmin(axis=1)[:, None]
         elif k < m:
@@ -88,7 +103,8 @@ def row_best_numpy(A, B, p, k):
             part = np.broadcast_to(np.arange(m), (e - s, m)).copy()
         idx[s:e] = part
     rows = np.repeat(np.arange(len(A)), k)
-    val = np.sqrt(((A[rows] - B[idx.ravel()]) ** 2).sum(axis=1)).reshape(len(A), k) + p[idx]
+    d2 = ((A[rows] - B[idx.ravel()]) ** 2).sum(axis=1)
+    val = (d2 if squared else np.sqrt(d2)).reshape(len(A), k) + p[idx]
     return idx, val
 
 
@@ -112,20 +128,25 @@ def have_numba() -> bool:
     return True
 
 
-def row_best(A, B, p, k):
+def compiled_applies(A, B, k) -> bool:
+    """Whether :func:`row_best` takes the compiled scan for rows ``A``, columns ``B`` and ``k``: numba installed,
+    at least :data:`COMPILED_MIN_PAIRS` pairs, points of at most three coordinates, ``k < len(B)``."""
+    return A.shape[1] <= 3 and k < len(B) and len(A) * len(B) >= COMPILED_MIN_PAIRS and have_numba()
+
+
+def row_best(A, B, p, k, squared=False):
     """:func:`row_best_numpy`'s answer (the same columns up to ties, the same values): by the compiled scan when
-    numba is installed, the call has at least :data:`COMPILED_MIN_PAIRS` pairs and the points at most three
-    coordinates; else by the numpy path."""
+    it applies (:func:`compiled_applies`), else by the numpy path."""
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     p = np.asarray(p, float)
     k = min(k, len(B))
-    if A.shape[1] > 3 or k >= len(B) or len(A) * len(B) < COMPILED_MIN_PAIRS or not have_numba():
-        return row_best_numpy(A, B, p, k)
-    return row_best_compiled(A, B, p, k)
+    if not compiled_applies(A, B, k):
+        return row_best_numpy(A, B, p, k, squared)
+    return row_best_compiled(A, B, p, k, squared)
 
 
-def row_best_compiled(A, B, p, k):
+def row_best_compiled(A, B, p, k, squared=False):
     """The compiled scan (module docstring) for points of at most three coordinates and ``k < len(B)``; columns
     sorted by (value, index). Needs numba."""
     A = np.asarray(A, float)
@@ -134,7 +155,7 @@ def row_best_compiled(A, B, p, k):
     n, m = len(A), len(B)
     d = A.shape[1]
     if n == 0 or d > 3 or k >= m:
-        return row_best_numpy(A, B, p, k)
+        return row_best_numpy(A, B, p, k, squared)
     from ._scan_kernels import best_columns
 
     order = _morton(B)  # contiguous blocks of columns compact in space: the near-minimal ones fall in few blocks
@@ -148,10 +169,13 @@ def row_best_compiled(A, B, p, k):
     hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
     centre = 0.5 * (lo + hi)
     radius = float(np.max(hi - centre))  # every coordinate within it of the centre
+    reach = 2.0 * np.sqrt(3.0) * radius  # bounds every distance
+    if squared:  # the magnitudes in play are squared distances
+        radius, reach = 12.0 * radius * radius, reach * reach
     shift = 0.5 * float(po.max() + po.min())
-    spread = 2.0 * np.sqrt(3.0) * radius + 0.5 * float(po.max() - po.min())  # bounds |threshold - shift|, |p - shift|
+    spread = reach + 0.5 * float(po.max() - po.min())  # bounds |threshold - shift|, |p - shift|
     if not radius + spread < 1e15:  # far outside any show: the numpy path (float32 squares could overflow)
-        return row_best_numpy(A, B, p, k)
+        return row_best_numpy(A, B, p, k, squared)
     margin = _SCREEN_ULPS * 2.0**-24 * (radius + spread)
     A32 = (A3 - centre).astype(np.float32)
     B32 = (B3 - centre).astype(np.float32)
@@ -166,5 +190,6 @@ def row_best_compiled(A, B, p, k):
     val = np.empty((n, k))
     rows = _morton(A3)
     stride = max(1, m // _SAMPLE)
-    best_columns(A3, A32, rows, _CHUNK_ROWS, b64, b32, boxes, shift, order, pos, k, margin, stride, _BLOCK, idx, val)
+    conf = (_CHUNK_ROWS, k, stride, _BLOCK, shift, margin, bool(squared))
+    best_columns(A3, A32, b64, b32, boxes, (rows, order, pos), conf, (idx, val))
     return idx, val

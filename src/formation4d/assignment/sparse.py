@@ -80,7 +80,7 @@ from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
 from .scan import chunks as _chunks
-from .scan import row_best
+from .scan import compiled_applies, have_numba, row_best
 
 __all__ = [
     "FastAssignment",
@@ -181,11 +181,14 @@ def _flatten_prices(A, B, p):
 
 
 def _row_best(A, B, p, k, cost):
-    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): a lifted
-    k-d tree query for the squared cost, an exact scan of all columns (:func:`.scan.row_best`) for distance."""
+    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): an exact
+    scan of all columns (:func:`.scan.row_best`, compiled), or, for the squared cost where the compiled scan does
+    not apply (:func:`.scan.compiled_applies`: small calls, no numba), a lifted k-d tree query. (The k-d tree
+    query searched far where the prices' residual ``r`` is large -- 1.1 s for k = 1 and 2.6 s for k = 16 at
+    16,100 x 16,100 on a text flown into a cloud, 16000:97:7 stage 2 -- where the scan takes 0.1-0.3 s.)"""
     n = len(B)
     k = min(k, n)
-    if cost == "squared":
+    if cost == "squared" and not compiled_applies(A, B, k):
         Aq, r, s = _flatten_prices(A, B, p)
         lift = np.sqrt(np.maximum(r - r.min(), 0.0) / s)
         tree = cKDTree(np.column_stack([B, lift]))
@@ -193,7 +196,7 @@ def _row_best(A, B, p, k, cost):
         idx = idx.reshape(len(A), k)
         val = _pair_cost(A, B, np.repeat(np.arange(len(A)), k), idx.ravel(), cost).reshape(len(A), k) + p[idx]
         return idx, val
-    return row_best(A, B, p, k)  # an exact scan (compiled when numba is installed)
+    return row_best(A, B, p, k, cost == "squared")  # an exact scan (compiled when numba is installed)
 
 
 def _row_min(A, B, p, cost):
@@ -738,15 +741,53 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     """``(sig, p, pD)``: prices complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on
     D), and that optimum -- ``sig`` itself, or ``sig`` improved by cancelling negative cycles when it was not
     optimal in float (OR-tools' answer for rounded integer costs can miss near-ties by less than one level).
+    None when no proof came within the budget (``max_sweeps`` sweeps' worth of edge relaxations).
 
-    A vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i - c_i,sig(i)``, every unmatched row
-    lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it holds), with
-    ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its dummy edge (a square
-    problem passes ``dD = pD0 = inf``: no dummy). Prices decrease monotonically to the largest feasible
-    ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
-    negative cycle). Prices only fall, so each sweep lowers u only through the edges into the columns whose price
-    fell in the sweep before (or the dummy's), and only those rows are looked at again: the long tail of a sweep
-    sequence costs little.
+    The compiled label-correcting search (:func:`._sweep_kernels.dual_sweep`) when numba is installed, else the
+    numpy sweep (:func:`_rect_duals_numpy`); both give the largest such prices below ``(p0, pD0)``. The numpy
+    sweep relaxes every row whose minimum moved, in Jacobi sweeps -- 1,153 sweeps and 7.5 million row visits, 3.2
+    s of CPU, after OR-tools' answer at 16,100 rows (16000:97:7 stage 2), where prices fall along long chains --
+    and the compiled search relaxes edges one by one in FIFO order, each fall passed on at once."""
+    if have_numba():
+        return _rect_duals_compiled(g, sig, p0, pD0, scale, max_sweeps)
+    return _rect_duals_numpy(g, sig, p0, pD0, scale, max_sweeps)
+
+
+def _rect_duals_compiled(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
+    """:func:`_rect_duals` by :func:`._sweep_kernels.dual_sweep`: the graph has a node per column and one for
+    the dummy (m), and each candidate edge (i, j) is an edge j -> row i's own node of weight ``c_ij - csig_i`` (the
+    dummy's: every row's dummy edge, weight ``dD_i - csig_i``); the prices are its shortest-path labels from
+    ``(p0, pD0)``. The budget: ``max_sweeps`` (else n + m + 2) times the edge count in relaxations."""
+    from ._sweep_kernels import dual_sweep
+
+    n, m = g.n, g.m
+    sig = np.array(sig, dtype=np.int64)
+    onsig = g.cols == sig[g.rows]
+    if np.count_nonzero(onsig) != np.count_nonzero(sig >= 0):  # a row matched off its candidates: no proof here
+        return None
+    csig = np.array(g.dD, dtype=float)
+    csig[g.rows[onsig]] = g.c_edge[onsig]
+    by_col = np.argsort(g.cols, kind="stable")
+    spare = np.flatnonzero(np.isfinite(g.dD))  # rows with a dummy edge
+    ptr = np.append(np.searchsorted(g.cols[by_col], np.arange(m + 1)), len(by_col) + len(spare))
+    rows = np.concatenate([g.rows[by_col], spare]).astype(np.int64)
+    costs = np.concatenate([g.c_edge[by_col], g.dD[spare]]).astype(float)
+    p = np.append(np.asarray(p0, dtype=float), float(pD0))
+    budget = (n + m + 2 if max_sweeps is None else max_sweeps) * (len(rows) + m + 1)
+    status, _ = dual_sweep((ptr, rows, costs), (sig, csig, p), _SWEEP_TOL * scale, budget)
+    if status != 0:
+        return None
+    return sig, p[:m], float(p[m])
+
+
+def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
+    """:func:`_rect_duals` without numba: a vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i -
+    c_i,sig(i)``, every unmatched row lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it
+    holds), with ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its dummy edge (a
+    square problem passes ``dD = pD0 = inf``: no dummy). Prices decrease monotonically to the largest feasible ``(p, pD)
+    <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no negative cycle).
+    Prices only fall, so each sweep lowers u only through the edges into the columns whose price fell in the sweep
+    before (or the dummy's), and only those rows are looked at again: the long tail of a sweep sequence costs little.
 
     A ``sig`` that is not optimal has a negative cycle, around which the sweep would lower prices by its small
     weight per lap for all n + m + 2 sweeps (minutes at 16,000 rows). So the sweep keeps, per column (and D), the
