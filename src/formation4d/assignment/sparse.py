@@ -328,10 +328,12 @@ class _State:
 
 def _warm(sig, off: int):
     """The next round's start: ``sig`` (repaired by the dual sweep, :func:`_solve_and_price`) when at most
-    1/64 of its rows were off their minimum, else None (a fresh OR-tools solve: with many rows off the repair
-    takes longer than OR-tools and its proof, 0.49 s against 0.25 s at 4,000 distance-cost UAVs with empty slots;
-    with few off it takes a fraction, 0.2 s against 2 s at 16,000)."""
-    return sig if off <= len(sig) // 64 else None
+    1/16 of its rows were off their minimum, else None (a fresh OR-tools solve). The compiled sweep restarts its
+    search after every batch of cycles it cancels, so the repair grows with the rows off: at 16,000 UAVs 382 off
+    (16000:97:11, ground to a cube with empty slots) took 0.17 s of CPU where OR-tools' fresh solve took 1.9 s, and
+    4,280 off (16000:97:4, ground to a cloud) 1,928 cycles and 3.0 s, where OR-tools and its proof took 1.2 s.
+    (With the numpy sweep the limit was 1/64.)"""
+    return sig if off <= len(sig) // 16 else None
 
 
 def _track(best, total: float, lb: float, make, certified: bool = False):
