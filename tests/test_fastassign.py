@@ -683,3 +683,13 @@ def test_stacked_slots_with_spares_are_exact(solver, monkeypatch):
     on = res.slot_of_uav >= 0
     assert sorted(res.slot_of_uav[on].tolist()) == list(range(290))
     assert res.total_cost == pytest.approx(lsa_rect(a, b, "squared")[0], rel=1e-12)
+
+
+def test_ortools_levels_follow_the_sweep(monkeypatch):
+    """OR-tools gets 1e6 integer levels when the compiled sweep repairs its near-tie misses, 1e12 for the numpy
+    sweep, and never more than its int64 range allows."""
+    monkeypatch.setattr(fa, "have_numba", lambda: True)
+    assert fa._ortools_levels(1000) == fa._LEVELS_COMPILED == 1e6
+    monkeypatch.setattr(fa, "have_numba", lambda: False)
+    assert fa._ortools_levels(1000) == 1e12
+    assert fa._ortools_levels(10**7) == pytest.approx(2.0**62 / (16.0 * (10**7 + 1) ** 2))

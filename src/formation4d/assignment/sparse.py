@@ -225,9 +225,19 @@ def _have_ortools() -> bool:
     return True
 
 
+_LEVELS_COMPILED = 1e6
+"""OR-tools' integer cost levels when the compiled dual sweep proves (and repairs) its answers: cost scaling runs a
+phase per factor of its scaling step in the cost range, so fewer levels are fewer phases, and the near-ties that
+the coarser rounding merges leave short negative cycles that the compiled sweep cancels in milliseconds. At
+16,000 UAVs (CPU of the whole stage, load 5): 16000:47:13 (ground to a cube with empty slots) 7.2 s -> 4.3 s,
+16000:97:11 6.1 -> 4.4 s, 16000:97:4 stage 1 5.2 -> 3.6 s, 16000:97:7 stage 2 3.6 -> 3.2 s; 1e5 levels gave the
+same within the noise, 1e7 less (5.0, 5.8, 3.7 s). The numpy sweep's repairs are slower: it keeps 1e12."""
+
+
 def _ortools_levels(n):
-    """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`)."""
-    return min(1e12, 2.0**62 / (16.0 * (n + 1) ** 2))
+    """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`): :data:`_LEVELS_COMPILED` with the
+    compiled dual sweep, 1e12 with the numpy one, at most what OR-tools' int64 range allows."""
+    return min(_LEVELS_COMPILED if have_numba() else 1e12, 2.0**62 / (16.0 * (n + 1) ** 2))
 
 
 def _ortools_solve(n, rows, cols, red):
