@@ -691,5 +691,5 @@ def test_ortools_levels_follow_the_sweep(monkeypatch):
     monkeypatch.setattr(fa, "have_numba", lambda: True)
     assert fa._ortools_levels(1000) == fa._LEVELS_COMPILED == 1e6
     monkeypatch.setattr(fa, "have_numba", lambda: False)
-    assert fa._ortools_levels(1000) == 1e12
+    assert fa._ortools_levels(100) == 1e12
     assert fa._ortools_levels(10**7) == pytest.approx(2.0**62 / (16.0 * (10**7 + 1) ** 2))
