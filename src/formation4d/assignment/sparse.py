@@ -11,7 +11,8 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
 2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
-   it is an exact scan over all columns (:mod:`.scan`: compiled with numba when installed, else numpy).
+   it is an exact scan over all columns (:mod:`.scan`: compiled with numba when installed, else numpy); with
+   numba the squared cost's large queries take the same compiled scan.
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
    amount) by OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
@@ -19,8 +20,9 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
-   (no negative cycle because ``sigma`` is optimal on the candidate set); a vectorised Bellman-Ford warm-started
-   from the previous prices finds them (and, by converging at all, proves ``sigma`` optimal on the candidates).
+   (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
+   from the previous prices finds them (compiled with numba, :mod:`._sweep_kernels`; else a vectorised
+   Bellman-Ford) and, by converging at all, proves ``sigma`` optimal on the candidates.
    OR-tools' optimum for rounded integer costs may miss float near-ties: the sweep then finds the negative
    cycles in its predecessor graph and cancels them (each lowers the cost), so a float-suboptimal answer is
    repaired in milliseconds instead of sweeping n + m + 2 times and solving again.
