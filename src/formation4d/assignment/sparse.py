@@ -1019,7 +1019,10 @@ def _scipy_rect_solve(n, m, rows, cols, w):
 _RECT_SOLVER = "auto"
 """The restricted problem's OR-tools solver: ``"flow"`` (min-cost flow, one dummy node), ``"dummies"`` (assignment
 solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n - m) (2 (n - m) + 16), are at
-most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
+most as many as the candidate edges, else the flow (and the flow when the dummies' restriction fails). (At most a
+quarter once; at 16,000 UAVs with 124,000 extra arcs beside 400,000 edges, 16000:47:17, the flow took 2.1 s of CPU
+where the dummies' assignment takes 0.5 s: the stage 4.9 s -> 3.1 s; 16000:47:1 4.4 -> 2.9 s; at 1,000-3,000
+UAVs with 5-10 % spare slots the same or faster, 0.12-0.33 s against 0.14-0.42 s.)"""
 
 
 def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
@@ -1036,7 +1039,7 @@ def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
     lo = min(0.0, red.min(), red_d.min())
     if _have_ortools():
         d = n - m
-        few = d * (2 * d + 16) <= len(rows) // 4
+        few = d * (2 * d + 16) <= len(rows)
         solvers = {
             "flow": [_ortools_flow_solve],
             "dummies": [_ortools_dummy_solve, _ortools_flow_solve],
