@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import formation4d as f4d
-from formation4d.avoidance.clearance import band_clearance, transit_band, windowed_layer_clearance
+from formation4d.avoidance.clearance import PairTracks, band_clearance, transit_band, windowed_layer_clearance
 from formation4d.cli import main
 from formation4d.settings import Limits
 from formation4d.timelaw import rest_to_rest
@@ -67,8 +67,9 @@ def test_followers_on_one_line_need_a_layer_under_the_band():
     g = s + [40.0, 0, 0]
     lim = Limits(4.0, 5.0, 2.5)
     band = transit_band(s, g, lim, 0.5)
-    same = windowed_layer_clearance(s[:1], g[:1], s[1:], g[1:], 0, 0, 4.0, band)
-    apart = windowed_layer_clearance(s[:1], g[:1], s[1:], g[1:], 1, 0, 4.0, band)
+    tracks = PairTracks(s[:1], g[:1], s[1:], g[1:])
+    same = windowed_layer_clearance(tracks, 0, 0, 4.0, band)
+    apart = windowed_layer_clearance(tracks, 1, 0, 4.0, band)
     assert same[0] < 4.0 <= 5.0 - 1e-9 and apart[0] >= 4.0  # a layer apart the follower is clear
     motion = f4d.avoidance.layers(s, g, lim, window_s=0.5)
     assert sorted(motion.rising.tolist()) == [0, 1]

@@ -14,6 +14,7 @@ from formation4d.timelaw.departures import choose_departures
 from formation4d.timelaw.smooth import mission_phase
 from formation4d.verify.envelope import (
     FAMILY_STEP_S,
+    ShiftedPairs,
     envelope_separation,
     flight_envelope,
     shifted_pair_bounds,
@@ -78,7 +79,7 @@ def test_shifted_pair_bounds_is_envelope_separation_for_one_pair(shift_s):
     ref = envelope_separation(sub, 5.0, env, tolerance_m=np.inf, min_width_s=0.01)
     ta, tb = env.real_span(float(sub.times_s[0]), float(sub.times_s[-1]))
     ok, worst, reached = shifted_pair_bounds(
-        sub, 5.0, env, [0], [1], [shift_s], [shift_s], [ta + shift_s], [tb + shift_s], ref_refine(env)
+        sub, 5.0, env, ShiftedPairs([0], [1], [shift_s], [shift_s], [ta + shift_s], [tb + shift_s]), ref_refine(env)
     )
     assert not ok[0] and not ref.ok  # leaving at once it fails, by either check
     assert worst[0] <= reached[0] < 5.0  # a distance below d really reached, the bound below it
@@ -90,7 +91,9 @@ def test_shifted_pair_bounds_is_envelope_separation_for_one_pair(shift_s):
     own = envelope_separation(
         late, 5.0, flight_envelope(late, fl, J, dt_s=FAMILY_STEP_S), tolerance_m=0.01, query_m=50.0
     )
-    ok, worst, _ = shifted_pair_bounds(sub, 5.0, env, [0], [1], [0.0], [w], [ta], [tb + w], ref_refine(env))
+    ok, worst, _ = shifted_pair_bounds(
+        sub, 5.0, env, ShiftedPairs([0], [1], [0.0], [w], [ta], [tb + w]), ref_refine(env)
+    )
     assert bool(ok[0]) and own.ok
     assert 5.0 <= worst[0] <= own.attained_m + 1e-9  # sound (not refined further once it holds)
 

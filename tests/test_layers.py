@@ -279,7 +279,7 @@ def test_horizontal_rows_asked_one_by_one_hold_every_close_pair(rng):
 def test_placement_shortcut_and_lazy_rows_change_no_layer(rng):
     """The placement with rows asked as needed and layer 0 taken without a test where nothing placed can
     conflict gives the same layers as the full horizontal broad phase with every UAV tested, in every order."""
-    from formation4d.avoidance.layers import _greedy_layers, _Rows, _straight_conflict_mask
+    from formation4d.avoidance.layers import _greedy_layers, _Rows, _Stage, _straight_conflict_mask
     from formation4d.geometry import moving_pairs_within
 
     lifted = 0
@@ -290,8 +290,8 @@ def test_placement_shortcut_and_lazy_rows_change_no_layer(rng):
         full = _Rows(s, g, 2.0 + 1e-6, pairs=moving_pairs_within(s[:, :2], g[:, :2], 2.0 + 1e-6)[0])
         for order in (rng.permutation(len(s)), np.arange(len(s))[::-1]):
             lazy = _Rows(s, g, 2.0 + 1e-6, conflicts=conflicts)
-            want = _greedy_layers(order, s, g, full, 2.0, 2.0)
-            got = _greedy_layers(order, s, g, lazy, 2.0, 2.0)
+            want = _greedy_layers(order, _Stage(s, g, 2.0, 2.0), full)
+            got = _greedy_layers(order, _Stage(s, g, 2.0, 2.0), lazy)
             assert (want is None and got is None) or np.array_equal(want, got)
             lifted += 0 if want is None else int((want != 0).sum())
             assert len(lazy.asked) < len(s)  # most UAVs placed without their row
@@ -359,7 +359,7 @@ def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
 def test_placement_in_runs_gives_the_one_by_one_layers(rng):
     """Once every row is known the greedy places runs of mutually independent UAVs in array operations: the
     same layers as placing them one by one (rows read alone, never all at once), above the line and below it."""
-    from formation4d.avoidance.layers import _greedy_layers, _Rows, _straight_conflict_mask
+    from formation4d.avoidance.layers import _greedy_layers, _Rows, _Stage, _straight_conflict_mask
     from formation4d.geometry import moving_pairs_within
 
     lifted = 0
@@ -373,8 +373,8 @@ def test_placement_in_runs_gives_the_one_by_one_layers(rng):
             for floor in (None, 0.0):
                 alone = _Rows(s, g, 2.0 + 1e-6, conflicts=conflicts)
                 alone.lazy = n + 1  # never the broad phase: every row read alone, every UAV placed alone
-                want = _greedy_layers(order, s, g, alone, 2.0, 2.0, floor_m=floor)
-                got = _greedy_layers(order, s, g, full, 2.0, 2.0, floor_m=floor)
+                want = _greedy_layers(order, _Stage(s, g, 2.0, 2.0), alone, floor_m=floor)
+                got = _greedy_layers(order, _Stage(s, g, 2.0, 2.0), full, floor_m=floor)
                 assert want is not None and np.array_equal(want, got)
                 assert alone.csr is None
                 lifted += int((want != 0).sum())

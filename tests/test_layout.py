@@ -273,8 +273,10 @@ def test_every_command_lives_in_cli():
 MAX_PARAMETERS = 8
 """No function takes more than this many named parameters (a ``**overrides`` catch-all that
 :func:`formation4d.settings.resolve` puts onto the setting groups aside): settings travel as objects."""
-OVER_THE_LIMIT: dict = {}
-"""Functions allowed over the limit (none)."""
+OVER_THE_LIMIT: dict = {f"{PACKAGE}.assignment._scan_kernels": ("_block", "best_columns")}
+"""Functions allowed over the limit, by module: the compiled numba kernels of the exact scans, which take flat
+arrays and scalars (numba's parallel loops take no Python objects, and no tuple of arrays into a ``prange``
+body: bundling them there fails to compile)."""
 
 
 def test_no_function_takes_more_than_eight_parameters():

@@ -19,6 +19,7 @@ with ``window_s``). The verifier still checks the result (:func:`formation4d.ver
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import ConvexHull
@@ -28,7 +29,7 @@ from ..settings import Limits
 from ..timelaw.profiles import rest_to_rest
 from ..timelaw.smooth import phase_limits
 
-__all__ = ["band_clearance", "transit_band", "windowed_layer_clearance"]
+__all__ = ["band_clearance", "transit_band", "windowed_layer_clearance", "PairTracks"]
 
 
 def transit_band(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float, samples: int = 24):
@@ -81,14 +82,25 @@ def band_clearance(C, U, W, band) -> np.ndarray:
     return np.where(inside, np.minimum(best, val), best)
 
 
-def windowed_layer_clearance(si, gi, sj, gj, Li, Lj, dh: float, band, axis=None) -> np.ndarray:
+@dataclass(frozen=True)
+class PairTracks:
+    """The straight tracks of pairs (i, j): each side's starts and slots (P, 3), m."""
+
+    start_i_m: np.ndarray
+    slot_i_m: np.ndarray
+    start_j_m: np.ndarray
+    slot_j_m: np.ndarray
+
+
+def windowed_layer_clearance(tracks: PairTracks, Li, Lj, dh: float, band, axis=None) -> np.ndarray:
     """(P,) the distance of pairs (i, j) over a three-phase layered stage (climb, transit, descent;
     :mod:`.layers`) when their transit progress fractions may be anywhere in ``band`` (:func:`transit_band`) and
-    their climbs and descents anywhere at all (a lower bound there). ``si``, ``gi``, ``sj``, ``gj`` (P, 3)
-    starts and slots, ``Li``,
-    ``Lj`` (P,) layers, ``dh`` the layer height, ``axis`` the unit vector the layers stack along (None: z; the
-    bound is the same along any axis: the lifts move both UAVs along it)."""
-    si, gi, sj, gj = (np.asarray(v, dtype=float) for v in (si, gi, sj, gj))
+    their climbs and descents anywhere at all (a lower bound there). ``tracks`` the pairs' starts and slots,
+    ``Li``, ``Lj`` (P,) layers, ``dh`` the layer height, ``axis`` the unit vector the layers stack along (None: z;
+    the bound is the same along any axis: the lifts move both UAVs along it)."""
+    si, gi, sj, gj = (
+        np.asarray(v, dtype=float) for v in (tracks.start_i_m, tracks.slot_i_m, tracks.start_j_m, tracks.slot_j_m)
+    )
     Li, Lj = np.broadcast_to(np.asarray(Li, float), si.shape[:1]), np.broadcast_to(np.asarray(Lj, float), si.shape[:1])
     z = np.zeros_like(si)
     if axis is None:

@@ -52,7 +52,7 @@ from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
 from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance, transit_time_s
-from .clearance import transit_band, windowed_layer_clearance
+from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
 __all__ = [
@@ -130,7 +130,7 @@ def _straight_conflict_mask(starts, goals, pairs, safe, band=None):
         return np.zeros(0, dtype=bool)
     i, j = pairs[:, 0], pairs[:, 1]
     return (
-        _clear(starts[i] - starts[j], goals[i] - goals[j], 0, 0, 1.0, _windowed(band, starts, goals), i, j)
+        _clear(_pairs(i, j, starts[i] - starts[j], goals[i] - goals[j], _windowed(band, starts, goals)), 0, 0, 1.0)
         < safe - _TOL
     )
 
@@ -159,6 +159,51 @@ class _Windowed:
 
 def _windowed(band, starts, goals):
     return None if band is None else _Windowed(band, starts, goals)
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """Pairs (i, j) as :func:`_clear` tests them: relative starts and slots (P, 3) in m; with the clocks' band
+    (:mod:`.clearance`) also the pairs' own tracks and the band (else None)."""
+
+    rel_start_m: np.ndarray
+    rel_slot_m: np.ndarray
+    tracks: PairTracks | None = None
+    band: object = None
+
+
+def _pairs(i, j, A, B, wb: _Windowed | None) -> _Pairs:
+    """The :class:`_Pairs` of UAVs ``i`` (P,) or one, and ``j`` (P,), with relative starts A and slots B."""
+    if wb is None:
+        return _Pairs(A, B)
+    si, gi = np.broadcast_to(wb.starts[i], A.shape), np.broadcast_to(wb.goals[i], A.shape)
+    return _Pairs(A, B, PairTracks(si, gi, wb.starts[j], wb.goals[j]), wb.band)
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """One stage as the layer placement reads it: starts and slots (N, 3) in m, the safe distance and the layer
+    height in m, the unit vector the layers stack along (None: z)."""
+
+    starts: np.ndarray
+    goals: np.ndarray
+    safe_distance_m: float
+    layer_height_m: float
+    axis: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class _Search:
+    """A greedy placement's fixed inputs (:func:`_greedy_layers`): the candidate layers in the order tried, the
+    floor (m; None: no layer below 0), each UAV's lowest height (m) and how far one layer lifts it (m), the
+    straight-line conflicts (CSR) and each UAV's shortcut code (0: no conflict, 1: some, 2: always tested)."""
+
+    cands: np.ndarray
+    floor_m: float | None
+    low_m: np.ndarray
+    dz_m: float
+    conflicts: tuple
+    shortcut: np.ndarray
 
 
 _ROW_WINDOWS = 8
@@ -232,12 +277,13 @@ class _Rows:
         return f"horizontal neighbours of the {len(self.asked)} UAV(s) not clear on their straight line"
 
 
-def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, band=None, axis=None):
+def _greedy_layers(order, stage: _Stage, rows: _Rows, floor_m=None, band=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
     (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``rows``:
     the neighbours of every UAV (:class:`_Rows`). Without a band, a UAV none of whose placed neighbours is off
     its line and none of whose straight conflicts is placed takes layer 0 without a test: that is what the test
     finds (at layer difference 0 the layer test is the straight one)."""
+    starts, goals, safe, dh, axis = stage.starts, stage.goals, stage.safe_distance_m, stage.layer_height_m, stage.axis
     wb = _windowed(band, starts, goals)
     n = len(starts)
     L = np.full(n, _UNSET, dtype=np.int64)
@@ -254,26 +300,12 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
     shortcut = (np.diff(cptr) > 0).astype(np.int64) if fast else np.full(n, 2)  # 0: no conflict, 1: some
     if fast and floor_m is not None:
         shortcut[low < floor_m - _TOL] = 2  # layer 0 not allowed: tested
-    short_arr, shortcut = shortcut, shortcut.tolist()
+    search = _Search(cands_arr, floor_m, low, dz, (cptr, cnbr), shortcut)
+    shortcut = shortcut.tolist()
     order_list = order.tolist()
     for p, i in enumerate(order_list):
         if wb is None and rows.csr is not None:  # every row known: the rest in batches of independent UAVs
-            ok = _place_batched(
-                order[p:],
-                starts,
-                goals,
-                rows,
-                L,
-                off_line,
-                short_arr,
-                (cptr, cnbr),
-                (low, dz),
-                cands_arr,
-                floor_m,
-                dh,
-                safe,
-                axis,
-            )
+            ok = _place_batched(order[p:], stage, rows, L, off_line, search)
             return L if ok else None
         if shortcut[i] < 2 and off_line[i] == 0:
             if shortcut[i] == 0 or not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
@@ -300,10 +332,11 @@ def _greedy_layers(order, starts, goals, rows: _Rows, safe, dh, floor_m=None, ba
                 return None
             L[i] = found
         else:
+            pairs, Lnb = _pairs(i, nb, A, B, wb), L[nb]  # the same for every candidate
             for cand in cands:
                 if cand < 0 and low[i] + cand * dz < floor_m - _TOL:
                     continue
-                if _clear(A, B, cand, L[nb], dh, wb, i, nb, axis).min() >= safe - _TOL:
+                if _clear(pairs, cand, Lnb, dh, axis).min() >= safe - _TOL:
                     L[i] = cand
                     break
             else:
@@ -325,15 +358,13 @@ _BATCH_TESTS = 2_000_000
 """At most this many (pair, layer) clearances evaluated in one array by the batched placement."""
 
 
-def _place_batched(rest, starts, goals, rows, L, off_line, shortcut, conflicts, floor, cands, floor_m, dh, safe, axis):
+def _place_batched(rest, stage: _Stage, rows, L, off_line, search: _Search):
     """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order), once every row is known, with the
     same result: consecutive UAVs none of which is another's neighbour decide independently (each reads only
     the layers of neighbours placed before it, all placed before the run, and its ``off_line`` count, which only
     a neighbour changes), so each such run is placed in a few array operations. Updates ``L`` and ``off_line``
     in place; False where some UAV has no clear layer."""
     ptr, nbr = rows.csr
-    cptr, cnbr = conflicts
-    low, dz = floor
     n = len(L)
     pos = np.full(n, -1, dtype=np.int64)
     pos[rest] = np.arange(len(rest))
@@ -346,30 +377,17 @@ def _place_batched(rest, starts, goals, rows, L, off_line, shortcut, conflicts, 
     while start < len(rest):
         later = np.flatnonzero(prev[start:] >= start)
         end = start + int(later[0]) if len(later) else len(rest)
-        if not _place_run(
-            rest[start:end],
-            starts,
-            goals,
-            (ptr, nbr),
-            L,
-            off_line,
-            shortcut,
-            (cptr, cnbr),
-            low,
-            dz,
-            cands,
-            floor_m,
-            dh,
-            safe,
-            axis,
-        ):
+        if not _place_run(rest[start:end], stage, (ptr, nbr), L, off_line, search):
             return False
         start = end
     return True
 
 
-def _place_run(members, starts, goals, csr, L, off_line, shortcut, conflicts, low, dz, cands, floor_m, dh, safe, axis):
+def _place_run(members, stage: _Stage, csr, L, off_line, search: _Search):
     """One run of independent UAVs (:func:`_place_batched`)."""
+    starts, goals, safe, dh, axis = stage.starts, stage.goals, stage.safe_distance_m, stage.layer_height_m, stage.axis
+    cands, floor_m, low, dz = search.cands, search.floor_m, search.low_m, search.dz_m
+    conflicts, shortcut = search.conflicts, search.shortcut
     ptr, nbr = csr
     m = len(members)
     take0 = np.zeros(m, bool)
@@ -455,22 +473,17 @@ def _valid_layers(L, starts, goals, pairs, safe, dh, band=None, axis=None):
     if len(pairs) == 0:
         return True
     i, j = pairs[:, 0], pairs[:, 1]
-    return bool(
-        _clear(
-            starts[i] - starts[j], goals[i] - goals[j], L[i], L[j], dh, _windowed(band, starts, goals), i, j, axis
-        ).min()
-        >= safe - _TOL
-    )
+    ij = _pairs(i, j, starts[i] - starts[j], goals[i] - goals[j], _windowed(band, starts, goals))
+    return bool(_clear(ij, L[i], L[j], dh, axis).min() >= safe - _TOL)
 
 
-def _clear(A, B, Li, Lj, dh, wb: _Windowed | None, i, j, axis=None):
-    """The exact layered clearance of pairs (i, j); with a band (``wb``: clocks apart, :mod:`.clearance`) also
-    the windowed bound."""
-    out = layer_clearance(A, B, np.asarray(Li) - np.asarray(Lj), dh, axis)
-    if wb is None:
+def _clear(pairs: _Pairs, Li, Lj, dh, axis=None):
+    """The exact layered clearance of ``pairs`` at layers ``Li``, ``Lj``; with a band (clocks apart,
+    :mod:`.clearance`) also the windowed bound."""
+    out = layer_clearance(pairs.rel_start_m, pairs.rel_slot_m, np.asarray(Li) - np.asarray(Lj), dh, axis)
+    if pairs.tracks is None:
         return out
-    si, gi = np.broadcast_to(wb.starts[i], A.shape), np.broadcast_to(wb.goals[i], A.shape)
-    return np.minimum(out, windowed_layer_clearance(si, gi, wb.starts[j], wb.goals[j], Li, Lj, dh, wb.band, axis=axis))
+    return np.minimum(out, windowed_layer_clearance(pairs.tracks, Li, Lj, dh, pairs.band, axis=axis))
 
 
 def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
@@ -533,9 +546,10 @@ def _layers(starts, goals, limits, band, axis=None):
         # layer, so a column of a 3D formation is entered from below and left from above without inverting
         ("lowest first", np.lexsort((-move, -same, _height(starts, axis) + _height(goals, axis)))),
     ]
+    stage = _Stage(starts, goals, safe, dh, axis)
     best = None
     for name, order in orders:
-        L = _greedy_layers(order, starts, goals, rows, safe, dh, band=band, axis=axis)
+        L = _greedy_layers(order, stage, rows, band=band)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
             best = cand if best is None or cand[:2] < best[:2] else best
@@ -547,7 +561,7 @@ def _layers(starts, goals, limits, band, axis=None):
             cand = (int(Lp.max()), int((Lp > 0).sum()), "the paper's layering (checked in 4D)", Lp)
             best = cand if cand[:2] < best[:2] else best
     for name, order in (orders[0], orders[2]) if best is None else ():  # 3D: also below the straight line
-        L = _greedy_layers(order, starts, goals, rows, safe, dh, floor_m=limits.min_altitude_m, band=band, axis=axis)
+        L = _greedy_layers(order, stage, rows, floor_m=limits.min_altitude_m, band=band)
         if L is not None:
             best = (int(np.abs(L).max()), int((L != 0).sum()), name + ", layers below allowed", L)
             break
@@ -625,7 +639,7 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
         core_order = np.lexsort((-move[core], -same_core))
         Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
         if not _offset_greedy(
-            core_order, starts[core], goals[core], (sptr, snbr), cands, allowed[core], Hc, placed_c, safe
+            core_order, starts[core], goals[core], (sptr, snbr), _Shifts(cands, allowed[core], safe), Hc, placed_c
         ):
             raise UnsafePlanError(fail)
         H[core], placed[core] = Hc, True
@@ -634,7 +648,7 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
     if not _offset_greedy(
-        order[placed[order].sum() :], starts, goals, (ptr, nbr), cands, allowed, H, placed, safe, same
+        order[placed[order].sum() :], starts, goals, (ptr, nbr), _Shifts(cands, allowed, safe), H, placed, same
     ):
         raise UnsafePlanError(fail)
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
@@ -663,11 +677,23 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     return StageMotion(times, pos, rising, np.zeros(n), "offsets", (note,))
 
 
-def _offset_greedy(order, starts, goals, csr, cands, allowed, H, placed, safe, same=None) -> bool:
-    """Give each UAV of ``order`` the first shift of ``cands`` it may take (``allowed``) that is clear of every
-    placed neighbour (the first tried alone, then all the others at once); ``H`` and ``placed`` updated in place.
-    False at the first UAV with none. ``same``: each UAV's straight-line conflicts; a UAV with none whose placed
-    neighbours are all unshifted takes the zero shift (``cands[0]``) untested: that is what the test finds."""
+@dataclass(frozen=True)
+class _Shifts:
+    """The shifts :func:`_offset_greedy` may give: candidates (C, 3) in m, which each UAV may take (N, C) bool,
+    and the safe distance they must keep, m."""
+
+    cands_m: np.ndarray
+    allowed: np.ndarray
+    safe_distance_m: float
+
+
+def _offset_greedy(order, starts, goals, csr, shifts: _Shifts, H, placed, same=None) -> bool:
+    """Give each UAV of ``order`` the first shift of ``shifts.cands_m`` it may take (``shifts.allowed``) that is
+    clear of every placed neighbour by ``shifts.safe_distance_m`` (the first tried alone, then all the others at
+    once); ``H`` and ``placed`` updated in place. False at the first UAV with none. ``same``: each UAV's
+    straight-line conflicts; a UAV with none whose placed neighbours are all unshifted takes the zero shift
+    (``cands_m[0]``) untested: that is what the test finds."""
+    cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
     ptr, nbr = csr
     free = None if same is None or np.any(cands[0]) else ((same == 0) & allowed[:, 0]).tolist()
     for i in order.tolist():

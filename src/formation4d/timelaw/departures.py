@@ -42,6 +42,7 @@ from ..settings import Limits
 from ..verify.envelope import (
     FAMILY_STEP_S,
     Refinement,
+    ShiftedPairs,
     flight_envelope,
     leg_table,
     shifted_pair_bounds,
@@ -278,18 +279,11 @@ class _PhaseJudge:
                 self.results[key] = (bool(sep.violations), float(sep.min_distance_m))
             return
         arr = np.array(test, dtype=float)
+        pairs = ShiftedPairs(
+            arr[:, 0].astype(np.int64), arr[:, 2].astype(np.int64), arr[:, 1], arr[:, 3], np.array(t0s), np.array(t1s)
+        )
         ok, worst, reached = shifted_pair_bounds(
-            self.traj,
-            self.safe_m,
-            self.env,
-            arr[:, 0].astype(np.int64),
-            arr[:, 2].astype(np.int64),
-            arr[:, 1],
-            arr[:, 3],
-            np.array(t0s),
-            np.array(t1s),
-            refine=self.refine,
-            legs=self.legs,
+            self.traj, self.safe_m, self.env, pairs, refine=self.refine, legs=self.legs
         )
         for key, o, w, m in zip(test, ok, worst, reached):  # failing: the distance it is seen to reach
             self.results[key] = (False, float(w)) if o else (True, float(m))

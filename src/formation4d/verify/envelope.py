@@ -62,6 +62,7 @@ __all__ = [
     "FAMILY_STEP_S",
     "leg_table",
     "shifted_pair_bounds",
+    "ShiftedPairs",
 ]
 
 FAMILY_STEP_S = 0.02
@@ -530,13 +531,7 @@ def envelope_separation(
     about the rest; only a check without ``focus`` certifies a plan.
     """
     rf = replace(refine, **knobs) if knobs else refine
-    interval_s, min_width_s, tolerance_m, query_m, tol_m = (
-        rf.interval_s,
-        rf.min_width_s,
-        rf.tolerance_m,
-        rf.query_m,
-        rf.tol_m,
-    )
+    interval_s, query_m, tol_m = rf.interval_s, rf.query_m, rf.tol_m
     safe = float(safe_distance_m)
     err2 = 2.0 * float(position_error_m)
     need = safe + err2  # the polylines must be this far apart
@@ -607,18 +602,7 @@ def envelope_separation(
         return _pair_bound(vi, vj, 0.0, 0.0)
 
     fk, fa, fb, fl, fp, best = _branch_and_bound(
-        bound,
-        attained,
-        np.arange(len(Ia)),
-        A,
-        B,
-        lb,
-        np.zeros(len(Ia), np.int64),
-        1,
-        need,
-        tol_m,
-        min_width_s,
-        tolerance_m,
+        bound, attained, _Intervals(np.arange(len(Ia)), A, B, lb), np.zeros(len(Ia), np.int64), 1, need, rf
     )
     best_ub = float(best[0])
     fi, fj = Ia[fk], Jn[fk]
@@ -655,23 +639,38 @@ def leg_table(traj: Trajectory):
     return _legs(traj)
 
 
+@dataclass(frozen=True)
+class ShiftedPairs:
+    """The items :func:`shifted_pair_bounds` bounds: per item k a pair of UAVs, each one's wait and a real-time
+    span (each field (P,) or a sequence of P)."""
+
+    i: object
+    """UAV indices (0-based) of the first of each pair."""
+    j: object
+    """UAV indices (0-based) of the second of each pair."""
+    shift_i_s: object
+    """How much longer UAV ``i[k]`` waits at its start, s."""
+    shift_j_s: object
+    """How much longer UAV ``j[k]`` waits at its start, s."""
+    t0_s: object
+    """Start of the real-time span examined, s."""
+    t1_s: object
+    """End of the real-time span examined, s."""
+
+
 def shifted_pair_bounds(
     traj: Trajectory,
     safe_distance_m: float,
     envelope: TimingEnvelope,
-    i,
-    j,
-    shift_i_s,
-    shift_j_s,
-    t0_s,
-    t1_s,
+    pairs: ShiftedPairs,
     refine: Refinement = Refinement(),
     legs=None,
 ):
-    """Per item k the bound of :func:`envelope_separation` for one pair, each UAV delayed: UAV ``i[k]`` of
-    ``traj`` waiting ``shift_i_s[k]`` longer at its start (at real time t it is where the undelayed UAV is at
-    t - shift, its window likewise: ``envelope`` at t - shift), UAV ``j[k]`` ``shift_j_s[k]``, over the real-time
-    span [``t0_s[k]``, ``t1_s[k]``]. Every UAV of ``traj`` must be at rest before its start (it is held there).
+    """Per item k of ``pairs`` the bound of :func:`envelope_separation` for one pair, each UAV delayed: UAV
+    ``i[k]`` of ``traj`` waiting ``shift_i_s[k]`` longer at its start (at real time t it is where the undelayed UAV
+    is at t - shift, its window likewise: ``envelope`` at t - shift), UAV ``j[k]`` ``shift_j_s[k]``, over the
+    real-time span [``t0_s[k]``, ``t1_s[k]``]. Every UAV of ``traj`` must be at rest before its start (it is held
+    there).
     Returns ``(ok (P,), worst_m (P,), attained_m (P,))``: whether the pair keeps ``safe_distance_m`` over the span
     for every timing in the envelope, a lower bound of its distance there and a distance it does reach for some
     timing in the envelope (both inf for an empty span). A pair that is seen to fail is not refined further: its
@@ -680,9 +679,9 @@ def shifted_pair_bounds(
     departure search (:mod:`formation4d.timelaw.departures`) judges many candidate waits with at once, one trajectory
     and one envelope built for all of them. ``legs``: :func:`leg_table` of ``traj`` (None: computed)."""
     rf = refine
-    i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
-    si, sj = np.asarray(shift_i_s, float), np.asarray(shift_j_s, float)
-    t0, t1 = np.asarray(t0_s, float), np.asarray(t1_s, float)
+    i, j = np.asarray(pairs.i, np.int64), np.asarray(pairs.j, np.int64)
+    si, sj = np.asarray(pairs.shift_i_s, float), np.asarray(pairs.shift_j_s, float)
+    t0, t1 = np.asarray(pairs.t0_s, float), np.asarray(pairs.t1_s, float)
     P = len(i)
     need = float(safe_distance_m)
     ok, worst = np.ones(P, bool), np.full(P, math.inf)
@@ -710,19 +709,7 @@ def shifted_pair_bounds(
         return _pair_bound(verts(i[k], si[k], t, t), verts(j[k], sj[k], t, t), 0.0, 0.0)
 
     fk, _fa, _fb, fl, _fp, best = _branch_and_bound(
-        bound,
-        attained,
-        it,
-        A,
-        B,
-        bound(it, A, B),
-        np.arange(P),
-        P,
-        need,
-        rf.tol_m,
-        rf.min_width_s,
-        rf.tolerance_m,
-        settle=True,
+        bound, attained, _Intervals(it, A, B, bound(it, A, B)), np.arange(P), P, need, rf, settle=True
     )
     np.minimum.at(worst, fk, fl)
     worst = np.minimum(worst, best)  # bound <= attained; guards round-off
@@ -732,17 +719,28 @@ def shifted_pair_bounds(
     return ok, worst, best
 
 
-def _branch_and_bound(
-    bound, attained, items, a_s, b_s, lb, group, n_groups, need, tol_m, min_width_s, tolerance_m, settle=False
-):
-    """The refinement of :func:`envelope_separation`, vectorised: every round halves the intervals [a, b] whose
-    bound fails (until a failure is attained there) or is not yet within ``tolerance_m`` of the best distance
-    attained in their ``group`` (one per item: envelope_separation's whole check is one group); children's bounds
-    are never below their parent's, so the smallest bound over the frontier is always a lower bound of the
-    minimum. ``bound(items, a, b)`` and ``attained(items, t)`` evaluate item ids. Returns the leaves
-    ``(items, a, b, lb, proven)`` and the best attained distance per group. ``settle``: a group in which a failure
-    is attained is not refined further (whether it fails is all that is asked; its bound stays sound, only loose).
+@dataclass(frozen=True)
+class _Intervals:
+    """The first intervals :func:`_branch_and_bound` refines: item ids, their spans [a_s, b_s] (s), their bounds (m)."""
+
+    items: np.ndarray
+    a_s: np.ndarray
+    b_s: np.ndarray
+    lb_m: np.ndarray
+
+
+def _branch_and_bound(bound, attained, start: _Intervals, group, n_groups, need_m, refine: Refinement, settle=False):
+    """The refinement of :func:`envelope_separation`, vectorised: every round halves the intervals [a, b] (from
+    ``start``) whose bound fails to keep ``need_m`` (until a failure is attained there) or is not yet within
+    ``refine.tolerance_m`` of the best distance attained in their ``group`` (one per item: envelope_separation's
+    whole check is one group), down to ``refine.min_width_s``; children's bounds are never below their parent's,
+    so the smallest bound over the frontier is always a lower bound of the minimum. ``bound(items, a, b)`` and
+    ``attained(items, t)`` evaluate item ids. Returns the leaves ``(items, a, b, lb, proven)`` and the best
+    attained distance per group. ``settle``: a group in which a failure is attained is not refined further
+    (whether it fails is all that is asked; its bound stays sound, only loose).
     """
+    need, tol_m, min_width_s, tolerance_m = need_m, refine.tol_m, refine.min_width_s, refine.tolerance_m
+    items, a_s, b_s, lb = start.items, start.a_s, start.b_s, start.lb_m
     best_ub = np.full(n_groups, math.inf)
     settled = np.zeros(n_groups, bool)  # groups with a failure attained (``settle``: no leaf of theirs split on)
     lb_k, lb_a, lb_b, lb_v, lb_p = items, a_s, b_s, lb, np.zeros(len(items), bool)
