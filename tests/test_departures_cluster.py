@@ -98,6 +98,13 @@ def test_shifted_pair_bounds_is_envelope_separation_for_one_pair(shift_s):
     assert 5.0 <= worst[0] <= own.attained_m + 1e-9  # sound (not refined further once it holds)
 
 
+def test_shifted_pair_bounds_of_empty_spans_hold_with_infinite_distances():
+    sub = mission_phase(LEGS[[0, 5], 0], LEGS[[0, 5], 1], 8.4, LIMITS, np.zeros(2))
+    env = flight_envelope(sub, [sub], J, dt_s=FAMILY_STEP_S)
+    ok, worst, reached = shifted_pair_bounds(sub, 5.0, env, ShiftedPairs([0], [1], [0.0], [0.0], [2.0], [2.0]))
+    assert ok.tolist() == [True] and worst.tolist() == [np.inf] and reached.tolist() == [np.inf]
+
+
 def ref_refine(env):
     from formation4d.verify.envelope import Refinement
 

@@ -418,10 +418,10 @@ def test_sigkill_at_random_instants_never_loses_the_plan(tmp_path):
             break
         pid = _forked(argv[k % 2])
         time.sleep(rng.uniform(0.2, 0.9) * full)
-        if os.waitpid(pid, os.WNOHANG) == (0, 0):
+        if os.waitpid(pid, os.WNOHANG)[0] == 0:  # still running (else the call has reaped it)
             os.kill(pid, signal.SIGKILL)
             kills += 1
-        os.waitpid(pid, 0)
+            os.waitpid(pid, 0)
         mid_write += not _store_is_clean(out)
         assert _check_complete(out) in (300, 320)
     assert kills >= 20

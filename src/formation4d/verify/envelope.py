@@ -687,7 +687,7 @@ def shifted_pair_bounds(
     ok, worst = np.ones(P, bool), np.full(P, math.inf)
     live = np.flatnonzero(t1 > t0)
     if not len(live):
-        return ok, worst
+        return ok, worst, worst.copy()
     legs = _legs(traj) if legs is None else legs
     r = legs.radius_m
     h = float(rf.interval_s) if rf.interval_s else min(1.0, max(envelope.widest_s / 2.0, 0.05))
