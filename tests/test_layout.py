@@ -274,7 +274,8 @@ MAX_PARAMETERS = 8
 """No function takes more than this many named parameters (a ``**overrides`` catch-all that
 :func:`formation4d.settings.resolve` puts onto the setting groups aside): settings travel as objects."""
 OVER_THE_LIMIT: dict = {}
-"""Functions allowed over the limit (none)."""
+"""Functions allowed over the limit, by module (none: the numba kernels of the exact scans and of the dual sweep
+take their arrays bundled in tuples, unpacked outside the parallel loop)."""
 
 
 def test_no_function_takes_more_than_eight_parameters():
