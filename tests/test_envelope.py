@@ -213,3 +213,15 @@ def test_flight_envelope_holds_every_model_of_the_family():
         moved = Trajectory(flights[0].times_s, flights[0].coeffs.copy())
         moved.coeffs[0, :, 0, 0] += 1.0
         flight_envelope(shared.trajectory, [moved])
+
+
+def test_legs_in_blocks_of_uavs_are_the_legs_of_the_whole_fleet(monkeypatch):
+    from formation4d.verify import envelope
+
+    traj = _random_plan(5, 9, jerk=8.0, planar=False).trajectory
+    whole = envelope._legs(traj)
+    monkeypatch.setattr(envelope, "_LEG_ROWS_ELEMENTS", 2 * traj.n_pieces)  # blocks of 2 UAVs
+    blocks = envelope._legs(traj)
+    assert len(whole.corners_s) >= traj.n_uavs  # every UAV turns: there are corners to compare
+    for a, b in zip((whole.ptr, whole.corners_s, whole.radius_m), (blocks.ptr, blocks.corners_s, blocks.radius_m)):
+        assert np.array_equal(a, b)

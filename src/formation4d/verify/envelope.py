@@ -362,13 +362,34 @@ class _Legs:
     """(N,) how far any of the UAV's positions may be from the straight legs through its corners (round-off)."""
 
 
+_LEG_ROWS_ELEMENTS = 1 << 21
+"""How many (UAV, piece) cells :func:`_legs` works on at once (about 20 arrays of 3-12 floats per cell live at
+a time: ~2 GB at once for 300 firmware-timed flights of 43,463 shared pieces, a 300-UAV show's missions, where
+a block keeps it near 100 MB)."""
+
+
 def _legs(traj: Trajectory) -> _Legs:
-    """Every UAV's legs: maximal runs of pieces moving in one direction, checked to be flown forward."""
+    """Every UAV's legs: maximal runs of pieces moving in one direction, checked to be flown forward. Computed
+    for blocks of UAVs (rows are independent), so the temporaries stay bounded when the pieces are many."""
     n, K = traj.n_uavs, traj.n_pieces
     if K == 0:
         return _Legs(np.zeros(n + 1, np.int64), np.zeros(0), np.zeros(n))
+    rows = max(1, _LEG_ROWS_ELEMENTS // K)
+    corners, radius = [], []
+    for lo in range(0, n, rows):
+        c, r = _leg_rows(traj, lo, min(n, lo + rows))
+        corners += c
+        radius.append(r)
+    ptr = np.zeros(n + 1, np.int64)
+    ptr[1:] = np.cumsum([len(x) for x in corners])
+    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), np.concatenate(radius))
+
+
+def _leg_rows(traj: Trajectory, lo: int, hi: int):
+    """:func:`_legs` for UAVs ``lo`` to ``hi - 1``: their corners (a list of arrays) and radii."""
+    n, K = hi - lo, traj.n_pieces
     h = traj.durations_s
-    c = traj.coeffs
+    c = traj.coeffs[lo:hi]
     d = np.stack([c[:, :, q] * (h[None, :, None] ** q) for q in (1, 2, 3)], axis=2)  # (N, K, 3 powers, 3)
     disp = d.sum(axis=2)
     scale = np.abs(d).sum(axis=(2, 3))
@@ -422,14 +443,12 @@ def _legs(traj: Trajectory) -> _Legs:
     if bad.any():
         i, k = np.argwhere(bad & (step_back > 0))[0]
         raise ValueError(
-            f"envelope: UAV {i + 1} moves backwards along its leg in piece {k} (t = "
+            f"envelope: UAV {lo + i + 1} moves backwards along its leg in piece {k} (t = "
             f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
             "flown forward"
         )
     corners = [traj.times_s[np.flatnonzero(turn[i, 1:]) + 1] for i in range(n)]
-    ptr = np.zeros(n + 1, np.int64)
-    ptr[1:] = np.cumsum([len(x) for x in corners])
-    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), 2.0 * radius + per_piece.max(axis=1))
+    return corners, 2.0 * radius + per_piece.max(axis=1)
 
 
 def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
