@@ -53,6 +53,9 @@ def test_the_plan_and_the_export_certify_the_family(show):
     meta = json.loads((d / "export" / fw / "missions.json").read_text())
     assert meta["family"]["ok"] is True
     assert meta["family"]["statement"].startswith(f"holds {SAFE_M:g} m for position errors up to 0 m and timing errors")
+    # one check for both (certify_family on the plan's path): the export proves what the plan certified
+    worst = float(re.search(r"worst case (\d+\.\d+) m", meta["family"]["statement"]).group(1))
+    assert abs(worst - pl.report.margins.worst_m) <= 1e-3
 
 
 def test_replays_jerk_free_and_jerk_limited_keep_the_safe_distance(show):

@@ -21,7 +21,7 @@ from .errors import InputError, UnsafePlanError
 from .formations import check_formation, closest_pair
 from .missions.encoder import GATE_MARGIN_S
 from .missions.facts import FIRMWARE, GPS_CLOCK_ERROR_S, whole_seconds_at_least
-from .missions.family import family_text, plan_families, stage_spreads
+from .missions.family import certify_family, family_text, plan_families, stage_spreads
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
@@ -38,7 +38,7 @@ from .verify import (
     verify_trajectory,
     verify_waypoints,
 )
-from .verify.envelope import FAMILY_STEP_S, envelope_separation, flight_envelope, staged_jitter_envelope
+from .verify.envelope import envelope_separation, staged_jitter_envelope
 
 CHORD_TOLERANCE_M = 0.01
 """``trajectories.csv`` rows are dense enough that straight lines between them stay this close to the smooth
@@ -1065,13 +1065,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
     traj = join_trajectories(trajs)
     flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile=profile))
     if focus is not None:  # a focused re-check of the timing margin only: nothing here is certified or written
-        check = envelope_separation(
-            scaled_trajectory(traj, limits.vertical_scale),
-            limits.safe_distance_m,
-            _margin_envelope(ctx, stages, traj, profile),
-            margins[0],
-            focus=_focus_spans(focus, timings, margins[1]),
-        )
+        check = _margin_check(ctx, stages, traj, profile, _focus_spans(focus, timings, margins[1]))
         return Plan(ctx.checked, flown, tuple(stages), (), None, st.notes, traj), timings, check
     instants = [0.0, holds[0]] + [t for s in stages for t in _formation_instants(s)]
     waypoints = tuple(sample_rows(traj, CHORD_TOLERANCE_M, keep_times=instants))
@@ -1092,9 +1086,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
             report,
             margins=timing_margins(zk_traj, limits.safe_distance_m, *margins)
             if margins[1] <= 0
-            else envelope_separation(
-                zk_traj, limits.safe_distance_m, _margin_envelope(ctx, stages, traj, profile), margins[0]
-            ),
+            else _margin_check(ctx, stages, traj, profile),
         )
     return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings, report.margins
 
@@ -1136,20 +1128,23 @@ def _families(ctx: _Context, stages, traj: Trajectory) -> list:
     return plan_families(traj, ctx.limits, show.firmware, forms, start, ctx.settings.margins.start_jitter_s)
 
 
-def _margin_envelope(ctx: _Context, stages, traj: Trajectory, profile: str):
-    """The envelope the timing margin is proven for: the start jitter (:func:`_jitter_envelope`) or, under the
-    mission profile, every flight of the firmware family of the plan's missions, each UAV up to J late
-    (:mod:`formation4d.missions.family`; both firmwares' unless the plan names one), in the planning metric."""
+def _margin_check(ctx: _Context, stages, traj: Trajectory, profile: str, focus=None):
+    """The timing margin's check, in the planning metric: the start jitter's envelope (:func:`_jitter_envelope`)
+    or, under the mission profile, every flight of the firmware family of the plan's missions, each UAV up to J
+    late (:mod:`formation4d.missions.family`; both firmwares' unless the plan names one), proven by
+    :func:`formation4d.missions.family.certify_family` on the plan's trajectory -- the function the export's
+    check (:func:`formation4d.missions.replay.check_flown`) proves them with. ``focus`` as
+    :func:`formation4d.verify.envelope.envelope_separation` takes it."""
+    lim, pos_err = ctx.limits, ctx.settings.margins.as_tuple()[0]
     if profile != "mission":
-        return _jitter_envelope(ctx, stages)
+        env = _jitter_envelope(ctx, stages)
+        zk_traj = scaled_trajectory(traj, lim.vertical_scale)
+        return envelope_separation(zk_traj, lim.safe_distance_m, env, pos_err, focus=focus)
     show = ctx.settings.show
     fams = _families(ctx, stages, traj)
-    z = ctx.limits.vertical_scale
-    flights = [scaled_trajectory(f, z) for fam in fams for f in (fam.nominal, fam.earliest, fam.latest)]
     names = show.firmware or "px4 and ardupilot"
     label = f"the {names} missions' family ({family_text(show.firmware or 'px4')}), {fams[0].clocks}"
-    env = flight_envelope(scaled_trajectory(traj, z), flights, fams[0].jitter_s, FAMILY_STEP_S, label=label)
-    return replace(env, stated_s=fams[0].jitter_s)
+    return certify_family(traj, fams, lim.safe_distance_m, lim.vertical_scale, pos_err, focus=focus, label=label)
 
 
 def _focus_spans(focus, timings, jitter_s: float):

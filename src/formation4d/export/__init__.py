@@ -282,6 +282,7 @@ def build_exports(plan_dir, origin=None, formats=FORMATS, firmware: str = "px4",
                 timing,
                 scenario,
                 [n for s in stages for n in s.get("notes", [])] + list(meta.get("notes", [])),
+                motion.trajectory,  # the family's envelope read on the plan's path, as the planner certified it
             )
             if certified is not None:  # what simulate says the plan was certified for
                 meta_doc["family"] = {"ok": certified.ok, "statement": certified.statement()}

@@ -28,7 +28,8 @@ the longest heading wait, every wait rounded up) (:func:`family_flights`). Start
 with UTC gates the GPS clock error), every flight of the family is inside
 :func:`formation4d.verify.envelope.flight_envelope` of those two (and the model's), and
 :func:`formation4d.verify.envelope.envelope_separation` proves the pair distances for all of them
-(:func:`family_check`).
+(:func:`certify_family`: the one check the planner certifies and the export runs, :func:`family_check`, read on
+the plan's path and refined on finer grids, :data:`REFINE_STEPS_S`, before a pair is called failing).
 
 Written by hand on formation4d's own model (:mod:`.model`): no library models the firmwares' mission timing.
 """
@@ -41,7 +42,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..trajectory import Trajectory
-from ..verify.envelope import FAMILY_STEP_S, Refinement, envelope_separation, flight_envelope
+from ..verify.envelope import FAMILY_STEP_S, EnvelopeCheck, Refinement, envelope_separation, flight_envelope
+from ..verify.zone import scaled_trajectory
 from .encoder import Timing, leg_peaks, mission_legs, rest_points
 from .facts import FIRMWARES, GPS_CLOCK_ERROR_S, FirmwareParams, firmware_params
 from .model import MissionLeg, flown_trajectory, fly
@@ -55,6 +57,9 @@ __all__ = [
     "family_params",
     "family_flights",
     "family_check",
+    "family_envelope",
+    "certify_family",
+    "REFINE_STEPS_S",
     "plan_families",
     "stage_spreads",
     "witness",
@@ -234,27 +239,125 @@ def plan_families(traj: Trajectory, limits, firmware, formation_times_s, start_u
     return out
 
 
-def family_check(family: Family, safe_distance_m: float, label: str = "", refine: Refinement = Refinement()):
+REFINE_STEPS_S = (FAMILY_STEP_S / 2, FAMILY_STEP_S / 4, FAMILY_STEP_S / 8, FAMILY_STEP_S / 16)
+"""The finer real-time grids of the family's envelope tried, in turn, on a pair whose bound fails on the
+:data:`~formation4d.verify.envelope.FAMILY_STEP_S` grid (:func:`certify_family`): the envelope rounds every
+window outwards by a grid step on either side and by a sample of the base trajectory, up to about 0.1 m per UAV
+at 5 m/s on the 0.02 s grid, so a failing bound there may be the grid's, not the family's."""
+
+
+def family_envelope(base: Trajectory, families, z_scale: float = 1.0, dt_s: float = FAMILY_STEP_S, label=""):
+    """The one timing envelope of ``families`` (:class:`Family`; several: their union, e.g. both firmwares' when a
+    plan names none) that the plan certifies and the export checks (:func:`certify_family`): the nominal,
+    earliest and latest flights of each, every UAV started up to the families' ``jitter_s`` late, read on the path
+    of ``base`` (the plan's trajectory; every flight flies its paths), in the metric with z scaled by ``z_scale``
+    (:attr:`formation4d.settings.Limits.vertical_scale`), on a real-time grid of ``dt_s``."""
+    flights = [scaled_trajectory(f, z_scale) for fam in families for f in (fam.nominal, fam.earliest, fam.latest)]
+    J = families[0].jitter_s
+    env = flight_envelope(scaled_trajectory(base, z_scale), flights, J, dt_s, label=label)
+    return replace(env, stated_s=J)
+
+
+def _uavs(traj: Trajectory, rows) -> Trajectory:
+    return Trajectory(traj.times_s, traj.coeffs[list(rows)])
+
+
+def _pair_families(families, rows) -> list:
+    return [
+        replace(f, nominal=_uavs(f.nominal, rows), earliest=_uavs(f.earliest, rows), latest=_uavs(f.latest, rows))
+        for f in families
+    ]
+
+
+def _peak_mps(traj: Trajectory) -> float:
+    """A UAV set's largest speed, at the pieces' ends and middles (a mission leg peaks at a piece's end)."""
+    t = np.concatenate([traj.times_s, (traj.times_s[:-1] + traj.times_s[1:]) / 2])
+    return float(np.linalg.norm(traj.derivative_at(t, 1), axis=2).max(initial=0.0))
+
+
+def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_m, refine):
+    """``conflict`` (a failing pair and span of the envelope on the :data:`FAMILY_STEP_S` grid) checked again on
+    the finer grids of :data:`REFINE_STEPS_S`, the envelope of the pair's two UAVs alone over the span: the first
+    :class:`EnvelopeCheck` that holds, else the finest one's (a failure; refining stops early once the distance
+    attained there is below the safe distance by more than six grid steps at the pair's top speed, an estimate of
+    what a finer grid could give back: that only saves time, the pair still fails)."""
+    rows = (conflict.pair[0] - 1, conflict.pair[1] - 1)
+    sub, fams = _uavs(base, rows), _pair_families(families, rows)
+    speed = max(_peak_mps(scaled_trajectory(f, z_scale)) for fam in fams for f in (fam.nominal, fam.earliest))
+    focus = (None, [(conflict.t_from_s, conflict.t_to_s)])
+    chk = None
+    for dt in REFINE_STEPS_S:
+        env = family_envelope(sub, fams, z_scale, dt)
+        chk = envelope_separation(
+            scaled_trajectory(sub, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus
+        )
+        if chk.ok or chk.attained_m < safe_distance_m - 6.0 * dt * speed:
+            break
+    return chk
+
+
+def certify_family(
+    base: Trajectory,
+    families,
+    safe_distance_m: float,
+    z_scale: float = 1.0,
+    position_error_m: float = 0.0,
+    refine: Refinement = Refinement(),
+    focus=None,
+    label: str = "",
+) -> EnvelopeCheck:
+    """Separation for every flight of ``families`` (:class:`Family`), each UAV started up to its ``jitter_s``
+    late, proven on :func:`family_envelope` of ``base`` -- what the planner certifies
+    (``formation4d.plan``, the mission profile's timing margin) and the export checks (:func:`family_check`), one
+    function. The envelope bound is refined in time by :func:`~formation4d.verify.envelope.envelope_separation`;
+    a pair it still finds failing is checked again on finer envelope grids (:data:`REFINE_STEPS_S`) before it is
+    called a failure (the grid's outward rounding, not the family, may be what fails). ``focus`` as
+    :func:`~formation4d.verify.envelope.envelope_separation` takes it. Sound: ``worst_m`` never exceeds the true
+    minimum over the family. ``label``: what the envelope stands for, in words."""
+    env = family_envelope(base, families, z_scale, label=label)
+    chk = envelope_separation(
+        scaled_trajectory(base, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus
+    )
+    if chk.ok or not chk.conflicts:
+        return chk
+    kept, worst, attained = [], [chk.holding], []
+    for c in chk.conflicts:
+        r = _refined(base, families, c, safe_distance_m, z_scale, position_error_m, refine)
+        if r.ok:
+            worst.append((r.worst_m, c.pair, r.t_s))
+            attained.append(r.attained_m)
+        else:
+            kept.append(replace(c, worst_m=max(c.worst_m, min(x.worst_m for x in r.conflicts or (c,)))))
+    if kept:
+        kept.sort(key=lambda c: c.worst_m)
+        w = kept[0]
+        return replace(
+            chk, ok=False, conflicts=tuple(kept), worst_m=w.worst_m, pair=w.pair, t_s=(w.t_from_s + w.t_to_s) / 2
+        )
+    w_m, pair, t_s = min(worst, key=lambda x: x[0])
+    att = max(min(attained), w_m)
+    held = (w_m, pair, t_s)
+    return replace(chk, ok=True, conflicts=(), worst_m=w_m, attained_m=att, pair=pair, t_s=t_s, holding=held)
+
+
+def family_check(family: Family, safe_distance_m: float, label: str = "", refine=Refinement(), base=None):
     """Separation for every flight of ``family`` (:class:`Family`), each UAV started up to its ``jitter_s`` late:
-    an :class:`~formation4d.verify.envelope.EnvelopeCheck` on the model's flight with the envelope of all three
-    (:func:`~formation4d.verify.envelope.flight_envelope`; sound: ``worst_m`` never exceeds the true minimum)."""
-    flights = (family.nominal, family.earliest, family.latest)
-    env = flight_envelope(family.nominal, flights, family.jitter_s, dt_s=FAMILY_STEP_S, label=label)
-    env = replace(env, stated_s=family.jitter_s)
-    return envelope_separation(family.nominal, safe_distance_m, env, refine=refine)
+    :func:`certify_family` on ``base`` (the plan's trajectory; None: the model's flight), labelled ``label``."""
+    traj = family.nominal if base is None else base
+    return certify_family(traj, [family], safe_distance_m, refine=refine, label=label)
 
 
 def witness(family: Family, pair, t_from_s: float, t_to_s: float, safe_distance_m: float, steps: int = 401):
     """Which extreme flights come closest for ``pair`` (1-based) over [t_from_s, t_to_s] (real time): the
-    smallest sampled distance over the family's three flights per UAV, each started on time or ``jitter_s``
-    late. Returns ``(distance_m, t_s, (flight of the first, its delay), (flight of the second, its delay))``
-    -- an attained distance (an upper bound of the minimum)."""
+    smallest sampled distance over the family's three flights per UAV, each started on time, ``jitter_s`` late or
+    at a quarter, half or three quarters of that. Returns ``(distance_m, t_s, (flight of the first, its delay),
+    (flight of the second, its delay))`` -- an attained distance (an upper bound of the minimum)."""
     i, j = pair[0] - 1, pair[1] - 1
     J = family.jitter_s
     t = np.linspace(t_from_s - J, t_to_s + J, steps)
     named = (("the model's", family.nominal), ("the earliest", family.earliest), ("the latest", family.latest))
     best = (math.inf, math.nan, None, None)
-    delays = (0.0, J) if J > 0 else (0.0,)
+    delays = tuple(J * np.arange(5) / 4) if J > 0 else (0.0,)
     for na, fa in named:
         for da in delays:
             pa = Trajectory(fa.times_s, fa.coeffs[i : i + 1]).positions_at(t - da)[0]

@@ -25,9 +25,10 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError, UnsafePlanError
 from ..verify import min_separation_trajectory
+from ..verify.zone import vertical_scale
 from .encoder import Timing, formation_gates, gate_margin_s, legs_per_formation, mission_legs
 from .facts import MAV, FirmwareParams, firmware_params
-from .family import family_check, family_flights, witness
+from .family import certify_family, family_flights, witness
 from .model import MissionLeg, flown_trajectory, fly
 
 __all__ = [
@@ -206,14 +207,16 @@ def gate_margins(rest, peaks, fw: FirmwareParams, timing: Timing, held=None):
     return margins
 
 
-def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict, notes=()):
+def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict, notes=(), base=None):
     """Replay the missions as encoded through the firmware model with no timing error and check them exactly:
     what the missions make the vehicles fly must keep the safe distance, whatever profile the plan was verified
     with (a shared-profile plan flown as a mission is not the motion that was verified); then certify them for
     the whole family of firmware flights (:mod:`.family`: with or without the jerk limit, PX4's acceptance,
     rounding), every UAV started up to the plan's start jitter J late (``scenario["start_jitter_s"]``; with UTC
     gates the GPS clock error). ``scenario`` is ``plan.json``'s echo (safe distance, profile, start jitter);
-    ``notes`` its notes. Returns the family's :class:`~formation4d.verify.envelope.EnvelopeCheck` (None for
+    ``notes`` its notes; ``base`` the plan's trajectory (``segments.csv``, whose rest points ``rest`` are): the
+    family's envelope is read on its path, as the planner certified it (:func:`.family.certify_family`; None: on
+    the model's flight). Returns the family's :class:`~formation4d.verify.envelope.EnvelopeCheck` (None for
     fewer than two UAVs or no safe distance); raises :class:`UnsafePlanError` with one line naming the pair, the
     instant and which check failed."""
     flown, _ = fly_nominal(rest, peaks, fw, timing)
@@ -237,13 +240,15 @@ def check_flown(rest, peaks, fw: FirmwareParams, timing: Timing, scenario: dict,
             f"firmware's full acceleration (and, on PX4, every climb at the full vertical speed) and waits at its end; "
             + advice
         )
-    return _check_family(rest, peaks, fw, timing, safe, float(scenario.get("start_jitter_s") or 0.0))
+    jitter = float(scenario.get("start_jitter_s") or 0.0)
+    z = vertical_scale(safe, scenario.get("vertical_safe_distance_m"))
+    return _check_family(family_flights(rest, peaks, fw, timing, jitter), fw.firmware, safe, z, base)
 
 
-def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, start_jitter_s: float):
-    """The family certification of :func:`check_flown` (the nominal flight passed)."""
-    fam = family_flights(rest, peaks, fw, timing, start_jitter_s)
-    chk = family_check(fam, safe, fam.label(fw.firmware))
+def _check_family(fam, firmware: str, safe: float, z_scale: float, base):
+    """The family certification of :func:`check_flown` (the nominal flight passed): :func:`.family.certify_family`,
+    in the plan's metric (z scaled by ``z_scale``)."""
+    chk = certify_family(fam.nominal if base is None else base, [fam], safe, z_scale, label=fam.label(firmware))
     if chk.ok:
         return chk
     c = chk.conflicts[0] if chk.conflicts else None
@@ -257,8 +262,8 @@ def _check_family(rest, peaks, fw: FirmwareParams, timing: Timing, safe: float, 
         else f"the envelope's lower bound fails; no extreme flight sampled comes closer than {d:.3f} m"
     )
     raise UnsafePlanError(
-        f"the {fw.firmware} missions keep {safe:g} m as the firmware model flies them, but not for "
-        f"{fam.label(fw.firmware)}: UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between "
+        f"the {firmware} missions keep {safe:g} m as the firmware model flies them, but not for "
+        f"{fam.label(firmware)}: UAV {pair[0]} and UAV {pair[1]} may come within {chk.worst_m:.3f} m between "
         f"t = {t0:.3f} and {t1:.3f} s "
         f"({attained}); re-plan with --profile mission (and --start-jitter-s) so that the planner makes room for the "
         "whole family"

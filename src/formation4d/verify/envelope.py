@@ -322,6 +322,10 @@ class EnvelopeCheck:
     label: str = ""
     query_m: float = math.inf
     """Pairs whose sets stay this far apart are not examined (``worst_m`` is then inf)."""
+    holding: tuple = (math.inf, (-1, -1), math.nan)
+    """``(bound_m, pair, t_s)``: the worst bound among the intervals that hold (the pair 1-based, the interval's
+    middle), for a check whose failing pairs are then proven on a finer envelope
+    (:func:`formation4d.missions.family.certify_family`)."""
 
     @property
     def gap_m(self) -> float:
@@ -633,6 +637,10 @@ def envelope_separation(
     bad = fl < need - tol_m
     fails = (fi[bad], fj[bad], fa[bad], fb[bad], fl[bad], fp[bad])
     conflicts = _conflicts(fails, need, tol_m, err2)
+    holding = (math.inf, (-1, -1), math.nan)
+    if (~bad).any():
+        k = int(np.flatnonzero(~bad)[np.argmin(fl[~bad])])
+        holding = (float(fl[k]) - err2, (int(fi[k]) + 1, int(fj[k]) + 1), float((fa[k] + fb[k]) / 2))
     ok = worst >= need - tol_m and not conflicts
     return EnvelopeCheck(
         safe,
@@ -646,6 +654,7 @@ def envelope_separation(
         conflicts,
         envelope.label,
         query - err2,
+        holding,
     )
 
 
