@@ -246,15 +246,22 @@ window outwards by a grid step on either side and by a sample of the base trajec
 at 5 m/s on the 0.02 s grid, so a failing bound there may be the grid's, not the family's."""
 
 
-def family_envelope(base: Trajectory, families, z_scale: float = 1.0, dt_s: float = FAMILY_STEP_S, label=""):
+_SPAN_PAD_S = 0.5
+"""How far past a failing span and the bound's longest interval (1 s) the refined envelope's grid reaches."""
+
+
+def family_envelope(
+    base: Trajectory, families, z_scale: float = 1.0, dt_s: float = FAMILY_STEP_S, label="", span_s=None
+):
     """The one timing envelope of ``families`` (:class:`Family`; several: their union, e.g. both firmwares' when a
     plan names none) that the plan certifies and the export checks (:func:`certify_family`): the nominal,
     earliest and latest flights of each, every UAV started up to the families' ``jitter_s`` late, read on the path
     of ``base`` (the plan's trajectory; every flight flies its paths), in the metric with z scaled by ``z_scale``
-    (:attr:`formation4d.settings.Limits.vertical_scale`), on a real-time grid of ``dt_s``."""
+    (:attr:`formation4d.settings.Limits.vertical_scale`), on a real-time grid of ``dt_s`` (over ``span_s`` only:
+    :func:`~formation4d.verify.envelope.flight_envelope`)."""
     flights = [scaled_trajectory(f, z_scale) for fam in families for f in (fam.nominal, fam.earliest, fam.latest)]
     J = families[0].jitter_s
-    env = flight_envelope(scaled_trajectory(base, z_scale), flights, J, dt_s, label=label)
+    env = flight_envelope(scaled_trajectory(base, z_scale), flights, J, dt_s, label=label, span_s=span_s)
     return replace(env, stated_s=J)
 
 
@@ -285,9 +292,12 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
     sub, fams = _uavs(base, rows), _pair_families(families, rows)
     speed = max(_peak_mps(scaled_trajectory(f, z_scale)) for fam in fams for f in (fam.nominal, fam.earliest))
     focus = (None, [(conflict.t_from_s, conflict.t_to_s)])
+    # the intervals that meet the span reach at most one cut (1 s unless ``refine`` says) past it
+    pad = (refine.interval_s or 1.0) + _SPAN_PAD_S
+    span = (conflict.t_from_s - pad, conflict.t_to_s + pad)
     chk = None
     for dt in REFINE_STEPS_S:
-        env = family_envelope(sub, fams, z_scale, dt)
+        env = family_envelope(sub, fams, z_scale, dt, span_s=span)
         chk = envelope_separation(
             scaled_trajectory(sub, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus
         )

@@ -206,7 +206,13 @@ def _progress(traj: Trajectory, times_s: np.ndarray):
 
 
 def flight_envelope(
-    traj: Trajectory, flights, start_jitter_s: float = 0.0, dt_s: float = 0.05, tol_m: float = 1e-6, label: str = ""
+    traj: Trajectory,
+    flights,
+    start_jitter_s: float = 0.0,
+    dt_s: float = 0.05,
+    tol_m: float = 1e-6,
+    label: str = "",
+    span_s: tuple | None = None,
 ) -> TimingEnvelope:
     """The timing envelope that holds every flight of ``flights`` (each a :class:`Trajectory` of the same
     fleet on the real clock, flying the *same paths* as the plan ``traj`` on other timings: another firmware
@@ -217,7 +223,9 @@ def flight_envelope(
     plan is there; on a real-time grid of ``dt_s`` the window at t_k is bounded by the flights at the grid
     instants on either side (t_(k-1) - J for the late bound, t_(k+1) for the early one), rounded outwards to
     the plan's samples: a sound envelope, since every bound is nondecreasing. Raises ``ValueError`` when a
-    flight leaves the plan's path by more than ``tol_m`` (scaled by the path's length)."""
+    flight leaves the plan's path by more than ``tol_m`` (scaled by the path's length). ``span_s`` ``(t0_s, t1_s)``
+    (real time): the grid only covers that span, and the envelope holds only there (outside it, its offsets are
+    held from the span's ends): a fine grid over the part of a long show one check looks at."""
     J = float(start_jitter_s)
     flights = list(flights)
     if not flights:
@@ -228,7 +236,10 @@ def flight_envelope(
         np.concatenate([traj.times_s, legs.corners_s, np.arange(traj.times_s[0], traj.times_s[-1], dt_s)])
     )
     t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
-    t_grid = np.arange(min(0.0, *(float(f.times_s[0]) for f in flights)) - dt_s, t_end + dt_s, dt_s)
+    t_begin = min(0.0, *(float(f.times_s[0]) for f in flights))
+    if span_s is not None:
+        t_begin, t_end = max(t_begin, float(span_s[0])), min(t_end, float(span_s[1]))
+    t_grid = np.arange(t_begin - dt_s, max(t_end, t_begin) + dt_s, dt_s)
     M = len(t_grid)
     late = np.full((n, M), np.inf)
     early = np.full((n, M), -np.inf)
