@@ -379,3 +379,30 @@ def test_placement_in_runs_gives_the_one_by_one_layers(rng):
                 assert alone.csr is None
                 lifted += int((want != 0).sum())
     assert lifted > 50
+
+
+@pytest.mark.parametrize("axis", [None, (0.6, 0.8, 0.0)])
+def test_layer_table_is_the_exact_test_entry_for_entry(rng, axis):
+    """The placement's (pair, candidate layer) table skips the exact test only where its closed-form bounds
+    decide: it must say exactly what the exact test says, on random pairs and on the cases the bounds are about
+    (UAVs in one column at a start or a slot, a pair straight above another, pairs exactly d_safe apart)."""
+    from formation4d.avoidance.layers import _layer_table, _lift, offset_clearance
+
+    n = 6000
+    A, B = rng.normal(size=(n, 3)) * 4.0, rng.normal(size=(n, 3)) * 4.0
+    A[:1000, :2] *= 0.05  # one above the other at the start
+    B[1000:2000, :2] *= 0.05  # at the slot
+    A[2000:3000] = B[2000:3000] + rng.normal(size=(1000, 3)) * 0.01  # barely moving apart
+    A[3000:3100], B[3000:3100] = (0.0, 0.0, 2.0), (0.0, 0.0, -2.0)  # an inverting column, exactly d_safe
+    A[3100:3200], B[3100:3200] = (2.0, 0.0, 0.0), (-2.0, 0.0, 0.0)  # exactly d_safe, across
+    Lnb = rng.integers(-12, 20, n)
+    u = None if axis is None else np.asarray(axis)
+    for cands in (np.arange(65), np.array([0] + [c for k in range(1, 65) for c in (k, -k)])):
+        for dh in (2.0, 3.7):
+            lift = _lift(cands[None, :] - Lnb[:, None], dh, u)
+            want = offset_clearance(
+                np.broadcast_to(A[:, None], lift.shape), np.broadcast_to(B[:, None], lift.shape), lift
+            )
+            got = _layer_table(A, B, Lnb, cands, dh, 2.0, u)
+            assert np.array_equal(got, want >= 2.0 - 1e-6)
+            assert 0.05 < got.mean() < 0.99
