@@ -406,3 +406,19 @@ def test_layer_table_is_the_exact_test_entry_for_entry(rng, axis):
             got = _layer_table(A, B, Lnb, cands, dh, 2.0, u)
             assert np.array_equal(got, want >= 2.0 - 1e-6)
             assert 0.05 < got.mean() < 0.99
+
+
+def test_stagger_gives_up_before_its_broad_phase_when_the_conflicts_exceed_its_bound(rng):
+    """Each pair in conflict on straight lines is tested at least once by the pass that succeeds: with more of
+    them than the bound, stagger gives up at once; with fewer, it searches as before."""
+    from formation4d.avoidance.layers import _straight_conflict_mask
+    from formation4d.geometry import moving_pairs_within
+
+    s, g = _crossing_fleet(rng, 150)
+    close, _ = moving_pairs_within(s, g, 2.0)
+    conflicts = int(_straight_conflict_mask(s, g, close, 2.0).sum())
+    assert conflicts > 2
+    with pytest.raises(f4d.UnsafePlanError, match=f"before its broad phase \\({conflicts} pairs"):
+        stagger(s, g, LIM, max_pair_tests=conflicts - 1)
+    with pytest.raises(f4d.UnsafePlanError, match=f"gave up after {conflicts} exact pair tests"):
+        stagger(s, g, LIM, max_pair_tests=conflicts)

@@ -800,6 +800,18 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
     safe = limits.safe_distance_m
     tau = safe / limits.speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
+    if max_pair_tests is not None and n > 1:
+        # the pass that succeeds tests every candidate pair once at least (when its later UAV is placed), and
+        # every pair in conflict on straight lines is a candidate: more such pairs than the bound, it must give up
+        # -- known from the sparse synchronized broad phase, before the spatial one (6 s CPU of the 49 s
+        # 16000:97:2 stage 2 spent before its relay grid)
+        close, _ = moving_pairs_within(starts, goals, safe)
+        conflicts = int(_straight_conflict_mask(starts, goals, close, safe).sum())
+        if conflicts > max_pair_tests:
+            raise UnsafePlanError(
+                f"stagger: gave up before its broad phase ({conflicts} pairs in conflict on straight lines, "
+                f"each tested at least once, exceed {max_pair_tests} exact pair tests)"
+            )
     pairs, _ = segment_pairs_within(starts, goals, safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
     move = np.linalg.norm(goals - starts, axis=1)
