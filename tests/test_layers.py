@@ -382,11 +382,12 @@ def test_placement_in_runs_gives_the_one_by_one_layers(rng):
 
 
 @pytest.mark.parametrize("axis", [None, (0.6, 0.8, 0.0)])
-def test_layer_table_is_the_exact_test_entry_for_entry(rng, axis):
+def testlayer_table_is_the_exact_test_entry_for_entry(rng, axis):
     """The placement's (pair, candidate layer) table skips the exact test only where its closed-form bounds
     decide: it must say exactly what the exact test says, on random pairs and on the cases the bounds are about
     (UAVs in one column at a start or a slot, a pair straight above another, pairs exactly d_safe apart)."""
-    from formation4d.avoidance.layers import _layer_table, _lift, offset_clearance
+    from formation4d.avoidance.base import layer_table
+    from formation4d.avoidance.layers import _lift, offset_clearance
 
     n = 6000
     A, B = rng.normal(size=(n, 3)) * 4.0, rng.normal(size=(n, 3)) * 4.0
@@ -403,7 +404,7 @@ def test_layer_table_is_the_exact_test_entry_for_entry(rng, axis):
             want = offset_clearance(
                 np.broadcast_to(A[:, None], lift.shape), np.broadcast_to(B[:, None], lift.shape), lift
             )
-            got = _layer_table(A, B, Lnb, cands, dh, 2.0, u)
+            got = layer_table(A, B, Lnb, cands, dh, 2.0, u)
             assert np.array_equal(got, want >= 2.0 - 1e-6)
             assert 0.05 < got.mean() < 0.99
 

@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance, transit_time_s
+from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -428,7 +428,7 @@ def _place_run(members, stage: _Stage, csr, L, off_line, search: _Search):
         step = max(1, _BATCH_TESTS // len(cands))
         for k in range(0, len(sel), step):
             q = sel[k : k + step]
-            ok = _layer_table(A[q], B[q], L[nb[q]], cands, dh, safe, axis)
+            ok = layer_table(A[q], B[q], L[nb[q]], cands, dh, safe, axis)
             runs, at = np.unique(owner[q], return_index=True)  # the pairs come sorted by their UAV
             clear[runs] &= np.logical_and.reduceat(ok, at, axis=0)
         clear &= allowed
@@ -445,68 +445,13 @@ def _place_run(members, stage: _Stage, csr, L, off_line, search: _Search):
     return True
 
 
-def _layer_table(A, B, Lnb, cands, dh, safe, axis=None):
-    """(P, C) bool: whether a UAV with relative starts A and slots B (P, 3) to neighbours at layers ``Lnb`` (P,)
-    is clear of neighbour p at candidate layer ``cands[c]`` -- entry for entry what the exact test
-    (:func:`layer_clearance` >= safe - tolerance) says, but evaluated only where two closed-form bounds cannot
-    decide. Along the lift axis u the relative polyline is A -> A + h u -> B + h u -> B (h the lift):
-
-    * the climb and the descent are segments along u: their distance to the origin is closed form (the
-      transverse distance and how far the along-u interval misses 0), which decides every entry not within
-      1e-7 m of the threshold (a UAV straight below a neighbour cannot climb past it: a half-line of layers);
-    * the transit A + h u -> B + h u comes within ``safe`` only over the part of the move where its transverse
-      motion does (an interval of the shared fraction, a quadratic's roots), and only for lifts h within
-      ``safe`` of minus the along-u offset there: a window of a few layers per pair.
-
-    Outside both, the exact test is skipped. On ``16000:97:2`` stage 3 (cloud -> landing grid, 704,575
-    candidate pairs, 64 + 1 candidate layers each) the placement's retries spent 80 % of the greedy in the full
-    (pair, candidate) exact test; with this table the stage's avoidance took 24.7 -> 6.5 s CPU, ``16000:97:12``
-    stage 1 (ground -> cube, 35 layers) 12.0 -> 2.9 s (load 6, the same layers)."""
-    u = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=float)
-    eff = safe - _TOL
-    za, zb = A @ u, B @ u
-    h = (cands[None, :] - Lnb[:, None]) * dh
-    lo2, hi2 = (eff - 1e-7) ** 2, (eff + 1e-7) ** 2
-
-    def along(z, across2):  # squared distance of the segment z u -> (z + h) u, shifted across, to the origin
-        end = z[:, None] + h
-        gap = np.maximum(np.maximum(np.minimum(z[:, None], end), -np.maximum(z[:, None], end)), 0.0)
-        return across2[:, None] + gap * gap
-
-    vert = np.minimum(
-        along(za, np.maximum((A * A).sum(axis=1) - za * za, 0.0)),
-        along(zb, np.maximum((B * B).sum(axis=1) - zb * zb, 0.0)),
-    )
-    bad = vert < lo2
-    # the transit's transverse motion a(s) = Ap + s D: where |a(s)| < R (s in [s1, s2]), the along-u offset
-    # z(s) ranges over [zmin, zmax], and the lift h matters only within (-zmax - R, -zmin + R)
-    r = safe + 1e-6
-    Ap, D = A - za[:, None] * u, (B - zb[:, None] * u) - (A - za[:, None] * u)
-    a, b, q0 = (D * D).sum(axis=1), (Ap * D).sum(axis=1), (Ap * Ap).sum(axis=1)
-    steep = a > 1e-6
-    s_min = np.where(steep, np.clip(-b / np.where(steep, a, 1.0), 0.0, 1.0), 0.0)
-    near = (q0 + s_min * (2 * b + s_min * a) < r * r) | ~steep
-    root = np.sqrt(np.maximum(b * b - a * (q0 - r * r), 0.0)) / np.where(steep, a, 1.0)
-    s1 = np.where(steep, np.clip(-b / np.where(steep, a, 1.0) - root - 1e-3, 0.0, 1.0), 0.0)
-    s2 = np.where(steep, np.clip(-b / np.where(steep, a, 1.0) + root + 1e-3, 0.0, 1.0), 1.0)
-    z1, z2 = za + s1 * (zb - za), za + s2 * (zb - za)
-    zmin, zmax = np.minimum(z1, z2), np.maximum(z1, z2)
-    window = near[:, None] & (h > (-zmax - r - 1e-4)[:, None]) & (h < (-zmin + r + 1e-4)[:, None])
-    test = ~bad & (window | (vert <= hi2))
-    out = ~bad
-    p, c = np.nonzero(test)
-    if len(p):
-        out[p, c] = layer_clearance(A[p], B[p], cands[c] - Lnb[p], dh, axis) >= eff
-    return out
-
-
 def _first_clear(A, B, Lnb, cands, dh, safe, axis=None):
     """The first layer of ``cands`` at which a UAV with relative starts A and slots B (P, 3) to placed UAVs at
     layers ``Lnb`` is clear of all of them (None if none): the first tried alone, the rest in one array."""
     for chunk in (cands[:1], cands[1:]):
         if not len(chunk):
             continue
-        ok = _layer_table(A, B, Lnb, chunk, dh, safe, axis).all(axis=0)
+        ok = layer_table(A, B, Lnb, chunk, dh, safe, axis).all(axis=0)
         if ok.any():
             return int(chunk[int(np.argmax(ok))])
     return None

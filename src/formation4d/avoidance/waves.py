@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance
+from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -121,11 +121,7 @@ class _Search:
             for chunk in (cands[:1], cands[1:]):
                 ok = np.ones(len(chunk), bool)
                 if len(same) and len(chunk):  # same wave: the layer test, every candidate layer at once
-                    dH = np.zeros((len(chunk), len(same), 3))
-                    dH[..., 2] = (chunk[:, None] - self.L[same][None, :]) * dh
-                    A = np.broadcast_to(s[i] - s[same], dH.shape)
-                    B = np.broadcast_to(g[i] - g[same], dH.shape)
-                    ok &= offset_clearance(A, B, dH).min(axis=1) >= safe - _TOL
+                    ok &= layer_table(s[i] - s[same], g[i] - g[same], self.L[same], chunk, dh, safe).all(axis=0)
                 if len(others) and len(chunk):  # other waves: i's lifted flight against where they hover
                     lift = np.zeros((len(chunk), len(others), 3))
                     lift[..., 2] = chunk[:, None] * dh
