@@ -99,8 +99,8 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
 
     Outside both, the exact test is skipped. On ``16000:97:2`` stage 3 (cloud -> landing grid, 704,575
     candidate pairs, 64 + 1 candidate layers each) the placement's retries spent 80 % of the greedy in the full
-    (pair, candidate) exact test; with this table the stage's avoidance took 24.7 -> 6.5 s CPU, ``16000:97:12``
-    stage 1 (ground -> cube, 35 layers) 12.0 -> 2.9 s (load 6, the same layers)."""
+    (pair, candidate) exact test; with this table the stage's avoidance took 21.3 -> 6.8 s CPU, ``16000:97:12``
+    stage 1 (ground -> cube, 35 layers) 12.0 -> 2.9 s (load 6-8 on 2 cores, the same layers; docs/scale.md)."""
     u = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=float)
     eff = safe - 1e-6
     za, zb = A @ u, B @ u

@@ -748,8 +748,8 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
     if max_pair_tests is not None and n > 1:
         # the pass that succeeds tests every candidate pair once at least (when its later UAV is placed), and
         # every pair in conflict on straight lines is a candidate: more such pairs than the bound, it must give up
-        # -- known from the sparse synchronized broad phase, before the spatial one (6 s CPU of the 49 s
-        # 16000:97:2 stage 2 spent before its relay grid)
+        # -- known from the sparse synchronized broad phase, before the spatial one (16000:97:2 stage 2, 4,670
+        # such pairs: stagger 2.2 -> 0.2 s CPU before the relay grid)
         close, _ = moving_pairs_within(starts, goals, safe)
         conflicts = int(_straight_conflict_mask(starts, goals, close, safe).sum())
         if conflicts > max_pair_tests:
