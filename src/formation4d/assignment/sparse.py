@@ -11,7 +11,8 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
 2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
-   it is an exact scan over all columns (:mod:`.scan`: compiled with numba when installed, else numpy).
+   it is an exact scan over all columns (:mod:`.scan`: compiled with numba when installed, else numpy); with
+   numba the squared cost's large queries take the same compiled scan.
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
    amount) by OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
@@ -19,8 +20,9 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
-   (no negative cycle because ``sigma`` is optimal on the candidate set); a vectorised Bellman-Ford warm-started
-   from the previous prices finds them (and, by converging at all, proves ``sigma`` optimal on the candidates).
+   (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
+   from the previous prices finds them (compiled with numba, :mod:`._sweep_kernels`; else a vectorised
+   Bellman-Ford) and, by converging at all, proves ``sigma`` optimal on the candidates.
    OR-tools' optimum for rounded integer costs may miss float near-ties: the sweep then finds the negative
    cycles in its predecessor graph and cancels them (each lowers the cost), so a float-suboptimal answer is
    repaired in milliseconds instead of sweeping n + m + 2 times and solving again.
@@ -80,7 +82,7 @@ from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
 from .scan import chunks as _chunks
-from .scan import row_best
+from .scan import compiled_applies, have_numba, row_best
 
 __all__ = [
     "FastAssignment",
@@ -181,11 +183,14 @@ def _flatten_prices(A, B, p):
 
 
 def _row_best(A, B, p, k, cost):
-    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): a lifted
-    k-d tree query for the squared cost, an exact scan of all columns (:func:`.scan.row_best`) for distance."""
+    """For every row i: the k columns minimising c_ij + p_j (exactly), as (idx (n,k), value (n,k)): an exact
+    scan of all columns (:func:`.scan.row_best`, compiled), or, for the squared cost where the compiled scan does
+    not apply (:func:`.scan.compiled_applies`: small calls, no numba), a lifted k-d tree query. (The k-d tree
+    query searched far where the prices' residual ``r`` is large -- 1.1 s for k = 1 and 2.6 s for k = 16 at
+    16,100 x 16,100 on a text flown into a cloud, 16000:97:7 stage 2 -- where the scan takes 0.1-0.3 s.)"""
     n = len(B)
     k = min(k, n)
-    if cost == "squared":
+    if cost == "squared" and not compiled_applies(A, B, k):
         Aq, r, s = _flatten_prices(A, B, p)
         lift = np.sqrt(np.maximum(r - r.min(), 0.0) / s)
         tree = cKDTree(np.column_stack([B, lift]))
@@ -193,7 +198,7 @@ def _row_best(A, B, p, k, cost):
         idx = idx.reshape(len(A), k)
         val = _pair_cost(A, B, np.repeat(np.arange(len(A)), k), idx.ravel(), cost).reshape(len(A), k) + p[idx]
         return idx, val
-    return row_best(A, B, p, k)  # an exact scan (compiled when numba is installed)
+    return row_best(A, B, p, k, cost == "squared")  # an exact scan (compiled when numba is installed)
 
 
 def _row_min(A, B, p, cost):
@@ -222,9 +227,19 @@ def _have_ortools() -> bool:
     return True
 
 
+_LEVELS_COMPILED = 1e6
+"""OR-tools' integer cost levels when the compiled dual sweep proves (and repairs) its answers: cost scaling runs a
+phase per factor of its scaling step in the cost range, so fewer levels are fewer phases, and the near-ties that
+the coarser rounding merges leave short negative cycles that the compiled sweep cancels in milliseconds. At
+16,000 UAVs (CPU of the whole stage, load 5): 16000:47:13 (ground to a cube with empty slots) 7.2 s -> 4.3 s,
+16000:97:11 6.1 -> 4.4 s, 16000:97:4 stage 1 5.2 -> 3.6 s, 16000:97:7 stage 2 3.6 -> 3.2 s; 1e5 levels gave the
+same within the noise, 1e7 less (5.0, 5.8, 3.7 s). The numpy sweep's repairs are slower: it keeps 1e12."""
+
+
 def _ortools_levels(n):
-    """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`)."""
-    return min(1e12, 2.0**62 / (16.0 * (n + 1) ** 2))
+    """Integer cost levels for OR-tools at n UAVs (see :func:`_ortools_solve`): :data:`_LEVELS_COMPILED` with the
+    compiled dual sweep, 1e12 with the numpy one, at most what OR-tools' int64 range allows."""
+    return min(_LEVELS_COMPILED if have_numba() else 1e12, 2.0**62 / (16.0 * (n + 1) ** 2))
 
 
 def _ortools_solve(n, rows, cols, red):
@@ -325,10 +340,12 @@ class _State:
 
 def _warm(sig, off: int):
     """The next round's start: ``sig`` (repaired by the dual sweep, :func:`_solve_and_price`) when at most
-    1/64 of its rows were off their minimum, else None (a fresh OR-tools solve: with many rows off the repair
-    takes longer than OR-tools and its proof, 0.49 s against 0.25 s at 4,000 distance-cost UAVs with empty slots;
-    with few off it takes a fraction, 0.2 s against 2 s at 16,000)."""
-    return sig if off <= len(sig) // 64 else None
+    1/16 of its rows were off their minimum, else None (a fresh OR-tools solve). The compiled sweep restarts its
+    search after every batch of cycles it cancels, so the repair grows with the rows off: at 16,000 UAVs 382 off
+    (16000:97:11, ground to a cube with empty slots) took 0.17 s of CPU where OR-tools' fresh solve took 1.9 s, and
+    4,280 off (16000:97:4, ground to a cloud) 1,928 cycles and 3.0 s, where OR-tools and its proof took 1.2 s.
+    (With the numpy sweep the limit was 1/64.)"""
+    return sig if off <= len(sig) // 16 else None
 
 
 def _track(best, total: float, lb: float, make, certified: bool = False):
@@ -738,15 +755,53 @@ def _rect_duals(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     """``(sig, p, pD)``: prices complementary-slack for the candidate-restricted optimum ``sig`` (-1: unmatched, on
     D), and that optimum -- ``sig`` itself, or ``sig`` improved by cancelling negative cycles when it was not
     optimal in float (OR-tools' answer for rounded integer costs can miss near-ties by less than one level).
+    None when no proof came within the budget (``max_sweeps`` sweeps' worth of edge relaxations).
 
-    A vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i - c_i,sig(i)``, every unmatched row
-    lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it holds), with
-    ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its dummy edge (a square
-    problem passes ``dD = pD0 = inf``: no dummy). Prices decrease monotonically to the largest feasible
-    ``(p, pD) <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no
-    negative cycle). Prices only fall, so each sweep lowers u only through the edges into the columns whose price
-    fell in the sweep before (or the dummy's), and only those rows are looked at again: the long tail of a sweep
-    sequence costs little.
+    The compiled label-correcting search (:func:`._sweep_kernels.dual_sweep`) when numba is installed, else the
+    numpy sweep (:func:`_rect_duals_numpy`); both give the largest such prices below ``(p0, pD0)``. The numpy
+    sweep relaxes every row whose minimum moved, in Jacobi sweeps -- 1,153 sweeps and 7.5 million row visits, 3.2
+    s of CPU, after OR-tools' answer at 16,100 rows (16000:97:7 stage 2), where prices fall along long chains --
+    and the compiled search relaxes edges one by one in FIFO order, each fall passed on at once."""
+    if have_numba():
+        return _rect_duals_compiled(g, sig, p0, pD0, scale, max_sweeps)
+    return _rect_duals_numpy(g, sig, p0, pD0, scale, max_sweeps)
+
+
+def _rect_duals_compiled(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
+    """:func:`_rect_duals` by :func:`._sweep_kernels.dual_sweep`: the graph has a node per column and one for
+    the dummy (m), and each candidate edge (i, j) is an edge j -> row i's own node of weight ``c_ij - csig_i`` (the
+    dummy's: every row's dummy edge, weight ``dD_i - csig_i``); the prices are its shortest-path labels from
+    ``(p0, pD0)``. The budget: ``max_sweeps`` (else n + m + 2) times the edge count in relaxations."""
+    from ._sweep_kernels import dual_sweep
+
+    n, m = g.n, g.m
+    sig = np.array(sig, dtype=np.int64)
+    onsig = g.cols == sig[g.rows]
+    if np.count_nonzero(onsig) != np.count_nonzero(sig >= 0):  # a row matched off its candidates: no proof here
+        return None
+    csig = np.array(g.dD, dtype=float)
+    csig[g.rows[onsig]] = g.c_edge[onsig]
+    by_col = np.argsort(g.cols, kind="stable")
+    spare = np.flatnonzero(np.isfinite(g.dD))  # rows with a dummy edge
+    ptr = np.append(np.searchsorted(g.cols[by_col], np.arange(m + 1)), len(by_col) + len(spare))
+    rows = np.concatenate([g.rows[by_col], spare]).astype(np.int64)
+    costs = np.concatenate([g.c_edge[by_col], g.dD[spare]]).astype(float)
+    p = np.append(np.asarray(p0, dtype=float), float(pD0))
+    budget = (n + m + 2 if max_sweeps is None else max_sweeps) * (len(rows) + m + 1)
+    status, _ = dual_sweep((ptr, rows, costs), (sig, csig, p), _SWEEP_TOL * scale, budget)
+    if status != 0:
+        return None
+    return sig, p[:m], float(p[m])
+
+
+def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
+    """:func:`_rect_duals` without numba: a vectorised Bellman-Ford: matched row i lowers ``p[sig(i)]`` to ``u_i -
+    c_i,sig(i)``, every unmatched row lowers ``pD`` to ``u_i - dD_i`` (the dummy's price is the minimum over the rows it
+    holds), with ``u_i = min(min_e c_e + p[col_e], pD + dD_i)`` over row i's candidate edges and its dummy edge (a
+    square problem passes ``dD = pD0 = inf``: no dummy). Prices decrease monotonically to the largest feasible ``(p, pD)
+    <= (p0, pD0)``; convergence within n + m + 2 sweeps proves ``sig`` optimal on the candidates (no negative cycle).
+    Prices only fall, so each sweep lowers u only through the edges into the columns whose price fell in the sweep
+    before (or the dummy's), and only those rows are looked at again: the long tail of a sweep sequence costs little.
 
     A ``sig`` that is not optimal has a negative cycle, around which the sweep would lower prices by its small
     weight per lap for all n + m + 2 sweeps (minutes at 16,000 rows). So the sweep keeps, per column (and D), the
@@ -964,7 +1019,10 @@ def _scipy_rect_solve(n, m, rows, cols, w):
 _RECT_SOLVER = "auto"
 """The restricted problem's OR-tools solver: ``"flow"`` (min-cost flow, one dummy node), ``"dummies"`` (assignment
 solver, explicit dummy columns) or ``"auto"``: dummies when their extra arcs, (n - m) (2 (n - m) + 16), are at
-most a quarter of the candidate edges, else the flow (and the flow when the dummies' restriction fails)."""
+most as many as the candidate edges, else the flow (and the flow when the dummies' restriction fails). (At most a
+quarter once; at 16,000 UAVs with 124,000 extra arcs beside 400,000 edges, 16000:47:17, the flow took 2.1 s of CPU
+where the dummies' assignment takes 0.5 s: the stage 4.9 s -> 3.1 s; 16000:47:1 4.4 -> 2.9 s; at 1,000-3,000
+UAVs with 5-10 % spare slots the same or faster, 0.12-0.33 s against 0.14-0.42 s.)"""
 
 
 def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
@@ -981,7 +1039,7 @@ def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
     lo = min(0.0, red.min(), red_d.min())
     if _have_ortools():
         d = n - m
-        few = d * (2 * d + 16) <= len(rows) // 4
+        few = d * (2 * d + 16) <= len(rows)
         solvers = {
             "flow": [_ortools_flow_solve],
             "dummies": [_ortools_dummy_solve, _ortools_flow_solve],
