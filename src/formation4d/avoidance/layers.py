@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, offset_clearance, transit_time_s
+from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -428,13 +428,7 @@ def _place_run(members, stage: _Stage, csr, L, off_line, search: _Search):
         step = max(1, _BATCH_TESTS // len(cands))
         for k in range(0, len(sel), step):
             q = sel[k : k + step]
-            lift = _lift(cands[None, :] - L[nb[q]][:, None], dh, axis)
-            ok = (
-                offset_clearance(
-                    np.broadcast_to(A[q][:, None], lift.shape), np.broadcast_to(B[q][:, None], lift.shape), lift
-                )
-                >= safe - _TOL
-            )
+            ok = layer_table(A[q], B[q], L[nb[q]], cands, dh, safe, axis)
             runs, at = np.unique(owner[q], return_index=True)  # the pairs come sorted by their UAV
             clear[runs] &= np.logical_and.reduceat(ok, at, axis=0)
         clear &= allowed
@@ -457,13 +451,7 @@ def _first_clear(A, B, Lnb, cands, dh, safe, axis=None):
     for chunk in (cands[:1], cands[1:]):
         if not len(chunk):
             continue
-        if axis is None:
-            lift = np.zeros((len(chunk), len(A), 3))
-            lift[..., 2] = (chunk[:, None] - Lnb[None, :]) * dh
-        else:
-            lift = _lift(chunk[:, None] - Lnb[None, :], dh, axis)
-        ok = offset_clearance(np.broadcast_to(A, lift.shape), np.broadcast_to(B, lift.shape), lift).min(axis=1)
-        ok = ok >= safe - _TOL
+        ok = layer_table(A, B, Lnb, chunk, dh, safe, axis).all(axis=0)
         if ok.any():
             return int(chunk[int(np.argmax(ok))])
     return None
@@ -757,6 +745,18 @@ def stagger(starts: np.ndarray, goals: np.ndarray, limits: Limits, max_pair_test
     safe = limits.safe_distance_m
     tau = safe / limits.speed_mps
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
+    if max_pair_tests is not None and n > 1:
+        # the pass that succeeds tests every candidate pair once at least (when its later UAV is placed), and
+        # every pair in conflict on straight lines is a candidate: more such pairs than the bound, it must give up
+        # -- known from the sparse synchronized broad phase, before the spatial one (16000:97:2 stage 2, 4,670
+        # such pairs: stagger 2.2 -> 0.2 s CPU before the relay grid)
+        close, _ = moving_pairs_within(starts, goals, safe)
+        conflicts = int(_straight_conflict_mask(starts, goals, close, safe).sum())
+        if conflicts > max_pair_tests:
+            raise UnsafePlanError(
+                f"stagger: gave up before its broad phase ({conflicts} pairs in conflict on straight lines, "
+                f"each tested at least once, exceed {max_pair_tests} exact pair tests)"
+            )
     pairs, _ = segment_pairs_within(starts, goals, safe + _TOL) if n > 1 else (np.empty((0, 2), np.int64), None)
     ptr, nbr = _csr(n, pairs)
     move = np.linalg.norm(goals - starts, axis=1)
