@@ -631,6 +631,29 @@ def test_stacked_slots_are_one_column_and_certify_in_one_round(backwards, monkey
         assert np.ptp(duals[group == g]) <= 1e-9 * np.abs(duals).max()
 
 
+@pytest.mark.parametrize("backwards", [False, True])
+def test_few_identical_points_stay_apart_and_exact(backwards, monkeypatch):
+    """Identical points a third of the time (mean group 1.33, like the relay grid's move midpoints) are not
+    merged (:func:`_merging_pays`): the member column generation answers, exact against scipy; large groups
+    (the cube's side faces above) are."""
+    monkeypatch.setattr(fa, "_BASE", 40)
+    grouped = []
+    real = fa._grouped
+    monkeypatch.setattr(fa, "_grouped", lambda *a, **k: grouped.append(len(a[1].points)) or real(*a, **k))
+    rng = np.random.default_rng(3)
+    n = 600
+    pts = np.column_stack([rng.uniform(0, 60, (450, 2)), np.zeros(450)])
+    mids = pts[np.concatenate([np.arange(450), rng.integers(0, 450, n - 450)])]
+    side = int(np.ceil(np.sqrt(n)))
+    k = np.arange(n)
+    grid = np.column_stack([(k % side) * 2.5, (k // side) * 2.5, np.zeros(n)])
+    a, b = (grid, mids) if backwards else (mids, grid)
+    assert not fa._merging_pays(fa._twins(mids)) and fa._merging_pays(fa._twins(np.repeat(pts[:300], 2, axis=0)))
+    res = assign_fast(a, b, "squared", dense_max=0)
+    assert grouped == [] and res.optimal
+    assert res.total_cost == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
+
+
 @pytest.mark.parametrize("solver", ["ortools", "coarse", "coarse-lapmod", "lapmod"])
 def test_stacked_slots_exact_with_every_solver(solver, monkeypatch):
     """The merged (transport) problem stays exact when OR-tools' integer answer is off in float (8 levels): the

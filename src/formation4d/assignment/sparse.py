@@ -460,16 +460,27 @@ def _report_round(it, max_iter, slack, scale, best):
     emit("assignment", it, max_iter, f"column generation round {it}: {what}")
 
 
+def _merging_pays(twins) -> bool:
+    """Whether identical points are merged into one of that capacity (:func:`_grouped`): when they hold at least
+    two points each on average. The transport problem's min-cost flow pays for itself with large groups (a
+    cube's side faces: 16,000 slots in 2,912 or 376 distinct points at 16,000, certified in 1-2 rounds), not
+    with a few small ones: the relay grid's spots for 16,000 move midpoints of which 12,014 are distinct
+    (``16000:43:13`` stage 2) took 42.9 s CPU as a transport problem (26 min-cost flows of 1.4 s) and 9.1 s with
+    the members kept apart (:func:`_best_columns` spreads them), the same optimum."""
+    return twins is not None and 2 * len(twins.points) <= len(twins.group)
+
+
 def _column_generation(A, B, cost, p, run: _Run):
     """Column generation for a square problem (module docstring, steps 2-5), from the prices ``p``; with
-    identical columns (or rows) as a transport problem over the distinct ones (:func:`_grouped`)."""
+    identical columns (or rows) that merge (:func:`_merging_pays`) as a transport problem over the distinct ones
+    (:func:`_grouped`)."""
     if _have_ortools():
         twins = _twins(B)
-        if twins is not None:
+        if _merging_pays(twins):
             st = _grouped(A, twins, cost, p, run)
             if st is not None:
                 return st
-        elif (twins := _twins(A)) is not None:  # identical rows: the transposed problem (the costs are symmetric)
+        elif _merging_pays(twins := _twins(A)):  # identical rows: the transposed problem (the costs are symmetric)
             u, _ = _row_min(A, B, p, cost)
             st = _grouped(B, twins, cost, -u, run)
             if st is not None:
@@ -1074,7 +1085,7 @@ def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
     twins = (_twins(A), _twins(B))
-    if twins[1] is not None and _have_ortools():  # identical columns: one column each, of that capacity
+    if _merging_pays(twins[1]) and _have_ortools():  # identical columns: one column each, of that capacity
         st = _grouped(A, twins[1], cost, p, run, dD, pD)
         if st is not None:
             return st
