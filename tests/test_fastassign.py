@@ -464,15 +464,8 @@ def test_coarse_subsample_is_centred_on_the_full_cloud():
     assert np.allclose(fa._centred(sub, g).mean(axis=0), g.mean(axis=0), atol=1e-9)
 
 
-@pytest.mark.parametrize("cols", [25, 40])
-def test_grid_to_floating_sphere_is_exact_with_few_rounds(cols, monkeypatch):
-    """The issue-19 family at small N (a non-square ground grid to a smaller sphere 20 m higher): exact against
-    scipy, certified within 3 rounds at every level of the recursion."""
-    import math
-
-    import formation4d as f4d
-
-    monkeypatch.setattr(fa, "_BASE", 60)
+def _count_rounds(monkeypatch) -> list:
+    """The rounds of every column generation (each level of the recursion) that follows, appended to a list."""
     rounds = []
     real = fa._column_generation
 
@@ -482,6 +475,19 @@ def test_grid_to_floating_sphere_is_exact_with_few_rounds(cols, monkeypatch):
         return st
 
     monkeypatch.setattr(fa, "_column_generation", counted)
+    return rounds
+
+
+@pytest.mark.parametrize("cols", [25, 40])
+def test_grid_to_floating_sphere_is_exact_with_few_rounds(cols, monkeypatch):
+    """The issue-19 family at small N (a non-square ground grid to a smaller sphere 20 m higher): exact against
+    scipy, certified within 3 rounds at every level of the recursion."""
+    import math
+
+    import formation4d as f4d
+
+    monkeypatch.setattr(fa, "_BASE", 60)
+    rounds = _count_rounds(monkeypatch)
     n = 1000
     a = f4d.grid(n, 3.0, columns=cols)
     r = 0.95 * math.sqrt(n * 9 / (4 * math.pi))
@@ -606,15 +612,7 @@ def test_stacked_slots_are_one_column_and_certify_in_one_round(backwards, monkey
     into one column of that capacity every level certifies in one round, exact against scipy, and identical slots
     get one price. Flown backwards (cube -> grid) the identical points are the rows."""
     monkeypatch.setattr(fa, "_BASE", 40)
-    rounds = []
-    real = fa._column_generation
-
-    def counted(*a):
-        st = real(*a)
-        rounds.append(st.iterations)
-        return st
-
-    monkeypatch.setattr(fa, "_column_generation", counted)
+    rounds = _count_rounds(monkeypatch)
     n = 800
     a, b = f4d.grid(n, 1.8, altitude_m=0.0), _cube_surface(n, 2.2, 0.8)
     if backwards:
