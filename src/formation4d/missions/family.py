@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, from_segments, per_uav_segments
 from ..verify.envelope import FAMILY_STEP_S, EnvelopeCheck, Refinement, envelope_separation, flight_envelope
 from ..verify.zone import scaled_trajectory
 from .encoder import Timing, leg_peaks, mission_legs, rest_points
@@ -266,7 +266,12 @@ def family_envelope(
 
 
 def _uavs(traj: Trajectory, rows) -> Trajectory:
-    return Trajectory(traj.times_s, traj.coeffs[list(rows)])
+    """UAVs ``rows`` of ``traj`` on their own breakpoints: the pieces the rest of the fleet's breakpoints split
+    merged again (:func:`~formation4d.trajectory.per_uav_segments`, the segments ``segments.csv`` holds). A
+    300-UAV show's mission flights share 43,463 pieces; a pair on all of them made the refinement of its
+    failing pairs (:func:`_refined`) cost the whole fleet's legs per pair and grid: 77 % of a plan that had not
+    finished after 19 CPU minutes (``benchmarks/missions_jitter.py --held-out 300``, set 9505, PX4)."""
+    return from_segments(per_uav_segments(Trajectory(traj.times_s, traj.coeffs[list(rows)])))
 
 
 def _pair_families(families, rows) -> list:
