@@ -423,3 +423,50 @@ def test_stagger_gives_up_before_its_broad_phase_when_the_conflicts_exceed_its_b
         stagger(s, g, LIM, max_pair_tests=conflicts - 1)
     with pytest.raises(f4d.UnsafePlanError, match=f"gave up after {conflicts} exact pair tests"):
         stagger(s, g, LIM, max_pair_tests=conflicts)
+
+
+def _inverting_columns(rng, k):
+    """k columns of two UAVs 2.5 m apart (d_safe 2 m), 10 m apart, whose vertical order inverts, the lower UAV
+    moving up to 4 m sideways (in about half the fleets the first column's only 0.4 m: a pair in conflict at
+    every layer difference)."""
+    cols = rng.choice(36, size=k, replace=False)
+    lo = np.stack([(cols % 6) * 10.0, (cols // 6) * 10.0, np.full(k, 10.0)], axis=1)
+    hi = lo + [0, 0, 2.5]
+    side = rng.uniform(-4, 4, size=(k, 3)) * [1, 1, 0]
+    side[: int(rng.random() < 0.5)] *= 0.1  # the first column in place or nearly, in about half the fleets
+    return np.concatenate([lo, hi]), np.concatenate([hi + side, lo])
+
+
+def test_a_pair_without_any_layer_difference_fails_layers_before_any_placement(rng, monkeypatch):
+    """A pair in conflict at every layer difference (two UAVs of one column whose vertical order inverts)
+    makes every placement order fail: `_layers` says so before any placement run, and that is sound -- with the
+    test switched off the placement runs fail too; where no such pair exists the runs are made as before."""
+    import importlib
+
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    runs = []
+    greedy = lay._greedy_layers
+    monkeypatch.setattr(lay, "_greedy_layers", lambda *a, **k: runs.append(1) or greedy(*a, **k))
+    fired = quiet = 0
+    for _ in range(30):
+        s, g = _inverting_columns(rng, int(rng.integers(2, 6)))
+        close, _ = lay.moving_pairs_within(s, g, 2.0)
+        stuck = lay._pair_without_layer(s, g, close[lay._straight_conflict_mask(s, g, close, 2.0)], 2.0, 2.0)
+        runs.clear()
+        if stuck is not None:
+            fired += 1
+            with pytest.raises(f4d.UnsafePlanError, match="no placement order tried"):
+                lay._layers(s, g, Limits(2.0), None)
+            assert runs == []  # no placement run
+            with monkeypatch.context() as m:  # the test off: the placement runs fail all the same
+                m.setattr(lay, "_pair_without_layer", lambda *a, **k: None)
+                with pytest.raises(f4d.UnsafePlanError, match="no layering within 64 layers"):
+                    lay._layers(s, g, Limits(2.0), None)
+            assert len(runs) >= 2
+        else:
+            quiet += 1
+            try:
+                lay._layers(s, g, Limits(2.0), None)
+            except f4d.UnsafePlanError as exc:
+                assert "no placement order tried" not in str(exc)
+    assert fired >= 5 and quiet >= 1

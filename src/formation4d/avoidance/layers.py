@@ -515,6 +515,13 @@ def _layers(starts, goals, limits, band, axis=None):
             "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
         )
         return layer_motion(starts, goals, np.zeros(n, dtype=np.int64), limits, note)
+    stuck = _pair_without_layer(starts, goals, close[conflicting], safe, dh, axis)
+    if stuck is not None:
+        raise UnsafePlanError(
+            f"layers: no layering within {MAX_LAYERS} layers{_along(axis)} keeps every pair {safe:g} m apart "
+            f"(UAVs {stuck[0]} and {stuck[1]} conflict at every layer difference up to {2 * MAX_LAYERS}: "
+            "no placement order tried)"
+        )
     basis = _basis(axis)
     # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
@@ -565,6 +572,35 @@ def _layers(starts, goals, limits, band, axis=None):
         + _along(axis)
     )
     return layer_motion(starts, goals, L, limits, note, axis)
+
+
+def _pair_without_layer(starts, goals, pairs, safe, dh, axis=None):
+    """The first of ``pairs`` (P, 2), the stage's pairs in conflict on straight lines, that conflicts at every
+    layer difference -2 ``MAX_LAYERS`` ... 2 ``MAX_LAYERS`` (the exact test, :func:`.base.layer_table`), or None.
+    Every layering any placement order can give (layers 0 ... ``MAX_LAYERS``, or down to -``MAX_LAYERS`` where
+    layers below are allowed) has its layer differences in that range, and every placement tests such a pair
+    (it is among both UAVs' horizontal neighbours and in conflict), so where one exists :func:`_layers` fails
+    whatever the order: it says so before any placement run (sound, not a heuristic; the clocks' band only
+    lowers clearances). Such a pair is typically two UAVs of one column whose vertical order inverts. Only the
+    pairs not clear at one layer up or down are tabled. On ``16000:131:3`` stage 2 (upright text -> cloud,
+    inputs assigned directly) 14 of the 11,812 conflicting pairs are such pairs: ``layers`` fails in
+    ~0.6 s CPU instead of 31.1 s (five placement runs; load ~3.5 on 2 cores); on ``16000:97:2`` stage 2 (cube
+    -> cloud) there is none and the runs are made as before."""
+    if not len(pairs):
+        return None
+    i, j = pairs[:, 0], pairs[:, 1]
+    A, B = starts[i] - starts[j], goals[i] - goals[j]
+    one = np.array([1, -1], dtype=np.int64)
+    zero = np.zeros(len(pairs), dtype=np.int64)
+    hard = np.flatnonzero(~layer_table(A, B, zero, one, dh, safe, axis).any(axis=1))
+    diffs = np.arange(-2 * MAX_LAYERS, 2 * MAX_LAYERS + 1, dtype=np.int64)
+    step = max(1, _BATCH_TESTS // len(diffs))
+    for k in range(0, len(hard), step):
+        q = hard[k : k + step]
+        none = np.flatnonzero(~layer_table(A[q], B[q], zero[q], diffs, dh, safe, axis).any(axis=1))
+        if len(none):
+            return int(i[q[none[0]]]), int(j[q[none[0]]])
+    return None
 
 
 def _height(p, axis):
