@@ -117,3 +117,38 @@ def test_a_plan_in_waves_flies_the_smooth_time_law_and_verifies(monkeypatch):
     assert [s.motion.strategy for s in pl.stages] == ["layers+waves", "layers+waves"]
     assert all(len(np.unique(s.motion.delays_s)) == 2 for s in pl.stages)
     assert pl.report.ok and pl.report.separation.min_distance_m >= 2.0
+
+
+def test_rows_read_lazily_give_the_broad_phase_plan_and_spare_it_where_waves_fail_early(monkeypatch):
+    """The horizontal rows read one UAV at a time are the broad phase's rows: the plan is the one the broad
+    phase gives (read all at once from the start); where a cluster no order resolves stops the greedy early, the
+    horizontal broad phase over the whole fleet is never run."""
+    import importlib
+
+    wv = importlib.import_module("formation4d.avoidance.waves")
+
+    class Eager(wv._SyncRows):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.lazy = 0
+
+    s, g = _inverted_columns(np.random.default_rng(0), 3)
+    k = np.arange(144)
+    grid = np.stack([100.0 + 3 * (k % 12), 3.0 * (k // 12), np.full(144, 5.0)], axis=1)  # bystanders crossing:
+    turned = np.stack([233.0 - grid[:, 0], grid[:, 1], np.full(144, 5.0)], axis=1)  # the grid mirrored
+    s, g = np.concatenate([s, grid]), np.concatenate([g, turned])
+    lazy = waves(s, g, LIM)
+    with monkeypatch.context() as m:
+        m.setattr(wv, "_SyncRows", Eager)
+        eager = waves(s, g, LIM)
+    assert np.array_equal(lazy.positions_m, eager.positions_m) and np.array_equal(lazy.times_s, eager.times_s)
+    assert "candidate pair(s) from the horizontal broad phase" in eager.notes[0] and len(np.unique(lazy.delays_s)) >= 2
+    assert int((lazy.rising != 0).sum()) > 3
+    calls = []
+    real = wv.moving_pairs_within
+    monkeypatch.setattr(wv, "moving_pairs_within", lambda a, b, r: calls.append(a.shape[1]) or real(a, b, r))
+    swap_s = np.concatenate([s, [[300.0, 300, 1], [300.0, 300, 3.5]]])  # a low column swap in place: no order
+    swap_g = np.concatenate([g, [[300.0, 300, 3.5], [300.0, 300, 1]]])
+    with pytest.raises(f4d.UnsafePlanError, match="no order of a conflicting cluster"):
+        waves(swap_s, swap_g, LIM)
+    assert calls == [3]  # only the 3D broad phase (straight-line conflicts), no horizontal one

@@ -18,10 +18,10 @@ path A -> A + dH -> B + dH -> B, :func:`.base.offset_clearance`):
   lifted polyline against the point slot_i (i is there when j flies); between the two waves the pair is at
   (slot_i, start_j), the end of the first polyline, so that instant is covered too.
 
-Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers); pairs in
-different waves need the pairs whose horizontal track passes within d_safe of the other's start or slot, which
-are found, for each UAV that leaves wave 0, by one vectorised point-to-segment pass over the fleet (O(N) per
-such UAV; they are few). The greedy order is the layers' (most same-layer conflicts first, then longest move
+Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers, read per UAV as
+the greedy asks: :class:`_SyncRows`); pairs in different waves need the pairs whose horizontal track passes
+within d_safe of the other's start or slot, which are found, for each UAV that leaves wave 0, by one vectorised
+point-to-segment pass over the fleet (O(N) per such UAV; they are few). The greedy order is the layers' (most same-layer conflicts first, then longest move
 first). The search can fail (then :func:`.layers.altitude` goes on to its next step); the plan it returns is
 verified like every other.
 """
@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UnsafePlanError
-from ..geometry import moving_pairs_within, point_segment_distance
+from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
 from ..settings import Limits
 from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance
 
@@ -134,13 +134,75 @@ class _Search:
         return False
 
 
+_ROW_WINDOWS = 8
+"""A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
+
+
+class _SyncRows:
+    """Every UAV's horizontal synchronized neighbours: the pairs (i < j) that
+    ``moving_pairs_within(starts[:, :2], goals[:, :2], radius_m)`` finds, read when the greedy first asks for a
+    UAV's row (a box test over the fleet in ``_ROW_WINDOWS`` parts of the motion, then the same closest approach
+    and the same ``< radius_m`` as that broad phase's own last step), and all at once by that broad phase once
+    ``n // 8 + 64`` rows were asked. Only the rows' sets are read (every test over a row is an ``all``, and a
+    cluster is a sorted set), so the placement is the one the broad phase gave. Where the greedy fails early (a
+    cluster no order resolves) the wide broad phase over the whole fleet is never run: on ``16000:131:3`` stage 2
+    (upright text -> cloud, 16,207 UAVs) the greedy stops after 669 rows were read, and ``waves`` fails in 2.7 s
+    CPU instead of 28.7 s (the broad phase alone ~29 s; ``16000:97:2`` stage 2, 1,231 rows: 10.4 -> 5.4 s; load
+    ~3 on 2 cores). Where waves succeed at that size the rows read one by one before the switch cost ~1-2 s
+    (``16000:131:12`` stage 2: 2.3 -> 4.3 s CPU, the same plan)."""
+
+    def __init__(self, starts, goals, radius_m):
+        self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
+        self.n, self.radius_m = len(starts), float(radius_m)
+        f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
+        ends = self.a[None] + f * (self.b - self.a)[None]
+        self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
+        self.lazy = self.n // 8 + 64
+        self.asked: dict[int, np.ndarray] = {}
+        self.csr = None
+        self.n_pairs = 0
+
+    def row(self, i: int) -> np.ndarray:
+        if self.csr is None and len(self.asked) >= self.lazy:
+            pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
+            self.csr, self.n_pairs = _csr(self.n, pairs), len(pairs)
+        if self.csr is not None:
+            ptr, nbr = self.csr
+            return nbr[ptr[i] : ptr[i + 1]]
+        got = self.asked.get(i)
+        if got is None:
+            r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
+            near = np.zeros(self.n, bool)
+            for w in range(_ROW_WINDOWS):
+                lw, hw = lo[w], hi[w]
+                near |= (
+                    (lw[:, 0] <= hw[i, 0] + r)
+                    & (lw[i, 0] <= hw[:, 0] + r)
+                    & (lw[:, 1] <= hw[i, 1] + r)
+                    & (lw[i, 1] <= hw[:, 1] + r)
+                )
+            near[i] = False
+            j = np.flatnonzero(near)
+            first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
+            pad = np.zeros((len(j), 2))
+            dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
+            got = self.asked[i] = j[dist < self.radius_m]
+        return got
+
+    def described(self) -> str:
+        if self.csr is not None:
+            return f"{self.n_pairs} candidate pair(s) from the horizontal broad phase"
+        return f"horizontal neighbours of the {len(self.asked)} UAV(s) asked"
+
+
 def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """One stage as altitude layers flown in waves (module docstring)."""
     n = len(starts)
     safe = limits.safe_distance_m
-    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
-    ptr, nbr = _csr(n, pairs)
+    rows = _SyncRows(starts, goals, safe + _TOL)
     same = np.zeros(n, dtype=np.int64)  # each UAV's conflicts on straight lines (nobody lifted)
+    # those pairs from the 3D broad phase (far sparser): a pair in conflict is in both, the same test decides
+    pairs, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
         c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
@@ -158,10 +220,10 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     every = [0] + [w for k in range(1, MAX_WAVES + 1) for w in (k, -k)]
     clusters = []
     for i in order.tolist():
-        if search.place(i, nbr[ptr[i] : ptr[i + 1]], [0], layer_cands):
+        if search.place(i, rows.row(i), [0], layer_cands):
             continue
         search.spread(i)  # i's conflicting cluster: i and its placed neighbours, resolved with waves
-        near = np.concatenate([nbr[ptr[i] : ptr[i + 1]], search.near[i]]).astype(np.int64)
+        near = np.concatenate([rows.row(i), search.near[i]]).astype(np.int64)
         group = np.unique(near[W[near] != _UNSET])
         group = np.append(group[np.argsort(rank[group])], i)
         saved = W[group].copy(), L[group].copy()
@@ -170,7 +232,7 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
         tried = every[: 2 * min(MAX_WAVES, len(group)) + 1]  # a cluster of m UAVs never needs more than m waves
         for arrangement in _arrangements(group, height):
             W[group] = _UNSET
-            if all(search.place(k, nbr[ptr[k] : ptr[k + 1]], tried, cluster_layers) for k in arrangement.tolist()):
+            if all(search.place(k, rows.row(k), tried, cluster_layers) for k in arrangement.tolist()):
                 clusters.append(len(group))
                 break
         else:
@@ -179,7 +241,7 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
                 f"waves: no order of a conflicting cluster of {len(group)} UAV(s) in {len(tried)} waves keeps every "
                 f"pair {safe:g} m apart"
             )
-    return _wave_motion(starts, goals, W, L, limits, (len(pairs), clusters))
+    return _wave_motion(starts, goals, W, L, limits, (rows.described(), clusters))
 
 
 def _arrangements(group, height):
@@ -214,11 +276,11 @@ def _wave_motion(starts, goals, W, L, limits: Limits, counts_: tuple) -> StageMo
     pos = np.concatenate(frames, axis=1)
     if len(times_s) == 1:
         pos = goals[:, None, :].copy()
-    n_pairs, clusters = counts_
+    rows, clusters = counts_
     later = n - int((W == 0).sum())
     top = int(np.abs(L).max()) if n else 0
     note = (
-        f"layers in waves: {n_pairs} candidate pair(s) from the horizontal broad phase, {len(clusters)} conflicting "
+        f"layers in waves: {rows}, {len(clusters)} conflicting "
         f"cluster(s) ordered (largest {max(clusters, default=0)} UAV(s)); {len(order)} wave(s), {later} UAV(s) "
         f"outside the main wave, {int((L != 0).sum())} lifted or lowered, top layer {top}"
     )
