@@ -470,3 +470,43 @@ def test_a_pair_without_any_layer_difference_fails_layers_before_any_placement(r
             except f4d.UnsafePlanError as exc:
                 assert "no placement order tried" not in str(exc)
     assert fired >= 5 and quiet >= 1
+
+
+def test_offsets_read_the_core_rows_lazily_with_the_broad_phase_shifts(monkeypatch):
+    """`offsets` reads the conflict core's rows as its greedy asks (`LazyRows`): the shifts are those of the
+    core's rows read all at once by the broad phase, and where the core fails early no broad phase runs over it
+    (only the 3D one over the fleet)."""
+    import importlib
+
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    from formation4d.avoidance.base import LazyRows
+
+    class Eager(LazyRows):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.lazy = 0
+
+    rng = np.random.default_rng(4)
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(6), np.arange(6)), -1).reshape(-1, 3).astype(float)
+
+    def cloud():
+        return (g[rng.choice(len(g), 120, replace=False)] + 0.5 + rng.uniform(-0.09, 0.09, (120, 3))) * 2.5 + [0, 0, 10]
+
+    a, b = cloud(), cloud()
+    b = b[np.asarray(f4d.plan([a, b], 2.0).stages[0].assignment.slot_of_uav)]
+    lazy = lay.offsets(a, b, Limits(2.0))
+    with monkeypatch.context() as m:
+        m.setattr(lay, "LazyRows", Eager)
+        eager = lay.offsets(a, b, Limits(2.0))
+    assert np.array_equal(lazy.positions_m, eager.positions_m) and (lazy.positions_m[:, 1] != a).any()
+    calls = []
+    real = lay.moving_pairs_within
+    monkeypatch.setattr(lay, "moving_pairs_within", lambda p, q, r: calls.append(len(p)) or real(p, q, r))
+    k = np.arange(150)  # far away, a 5 x 5 x 6 lattice 2.1 m apart whose every column inverts in place
+    lattice = np.stack([100 + (k % 5) * 2.1, (k // 5 % 5) * 2.1, 10 + (k // 25) * 2.1], axis=1)
+    turned = lattice.copy()
+    turned[:, 2] = 10 + (5 - k // 25) * 2.1
+    s2, g2 = np.concatenate([a, lattice]), np.concatenate([b, turned])
+    with pytest.raises(f4d.UnsafePlanError, match="no shift of up to"):
+        lay.offsets(s2, g2, Limits(2.0))
+    assert calls == [len(s2)]  # the 3D broad phase over the fleet only

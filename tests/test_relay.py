@@ -86,7 +86,8 @@ def test_the_planner_verifies_a_relay_stage_within_a_few_times_its_bound():
 
 def test_offsets_fail_on_the_conflict_core_before_the_wide_broad_phase(monkeypatch):
     """The lattice's inverting columns have no shifts: offsets fail on the UAVs in straight-line conflict alone,
-    without the broad phase at d_safe + 4 dh over the whole fleet."""
+    without the broad phase at d_safe + 4 dh over the whole fleet, and (their rows read as the greedy asks)
+    without one over those UAVs either."""
     import importlib
 
     lay = importlib.import_module("formation4d.avoidance.layers")
@@ -97,4 +98,4 @@ def test_offsets_fail_on_the_conflict_core_before_the_wide_broad_phase(monkeypat
     monkeypatch.setattr(lay, "moving_pairs_within", lambda a, b, r: calls.append((len(a), r)) or real(a, b, r))
     with pytest.raises(f4d.UnsafePlanError, match=r"^offsets: no shift of up to 3.328 m keeps every pair"):
         lay.offsets(starts, goals, LIM)
-    assert calls[0] == (64, D_SAFE) and len(calls) == 2 and calls[1][0] < 64
+    assert calls == [(64, D_SAFE)]

@@ -127,7 +127,7 @@ def test_rows_read_lazily_give_the_broad_phase_plan_and_spare_it_where_waves_fai
 
     wv = importlib.import_module("formation4d.avoidance.waves")
 
-    class Eager(wv._SyncRows):
+    class Eager(wv.LazyRows):
         def __init__(self, *a):
             super().__init__(*a)
             self.lazy = 0
@@ -139,7 +139,7 @@ def test_rows_read_lazily_give_the_broad_phase_plan_and_spare_it_where_waves_fai
     s, g = np.concatenate([s, grid]), np.concatenate([g, turned])
     lazy = waves(s, g, LIM)
     with monkeypatch.context() as m:
-        m.setattr(wv, "_SyncRows", Eager)
+        m.setattr(wv, "LazyRows", Eager)
         eager = waves(s, g, LIM)
     assert np.array_equal(lazy.positions_m, eager.positions_m) and np.array_equal(lazy.times_s, eager.times_s)
     assert "candidate pair(s) from the horizontal broad phase" in eager.notes[0] and len(np.unique(lazy.delays_s)) >= 2

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import point_segment_distance
+from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
 from ..settings import Limits
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "lift_rate_mps",
     "layer_motion",
     "MAX_LAYERS",
+    "LazyRows",
 ]
 
 MAX_LAYERS = 64
@@ -137,6 +138,62 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     if len(p):
         out[p, c] = offset_clearance(A[p], B[p], ((cands[c] - Lnb[p]) * dh)[:, None] * u) >= eff
     return out
+
+
+_ROW_WINDOWS = 8
+"""A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
+
+
+class LazyRows:
+    """Every UAV's synchronized neighbours: the pairs (i < j) of points moving ``a -> b`` (any dimension; x, y
+    for the horizontal motion) that ``moving_pairs_within(a, b, radius_m)`` finds, read when a greedy first asks
+    for a UAV's row (a box test over the fleet in ``_ROW_WINDOWS`` parts of the motion, then the same closest approach
+    and the same ``< radius_m`` as that broad phase's own last step), and all at once by that broad phase once
+    ``n // 8 + 64`` rows were asked. Only the rows' sets are read (every test over a row is an ``all``, and a
+    cluster is a sorted set), so the placement is the one the broad phase gave. Where the greedy fails early (a
+    cluster no order resolves) the wide broad phase over the whole fleet is never run: on ``16000:131:3`` stage 2
+    (upright text -> cloud, 16,207 UAVs) the greedy stops after 669 rows were read, and ``waves`` fails in 2.7 s
+    CPU instead of 28.7 s (the broad phase alone ~29 s; ``16000:97:2`` stage 2, 1,231 rows: 10.4 -> 5.4 s; load
+    ~3 on 2 cores). Where waves succeed at that size the rows read one by one before the switch cost ~1-2 s
+    (``16000:131:12`` stage 2: 2.3 -> 4.3 s CPU, the same plan)."""
+
+    def __init__(self, a, b, radius_m):
+        self.a, self.b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+        self.n, self.radius_m = len(a), float(radius_m)
+        f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
+        ends = self.a[None] + f * (self.b - self.a)[None]
+        self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
+        self.lazy = self.n // 8 + 64
+        self.asked: dict[int, np.ndarray] = {}
+        self.csr = None
+        self.n_pairs = 0
+
+    def row(self, i: int) -> np.ndarray:
+        if self.csr is None and len(self.asked) >= self.lazy:
+            pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
+            self.csr, self.n_pairs = _csr(self.n, pairs), len(pairs)
+        if self.csr is not None:
+            ptr, nbr = self.csr
+            return nbr[ptr[i] : ptr[i + 1]]
+        got = self.asked.get(i)
+        if got is None:
+            r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
+            near = np.zeros(self.n, bool)
+            for w in range(_ROW_WINDOWS):
+                lw, hw = lo[w], hi[w]
+                near |= ((lw <= hw[i] + r) & (lw[i] <= hw + r)).all(axis=1)
+            near[i] = False
+            j = np.flatnonzero(near)
+            first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
+            pad = np.zeros((len(j), self.a.shape[1]))
+            dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
+            got = self.asked[i] = j[dist < self.radius_m]
+        return got
+
+    def described(self) -> str:
+        if self.csr is not None:
+            return f"{self.n_pairs} candidate pair(s) from the horizontal broad phase"
+        return f"horizontal neighbours of the {len(self.asked)} UAV(s) asked"
 
 
 def _csr(n, pairs):

@@ -51,7 +51,7 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
+from .base import MAX_LAYERS, LazyRows, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -653,17 +653,22 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     placed = np.zeros(n, bool)
     # the conflict core first: the UAVs in straight-line conflict come first in the placement order (most
     # conflicts first) and are placed among themselves only, so their greedy, on the pairs among them alone,
-    # decides exactly as the whole fleet's does; where it fails, offsets fail, before the wide broad phase
+    # decides exactly as the whole fleet's does; where it fails, offsets fail, before the wide broad phase. Its
+    # rows are read as it asks (16000:131:3 stage 2: offsets fail in 1.7 s CPU, not 10.3 s; a 3,000-UAV core that
+    # succeeds, 16000:97:2 stage 2's first relay leg: ~1 s more, 9.1-9.3 -> 10.1-10.2 s, the same shifts)
     close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
     core = np.flatnonzero(_straight_conflicts(starts, goals, close, safe))
     if 0 < len(core) < n:
-        sub, _ = moving_pairs_within(starts[core], goals[core], safe + 2 * reach)
-        sptr, snbr = _csr(len(core), sub)
-        same_core = _straight_conflicts(starts[core], goals[core], sub, safe)
+        # the core's rows read as its greedy asks (LazyRows: where it fails early, no broad phase over the core)
+        rows = LazyRows(starts[core], goals[core], safe + 2 * reach)
+        at = np.full(n, -1, dtype=np.int64)
+        at[core] = np.arange(len(core))
+        inner = close[(at[close[:, 0]] >= 0) & (at[close[:, 1]] >= 0)] if len(close) else close
+        same_core = _straight_conflicts(starts[core], goals[core], at[inner], safe)  # every conflict is inner
         core_order = np.lexsort((-move[core], -same_core))
         Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
         if not _offset_greedy(
-            core_order, starts[core], goals[core], (sptr, snbr), _Shifts(cands, allowed[core], safe), Hc, placed_c
+            core_order, starts[core], goals[core], rows.row, _Shifts(cands, allowed[core], safe), Hc, placed_c
         ):
             raise UnsafePlanError(fail)
         H[core], placed[core] = Hc, True
@@ -672,7 +677,14 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
     if not _offset_greedy(
-        order[placed[order].sum() :], starts, goals, (ptr, nbr), _Shifts(cands, allowed, safe), H, placed, same
+        order[placed[order].sum() :],
+        starts,
+        goals,
+        lambda i: nbr[ptr[i] : ptr[i + 1]],
+        _Shifts(cands, allowed, safe),
+        H,
+        placed,
+        same,
     ):
         raise UnsafePlanError(fail)
     tt = float(transit_time_s(starts, goals, limits).max()) if n else 0.0
@@ -711,17 +723,16 @@ class _Shifts:
     safe_distance_m: float
 
 
-def _offset_greedy(order, starts, goals, csr, shifts: _Shifts, H, placed, same=None) -> bool:
+def _offset_greedy(order, starts, goals, row, shifts: _Shifts, H, placed, same=None) -> bool:
     """Give each UAV of ``order`` the first shift of ``shifts.cands_m`` it may take (``shifts.allowed``) that is
     clear of every placed neighbour by ``shifts.safe_distance_m`` (the first tried alone, then all the others at
     once); ``H`` and ``placed`` updated in place. False at the first UAV with none. ``same``: each UAV's
     straight-line conflicts; a UAV with none whose placed neighbours are all unshifted takes the zero shift
     (``cands_m[0]``) untested: that is what the test finds."""
     cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
-    ptr, nbr = csr
     free = None if same is None or np.any(cands[0]) else ((same == 0) & allowed[:, 0]).tolist()
     for i in order.tolist():
-        nb = nbr[ptr[i] : ptr[i + 1]]
+        nb = row(i)
         nb = nb[placed[nb]]
         if free is not None and free[i] and not H[nb].any():
             H[i] = cands[0]

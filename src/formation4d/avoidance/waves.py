@@ -18,12 +18,12 @@ path A -> A + dH -> B + dH -> B, :func:`.base.offset_clearance`):
   lifted polyline against the point slot_i (i is there when j flies); between the two waves the pair is at
   (slot_i, start_j), the end of the first polyline, so that instant is covered too.
 
-Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers, read per UAV as
-the greedy asks: :class:`_SyncRows`); pairs in different waves need the pairs whose horizontal track passes
-within d_safe of the other's start or slot, which are found, for each UAV that leaves wave 0, by one vectorised
-point-to-segment pass over the fleet (O(N) per such UAV; they are few). The greedy order is the layers' (most same-layer conflicts first, then longest move
-first). The search can fail (then :func:`.layers.altitude` goes on to its next step); the plan it returns is
-verified like every other.
+Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers, read per UAV as the
+greedy asks: :class:`.base.LazyRows`); pairs in different waves need the pairs whose horizontal track passes within
+d_safe of the other's start or slot, which are found, for each UAV that leaves wave 0, by one vectorised
+point-to-segment pass over the fleet (O(N) per such UAV; they are few). The greedy order is the layers' (most
+same-layer conflicts first, then longest move first). The search can fail (then :func:`.layers.altitude` goes on to
+its next step); the plan it returns is verified like every other.
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UnsafePlanError
-from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
+from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance
+from .base import MAX_LAYERS, LazyRows, StageMotion, layer_motion, layer_table, offset_clearance
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -134,72 +134,11 @@ class _Search:
         return False
 
 
-_ROW_WINDOWS = 8
-"""A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
-
-
-class _SyncRows:
-    """Every UAV's horizontal synchronized neighbours: the pairs (i < j) that
-    ``moving_pairs_within(starts[:, :2], goals[:, :2], radius_m)`` finds, read when the greedy first asks for a
-    UAV's row (a box test over the fleet in ``_ROW_WINDOWS`` parts of the motion, then the same closest approach
-    and the same ``< radius_m`` as that broad phase's own last step), and all at once by that broad phase once
-    ``n // 8 + 64`` rows were asked. Only the rows' sets are read (every test over a row is an ``all``, and a
-    cluster is a sorted set), so the placement is the one the broad phase gave. Where the greedy fails early (a
-    cluster no order resolves) the wide broad phase over the whole fleet is never run: on ``16000:131:3`` stage 2
-    (upright text -> cloud, 16,207 UAVs) the greedy stops after 669 rows were read, and ``waves`` fails in 2.7 s
-    CPU instead of 28.7 s (the broad phase alone ~29 s; ``16000:97:2`` stage 2, 1,231 rows: 10.4 -> 5.4 s; load
-    ~3 on 2 cores). Where waves succeed at that size the rows read one by one before the switch cost ~1-2 s
-    (``16000:131:12`` stage 2: 2.3 -> 4.3 s CPU, the same plan)."""
-
-    def __init__(self, starts, goals, radius_m):
-        self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
-        self.n, self.radius_m = len(starts), float(radius_m)
-        f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
-        ends = self.a[None] + f * (self.b - self.a)[None]
-        self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
-        self.lazy = self.n // 8 + 64
-        self.asked: dict[int, np.ndarray] = {}
-        self.csr = None
-        self.n_pairs = 0
-
-    def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.lazy:
-            pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
-            self.csr, self.n_pairs = _csr(self.n, pairs), len(pairs)
-        if self.csr is not None:
-            ptr, nbr = self.csr
-            return nbr[ptr[i] : ptr[i + 1]]
-        got = self.asked.get(i)
-        if got is None:
-            r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
-            near = np.zeros(self.n, bool)
-            for w in range(_ROW_WINDOWS):
-                lw, hw = lo[w], hi[w]
-                near |= (
-                    (lw[:, 0] <= hw[i, 0] + r)
-                    & (lw[i, 0] <= hw[:, 0] + r)
-                    & (lw[:, 1] <= hw[i, 1] + r)
-                    & (lw[i, 1] <= hw[:, 1] + r)
-                )
-            near[i] = False
-            j = np.flatnonzero(near)
-            first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
-            pad = np.zeros((len(j), 2))
-            dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
-            got = self.asked[i] = j[dist < self.radius_m]
-        return got
-
-    def described(self) -> str:
-        if self.csr is not None:
-            return f"{self.n_pairs} candidate pair(s) from the horizontal broad phase"
-        return f"horizontal neighbours of the {len(self.asked)} UAV(s) asked"
-
-
 def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """One stage as altitude layers flown in waves (module docstring)."""
     n = len(starts)
     safe = limits.safe_distance_m
-    rows = _SyncRows(starts, goals, safe + _TOL)
+    rows = LazyRows(starts[:, :2], goals[:, :2], safe + _TOL)
     same = np.zeros(n, dtype=np.int64)  # each UAV's conflicts on straight lines (nobody lifted)
     # those pairs from the 3D broad phase (far sparser): a pair in conflict is in both, the same test decides
     pairs, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
