@@ -423,3 +423,90 @@ def test_stagger_gives_up_before_its_broad_phase_when_the_conflicts_exceed_its_b
         stagger(s, g, LIM, max_pair_tests=conflicts - 1)
     with pytest.raises(f4d.UnsafePlanError, match=f"gave up after {conflicts} exact pair tests"):
         stagger(s, g, LIM, max_pair_tests=conflicts)
+
+
+def _inverting_columns(rng, k):
+    """k columns of two UAVs 2.5 m apart (d_safe 2 m), 10 m apart, whose vertical order inverts, the lower UAV
+    moving up to 4 m sideways (in about half the fleets the first column's only 0.4 m: a pair in conflict at
+    every layer difference)."""
+    cols = rng.choice(36, size=k, replace=False)
+    lo = np.stack([(cols % 6) * 10.0, (cols // 6) * 10.0, np.full(k, 10.0)], axis=1)
+    hi = lo + [0, 0, 2.5]
+    side = rng.uniform(-4, 4, size=(k, 3)) * [1, 1, 0]
+    side[: int(rng.random() < 0.5)] *= 0.1  # the first column in place or nearly, in about half the fleets
+    return np.concatenate([lo, hi]), np.concatenate([hi + side, lo])
+
+
+def test_a_pair_without_any_layer_difference_fails_layers_before_any_placement(rng, monkeypatch):
+    """A pair in conflict at every layer difference (two UAVs of one column whose vertical order inverts)
+    makes every placement order fail: `_layers` says so before any placement run, and that is sound -- with the
+    test switched off the placement runs fail too; where no such pair exists the runs are made as before."""
+    import importlib
+
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    runs = []
+    greedy = lay._greedy_layers
+    monkeypatch.setattr(lay, "_greedy_layers", lambda *a, **k: runs.append(1) or greedy(*a, **k))
+    fired = quiet = 0
+    for _ in range(30):
+        s, g = _inverting_columns(rng, int(rng.integers(2, 6)))
+        close, _ = lay.moving_pairs_within(s, g, 2.0)
+        stuck = lay._pair_without_layer(s, g, close[lay._straight_conflict_mask(s, g, close, 2.0)], 2.0, 2.0)
+        runs.clear()
+        if stuck is not None:
+            fired += 1
+            with pytest.raises(f4d.UnsafePlanError, match="no placement order tried"):
+                lay._layers(s, g, Limits(2.0), None)
+            assert runs == []  # no placement run
+            with monkeypatch.context() as m:  # the test off: the placement runs fail all the same
+                m.setattr(lay, "_pair_without_layer", lambda *a, **k: None)
+                with pytest.raises(f4d.UnsafePlanError, match="no layering within 64 layers"):
+                    lay._layers(s, g, Limits(2.0), None)
+            assert len(runs) >= 2
+        else:
+            quiet += 1
+            try:
+                lay._layers(s, g, Limits(2.0), None)
+            except f4d.UnsafePlanError as exc:
+                assert "no placement order tried" not in str(exc)
+    assert fired >= 5 and quiet >= 1
+
+
+def test_offsets_read_the_core_rows_lazily_with_the_broad_phase_shifts(monkeypatch):
+    """`offsets` reads the conflict core's rows as its greedy asks (`LazyRows`): the shifts are those of the
+    core's rows read all at once by the broad phase, and where the core fails early no broad phase runs over it
+    (only the 3D one over the fleet)."""
+    import importlib
+
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    from formation4d.avoidance.base import LazyRows
+
+    class Eager(LazyRows):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.lazy = 0
+
+    rng = np.random.default_rng(4)
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(6), np.arange(6)), -1).reshape(-1, 3).astype(float)
+
+    def cloud():
+        return (g[rng.choice(len(g), 120, replace=False)] + 0.5 + rng.uniform(-0.09, 0.09, (120, 3))) * 2.5 + [0, 0, 10]
+
+    a, b = cloud(), cloud()
+    b = b[np.asarray(f4d.plan([a, b], 2.0).stages[0].assignment.slot_of_uav)]
+    lazy = lay.offsets(a, b, Limits(2.0))
+    with monkeypatch.context() as m:
+        m.setattr(lay, "LazyRows", Eager)
+        eager = lay.offsets(a, b, Limits(2.0))
+    assert np.array_equal(lazy.positions_m, eager.positions_m) and (lazy.positions_m[:, 1] != a).any()
+    calls = []
+    real = lay.moving_pairs_within
+    monkeypatch.setattr(lay, "moving_pairs_within", lambda p, q, r: calls.append(len(p)) or real(p, q, r))
+    k = np.arange(150)  # far away, a 5 x 5 x 6 lattice 2.1 m apart whose every column inverts in place
+    lattice = np.stack([100 + (k % 5) * 2.1, (k // 5 % 5) * 2.1, 10 + (k // 25) * 2.1], axis=1)
+    turned = lattice.copy()
+    turned[:, 2] = 10 + (5 - k // 25) * 2.1
+    s2, g2 = np.concatenate([a, lattice]), np.concatenate([b, turned])
+    with pytest.raises(f4d.UnsafePlanError, match="no shift of up to"):
+        lay.offsets(s2, g2, Limits(2.0))
+    assert calls == [len(s2)]  # the 3D broad phase over the fleet only

@@ -18,12 +18,12 @@ path A -> A + dH -> B + dH -> B, :func:`.base.offset_clearance`):
   lifted polyline against the point slot_i (i is there when j flies); between the two waves the pair is at
   (slot_i, start_j), the end of the first polyline, so that instant is covered too.
 
-Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers); pairs in
-different waves need the pairs whose horizontal track passes within d_safe of the other's start or slot, which
-are found, for each UAV that leaves wave 0, by one vectorised point-to-segment pass over the fleet (O(N) per
-such UAV; they are few). The greedy order is the layers' (most same-layer conflicts first, then longest move
-first). The search can fail (then :func:`.layers.altitude` goes on to its next step); the plan it returns is
-verified like every other.
+Broad phase: same-wave pairs need only the horizontal synchronized candidates (as for layers, read per UAV as the
+greedy asks: :class:`.base.LazyRows`); pairs in different waves need the pairs whose horizontal track passes within
+d_safe of the other's start or slot, which are found, for each UAV that leaves wave 0, by one vectorised
+point-to-segment pass over the fleet (O(N) per such UAV; they are few). The greedy order is the layers' (most
+same-layer conflicts first, then longest move first). The search can fail (then :func:`.layers.altitude` goes on to
+its next step); the plan it returns is verified like every other.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, StageMotion, _csr, layer_motion, layer_table, offset_clearance
+from .base import MAX_LAYERS, LazyRows, StageMotion, layer_motion, layer_table, offset_clearance
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -138,9 +138,10 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     """One stage as altitude layers flown in waves (module docstring)."""
     n = len(starts)
     safe = limits.safe_distance_m
-    pairs, _ = moving_pairs_within(starts[:, :2], goals[:, :2], safe + _TOL)
-    ptr, nbr = _csr(n, pairs)
+    rows = LazyRows(starts[:, :2], goals[:, :2], safe + _TOL)
     same = np.zeros(n, dtype=np.int64)  # each UAV's conflicts on straight lines (nobody lifted)
+    # those pairs from the 3D broad phase (far sparser): a pair in conflict is in both, the same test decides
+    pairs, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
         c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
@@ -158,10 +159,10 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
     every = [0] + [w for k in range(1, MAX_WAVES + 1) for w in (k, -k)]
     clusters = []
     for i in order.tolist():
-        if search.place(i, nbr[ptr[i] : ptr[i + 1]], [0], layer_cands):
+        if search.place(i, rows.row(i), [0], layer_cands):
             continue
         search.spread(i)  # i's conflicting cluster: i and its placed neighbours, resolved with waves
-        near = np.concatenate([nbr[ptr[i] : ptr[i + 1]], search.near[i]]).astype(np.int64)
+        near = np.concatenate([rows.row(i), search.near[i]]).astype(np.int64)
         group = np.unique(near[W[near] != _UNSET])
         group = np.append(group[np.argsort(rank[group])], i)
         saved = W[group].copy(), L[group].copy()
@@ -170,7 +171,7 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
         tried = every[: 2 * min(MAX_WAVES, len(group)) + 1]  # a cluster of m UAVs never needs more than m waves
         for arrangement in _arrangements(group, height):
             W[group] = _UNSET
-            if all(search.place(k, nbr[ptr[k] : ptr[k + 1]], tried, cluster_layers) for k in arrangement.tolist()):
+            if all(search.place(k, rows.row(k), tried, cluster_layers) for k in arrangement.tolist()):
                 clusters.append(len(group))
                 break
         else:
@@ -179,7 +180,7 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
                 f"waves: no order of a conflicting cluster of {len(group)} UAV(s) in {len(tried)} waves keeps every "
                 f"pair {safe:g} m apart"
             )
-    return _wave_motion(starts, goals, W, L, limits, (len(pairs), clusters))
+    return _wave_motion(starts, goals, W, L, limits, (rows.described(), clusters))
 
 
 def _arrangements(group, height):
@@ -214,11 +215,11 @@ def _wave_motion(starts, goals, W, L, limits: Limits, counts_: tuple) -> StageMo
     pos = np.concatenate(frames, axis=1)
     if len(times_s) == 1:
         pos = goals[:, None, :].copy()
-    n_pairs, clusters = counts_
+    rows, clusters = counts_
     later = n - int((W == 0).sum())
     top = int(np.abs(L).max()) if n else 0
     note = (
-        f"layers in waves: {n_pairs} candidate pair(s) from the horizontal broad phase, {len(clusters)} conflicting "
+        f"layers in waves: {rows}, {len(clusters)} conflicting "
         f"cluster(s) ordered (largest {max(clusters, default=0)} UAV(s)); {len(order)} wave(s), {later} UAV(s) "
         f"outside the main wave, {int((L != 0).sum())} lifted or lowered, top layer {top}"
     )
