@@ -137,7 +137,7 @@ def main():
         "--jerk-runs",
         type=int,
         default=None,
-        help="runs of formation4d simulate (default: --runs; 0: skipped -- at 300 UAVs it costs ~40 CPU s a run)",
+        help="runs of formation4d simulate (default: --runs; 0: skipped -- at 300 UAVs about 3 CPU s a run)",
     )
     ap.add_argument(
         "--held-out",
