@@ -378,9 +378,9 @@ class _Legs:
 
 
 _LEG_ROWS_ELEMENTS = 1 << 21
-"""How many (UAV, piece) cells :func:`_legs` works on at once (about 20 arrays of 3-12 floats per cell live at
-a time: ~2 GB at once for 300 firmware-timed flights of 43,463 shared pieces, a 300-UAV show's missions, where
-a block keeps it near 100 MB)."""
+"""How many (UAV, piece) cells :func:`_legs` works on at once. Its arrays hold some 60 floats per cell: for a
+300-UAV show's firmware-timed flights (43,463 shared pieces, 13 million cells) several GB at once, in a block of
+2 million cells about 1 GB at most."""
 
 
 def _legs(traj: Trajectory) -> _Legs:
