@@ -377,10 +377,10 @@ class _Legs:
     """(N,) how far any of the UAV's positions may be from the straight legs through its corners (round-off)."""
 
 
-_LEG_ROWS_ELEMENTS = 1 << 21
+_LEG_ROWS_ELEMENTS = 1 << 19
 """How many (UAV, piece) cells :func:`_legs` works on at once. Its arrays hold some 60 floats per cell: for a
 300-UAV show's firmware-timed flights (43,463 shared pieces, 13 million cells) several GB at once, in a block of
-2 million cells about 1 GB at most."""
+half a million cells about 250 MB at most."""
 
 
 def _legs(traj: Trajectory) -> _Legs:
