@@ -55,13 +55,7 @@ def replay(d: Path, J: float, runs: int, seed: int):
     gates = [0.0] + [st["gate_at_s"] for st in doc["stages"] if st["gate_at_s"] is not None]
     gate_diff = 0.0
     for steps in ms.steps:
-        enc = [
-            h * 3600 + m * 60 + s - START_S
-            for st in steps
-            for kind, *hms in st.waits
-            if kind == "utc"
-            for h, m, s in [hms]
-        ]
+        enc = rm.utc_gates_s(steps, START_S)
         gate_diff = max(gate_diff, max(abs(a - b) for a, b in zip(enc, gates)) if len(enc) == len(gates) else math.inf)
     forms = [np.asarray(f["slots"], float) for f in doc["scenario"]["formations"]]
     rng = np.random.default_rng(seed)

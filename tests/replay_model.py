@@ -441,6 +441,17 @@ class Flight:
         return np.asarray(starts), np.asarray(c0, float), np.asarray(c1, float), np.asarray(c2, float)
 
 
+def utc_gates_s(steps, start_utc_s: float) -> list:
+    """Every UTC ``NAV_DELAY`` a mission's parsed ``steps`` hold, in order, as seconds after ``start_utc_s``."""
+    return [
+        h * 3600 + m * 60 + s - start_utc_s
+        for st in steps
+        for kind, *hms in st.waits
+        if kind == "utc"
+        for h, m, s in [hms]
+    ]
+
+
 def _utc_wait(now_fleet_s, start_utc_s, h, m, s):
     """ArduPilot ``get_time_utc``: seconds from now until hour:min:sec (-1 = ignore), rolling over if passed."""
     return _utc_gate(now_fleet_s, start_utc_s, h, m, s)[0]

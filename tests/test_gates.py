@@ -93,13 +93,7 @@ def test_the_encoded_gates_are_plan_json_departures_exactly(gated):
     ms = rm.load(d, "wpl", "ardupilot")
     assert ms.meta["start_time_utc_s"] == START_S and ms.meta["warnings"] == []
     for i, steps in enumerate(ms.steps):  # every UTC NAV_DELAY each mission holds, read back through pymavlink
-        utc = [
-            h * 3600 + m * 60 + s - START_S
-            for st in steps
-            for kind, *hms in st.waits
-            if kind == "utc"
-            for h, m, s in [hms]
-        ]
+        utc = rm.utc_gates_s(steps, START_S)
         assert utc == [0.0] + departures, f"UAV {i + 1}: gates {utc}"
     assert ms.meta["formation_departures_s"][1:-1] == departures
     assert ms.meta["formation_arrivals_s"] == pytest.approx(
@@ -289,13 +283,7 @@ def test_a_show_from_the_ground_waits_for_the_start_on_the_ground_then_takes_off
             0, abs=1e-5
         )
         assert steps[0].waits == [("utc", 12, 0, 0)]  # waited for on the ground, before the take-off
-        utc = [
-            h * 3600 + m * 60 + s - START_S
-            for st in steps
-            for kind, *hms in st.waits
-            if kind == "utc"
-            for h, m, s in [hms]
-        ]
+        utc = rm.utc_gates_s(steps, START_S)
         assert utc == [0.0] + departures
     forms = [np.asarray(f["slots"], float) for f in doc["scenario"]["formations"]]
     rng = np.random.default_rng(180)

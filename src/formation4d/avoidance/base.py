@@ -17,6 +17,7 @@ __all__ = [
     "offset_clearance",
     "lift_rate_mps",
     "layer_motion",
+    "layer_table",
     "MAX_LAYERS",
     "LazyRows",
 ]
@@ -124,11 +125,13 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     Ap, D = A - za[:, None] * u, (B - zb[:, None] * u) - (A - za[:, None] * u)
     a, b, q0 = (D * D).sum(axis=1), (Ap * D).sum(axis=1), (Ap * Ap).sum(axis=1)
     steep = a > 1e-6
-    s_min = np.where(steep, np.clip(-b / np.where(steep, a, 1.0), 0.0, 1.0), 0.0)
+    a_safe = np.where(steep, a, 1.0)
+    s_mid = -b / a_safe  # the closest transverse approach's fraction
+    s_min = np.where(steep, np.clip(s_mid, 0.0, 1.0), 0.0)
     near = (q0 + s_min * (2 * b + s_min * a) < r * r) | ~steep
-    root = np.sqrt(np.maximum(b * b - a * (q0 - r * r), 0.0)) / np.where(steep, a, 1.0)
-    s1 = np.where(steep, np.clip(-b / np.where(steep, a, 1.0) - root - 1e-3, 0.0, 1.0), 0.0)
-    s2 = np.where(steep, np.clip(-b / np.where(steep, a, 1.0) + root + 1e-3, 0.0, 1.0), 1.0)
+    root = np.sqrt(np.maximum(b * b - a * (q0 - r * r), 0.0)) / a_safe
+    s1 = np.where(steep, np.clip(s_mid - root - 1e-3, 0.0, 1.0), 0.0)
+    s2 = np.where(steep, np.clip(s_mid + root + 1e-3, 0.0, 1.0), 1.0)
     z1, z2 = za + s1 * (zb - za), za + s2 * (zb - za)
     zmin, zmax = np.minimum(z1, z2), np.maximum(z1, z2)
     window = near[:, None] & (h > (-zmax - r - 1e-4)[:, None]) & (h < (-zmin + r + 1e-4)[:, None])
@@ -217,6 +220,7 @@ def layer_motion(starts, goals, L, limits: Limits, note: str, axis=None) -> Stag
     """The three-phase layer schedule (:mod:`.layers`); ``axis`` the unit vector the layers are stacked along
     (None: z, altitude layers; a horizontal one for formations in one vertical plane)."""
     dh, vz = limits.layer_height_m, lift_rate_mps(axis, limits)
+    u = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=float)
     tt = float(transit_time_s(starts, goals, limits).max()) if len(starts) else 0.0
     top = int(np.abs(L).max()) if len(L) else 0
     tc = top * dh / vz
@@ -233,10 +237,7 @@ def layer_motion(starts, goals, L, limits: Limits, note: str, axis=None) -> Stag
         else:
             z_off, f = lift, (t - tc) / tt
         pos[:, k] = starts + f * (goals - starts)
-        if axis is None:
-            pos[:, k, 2] += z_off
-        else:
-            pos[:, k] += z_off[:, None] * np.asarray(axis, dtype=float)
+        pos[:, k] += z_off[:, None] * u
     if len(times) == 1:
         pos[:, 0] = goals
     # climb, transit, descent: lifts along one axis keep each pair's relative path (A -> A + H) as one phase

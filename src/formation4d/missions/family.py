@@ -300,12 +300,10 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
     # the intervals that meet the span reach at most one cut (1 s unless ``refine`` says) past it
     pad = (refine.interval_s or 1.0) + _SPAN_PAD_S
     span = (conflict.t_from_s - pad, conflict.t_to_s + pad)
-    chk = None
+    scaled, chk = scaled_trajectory(sub, z_scale), None
     for dt in REFINE_STEPS_S:
         env = family_envelope(sub, fams, z_scale, dt, span_s=span)
-        chk = envelope_separation(
-            scaled_trajectory(sub, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus
-        )
+        chk = envelope_separation(scaled, safe_distance_m, env, position_error_m, refine, focus=focus)
         if chk.ok or chk.attained_m < safe_distance_m - 6.0 * dt * speed:
             break
     return chk
