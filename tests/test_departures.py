@@ -35,3 +35,25 @@ def test_a_short_leg_that_would_wait_where_another_passes_leaves_later():
     w = float(dep.waits_s[0, 1])
     t = np.linspace(0.0, early.duration_s - w, 401)
     assert np.abs(late.positions_at(t + w)[1] - early.positions_at(t)[1]).max() < 1e-9
+
+
+def test_a_leg_waiting_its_slack_rounded_to_the_nanosecond_stops_at_rest_at_the_phase_end():
+    # the departure search rounds waits to 1e-9 s: B waiting its whole slack then arrives within a nanosecond of
+    # the phase end; its leg is moved to end there, so it stops at rest and the missions keep the corner (a
+    # moved last breakpoint alone left B arriving at about 2e-9 m/s: rest_points, at 1e-9 m/s, missed it, and
+    # the firmware family flew past the corner -- "flight_envelope: UAV 100 leaves the planned path by 15.6 m")
+    from formation4d.missions.encoder import rest_points
+
+    times, pos = np.array([0.0, 1.0]), np.stack([STARTS, GOALS], axis=1)
+    early, _ = smooth_stage(times, pos, LIMITS, None, "mission")
+    b_leg = float(np.diff(rest_points(early)[1][0])[0])  # B leaves at once: its leg's duration
+    slack = early.duration_s - b_leg
+    for delta_s in (-4.9e-10, 4.9e-10):
+        waits = np.array([[0.0, slack + delta_s]])
+        late, _ = smooth_stage(times, pos, LIMITS, None, "mission", departures=waits)
+        assert late.duration_s == early.duration_s
+        v_end = np.linalg.norm(late.derivative_at(np.array([late.times_s[-1]]), 1)[1, 0])
+        assert v_end <= 1e-12
+        t, p = rest_points(late)[1]
+        assert np.allclose(t, [0.0, slack, early.duration_s], atol=1e-8)
+        assert np.allclose(p[-1], GOALS[1], atol=1e-12)

@@ -104,18 +104,27 @@ def _mission_phase(p0, delta, t0, duration, limits, segs, waits=None) -> float:
     moving = np.array([bool(np.any(delta[i] != 0)) for i in range(len(p0))], dtype=bool)
     w[~moving] = 0.0
     ends_at = np.array([w[i] + profs[i][0].duration_s if moving[i] else 0.0 for i in range(len(p0))])
-    duration = max(float(duration), float(ends_at.max()) if len(ends_at) else 0.0)
+    over = float(ends_at.max()) if len(ends_at) else 0.0
+    tol = 1e-9 * max(1.0, abs(t0 + duration))  # a wait rounded to the nanosecond does not lengthen the phase
+    legs_s = [p[0].duration_s for p, m in zip(profs, moving) if m]  # no leg can end before its own duration
+    duration = max(float(duration), *legs_s) if over <= duration + tol else over
     end = t0 + duration
     for i in range(len(p0)):
         prof, u = profs[i]
-        if w[i] > 1e-12:
+        start = t0 + w[i]
+        if moving[i] and abs(start + prof.duration_s - end) <= tol:
+            # the phase's most demanding UAV, or one that waits all its slack (a wait rounded to the nanosecond):
+            # the whole leg moved to end at the end, so that it stops there at rest -- moving only its last
+            # breakpoint left it arriving at up to a few nm/s, and the missions' rest points (velocity zero)
+            # missed the corner (``formation4d.missions.encoder.rest_points``)
+            start = max(t0, end - prof.duration_s)
+        if start - t0 > 1e-12:
             hold = np.zeros((4, 3))
             hold[0] = p0[i]
-            segs[i].append((t0, t0 + w[i], hold))
-        start = t0 + w[i]
+            segs[i].append((t0, start, hold))
         ends = start + np.cumsum(prof.durations_s)
-        if len(ends) and abs(ends[-1] - end) <= 1e-9 * max(1.0, abs(end)):
-            ends[-1] = end  # the phase's most demanding UAV (or one that waits all its slack): ends at the end
+        if len(ends) and abs(ends[-1] - end) <= tol:
+            ends[-1] = end  # moved above: a difference of float rounding only
         t = start
         for te, c in zip(ends, prof.coeffs):
             if te - t <= 1e-12:
