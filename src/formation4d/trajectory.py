@@ -30,6 +30,10 @@ __all__ = [
 
 DEGREE = 3
 """Highest polynomial degree a trajectory holds (cubic: jerk-limited S-curves)."""
+_GATHER_CELLS = 1 << 16
+"""Up to this many (UAV, instant) cells :meth:`Trajectory.derivative_at` gathers every instant's piece at once
+(about 6 MB of coefficients); beyond, it walks the pieces (one UAV's samples over a fleet's many shared pieces
+made a Python loop over thousands of pieces per UAV: ``missions.encoder.leg_peaks`` at 300 UAVs)."""
 
 
 @dataclass(frozen=True)
@@ -70,22 +74,23 @@ class Trajectory:
         if self.n_pieces == 0:
             return out
         k, tau = self._locate(t_in)
+        if self.n_uavs * len(t_in) <= _GATHER_CELLS:  # few UAVs or instants: every instant's piece gathered at once
+            out = _horner(self.coeffs[:, k], tau[None, :, None], order)  # (N, M, 4, 3) coefficients
+        else:
+            self._by_piece(k, tau, order, out)
+        if order:
+            outside = (t_in < self.times_s[0]) | (t_in >= self.times_s[-1])
+            out[:, outside] = 0.0
+        return out
+
+    def _by_piece(self, k, tau, order: int, out) -> None:
+        """:meth:`derivative_at` one piece at a time: (N, 4, 3) coefficients each, Horner (many UAVs)."""
         order_k = np.argsort(k, kind="stable")
         ks, starts = np.unique(k[order_k], return_index=True)
         ends = np.append(starts[1:], len(order_k))
         for piece, a, b in zip(ks, starts, ends):  # one piece at a time: (N, 4, 3) coefficients, Horner
             idx = order_k[a:b]
-            c = self.coeffs[:, piece]
-            tt = tau[idx][None, :, None]
-            acc = np.zeros((self.n_uavs, len(idx), 3))
-            for d in range(DEGREE, order - 1, -1):
-                f = float(np.prod(np.arange(d - order + 1, d + 1))) if order else 1.0
-                acc = acc * tt + f * c[:, None, d]
-            out[:, idx] = acc
-        if order:
-            outside = (t_in < self.times_s[0]) | (t_in >= self.times_s[-1])
-            out[:, outside] = 0.0
-        return out
+            out[:, idx] = _horner(self.coeffs[:, piece, None], tau[idx][None, :, None], order)
 
     def positions_at(self, t_s) -> np.ndarray:
         """(N, M, 3) every UAV's position at the instants ``t_s``."""
@@ -107,6 +112,15 @@ class Trajectory:
             else []
         )
         return int(nz[-1]) if len(nz) else 0
+
+
+def _horner(c, tau, order: int):
+    """The ``order``-th derivative of the cubics ``c`` (..., 4, 3) at local times ``tau`` (broadcast), Horner."""
+    acc = np.zeros(np.broadcast_shapes(c.shape[:-2], tau.shape[:-1]) + (3,))
+    for d in range(DEGREE, order - 1, -1):
+        f = float(np.prod(np.arange(d - order + 1, d + 1))) if order else 1.0
+        acc = acc * tau + f * c[..., d, :]
+    return acc
 
 
 def _end_values(coeffs, h):
