@@ -146,8 +146,9 @@ def test_backwards_motion_is_refused():
 
 
 def test_a_braking_piece_stretched_past_rest_by_round_off_is_still_forward():
-    # the smallest instance found (departures: a wait rounded to 1e-9 s): a mission phase whose UAV 1 ends its
-    # leg 4e-10 s before the phase, so its braking piece is stretched to the phase's end and steps back ~1e-9 m
+    # the smallest instance once found (departures: a wait rounded to 1e-9 s): a mission phase whose UAV 1 ended
+    # its leg 4e-10 s before the phase, its braking piece stretched to the phase's end, stepping back ~1e-9 m.
+    # The phase now moves the whole leg (it ends at rest); the stretch is made here by hand
     from formation4d.settings import Limits
     from formation4d.timelaw.smooth import leg_profile, mission_phase
 
@@ -155,7 +156,12 @@ def test_a_braking_piece_stretched_past_rest_by_round_off_is_still_forward():
     p0 = np.array([[0.0, 0.0, 10.0], [20.0, 3.0, 10.0]])
     p1 = np.array([[20.0, 0.0, 10.0], [20.0, 3.0, 10.0]])
     leg = leg_profile(p1[0] - p0[0], lim)[0].duration_s
-    tr = mission_phase(p0, p1, 1.0 + leg + 4e-10, lim, [1.0, 0.0])
+    at_rest = mission_phase(p0, p1, 1.0 + leg + 4e-10, lim, [1.0, 0.0])
+    c, h = at_rest.coeffs[0, -1], at_rest.durations_s[-1]
+    assert abs((c[1] + 2 * c[2] * h)[0]) < 1e-12  # the phase's leg ends at rest
+    times = at_rest.times_s.copy()
+    times[-1] += 4e-10
+    tr = Trajectory(times, at_rest.coeffs)
     c, h = tr.coeffs[0, -1], tr.durations_s[-1]
     assert (c[1] + 2 * c[2] * h)[0] < -1e-10  # it really ends moving backwards (round-off)
     chk = envelope_separation(tr, 2.0, start_jitter_envelope(0.5), query_m=4.0)  # was: "moves backwards ..."

@@ -112,7 +112,7 @@ def test_the_family_envelope_holds_flights_it_was_not_built_from():
     env = flight_envelope(fam.nominal, (fam.nominal, fam.earliest, fam.latest), JITTER_S, dt_s=0.02)
     rng = np.random.default_rng(5)
     n = pl.n_uavs
-    t = np.linspace(-0.5, fam.latest.times_s[-1] + 1.0, 900)
+    t = np.linspace(-0.5, fam.latest.end_s + 1.0, 900)
     uav, tt = np.repeat(np.arange(n), len(t)), np.tile(t, n)
     poly = reachable_polylines(fam.nominal, None, uav, env.late(uav, tt), env.early(uav, tt))
     mixed = _mixed(rest, peaks, fw, Timing(), rng)
@@ -149,3 +149,30 @@ def test_the_export_check_names_the_pair_the_span_and_the_bound_that_failed():
         r"--profile mission \(and --start-jitter-s\)",
         msg,
     ), msg
+
+
+def test_the_family_envelope_is_the_same_on_each_uavs_own_breakpoints():
+    # the family's flights are ragged (every UAV on its own breakpoints); on the fleet's union of breakpoints
+    # the envelope, its legs and its bound come out the same
+    from formation4d.verify.envelope import _legs, envelope_separation
+
+    pl = f4d.plan(six_uav_forms(), safe_distance_m=SAFE_M, profile="mission", start_jitter_s=JITTER_S, firmware="px4")
+    fw = firmware_params("px4", pl.settings.limits)
+    rest = rest_points(pl.trajectory)
+    fam = family_flights(rest, leg_peaks(pl.trajectory, rest), fw, Timing(), JITTER_S)
+    ragged = (fam.nominal, fam.earliest, fam.latest)
+    shared = tuple(f.shared() for f in ragged)
+    assert shared[0].n_pieces > max(r.n_pieces for r in fam.nominal.rows)  # the union is longer than any own row
+    for r, s in zip(ragged, shared):
+        lr, ls = _legs(r), _legs(s)
+        # a corner where the UAV stops may move to the next breakpoint of the union (< 1 us later): the piece
+        # between, of a fraction of a microsecond at rest, moves less than the legs' threshold
+        assert np.array_equal(lr.ptr, ls.ptr) and np.abs(lr.corners_s - ls.corners_s).max() <= 1e-6
+    env_r = flight_envelope(pl.trajectory, ragged, JITTER_S, dt_s=0.02)
+    env_s = flight_envelope(pl.trajectory, shared, JITTER_S, dt_s=0.02)
+    assert np.array_equal(env_r.times_s, env_s.times_s)
+    assert np.abs(env_r.late_offset_s - env_s.late_offset_s).max() <= 1e-9
+    assert np.abs(env_r.early_offset_s - env_s.early_offset_s).max() <= 1e-9
+    on_r = envelope_separation(fam.nominal, SAFE_M, env_r)
+    on_s = envelope_separation(shared[0], SAFE_M, env_s)
+    assert (on_r.ok, on_r.pair) == (on_s.ok, on_s.pair) and abs(on_r.worst_m - on_s.worst_m) <= 1e-9

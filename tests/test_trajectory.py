@@ -11,7 +11,15 @@ from formation4d.cli import main
 from formation4d.errors import InputError
 from formation4d.files import read_segments, segments_csv
 from formation4d.geometry import poly_closest_approach
-from formation4d.trajectory import Trajectory, from_segments, from_timeline, per_uav_segments, taylor_shift
+from formation4d.trajectory import (
+    RaggedTrajectory,
+    Trajectory,
+    from_segments,
+    from_timeline,
+    per_uav_segments,
+    taylor_shift,
+    uav_rows,
+)
 from formation4d.verify import check_dynamics, min_separation, min_separation_trajectory
 
 
@@ -147,6 +155,47 @@ def test_per_uav_breakpoints_merge_onto_one_grid():
     assert np.abs(traj.positions_at([2.5, 3.0])[1] - end2).max() < 1e-12  # holds after its last segment
     seg = per_uav_segments(traj)
     assert len(seg[0][0]) == 1 and len(seg[1][0]) == 3  # UAV 1 merged back to one piece; UAV 2's hold kept
+
+
+def test_a_ragged_trajectory_is_the_shared_one_on_each_uavs_own_breakpoints():
+    rng = np.random.default_rng(11)
+    traj = _random_trajectory(rng, 5, 7)
+    segs = per_uav_segments(traj)
+    ragged = RaggedTrajectory.of_segments(segs)
+    assert ragged.n_uavs == 5 and (ragged.start_s, ragged.end_s) == (traj.times_s[0], traj.times_s[-1])
+    assert [r.n_pieces for r in ragged.rows] == [len(s[0]) for s in segs]
+    t = np.linspace(traj.times_s[0] - 1.0, traj.times_s[-1] + 1.0, 997)  # held before and after, too
+    assert np.abs(ragged.positions_at(t) - traj.positions_at(t)).max() < 1e-12
+    back = ragged.shared()
+    assert np.array_equal(back.times_s, traj.times_s) and np.abs(back.coeffs - traj.coeffs).max() < 1e-12
+    two = ragged.select([3, 1])
+    assert np.abs(two.positions_at(t) - traj.positions_at(t)[[3, 1]]).max() < 1e-12
+    tall = ragged.scaled_z(2.0).positions_at(t)
+    assert np.abs(tall[..., 2] - 2.0 * traj.positions_at(t)[..., 2]).max() < 1e-12
+    rows = uav_rows(traj)
+    assert len(rows) == 5 and all(np.shares_memory(r.coeffs, traj.coeffs) for r in rows)  # views, no copy
+    assert uav_rows(ragged) is ragged.rows
+    # two UAVs on different breakpoints: each row keeps its own, the shared form their union
+    hold = np.zeros((1, 4, 3))
+    line = np.zeros((2, 4, 3))
+    line[:, 1, 0] = 1.0
+    line[1, 0, 0] = 0.5
+    own = RaggedTrajectory.of_segments(
+        [(np.array([0.0]), np.array([2.0]), hold), (np.array([0.5, 1.0]), np.array([1.0, 1.5]), line)]
+    )
+    assert [r.n_pieces for r in own.rows] == [1, 2] and own.shared().times_s.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+
+
+def test_derivatives_gathered_or_walked_piece_by_piece_are_the_same(monkeypatch):
+    import formation4d.trajectory as tmod
+
+    rng = np.random.default_rng(12)
+    traj = _random_trajectory(rng, 3, 9)
+    t = np.concatenate([traj.times_s, np.linspace(traj.times_s[0] - 0.5, traj.times_s[-1] + 0.5, 301)])
+    gathered = [traj.derivative_at(t, d) for d in (0, 1, 2)]
+    monkeypatch.setattr(tmod, "_GATHER_CELLS", 0)
+    walked = [traj.derivative_at(t, d) for d in (0, 1, 2)]
+    assert all(np.array_equal(a, b) for a, b in zip(gathered, walked))  # bit for bit
 
 
 @pytest.mark.parametrize(

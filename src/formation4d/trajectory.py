@@ -9,6 +9,11 @@ verifier needs; per-UAV segment lists (what the segments file holds) convert bot
 at the union of all breakpoints by an exact Taylor shift.
 
 The piecewise-linear timeline of the idealised (constant-speed) plans is the degree-1 case.
+
+A :class:`RaggedTrajectory` is the same motion with every UAV on its own breakpoints (one-UAV
+:class:`Trajectory` rows): for per-UAV work -- a mission flight's legs and timing envelope
+(:mod:`formation4d.verify.envelope`) -- where the union would multiply every UAV's pieces by the fleet's.
+:func:`uav_rows` gives either kind's rows.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import numpy as np
 
 __all__ = [
     "Trajectory",
+    "RaggedTrajectory",
+    "uav_rows",
     "from_timeline",
     "join",
     "taylor_shift",
@@ -112,6 +119,67 @@ class Trajectory:
             else []
         )
         return int(nz[-1]) if len(nz) else 0
+
+
+@dataclass(frozen=True)
+class RaggedTrajectory:
+    """A fleet's motion with every UAV on its own breakpoints: ``rows``, one one-UAV :class:`Trajectory` each
+    (module docstring). What per-UAV work needs where the union of breakpoints does not pay: a 300-UAV show's
+    firmware-timed flights share 43,463 pieces where a UAV has about 150 of its own, so a shared
+    :class:`Trajectory` of one flight held 1.2 GB of coefficients and every per-UAV pass walked the fleet's
+    pieces. :meth:`shared` gives the shared form (what the exact pairwise verifier needs)."""
+
+    rows: tuple
+    """(N,) one-UAV :class:`Trajectory` per UAV, each on its own breakpoints."""
+
+    @classmethod
+    def of_segments(cls, segments) -> RaggedTrajectory:
+        """From per-UAV segment lists ``[(t0_s, t1_s, coeffs), ...]``, as :func:`from_segments` takes them."""
+        return cls(tuple(from_segments([seg]) for seg in segments))
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.rows)
+
+    @property
+    def start_s(self) -> float:
+        return min((float(r.times_s[0]) for r in self.rows), default=0.0)
+
+    @property
+    def end_s(self) -> float:
+        return max((float(r.times_s[-1]) for r in self.rows), default=0.0)
+
+    def select(self, uavs) -> RaggedTrajectory:
+        """UAVs ``uavs`` (0-based indices) only."""
+        return RaggedTrajectory(tuple(self.rows[int(i)] for i in uavs))
+
+    def scaled_z(self, k: float) -> RaggedTrajectory:
+        """z (and its derivatives) scaled by ``k``."""
+        out = []
+        for r in self.rows:
+            c = r.coeffs.copy()
+            c[..., 2] *= k
+            out.append(Trajectory(r.times_s, c))
+        return RaggedTrajectory(tuple(out))
+
+    def positions_at(self, t_s) -> np.ndarray:
+        """(N, M, 3) every UAV's position at the instants ``t_s``."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if not self.rows:
+            return np.zeros((0, len(t), 3))
+        return np.concatenate([r.positions_at(t) for r in self.rows], axis=0)
+
+    def shared(self) -> Trajectory:
+        """The same motion on the union of every UAV's breakpoints (:func:`from_segments`)."""
+        return from_segments([(r.times_s[:-1], r.times_s[1:], r.coeffs[0]) for r in self.rows])
+
+
+def uav_rows(traj) -> tuple:
+    """Per UAV a one-UAV :class:`Trajectory`: a :class:`RaggedTrajectory`'s own rows, a :class:`Trajectory`'s
+    rows on its shared breakpoints (views, no copy)."""
+    if isinstance(traj, RaggedTrajectory):
+        return traj.rows
+    return tuple(Trajectory(traj.times_s, traj.coeffs[i : i + 1]) for i in range(traj.n_uavs))
 
 
 def _horner(c, tau, order: int):

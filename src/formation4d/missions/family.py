@@ -41,12 +41,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..trajectory import Trajectory, from_segments, per_uav_segments
+from ..trajectory import RaggedTrajectory, Trajectory, per_uav_segments, uav_rows
 from ..verify.envelope import FAMILY_STEP_S, EnvelopeCheck, Refinement, envelope_separation, flight_envelope
 from ..verify.zone import scaled_trajectory
 from .encoder import Timing, leg_peaks, mission_legs, rest_points
 from .facts import FIRMWARES, GPS_CLOCK_ERROR_S, FirmwareParams, firmware_params
-from .model import MissionLeg, flown_trajectory, fly
+from .model import MissionLeg, flown_rows, fly
 
 __all__ = [
     "FAMILY",
@@ -147,12 +147,13 @@ def _extreme_legs(legs, fw: FirmwareParams, early: bool) -> list:
 
 @dataclass(frozen=True)
 class Family:
-    """A fleet's missions flown three ways (each a :class:`~formation4d.trajectory.Trajectory` on the fleet
-    clock): as the model flies them, and the family's earliest and latest flights (module docstring)."""
+    """A fleet's missions flown three ways (each a :class:`~formation4d.trajectory.RaggedTrajectory` on the fleet
+    clock, every UAV on its own breakpoints): as the model flies them, and the family's earliest and latest
+    flights (module docstring)."""
 
-    nominal: Trajectory
-    earliest: Trajectory
-    latest: Trajectory
+    nominal: RaggedTrajectory
+    earliest: RaggedTrajectory
+    latest: RaggedTrajectory
     jitter_s: float
     """The clocks' spread the family is certified for: J, or with UTC gates the GPS clock error (when smaller)."""
     jerk_mps3: float | None
@@ -204,7 +205,7 @@ def family_flights(rest, peaks, fw: FirmwareParams, timing: Timing, start_jitter
         )
         for nom, fast_, slow_ in zip(*flights)
     )
-    return Family(*(flown_trajectory(f) for f in flights), J, fw.jerk_mps3, bool(timing.gates), spreads)
+    return Family(*(flown_rows(f) for f in flights), J, fw.jerk_mps3, bool(timing.gates), spreads)
 
 
 def stage_spreads(families, spans_s) -> np.ndarray:
@@ -250,9 +251,7 @@ _SPAN_PAD_S = 0.5
 """How far past a failing span and the bound's longest interval (1 s) the refined envelope's grid reaches."""
 
 
-def family_envelope(
-    base: Trajectory, families, z_scale: float = 1.0, dt_s: float = FAMILY_STEP_S, label="", span_s=None
-):
+def family_envelope(base, families, z_scale: float = 1.0, dt_s: float = FAMILY_STEP_S, label="", span_s=None):
     """The one timing envelope of ``families`` (:class:`Family`; several: their union, e.g. both firmwares' when a
     plan names none) that the plan certifies and the export checks (:func:`certify_family`): the nominal,
     earliest and latest flights of each, every UAV started up to the families' ``jitter_s`` late, read on the path
@@ -265,13 +264,15 @@ def family_envelope(
     return replace(env, stated_s=J)
 
 
-def _uavs(traj: Trajectory, rows) -> Trajectory:
-    """UAVs ``rows`` of ``traj`` on their own breakpoints: the pieces the rest of the fleet's breakpoints split
-    merged again (:func:`~formation4d.trajectory.per_uav_segments`, the segments ``segments.csv`` holds). A
-    300-UAV show's mission flights share 43,463 pieces; a pair on all of them made the refinement of its
-    failing pairs (:func:`_refined`) cost the whole fleet's legs per pair and grid: 77 % of a plan that had not
-    finished after 19 CPU minutes (``benchmarks/missions_jitter.py --held-out 300``, set 9505, PX4)."""
-    return from_segments(per_uav_segments(Trajectory(traj.times_s, traj.coeffs[list(rows)])))
+def _uavs(traj, rows) -> RaggedTrajectory:
+    """UAVs ``rows`` of ``traj`` on their own breakpoints: a :class:`~formation4d.trajectory.RaggedTrajectory`'s
+    rows, or a shared trajectory's pieces that the rest of the fleet's breakpoints split merged again
+    (:func:`~formation4d.trajectory.per_uav_segments`). A pair on the fleet's breakpoints made the refinement of
+    its failing pairs (:func:`_refined`) cost the whole fleet's legs per pair and grid (77 % of a 300-UAV plan
+    that had not finished after 19 CPU minutes, ``benchmarks/missions_jitter.py --held-out 300``, set 9505)."""
+    if isinstance(traj, RaggedTrajectory):
+        return traj.select(rows)
+    return RaggedTrajectory.of_segments(per_uav_segments(Trajectory(traj.times_s, traj.coeffs[list(rows)])))
 
 
 def _pair_families(families, rows) -> list:
@@ -281,10 +282,13 @@ def _pair_families(families, rows) -> list:
     ]
 
 
-def _peak_mps(traj: Trajectory) -> float:
+def _peak_mps(traj) -> float:
     """A UAV set's largest speed, at the pieces' ends and middles (a mission leg peaks at a piece's end)."""
-    t = np.concatenate([traj.times_s, (traj.times_s[:-1] + traj.times_s[1:]) / 2])
-    return float(np.linalg.norm(traj.derivative_at(t, 1), axis=2).max(initial=0.0))
+    top = 0.0
+    for row in uav_rows(traj):
+        t = np.concatenate([row.times_s, (row.times_s[:-1] + row.times_s[1:]) / 2])
+        top = max(top, float(np.linalg.norm(row.derivative_at(t, 1), axis=2).max(initial=0.0)))
+    return top
 
 
 def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_m, refine):
@@ -310,7 +314,7 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
 
 
 def certify_family(
-    base: Trajectory,
+    base,
     families,
     safe_distance_m: float,
     z_scale: float = 1.0,
@@ -373,10 +377,10 @@ def witness(family: Family, pair, t_from_s: float, t_to_s: float, safe_distance_
     delays = tuple(J * np.arange(5) / 4) if J > 0 else (0.0,)
     for na, fa in named:
         for da in delays:
-            pa = Trajectory(fa.times_s, fa.coeffs[i : i + 1]).positions_at(t - da)[0]
+            pa = uav_rows(fa)[i].positions_at(t - da)[0]
             for nb, fb in named:
                 for db in delays:
-                    pb = Trajectory(fb.times_s, fb.coeffs[j : j + 1]).positions_at(t - db)[0]
+                    pb = uav_rows(fb)[j].positions_at(t - db)[0]
                     d = np.linalg.norm(pa - pb, axis=1)
                     k = int(np.argmin(d))
                     if d[k] < best[0]:

@@ -22,6 +22,7 @@ __all__ = [
     "FlownMission",
     "fly",
     "flown_trajectory",
+    "flown_rows",
     "leg_profiles",
     "acceptance_time_s",
     "accepted_after_s",
@@ -76,17 +77,30 @@ class FlownMission:
     """Legs whose absolute gate had passed when the UAV got there (ArduPilot would then wait a day)."""
 
 
-def flown_trajectory(flown):
-    """The fleet's :class:`~formation4d.trajectory.Trajectory` from every UAV's :class:`FlownMission`."""
-    from ..trajectory import from_segments
-
+def _flown_segments(flown) -> list:
     segs = []
     for f in flown:
         t0 = np.array([s[0] for s in f.segments])
         t1 = np.array([s[1] for s in f.segments])
         keep = t1 > t0
         segs.append((t0[keep], t1[keep], np.array([s[2] for s in f.segments]).reshape(-1, 4, 3)[keep]))
-    return from_segments(segs)
+    return segs
+
+
+def flown_trajectory(flown):
+    """The fleet's :class:`~formation4d.trajectory.Trajectory` from every UAV's :class:`FlownMission` (shared
+    breakpoints: the exact pairwise verifier's form)."""
+    from ..trajectory import from_segments
+
+    return from_segments(_flown_segments(flown))
+
+
+def flown_rows(flown):
+    """The fleet's :class:`~formation4d.trajectory.RaggedTrajectory` from every UAV's :class:`FlownMission`:
+    each UAV on its own breakpoints (the timing envelope's per-UAV work, :mod:`.family`)."""
+    from ..trajectory import RaggedTrajectory
+
+    return RaggedTrajectory.of_segments(_flown_segments(flown))
 
 
 def leg_profiles(delta, leg: MissionLeg, fw: FirmwareParams):

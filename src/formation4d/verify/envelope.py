@@ -27,12 +27,16 @@ speeds times that width).
 Legs are read from the trajectory itself, not assumed: consecutive pieces whose motion keeps one direction form
 a leg; every leg is checked to be flown forward along the line through its ends (its pieces' Bezier control
 points, which contain each piece, are measured from that line: the largest distance is carried as a radius and
-subtracted, about 1e-12 m for formation4d's plans). Round-off may make a leg step back a little -- a mission
-leg's braking piece stretched by a nanosecond to end exactly at its phase's end runs a fraction of a nanometre past
-rest -- so each piece's backward travel is bounded (by the most negative derivative of its progress along the
+subtracted, about 1e-12 m for formation4d's plans). Round-off may make a leg step back a little (a piece split
+by a Taylor shift, a leg moved by a rounding to end at its phase's end: fractions of a nanometre), so each piece's
+backward travel is bounded (by the most negative derivative of its progress along the
 line) and summed per leg; that much is carried in the radius too (the UAV is then within it of the polyline
 through its window's ends). A trajectory that moves backwards along a leg by more than :data:`_BACK_TOL_M` raises
 ``ValueError``: the check refuses rather than guesses.
+
+Every function here takes the trajectory as a shared :class:`~formation4d.trajectory.Trajectory` or as a
+:class:`~formation4d.trajectory.RaggedTrajectory` (every UAV on its own breakpoints: a mission flight's legs and
+envelope are per-UAV work, and the fleet's union of breakpoints multiplies it).
 
 Written by hand: the interval bound on polynomial motion with windows is what this planner needs and no
 library offers it; the distances and the broad phase come from :mod:`formation4d.geometry` (scipy's cKDTree).
@@ -47,7 +51,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import segment_distance
-from ..trajectory import Trajectory
+from ..trajectory import RaggedTrajectory, Trajectory, uav_rows
 
 __all__ = [
     "TimingEnvelope",
@@ -197,17 +201,24 @@ def staged_jitter_envelope(jitters_s, resyncs_s=(), label: str = "") -> TimingEn
     return TimingEnvelope(np.array(times), np.array([late]), np.zeros((1, len(times))), text)
 
 
-def _progress(traj: Trajectory, times_s: np.ndarray):
-    """(N, M) distance flown along its own path by every UAV at each of ``times_s`` (ascending, holding every
-    breakpoint and corner of ``traj`` between the first and the last: chords between samples then add up to
-    the path exactly, each leg being straight and flown forward), and the (N, M, 3) positions."""
-    pos = traj.positions_at(times_s)
-    step = np.linalg.norm(np.diff(pos, axis=1), axis=2)
-    return np.concatenate([np.zeros((traj.n_uavs, 1)), np.cumsum(step, axis=1)], axis=1), pos
+def _span_s(traj) -> tuple[float, float]:
+    """``(first, last)`` instant of a :class:`Trajectory` or a :class:`RaggedTrajectory`."""
+    if isinstance(traj, RaggedTrajectory):
+        return traj.start_s, traj.end_s
+    return float(traj.times_s[0]), float(traj.times_s[-1])
+
+
+def _progress(row: Trajectory, times_s: np.ndarray):
+    """(M,) distance flown along its own path by a one-UAV ``row`` at each of ``times_s`` (ascending, holding
+    every breakpoint and corner of ``row`` between the first and the last: chords between samples then add up to
+    the path exactly, each leg being straight and flown forward), and the (M, 3) positions."""
+    pos = row.positions_at(times_s)[0]
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(step)]), pos
 
 
 def flight_envelope(
-    traj: Trajectory,
+    traj,
     flights,
     start_jitter_s: float = 0.0,
     dt_s: float = 0.05,
@@ -215,10 +226,10 @@ def flight_envelope(
     label: str = "",
     span_s: tuple | None = None,
 ) -> TimingEnvelope:
-    """The timing envelope that holds every flight of ``flights`` (each a :class:`Trajectory` of the same
-    fleet on the real clock, flying the *same paths* as the plan ``traj`` on other timings: another firmware
-    model, with or without its jerk limit, accepting waypoints early) and every start of it up to
-    ``start_jitter_s`` late.
+    """The timing envelope that holds every flight of ``flights`` (each a :class:`Trajectory` or
+    :class:`RaggedTrajectory` of the same fleet on the real clock, flying the *same paths* as the plan ``traj``
+    on other timings: another firmware model, with or without its jerk limit, accepting waypoints early) and
+    every start of it up to ``start_jitter_s`` late.
 
     Per UAV, each flight's progress along the path (distance flown) is mapped to the plan instants at which the
     plan is there; on a real-time grid of ``dt_s`` the window at t_k is bounded by the flights at the grid
@@ -226,60 +237,59 @@ def flight_envelope(
     the plan's samples: a sound envelope, since every bound is nondecreasing. Raises ``ValueError`` when a
     flight leaves the plan's path by more than ``tol_m`` (scaled by the path's length). ``span_s`` ``(t0_s, t1_s)``
     (real time): the grid only covers that span, and the envelope holds only there (outside it, its offsets are
-    held from the span's ends): a fine grid over the part of a long show one check looks at."""
+    held from the span's ends): a fine grid over the part of a long show one check looks at. Each UAV is sampled
+    on its own breakpoints and corners (and the grid), not the fleet's."""
     J = float(start_jitter_s)
     flights = list(flights)
     if not flights:
         raise ValueError("flight_envelope: no flights given")
     n = traj.n_uavs
-    legs = _legs(traj)
-    grid_plan = np.unique(
-        np.concatenate([traj.times_s, legs.corners_s, np.arange(traj.times_s[0], traj.times_s[-1], dt_s)])
-    )
-    t_end = max(float(f.times_s[-1]) for f in flights) + J + 2 * dt_s
-    t_begin = min(0.0, *(float(f.times_s[0]) for f in flights))
-    if span_s is not None:
-        t_begin, t_end = max(t_begin, float(span_s[0])), min(t_end, float(span_s[1]))
-    t_grid = np.arange(t_begin - dt_s, max(t_end, t_begin) + dt_s, dt_s)
-    M = len(t_grid)
-    late = np.full((n, M), np.inf)
-    early = np.full((n, M), -np.inf)
-    probes = []  # per flight: its sample instants and where the grid (and the grid J earlier) falls in them
     for f in flights:
         if f.n_uavs != n:
             raise ValueError(f"flight_envelope: a flight of {f.n_uavs} UAVs for a plan of {n}")
-        inner = np.concatenate([f.times_s, _legs(f).corners_s])
-        samples = np.unique(np.concatenate([t_grid, t_grid - J, inner]))
-        probes.append((samples, np.searchsorted(samples, t_grid), np.searchsorted(samples, t_grid - J)))
-    chunk = max(1, int(4_000_000 // max(1, len(grid_plan) + max(len(x[0]) for x in probes))))
-    for c0 in range(0, n, chunk):  # a few UAVs at a time: memory stays bounded on long shows of big fleets
-        rows = slice(c0, min(n, c0 + chunk))
-        sig_plan, pos_plan = _progress(Trajectory(traj.times_s, traj.coeffs[rows]), grid_plan)
-        for f, (samples, at, at_j) in zip(flights, probes):
-            sig, pos = _progress(Trajectory(f.times_s, f.coeffs[rows]), samples)
-            for ii in range(sig.shape[0]):
-                i = c0 + ii
-                sp = sig_plan[ii]
-                length = max(float(sp[-1]), 1.0)
-                # the flight is on the plan's path: where the plan is after the same distance
-                back = np.array([np.interp(sig[ii], sp, pos_plan[ii, :, a]) for a in range(3)]).T
-                miss = np.linalg.norm(back - pos[ii], axis=1)
-                off = float(miss.max())
-                if off > tol_m * length:
-                    k = int(np.argmax(miss))
-                    raise ValueError(
-                        f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
-                    )
-                s_lo = sig[ii, at_j] - tol_m * length  # progress at t - J (started late), rounded down
-                s_hi = sig[ii, at] + tol_m * length
-                k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
-                k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
-                tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
-                tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
-                late[i] = np.minimum(late[i], tau_lo)
-                early[i] = np.maximum(early[i], tau_hi)
+    T0, T1 = _span_s(traj)
+    legs = _legs(traj)
+    plan_grid = np.arange(T0, T1, dt_s)
+    spans = [_span_s(f) for f in flights]
+    t_end = max(b for _a, b in spans) + J + 2 * dt_s
+    t_begin = min(0.0, *(a for a, _b in spans))
+    if span_s is not None:
+        t_begin, t_end = max(t_begin, float(span_s[0])), min(t_end, float(span_s[1]))
+    t_grid = np.arange(t_begin - dt_s, max(t_end, t_begin) + dt_s, dt_s)
+    on_grid = np.concatenate([t_grid, t_grid - J])
+    M = len(t_grid)
+    late = np.full((n, M), np.inf)
+    early = np.full((n, M), -np.inf)
+    flight_rows = [(uav_rows(f), _legs(f)) for f in flights]
+    for i, row in enumerate(uav_rows(traj)):
+        own = legs.corners_s[legs.ptr[i] : legs.ptr[i + 1]]
+        grid_plan = np.unique(np.concatenate([row.times_s, own, plan_grid]))
+        sp, pos_plan = _progress(row, grid_plan)
+        length = max(float(sp[-1]), 1.0)
+        for rows, f_legs in flight_rows:
+            f_row = rows[i]
+            inner = np.concatenate([f_row.times_s, f_legs.corners_s[f_legs.ptr[i] : f_legs.ptr[i + 1]]])
+            samples = np.unique(np.concatenate([on_grid, inner]))
+            at, at_j = np.searchsorted(samples, t_grid), np.searchsorted(samples, t_grid - J)
+            sig, pos = _progress(f_row, samples)
+            # the flight is on the plan's path: where the plan is after the same distance
+            back = np.array([np.interp(sig, sp, pos_plan[:, a]) for a in range(3)]).T
+            miss = np.linalg.norm(back - pos, axis=1)
+            off = float(miss.max())
+            if off > tol_m * length:
+                k = int(np.argmax(miss))
+                raise ValueError(
+                    f"flight_envelope: UAV {i + 1} leaves the planned path by {off:.3g} m at t = {samples[k]:.3f} s"
+                )
+            s_lo = sig[at_j] - tol_m * length  # progress at t - J (started late), rounded down
+            s_hi = sig[at] + tol_m * length
+            k_lo = np.clip(np.searchsorted(sp, s_lo, side="left") - 1, 0, len(sp) - 1)
+            k_hi = np.clip(np.searchsorted(sp, s_hi, side="right"), 0, len(sp) - 1)
+            tau_lo = np.where(s_lo <= sp[0], -np.inf, grid_plan[k_lo])  # still at the start: any instant before
+            tau_hi = np.where(s_hi >= sp[-1], np.inf, grid_plan[k_hi])  # already at the end: any instant after
+            late[i] = np.minimum(late[i], tau_lo)
+            early[i] = np.maximum(early[i], tau_hi)
     # bounds at t_k from the neighbouring grid instants (sound between them), finite where the plan holds
-    T0, T1 = float(traj.times_s[0]), float(traj.times_s[-1])
     late = np.clip(late, T0 - 1.0, T1 + 1.0)
     early = np.clip(early, T0 - 1.0, T1 + 1.0)
     lo = np.concatenate([late[:, :1], late[:, :-1]], axis=1)
@@ -383,25 +393,33 @@ _LEG_ROWS_ELEMENTS = 1 << 19
 half a million cells about 250 MB at most."""
 
 
-def _legs(traj: Trajectory) -> _Legs:
+def _legs(traj) -> _Legs:
     """Every UAV's legs: maximal runs of pieces moving in one direction, checked to be flown forward. Computed
-    for blocks of UAVs (rows are independent), so the temporaries stay bounded when the pieces are many."""
-    n, K = traj.n_uavs, traj.n_pieces
-    if K == 0:
-        return _Legs(np.zeros(n + 1, np.int64), np.zeros(0), np.zeros(n))
-    rows = max(1, _LEG_ROWS_ELEMENTS // K)
+    for blocks of UAVs (rows are independent), so the temporaries stay bounded when the pieces are many; a
+    :class:`~formation4d.trajectory.RaggedTrajectory` UAV by UAV, each on its own pieces."""
+    n = traj.n_uavs
     corners, radius = [], []
-    for lo in range(0, n, rows):
-        c, r = _leg_rows(traj, lo, min(n, lo + rows))
-        corners += c
-        radius.append(r)
+    if isinstance(traj, RaggedTrajectory):
+        for i, row in enumerate(traj.rows):
+            c, r = _leg_rows(row, 0, 1, i) if row.n_pieces else ([np.zeros(0)], np.zeros(1))
+            corners += c
+            radius.append(r)
+    elif traj.n_pieces == 0:
+        return _Legs(np.zeros(n + 1, np.int64), np.zeros(0), np.zeros(n))
+    else:
+        rows = max(1, _LEG_ROWS_ELEMENTS // traj.n_pieces)
+        for lo in range(0, n, rows):
+            c, r = _leg_rows(traj, lo, min(n, lo + rows), lo)
+            corners += c
+            radius.append(r)
     ptr = np.zeros(n + 1, np.int64)
     ptr[1:] = np.cumsum([len(x) for x in corners])
-    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), np.concatenate(radius))
+    return _Legs(ptr, np.concatenate(corners) if n else np.zeros(0), np.concatenate(radius) if n else np.zeros(0))
 
 
-def _leg_rows(traj: Trajectory, lo: int, hi: int):
-    """:func:`_legs` for UAVs ``lo`` to ``hi - 1``: their corners (a list of arrays) and radii."""
+def _leg_rows(traj: Trajectory, lo: int, hi: int, first_uav: int):
+    """:func:`_legs` for UAVs ``lo`` to ``hi - 1`` of ``traj``: their corners (a list of arrays) and radii;
+    ``first_uav``: the fleet's index of UAV ``lo`` (for the error message)."""
     n, K = hi - lo, traj.n_pieces
     h = traj.durations_s
     c = traj.coeffs[lo:hi]
@@ -458,7 +476,7 @@ def _leg_rows(traj: Trajectory, lo: int, hi: int):
     if bad.any():
         i, k = np.argwhere(bad & (step_back > 0))[0]
         raise ValueError(
-            f"envelope: UAV {lo + i + 1} moves backwards along its leg in piece {k} (t = "
+            f"envelope: UAV {first_uav + i + 1} moves backwards along its leg in piece {k} (t = "
             f"{traj.times_s[k]:.3f} to {traj.times_s[k + 1]:.3f} s); the check needs straight legs "
             "flown forward"
         )
@@ -466,8 +484,16 @@ def _leg_rows(traj: Trajectory, lo: int, hi: int):
     return corners, 2.0 * radius + per_piece.max(axis=1)
 
 
-def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _positions(traj, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(P, 3) position of UAV ``uav[p]`` at plan instant ``t[p]`` (held outside the trajectory)."""
+    if isinstance(traj, RaggedTrajectory):
+        out = np.empty((len(uav), 3))
+        order = np.argsort(uav, kind="stable")
+        us, at = np.unique(uav[order], return_index=True)
+        for u, a, b in zip(us, at, np.append(at[1:], len(uav))):
+            idx = order[a:b]
+            out[idx] = _positions(traj.rows[int(u)], np.zeros(len(idx), np.int64), t[idx])
+        return out
     if traj.n_pieces == 0:
         return traj.coeffs[uav, 0, 0] if traj.coeffs.shape[1] else np.zeros((len(uav), 3))
     tt = np.clip(t, traj.times_s[0], traj.times_s[-1])
@@ -477,7 +503,7 @@ def _positions(traj: Trajectory, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
     return c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
 
 
-def reachable_polylines(traj: Trajectory, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray:
+def reachable_polylines(traj, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray:
     """(P, V, 3) vertices of p_uav([lo, hi]) for every item: the window's ends and the corners between, padded
     with the last vertex (a point of the set, so padding changes no distance). ``legs`` from :func:`_legs`
     (None: computed)."""
@@ -570,7 +596,7 @@ def envelope_separation(
     err2 = 2.0 * float(position_error_m)
     need = safe + err2  # the polylines must be this far apart
     query = (1.25 * safe if query_m is None else float(query_m)) + err2
-    n, T0, T1 = traj.n_uavs, float(traj.times_s[0]), float(traj.times_s[-1])
+    n, (T0, T1) = traj.n_uavs, _span_s(traj)
     width = envelope.widest_s
     h = float(interval_s) if interval_s else min(1.0, max(width / 2.0, 0.05))
     legs = _legs(traj)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..trajectory import Trajectory
+from ..trajectory import RaggedTrajectory, Trajectory
 
 __all__ = ["vertical_scale", "scaled_z", "scaled_trajectory"]
 
@@ -26,10 +26,13 @@ def scaled_z(positions_m, k: float):
     return p
 
 
-def scaled_trajectory(traj: Trajectory, k: float) -> Trajectory:
-    """The trajectory with z (and its derivatives) scaled by ``k`` (:func:`vertical_scale`)."""
+def scaled_trajectory(traj, k: float):
+    """The trajectory (a :class:`Trajectory` or a :class:`RaggedTrajectory`) with z (and its derivatives)
+    scaled by ``k`` (:func:`vertical_scale`)."""
     if k == 1.0:
         return traj
+    if isinstance(traj, RaggedTrajectory):
+        return traj.scaled_z(k)
     c = traj.coeffs.copy()
     c[..., 2] *= k
     return Trajectory(traj.times_s, c)
