@@ -331,6 +331,8 @@ def certify_family(
     called a failure (the grid's outward rounding, not the family, may be what fails). ``focus`` as
     :func:`~formation4d.verify.envelope.envelope_separation` takes it. Sound: ``worst_m`` never exceeds the true
     minimum over the family. ``label``: what the envelope stands for, in words."""
+    if isinstance(base, Trajectory) and base.n_pieces > base.n_uavs:  # per-UAV work on its own pieces, once
+        base = RaggedTrajectory.of_segments(per_uav_segments(base))
     env = family_envelope(base, families, z_scale, label=label)
     chk = envelope_separation(
         scaled_trajectory(base, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus

@@ -51,7 +51,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import segment_distance
-from ..trajectory import RaggedTrajectory, Trajectory, uav_rows
+from ..trajectory import RaggedTrajectory, Trajectory, per_uav_segments, uav_rows
 
 __all__ = [
     "TimingEnvelope",
@@ -393,12 +393,20 @@ _LEG_ROWS_ELEMENTS = 1 << 19
 half a million cells about 250 MB at most."""
 
 
+_OWN_PIECES_ABOVE = 256
+"""A shared trajectory of more pieces than this has its legs found UAV by UAV on each one's own pieces
+(:func:`~formation4d.trajectory.per_uav_segments`): a 300-UAV mission plan's 2,086 shared pieces are some 12 per
+UAV (0.35 s instead of 0.92 s); with few pieces the blocked pass over all UAVs at once is cheaper."""
+
+
 def _legs(traj) -> _Legs:
     """Every UAV's legs: maximal runs of pieces moving in one direction, checked to be flown forward. Computed
     for blocks of UAVs (rows are independent), so the temporaries stay bounded when the pieces are many; a
     :class:`~formation4d.trajectory.RaggedTrajectory` UAV by UAV, each on its own pieces."""
     n = traj.n_uavs
     corners, radius = [], []
+    if isinstance(traj, Trajectory) and traj.n_pieces > _OWN_PIECES_ABOVE:
+        traj = RaggedTrajectory.of_segments(per_uav_segments(traj))
     if isinstance(traj, RaggedTrajectory):
         for i, row in enumerate(traj.rows):
             c, r = _leg_rows(row, 0, 1, i) if row.n_pieces else ([np.zeros(0)], np.zeros(1))
