@@ -357,11 +357,14 @@ class Margins:
         toml="limits",
         bounds=(0.0, 60.0),
         help="keep the safe distance when the UAVs' clocks are up to J s apart (missions started by radio: about "
-        "0.5; {default}); phases are slowed down until the verifier's bound holds",
+        "0.5; {default}): every UAV may start up to J s late; the margin is made by the avoidance and the "
+        "departures (guard holds, per-UAV delays), slowing a phase only as the last resort",
         to_json=_margin_json,
         from_json=_zero_if_null,
     )
-    """J: the UAVs' clocks may be up to J apart; phases are slowed down until the verifier's bound holds."""
+    """J: every UAV may start up to J s late against the plan's clock (so any two are up to J apart); the margin
+    is made by the avoidance and the time law's clearance (:mod:`formation4d.timelaw.clearance`: guard holds,
+    per-UAV departure delays), a slower phase only as the last resort."""
 
     def __post_init__(self):
         _floats(self)
