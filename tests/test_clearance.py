@@ -13,6 +13,7 @@ from formation4d.settings import Limits
 from formation4d.timelaw import rest_to_rest
 from formation4d.timelaw.clearance import delay_phases, hold_at_rests, margin_cost, phase_peak_speeds
 from formation4d.timelaw.smooth import phase_limits, smooth_stage
+from formation4d.trajectory import per_uav_segments
 from formation4d.verify.envelope import EnvelopeCheck, envelope_separation, start_jitter_envelope
 
 
@@ -179,6 +180,26 @@ def test_a_departure_delay_keeps_a_follower_behind_for_every_lag():
         f = envelope_separation(tr2, 4.0, env, focus=([0], [(0.0, 3.0)]))
         assert f.ok is ok and f.attained_m == pytest.approx(reached, abs=1e-6)
         assert envelope_separation(tr2, 4.0, env, focus=([], None)).ok
+
+
+def test_delays_of_many_uavs_move_each_uavs_own_pieces_only():
+    # eight UAVs' mission legs of different lengths, each delayed differently: by definition UAV i is at its
+    # undelayed position at clip(t - d_i, 0, T) (dense sampling, an oracle independent of the pieces), and the
+    # new pieces are each UAV's own breakpoints moved by its own delay, not the fleet's moved by every delay
+    rng = np.random.default_rng(21)
+    n = 8
+    s = np.column_stack([np.arange(n) * 6.0, np.zeros(n), np.full(n, 10.0)])
+    g = s + np.column_stack([rng.uniform(5, 40, n), rng.uniform(-3, 3, n), np.zeros(n)])
+    lim = Limits(4.0, 5.0, 2.5)
+    tr, rest = smooth_stage(np.array([0.0, 8.0]), np.stack([s, g], axis=1), lim, None, "mission")
+    delays = rng.uniform(0.0, 1.5, n)
+    tr2, rest2, _own = delay_phases(tr, rest, (0,), {0: delays})
+    T = float(rest[1])
+    t = np.linspace(0.0, float(rest2[1]), 4001)
+    want = np.stack([tr.positions_at(np.clip(t - delays[i], 0.0, T))[i] for i in range(n)])
+    assert np.abs(tr2.positions_at(t) - want).max() <= 1e-9
+    own_breaks = sum(len(t0) + 1 for t0, _t1, _c in per_uav_segments(tr))
+    assert tr.n_pieces < tr2.n_pieces <= own_breaks < tr.n_pieces * n
 
 
 def test_a_delay_within_a_short_legs_slack_costs_no_time():

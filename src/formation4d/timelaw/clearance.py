@@ -34,7 +34,7 @@ import numpy as np
 
 from ..geometry import segment_distance
 from ..missions.facts import PX4
-from ..trajectory import Trajectory, taylor_shift
+from ..trajectory import Trajectory, per_uav_segments, taylor_shift
 
 __all__ = [
     "MIN_CRUISE_MPS",
@@ -174,11 +174,16 @@ def delay_phases(traj: Trajectory, rest_s, phase_of, delays: dict):
     pos = traj.positions_at(rest)  # (N, R, 3)
     new_rest = rest + before
     cuts = [new_rest]
-    for m in range(len(rest) - 1):  # every piece's ends, moved by each delay of its interval
-        inside = t[(t >= rest[m] - 1e-12) & (t <= rest[m + 1] + 1e-12)]
-        for d in np.unique(dly[:, m]):
-            c = inside + before[m] + d
-            cuts.append(c[c <= new_rest[m + 1] + 1e-12])  # past it: that UAV is done, at rest
+    # every UAV's own breakpoints (where its motion changes), moved by its own delay of their interval: the
+    # fleet's breakpoints moved by every delay made the pieces (and the N x K coefficients) grow by the number
+    # of distinct delays -- 5.6 GB for a 300-UAV mission plan
+    own = [np.append(t0, t1[-1:]) for t0, t1, _c in per_uav_segments(traj)]
+    bp = np.concatenate(own)
+    uav_of = np.repeat(np.arange(n), [len(o) for o in own])
+    for m in range(len(rest) - 1):
+        inside = (bp >= rest[m] - 1e-12) & (bp <= rest[m + 1] + 1e-12)
+        c = bp[inside] + before[m] + dly[uav_of[inside], m]
+        cuts.append(c[c <= new_rest[m + 1] + 1e-12])  # past it: that UAV is done, at rest
     T = np.unique(np.concatenate(cuts))
     T = T[np.concatenate([[True], np.diff(T) > 1e-12])]
     mid = (T[:-1] + T[1:]) / 2
