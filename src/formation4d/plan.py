@@ -867,9 +867,10 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
     J = max(ctx.jitters)
     windows = _windows(ctx, st)
     mission = profile == "mission"
+    chosen = {}  # the departures of a stage's motion, chosen once for every run that plans it
 
     def run(sv: _Stages) -> Plan:
-        deps = _departures(ctx, sv, merge_phases) if mission else None
+        deps = _departures(ctx, sv, merge_phases, chosen) if mission else None
         law = _Law(merge_phases, profile, deps)
 
         def build(guards, stretch, delays=None, focus=None):
@@ -941,28 +942,24 @@ def _windows(ctx: _Context, st: _Stages) -> tuple:
     return tuple(ctx.jitters[len(ctx.jitters) - len(st.solved) :])
 
 
-def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
+def _departures(ctx: _Context, st: _Stages, merge_phases: bool, chosen: dict) -> list:
     """Per planned stage the mission profile's departures (:func:`formation4d.timelaw.departures.choose_departures`),
     judged in the planning metric (z scaled to the zone's sphere) with the stage alone, for the stage's clocks'
-    spread (:func:`stage_jitters`)."""
+    spread (:func:`stage_jitters`). ``chosen``: the departures already chosen for a stage's motion (the same
+    motion object in another of :func:`_smooth`'s runs: 30 CPU s a run at 300 UAVs), filled in here."""
     zk, safe = ctx.zk, ctx.planned.safe_distance_m
     windows = _windows(ctx, st)
     family = _family_limits(ctx)  # the family of flights: certified by the export whatever J is
     out = []
     for s, J in zip(st.solved, windows):
-        set_stage(s.index, len(ctx.checked) - 1)
         m = s.motion
-        out.append(
-            choose_departures(
-                m.times_s,
-                _zscaled(m.positions_m, zk),
-                ctx.planned,
-                m.phase_breaks if merge_phases else None,
-                safe,
-                J,
-                family,
-            )
-        )
+        key = (s.index, id(m), J)
+        if key not in chosen:
+            set_stage(s.index, len(ctx.checked) - 1)
+            phases = m.phase_breaks if merge_phases else None
+            dep = choose_departures(m.times_s, _zscaled(m.positions_m, zk), ctx.planned, phases, safe, J, family)
+            chosen[key] = (m, dep)  # the motion kept alive: its id is not reused while the key stands
+        out.append(chosen[key][1])
     return out
 
 
