@@ -1014,7 +1014,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     wins), time offsets, then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers
     and delays together (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time
     (:mod:`.sequential`, which always succeeds on formations spaced at least d_safe apart, up to its bound)."""
-    from .relay import relay
+    from .relay import relay, vertical_split
     from .sequential import sequential
     from .waves import waves
 
@@ -1023,6 +1023,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
+        ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("waves", waves),
         ("offsets", offsets),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
@@ -1030,25 +1031,27 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
-    found = None  # a waves plan kept while offsets try for a shorter stage
+    compared = ("vertical split", "waves", "offsets")  # for small fleets: each tried, the shortest stage wins
+    small = len(starts) <= MAX_ORDERINGS_N
+    found = []  # (name, plan) kept while a later one of ``compared`` tries for a shorter stage
     for name, fn in tries:
-        if found is not None and name != "offsets":
+        if found and name not in compared:
             break
         try:
             m = fn(starts, goals, limits)
         except UnsafePlanError as exc:
             why += f"; {name}: {exc}"
             continue
-        if name == "waves" and len(starts) <= MAX_ORDERINGS_N:
-            found = m
+        found.append((name, m))
+        if small and name != compared[-1]:
             continue
-        if found is not None:
-            why += f"; offsets {m.duration_s:.2f} s, waves {found.duration_s:.2f} s"
-            m = m if m.duration_s < found.duration_s else found
-        return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
-    if found is not None:
-        return replace(found, notes=found.notes + (why + f"; used {found.strategy}",))
-    raise UnsafePlanError(why)
+        break
+    if not found:
+        raise UnsafePlanError(why)
+    if len(found) > 1:
+        why += "; " + ", ".join(f"{name} {m.duration_s:.2f} s" for name, m in reversed(found))
+    m = min((m for _, m in found), key=lambda m: m.duration_s)
+    return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
 
 
 def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None) -> StageMotion:

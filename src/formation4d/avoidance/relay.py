@@ -24,12 +24,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..errors import UnsafePlanError
 from ..settings import Limits
 from .base import StageMotion
 
-__all__ = ["relay", "relay_spots", "RELAY_SPACING"]
+__all__ = ["relay", "relay_spots", "RELAY_SPACING", "vertical_split", "column_spots"]
 
 RELAY_SPACING = 2.0
 """The relay grid's spacing, in d_safe (>= 1: the grid is itself a safe formation; a wider grid needs fewer
@@ -85,11 +86,78 @@ def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageM
         except UnsafePlanError as exc:
             why.append(f"{'below' if below else 'above'}: {exc}")
             continue
-        return _join(a, b, below)
+        where = "below" if below else "above"
+        note = (
+            f"relay grid {where} both formations: to the grid {a.duration_s:.2f} s ({a.strategy}), "
+            f"from it {b.duration_s:.2f} s ({b.strategy})"
+        )
+        return _join(a, b, "relay", note)
     raise UnsafePlanError("relay grid: " + "; ".join(why))
 
 
-def _join(a: StageMotion, b: StageMotion, below: bool) -> StageMotion:
+def column_spots(starts: np.ndarray, goals: np.ndarray, vertical_first: bool) -> np.ndarray:
+    """(N, 3) the spots of a stage split into a vertical and a level leg (:func:`vertical_split`): vertical first,
+    each UAV straight above (or below) its start at its slot's height; vertical last, at its start's height
+    straight above (or below) its slot."""
+    if vertical_first:
+        return np.column_stack([starts[:, :2], goals[:, 2]])
+    return np.column_stack([goals[:, :2], starts[:, 2]])
+
+
+def _safe_formation(points: np.ndarray, safe_distance_m: float) -> bool:
+    """Whether every pair of ``points`` is at least ``safe_distance_m`` apart (a k-d tree's pairs within it)."""
+    if len(points) < 2:
+        return True
+    return not len(cKDTree(points).query_pairs(safe_distance_m - 1e-9, output_type="ndarray"))
+
+
+def vertical_split(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageMotion:
+    """One stage flown as a vertical leg and a level leg: every UAV climbs (or descends) straight to its slot's
+    height, then flies level to its slot (*vertical first*); or flies level at its start's height to straight
+    above (or below) its slot, then climbs or descends onto it (*vertical last*). ``legs``: the methods tried
+    for each leg (:func:`.layers.altitude` passes ``(layers,)``).
+
+    Why: a stage between a level formation and one standing in tall columns (a ground grid to an upright text)
+    has no layering within the layer limit when the slots of a column are assigned starts closer than the
+    column's slots (``16000:149:10`` stage 1: a 2.149 m ground grid to a text 52-372 m up, its columns of up
+    to ~90 slots 3.44 m apart; each such pair needs the upper slot's UAV strictly one layer higher -- at equal
+    layers their synchronized lines converge to 1.82 m, with the upper one higher the lower one descends through
+    it -- so a column needs as many layers as it has slots). Split, the legs are easy: from a level formation
+    spaced at least d_safe the vertical leg keeps every pair's horizontal offset, so no pair conflicts; on the
+    level leg a pair whose slots are at least d_safe apart in height never comes closer than that, so only the
+    pairs of one row of the formation can conflict, and layers separate them (there: 0.1 + 1.8 s CPU, one
+    layer, 257 s idealised, against 21 s for the waves to fail and 280 s through the relay grid above).
+
+    The intermediate formation must itself be safe (every pair at least d_safe apart), else that split is not
+    tried; the split whose vertical leg starts or ends on the flatter of the two formations is tried first. The
+    two legs join as the relay's sub-stages do, each exact, and the whole is verified like every plan. Fails
+    (:class:`UnsafePlanError`) where neither split is safe or some leg has no plan by ``legs``."""
+    n = len(starts)
+    if n == 0:
+        return StageMotion(np.zeros(1), goals[:, None, :].copy(), np.zeros(0, np.int64), np.zeros(0), "straight")
+    flat_start = float(np.ptp(starts[:, 2])) <= float(np.ptp(goals[:, 2]))
+    why = []
+    for first in (flat_start, not flat_start):
+        name = "vertical first" if first else "vertical last"
+        mid = column_spots(starts, goals, first)
+        if np.allclose(mid, starts) or np.allclose(mid, goals):
+            why.append(f"{name}: one leg is the whole stage")
+            continue
+        if not _safe_formation(mid, limits.safe_distance_m):
+            why.append(f"{name}: its spots are closer than {limits.safe_distance_m:g} m")
+            continue
+        try:
+            a = _leg(starts, mid, limits, legs)
+            b = _leg(mid, goals, limits, legs)
+        except UnsafePlanError as exc:
+            why.append(f"{name}: {exc}")
+            continue
+        note = f"{name}: {a.duration_s:.2f} s ({a.strategy}), then {b.duration_s:.2f} s ({b.strategy})"
+        return _join(a, b, name.replace(" ", "-"), note)
+    raise UnsafePlanError("vertical split: " + "; ".join(why))
+
+
+def _join(a: StageMotion, b: StageMotion, strategy: str, note: str) -> StageMotion:
     """Sub-stage ``a`` then ``b`` on one clock (b's first instant is a's last: every UAV at its relay spot)."""
     times = np.concatenate([a.times_s, a.duration_s + b.times_s[1:]])
     pos = np.concatenate([a.positions_m, b.positions_m[:, 1:]], axis=1)
@@ -98,8 +166,4 @@ def _join(a: StageMotion, b: StageMotion, below: bool) -> StageMotion:
     pb = range(len(b.times_s)) if b.phase_breaks is None else b.phase_breaks
     breaks = tuple(sorted(set(pa) | {ka + q for q in pb} | {0, ka, len(times) - 1}))
     rising = np.where(np.abs(a.rising) >= np.abs(b.rising), a.rising, b.rising).astype(np.int64)
-    note = (
-        f"relay grid {'below' if below else 'above'} both formations: to the grid {a.duration_s:.2f} s "
-        f"({a.strategy}), from it {b.duration_s:.2f} s ({b.strategy})"
-    )
-    return StageMotion(times, pos, rising, np.zeros(len(rising)), "relay", (note,) + a.notes + b.notes, breaks)
+    return StageMotion(times, pos, rising, np.zeros(len(rising)), strategy, (note,) + a.notes + b.notes, breaks)
