@@ -87,13 +87,19 @@ def test_a_column_swap_cannot_be_ordered():
 
 
 def test_altitude_orders_in_waves_or_offsets_whichever_flies_shorter():
-    """Three inverted columns: the default strategy falls from layers to waves, tries offsets too (a small
-    fleet), keeps the shorter stage and says so."""
+    """Three inverted columns: the default strategy falls from layers to the vertical split, waves and offsets
+    (a small fleet: all three tried), keeps the shortest stage and says so."""
+    from formation4d.avoidance.layers import offsets
+    from formation4d.avoidance.relay import vertical_split
+
     starts, goals = _inverted_columns(np.random.default_rng(5), 3)
     m = altitude(starts, goals, LIM)
-    w = waves(starts, goals, LIM)
-    assert m.strategy in ("layers+waves", "offsets") and m.duration_s <= w.duration_s
-    assert f"waves {w.duration_s:.2f} s; used {m.strategy}" in m.notes[-1]
+    w, o = waves(starts, goals, LIM), offsets(starts, goals, LIM)
+    v = vertical_split(starts, goals, LIM, (layers,))
+    assert m.strategy == "offsets" and m.duration_s == o.duration_s < min(w.duration_s, v.duration_s)
+    assert m.notes[-1].endswith(
+        f"waves {w.duration_s:.2f} s, offsets {o.duration_s:.2f} s, vertical split {v.duration_s:.2f} s; used offsets"
+    )
 
 
 def test_a_plan_in_waves_flies_the_smooth_time_law_and_verifies(monkeypatch):

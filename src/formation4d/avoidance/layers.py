@@ -1024,14 +1024,14 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
         why = f"altitude layers impossible here ({exc})"
     tries = (
         ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
-        ("waves", waves),
         ("offsets", offsets),
+        ("waves", waves),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
         ("relay", lambda s, g, lim: relay(s, g, lim, (layers, waves))),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
-    compared = ("vertical split", "waves", "offsets")  # for small fleets: each tried, the shortest stage wins
+    compared = ("vertical split", "offsets", "waves")  # for small fleets: each tried, the shortest stage wins
     small = len(starts) <= MAX_ORDERINGS_N
     found = []  # (name, plan) kept while a later one of ``compared`` tries for a shorter stage
     for name, fn in tries:
