@@ -20,6 +20,7 @@ __all__ = [
     "layer_table",
     "MAX_LAYERS",
     "LazyRows",
+    "BroadPhases",
 ]
 
 MAX_LAYERS = 64
@@ -160,7 +161,7 @@ class LazyRows:
     ~3 on 2 cores). Where waves succeed at that size the rows read one by one before the switch cost ~1-2 s
     (``16000:131:12`` stage 2: 2.3 -> 4.3 s CPU, the same plan)."""
 
-    def __init__(self, a, b, radius_m):
+    def __init__(self, a, b, radius_m, known=None):
         self.a, self.b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
         self.n, self.radius_m = len(a), float(radius_m)
         f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
@@ -170,6 +171,8 @@ class LazyRows:
         self.asked: dict[int, np.ndarray] = {}
         self.csr = None
         self.n_pairs = 0
+        if known is not None:  # that broad phase's pairs, already found (:class:`BroadPhases`): every row known
+            self.csr, self.n_pairs = _csr(self.n, known), len(known)
 
     def row(self, i: int) -> np.ndarray:
         if self.csr is None and len(self.asked) >= self.lazy:
@@ -197,6 +200,33 @@ class LazyRows:
         if self.csr is not None:
             return f"{self.n_pairs} candidate pair(s) from the horizontal broad phase"
         return f"horizontal neighbours of the {len(self.asked)} UAV(s) asked"
+
+
+class BroadPhases:
+    """One stage's synchronized broad phases (:func:`~formation4d.geometry.moving_pairs_within` over the first
+    ``dims`` coordinates of its starts and slots, at a radius), each computed once and kept for the next method
+    of the default chain that asks (:func:`.layers.altitude`): where layers fail, the waves read the same
+    horizontal neighbours, and the layers had computed them all (``16000:149:12`` stage 2, cloud -> cube: 638,562
+    pairs, 6.1 s CPU; the waves then read ~2,000 rows one by one, ~4.5 ms each, before failing). Rows read from
+    the pairs a broad phase gave are the rows read one by one (:class:`LazyRows`), so a method's plan does not
+    depend on what an earlier method computed."""
+
+    def __init__(self, starts: np.ndarray, goals: np.ndarray):
+        self.starts, self.goals = starts, goals
+        self._found: dict[tuple[int, float], np.ndarray] = {}
+
+    def pairs(self, dims: int, radius_m: float) -> np.ndarray:
+        """(P, 2) the pairs (i < j) of the motion over the first ``dims`` coordinates closer than ``radius_m``."""
+        key = (int(dims), float(radius_m))
+        if key not in self._found:
+            a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
+            b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
+            self._found[key] = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+        return self._found[key]
+
+    def known(self, dims: int, radius_m: float):
+        """Those pairs if some method already asked for them, else None."""
+        return self._found.get((int(dims), float(radius_m)))
 
 
 def _csr(n, pairs):

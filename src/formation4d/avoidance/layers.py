@@ -51,7 +51,17 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, LazyRows, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
+from .base import (
+    MAX_LAYERS,
+    BroadPhases,
+    LazyRows,
+    StageMotion,
+    _csr,
+    layer_motion,
+    layer_table,
+    offset_clearance,
+    transit_time_s,
+)
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -218,7 +228,7 @@ class _Rows:
     ``conflicts``: the rows of the pairs in conflict at one layer (straight lines, exact), or None (a band:
     then every row is read)."""
 
-    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None, basis=None):
+    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None, basis=None, broad=None):
         if basis is None:  # altitude layers: the horizontal motion
             self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
         else:  # layers along another axis: the motion projected on the plane normal to it
@@ -238,6 +248,7 @@ class _Rows:
         self.asked: dict[int, np.ndarray] = {}
         self.pairs = pairs
         self.csr = None if pairs is None else _csr(self.n, pairs)
+        self.broad = broad  # the stage's broad phases (altitude layers only): all pairs found once, kept for waves
 
     def row(self, i: int) -> np.ndarray:
         if self.csr is None and len(self.asked) >= self.lazy:
@@ -267,7 +278,10 @@ class _Rows:
 
     def all_pairs(self) -> np.ndarray:
         if self.pairs is None:
-            self.pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
+            if self.broad is not None:
+                self.pairs = self.broad.pairs(2, self.radius_m)
+            else:
+                self.pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
             self.csr = _csr(self.n, self.pairs)
         return self.pairs
 
@@ -474,15 +488,19 @@ def _clear(pairs: _Pairs, Li, Lj, dh, axis=None):
     return np.minimum(out, windowed_layer_clearance(pairs.tracks, Li, Lj, dh, pairs.band, axis=axis))
 
 
-def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
+def layers(
+    starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0, broad: BroadPhases | None = None
+) -> StageMotion:
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring). With ``window_s``
     J > 0 (clocks up to J apart) the layering first tries to keep every pair clear for every such timing
-    (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law."""
+    (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law.
+    ``broad``: where to keep the stage's broad phases for the methods tried after it (:class:`.base.BroadPhases`;
+    the plan is the same without)."""
     axis = plane_axis(starts, goals, limits.safe_distance_m)
     found, why = [], None
     for ax in (axis, None) if axis is not None else (None,):  # formations in one vertical plane: its normal first
         try:
-            found.append(_banded(starts, goals, limits, window_s, ax))
+            found.append(_banded(starts, goals, limits, window_s, ax, broad))
         except UnsafePlanError as exc:
             why = exc
             continue
@@ -494,20 +512,25 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: floa
     return min(found, key=lambda m: (int(np.abs(m.rising).max()), int((m.rising != 0).sum()), m.duration_s))
 
 
-def _banded(starts, goals, limits, window_s, axis):
+def _banded(starts, goals, limits, window_s, axis, broad=None):
     if window_s > 0:
         try:
             return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s), axis)
         except UnsafePlanError:
             pass
-    return _layers(starts, goals, limits, None, axis)
+    return _layers(starts, goals, limits, None, axis, broad)
 
 
-def _layers(starts, goals, limits, band, axis=None):
+def _layers(starts, goals, limits, band, axis=None, broad=None):
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
-    close, _ = moving_pairs_within(starts, goals, safe) if band is None else segment_pairs_within(starts, goals, safe)
+    if band is not None:
+        close, _ = segment_pairs_within(starts, goals, safe)
+    elif broad is not None:
+        close = broad.pairs(3, safe)
+    else:
+        close, _ = moving_pairs_within(starts, goals, safe)
     conflicting = _straight_conflict_mask(starts, goals, close, safe, band)
     if not conflicting.any():
         note = (
@@ -526,7 +549,8 @@ def _layers(starts, goals, limits, band, axis=None):
     # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
     if band is None:
-        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis)
+        kept = broad if basis is None else None  # the horizontal pairs, kept for waves
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis, broad=kept)
         same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
     else:
         flat = (lambda p: p[:, :2]) if basis is None else (lambda p: p @ basis)
@@ -1018,14 +1042,15 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     from .sequential import sequential
     from .waves import waves
 
+    broad = BroadPhases(starts, goals)  # what layers find, waves read again
     try:
-        return layers(starts, goals, limits, window_s)
+        return layers(starts, goals, limits, window_s, broad)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
         ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("offsets", offsets),
-        ("waves", waves),
+        ("waves", lambda s, g, lim: waves(s, g, lim, broad)),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
         ("relay", lambda s, g, lim: relay(s, g, lim, (layers, waves))),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),

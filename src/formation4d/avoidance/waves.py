@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, LazyRows, StageMotion, layer_motion, layer_table, offset_clearance
+from .base import MAX_LAYERS, BroadPhases, LazyRows, StageMotion, layer_motion, layer_table, offset_clearance
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -134,14 +134,18 @@ class _Search:
         return False
 
 
-def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
-    """One stage as altitude layers flown in waves (module docstring)."""
+def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPhases | None = None) -> StageMotion:
+    """One stage as altitude layers flown in waves (module docstring). ``broad``: the stage's broad phases that
+    earlier methods computed (:class:`.base.BroadPhases`; the plan is the same without)."""
     n = len(starts)
     safe = limits.safe_distance_m
-    rows = LazyRows(starts[:, :2], goals[:, :2], safe + _TOL)
+    rows = LazyRows(starts[:, :2], goals[:, :2], safe + _TOL, None if broad is None else broad.known(2, safe + _TOL))
     same = np.zeros(n, dtype=np.int64)  # each UAV's conflicts on straight lines (nobody lifted)
     # those pairs from the 3D broad phase (far sparser): a pair in conflict is in both, the same test decides
-    pairs, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
+    if broad is not None:
+        pairs = broad.pairs(3, safe)
+    else:
+        pairs, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
         c0 = offset_clearance(starts[i] - starts[j], goals[i] - goals[j], np.zeros((len(pairs), 3))) < safe - _TOL
