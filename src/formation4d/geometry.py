@@ -284,11 +284,15 @@ _LEAF = 4
 """Points per leaf of the kinetic broad phase's k-d tree (at most)."""
 _CHUNK = 65536
 """Leaf pairs expanded to point pairs at a time by the kinetic broad phase."""
-_BUDGET = 0.5
+_BUDGET = 2.0
 """The kinetic broad phase gives up after this many node-pair tests per point and per sub-interval a sliced
 search would cut the motion into (motions that do not move together, such as random crossings, where the
-node boxes stay wide): the sliced search (:func:`_sliced`) then runs, so the kinetic attempt costs it at most a
-fraction."""
+node boxes stay wide): the sliced search (:func:`_sliced`) then runs, so the kinetic attempt costs it at most
+about as much again. Measured (CPU s, 16,000 UAVs): the horizontal broad phases of the stages the layers of
+``16000:149:12``, ``:2``, ``:16`` stage 2 (cloud / cube, their projections dense) need 0.5-2 tests per point
+and sub-interval, the kinetic search then 0.17-0.53 s against 0.98-4.67 s sliced (at 0.5 they gave up and
+went sliced); uniform random crossings (no coherence, every budget spent) waste 1.3-1.6 s at 2 (0.3-0.5 s at
+0.5) before a 1.4-3.3 s sliced search. The result is the same set of pairs either way."""
 
 
 def _may_meet(lo_a, hi_a, lo_b, hi_b, dim: int, r: float) -> np.ndarray:
