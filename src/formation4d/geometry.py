@@ -291,8 +291,11 @@ node boxes stay wide): the sliced search (:func:`_sliced`) then runs, so the kin
 about as much again. Measured (CPU s, 16,000 UAVs): the horizontal broad phases of the stages the layers of
 ``16000:149:12``, ``:2``, ``:16`` stage 2 (cloud / cube, their projections dense) need 0.5-2 tests per point
 and sub-interval, the kinetic search then 0.17-0.53 s against 0.98-4.67 s sliced (at 0.5 they gave up and
-went sliced); uniform random crossings (no coherence, every budget spent) waste 1.3-1.6 s at 2 (0.3-0.5 s at
-0.5) before a 1.4-3.3 s sliced search. The result is the same set of pairs either way."""
+went sliced). Where the sliced search itself would test many candidates (a wide radius through a dense
+formation) the budget is a sixth of those (:func:`_sliced_candidates`; a node test costs ~3 sliced candidates).
+Uniform random crossings (no coherence, every budget spent; not what an assigned stage looks like): 6.1-7.1 s
+(2D) and 2.5-2.6 s (3D) where a budget of 0.5 took ~3.9 and ~1.7 s. The result is the same set of pairs
+either way."""
 
 
 def _may_meet(lo_a, hi_a, lo_b, hi_b, dim: int, r: float) -> np.ndarray:
@@ -439,6 +442,24 @@ def _sliced(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> np.ndarray:
         return np.concatenate(list(ex.map(keys, range(m))))
 
 
+_SAMPLE = 512
+"""Points whose neighbours :func:`_sliced_candidates` counts."""
+
+
+def _sliced_candidates(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> int:
+    """About how many candidate pairs the sliced search (:func:`_sliced`) would test: the neighbours within its
+    search radius of ``_SAMPLE`` points spread over the fleet, at the middle of the motion, times the fleet and
+    the ``m`` sub-intervals (one k-d tree over the midpoints, ~10-30 ms at 16,000). Where the motion is dense at
+    that radius (offsets' broad phase at d_safe + 4 dh through a cube: ~10 M candidates, 5.3 s sliced), a
+    kinetic search of that many node tests is still cheaper (0.6 s there)."""
+    n = len(a)
+    search = radius + float(np.linalg.norm(d, axis=1).max()) / max(1, m)
+    mid = a + 0.5 * d
+    pick = np.unique(np.linspace(0, n - 1, min(n, _SAMPLE)).astype(np.int64))
+    counts = cKDTree(mid).query_ball_point(mid[pick], search, return_length=True)
+    return int((float(np.mean(counts)) - 1.0) * n * m / 2.0)
+
+
 def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float | None = None) -> np.ndarray:
     """(M, 2) the pairs (i < j), sorted, of points moving linearly and synchronously ``a[i] -> b[i]`` (any
     dimension) that come closer than ``radius`` at some fraction s in [0, 1] of the motion (:func:`within_on`
@@ -465,7 +486,8 @@ def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float
     def near(i, j):
         return within_on(a[i] - a[j], d[i] - d[j], (0.0, 1.0), radius)
 
-    got = _kinetic(a, b, r, int(_BUDGET * steps * n), near) if steps > 2 else None
+    budget = max(int(_BUDGET * steps * n), _sliced_candidates(a, d, radius, steps) // 6)
+    got = _kinetic(a, b, r, budget, near) if steps > 2 else None
     if got is None:
         key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
     else:
