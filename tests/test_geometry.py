@@ -192,6 +192,8 @@ def test_moving_candidates_are_exactly_the_all_pairs_answer(rng, monkeypatch, di
 
     if path != "default":
         monkeypatch.setattr(geometry, "_BUDGET", 1e12 if path == "kinetic" else 0.0)
+    if path == "sliced":
+        monkeypatch.setattr(geometry, "_sliced_candidates", lambda *args: 0)
     for name, a, b in _shows(rng, 700, dims):
         pairs = geometry.moving_candidates(a, b, 2.0)
         i, j, full = _all_pairs_closest(a, b)
@@ -219,3 +221,41 @@ def test_kinetic_traversal_prunes_fleets_that_move_together(rng):
     assert len(set(zip(i.tolist(), j.tolist()))) == len(i) and np.all(i < j)
     assert len(i) < 20 * len(a)
     assert geometry._kinetic(a, b, 2.0, 10) is None  # over its budget: the caller searches otherwise
+
+
+def test_sliced_candidates_estimate_the_sliced_search(rng):
+    """The estimate that sets the kinetic budget against the candidates the sliced search really tests (each
+    sub-interval's k-d tree pairs at its search radius, counted): on a uniform cloud crossing another, 2.66 M
+    against 2.00 M (the middle of the motion, where it samples, is where random crossings are densest), so the
+    kinetic budget is within a factor two of a sixth of the real candidates."""
+    from formation4d import geometry
+
+    a, b = rng.uniform(0, 60, (4000, 3)), rng.uniform(0, 60, (4000, 3))
+    d, m = b - a, 12
+    search = 2.0 + float(np.linalg.norm(d, axis=1).max()) / m
+    real = sum(len(geometry.candidate_pairs(a + ((q + 0.5) / m) * d, search)) for q in range(m))
+    assert real == 1996115 and geometry._sliced_candidates(a, d, 2.0, m) == 2659312
+
+
+def test_a_dense_wide_broad_phase_takes_the_kinetic_search(rng, monkeypatch):
+    """A lattice 2 m apart shifting coherently, searched at 10 m (as offsets' broad phase at d_safe + 4 dh):
+    0.5 or 2 node tests per point and sub-interval are not enough for the kinetic traversal, a sixth of the
+    sliced search's candidates is; the pairs are the brute-force ones."""
+    from formation4d import geometry
+
+    g = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3) * 2.0
+    a = g + rng.uniform(-0.2, 0.2, g.shape)
+    b = a * 1.1 + [40.0, 0.0, 30.0] + rng.uniform(-0.5, 0.5, g.shape)
+    steps = int(np.ceil(np.linalg.norm(b - a, axis=1).max() / 20.0))
+    r = 10.0 * (1 + 1e-9) + 1e-9
+    assert geometry._kinetic(a, b, r, int(2.0 * steps * len(a))) is None
+    assert geometry._kinetic(a, b, r, geometry._sliced_candidates(a, b - a, 10.0, steps) // 6) is not None
+
+    def no_slicing(*args):
+        raise AssertionError("sliced search")
+
+    monkeypatch.setattr(geometry, "_sliced", no_slicing)
+    pairs = geometry.moving_candidates(a, b, 10.0)
+    i, j, full = _all_pairs_closest(a, b)
+    want = geometry.within_on(a[i] - a[j], (b - a)[i] - (b - a)[j], (0.0, 1.0), 10.0)
+    assert np.array_equal(pairs, np.column_stack([i[want], j[want]]))
