@@ -24,7 +24,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
     * ``waves`` -- where no layering exists: layers flown in waves, only the conflicting clusters ordered in time
-    * ``relay`` -- an air-to-air stage with no layering flown through a flat relay grid: two layered sub-stages
+    * ``relay`` -- a stage with no layering flown as two layered sub-stages: through a flat relay grid, or split
+      into a vertical and a level leg (a ground grid to tall columns)
     * ``sequential`` -- the last resort: one UAV at a time through a corridor above everyone
     * ``clearance`` -- the layers' pair test when clocks differ (the band of progress fractions)
     * ``ground`` -- take-off and landing as planned motion: a vertical climb first, a vertical descent last

@@ -34,11 +34,13 @@ the stage instant T_t + K tau. Candidates are the pairs whose routes come within
 ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smallest delay that is clear of all
 placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
-**altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations)
-it falls back to layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
-``offsets`` (shifts in any of 26 directions, same exact test), then ``stagger``, then the stage flown
-through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together, then
-:mod:`.sequential`. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
+**altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations,
+a ground grid to tall columns) it falls back to the stage split into a vertical and a level leg
+(:func:`.relay.vertical_split`, each leg layered), then ``offsets`` (shifts in any of 26 directions, same exact
+test), then layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
+``stagger``, then the stage flown through a flat relay grid (:mod:`.relay`: two layered sub-stages), then
+layers and delays together, then :mod:`.sequential`. The broad phases one method computed are kept for the next
+(:class:`.base.BroadPhases`). **auto**: per stage, both; the shorter stage wins, then the fewer layers.
 """
 
 from __future__ import annotations
@@ -1033,11 +1035,14 @@ it keeps the default method within seconds (success or exit 1 within 20 s for N 
 
 def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
     """The default: altitude layers; in a stage where no layering exists (3D formations whose vertical order
-    must invert: i starts below j but ends above it), layers flown in waves (:mod:`.waves`: only the conflicting
-    clusters ordered in time), then offsets (for fleets of at most ``MAX_ORDERINGS_N`` both, the shorter stage
-    wins), time offsets, then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers
-    and delays together (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time
-    (:mod:`.sequential`, which always succeeds on formations spaced at least d_safe apart, up to its bound)."""
+    must invert: i starts below j but ends above it; a level formation to tall columns), the stage split into a
+    vertical and a level leg (:func:`.relay.vertical_split`), then offsets, then layers flown in waves
+    (:mod:`.waves`: only the conflicting clusters ordered in time) -- for fleets of at most ``MAX_ORDERINGS_N``
+    all three, the shortest stage wins; larger, the first that succeeds (offsets before waves: one transit with
+    short shifts, against a transit per wave, and offsets fail fast on their conflict core) -- then time offsets,
+    then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together
+    (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always
+    succeeds on formations spaced at least d_safe apart, up to its bound)."""
     from .relay import relay, vertical_split
     from .sequential import sequential
     from .waves import waves

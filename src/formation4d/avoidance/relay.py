@@ -17,6 +17,11 @@ needlessly). The stage is the two sub-stages one after the other; each sub-stage
 breaks are kept unchanged, and the whole is verified like every other plan (the exact check of the planner),
 so the method is exact in 4D by the sub-stages' own exactness. It fails (:class:`UnsafePlanError`) only if a
 sub-stage has neither a layering nor a wave ordering.
+
+The same two-leg flight with other intermediate spots is :func:`vertical_split`: each UAV straight above or
+below its start at its slot's height (or at its start's height above or below its slot), so one leg is vertical
+and the other level -- what a stage from a level formation (a ground grid) to tall columns (an upright text)
+needs, where no layering exists (its docstring says why).
 """
 
 from __future__ import annotations
