@@ -87,7 +87,7 @@ def test_a_column_swap_cannot_be_ordered():
 
 
 def test_altitude_orders_in_waves_or_offsets_whichever_flies_shorter():
-    """Three inverted columns: the default strategy falls from layers to the vertical split, waves and offsets
+    """Three inverted columns: the default strategy falls from layers to offsets, the vertical split and waves
     (a small fleet: all three tried), keeps the shortest stage and says so."""
     from formation4d.avoidance.layers import offsets
     from formation4d.avoidance.relay import vertical_split
@@ -98,7 +98,7 @@ def test_altitude_orders_in_waves_or_offsets_whichever_flies_shorter():
     v = vertical_split(starts, goals, LIM, (layers,))
     assert m.strategy == "offsets" and m.duration_s == o.duration_s < min(w.duration_s, v.duration_s)
     assert m.notes[-1].endswith(
-        f"waves {w.duration_s:.2f} s, offsets {o.duration_s:.2f} s, vertical split {v.duration_s:.2f} s; used offsets"
+        f"waves {w.duration_s:.2f} s, vertical split {v.duration_s:.2f} s, offsets {o.duration_s:.2f} s; used offsets"
     )
 
 

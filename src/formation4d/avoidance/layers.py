@@ -35,9 +35,9 @@ ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smalles
 placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
 **altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations,
-a ground grid to tall columns) it falls back to the stage split into a vertical and a level leg
-(:func:`.relay.vertical_split`, each leg layered), then ``offsets`` (shifts in any of 26 directions, same exact
-test), then layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
+a ground grid to tall columns) it falls back to ``offsets`` (shifts in any of 26 directions, same exact test),
+then the stage split into a vertical and a level leg (:func:`.relay.vertical_split`, each leg layered), then
+layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
 ``stagger``, then the stage flown through a flat relay grid (:mod:`.relay`: two layered sub-stages), then
 layers and delays together, then :mod:`.sequential`. The broad phases one method computed are kept for the next
 (:class:`.base.BroadPhases`). **auto**: per stage, both; the shorter stage wins, then the fewer layers.
@@ -1035,11 +1035,12 @@ it keeps the default method within seconds (success or exit 1 within 20 s for N 
 
 def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
     """The default: altitude layers; in a stage where no layering exists (3D formations whose vertical order
-    must invert: i starts below j but ends above it; a level formation to tall columns), the stage split into a
-    vertical and a level leg (:func:`.relay.vertical_split`), then offsets, then layers flown in waves
+    must invert: i starts below j but ends above it; a level formation to tall columns), offsets, then the stage
+    split into a vertical and a level leg (:func:`.relay.vertical_split`), then layers flown in waves
     (:mod:`.waves`: only the conflicting clusters ordered in time) -- for fleets of at most ``MAX_ORDERINGS_N``
-    all three, the shortest stage wins; larger, the first that succeeds (offsets before waves: one transit with
-    short shifts, against a transit per wave, and offsets fail fast on their conflict core) -- then time offsets,
+    all three, the shortest stage wins; larger, the first that succeeds, in that order: offsets fly one transit
+    with short shifts, the split two legs one after the other, waves a transit per wave, and offsets fail fast
+    on their conflict core -- then time offsets,
     then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together
     (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always
     succeeds on formations spaced at least d_safe apart, up to its bound)."""
@@ -1053,15 +1054,15 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
-        ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("offsets", offsets),
+        ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("waves", lambda s, g, lim: waves(s, g, lim, broad)),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
         ("relay", lambda s, g, lim: relay(s, g, lim, (layers, waves))),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
-    compared = ("vertical split", "offsets", "waves")  # for small fleets: each tried, the shortest stage wins
+    compared = ("offsets", "vertical split", "waves")  # for small fleets: each tried, the shortest stage wins
     small = len(starts) <= MAX_ORDERINGS_N
     found = []  # (name, plan) kept while a later one of ``compared`` tries for a shorter stage
     for name, fn in tries:
