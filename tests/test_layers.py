@@ -356,12 +356,14 @@ def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
     assert "layers stacked along (0, 1, 0)" in st.motion.notes[0] and st.motion.layers_used == 2
 
 
-def test_placement_in_runs_gives_the_one_by_one_layers(rng):
+def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch):
     """Once every row is known the greedy places runs of mutually independent UAVs in array operations: the
     same layers as placing them one by one (rows read alone, never all at once), above the line and below it."""
+    import formation4d.avoidance.base as avoid_base
     from formation4d.avoidance.layers import _greedy_layers, _Rows, _Stage, _straight_conflict_mask
     from formation4d.geometry import moving_pairs_within
 
+    monkeypatch.setattr(avoid_base, "_ROWS_PER_NEIGHBOUR", float("inf"))  # rows_enough: only the cap ``lazy`` switches
     lifted = 0
     for n in (150, 260):
         s, g = _crossing_fleet(rng, n)

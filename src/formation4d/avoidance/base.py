@@ -21,6 +21,7 @@ __all__ = [
     "MAX_LAYERS",
     "LazyRows",
     "BroadPhases",
+    "rows_enough",
 ]
 
 MAX_LAYERS = 64
@@ -147,6 +148,25 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
 _ROW_WINDOWS = 8
 """A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
 
+_ROWS_PER_NEIGHBOUR = 10
+"""Rows read one by one are given up for the whole broad phase once there are this many per neighbour of a row
+read so far (on average); see :func:`rows_enough`."""
+
+
+def rows_enough(asked: int, read: int, lazy: int) -> bool:
+    """Whether a greedy that has read ``asked`` rows one by one (``read`` neighbours in all) should read every row
+    at once from the broad phase, given the cap ``lazy``: a ski-rental rule. A row read alone box-tests the whole
+    fleet (N tests); the broad phase costs about twenty such tests per pair it finds, N x (mean row) / 2 pairs,
+    estimated from the rows read: so once ``asked`` >= ``_ROWS_PER_NEIGHBOUR`` x (mean row), the rows read alone
+    have cost about what the broad phase will (at most one broad phase's cost wasted where the greedy would
+    have stopped early), never more rows than ``lazy``. Measured on ``16000:211:4`` stage 1 (ground -> cloud,
+    inputs assigned directly): a row 1.6 ms CPU, the broad phase 1.55 s for 738,492 pairs (2.1 us a pair, 0.1 us
+    a box test); 2,067 rows were read one by one (~3.3 s) before the switch. Which rows are read does not change
+    the rows, so the placement is the same."""
+    if asked >= lazy:
+        return True
+    return asked >= 64 and asked * asked >= _ROWS_PER_NEIGHBOUR * read
+
 
 class LazyRows:
     """Every UAV's synchronized neighbours: the pairs (i < j) of points moving ``a -> b`` (any dimension; x, y
@@ -169,13 +189,14 @@ class LazyRows:
         self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
         self.lazy = self.n // 8 + 64
         self.asked: dict[int, np.ndarray] = {}
+        self.read = 0  # neighbours in the rows read one by one
         self.csr = None
         self.n_pairs = 0
         if known is not None:  # that broad phase's pairs, already found (:class:`BroadPhases`): every row known
             self.csr, self.n_pairs = _csr(self.n, known), len(known)
 
     def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.lazy:
+        if self.csr is None and rows_enough(len(self.asked), self.read, self.lazy):
             pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
             self.csr, self.n_pairs = _csr(self.n, pairs), len(pairs)
         if self.csr is not None:
@@ -194,6 +215,7 @@ class LazyRows:
             pad = np.zeros((len(j), self.a.shape[1]))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
             got = self.asked[i] = j[dist < self.radius_m]
+            self.read += len(got)
         return got
 
     def described(self) -> str:

@@ -62,6 +62,7 @@ from .base import (
     layer_motion,
     layer_table,
     offset_clearance,
+    rows_enough,
     transit_time_s,
 )
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
@@ -248,12 +249,13 @@ class _Rows:
         if conflicts is not None and len(np.unique(conflicts)) >= self.lazy:
             self.lazy = 0
         self.asked: dict[int, np.ndarray] = {}
+        self.read = 0  # neighbours in the rows read one by one
         self.pairs = pairs
         self.csr = None if pairs is None else _csr(self.n, pairs)
         self.broad = broad  # the stage's broad phases (altitude layers only): all pairs found once, kept for waves
 
     def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.lazy:
+        if self.csr is None and rows_enough(len(self.asked), self.read, self.lazy):
             self.all_pairs()
         if self.csr is not None:
             ptr, nbr = self.csr
@@ -276,6 +278,7 @@ class _Rows:
             pad = np.zeros((len(j), 2))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
             got = self.asked[i] = j[dist < r]
+            self.read += len(got)
         return got
 
     def all_pairs(self) -> np.ndarray:
