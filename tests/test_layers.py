@@ -512,3 +512,13 @@ def test_offsets_read_the_core_rows_lazily_with_the_broad_phase_shifts(monkeypat
     with pytest.raises(f4d.UnsafePlanError, match="no shift of up to"):
         lay.offsets(s2, g2, Limits(2.0))
     assert calls == [len(s2)]  # the 3D broad phase over the fleet only
+
+
+def test_rows_read_alone_give_way_to_the_broad_phase_once_they_cost_as_much():
+    """The ski-rental rule: 64 rows at least, then as many rows as ten times the mean row read (asked^2 >= 10
+    read); never more than the cap."""
+    from formation4d.avoidance.base import rows_enough
+
+    assert not rows_enough(63, 0, 10_000)  # too few rows to say what a row holds
+    assert rows_enough(64, 409, 10_000) and not rows_enough(64, 410, 10_000)  # 4096 >= 4090, not >= 4100
+    assert rows_enough(2_064, 10**9, 2_064) and not rows_enough(2_063, 10**9, 2_064)  # the cap
