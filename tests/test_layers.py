@@ -356,12 +356,14 @@ def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
     assert "layers stacked along (0, 1, 0)" in st.motion.notes[0] and st.motion.layers_used == 2
 
 
-def test_placement_in_runs_gives_the_one_by_one_layers(rng):
+def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch):
     """Once every row is known the greedy places runs of mutually independent UAVs in array operations: the
     same layers as placing them one by one (rows read alone, never all at once), above the line and below it."""
+    import formation4d.avoidance.base as avoid_base
     from formation4d.avoidance.layers import _greedy_layers, _Rows, _Stage, _straight_conflict_mask
     from formation4d.geometry import moving_pairs_within
 
+    monkeypatch.setattr(avoid_base, "_ROWS_PER_NEIGHBOUR", float("inf"))  # rows_enough: only the cap ``lazy`` switches
     lifted = 0
     for n in (150, 260):
         s, g = _crossing_fleet(rng, n)
@@ -510,3 +512,13 @@ def test_offsets_read_the_core_rows_lazily_with_the_broad_phase_shifts(monkeypat
     with pytest.raises(f4d.UnsafePlanError, match="no shift of up to"):
         lay.offsets(s2, g2, Limits(2.0))
     assert calls == [len(s2)]  # the 3D broad phase over the fleet only
+
+
+def test_rows_read_alone_give_way_to_the_broad_phase_once_they_cost_as_much():
+    """The ski-rental rule: 64 rows at least, then as many rows as ten times the mean row read (asked^2 >= 10
+    read); never more than the cap."""
+    from formation4d.avoidance.base import rows_enough
+
+    assert not rows_enough(63, 0, 10_000)  # too few rows to say what a row holds
+    assert rows_enough(64, 409, 10_000) and not rows_enough(64, 410, 10_000)  # 4096 >= 4090, not >= 4100
+    assert rows_enough(2_064, 10**9, 2_064) and not rows_enough(2_063, 10**9, 2_064)  # the cap

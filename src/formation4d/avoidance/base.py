@@ -20,6 +20,8 @@ __all__ = [
     "layer_table",
     "MAX_LAYERS",
     "LazyRows",
+    "BroadPhases",
+    "rows_enough",
 ]
 
 MAX_LAYERS = 64
@@ -146,6 +148,25 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
 _ROW_WINDOWS = 8
 """A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
 
+_ROWS_PER_NEIGHBOUR = 10
+"""Rows read one by one are given up for the whole broad phase once there are this many per neighbour of a row
+read so far (on average); see :func:`rows_enough`."""
+
+
+def rows_enough(asked: int, read: int, lazy: int) -> bool:
+    """Whether a greedy that has read ``asked`` rows one by one (``read`` neighbours in all) should read every row
+    at once from the broad phase, given the cap ``lazy``: a ski-rental rule. A row read alone box-tests the whole
+    fleet (N tests); the broad phase costs about twenty such tests per pair it finds, N x (mean row) / 2 pairs,
+    estimated from the rows read: so once ``asked`` >= ``_ROWS_PER_NEIGHBOUR`` x (mean row), the rows read alone
+    have cost about what the broad phase will (at most one broad phase's cost wasted where the greedy would
+    have stopped early), never more rows than ``lazy``. Measured on ``16000:211:4`` stage 1 (ground -> cloud,
+    inputs assigned directly): a row 1.6 ms CPU, the broad phase 1.55 s for 738,492 pairs (2.1 us a pair, 0.1 us
+    a box test); 2,067 rows were read one by one (~3.3 s) before the switch. Which rows are read does not change
+    the rows, so the placement is the same."""
+    if asked >= lazy:
+        return True
+    return asked >= 64 and asked * asked >= _ROWS_PER_NEIGHBOUR * read
+
 
 class LazyRows:
     """Every UAV's synchronized neighbours: the pairs (i < j) of points moving ``a -> b`` (any dimension; x, y
@@ -160,7 +181,7 @@ class LazyRows:
     ~3 on 2 cores). Where waves succeed at that size the rows read one by one before the switch cost ~1-2 s
     (``16000:131:12`` stage 2: 2.3 -> 4.3 s CPU, the same plan)."""
 
-    def __init__(self, a, b, radius_m):
+    def __init__(self, a, b, radius_m, known=None):
         self.a, self.b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
         self.n, self.radius_m = len(a), float(radius_m)
         f = np.linspace(0.0, 1.0, _ROW_WINDOWS + 1)[:, None, None]
@@ -168,11 +189,14 @@ class LazyRows:
         self.lo, self.hi = np.minimum(ends[:-1], ends[1:]), np.maximum(ends[:-1], ends[1:])
         self.lazy = self.n // 8 + 64
         self.asked: dict[int, np.ndarray] = {}
+        self.read = 0  # neighbours in the rows read one by one
         self.csr = None
         self.n_pairs = 0
+        if known is not None:  # that broad phase's pairs, already found (:class:`BroadPhases`): every row known
+            self.csr, self.n_pairs = _csr(self.n, known), len(known)
 
     def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.lazy:
+        if self.csr is None and rows_enough(len(self.asked), self.read, self.lazy):
             pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
             self.csr, self.n_pairs = _csr(self.n, pairs), len(pairs)
         if self.csr is not None:
@@ -191,12 +215,40 @@ class LazyRows:
             pad = np.zeros((len(j), self.a.shape[1]))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
             got = self.asked[i] = j[dist < self.radius_m]
+            self.read += len(got)
         return got
 
     def described(self) -> str:
         if self.csr is not None:
             return f"{self.n_pairs} candidate pair(s) from the horizontal broad phase"
         return f"horizontal neighbours of the {len(self.asked)} UAV(s) asked"
+
+
+class BroadPhases:
+    """One stage's synchronized broad phases (:func:`~formation4d.geometry.moving_pairs_within` over the first
+    ``dims`` coordinates of its starts and slots, at a radius), each computed once and kept for the next method
+    of the default chain that asks (:func:`.layers.altitude`): where layers fail, the waves read the same
+    horizontal neighbours, and the layers had computed them all (``16000:149:12`` stage 2, cloud -> cube: 638,562
+    pairs, 6.1 s CPU; the waves then read ~2,000 rows one by one, ~4.5 ms each, before failing). Rows read from
+    the pairs a broad phase gave are the rows read one by one (:class:`LazyRows`), so a method's plan does not
+    depend on what an earlier method computed."""
+
+    def __init__(self, starts: np.ndarray, goals: np.ndarray):
+        self.starts, self.goals = starts, goals
+        self._found: dict[tuple[int, float], np.ndarray] = {}
+
+    def pairs(self, dims: int, radius_m: float) -> np.ndarray:
+        """(P, 2) the pairs (i < j) of the motion over the first ``dims`` coordinates closer than ``radius_m``."""
+        key = (int(dims), float(radius_m))
+        if key not in self._found:
+            a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
+            b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
+            self._found[key] = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+        return self._found[key]
+
+    def known(self, dims: int, radius_m: float):
+        """Those pairs if some method already asked for them, else None."""
+        return self._found.get((int(dims), float(radius_m)))
 
 
 def _csr(n, pairs):

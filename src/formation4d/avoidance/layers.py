@@ -34,11 +34,13 @@ the stage instant T_t + K tau. Candidates are the pairs whose routes come within
 ignored: a superset); for K = 0, 1, 2, ... the greedy gives each UAV the smallest delay that is clear of all
 placed UAVs, exactly in continuous time; the first K that places everyone wins.
 
-**altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations)
-it falls back to layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
-``offsets`` (shifts in any of 26 directions, same exact test), then ``stagger``, then the stage flown
-through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together, then
-:mod:`.sequential`. **auto**: per stage, both; the shorter stage wins, then the fewer layers.
+**altitude** (the default strategy) is ``layers``; for a stage where no layering exists (dense 3D formations,
+a ground grid to tall columns) it falls back to ``offsets`` (shifts in any of 26 directions, same exact test),
+then the stage split into a vertical and a level leg (:func:`.relay.vertical_split`, each leg layered), then
+layers flown in waves (:mod:`.waves`: only the conflicting clusters ordered in time), then
+``stagger``, then the stage flown through a flat relay grid (:mod:`.relay`: two layered sub-stages), then
+layers and delays together, then :mod:`.sequential`. The broad phases one method computed are kept for the next
+(:class:`.base.BroadPhases`). **auto**: per stage, both; the shorter stage wins, then the fewer layers.
 """
 
 from __future__ import annotations
@@ -51,7 +53,18 @@ from scipy.spatial import cKDTree
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
-from .base import MAX_LAYERS, LazyRows, StageMotion, _csr, layer_motion, layer_table, offset_clearance, transit_time_s
+from .base import (
+    MAX_LAYERS,
+    BroadPhases,
+    LazyRows,
+    StageMotion,
+    _csr,
+    layer_motion,
+    layer_table,
+    offset_clearance,
+    rows_enough,
+    transit_time_s,
+)
 from .clearance import PairTracks, transit_band, windowed_layer_clearance
 from .paper import paper_rising_numbers
 
@@ -218,7 +231,7 @@ class _Rows:
     ``conflicts``: the rows of the pairs in conflict at one layer (straight lines, exact), or None (a band:
     then every row is read)."""
 
-    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None, basis=None):
+    def __init__(self, starts, goals, radius_m, conflicts=None, pairs=None, basis=None, broad=None):
         if basis is None:  # altitude layers: the horizontal motion
             self.a, self.b = np.ascontiguousarray(starts[:, :2]), np.ascontiguousarray(goals[:, :2])
         else:  # layers along another axis: the motion projected on the plane normal to it
@@ -236,11 +249,13 @@ class _Rows:
         if conflicts is not None and len(np.unique(conflicts)) >= self.lazy:
             self.lazy = 0
         self.asked: dict[int, np.ndarray] = {}
+        self.read = 0  # neighbours in the rows read one by one
         self.pairs = pairs
         self.csr = None if pairs is None else _csr(self.n, pairs)
+        self.broad = broad  # the stage's broad phases (altitude layers only): all pairs found once, kept for waves
 
     def row(self, i: int) -> np.ndarray:
-        if self.csr is None and len(self.asked) >= self.lazy:
+        if self.csr is None and rows_enough(len(self.asked), self.read, self.lazy):
             self.all_pairs()
         if self.csr is not None:
             ptr, nbr = self.csr
@@ -263,11 +278,15 @@ class _Rows:
             pad = np.zeros((len(j), 2))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
             got = self.asked[i] = j[dist < r]
+            self.read += len(got)
         return got
 
     def all_pairs(self) -> np.ndarray:
         if self.pairs is None:
-            self.pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
+            if self.broad is not None:
+                self.pairs = self.broad.pairs(2, self.radius_m)
+            else:
+                self.pairs, _ = moving_pairs_within(self.a, self.b, self.radius_m)
             self.csr = _csr(self.n, self.pairs)
         return self.pairs
 
@@ -474,15 +493,19 @@ def _clear(pairs: _Pairs, Li, Lj, dh, axis=None):
     return np.minimum(out, windowed_layer_clearance(pairs.tracks, Li, Lj, dh, pairs.band, axis=axis))
 
 
-def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
+def layers(
+    starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0, broad: BroadPhases | None = None
+) -> StageMotion:
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring). With ``window_s``
     J > 0 (clocks up to J apart) the layering first tries to keep every pair clear for every such timing
-    (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law."""
+    (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law.
+    ``broad``: where to keep the stage's broad phases for the methods tried after it (:class:`.base.BroadPhases`;
+    the plan is the same without)."""
     axis = plane_axis(starts, goals, limits.safe_distance_m)
     found, why = [], None
     for ax in (axis, None) if axis is not None else (None,):  # formations in one vertical plane: its normal first
         try:
-            found.append(_banded(starts, goals, limits, window_s, ax))
+            found.append(_banded(starts, goals, limits, window_s, ax, broad))
         except UnsafePlanError as exc:
             why = exc
             continue
@@ -494,20 +517,25 @@ def layers(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: floa
     return min(found, key=lambda m: (int(np.abs(m.rising).max()), int((m.rising != 0).sum()), m.duration_s))
 
 
-def _banded(starts, goals, limits, window_s, axis):
+def _banded(starts, goals, limits, window_s, axis, broad=None):
     if window_s > 0:
         try:
             return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s), axis)
         except UnsafePlanError:
             pass
-    return _layers(starts, goals, limits, None, axis)
+    return _layers(starts, goals, limits, None, axis, broad)
 
 
-def _layers(starts, goals, limits, band, axis=None):
+def _layers(starts, goals, limits, band, axis=None, broad=None):
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
-    close, _ = moving_pairs_within(starts, goals, safe) if band is None else segment_pairs_within(starts, goals, safe)
+    if band is not None:
+        close, _ = segment_pairs_within(starts, goals, safe)
+    elif broad is not None:
+        close = broad.pairs(3, safe)
+    else:
+        close, _ = moving_pairs_within(starts, goals, safe)
     conflicting = _straight_conflict_mask(starts, goals, close, safe, band)
     if not conflicting.any():
         note = (
@@ -526,7 +554,8 @@ def _layers(starts, goals, limits, band, axis=None):
     # some pair conflicts: every 3D conflict is among the horizontal neighbours, which are read only where a UAV
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
     if band is None:
-        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis)
+        kept = broad if basis is None else None  # the horizontal pairs, kept for waves
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis, broad=kept)
         same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
     else:
         flat = (lambda p: p[:, :2]) if basis is None else (lambda p: p @ basis)
@@ -1009,46 +1038,54 @@ it keeps the default method within seconds (success or exit 1 within 20 s for N 
 
 def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
     """The default: altitude layers; in a stage where no layering exists (3D formations whose vertical order
-    must invert: i starts below j but ends above it), layers flown in waves (:mod:`.waves`: only the conflicting
-    clusters ordered in time), then offsets (for fleets of at most ``MAX_ORDERINGS_N`` both, the shorter stage
-    wins), time offsets, then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers
-    and delays together (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time
-    (:mod:`.sequential`, which always succeeds on formations spaced at least d_safe apart, up to its bound)."""
-    from .relay import relay
+    must invert: i starts below j but ends above it; a level formation to tall columns), offsets, then the stage
+    split into a vertical and a level leg (:func:`.relay.vertical_split`), then layers flown in waves
+    (:mod:`.waves`: only the conflicting clusters ordered in time) -- for fleets of at most ``MAX_ORDERINGS_N``
+    all three, the shortest stage wins; larger, the first that succeeds, in that order: offsets fly one transit
+    with short shifts, the split two legs one after the other, waves a transit per wave, and offsets fail fast
+    on their conflict core -- then time offsets,
+    then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together
+    (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always
+    succeeds on formations spaced at least d_safe apart, up to its bound)."""
+    from .relay import relay, vertical_split
     from .sequential import sequential
     from .waves import waves
 
+    broad = BroadPhases(starts, goals)  # what layers find, waves read again
     try:
-        return layers(starts, goals, limits, window_s)
+        return layers(starts, goals, limits, window_s, broad)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
-        ("waves", waves),
         ("offsets", offsets),
+        ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
+        ("waves", lambda s, g, lim: waves(s, g, lim, broad)),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
         ("relay", lambda s, g, lim: relay(s, g, lim, (layers, waves))),
         ("hybrid", lambda s, g, lim: hybrid(s, g, lim, SEARCH_PAIR_TESTS)),
         ("sequential", sequential),
     )
-    found = None  # a waves plan kept while offsets try for a shorter stage
+    compared = ("offsets", "vertical split", "waves")  # for small fleets: each tried, the shortest stage wins
+    small = len(starts) <= MAX_ORDERINGS_N
+    found = []  # (name, plan) kept while a later one of ``compared`` tries for a shorter stage
     for name, fn in tries:
-        if found is not None and name != "offsets":
+        if found and name not in compared:
             break
         try:
             m = fn(starts, goals, limits)
         except UnsafePlanError as exc:
             why += f"; {name}: {exc}"
             continue
-        if name == "waves" and len(starts) <= MAX_ORDERINGS_N:
-            found = m
+        found.append((name, m))
+        if small and name != compared[-1]:
             continue
-        if found is not None:
-            why += f"; offsets {m.duration_s:.2f} s, waves {found.duration_s:.2f} s"
-            m = m if m.duration_s < found.duration_s else found
-        return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
-    if found is not None:
-        return replace(found, notes=found.notes + (why + f"; used {found.strategy}",))
-    raise UnsafePlanError(why)
+        break
+    if not found:
+        raise UnsafePlanError(why)
+    if len(found) > 1:
+        why += "; " + ", ".join(f"{name} {m.duration_s:.2f} s" for name, m in reversed(found))
+    m = min((m for _, m in found), key=lambda m: m.duration_s)
+    return replace(m, notes=m.notes + (why + f"; used {m.strategy}",))
 
 
 def auto(starts: np.ndarray, goals: np.ndarray, limits: Limits, duration_s=None) -> StageMotion:
