@@ -176,3 +176,35 @@ def test_the_family_envelope_is_the_same_on_each_uavs_own_breakpoints():
     on_r = envelope_separation(fam.nominal, SAFE_M, env_r)
     on_s = envelope_separation(shared[0], SAFE_M, env_s)
     assert (on_r.ok, on_r.pair) == (on_s.ok, on_s.pair) and abs(on_r.worst_m - on_s.worst_m) <= 1e-9
+
+
+def test_a_focused_family_check_reads_the_envelope_over_its_spans_only(monkeypatch):
+    # the clearance's focused re-checks build the family's envelope over the focus spans (padded) only, on the
+    # whole show's grid instants: there its windows are the whole show's, and the check says what it says
+    import formation4d.missions.family as fam_mod
+
+    pl = f4d.plan(six_uav_forms(), safe_distance_m=SAFE_M, profile="mission", firmware="px4")  # no margin planned
+    fw = firmware_params("px4", pl.settings.limits)
+    rest = rest_points(pl.trajectory)
+    fam = family_flights(rest, leg_peaks(pl.trajectory, rest), fw, Timing(), JITTER_S)
+    T = pl.trajectory.times_s[-1]
+    whole_env = fam_mod.family_envelope(pl.trajectory, [fam])
+    uav = np.arange(pl.n_uavs)
+    for spans in ([(0.0, T / 3)], [(T / 3, 2 * T / 3)], [(0.2 * T, 0.3 * T), (0.7 * T, 0.9 * T)]):
+        span = fam_mod._focus_span((None, spans), fam_mod.Refinement())
+        assert span[0] < spans[0][0] - 1.0 and span[1] > spans[-1][1] + 1.0  # padded past the bound's cuts
+        env = fam_mod.family_envelope(pl.trajectory, [fam], span_s=span)
+        assert env.times_s[0] <= max(span[0], whole_env.times_s[0]) and env.times_s[-1] >= min(span[1], T)
+        assert len(env.times_s) < len(whole_env.times_s)
+        step = fam_mod.FAMILY_STEP_S  # the span's last grid instants lack their neighbours: two steps in
+        t = np.linspace(max(span[0], 0.0) + 2 * step, span[1] - 2 * step, 997)
+        for k in uav:
+            ki = np.full(len(t), k)
+            assert np.abs(env.late(ki, t) - whole_env.late(ki, t)).max() <= 1e-9
+            assert np.abs(env.early(ki, t) - whole_env.early(ki, t)).max() <= 1e-9
+        part = fam_mod.certify_family(pl.trajectory, [fam], SAFE_M, focus=(None, spans))
+        with monkeypatch.context() as m:
+            m.setattr(fam_mod, "_focus_span", lambda focus, refine: None)
+            whole = fam_mod.certify_family(pl.trajectory, [fam], SAFE_M, focus=(None, spans))
+        assert part.ok == whole.ok
+    assert fam_mod._focus_span((None, []), fam_mod.Refinement()) == (0.0, 0.0)

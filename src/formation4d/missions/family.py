@@ -313,6 +313,17 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
     return chk
 
 
+def _focus_span(focus, refine: Refinement):
+    """The real-time span a focused check (``focus`` ``(uavs, spans)``) reads the envelope over: its spans' hull,
+    padded as :func:`_refined` pads (the intervals meeting a span reach at most one cut past it); None: all."""
+    if focus is None or focus[1] is None:
+        return None
+    if not len(focus[1]):  # nothing to examine (the focused check of no stage)
+        return (0.0, 0.0)
+    pad = (refine.interval_s or 1.0) + _SPAN_PAD_S
+    return (min(float(a) for a, _b in focus[1]) - pad, max(float(b) for _a, b in focus[1]) + pad)
+
+
 def certify_family(
     base,
     families,
@@ -333,7 +344,7 @@ def certify_family(
     minimum over the family. ``label``: what the envelope stands for, in words."""
     if isinstance(base, Trajectory) and base.n_pieces > base.n_uavs:  # per-UAV work on its own pieces, once
         base = RaggedTrajectory.of_segments(per_uav_segments(base))
-    env = family_envelope(base, families, z_scale, label=label)
+    env = family_envelope(base, families, z_scale, label=label, span_s=_focus_span(focus, refine))
     chk = envelope_separation(
         scaled_trajectory(base, z_scale), safe_distance_m, env, position_error_m, refine, focus=focus
     )

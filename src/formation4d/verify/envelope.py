@@ -253,9 +253,11 @@ def flight_envelope(
     spans = [_span_s(f) for f in flights]
     t_end = max(b for _a, b in spans) + J + 2 * dt_s
     t_begin = min(0.0, *(a for a, _b in spans))
-    if span_s is not None:
+    first, k0 = t_begin - dt_s, 0  # the grid: first + k dt_s
+    if span_s is not None:  # the whole show's grid instants over the span (one before it): the same windows there
         t_begin, t_end = max(t_begin, float(span_s[0])), min(t_end, float(span_s[1]))
-    t_grid = np.arange(t_begin - dt_s, max(t_end, t_begin) + dt_s, dt_s)
+        k0 = max(0, math.floor((t_begin - first) / dt_s) - 1)
+    t_grid = first + np.arange(k0, max(k0 + 1, math.ceil((max(t_end, t_begin) + dt_s - first) / dt_s))) * dt_s
     on_grid = np.concatenate([t_grid, t_grid - J])
     M = len(t_grid)
     late = np.full((n, M), np.inf)
