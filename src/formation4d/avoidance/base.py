@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
+from ..assignment.scan import have_numba
 from ..settings import Limits
 
 __all__ = [
@@ -107,6 +108,14 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     stage 1 (ground -> cube, 35 layers) 12.0 -> 2.9 s (load 6-8 on 2 cores, the same layers; docs/scale.md)."""
     u = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=float)
     eff = safe - 1e-6
+    if len(A) * len(cands) >= _COMPILED_TABLE_MIN and have_numba():
+        from ._table_kernels import table_bounds
+
+        f64 = np.ascontiguousarray
+        out, test = table_bounds(
+            f64(A, dtype=float), f64(B, dtype=float), f64(Lnb, dtype=float), f64(cands, dtype=float), dh, safe, u
+        )
+        return _exact_where(out, test, (A, B, Lnb, cands), (dh, u), eff)
     za, zb = A @ u, B @ u
     h = (cands[None, :] - Lnb[:, None]) * dh
     lo2, hi2 = (eff - 1e-7) ** 2, (eff + 1e-7) ** 2
@@ -138,7 +147,19 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     zmin, zmax = np.minimum(z1, z2), np.maximum(z1, z2)
     window = near[:, None] & (h > (-zmax - r - 1e-4)[:, None]) & (h < (-zmin + r + 1e-4)[:, None])
     test = ~bad & (window | (vert <= hi2))
-    out = ~bad
+    return _exact_where(~bad, test, (A, B, Lnb, cands), (dh, u), eff)
+
+
+_COMPILED_TABLE_MIN = 4096
+"""From this many (pair, candidate) entries :func:`layer_table`'s bounds are the compiled pass
+(:mod:`._table_kernels`, numba installed); below, numpy's (the compiled call's fixed cost is a few us)."""
+
+
+def _exact_where(out, test, rel, lift, eff):
+    """``out`` with its ``test`` entries set by the exact test (:func:`offset_clearance` >= ``eff``): ``rel`` the
+    table's (A, B, Lnb, cands), ``lift`` the layer height in m and the unit axis (3,)."""
+    A, B, Lnb, cands = rel
+    dh, u = lift
     p, c = np.nonzero(test)
     if len(p):
         out[p, c] = offset_clearance(A[p], B[p], ((cands[c] - Lnb[p]) * dh)[:, None] * u) >= eff
