@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
 from ..assignment.scan import have_numba
+from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
 from ..settings import Limits
 
 __all__ = [
