@@ -367,6 +367,20 @@ def _kd_tree(x: np.ndarray):
     return perm, cat(starts), cat(ends), cat(lefts), cat(rights), cat(los), cat(his)
 
 
+_COMPILED_KINETIC_MIN = 256
+"""From this many points :func:`_kinetic`'s traversal is the compiled one (:mod:`._kinetic_kernels`, numba
+installed): the same leaf pairs."""
+
+
+def _compiled_traversal():
+    """:func:`._kinetic_kernels.dual_traversal`, or None without numba."""
+    try:
+        from ._kinetic_kernels import dual_traversal
+    except ImportError:
+        return None
+    return dual_traversal
+
+
 def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=None):
     """Candidate pairs ``(i, j)``, i < j, each once: a superset of the pairs of points moving linearly and
     synchronously ``p0 -> p1`` that come within ``r`` in every coordinate at one instant; None once more than
@@ -384,6 +398,12 @@ def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=
     nb = np.zeros(1, dtype=np.int64)
     done_a, done_b = [], []
     tested = 0
+    traversal = _compiled_traversal() if n >= _COMPILED_KINETIC_MIN else None
+    if traversal is not None:
+        na, nb, ok = traversal((left, right, span, lo, hi), dim, r, -1 if budget is None else int(budget))
+        if not ok:
+            return None
+        done_a, done_b, na = [na], [nb], na[:0]
     while len(na):
         fin = leaf[na] & leaf[nb]
         done_a.append(na[fin]), done_b.append(nb[fin])

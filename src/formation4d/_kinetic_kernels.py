@@ -1,0 +1,91 @@
+"""numba kernel of :func:`.geometry._kinetic`'s dual traversal (imported only when numba is installed; compiled
+once, cached on disk): the same node pairs tested by the same box test, depth first on one stack instead of a
+level of numpy arrays at a time (most of a horizontal broad phase's time at 16,000 UAVs was those arrays'
+temporaries).
+
+No fast-math: each test is :func:`.geometry._may_meet`'s float64 expression, term for term. The set of node
+pairs tested does not depend on the order they are visited in, so the count the budget reads, and the leaf
+pairs found, are the numpy traversal's."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["dual_traversal"]
+
+
+@njit(cache=True, inline="always")
+def _may_meet(lo, hi, qa, qb, dim, r):
+    """:func:`.geometry._may_meet` for one pair of nodes."""
+    s_max, s_min = 1.0, 0.0
+    for k in range(dim):
+        for side in range(2):
+            if side == 0:
+                d0 = lo[qa, k] - hi[qb, k]
+                c0 = d0 - r
+                c1 = (lo[qa, dim + k] - hi[qb, dim + k]) - d0
+            else:
+                d0 = hi[qa, k] - lo[qb, k]
+                c0 = -d0 - r
+                c1 = d0 - (hi[qa, dim + k] - lo[qb, dim + k])
+            if c1 == 0.0:
+                if c0 > 0.0:
+                    return False
+            elif c1 > 0.0:
+                s_max = min(s_max, -c0 / c1)
+            else:
+                s_min = max(s_min, -c0 / c1)
+    return s_min <= s_max + 1e-9
+
+
+@njit(cache=True)
+def dual_traversal(tree, dim, r, budget):
+    """(leaf_a, leaf_b, ok): the pairs of leaves :func:`.geometry._kinetic`'s traversal keeps over ``tree`` =
+    (left, right, span, lo, hi) (root 0), or ``ok`` False once more than ``budget`` node pairs were tested
+    (``budget`` < 0: no limit)."""
+    left, right, span, lo, hi = tree
+    stack_a = np.zeros(1024, dtype=np.int64)
+    stack_b = np.zeros(1024, dtype=np.int64)
+    out_a = np.zeros(1024, dtype=np.int64)
+    out_b = np.zeros(1024, dtype=np.int64)
+    top, found, tested = 1, 0, 0
+    kids_a = np.zeros(3, dtype=np.int64)
+    kids_b = np.zeros(3, dtype=np.int64)
+    while top:
+        top -= 1
+        na, nb = stack_a[top], stack_b[top]
+        if left[na] < 0 and left[nb] < 0:
+            if found == len(out_a):
+                out_a = np.concatenate((out_a, np.zeros(found, dtype=np.int64)))
+                out_b = np.concatenate((out_b, np.zeros(found, dtype=np.int64)))
+            out_a[found], out_b[found] = na, nb
+            found += 1
+            continue
+        if na == nb:
+            kids_a[0], kids_b[0] = left[na], left[na]
+            kids_a[1], kids_b[1] = right[na], right[na]
+            kids_a[2], kids_b[2] = left[na], right[na]
+            m = 3
+        else:
+            if left[na] < 0 or (left[nb] >= 0 and span[nb] > span[na]):  # split b: a stays
+                keep, split = na, nb
+            else:
+                keep, split = nb, na
+            kids_a[0], kids_b[0] = keep, left[split]
+            kids_a[1], kids_b[1] = keep, right[split]
+            m = 2
+        if top + 3 > len(stack_a):
+            stack_a = np.concatenate((stack_a, np.zeros(len(stack_a), dtype=np.int64)))
+            stack_b = np.concatenate((stack_b, np.zeros(len(stack_b), dtype=np.int64)))
+        for k in range(m):
+            qa, qb = kids_a[k], kids_b[k]
+            if qa != qb:
+                tested += 1
+                if not _may_meet(lo, hi, qa, qb, dim, r):
+                    continue
+            stack_a[top], stack_b[top] = qa, qb
+            top += 1
+        if budget >= 0 and tested > budget:
+            return out_a[:0], out_b[:0], False
+    return out_a[:found], out_b[:found], True
