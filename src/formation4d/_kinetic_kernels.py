@@ -89,3 +89,49 @@ def dual_traversal(tree, dim, r, budget):
         if budget >= 0 and tested > budget:
             return out_a[:0], out_b[:0], False
     return out_a[:found], out_b[:found], True
+
+
+@njit(cache=True)
+def leaf_points(leaves, nodes, motion, radius):
+    """(i, j), i < j: the point pairs of the leaf pairs ``leaves`` = (leaf_a, leaf_b) (a leaf with itself: its
+    pairs once), ``nodes`` = (perm, start, end), whose relative motion ``a + s d`` (``motion`` = (a, d)) comes
+    within ``radius`` (1 + 1e-9) + 1e-12 for some s in [0, 1]: a superset, by a margin far above round-off, of
+    what :func:`.geometry.within_on` keeps, which then decides (so the pairs are exactly its)."""
+    leaf_a, leaf_b = leaves
+    perm, start, end = nodes
+    a, d = motion
+    dim = a.shape[1]
+    cap = radius * (1 + 1e-9) + 1e-12
+    cap2 = cap * cap
+    size = 1024
+    out_i = np.zeros(size, dtype=np.int64)
+    out_j = np.zeros(size, dtype=np.int64)
+    found = 0
+    for q in range(len(leaf_a)):
+        qa, qb = leaf_a[q], leaf_b[q]
+        for x in range(start[qa], end[qa]):
+            for y in range(start[qb], end[qb]):
+                if qa == qb and y <= x:
+                    continue
+                i, j = perm[x], perm[y]
+                if j < i:
+                    i, j = j, i
+                dd, dr = 0.0, 0.0
+                for k in range(dim):
+                    step = d[i, k] - d[j, k]
+                    dd += step * step
+                    dr += (a[i, k] - a[j, k]) * step
+                s = min(max(-dr / (dd if dd > 1e-12 else 1.0), 0.0), 1.0)  # within_on's, its _EPS
+                gap2 = 0.0
+                for k in range(dim):
+                    g = (a[i, k] - a[j, k]) + s * (d[i, k] - d[j, k])
+                    gap2 += g * g
+                if gap2 >= cap2:
+                    continue
+                if found == size:
+                    out_i = np.concatenate((out_i, np.zeros(size, dtype=np.int64)))
+                    out_j = np.concatenate((out_j, np.zeros(size, dtype=np.int64)))
+                    size *= 2
+                out_i[found], out_j[found] = i, j
+                found += 1
+    return out_i[:found], out_j[:found]

@@ -381,16 +381,24 @@ def _compiled_traversal():
     return dual_traversal
 
 
-def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=None):
+def _compiled_points():
+    """:func:`._kinetic_kernels.leaf_points` (only called where :func:`_compiled_traversal` found numba)."""
+    from ._kinetic_kernels import leaf_points
+
+    return leaf_points
+
+
+def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, near_radius: float | None = None):
     """Candidate pairs ``(i, j)``, i < j, each once: a superset of the pairs of points moving linearly and
     synchronously ``p0 -> p1`` that come within ``r`` in every coordinate at one instant; None once more than
     ``budget`` pairs of nodes have been tested (the caller then searches otherwise).
 
     A k-d tree over the (start, end) rows (:func:`_kd_tree`) and a dual traversal: a pair of distinct nodes is
     dropped when they cannot meet (:func:`_may_meet`), otherwise the wider of the two (a node with itself: both
-    halves) is split, until both are leaves; the leaf pairs left give the candidates, ``keep(i, j)`` (a bool
-    mask) applied to them a chunk at a time."""
+    halves) is split, until both are leaves; the leaf pairs left give the candidates, with ``near_radius`` only
+    those whose motions come within it (:func:`within_on` over [0, 1]), a chunk at a time."""
     n, dim = p0.shape
+    d = p1 - p0
     perm, start, end, left, right, lo, hi = _kd_tree(np.hstack([p0, p1]))
     span = (hi - lo).max(axis=1)
     leaf = left < 0
@@ -403,6 +411,10 @@ def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=
         na, nb, ok = traversal((left, right, span, lo, hi), dim, r, -1 if budget is None else int(budget))
         if not ok:
             return None
+        if near_radius is not None:  # the compiled superset, then the exact test on it alone
+            i, j = _compiled_points()((na, nb), (perm, start, end), (p0, d), near_radius)
+            sel = within_on(p0[i] - p0[j], d[i] - d[j], (0.0, 1.0), near_radius)
+            return i[sel], j[sel]
         done_a, done_b, na = [na], [nb], na[:0]
     while len(na):
         fin = leaf[na] & leaf[nb]
@@ -433,8 +445,8 @@ def _kinetic(p0: np.ndarray, p1: np.ndarray, r: float, budget: int | None, keep=
         ok = (pi >= 0) & (pj >= 0) & ((ca != cb)[:, None] | (pi < pj))
         i, j = perm[pi[ok]], perm[pj[ok]]
         i, j = np.minimum(i, j), np.maximum(i, j)
-        if keep is not None:
-            sel = keep(i, j)
+        if near_radius is not None:
+            sel = within_on(p0[i] - p0[j], d[i] - d[j], (0.0, 1.0), near_radius)
             i, j = i[sel], j[sel]
         out_i.append(i), out_j.append(j)
     return np.concatenate(out_i), np.concatenate(out_j)
@@ -503,11 +515,8 @@ def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float
     steps = min(MAX_SUBINTERVALS, int(math.ceil(float(np.linalg.norm(d, axis=1).max()) / step)))
     r = radius * (1 + 1e-9) + 1e-9  # round-off of the boxes' differences only ever adds candidates
 
-    def near(i, j):
-        return within_on(a[i] - a[j], d[i] - d[j], (0.0, 1.0), radius)
-
     budget = max(int(_BUDGET * steps * n), _sliced_candidates(a, d, radius, steps) // 6)
-    got = _kinetic(a, b, r, budget, near) if steps > 2 else None
+    got = _kinetic(a, b, r, budget, radius) if steps > 2 else None
     if got is None:
         key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
     else:
