@@ -135,3 +135,27 @@ def leaf_points(leaves, nodes, motion, radius):
                 out_i[found], out_j[found] = i, j
                 found += 1
     return out_i[:found], out_j[:found]
+
+
+@njit(cache=True)
+def box_row(lo, hi, i, r):
+    """The points j != i (increasing) whose box overlaps point i's, each expanded by ``r``, in at least one part
+    of the motion: ``lo``, ``hi`` (W, N, D) the parts' boxes (:class:`.avoidance.base.LazyRows`' row test, the
+    same comparisons)."""
+    w_n, n, dim = lo.shape
+    out = np.zeros(n, dtype=np.int64)
+    found = 0
+    for j in range(n):
+        if j == i:
+            continue
+        for w in range(w_n):
+            ok = True
+            for k in range(dim):
+                if not (lo[w, j, k] <= hi[w, i, k] + r and lo[w, i, k] <= hi[w, j, k] + r):
+                    ok = False
+                    break
+            if ok:
+                out[found] = j
+                found += 1
+                break
+    return out[:found]

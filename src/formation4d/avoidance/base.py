@@ -166,6 +166,22 @@ def _exact_where(out, test, rel, lift, eff):
     return out
 
 
+def box_row(lo, hi, i: int, r: float) -> np.ndarray:
+    """The UAVs j != i (increasing) whose box overlaps UAV i's, each expanded by ``r`` m, in at least one of the
+    parts of the motion ``lo``, ``hi`` (W, N, D): the row test a greedy's row read alone starts with, compiled
+    with numba (:func:`.._kinetic_kernels.box_row`: one pass over the fleet, the same comparisons) or numpy."""
+    if have_numba():
+        from .._kinetic_kernels import box_row as compiled
+
+        return compiled(lo, hi, int(i), float(r))
+    near = np.zeros(lo.shape[1], bool)
+    for w in range(lo.shape[0]):
+        lw, hw = lo[w], hi[w]
+        near |= ((lw <= hw[i] + r) & (lw[i] <= hw + r)).all(axis=1)
+    near[i] = False
+    return np.flatnonzero(near)
+
+
 _ROW_WINDOWS = 8
 """A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
 
@@ -226,12 +242,7 @@ class LazyRows:
         got = self.asked.get(i)
         if got is None:
             r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
-            near = np.zeros(self.n, bool)
-            for w in range(_ROW_WINDOWS):
-                lw, hw = lo[w], hi[w]
-                near |= ((lw <= hw[i] + r) & (lw[i] <= hw + r)).all(axis=1)
-            near[i] = False
-            j = np.flatnonzero(near)
+            j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
             pad = np.zeros((len(j), self.a.shape[1]))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)

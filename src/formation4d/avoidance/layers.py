@@ -59,6 +59,7 @@ from .base import (
     LazyRows,
     StageMotion,
     _csr,
+    box_row,
     layer_motion,
     layer_table,
     offset_clearance,
@@ -263,17 +264,7 @@ class _Rows:
         got = self.asked.get(i)
         if got is None:
             r, lo, hi = self.radius_m + 1e-9, self.lo, self.hi  # (+ 1e-9 m: round-off of the parts' ends)
-            near = np.zeros(self.n, bool)
-            for w in range(_ROW_WINDOWS):
-                lw, hw = lo[w], hi[w]
-                near |= (
-                    (lw[:, 0] <= hw[i, 0] + r)
-                    & (lw[i, 0] <= hw[:, 0] + r)
-                    & (lw[:, 1] <= hw[i, 1] + r)
-                    & (lw[i, 1] <= hw[:, 1] + r)
-                )
-            near[i] = False
-            j = np.flatnonzero(near)
+            j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
             pad = np.zeros((len(j), 2))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
