@@ -159,3 +159,36 @@ def box_row(lo, hi, i, r):
                 found += 1
                 break
     return out[:found]
+
+
+@njit(cache=True)
+def track_boxes_near(i, starts, goals, r):
+    """The points j != i (increasing) where, horizontally (x, y), j's start or slot lies in i's track's box
+    expanded by ``r``, or i's start or slot in j's: a superset of :func:`.avoidance.waves._near`'s UAVs (a
+    point within ``r`` of a segment lies in its box expanded by ``r``)."""
+    n = starts.shape[0]
+    out = np.zeros(n, dtype=np.int64)
+    found = 0
+    lo0, hi0 = min(starts[i, 0], goals[i, 0]) - r, max(starts[i, 0], goals[i, 0]) + r
+    lo1, hi1 = min(starts[i, 1], goals[i, 1]) - r, max(starts[i, 1], goals[i, 1]) + r
+    for j in range(n):
+        if j == i:
+            continue
+        hit = False
+        for p in range(2):
+            x = starts[j, 0] if p == 0 else goals[j, 0]
+            y = starts[j, 1] if p == 0 else goals[j, 1]
+            if lo0 <= x <= hi0 and lo1 <= y <= hi1:
+                hit = True
+        if not hit:
+            jl0, jh0 = min(starts[j, 0], goals[j, 0]) - r, max(starts[j, 0], goals[j, 0]) + r
+            jl1, jh1 = min(starts[j, 1], goals[j, 1]) - r, max(starts[j, 1], goals[j, 1]) + r
+            for p in range(2):
+                x = starts[i, 0] if p == 0 else goals[i, 0]
+                y = starts[i, 1] if p == 0 else goals[i, 1]
+                if jl0 <= x <= jh0 and jl1 <= y <= jh1:
+                    hit = True
+        if hit:
+            out[found] = j
+            found += 1
+    return out[:found]

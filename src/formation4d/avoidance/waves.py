@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..assignment.scan import have_numba
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
@@ -53,18 +54,40 @@ def _lift(L, dh):
 
 def _near(i, starts, goals, safe):
     """UAVs whose start or slot is within ``safe`` horizontally of i's track, or whose track passes within
-    ``safe`` of i's start or slot (i itself excluded)."""
-    s, g = starts.copy(), goals.copy()
+    ``safe`` of i's start or slot (i itself excluded). The exact distances are taken only for the UAVs a box
+    test keeps (:func:`_box_near`: a superset), which is what made this per-UAV query cheap at 16,000 UAVs."""
+    r = safe + _TOL
+    k = _box_near(i, starts, goals, r + 1e-9)  # + 1e-9 m: the distances' round-off
+    s, g = starts[k].copy(), goals[k].copy()
     s[:, 2] = 0.0
     g[:, 2] = 0.0
-    a, b = s[i][None], g[i][None]
-    r = safe + _TOL
+    a, b = starts[i].copy()[None], goals[i].copy()[None]
+    a[:, 2] = 0.0
+    b[:, 2] = 0.0
     hit = (
         (point_segment_distance(s, a, b) < r)
         | (point_segment_distance(g, a, b) < r)
         | (point_segment_distance(a, s, g) < r)
         | (point_segment_distance(b, s, g) < r)
     )
+    return k[hit]
+
+
+def _box_near(i, starts, goals, r):
+    """The UAVs j != i (increasing) where, horizontally, j's start or slot lies in i's track's box expanded by
+    ``r``, or i's start or slot in j's: compiled with numba (:func:`.._kinetic_kernels.track_boxes_near`), else
+    numpy."""
+    if have_numba():
+        from .._kinetic_kernels import track_boxes_near
+
+        return track_boxes_near(int(i), np.ascontiguousarray(starts, float), np.ascontiguousarray(goals, float), r)
+    s, g = starts[:, :2], goals[:, :2]
+    lo, hi = np.minimum(s, g) - r, np.maximum(s, g) + r
+
+    def inside(p, lo_, hi_):
+        return ((p >= lo_) & (p <= hi_)).all(axis=-1)
+
+    hit = inside(s, lo[i], hi[i]) | inside(g, lo[i], hi[i]) | inside(s[i], lo, hi) | inside(g[i], lo, hi)
     hit[i] = False
     return np.flatnonzero(hit)
 
