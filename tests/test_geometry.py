@@ -182,13 +182,17 @@ def _shows(rng, n, dims):
     yield "at rest", a, a.copy()
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("dims", [3, 2])
 @pytest.mark.parametrize("path", ["kinetic", "sliced", "default"])
-def test_moving_candidates_are_exactly_the_all_pairs_answer(rng, monkeypatch, dims, path):
+def test_moving_candidates_are_exactly_the_all_pairs_answer(rng, monkeypatch, dims, path, compiled):
     """The broad phase against brute force on every pair: the kinetic traversal alone (no budget), the sliced
     fallback alone, and the default choice between them return exactly the pairs whose synchronized closest
-    approach is below the radius, fast movers, UAVs at rest and UAVs sharing a spot included."""
+    approach is below the radius, fast movers, UAVs at rest and UAVs sharing a spot included; the traversal and
+    its leaf pairs compiled (numba, :mod:`._kinetic_kernels`) or in numpy."""
     from formation4d import geometry
+
+    monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 1 if compiled else 10**18)
 
     if path != "default":
         monkeypatch.setattr(geometry, "_BUDGET", 1e12 if path == "kinetic" else 0.0)
@@ -221,6 +225,31 @@ def test_kinetic_traversal_prunes_fleets_that_move_together(rng):
     assert len(set(zip(i.tolist(), j.tolist()))) == len(i) and np.all(i < j)
     assert len(i) < 20 * len(a)
     assert geometry._kinetic(a, b, 2.0, 10) is None  # over its budget: the caller searches otherwise
+
+
+def test_the_compiled_traversal_tests_the_numpy_traversals_node_pairs(rng, monkeypatch):
+    """The budget reads how many node pairs were tested: the compiled depth-first traversal gives up exactly
+    where the numpy level-by-level one does (the same set of node pairs either way), and otherwise finds the same
+    candidates. The count is found by bisection on the numpy traversal."""
+    from formation4d import geometry
+
+    a = np.column_stack([rng.uniform(0, 80, (2000, 2)), np.zeros(2000)])
+    b = a[rng.permutation(2000)] * 0.9 + [3.0, 0.0, 20.0]
+    r = 2.0 * (1 + 1e-9) + 1e-9
+
+    def run(compiled, budget):
+        monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 1 if compiled else 10**18)
+        got = geometry._kinetic(a, b, r, budget, 2.0)
+        return None if got is None else np.sort(got[0] * len(a) + got[1])
+
+    lo, hi = 0, 10**8  # the numpy traversal fails at budget lo, succeeds at hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if run(False, mid) is None else (lo, mid)
+    assert hi > 20_000
+    assert run(True, lo) is None and run(False, lo) is None
+    want = run(False, hi)
+    assert np.array_equal(run(True, hi), want) and np.array_equal(run(True, None), want) and len(want) > 1000
 
 
 def test_sliced_candidates_estimate_the_sliced_search(rng):

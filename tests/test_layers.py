@@ -1,6 +1,7 @@
 """The layers method: its closed-form pair clearances against dense sampling of the motion it emits, the
 crossing that the paper lifts and the 4D check does not, and compare-methods."""
 
+import importlib
 import math
 
 import numpy as np
@@ -383,13 +384,18 @@ def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch):
     assert lifted > 50
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("axis", [None, (0.6, 0.8, 0.0)])
-def testlayer_table_is_the_exact_test_entry_for_entry(rng, axis):
+def testlayer_table_is_the_exact_test_entry_for_entry(rng, monkeypatch, axis, compiled):
     """The placement's (pair, candidate layer) table skips the exact test only where its closed-form bounds
     decide: it must say exactly what the exact test says, on random pairs and on the cases the bounds are about
-    (UAVs in one column at a start or a slot, a pair straight above another, pairs exactly d_safe apart)."""
+    (UAVs in one column at a start or a slot, a pair straight above another, pairs exactly d_safe apart) --
+    with the bounds compiled (numba, :mod:`._table_kernels`) and in numpy."""
+    from formation4d.avoidance import base
     from formation4d.avoidance.base import layer_table
     from formation4d.avoidance.layers import _lift, offset_clearance
+
+    monkeypatch.setattr(base, "_COMPILED_TABLE_MIN", 1 if compiled else 10**18)
 
     n = 6000
     A, B = rng.normal(size=(n, 3)) * 4.0, rng.normal(size=(n, 3)) * 4.0
@@ -522,3 +528,31 @@ def test_rows_read_alone_give_way_to_the_broad_phase_once_they_cost_as_much():
     assert not rows_enough(63, 0, 10_000)  # too few rows to say what a row holds
     assert rows_enough(64, 409, 10_000) and not rows_enough(64, 410, 10_000)  # 4096 >= 4090, not >= 4100
     assert rows_enough(2_064, 10**9, 2_064) and not rows_enough(2_063, 10**9, 2_064)  # the cap
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_rows_read_alone_are_the_broad_phase_rows(rng, monkeypatch, compiled):
+    """A UAV's horizontal neighbours read alone (the box test over the fleet, compiled with numba or numpy, then
+    the exact closest approach) are its row of the horizontal broad phase, for every UAV, in the layers' rows
+    and in :class:`.base.LazyRows`, fleets crossing and at rest included."""
+    from formation4d.avoidance import base
+    from formation4d.avoidance.base import LazyRows
+    from formation4d.avoidance.layers import _Rows
+    from formation4d.geometry import moving_pairs_within
+
+    layers_module = importlib.import_module("formation4d.avoidance.layers")
+    monkeypatch.setattr(base, "have_numba", (lambda: True) if compiled else (lambda: False))
+    for module in (base, layers_module):  # every row read alone, none from the broad phase
+        monkeypatch.setattr(module, "rows_enough", lambda *args: False)
+    n = 900
+    s = np.column_stack([rng.uniform(0, 60, (n, 2)), rng.uniform(0, 5, n)])
+    g = s + np.column_stack([rng.normal(0, 8, (n, 2)), rng.uniform(10, 30, n)])
+    g[:100] = s[:100]  # at rest
+    pairs, _ = moving_pairs_within(s[:, :2], g[:, :2], 2.0)
+    want = [[] for _ in range(n)]
+    for i, j in pairs.tolist():
+        want[i].append(j), want[j].append(i)
+    rows, lazy = _Rows(s, g, 2.0), LazyRows(s[:, :2], g[:, :2], 2.0)
+    for i in range(n):
+        assert rows.row(i).tolist() == sorted(want[i]) == lazy.row(i).tolist()
+    assert rows.csr is None and lazy.csr is None and sum(map(len, want)) == 2 * len(pairs) > 500

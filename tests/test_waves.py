@@ -158,3 +158,33 @@ def test_rows_read_lazily_give_the_broad_phase_plan_and_spare_it_where_waves_fai
     with pytest.raises(f4d.UnsafePlanError, match="no order of a conflicting cluster"):
         waves(swap_s, swap_g, LIM)
     assert calls == [3]  # only the 3D broad phase (straight-line conflicts), no horizontal one
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_uavs_cross_wave_neighbours_are_the_exact_ones(rng, monkeypatch, compiled):
+    """:func:`.waves._near` (a box test, compiled with numba or numpy, then the exact distances on what it keeps)
+    against the four exact horizontal point-to-track distances over the whole fleet, starts and slots on a
+    1 m lattice (pairs exactly d_safe from a track), UAVs that do not move and UAVs moving only up."""
+    from formation4d.avoidance import waves as w
+    from formation4d.geometry import point_segment_distance
+
+    monkeypatch.setattr(w, "have_numba", (lambda: True) if compiled else (lambda: False))
+    n = 600
+    s, g = np.round(rng.uniform(0, 25, (n, 3))), np.round(rng.uniform(0, 25, (n, 3)))
+    g[:60] = s[:60]
+    g[60:120, :2] = s[60:120, :2]
+    flat_s, flat_g = s * [1, 1, 0], g * [1, 1, 0]
+    found = 0
+    for i in range(n):
+        a, b = flat_s[i][None], flat_g[i][None]
+        r = 2.0 + 1e-6
+        hit = (
+            (point_segment_distance(flat_s, a, b) < r)
+            | (point_segment_distance(flat_g, a, b) < r)
+            | (point_segment_distance(a, flat_s, flat_g) < r)
+            | (point_segment_distance(b, flat_s, flat_g) < r)
+        )
+        hit[i] = False
+        assert w._near(i, s, g, 2.0).tolist() == np.flatnonzero(hit).tolist()
+        found += int(hit.sum())
+    assert found > 5000

@@ -6,6 +6,7 @@ Core -- pure computation, no files, no CLI, no plotting:
 
 * ``formations``  -- formation generators (line, circle, triangle, grid, sphere), CSV reading and checks
 * ``geometry``    -- collision judgement: segment and closest-approach distances, the spatial broad phase
+  (its kinetic traversal, leaf pairs and the rows' box tests compiled in ``_kinetic_kernels``, numba)
 * ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
 * ``settings``    -- what a plan is asked, each setting defined once (default, bounds, unit, help, CLI flag, TOML
   key, ``plan.json`` echo): ``Limits``, ``Margins``, ``Show``, ``Planner``; ``resolve`` puts flat overrides onto them
@@ -20,7 +21,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
 * ``avoidance/``  -- one stage's straight moves turned into a timed motion
-    * ``base`` -- the ``StageMotion`` result and synchronized straight lines
+    * ``base`` -- the ``StageMotion`` result and synchronized straight lines (the layer table's bounds compiled
+      in ``_table_kernels``, numba)
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
     * ``waves`` -- where no layering exists: layers flown in waves, only the conflicting clusters ordered in time
