@@ -556,3 +556,38 @@ def test_rows_read_alone_are_the_broad_phase_rows(rng, monkeypatch, compiled):
     for i in range(n):
         assert rows.row(i).tolist() == sorted(want[i]) == lazy.row(i).tolist()
     assert rows.csr is None and lazy.csr is None and sum(map(len, want)) == 2 * len(pairs) > 500
+
+
+def test_a_ground_stages_second_plan_reads_its_horizontal_broad_phase_again(rng):
+    """The take-off re-plan of a ground stage moves in z only: its horizontal broad phase is the first plan's,
+    read from the recent ones (:data:`.base._RECENT`, by the motion's exact bytes) and not recomputed, and the
+    layers are the ones found with nothing remembered."""
+    from formation4d.avoidance import base
+    from formation4d.avoidance.base import BroadPhases
+    from formation4d.geometry import moving_pairs_within
+
+    n = 1200
+    s = np.column_stack([np.stack(np.meshgrid(np.arange(40), np.arange(30)), -1).reshape(-1, 2) * 2.5, np.zeros(n)])
+    g = s.copy()
+    g[:, 0] = 97.5 - s[:, 0] + 1.0 * (s[:, 1] > 30)  # each row turned round (crossings), some rows shifted
+    g[:, 2] = 30.0 + 0.1 * rng.uniform(size=n)
+    lifted = s.copy()
+    lifted[:, 2] = 2.5
+    r = 2.0 + 1e-6
+    base._RECENT.clear()
+    first = BroadPhases(s, g).pairs(2, r)
+    assert np.array_equal(first, moving_pairs_within(lifted[:, :2], g[:, :2], r)[0]) and len(first) > 500
+    assert BroadPhases(lifted, g).known(2, r) is first  # the same horizontal motion: read, not recomputed
+    assert BroadPhases(lifted, g).known(3, r) is None and BroadPhases(lifted, g + 1e-9).known(2, r) is None
+    lim = Limits(2.0)
+    base._RECENT.clear()
+    alone = _layers_module().altitude(lifted, g, lim)
+    base._RECENT.clear()
+    _layers_module().altitude(s, g, lim)
+    again = _layers_module().altitude(lifted, g, lim)
+    assert np.array_equal(again.rising, alone.rising) and np.array_equal(again.positions_m, alone.positions_m)
+    assert int(np.abs(alone.rising).max()) >= 1
+
+
+def _layers_module():
+    return importlib.import_module("formation4d.avoidance.layers")

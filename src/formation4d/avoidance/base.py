@@ -275,12 +275,50 @@ class BroadPhases:
         if key not in self._found:
             a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
             b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
-            self._found[key] = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+            memo = _memo_key(a, b, radius_m)
+            got = _RECENT.get(memo)
+            if got is None:
+                got = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+                _remember(memo, got)
+            self._found[key] = got
         return self._found[key]
 
     def known(self, dims: int, radius_m: float):
-        """Those pairs if some method already asked for them, else None."""
-        return self._found.get((int(dims), float(radius_m)))
+        """Those pairs if some method already asked for them, or an earlier stage's broad phase of the same motion
+        found them (:data:`_RECENT`), else None."""
+        key = (int(dims), float(radius_m))
+        if key not in self._found:
+            a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
+            b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
+            got = _RECENT.get(_memo_key(a, b, radius_m))
+            if got is None:
+                return None
+            self._found[key] = got
+        return self._found[key]
+
+
+_RECENT: dict = {}
+"""The last ``_RECENT_MAX`` broad phases :class:`BroadPhases` ran, by their motion's exact bytes and radius. A
+ground stage is planned twice (:func:`.ground.with_ground_legs`: as given, then with its take-off and landing
+as phases of their own), and the second motion differs from the first in z only: its horizontal broad phase is
+the first one's, the same pairs (a pure function of the same arrays), read again instead of recomputed
+(~0.4-1 s CPU a ground stage at 16,000 UAVs with its rows)."""
+_RECENT_MAX = 4
+
+
+def _memo_key(a: np.ndarray, b: np.ndarray, radius_m: float):
+    """A broad phase's identity: the motion's shape and exact bytes, and the radius."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    h.update(a.tobytes()), h.update(b.tobytes())
+    return (a.shape, float(radius_m), h.hexdigest())
+
+
+def _remember(key, pairs: np.ndarray) -> None:
+    _RECENT[key] = pairs
+    while len(_RECENT) > _RECENT_MAX:
+        del _RECENT[next(iter(_RECENT))]
 
 
 def _csr(n, pairs):

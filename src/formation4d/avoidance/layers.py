@@ -546,7 +546,8 @@ def _layers(starts, goals, limits, band, axis=None, broad=None):
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
     if band is None:
         kept = broad if basis is None else None  # the horizontal pairs, kept for waves
-        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis, broad=kept)
+        known = None if kept is None else kept.known(2, safe + _TOL)  # found for this motion before: read it
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], pairs=known, basis=basis, broad=kept)
         same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
     else:
         flat = (lambda p: p[:, :2]) if basis is None else (lambda p: p @ basis)
