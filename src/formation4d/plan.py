@@ -1159,19 +1159,18 @@ def _corners(rest_t, pos, keep_times, own=None, traj=None, tol_m: float = 1e-9):
     """Per-UAV corner waypoints: every rest instant, except where the UAV hovers on both sides of it. ``own``:
     per UAV further instants at which it alone is at rest (a delayed departure; ``traj`` gives the positions)."""
     out = []
+    keep_t = np.isin(rest_t, np.asarray(keep_times, dtype=float))  # the same for every UAV: once
+    keep = np.ones((pos.shape[0], len(rest_t)), bool)
+    if len(rest_t) > 2:  # every UAV at once (the same element-wise arithmetic as one alone)
+        still = np.linalg.norm(np.diff(pos, axis=1), axis=2) <= tol_m
+        keep[:, 1:-1] = ~(still[:, :-1] & still[:, 1:]) | keep_t[None, 1:-1]
     for i in range(pos.shape[0]):
         if own is not None and len(own[i]):
             t_i = np.unique(np.concatenate([rest_t, own[i]]))
             p = Trajectory(traj.times_s, traj.coeffs[i : i + 1]).positions_at(t_i)[0]
             out.append(_corners(t_i, p[None], keep_times, tol_m=tol_m)[0])
             continue
-        keep_t = np.isin(rest_t, np.asarray(keep_times, dtype=float))
-        p = pos[i]
-        still = np.linalg.norm(np.diff(p, axis=0), axis=1) <= tol_m
-        keep = np.ones(len(rest_t), bool)
-        if len(rest_t) > 2:
-            keep[1:-1] = ~(still[:-1] & still[1:]) | keep_t[1:-1]
-        out.append((rest_t[keep].copy(), p[keep].copy()))
+        out.append((rest_t[keep[i]], pos[i][keep[i]]))
     return out
 
 

@@ -79,11 +79,16 @@ def uav_waypoints(times_s: np.ndarray, positions_m: np.ndarray, keep_times=(), t
     forced = np.isin(t_mid, keep_t) if len(keep_t) else np.zeros(len(t_mid), bool)
     span = t_next - t_prev  # zero where grid instants repeat (a 0 s hold): the point must equal its predecessor
     f = (np.where(span > 0, t_mid - t_prev, 0.0) / np.where(span > 0, span, 1.0))[:, None]
+    # the whole fleet at once, a block of UAVs at a time (the same element-wise arithmetic as one UAV alone)
+    keep = np.ones((n, k), bool)
+    for lo in range(0, n, _BLOCK):
+        p = positions_m[lo : lo + _BLOCK]
+        predicted = p[:, :-2] + f[None] * (p[:, 2:] - p[:, :-2])
+        keep[lo : lo + _BLOCK, 1:-1] = ~(np.linalg.norm(predicted - p[:, 1:-1], axis=2) <= tol_m) | forced[None]
     for i in range(n):
-        p = positions_m[i]
-        predicted = p[:-2] + f * (p[2:] - p[:-2])
-        collinear = np.linalg.norm(predicted - p[1:-1], axis=1) <= tol_m
-        keep = np.ones(k, bool)
-        keep[1:-1] = ~collinear | forced
-        out.append((times_s[keep].copy(), p[keep].copy()))
+        out.append((times_s[keep[i]], positions_m[i][keep[i]]))
     return out
+
+
+_BLOCK = 2048
+"""UAVs whose waypoints :func:`uav_waypoints` tests at once (bounded temporaries)."""
