@@ -316,6 +316,8 @@ def _memo_key(a: np.ndarray, b: np.ndarray, radius_m: float):
 
 
 def _remember(key, pairs: np.ndarray) -> None:
+    """Keep ``pairs`` (made read-only: every later reader shares the one array) as the latest broad phase."""
+    pairs.setflags(write=False)
     _RECENT[key] = pairs
     while len(_RECENT) > _RECENT_MAX:
         del _RECENT[next(iter(_RECENT))]
