@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..assignment.scan import have_numba
 from ..geometry import closest_approach, moving_pairs_within, point_segment_distance
 from ..settings import Limits
 
@@ -107,6 +108,14 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     stage 1 (ground -> cube, 35 layers) 12.0 -> 2.9 s (load 6-8 on 2 cores, the same layers; docs/scale.md)."""
     u = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=float)
     eff = safe - 1e-6
+    if len(A) * len(cands) >= _COMPILED_TABLE_MIN and have_numba():
+        from ._table_kernels import table_bounds
+
+        f64 = np.ascontiguousarray
+        out, test = table_bounds(
+            f64(A, dtype=float), f64(B, dtype=float), f64(Lnb, dtype=float), f64(cands, dtype=float), dh, safe, u
+        )
+        return _exact_where(out, test, (A, B, Lnb, cands), (dh, u), eff)
     za, zb = A @ u, B @ u
     h = (cands[None, :] - Lnb[:, None]) * dh
     lo2, hi2 = (eff - 1e-7) ** 2, (eff + 1e-7) ** 2
@@ -138,11 +147,39 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     zmin, zmax = np.minimum(z1, z2), np.maximum(z1, z2)
     window = near[:, None] & (h > (-zmax - r - 1e-4)[:, None]) & (h < (-zmin + r + 1e-4)[:, None])
     test = ~bad & (window | (vert <= hi2))
-    out = ~bad
+    return _exact_where(~bad, test, (A, B, Lnb, cands), (dh, u), eff)
+
+
+_COMPILED_TABLE_MIN = 4096
+"""From this many (pair, candidate) entries :func:`layer_table`'s bounds are the compiled pass
+(:mod:`._table_kernels`, numba installed); below, numpy's (the compiled call's fixed cost is a few us)."""
+
+
+def _exact_where(out, test, rel, lift, eff):
+    """``out`` with its ``test`` entries set by the exact test (:func:`offset_clearance` >= ``eff``): ``rel`` the
+    table's (A, B, Lnb, cands), ``lift`` the layer height in m and the unit axis (3,)."""
+    A, B, Lnb, cands = rel
+    dh, u = lift
     p, c = np.nonzero(test)
     if len(p):
         out[p, c] = offset_clearance(A[p], B[p], ((cands[c] - Lnb[p]) * dh)[:, None] * u) >= eff
     return out
+
+
+def box_row(lo, hi, i: int, r: float) -> np.ndarray:
+    """The UAVs j != i (increasing) whose box overlaps UAV i's, each expanded by ``r`` m, in at least one of the
+    parts of the motion ``lo``, ``hi`` (W, N, D): the row test a greedy's row read alone starts with, compiled
+    with numba (:func:`.._kinetic_kernels.box_row`: one pass over the fleet, the same comparisons) or numpy."""
+    if have_numba():
+        from .._kinetic_kernels import box_row as compiled
+
+        return compiled(lo, hi, int(i), float(r))
+    near = np.zeros(lo.shape[1], bool)
+    for w in range(lo.shape[0]):
+        lw, hw = lo[w], hi[w]
+        near |= ((lw <= hw[i] + r) & (lw[i] <= hw + r)).all(axis=1)
+    near[i] = False
+    return np.flatnonzero(near)
 
 
 _ROW_WINDOWS = 8
@@ -205,12 +242,7 @@ class LazyRows:
         got = self.asked.get(i)
         if got is None:
             r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
-            near = np.zeros(self.n, bool)
-            for w in range(_ROW_WINDOWS):
-                lw, hw = lo[w], hi[w]
-                near |= ((lw <= hw[i] + r) & (lw[i] <= hw + r)).all(axis=1)
-            near[i] = False
-            j = np.flatnonzero(near)
+            j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
             pad = np.zeros((len(j), self.a.shape[1]))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
@@ -243,12 +275,52 @@ class BroadPhases:
         if key not in self._found:
             a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
             b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
-            self._found[key] = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+            memo = _memo_key(a, b, radius_m)
+            got = _RECENT.get(memo)
+            if got is None:
+                got = moving_pairs_within(a, b, radius_m)[0] if len(a) > 1 else np.empty((0, 2), np.int64)
+                _remember(memo, got)
+            self._found[key] = got
         return self._found[key]
 
     def known(self, dims: int, radius_m: float):
-        """Those pairs if some method already asked for them, else None."""
-        return self._found.get((int(dims), float(radius_m)))
+        """Those pairs if some method already asked for them, or an earlier stage's broad phase of the same motion
+        found them (:data:`_RECENT`), else None."""
+        key = (int(dims), float(radius_m))
+        if key not in self._found:
+            a = np.ascontiguousarray(self.starts[:, :dims], dtype=float)
+            b = np.ascontiguousarray(self.goals[:, :dims], dtype=float)
+            got = _RECENT.get(_memo_key(a, b, radius_m))
+            if got is None:
+                return None
+            self._found[key] = got
+        return self._found[key]
+
+
+_RECENT: dict = {}
+"""The last ``_RECENT_MAX`` broad phases :class:`BroadPhases` ran, by their motion's exact bytes and radius. A
+ground stage is planned twice (:func:`.ground.with_ground_legs`: as given, then with its take-off and landing
+as phases of their own), and the second motion differs from the first in z only: its horizontal broad phase is
+the first one's, the same pairs (a pure function of the same arrays), read again instead of recomputed
+(~0.4-1 s CPU a ground stage at 16,000 UAVs with its rows)."""
+_RECENT_MAX = 4
+
+
+def _memo_key(a: np.ndarray, b: np.ndarray, radius_m: float):
+    """A broad phase's identity: the motion's shape and exact bytes, and the radius."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    h.update(a.tobytes()), h.update(b.tobytes())
+    return (a.shape, float(radius_m), h.hexdigest())
+
+
+def _remember(key, pairs: np.ndarray) -> None:
+    """Keep ``pairs`` (made read-only: every later reader shares the one array) as the latest broad phase."""
+    pairs.setflags(write=False)
+    _RECENT[key] = pairs
+    while len(_RECENT) > _RECENT_MAX:
+        del _RECENT[next(iter(_RECENT))]
 
 
 def _csr(n, pairs):

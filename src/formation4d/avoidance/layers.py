@@ -59,6 +59,7 @@ from .base import (
     LazyRows,
     StageMotion,
     _csr,
+    box_row,
     layer_motion,
     layer_table,
     offset_clearance,
@@ -263,17 +264,7 @@ class _Rows:
         got = self.asked.get(i)
         if got is None:
             r, lo, hi = self.radius_m + 1e-9, self.lo, self.hi  # (+ 1e-9 m: round-off of the parts' ends)
-            near = np.zeros(self.n, bool)
-            for w in range(_ROW_WINDOWS):
-                lw, hw = lo[w], hi[w]
-                near |= (
-                    (lw[:, 0] <= hw[i, 0] + r)
-                    & (lw[i, 0] <= hw[:, 0] + r)
-                    & (lw[:, 1] <= hw[i, 1] + r)
-                    & (lw[i, 1] <= hw[:, 1] + r)
-                )
-            near[i] = False
-            j = np.flatnonzero(near)
+            j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair
             pad = np.zeros((len(j), 2))
             dist, _ = closest_approach(self.a[first] - self.a[second], self.b[first] - self.b[second], pad, pad)
@@ -555,7 +546,8 @@ def _layers(starts, goals, limits, band, axis=None, broad=None):
     # is not clear on its line (without a band); with a band, all at once from the spatial broad phase
     if band is None:
         kept = broad if basis is None else None  # the horizontal pairs, kept for waves
-        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], basis=basis, broad=kept)
+        known = None if kept is None else kept.known(2, safe + _TOL)  # found for this motion before: read it
+        rows = _Rows(starts, goals, safe + _TOL, conflicts=close[conflicting], pairs=known, basis=basis, broad=kept)
         same = np.bincount(close[conflicting].ravel(), minlength=n).astype(np.int64)
     else:
         flat = (lambda p: p[:, :2]) if basis is None else (lambda p: p @ basis)

@@ -1,0 +1,194 @@
+"""numba kernel of :func:`.geometry._kinetic`'s dual traversal (imported only when numba is installed; compiled
+once, cached on disk): the same node pairs tested by the same box test, depth first on one stack instead of a
+level of numpy arrays at a time (most of a horizontal broad phase's time at 16,000 UAVs was those arrays'
+temporaries).
+
+No fast-math: each test is :func:`.geometry._may_meet`'s float64 expression, term for term. The set of node
+pairs tested does not depend on the order they are visited in, so the count the budget reads, and the leaf
+pairs found, are the numpy traversal's."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["dual_traversal"]
+
+
+@njit(cache=True, inline="always")
+def _may_meet(lo, hi, qa, qb, dim, r):
+    """:func:`.geometry._may_meet` for one pair of nodes."""
+    s_max, s_min = 1.0, 0.0
+    for k in range(dim):
+        for side in range(2):
+            if side == 0:
+                d0 = lo[qa, k] - hi[qb, k]
+                c0 = d0 - r
+                c1 = (lo[qa, dim + k] - hi[qb, dim + k]) - d0
+            else:
+                d0 = hi[qa, k] - lo[qb, k]
+                c0 = -d0 - r
+                c1 = d0 - (hi[qa, dim + k] - lo[qb, dim + k])
+            if c1 == 0.0:
+                if c0 > 0.0:
+                    return False
+            elif c1 > 0.0:
+                s_max = min(s_max, -c0 / c1)
+            else:
+                s_min = max(s_min, -c0 / c1)
+    return s_min <= s_max + 1e-9
+
+
+@njit(cache=True)
+def dual_traversal(tree, dim, r, budget):
+    """(leaf_a, leaf_b, ok): the pairs of leaves :func:`.geometry._kinetic`'s traversal keeps over ``tree`` =
+    (left, right, span, lo, hi) (root 0), or ``ok`` False once more than ``budget`` node pairs were tested
+    (``budget`` < 0: no limit)."""
+    left, right, span, lo, hi = tree
+    stack_a = np.zeros(1024, dtype=np.int64)
+    stack_b = np.zeros(1024, dtype=np.int64)
+    out_a = np.zeros(1024, dtype=np.int64)
+    out_b = np.zeros(1024, dtype=np.int64)
+    top, found, tested = 1, 0, 0
+    kids_a = np.zeros(3, dtype=np.int64)
+    kids_b = np.zeros(3, dtype=np.int64)
+    while top:
+        top -= 1
+        na, nb = stack_a[top], stack_b[top]
+        if left[na] < 0 and left[nb] < 0:
+            if found == len(out_a):
+                out_a = np.concatenate((out_a, np.zeros(found, dtype=np.int64)))
+                out_b = np.concatenate((out_b, np.zeros(found, dtype=np.int64)))
+            out_a[found], out_b[found] = na, nb
+            found += 1
+            continue
+        if na == nb:
+            kids_a[0], kids_b[0] = left[na], left[na]
+            kids_a[1], kids_b[1] = right[na], right[na]
+            kids_a[2], kids_b[2] = left[na], right[na]
+            m = 3
+        else:
+            if left[na] < 0 or (left[nb] >= 0 and span[nb] > span[na]):  # split b: a stays
+                keep, split = na, nb
+            else:
+                keep, split = nb, na
+            kids_a[0], kids_b[0] = keep, left[split]
+            kids_a[1], kids_b[1] = keep, right[split]
+            m = 2
+        if top + 3 > len(stack_a):
+            stack_a = np.concatenate((stack_a, np.zeros(len(stack_a), dtype=np.int64)))
+            stack_b = np.concatenate((stack_b, np.zeros(len(stack_b), dtype=np.int64)))
+        for k in range(m):
+            qa, qb = kids_a[k], kids_b[k]
+            if qa != qb:
+                tested += 1
+                if not _may_meet(lo, hi, qa, qb, dim, r):
+                    continue
+            stack_a[top], stack_b[top] = qa, qb
+            top += 1
+        if budget >= 0 and tested > budget:
+            return out_a[:0], out_b[:0], False
+    return out_a[:found], out_b[:found], True
+
+
+@njit(cache=True)
+def leaf_points(leaves, nodes, motion, radius):
+    """(i, j), i < j: the point pairs of the leaf pairs ``leaves`` = (leaf_a, leaf_b) (a leaf with itself: its
+    pairs once), ``nodes`` = (perm, start, end), whose relative motion ``a + s d`` (``motion`` = (a, d)) comes
+    within ``radius`` (1 + 1e-9) + 1e-12 for some s in [0, 1]: a superset, by a margin far above round-off, of
+    what :func:`.geometry.within_on` keeps, which then decides (so the pairs are exactly its)."""
+    leaf_a, leaf_b = leaves
+    perm, start, end = nodes
+    a, d = motion
+    dim = a.shape[1]
+    cap = radius * (1 + 1e-9) + 1e-12
+    cap2 = cap * cap
+    size = 1024
+    out_i = np.zeros(size, dtype=np.int64)
+    out_j = np.zeros(size, dtype=np.int64)
+    found = 0
+    for q in range(len(leaf_a)):
+        qa, qb = leaf_a[q], leaf_b[q]
+        for x in range(start[qa], end[qa]):
+            for y in range(start[qb], end[qb]):
+                if qa == qb and y <= x:
+                    continue
+                i, j = perm[x], perm[y]
+                if j < i:
+                    i, j = j, i
+                dd, dr = 0.0, 0.0
+                for k in range(dim):
+                    step = d[i, k] - d[j, k]
+                    dd += step * step
+                    dr += (a[i, k] - a[j, k]) * step
+                s = min(max(-dr / (dd if dd > 1e-12 else 1.0), 0.0), 1.0)  # within_on's, its _EPS
+                gap2 = 0.0
+                for k in range(dim):
+                    g = (a[i, k] - a[j, k]) + s * (d[i, k] - d[j, k])
+                    gap2 += g * g
+                if gap2 >= cap2:
+                    continue
+                if found == size:
+                    out_i = np.concatenate((out_i, np.zeros(size, dtype=np.int64)))
+                    out_j = np.concatenate((out_j, np.zeros(size, dtype=np.int64)))
+                    size *= 2
+                out_i[found], out_j[found] = i, j
+                found += 1
+    return out_i[:found], out_j[:found]
+
+
+@njit(cache=True)
+def box_row(lo, hi, i, r):
+    """The points j != i (increasing) whose box overlaps point i's, each expanded by ``r``, in at least one part
+    of the motion: ``lo``, ``hi`` (W, N, D) the parts' boxes (:class:`.avoidance.base.LazyRows`' row test, the
+    same comparisons)."""
+    w_n, n, dim = lo.shape
+    out = np.zeros(n, dtype=np.int64)
+    found = 0
+    for j in range(n):
+        if j == i:
+            continue
+        for w in range(w_n):
+            ok = True
+            for k in range(dim):
+                if not (lo[w, j, k] <= hi[w, i, k] + r and lo[w, i, k] <= hi[w, j, k] + r):
+                    ok = False
+                    break
+            if ok:
+                out[found] = j
+                found += 1
+                break
+    return out[:found]
+
+
+@njit(cache=True)
+def track_boxes_near(i, starts, goals, r):
+    """The points j != i (increasing) where, horizontally (x, y), j's start or slot lies in i's track's box
+    expanded by ``r``, or i's start or slot in j's: a superset of :func:`.avoidance.waves._near`'s UAVs (a
+    point within ``r`` of a segment lies in its box expanded by ``r``)."""
+    n = starts.shape[0]
+    out = np.zeros(n, dtype=np.int64)
+    found = 0
+    lo0, hi0 = min(starts[i, 0], goals[i, 0]) - r, max(starts[i, 0], goals[i, 0]) + r
+    lo1, hi1 = min(starts[i, 1], goals[i, 1]) - r, max(starts[i, 1], goals[i, 1]) + r
+    for j in range(n):
+        if j == i:
+            continue
+        hit = False
+        for p in range(2):
+            x = starts[j, 0] if p == 0 else goals[j, 0]
+            y = starts[j, 1] if p == 0 else goals[j, 1]
+            if lo0 <= x <= hi0 and lo1 <= y <= hi1:
+                hit = True
+        if not hit:
+            jl0, jh0 = min(starts[j, 0], goals[j, 0]) - r, max(starts[j, 0], goals[j, 0]) + r
+            jl1, jh1 = min(starts[j, 1], goals[j, 1]) - r, max(starts[j, 1], goals[j, 1]) + r
+            for p in range(2):
+                x = starts[i, 0] if p == 0 else goals[i, 0]
+                y = starts[i, 1] if p == 0 else goals[i, 1]
+                if jl0 <= x <= jh0 and jl1 <= y <= jh1:
+                    hit = True
+        if hit:
+            out[found] = j
+            found += 1
+    return out[:found]
