@@ -782,7 +782,9 @@ def _rect_duals_compiled(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     """:func:`_rect_duals` by :func:`._sweep_kernels.dual_sweep`: the graph has a node per column and one for
     the dummy (m), and each candidate edge (i, j) is an edge j -> row i's own node of weight ``c_ij - csig_i`` (the
     dummy's: every row's dummy edge, weight ``dD_i - csig_i``); the prices are its shortest-path labels from
-    ``(p0, pD0)``. The budget: ``max_sweeps`` (else n + m + 2) times the edge count in relaxations."""
+    ``(p0, pD0)``. The edges by row too (the candidate keys come sorted by row): after cancelling cycles the
+    search's heap phase queues again only the columns with an edge into a moved row. The budget: ``max_sweeps``
+    (else n + m + 2) times the edge count in relaxations."""
     from ._sweep_kernels import dual_sweep
 
     n, m = g.n, g.m
@@ -797,9 +799,12 @@ def _rect_duals_compiled(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
     ptr = np.append(np.searchsorted(g.cols[by_col], np.arange(m + 1)), len(by_col) + len(spare))
     rows = np.concatenate([g.rows[by_col], spare]).astype(np.int64)
     costs = np.concatenate([g.c_edge[by_col], g.dD[spare]]).astype(float)
+    by_row = np.arange(len(g.rows)) if np.all(g.rows[1:] >= g.rows[:-1]) else np.argsort(g.rows, kind="stable")
+    row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
+    graph = (ptr, rows, costs, row_ptr, g.cols[by_row].astype(np.int64), np.isfinite(g.dD))
     p = np.append(np.asarray(p0, dtype=float), float(pD0))
     budget = (n + m + 2 if max_sweeps is None else max_sweeps) * (len(rows) + m + 1)
-    status, _ = dual_sweep((ptr, rows, costs), (sig, csig, p), _SWEEP_TOL * scale, budget)
+    status, _ = dual_sweep(graph, (sig, csig, p), _SWEEP_TOL * scale, budget)
     if status != 0:
         return None
     return sig, p[:m], float(p[m])
