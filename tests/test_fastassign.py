@@ -714,3 +714,78 @@ def test_ortools_levels_follow_the_sweep(monkeypatch):
     monkeypatch.setattr(fa, "have_numba", lambda: False)
     assert fa._ortools_levels(100) == 1e12
     assert fa._ortools_levels(10**7) == pytest.approx(2.0**62 / (16.0 * (10**7 + 1) ** 2))
+
+
+def _col_graph(n, m, rows, cols, c_flat, sig):
+    """The compiled sweep's graph and state for a square problem on the edges (rows sorted), as
+    ``_rect_duals_compiled`` builds them."""
+    csig = np.full(n, np.inf)
+    on = cols == sig[rows]
+    csig[rows[on]] = c_flat[on]
+    by_col = np.argsort(cols, kind="stable")
+    ptr = np.append(np.searchsorted(cols[by_col], np.arange(m + 1)), len(by_col))
+    graph = (
+        ptr,
+        rows[by_col].astype(np.int64),
+        c_flat[by_col].astype(float),
+        np.searchsorted(rows, np.arange(n + 1)),
+        cols.astype(np.int64),
+        np.zeros(n, dtype=bool),
+    )
+    return graph, (np.array(sig, dtype=np.int64), csig, np.zeros(m + 1))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_heap_phase_proves_an_optimum_with_the_largest_prices(seed):
+    """From scipy's optimum and zero prices the compiled sweep's heap phase converges on its own (no cycle to
+    cancel) to the numpy sweep's prices: the largest complementary-slack prices below the start are unique, so
+    the order the nodes are taken in changes nothing but the time."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    from formation4d.assignment import _sweep_kernels as sk
+
+    rng = np.random.default_rng(seed)
+    n = 120
+    a, b = rng.uniform(0, 40, (n, 2)), rng.uniform(0, 40, (n, 2))
+    c = dense_cost(a, b, "squared")
+    _, opt = linear_sum_assignment(c)
+    rows, cols = _all_pairs(n, n)
+    graph, state = _col_graph(n, n, rows, cols, c.ravel(), opt)
+    tol = fa._SWEEP_TOL * float(c.max())
+    work = np.array([0, 10**12], dtype=np.int64)
+    status, cancels, queued = sk._heap_phase(graph, state, tol, work)
+    assert (status, cancels) == (0, 0) and not queued.any()
+    assert np.array_equal(state[0], opt)
+    g = fa._Edges(n, n, rows, cols, c.ravel(), np.full(n, np.inf))
+    sig_np, p_np, _ = fa._rect_duals_numpy(g, opt, np.zeros(n), np.inf, float(c.max()))
+    assert np.array_equal(sig_np, opt)
+    np.testing.assert_allclose(state[2][:n], p_np, rtol=0, atol=1e-9 * float(c.max()))
+    slack = c + state[2][None, :n] - (c[np.arange(n), opt] + state[2][opt])[:, None]
+    assert slack.min() >= -1e-12 * c.max()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_dual_sweep_hands_over_to_fifo_after_many_cycles(seed):
+    """From a random permutation (hundreds of negative cycles) the heap phase stops after its batches of cycles
+    and hands every node to the FIFO search, which ends at scipy's optimum with prices certifying every edge."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    from formation4d.assignment import _sweep_kernels as sk
+
+    rng = np.random.default_rng(seed)
+    n = 150
+    a, b = rng.uniform(0, 40, (n, 3)), rng.uniform(0, 40, (n, 3))
+    c = dense_cost(a, b, "squared")
+    rows, cols = _all_pairs(n, n)
+    sig0 = rng.permutation(n)
+    tol = fa._SWEEP_TOL * float(c.max())
+    graph, state = _col_graph(n, n, rows, cols, c.ravel(), sig0)
+    status, cancels, queued = sk._heap_phase(graph, state, tol, np.array([0, 10**12], dtype=np.int64))
+    assert status == 3 and cancels > sk._HEAP_BATCHES and queued.all()
+    graph, state = _col_graph(n, n, rows, cols, c.ravel(), sig0)
+    status, cancels = sk.dual_sweep(graph, state, tol, 10**12)
+    assert status == 0 and cancels > sk._HEAP_BATCHES
+    sig, p = state[0], state[2][:n]
+    assert c[np.arange(n), sig].sum() == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
+    slack = c + p[None, :] - (c[np.arange(n), sig] + p[sig])[:, None]
+    assert slack.min() >= -1e-12 * c.max()
