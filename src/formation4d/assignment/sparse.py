@@ -21,8 +21,9 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
-   from the previous prices finds them (compiled with numba, :mod:`._sweep_kernels`; else a vectorised
-   Bellman-Ford) and, by converging at all, proves ``sigma`` optimal on the candidates.
+   from the previous prices finds them (compiled with numba, :mod:`._sweep_kernels`: the nodes first in order of
+   how far their price fell, then in FIFO order; else a vectorised Bellman-Ford) and, by converging at all,
+   proves ``sigma`` optimal on the candidates.
    OR-tools' optimum for rounded integer costs may miss float near-ties: the sweep then finds the negative
    cycles in its predecessor graph and cancels them (each lowers the cost), so a float-suboptimal answer is
    repaired in milliseconds instead of sweeping n + m + 2 times and solving again.
