@@ -39,7 +39,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last
     * ``departures`` -- the mission profile's per-UAV departures: where what firmware flies is unsafe, a UAV waits
       at its leg's start (min-conflicts over the failing pairs, judged exactly)
-* ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints
+* ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints (``RaggedTrajectory``:
+  each UAV on its own, for per-UAV work such as a mission flight's timing envelope)
 * ``verify/``     -- the independent exact check of a plan (from its waypoints or its exact motion)
     * ``report`` -- the result types; ``zone`` -- the safety zone's vertical scaling (downwash)
     * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs)
