@@ -57,3 +57,10 @@ def test_a_leg_waiting_its_slack_rounded_to_the_nanosecond_stops_at_rest_at_the_
         t, p = rest_points(late)[1]
         assert np.allclose(t, [0.0, slack, early.duration_s], atol=1e-8)
         assert np.allclose(p[-1], GOALS[1], atol=1e-12)
+
+
+def test_a_mission_phase_in_which_nobody_moves_is_a_hover_of_its_duration():
+    from formation4d.timelaw.smooth import mission_phase
+
+    tr = mission_phase(STARTS, STARTS, 2.0, LIMITS)
+    assert tr.duration_s == 2.0 and np.abs(tr.positions_at([0.0, 1.0, 2.0]) - STARTS[:, None]).max() == 0.0

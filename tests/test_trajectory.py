@@ -20,7 +20,7 @@ from formation4d.trajectory import (
     taylor_shift,
     uav_rows,
 )
-from formation4d.verify import check_dynamics, min_separation, min_separation_trajectory
+from formation4d.verify import check_dynamics, min_separation, min_separation_trajectory, scaled_trajectory
 
 
 def _random_trajectory(rng, n, pieces, spread=6.0, scale=(1.0, 0.5, 0.2)):
@@ -170,7 +170,7 @@ def test_a_ragged_trajectory_is_the_shared_one_on_each_uavs_own_breakpoints():
     assert np.array_equal(back.times_s, traj.times_s) and np.abs(back.coeffs - traj.coeffs).max() < 1e-12
     two = ragged.select([3, 1])
     assert np.abs(two.positions_at(t) - traj.positions_at(t)[[3, 1]]).max() < 1e-12
-    tall = ragged.scaled_z(2.0).positions_at(t)
+    tall = scaled_trajectory(ragged, 2.0).positions_at(t)
     assert np.abs(tall[..., 2] - 2.0 * traj.positions_at(t)[..., 2]).max() < 1e-12
     rows = uav_rows(traj)
     assert len(rows) == 5 and all(np.shares_memory(r.coeffs, traj.coeffs) for r in rows)  # views, no copy

@@ -61,6 +61,14 @@ class Trajectory:
         return int(self.coeffs.shape[1])
 
     @property
+    def start_s(self) -> float:
+        return float(self.times_s[0])
+
+    @property
+    def end_s(self) -> float:
+        return float(self.times_s[-1])
+
+    @property
     def duration_s(self) -> float:
         return float(self.times_s[-1] - self.times_s[0])
 
@@ -152,15 +160,6 @@ class RaggedTrajectory:
     def select(self, uavs) -> RaggedTrajectory:
         """UAVs ``uavs`` (0-based indices) only."""
         return RaggedTrajectory(tuple(self.rows[int(i)] for i in uavs))
-
-    def scaled_z(self, k: float) -> RaggedTrajectory:
-        """z (and its derivatives) scaled by ``k``."""
-        out = []
-        for r in self.rows:
-            c = r.coeffs.copy()
-            c[..., 2] *= k
-            out.append(Trajectory(r.times_s, c))
-        return RaggedTrajectory(tuple(out))
 
     def positions_at(self, t_s) -> np.ndarray:
         """(N, M, 3) every UAV's position at the instants ``t_s``."""

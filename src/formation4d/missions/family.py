@@ -301,9 +301,7 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
     sub, fams = _uavs(base, rows), _pair_families(families, rows)
     speed = max(_peak_mps(scaled_trajectory(f, z_scale)) for fam in fams for f in (fam.nominal, fam.earliest))
     focus = (None, [(conflict.t_from_s, conflict.t_to_s)])
-    # the intervals that meet the span reach at most one cut (1 s unless ``refine`` says) past it
-    pad = (refine.interval_s or 1.0) + _SPAN_PAD_S
-    span = (conflict.t_from_s - pad, conflict.t_to_s + pad)
+    span = _focus_span(focus, refine)  # the intervals that meet the span reach at most one cut past it
     scaled, chk = scaled_trajectory(sub, z_scale), None
     for dt in REFINE_STEPS_S:
         env = family_envelope(sub, fams, z_scale, dt, span_s=span)
@@ -315,7 +313,8 @@ def _refined(base, families, conflict, safe_distance_m, z_scale, position_error_
 
 def _focus_span(focus, refine: Refinement):
     """The real-time span a focused check (``focus`` ``(uavs, spans)``) reads the envelope over: its spans' hull,
-    padded as :func:`_refined` pads (the intervals meeting a span reach at most one cut past it); None: all."""
+    padded past the bound's longest interval (1 s unless ``refine`` says) and :data:`_SPAN_PAD_S`: the intervals
+    meeting a span reach at most one cut past it (:func:`_refined` reads a failing pair's span so too); None: all."""
     if focus is None or focus[1] is None:
         return None
     if not len(focus[1]):  # nothing to examine (the focused check of no stage)

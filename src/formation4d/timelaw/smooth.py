@@ -103,11 +103,11 @@ def _mission_phase(p0, delta, t0, duration, limits, segs, waits=None) -> float:
     w = np.zeros(len(p0)) if waits is None else np.maximum(np.asarray(waits, dtype=float), 0.0)
     moving = np.array([bool(np.any(delta[i] != 0)) for i in range(len(p0))], dtype=bool)
     w[~moving] = 0.0
-    ends_at = np.array([w[i] + profs[i][0].duration_s if moving[i] else 0.0 for i in range(len(p0))])
-    over = float(ends_at.max()) if len(ends_at) else 0.0
+    legs_s = np.array([p[0].duration_s if m else 0.0 for p, m in zip(profs, moving)])
+    over = float((w + legs_s).max(initial=0.0))  # when the last leg ends (waits of still UAVs are 0)
     tol = 1e-9 * max(1.0, abs(t0 + duration))  # a wait rounded to the nanosecond does not lengthen the phase
-    legs_s = [p[0].duration_s for p, m in zip(profs, moving) if m]  # no leg can end before its own duration
-    duration = max(float(duration), *legs_s) if over <= duration + tol else over
+    # within that, no leg can end before its own duration
+    duration = max(float(duration), float(legs_s.max(initial=0.0))) if over <= duration + tol else over
     end = t0 + duration
     for i in range(len(p0)):
         prof, u = profs[i]

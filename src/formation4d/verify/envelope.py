@@ -201,13 +201,6 @@ def staged_jitter_envelope(jitters_s, resyncs_s=(), label: str = "") -> TimingEn
     return TimingEnvelope(np.array(times), np.array([late]), np.zeros((1, len(times))), text)
 
 
-def _span_s(traj) -> tuple[float, float]:
-    """``(first, last)`` instant of a :class:`Trajectory` or a :class:`RaggedTrajectory`."""
-    if isinstance(traj, RaggedTrajectory):
-        return traj.start_s, traj.end_s
-    return float(traj.times_s[0]), float(traj.times_s[-1])
-
-
 def _progress(row: Trajectory, times_s: np.ndarray):
     """(M,) distance flown along its own path by a one-UAV ``row`` at each of ``times_s`` (ascending, holding
     every breakpoint and corner of ``row`` between the first and the last: chords between samples then add up to
@@ -247,10 +240,10 @@ def flight_envelope(
     for f in flights:
         if f.n_uavs != n:
             raise ValueError(f"flight_envelope: a flight of {f.n_uavs} UAVs for a plan of {n}")
-    T0, T1 = _span_s(traj)
+    T0, T1 = traj.start_s, traj.end_s
     legs = _legs(traj)
     plan_grid = np.arange(T0, T1, dt_s)
-    spans = [_span_s(f) for f in flights]
+    spans = [(f.start_s, f.end_s) for f in flights]
     t_end = max(b for _a, b in spans) + J + 2 * dt_s
     t_begin = min(0.0, *(a for a, _b in spans))
     first, k0 = t_begin - dt_s, 0  # the grid: first + k dt_s
@@ -494,15 +487,20 @@ def _leg_rows(traj: Trajectory, lo: int, hi: int, first_uav: int):
     return corners, 2.0 * radius + per_piece.max(axis=1)
 
 
+def _by_uav(uav: np.ndarray):
+    """``(u, idx)`` per distinct UAV of the items ``uav``: the items' indices that name it."""
+    order = np.argsort(uav, kind="stable")
+    us, at = np.unique(uav[order], return_index=True)
+    for u, a, b in zip(us, at, np.append(at[1:], len(uav))):
+        yield int(u), order[a:b]
+
+
 def _positions(traj, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(P, 3) position of UAV ``uav[p]`` at plan instant ``t[p]`` (held outside the trajectory)."""
     if isinstance(traj, RaggedTrajectory):
         out = np.empty((len(uav), 3))
-        order = np.argsort(uav, kind="stable")
-        us, at = np.unique(uav[order], return_index=True)
-        for u, a, b in zip(us, at, np.append(at[1:], len(uav))):
-            idx = order[a:b]
-            out[idx] = _positions(traj.rows[int(u)], np.zeros(len(idx), np.int64), t[idx])
+        for u, idx in _by_uav(uav):
+            out[idx] = _positions(traj.rows[u], np.zeros(len(idx), np.int64), t[idx])
         return out
     if traj.n_pieces == 0:
         return traj.coeffs[uav, 0, 0] if traj.coeffs.shape[1] else np.zeros((len(uav), 3))
@@ -524,11 +522,7 @@ def reachable_polylines(traj, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray
     P = len(uav)
     first = np.empty(P, np.int64)
     count = np.empty(P, np.int64)
-    order = np.argsort(uav, kind="stable")
-    us, at = np.unique(uav[order], return_index=True)
-    bounds = np.append(at, P)
-    for u, s, e in zip(us, bounds[:-1], bounds[1:]):
-        idx = order[s:e]
+    for u, idx in _by_uav(uav):
         cs = legs.corners_s[legs.ptr[u] : legs.ptr[u + 1]]
         f = np.searchsorted(cs, lo[idx], side="right")
         g = np.searchsorted(cs, hi[idx], side="left")
@@ -606,7 +600,7 @@ def envelope_separation(
     err2 = 2.0 * float(position_error_m)
     need = safe + err2  # the polylines must be this far apart
     query = (1.25 * safe if query_m is None else float(query_m)) + err2
-    n, (T0, T1) = traj.n_uavs, _span_s(traj)
+    n, T0, T1 = traj.n_uavs, traj.start_s, traj.end_s
     width = envelope.widest_s
     h = float(interval_s) if interval_s else min(1.0, max(width / 2.0, 0.05))
     legs = _legs(traj)

@@ -32,7 +32,7 @@ def scaled_trajectory(traj, k: float):
     if k == 1.0:
         return traj
     if isinstance(traj, RaggedTrajectory):
-        return traj.scaled_z(k)
+        return RaggedTrajectory(tuple(scaled_trajectory(r, k) for r in traj.rows))
     c = traj.coeffs.copy()
     c[..., 2] *= k
     return Trajectory(traj.times_s, c)
