@@ -64,3 +64,43 @@ def test_a_mission_phase_in_which_nobody_moves_is_a_hover_of_its_duration():
 
     tr = mission_phase(STARTS, STARTS, 2.0, LIMITS)
     assert tr.duration_s == 2.0 and np.abs(tr.positions_at([0.0, 1.0, 2.0]) - STARTS[:, None]).max() == 0.0
+
+
+def test_a_pair_no_departures_keep_safe_is_kept_apart_by_its_layers(monkeypatch):
+    # formation_set(300, 9506)'s stage 1 follower (UAVs 266, 267): the leader waiting its slack lets the follower,
+    # at its own limits, run into it (0.63 m at a 3 m safe distance). A time law that leaves it so (here: the
+    # departures forced to that) makes the plan keep the pair apart in space -- another layer -- and plan again.
+    import dataclasses
+    import importlib
+
+    import pytest
+
+    import formation4d as f4d
+    from formation4d.errors import UnsafePlanError
+    from formation4d.timelaw import departures as dep_module
+
+    plan_module = importlib.import_module("formation4d.plan")  # the module, not the function the package exports
+
+    # (a third UAV far away flies a longer leg: the phase lasts longer than the leader's leg, which has slack)
+    starts = np.array([[25.55, 34.07, 10.0], [31.23, 34.07, 10.0], [100.0, 0.0, 10.0]])
+    goals = np.array([[7.13, 33.12, 27.6], [7.97, 32.57, 7.87], [100.0, 80.0, 10.0]])
+
+    def leader_waits(times_s, positions_m, limits, phase_breaks, safe, window_s=0.0, family=()):
+        dep = choose_departures(times_s, positions_m, limits, phase_breaks, safe, window_s, family)
+        waits = dep.waits_s.copy()
+        for q, (duration_s, _a, _b, legs) in enumerate(
+            dep_module.mission_phases(times_s, positions_m, limits, phase_breaks)
+        ):
+            waits[q, 0] = max(duration_s - legs[0], 0.0) if legs[0] > 0 else 0.0
+        return dataclasses.replace(dep, waits_s=waits)
+
+    monkeypatch.setattr(plan_module, "choose_departures", leader_waits)
+    monkeypatch.setattr(plan_module, "APART_ROUNDS", 0)
+    with pytest.raises(UnsafePlanError, match=r"UAV 1 and UAV 2 come within 0\.63\d m"):
+        f4d.plan([starts, goals], 3.0, profile="mission")
+    monkeypatch.setattr(plan_module, "APART_ROUNDS", 3)
+    pl = f4d.plan([starts, goals], 3.0, profile="mission")
+    assert pl.report.ok and pl.report.separation.min_distance_m >= 3.0
+    assert sorted(np.abs(pl.stages[0].rising).tolist()) == [0, 0, 1]
+    assert any("left 1 pair(s) unsafe (e.g. UAVs 1 and 2): their layers keep them apart" in n for n in pl.notes)
+    assert _dense_min(pl.trajectory) >= 3.0 - 1e-6

@@ -591,3 +591,79 @@ def test_a_ground_stages_second_plan_reads_its_horizontal_broad_phase_again(rng)
 
 def _layers_module():
     return importlib.import_module("formation4d.avoidance.layers")
+
+
+def _spatial_close(m, r, k=101):
+    """Dense oracle: the pairs (i, j) whose paths come within ``r`` in one phase of ``m`` (each phase's path
+    sampled, any timing inside a phase: every two sampled points of the phase compared)."""
+    from scipy.spatial import cKDTree
+
+    f = np.linspace(0.0, 1.0, k)[None, None, :, None]
+    out = set()
+    for a, b in zip(m.phase_breaks[:-1], m.phase_breaks[1:]):
+        pts = m.positions_m[:, a : b + 1]
+        path = (pts[:, :-1, None] + f * (pts[:, 1:, None] - pts[:, :-1, None])).reshape(len(pts), -1, 3)
+        owner = np.repeat(np.arange(len(path)), path.shape[1])
+        hits = cKDTree(path.reshape(-1, 3)).query_pairs(r, output_type="ndarray")
+        u, v = owner[hits[:, 0]], owner[hits[:, 1]]
+        out |= {(int(x), int(y)) for x, y in zip(np.minimum(u, v), np.maximum(u, v)) if x != y}
+    return out
+
+
+def _spatial_min(m, i, j, k=401):
+    """Dense oracle: the smallest distance of UAVs i and j over every pair of instants in the same phase."""
+    f = np.linspace(0.0, 1.0, k)[:, None]
+    out = math.inf
+    for a, b in zip(m.phase_breaks[:-1], m.phase_breaks[1:]):
+        paths = []
+        for u in (i, j):
+            pts = m.positions_m[u, a : b + 1]
+            paths.append(np.concatenate([p0 + f * (p1 - p0) for p0, p1 in zip(pts[:-1], pts[1:])]))
+        out = min(out, float(np.linalg.norm(paths[0][:, None] - paths[1][None], axis=2).min()))
+    return out
+
+
+def _sync_min(m, k=4001):
+    """Dense oracle: the smallest distance of any two UAVs at one instant of ``m``."""
+    p = sample(m.times_s, m.positions_m, np.linspace(m.times_s[0], m.times_s[-1], k))  # (N, k, 3)
+    d = np.linalg.norm(p[:, None] - p[None], axis=3)
+    d[np.arange(len(p)), np.arange(len(p))] = math.inf
+    return float(d.min())
+
+
+def test_pairs_kept_apart_are_clear_in_space_and_every_other_pair_stays_clear():
+    # the 300-UAV ArduPilot plan's follower (formation_set(300, 9506), stage 1, UAVs 266 and 267): both on one line,
+    # the second 5.7 m behind; the shared profile keeps them apart, a firmware flying each at its own limits does not
+    lim = Limits(3.0)
+    S = np.array([[25.55, 34.07, 10.0], [31.23, 34.07, 10.0]])
+    G = np.array([[7.13, 33.12, 27.6], [7.97, 32.57, 7.87]])
+    plain = layers(S, G, lim)
+    assert plain.rising.tolist() == [0, 0]
+    assert _spatial_min(plain, 0, 1) == pytest.approx(0.6328, abs=1e-3)
+    kept = layers(S, G, lim, apart=[[0, 1]])
+    assert sorted(np.abs(kept.rising).tolist()) == [0, 1]
+    assert _spatial_min(kept, 0, 1) >= 3.0 - 1e-6
+    assert "1 of 1 pair(s) to keep apart are clear in space" in kept.notes[0]
+    # a third UAV flying the same line one layer up: the mover must not take its layer
+    S3 = np.vstack([S, S[1] + [6.0, 0.0, 0.0]])
+    G3 = np.vstack([G, G[1] + [-6.0, 0.0, 0.0]])
+    before = layers(S3, G3, lim)
+    kept3 = layers(S3, G3, lim, apart=[[0, 1]])
+    assert _spatial_min(kept3, 0, 1) >= 3.0 - 1e-6
+    assert _sync_min(before) >= 3.0 - 1e-3 and _sync_min(kept3) >= 3.0 - 1e-3
+
+
+def test_keeping_pairs_apart_keeps_every_pair_clear_in_the_exact_test(rng):
+    lim = Limits(2.0, speed_mps=4.0, climb_speed_mps=2.0)
+    grid = np.array([[x, y, 5.0] for x in range(0, 16, 4) for y in range(0, 16, 4)], dtype=float)
+    tested = 0
+    for _ in range(4):
+        S = grid + rng.uniform(-0.5, 0.5, grid.shape) * [1, 1, 0]
+        G = grid[rng.permutation(len(grid))] + [2.0, 2.0, 0.0]  # an arbitrary assignment: lines cross and follow
+        base = layers(S, G, lim)
+        close = sorted(_spatial_close(base, 2.0))
+        m = layers(S, G, lim, apart=close[:4])
+        assert not _spatial_close(m, 2.0 - 1e-6) & set(close[:4])
+        assert _sync_min(m) >= 2.0 - 1e-3
+        tested += len(close[:4])
+    assert tested >= 8

@@ -370,18 +370,32 @@ def plan(
     if ctx.lost.any() or any(len(f) != n for f in ctx.checked[kept + 1 :]):
         load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
     current = ctx.scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), ctx.zk)
+    layered = chosen.method == "layers" and chosen.strategy in (None, "altitude")
+    apart: dict = {}  # per stage k: the pairs its layers keep apart in space (_unsafe_pairs of an earlier try)
+    kept_apart = lambda fn, k: functools.partial(fn, apart=sorted(apart[k])) if k in apart else fn  # noqa: E731
     plain = False  # no timing margin: nothing is planned twice
-    avoid_at = lambda k: avoid  # noqa: E731 -- the avoidance of stage k
+    avoid_at = lambda k: kept_apart(avoid, k)  # noqa: E731 -- the avoidance of stage k
     if max(ctx.jitters) > 0:  # the layers kept clear for each stage's clocks' spread; the plain layering to compare
         plain = None
-        if chosen.method == "layers" and chosen.strategy in (None, "altitude"):
-            plain, base = avoid, avoid
-            avoid_at = lambda k: functools.partial(base, window_s=float(ctx.jitters[k - 1]))  # noqa: E731
+        if layered:
+            plain = lambda k: kept_apart(avoid, k)  # noqa: E731
+            avoid_at = lambda k: functools.partial(kept_apart(avoid, k), window_s=float(ctx.jitters[k - 1]))  # noqa: E731
     with reporting(progress):  # the core's steps report through it (formation4d.progress)
-        stages = _plan_stages(ctx, kept, current, avoid_at, plain)
-        result = _timed(ctx, stages)
-        if show.gated and lim.smooth:  # the gates where the firmware keeps them
-            result = _gated(ctx, stages, result)
+        for attempt in range(APART_ROUNDS + 1):
+            stages = _plan_stages(ctx, kept, current, avoid_at, plain)
+            result = _timed(ctx, stages)
+            if show.gated and lim.smooth:  # the gates where the firmware keeps them
+                result = _gated(ctx, stages, result)
+            if result.report.ok or not layered or attempt == APART_ROUNDS:
+                break
+            grown = False  # the time law left pairs unsafe: the layers keep them apart in space, and we try again
+            for k, pairs in _unsafe_pairs(result, kept).items():
+                grown |= not pairs <= apart.get(k, set())
+                apart.setdefault(k, set()).update(pairs)
+            if not grown:
+                break
+    if apart:
+        result = replace(result, notes=result.notes + _apart_notes(apart, attempt))
     if max(ctx.jitters) > 0:
         result = _with_unmargined(
             result,
@@ -452,6 +466,40 @@ def _gate_at(ctx: _Context, arrival_s: float, k: int) -> float | None:
     return whole_seconds_at_least(arrival_s + margin)
 
 
+APART_ROUNDS = 3
+"""How many times a plan whose time law leaves pairs unsafe is planned again with those pairs' layers kept apart
+in space (:func:`_unsafe_pairs`; the altitude layers only)."""
+
+
+def _unsafe_pairs(result: Plan, kept: int) -> dict:
+    """Per planned stage index k, the pairs (0-based) ``result``'s check found unsafe during that stage: the
+    closest pair of the exact check when it fails, and every pair the timing margin's check failed, each for the
+    stages its span overlaps. What the time law could not make safe -- a mission profile's own timing (every UAV
+    at its firmware's limits) that no departures fix, or a timing margin no delay covers -- the avoidance then
+    keeps apart (:func:`formation4d.avoidance.layers.layers`' ``apart``)."""
+    rep = result.report
+    spans = []  # (pair 1-based, t_from, t_to)
+    if not rep.safe:
+        spans.append((rep.separation.pair, rep.separation.t_s, rep.separation.t_s))
+    if rep.margins is not None and not rep.margins.ok:
+        spans += [(c.pair, c.t_from_s, c.t_to_s) for c in getattr(rep.margins, "conflicts", ())]
+    out: dict = {}
+    for (a, b), t0, t1 in spans:
+        for s in result.stages[kept:]:
+            if t0 <= s.end_time_s and t1 >= s.start_time_s and a > 0 and b > 0:
+                out.setdefault(s.index, set()).add((min(a, b) - 1, max(a, b) - 1))
+    return out
+
+
+def _apart_notes(apart: dict, attempt: int) -> tuple:
+    """One note per stage whose layers keep pairs apart in space (:func:`_unsafe_pairs`)."""
+    return tuple(
+        f"stage {k}: the time law left {len(p)} pair(s) unsafe (e.g. UAVs {min(p)[0] + 1} and {min(p)[1] + 1}): "
+        f"their layers keep them apart in space, whatever either UAV's timing (planned {attempt + 1} times)"
+        for k, p in sorted(apart.items())
+    )
+
+
 def _gated(ctx: _Context, st: _Stages, result: Plan, rounds: int = 3) -> Plan:
     """``result`` with every UTC gate at least :func:`~formation4d.missions.encoder.gate_margin_s` (1 s for a
     stage of one leg per UAV, more per further leg) after the latest arrival the ArduPilot model
@@ -483,7 +531,10 @@ def _gated(ctx: _Context, st: _Stages, result: Plan, rounds: int = 3) -> Plan:
         short = gated & (slack < need - 1e-9)
         if not short.any():
             return result
-        margins[short] += need[short] - slack[short]
+        # the margin a gate needs after the planned arrival: how late the model arrives, plus its need (not the
+        # old margin plus the shortfall: the whole-second rounding may already have moved the gate past it)
+        arrive = np.array([0.0] + [s.end_time_s for s in result.stages])
+        margins[short] = np.maximum(margins[short], (np.asarray(forms) - slack + need - arrive)[short])
         result = _timed(replace(ctx, gate_margins=tuple(margins.tolist())), st)
     return result
 
@@ -561,8 +612,8 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
     """Assignment and avoidance of every stage after the ``kept`` ones, from ``current`` (in the zone's metric),
     in metres (:class:`_Stages`), with the CAPT notes of every stage (the kept ones too); ``avoid(k)`` is stage k's
     avoidance (with a timing margin: kept clear for that stage's clocks' spread). ``plain``: with a timing
-    margin, the avoidance without it (None: the same) -- then ``plains`` lists every stage's motion planned without
-    the margin (None where it is the same); False: no margin."""
+    margin, ``plain(k)`` stage k's avoidance without it (None: the same) -- then ``plains`` lists every stage's
+    motion planned without the margin (None where it is the same); False: no margin."""
     n = len(current)
     zk, planned, cost = ctx.zk, ctx.planned, ctx.settings.planner.cost
     lost, lost_after = ctx.lost, ctx.settings.show.lost_after_formation
@@ -603,7 +654,7 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
             raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
         c2 = time.perf_counter()
         if plain is not False:
-            other = None if plain is None else with_ground_legs(plain, current, goals, planned, ground, zk)
+            other = None if plain is None else with_ground_legs(plain(k), current, goals, planned, ground, zk)
             same = other is None or (
                 other.positions_m.shape == motion.positions_m.shape
                 and np.array_equal(other.positions_m, motion.positions_m)

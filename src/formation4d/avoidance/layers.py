@@ -485,18 +485,24 @@ def _clear(pairs: _Pairs, Li, Lj, dh, axis=None):
 
 
 def layers(
-    starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0, broad: BroadPhases | None = None
+    starts: np.ndarray,
+    goals: np.ndarray,
+    limits: Limits,
+    window_s: float = 0.0,
+    broad: BroadPhases | None = None,
+    apart=None,
 ) -> StageMotion:
     """One stage with the fewest altitude layers we can find, exact in 4D (module docstring). With ``window_s``
     J > 0 (clocks up to J apart) the layering first tries to keep every pair clear for every such timing
     (:mod:`.clearance`); where no layering does, it keeps the exact test and leaves the margin to the time law.
     ``broad``: where to keep the stage's broad phases for the methods tried after it (:class:`.base.BroadPhases`;
-    the plan is the same without)."""
+    the plan is the same without). ``apart`` (Q, 2): pairs to keep apart *in space* -- clear whatever either
+    UAV's clock or speed profile does (:func:`_keep_apart`): the pairs a firmware's own timing left unsafe."""
     axis = plane_axis(starts, goals, limits.safe_distance_m)
     found, why = [], None
     for ax in (axis, None) if axis is not None else (None,):  # formations in one vertical plane: its normal first
         try:
-            found.append(_banded(starts, goals, limits, window_s, ax, broad))
+            found.append(_banded(starts, goals, limits, window_s, ax, broad, apart))
         except UnsafePlanError as exc:
             why = exc
             continue
@@ -508,16 +514,16 @@ def layers(
     return min(found, key=lambda m: (int(np.abs(m.rising).max()), int((m.rising != 0).sum()), m.duration_s))
 
 
-def _banded(starts, goals, limits, window_s, axis, broad=None):
+def _banded(starts, goals, limits, window_s, axis, broad=None, apart=None):
     if window_s > 0:
         try:
-            return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s), axis)
+            return _layers(starts, goals, limits, transit_band(starts, goals, limits, window_s), axis, apart=apart)
         except UnsafePlanError:
             pass
-    return _layers(starts, goals, limits, None, axis, broad)
+    return _layers(starts, goals, limits, None, axis, broad, apart)
 
 
-def _layers(starts, goals, limits, band, axis=None, broad=None):
+def _layers(starts, goals, limits, band, axis=None, broad=None, apart=None):
     n = len(starts)
     safe, dh = limits.safe_distance_m, limits.layer_height_m
     # straight lines first: a 3D broad phase is far sparser than the horizontal one layering needs
@@ -528,7 +534,8 @@ def _layers(starts, goals, limits, band, axis=None, broad=None):
     else:
         close, _ = moving_pairs_within(starts, goals, safe)
     conflicting = _straight_conflict_mask(starts, goals, close, safe, band)
-    if not conflicting.any():
+    apart = np.zeros((0, 2), dtype=np.int64) if apart is None else np.asarray(apart, dtype=np.int64).reshape(-1, 2)
+    if not conflicting.any() and not len(apart):
         note = (
             f"layers: no conflict on straight lines ({len(close)} candidate pair(s) from the 3D broad "
             "phase); 0 UAV(s) lifted, top layer 0 (no conflicts)"
@@ -564,7 +571,9 @@ def _layers(starts, goals, limits, band, axis=None, broad=None):
     ]
     stage = _Stage(starts, goals, safe, dh, axis)
     best = None
-    for name, order in orders:
+    if not conflicting.any():  # only pairs to keep apart: everyone on the straight line first
+        best = (0, 0, "no conflicts", np.zeros(n, dtype=np.int64))
+    for name, order in orders if best is None else ():
         L = _greedy_layers(order, stage, rows, band=band)
         if L is not None:
             cand = (int(L.max()), int((L > 0).sum()), name, L)
@@ -586,13 +595,83 @@ def _layers(starts, goals, limits, band, axis=None, broad=None):
             f"layers: no layering within {MAX_LAYERS} layers{_along(axis)} keeps every pair {safe:g} m apart"
         )
     top, lifted, name, L = best
+    kept = ""
+    if len(apart):
+        floor_m = limits.min_altitude_m if (L < 0).any() else None
+        L, moved, clear = _keep_apart(L, stage, rows, band, apart, floor_m)
+        top, lifted = int(np.abs(L).max()), int((L != 0).sum())
+        kept = f"; {moved} UAV(s) moved so that {clear} of {len(apart)} pair(s) to keep apart are clear in space"
     note = (
         f"layers: {rows.described()}, "
         + ("" if band is None else "every pair kept clear for the clocks' spread, ")
         + f"{int(same.sum() // 2)} conflict(s) at one layer; {lifted} UAV(s) lifted, top layer {top} ({name})"
         + _along(axis)
+        + kept
     )
     return layer_motion(starts, goals, L, limits, note, axis)
+
+
+SPATIAL_BAND = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+"""Every pair of transit fractions (:func:`.clearance.band_clearance`'s band): a pair clear over it is clear in
+space -- the climbs and descents at any height their lifts allow, the transits segment to segment -- so whatever
+either UAV's clock or speed profile does inside each phase."""
+
+
+def _keep_apart(L, stage: _Stage, rows: _Rows, band, apart, floor_m=None):
+    """``(L, moved, clear)``: the layering ``L`` with the pairs ``apart`` (Q, 2) clear in space
+    (:data:`SPATIAL_BAND`) where one move does it. For each such pair not yet clear, one of its two UAVs takes
+    the layer nearest 0 at which it stays clear of every horizontal neighbour by the layering's own test (the
+    synchronized one, or the clocks' band) and is clear in space of every UAV it is to be kept apart from, at
+    their layers; on a tie the pair's second UAV moves. No other pair's test changes: only the moved UAV's pairs
+    involve its layer, and each was tested. ``moved``: how many UAVs changed layer; ``clear``: how many pairs of
+    ``apart`` are clear in space at the end. The layer stays where no candidate passes (the plan's check then
+    says so).
+
+    What a firmware flies inside a phase is its own profile (every UAV rest to rest at its limits, its own
+    departure): two UAVs on crossing or following lines that the shared profile keeps apart can meet there, and
+    no choice of departures within the phases may separate them (a follower on the same line, a cluster whose
+    waits chain). Different layers separate them in space, as the paper's layering does."""
+    starts, goals, safe, dh, axis = stage.starts, stage.goals, stage.safe_distance_m, stage.layer_height_m, stage.axis
+    L = L.copy()
+    wb, spatial = _windowed(band, starts, goals), _Windowed(SPATIAL_BAND, starts, goals)
+    low = np.minimum(starts[:, 2], goals[:, 2])  # the floor is a height, as in :func:`_greedy_layers`
+    dz = dh if axis is None else dh * float(axis[2])
+    cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in ((k,) if floor_m is None else (k, -k))]
+    partners: dict[int, list] = {}
+    for i, j in apart.tolist():
+        partners.setdefault(i, []).append(j)
+        partners.setdefault(j, []).append(i)
+
+    def in_space(u, vs, Lu):
+        vs = np.asarray(vs, dtype=np.int64)
+        A, B = starts[u] - starts[vs], goals[u] - goals[vs]
+        return _clear(_pairs(u, vs, A, B, spatial), Lu, L[vs], dh, axis) >= safe - _TOL
+
+    def first_layer(u):
+        """The candidate layer nearest 0 (not u's own) clear for u, or None."""
+        nb = rows.row(u)
+        nb = nb[nb != u]
+        A, B = starts[u] - starts[nb], goals[u] - goals[nb]
+        for c in cands:
+            if c == L[u] or (floor_m is not None and low[u] + c * dz < floor_m - _TOL):
+                continue
+            if len(nb) and _clear(_pairs(u, nb, A, B, wb), c, L[nb], dh, axis).min() < safe - _TOL:
+                continue
+            if in_space(u, partners[u], c).all():
+                return c
+        return None
+
+    moved = set()
+    for i, j in apart.tolist():
+        if in_space(i, [j], L[i]).all():
+            continue
+        options = [(abs(c), k, u, c) for k, u in enumerate((j, i)) if (c := first_layer(u)) is not None]
+        if options:
+            _, _, u, c = min(options)
+            L[u] = c
+            moved.add(u)
+    clear = sum(bool(in_space(i, [j], L[i]).all()) for i, j in apart.tolist())
+    return L, len(moved), clear
 
 
 def _pair_without_layer(starts, goals, pairs, safe, dh, axis=None):
@@ -1028,7 +1107,7 @@ SEARCH_PAIR_TESTS = 2_000
 it keeps the default method within seconds (success or exit 1 within 20 s for N <= 200)."""
 
 
-def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0) -> StageMotion:
+def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: float = 0.0, apart=None) -> StageMotion:
     """The default: altitude layers; in a stage where no layering exists (3D formations whose vertical order
     must invert: i starts below j but ends above it; a level formation to tall columns), offsets, then the stage
     split into a vertical and a level leg (:func:`.relay.vertical_split`), then layers flown in waves
@@ -1038,14 +1117,15 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     on their conflict core -- then time offsets,
     then through a flat relay grid (:mod:`.relay`: two layered sub-stages), then layers and delays together
     (each search bounded by ``SEARCH_PAIR_TESTS``), and last one UAV at a time (:mod:`.sequential`, which always
-    succeeds on formations spaced at least d_safe apart, up to its bound)."""
+    succeeds on formations spaced at least d_safe apart, up to its bound). ``apart``: pairs the layers keep
+    apart in space (:func:`layers`; the other methods do not read it)."""
     from .relay import relay, vertical_split
     from .sequential import sequential
     from .waves import waves
 
     broad = BroadPhases(starts, goals)  # what layers find, waves read again
     try:
-        return layers(starts, goals, limits, window_s, broad)
+        return layers(starts, goals, limits, window_s, broad, apart)
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
