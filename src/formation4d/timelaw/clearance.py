@@ -311,7 +311,9 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
     else, inside one phase, the pair's later UAV (:func:`_delay_choice`) waits J more at that phase's start --
     a pair deconflicted in time, one passing behind the other or following it, then keeps the order it was
     planned with whatever the clocks do -- up to :data:`MAX_DELAY_STEPS` times J; past that, the phase is
-    slowed (``STRETCH_STEP`` a round, never below ``min_cruise_mps``)."""
+    slowed (``STRETCH_STEP`` a round, never below ``min_cruise_mps``). A phase that is never slowed
+    (``min_cruise_mps`` inf: the mission profile, flown at the firmware's limits) ends the rounds there: the plan
+    returned fails, checked in full."""
     guards = [dict() for _ in range(n_stages)]
     stretch = [None] * n_stages
     delays = [dict() for _ in range(n_stages)]
@@ -415,6 +417,11 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                     else f"stage {k + 1}: phase {q + 1} fails the timing margin (flown at the firmware's limits: "
                     "never slowed)"
                 )
+        if add_slow and not math.isfinite(min_cruise_mps):
+            # a phase that is never slowed and whose pair no delay within MAX_DELAY_STEPS clears: the time law
+            # cannot make this plan safe, and the rounds left would only move the others' delays (at 300 UAVs
+            # ten seconds a round); the caller changes the avoidance instead (plan._unsafe_pairs)
+            break
         if not changed:
             if focus is None:
                 break
