@@ -9,6 +9,7 @@ import pytest
 
 import formation4d as f4d
 from formation4d.assignment import assign
+from formation4d.avoidance import relay as relay_mod
 from formation4d.avoidance.layers import altitude
 from formation4d.avoidance.relay import RELAY_SPACING, relay_spots
 from formation4d.settings import Limits
@@ -99,3 +100,54 @@ def test_offsets_fail_on_the_conflict_core_before_the_wide_broad_phase(monkeypat
     with pytest.raises(f4d.UnsafePlanError, match=r"^offsets: no shift of up to 3.328 m keeps every pair"):
         lay.offsets(starts, goals, LIM)
     assert calls == [(64, D_SAFE)]
+
+
+def test_stretched_midpoints_take_the_grids_spread_and_centre_axis_by_axis():
+    rng = np.random.default_rng(3)
+    mid = rng.normal([5.0, -2.0], [40.0, 3.0], (500, 2))
+    grid = rng.uniform(-60.0, 60.0, (500, 2))
+    out = relay_mod.stretched_midpoints(mid, grid, 2.0)
+    assert out.mean(axis=0) == pytest.approx(grid.mean(axis=0))
+    assert out.std(axis=0) == pytest.approx(grid.std(axis=0))
+    # the order along each axis is kept (a positive stretch per axis)
+    assert (np.argsort(out[:, 0]) == np.argsort(mid[:, 0])).all()
+    flat = mid.copy()
+    flat[:, 1] = 7.0  # no spread along y (formations in one vertical plane): that axis is only moved, not stretched
+    out = relay_mod.stretched_midpoints(flat, grid, 2.0)
+    assert out[:, 1] == pytest.approx(np.full(500, grid[:, 1].mean()))
+
+
+def test_stretched_spots_keep_the_moves_in_order_and_their_relay_is_exact(monkeypatch):
+    """Above ``SPOT_CHOICES_N`` only the stretched spots are flown: here forced on the 64-UAV stage. The spots
+    are a squared-distance optimum of the stretched midpoints (the dense solver's cost), so no two UAVs' spots
+    are in the opposite order of their stretched midpoints, and the stage is exact."""
+    from scipy.optimize import linear_sum_assignment
+
+    starts, goals = _lattice_to_plane()
+    goals = goals[np.asarray(assign(starts, goals, "distance").slot_of_uav)]
+    spots = relay_spots(starts, goals, LIM, stretch=True)
+    grid = np.unique(np.round(spots[:, :2], 9), axis=0)
+    mid = relay_mod.stretched_midpoints(0.5 * (starts + goals)[:, :2], grid, D_SAFE)
+    cost = ((mid[:, None] - grid[None]) ** 2).sum(axis=2)
+    r, c = linear_sum_assignment(cost)
+    got = ((mid - spots[:, :2]) ** 2).sum()
+    assert got == pytest.approx(cost[r, c].sum(), rel=1e-12)
+    dm, dg = mid[:, None] - mid[None], spots[:, None, :2] - spots[None, :, :2]
+    assert (np.einsum("ijk,ijk->ij", dm, dg) >= -1e-9).all()
+    monkeypatch.setattr(relay_mod, "SPOT_CHOICES_N", 0)
+    m = altitude(starts, goals, LIM)
+    assert m.strategy == "relay" and m.notes[0].startswith("relay grid below both formations (midpoints stretched)")
+    assert m.duration_s == pytest.approx(13.51, abs=0.01)  # against 10.85 s with the plain spots (below)
+    rep = f4d.verify([(m.times_s, m.positions_m[i]) for i in range(64)], safe_distance_m=D_SAFE)
+    assert rep.ok and _sampled_min(m) >= D_SAFE - 1e-6
+
+
+def test_a_small_fleet_flies_the_shorter_of_the_plain_and_the_stretched_spots(monkeypatch):
+    starts, goals = _lattice_to_plane()
+    goals = goals[np.asarray(assign(starts, goals, "distance").slot_of_uav)]
+    seen = []
+    real = relay_mod.relay_spots
+    monkeypatch.setattr(relay_mod, "relay_spots", lambda *a: seen.append(a[4]) or real(*a))
+    m = altitude(starts, goals, LIM)
+    assert seen == [False, True]  # the relay below both formations, plain spots then stretched
+    assert m.duration_s == pytest.approx(10.853186875897919, abs=1e-9)  # the plain spots', as before

@@ -12,8 +12,9 @@ entered from one side, lowest first). So this method flies the stage through a f
 The grid is square, ``RELAY_SPACING`` x d_safe apart, centred horizontally over the two formations, one
 layer height ``dh`` below the lower of the two formations' lowest points (or, where that is below
 ``Limits.min_altitude_m``, ``dh`` above the higher one's highest point). Each UAV takes the spot nearest the
-horizontal midpoint of its move (a squared-distance assignment in the plane, so the relay moves do not cross
-needlessly). The stage is the two sub-stages one after the other; each sub-stage's motion and its phase
+horizontal midpoint of its move, the midpoints first stretched to the grid's spread (a squared-distance
+assignment in the plane, so the relay moves do not cross needlessly; :func:`stretched_midpoints` says why the
+stretch). The stage is the two sub-stages one after the other; each sub-stage's motion and its phase
 breaks are kept unchanged, and the whole is verified like every other plan (the exact check of the planner),
 so the method is exact in 4D by the sub-stages' own exactness. It fails (:class:`UnsafePlanError`) only if a
 sub-stage has neither a layering nor a wave ordering.
@@ -35,17 +36,35 @@ from ..errors import UnsafePlanError
 from ..settings import Limits
 from .base import StageMotion
 
-__all__ = ["relay", "relay_spots", "RELAY_SPACING", "vertical_split", "column_spots"]
+__all__ = [
+    "relay",
+    "relay_spots",
+    "stretched_midpoints",
+    "RELAY_SPACING",
+    "SPOT_CHOICES_N",
+    "vertical_split",
+    "column_spots",
+]
 
 RELAY_SPACING = 2.0
 """The relay grid's spacing, in d_safe (>= 1: the grid is itself a safe formation; a wider grid needs fewer
 layers: on a 1500-UAV cloud -> text stage 1.5 d_safe gave 9 + 5 layers, 58.5 s; 2 d_safe 8 + 4, 55.8 s)."""
 
 
-def relay_spots(starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bool = True) -> np.ndarray:
+SPOT_CHOICES_N = 2000
+"""Up to this fleet size the relay is flown with the spots of both the plain and the stretched midpoints
+(:func:`stretched_midpoints`) and the shorter stage wins (the plain one on a tie); above it, with the stretched
+ones only. On the 64-UAV lattice -> plane of ``tests/test_relay.py`` the plain spots give 10.85 s, the stretched
+13.51 s; at 16,000 the stretched are as short or shorter and their assignment up to 5 s CPU cheaper."""
+
+
+def relay_spots(
+    starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bool = True, stretch: bool = True
+) -> np.ndarray:
     """(N, 3) each UAV's relay spot (module docstring): a flat square grid ``RELAY_SPACING`` d_safe apart,
     ``dh`` below both formations (``below``) or above both, each UAV on the spot nearest its move's
-    horizontal midpoint."""
+    horizontal midpoint, the midpoints stretched to the grid's spread first (``stretch``,
+    :func:`stretched_midpoints`)."""
     from ..assignment import assign
 
     n = len(starts)
@@ -59,8 +78,31 @@ def relay_spots(starts: np.ndarray, goals: np.ndarray, limits: Limits, below: bo
     grid[:, :2] += both[:, :2].mean(axis=0) - grid[:, :2].mean(axis=0)
     mid = 0.5 * (starts + goals)
     mid[:, 2] = z
+    if stretch:
+        mid[:, :2] = stretched_midpoints(mid[:, :2], grid[:, :2], limits.safe_distance_m)
     perm = np.asarray(assign(mid, grid, "squared").slot_of_uav)
     return grid[perm]
+
+
+def stretched_midpoints(mid_m: np.ndarray, grid_m: np.ndarray, safe_distance_m: float) -> np.ndarray:
+    """(N, 2) the moves' horizontal midpoints ``mid_m`` stretched along x and y about their mean to the relay
+    grid's spread (standard deviation) and centre, which the squared-distance assignment to ``grid_m`` then reads.
+
+    Why: the grid is square and as wide as ``RELAY_SPACING`` d_safe needs, the midpoints are whatever the two
+    formations make -- ``16000:283:6`` stage 2 (a 1,842 m wide upright text to a 100 m cloud) puts them in a
+    970 m x 53 m strip. Assigned as they are, that is a long-range transport (a UAV's spot 163 m from its
+    midpoint on average): the column generation needs 6 rounds and its price sweeps 8.3 s CPU. Stretched to the
+    grid's spread, each midpoint is near its spot (3 rounds, 3.6 s CPU), and the assignment still orders the
+    spots as the midpoints lie, axis by axis (for two UAVs, ``(D (m_i - m_j)) . (g_i - g_j) >= 0`` with D the
+    positive diagonal stretch): the relay moves do not cross needlessly. The stages flown that way there:
+    269.6 s idealised against 283.9 s (leg from the grid: top layer 14, not 22); ``16000:149:12`` stage 2
+    121.4 s against 120.0 s, the same 2.7-2.9 s CPU. An axis along which the midpoints do not spread (below
+    d_safe / 1000, e.g. two formations in one vertical plane) is not stretched."""
+    centre_m = mid_m.mean(axis=0)
+    spread_m = mid_m.std(axis=0)
+    wide = spread_m >= 1e-3 * safe_distance_m
+    stretch = np.where(wide, grid_m.std(axis=0) / np.where(wide, spread_m, 1.0), 1.0)
+    return grid_m.mean(axis=0) + (mid_m - centre_m) * stretch
 
 
 def _leg(starts, goals, limits, legs):
@@ -82,21 +124,26 @@ def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageM
         return StageMotion(np.zeros(1), goals[:, None, :].copy(), np.zeros(0, np.int64), np.zeros(0), "relay")
     both = np.concatenate([starts, goals])
     sides = [True] if float(both[:, 2].min()) - limits.layer_height_m >= limits.min_altitude_m else []
+    stretches = (False, True) if n <= SPOT_CHOICES_N else (True,)
     why = []
     for below in sides + [False]:
-        mid = relay_spots(starts, goals, limits, below)
-        try:
-            a = _leg(starts, mid, limits, legs)
-            b = _leg(mid, goals, limits, legs)
-        except UnsafePlanError as exc:
-            why.append(f"{'below' if below else 'above'}: {exc}")
-            continue
         where = "below" if below else "above"
-        note = (
-            f"relay grid {where} both formations: to the grid {a.duration_s:.2f} s ({a.strategy}), "
-            f"from it {b.duration_s:.2f} s ({b.strategy})"
-        )
-        return _join(a, b, "relay", note)
+        found = []
+        for stretch in stretches:
+            mid = relay_spots(starts, goals, limits, below, stretch)
+            try:
+                a = _leg(starts, mid, limits, legs)
+                b = _leg(mid, goals, limits, legs)
+            except UnsafePlanError as exc:
+                why.append(f"{where}{' (midpoints stretched)' if stretch else ''}: {exc}")
+                continue
+            note = (
+                f"relay grid {where} both formations{' (midpoints stretched)' if stretch else ''}: to the grid "
+                f"{a.duration_s:.2f} s ({a.strategy}), from it {b.duration_s:.2f} s ({b.strategy})"
+            )
+            found.append(_join(a, b, "relay", note))
+        if found:
+            return min(found, key=lambda m: m.duration_s)
     raise UnsafePlanError("relay grid: " + "; ".join(why))
 
 
