@@ -91,13 +91,13 @@ def stretched_midpoints(mid_m: np.ndarray, grid_m: np.ndarray, safe_distance_m: 
     Why: the grid is square and as wide as ``RELAY_SPACING`` d_safe needs, the midpoints are whatever the two
     formations make -- ``16000:283:6`` stage 2 (a 1,842 m wide upright text to a 100 m cloud) puts them in a
     970 m x 53 m strip. Assigned as they are, that is a long-range transport (a UAV's spot 163 m from its
-    midpoint on average): the column generation needs 6 rounds and its price sweeps 8.3 s CPU. Stretched to the
-    grid's spread, each midpoint is near its spot (3 rounds, 3.6 s CPU), and the assignment still orders the
-    spots as the midpoints lie, axis by axis (for two UAVs, ``(D (m_i - m_j)) . (g_i - g_j) >= 0`` with D the
-    positive diagonal stretch): the relay moves do not cross needlessly. The stages flown that way there:
-    269.6 s idealised against 283.9 s (leg from the grid: top layer 14, not 22); ``16000:149:12`` stage 2
-    121.4 s against 120.0 s, the same 2.7-2.9 s CPU. An axis along which the midpoints do not spread (below
-    d_safe / 1000, e.g. two formations in one vertical plane) is not stretched."""
+    midpoint on average): 6 column-generation rounds, 8.3 s CPU. Stretched to the grid's spread, each midpoint
+    is near its spot (3 rounds, 3.0-3.6 s CPU), and the assignment still orders the spots as the stretched
+    midpoints lie (for two UAVs, ``(D (m_i - m_j)) . (g_i - g_j) >= 0`` with D the positive diagonal stretch):
+    the relay moves do not cross needlessly. The stages flown that way: ``283:6`` 269.6 s idealised against
+    283.9 s (the leg from the grid: top layer 14, not 22); ``16000:149:12`` stage 2 121.4 s against 120.0 s,
+    its assignment about as before (2.5-2.9 s CPU over runs). An axis along which the midpoints do not spread
+    (below d_safe / 1000, e.g. two formations in one vertical plane) is not stretched."""
     centre_m = mid_m.mean(axis=0)
     spread_m = mid_m.std(axis=0)
     wide = spread_m >= 1e-3 * safe_distance_m
