@@ -39,8 +39,20 @@ class DynamicLimits:
 
 
 def _max_norm_quadratic(c0, c1, c2, h):
-    """Largest |c0 + c1 tau + c2 tau^2| over tau in [0, h] for vectors (M, D): endpoints and the real roots of
-    the cubic d|.|^2/dtau."""
+    """Largest |c0 + c1 tau + c2 tau^2| over tau in [0, h] for vectors (M, D), and the tau where it is reached:
+    endpoints and the real roots of the cubic d|.|^2/dtau. A row whose three coefficients are all zero (a UAV
+    that does not move along those axes in that piece) is 0 at tau = 0, which is what the roots would give; only
+    the others are solved (on ``16000:251:4``'s trajectory 28 % of the pieces move horizontally and 85 %
+    vertically: 0.27 + 0.19 s CPU -> 0.08 + 0.16 s)."""
+    moving = np.flatnonzero((c0 != 0).any(axis=1) | (c1 != 0).any(axis=1) | (c2 != 0).any(axis=1))
+    best, at = np.zeros(len(h)), np.zeros(len(h))
+    if len(moving):
+        best[moving], at[moving] = _max_norm_quadratic_moving(c0[moving], c1[moving], c2[moving], h[moving])
+    return best, at
+
+
+def _max_norm_quadratic_moving(c0, c1, c2, h):
+    """:func:`_max_norm_quadratic` on rows of which some coefficient is not zero."""
     u1, u2 = c1 * h[:, None], c2 * (h**2)[:, None]
     df = np.stack(
         [

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import MAX_SUBINTERVALS, poly_closest_approach, real_roots_unit
 from ..trajectory import DEGREE, Trajectory, _end_values, taylor_shift
-from .linear import _static_min, synchronous_closest
+from .linear import _closest_gap, _static_min, synchronous_closest
 from .report import TOLERANCE_M, SeparationResult
 
 __all__ = ["ALL_PAIRS_MAX", "SHARED_TOL_M", "min_separation_trajectory"]
@@ -382,11 +382,20 @@ def min_separation_trajectory(
         if n * (n - 1) // 2 > ALL_PAIRS_MAX and margins_m is None:
             # runs of one shared straight motion P + S(t) D: the relative positions a pair takes are exactly
             # those of the segment from S = min S to S = max S, so the linear closest approach is exact there
+            ended = None  # the piece at which the last run ended
             for run in _shared_runs(traj):
                 lo, hi = run.range(h)
-                pairs, dist, frac = synchronous_closest(
-                    run.P + lo * run.D, run.P + hi * run.D, safe, best[0], max_step_m
-                )
+                a, b = run.P + lo * run.D, run.P + hi * run.D
+                if run.k0 == ended:
+                    # it starts where the last run ended: that run's candidates held the closest pair of that
+                    # instant (or something closer), so best[0] is already at most its distance there (to the
+                    # runs' fit, SHARED_TOL_M); only the end's closest pair is new (half the k-d trees)
+                    pairs, dist, frac = synchronous_closest(
+                        a, b, safe, min(best[0], _closest_gap(b)), max_step_m, ends_in_upper=True
+                    )
+                else:
+                    pairs, dist, frac = synchronous_closest(a, b, safe, best[0], max_step_m)
+                ended = run.k1
                 covered[run.k0 : run.k1] = True
                 if len(pairs) == 0:
                     continue
