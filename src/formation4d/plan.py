@@ -226,6 +226,10 @@ class _Context:
     gate_margins: tuple = ()
     """With UTC gates: per formation (formation k at k) the least time its gate is after its arrival (default
     :data:`~formation4d.missions.encoder.GATE_MARGIN_S`; more where the firmware model arrives later than planned)."""
+    departures: dict = field(default_factory=dict, compare=False)
+    """The mission profile's departures chosen so far, by stage and motion (:func:`_departures`): filled in by
+    every time law of this call -- the shared runs of :func:`_smooth`, the re-timings at UTC gates, a plan made
+    again with pairs kept apart (its other stages' motions are the same)."""
 
     @property
     def limits(self) -> Limits:
@@ -381,8 +385,12 @@ def plan(
             plain = lambda k: kept_apart(avoid, k)  # noqa: E731
             avoid_at = lambda k: functools.partial(kept_apart(avoid, k), window_s=float(ctx.jitters[k - 1]))  # noqa: E731
     with reporting(progress):  # the core's steps report through it (formation4d.progress)
+        stages, tries = None, 0
         for attempt in range(APART_ROUNDS + 1):
-            stages = _plan_stages(ctx, kept, current, avoid_at, plain)
+            again = _plan_stages(ctx, kept, current, avoid_at, plain)
+            if stages is not None and _same_motions(again, stages):  # nothing kept apart (another method flies it)
+                break
+            stages, tries = again, tries + 1
             result = _timed(ctx, stages)
             if show.gated and lim.smooth:  # the gates where the firmware keeps them
                 result = _gated(ctx, stages, result)
@@ -395,7 +403,7 @@ def plan(
             if not grown:
                 break
     if apart:
-        result = replace(result, notes=result.notes + _apart_notes(apart, attempt))
+        result = replace(result, notes=result.notes + _apart_notes(apart, tries))
     if max(ctx.jitters) > 0:
         result = _with_unmargined(
             result,
@@ -491,11 +499,24 @@ def _unsafe_pairs(result: Plan, kept: int) -> dict:
     return out
 
 
-def _apart_notes(apart: dict, attempt: int) -> tuple:
+def _same_motions(a: _Stages, b: _Stages) -> bool:
+    """Whether two plannings of the same stages fly the same motions (and the same plain ones)."""
+
+    def same(m, o):
+        if m is None or o is None:
+            return m is o
+        return np.array_equal(m.times_s, o.times_s) and np.array_equal(m.positions_m, o.positions_m)
+
+    return all(same(x.motion, y.motion) for x, y in zip(a.solved, b.solved)) and all(
+        same(x, y) for x, y in zip(a.plains, b.plains)
+    )
+
+
+def _apart_notes(apart: dict, tries: int) -> tuple:
     """One note per stage whose layers keep pairs apart in space (:func:`_unsafe_pairs`)."""
     return tuple(
         f"stage {k}: the time law left {len(p)} pair(s) unsafe (e.g. UAVs {min(p)[0] + 1} and {min(p)[1] + 1}): "
-        f"their layers keep them apart in space, whatever either UAV's timing (planned {attempt + 1} times)"
+        f"their layers keep them apart in space, whatever either UAV's timing (planned {tries} times)"
         for k, p in sorted(apart.items())
     )
 
@@ -918,10 +939,9 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
     J = max(ctx.jitters)
     windows = _windows(ctx, st)
     mission = profile == "mission"
-    chosen = {}  # the departures of a stage's motion, chosen once for every run that plans it
 
     def run(sv: _Stages) -> Plan:
-        deps = _departures(ctx, sv, merge_phases, chosen) if mission else None
+        deps = _departures(ctx, sv, merge_phases) if mission else None
         law = _Law(merge_phases, profile, deps)
 
         def build(guards, stretch, delays=None, focus=None):
@@ -993,24 +1013,24 @@ def _windows(ctx: _Context, st: _Stages) -> tuple:
     return tuple(ctx.jitters[len(ctx.jitters) - len(st.solved) :])
 
 
-def _departures(ctx: _Context, st: _Stages, merge_phases: bool, chosen: dict) -> list:
+def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
     """Per planned stage the mission profile's departures (:func:`formation4d.timelaw.departures.choose_departures`),
     judged in the planning metric (z scaled to the zone's sphere) with the stage alone, for the stage's clocks'
-    spread (:func:`stage_jitters`). ``chosen``: the departures already chosen for a stage's motion (the same
-    motion object in another of :func:`_smooth`'s runs: 30 CPU s a run at 300 UAVs), filled in here."""
+    spread (:func:`stage_jitters`). Each is chosen once per stage and motion (``ctx.departures``, keyed by the
+    motion's content: 30 CPU s a stage at 300 UAVs)."""
     zk, safe = ctx.zk, ctx.planned.safe_distance_m
     windows = _windows(ctx, st)
     family = _family_limits(ctx)  # the family of flights: certified by the export whatever J is
     out = []
     for s, J in zip(st.solved, windows):
         m = s.motion
-        key = (s.index, id(m), J)
-        if key not in chosen:
+        phases = m.phase_breaks if merge_phases else None
+        key = (s.index, J, phases, m.times_s.tobytes(), m.positions_m.tobytes())
+        if key not in ctx.departures:
             set_stage(s.index, len(ctx.checked) - 1)
-            phases = m.phase_breaks if merge_phases else None
-            dep = choose_departures(m.times_s, _zscaled(m.positions_m, zk), ctx.planned, phases, safe, J, family)
-            chosen[key] = (m, dep)  # the motion kept alive: its id is not reused while the key stands
-        out.append(chosen[key][1])
+            pos = _zscaled(m.positions_m, zk)
+            ctx.departures[key] = choose_departures(m.times_s, pos, ctx.planned, phases, safe, J, family)
+        out.append(ctx.departures[key])
     return out
 
 
