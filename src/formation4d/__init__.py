@@ -24,7 +24,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``base`` -- the ``StageMotion`` result and synchronized straight lines (the layer table's bounds compiled
       in ``_table_kernels``, numba)
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
-    * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto
+    * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto; pairs a time law left unsafe kept
+      apart in space (``apart``)
     * ``waves`` -- where no layering exists: layers flown in waves, only the conflicting clusters ordered in time
     * ``relay`` -- a stage with no layering flown as two layered sub-stages: through a flat relay grid, or split
       into a vertical and a level leg (a ground grid to tall columns)

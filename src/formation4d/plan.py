@@ -8,6 +8,7 @@ plan rides on the exception for inspection).
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -375,6 +376,7 @@ def plan(
         load_solver(0)  # small rectangular stages (and the sparse solver's fallback) are solved densely
     current = ctx.scaled[0] if prefix is None else _zscaled(np.asarray(prefix.positions_m, dtype=float), ctx.zk)
     layered = chosen.method == "layers" and chosen.strategy in (None, "altitude")
+    keeps_apart = "apart" in inspect.signature(avoid).parameters  # the altitude layers (layers.altitude)
     apart: dict = {}  # per stage k: the pairs its layers keep apart in space (_unsafe_pairs of an earlier try)
     kept_apart = lambda fn, k: functools.partial(fn, apart=sorted(apart[k])) if k in apart else fn  # noqa: E731
     plain = False  # no timing margin: nothing is planned twice
@@ -394,7 +396,7 @@ def plan(
             result = _timed(ctx, stages)
             if show.gated and lim.smooth:  # the gates where the firmware keeps them
                 result = _gated(ctx, stages, result)
-            if result.report.ok or not layered or attempt == APART_ROUNDS:
+            if result.report.ok or not keeps_apart or attempt == APART_ROUNDS:
                 break
             grown = False  # the time law left pairs unsafe: the layers keep them apart in space, and we try again
             for k, pairs in _unsafe_pairs(result, kept).items():
