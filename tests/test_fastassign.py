@@ -414,6 +414,73 @@ def test_rectangular_constant_axes_respect_the_unmatched_side(monkeypatch):
     assert naive_total > lsa_rect(air, level, "squared")[0] * (1 + 1e-6)
 
 
+def wall_and_ground_to_cube(m, spares, seed):
+    """m UAVs in an upright wall (every one at y = 0) and ``spares`` more on the ground around the origin, and a
+    cube surface of m slots (3 m grid) above it: the planner's stage after a text formation with spares home."""
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(math.ceil(m / 6)))
+    t = (np.arange(side) + 0.5) * 3.0 - side * 1.5
+    u, v = (x.ravel() for x in np.meshgrid(t, t))
+    h = np.full_like(u, side * 1.5)
+    faces = ((u, v, h), (u, v, -h), (u, h, v), (u, -h, v), (h, u, v), (-h, u, v))
+    cube = np.vstack([np.column_stack(f) for f in faces])[:m] + [0.0, 0.0, side * 1.5 + 10]
+    cols = math.ceil(math.sqrt(4 * m))
+    wall = np.column_stack([(np.arange(m) % cols) * 4.0 - cols * 2.0, np.zeros(m), (np.arange(m) // cols) * 4.0 + 30])
+    ground = np.column_stack([rng.uniform(-40, 40, (spares, 2)), np.zeros(spares)])
+    return np.vstack([wall, ground]), cube
+
+
+def test_plane_twins_detect_a_plane_of_most_rows():
+    """The axis most rows share a coordinate on, when half or more do (not all) and the columns projected off it
+    merge; None otherwise."""
+    a, b = wall_and_ground_to_cube(600, 30, 0)
+    pt = fa._plane_twins(a, b, "squared")
+    assert pt is not None and pt.axis == 1 and pt.level == 0.0 and list(pt.keep) == [0, 2]
+    assert len(pt.twins.group) == len(b) and 2 * len(pt.twins.points) <= len(b)
+    assert fa._plane_twins(a, b, "distance") is None  # the distance cost does not split by axis
+    assert fa._plane_twins(a[:600], b, "squared") is None  # every row on it: _reduction drops the axis exactly
+    off = a.copy()
+    off[:330, 1] = np.arange(330) + 1.0  # fewer than half on the plane (300 of 630)
+    assert fa._plane_twins(off, b, "squared") is None
+    rng = np.random.default_rng(1)
+    assert fa._plane_twins(a, rng.uniform(0, 50, (600, 3)), "squared") is None  # projected columns all distinct
+    flat = b.copy()
+    flat[:, 1] = 5.0  # the columns do not vary on the rows' plane axis (and nothing else is shared by half)
+    assert fa._plane_twins(a, flat, "squared") is None
+    rows_twins, cols_twins = fa._candidate_twins(a, b, "squared")
+    assert rows_twins is None and isinstance(cols_twins, fa._PlaneTwins) and cols_twins.axis == 1  # no exact twins
+
+
+def test_plane_twin_candidates_hold_every_row_minimum():
+    """With plane twins every row's candidates include a column attaining its minimum over ALL columns (the
+    on-plane rows' cheapest member of a group, the others' own k best), checked against the dense matrix."""
+    a, b = wall_and_ground_to_cube(600, 30, 2)
+    rng = np.random.default_rng(2)
+    p = rng.uniform(0, 30, len(b))
+    pt = fa._plane_twins(a, b, "squared")
+    r, c = fa._best_columns(a, b, p, 16, "squared", pt)
+    full = dense_cost(a, b, "squared") + p
+    best = full.min(axis=1)
+    got = np.full(len(a), np.inf)
+    np.minimum.at(got, r, full[r, c])
+    np.testing.assert_allclose(got, best, rtol=0, atol=1e-9 * best.max())
+    assert np.bincount(r, minlength=len(a)).min() >= 8
+
+
+@pytest.mark.parametrize("m,spares", [(1200, 40), (1500, 150)])
+def test_rectangular_far_spares_off_a_plane_certified(m, spares):
+    """A wall of UAVs at y = 0 plus spares on the ground (off its plane) flown to a cube with fewer slots than
+    UAVs (16000:283:14 stage 2 in small): certified optimal, scipy's dense total; the same wall with as many
+    slots as UAVs (the square path takes the plane twins too)."""
+    a, b = wall_and_ground_to_cube(m, spares, 0)
+    r = assign_fast(a, b, "squared", dense_max=0)
+    check_rect(a, b, r, "squared")
+    assert r.iterations <= 3  # 1 and 2 rounds; 5 and 5 with the nearest-neighbour candidates alone
+    square = a[: m - spares // 2], b[: m - spares // 2]
+    sq = assign_fast(*square, "squared", dense_max=0)
+    assert sq.optimal and sq.total_cost == pytest.approx(lsa_optimum(*square, "squared"), rel=1e-9)
+
+
 def test_rectangular_small_and_uncertified_go_dense(monkeypatch):
     a, b = rect_instance("box3d", 120, 100, 1)
     r = assign_fast(a, b, "squared")  # below dense_max

@@ -392,6 +392,68 @@ _TWIN_SPREAD = 4
 """Members of an identical group joined to a row that has the group among its best (:func:`_best_columns`)."""
 
 
+@dataclass(frozen=True)
+class _PlaneTwins:
+    """Columns that are identical up to a per-column constant for the rows on one plane: the rows ``A[:, axis] ==
+    level`` (most of them, not all), the columns projected off ``axis`` and their :class:`_Twins` ``twins`` (the
+    remaining axes ``keep``). With the squared cost such a row's cost to column j is its cost in the projection
+    plus ``(level - B[j, axis])^2``, which depends on the column only (:func:`_plane_twins`)."""
+
+    axis: int
+    level: float
+    keep: np.ndarray
+    twins: _Twins
+
+
+def _plane_twins(A, B, cost):
+    """:class:`_PlaneTwins` of the columns ``B`` for the rows ``A``, or None: the axis on which the most rows
+    share one coordinate, when at least half of them do (but not all: then :func:`_reduction` drops the axis
+    exactly) and the columns projected off it are identical in groups that would merge (:func:`_merging_pays`).
+
+    An axis that every row shares is dropped exactly; one that all rows but a few share is not, and the columns
+    that differ only on it are then near-identical: identical, up to a column constant, for the rows on the plane,
+    distinct for the others. 16000:283:14 stage 2 as the planner poses it: 15,740 UAVs in an upright text
+    (y = 0) and the fleet's 260 spares back home on the ground, flown to a cube (15,740 slots in 2,903 distinct
+    (x, z) points): the nearest-neighbour candidates then have the same fault as exact twins kept apart
+    (:func:`_best_columns`), the restricted optima and their duals were far off and column generation took 16
+    rounds (82.8 s CPU, 15,876 rows off their minimum in the first), where the candidates of
+    :func:`_best_columns` over these groups certify it in 2 rounds. Squared cost only (the distance cost does not
+    split by axis)."""
+    n = len(A)
+    if cost != "squared" or n < 2:
+        return None
+    best = None
+    for axis in range(A.shape[1]):
+        if np.ptp(B[:, axis]) == 0:
+            continue
+        vals = np.sort(A[:, axis])
+        edges = np.flatnonzero(np.concatenate([[True], vals[1:] != vals[:-1], [True]]))
+        runs = np.diff(edges)
+        top = int(np.argmax(runs))
+        if best is None or runs[top] > best[0]:
+            best = (int(runs[top]), axis, float(vals[edges[top]]))
+    if best is None or not (n <= 2 * best[0] < 2 * n):
+        return None
+    _, axis, level = best
+    keep = np.array([k for k in range(A.shape[1]) if k != axis])
+    twins = _twins(np.ascontiguousarray(B[:, keep]))
+    if not _merging_pays(twins):
+        return None
+    return _PlaneTwins(axis, level, keep, twins)
+
+
+def _candidate_twins(A, B, cost):
+    """The twins :func:`_best_columns` spreads candidates over, for the rows' columns and the columns' rows:
+    each side's exact twins (:func:`_twins`), else its plane twins for the other side's points
+    (:func:`_plane_twins`), else None."""
+    rows = _twins(A)
+    cols = _twins(B)
+    return (
+        rows if rows is not None else _plane_twins(B, A, cost),
+        cols if cols is not None else _plane_twins(A, B, cost),
+    )
+
+
 def _best_columns(A, B, p, k, cost, twins, salt=0):
     """``(row, column)`` pairs: every row's k best columns under the prices ``p`` (:func:`_row_best`); with
     identical columns (``twins``, :func:`_twins`), its k best distinct ones instead, each by its cheapest
@@ -404,8 +466,26 @@ def _best_columns(A, B, p, k, cost, twins, salt=0):
     to a cube, nearly every row off its minimum for the first ten); and k columns at one point are a single
     choice of position where the prices' error asks for several. Distinct points with members spread over the
     rows keep the candidate graph locally matchable. Only which edges are candidates changes: the certificate is
-    over all columns."""
+    over all columns.
+
+    With ``twins`` a :class:`_PlaneTwins` the rows on its plane take their k / 2 best groups so (the projected
+    groups, the column constant ``(level - B[j, axis])^2`` joining the prices) and their k / 2 best columns as
+    they are -- the members that the rows off the plane take are no longer interchangeable, and the restricted
+    problem needs the on-plane rows' edges to them -- and the other rows their k best. (A 3,000-slot text wall with
+    300 ground spares flown to a cube: 12 rounds, 2.1 s CPU with the k / 2 groups alone, 5 rounds, 1.6 s with
+    both; at 16,000, 16000:283:14 stage 2, 3 rounds either way, 4.3-4.8 s at load 3-4; the k best groups alone,
+    as with exact twins, took 3 rounds and 4.7 s there with 853,077 candidate edges to OR-tools, k / 2 554,000.)"""
     n = len(A)
+    if isinstance(twins, _PlaneTwins):
+        on = A[:, twins.axis] == twins.level
+        r_on, r_off = np.flatnonzero(on), np.flatnonzero(~on)
+        q = p + (twins.level - B[:, twins.axis]) ** 2
+        Ap = np.ascontiguousarray(A[r_on][:, twins.keep])
+        half = max(4, k // 2)
+        r1, c1 = _best_columns(Ap, np.ascontiguousarray(B[:, twins.keep]), q, half, cost, twins.twins, salt)
+        r2, c2 = _best_columns(A[r_on], B, p, half, cost, None, salt)
+        r3, c3 = _best_columns(A[r_off], B, p, k, cost, None, salt)
+        return np.concatenate([r_on[r1], r_on[r2], r_off[r3]]), np.concatenate([c1, c2, c3])
     if twins is None:
         idx, _ = _row_best(A, B, p, k, cost)
         return np.repeat(np.arange(n), idx.shape[1]), idx.ravel()
@@ -643,7 +723,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n = len(A)
     ar = np.arange(n)
-    twins = (_twins(A), _twins(B))
+    twins = _candidate_twins(A, B, cost)
     key = _first_candidates(A, B, p, k, cost, twins)
     best = warm = None
     it = 0
@@ -1090,11 +1170,12 @@ class _RectState:
 def _rect_column_generation(A, B, dD, cost, p, pD, run: _Run):
     """Column generation for n = len(A) rows > m = len(B) columns, unmatched row i costing ``dD[i]`` (see the
     section comment); the certificate of the module docstring with the dummy column beside the real ones."""
-    twins = (_twins(A), _twins(B))
-    if _merging_pays(twins[1]) and _have_ortools():  # identical columns: one column each, of that capacity
-        st = _grouped(A, twins[1], cost, p, run, dD, pD)
+    cols = _twins(B)
+    if _merging_pays(cols) and _have_ortools():  # identical columns: one column each, of that capacity
+        st = _grouped(A, cols, cost, p, run, dD, pD)
         if st is not None:
             return st
+    twins = _candidate_twins(A, B, cost)
     k, max_iter, deadline, scale = run.k, run.max_iter, run.deadline, run.scale
     n, m = len(A), len(B)
     ar = np.arange(n)
