@@ -447,6 +447,8 @@ def test_plane_twins_detect_a_plane_of_most_rows():
     flat = b.copy()
     flat[:, 1] = 5.0  # the columns do not vary on the rows' plane axis (and nothing else is shared by half)
     assert fa._plane_twins(a, flat, "squared") is None
+    line = np.concatenate([np.zeros(400), np.arange(200.0)])[:, None]  # one axis: no projection left
+    assert fa._plane_twins(line, np.arange(500.0)[:, None], "squared") is None
     rows_twins, cols_twins = fa._candidate_twins(a, b, "squared")
     assert rows_twins is None and isinstance(cols_twins, fa._PlaneTwins) and cols_twins.axis == 1  # no exact twins
 

@@ -37,7 +37,11 @@ the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly 
 vertically then become identical columns; a square problem merges them into one column of that capacity and
 solves the transport problem (OR-tools' min-cost flow, the dual sweep with capacities, one price per point:
 :func:`_grouped`), identical starts by the transposed problem. From the second round on, the restricted problem
-starts from the previous round's optimum, repaired by the sweep's cycle cancelling.
+starts from the previous round's optimum, repaired by the sweep's cycle cancelling. An axis that most rows but not
+all share a coordinate on (an upright text at y = 0 and the fleet's spares back home on the ground) cannot be
+dropped; the columns that differ only on it are then identical up to a column constant for the rows on that plane,
+and those rows take their candidates spread over the projected groups as over exact twins (:func:`_plane_twins`);
+only the candidates change, the certificate is the same.
 
 If the loop has not certified within ``max_iterations`` / ``max_seconds``, the best assignment found is made
 pairwise-swap-stable (no exchange of two UAVs' slots lowers the cost -- all CAPT's separation proof needs)
@@ -416,11 +420,12 @@ def _plane_twins(A, B, cost):
     (y = 0) and the fleet's 260 spares back home on the ground, flown to a cube (15,740 slots in 2,903 distinct
     (x, z) points): the nearest-neighbour candidates then have the same fault as exact twins kept apart
     (:func:`_best_columns`), the restricted optima and their duals were far off and column generation took 16
-    rounds (82.8 s CPU, 15,876 rows off their minimum in the first), where the candidates of
-    :func:`_best_columns` over these groups certify it in 2 rounds. Squared cost only (the distance cost does not
-    split by axis)."""
+    rounds (82.8 s CPU with OR-tools' flow, 15,876 rows off their minimum in the first; more than 8 minutes with
+    its dummy columns), where the candidates of :func:`_best_columns` over these groups certify it in 3 rounds
+    (3.8-4.6 s CPU at load 1.5-3, the first round 221-253 rows off, the 8,000-row coarse level 6 rounds). Squared
+    cost only (the distance cost does not split by axis)."""
     n = len(A)
-    if cost != "squared" or n < 2:
+    if cost != "squared" or n < 2 or A.shape[1] < 2:  # one axis: nothing would be left to project onto
         return None
     best = None
     for axis in range(A.shape[1]):
