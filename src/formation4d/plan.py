@@ -142,6 +142,10 @@ class Plan:
     facts: dict = field(default_factory=dict)
     """What ``plan.json`` records beyond the settings: how a re-plan came about (a loss mid-transition: the
     instant, the braking, where the lost UAVs landed)."""
+    unsafe_pairs: tuple = ()
+    """Of a plan that does not verify: ``(stage index, i, j)`` (UAVs 0-based) per pair its time law could not make
+    safe -- no delay within the bound in a phase that is never slowed (:class:`~formation4d.timelaw.clearance.
+    Clearance` ``stuck``); what :func:`plan` then keeps apart in space."""
 
     @property
     def limits(self) -> Limits:
@@ -483,21 +487,28 @@ in space (:func:`_unsafe_pairs`; the altitude layers only)."""
 
 def _unsafe_pairs(result: Plan, kept: int) -> dict:
     """Per planned stage index k, the pairs (0-based) ``result``'s check found unsafe during that stage: the
-    closest pair of the exact check when it fails, and every pair the timing margin's check failed, each for the
-    stages its span overlaps. What the time law could not make safe -- a mission profile's own timing (every UAV
-    at its firmware's limits) that no departures fix, or a timing margin no delay covers -- the avoidance then
-    keeps apart (:func:`formation4d.avoidance.layers.layers`' ``apart``)."""
+    closest pair of the exact check when it fails, and the pairs the time law gave up on
+    (:attr:`Plan.unsafe_pairs`), else every pair the timing margin's check failed, each for the stage that holds
+    (or is nearest) the middle of its failing span -- not every stage the span touches: lifting a stage's UAVs
+    costs it a climb and a descent. What the time law could not make safe -- a mission profile's own timing
+    (every UAV at its firmware's limits) that no departures fix, or a timing margin no delay covers -- the
+    avoidance then keeps apart (:func:`formation4d.avoidance.layers.layers`' ``apart``)."""
     rep = result.report
     spans = []  # (pair 1-based, t_from, t_to)
     if not rep.safe:
         spans.append((rep.separation.pair, rep.separation.t_s, rep.separation.t_s))
-    if rep.margins is not None and not rep.margins.ok:
-        spans += [(c.pair, c.t_from_s, c.t_to_s) for c in getattr(rep.margins, "conflicts", ())]
     out: dict = {}
+    for k, i, j in result.unsafe_pairs:  # what the time law gave up on (the other failing pairs it was still at)
+        out.setdefault(k, set()).add((i, j))
+    if rep.margins is not None and not rep.margins.ok and not result.unsafe_pairs:
+        spans += [(c.pair, c.t_from_s, c.t_to_s) for c in getattr(rep.margins, "conflicts", ())]
+    planned = result.stages[kept:]
     for (a, b), t0, t1 in spans:
-        for s in result.stages[kept:]:
-            if t0 <= s.end_time_s and t1 >= s.start_time_s and a > 0 and b > 0:
-                out.setdefault(s.index, set()).add((min(a, b) - 1, max(a, b) - 1))
+        if a <= 0 or b <= 0 or not planned:
+            continue
+        mid = 0.5 * (t0 + t1)  # the stage it fails in: a failing window reaches J past a phase into the next
+        s = min(planned, key=lambda s: max(s.start_time_s - mid, mid - s.end_time_s, 0.0))
+        out.setdefault(s.index, set()).add((min(a, b) - 1, max(a, b) - 1))
     return out
 
 
@@ -562,6 +573,13 @@ def _gated(ctx: _Context, st: _Stages, result: Plan, rounds: int = 3) -> Plan:
     return result
 
 
+def _every_instant_a_phase(motion: StageMotion) -> bool:
+    """Whether the motion's phases are its grid intervals already (no breaks, or one at every instant: a single
+    layer), so that timing it phase by phase is timing it with merged phases."""
+    breaks = motion.phase_breaks
+    return breaks is None or len(np.unique(breaks)) == len(motion.times_s)
+
+
 def _timed(ctx: _Context, st: _Stages) -> Plan:
     """The planned stages given their time law and verified: the idealised timing (``accel inf``), or the smooth
     one. The shared profile: merged phases, else a phase per grid interval, the first that verifies. The mission
@@ -574,7 +592,7 @@ def _timed(ctx: _Context, st: _Stages) -> Plan:
     result = None
     tried = []
     for merge in (True, False):
-        if not merge and all(s.motion.phase_breaks is None for s in st.solved):
+        if not merge and all(_every_instant_a_phase(s.motion) for s in st.solved):  # the same law again
             continue
         tried.append(merge)
         cand = _smooth(ctx, st, merge, prof)
@@ -957,6 +975,8 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor)
         if mission:
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps))
+        if clr.stuck:
+            plan_ = replace(plan_, unsafe_pairs=tuple((sv.solved[k].index, i, j) for k, i, j in clr.stuck))
         if J <= 0:
             return plan_
         stages = list(plan_.stages)

@@ -87,6 +87,9 @@ class Clearance:
     rounds: int
     notes: tuple = field(default=())
     delays: tuple = field(default=())
+    stuck: tuple = field(default=())
+    """``(stage, i, j)`` (0-based) per pair that no delay within :data:`MAX_DELAY_STEPS` cleared in a phase that
+    is never slowed: what the time law leaves to the avoidance."""
 
     def guard_s(self, k: int) -> float:
         return float(sum(self.guards[k].values()))
@@ -321,6 +324,7 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
     J = float(per_stage.max())
     base_speed = None
     notes = []
+    stuck = set()
 
     def copies():
         return (
@@ -380,6 +384,8 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                     shifts[got[0]] = got[1]
                 else:
                     add_slow.add(key)
+                    if not math.isfinite(min_cruise_mps):
+                        stuck.add((x[2], *sorted(pair)))
         changed = False
         touched_k = {k for (k, q), h in add_guard.items() if h > 1e-9} | {k for k, _q in add_slow}
         touched_u = {u for c in check.conflicts for u in (c.pair[0] - 1, c.pair[1] - 1)}
@@ -449,7 +455,13 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                         stretch = trial
                     else:
                         lo = mid
-    return plan_, check, Clearance(tuple(guards), tuple(stretch), rounds, tuple(dict.fromkeys(notes)), tuple(delays))
+    return (
+        plan_,
+        check,
+        Clearance(
+            tuple(guards), tuple(stretch), rounds, tuple(dict.fromkeys(notes)), tuple(delays), tuple(sorted(stuck))
+        ),
+    )
 
 
 def margin_cost(stages):
