@@ -487,7 +487,7 @@ in space (:func:`_unsafe_pairs`; the altitude layers only)."""
 
 def _unsafe_pairs(result: Plan, kept: int) -> dict:
     """Per planned stage index k, the pairs (0-based) ``result``'s check found unsafe during that stage: the
-    closest pair of the exact check when it fails, and the pairs the time law gave up on
+    violating pairs of the exact check when it fails, and the pairs the time law gave up on
     (:attr:`Plan.unsafe_pairs`), else every pair the timing margin's check failed, each for the stage that holds
     (or is nearest) the middle of its failing span -- not every stage the span touches: lifting a stage's UAVs
     costs it a climb and a descent. What the time law could not make safe -- a mission profile's own timing
@@ -495,8 +495,9 @@ def _unsafe_pairs(result: Plan, kept: int) -> dict:
     avoidance then keeps apart (:func:`formation4d.avoidance.layers.layers`' ``apart``)."""
     rep = result.report
     spans = []  # (pair 1-based, t_from, t_to)
-    if not rep.safe:
-        spans.append((rep.separation.pair, rep.separation.t_s, rep.separation.t_s))
+    if not rep.safe:  # the motion itself (every clock right): its violating pairs (up to 20), each at its instant
+        sep = rep.separation
+        spans += [((a, b), t, t) for a, b, _d, t in sep.violating_pairs] or [(sep.pair, sep.t_s, sep.t_s)]
     out: dict = {}
     for k, i, j in result.unsafe_pairs:  # what the time law gave up on (the other failing pairs it was still at)
         out.setdefault(k, set()).add((i, j))
