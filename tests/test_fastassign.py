@@ -524,13 +524,44 @@ def test_assign_routes_rectangular_fleets_to_the_sparse_solver(monkeypatch):
 
 
 def test_coarse_subsample_is_centred_on_the_full_cloud():
-    """A Morton half-subsample of a regular grid is the grid shifted by half a spacing; the coarse level's
-    clouds are moved back onto the full clouds' centroids (that shift tilted the prices and sent a 125 x 128
-    grid -> sphere assignment at 16,000 UAVs past 300 s)."""
+    """The coarse level's clouds are moved back onto the full clouds' centroids (a Morton half-subsample of a
+    grid shifted by half a spacing tilted the prices and sent a 125 x 128 grid -> sphere assignment at 16,000
+    UAVs past 300 s)."""
     g = f4d_grid(16000, 3.0, 125)
-    sub = g[fa._morton_order(g)[::2]]
-    assert np.linalg.norm(sub.mean(axis=0) - g.mean(axis=0)) > 1.4  # half a spacing: the bias the fix removes
+    sub = g[fa._half(g)]
     assert np.allclose(fa._centred(sub, g).mean(axis=0), g.mean(axis=0), atol=1e-9)
+
+
+def test_half_subsample_keeps_every_column_of_a_grid():
+    """The coarse level's half is ceil(n / 2) points, a checkerboard of a regular grid: every column and row
+    of a 129-column ground grid keeps points (every other point of the whole Morton curve over the bounding box
+    dropped 10 of its 129 columns, 16000:401:5)."""
+    g = f4d_grid(16000, 1.712, 129)
+    idx = fa._half(g)
+    assert len(idx) == 8000 and len(np.unique(idx)) == 8000
+    for axis in (0, 1):
+        assert len(np.unique(g[idx, axis].round(6))) == len(np.unique(g[:, axis].round(6)))
+    q = np.rint((g - g.min(axis=0)) / 1.712).astype(int)
+    assert np.mean(q[idx, :2].sum(axis=1) % 2 == 0) > 0.95  # the checkerboard (the cells' odd points aside)
+    rng = np.random.default_rng(5)
+    for n in (601, 1000, 1777):
+        cloud = rng.uniform(0, 100, (n, 3))
+        assert len(np.unique(fa._half(cloud))) == (n + 1) // 2
+
+
+def test_distance_ground_grid_to_a_wide_upright_text_is_certified_optimal():
+    """The shape of 16000:401:5 stage 1, small: a tight ground grid (every row at z = 0) flown to an upright
+    planar wall (every column at y = 0) six times wider, distance cost."""
+    rng = np.random.default_rng(3)
+    a = f4d_grid(1500, 1.7, 39)
+    cells = np.array([(x, z) for x in range(150) for z in range(30)], float)
+    pts = cells[rng.choice(len(cells), 1500, replace=False)] * 3.8
+    b = np.column_stack([pts[:, 0] - pts[:, 0].mean(), np.zeros(1500), pts[:, 1] + 20.0])
+    r = assign_fast(a, b, "distance")
+    assert r.optimal and r.method == "column-generation"
+    assert sorted(r.slot_of_uav) == list(range(1500))
+    assert r.total_cost == pytest.approx(lsa_optimum(a, b, "distance"), rel=1e-11)
+    assert r.total_cost == pytest.approx(fa.assignment_cost(a, b, r.slot_of_uav, "distance"), rel=1e-12)
 
 
 def _count_rounds(monkeypatch) -> list:

@@ -759,18 +759,58 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
-def _morton_order(P):
-    """Indices of the points in Z-order (Morton curve): every other one is an even subsample in any dimension."""
+def _lattice(P):
+    """The points quantised on a lattice of their spacing when it fits in ``bits`` bits per axis: coordinates in
+    steps of the median nearest-neighbour distance (rounded), so a regular grid's points take consecutive
+    integers; else (a lattice too fine) the bounding box cut into ``2^bits`` equal steps per axis. Returns
+    ``(q, bits)``."""
     d = P.shape[1]
     bits = min(16, 62 // d)
     lo = P.min(axis=0)
-    span = np.where(np.ptp(P, axis=0) > 0, np.ptp(P, axis=0), 1.0)
-    q = np.minimum(((P - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
-    code = np.zeros(len(P), dtype=np.int64)
+    ptp = np.ptp(P, axis=0)
+    step = float(np.median(cKDTree(P).query(P, 2)[0][:, 1])) if len(P) > 1 else 0.0
+    if step > 0 and np.all(ptp / step < (1 << bits) - 1):
+        return np.floor((P - lo) / step + 0.5).astype(np.int64), bits
+    span = np.where(ptp > 0, ptp, 1.0)
+    return np.minimum(((P - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1), bits
+
+
+def _morton_codes(q, bits):
+    """Z-order (Morton) codes of the lattice points ``q`` (:func:`_lattice`)."""
+    d = q.shape[1]
+    code = np.zeros(len(q), dtype=np.int64)
     for b in range(bits):
         for a in range(d):
             code |= ((q[:, a] >> b) & 1) << (b * d + a)
-    return np.argsort(code, kind="stable")
+    return code
+
+
+def _half(P):
+    """Indices of an even half-size subsample (``ceil(n / 2)`` points): in each of the Morton curve's smallest
+    cells (2 x 2 (x 2) lattice points, :func:`_lattice`) half of its points, those of even lattice parity (the
+    sum of the coordinates) first -- a full cell gives its checkerboard half -- and of the cells holding an odd
+    count every other one its middle point too.
+
+    Every other point of the whole curve (as before) lets each odd cell flip the parity for the rest: on a
+    ground grid of 129 columns (16000:401:5 stage 1, quantised over its bounding box) the 8,000-point
+    subsample missed 10 whole columns, the coarse problem's prices were off (2,079 rows off their minimum in
+    the top level's first round, 0.36 m of reduced cost per row where 26 rows and 5e-5 m are usual) and the top
+    level took 6 rounds. Every other column (per cell in curve order) certified that stage in 3 rounds but a
+    ground grid to a text of 16000:401:13 in 4 rounds instead of 2: the checkerboard keeps the subsample
+    isotropic."""
+    n = len(P)
+    q, bits = _lattice(P)
+    cell = _morton_codes(q, bits) >> P.shape[1]
+    odd = q.sum(axis=1) % 2
+    order = np.lexsort((odd, cell))
+    c = cell[order]
+    start = np.flatnonzero(np.concatenate([[True], c[1:] != c[:-1]]))
+    size = np.diff(np.append(start, n))
+    rank = np.arange(n) - np.repeat(start, size)
+    pick = rank < np.repeat(size // 2, size)
+    middle = start[size % 2 == 1] + size[size % 2 == 1] // 2  # each odd cell's unpaired point
+    pick[middle[::2]] = True  # kept by every other odd cell: ceil(n / 2) in all
+    return np.sort(order[pick])
 
 
 def _centred(sub, full):
@@ -791,9 +831,7 @@ def _initial_prices(A, B, cost, k, scale, deadline):
     n = len(A)
     if n <= _BASE:
         return np.zeros(n)
-    step = int(round(1 / _RATIO))
-    ra = _morton_order(A)[::step]
-    rb = _morton_order(B)[::step]
+    ra, rb = _half(A), _half(B)
     As, Bs = _centred(A[ra], A), _centred(B[rb], B)
     ps = _initial_prices(As, Bs, cost, k, scale, deadline)
     st = _column_generation(As, Bs, cost, ps, _Run(k, _COARSE_ITERS, deadline, scale))
@@ -1227,9 +1265,8 @@ def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
     if m <= _BASE:
         p = np.zeros(m)
     else:
-        step = int(round(1 / _RATIO))
-        ra = _morton_order(A)[::step]
-        As, Bs, dDs = _centred(A[ra], A), _centred(B[_morton_order(B)[::step]], B), dD[ra]
+        ra = _half(A)
+        As, Bs, dDs = _centred(A[ra], A), _centred(B[_half(B)], B), dD[ra]
         if len(As) == len(Bs):  # the subsample came out square (its rows' dummy costs do not matter then)
             ps = _initial_prices(As, Bs, cost, k, scale, deadline)
             us = _column_generation(As, Bs, cost, ps, _Run(k, _COARSE_ITERS, deadline, scale)).u
