@@ -5,9 +5,10 @@ The problem is the linear assignment problem: a permutation ``sigma`` minimising
 (``"distance"``). A dense solver needs the whole N x N matrix and O(N^3) time; here only a sparse set of
 candidate edges is solved exactly and the answer is then *proved* optimal against every edge:
 
-1. **Prices.** Column prices ``p`` (the negated column duals) come from a random quarter-size subsample
-   solved the same way (recursively, multiscale), extended to every slot by the c-transform
-   ``p(b) = max_i (u_i - c(a_i, b))`` over the subsample's row duals ``u``.
+1. **Prices.** Column prices ``p`` (the negated column duals) come from a half-size subsample of both sides
+   (per cell of a Morton curve on the points' lattice, checkerboard first: :func:`_half`) solved the same way
+   (recursively, multiscale), extended to every slot by the c-transform ``p(b) = max_i (u_i - c(a_i, b))`` over
+   the subsample's row duals ``u``.
 2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
@@ -101,7 +102,6 @@ __all__ = [
 
 _DENSE_MAX = 600  # below this a dense solve is faster than anything clever
 _BASE = 300  # multiscale recursion stops here (prices from plain nearest neighbours)
-_RATIO = 0.5
 _COARSE_ITERS = 10
 
 
@@ -797,7 +797,11 @@ def _half(P):
     the top level's first round, 0.36 m of reduced cost per row where 26 rows and 5e-5 m are usual) and the top
     level took 6 rounds. Every other column (per cell in curve order) certified that stage in 3 rounds but a
     ground grid to a text of 16000:401:13 in 4 rounds instead of 2: the checkerboard keeps the subsample
-    isotropic."""
+    isotropic. A jittered cloud is no lattice of its nearest-neighbour spacing, and its half is then close to
+    a random one: 16000:263:4 stage 1 (ground to a cloud, distance cost, 16,033 slots) takes the same 3 rounds
+    with its coarse levels' first rounds ~100x further off, 0.4-0.7 s more CPU (a lattice step per axis, the
+    median gap of its distinct coordinates, made that 0.6 s faster than before but 16000:401:5 stage 2 1.6 s
+    slower)."""
     n = len(P)
     q, bits = _lattice(P)
     cell = _morton_codes(q, bits) >> P.shape[1]
@@ -815,7 +819,8 @@ def _half(P):
 
 def _centred(sub, full):
     """The subsample moved so that its centroid is the full cloud's. Every other point of a regular grid in
-    Morton order is the grid's half-density sub-grid shifted by half a spacing; uncorrected, that shift tilts
+    Morton order was the grid's half-density sub-grid shifted by half a spacing (:func:`_half`'s checkerboard
+    shifts less, and not at all on a full grid of even side); uncorrected, such a shift tilts
     the coarse problem's prices by a linear trend (2 x shift per metre of displacement), and the finer level
     then starts far from its duals (sum of reduced costs ~60 m^2 per UAV on a 125 x 128 grid flown to a
     sphere) and needs hundreds of sweeps to re-price."""
@@ -825,9 +830,10 @@ def _centred(sub, full):
 def _initial_prices(A, B, cost, k, scale, deadline):
     """Column prices from a half-size subsample (recursively), extended by the c-transform.
 
-    The subsample is every other point in Morton (Z-curve) order, rows and columns alike, so the coarse
-    problem's point clouds follow the full ones closely (a random subsample drifts by ~sqrt(n) spacings on a
-    line, which spoils the prices)."""
+    The subsample is half of every small cell of a Morton (Z-curve) order (:func:`_half`), rows and columns
+    alike, so the coarse problem's point clouds follow the full ones closely (a random subsample drifts by
+    ~sqrt(n) spacings on a line, which spoils the prices; a subsample missing whole columns of a grid spoils
+    them too)."""
     n = len(A)
     if n <= _BASE:
         return np.zeros(n)
