@@ -5,9 +5,10 @@ The problem is the linear assignment problem: a permutation ``sigma`` minimising
 (``"distance"``). A dense solver needs the whole N x N matrix and O(N^3) time; here only a sparse set of
 candidate edges is solved exactly and the answer is then *proved* optimal against every edge:
 
-1. **Prices.** Column prices ``p`` (the negated column duals) come from a random quarter-size subsample
-   solved the same way (recursively, multiscale), extended to every slot by the c-transform
-   ``p(b) = max_i (u_i - c(a_i, b))`` over the subsample's row duals ``u``.
+1. **Prices.** Column prices ``p`` (the negated column duals) come from a half-size subsample of both sides
+   (per cell of a Morton curve on the points' lattice, checkerboard first: :func:`_half`) solved the same way
+   (recursively, multiscale), extended to every slot by the c-transform ``p(b) = max_i (u_i - c(a_i, b))`` over
+   the subsample's row duals ``u``.
 2. **Candidates.** Each UAV's ``k`` best slots under the prices, ``argmin_j c_ij + p_j``, and each slot's
    ``k`` best UAVs under the row duals. For the squared cost this is an exact nearest-neighbour query in a
    lifted space (a k-d tree over ``(b_j, sqrt(p_j - min p))`` queried at ``(a_i, 0)``); for the distance cost
@@ -101,7 +102,6 @@ __all__ = [
 
 _DENSE_MAX = 600  # below this a dense solve is faster than anything clever
 _BASE = 300  # multiscale recursion stops here (prices from plain nearest neighbours)
-_RATIO = 0.5
 _COARSE_ITERS = 10
 
 
@@ -759,23 +759,68 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         key = _more_candidates(A, B, p, k, cost, key, bad, (twins[1], it))
 
 
-def _morton_order(P):
-    """Indices of the points in Z-order (Morton curve): every other one is an even subsample in any dimension."""
+def _lattice(P):
+    """The points quantised on a lattice of their spacing when it fits in ``bits`` bits per axis: coordinates in
+    steps of the median nearest-neighbour distance (rounded), so a regular grid's points take consecutive
+    integers; else (a lattice too fine) the bounding box cut into ``2^bits`` equal steps per axis. Returns
+    ``(q, bits)``."""
     d = P.shape[1]
     bits = min(16, 62 // d)
     lo = P.min(axis=0)
-    span = np.where(np.ptp(P, axis=0) > 0, np.ptp(P, axis=0), 1.0)
-    q = np.minimum(((P - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
-    code = np.zeros(len(P), dtype=np.int64)
+    ptp = np.ptp(P, axis=0)
+    step = float(np.median(cKDTree(P).query(P, 2)[0][:, 1])) if len(P) > 1 else 0.0
+    if step > 0 and np.all(ptp / step < (1 << bits) - 1):
+        return np.floor((P - lo) / step + 0.5).astype(np.int64), bits
+    span = np.where(ptp > 0, ptp, 1.0)
+    return np.minimum(((P - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1), bits
+
+
+def _morton_codes(q, bits):
+    """Z-order (Morton) codes of the lattice points ``q`` (:func:`_lattice`)."""
+    d = q.shape[1]
+    code = np.zeros(len(q), dtype=np.int64)
     for b in range(bits):
         for a in range(d):
             code |= ((q[:, a] >> b) & 1) << (b * d + a)
-    return np.argsort(code, kind="stable")
+    return code
+
+
+def _half(P):
+    """Indices of an even half-size subsample (``ceil(n / 2)`` points): in each of the Morton curve's smallest
+    cells (2 x 2 (x 2) lattice points, :func:`_lattice`) half of its points, those of even lattice parity (the
+    sum of the coordinates) first -- a full cell gives its checkerboard half -- and of the cells holding an odd
+    count every other one its middle point too.
+
+    Every other point of the whole curve (as before) lets each odd cell flip the parity for the rest: on a
+    ground grid of 129 columns (16000:401:5 stage 1, quantised over its bounding box) the 8,000-point
+    subsample missed 10 whole columns, the coarse problem's prices were off (2,079 rows off their minimum in
+    the top level's first round, 0.36 m of reduced cost per row where 26 rows and 5e-5 m are usual) and the top
+    level took 6 rounds. Every other column (per cell in curve order) certified that stage in 3 rounds but a
+    ground grid to a text of 16000:401:13 in 4 rounds instead of 2: the checkerboard keeps the subsample
+    isotropic. A jittered cloud is no lattice of its nearest-neighbour spacing, and its half is then close to
+    a random one: 16000:263:4 stage 1 (ground to a cloud, distance cost, 16,033 slots) takes the same 3 rounds
+    with its coarse levels' first rounds ~100x further off, 0.4-0.7 s more CPU (a lattice step per axis, the
+    median gap of its distinct coordinates, made that 0.6 s faster than before but 16000:401:5 stage 2 1.6 s
+    slower)."""
+    n = len(P)
+    q, bits = _lattice(P)
+    cell = _morton_codes(q, bits) >> P.shape[1]
+    odd = q.sum(axis=1) % 2
+    order = np.lexsort((odd, cell))
+    c = cell[order]
+    start = np.flatnonzero(np.concatenate([[True], c[1:] != c[:-1]]))
+    size = np.diff(np.append(start, n))
+    rank = np.arange(n) - np.repeat(start, size)
+    pick = rank < np.repeat(size // 2, size)
+    middle = start[size % 2 == 1] + size[size % 2 == 1] // 2  # each odd cell's unpaired point
+    pick[middle[::2]] = True  # kept by every other odd cell: ceil(n / 2) in all
+    return np.sort(order[pick])
 
 
 def _centred(sub, full):
     """The subsample moved so that its centroid is the full cloud's. Every other point of a regular grid in
-    Morton order is the grid's half-density sub-grid shifted by half a spacing; uncorrected, that shift tilts
+    Morton order was the grid's half-density sub-grid shifted by half a spacing (:func:`_half`'s checkerboard
+    shifts less, and not at all on a full grid of even side); uncorrected, such a shift tilts
     the coarse problem's prices by a linear trend (2 x shift per metre of displacement), and the finer level
     then starts far from its duals (sum of reduced costs ~60 m^2 per UAV on a 125 x 128 grid flown to a
     sphere) and needs hundreds of sweeps to re-price."""
@@ -785,15 +830,14 @@ def _centred(sub, full):
 def _initial_prices(A, B, cost, k, scale, deadline):
     """Column prices from a half-size subsample (recursively), extended by the c-transform.
 
-    The subsample is every other point in Morton (Z-curve) order, rows and columns alike, so the coarse
-    problem's point clouds follow the full ones closely (a random subsample drifts by ~sqrt(n) spacings on a
-    line, which spoils the prices)."""
+    The subsample is half of every small cell of a Morton (Z-curve) order (:func:`_half`), rows and columns
+    alike, so the coarse problem's point clouds follow the full ones closely (a random subsample drifts by
+    ~sqrt(n) spacings on a line, which spoils the prices; a subsample missing whole columns of a grid spoils
+    them too)."""
     n = len(A)
     if n <= _BASE:
         return np.zeros(n)
-    step = int(round(1 / _RATIO))
-    ra = _morton_order(A)[::step]
-    rb = _morton_order(B)[::step]
+    ra, rb = _half(A), _half(B)
     As, Bs = _centred(A[ra], A), _centred(B[rb], B)
     ps = _initial_prices(As, Bs, cost, k, scale, deadline)
     st = _column_generation(As, Bs, cost, ps, _Run(k, _COARSE_ITERS, deadline, scale))
@@ -1227,9 +1271,8 @@ def _rect_initial_prices(A, B, dD, cost, k, scale, deadline):
     if m <= _BASE:
         p = np.zeros(m)
     else:
-        step = int(round(1 / _RATIO))
-        ra = _morton_order(A)[::step]
-        As, Bs, dDs = _centred(A[ra], A), _centred(B[_morton_order(B)[::step]], B), dD[ra]
+        ra = _half(A)
+        As, Bs, dDs = _centred(A[ra], A), _centred(B[_half(B)], B), dD[ra]
         if len(As) == len(Bs):  # the subsample came out square (its rows' dummy costs do not matter then)
             ps = _initial_prices(As, Bs, cost, k, scale, deadline)
             us = _column_generation(As, Bs, cost, ps, _Run(k, _COARSE_ITERS, deadline, scale)).u
