@@ -1048,7 +1048,8 @@ def _departures(ctx: _Context, st: _Stages, merge_phases: bool) -> list:
     for s, J in zip(st.solved, windows):
         m = s.motion
         phases = m.phase_breaks if merge_phases else None
-        key = (s.index, J, phases, m.times_s.tobytes(), m.positions_m.tobytes())
+        breaks = None if phases is None else tuple(int(b) for b in phases)
+        key = (s.index, J, breaks, m.times_s.tobytes(), m.positions_m.tobytes())
         if key not in ctx.departures:
             set_stage(s.index, len(ctx.checked) - 1)
             pos = _zscaled(m.positions_m, zk)
