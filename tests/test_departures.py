@@ -141,3 +141,5 @@ def test_a_pair_no_delay_clears_is_named_by_the_time_law_and_kept_apart(monkeypa
     assert pl.report.ok and pl.unsafe_pairs == ()
     assert sorted(np.abs(pl.stages[0].rising).tolist()) == [0, 1]
     assert any("left 1 pair(s) unsafe (e.g. UAVs 1 and 2)" in n for n in pl.notes)
+    # the duration without the margin is the plan's before anything was kept apart for it: the lift is its cost
+    assert pl.stages[0].unmargined_s < pl.stages[0].duration_s - 2.0

@@ -391,12 +391,13 @@ def plan(
             plain = lambda k: kept_apart(avoid, k)  # noqa: E731
             avoid_at = lambda k: functools.partial(kept_apart(avoid, k), window_s=float(ctx.jitters[k - 1]))  # noqa: E731
     with reporting(progress):  # the core's steps report through it (formation4d.progress)
-        stages, tries = None, 0
+        stages, tries, first = None, 0, None  # first: the stages as planned before any pair was kept apart
         for attempt in range(APART_ROUNDS + 1):
             again = _plan_stages(ctx, kept, current, avoid_at, plain)
             if stages is not None and _same_motions(again, stages):  # nothing kept apart (another method flies it)
                 break
             stages, tries = again, tries + 1
+            first = first or stages
             result = _timed(ctx, stages)
             if show.gated and lim.smooth:  # the gates where the firmware keeps them
                 result = _gated(ctx, stages, result)
@@ -415,7 +416,7 @@ def plan(
             result,
             [
                 _unmargined_s(m if m is not None else sv.motion, ctx.planned)
-                for m, sv in zip(stages.plains, stages.solved)
+                for m, sv in zip(first.plains, first.solved)  # without the margin: nothing kept apart for it
             ],
             kept,
         )
