@@ -835,6 +835,15 @@ def _col_graph(n, m, rows, cols, c_flat, sig):
     return graph, (np.array(sig, dtype=np.int64), csig, np.zeros(m + 1))
 
 
+def _random_sweep(rng, n, dim):
+    """n random rows and columns in a 40 m box of ``dim`` dimensions: (a, b, squared costs, every edge's rows and
+    columns, the sweep's tolerance)."""
+    a, b = rng.uniform(0, 40, (n, dim)), rng.uniform(0, 40, (n, dim))
+    c = dense_cost(a, b, "squared")
+    rows, cols = _all_pairs(n, n)
+    return a, b, c, rows, cols, fa._SWEEP_TOL * float(c.max())
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_heap_phase_proves_an_optimum_with_the_largest_prices(seed):
     """From scipy's optimum and zero prices the compiled sweep's heap phase converges on its own (no cycle to
@@ -846,12 +855,9 @@ def test_heap_phase_proves_an_optimum_with_the_largest_prices(seed):
 
     rng = np.random.default_rng(seed)
     n = 120
-    a, b = rng.uniform(0, 40, (n, 2)), rng.uniform(0, 40, (n, 2))
-    c = dense_cost(a, b, "squared")
+    a, b, c, rows, cols, tol = _random_sweep(rng, n, 2)
     _, opt = linear_sum_assignment(c)
-    rows, cols = _all_pairs(n, n)
     graph, state = _col_graph(n, n, rows, cols, c.ravel(), opt)
-    tol = fa._SWEEP_TOL * float(c.max())
     work = np.array([0, 10**12], dtype=np.int64)
     status, cancels, queued = sk._heap_phase(graph, state, tol, work)
     assert (status, cancels) == (0, 0) and not queued.any()
@@ -874,11 +880,8 @@ def test_dual_sweep_hands_over_to_fifo_after_many_cycles(seed):
 
     rng = np.random.default_rng(seed)
     n = 150
-    a, b = rng.uniform(0, 40, (n, 3)), rng.uniform(0, 40, (n, 3))
-    c = dense_cost(a, b, "squared")
-    rows, cols = _all_pairs(n, n)
+    a, b, c, rows, cols, tol = _random_sweep(rng, n, 3)
     sig0 = rng.permutation(n)
-    tol = fa._SWEEP_TOL * float(c.max())
     graph, state = _col_graph(n, n, rows, cols, c.ravel(), sig0)
     status, cancels, queued = sk._heap_phase(graph, state, tol, np.array([0, 10**12], dtype=np.int64))
     assert status == 3 and cancels > sk._HEAP_BATCHES and queued.all()

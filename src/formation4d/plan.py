@@ -514,16 +514,17 @@ def _unsafe_pairs(result: Plan, kept: int) -> dict:
     return out
 
 
+def _same_motion(m: StageMotion | None, o: StageMotion | None) -> bool:
+    """Whether two motions fly the same grid (None only as None)."""
+    if m is None or o is None:
+        return m is o
+    return np.array_equal(m.times_s, o.times_s) and np.array_equal(m.positions_m, o.positions_m)
+
+
 def _same_motions(a: _Stages, b: _Stages) -> bool:
     """Whether two plannings of the same stages fly the same motions (and the same plain ones)."""
-
-    def same(m, o):
-        if m is None or o is None:
-            return m is o
-        return np.array_equal(m.times_s, o.times_s) and np.array_equal(m.positions_m, o.positions_m)
-
-    return all(same(x.motion, y.motion) for x, y in zip(a.solved, b.solved)) and all(
-        same(x, y) for x, y in zip(a.plains, b.plains)
+    return all(_same_motion(x.motion, y.motion) for x, y in zip(a.solved, b.solved)) and all(
+        _same_motion(x, y) for x, y in zip(a.plains, b.plains)
     )
 
 
@@ -698,11 +699,7 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
         c2 = time.perf_counter()
         if plain is not False:
             other = None if plain is None else with_ground_legs(plain(k), current, goals, planned, ground, zk)
-            same = other is None or (
-                other.positions_m.shape == motion.positions_m.shape
-                and np.array_equal(other.positions_m, motion.positions_m)
-                and np.array_equal(other.times_s, motion.times_s)
-            )
+            same = other is None or _same_motion(other, motion)
             unmargined.append(
                 None
                 if same

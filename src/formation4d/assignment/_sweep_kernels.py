@@ -59,15 +59,21 @@ def _cancel_cycles(pred, state, tol, moved):
 
 
 @njit(cache=True)
+def _swap(heap, pos, x, y):
+    """Exchange heap entries ``x`` and ``y`` and their nodes' indices."""
+    a, b = heap[x], heap[y]
+    heap[x], heap[y] = b, a
+    pos[b], pos[a] = x, y
+
+
+@njit(cache=True)
 def _sift_up(heap, pos, key, x):
     """Move heap entry ``x`` up to its place (a binary min-heap of nodes by ``key``, ``pos`` each node's index)."""
     while x > 0:
         parent = (x - 1) >> 1
         if not key[heap[x]] < key[heap[parent]]:
             break
-        a, b = heap[x], heap[parent]
-        heap[x], heap[parent] = b, a
-        pos[b], pos[a] = x, parent
+        _swap(heap, pos, x, parent)
         x = parent
 
 
@@ -83,9 +89,7 @@ def _sift_down(heap, pos, key, x, size):
             child = left + 1
         if not key[heap[child]] < key[heap[x]]:
             break
-        a, b = heap[x], heap[child]
-        heap[x], heap[child] = b, a
-        pos[b], pos[a] = x, child
+        _swap(heap, pos, x, child)
         x = child
 
 

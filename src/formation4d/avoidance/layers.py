@@ -287,6 +287,11 @@ class _Rows:
         return f"horizontal neighbours of the {len(self.asked)} UAV(s) not clear on their straight line"
 
 
+def _floor_reach(starts, goals, dh, axis):
+    """``(low, dz)``: each UAV's lowest height (m; the floor is a height) and how far up one layer lifts it."""
+    return np.minimum(starts[:, 2], goals[:, 2]), (dh if axis is None else dh * float(axis[2]))
+
+
 def _greedy_layers(order, stage: _Stage, rows: _Rows, floor_m=None, band=None):
     """Greedy placement. Layers are >= 0 (above the straight line); with ``floor_m`` set, negative layers
     (below it) are tried too, in the order 0, 1, -1, 2, -2, ..., never taking a UAV below ``floor_m``. ``rows``:
@@ -301,8 +306,7 @@ def _greedy_layers(order, stage: _Stage, rows: _Rows, floor_m=None, band=None):
         cands = list(range(MAX_LAYERS + 1))
     else:
         cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
-    low = np.minimum(starts[:, 2], goals[:, 2])
-    dz = dh if axis is None else dh * float(axis[2])  # how far up one layer lifts
+    low, dz = _floor_reach(starts, goals, dh, axis)
     cands_arr = np.array(cands, dtype=np.int64)
     fast = wb is None and rows.conflicts is not None
     off_line = np.zeros(n, dtype=np.int64)  # placed neighbours at a layer other than 0
@@ -634,8 +638,7 @@ def _keep_apart(L, stage: _Stage, rows: _Rows, band, apart, floor_m=None):
     starts, goals, safe, dh, axis = stage.starts, stage.goals, stage.safe_distance_m, stage.layer_height_m, stage.axis
     L = L.copy()
     wb, spatial = _windowed(band, starts, goals), _Windowed(SPATIAL_BAND, starts, goals)
-    low = np.minimum(starts[:, 2], goals[:, 2])  # the floor is a height, as in :func:`_greedy_layers`
-    dz = dh if axis is None else dh * float(axis[2])
+    low, dz = _floor_reach(starts, goals, dh, axis)
     cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in ((k,) if floor_m is None else (k, -k))]
     partners: dict[int, list] = {}
     for i, j in apart.tolist():
