@@ -26,7 +26,14 @@ from .missions.family import certify_family, family_text, plan_families, stage_s
 from .progress import emit, reporting, set_stage
 from .settings import Limits, Margins, Planner, Settings, Show, resolve
 from .timelaw import PROFILES, MakespanBound, makespan_bound, rest_to_rest_times, smooth_duration_s, smooth_stage
-from .timelaw.clearance import MIN_CRUISE_MPS, StageTiming, clear_timing, delay_phases, hold_at_rests
+from .timelaw.clearance import (
+    MAX_DELAY_STEPS,
+    MIN_CRUISE_MPS,
+    StageTiming,
+    clear_timing,
+    delay_phases,
+    hold_at_rests,
+)
 from .timelaw.departures import choose_departures
 from .timeline import join, uav_waypoints
 from .trajectory import Trajectory, from_timeline, sample_rows
@@ -971,7 +978,8 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         # vehicle's parameters, not the plan's), only held apart by guard holds and departures
         floor = math.inf if mission else MIN_CRUISE_MPS
         win = _family_windows(ctx, sv, law, windows) if mission and J > 0 else windows
-        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor)
+        room = _lift_cost_s(ctx.limits, win) if mission else None
+        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor, room)
         if mission:
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps))
         if clr.stuck:
@@ -1017,6 +1025,16 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         tried.append(run(replace(st, solved=mixed)))
     good = [p for p in tried if p.report.ok]
     return min(good or tried[-1:], key=lambda p: p.duration_s)
+
+
+def _lift_cost_s(limits: Limits, windows) -> np.ndarray:
+    """Per stage how long one UAV's departure may be delayed in a mission phase (which is never slowed): what
+    the alternative costs, keeping its pair apart in space (:func:`_unsafe_pairs`), which makes the stage climb
+    one layer and descend it again -- but never less than the time law's own bound
+    (:data:`formation4d.timelaw.clearance.MAX_DELAY_STEPS` times the stage's clocks' spread). A delay that long
+    lengthens the phase by at most what the lift would."""
+    climb_s = 2.0 * float(rest_to_rest_times(0.0, limits.layer_height_m, limits))
+    return np.maximum(np.asarray(windows, dtype=float) * MAX_DELAY_STEPS, climb_s)
 
 
 def _family_windows(ctx: _Context, st: _Stages, law: _Law, windows) -> tuple:

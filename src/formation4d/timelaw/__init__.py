@@ -2,7 +2,10 @@
 
 * :mod:`.profiles` -- one-dimensional rest-to-rest profiles (trapezoid; S-curve with a jerk limit).
 * :mod:`.smooth` -- a stage's motion phase by phase: every UAV of a phase follows one shared profile.
+* :mod:`.departures` -- the mission profile's per-UAV departures: when a UAV flies its leg inside a phase.
+* :mod:`.clearance` -- timing margins: guard holds at phase boundaries, departure delays, slowing last.
 * :mod:`.bound` -- the acceleration-aware makespan lower bound (a bottleneck assignment).
+* :mod:`.brake` -- braking to rest along the current path (a show interrupted mid-transition).
 """
 
 from .bound import MakespanBound, makespan_bound, rest_to_rest_times

@@ -247,7 +247,8 @@ def _delay_choice(traj: Trajectory, span, pair, shifts: dict, J: float, safe_m: 
     a, b = span
     g = DELAY_GRAIN
     h = J / g
-    pad = int(math.ceil((MAX_DELAY_STEPS + 2) * J / h))
+    # the grid runs on past the interval as far as any UAV may leave late (its delay, the round's shifts, a lag)
+    pad = int(math.ceil((max(room_s.values(), default=0.0) + max(shifts.values(), default=0.0) + 2 * J) / h))
     k = np.arange(-pad, int(math.ceil((b - a) / h)) + pad + 1)
     # who can come near: every UAV flies one straight leg in the interval (delays move it along the leg only)
     ends = traj.positions_at([a, b])
@@ -299,7 +300,14 @@ def _delay_choice(traj: Trajectory, span, pair, shifts: dict, J: float, safe_m: 
     return None if best is None else (best[0], best[1][0] * h)
 
 
-def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, min_cruise_mps: float = MIN_CRUISE_MPS):
+def clear_timing(
+    build,
+    n_stages: int,
+    window_s: float,
+    max_rounds: int = 40,
+    min_cruise_mps: float = MIN_CRUISE_MPS,
+    max_delay_s=None,
+):
     """Add guard holds, per-UAV delays and (last) stretches until ``build``'s plan keeps the envelope (module
     docstring).
 
@@ -313,15 +321,19 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
     Per round and failing pair: where its window straddles two motion phases closer than J, a guard hold;
     else, inside one phase, the pair's later UAV (:func:`_delay_choice`) waits J more at that phase's start --
     a pair deconflicted in time, one passing behind the other or following it, then keeps the order it was
-    planned with whatever the clocks do -- up to :data:`MAX_DELAY_STEPS` times J; past that, the phase is
-    slowed (``STRETCH_STEP`` a round, never below ``min_cruise_mps``). A phase that is never slowed
-    (``min_cruise_mps`` inf: the mission profile, flown at the firmware's limits) ends the rounds there: the plan
-    returned fails, checked in full."""
+    planned with whatever the clocks do -- up to ``max_delay_s`` in all (one for every stage or one per stage;
+    None: :data:`MAX_DELAY_STEPS` times the stage's J); past that, the phase is
+    slowed (``STRETCH_STEP`` a round, never below ``min_cruise_mps``). Where a phase is never slowed
+    (``min_cruise_mps`` inf: the mission profile, flown at the firmware's limits), the pair is given up
+    (:attr:`Clearance.stuck`) and its stage left as it is -- the caller plans that stage's avoidance again with
+    the pair kept apart, so delaying its other pairs now would be wasted -- while the rounds go on for the other
+    stages, so that only the stages that need it are re-planned; the plan returned fails, checked in full."""
     guards = [dict() for _ in range(n_stages)]
     stretch = [None] * n_stages
     delays = [dict() for _ in range(n_stages)]
     per_stage = np.broadcast_to(np.asarray(window_s, dtype=float), (n_stages,)) if n_stages else np.zeros(1)
     J = float(per_stage.max())
+    rooms = per_stage * MAX_DELAY_STEPS if max_delay_s is None else np.broadcast_to(max_delay_s, per_stage.shape)
     base_speed = None
     notes = []
     stuck = set()
@@ -355,9 +367,12 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                 spans.append((float(tm.rest_s[m]), float(tm.rest_s[m + 1]), k, q, moving))
         motion = [s for s in spans if s[4]]
         add_guard, add_slow, moved = {}, set(), {}
+        given_up = {k for k, _i, _j in stuck}
         for c in check.conflicts:
             lo, hi = c.t_from_s - J, c.t_to_s  # the plan instants the two UAVs may be at
             hit = [x for x in motion if x[1] > lo + 1e-9 and x[0] < hi - 1e-9]
+            if any(x[2] in given_up for x in hit):  # that stage's avoidance changes (its pairs kept apart)
+                continue
             crossed = False
             for a, b in zip(hit[:-1], hit[1:]):
                 gap = b[0] - a[1]
@@ -378,14 +393,18 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                 if jx <= 0:
                     continue
                 cur = delays[x[2]].get(x[3])
-                room = {u: MAX_DELAY_STEPS * jx - (0.0 if cur is None else float(cur[u])) for u in pair}
+                room = {u: float(rooms[x[2]]) - (0.0 if cur is None else float(cur[u])) for u in pair}
                 got = _delay_choice(traj, (x[0], x[1]), pair, shifts, jx, check.safe_distance_m, room)
                 if got is not None:
                     shifts[got[0]] = got[1]
-                else:
+                elif math.isfinite(min_cruise_mps):
                     add_slow.add(key)
-                    if not math.isfinite(min_cruise_mps):
-                        stuck.add((x[2], *sorted(pair)))
+                else:  # never slowed: the time law gives this pair up, the rounds go on for the other stages
+                    stuck.add((x[2], *sorted(pair)))
+                    notes.append(
+                        f"stage {x[2] + 1}: phase {x[3] + 1} fails the timing margin (flown at the firmware's "
+                        "limits: never slowed)"
+                    )
         changed = False
         touched_k = {k for (k, q), h in add_guard.items() if h > 1e-9} | {k for k, _q in add_slow}
         touched_u = {u for c in check.conflicts for u in (c.pair[0] - 1, c.pair[1] - 1)}
@@ -419,15 +438,7 @@ def clear_timing(build, n_stages: int, window_s: float, max_rounds: int = 40, mi
                 notes.append(
                     f"stage {k + 1}: phase {q + 1} is at the slowest speed firmware flies "
                     f"({min_cruise_mps:g} m/s) and still fails the timing margin"
-                    if math.isfinite(min_cruise_mps)
-                    else f"stage {k + 1}: phase {q + 1} fails the timing margin (flown at the firmware's limits: "
-                    "never slowed)"
                 )
-        if add_slow and not math.isfinite(min_cruise_mps):
-            # a phase that is never slowed and whose pair no delay within MAX_DELAY_STEPS clears: the time law
-            # cannot make this plan safe, and the rounds left would only move the others' delays (at 300 UAVs
-            # ten seconds a round); the caller changes the avoidance instead (plan._unsafe_pairs)
-            break
         if not changed:
             if focus is None:
                 break
