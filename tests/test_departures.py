@@ -131,6 +131,7 @@ def test_a_pair_no_delay_clears_is_named_by_the_time_law_and_kept_apart(monkeypa
     goals = np.array([[30.0, 0.0, 10.0], [25.5, 0.0, 10.0]])
     monkeypatch.setattr(plan_module, "choose_departures", leave_at_once)
     monkeypatch.setattr(clearance, "MAX_DELAY_STEPS", 0)
+    monkeypatch.setattr(plan_module, "_lift_cost_s", lambda limits, windows: np.zeros(len(windows)))
     monkeypatch.setattr(layers_module, "transit_band", lambda *a, **k: None)
     monkeypatch.setattr(plan_module, "APART_ROUNDS", 0)
     with pytest.raises(UnsafePlanError) as err:
@@ -143,3 +144,64 @@ def test_a_pair_no_delay_clears_is_named_by_the_time_law_and_kept_apart(monkeypa
     assert any("left 1 pair(s) unsafe (e.g. UAVs 1 and 2)" in n for n in pl.notes)
     # the duration without the margin is the plan's before anything was kept apart for it: the lift is its cost
     assert pl.stages[0].unmargined_s < pl.stages[0].duration_s - 2.0
+
+
+def _follow_setup(monkeypatch):
+    """Departures all at once, the layering's band for the clocks off: a follower's safety is the time law's."""
+    import dataclasses
+    import importlib
+
+    plan_module = importlib.import_module("formation4d.plan")
+    layers_module = importlib.import_module("formation4d.avoidance.layers")
+
+    def leave_at_once(times_s, positions_m, limits, phase_breaks, safe, window_s=0.0, family=()):
+        dep = choose_departures(times_s, positions_m, limits, phase_breaks, safe, window_s, family)
+        return dataclasses.replace(dep, waits_s=np.zeros_like(dep.waits_s))
+
+    monkeypatch.setattr(plan_module, "choose_departures", leave_at_once)
+    monkeypatch.setattr(layers_module, "transit_band", lambda *a, **k: None)
+    return plan_module
+
+
+def test_a_mission_phase_delays_a_departure_as_long_as_a_lift_would_cost_before_lifting(monkeypatch):
+    # the follower of the test above, with no delay of the time law's own bound (MAX_DELAY_STEPS x J = 0): the
+    # mission phase may still delay it up to what keeping it apart would cost (a one-layer climb and descent),
+    # and that clears it -- nobody climbs, no re-planning
+    import formation4d as f4d
+    from formation4d.timelaw import clearance
+
+    plan_module = _follow_setup(monkeypatch)
+    monkeypatch.setattr(clearance, "MAX_DELAY_STEPS", 0)
+    monkeypatch.setattr(plan_module, "MAX_DELAY_STEPS", 0)
+    starts = np.array([[0.0, 0.0, 10.0], [-4.5, 0.0, 10.0]])
+    goals = np.array([[30.0, 0.0, 10.0], [25.5, 0.0, 10.0]])
+    pl = f4d.plan([starts, goals], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
+    lift_s = float(plan_module._lift_cost_s(pl.limits, [0.5])[0])
+    assert lift_s > 1.5  # more than the time law's bound at J = 0.5 s (3 x J)
+    assert pl.report.ok and np.all(pl.stages[0].rising == 0)
+    assert 0.0 < pl.stages[0].delay_s <= lift_s
+    assert not any("unsafe" in n for n in pl.notes)
+
+
+def test_only_the_stage_the_time_law_gave_up_on_is_kept_apart(monkeypatch):
+    # three UAVs in a line, 3.1 m and then 4.5 m apart, fly 30 m along it, twice. Stage 1 may delay nobody (its
+    # pairs are given up: kept apart in space); stage 2 may, and clears its followers in two rounds: the first
+    # follower's delay (about J) brings the second onto it -- within 3 m even with every clock right -- and the
+    # next round delays that one too. The time law goes on clearing stage 2 after giving stage 1 up, so stage 2
+    # flies level with its delays and only stage 1 climbs. (Stopping at the first given-up pair left stage 2
+    # half-cleared, unsafe without any jitter, and that stage was kept apart too.)
+    import formation4d as f4d
+
+    plan_module = _follow_setup(monkeypatch)
+    monkeypatch.setattr(plan_module, "_lift_cost_s", lambda limits, windows: np.array([0.0, 10.0])[: len(windows)])
+    line = np.array([[0.0, 0.0, 10.0], [-3.1, 0.0, 10.0], [-7.6, 0.0, 10.0]])
+    along = np.array([30.0, 0.0, 0.0])
+    pl = f4d.plan([line, line + along, line + 2 * along], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
+    assert pl.report.ok and pl.unsafe_pairs == ()
+    t = np.arange(0.0, pl.duration_s, 0.002)
+    p = pl.trajectory.positions_at(t)  # every clock right: dense sampling, not the verifier
+    assert min(np.linalg.norm(p[a] - p[b], axis=1).min() for a, b in ((0, 1), (0, 2), (1, 2))) >= 3.0 - 1e-6
+    assert np.count_nonzero(pl.stages[0].rising) >= 1
+    assert np.all(pl.stages[1].rising == 0) and pl.stages[1].delayed_uavs >= 2
+    assert any(n.startswith("stage 1: the time law left") for n in pl.notes)
+    assert not any(n.startswith("stage 2: the time law left") for n in pl.notes)

@@ -371,8 +371,6 @@ def clear_timing(
         for c in check.conflicts:
             lo, hi = c.t_from_s - J, c.t_to_s  # the plan instants the two UAVs may be at
             hit = [x for x in motion if x[1] > lo + 1e-9 and x[0] < hi - 1e-9]
-            if any(x[2] in given_up for x in hit):  # that stage's avoidance changes (its pairs kept apart)
-                continue
             crossed = False
             for a, b in zip(hit[:-1], hit[1:]):
                 gap = b[0] - a[1]
@@ -385,6 +383,8 @@ def clear_timing(
                 continue
             pair = (c.pair[0] - 1, c.pair[1] - 1)
             for x in hit:
+                if x[2] in given_up:  # that stage's avoidance changes (its pairs kept apart): leave it be
+                    continue
                 key = (x[2], x[3])
                 shifts = moved.setdefault(key, {})
                 if any(u in shifts for u in pair):  # one of them already moved this round: look again next round
