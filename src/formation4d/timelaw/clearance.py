@@ -228,6 +228,17 @@ def phase_peak_speeds(traj: Trajectory, rest_s) -> np.ndarray:
     return out
 
 
+def _slack_s(traj: Trajectory, a: float, b: float) -> np.ndarray:
+    """(N,) how long before ``b`` each UAV comes to rest for good in the interval [a, b] (its trajectory's
+    breakpoints: a hover is a constant piece), i.e. how much later it could leave without arriving after b."""
+    t = traj.times_s
+    T = np.unique(np.concatenate([[a, b], t[(t > a) & (t < b)]]))
+    p = traj.positions_at(T)  # (N, M, 3)
+    at_end = np.abs(p - p[:, -1:]).max(axis=2) <= 1e-9
+    settled = np.flip(np.logical_and.accumulate(np.flip(at_end, axis=1), axis=1), axis=1)  # at rest from there on
+    return b - T[np.argmax(settled, axis=1)]
+
+
 MAX_DELAY_STEPS = 3
 """A UAV's departure in one phase is delayed by at most this many times J in all; a pair that needs more is
 slowed."""
@@ -335,6 +346,7 @@ def clear_timing(
     J = float(per_stage.max())
     rooms = per_stage * MAX_DELAY_STEPS if max_delay_s is None else np.broadcast_to(max_delay_s, per_stage.shape)
     base_speed = None
+    slack = {}
     notes = []
     stuck = set()
 
@@ -393,7 +405,11 @@ def clear_timing(
                 if jx <= 0:
                     continue
                 cur = delays[x[2]].get(x[3])
-                room = {u: float(rooms[x[2]]) - (0.0 if cur is None else float(cur[u])) for u in pair}
+                if key not in slack:  # its UAVs' slack before any delay: waiting within it costs no flight time
+                    slack[key] = _slack_s(traj, x[0], x[1])
+                room = {
+                    u: float(rooms[x[2]]) + float(slack[key][u]) - (0.0 if cur is None else float(cur[u])) for u in pair
+                }
                 got = _delay_choice(traj, (x[0], x[1]), pair, shifts, jx, check.safe_distance_m, room)
                 if got is not None:
                     shifts[got[0]] = got[1]
