@@ -10,10 +10,15 @@ behind the other, or they fly one behind the other on one line). There one of th
 while the others go (:func:`delay_phases`): the smallest multiple of J / :data:`DELAY_GRAIN` after which the pair
 keeps its distance for every lag in [-J, J] (sampled, :func:`_delay_choice`), so the pair keeps the order it was
 planned with whatever the clocks do; the phase grows only where a delayed UAV then arrives after the phase's end
-(a UAV with a short leg spends its own slack). Only past :data:`MAX_DELAY_STEPS` x J
-for one UAV is that phase slowed down (its profile's speed shrinks, so the clocks' spread covers less of it), by
-1.25x a round, then the last step bisected (slowed no more than needed), and never so far that the phase's fastest
-UAV flies slower than :data:`MIN_CRUISE_MPS` -- what firmware still flies as commanded.
+(a UAV with a short leg spends its own slack). So a UAV may wait, in all, its own slack in the phase (before any
+delay: the time from its coming to rest to the phase's end, which costs no flight time -- the inner UAVs of a
+formation that grows, each waiting for the one outside it, have the most) plus at most :data:`MAX_DELAY_STEPS` x
+J (the caller may set more: a mission phase, which is never slowed, up to what keeping the pair apart in space
+costs, :func:`formation4d.plan._lift_cost_s`). Only past that is the phase slowed down (its profile's speed
+shrinks, so the clocks' spread covers less of it), by 1.25x a round, then the last step bisected (slowed no more
+than needed), and never so far that the phase's fastest UAV flies slower than :data:`MIN_CRUISE_MPS` -- what
+firmware still flies as commanded. A pair no delay clears in a phase that is never slowed is given up (the
+caller keeps it apart in space).
 
 :func:`clear_timing` drives the rounds: build the plan with the current guards, delays and stretches, check it
 with the envelope bound, read the failing pairs' windows, add guards, delays or stretches, again -- until it
@@ -88,8 +93,8 @@ class Clearance:
     notes: tuple = field(default=())
     delays: tuple = field(default=())
     stuck: tuple = field(default=())
-    """``(stage, i, j)`` (0-based) per pair that no delay within :data:`MAX_DELAY_STEPS` cleared in a phase that
-    is never slowed: what the time law leaves to the avoidance."""
+    """``(stage, i, j)`` (0-based) per pair that no delay within its room (slack and bound) cleared in a phase
+    that is never slowed: what the time law leaves to the avoidance."""
 
     def guard_s(self, k: int) -> float:
         return float(sum(self.guards[k].values()))
@@ -240,8 +245,8 @@ def _slack_s(traj: Trajectory, a: float, b: float) -> np.ndarray:
 
 
 MAX_DELAY_STEPS = 3
-"""A UAV's departure in one phase is delayed by at most this many times J in all; a pair that needs more is
-slowed."""
+"""A UAV's departure in one phase is delayed by at most this many times J in all beyond its own slack there; a
+pair that needs more is slowed."""
 DELAY_GRAIN = 8
 """Delays are multiples of J / DELAY_GRAIN, the smallest one that clears the pair (sampled) is taken."""
 
@@ -332,8 +337,8 @@ def clear_timing(
     Per round and failing pair: where its window straddles two motion phases closer than J, a guard hold;
     else, inside one phase, the pair's later UAV (:func:`_delay_choice`) waits J more at that phase's start --
     a pair deconflicted in time, one passing behind the other or following it, then keeps the order it was
-    planned with whatever the clocks do -- up to ``max_delay_s`` in all (one for every stage or one per stage;
-    None: :data:`MAX_DELAY_STEPS` times the stage's J); past that, the phase is
+    planned with whatever the clocks do -- up to its own slack in that phase plus ``max_delay_s`` in all (one for
+    every stage or one per stage; None: :data:`MAX_DELAY_STEPS` times the stage's J); past that, the phase is
     slowed (``STRETCH_STEP`` a round, never below ``min_cruise_mps``). Where a phase is never slowed
     (``min_cruise_mps`` inf: the mission profile, flown at the firmware's limits), the pair is given up
     (:attr:`Clearance.stuck`) and its stage left as it is -- the caller plans that stage's avoidance again with
