@@ -205,3 +205,21 @@ def test_only_the_stage_the_time_law_gave_up_on_is_kept_apart(monkeypatch):
     assert np.all(pl.stages[1].rising == 0) and pl.stages[1].delayed_uavs >= 2
     assert any(n.startswith("stage 1: the time law left") for n in pl.notes)
     assert not any(n.startswith("stage 2: the time law left") for n in pl.notes)
+
+
+def test_a_uavs_slack_in_a_phase_is_the_time_from_its_coming_to_rest_to_the_phase_end():
+    # what a delay may use for free (formation4d.timelaw.clearance._slack_s): A's 20 m leg sets the phase, B's
+    # 3.5 m leg is done early; waiting at its start instead, B has none left; a UAV that stays has all of it
+    from formation4d.timelaw.clearance import _slack_s
+    from formation4d.timelaw.profiles import rest_to_rest_time
+    from formation4d.timelaw.smooth import leg_profile, mission_phase
+
+    starts = np.vstack([STARTS, [[50.0, 50.0, 10.0]]])
+    goals = np.vstack([GOALS, [[50.0, 50.0, 10.0]]])
+    tr = mission_phase(starts, goals, 0.0, LIMITS)
+    T = tr.duration_s
+    b_leg = float(leg_profile(GOALS[1] - STARTS[1], LIMITS)[0].duration_s)
+    assert b_leg == float(rest_to_rest_time(3.5, LIMITS.speed_mps, LIMITS.accel_mps2))  # level: the plain limits
+    assert np.allclose(_slack_s(tr, 0.0, T), [0.0, T - b_leg, T], atol=1e-9)
+    waited = mission_phase(starts, goals, 0.0, LIMITS, waits_s=np.array([0.0, T - b_leg, 0.0]))
+    assert waited.duration_s == T and np.allclose(_slack_s(waited, 0.0, T), [0.0, 0.0, T], atol=1e-9)
