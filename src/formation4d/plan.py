@@ -981,7 +981,8 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
         room = _lift_cost_s(ctx.limits, win) if mission else None
         plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor, room)
         if mission:
-            plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps))
+            cleared = _check is not None and _check.ok
+            plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps, cleared))
         if clr.stuck:
             plan_ = replace(plan_, unsafe_pairs=tuple((sv.solved[k].index, i, j) for k, i, j in clr.stuck))
         if J <= 0:
@@ -1084,8 +1085,9 @@ def _family_limits(ctx: _Context) -> tuple:
     return tuple(replace(ctx.planned, jerk_mps3=j) for j in dict.fromkeys((None, flown)) if j != own)
 
 
-def _departure_notes(st: _Stages, deps) -> tuple:
-    """One note per stage whose departures were moved (or that stays unsafe alone)."""
+def _departure_notes(st: _Stages, deps, cleared: bool = False) -> tuple:
+    """One note per stage whose departures were moved (or that stays unsafe alone; ``cleared``: the timing
+    margin's delays then made it safe)."""
     notes = []
     for s, d in zip(st.solved, deps):
         if d.moved:
@@ -1095,7 +1097,12 @@ def _departure_notes(st: _Stages, deps) -> tuple:
                 + (f", {d.lengthened_s:.2f} s longer" if d.lengthened_s > 0 else "")
                 + f" ({d.rounds} round(s) of the departure search)"
             )
-        if not d.ok:
+        if not d.ok and cleared:
+            notes.append(
+                f"stage {s.index}: mission profile: the departures alone left {d.failure}; the timing "
+                "margin's delays cleared it"
+            )
+        elif not d.ok:
             notes.append(f"stage {s.index}: mission profile: no departures found that keep it safe: {d.failure}")
     return tuple(notes)
 
