@@ -357,13 +357,18 @@ def test_layers_step_out_of_a_vertical_plane_along_its_normal(rng):
     assert "layers stacked along (0, 1, 0)" in st.motion.notes[0] and st.motion.layers_used == 2
 
 
-def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch):
-    """Once every row is known the greedy places runs of mutually independent UAVs in array operations: the
-    same layers as placing them one by one (rows read alone, never all at once), above the line and below it."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch, compiled):
+    """Once every row is known the greedy places the rest at once -- compiled UAV by UAV (numba,
+    :mod:`._greedy_kernels`) or in runs of mutually independent UAVs in array operations: the same layers as
+    placing them one by one (rows read alone, never all at once), above the line and below it."""
     import formation4d.avoidance.base as avoid_base
     from formation4d.avoidance.layers import _greedy_layers, _Rows, _Stage, _straight_conflict_mask
     from formation4d.geometry import moving_pairs_within
 
+    if compiled:
+        pytest.importorskip("numba")
+    monkeypatch.setattr(importlib.import_module("formation4d.avoidance.layers"), "have_numba", lambda: compiled)
     monkeypatch.setattr(avoid_base, "_ROWS_PER_NEIGHBOUR", float("inf"))  # rows_enough: only the cap ``lazy`` switches
     lifted = 0
     for n in (150, 260):
@@ -382,6 +387,61 @@ def test_placement_in_runs_gives_the_one_by_one_layers(rng, monkeypatch):
                 assert alone.csr is None
                 lifted += int((want != 0).sum())
     assert lifted > 50
+
+
+def test_compiled_polyline_clearance_is_the_numpy_one(rng):
+    """The compiled placements' pair test (:func:`._greedy_kernels.polyline_clearance`) is
+    :func:`.base.offset_clearance` bit for bit -- numpy's operations in numpy's order -- on random pairs, lifts
+    along z and along an axis, zero shifts and pairs at rest (zero-length segments), so every decision is the
+    numpy one."""
+    pytest.importorskip("numba")
+    from formation4d.avoidance._greedy_kernels import polyline_clearance
+    from formation4d.avoidance.base import offset_clearance
+
+    n = 3000
+    A, B = rng.normal(size=(n, 3)) * 4.0, rng.normal(size=(n, 3)) * 4.0
+    H = rng.normal(size=(n, 3)) * 3.0
+    H[:500, :2] = 0.0  # altitude layers
+    H[500:1000] = rng.integers(-9, 9, (500, 1)) * 2.5 * np.array([0.6, 0.8, 0.0])  # along an axis
+    H[1000:1200] = 0.0  # no shift: the climb and the descent are points
+    B[1200:1400] = A[1200:1400]  # at rest relative to each other
+    want = offset_clearance(A, B, H)
+    got = np.array([polyline_clearance(*A[k], *B[k], *H[k]) for k in range(n)])
+    assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("failing", [False, True])
+def test_compiled_offsets_give_the_numpy_shifts(monkeypatch, failing):
+    """The offsets' greedy compiled (numba, rows read chunk by chunk of the order) gives the numpy greedy's
+    shifts on dense 3D clouds (its conflict core and the rest of the fleet), and fails where it fails."""
+    pytest.importorskip("numba")
+    lay = importlib.import_module("formation4d.avoidance.layers")
+    monkeypatch.setattr(lay, "_OFFSET_CHUNK", 3)  # many chunks
+    rng = np.random.default_rng(11)
+    g = np.stack(np.meshgrid(np.arange(7), np.arange(7), np.arange(6)), -1).reshape(-1, 3).astype(float)
+    for _ in range(3):
+        a, b = (
+            (g[rng.choice(len(g), 200, replace=False)] + rng.uniform(-0.1, 0.1, (200, 3))) * 2.5 + [0, 0, 10]
+            for _ in "ab"
+        )
+        b = b[np.asarray(f4d.assign(a, b, "squared").slot_of_uav)]
+        if failing:  # a column that inverts in place, far away: no shift clears it
+            k = np.arange(150)
+            lattice = np.stack([100 + (k % 5) * 2.1, (k // 5 % 5) * 2.1, 10 + (k // 25) * 2.1], axis=1)
+            turned = lattice.copy()
+            turned[:, 2] = 10 + (5 - k // 25) * 2.1
+            a, b = np.concatenate([a, lattice]), np.concatenate([b, turned])
+        got = []
+        for compiled in (True, False):
+            monkeypatch.setattr(lay, "have_numba", lambda c=compiled: c)
+            try:
+                got.append(lay.offsets(a, b, Limits(2.0)).positions_m)
+            except f4d.UnsafePlanError as exc:
+                got.append(str(exc))
+        if failing:
+            assert got[0] == got[1] and "no shift of up to" in got[0]
+        else:
+            assert np.array_equal(got[0], got[1]) and (got[0][:, 1] != a).any()
 
 
 @pytest.mark.parametrize("compiled", [True, False])

@@ -50,6 +50,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..assignment.scan import have_numba
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
@@ -318,8 +319,8 @@ def _greedy_layers(order, stage: _Stage, rows: _Rows, floor_m=None, band=None):
     shortcut = shortcut.tolist()
     order_list = order.tolist()
     for p, i in enumerate(order_list):
-        if wb is None and rows.csr is not None:  # every row known: the rest in batches of independent UAVs
-            ok = _place_batched(order[p:], stage, rows, L, off_line, search)
+        if wb is None and rows.csr is not None:  # every row known: the rest at once (compiled, or in batches)
+            ok = _place_known(order[p:], stage, rows, L, off_line, search)
             return L if ok else None
         if shortcut[i] < 2 and off_line[i] == 0:
             if shortcut[i] == 0 or not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
@@ -368,16 +369,54 @@ def _gather(ptr, nbr, members):
     return owner, nbr[start + np.arange(len(owner))]
 
 
+def _place_known(rest, stage: _Stage, rows, L, off_line, search: _Search) -> bool:
+    """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order) once every row is known, with the
+    same result: compiled UAV by UAV, each candidate tested against the placed neighbours until one fails
+    (:func:`._greedy_kernels.place_layers`; numba installed), else in runs of independent UAVs
+    (:func:`_place_batched`). Updates ``L`` and ``off_line`` in place; False where some UAV has no clear layer."""
+    if not have_numba():
+        return _place_batched(rest, stage, rows, L, off_line, search)
+    from ._greedy_kernels import place_layers
+
+    ptr, nbr = rows.csr
+    cptr, cnbr = search.conflicts
+    u = np.array([0.0, 0.0, 1.0]) if stage.axis is None else np.asarray(stage.axis, dtype=float)
+    floor = (
+        search.floor_m is not None,
+        0.0 if search.floor_m is None else float(search.floor_m),
+        search.low_m,
+        float(search.dz_m),
+    )
+    failed = place_layers(
+        np.ascontiguousarray(rest, dtype=np.int64),
+        ptr,
+        nbr,
+        cptr,
+        np.zeros(0, dtype=np.int64) if cnbr is None else cnbr,
+        search.shortcut,
+        L,
+        off_line,
+        np.ascontiguousarray(stage.starts, dtype=float),
+        np.ascontiguousarray(stage.goals, dtype=float),
+        search.cands,
+        floor,
+        float(stage.layer_height_m),
+        u,
+        stage.safe_distance_m - _TOL,
+        _UNSET,
+    )
+    return failed < 0
+
+
 _BATCH_TESTS = 2_000_000
 """At most this many (pair, layer) clearances evaluated in one array by the batched placement."""
 
 
 def _place_batched(rest, stage: _Stage, rows, L, off_line, search: _Search):
-    """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order), once every row is known, with the
-    same result: consecutive UAVs none of which is another's neighbour decide independently (each reads only
-    the layers of neighbours placed before it, all placed before the run, and its ``off_line`` count, which only
-    a neighbour changes), so each such run is placed in a few array operations. Updates ``L`` and ``off_line``
-    in place; False where some UAV has no clear layer."""
+    """:func:`_place_known` without numba, with the same result: consecutive UAVs none of which is another's
+    neighbour decide independently (each reads only the layers of neighbours placed before it, all placed before
+    the run, and its ``off_line`` count, which only a neighbour changes), so each such run is placed in a few
+    array operations."""
     ptr, nbr = rows.csr
     n = len(L)
     pos = np.full(n, -1, dtype=np.int64)
@@ -826,18 +865,49 @@ class _Shifts:
     safe_distance_m: float
 
 
+_OFFSET_CHUNK = 256
+"""The compiled offsets' greedy reads the rows of this many UAVs of its order before it places them (doubling
+chunk by chunk): rows read one by one are a box test over the fleet each, and where the greedy fails early
+(a conflict core no shift resolves) few rows past the failure are read."""
+
+
 def _offset_greedy(order, starts, goals, row, shifts: _Shifts, H, placed, same=None) -> bool:
     """Give each UAV of ``order`` the first shift of ``shifts.cands_m`` it may take (``shifts.allowed``) that is
-    clear of every placed neighbour by ``shifts.safe_distance_m`` (the first tried alone, then all the others at
-    once); ``H`` and ``placed`` updated in place. False at the first UAV with none. ``same``: each UAV's
-    straight-line conflicts; a UAV with none whose placed neighbours are all unshifted takes the zero shift
-    (``cands_m[0]``) untested: that is what the test finds."""
+    clear of every placed neighbour by ``shifts.safe_distance_m``; ``H`` and ``placed`` updated in place. False
+    at the first UAV with none. ``row(i)``: UAV i's neighbours. ``same``: each UAV's straight-line conflicts; a
+    UAV with none whose placed neighbours are all unshifted takes the zero shift (``cands_m[0]``) untested: that
+    is what the test finds. Compiled where numba is installed (:func:`._greedy_kernels.place_offsets`, the rows
+    read chunk by chunk of the order), else :func:`_offset_greedy_numpy`; the same shifts either way."""
     cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
-    free = None if same is None or np.any(cands[0]) else ((same == 0) & allowed[:, 0]).tolist()
+    free = np.zeros(len(starts), bool) if same is None or np.any(cands[0]) else (same == 0) & allowed[:, 0]
+    if not have_numba():
+        return _offset_greedy_numpy(order, starts, goals, row, shifts, H, placed, free.tolist())
+    from ._greedy_kernels import place_offsets
+
+    order = np.asarray(order, dtype=np.int64)
+    s64, g64 = np.ascontiguousarray(starts, dtype=float), np.ascontiguousarray(goals, dtype=float)
+    c64, allowed = np.ascontiguousarray(cands, dtype=float), np.ascontiguousarray(allowed)
+    at, chunk = 0, _OFFSET_CHUNK
+    while at < len(order):
+        part = order[at : at + chunk]
+        got = [row(i) for i in part.tolist()]
+        ptr = np.zeros(len(part) + 1, dtype=np.int64)
+        np.cumsum([len(g) for g in got], out=ptr[1:])
+        nbr = np.concatenate(got).astype(np.int64, copy=False) if got else np.zeros(0, dtype=np.int64)
+        if place_offsets(part, ptr, nbr, c64, allowed, free, H, placed, s64, g64, safe - _TOL) >= 0:
+            return False
+        at, chunk = at + len(part), 2 * chunk
+    return True
+
+
+def _offset_greedy_numpy(order, starts, goals, row, shifts: _Shifts, H, placed, free) -> bool:
+    """:func:`_offset_greedy` without numba: each UAV's first allowed shift tested alone, then all the others at
+    once (``free``: the UAVs that may take the zero shift untested, a list)."""
+    cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
     for i in order.tolist():
         nb = row(i)
         nb = nb[placed[nb]]
-        if free is not None and free[i] and not H[nb].any():
+        if free[i] and not H[nb].any():
             H[i] = cands[0]
             placed[i] = True
             continue
