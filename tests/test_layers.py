@@ -416,7 +416,7 @@ def test_compiled_offsets_give_the_numpy_shifts(monkeypatch, failing):
     shifts on dense 3D clouds (its conflict core and the rest of the fleet), and fails where it fails."""
     pytest.importorskip("numba")
     lay = importlib.import_module("formation4d.avoidance.layers")
-    monkeypatch.setattr(lay, "_OFFSET_CHUNK", 3)  # many chunks
+    monkeypatch.setattr(importlib.import_module("formation4d.avoidance.base"), "CHUNK_ROWS", 3)  # many chunks
     rng = np.random.default_rng(11)
     g = np.stack(np.meshgrid(np.arange(7), np.arange(7), np.arange(6)), -1).reshape(-1, 3).astype(float)
     for _ in range(3):

@@ -188,3 +188,39 @@ def test_a_uavs_cross_wave_neighbours_are_the_exact_ones(rng, monkeypatch, compi
         assert w._near(i, s, g, 2.0).tolist() == np.flatnonzero(hit).tolist()
         found += int(hit.sum())
     assert found > 5000
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_main_wave_compiled_gives_the_numpy_plan(monkeypatch, seed):
+    """The main wave's placements compiled (numba, :mod:`._greedy_kernels`; rows read a few UAVs ahead) give the
+    numpy greedy's waves and layers -- inverted columns ordered in time, UAVs hovering above their tracks placed
+    after them (their main-wave placement has cross-wave tests: left to the numpy step), a crossing grid lifted
+    -- and fail where it fails."""
+    import importlib
+
+    pytest.importorskip("numba")
+    wv = importlib.import_module("formation4d.avoidance.waves")
+    monkeypatch.setattr(importlib.import_module("formation4d.avoidance.base"), "CHUNK_ROWS", 5)  # many chunks
+    s, g = _inverted_columns(np.random.default_rng(seed), 6)
+    hover = (s[::2] + g[::2]) / 2 * [1, 1, 0] + [0, 0, 25.0]  # above each column's track, at rest
+    k = np.arange(144)
+    grid = np.stack([100 + 3.0 * (k % 12), 3.0 * (k // 12) - 15, np.full(144, 5.0)], axis=1)
+    turned = np.stack([233.0 - grid[:, 0], grid[:, 1], np.full(144, 5.0)], axis=1)  # the grid mirrored
+    s, g = np.concatenate([s, hover, grid]), np.concatenate([g, hover, turned])
+    swap_s = np.concatenate([s, [[300.0, 300, 1], [300.0, 300, 3.5]]])  # a low column swap in place: no order
+    swap_g = np.concatenate([g, [[300.0, 300, 3.5], [300.0, 300, 1]]])
+    for a, b in ((s, g), (swap_s, swap_g)):
+        got = []
+        for compiled in (True, False):
+            monkeypatch.setattr(wv, "have_numba", lambda c=compiled: c)
+            try:
+                m = waves(a, b, LIM)
+                got.append((m.times_s, m.positions_m, m.rising, m.delays_s, m.notes))
+            except f4d.UnsafePlanError as exc:
+                got.append(str(exc))
+        if a is s:
+            (t1, p1, r1, d1, n1), (t2, p2, r2, d2, n2) = got
+            assert np.array_equal(t1, t2) and np.array_equal(p1, p2) and np.array_equal(r1, r2)
+            assert np.array_equal(d1, d2) and n1 == n2 and len(np.unique(d1)) >= 2 and (r1 != 0).sum() > 100
+        else:
+            assert got[0] == got[1] and "no order of a conflicting cluster" in got[0]

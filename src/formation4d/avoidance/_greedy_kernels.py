@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["polyline_clearance", "place_layers", "place_offsets"]
+__all__ = ["polyline_clearance", "place_layers", "place_offsets", "place_wave0"]
 
 _EPS = 1e-12
 """:data:`..geometry._EPS`: a segment shorter than its square root is a point."""
@@ -49,6 +49,40 @@ def polyline_clearance(a0, a1, a2, b0, b1, b2, h0, h1, h2):
 
 
 @njit(cache=True)
+def _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, u, eff):
+    """The index in ``cands`` of the first ``allowed`` candidate layer whose polyline clearance (layer difference
+    x ``dh`` along the unit ``u``) to each of the ``k_n`` neighbours (relative starts and slots ``rel`` (6, m),
+    layers ``lnb``) is >= ``eff``, or -1. The neighbour a candidate fails on is moved first for the next."""
+    for c in range(len(cands)):
+        if not allowed[c]:
+            continue
+        clear = True
+        for k in range(k_n):
+            h = (cands[c] - lnb[k]) * dh
+            d = polyline_clearance(
+                rel[0, k], rel[1, k], rel[2, k], rel[3, k], rel[4, k], rel[5, k], h * u[0], h * u[1], h * u[2]
+            )
+            if d < eff:
+                clear = False
+                if k > 0:  # the decision is an `all`: the order of the neighbours changes no decision
+                    for r in range(6):
+                        rel[r, 0], rel[r, k] = rel[r, k], rel[r, 0]
+                    lnb[0], lnb[k] = lnb[k], lnb[0]
+                break
+        if clear:
+            return c
+    return -1
+
+
+@njit(cache=True)
+def _relative(i, j, k, starts, goals, rel):
+    """Column ``k`` of ``rel`` (6, m): start_i - start_j, slot_i - slot_j."""
+    for r in range(3):
+        rel[r, k] = starts[i, r] - starts[j, r]
+        rel[3 + r, k] = goals[i, r] - goals[j, r]
+
+
+@njit(cache=True)
 def place_layers(rest, ptr, nbr, cptr, cnbr, shortcut, L, off_line, starts, goals, cands, floor, dh, u, eff, unset):
     """The one-by-one greedy of ``layers._greedy_layers`` for the UAVs ``rest`` (in order) once every row is known
     (CSR ``ptr``, ``nbr``): each takes the first of ``cands`` (a UAV's allowed ones: ``floor`` = (on, floor in m,
@@ -62,9 +96,8 @@ def place_layers(rest, ptr, nbr, cptr, cnbr, shortcut, L, off_line, starts, goal
     for q in range(len(rest)):
         i = rest[q]
         m = max(m, ptr[i + 1] - ptr[i])
-    ax, ay, az = np.empty(m), np.empty(m), np.empty(m)
-    bx, by, bz = np.empty(m), np.empty(m), np.empty(m)
-    lnb = np.empty(m, dtype=np.int64)
+    rel, lnb = np.empty((6, m)), np.empty(m, dtype=np.int64)
+    allowed = np.ones(len(cands), dtype=np.bool_)
     for q in range(len(rest)):
         i = rest[q]
         if shortcut[i] < 2 and off_line[i] == 0:
@@ -81,49 +114,60 @@ def place_layers(rest, ptr, nbr, cptr, cnbr, shortcut, L, off_line, starts, goal
         for k in range(ptr[i], ptr[i + 1]):
             j = nbr[k]
             if L[j] != unset:
-                ax[k_n], ay[k_n], az[k_n] = (
-                    starts[i, 0] - starts[j, 0],
-                    starts[i, 1] - starts[j, 1],
-                    starts[i, 2] - starts[j, 2],
-                )
-                bx[k_n], by[k_n], bz[k_n] = (
-                    goals[i, 0] - goals[j, 0],
-                    goals[i, 1] - goals[j, 1],
-                    goals[i, 2] - goals[j, 2],
-                )
+                _relative(i, j, k_n, starts, goals, rel)
                 lnb[k_n] = L[j]
                 k_n += 1
         if k_n == 0:
             L[i] = 0
             continue
-        got = False
-        for c in range(len(cands)):
-            if floor_on and not low[i] + cands[c] * dz >= floor_m - 1e-6:
-                continue
-            clear = True
-            for k in range(k_n):
-                h = (cands[c] - lnb[k]) * dh
-                if polyline_clearance(ax[k], ay[k], az[k], bx[k], by[k], bz[k], h * u[0], h * u[1], h * u[2]) < eff:
-                    clear = False
-                    if k > 0:  # the neighbour that failed first is tried first next (the decision is an `all`)
-                        ax[0], ax[k] = ax[k], ax[0]
-                        ay[0], ay[k] = ay[k], ay[0]
-                        az[0], az[k] = az[k], az[0]
-                        bx[0], bx[k] = bx[k], bx[0]
-                        by[0], by[k] = by[k], by[0]
-                        bz[0], bz[k] = bz[k], bz[0]
-                        lnb[0], lnb[k] = lnb[k], lnb[0]
-                    break
-            if clear:
-                L[i] = cands[c]
-                got = True
-                break
-        if not got:
+        if floor_on:
+            for c in range(len(cands)):
+                allowed[c] = low[i] + cands[c] * dz >= floor_m - 1e-6
+        c = _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, u, eff)
+        if c < 0:
             return q
+        L[i] = cands[c]
         if L[i] != 0:
             for k in range(ptr[i], ptr[i + 1]):
                 off_line[nbr[k]] += 1
     return -1
+
+
+@njit(cache=True)
+def place_wave0(order, ptr, nbr, stop, W, L, starts, goals, cands, floor, dh, eff, unset):
+    """The main wave's greedy of ``waves.waves`` for the UAVs ``order`` (rows: CSR ``ptr``, ``nbr`` over the
+    positions of ``order``), while it needs no cross-wave test: each takes wave 0 and the first of ``cands``
+    (negative ones only where ``floor`` = (floor in m, lowest heights (N,)) allows) at which the polyline
+    clearance (layer difference x ``dh`` along z) to every neighbour placed in wave 0 is >= ``eff``. ``W``
+    (``unset``: not placed) and ``L`` updated in place. Returns the position of the first UAV it leaves to the
+    caller -- one with ``stop`` set (UAVs placed in other waves are near it) or with no clear layer -- else
+    ``len(order)``."""
+    floor_m, low = floor
+    m = 0
+    for q in range(len(order)):
+        m = max(m, ptr[q + 1] - ptr[q])
+    rel, lnb = np.empty((6, m)), np.empty(m, dtype=np.int64)
+    allowed = np.ones(len(cands), dtype=np.bool_)
+    up = np.zeros(3)
+    up[2] = 1.0
+    for q in range(len(order)):
+        i = order[q]
+        if stop[i]:
+            return q
+        k_n = 0
+        for k in range(ptr[q], ptr[q + 1]):
+            j = nbr[k]
+            if W[j] == 0:
+                _relative(i, j, k_n, starts, goals, rel)
+                lnb[k_n] = L[j]
+                k_n += 1
+        for c in range(len(cands)):
+            allowed[c] = cands[c] >= 0 or low[i] + cands[c] * dh >= floor_m - 1e-6
+        c = _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, up, eff)
+        if c < 0:
+            return q
+        W[i], L[i] = 0, cands[c]
+    return len(order)
 
 
 @njit(cache=True)

@@ -23,6 +23,9 @@ __all__ = [
     "LazyRows",
     "BroadPhases",
     "rows_enough",
+    "chunk_rows",
+    "CHUNK_ROWS",
+    "KnownRows",
 ]
 
 MAX_LAYERS = 64
@@ -188,6 +191,35 @@ _ROW_WINDOWS = 8
 _ROWS_PER_NEIGHBOUR = 10
 """Rows read one by one are given up for the whole broad phase once there are this many per neighbour of a row
 read so far (on average); see :func:`rows_enough`."""
+
+
+def chunk_rows(rows, order: np.ndarray, at: int):
+    """``(ptr, nbr, end)``: the rows (``rows.row(i)``) of the UAVs ``order[at:end]`` as one CSR over their
+    positions, what the compiled greedies (:mod:`._greedy_kernels`) read: all the rest of the order once every
+    row is known (``rows.csr``), else the next :data:`CHUNK_ROWS`."""
+    end = len(order) if rows.csr is not None else min(len(order), at + CHUNK_ROWS)
+    got = [rows.row(i) for i in order[at:end].tolist()]
+    ptr = np.zeros(end - at + 1, dtype=np.int64)
+    np.cumsum([len(r) for r in got], out=ptr[1:])
+    nbr = np.concatenate(got).astype(np.int64, copy=False) if got else np.zeros(0, dtype=np.int64)
+    return ptr, nbr, end
+
+
+CHUNK_ROWS = 32
+"""While rows are read one by one (a box test over the fleet each), the compiled greedies read this many ahead of
+their placement: where a greedy fails early (a cluster no layer or shift resolves) at most this many rows are read
+past the failure, and the broad phase's switch (:func:`rows_enough`) comes as it did."""
+
+
+class KnownRows:
+    """Rows of a broad phase already run: ``pairs`` (P, 2) as a CSR over ``n`` UAVs (``row(i)``, ``csr``)."""
+
+    def __init__(self, n: int, pairs: np.ndarray):
+        self.csr = _csr(n, pairs)
+
+    def row(self, i: int) -> np.ndarray:
+        ptr, nbr = self.csr
+        return nbr[ptr[i] : ptr[i + 1]]
 
 
 def rows_enough(asked: int, read: int, lazy: int) -> bool:

@@ -57,10 +57,12 @@ from ..settings import Limits
 from .base import (
     MAX_LAYERS,
     BroadPhases,
+    KnownRows,
     LazyRows,
     StageMotion,
     _csr,
     box_row,
+    chunk_rows,
     layer_motion,
     layer_table,
     offset_clearance,
@@ -810,19 +812,18 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
         core_order = np.lexsort((-move[core], -same_core))
         Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
         if not _offset_greedy(
-            core_order, starts[core], goals[core], rows.row, _Shifts(cands, allowed[core], safe), Hc, placed_c
+            core_order, starts[core], goals[core], rows, _Shifts(cands, allowed[core], safe), Hc, placed_c
         ):
             raise UnsafePlanError(fail)
         H[core], placed[core] = Hc, True
     pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
-    ptr, nbr = _csr(n, pairs)
     same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
     if not _offset_greedy(
         order[placed[order].sum() :],
         starts,
         goals,
-        lambda i: nbr[ptr[i] : ptr[i + 1]],
+        KnownRows(n, pairs),
         _Shifts(cands, allowed, safe),
         H,
         placed,
@@ -865,38 +866,30 @@ class _Shifts:
     safe_distance_m: float
 
 
-_OFFSET_CHUNK = 256
-"""The compiled offsets' greedy reads the rows of this many UAVs of its order before it places them (doubling
-chunk by chunk): rows read one by one are a box test over the fleet each, and where the greedy fails early
-(a conflict core no shift resolves) few rows past the failure are read."""
-
-
-def _offset_greedy(order, starts, goals, row, shifts: _Shifts, H, placed, same=None) -> bool:
+def _offset_greedy(order, starts, goals, rows, shifts: _Shifts, H, placed, same=None) -> bool:
     """Give each UAV of ``order`` the first shift of ``shifts.cands_m`` it may take (``shifts.allowed``) that is
     clear of every placed neighbour by ``shifts.safe_distance_m``; ``H`` and ``placed`` updated in place. False
-    at the first UAV with none. ``row(i)``: UAV i's neighbours. ``same``: each UAV's straight-line conflicts; a
+    at the first UAV with none. ``rows``: each UAV's neighbours (``rows.row(i)``; ``rows.csr`` once all are
+    known: :class:`.base.LazyRows`, :class:`.base.KnownRows`). ``same``: each UAV's straight-line conflicts; a
     UAV with none whose placed neighbours are all unshifted takes the zero shift (``cands_m[0]``) untested: that
     is what the test finds. Compiled where numba is installed (:func:`._greedy_kernels.place_offsets`, the rows
-    read chunk by chunk of the order), else :func:`_offset_greedy_numpy`; the same shifts either way."""
+    read chunk by chunk of the order: :func:`.base.chunk_rows`), else :func:`_offset_greedy_numpy`; the same
+    shifts either way."""
     cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
     free = np.zeros(len(starts), bool) if same is None or np.any(cands[0]) else (same == 0) & allowed[:, 0]
     if not have_numba():
-        return _offset_greedy_numpy(order, starts, goals, row, shifts, H, placed, free.tolist())
+        return _offset_greedy_numpy(order, starts, goals, rows.row, shifts, H, placed, free.tolist())
     from ._greedy_kernels import place_offsets
 
     order = np.asarray(order, dtype=np.int64)
     s64, g64 = np.ascontiguousarray(starts, dtype=float), np.ascontiguousarray(goals, dtype=float)
     c64, allowed = np.ascontiguousarray(cands, dtype=float), np.ascontiguousarray(allowed)
-    at, chunk = 0, _OFFSET_CHUNK
+    at = 0
     while at < len(order):
-        part = order[at : at + chunk]
-        got = [row(i) for i in part.tolist()]
-        ptr = np.zeros(len(part) + 1, dtype=np.int64)
-        np.cumsum([len(g) for g in got], out=ptr[1:])
-        nbr = np.concatenate(got).astype(np.int64, copy=False) if got else np.zeros(0, dtype=np.int64)
-        if place_offsets(part, ptr, nbr, c64, allowed, free, H, placed, s64, g64, safe - _TOL) >= 0:
+        ptr, nbr, end = chunk_rows(rows, order, at)
+        if place_offsets(order[at:end], ptr, nbr, c64, allowed, free, H, placed, s64, g64, safe - _TOL) >= 0:
             return False
-        at, chunk = at + len(part), 2 * chunk
+        at = end
     return True
 
 

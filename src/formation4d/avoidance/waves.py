@@ -34,7 +34,16 @@ from ..assignment.scan import have_numba
 from ..errors import UnsafePlanError
 from ..geometry import moving_pairs_within, point_segment_distance
 from ..settings import Limits
-from .base import MAX_LAYERS, BroadPhases, LazyRows, StageMotion, layer_motion, layer_table, offset_clearance
+from .base import (
+    MAX_LAYERS,
+    BroadPhases,
+    LazyRows,
+    StageMotion,
+    chunk_rows,
+    layer_motion,
+    layer_table,
+    offset_clearance,
+)
 
 __all__ = ["waves", "MAX_WAVES", "MAX_CLUSTER_LAYERS"]
 
@@ -103,6 +112,7 @@ class _Search:
         self.L = np.zeros(n, dtype=np.int64)
         self.near: dict[int, np.ndarray] = {}  # i -> _near(i), for every UAV that left (or tried to leave) wave 0
         self.extra: list[list[int]] = [[] for _ in range(n)]  # k -> the UAVs d with k in near[d]
+        self.has_extra = np.zeros(n, bool)  # extra[k] not empty: k's main-wave placement has cross-wave tests
         low = np.minimum(starts[:, 2], goals[:, 2])
         self.low, self.floor_m = low, limits.min_altitude_m
 
@@ -113,6 +123,7 @@ class _Search:
             self.near[i] = nb
             for k in nb.tolist():
                 self.extra[k].append(i)
+            self.has_extra[nb] = True
 
     def cross(self, i, w, nb):
         """(P,) the least clearance of i in wave w against placed UAVs ``nb`` of other waves, i's own flight
@@ -185,7 +196,15 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPha
     cluster_layers = layer_cands[: 2 * MAX_CLUSTER_LAYERS + 1]
     every = [0] + [w for k in range(1, MAX_WAVES + 1) for w in (k, -k)]
     clusters = []
-    for i in order.tolist():
+    main_wave = _MainWave(order, rows, search, np.array(layer_cands, dtype=np.int64)) if have_numba() else None
+    at, order_list = 0, order.tolist()
+    while at < n:
+        if main_wave is not None:  # compiled, as far as no UAV of another wave is near
+            at = main_wave.place_from(at)
+            if at == n:
+                break
+        i = order_list[at]
+        at += 1
         if search.place(i, rows.row(i), [0], layer_cands):
             continue
         search.spread(i)  # i's conflicting cluster: i and its placed neighbours, resolved with waves
@@ -208,6 +227,52 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPha
                 f"pair {safe:g} m apart"
             )
     return _wave_motion(starts, goals, W, L, limits, (rows.described(), clusters))
+
+
+class _MainWave:
+    """The greedy's main-wave placements compiled (:func:`._greedy_kernels.place_wave0`): from a position of the
+    order on, each UAV whose placement needs no cross-wave test (no UAV that left wave 0 has it near) takes the
+    first layer of the candidates clear of its neighbours in wave 0 -- what :meth:`_Search.place` gives it for
+    wave 0 alone, the same test -- until one needs the cross-wave tests or has no clear layer, which
+    :func:`waves` places itself. The rows are read chunk by chunk of the order (:func:`.base.chunk_rows`)."""
+
+    def __init__(self, order, rows, search: _Search, cands):
+        self.order, self.rows, self.search, self.cands = np.asarray(order, dtype=np.int64), rows, search, cands
+        self.s64 = np.ascontiguousarray(search.starts, dtype=float)
+        self.g64 = np.ascontiguousarray(search.goals, dtype=float)
+        self.csr_from, self.read_to = 0, 0  # the rows read for the order's positions [csr_from, read_to)
+        self.csr = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+    def place_from(self, at: int) -> int:
+        """Place from position ``at`` on; the position of the first UAV left to the caller (``len(order)``: none)."""
+        from ._greedy_kernels import place_wave0
+
+        se = self.search
+        while at < len(self.order):
+            if at >= self.read_to:  # the next chunk's rows
+                ptr, nbr, self.read_to = chunk_rows(self.rows, self.order, at)
+                self.csr_from, self.csr = at, (ptr, nbr)
+            ptr, nbr = self.csr
+            lo, hi = ptr[at - self.csr_from], ptr[self.read_to - self.csr_from]
+            done = place_wave0(
+                self.order[at : self.read_to],
+                ptr[at - self.csr_from : self.read_to - self.csr_from + 1] - lo,
+                nbr[lo:hi],
+                se.has_extra,
+                se.W,
+                se.L,
+                self.s64,
+                self.g64,
+                self.cands,
+                (float(se.floor_m), se.low),
+                float(se.dh),
+                se.safe - _TOL,
+                _UNSET,
+            )
+            at += done
+            if at < self.read_to:
+                return at
+        return at
 
 
 def _arrangements(group, height):
