@@ -727,3 +727,20 @@ def test_keeping_pairs_apart_keeps_every_pair_clear_in_the_exact_test(rng):
         assert _sync_min(m) >= 2.0 - 1e-3
         tested += len(close[:4])
     assert tested >= 8
+
+
+def test_compiled_rows_are_the_numpy_rows(rng, monkeypatch):
+    """The rows of a broad phase's pairs built compiled (a counting sort, :func:`._greedy_kernels.csr_rows`) are
+    the numpy ones (a stable argsort), entry for entry, UAVs without a pair included."""
+    pytest.importorskip("numba")
+    from formation4d.avoidance import base
+    from formation4d.geometry import moving_pairs_within
+
+    n = 3000
+    a, b = rng.uniform(0, 150, (n, 2)), rng.uniform(0, 150, (n, 2))
+    pairs, _ = moving_pairs_within(a, b, 2.0)
+    assert len(pairs) >= base._COMPILED_CSR_MIN
+    got = base._csr(n + 7, pairs)  # the last 7 without a pair
+    monkeypatch.setattr(base, "_COMPILED_CSR_MIN", 10**18)
+    want = base._csr(n + 7, pairs)
+    assert all(np.array_equal(x, y) and x.dtype == y.dtype for x, y in zip(got, want))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["polyline_clearance", "place_layers", "place_offsets", "place_wave0"]
+__all__ = ["polyline_clearance", "place_layers", "place_offsets", "place_wave0", "csr_rows"]
 
 _EPS = 1e-12
 """:data:`..geometry._EPS`: a segment shorter than its square root is a point."""
@@ -245,3 +245,26 @@ def place_offsets(order, ptr, nbr, cands, allowed, free, H, placed, starts, goal
             return q
         placed[i] = True
     return -1
+
+
+@njit(cache=True)
+def csr_rows(n, pairs):
+    """``(ptr, nbr)``: every UAV's row of the pairs (P, 2), as ``base._csr`` orders it (a counting sort, stable:
+    the pairs' second members in pair order, then their first members in pair order)."""
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for p in range(pairs.shape[0]):
+        ptr[pairs[p, 0] + 1] += 1
+        ptr[pairs[p, 1] + 1] += 1
+    for i in range(n):
+        ptr[i + 1] += ptr[i]
+    fill = ptr[:-1].copy()
+    nbr = np.empty(2 * pairs.shape[0], dtype=np.int64)
+    for p in range(pairs.shape[0]):
+        i = pairs[p, 0]
+        nbr[fill[i]] = pairs[p, 1]
+        fill[i] += 1
+    for p in range(pairs.shape[0]):
+        j = pairs[p, 1]
+        nbr[fill[j]] = pairs[p, 0]
+        fill[j] += 1
+    return ptr, nbr

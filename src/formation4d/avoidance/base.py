@@ -356,12 +356,23 @@ def _remember(key, pairs: np.ndarray) -> None:
 
 
 def _csr(n, pairs):
+    """``(ptr, nbr)``: the rows of the pairs (P, 2) over ``n`` UAVs, each row its pairs' other members: those where
+    it is first, in pair order, then those where it is second (compiled with numba where the pairs are many:
+    :func:`._greedy_kernels.csr_rows`, the same rows)."""
+    if len(pairs) >= _COMPILED_CSR_MIN and have_numba():
+        from ._greedy_kernels import csr_rows
+
+        return csr_rows(int(n), np.ascontiguousarray(pairs, dtype=np.int64))
     both = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else np.empty((0, 2), np.int64)
     order = np.argsort(both[:, 0], kind="stable")
     both = both[order]
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.add.at(ptr, both[:, 0] + 1, 1)
     return np.cumsum(ptr), both[:, 1]
+
+
+_COMPILED_CSR_MIN = 4096
+"""From this many pairs :func:`_csr` is compiled (a counting sort instead of a stable argsort of 2 P entries)."""
 
 
 def lift_rate_mps(axis, limits: Limits) -> float:
