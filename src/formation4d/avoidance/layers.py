@@ -775,7 +775,7 @@ def _offset_candidates(h: float) -> np.ndarray:
     return c[np.lexsort((np.abs(c[:, 0]) + np.abs(c[:, 1]), -c[:, 2], np.round(np.linalg.norm(c, axis=1), 9)))]
 
 
-def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPhases | None = None) -> StageMotion:
     """Each UAV shifts by its own offset H (``OFFSET_STEPS`` layer heights along any of 26 directions), flies
     its shifted straight line synchronized with everyone, and shifts back onto its slot.
 
@@ -783,7 +783,8 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     -> B (``offset_clearance``), exactly as for vertical layers, so the greedy placement is exact; candidates
     are the pairs whose synchronized closest approach is within d_safe + twice the largest shift. It serves
     dense 3D formations, where climbing would cross other UAVs' columns; no UAV goes below
-    ``limits.min_altitude_m``.
+    ``limits.min_altitude_m``. ``broad``: the stage's broad phases an earlier method computed
+    (:class:`.base.BroadPhases`: the layers' 3D one, read again; the plan is the same without).
     """
     n = len(starts)
     safe, h = limits.safe_distance_m, limits.layer_height_m
@@ -800,16 +801,18 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     # decides exactly as the whole fleet's does; where it fails, offsets fail, before the wide broad phase. Its
     # rows are read as it asks (16000:131:3 stage 2: offsets fail in 1.7 s CPU, not 10.3 s; a 3,000-UAV core that
     # succeeds, 16000:97:2 stage 2's first relay leg: ~1 s more, 9.1-9.3 -> 10.1-10.2 s, the same shifts)
-    close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
-    core = np.flatnonzero(_straight_conflicts(starts, goals, close, safe))
+    if broad is not None:
+        close = broad.pairs(3, safe)
+    else:
+        close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
+    # each UAV's straight-line conflicts: every pair in conflict is among these (closer than d_safe), so the
+    # counts are those over the wide broad phase's pairs below, and the core's those among the core
+    same = _straight_conflicts(starts, goals, close, safe)
+    core = np.flatnonzero(same)
     if 0 < len(core) < n:
         # the core's rows read as its greedy asks (LazyRows: where it fails early, no broad phase over the core)
         rows = LazyRows(starts[core], goals[core], safe + 2 * reach)
-        at = np.full(n, -1, dtype=np.int64)
-        at[core] = np.arange(len(core))
-        inner = close[(at[close[:, 0]] >= 0) & (at[close[:, 1]] >= 0)] if len(close) else close
-        same_core = _straight_conflicts(starts[core], goals[core], at[inner], safe)  # every conflict is inner
-        core_order = np.lexsort((-move[core], -same_core))
+        core_order = np.lexsort((-move[core], -same[core]))
         Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
         if not _offset_greedy(
             core_order, starts[core], goals[core], rows, _Shifts(cands, allowed[core], safe), Hc, placed_c
@@ -817,7 +820,6 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
             raise UnsafePlanError(fail)
         H[core], placed[core] = Hc, True
     pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
-    same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
     if not _offset_greedy(
         order[placed[order].sum() :],
@@ -1195,7 +1197,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
-        ("offsets", offsets),
+        ("offsets", lambda s, g, lim: offsets(s, g, lim, broad)),
         ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("waves", lambda s, g, lim: waves(s, g, lim, broad)),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
