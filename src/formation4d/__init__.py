@@ -25,7 +25,7 @@ Core -- pure computation, no files, no CLI, no plotting:
       in ``_table_kernels``, numba)
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto; pairs a time law left unsafe kept
-      apart in space (``apart``)
+      apart in space (``apart``); its greedy placements (and the waves' main wave) compiled in ``_greedy_kernels``
     * ``waves`` -- where no layering exists: layers flown in waves, only the conflicting clusters ordered in time
     * ``relay`` -- a stage with no layering flown as two layered sub-stages: through a flat relay grid, or split
       into a vertical and a level leg (a ground grid to tall columns)

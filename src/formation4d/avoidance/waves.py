@@ -22,7 +22,8 @@ Broad phase: same-wave pairs need only the horizontal synchronized candidates (a
 greedy asks: :class:`.base.LazyRows`); pairs in different waves need the pairs whose horizontal track passes within
 d_safe of the other's start or slot, which are found, for each UAV that leaves wave 0, by one vectorised
 point-to-segment pass over the fleet (O(N) per such UAV; they are few). The greedy order is the layers' (most
-same-layer conflicts first, then longest move first). The search can fail (then :func:`.layers.altitude` goes on to
+same-layer conflicts first, then longest move first); its main-wave placements that need no cross-wave test are
+compiled (:class:`_MainWave`, the same test). The search can fail (then :func:`.layers.altitude` goes on to
 its next step); the plan it returns is verified like every other.
 """
 
