@@ -406,7 +406,7 @@ def test_compiled_polyline_clearance_is_the_numpy_one(rng):
     H[1000:1200] = 0.0  # no shift: the climb and the descent are points
     B[1200:1400] = A[1200:1400]  # at rest relative to each other
     want = offset_clearance(A, B, H)
-    got = np.array([polyline_clearance(*A[k], *B[k], *H[k]) for k in range(n)])
+    got = np.array([polyline_clearance(tuple(A[k]), tuple(B[k]), tuple(H[k])) for k in range(n)])
     assert np.array_equal(got, want)
 
 

@@ -38,9 +38,10 @@ def _origin_segment(a0, a1, a2, b0, b1, b2):
 
 
 @njit(cache=True)
-def polyline_clearance(a0, a1, a2, b0, b1, b2, h0, h1, h2):
+def polyline_clearance(a, b, h):
     """Distance from the origin to the polyline A -> A + H -> B + H -> B (:func:`.base.offset_clearance` of one
-    pair: relative start A, relative slot B, relative shift H, m)."""
+    pair: relative start ``a``, relative slot ``b``, relative shift ``h``, each three floats, m)."""
+    (a0, a1, a2), (b0, b1, b2), (h0, h1, h2) = a, b, h
     c0, c1, c2 = a0 + h0, a1 + h1, a2 + h2
     d0, d1, d2 = b0 + h0, b1 + h1, b2 + h2
     d = _origin_segment(a0, a1, a2, c0, c1, c2)
@@ -60,7 +61,7 @@ def _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, u, eff):
         for k in range(k_n):
             h = (cands[c] - lnb[k]) * dh
             d = polyline_clearance(
-                rel[0, k], rel[1, k], rel[2, k], rel[3, k], rel[4, k], rel[5, k], h * u[0], h * u[1], h * u[2]
+                (rel[0, k], rel[1, k], rel[2, k]), (rel[3, k], rel[4, k], rel[5, k]), (h * u[0], h * u[1], h * u[2])
             )
             if d < eff:
                 clear = False
@@ -83,15 +84,21 @@ def _relative(i, j, k, starts, goals, rel):
 
 
 @njit(cache=True)
-def place_layers(rest, ptr, nbr, cptr, cnbr, shortcut, L, off_line, starts, goals, cands, floor, dh, u, eff, unset):
+def place_layers(rest, rows, conflicts, state, motion, search, lift, unset):
     """The one-by-one greedy of ``layers._greedy_layers`` for the UAVs ``rest`` (in order) once every row is known
-    (CSR ``ptr``, ``nbr``): each takes the first of ``cands`` (a UAV's allowed ones: ``floor`` = (on, floor in m,
-    lowest heights (N,), lift of one layer in m)) at which the polyline clearance (layer difference x ``dh`` along
-    the unit ``u``) to every placed neighbour is >= ``eff``; a UAV with no straight-line conflict placed
-    (``cptr``, ``cnbr``, ``shortcut``: 0 none, 1 some, 2 always tested) and no placed neighbour off its line
-    (``off_line``) takes 0 untested. ``L`` (``unset``: not placed) and ``off_line`` updated in place. Returns -1,
-    or the position in ``rest`` of the first UAV with no clear layer."""
-    floor_on, floor_m, low, dz = floor
+    (``rows`` = CSR (ptr, nbr)): each takes the first of the candidate layers (``search`` = (cands, floor on,
+    floor in m, lowest heights (N,), lift of one layer in m): a UAV's allowed ones) at which the polyline
+    clearance (``lift`` = (dh, unit u, eff): layer difference x dh along u) to every placed neighbour is >= eff;
+    a UAV with no straight-line conflict placed (``conflicts`` = (cptr, cnbr, shortcut: 0 none, 1 some, 2
+    always tested)) and no placed neighbour off its line takes 0 untested. ``state`` = (L, off_line), ``unset``
+    in L: not placed; both updated in place. ``motion`` = (starts, goals). Returns -1, or the position in
+    ``rest`` of the first UAV with no clear layer."""
+    ptr, nbr = rows
+    cptr, cnbr, shortcut = conflicts
+    L, off_line = state
+    starts, goals = motion
+    cands, floor_on, floor_m, low, dz = search
+    dh, u, eff = lift
     m = 0
     for q in range(len(rest)):
         i = rest[q]
@@ -134,15 +141,19 @@ def place_layers(rest, ptr, nbr, cptr, cnbr, shortcut, L, off_line, starts, goal
 
 
 @njit(cache=True)
-def place_wave0(order, ptr, nbr, stop, W, L, starts, goals, cands, floor, dh, eff, unset):
-    """The main wave's greedy of ``waves.waves`` for the UAVs ``order`` (rows: CSR ``ptr``, ``nbr`` over the
-    positions of ``order``), while it needs no cross-wave test: each takes wave 0 and the first of ``cands``
-    (negative ones only where ``floor`` = (floor in m, lowest heights (N,)) allows) at which the polyline
-    clearance (layer difference x ``dh`` along z) to every neighbour placed in wave 0 is >= ``eff``. ``W``
-    (``unset``: not placed) and ``L`` updated in place. Returns the position of the first UAV it leaves to the
-    caller -- one with ``stop`` set (UAVs placed in other waves are near it) or with no clear layer -- else
-    ``len(order)``."""
-    floor_m, low = floor
+def place_wave0(order, rows, stop, state, motion, search, test):
+    """The main wave's greedy of ``waves.waves`` for the UAVs ``order`` (``rows`` = CSR (ptr, nbr) over the
+    positions of ``order``), while it needs no cross-wave test: each takes wave 0 and the first of the candidate
+    layers (``search`` = (cands, floor in m, lowest heights (N,)): negative ones only where the floor allows) at
+    which the polyline clearance (``test`` = (dh, eff, unset): layer difference x dh along z) to every neighbour
+    placed in wave 0 is >= eff. ``state`` = (W, L), ``unset`` in W: not placed; both updated in place.
+    ``motion`` = (starts, goals). Returns the position of the first UAV it leaves to the caller -- one with
+    ``stop`` set (UAVs placed in other waves are near it) or with no clear layer -- else ``len(order)``."""
+    ptr, nbr = rows
+    W, L = state
+    starts, goals = motion
+    cands, floor_m, low = search
+    dh, eff, unset = test
     m = 0
     for q in range(len(order)):
         m = max(m, ptr[q + 1] - ptr[q])
@@ -171,12 +182,17 @@ def place_wave0(order, ptr, nbr, stop, W, L, starts, goals, cands, floor, dh, ef
 
 
 @njit(cache=True)
-def place_offsets(order, ptr, nbr, cands, allowed, free, H, placed, starts, goals, eff):
-    """The greedy of ``layers._offset_greedy`` for the UAVs ``order`` with rows (CSR ``ptr``, ``nbr``, over the
-    positions of ``order``: row q is ``order[q]``'s): each takes the first shift of ``cands`` (C, 3) it may take
-    (``allowed`` (N, C)) whose polyline clearance to every placed neighbour (relative shift: its minus theirs)
-    is >= ``eff``; a UAV with ``free`` set whose placed neighbours are all unshifted takes ``cands[0]`` untested.
-    ``H`` and ``placed`` updated in place. Returns -1, or the position in ``order`` of the first UAV with none."""
+def place_offsets(order, rows, shifts, state, motion, eff):
+    """The greedy of ``layers._offset_greedy`` for the UAVs ``order`` with ``rows`` (CSR (ptr, nbr) over the
+    positions of ``order``: row q is ``order[q]``'s): each takes the first shift of ``shifts`` = (cands (C, 3),
+    allowed (N, C), free (N,)) it may take whose polyline clearance to every placed neighbour (relative shift: its
+    minus theirs) is >= ``eff``; a UAV with ``free`` set whose placed neighbours are all unshifted takes
+    ``cands[0]`` untested. ``state`` = (H, placed), updated in place; ``motion`` = (starts, goals). Returns -1, or
+    the position in ``order`` of the first UAV with none."""
+    ptr, nbr = rows
+    cands, allowed, free = shifts
+    H, placed = state
+    starts, goals = motion
     m = 0
     for q in range(len(order)):
         m = max(m, ptr[q + 1] - ptr[q])
@@ -214,15 +230,9 @@ def place_offsets(order, ptr, nbr, cands, allowed, free, H, placed, starts, goal
             clear = True
             for k in range(k_n):
                 d = polyline_clearance(
-                    ax[k],
-                    ay[k],
-                    az[k],
-                    bx[k],
-                    by[k],
-                    bz[k],
-                    cands[c, 0] - hx[k],
-                    cands[c, 1] - hy[k],
-                    cands[c, 2] - hz[k],
+                    (ax[k], ay[k], az[k]),
+                    (bx[k], by[k], bz[k]),
+                    (cands[c, 0] - hx[k], cands[c, 1] - hy[k], cands[c, 2] - hz[k]),
                 )
                 if d < eff:
                     clear = False

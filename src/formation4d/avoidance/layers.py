@@ -380,31 +380,17 @@ def _place_known(rest, stage: _Stage, rows, L, off_line, search: _Search) -> boo
         return _place_batched(rest, stage, rows, L, off_line, search)
     from ._greedy_kernels import place_layers
 
-    ptr, nbr = rows.csr
     cptr, cnbr = search.conflicts
     u = np.array([0.0, 0.0, 1.0]) if stage.axis is None else np.asarray(stage.axis, dtype=float)
-    floor = (
-        search.floor_m is not None,
-        0.0 if search.floor_m is None else float(search.floor_m),
-        search.low_m,
-        float(search.dz_m),
-    )
+    floor_m = 0.0 if search.floor_m is None else float(search.floor_m)
     failed = place_layers(
         np.ascontiguousarray(rest, dtype=np.int64),
-        ptr,
-        nbr,
-        cptr,
-        np.zeros(0, dtype=np.int64) if cnbr is None else cnbr,
-        search.shortcut,
-        L,
-        off_line,
-        np.ascontiguousarray(stage.starts, dtype=float),
-        np.ascontiguousarray(stage.goals, dtype=float),
-        search.cands,
-        floor,
-        float(stage.layer_height_m),
-        u,
-        stage.safe_distance_m - _TOL,
+        rows.csr,
+        (cptr, np.zeros(0, dtype=np.int64) if cnbr is None else cnbr, search.shortcut),
+        (L, off_line),
+        (np.ascontiguousarray(stage.starts, dtype=float), np.ascontiguousarray(stage.goals, dtype=float)),
+        (search.cands, search.floor_m is not None, floor_m, search.low_m, float(search.dz_m)),
+        (float(stage.layer_height_m), u, stage.safe_distance_m - _TOL),
         _UNSET,
     )
     return failed < 0
@@ -889,7 +875,7 @@ def _offset_greedy(order, starts, goals, rows, shifts: _Shifts, H, placed, same=
     at = 0
     while at < len(order):
         ptr, nbr, end = chunk_rows(rows, order, at)
-        if place_offsets(order[at:end], ptr, nbr, c64, allowed, free, H, placed, s64, g64, safe - _TOL) >= 0:
+        if place_offsets(order[at:end], (ptr, nbr), (c64, allowed, free), (H, placed), (s64, g64), safe - _TOL) >= 0:
             return False
         at = end
     return True

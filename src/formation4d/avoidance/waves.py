@@ -257,18 +257,12 @@ class _MainWave:
             lo, hi = ptr[at - self.csr_from], ptr[self.read_to - self.csr_from]
             done = place_wave0(
                 self.order[at : self.read_to],
-                ptr[at - self.csr_from : self.read_to - self.csr_from + 1] - lo,
-                nbr[lo:hi],
+                (ptr[at - self.csr_from : self.read_to - self.csr_from + 1] - lo, nbr[lo:hi]),
                 se.has_extra,
-                se.W,
-                se.L,
-                self.s64,
-                self.g64,
-                self.cands,
-                (float(se.floor_m), se.low),
-                float(se.dh),
-                se.safe - _TOL,
-                _UNSET,
+                (se.W, se.L),
+                (self.s64, self.g64),
+                (self.cands, float(se.floor_m), se.low),
+                (float(se.dh), se.safe - _TOL, _UNSET),
             )
             at += done
             if at < self.read_to:
