@@ -23,6 +23,9 @@ __all__ = [
     "LazyRows",
     "BroadPhases",
     "rows_enough",
+    "chunk_rows",
+    "CHUNK_ROWS",
+    "KnownRows",
 ]
 
 MAX_LAYERS = 64
@@ -190,6 +193,35 @@ _ROWS_PER_NEIGHBOUR = 10
 read so far (on average); see :func:`rows_enough`."""
 
 
+def chunk_rows(rows, order: np.ndarray, at: int):
+    """``(ptr, nbr, end)``: the rows (``rows.row(i)``) of the UAVs ``order[at:end]`` as one CSR over their
+    positions, what the compiled greedies (:mod:`._greedy_kernels`) read: all the rest of the order once every
+    row is known (``rows.csr``), else the next :data:`CHUNK_ROWS`."""
+    end = len(order) if rows.csr is not None else min(len(order), at + CHUNK_ROWS)
+    got = [rows.row(i) for i in order[at:end].tolist()]
+    ptr = np.zeros(end - at + 1, dtype=np.int64)
+    np.cumsum([len(r) for r in got], out=ptr[1:])
+    nbr = np.concatenate(got).astype(np.int64, copy=False) if got else np.zeros(0, dtype=np.int64)
+    return ptr, nbr, end
+
+
+CHUNK_ROWS = 32
+"""While rows are read one by one (a box test over the fleet each), the compiled greedies read this many ahead of
+their placement: where a greedy fails early (a cluster no layer or shift resolves) at most this many rows are read
+past the failure, and the broad phase's switch (:func:`rows_enough`) comes as it did."""
+
+
+class KnownRows:
+    """Rows of a broad phase already run: ``pairs`` (P, 2) as a CSR over ``n`` UAVs (``row(i)``, ``csr``)."""
+
+    def __init__(self, n: int, pairs: np.ndarray):
+        self.csr = _csr(n, pairs)
+
+    def row(self, i: int) -> np.ndarray:
+        ptr, nbr = self.csr
+        return nbr[ptr[i] : ptr[i + 1]]
+
+
 def rows_enough(asked: int, read: int, lazy: int) -> bool:
     """Whether a greedy that has read ``asked`` rows one by one (``read`` neighbours in all) should read every row
     at once from the broad phase, given the cap ``lazy``: a ski-rental rule. A row read alone box-tests the whole
@@ -324,12 +356,23 @@ def _remember(key, pairs: np.ndarray) -> None:
 
 
 def _csr(n, pairs):
+    """``(ptr, nbr)``: the rows of the pairs (P, 2) over ``n`` UAVs, each row its pairs' other members: those where
+    it is first, in pair order, then those where it is second (compiled with numba where the pairs are many:
+    :func:`._greedy_kernels.csr_rows`, the same rows)."""
+    if len(pairs) >= _COMPILED_CSR_MIN and have_numba():
+        from ._greedy_kernels import csr_rows
+
+        return csr_rows(int(n), np.ascontiguousarray(pairs, dtype=np.int64))
     both = np.concatenate([pairs, pairs[:, ::-1]]) if len(pairs) else np.empty((0, 2), np.int64)
     order = np.argsort(both[:, 0], kind="stable")
     both = both[order]
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.add.at(ptr, both[:, 0] + 1, 1)
     return np.cumsum(ptr), both[:, 1]
+
+
+_COMPILED_CSR_MIN = 4096
+"""From this many pairs :func:`_csr` is compiled (a counting sort instead of a stable argsort of 2 P entries)."""
 
 
 def lift_rate_mps(axis, limits: Limits) -> float:

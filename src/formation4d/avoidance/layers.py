@@ -50,16 +50,19 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..assignment.scan import have_numba
 from ..errors import UnsafePlanError
 from ..geometry import closest_approach, moving_pairs_within, segment_pairs_within
 from ..settings import Limits
 from .base import (
     MAX_LAYERS,
     BroadPhases,
+    KnownRows,
     LazyRows,
     StageMotion,
     _csr,
     box_row,
+    chunk_rows,
     layer_motion,
     layer_table,
     offset_clearance,
@@ -318,8 +321,8 @@ def _greedy_layers(order, stage: _Stage, rows: _Rows, floor_m=None, band=None):
     shortcut = shortcut.tolist()
     order_list = order.tolist()
     for p, i in enumerate(order_list):
-        if wb is None and rows.csr is not None:  # every row known: the rest in batches of independent UAVs
-            ok = _place_batched(order[p:], stage, rows, L, off_line, search)
+        if wb is None and rows.csr is not None:  # every row known: the rest at once (compiled, or in batches)
+            ok = _place_known(order[p:], stage, rows, L, off_line, search)
             return L if ok else None
         if shortcut[i] < 2 and off_line[i] == 0:
             if shortcut[i] == 0 or not (L[cnbr[cptr[i] : cptr[i + 1]]] != _UNSET).any():
@@ -368,16 +371,40 @@ def _gather(ptr, nbr, members):
     return owner, nbr[start + np.arange(len(owner))]
 
 
+def _place_known(rest, stage: _Stage, rows, L, off_line, search: _Search) -> bool:
+    """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order) once every row is known, with the
+    same result: compiled UAV by UAV, each candidate tested against the placed neighbours until one fails
+    (:func:`._greedy_kernels.place_layers`; numba installed), else in runs of independent UAVs
+    (:func:`_place_batched`). Updates ``L`` and ``off_line`` in place; False where some UAV has no clear layer."""
+    if not have_numba():
+        return _place_batched(rest, stage, rows, L, off_line, search)
+    from ._greedy_kernels import place_layers
+
+    cptr, cnbr = search.conflicts
+    u = np.array([0.0, 0.0, 1.0]) if stage.axis is None else np.asarray(stage.axis, dtype=float)
+    floor_m = 0.0 if search.floor_m is None else float(search.floor_m)
+    failed = place_layers(
+        np.ascontiguousarray(rest, dtype=np.int64),
+        rows.csr,
+        (cptr, np.zeros(0, dtype=np.int64) if cnbr is None else cnbr, search.shortcut),
+        (L, off_line),
+        (np.ascontiguousarray(stage.starts, dtype=float), np.ascontiguousarray(stage.goals, dtype=float)),
+        (search.cands, search.floor_m is not None, floor_m, search.low_m, float(search.dz_m)),
+        (float(stage.layer_height_m), u, stage.safe_distance_m - _TOL),
+        _UNSET,
+    )
+    return failed < 0
+
+
 _BATCH_TESTS = 2_000_000
 """At most this many (pair, layer) clearances evaluated in one array by the batched placement."""
 
 
 def _place_batched(rest, stage: _Stage, rows, L, off_line, search: _Search):
-    """The greedy of :func:`_greedy_layers` for the UAVs ``rest`` (in order), once every row is known, with the
-    same result: consecutive UAVs none of which is another's neighbour decide independently (each reads only
-    the layers of neighbours placed before it, all placed before the run, and its ``off_line`` count, which only
-    a neighbour changes), so each such run is placed in a few array operations. Updates ``L`` and ``off_line``
-    in place; False where some UAV has no clear layer."""
+    """:func:`_place_known` without numba, with the same result: consecutive UAVs none of which is another's
+    neighbour decide independently (each reads only the layers of neighbours placed before it, all placed before
+    the run, and its ``off_line`` count, which only a neighbour changes), so each such run is placed in a few
+    array operations."""
     ptr, nbr = rows.csr
     n = len(L)
     pos = np.full(n, -1, dtype=np.int64)
@@ -734,7 +761,7 @@ def _offset_candidates(h: float) -> np.ndarray:
     return c[np.lexsort((np.abs(c[:, 0]) + np.abs(c[:, 1]), -c[:, 2], np.round(np.linalg.norm(c, axis=1), 9)))]
 
 
-def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotion:
+def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPhases | None = None) -> StageMotion:
     """Each UAV shifts by its own offset H (``OFFSET_STEPS`` layer heights along any of 26 directions), flies
     its shifted straight line synchronized with everyone, and shifts back onto its slot.
 
@@ -742,7 +769,8 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     -> B (``offset_clearance``), exactly as for vertical layers, so the greedy placement is exact; candidates
     are the pairs whose synchronized closest approach is within d_safe + twice the largest shift. It serves
     dense 3D formations, where climbing would cross other UAVs' columns; no UAV goes below
-    ``limits.min_altitude_m``.
+    ``limits.min_altitude_m``. ``broad``: the stage's broad phases an earlier method computed
+    (:class:`.base.BroadPhases`: the layers' 3D one, read again; the plan is the same without).
     """
     n = len(starts)
     safe, h = limits.safe_distance_m, limits.layer_height_m
@@ -759,31 +787,31 @@ def offsets(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMotio
     # decides exactly as the whole fleet's does; where it fails, offsets fail, before the wide broad phase. Its
     # rows are read as it asks (16000:131:3 stage 2: offsets fail in 1.7 s CPU, not 10.3 s; a 3,000-UAV core that
     # succeeds, 16000:97:2 stage 2's first relay leg: ~1 s more, 9.1-9.3 -> 10.1-10.2 s, the same shifts)
-    close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
-    core = np.flatnonzero(_straight_conflicts(starts, goals, close, safe))
+    if broad is not None:
+        close = broad.pairs(3, safe)
+    else:
+        close, _ = moving_pairs_within(starts, goals, safe) if n > 1 else (np.empty((0, 2), np.int64), None)
+    # each UAV's straight-line conflicts: every pair in conflict is among these (closer than d_safe), so the
+    # counts are those over the wide broad phase's pairs below, and the core's those among the core
+    same = _straight_conflicts(starts, goals, close, safe)
+    core = np.flatnonzero(same)
     if 0 < len(core) < n:
         # the core's rows read as its greedy asks (LazyRows: where it fails early, no broad phase over the core)
         rows = LazyRows(starts[core], goals[core], safe + 2 * reach)
-        at = np.full(n, -1, dtype=np.int64)
-        at[core] = np.arange(len(core))
-        inner = close[(at[close[:, 0]] >= 0) & (at[close[:, 1]] >= 0)] if len(close) else close
-        same_core = _straight_conflicts(starts[core], goals[core], at[inner], safe)  # every conflict is inner
-        core_order = np.lexsort((-move[core], -same_core))
+        core_order = np.lexsort((-move[core], -same[core]))
         Hc, placed_c = np.zeros((len(core), 3)), np.zeros(len(core), bool)
         if not _offset_greedy(
-            core_order, starts[core], goals[core], rows.row, _Shifts(cands, allowed[core], safe), Hc, placed_c
+            core_order, starts[core], goals[core], rows, _Shifts(cands, allowed[core], safe), Hc, placed_c
         ):
             raise UnsafePlanError(fail)
         H[core], placed[core] = Hc, True
     pairs, _ = moving_pairs_within(starts, goals, safe + 2 * reach) if n > 1 else (np.empty((0, 2), np.int64), None)
-    ptr, nbr = _csr(n, pairs)
-    same = _straight_conflicts(starts, goals, pairs, safe)
     order = np.lexsort((-move, -same))
     if not _offset_greedy(
         order[placed[order].sum() :],
         starts,
         goals,
-        lambda i: nbr[ptr[i] : ptr[i + 1]],
+        KnownRows(n, pairs),
         _Shifts(cands, allowed, safe),
         H,
         placed,
@@ -826,18 +854,41 @@ class _Shifts:
     safe_distance_m: float
 
 
-def _offset_greedy(order, starts, goals, row, shifts: _Shifts, H, placed, same=None) -> bool:
+def _offset_greedy(order, starts, goals, rows, shifts: _Shifts, H, placed, same=None) -> bool:
     """Give each UAV of ``order`` the first shift of ``shifts.cands_m`` it may take (``shifts.allowed``) that is
-    clear of every placed neighbour by ``shifts.safe_distance_m`` (the first tried alone, then all the others at
-    once); ``H`` and ``placed`` updated in place. False at the first UAV with none. ``same``: each UAV's
-    straight-line conflicts; a UAV with none whose placed neighbours are all unshifted takes the zero shift
-    (``cands_m[0]``) untested: that is what the test finds."""
+    clear of every placed neighbour by ``shifts.safe_distance_m``; ``H`` and ``placed`` updated in place. False
+    at the first UAV with none. ``rows``: each UAV's neighbours (``rows.row(i)``; ``rows.csr`` once all are
+    known: :class:`.base.LazyRows`, :class:`.base.KnownRows`). ``same``: each UAV's straight-line conflicts; a
+    UAV with none whose placed neighbours are all unshifted takes the zero shift (``cands_m[0]``) untested: that
+    is what the test finds. Compiled where numba is installed (:func:`._greedy_kernels.place_offsets`, the rows
+    read chunk by chunk of the order: :func:`.base.chunk_rows`), else :func:`_offset_greedy_numpy`; the same
+    shifts either way."""
     cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
-    free = None if same is None or np.any(cands[0]) else ((same == 0) & allowed[:, 0]).tolist()
+    free = np.zeros(len(starts), bool) if same is None or np.any(cands[0]) else (same == 0) & allowed[:, 0]
+    if not have_numba():
+        return _offset_greedy_numpy(order, starts, goals, rows.row, shifts, H, placed, free.tolist())
+    from ._greedy_kernels import place_offsets
+
+    order = np.asarray(order, dtype=np.int64)
+    s64, g64 = np.ascontiguousarray(starts, dtype=float), np.ascontiguousarray(goals, dtype=float)
+    c64, allowed = np.ascontiguousarray(cands, dtype=float), np.ascontiguousarray(allowed)
+    at = 0
+    while at < len(order):
+        ptr, nbr, end = chunk_rows(rows, order, at)
+        if place_offsets(order[at:end], (ptr, nbr), (c64, allowed, free), (H, placed), (s64, g64), safe - _TOL) >= 0:
+            return False
+        at = end
+    return True
+
+
+def _offset_greedy_numpy(order, starts, goals, row, shifts: _Shifts, H, placed, free) -> bool:
+    """:func:`_offset_greedy` without numba: each UAV's first allowed shift tested alone, then all the others at
+    once (``free``: the UAVs that may take the zero shift untested, a list)."""
+    cands, allowed, safe = shifts.cands_m, shifts.allowed, shifts.safe_distance_m
     for i in order.tolist():
         nb = row(i)
         nb = nb[placed[nb]]
-        if free is not None and free[i] and not H[nb].any():
+        if free[i] and not H[nb].any():
             H[i] = cands[0]
             placed[i] = True
             continue
@@ -1132,7 +1183,7 @@ def altitude(starts: np.ndarray, goals: np.ndarray, limits: Limits, window_s: fl
     except UnsafePlanError as exc:
         why = f"altitude layers impossible here ({exc})"
     tries = (
-        ("offsets", offsets),
+        ("offsets", lambda s, g, lim: offsets(s, g, lim, broad)),
         ("vertical split", lambda s, g, lim: vertical_split(s, g, lim, (layers,))),
         ("waves", lambda s, g, lim: waves(s, g, lim, broad)),
         ("stagger", lambda s, g, lim: stagger(s, g, lim, SEARCH_PAIR_TESTS)),
