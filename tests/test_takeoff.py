@@ -5,6 +5,7 @@ NAV_LAND (read back through pymavlink's mavwp and as JSON), and flown by the ind
 
 from __future__ import annotations
 
+import importlib
 import json
 import shutil
 
@@ -16,7 +17,7 @@ from pymavlink import mavwp
 import formation4d as f4d
 from formation4d.avoidance import get_method
 from formation4d.avoidance.base import StageMotion
-from formation4d.avoidance.ground import TAKEOFF_MIN_M, GroundLegs, with_ground_legs
+from formation4d.avoidance.ground import TAKEOFF_MIN_M, GroundLegs, _ends_vertical, _starts_vertical, with_ground_legs
 from formation4d.cli import main
 from formation4d.export.source import rest_points
 from formation4d.files import read_segments
@@ -85,25 +86,96 @@ def test_every_method_takes_off_vertically(method):
     assert p.report.ok
 
 
-def test_a_methods_own_vertical_climb_is_the_take_off():
-    """A motion that already climbs straight up to at least the minimum (10 m, as the altitude layers do) and
-    lands straight down is kept as it is: no extra phase."""
+def _climb_transit_descent(s, e, lim):
+    """A method's motion as the altitude layers fly it: straight up 7.5 m, across, straight down onto the slot."""
+    up = np.array([0.0, 0.0, 7.5])
+    pos = np.stack([s, s + up, e + up, e], axis=1)
+    return StageMotion(
+        np.array([0.0, 3, 6, 9]), pos, np.ones(len(s), np.int64), np.zeros(len(s)), "altitude", (), (0, 1, 2, 3)
+    )
+
+
+def test_a_methods_own_vertical_climb_is_one_phase_with_the_take_off():
+    """The method is asked once, from the lifted starts to the raised goals; where its first phase is a vertical
+    climb (the altitude layers'), the take-off and that climb are one phase: straight up from the ground to 10 m,
+    no stop at 2.5 m; the same for the last descent and the landing."""
+    start = np.array([[0.0, 0, 0], [5, 0, 0]])
+    goal = start + [3, 4, 0]
+    g = GroundLegs(np.ones(2, bool), np.ones(2, bool), 0.0, TAKEOFF_MIN_M)
+    seen = []
+    out = with_ground_legs(
+        lambda s, e, lim: seen.append((s[:, 2].tolist(), e[:, 2].tolist())) or _climb_transit_descent(s, e, lim),
+        start,
+        goal,
+        Limits(2.0),
+        g,
+    )
+    assert seen == [([2.5, 2.5], [2.5, 2.5])]  # planned once
+    assert out.positions_m[0, :, 2].tolist() == [0.0, 2.5, 10.0, 10.0, 2.5, 0.0]
+    assert out.phase_breaks == (0, 2, 3, 5)  # no phase boundary at 2.5 m, up or down
+    assert np.array_equal(out.positions_m[:, 2, :2], start[:, :2]) and np.array_equal(
+        out.positions_m[:, 3, :2], goal[:, :2]
+    )
+    assert _starts_vertical(out, g) and _ends_vertical(out, g)
+    assert "one phase with the take-off" in out.notes[-2] and "one phase with the landing" in out.notes[-1]
+
+
+def test_a_method_without_a_vertical_first_phase_gets_the_take_off_as_a_phase_of_its_own():
     start = np.array([[0.0, 0, 0], [5, 0, 0]])
     t = np.array([0.0, 5, 8, 13])
-    pos = np.stack([start, start + [0, 0, 10], start + [3, 4, 10], start + [3, 4, 0]], axis=1)
-    own = StageMotion(t, pos, np.zeros(2, np.int64), np.zeros(2), "layers", (), (0, 1, 2, 3))
-    g = GroundLegs(np.ones(2, bool), np.ones(2, bool), 0.0, TAKEOFF_MIN_M)
-    assert with_ground_legs(lambda s, e, lim: own, start, pos[:, -1], Limits(2.0), g) is own
-    # a diagonal arrival at the ground slot followed by a hover there is not a landing (the paper's method)
-    hover = np.concatenate([pos[:, :2], start[:, None] + [3, 4, 0], start[:, None] + [3, 4, 0]], axis=1)
+    """A first phase that moves horizontally (the paper's method climbs diagonally) keeps the take-off a phase of
+    its own, climbing 2.5 m; a last phase that only hovers is one with the landing (its descent from 2.5 m)."""
     seen = []
-    diag = StageMotion(t, hover, own.rising, own.delays_s, "paper", (), (0, 1, 2, 3))
-    out = with_ground_legs(lambda s, e, lim: seen.append(e[:, 2].tolist()) or diag, start, hover[:, -1], Limits(2.0), g)
-    assert seen == [[0.0, 0.0], [2.5, 2.5]] and out.positions_m[0, -1].tolist() == [3.0, 4.0, 0.0]
+
+    def diagonal(s, e, lim):
+        seen.append(e[:, 2].tolist())
+        return StageMotion(
+            t,
+            np.stack([s, s + [1, 0, 10], e, e], axis=1),
+            np.zeros(2, np.int64),
+            np.zeros(2),
+            "paper",
+            (),
+            (0, 1, 2, 3),
+        )
+
+    g = GroundLegs(np.ones(2, bool), np.ones(2, bool), 0.0, TAKEOFF_MIN_M)
+    out = with_ground_legs(diagonal, start, start + [3, 4, 0], Limits(2.0), g)
+    assert seen == [[2.5, 2.5]] and out.positions_m[0, -1].tolist() == [3.0, 4.0, 0.0]
+    assert out.positions_m[0, :, 2].tolist() == [0.0, 2.5, 12.5, 2.5, 2.5, 0.0]
+    assert out.phase_breaks == (0, 1, 2, 3, 5)
+    assert _starts_vertical(out, g) and _ends_vertical(out, g)
     # straight lines from the ground are not: the take-off and the landing become phases of their own
-    out = with_ground_legs(get_method("straight", None), start, pos[:, -1], Limits(2.0), g)
+    out = with_ground_legs(get_method("straight", None), start, start + [3, 4, 0], Limits(2.0), g)
     assert out.positions_m[0, :, 2].tolist() == [0.0, 2.5, 2.5, 0.0] and out.phase_breaks is None
     assert out.positions_m[0, 1].tolist() == [0.0, 0.0, 2.5] and out.positions_m[0, 2].tolist() == [3.0, 4.0, 2.5]
+
+
+def test_a_layered_take_off_is_planned_once_and_climbs_in_one_phase(monkeypatch):
+    """30 UAVs from a ground grid to a line 10 m up and back (distance cost: two layers each way): each stage's
+    method is asked once; each UAV climbs straight up from its spot, to 2.5 m or to its layer above it in one
+    phase (no stop at 2.5 m), and lands straight down; the plan verifies exactly, and each stage flies 14.02 s,
+    not the 15.20 s of the same layering with the take-off and the landing as phases of their own."""
+    plan_module = importlib.import_module("formation4d.plan")
+    real, calls = plan_module.get_method, []
+
+    def counted(method, strategy=None):
+        avoid = real(method, strategy)
+        return lambda s, e, lim, *a, **k: calls.append(len(s)) or avoid(s, e, lim, *a, **k)
+
+    monkeypatch.setattr(plan_module, "get_method", counted)
+    g = f4d.grid(30, spacing_m=3.0, altitude_m=0.0)
+    p = f4d.plan([g, f4d.line(30, spacing_m=3.0, altitude_m=10.0), g], 2.0, cost="distance")
+    assert calls == [30, 30]
+    assert p.report.ok and p.report.separation.min_distance_m >= 2.0
+    tops = []
+    for _, q in rest_points(p.trajectory):
+        assert np.array_equal(q[1, :2], q[0, :2]) and q[0, 2] == 0.0 and q[1, 2] >= TAKEOFF_MIN_M - 1e-12
+        assert q[-2, :2] == pytest.approx(q[-1, :2], abs=1e-9) and q[-1, 2] == pytest.approx(0.0, abs=1e-9)
+        assert q[-2, 2] >= TAKEOFF_MIN_M - 1e-9 and q[2, 2] == pytest.approx(10.0 + q[1, 2] - TAKEOFF_MIN_M)
+        tops.append(q[1, 2])
+    assert max(tops) == pytest.approx(TAKEOFF_MIN_M + 2.0)  # layer 1 (2 m up): its climb is the take-off
+    assert [s.duration_s for s in p.stages] == pytest.approx([14.016, 14.016], abs=1e-3)
 
 
 def _items(show, firmware, fmt, k):

@@ -12,6 +12,7 @@ import pytest
 import formation4d as f4d
 from formation4d.assignment import assign
 from formation4d.avoidance.base import BroadPhases, offset_clearance
+from formation4d.avoidance.ground import ground_legs, with_ground_legs
 from formation4d.avoidance.relay import column_spots, vertical_split
 from formation4d.avoidance.waves import waves
 from formation4d.settings import Limits
@@ -73,15 +74,30 @@ def test_the_default_chain_splits_the_stage_and_it_is_exact():
     assert sampled == pytest.approx(2.1, abs=1e-6)
 
 
-def test_the_planner_takes_off_with_the_split_s_own_climb():
-    """From the ground the vertical leg is the take-off (straight up from the first instant, to a phase
-    boundary): no take-off phase of its own, no second plan from 2.5 m up."""
+def test_the_split_s_vertical_leg_is_one_phase_with_the_take_off():
+    """From 2.5 m up the vertical leg climbs on to the slots' heights: with the take-off it is one phase, straight
+    up from the ground to each slot's height, without a stop at 2.5 m (ground.with_ground_legs)."""
+    starts, goals = _line_to_column()
+    g = ground_legs(starts, goals, 0.0, 1.0, True, False)
+    m = with_ground_legs(lambda s, e, lim: vertical_split(s, e, lim, (lay.layers,)), starts, goals, LIM, g)
+    assert m.strategy == "vertical-first" and m.notes[-1].endswith("one phase with the take-off)")
+    top = int(np.unique(m.phase_breaks)[1])  # the first phase's end
+    assert np.array_equal(m.positions_m[:, top], np.column_stack([starts[:, :2], goals[:, 2]]))
+    assert np.all(np.diff(m.positions_m[:, : top + 1, 2], axis=1) >= 0)
+    assert np.array_equal(m.positions_m[:, : top + 1, :2], np.broadcast_to(starts[:, None, :2], (N, top + 1, 2)))
+
+
+def test_the_planner_plans_the_stage_once_from_the_take_off_height():
+    """The planner asks the method once, from 2.5 m up, where offsets exist (from the ground, at no height to
+    spare below, they did not: 68 UAVs shifted by up to 4 m): the stage flies 108.9 s, not the 121.7 s of the
+    split from the ground; straight up first, verified."""
     starts, goals = _line_to_column()
     pl = f4d.plan([starts, goals], 2.0, cost="squared")
     (st,) = pl.stages
-    assert st.motion.strategy == "vertical-first" and pl.report.ok
-    assert pl.report.separation.min_distance_m == pytest.approx(2.1, abs=1e-6)
-    assert not any(note.startswith("take-off:") for note in st.motion.notes)
+    assert st.motion.strategy == "offsets" and pl.report.ok
+    assert st.duration_s == pytest.approx(108.945, abs=1e-3)
+    assert pl.report.separation.min_distance_m >= 2.0
+    assert st.motion.notes[-1] == "take-off: 70 UAV(s) climb straight up first, to 2.5 m above the ground"
 
 
 def test_a_split_whose_spots_are_not_a_safe_formation_is_not_tried():

@@ -10,15 +10,31 @@ formation is on the ground *lands*.
 it climbs to; an export for a firmware whose minimum is higher then warns that the firmware climbs higher) -- the
 highest take-off minimum of the supported firmwares (PX4 ``MIS_TAKEOFF_ALT``, default 2.5 m,
 ``Mission::calculate_takeoff_altitude``; ArduPilot 1 m above a landed vehicle, ``ModeAuto::takeoff_start``;
-:attr:`formation4d.missions.facts.Firmware.takeoff_min_m`), so no firmware climbs higher than the plan says. When
-the avoidance method's own motion already starts every such UAV with a vertical climb to at least that altitude,
-ending at a phase boundary (the altitude layers climb to their layer first), that climb *is* the take-off and its
-altitude the layer's. Otherwise the take-off is a phase of its own before the method's motion: every UAV on the
-ground climbs together to :data:`TAKEOFF_MIN_M`, and the method plans the stage from there.
+:attr:`formation4d.missions.facts.Firmware.takeoff_min_m`), so no firmware climbs higher than the plan says.
+The avoidance method plans the stage once, from the *lifted* starts (every UAV taking off at
+:data:`TAKEOFF_MIN_M`); the take-off is the vertical phase from the ground up to them. Where the method's own
+first phase moves every UAV along z only, with every UAV taking off going up (the altitude layers' climb to
+their layer; the vertical leg of :func:`.relay.vertical_split`), the take-off and that phase are *one* phase:
+each UAV climbs straight from the ground to the top of its own climb, at least :data:`TAKEOFF_MIN_M` up, with no
+stop at :data:`TAKEOFF_MIN_M`. Otherwise the take-off is a phase of its own: every UAV on the ground climbs
+together to :data:`TAKEOFF_MIN_M`, then the method's motion.
 
-**The landing** is the UAV's last motion: straight down onto its ground slot. When the method's last motion of
-every landing UAV already is such a descent from a phase boundary, it is kept; otherwise the method plans the
-stage to :data:`TAKEOFF_MIN_M` above the ground slots and a last phase brings every landing UAV down together.
+**The landing** is the UAV's last motion: straight down onto its ground slot, the mirror: the method plans the
+stage to :data:`TAKEOFF_MIN_M` above the ground slots, and a last phase brings every landing UAV down together --
+one phase with the method's last one where that moves every UAV along z only, every landing UAV down.
+
+Why one plan, and why merged phases. Planning the stage as given first and keeping that plan when it already
+started with a vertical climb (as this module did) planned every ground stage twice whenever it did not, which
+at scale is most of them (a layering leaves most UAVs at layer 0: 0.5-0.6 s of thrown-away planning a ground
+stage at 16,000 UAVs). The lifted plan with the merged phase flies the same climbs the kept first plan did (the
+layers' climb from the ground to its layer; the vertical split's climb to the slot's height), and where a
+separate take-off phase was added it saves that phase's stop: the whole climb is one rest-to-rest profile.
+Merging is safe: in a phase where every UAV moves along z only, a pair's relative position moves along one
+vertical line, and the merged phase visits a sub-segment of what the two phases visited on it (a pair clear over
+both is clear over the merged one); with one shared profile per phase it stays straight
+(:mod:`formation4d.timelaw.smooth`), and the verifier checks the plan anyway. The stage as given is planned only
+where the lifted plan is not possible: a UAV standing below another would climb into it, or the method finds
+no plan from the lifted starts.
 
 Both are ordinary phases of the stage: the time law times them with the plan's vertical limits and the verifier
 checks them with everything else. The missions fly them as ``NAV_TAKEOFF`` and ``NAV_LAND``
@@ -124,17 +140,29 @@ def _vertical_phase(a, b, climb_speed_mps: float) -> StageMotion:
     return StageMotion(t, np.stack([a, b], axis=1), np.zeros(len(a), np.int64), np.zeros(len(a)), "vertical")
 
 
-def _join(first: StageMotion, second: StageMotion) -> StageMotion:
+def _vertical_span(m: StageMotion, first: int, last: int, movers: np.ndarray, sign: float) -> bool:
+    """Whether grid instants ``first``..``last`` of ``m`` move every UAV along z only, each of ``movers`` (mask)
+    monotonically in the direction ``sign`` (+1 up, -1 down)."""
+    p = m.positions_m[:, first : last + 1]
+    if np.abs(p[:, :, :2] - p[:, :1, :2]).max(initial=0.0) > _EPS:
+        return False
+    return not np.any(sign * np.diff(p[movers, :, 2], axis=1) < -_EPS)
+
+
+def _join(first: StageMotion, second: StageMotion, merge: bool = False) -> StageMotion:
     """``first`` then ``second`` (which starts where ``first`` ends) as one motion; the rising numbers, delays,
-    strategy and notes of the method's part (the longer one)."""
+    strategy and notes of the method's part (the longer one). ``merge``: without the phase boundary where they
+    meet (``first``'s last phase and ``second``'s first are one phase)."""
     main = second if second.strategy != "vertical" else first
     t = np.concatenate([first.times_s, second.times_s[1:] + first.times_s[-1]])
     pos = np.concatenate([first.positions_m, second.positions_m[:, 1:]], axis=1)
     k = len(first.times_s) - 1
-    if first.phase_breaks is None and second.phase_breaks is None:
+    if first.phase_breaks is None and second.phase_breaks is None and not merge:
         breaks = None
     else:
         breaks = tuple(_breaks(first).tolist()) + tuple((_breaks(second)[1:] + k).tolist())
+        if merge:
+            breaks = tuple(b for b in breaks if b != k)
     return replace(main, times_s=t, positions_m=pos, phase_breaks=breaks)
 
 
@@ -156,40 +184,48 @@ def _phase_clear(a, b, d: float) -> bool:
 
 def with_ground_legs(avoid, starts, goals, limits, g: GroundLegs, zk: float = 1.0) -> StageMotion:
     """The stage's motion by the avoidance ``avoid(starts, goals, limits)`` with its take-off and landing
-    (module docstring; ``zk`` the zone's vertical scale, for the notes in metres). A take-off or landing phase of
-    its own is used only where it keeps every pair at least the safe distance apart (a UAV standing below another
-    one would climb into it) and the method plans the rest; otherwise the method's own motion stays, with a note
-    (the export then says what the firmware does at the ground)."""
-    drop = g.lift if g.drop is None else g.drop
-    motion = avoid(starts, goals, limits)
+    (module docstring; ``zk`` the zone's vertical scale, for the notes in metres): ``avoid`` is called once, from
+    the lifted starts to the raised goals. A take-off or landing phase is used only where it keeps every pair at
+    least the safe distance apart (a UAV standing below another one would climb into it) and the method plans
+    the rest; otherwise the method's own motion from the ground stays, with a note unless it already starts
+    (ends) with a vertical climb (descent) (the export then says what the firmware does at the ground)."""
     if not g.any:
-        return motion
-    up = g.takeoff.any() and not _starts_vertical(motion, g)
-    down = g.landing.any() and not _ends_vertical(motion, g)
-    if not (up or down):
-        return motion
+        return avoid(starts, goals, limits)
+    drop = g.lift if g.drop is None else g.drop
+    up, down = bool(g.takeoff.any()), bool(g.landing.any())
     lifted, raised = np.array(starts, dtype=float), np.array(goals, dtype=float)
-    if up:
-        lifted[g.takeoff, 2] = g.ground_z + g.lift
-    if down:
-        raised[g.landing, 2] = g.ground_z + (g.lift if g.drop is None else g.drop)
+    lifted[g.takeoff, 2] = g.ground_z + g.lift
+    raised[g.landing, 2] = g.ground_z + drop
     d = float(limits.safe_distance_m)
-    kept = motion
-    clear = (not up or _phase_clear(starts, lifted, d)) and (not down or _phase_clear(raised, goals, d))
-    try:
-        motion = avoid(lifted, raised, limits) if clear else None
-    except UnsafePlanError:
-        motion = None
+    motion = None
+    if (not up or _phase_clear(starts, lifted, d)) and (not down or _phase_clear(raised, goals, d)):
+        try:
+            motion = avoid(lifted, raised, limits)
+        except UnsafePlanError:
+            motion = None
     if motion is None:
+        kept = avoid(starts, goals, limits)
+        if (not up or _starts_vertical(kept, g)) and (not down or _ends_vertical(kept, g)):
+            return kept
         note = "take-off and landing not planned as phases of their own: a UAV would climb or descend into another"
         return replace(kept, notes=tuple(kept.notes) + (note,))
     notes = []
     if up:
-        motion = _join(_vertical_phase(starts, lifted, limits.climb_speed_mps), motion)
+        b = _breaks(motion)
+        ends = b[b > 0]
+        merge = len(ends) > 0 and _vertical_span(motion, 0, int(ends[0]), g.takeoff, 1.0)
+        motion = _join(_vertical_phase(starts, lifted, limits.climb_speed_mps), motion, merge)
         notes.append(
             f"take-off: {int(g.takeoff.sum())} UAV(s) climb straight up first, to {g.lift / zk:g} m above the ground"
+            + (" or higher (the method's first climb, one phase with the take-off)" if merge else "")
         )
     if down:
-        motion = _join(motion, _vertical_phase(raised, goals, limits.climb_speed_mps))
-        notes.append(f"landing: {int(g.landing.sum())} UAV(s) descend straight down last, from {drop / zk:g} m up")
+        b, last = _breaks(motion), len(motion.times_s) - 1
+        begins = b[b < last]
+        merge = len(begins) > 0 and _vertical_span(motion, int(begins[-1]), last, g.landing, -1.0)
+        motion = _join(motion, _vertical_phase(raised, goals, limits.climb_speed_mps), merge)
+        notes.append(
+            f"landing: {int(g.landing.sum())} UAV(s) descend straight down last, from {drop / zk:g} m up"
+            + (" or higher (the method's last descent, one phase with the landing)" if merge else "")
+        )
     return replace(motion, notes=tuple(motion.notes) + tuple(notes))
