@@ -1,17 +1,23 @@
-"""numba kernel of :func:`.base.layer_table`'s two closed-form bounds (imported only when numba is installed;
-compiled once, cached on disk): one pass over the (pair, candidate) table instead of a dozen (P, C) float
-temporaries, which were most of the layer placement's time on ground <-> cloud stages at 16,000 UAVs.
+"""numba kernels of :func:`.base.layer_table`'s two closed-form bounds and of the exact test it falls back on,
+:func:`.base.offset_clearance` (imported only when numba is installed; compiled once, cached on disk): one pass
+over the (pair, candidate) table instead of a dozen (P, C) float temporaries, which were most of the layer
+placement's time on ground <-> cloud stages at 16,000 UAVs; and one loop over the pairs for the exact test,
+whose numpy form costs ~0.5 ms a call in fixed overhead however few the pairs (the waves and layers greedies
+call it once a UAV: ``16000:443:2`` stage 2's waves, 5,673 calls).
 
 No fast-math: every quantity is the float64 expression the numpy bounds evaluate, term for term. The bounds
 only decide entries farther than 1e-7 m (and the window 1e-4 m) from the threshold and send every other
-entry to the exact test, so the table is the exact test's, entry for entry, either way."""
+entry to the exact test, so the table is the exact test's, entry for entry, either way. The exact test's
+kernel evaluates numpy's own sums in numpy's order (``np.einsum`` over three terms adds the first and the
+last, then the middle one; ``np.linalg.norm`` adds them in turn), so its distances are numpy's bit for bit
+(``tests/test_kernels.py``, random pairs of three magnitudes)."""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-__all__ = ["table_bounds"]
+__all__ = ["table_bounds", "polyline_clearance"]
 
 
 @njit(cache=True)
@@ -63,3 +69,32 @@ def table_bounds(A, B, Lnb, cands, dh, safe, u):
             if (near and h > w_lo and h < w_hi) or vert <= hi2:
                 test[p, c] = True
     return out, test
+
+
+@njit(cache=True, inline="always")
+def _origin_to_segment(a0, a1, a2, b0, b1, b2):
+    """Distance from the origin to the segment a-b: :func:`formation4d.geometry.point_segment_distance` with
+    p = 0, in numpy's order of summation."""
+    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
+    l2 = (ab0 * ab0 + ab2 * ab2) + ab1 * ab1
+    long = l2 > 1e-12
+    t = (((0.0 - a0) * ab0 + (0.0 - a2) * ab2) + (0.0 - a1) * ab1) / (l2 if long else 1.0)
+    t = min(max(t if long else 0.0, 0.0), 1.0)
+    x0, x1, x2 = a0 + t * ab0 - 0.0, a1 + t * ab1 - 0.0, a2 + t * ab2 - 0.0
+    return np.sqrt((x0 * x0 + x1 * x1) + x2 * x2)
+
+
+@njit(cache=True)
+def polyline_clearance(A, B, H):
+    """(M,) the distance from the origin to each polyline A -> A + H -> B + H -> B (rows of (M, 3) arrays):
+    :func:`.base.offset_clearance`, bit for bit."""
+    out = np.empty(A.shape[0])
+    for p in range(A.shape[0]):
+        a0, a1, a2 = A[p, 0], A[p, 1], A[p, 2]
+        b0, b1, b2 = B[p, 0], B[p, 1], B[p, 2]
+        c0, c1, c2 = a0 + H[p, 0], a1 + H[p, 1], a2 + H[p, 2]
+        d0, d1, d2 = b0 + H[p, 0], b1 + H[p, 1], b2 + H[p, 2]
+        climb = _origin_to_segment(a0, a1, a2, c0, c1, c2)
+        transit = _origin_to_segment(c0, c1, c2, d0, d1, d2)
+        out[p] = min(min(climb, transit), _origin_to_segment(d0, d1, d2, b0, b1, b2))
+    return out

@@ -78,7 +78,14 @@ def straight(starts: np.ndarray, goals: np.ndarray, limits: Limits) -> StageMoti
 
 def offset_clearance(A, B, dH):
     """Exact minimum distance over a stage of pairs with relative start A, relative slot B and relative offset
-    dH (each (P, 3)): the distance from the origin to the polyline A -> A + dH -> B + dH -> B."""
+    dH (each (..., 3), broadcast together): the distance from the origin to the polyline A -> A + dH -> B + dH
+    -> B. Compiled (:func:`._table_kernels.polyline_clearance`, the same floats) where numba is installed."""
+    if have_numba():
+        from ._table_kernels import polyline_clearance
+
+        A, B, dH = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (A, B, dH)))
+        rows = [np.ascontiguousarray(v).reshape(-1, 3) for v in (A, B, dH)]
+        return polyline_clearance(*rows).reshape(A.shape[:-1])
     origin = np.zeros_like(A)
     return np.minimum.reduce(
         [
@@ -150,9 +157,12 @@ def layer_table(A, B, Lnb, cands, dh, safe, axis=None):
     return _exact_where(~bad, test, (A, B, Lnb, cands), (dh, u), eff)
 
 
-_COMPILED_TABLE_MIN = 4096
+_COMPILED_TABLE_MIN = 1
 """From this many (pair, candidate) entries :func:`layer_table`'s bounds are the compiled pass
-(:mod:`._table_kernels`, numba installed); below, numpy's (the compiled call's fixed cost is a few us)."""
+(:mod:`._table_kernels`, numba installed): every table. The compiled call costs a few us, numpy's dozen
+temporaries ~0.3 ms however small the table, and the waves ask for a table of one candidate layer and a few
+neighbours once a UAV (``16000:443:2`` stage 2: 6,589 tables, 2.3 -> 1.8 s CPU of wave placement from 4,096
+entries to every table; the same tables, entry for entry)."""
 
 
 def _exact_where(out, test, rel, lift, eff):
@@ -299,10 +309,11 @@ class BroadPhases:
 
 _RECENT: dict = {}
 """The last ``_RECENT_MAX`` broad phases :class:`BroadPhases` ran, by their motion's exact bytes and radius. A
-ground stage is planned twice (:func:`.ground.with_ground_legs`: as given, then with its take-off and landing
-as phases of their own), and the second motion differs from the first in z only: its horizontal broad phase is
-the first one's, the same pairs (a pure function of the same arrays), read again instead of recomputed
-(~0.4-1 s CPU a ground stage at 16,000 UAVs with its rows)."""
+stage planned again -- from the ground where the plan from the take-off height failed
+(:func:`.ground.with_ground_legs`: a motion that differs from the first in z only), or whole with pairs to keep
+apart (the mission profile's re-planning) -- finds its horizontal broad phase here, the same pairs (a pure
+function of the same arrays), read again instead of recomputed (~0.4-1 s CPU a stage at 16,000 UAVs with its
+rows)."""
 _RECENT_MAX = 4
 
 

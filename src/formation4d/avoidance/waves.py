@@ -126,12 +126,12 @@ class _Search:
         return theirs, point
 
     def place(self, i, sync, waves, layers):
-        """Give i the first (wave, layer) clear of every placed neighbour; False if none. The first layer is
-        tried alone (it usually is clear), the others all at once."""
+        """Give i the first (wave, layer) of ``waves`` and ``layers`` (an int array) clear of every placed
+        neighbour; False if none. The first layer is tried alone (it usually is clear), the others all at once."""
         s, g, safe, dh = self.starts, self.goals, self.safe, self.dh
         W = self.W
         sync = sync[W[sync] != _UNSET]
-        cands = np.array([c for c in layers if c >= 0 or self.low[i] + c * dh >= self.floor_m - _TOL])
+        cands = layers[(layers >= 0) | (self.low[i] + layers * dh >= self.floor_m - _TOL)]
         for w in waves:
             same = sync[W[sync] == w]
             others = list(self.near.get(i, ())) if w != 0 else []
@@ -177,7 +177,7 @@ def waves(starts: np.ndarray, goals: np.ndarray, limits: Limits, broad: BroadPha
     move = np.linalg.norm(goals - starts, axis=1)
     height = starts[:, 2] + goals[:, 2]
     order = np.lexsort((-move, -same, height))  # lowest first (what a column inverts), as layers' third order
-    layer_cands = [0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)]
+    layer_cands = np.array([0] + [c for k in range(1, MAX_LAYERS + 1) for c in (k, -k)], dtype=np.int64)
     search = _Search(starts, goals, limits)
     W, L = search.W, search.L
     rank = np.empty(n, dtype=np.int64)
