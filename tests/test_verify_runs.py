@@ -64,3 +64,26 @@ def test_the_speed_check_solves_only_moving_pieces_and_matches_every_piece_and_s
         tau = np.linspace(0.0, 1.0, 201)[None, :, None] * h[:, None, None]
         sampled = np.linalg.norm(v0[:, None, axes] + tau * v1[:, None, axes] + tau**2 * v2[:, None, axes], axis=2)
         assert (best >= sampled.max(axis=1) - 1e-12).all() and (best - sampled.max(axis=1) < 1e-3).all()
+
+
+def test_the_speed_check_takes_a_trapezoids_pieces_at_their_ends(planned, monkeypatch):
+    """A piece of a trapezoidal profile has a velocity linear in tau (c2 = 0): its speed is largest at an end,
+    so no root is solved for it, and the check says what solving every piece says, bit for bit; a piece with
+    c2 != 0 (an S-curve's) is still solved."""
+    n, K = planned.n_uavs, planned.n_pieces
+    h = np.broadcast_to(planned.durations_s, (n, K)).reshape(-1)
+    c = planned.coeffs.reshape(n * K, DEGREE + 1, 3)
+    v0, v1 = c[:, 1].copy(), 2 * c[:, 2]
+    v2 = np.zeros_like(v0)
+    curved = np.random.default_rng(7).random(len(h)) < 0.2
+    v2[curved] = np.random.default_rng(8).normal(size=(int(curved.sum()), 3))
+    solved = []
+    real = dyn.real_roots_unit
+    monkeypatch.setattr(dyn, "real_roots_unit", lambda df: solved.append(len(df)) or real(df))
+    for axes in (slice(0, 2), slice(2, 3)):
+        solved.clear()
+        best, at = dyn._max_norm_quadratic(v0[:, axes], v1[:, axes], v2[:, axes], h)
+        assert solved == [int(curved.sum())]  # the trapezoid's pieces are read at their ends
+        every, every_at = dyn._max_norm_quadratic_moving(v0[:, axes], v1[:, axes], v2[:, axes], h)
+        moving = (v0[:, axes] != 0).any(axis=1) | (v1[:, axes] != 0).any(axis=1) | curved
+        assert np.array_equal(best, every) and np.array_equal(at[moving], every_at[moving])

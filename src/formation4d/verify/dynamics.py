@@ -43,11 +43,20 @@ def _max_norm_quadratic(c0, c1, c2, h):
     endpoints and the real roots of the cubic d|.|^2/dtau. A row whose three coefficients are all zero (a UAV
     that does not move along those axes in that piece) is 0 at tau = 0, which is what the roots would give; only
     the others are solved (on ``16000:251:4``'s trajectory 28 % of the pieces move horizontally and 85 %
-    vertically: 0.27 + 0.19 s CPU -> 0.08 + 0.16 s)."""
-    moving = np.flatnonzero((c0 != 0).any(axis=1) | (c1 != 0).any(axis=1) | (c2 != 0).any(axis=1))
+    vertically: 0.27 + 0.19 s CPU -> 0.08 + 0.16 s). A row with c2 = 0 (a piece of a trapezoidal profile, whose
+    speed is linear in tau) is a convex function of tau, largest at an end: its two ends are the candidates, no
+    root is solved (on ``16000:443:2`` every piece: 0.9 -> 0.2 s CPU of the check under cProfile)."""
+    moving = (c0 != 0).any(axis=1) | (c1 != 0).any(axis=1) | (c2 != 0).any(axis=1)
+    curved = np.flatnonzero(moving & (c2 != 0).any(axis=1))
+    straight = np.flatnonzero(moving & ~(c2 != 0).any(axis=1))
     best, at = np.zeros(len(h)), np.zeros(len(h))
-    if len(moving):
-        best[moving], at[moving] = _max_norm_quadratic_moving(c0[moving], c1[moving], c2[moving], h[moving])
+    if len(curved):
+        best[curved], at[curved] = _max_norm_quadratic_moving(c0[curved], c1[curved], c2[curved], h[curved])
+    if len(straight):  # the first end wins a tie, as the candidates' argmax does
+        start = np.linalg.norm(c0[straight], axis=1)
+        end = np.linalg.norm(c0[straight] + c1[straight] * h[straight, None], axis=1)
+        best[straight] = np.maximum(start, end)
+        at[straight] = np.where(end > start, h[straight], 0.0)
     return best, at
 
 
