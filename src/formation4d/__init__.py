@@ -21,8 +21,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)
 * ``avoidance/``  -- one stage's straight moves turned into a timed motion
-    * ``base`` -- the ``StageMotion`` result and synchronized straight lines (the layer table's bounds compiled
-      in ``_table_kernels``, numba)
+    * ``base`` -- the ``StageMotion`` result and synchronized straight lines (the layer table's bounds and the
+      exact pair test compiled in ``_table_kernels``, numba)
     * ``paper`` -- the paper's hierarchical decomposition (§3.2, Steps 1-11)
     * ``layers`` -- exact 4D avoidance: altitude layers, offsets, stagger, auto; pairs a time law left unsafe kept
       apart in space (``apart``)

@@ -23,18 +23,21 @@ together to :data:`TAKEOFF_MIN_M`, then the method's motion.
 stage to :data:`TAKEOFF_MIN_M` above the ground slots, and a last phase brings every landing UAV down together --
 one phase with the method's last one where that moves every UAV along z only, every landing UAV down.
 
-Why one plan, and why merged phases. Planning the stage as given first and keeping that plan when it already
-started with a vertical climb (as this module did) planned every ground stage twice whenever it did not, which
-at scale is most of them (a layering leaves most UAVs at layer 0: 0.5-0.6 s of thrown-away planning a ground
-stage at 16,000 UAVs). The lifted plan with the merged phase flies the same climbs the kept first plan did (the
-layers' climb from the ground to its layer; the vertical split's climb to the slot's height), and where a
-separate take-off phase was added it saves that phase's stop: the whole climb is one rest-to-rest profile.
-Merging is safe: in a phase where every UAV moves along z only, a pair's relative position moves along one
-vertical line, and the merged phase visits a sub-segment of what the two phases visited on it (a pair clear over
-both is clear over the merged one); with one shared profile per phase it stays straight
-(:mod:`formation4d.timelaw.smooth`), and the verifier checks the plan anyway. The stage as given is planned only
-where the lifted plan is not possible: a UAV standing below another would climb into it, or the method finds
-no plan from the lifted starts.
+Why one plan, and why merged phases. Planning the stage as given first and keeping that plan when it already started
+with a vertical climb (as this module did) planned every ground stage twice whenever it did not, which at scale is
+most of them (a layering leaves most UAVs at layer 0: 0.2-1.0 s of thrown-away planning a ground stage at 16,000
+UAVs). The lifted plan with the merged phase flies the climb the kept first plan flew where that was a vertical
+split's (to the slots' heights: ``16000:401:3`` stage 1, 278.357 s either way), and where a separate take-off
+(landing) phase was added it saves that phase's stop, the whole climb one rest-to-rest profile (every ground stage
+of ``16000:443:2``, ``409:6``, ``419:0``, ``421:1`` and ``401:3``'s landing 1.24 s shorter; none longer on the
+seven variants measured, docs/scale.md). Only a layering from the ground that lifts *every* UAV taking off by at
+least :data:`TAKEOFF_MIN_M` (none at layer 0) climbs less as the first plan than from 2.5 m up; at scale most UAVs
+keep layer 0, so deciding up front which plan to keep was not worth it. Merging is safe: in a phase where every UAV
+moves along z only, a pair's relative position moves along one vertical line, and the merged phase visits a
+sub-segment of what the two phases visited on it (a pair clear over both is clear over the merged one); with one
+shared profile per phase it stays straight (:mod:`formation4d.timelaw.smooth`), and the verifier checks the plan
+anyway. The stage as given is planned only where the lifted plan is not possible: a UAV standing below another would
+climb into it, or the method finds no plan from the lifted starts.
 
 Both are ordinary phases of the stage: the time law times them with the plan's vertical limits and the verifier
 checks them with everything else. The missions fly them as ``NAV_TAKEOFF`` and ``NAV_LAND``
