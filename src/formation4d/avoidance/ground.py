@@ -30,7 +30,7 @@ UAVs). The lifted plan with the merged phase flies the climb the kept first plan
 split's (to the slots' heights: ``16000:401:3`` stage 1, 278.357 s either way), and where a separate take-off
 (landing) phase was added it saves that phase's stop, the whole climb one rest-to-rest profile (every ground stage
 of ``16000:443:2``, ``409:6``, ``419:0``, ``421:1`` and ``401:3``'s landing 1.24 s shorter; none longer on the
-seven variants measured, docs/scale.md). Only a layering from the ground that lifts *every* UAV taking off by at
+nine variants measured, docs/scale.md). Only a layering from the ground that lifts *every* UAV taking off by at
 least :data:`TAKEOFF_MIN_M` (none at layer 0) climbs less as the first plan than from 2.5 m up; at scale most UAVs
 keep layer 0, so deciding up front which plan to keep was not worth it. Merging is safe: in a phase where every UAV
 moves along z only, a pair's relative position moves along one vertical line, and the merged phase visits a
