@@ -5,6 +5,7 @@ NAV_LAND (read back through pymavlink's mavwp and as JSON), and flown by the ind
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import shutil
@@ -151,29 +152,40 @@ def test_a_method_without_a_vertical_first_phase_gets_the_take_off_as_a_phase_of
     assert out.positions_m[0, 1].tolist() == [0.0, 0.0, 2.5] and out.positions_m[0, 2].tolist() == [3.0, 4.0, 2.5]
 
 
-def test_a_layered_take_off_is_planned_once_and_climbs_in_one_phase(monkeypatch):
+@pytest.mark.parametrize("profile", ["shared", "mission"])
+def test_a_layered_take_off_is_planned_once_and_climbs_in_one_phase(monkeypatch, profile):
     """30 UAVs from a ground grid to a line 10 m up and back (distance cost: two layers each way): each stage's
     method is asked once; each UAV climbs straight up from its spot, to 2.5 m or to its layer above it in one
     phase (no stop at 2.5 m), and lands straight down; the plan verifies exactly, and each stage flies 14.02 s,
-    not the 15.20 s of the same layering with the take-off and the landing as phases of their own."""
+    not the 15.20 s of the same layering with the take-off and the landing as phases of their own -- with the
+    shared profile and with the mission profile (each UAV its own leg: what the firmware flies)."""
     plan_module = importlib.import_module("formation4d.plan")
     real, calls = plan_module.get_method, []
 
     def counted(method, strategy=None):
         avoid = real(method, strategy)
-        return lambda s, e, lim, *a, **k: calls.append(len(s)) or avoid(s, e, lim, *a, **k)
+
+        @functools.wraps(avoid)  # its signature too: the planner passes ``apart`` to the layers that take it
+        def once(s, e, lim, *a, **k):
+            calls.append(len(s))
+            return avoid(s, e, lim, *a, **k)
+
+        return once
 
     monkeypatch.setattr(plan_module, "get_method", counted)
     g = f4d.grid(30, spacing_m=3.0, altitude_m=0.0)
-    p = f4d.plan([g, f4d.line(30, spacing_m=3.0, altitude_m=10.0), g], 2.0, cost="distance")
-    assert calls == [30, 30]
+    p = f4d.plan([g, f4d.line(30, spacing_m=3.0, altitude_m=10.0), g], 2.0, cost="distance", profile=profile)
+    assert calls == [30, 30] if profile == "shared" else calls[:2] == [30, 30] and len(calls) % 2 == 0
     assert p.report.ok and p.report.separation.min_distance_m >= 2.0
     tops = []
-    for _, q in rest_points(p.trajectory):
-        assert np.array_equal(q[1, :2], q[0, :2]) and q[0, 2] == 0.0 and q[1, 2] >= TAKEOFF_MIN_M - 1e-12
-        assert q[-2, :2] == pytest.approx(q[-1, :2], abs=1e-9) and q[-1, 2] == pytest.approx(0.0, abs=1e-9)
-        assert q[-2, 2] >= TAKEOFF_MIN_M - 1e-9 and q[2, 2] == pytest.approx(10.0 + q[1, 2] - TAKEOFF_MIN_M)
-        tops.append(q[1, 2])
+    for _, q in rest_points(p.trajectory):  # the mission profile may wait on the ground first or last
+        air = np.flatnonzero(q[:, 2] > 1e-9)
+        up, down = int(air[0]), int(air[-1])
+        assert np.array_equal(q[: up + 1, :2], np.broadcast_to(q[0, :2], (up + 1, 2))) and q[0, 2] == 0.0
+        assert q[up, 2] >= TAKEOFF_MIN_M - 1e-12  # the first rest point in the air: the top of the climb
+        assert q[down:, :2] == pytest.approx(np.broadcast_to(q[-1, :2], (len(q) - down, 2)), abs=1e-9)
+        assert q[down, 2] >= TAKEOFF_MIN_M - 1e-9 and q[down + 1 :, 2] == pytest.approx(0.0, abs=1e-9)
+        tops.append(q[up, 2])
     assert max(tops) == pytest.approx(TAKEOFF_MIN_M + 2.0)  # layer 1 (2 m up): its climb is the take-off
     assert [s.duration_s for s in p.stages] == pytest.approx([14.016, 14.016], abs=1e-3)
 
