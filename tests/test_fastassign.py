@@ -59,7 +59,9 @@ CASES = [
 
 def count_repairs(monkeypatch, calls, repair=True, numpy=False):
     """Count the dual sweeps that cancelled a negative cycle into ``calls["repair"]``, in the compiled sweep (when
-    numba is installed and not ``numpy``) or the numpy one; without ``repair`` the numpy sweep, its cancelling off."""
+    numba is installed and not ``numpy``) or the numpy one; without ``repair`` the numpy sweep, its cancelling off.
+    The augmenting paths are off: the restricted problems go to OR-tools, whose answers the sweep proves."""
+    no_augment(monkeypatch)
     if numpy or not repair or not have_numba():
         monkeypatch.setattr(fa, "have_numba", lambda: False)
         real_cancel = fa._cancel_negative_cycles
@@ -83,14 +85,22 @@ def count_repairs(monkeypatch, calls, repair=True, numpy=False):
     monkeypatch.setattr(_sweep_kernels, "dual_sweep", sweep)
 
 
+def no_augment(monkeypatch):
+    """The restricted problems solved as without the augmenting paths (OR-tools, lapmod, scipy; the sweep)."""
+    monkeypatch.setattr(fa, "_AUGMENT_WORK", 0)
+    monkeypatch.setattr(fa, "_AUGMENT_COLD_WORK", 0)
+
+
 def use_solver(monkeypatch, solver):
-    """``ortools`` (the default when installed), ``lapmod`` (OR-tools absent) or ``coarse``: OR-tools with the
+    """``ortools`` (the default when installed: the augmenting paths first, OR-tools past their budget), ``lapmod``
+    (OR-tools absent, the augmenting paths off) or ``coarse``: OR-tools alone with the
     reduced costs rounded to 8 integer levels, so its answers are often suboptimal in float and the dual sweep
     must repair them (cancel negative cycles: the compiled sweep when numba is installed, ``coarse-numpy`` the
     numpy sweep) or, failing that, the exact lapmod fallback; ``coarse-lapmod``: the same without the repair (the
     numpy sweep with its cycle cancelling off), so lapmod must catch them."""
     if solver == "lapmod":
         monkeypatch.setattr(fa, "_have_ortools", lambda: False)
+        no_augment(monkeypatch)
     elif solver.startswith("coarse"):
         pytest.importorskip("ortools")
         calls = {"lapmod": 0, "repair": 0}
@@ -892,3 +902,107 @@ def test_dual_sweep_hands_over_to_fifo_after_many_cycles(seed):
     assert c[np.arange(n), sig].sum() == pytest.approx(lsa_optimum(a, b, "squared"), rel=1e-12)
     slack = c + p[None, :] - (c[np.arange(n), sig] + p[sig])[:, None]
     assert slack.min() >= -1e-12 * c.max()
+
+
+def _knn_edges(rng, n, m, k):
+    """Random rows (n) and columns (m) in a 40 m square and a sparse candidate set: every row's k nearest columns
+    plus a random matching of every column to a distinct row (so a complete assignment exists), keys sorted by
+    row. Returns (squared costs (n, m), rows, cols)."""
+    a, b = rng.uniform(0, 40, (n, 2)), rng.uniform(0, 40, (m, 2))
+    c = dense_cost(a, b, "squared")
+    near = np.argsort(c, axis=1)[:, :k]
+    key = np.concatenate([np.repeat(np.arange(n), k) * m + near.ravel(), rng.permutation(n)[:m] * m + np.arange(m)])
+    key = np.unique(key)
+    return c, key // m, key % m
+
+
+def _sparse_optimum(c, rows, cols, n, m):
+    """scipy's exact optimum on the candidate edges (the unmatched rows at cost 0): its total."""
+    sig = fa._scipy_rect_solve(n, m, rows, cols, c[rows, cols]) if n > m else None
+    if sig is None:
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+        r, s = min_weight_full_bipartite_matching(csr_matrix((c[rows, cols] + 1.0, (rows, cols)), shape=(n, m)))
+        sig = np.empty(n, dtype=np.int64)
+        sig[r] = s
+    on = sig >= 0
+    return float(c[np.flatnonzero(on), sig[on]].sum())
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("spares", [0, 7])
+def test_augment_completes_to_the_restricted_optimum(seed, spares):
+    """From nothing (every row free, zero prices) the successive shortest paths end at scipy's optimum on the
+    candidate edges -- with spares, the unmatched rows on the dummy node -- with every row's own edge its least
+    under the prices it returns (complementary slackness on every candidate edge)."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    from formation4d.assignment import _sweep_kernels as sk
+
+    rng = np.random.default_rng(seed)
+    n, m = 120, 120 - spares
+    c, rows, cols = _knn_edges(rng, n, m, 6)
+    dD = np.zeros(n) if spares else np.full(n, np.inf)
+    row_ptr = np.searchsorted(rows, np.arange(n + 1))
+    edges = (row_ptr, cols.astype(np.int64), c[rows, cols], np.isfinite(dD), dD)
+    cap = np.append(np.ones(m, np.int64), spares)
+    own = np.full(n, -1, dtype=np.int64)
+    p = np.append(np.zeros(m), 0.0 if spares else np.inf)
+    status, _ = sk.augment(edges, cap, own, p, 10**12)
+    assert status == 0
+    assert np.array_equal(np.bincount(own, minlength=m + 1), cap)  # every column once, the dummy its spares
+    on = own < m
+    assert c[np.flatnonzero(on), own[on]].sum() == pytest.approx(_sparse_optimum(c, rows, cols, n, m), rel=1e-12)
+    val = c[rows, cols] + p[cols]
+    least = np.minimum(np.minimum.reduceat(val, row_ptr[:-1]), dD + p[m])
+    mine = np.where(on, c[np.arange(n), np.minimum(own, m - 1)] + p[np.minimum(own, m - 1)], dD + p[m])
+    assert np.all(mine - least <= 1e-12 * c.max())
+
+
+def test_augment_stops_at_its_budget():
+    """Past its budget of edge relaxations the augmentation says so (the caller then solves afresh)."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    from formation4d.assignment import _sweep_kernels as sk
+
+    rng = np.random.default_rng(5)
+    n = 200
+    c, rows, cols = _knn_edges(rng, n, n, 6)
+    edges = (np.searchsorted(rows, np.arange(n + 1)), cols.astype(np.int64), c[rows, cols], np.zeros(n, bool), c[0])
+    own = np.full(n, -1, dtype=np.int64)
+    p = np.append(rng.uniform(0, 400, n), np.inf)  # prices far off: long searches
+    status, work = sk.augment(edges, np.append(np.ones(n, np.int64), 0), own, p, 50)
+    assert status == 1 and work > 50
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_augmented_repairs_a_warm_start_with_the_sweeps_prices(seed):
+    """The previous round's optimum on fewer edges, more edges added: ``_augmented`` frees the rows no longer at
+    their least edge, ends at scipy's optimum on all edges, and its prices are the dual sweep's fixed point from
+    the same start -- the largest complementary-slack prices below it (the numpy sweep, from the optimum, has no
+    cycle to cancel and converges to them)."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(seed)
+    n = 150
+    c, rows, cols = _knn_edges(rng, n, n, 3)
+    scale = float(c.max())
+    inf = np.full(n, np.inf)
+    first = fa._augmented(fa._Edges(n, n, rows, cols, c[rows, cols], inf), np.append(np.ones(n), 0), None,
+                          np.zeros(n), np.inf, np.zeros(n), scale)  # fmt: skip
+    assert first is not None
+    sig0, p0, _ = first
+    more = rng.integers(0, n, (400, 2))
+    key = np.unique(np.concatenate([rows * n + cols, more[:, 0] * n + more[:, 1]]))
+    rows, cols = key // n, key % n
+    g = fa._Edges(n, n, rows, cols, c[rows, cols], inf)
+    u_edge = np.minimum.reduceat(c[rows, cols] + p0[cols], np.searchsorted(rows, np.arange(n)))
+    res = fa._augmented(g, np.append(np.ones(n), 0), sig0, p0, np.inf, u_edge, scale)
+    assert res is not None
+    sig, p, _ = res
+    assert c[np.arange(n), sig].sum() == pytest.approx(_sparse_optimum(c, rows, cols, n, n), rel=1e-12)
+    assert c[np.arange(n), sig].sum() < c[np.arange(n), sig0].sum()  # the new edges made a better optimum
+    sig_np, p_np, _ = fa._rect_duals_numpy(g, sig, p0, np.inf, scale)
+    assert np.array_equal(sig_np, sig)
+    np.testing.assert_allclose(p, p_np, rtol=0, atol=1e-9 * scale)

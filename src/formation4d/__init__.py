@@ -15,8 +15,8 @@ Core -- pure computation, no files, no CLI, no plotting:
 * ``assignment/`` -- which UAV flies to which slot (paper §3.1)
     * ``costs`` -- the two costs, the cost matrix, the ``Assignment`` result
     * ``dense`` -- ``assign``: the exact solver (scipy), handing big fleets to ``sparse``
-    * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx; its dual sweep
-      compiled in ``_sweep_kernels``)
+    * ``sparse`` -- certified sparse column generation for thousands of UAVs (OR-tools, lapx; its augmenting
+      paths and dual sweep compiled in ``_sweep_kernels``)
     * ``scan`` -- the exact k-best scans over all columns, both costs (numba kernels in ``_scan_kernels``)
     * ``auction`` / ``random`` -- the paper's alternatives: Bertsekas' auction, uniform random assignment
     * ``comparison`` -- Hungarian vs auction vs random over many trials (the paper's Tables 1-2)

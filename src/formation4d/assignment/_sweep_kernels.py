@@ -1,6 +1,8 @@
-"""numba kernel of :mod:`.sparse`'s dual sweep (imported only when numba is installed; compiled once, cached on
-disk): the largest prices below a start that are complementary-slack for an assignment on the candidate edges,
-by a FIFO label-correcting shortest-path search that cancels the negative cycles it meets.
+"""numba kernels of :mod:`.sparse`'s restricted problems (imported only when numba is installed; compiled once,
+cached on disk): the dual sweep -- the largest prices below a start that are complementary-slack for an assignment
+on the candidate edges, by a label-correcting shortest-path search that cancels the negative cycles it meets
+(:func:`dual_sweep`) -- and the augmenting paths that find the optimum itself (:func:`augment`, successive
+shortest paths by Dijkstra on reduced costs) with the same prices from one Dijkstra search (:func:`largest_below`).
 
 No fast-math: every label is a float64 sum of the same terms as in the numpy sweep."""
 
@@ -9,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["dual_sweep"]
+__all__ = ["dual_sweep", "augment", "largest_below"]
 
 
 @njit(cache=True)
@@ -269,3 +271,213 @@ def dual_sweep(graph, state, tol, budget):
                 queue[tail if tail < m1 else tail - m1] = t
                 inq[t] = True
                 size += 1
+
+
+@njit(cache=True)
+def _heap_pop(heap, pos, key, size):
+    """Take the node of least key off the heap; returns (node, new size)."""
+    j = heap[0]
+    size -= 1
+    pos[j] = -1
+    if size > 0:
+        last = heap[size]
+        heap[0] = last
+        pos[last] = 0
+        _sift_down(heap, pos, key, 0, size)
+    return j, size
+
+
+@njit(cache=True)
+def _own_costs(by_row, own):
+    """Each row's own edge's cost (``own[i]`` its node: a column, or the dummy node m; -1 free: 0)."""
+    row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
+    n = len(own)
+    out = np.zeros(n)
+    for i in range(n):
+        t = own[i]
+        if t < 0:
+            continue
+        hit = False
+        for e in range(row_ptr[i], row_ptr[i + 1]):
+            if row_nodes[e] == t:
+                out[i] = row_costs[e]
+                hit = True
+                break
+        if not hit:
+            out[i] = dD[i]
+    return out
+
+
+@njit(cache=True)
+def augment(by_row, cap, own, p, budget):
+    """Complete the partial assignment ``own`` (n: each row's node -- a column, or the dummy node m -- or -1 for
+    free) to an optimum of the candidate-restricted problem by successive shortest augmenting paths (Dijkstra on
+    the reduced costs ``c_it + p_t - u_i``, the Hungarian method's augmentation step), ``p`` (m + 1) the node
+    prices, lowered-from and kept feasible: on entry every edge's reduced cost must be non-negative with every
+    assigned row's own edge tight (``u_i`` its own edge's ``c + p``); so on return, with every row's own edge
+    tight. ``by_row`` = (row_ptr (n + 1), row_nodes, row_costs, has_dummy (n), dD (n)): every row's candidate
+    edges and its dummy edge; ``cap`` (m + 1): how many rows each node holds (1 a column, the spare count the
+    dummy; more for merged identical columns). Each free row's search stops at the first node with room: with
+    good prices most rows take their minimum at once and the rest move a few rows each. Rounding can make a
+    reduced cost a few units negative; it is read as 0 (the caller proves the answer). Returns (status, work):
+    0 done, 1 more than ``budget`` edge relaxations, 2 no augmenting path (no perfect assignment on the
+    candidates)."""
+    row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
+    n = len(own)
+    m1 = len(p)
+    m = m1 - 1
+    held = np.zeros(m1, dtype=np.int64)
+    head = np.full(m1, -1, dtype=np.int64)  # every node's rows, a doubly linked list
+    nxt = np.full(n, -1, dtype=np.int64)
+    prv = np.full(n, -1, dtype=np.int64)
+    ocost = _own_costs(by_row, own)
+    for i in range(n):
+        t = own[i]
+        if t >= 0:
+            held[t] += 1
+            nxt[i] = head[t]
+            if head[t] >= 0:
+                prv[head[t]] = i
+            head[t] = i
+    dist = np.full(m1, np.inf)
+    done = np.zeros(m1, dtype=np.bool_)
+    pred_row = np.full(m1, -1, dtype=np.int64)
+    pred_cost = np.zeros(m1)
+    heap = np.empty(m1, dtype=np.int64)
+    pos = np.full(m1, -1, dtype=np.int64)
+    touched = np.empty(m1, dtype=np.int64)
+    work = 0
+    for s in range(n):
+        if own[s] >= 0:
+            continue
+        size = 0
+        ntouch = 0
+        end = -1
+        bound = np.inf  # the shortest path to a node with room found so far: nothing at or past it is queued
+        # the source row: its edges at their reduced costs relative to its least one
+        us = dD[s] + p[m] if has_dummy[s] else np.inf
+        for e in range(row_ptr[s], row_ptr[s + 1]):
+            v = row_costs[e] + p[row_nodes[e]]
+            if v < us:
+                us = v
+        i = s
+        ui = us
+        dt = 0.0
+        while True:
+            hi = row_ptr[i + 1] + (1 if has_dummy[i] else 0)
+            work += hi - row_ptr[i]
+            for e in range(row_ptr[i], hi):
+                if e < row_ptr[i + 1]:
+                    t2, c = row_nodes[e], row_costs[e]
+                else:
+                    t2, c = m, dD[i]
+                if done[t2]:
+                    continue
+                nd = max(dt + c + p[t2] - ui, dt)
+                if not (nd < dist[t2] and nd < bound):
+                    continue
+                if dist[t2] == np.inf:
+                    touched[ntouch] = t2
+                    ntouch += 1
+                dist[t2] = nd
+                pred_row[t2] = i
+                pred_cost[t2] = c
+                if held[t2] < cap[t2]:
+                    bound = nd
+                    end = t2
+                else:
+                    size = _heap_push(heap, pos, dist, size, t2)
+            i = nxt[i] if i != s else -1
+            if i < 0:  # the node's rows are done: the next node to expand, the nearest queued below the bound
+                if work > budget:
+                    return 1, work
+                while i < 0 and size > 0 and dist[heap[0]] < bound:
+                    t, size = _heap_pop(heap, pos, dist, size)
+                    done[t] = True
+                    dt = dist[t]
+                    i = head[t]
+                if i < 0:
+                    break
+            ui = ocost[i] + p[own[i]]  # a row the node holds, tight: u_i = its own cost + p_t
+        if end < 0:
+            return 2, work
+        d_end = bound
+        for q in range(ntouch):  # the settled nodes' prices rise to keep every reduced cost non-negative
+            t = touched[q]
+            if done[t]:
+                p[t] += d_end - dist[t]
+        t = end
+        while True:  # along the path every row moves to the node its edge reached
+            i = pred_row[t]
+            old = own[i]
+            if old >= 0:
+                held[old] -= 1
+                if prv[i] >= 0:
+                    nxt[prv[i]] = nxt[i]
+                else:
+                    head[old] = nxt[i]
+                if nxt[i] >= 0:
+                    prv[nxt[i]] = prv[i]
+            own[i] = t
+            ocost[i] = pred_cost[t]
+            held[t] += 1
+            prv[i] = -1
+            nxt[i] = head[t]
+            if head[t] >= 0:
+                prv[head[t]] = i
+            head[t] = i
+            if old < 0:
+                break
+            t = old
+        for q in range(ntouch):
+            t = touched[q]
+            dist[t] = np.inf
+            done[t] = False
+            pos[t] = -1
+    return 0, work
+
+
+@njit(cache=True)
+def largest_below(graph, state, potential, tol):
+    """The prices of :func:`dual_sweep`'s fixed point -- the largest ``p`` below the start ``state[2]`` with
+    ``p[t(i)] <= p[j] + c_ij - csig_i`` on every edge -- for an assignment with no negative cycle, by one
+    Dijkstra search instead of label correcting: ``potential`` (m + 1) is a feasible price vector for it (the
+    augmentation's, :func:`augment`), so every edge's weight reduced by it is non-negative, and the labels
+    ``p - potential`` are shortest paths from every node's start. (Label correcting re-lowers long chains many
+    times over; at 16,000 rows 0.1-2.3 s from the previous prices, where this takes ~0.03 s.) Writes the prices
+    into ``state[2]`` and returns 0, or 2 when an edge is still violated by more than ``tol`` (rounding; the
+    caller then sweeps)."""
+    ptr, rows, costs = graph[0], graph[1], graph[2]
+    sig, csig, p = state
+    m1 = len(p)
+    m = m1 - 1
+    q = p.copy()  # a node without a finite potential (the square problem's unused dummy) keeps its start
+    for t in range(m1):
+        if np.isfinite(potential[t]):
+            q[t] = p[t] - potential[t]
+    heap = np.empty(m1, dtype=np.int64)
+    pos = np.full(m1, -1, dtype=np.int64)
+    size = 0
+    for t in range(m1):
+        if q[t] < np.inf:
+            size = _heap_push(heap, pos, q, size, t)
+    while size > 0:
+        j, size = _heap_pop(heap, pos, q, size)
+        qj = q[j] + potential[j]
+        for e in range(ptr[j], ptr[j + 1]):
+            i = rows[e]
+            t = sig[i] if sig[i] >= 0 else m
+            cand = max(qj + costs[e] - csig[i] - potential[t], q[j])
+            if cand < q[t]:
+                q[t] = cand
+                size = _heap_push(heap, pos, q, size, t)
+    for t in range(m1):
+        if np.isfinite(potential[t]):
+            p[t] = q[t] + potential[t]
+    for j in range(m1):
+        for e in range(ptr[j], ptr[j + 1]):
+            i = rows[e]
+            t = sig[i] if sig[i] >= 0 else m
+            if p[t] > p[j] + costs[e] - csig[i] + tol:
+                return 2
+    return 0

@@ -16,9 +16,15 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    numba the squared cost's large queries take the same compiled scan.
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
-   amount) by OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
-   installed, and else -- or when its rounded-integer answer is not optimal in float -- by lapx's sparse
-   Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s.
+   amount). With numba, first by successive shortest augmenting paths in float (:func:`_augmented`, Dijkstra
+   on the reduced costs from the prices ``p``): from the previous round's optimum, only the rows whose own edge
+   is no longer their least searched for, or from nothing, each search ending at the first column with room --
+   within a work budget, past which (prices still far off, the distance cost's near-ties) the next solver
+   takes over: OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
+   installed, and else -- or when its rounded-integer answer is not optimal in float -- lapx's sparse
+   Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s; the
+   augmenting paths 0.01-0.05 s from the previous round's optimum, 0.03-0.3 s from nothing with the squared
+   cost.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
@@ -27,22 +33,24 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    proves ``sigma`` optimal on the candidates.
    OR-tools' optimum for rounded integer costs may miss float near-ties: the sweep then finds the negative
    cycles in its predecessor graph and cancels them (each lowers the cost), so a float-suboptimal answer is
-   repaired in milliseconds instead of sweeping n + m + 2 times and solving again.
+   repaired in milliseconds instead of sweeping n + m + 2 times and solving again. After the augmenting paths
+   the same prices (the sweep's fixed point) come from one Dijkstra search instead: their own prices are a
+   feasible potential, so every edge's reduced weight is non-negative.
 5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
    the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
    nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
    optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
 
-With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on
-the ground -- only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving. Slots stacked
-vertically then become identical columns; a square problem merges them into one column of that capacity and
-solves the transport problem (OR-tools' min-cost flow, the dual sweep with capacities, one price per point:
-:func:`_grouped`), identical starts by the transposed problem. From the second round on, the restricted problem
-starts from the previous round's optimum, repaired by the sweep's cycle cancelling. An axis that most rows but not
-all share a coordinate on (an upright text at y = 0 and the fleet's spares back home on the ground) cannot be
-dropped; the columns that differ only on it are then identical up to a column constant for the rows on that plane,
-and those rows take their candidates spread over the projected groups as over exact twins (:func:`_plane_twins`);
-only the candidates change, the certificate is the same.
+With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on the ground --
+only adds a per-slot (per-UAV) constant, so it is dropped exactly before solving. Slots stacked vertically then become
+identical columns; a square problem merges them into one column of that capacity and solves the transport problem
+(OR-tools' min-cost flow, the dual sweep with capacities, one price per point: :func:`_grouped`), identical starts by
+the transposed problem. From the second round on, the restricted problem starts from the previous round's optimum (the
+augmenting paths', else repaired by the sweep's cycle cancelling). An axis that most rows but not all share a coordinate
+on (an upright text at y = 0 and the fleet's spares back home on the ground) cannot be dropped; the columns that differ
+only on it are then identical up to a column constant for the rows on that plane, and those rows take their candidates
+spread over the projected groups as over exact twins (:func:`_plane_twins`); only the candidates change, the certificate
+is the same.
 
 If the loop has not certified within ``max_iterations`` / ``max_seconds``, the best assignment found is made
 pairwise-swap-stable (no exchange of two UAVs' slots lowers the cost -- all CAPT's separation proof needs)
@@ -266,11 +274,17 @@ def _ortools_solve(n, rows, cols, red):
 
 
 def _solve_and_price(n, rows, cols, c_edge, p, u_edge, scale, warm=None):
-    """The candidate-restricted optimum and complementary-slack prices for it: the previous round's optimum
-    ``warm`` repaired by the dual sweep's cycle cancelling when given (every edge of it is still a candidate; the
-    edges added since make short negative cycles), else OR-tools (fast), proved optimal in float by the dual sweep
-    (which repairs it by cycle cancelling when it is not); lapmod (exact in float) when that proof fails within
-    :func:`_sweep_cap` sweeps or OR-tools is absent."""
+    """The candidate-restricted optimum and complementary-slack prices for it: with numba the augmenting paths
+    from the previous round's optimum ``warm`` or from nothing (:func:`_augmented`); past their budget, or without
+    numba, the previous round's optimum repaired by the dual sweep's cycle cancelling when given (every edge of it is
+    still a candidate; the edges added since make short negative cycles), else OR-tools (fast), proved optimal in float
+    by the dual sweep (which repairs it by cycle cancelling when it is not); lapmod (exact in float) when that proof
+    fails within :func:`_sweep_cap` sweeps or OR-tools is absent."""
+    if have_numba():
+        g = _Edges(n, n, rows, cols, c_edge, np.full(n, np.inf))
+        res = _augmented(g, np.append(np.ones(n, np.int64), 0), warm, p, np.inf, u_edge, scale)
+        if res is not None:
+            return res[:2]
     if warm is not None:
         res = _duals(n, rows, cols, c_edge, warm, p, scale, max_sweeps=_sweep_cap(n, n))
         if res is not None:
@@ -354,10 +368,12 @@ def _warm(sig, off: int):
 
 
 def _track(best, total: float, lb: float, make, certified: bool = False):
-    """The column generation's best round so far: this round's state (``make(bound)``) if its total is lower (or
-    equal, and it is ``certified`` or has a higher bound), else the old one; either way the bound kept is the
-    highest seen (every round's bound is valid)."""
-    if best is None or total < best.cost or (total == best.cost and (certified or lb > best.lb)):
+    """The column generation's best round so far: this round's state (``make(bound)``) if it is ``certified`` or
+    its total is lower (or equal, with a higher bound), else the old one; either way the bound kept is the highest
+    seen (every round's bound is valid). A certified round is taken even when an earlier one's total is a few
+    units lower: both are optimal, summed in another order (16000:443:7 stage 3, whose first round's restricted
+    optimum was already optimal, uncertified)."""
+    if best is None or certified or total < best.cost or (total == best.cost and lb > best.lb):
         return make(max(lb, best.lb if best is not None else -np.inf))
     best.lb = max(best.lb, lb)
     return best
@@ -704,10 +720,15 @@ def _ortools_transport_solve(n, m, rows, cols, red, cap, red_d=None):
 
 
 def _transport_solve_and_price(g: _Edges, cap, p, pD, u_edge, scale, warm=None):
-    """``(sig, p, pD)`` for :func:`_grouped`'s restricted problem, as :func:`_rect_solve_and_price`: the previous
-    round's optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None when
-    neither gives a proof (the caller then keeps the copies apart)."""
+    """``(sig, p, pD)`` for :func:`_grouped`'s restricted problem, as :func:`_rect_solve_and_price`: the augmenting
+    paths (:func:`_augmented`; at 16,000 UAVs 0.01-0.06 s where OR-tools' flow took 2.8 s, 16000:443:7 stage 3), the
+    previous round's optimum ``warm`` repaired by the dual sweep, else OR-tools' flow proved (or repaired) by it; None
+    when neither gives a proof (the caller then keeps the copies apart)."""
     cap_sweeps = _sweep_cap(g.n, g.m)
+    if have_numba():
+        res = _augmented(g, np.append(cap, g.n - int(cap.sum())), warm, p, pD, u_edge, scale)
+        if res is not None:
+            return res
     if warm is not None:
         res = _rect_duals(g, warm, p, pD, scale, max_sweeps=cap_sweeps)
         if res is not None:
@@ -919,25 +940,107 @@ def _rect_duals_compiled(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
 
     n, m = g.n, g.m
     sig = np.array(sig, dtype=np.int64)
+    csig = _own_costs(g, sig)
+    if csig is None:  # a row matched off its candidates: no proof here
+        return None
+    graph = _sweep_graph(g)
+    p = np.append(np.asarray(p0, dtype=float), float(pD0))
+    budget = (n + m + 2 if max_sweeps is None else max_sweeps) * (len(graph[1]) + m + 1)
+    status, _ = dual_sweep(graph, (sig, csig, p), _SWEEP_TOL * scale, budget)
+    if status != 0:
+        return None
+    return sig, p[:m], float(p[m])
+
+
+def _own_costs(g: _Edges, sig):
+    """Every row's own edge's cost under ``sig`` (-1: the dummy edge's), or None when a row is matched off its
+    candidate edges."""
     onsig = g.cols == sig[g.rows]
-    if np.count_nonzero(onsig) != np.count_nonzero(sig >= 0):  # a row matched off its candidates: no proof here
+    if np.count_nonzero(onsig) != np.count_nonzero(sig >= 0):
         return None
     csig = np.array(g.dD, dtype=float)
     csig[g.rows[onsig]] = g.c_edge[onsig]
+    return csig
+
+
+def _sweep_graph(g: _Edges):
+    """The graph of :func:`._sweep_kernels.dual_sweep` for the restricted problem ``g``: (ptr (m + 2), rows,
+    costs) -- every node's out-edges: a column's candidate edges by the rows they join, the dummy node's every
+    row's dummy edge -- then (row_ptr (n + 1), row_nodes) the columns by row, and which rows have a dummy edge."""
+    n, m = g.n, g.m
     by_col = np.argsort(g.cols, kind="stable")
     spare = np.flatnonzero(np.isfinite(g.dD))  # rows with a dummy edge
     ptr = np.append(np.searchsorted(g.cols[by_col], np.arange(m + 1)), len(by_col) + len(spare))
     rows = np.concatenate([g.rows[by_col], spare]).astype(np.int64)
     costs = np.concatenate([g.c_edge[by_col], g.dD[spare]]).astype(float)
-    by_row = np.arange(len(g.rows)) if np.all(g.rows[1:] >= g.rows[:-1]) else np.argsort(g.rows, kind="stable")
+    by_row = _by_row(g)
     row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
-    graph = (ptr, rows, costs, row_ptr, g.cols[by_row].astype(np.int64), np.isfinite(g.dD))
+    return ptr, rows, costs, row_ptr, g.cols[by_row].astype(np.int64), np.isfinite(g.dD)
+
+
+def _by_row(g: _Edges):
+    """The edge order by row (the candidate keys come sorted by row: then the identity)."""
+    if np.all(g.rows[1:] >= g.rows[:-1]):
+        return np.arange(len(g.rows))
+    return np.argsort(g.rows, kind="stable")
+
+
+def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
+    """``(sig, p, pD)`` for the restricted problem ``g`` (node capacities ``cap`` (m + 1): the columns', then the
+    dummy's), or None: the optimum by successive shortest augmenting paths (:func:`._sweep_kernels.augment`) from
+    ``warm`` -- the previous round's optimum, its rows kept where their own edge is still their least under
+    ``p0`` (``u_edge``), the others searched for -- or from nothing (every row's search then ends at its least
+    edge when that column has room), and the largest prices below ``(p0, pD0)`` complementary-slack for it, the
+    dual sweep's fixed point found by one Dijkstra search from the augmentation's prices
+    (:func:`._sweep_kernels.largest_below`); the dual sweep itself (:func:`_rect_duals`) when rounding leaves
+    that search an edge off, since it cancels the cycles. None when the augmentation takes more than
+    :data:`_AUGMENT_WORK` (from nothing :data:`_AUGMENT_COLD_WORK`) times the edges in relaxations: the caller
+    then solves it as before (OR-tools, the dual sweep).
+
+    The dual sweep's proof of OR-tools' answer, or of the previous round's optimum with the new edges, cancels
+    a negative cycle per near-tie the integer rounding merged (hundreds at 16,000 rows, ~2 ms each, every one a
+    restart of the search) and re-lowers long chains of prices many times over: 1-2.3 s at 16,000 rows
+    (16000:283:6 stage 2), where the augmentation and the one search take a few tens of milliseconds."""
+    from ._sweep_kernels import augment, largest_below
+
+    n, m = g.n, g.m
     p = np.append(np.asarray(p0, dtype=float), float(pD0))
-    budget = (n + m + 2 if max_sweeps is None else max_sweeps) * (len(rows) + m + 1)
-    status, _ = dual_sweep(graph, (sig, csig, p), _SWEEP_TOL * scale, budget)
+    if warm is None:
+        own = np.full(n, -1, dtype=np.int64)
+    else:
+        own = np.where(np.asarray(warm) >= 0, warm, m).astype(np.int64)
+        csig = _own_costs(g, np.asarray(warm, dtype=np.int64))
+        if csig is None:
+            own[:] = -1
+        else:
+            own[csig + p[own] - u_edge > _SWEEP_TOL * scale] = -1  # no longer its least edge: searched for again
+    by_row = _by_row(g)
+    row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
+    edges = (row_ptr, g.cols[by_row].astype(np.int64), g.c_edge[by_row].astype(float), np.isfinite(g.dD), g.dD)
+    budget = (_AUGMENT_WORK if warm is not None else _AUGMENT_COLD_WORK) * (len(g.rows) + n)
+    if budget <= 0:
+        return None
+    status, _ = augment(edges, np.asarray(cap, dtype=np.int64), own, p, budget)
     if status != 0:
         return None
-    return sig, p[:m], float(p[m])
+    sig = np.where(own < m, own, -1)
+    csig = _own_costs(g, sig)
+    prices = np.append(np.asarray(p0, dtype=float), float(pD0))
+    if largest_below(_sweep_graph(g), (sig, csig, prices), p, _SWEEP_TOL * scale) != 0:
+        res = _rect_duals(g, sig, p0, pD0, scale, max_sweeps=_sweep_cap(n, m))
+        return None if res is None else res
+    return sig, prices[:m], float(prices[m])
+
+
+_AUGMENT_WORK = 50
+"""Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
+edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
+_AUGMENT_COLD_WORK = 40
+"""The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`): past it
+the searches are long -- the prices still far off, or the distance cost's many near-ties -- and OR-tools' cost
+scaling, proved by the dual sweep, is faster. At 16,000 rows the squared cost's first rounds took 19-33 (0.03-0.3 s,
+where OR-tools and its proof took 1-2.5 s: 16000:283:14 stages 1 and 3, 16000:443:7 stage 1), the distance cost's
+33-120 (16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take)."""
 
 
 def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
@@ -1173,9 +1276,14 @@ UAVs with 5-10 % spare slots the same or faster, 0.12-0.33 s against 0.14-0.42 s
 
 def _rect_solve_and_price(g: _Edges, p, pD, u_edge, scale, warm=None):
     """The candidate-restricted optimum and complementary-slack prices for it, as :func:`_solve_and_price`: the
-    previous round's optimum ``warm`` repaired by :func:`_rect_duals` when given, else OR-tools (min-cost flow)
+    augmenting paths (:func:`_augmented`), the previous round's optimum ``warm`` repaired by :func:`_rect_duals`
+    when given, else OR-tools (min-cost flow)
     proved in float by it, scipy's exact sparse solver otherwise."""
     n, m, rows, cols, c_edge, dD = g.n, g.m, g.rows, g.cols, g.c_edge, g.dD
+    if have_numba():
+        res = _augmented(g, np.append(np.ones(m, np.int64), n - m), warm, p, pD, u_edge, scale)
+        if res is not None:
+            return res[0], res[1:]
     if warm is not None:
         res = _rect_duals(g, warm, p, pD, scale, max_sweeps=_sweep_cap(n, m))
         if res is not None:
