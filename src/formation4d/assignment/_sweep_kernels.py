@@ -320,8 +320,9 @@ def augment(by_row, cap, own, p, budget):
     dummy; more for merged identical columns). Each free row's search stops at the first node with room: with
     good prices most rows take their minimum at once and the rest move a few rows each. Rounding can make a
     reduced cost a few units negative; it is read as 0 (the caller proves the answer). Returns (status, work):
-    0 done, 1 more than ``budget`` edge relaxations, 2 no augmenting path (no perfect assignment on the
-    candidates)."""
+    0 done, 1 more than ``budget`` edge relaxations (or, once an eighth of the free rows are searched, on course
+    for more: the searches grow longer as the columns with room run out, so a failing budget fails early), 2 no
+    augmenting path (no perfect assignment on the candidates)."""
     row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
     n = len(own)
     m1 = len(p)
@@ -347,9 +348,17 @@ def augment(by_row, cap, own, p, budget):
     pos = np.full(m1, -1, dtype=np.int64)
     touched = np.empty(m1, dtype=np.int64)
     work = 0
+    free = 0
+    for i in range(n):
+        if own[i] < 0:
+            free += 1
+    searched = 0
     for s in range(n):
         if own[s] >= 0:
             continue
+        if 8 * searched >= free and work * free > budget * searched:
+            return 1, work  # at this rate past the budget (and the later searches are the longer ones)
+        searched += 1
         size = 0
         ntouch = 0
         end = -1

@@ -1036,11 +1036,14 @@ _AUGMENT_WORK = 50
 """Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
 edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
 _AUGMENT_COLD_WORK = 40
-"""The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`): past it
-the searches are long -- the prices still far off, or the distance cost's many near-ties -- and OR-tools' cost
-scaling, proved by the dual sweep, is faster. At 16,000 rows the squared cost's first rounds took 19-33 (0.03-0.3 s,
-where OR-tools and its proof took 1-2.5 s: 16000:283:14 stages 1 and 3, 16000:443:7 stage 1), the distance cost's
-33-120 (16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take)."""
+"""The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`): past it the
+searches are long -- the prices still far off, or the distance cost's many near-ties -- and OR-tools' cost scaling,
+proved by the dual sweep, is about as fast or faster (a search that is on course to exceed it stops once an eighth of
+the rows are searched: 0.15 s lost at 16,000 rows on 16000:283:14 stage 2, where the budget would have taken 99 and
+OR-tools' explicit dummies took 1.4 s; 100 instead of 40 was as fast on the twelve stages measured, 36.1 against 36.7
+s CPU at load 6, slower on the slowest, 16000:283:6 stage 2). At 16,000 rows the squared cost's first rounds took
+19-33 (0.03-0.3 s, where OR-tools and its proof took 1-2.5 s: 16000:283:14 stages 1 and 3, 16000:443:7 stage 1), the
+distance cost's 33-120 (16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take)."""
 
 
 def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
