@@ -288,7 +288,7 @@ def _heap_pop(heap, pos, key, size):
 
 
 @njit(cache=True)
-def _own_costs(by_row, own):
+def _own_edge_costs(by_row, own):
     """Each row's own edge's cost (``own[i]`` its node: a column, or the dummy node m; -1 free: 0)."""
     row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
     n = len(own)
@@ -331,7 +331,7 @@ def augment(by_row, cap, own, p, budget):
     head = np.full(m1, -1, dtype=np.int64)  # every node's rows, a doubly linked list
     nxt = np.full(n, -1, dtype=np.int64)
     prv = np.full(n, -1, dtype=np.int64)
-    ocost = _own_costs(by_row, own)
+    ocost = _own_edge_costs(by_row, own)
     for i in range(n):
         t = own[i]
         if t >= 0:

@@ -1005,15 +1005,13 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
 
     n, m = g.n, g.m
     p = np.append(np.asarray(p0, dtype=float), float(pD0))
-    if warm is None:
+    csig = None if warm is None else _own_costs(g, np.asarray(warm, dtype=np.int64))
+    if csig is None:  # from nothing (also when a row of ``warm`` is matched off the candidates)
+        warm = None
         own = np.full(n, -1, dtype=np.int64)
     else:
         own = np.where(np.asarray(warm) >= 0, warm, m).astype(np.int64)
-        csig = _own_costs(g, np.asarray(warm, dtype=np.int64))
-        if csig is None:
-            own[:] = -1
-        else:
-            own[csig + p[own] - u_edge > _SWEEP_TOL * scale] = -1  # no longer its least edge: searched for again
+        own[csig + p[own] - u_edge > _SWEEP_TOL * scale] = -1  # no longer its least edge: searched for again
     by_row = _by_row(g)
     row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
     edges = (row_ptr, g.cols[by_row].astype(np.int64), g.c_edge[by_row].astype(float), np.isfinite(g.dD), g.dD)
@@ -1038,12 +1036,13 @@ edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stag
 _AUGMENT_COLD_WORK = 40
 """The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`): past it the
 searches are long -- the prices still far off, or the distance cost's many near-ties -- and OR-tools' cost scaling,
-proved by the dual sweep, is about as fast or faster (a search that is on course to exceed it stops once an eighth of
-the rows are searched: 0.15 s lost at 16,000 rows on 16000:283:14 stage 2, where the budget would have taken 99 and
-OR-tools' explicit dummies took 1.4 s; 100 instead of 40 was as fast on the twelve stages measured, 36.1 against 36.7
-s CPU at load 6, slower on the slowest, 16000:283:6 stage 2). At 16,000 rows the squared cost's first rounds took
-19-33 (0.03-0.3 s, where OR-tools and its proof took 1-2.5 s: 16000:283:14 stages 1 and 3, 16000:443:7 stage 1), the
-distance cost's 33-120 (16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take)."""
+proved by the dual sweep, is about as fast or faster. A sequence on course to exceed it stops once an eighth of its
+rows are searched: 0.15 s lost at 16,000 rows on 16000:283:14 stage 2, where it would have taken 99 times the edges
+and OR-tools' explicit dummies took 1.4 s. At 16,000 rows the squared cost's first rounds took 19-33 (0.03-0.3 s; the
+whole stage 2.9 -> 0.9 s CPU on 16000:283:14 stage 1, 2.5-3.2 -> 0.8 s on its stage 3), the distance cost's 33-120
+(16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take). 100 instead of 40 was as
+fast on the twelve stages measured (36.1 against 36.7 s CPU at load 6), slower on the slowest, 16000:283:6 stage
+2."""
 
 
 def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
