@@ -994,8 +994,8 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     dual sweep's fixed point found by one Dijkstra search from the augmentation's prices
     (:func:`._sweep_kernels.largest_below`); the dual sweep itself (:func:`_rect_duals`) when rounding leaves
     that search an edge off, since it cancels the cycles. None when the augmentation takes more than
-    :data:`_AUGMENT_WORK` (from nothing :data:`_AUGMENT_COLD_WORK`) times the edges in relaxations: the caller
-    then solves it as before (OR-tools, the dual sweep).
+    :data:`_AUGMENT_WORK` (from nothing :data:`_AUGMENT_COLD_WORK`, :data:`_AUGMENT_COLD_WORK_DUMMY`) times the
+    edges in relaxations: the caller then solves it as before (OR-tools, the dual sweep).
 
     The dual sweep's proof of OR-tools' answer, or of the previous round's optimum with the new edges, cancels
     a negative cycle per near-tie the integer rounding merged (hundreds at 16,000 rows, ~2 ms each, every one a
@@ -1015,10 +1015,17 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     by_row = _by_row(g)
     row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
     edges = (row_ptr, g.cols[by_row].astype(np.int64), g.c_edge[by_row].astype(float), np.isfinite(g.dD), g.dD)
-    budget = (_AUGMENT_WORK if warm is not None else _AUGMENT_COLD_WORK) * (len(g.rows) + n)
+    cap = np.asarray(cap, dtype=np.int64)
+    if warm is not None:
+        work = _AUGMENT_WORK
+    elif cap[m] > 0 or np.any(cap[:m] > 1):  # OR-tools' flow or explicit dummies would take over: slower
+        work = _AUGMENT_COLD_WORK_DUMMY
+    else:
+        work = _AUGMENT_COLD_WORK
+    budget = work * (len(g.rows) + n)
     if budget <= 0:
         return None
-    status, _ = augment(edges, np.asarray(cap, dtype=np.int64), own, p, budget)
+    status, _ = augment(edges, cap, own, p, budget)
     if status != 0:
         return None
     sig = np.where(own < m, own, -1)
@@ -1042,7 +1049,13 @@ and OR-tools' explicit dummies took 1.4 s. At 16,000 rows the squared cost's fir
 whole stage 2.9 -> 0.9 s CPU on 16000:283:14 stage 1, 2.5-3.2 -> 0.8 s on its stage 3), the distance cost's 33-120
 (16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take). 100 instead of 40 was as
 fast on the twelve stages measured (36.1 against 36.7 s CPU at load 6), slower on the slowest, 16000:283:6 stage
-2."""
+2. For a square problem without merged columns: where OR-tools' plain assignment solver would take over."""
+_AUGMENT_COLD_WORK_DUMMY = 120
+"""The same where a dummy (spares, empty slots) or merged columns make OR-tools' fall-back its assignment solver
+with explicit dummies or its min-cost flow, which take longer (1.1 s on 16000:283:14 stage 2 at 16,000 rows, where
+the augmentation took 0.67 s at 99 times the edges; the flow 2.8 s over 16000:443:7 stage 3's levels). At 16,000
+rows the rectangular stages' first rounds took 78-100 (0.47-0.67 s; the whole stage, CPU, 3.76 -> 3.03 s on
+16000:283:14 stage 2, 2.96 -> 2.67 s on 16000:443:4 stage 1, 2.37 -> 2.26 s on 16000:443:2 stage 2, against 40)."""
 
 
 def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
