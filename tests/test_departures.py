@@ -106,46 +106,6 @@ def test_a_pair_no_departures_keep_safe_is_kept_apart_by_its_layers(monkeypatch)
     assert _dense_min(pl.trajectory) >= 3.0 - 1e-6
 
 
-def test_a_pair_no_delay_clears_is_named_by_the_time_law_and_kept_apart(monkeypatch):
-    # a follower 4.5 m behind its leader on one line, at a 3 m safe distance and 0.5 s of start jitter: started
-    # 0.5 s before it, it comes within 2 m. With no departures chosen and no delay allowed (MAX_DELAY_STEPS = 0)
-    # the time law gives up on the pair; the plan names it and keeps it apart in space. (The layering kept clear
-    # for the clocks' band would lift the follower by itself: the band is switched off.)
-    import dataclasses
-    import importlib
-
-    import pytest
-
-    import formation4d as f4d
-    from formation4d.errors import UnsafePlanError
-    from formation4d.timelaw import clearance
-
-    plan_module = importlib.import_module("formation4d.plan")
-    layers_module = importlib.import_module("formation4d.avoidance.layers")
-
-    def leave_at_once(times_s, positions_m, limits, phase_breaks, safe, window_s=0.0, family=()):
-        dep = choose_departures(times_s, positions_m, limits, phase_breaks, safe, window_s, family)
-        return dataclasses.replace(dep, waits_s=np.zeros_like(dep.waits_s))
-
-    starts = np.array([[0.0, 0.0, 10.0], [-4.5, 0.0, 10.0]])
-    goals = np.array([[30.0, 0.0, 10.0], [25.5, 0.0, 10.0]])
-    monkeypatch.setattr(plan_module, "choose_departures", leave_at_once)
-    monkeypatch.setattr(clearance, "MAX_DELAY_STEPS", 0)
-    monkeypatch.setattr(plan_module, "_lift_cost_s", lambda limits, windows: np.zeros(len(windows)))
-    monkeypatch.setattr(layers_module, "transit_band", lambda *a, **k: None)
-    monkeypatch.setattr(plan_module, "APART_ROUNDS", 0)
-    with pytest.raises(UnsafePlanError) as err:
-        f4d.plan([starts, goals], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
-    assert err.value.plan.unsafe_pairs == ((1, 0, 1),)
-    monkeypatch.setattr(plan_module, "APART_ROUNDS", 3)
-    pl = f4d.plan([starts, goals], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
-    assert pl.report.ok and pl.unsafe_pairs == ()
-    assert sorted(np.abs(pl.stages[0].rising).tolist()) == [0, 1]
-    assert any("left 1 pair(s) unsafe (e.g. UAVs 1 and 2)" in n for n in pl.notes)
-    # the duration without the margin is the plan's before anything was kept apart for it: the lift is its cost
-    assert pl.stages[0].unmargined_s < pl.stages[0].duration_s - 2.0
-
-
 def _follow_setup(monkeypatch):
     """Departures all at once, the layering's band for the clocks off: a follower's safety is the time law's."""
     import dataclasses
@@ -161,6 +121,35 @@ def _follow_setup(monkeypatch):
     monkeypatch.setattr(plan_module, "choose_departures", leave_at_once)
     monkeypatch.setattr(layers_module, "transit_band", lambda *a, **k: None)
     return plan_module
+
+
+def test_a_pair_no_delay_clears_is_named_by_the_time_law_and_kept_apart(monkeypatch):
+    # a follower 4.5 m behind its leader on one line, at a 3 m safe distance and 0.5 s of start jitter: started
+    # 0.5 s before it, it comes within 2 m. With no departures chosen and no delay allowed (MAX_DELAY_STEPS = 0)
+    # the time law gives up on the pair; the plan names it and keeps it apart in space. (The layering kept clear
+    # for the clocks' band would lift the follower by itself: the band is switched off.)
+    import pytest
+
+    import formation4d as f4d
+    from formation4d.errors import UnsafePlanError
+    from formation4d.timelaw import clearance
+
+    plan_module = _follow_setup(monkeypatch)
+    starts = np.array([[0.0, 0.0, 10.0], [-4.5, 0.0, 10.0]])
+    goals = np.array([[30.0, 0.0, 10.0], [25.5, 0.0, 10.0]])
+    monkeypatch.setattr(clearance, "MAX_DELAY_STEPS", 0)
+    monkeypatch.setattr(plan_module, "_lift_cost_s", lambda limits, windows: np.zeros(len(windows)))
+    monkeypatch.setattr(plan_module, "APART_ROUNDS", 0)
+    with pytest.raises(UnsafePlanError) as err:
+        f4d.plan([starts, goals], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
+    assert err.value.plan.unsafe_pairs == ((1, 0, 1),)
+    monkeypatch.setattr(plan_module, "APART_ROUNDS", 3)
+    pl = f4d.plan([starts, goals], 3.0, profile="mission", start_jitter_s=0.5, firmware="px4")
+    assert pl.report.ok and pl.unsafe_pairs == ()
+    assert sorted(np.abs(pl.stages[0].rising).tolist()) == [0, 1]
+    assert any("left 1 pair(s) unsafe (e.g. UAVs 1 and 2)" in n for n in pl.notes)
+    # the duration without the margin is the plan's before anything was kept apart for it: the lift is its cost
+    assert pl.stages[0].unmargined_s < pl.stages[0].duration_s - 2.0
 
 
 def test_a_mission_phase_delays_a_departure_as_long_as_a_lift_would_cost_before_lifting(monkeypatch):

@@ -163,14 +163,7 @@ def _heap_phase(graph, state, tol, work):
                         size = _heap_push(heap, pos, key, size, row_nodes[e])
                     if has_dummy[i]:
                         size = _heap_push(heap, pos, key, size, m)
-        j = heap[0]
-        size -= 1
-        pos[j] = -1
-        if size > 0:
-            last = heap[size]
-            heap[0] = last
-            pos[last] = 0
-            _sift_down(heap, pos, key, 0, size)
+        j, size = _heap_pop(heap, pos, key, size)
         pj = p[j]
         work[0] += ptr[j + 1] - ptr[j]
         if work[0] > work[1]:
