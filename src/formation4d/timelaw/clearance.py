@@ -349,7 +349,9 @@ def clear_timing(
     delays = [dict() for _ in range(n_stages)]
     per_stage = np.broadcast_to(np.asarray(window_s, dtype=float), (n_stages,)) if n_stages else np.zeros(1)
     J = float(per_stage.max())
-    rooms = per_stage * MAX_DELAY_STEPS if max_delay_s is None else np.broadcast_to(max_delay_s, per_stage.shape)
+    rooms = per_stage * MAX_DELAY_STEPS
+    if max_delay_s is not None and n_stages:
+        rooms = np.broadcast_to(np.asarray(max_delay_s, dtype=float), per_stage.shape)
     base_speed = None
     slack = {}
     notes = []
