@@ -89,7 +89,6 @@ def no_augment(monkeypatch):
     """The restricted problems solved as without the augmenting paths (OR-tools, lapmod, scipy; the sweep)."""
     monkeypatch.setattr(fa, "_AUGMENT_WORK", 0)
     monkeypatch.setattr(fa, "_AUGMENT_COLD_WORK", 0)
-    monkeypatch.setattr(fa, "_AUGMENT_COLD_WORK_DUMMY", 0)
 
 
 def use_solver(monkeypatch, solver):

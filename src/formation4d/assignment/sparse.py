@@ -994,7 +994,7 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     dual sweep's fixed point found by one Dijkstra search from the augmentation's prices
     (:func:`._sweep_kernels.largest_below`); the dual sweep itself (:func:`_rect_duals`) when rounding leaves
     that search an edge off, since it cancels the cycles. None when the augmentation takes more than
-    :data:`_AUGMENT_WORK` (from nothing :data:`_AUGMENT_COLD_WORK`, :data:`_AUGMENT_COLD_WORK_DUMMY`) times the
+    :data:`_AUGMENT_WORK` (from nothing :data:`_AUGMENT_COLD_WORK`) times the
     edges in relaxations: the caller then solves it as before (OR-tools, the dual sweep).
 
     The dual sweep's proof of OR-tools' answer, or of the previous round's optimum with the new edges, cancels
@@ -1016,12 +1016,7 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     row_ptr = np.searchsorted(g.rows[by_row], np.arange(n + 1))
     edges = (row_ptr, g.cols[by_row].astype(np.int64), g.c_edge[by_row].astype(float), np.isfinite(g.dD), g.dD)
     cap = np.asarray(cap, dtype=np.int64)
-    if warm is not None:
-        work = _AUGMENT_WORK
-    elif cap[m] > 0 or np.any(cap[:m] > 1):  # OR-tools' flow or explicit dummies would take over: slower
-        work = _AUGMENT_COLD_WORK_DUMMY
-    else:
-        work = _AUGMENT_COLD_WORK
+    work = _AUGMENT_WORK if warm is not None else _AUGMENT_COLD_WORK
     budget = work * (len(g.rows) + n)
     if budget <= 0:
         return None
@@ -1040,22 +1035,16 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
 _AUGMENT_WORK = 50
 """Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
 edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
-_AUGMENT_COLD_WORK = 40
-"""The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`): past it the
-searches are long -- the prices still far off, or the distance cost's many near-ties -- and OR-tools' cost scaling,
-proved by the dual sweep, is about as fast or faster. A sequence on course to exceed it stops once an eighth of its
-rows are searched: 0.15 s lost at 16,000 rows on 16000:283:14 stage 2, where it would have taken 99 times the edges
-and OR-tools' explicit dummies took 1.4 s. At 16,000 rows the squared cost's first rounds took 19-33 (0.03-0.3 s; the
-whole stage 2.9 -> 0.9 s CPU on 16000:283:14 stage 1, 2.5-3.2 -> 0.8 s on its stage 3), the distance cost's 33-120
-(16000:283:6, 16000:443:2, 16000:401:5: 0.4-2 s, about what OR-tools and its proof take). 100 instead of 40 was as
-fast on the twelve stages measured (36.1 against 36.7 s CPU at load 6), slower on the slowest, 16000:283:6 stage
-2. For a square problem without merged columns: where OR-tools' plain assignment solver would take over."""
-_AUGMENT_COLD_WORK_DUMMY = 120
-"""The same where a dummy (spares, empty slots) or merged columns make OR-tools' fall-back its assignment solver
-with explicit dummies or its min-cost flow, which take longer (1.1 s on 16000:283:14 stage 2 at 16,000 rows, where
-the augmentation took 0.67 s at 99 times the edges; the flow 2.8 s over 16000:443:7 stage 3's levels). At 16,000
-rows the rectangular stages' first rounds took 78-100 (0.47-0.67 s; the whole stage, CPU, 3.76 -> 3.03 s on
-16000:283:14 stage 2, 2.96 -> 2.67 s on 16000:443:4 stage 1, 2.37 -> 2.26 s on 16000:443:2 stage 2, against 40)."""
+_AUGMENT_COLD_WORK = 400
+"""The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`), square or
+with a dummy or merged columns: past it the searches are long -- the prices still far off, or the distance cost's
+many near-ties -- and OR-tools' cost scaling, proved by the dual sweep, takes over. A sequence on course to exceed
+it stops once an eighth of its rows are searched. At 16,000 rows the squared cost's first rounds took 19-33 (0.03-0.3
+s), the rectangular stages' 78-100 (0.47-0.67 s), the distance cost's 33-120 and more (0.4-2 s, about what OR-tools
+and its proof take). Chosen on the assignment steps' times summed over each variant's stages (``benchmarks/
+family.py --one``, one process a variant, quiet machine), against the budgets of 40 (square) and 120
+(dummy or merged columns) this replaced: 16000:461:11 6.74 -> 5.34 s, 443:4 6.04 -> 4.47 s, 401:5 5.59 -> 4.68 s,
+283:6 9.62 -> 8.65 s, 443:2 5.14 -> 5.12 s; 1,000 was no better (461:11 6.50 s)."""
 
 
 def _rect_duals_numpy(g: _Edges, sig, p0, pD0, scale, max_sweeps=None):
