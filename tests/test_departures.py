@@ -77,6 +77,7 @@ def test_a_pair_no_departures_keep_safe_is_kept_apart_by_its_layers(monkeypatch)
 
     import formation4d as f4d
     from formation4d.errors import UnsafePlanError
+    from formation4d.timelaw import clearance
     from formation4d.timelaw import departures as dep_module
 
     plan_module = importlib.import_module("formation4d.plan")  # the module, not the function the package exports
@@ -95,6 +96,10 @@ def test_a_pair_no_departures_keep_safe_is_kept_apart_by_its_layers(monkeypatch)
         return dataclasses.replace(dep, waits_s=waits)
 
     monkeypatch.setattr(plan_module, "choose_departures", leader_waits)
+    # and no delay that the time law's clearing (for the firmware family, at J = 0 too) could give the follower
+    monkeypatch.setattr(clearance, "MAX_DELAY_STEPS", 0)
+    monkeypatch.setattr(clearance, "_slack_s", lambda traj, a, b: np.zeros(traj.n_uavs))
+    monkeypatch.setattr(plan_module, "_lift_cost_s", lambda limits, windows: np.zeros(len(windows)))
     monkeypatch.setattr(plan_module, "APART_ROUNDS", 0)
     with pytest.raises(UnsafePlanError, match=r"UAV 1 and UAV 2 come within 0\.63\d m"):
         f4d.plan([starts, goals], 3.0, profile="mission")

@@ -158,7 +158,8 @@ def test_a_layered_take_off_is_planned_once_and_climbs_in_one_phase(monkeypatch,
     method is asked once; each UAV climbs straight up from its spot, to 2.5 m or to its layer above it in one
     phase (no stop at 2.5 m), and lands straight down; the plan verifies exactly, and each stage flies 14.02 s,
     not the 15.20 s of the same layering with the take-off and the landing as phases of their own -- with the
-    shared profile and with the mission profile (each UAV its own leg: what the firmware flies)."""
+    shared profile and with the mission profile (each UAV its own leg: what the firmware flies; there the
+    delays for the firmware family come on top)."""
     plan_module = importlib.import_module("formation4d.plan")
     real, calls = plan_module.get_method, []
 
@@ -187,7 +188,10 @@ def test_a_layered_take_off_is_planned_once_and_climbs_in_one_phase(monkeypatch,
         assert q[down, 2] >= TAKEOFF_MIN_M - 1e-9 and q[down + 1 :, 2] == pytest.approx(0.0, abs=1e-9)
         tops.append(q[up, 2])
     assert max(tops) == pytest.approx(TAKEOFF_MIN_M + 2.0)  # layer 1 (2 m up): its climb is the take-off
-    assert [s.duration_s for s in p.stages] == pytest.approx([14.016, 14.016], abs=1e-3)
+    # the mission profile's plan is also made safe for the firmware family the export proves (both firmwares':
+    # none is named), which costs its stages delays
+    expected = [14.016, 14.016] if profile == "shared" else [14.873, 18.989]
+    assert [s.duration_s for s in p.stages] == pytest.approx(expected, abs=1e-3)
 
 
 def _items(show, firmware, fmt, k):
@@ -326,3 +330,22 @@ def test_a_take_off_into_a_uav_above_is_not_planned_as_its_own_phase():
     assert pl.stages[0].motion.notes[-1] == (
         "take-off and landing not planned as phases of their own: a UAV would climb or descend into another"
     )
+
+
+def test_a_mission_plan_without_a_margin_is_planned_for_the_firmware_family(tmp_path, capsys):
+    # the layered take-off show above, exported for ArduPilot with no start jitter: the plan is made safe for
+    # the firmware family the export proves (with or without the jerk limit, speeds and waits as encoded), not
+    # for one model -- which left UAVs 24 and 29 within 0.98 m of each other on that family, and the export
+    # refused the plan with exit 1
+    g = f4d.grid(30, spacing_m=3.0, altitude_m=0.0)
+    files = []
+    for k, f in enumerate([g, f4d.line(30, spacing_m=3.0, altitude_m=10.0), g]):
+        files.append(str(tmp_path / f"f{k}.csv"))
+        np.savetxt(files[-1], np.asarray(f), delimiter=",", header="x,y,z", comments="")
+    out = tmp_path / "show"
+    argv = ["plan", *files, "--safe-distance", "2", "--cost", "distance", "--export", "plan,wpl"]
+    assert main([*argv, "--firmware", "ardupilot", "--out", str(out)]) == 0
+    said = capsys.readouterr()
+    said = said.out + said.err
+    assert "planned and verified 30 UAVs" in said and "not for the ardupilot family" not in said
+    assert len(list((out / "export" / "ardupilot" / "wpl").glob("uav_*.waypoints"))) == 30

@@ -972,14 +972,15 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
 
         def build(guards, stretch, delays=None, focus=None):
             p, timings, check = _smooth_once(ctx, sv, law, stretch, guards, delays, focus)
-            return p, (check if J > 0 else None), timings
+            return p, (check if J > 0 or mission else None), timings
 
         # a mission phase is flown at the firmware's limits: it is never slowed (its accelerations are the
         # vehicle's parameters, not the plan's), only held apart by guard holds and departures
         floor = math.inf if mission else MIN_CRUISE_MPS
-        win = _family_windows(ctx, sv, law, windows) if mission and J > 0 else windows
+        win = _family_windows(ctx, sv, law, windows) if mission else windows  # the family's spread, J = 0 too
         room = _lift_cost_s(ctx.limits, win) if mission else None
-        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if J > 0 else 1, floor, room)
+        rounds = max_rounds if J > 0 or mission else 1
+        plan_, _check, clr = clear_timing(build, len(sv.solved), win, rounds, floor, room)
         if mission:
             cleared = _check is not None and _check.ok
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps, cleared))
@@ -1099,8 +1100,8 @@ def _departure_notes(st: _Stages, deps, cleared: bool = False) -> tuple:
             )
         if not d.ok and cleared:
             notes.append(
-                f"stage {s.index}: mission profile: the departures alone left {d.failure}; the timing "
-                "margin's delays cleared it"
+                f"stage {s.index}: mission profile: the departures alone left {d.failure}; the time "
+                "law's delays cleared it"
             )
         elif not d.ok:
             notes.append(f"stage {s.index}: mission profile: no departures found that keep it safe: {d.failure}")
@@ -1180,7 +1181,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
     traj = join_trajectories(trajs)
     flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile=profile))
     if focus is not None:  # a focused re-check of the timing margin only: nothing here is certified or written
-        check = _margin_check(ctx, stages, traj, profile, _focus_spans(focus, timings, margins[1]))
+        check = _margin_check(ctx, stages, traj, profile, _focus_spans(focus, timings, margins[1] if margins else 0.0))
         return Plan(ctx.checked, flown, tuple(stages), (), None, st.notes, traj), timings, check
     instants = [0.0, holds[0]] + [t for s in stages for t in _formation_instants(s)]
     waypoints = tuple(sample_rows(traj, CHORD_TOLERANCE_M, keep_times=instants))
@@ -1203,7 +1204,10 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
             if margins[1] <= 0
             else _margin_check(ctx, stages, traj, profile),
         )
-    return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings, report.margins
+    # without a margin, a mission profile's plan is still checked for the firmware family the export proves
+    # (every UAV on time): the time law's clearing rounds make it safe for that, not the export's refusal
+    check = report.margins if margins else (_margin_check(ctx, stages, traj, profile) if profile == "mission" else None)
+    return Plan(ctx.checked, flown, tuple(stages), waypoints, report, st.notes, traj, corners), timings, check
 
 
 def _formation_instants(stage: StagePlan) -> tuple:
@@ -1250,7 +1254,7 @@ def _margin_check(ctx: _Context, stages, traj: Trajectory, profile: str, focus=N
     :func:`formation4d.missions.family.certify_family` on the plan's trajectory -- the function the export's
     check (:func:`formation4d.missions.replay.check_flown`) proves them with. ``focus`` as
     :func:`formation4d.verify.envelope.envelope_separation` takes it."""
-    lim, pos_err = ctx.limits, ctx.settings.margins.as_tuple()[0]
+    lim, pos_err = ctx.limits, ctx.settings.margins.position_error_m
     if profile != "mission":
         env = _jitter_envelope(ctx, stages)
         zk_traj = scaled_trajectory(traj, lim.vertical_scale)
