@@ -965,6 +965,7 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
     J = max(ctx.jitters)
     windows = _windows(ctx, st)
     mission = profile == "mission"
+    clears = J > 0 or mission  # a mission plan is cleared for the firmware family whatever J is
 
     def run(sv: _Stages) -> Plan:
         deps = _departures(ctx, sv, merge_phases) if mission else None
@@ -972,15 +973,14 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
 
         def build(guards, stretch, delays=None, focus=None):
             p, timings, check = _smooth_once(ctx, sv, law, stretch, guards, delays, focus)
-            return p, (check if J > 0 or mission else None), timings
+            return p, (check if clears else None), timings
 
         # a mission phase is flown at the firmware's limits: it is never slowed (its accelerations are the
         # vehicle's parameters, not the plan's), only held apart by guard holds and departures
         floor = math.inf if mission else MIN_CRUISE_MPS
         win = _family_windows(ctx, sv, law, windows) if mission else windows  # the family's spread, J = 0 too
         room = _lift_cost_s(ctx.limits, win) if mission else None
-        rounds = max_rounds if J > 0 or mission else 1
-        plan_, _check, clr = clear_timing(build, len(sv.solved), win, rounds, floor, room)
+        plan_, _check, clr = clear_timing(build, len(sv.solved), win, max_rounds if clears else 1, floor, room)
         if mission:
             cleared = _check is not None and _check.ok
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps, cleared))
@@ -1087,8 +1087,8 @@ def _family_limits(ctx: _Context) -> tuple:
 
 
 def _departure_notes(st: _Stages, deps, cleared: bool = False) -> tuple:
-    """One note per stage whose departures were moved (or that stays unsafe alone; ``cleared``: the timing
-    margin's delays then made it safe)."""
+    """One note per stage whose departures were moved (or that stays unsafe alone; ``cleared``: the time law's
+    delays then made it safe)."""
     notes = []
     for s, d in zip(st.solved, deps):
         if d.moved:
@@ -1181,7 +1181,8 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
     traj = join_trajectories(trajs)
     flown = replace(ctx.settings, planner=replace(ctx.settings.planner, profile=profile))
     if focus is not None:  # a focused re-check of the timing margin only: nothing here is certified or written
-        check = _margin_check(ctx, stages, traj, profile, _focus_spans(focus, timings, margins[1] if margins else 0.0))
+        spans = _focus_spans(focus, timings, ctx.settings.margins.start_jitter_s)
+        check = _margin_check(ctx, stages, traj, profile, spans)
         return Plan(ctx.checked, flown, tuple(stages), (), None, st.notes, traj), timings, check
     instants = [0.0, holds[0]] + [t for s in stages for t in _formation_instants(s)]
     waypoints = tuple(sample_rows(traj, CHORD_TOLERANCE_M, keep_times=instants))
