@@ -15,7 +15,7 @@ from numba import njit
 __all__ = ["dual_traversal"]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _may_meet(lo, hi, qa, qb, dim, r):
     """:func:`.geometry._may_meet` for one pair of nodes."""
     s_max, s_min = 1.0, 0.0
@@ -39,7 +39,7 @@ def _may_meet(lo, hi, qa, qb, dim, r):
     return s_min <= s_max + 1e-9
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dual_traversal(tree, dim, r, budget):
     """(leaf_a, leaf_b, ok): the pairs of leaves :func:`.geometry._kinetic`'s traversal keeps over ``tree`` =
     (left, right, span, lo, hi) (root 0), or ``ok`` False once more than ``budget`` node pairs were tested
@@ -91,7 +91,7 @@ def dual_traversal(tree, dim, r, budget):
     return out_a[:found], out_b[:found], True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def leaf_points(leaves, nodes, motion, radius):
     """(i, j), i < j: the point pairs of the leaf pairs ``leaves`` = (leaf_a, leaf_b) (a leaf with itself: its
     pairs once), ``nodes`` = (perm, start, end), whose relative motion ``a + s d`` (``motion`` = (a, d)) comes
@@ -137,7 +137,7 @@ def leaf_points(leaves, nodes, motion, radius):
     return out_i[:found], out_j[:found]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def box_row(lo, hi, i, r):
     """The points j != i (increasing) whose box overlaps point i's, each expanded by ``r``, in at least one part
     of the motion: ``lo``, ``hi`` (W, N, D) the parts' boxes (:class:`.avoidance.base.LazyRows`' row test, the
@@ -161,7 +161,7 @@ def box_row(lo, hi, i, r):
     return out[:found]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def track_boxes_near(i, starts, goals, r):
     """The points j != i (increasing) where, horizontally (x, y), j's start or slot lies in i's track's box
     expanded by ``r``, or i's start or slot in j's: a superset of :func:`.avoidance.waves._near`'s UAVs (a

@@ -7,9 +7,12 @@ plan rides on the exception for inspection).
 
 from __future__ import annotations
 
+import contextvars
 import functools
 import inspect
 import math
+import queue
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -667,13 +670,64 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
     motion planned without the margin (None where it is the same); False: no margin."""
     n = len(current)
     zk, planned, cost = ctx.zk, ctx.planned, ctx.settings.planner.cost
-    lost, lost_after = ctx.lost, ctx.settings.show.lost_after_formation
     occupied, bounds, solved, unmargined = [ctx.checked[0]], [], [], []  # planning works in the zone's metric (z x zk)
     if ctx.prefix is not None:  # the kept stages: the slots they fill, their bounds
         occupied += [
             ctx.checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in ctx.prefix.stages
         ]
         bounds += [s.bound for s in ctx.prefix.stages]
+    ahead = _assigned_ahead if n >= PIPELINE_MIN_UAVS and len(ctx.checked) - kept > 2 else _assigned_in_turn
+    for k, a, goals, assignment_s, bound in ahead(lambda: _assignments(ctx, kept, current)):
+        set_stage(k, len(ctx.checked) - 1)
+        c1 = time.perf_counter()
+        emit("avoidance")
+        ground = ground_legs(current, goals, ctx.settings.show.ground_z_m * zk, zk, k == 1, k == len(ctx.checked) - 1)
+        try:
+            motion = with_ground_legs(avoid(k), current, goals, planned, ground, zk)
+        except UnsafePlanError as exc:
+            method = ctx.settings.planner.method
+            raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
+        c2 = time.perf_counter()
+        if plain is not False:
+            other = None if plain is None else with_ground_legs(plain(k), current, goals, planned, ground, zk)
+            same = other is None or _same_motion(other, motion)
+            unmargined.append(
+                None
+                if same
+                else (other if zk == 1.0 else replace(other, positions_m=_zscaled(other.positions_m, 1.0 / zk)))
+            )
+        capt = (
+            cost == "squared"
+            and a.optimal
+            and len(ctx.scaled[k]) == n
+            and capt_guarantee(current, ctx.scaled[k], planned.safe_distance_m)
+        )
+        if zk != 1.0:  # back to metres
+            motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
+        s = _Solved(k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), assignment_s, c2 - c1, capt)
+        solved.append(s)
+        occupied.append(ctx.checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
+        bounds.append(bound)
+        current = goals
+        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
+    notes = tuple(
+        f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the assignment "
+        "minimises the sum of squared distances, so synchronized straight lines are proven safe (Turpin, Michael & "
+        "Kumar 2014); verified anyway"
+        for k, capt in [(s.index, s.capt_safe) for s in (ctx.prefix.stages if ctx.prefix else ())]
+        + [(s.index, s.capt_safe) for s in solved]
+        if capt
+    )
+    return _Stages(tuple(solved), tuple(occupied), tuple(bounds), notes, tuple(unmargined))
+
+
+def _assignments(ctx: _Context, kept: int, current):
+    """Every stage's assignment after the ``kept`` ones, from ``current`` (the zone's metric), in stage order:
+    ``(k, assignment, goals, seconds, bound)``. A stage's assignment needs only the one before (where the UAVs are,
+    which stage it reverses), never the avoidance, so it can run ahead of it (:func:`_assigned_ahead`); with
+    each its makespan bound (:func:`_bound`, in metres)."""
+    n, zk, planned = len(current), ctx.zk, ctx.planned
+    cost, lost, lost_after = ctx.settings.planner.cost, ctx.lost, ctx.settings.show.lost_after_formation
     last = None
     for k in range(kept + 1, len(ctx.checked)):
         goals_all = ctx.scaled[k]
@@ -695,46 +749,58 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
             a = assign(current, goals_all, cost, previous=last)
         last = (current, goals_all, a)  # a stage that flies this one backwards starts from its certificate
         goals = _stage_goals(ctx, current, goals_all, a, ctx.names[k], gone)
-        c1 = time.perf_counter()
-        emit("avoidance")
-        ground = ground_legs(current, goals, ctx.settings.show.ground_z_m * zk, zk, k == 1, k == len(ctx.checked) - 1)
-        try:
-            motion = with_ground_legs(avoid(k), current, goals, planned, ground, zk)
-        except UnsafePlanError as exc:
-            method = ctx.settings.planner.method
-            raise UnsafePlanError(f"no safe plan with method {method!r}: stage {k}: {exc}") from None
-        c2 = time.perf_counter()
-        if plain is not False:
-            other = None if plain is None else with_ground_legs(plain(k), current, goals, planned, ground, zk)
-            same = other is None or _same_motion(other, motion)
-            unmargined.append(
-                None
-                if same
-                else (other if zk == 1.0 else replace(other, positions_m=_zscaled(other.positions_m, 1.0 / zk)))
-            )
-        capt = (
-            cost == "squared"
-            and a.optimal
-            and len(goals_all) == n
-            and capt_guarantee(current, goals_all, planned.safe_distance_m)
-        )
-        if zk != 1.0:  # back to metres
-            motion = replace(motion, positions_m=_zscaled(motion.positions_m, 1.0 / zk))
-        s = _Solved(k, a, motion, _zscaled(current, 1.0 / zk), _zscaled(goals, 1.0 / zk), c1 - c0, c2 - c1, capt)
-        solved.append(s)
-        occupied.append(ctx.checked[k][a.slot_of_uav[a.slot_of_uav >= 0]])  # the slots this plan fills
-        bounds.append(_bound(s.starts, ctx.checked[k], s.goals, ctx.limits))  # once: every time law reuses it
+        seconds = time.perf_counter() - c0
+        bound = _bound(_zscaled(current, 1.0 / zk), ctx.checked[k], _zscaled(goals, 1.0 / zk), ctx.limits)
+        yield k, a, goals, seconds, bound  # the bound once: every time law reuses it
         current = goals
-        emit("done", message=f"stage {k}: {motion.strategy}, {motion.layers_used} layer(s), {motion.duration_s:.1f} s")
-    notes = tuple(
-        f"stage {k}: every start-start and slot-slot spacing is at least sqrt(2) x d_safe and the assignment "
-        "minimises the sum of squared distances, so synchronized straight lines are proven safe (Turpin, Michael & "
-        "Kumar 2014); verified anyway"
-        for k, capt in [(s.index, s.capt_safe) for s in (ctx.prefix.stages if ctx.prefix else ())]
-        + [(s.index, s.capt_safe) for s in solved]
-        if capt
-    )
-    return _Stages(tuple(solved), tuple(occupied), tuple(bounds), notes, tuple(unmargined))
+
+
+PIPELINE_MIN_UAVS = 2000
+"""From this many UAVs on, the stages' assignments run ahead of the avoidance in a second thread
+(:func:`_assigned_ahead`): at 16,000 a stage's assignment takes 1-2.6 s, its avoidance 0.1-3.9 s, and the second core
+is otherwise mostly idle. Below it an assignment takes milliseconds, and the progress events come in stage order."""
+
+
+def _assigned_in_turn(produce):
+    """``produce()``'s items, each computed when asked for."""
+    yield from produce()
+
+
+def _assigned_ahead(produce):
+    """``produce()``'s items in order, computed in a worker thread ahead of the caller (at most every item ahead),
+    with the caller's progress reporting (a copy of its :mod:`contextvars` context). An exception in the worker is
+    raised at the item it stopped at; when the caller stops early, the worker stops at its next item and is
+    waited for, so no computation outlives the plan."""
+    items: queue.Queue = queue.Queue()
+    stop = threading.Event()
+
+    def work():
+        try:
+            for item in produce():
+                items.put((item, None))
+                if stop.is_set():
+                    return
+        except BaseException as exc:  # raised again in the caller's thread
+            items.put((None, exc))
+            return
+        items.put((_DONE, None))
+
+    worker = threading.Thread(target=contextvars.copy_context().run, args=(work,), name="formation4d-assign")
+    worker.start()
+    try:
+        while True:
+            item, exc = items.get()
+            if exc is not None:
+                raise exc
+            if item is _DONE:
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
+
+
+_DONE = object()
 
 
 def _unmargined_s(motion, limits) -> float:

@@ -4,7 +4,8 @@ The protocol is one callable, ``progress(event: Progress) -> None``. :func:`form
 ``progress`` and installs it for the run with :func:`reporting`; any step of the core then reports through
 :func:`emit` without the callable being threaded through every signature (a :mod:`contextvars` variable, so
 concurrent runs in threads or tasks do not see each other's). With no callable installed :func:`emit` costs
-one lookup and does nothing.
+one lookup and does nothing. A large plan reports from two threads (its assignments run ahead of the avoidance);
+the callable is called from one at a time, each event attributed to its own thread's stage.
 
 Events: a step starting (``done=0``), advancing (``done`` of ``total`` units, e.g. column-generation rounds or
 time-law phases; ``total=None`` when unknown) and a stage finished (``step="done"``, ``message`` the one-line
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import threading
 from dataclasses import dataclass
 
 __all__ = ["Progress", "reporting", "emit", "set_stage"]
@@ -76,4 +78,10 @@ def emit(step: str, done: int = 0, total: int | None = None, message: str = "") 
     if sink is None:
         return
     stage, stages = _WHERE.get()
-    sink(Progress(step, stage, stages, int(done), None if total is None else int(total), message))
+    with _ONE_AT_A_TIME:
+        sink(Progress(step, stage, stages, int(done), None if total is None else int(total), message))
+
+
+_ONE_AT_A_TIME = threading.RLock()
+"""The callable is called from one thread at a time: a large plan's assignments run in a thread of their own,
+ahead of the avoidance (:func:`formation4d.plan._assigned_ahead`), and a renderer need not be thread-safe."""

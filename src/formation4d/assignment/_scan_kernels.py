@@ -11,7 +11,7 @@ from numba import njit, prange
 __all__ = ["best_columns"]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _insert(bv, bi, cnt, k, v, j):
     """Insert (v, j) into the list bv/bi of cnt entries sorted by (value, index), keeping at most k, unless it is
     there already (a column evaluated twice); returns the new count. The caller has checked that (v, j) belongs
@@ -30,7 +30,7 @@ def _insert(bv, bi, cnt, k, v, j):
     return cnt + 1 if cnt < k else k
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _exact(row, b64, j, squared):
     """``|a - b_j| + p_j`` (``|a - b_j|^2 + p_j`` when ``squared``) in float64, the numpy path's operations in its
     order."""
@@ -42,7 +42,7 @@ def _exact(row, b64, j, squared):
     return (d2 if squared else np.sqrt(d2)) + p[j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _block(span, row, b64, b32, col, conf, best):
     """Screen the columns ``span`` = (s, e) of one row against the float32 threshold of ``best`` = (bv, bi, cnt,
     tl); if any passes, evaluate the ones that pass exactly and insert those that belong. ``conf`` = (k, shift,
@@ -89,7 +89,7 @@ def _block(span, row, b64, b32, col, conf, best):
     return cnt, tl
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def best_columns(A, A32, b64, b32, boxes, order, conf, out):
     """For every row i of A (n, 3): the k columns j (``b64`` = (x, y, z, p), each (m,) contiguous, in screening
     order) with the smallest ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when ``squared``), sorted by (value,

@@ -14,7 +14,7 @@ from numba import njit
 __all__ = ["dual_sweep", "augment", "largest_below"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cancel_cycles(pred, state, tol, moved):
     """Cancel every cycle of the predecessor graph ``pred`` = (node, row, cost) (node -> the node whose edge last
     lowered its price, -1 for none yet): every row on one moves to its predecessor edge's node (the dummy node m:
@@ -60,7 +60,7 @@ def _cancel_cycles(pred, state, tol, moved):
     return found, count
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _swap(heap, pos, x, y):
     """Exchange heap entries ``x`` and ``y`` and their nodes' indices."""
     a, b = heap[x], heap[y]
@@ -68,7 +68,7 @@ def _swap(heap, pos, x, y):
     pos[b], pos[a] = x, y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sift_up(heap, pos, key, x):
     """Move heap entry ``x`` up to its place (a binary min-heap of nodes by ``key``, ``pos`` each node's index)."""
     while x > 0:
@@ -79,7 +79,7 @@ def _sift_up(heap, pos, key, x):
         x = parent
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sift_down(heap, pos, key, x, size):
     """Move heap entry ``x`` down to its place among the first ``size`` entries."""
     while True:
@@ -95,7 +95,7 @@ def _sift_down(heap, pos, key, x, size):
         x = child
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_push(heap, pos, key, size, t):
     """Queue node ``t`` (or move it up after its key fell); returns the new size."""
     if pos[t] < 0:
@@ -115,7 +115,7 @@ sweeps of 16000:251:0, :1 and :4, CPU per sweep, FIFO alone -> this: 0.27 -> 0.3
 ending at the first cycle, as slow as FIFO alone)."""
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_phase(graph, state, tol, work):
     """The first phase of :func:`dual_sweep`: the nodes taken in order of how far their price fell from the
     start (a heap on ``p - p0``, smallest first). Prices that must fall far fall along long chains of edges, and
@@ -183,7 +183,7 @@ def _heap_phase(graph, state, tol, work):
     return (0 if size == 0 else 3), cancels, pos >= 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dual_sweep(graph, state, tol, budget):
     """Lower the prices ``state[2]`` (m + 1: the columns, then the dummy node m) to the largest ones with
     ``p[t(i)] <= p[j] + c_ij - csig_i`` within ``tol`` on every edge, where ``t(i)`` is row i's own node
@@ -266,7 +266,7 @@ def dual_sweep(graph, state, tol, budget):
                 size += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_pop(heap, pos, key, size):
     """Take the node of least key off the heap; returns (node, new size)."""
     j = heap[0]
@@ -280,7 +280,7 @@ def _heap_pop(heap, pos, key, size):
     return j, size
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _own_edge_costs(by_row, own):
     """Each row's own edge's cost (``own[i]`` its node: a column, or the dummy node m; -1 free: 0)."""
     row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
@@ -301,7 +301,7 @@ def _own_edge_costs(by_row, own):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def augment(by_row, cap, own, p, budget):
     """Complete the partial assignment ``own`` (n: each row's node -- a column, or the dummy node m -- or -1 for
     free) to an optimum of the candidate-restricted problem by successive shortest augmenting paths (Dijkstra on
@@ -439,7 +439,7 @@ def augment(by_row, cap, own, p, budget):
     return 0, work
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def largest_below(graph, state, potential, tol):
     """The prices of :func:`dual_sweep`'s fixed point -- the largest ``p`` below the start ``state[2]`` with
     ``p[t(i)] <= p[j] + c_ij - csig_i`` on every edge -- for an assignment with no negative cycle, by one

@@ -22,7 +22,7 @@ _EPS = 1e-12
 """:data:`..geometry._EPS`: a segment shorter than its square root is a point."""
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _origin_segment(a0, a1, a2, b0, b1, b2):
     """Distance from the origin to the segment a -> b (:func:`..geometry.point_segment_distance`)."""
     ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
@@ -37,7 +37,7 @@ def _origin_segment(a0, a1, a2, b0, b1, b2):
     return np.sqrt((x0 * x0 + x1 * x1) + x2 * x2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def polyline_clearance(a, b, h):
     """Distance from the origin to the polyline A -> A + H -> B + H -> B (:func:`.base.offset_clearance` of one
     pair: relative start ``a``, relative slot ``b``, relative shift ``h``, each three floats, m)."""
@@ -49,7 +49,7 @@ def polyline_clearance(a, b, h):
     return min(d, _origin_segment(d0, d1, d2, b0, b1, b2))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, u, eff):
     """The index in ``cands`` of the first ``allowed`` candidate layer whose polyline clearance (layer difference
     x ``dh`` along the unit ``u``) to each of the ``k_n`` neighbours (relative starts and slots ``rel`` (6, m),
@@ -75,7 +75,7 @@ def _first_clear_layer(rel, lnb, k_n, cands, allowed, dh, u, eff):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _relative(i, j, k, starts, goals, rel):
     """Column ``k`` of ``rel`` (6, m): start_i - start_j, slot_i - slot_j."""
     for r in range(3):
@@ -83,7 +83,7 @@ def _relative(i, j, k, starts, goals, rel):
         rel[3 + r, k] = goals[i, r] - goals[j, r]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def place_layers(rest, rows, conflicts, state, motion, search, lift, unset):
     """The one-by-one greedy of ``layers._greedy_layers`` for the UAVs ``rest`` (in order) once every row is known
     (``rows`` = CSR (ptr, nbr)): each takes the first of the candidate layers (``search`` = (cands, floor on,
@@ -140,7 +140,7 @@ def place_layers(rest, rows, conflicts, state, motion, search, lift, unset):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def place_wave0(order, rows, stop, state, motion, search, test):
     """The main wave's greedy of ``waves.waves`` for the UAVs ``order`` (``rows`` = CSR (ptr, nbr) over the
     positions of ``order``), while it needs no cross-wave test: each takes wave 0 and the first of the candidate
@@ -181,7 +181,7 @@ def place_wave0(order, rows, stop, state, motion, search, test):
     return len(order)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def place_offsets(order, rows, shifts, state, motion, eff):
     """The greedy of ``layers._offset_greedy`` for the UAVs ``order`` with ``rows`` (CSR (ptr, nbr) over the
     positions of ``order``: row q is ``order[q]``'s): each takes the first shift of ``shifts`` = (cands (C, 3),
@@ -257,7 +257,7 @@ def place_offsets(order, rows, shifts, state, motion, eff):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def csr_rows(n, pairs):
     """``(ptr, nbr)``: every UAV's row of the pairs (P, 2), as ``base._csr`` orders it (a counting sort, stable:
     the pairs' second members in pair order, then their first members in pair order)."""

@@ -20,7 +20,7 @@ from numba import njit
 __all__ = ["table_bounds", "polyline_clearance"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def table_bounds(A, B, Lnb, cands, dh, safe, u):
     """(out, test), each (P, C) bool: ``out`` the entries the bounds decide clear (and those still to test),
     ``test`` the entries the exact test must decide (:func:`.base.layer_table`, whose numpy bounds these are)."""
@@ -71,7 +71,7 @@ def table_bounds(A, B, Lnb, cands, dh, safe, u):
     return out, test
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _origin_to_segment(a0, a1, a2, b0, b1, b2):
     """Distance from the origin to the segment a-b: :func:`formation4d.geometry.point_segment_distance` with
     p = 0, in numpy's order of summation."""
@@ -84,7 +84,7 @@ def _origin_to_segment(a0, a1, a2, b0, b1, b2):
     return np.sqrt((x0 * x0 + x1 * x1) + x2 * x2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def polyline_clearance(A, B, H):
     """(M,) the distance from the origin to each polyline A -> A + H -> B + H -> B (rows of (M, 3) arrays):
     :func:`.base.offset_clearance`, bit for bit."""
