@@ -349,3 +349,17 @@ def test_a_mission_plan_without_a_margin_is_planned_for_the_firmware_family(tmp_
     said = said.out + said.err
     assert "planned and verified 30 UAVs" in said and "not for the ardupilot family" not in said
     assert len(list((out / "export" / "ardupilot" / "wpl").glob("uav_*.waypoints"))) == 30
+
+
+def test_a_mission_plan_without_a_margin_reports_the_family_clearing():
+    # the show above, planned for ArduPilot's family at J = 0: the clearing's guard holds and departure delays
+    # are the stages' (plan.json, the report), as with a start jitter -- they were flown but read 0
+    g = f4d.grid(30, spacing_m=3.0, altitude_m=0.0)
+    forms = [g, f4d.line(30, spacing_m=3.0, altitude_m=10.0), g]
+    p = f4d.plan(forms, safe_distance_m=2.0, cost="distance", profile="mission", firmware="ardupilot")
+    assert p.report.ok
+    assert [(s.delayed_uavs, round(s.delay_s, 3), round(s.guard_s, 3)) for s in p.stages] == [
+        (26, 2.099, 0.357),
+        (28, 3.730, 1.421),
+    ]
+    assert [round(s.duration_s, 3) for s in p.stages] == [14.873, 18.989]

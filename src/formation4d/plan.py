@@ -1052,7 +1052,7 @@ def _smooth(ctx: _Context, st: _Stages, merge_phases: bool, profile: str, max_ro
             plan_ = replace(plan_, notes=plan_.notes + _departure_notes(sv, deps, cleared))
         if clr.stuck:
             plan_ = replace(plan_, unsafe_pairs=tuple((sv.solved[k].index, i, j) for k, i, j in clr.stuck))
-        if J <= 0:
+        if not clears:
             return plan_
         stages = list(plan_.stages)
         first = len(stages) - len(sv.solved)
