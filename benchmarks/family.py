@@ -178,7 +178,7 @@ def formations(v: dict):
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scale import RECORD_STEPS as STEPS  # noqa: E402  (the same steps, timed the same way)
-from scale import time_steps  # noqa: E402
+from scale import time_steps, with_rest  # noqa: E402
 
 
 def run_one(v: dict, show_progress: bool = False) -> dict:
@@ -211,7 +211,7 @@ def run_one(v: dict, show_progress: bool = False) -> dict:
                 s.avoidance_time_s
             )
         steps.update(spent)
-        steps["everything else"] = out["plan_s"] - sum(steps.values())
+        with_rest(steps, out["plan_s"])
         out.update(
             ok=bool(pl.report.ok),
             min_sep_m=pl.report.separation.min_distance_m,

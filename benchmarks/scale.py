@@ -195,6 +195,14 @@ RECORD_STEPS = (
 )
 
 
+def with_rest(steps: dict, total_s: float) -> None:
+    """Add to ``steps`` what the wall time ``total_s`` spent outside them -- or, where they sum past it, their
+    overlap: a large plan's assignments run ahead of the avoidance in a thread of their own
+    (``formation4d.plan.PIPELINE_MIN_UAVS``)."""
+    rest = total_s - sum(steps.values())
+    steps["everything else" if rest >= 0 else "overlapped (assignments ahead of the avoidance)"] = rest
+
+
 def time_steps(steps) -> dict:
     """Wrap each ``(name, module, function)`` of ``steps`` (the functions plan() calls) so that its wall time adds
     up in the returned ``{name: seconds}`` (in this process only)."""
@@ -242,7 +250,7 @@ def record(n: int, shifted: bool = False) -> dict:
         ] = s.assignment_time_s
         steps[f"stage {s.index} avoidance ({s.motion.strategy})"] = s.avoidance_time_s
     steps.update(spent)
-    steps["everything else"] = total - sum(steps.values())
+    with_rest(steps, total)
     return {
         "n": n,
         "total_s": total,

@@ -3,6 +3,10 @@
 :func:`plan` is the library's main entry point. It never returns an unverified plan: when the waypoints it
 would emit fail the independent verifier it raises :class:`~formation4d.errors.UnsafePlanError` (the rejected
 plan rides on the exception for inspection).
+
+Stage by stage it assigns, then avoids; a stage's assignment needs only the one before, so for large fleets
+(``PIPELINE_MIN_UAVS``) the assignments run ahead in a second thread while the avoidance works (the two overlap on
+two cores: every compiled kernel releases the GIL). The plan is the same either way.
 """
 
 from __future__ import annotations
