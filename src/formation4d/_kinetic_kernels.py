@@ -192,3 +192,137 @@ def track_boxes_near(i, starts, goals, r):
             out[found] = j
             found += 1
     return out[:found]
+
+
+@njit(cache=True, nogil=True)
+def part_boxes(lo, hi):
+    """``(lo, hi)`` (W, N, D) rearranged for :func:`row_within`: (N, W + 1, D), each point's W parts next to each
+    other in memory, then its whole track's box (the parts' union) at index W."""
+    w_n, n, dim = lo.shape
+    blo, bhi = np.empty((n, w_n + 1, dim)), np.empty((n, w_n + 1, dim))
+    for j in range(n):
+        for k in range(dim):
+            x_lo, x_hi = lo[0, j, k], hi[0, j, k]
+            for w in range(w_n):
+                blo[j, w, k], bhi[j, w, k] = lo[w, j, k], hi[w, j, k]
+                x_lo, x_hi = min(x_lo, lo[w, j, k]), max(x_hi, hi[w, j, k])
+            blo[j, w_n, k], bhi[j, w_n, k] = x_lo, x_hi
+    return blo, bhi
+
+
+@njit(cache=True, nogil=True)
+def _box_row_nwd(blo, bhi, i, r):
+    """:func:`box_row` on the boxes of :func:`part_boxes`: the same comparisons, after one on the whole tracks'
+    boxes (a part's box lies in its track's, and float min / max and + r are monotone: a j whose whole box misses
+    i's overlaps it in no part)."""
+    n, w1, dim = blo.shape
+    w_n = w1 - 1
+    out = np.zeros(n, dtype=np.int64)
+    found = 0
+    for j in range(n):
+        if j == i:
+            continue
+        ok = True
+        for k in range(dim):
+            if not (blo[j, w_n, k] <= bhi[i, w_n, k] + r and blo[i, w_n, k] <= bhi[j, w_n, k] + r):
+                ok = False
+                break
+        if not ok:
+            continue
+        for w in range(w_n):
+            ok = True
+            for k in range(dim):
+                if not (blo[j, w, k] <= bhi[i, w, k] + r and blo[i, w, k] <= bhi[j, w, k] + r):
+                    ok = False
+                    break
+            if ok:
+                out[found] = j
+                found += 1
+                break
+    return out[:found]
+
+
+@njit(cache=True, nogil=True)
+def row_within(lo, hi, a, b, i, r_box, radius):
+    """One row of a lazy broad phase (:class:`.avoidance.base.LazyRows`, the layers' ``_Rows``): the points j != i
+    (increasing) that :func:`box_row` ``(lo, hi, i, r_box)`` finds (``lo``, ``hi`` here as :func:`part_boxes`
+    arranges them) (the same comparisons) and whose synchronized
+    closest approach (``a -> b``, the pair ordered as the broad phase orders it) is below ``radius``: the distance
+    :func:`.geometry.closest_approach` computes, the same float64 operations in numpy's order (einsum's and
+    ``norm``'s sums left to right, no fused multiply-add), so the same row bit for bit (tested on every row of
+    three 16,000-UAV stages, ``tests/test_relay.py``).
+
+    Why: after the box test (~0.3 ms a row at 16,000 UAVs) the closest approach on its candidates -- 1,000-2,600
+    of them on ``16000:479:11`` stage 2 and its relay legs, for rows of 50-210 -- was a dozen numpy calls on
+    temporaries of that size, another ~0.2-0.3 ms. (Bisecting the parts' boxes on a sorted axis did not prune
+    them: the boxes of those stages span 20-90 m of a 60-460 m fleet, 9,400-17,600 tests a row.)"""
+    cand = _box_row_nwd(lo, hi, i, r_box)
+    dim = a.shape[1]
+    out = np.empty(len(cand), dtype=np.int64)
+    kept = 0
+    for t in range(len(cand)):
+        j = cand[t]
+        f, s_ = (j, i) if j < i else (i, j)
+        dd = 0.0
+        num = 0.0
+        for k in range(dim):
+            r0 = (a[f, k] - a[s_, k]) - 0.0
+            dr = ((b[f, k] - b[s_, k]) - (a[f, k] - a[s_, k])) - 0.0
+            dd += dr * dr
+            num += r0 * dr
+        s = -num / (dd if dd > 1e-12 else 1.0)
+        if not dd > 1e-12:
+            s = 0.0
+        s = min(max(s, 0.0), 1.0)
+        g2 = 0.0
+        for k in range(dim):
+            r0 = (a[f, k] - a[s_, k]) - 0.0
+            dr = ((b[f, k] - b[s_, k]) - (a[f, k] - a[s_, k])) - 0.0
+            g = r0 + s * dr
+            g2 += g * g
+        if np.sqrt(g2) < radius:
+            out[kept] = j
+            kept += 1
+    return out[:kept]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _point_segment_xy(px, py, ax, ay, bx, by):
+    """:func:`.geometry.point_segment_distance` of one point to one segment with every z zero: the same float64
+    operations in numpy's order (a zero z adds an exact 0 to each sum, and a sum of two terms is the same in
+    either order)."""
+    abx, aby = bx - ax, by - ay
+    l2 = abx * abx + aby * aby
+    t = ((px - ax) * abx + (py - ay) * aby) / (l2 if l2 > 1e-12 else 1.0)
+    if not l2 > 1e-12:
+        t = 0.0
+    t = min(max(t, 0.0), 1.0)
+    dx, dy = (ax + t * abx) - px, (ay + t * aby) - py
+    return np.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True, nogil=True)
+def tracks_near(i, starts, goals, r_box, r):
+    """:func:`.avoidance.waves._near` compiled: the points j that :func:`track_boxes_near` ``(i, starts, goals,
+    r_box)`` finds (increasing) where, horizontally, j's start or slot is below ``r`` from i's track or i's start
+    or slot below ``r`` from j's -- each distance :func:`_point_segment_xy`, the numpy one bit for bit.
+
+    Why: a failing ``waves`` spreads the cross-wave neighbours of every UAV of a conflicting cluster it tries
+    (``16000:149:12`` stage 2: 612 calls), and each call's four numpy distances over the box test's candidates
+    were ~1 ms of numpy calls on small temporaries."""
+    cand = track_boxes_near(i, starts, goals, r_box)
+    out = np.empty(len(cand), dtype=np.int64)
+    kept = 0
+    ax, ay, bx, by = starts[i, 0], starts[i, 1], goals[i, 0], goals[i, 1]
+    for t in range(len(cand)):
+        j = cand[t]
+        sx, sy, gx, gy = starts[j, 0], starts[j, 1], goals[j, 0], goals[j, 1]
+        if (
+            _point_segment_xy(sx, sy, ax, ay, bx, by) < r
+            or _point_segment_xy(gx, gy, ax, ay, bx, by) < r
+            or _point_segment_xy(ax, ay, sx, sy, gx, gy) < r
+            or _point_segment_xy(bx, by, sx, sy, gx, gy) < r
+        ):
+            out[kept] = j
+            kept += 1
+    return out[:kept]

@@ -26,6 +26,7 @@ __all__ = [
     "chunk_rows",
     "CHUNK_ROWS",
     "KnownRows",
+    "compiled_row",
 ]
 
 MAX_LAYERS = 64
@@ -195,6 +196,21 @@ def box_row(lo, hi, i: int, r: float) -> np.ndarray:
     return np.flatnonzero(near)
 
 
+def compiled_row(rows, i: int, r_box: float, radius: float) -> np.ndarray:
+    """UAV i's row of ``rows`` (a :class:`LazyRows` or the layers' ``_Rows``: its ``lo``, ``hi``, ``a``, ``b``) read
+    by one compiled call (:func:`.._kinetic_kernels.row_within`): the box test ``box_row(lo, hi, i, r_box)``, then
+    the closest approach below ``radius`` -- the numpy row's comparisons and floats, so the same row. Why: a row
+    read alone was ~0.6 ms at 16,000 UAVs, half of it the closest approach's numpy calls on the box test's
+    1,000-2,600 candidates (``16000:479:11`` stage 2, where a failing ``waves`` reads 1,440 rows one by one:
+    rows of ~210 neighbours, the broad phase's switch never comes); compiled, ~0.3 ms (docs/scale.md)."""
+    from .._kinetic_kernels import part_boxes, row_within
+
+    boxes = getattr(rows, "_part_boxes", None)
+    if boxes is None:
+        boxes = rows._part_boxes = part_boxes(rows.lo, rows.hi)
+    return row_within(*boxes, rows.a, rows.b, int(i), float(r_box), float(radius))
+
+
 _ROW_WINDOWS = 8
 """A row read alone box-tests the fleet over this many parts of the shared motion (as the layers' rows do)."""
 
@@ -282,7 +298,10 @@ class LazyRows:
             ptr, nbr = self.csr
             return nbr[ptr[i] : ptr[i + 1]]
         got = self.asked.get(i)
-        if got is None:
+        if got is None and have_numba():  # the same row, compiled (:func:`compiled_row`)
+            got = self.asked[i] = compiled_row(self, i, self.radius_m * (1 + 1e-9) + 1e-9, self.radius_m)
+            self.read += len(got)
+        elif got is None:
             r, lo, hi = self.radius_m * (1 + 1e-9) + 1e-9, self.lo, self.hi  # the boxes' round-off adds candidates
             j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair

@@ -63,6 +63,7 @@ from .base import (
     _csr,
     box_row,
     chunk_rows,
+    compiled_row,
     layer_motion,
     layer_table,
     offset_clearance,
@@ -265,7 +266,10 @@ class _Rows:
             ptr, nbr = self.csr
             return nbr[ptr[i] : ptr[i + 1]]
         got = self.asked.get(i)
-        if got is None:
+        if got is None and have_numba():  # the same row, compiled (:func:`.base.compiled_row`)
+            got = self.asked[i] = compiled_row(self, i, self.radius_m + 1e-9, self.radius_m + 1e-9)
+            self.read += len(got)
+        elif got is None:
             r, lo, hi = self.radius_m + 1e-9, self.lo, self.hi  # (+ 1e-9 m: round-off of the parts' ends)
             j = box_row(lo, hi, i, r)
             first, second = np.minimum(j, i), np.maximum(j, i)  # as the broad phase orders a pair

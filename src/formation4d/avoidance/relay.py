@@ -27,7 +27,9 @@ needs, where no layering exists (its docstring says why).
 
 from __future__ import annotations
 
+import contextvars
 import math
+import threading
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -44,6 +46,7 @@ __all__ = [
     "SPOT_CHOICES_N",
     "vertical_split",
     "column_spots",
+    "PARALLEL_LEGS_MIN_UAVS",
 ]
 
 RELAY_SPACING = 2.0
@@ -105,6 +108,41 @@ def stretched_midpoints(mid_m: np.ndarray, grid_m: np.ndarray, safe_distance_m: 
     return grid_m.mean(axis=0) + (mid_m - centre_m) * stretch
 
 
+PARALLEL_LEGS_MIN_UAVS = 2000
+"""From this fleet size the relay's two legs are planned at once, the leg from the grid in a thread of its own
+(:func:`_both_legs`); below it, one after the other (a thread's start costs more than a small leg)."""
+
+
+def _both_legs(starts, spots, goals, limits, legs):
+    """``(to the grid, from it)``: :func:`_leg` from ``starts`` to ``spots`` and from ``spots`` to ``goals``; from
+    ``PARALLEL_LEGS_MIN_UAVS`` UAVs the second in a worker thread while this one plans the first.
+
+    Why: given the spots the legs are independent (each reads only its own ends; every numba kernel is compiled
+    ``nogil``, so the two overlap on two cores), and they were the relay's largest part after its spots
+    (``16000:479:11`` stage 2: 1.2 s CPU of the relay's 2.3 s). Each leg is the same call as before, so the
+    same plan; where the first fails its error is raised, as before, once the second is done (no computation
+    outlives the relay)."""
+    if len(starts) < PARALLEL_LEGS_MIN_UAVS:
+        return _leg(starts, spots, limits, legs), _leg(spots, goals, limits, legs)
+    out: dict = {}
+
+    def second():
+        try:
+            out["b"] = _leg(spots, goals, limits, legs)
+        except BaseException as exc:  # raised again in the caller's thread
+            out["error"] = exc
+
+    worker = threading.Thread(target=contextvars.copy_context().run, args=(second,), name="formation4d-relay-leg")
+    worker.start()
+    try:
+        a = _leg(starts, spots, limits, legs)
+    finally:
+        worker.join()
+    if "error" in out:
+        raise out["error"]
+    return a, out["b"]
+
+
 def _leg(starts, goals, limits, legs):
     why = []
     for fn in legs:
@@ -132,8 +170,7 @@ def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageM
         for stretch in stretches:
             mid = relay_spots(starts, goals, limits, below, stretch)
             try:
-                a = _leg(starts, mid, limits, legs)
-                b = _leg(mid, goals, limits, legs)
+                a, b = _both_legs(starts, mid, goals, limits, legs)
             except UnsafePlanError as exc:
                 why.append(f"{where}{' (midpoints stretched)' if stretch else ''}: {exc}")
                 continue

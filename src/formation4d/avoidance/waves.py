@@ -67,6 +67,11 @@ def _near(i, starts, goals, safe):
     ``safe`` of i's start or slot (i itself excluded). The exact distances are taken only for the UAVs a box
     test keeps (:func:`_box_near`: a superset), which is what made this per-UAV query cheap at 16,000 UAVs."""
     r = safe + _TOL
+    if have_numba():  # the same UAVs, one compiled call (:func:`.._kinetic_kernels.tracks_near`)
+        from .._kinetic_kernels import tracks_near
+
+        f64 = np.ascontiguousarray
+        return tracks_near(int(i), f64(starts, dtype=float), f64(goals, dtype=float), r + 1e-9, r)
     k = _box_near(i, starts, goals, r + 1e-9)  # + 1e-9 m: the distances' round-off
     s, g = starts[k].copy(), goals[k].copy()
     s[:, 2] = 0.0
