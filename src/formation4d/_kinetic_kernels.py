@@ -249,13 +249,15 @@ def row_within(lo, hi, a, b, i, r_box, radius):
     arranges them) (the same comparisons) and whose synchronized
     closest approach (``a -> b``, the pair ordered as the broad phase orders it) is below ``radius``: the distance
     :func:`.geometry.closest_approach` computes, the same float64 operations in numpy's order (einsum's and
-    ``norm``'s sums left to right, no fused multiply-add), so the same row bit for bit (tested on every row of
-    three 16,000-UAV stages, ``tests/test_relay.py``).
+    ``norm``'s sums left to right, no fused multiply-add), so the same row bit for bit (tested on every third row
+    of seven 16,000-UAV relay stages and their legs, and on random motions in ``tests/test_relay3.py``).
 
     Why: after the box test (~0.3 ms a row at 16,000 UAVs) the closest approach on its candidates -- 1,000-2,600
     of them on ``16000:479:11`` stage 2 and its relay legs, for rows of 50-210 -- was a dozen numpy calls on
-    temporaries of that size, another ~0.2-0.3 ms. (Bisecting the parts' boxes on a sorted axis did not prune
-    them: the boxes of those stages span 20-90 m of a 60-460 m fleet, 9,400-17,600 tests a row.)"""
+    temporaries of that size, another ~0.2-0.3 ms; the parts' boxes, each UAV's side by side after its whole
+    track's (:func:`part_boxes`; 52 % of the fleet fails that first test there), halve the box test. (Bisecting
+    the parts' boxes on a sorted axis did not prune them: the boxes of those stages span 20-90 m of a 60-460 m
+    fleet, 9,400-17,600 tests a row.)"""
     cand = _box_row_nwd(lo, hi, i, r_box)
     dim = a.shape[1]
     out = np.empty(len(cand), dtype=np.int64)

@@ -199,10 +199,15 @@ def box_row(lo, hi, i: int, r: float) -> np.ndarray:
 def compiled_row(rows, i: int, r_box: float, radius: float) -> np.ndarray:
     """UAV i's row of ``rows`` (a :class:`LazyRows` or the layers' ``_Rows``: its ``lo``, ``hi``, ``a``, ``b``) read
     by one compiled call (:func:`.._kinetic_kernels.row_within`): the box test ``box_row(lo, hi, i, r_box)``, then
-    the closest approach below ``radius`` -- the numpy row's comparisons and floats, so the same row. Why: a row
-    read alone was ~0.6 ms at 16,000 UAVs, half of it the closest approach's numpy calls on the box test's
-    1,000-2,600 candidates (``16000:479:11`` stage 2, where a failing ``waves`` reads 1,440 rows one by one:
-    rows of ~210 neighbours, the broad phase's switch never comes); compiled, ~0.3 ms (docs/scale.md)."""
+    the closest approach below ``radius`` -- the numpy row's comparisons and floats, so the same row (tested
+    against it on every third row of seven 16,000-UAV relay stages and their legs, and on random motions). The
+    parts' boxes are rearranged once per ``rows`` (:func:`.._kinetic_kernels.part_boxes`: each UAV's parts side
+    by side, and its whole track's box, tested first).
+
+    Why: a row read alone was 0.30-0.54 ms at 16,000 UAVs, about half of it the closest approach's numpy calls on
+    the box test's 1,000-2,600 candidates (``16000:479:11`` stage 2, where a failing ``waves`` reads 1,440 rows
+    one by one: rows of ~210 neighbours, the broad phase's switch never comes); now 0.09-0.27 ms (``16000:479:11``
+    and ``443:2`` stage 2 and both their relay legs, one process, load ~3)."""
     from .._kinetic_kernels import part_boxes, row_within
 
     boxes = getattr(rows, "_part_boxes", None)

@@ -17,7 +17,8 @@ assignment in the plane, so the relay moves do not cross needlessly; :func:`stre
 stretch). The stage is the two sub-stages one after the other; each sub-stage's motion and its phase
 breaks are kept unchanged, and the whole is verified like every other plan (the exact check of the planner),
 so the method is exact in 4D by the sub-stages' own exactness. It fails (:class:`UnsafePlanError`) only if a
-sub-stage has neither a layering nor a wave ordering.
+sub-stage has neither a layering nor a wave ordering. From ``PARALLEL_LEGS_MIN_UAVS`` UAVs the two sub-stages are
+planned at once, the second in a thread of its own (:func:`_both_legs`): the same sub-stages.
 
 The same two-leg flight with other intermediate spots is :func:`vertical_split`: each UAV straight above or
 below its start at its slot's height (or at its start's height above or below its slot), so one leg is vertical
