@@ -17,7 +17,8 @@ assignment in the plane, so the relay moves do not cross needlessly; :func:`stre
 stretch). The stage is the two sub-stages one after the other; each sub-stage's motion and its phase
 breaks are kept unchanged, and the whole is verified like every other plan (the exact check of the planner),
 so the method is exact in 4D by the sub-stages' own exactness. It fails (:class:`UnsafePlanError`) only if a
-sub-stage has neither a layering nor a wave ordering.
+sub-stage has neither a layering nor a wave ordering. From ``PARALLEL_LEGS_MIN_UAVS`` UAVs the two sub-stages are
+planned at once, the second in a thread of its own (:func:`_both_legs`): the same sub-stages.
 
 The same two-leg flight with other intermediate spots is :func:`vertical_split`: each UAV straight above or
 below its start at its slot's height (or at its start's height above or below its slot), so one leg is vertical
@@ -27,7 +28,9 @@ needs, where no layering exists (its docstring says why).
 
 from __future__ import annotations
 
+import contextvars
 import math
+import threading
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -44,6 +47,7 @@ __all__ = [
     "SPOT_CHOICES_N",
     "vertical_split",
     "column_spots",
+    "PARALLEL_LEGS_MIN_UAVS",
 ]
 
 RELAY_SPACING = 2.0
@@ -105,6 +109,41 @@ def stretched_midpoints(mid_m: np.ndarray, grid_m: np.ndarray, safe_distance_m: 
     return grid_m.mean(axis=0) + (mid_m - centre_m) * stretch
 
 
+PARALLEL_LEGS_MIN_UAVS = 2000
+"""From this fleet size the relay's two legs are planned at once, the leg from the grid in a thread of its own
+(:func:`_both_legs`); below it, one after the other (a thread's start costs more than a small leg)."""
+
+
+def _both_legs(starts, spots, goals, limits, legs):
+    """``(to the grid, from it)``: :func:`_leg` from ``starts`` to ``spots`` and from ``spots`` to ``goals``; from
+    ``PARALLEL_LEGS_MIN_UAVS`` UAVs the second in a worker thread while this one plans the first.
+
+    Why: given the spots the legs are independent (each reads only its own ends; every numba kernel is compiled
+    ``nogil``, so the two overlap on two cores), and they were the relay's largest part after its spots
+    (``16000:479:11`` stage 2: 1.2 s CPU of the relay's 2.3 s). Each leg is the same call as before, so the
+    same plan; where the first fails its error is raised, as before, once the second is done (no computation
+    outlives the relay)."""
+    if len(starts) < PARALLEL_LEGS_MIN_UAVS:
+        return _leg(starts, spots, limits, legs), _leg(spots, goals, limits, legs)
+    out: dict = {}
+
+    def second():
+        try:
+            out["b"] = _leg(spots, goals, limits, legs)
+        except BaseException as exc:  # raised again in the caller's thread
+            out["error"] = exc
+
+    worker = threading.Thread(target=contextvars.copy_context().run, args=(second,), name="formation4d-relay-leg")
+    worker.start()
+    try:
+        a = _leg(starts, spots, limits, legs)
+    finally:
+        worker.join()
+    if "error" in out:
+        raise out["error"]
+    return a, out["b"]
+
+
 def _leg(starts, goals, limits, legs):
     why = []
     for fn in legs:
@@ -132,8 +171,7 @@ def relay(starts: np.ndarray, goals: np.ndarray, limits: Limits, legs) -> StageM
         for stretch in stretches:
             mid = relay_spots(starts, goals, limits, below, stretch)
             try:
-                a = _leg(starts, mid, limits, legs)
-                b = _leg(mid, goals, limits, legs)
+                a, b = _both_legs(starts, mid, goals, limits, legs)
             except UnsafePlanError as exc:
                 why.append(f"{where}{' (midpoints stretched)' if stretch else ''}: {exc}")
                 continue
