@@ -252,6 +252,35 @@ def test_the_compiled_traversal_tests_the_numpy_traversals_node_pairs(rng, monke
     assert np.array_equal(run(True, hi), want) and np.array_equal(run(True, None), want) and len(want) > 1000
 
 
+@pytest.mark.parametrize("kind", ["normal", "ties", "equal columns", "coherent"])
+def test_the_compiled_kd_tree_is_the_numpy_tree(rng, monkeypatch, kind):
+    """The kinetic broad phase's k-d tree built by the numba kernel (:func:`._kinetic_kernels.kd_tree`) and by
+    numpy level by level: the same nodes, numbering, boxes, children and order of rows, bit for bit (so the
+    traversal, its budget and its candidates are the same), on clouds with ties, equal columns (every split
+    choosing among equal widths) and a fleet moving together."""
+    from formation4d import geometry
+
+    for n, dims in ((257, 2), (1500, 3), (4000, 3)):
+        x = rng.normal(size=(n, 2 * dims))
+        if kind == "ties":
+            x = np.round(x * 3) / 3
+        elif kind == "equal columns":
+            x[:, 1:] = x[:, :1]
+        elif kind == "coherent":
+            x[:, dims:] = x[:, :dims] * 1.05 + 20.0
+        monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 10**18)
+        want = geometry._kd_tree(x)
+        monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 1)
+        got = geometry._kd_tree(x)
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype and g.shape == w.shape and np.array_equal(g, w), (kind, n)
+            if g.dtype == float:  # bit for bit but for the sign of a zero bound (-0.0 and 0.0 in a box tie: the
+                # differences _may_meet takes are then equal values, and a zero compares equal either way)
+                g, w = g + 0.0, w + 0.0
+            assert g.tobytes() == w.tobytes(), (kind, n)
+
+
 def test_sliced_candidates_estimate_the_sliced_search(rng):
     """The estimate that sets the kinetic budget against the candidates the sliced search really tests (each
     sub-interval's k-d tree pairs at its search radius, counted): on a uniform cloud crossing another, 2.66 M

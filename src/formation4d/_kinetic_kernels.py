@@ -12,7 +12,84 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["dual_traversal"]
+__all__ = ["dual_traversal", "kd_tree"]
+
+
+@njit(cache=True, nogil=True)
+def kd_tree(x, sorted_rows, leaf):
+    """:func:`.geometry._kd_tree`'s tree, node for node: ``(perm, start, end, left, right, lo, hi)`` over the rows
+    of ``x`` (N, K, no NaN), ``sorted_rows`` (N, K) each column's stable argsort, at most ``leaf`` rows per leaf.
+    The same rule -- split along the widest coordinate (the first on ties) at the middle of the box, the rows
+    below the cut (at least a sixteenth either side, in the column's stable order) to the left -- the same node
+    numbering (level by level, a level's children in the order of their parents) and the same order of rows in
+    ``perm`` (a node's rows in its parent's split order); min and max are exact, so the boxes are the numpy
+    tree's bit for bit (but for the sign of a zero bound where -0.0 and 0.0 tie: the same values to every
+    test). No sort and no pass over a node's rows for its box: every node keeps its rows in the order of every
+    column (the root's from ``sorted_rows``), its box is each list's first and last value, and a split
+    partitions each list stably in one pass. The numpy tree's per-level temporaries (an argsort of the level's
+    rows, repeat, reduceat) were ~40 % of the broad phase's CPU at 16,000 UAVs."""
+    n, kdim = x.shape
+    cap = max(1, 2 * n - 1)  # every split leaves both sides non-empty: at most 2 N - 1 nodes
+    start = np.zeros(cap, dtype=np.int64)
+    end = np.zeros(cap, dtype=np.int64)
+    left = np.full(cap, -1, dtype=np.int64)
+    right = np.full(cap, -1, dtype=np.int64)
+    lo = np.zeros((cap, kdim))
+    hi = np.zeros((cap, kdim))
+    perm = np.arange(n)
+    end[0] = n
+    order = np.zeros((kdim, n), dtype=np.int64)  # order[c, start:end]: a node's rows in the order of column c
+    for t in range(n):
+        for c in range(kdim):
+            order[c, t] = sorted_rows[t, c]
+    is_left = np.zeros(n, dtype=np.bool_)
+    buf = np.zeros(n, dtype=np.int64)
+    first, stop = 0, 1  # this level's nodes: first .. stop - 1
+    while first < stop:
+        for q in range(first, stop):  # the box: each column's first and last row in its order
+            for c in range(kdim):
+                lo[q, c] = x[order[c, start[q]], c]
+                hi[q, c] = x[order[c, end[q] - 1], c]
+        nxt = stop
+        for q in range(first, stop):
+            s0, sz = start[q], end[q] - start[q]
+            if sz <= leaf:
+                continue
+            widest = 0
+            for c in range(1, kdim):
+                if hi[q, c] - lo[q, c] > hi[q, widest] - lo[q, widest]:
+                    widest = c
+            cut = 0.5 * (lo[q, widest] + hi[q, widest])
+            below = 0
+            for t in range(s0, s0 + sz):
+                row = order[widest, t]
+                perm[t] = row
+                if x[row, widest] < cut:
+                    below += 1
+            least = max(1, sz // 16)
+            below = min(max(below, least), sz - least)
+            for t in range(s0, s0 + sz):
+                is_left[order[widest, t]] = t < s0 + below
+            for c in range(kdim):  # each column's order, partitioned stably: the left child's rows first
+                if c == widest:
+                    continue
+                m_left, m_right = 0, below
+                for t in range(s0, s0 + sz):
+                    row = order[c, t]
+                    if is_left[row]:
+                        buf[m_left] = row
+                        m_left += 1
+                    else:
+                        buf[m_right] = row
+                        m_right += 1
+                for t in range(sz):
+                    order[c, s0 + t] = buf[t]
+            left[q], right[q] = nxt, nxt + 1
+            start[nxt], end[nxt] = s0, s0 + below
+            start[nxt + 1], end[nxt + 1] = s0 + below, s0 + sz
+            nxt += 2
+        first, stop = stop, nxt
+    return perm, start[:stop], end[:stop], left[:stop], right[:stop], lo[:stop], hi[:stop]
 
 
 @njit(cache=True, inline="always")

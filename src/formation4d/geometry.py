@@ -330,8 +330,12 @@ def _kd_tree(x: np.ndarray):
     point whose motion is unlike its neighbours' is soon alone in a node), its smaller side holding at least a
     sixteenth of it (so the tree stays about log N deep)."""
     n = len(x)
+    sorted_rows = np.argsort(x, axis=0, kind="stable")
+    compiled = _compiled_tree() if n >= _COMPILED_KINETIC_MIN else None
+    if compiled is not None:  # the same tree, without numpy's per-level temporaries
+        return compiled(np.ascontiguousarray(x, dtype=float), sorted_rows.astype(np.int64), _LEAF)
     rank = np.empty(x.shape, dtype=np.int64)  # rank[i, c]: row i's place in the order of column c
-    rank[np.argsort(x, axis=0, kind="stable"), np.arange(x.shape[1])] = np.arange(n)[:, None]
+    rank[sorted_rows, np.arange(x.shape[1])] = np.arange(n)[:, None]
     perm = np.arange(n)
     starts, ends, lefts, rights, los, his = [], [], [], [], [], []
     start, end = np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64)
@@ -379,6 +383,15 @@ def _compiled_traversal():
     except ImportError:
         return None
     return dual_traversal
+
+
+def _compiled_tree():
+    """:func:`._kinetic_kernels.kd_tree`, or None without numba."""
+    try:
+        from ._kinetic_kernels import kd_tree
+    except ImportError:
+        return None
+    return kd_tree
 
 
 def _compiled_points():

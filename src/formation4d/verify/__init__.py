@@ -35,6 +35,8 @@ The room (each module imports only those above it):
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 from ..trajectory import Trajectory
 from .dynamics import DynamicLimits, check_dynamics
 from .linear import (
@@ -74,6 +76,13 @@ __all__ = [
 ]
 
 
+PARALLEL_CHECKS_MIN_CELLS = 200_000
+"""From this many (UAV, piece) cells :func:`verify_trajectory` checks the formations and the dynamics on a second
+thread while the separation is checked (the three are independent and only read the trajectory; numpy's array
+loops release the GIL). The dynamics and formations checks are about a third of the verification at 16,000 UAVs
+(0.4 s of 1.3 s, ``16000:479:11``); below this a thread costs more than it saves."""
+
+
 def verify_trajectory(
     traj: Trajectory, safe_distance_m, formations=(), limits: DynamicLimits | None = None, vertical_safe_distance_m=None
 ) -> VerificationReport:
@@ -81,9 +90,22 @@ def verify_trajectory(
     breakpoints), and against ``limits`` (None: none) speeds, accelerations, jerk and velocity continuity."""
     lim = DynamicLimits() if limits is None else limits
     k = vertical_scale(safe_distance_m, vertical_safe_distance_m)
-    sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
-    forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
-    dyn = check_dynamics(traj, lim.speed_mps, lim.climb_speed_mps, lim.accel_mps2, lim.climb_accel_mps2, lim.jerk_mps3)
+
+    def others():  # formations and dynamics: independent of the separation, read-only on the trajectory
+        forms = check_formations(traj.times_s, traj.at_breaks(), formations) if len(formations) else ()
+        dyn = check_dynamics(
+            traj, lim.speed_mps, lim.climb_speed_mps, lim.accel_mps2, lim.climb_accel_mps2, lim.jerk_mps3
+        )
+        return forms, dyn
+
+    if traj.n_uavs * traj.n_pieces < PARALLEL_CHECKS_MIN_CELLS:
+        forms, dyn = others()
+        sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
+    else:  # on a second thread: numpy's array loops release the GIL, so the two checks share the cores
+        with ThreadPoolExecutor(1) as ex:
+            side = ex.submit(others)
+            sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
+            forms, dyn = side.result()
     return VerificationReport(
         float(safe_distance_m),
         sep,
