@@ -198,6 +198,35 @@ def test_derivatives_gathered_or_walked_piece_by_piece_are_the_same(monkeypatch)
     assert all(np.array_equal(a, b) for a, b in zip(gathered, walked))  # bit for bit
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_sampled_compiled_or_in_numpy_are_the_same(monkeypatch, seed):
+    """sample_rows through the numba kernel (:mod:`formation4d._rows_kernels`) and through positions_at and
+    uav_waypoints: the same rows bit for bit, with UAVs at rest (rows thinned away), cruising at constant
+    speed, a zero-length piece (a 0 s hold), kept instants and instants past the last breakpoint's round-off."""
+    import formation4d.trajectory as tmod
+
+    rng = np.random.default_rng(seed)
+    traj = _random_trajectory(rng, 40, 7)
+    c = traj.coeffs.copy()
+    c[:5, :, 1:] = 0.0  # at rest
+    c[5:10, :, 2:] = 0.0  # constant speed (continuous in position: each piece from where the last ended)
+    for k in range(1, traj.n_pieces):
+        c[5:10, k, 0] = c[5:10, k - 1, 0] + c[5:10, k - 1, 1] * (traj.times_s[k] - traj.times_s[k - 1])
+        c[5:10, k, 1] = c[5:10, 0, 1]
+    times = traj.times_s.copy()
+    times[4:] -= times[4] - times[3]  # piece 3 of length zero
+    traj = Trajectory(times, c)
+    keep = [float(times[2]), float(times[5]) + 0.01, float(times[-1])]
+    monkeypatch.setattr(tmod, "COMPILED_ROWS_MIN_CELLS", 1)
+    fast = tmod.sample_rows(traj, 0.01, keep_times=keep)
+    monkeypatch.setattr(tmod, "COMPILED_ROWS_MIN_CELLS", 10**18)
+    slow = tmod.sample_rows(traj, 0.01, keep_times=keep)
+    assert len(fast) == len(slow) == traj.n_uavs
+    assert any(len(a[0]) < len(b[0]) for a, b in zip(slow[:5], slow[20:]))  # some rows are thinned
+    for (ft, fp), (st, sp) in zip(fast, slow):
+        assert ft.tobytes() == st.tobytes() and fp.tobytes() == sp.tobytes() and fp.shape == sp.shape
+
+
 @pytest.mark.parametrize(
     "text, message",
     [

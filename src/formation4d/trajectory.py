@@ -321,5 +321,31 @@ def sample_rows(traj: Trajectory, chord_tol_m: float = 0.01, keep_times=()):
         t.append(traj.times_s[k] + h[k] * np.arange(1, steps[k] + 1) / steps[k])
     t = np.concatenate(t)
     t[np.cumsum(np.concatenate([[0], steps]))] = traj.times_s  # breakpoints exactly
-    pos = traj.positions_at(t)
-    return uav_waypoints(t, pos, keep_times=keep_times, tol_m=1e-9)
+    kernel = _compiled_rows() if traj.n_uavs * len(t) >= COMPILED_ROWS_MIN_CELLS and len(t) > 2 else None
+    if kernel is None:
+        pos = traj.positions_at(t)
+        return uav_waypoints(t, pos, keep_times=keep_times, tol_m=1e-9)
+    # the same samples and rows, numba (:mod:`._rows_kernels`): uav_waypoints' prediction and rule, per UAV
+    piece, tau = traj._locate(t)
+    keep_t = np.asarray(keep_times, dtype=float)
+    t_prev, t_mid, t_next = t[:-2], t[1:-1], t[2:]
+    forced = np.isin(t_mid, keep_t) if len(keep_t) else np.zeros(len(t_mid), bool)
+    span = t_next - t_prev
+    frac = np.where(span > 0, t_mid - t_prev, 0.0) / np.where(span > 0, span, 1.0)
+    offset, t_rows, xyz_rows = kernel(np.ascontiguousarray(c), piece, tau, frac, forced, t, 1e-9)
+    bounds = offset.tolist()
+    return [(t_rows[a:b], xyz_rows[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]  # views of one array each
+
+
+COMPILED_ROWS_MIN_CELLS = 1 << 16
+"""From this many (UAV, sample) cells :func:`sample_rows` samples and thins the rows with the numba kernel
+(:mod:`._rows_kernels`, numba installed): the same rows bit for bit, the UAVs on both cores."""
+
+
+def _compiled_rows():
+    """:func:`._rows_kernels.sampled_rows`, or None without numba."""
+    try:
+        from ._rows_kernels import sampled_rows
+    except ImportError:
+        return None
+    return sampled_rows

@@ -109,7 +109,7 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
     )  # only the side that must all be matched
     for a, b in sides:
         kk = min(k, len(b))
-        dist, idx = cKDTree(b).query(a, k=kk)
+        dist, idx = cKDTree(b).query(a, k=kk, workers=-1)  # both cores, the same answer
         dist, idx = dist.reshape(len(a), kk), idx.reshape(len(a), kk)
         d = b[idx] - a[:, None, :]
         near = rest_to_rest_times(np.linalg.norm(d[..., :2], axis=2), d[..., 2], limits).min(axis=1)
@@ -124,7 +124,7 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
             if len(zs) > 1
             else np.abs(zs[0] - a[:, 2])
         )
-        dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1)
+        dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1, workers=-1)
         floor = np.maximum(near, np.maximum(rest_to_rest_times(0.0, dz, limits), rest_to_rest_times(dh, 0.0, limits)))
         out = max(out, float(floor.max()))
     return out

@@ -26,7 +26,7 @@ __all__ = [
 def _static_min(points, safe):
     """Exact minimum and close pairs of points at one instant."""
     tree = cKDTree(points)
-    d, j = tree.query(points, k=2)
+    d, j = tree.query(points, k=2, workers=-1)
     i = int(np.argmin(d[:, 1]))
     pairs = tree.query_pairs(safe - TOLERANCE_M, output_type="ndarray")
     return float(d[i, 1]), (min(i, int(j[i, 1])), max(i, int(j[i, 1]))), pairs
@@ -34,7 +34,7 @@ def _static_min(points, safe):
 
 def _closest_gap(points) -> float:
     """The smallest distance between two of ``points`` (N >= 2)."""
-    d, _ = cKDTree(points).query(points, k=2)
+    d, _ = cKDTree(points).query(points, k=2, workers=-1)  # per point the same query on either core
     return float(d[:, 1].min())
 
 

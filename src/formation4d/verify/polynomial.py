@@ -97,7 +97,7 @@ def _window_candidates(traj: Trajectory, pieces, safe: float, step: float, margi
         rw = rc.sum(axis=1)
         wm = np.zeros(n) if mc is None else mc.max(axis=1)
         tree = cKDTree(start[:, 0])
-        d0, j0 = tree.query(start[:, 0], k=2)  # the closest pair at the window's start: an upper bound
+        d0, j0 = tree.query(start[:, 0], k=2, workers=-1)  # the closest pair at the window's start: an upper bound
         v0 = d0[:, 1] if mc is None else d0[:, 1] - mc[:, 0] - mc[j0[:, 1], 0]
         upper = min(upper, float(v0.min()))
         reach_m = max(upper, safe)
