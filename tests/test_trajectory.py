@@ -199,6 +199,64 @@ def test_derivatives_gathered_or_walked_piece_by_piece_are_the_same(monkeypatch)
 
 
 @pytest.mark.parametrize("seed", range(4))
+def test_dynamics_checked_compiled_or_in_numpy_are_the_same(monkeypatch, seed):
+    """check_dynamics through the numba kernel (:mod:`formation4d.verify._dynamics_kernels`) and in numpy: the
+    same figures and the same worst violation, on pieces that are cubic (the speed quadratic: roots in numpy
+    either way), quadratic (speed linear), linear, at rest, and moving only horizontally or only vertically;
+    and the kernel's arrays are the numpy expressions' bit for bit."""
+    import importlib
+
+    from formation4d.verify._dynamics_kernels import piece_extremes
+
+    dmod = importlib.import_module("formation4d.verify.dynamics")
+
+    rng = np.random.default_rng(20 + seed)
+    traj = _random_trajectory(rng, 30, 6)
+    c = traj.coeffs.copy()
+    c[:6, :, 3] = 0.0  # quadratic position: trapezoidal speed
+    c[6:10, :, 2:] = 0.0  # linear
+    c[10:13, :, 1:] = 0.0  # at rest
+    c[13:16, :, 1:, 2] = 0.0  # horizontal only
+    c[16:19, :, 1:, :2] = 0.0  # vertical only
+    c[19:22, 2:4, 3, :2] = 0.0  # cubic vertically, quadratic horizontally
+    traj = Trajectory(traj.times_s, c)
+    for limits in ((100.0, 100.0, 100.0, 100.0, 1000.0), (0.5, 100.0, None, None, None), (None, 0.2, 1.0, 0.5, 0.5)):
+        monkeypatch.setattr(dmod, "COMPILED_DYNAMICS_MIN_ROWS", 1)
+        fast = dmod.check_dynamics(traj, *limits)
+        monkeypatch.setattr(dmod, "COMPILED_DYNAMICS_MIN_ROWS", 10**18)
+        slow = dmod.check_dynamics(traj, *limits)
+        assert fast == slow and not slow.ok
+    n, k = traj.n_uavs, traj.n_pieces
+    vh, vh_at, vz, vz_at, ah, az, jerk, jumps, curved_h, curved_z = piece_extremes(c, traj.durations_s)
+    h = np.broadcast_to(traj.durations_s, (n, k)).reshape(-1)
+    cc = c.reshape(n * k, 4, 3)
+    a_end = 2 * cc[:, 2] + 6 * cc[:, 3] * h[:, None]
+    assert (
+        ah.tobytes()
+        == np.maximum(np.linalg.norm(2 * cc[:, 2, :2], axis=1), np.linalg.norm(a_end[:, :2], axis=1)).tobytes()
+    )
+    assert az.tobytes() == np.maximum(np.abs(2 * cc[:, 2, 2]), np.abs(a_end[:, 2])).tobytes()
+    assert jerk.tobytes() == np.linalg.norm(6 * cc[:, 3], axis=1).tobytes()
+    assert np.array_equal(curved_h, (cc[:, 3, :2] != 0).any(axis=1)) and np.array_equal(curved_z, cc[:, 3, 2] != 0)
+    assert curved_h.any() and (~curved_h).any() and curved_z.any() and (~curved_z).any()
+    straight = np.flatnonzero(~curved_h)
+    want, want_at = dmod._max_norm_quadratic(
+        cc[straight, 1, :2], 2 * cc[straight, 2, :2], 3 * cc[straight, 3, :2], h[straight]
+    )
+    assert vh[straight].tobytes() == want.tobytes() and vh_at[straight].tobytes() == want_at.tobytes()
+    straight = np.flatnonzero(~curved_z)
+    want, want_at = dmod._max_norm_quadratic(
+        cc[straight, 1, 2:], 2 * cc[straight, 2, 2:], 3 * cc[straight, 3, 2:], h[straight]
+    )
+    assert vz[straight].tobytes() == want.tobytes() and vz_at[straight].tobytes() == want_at.tobytes()
+    hk = traj.durations_s[None, :, None]
+    v_left = c[:, :, 1] + 2 * c[:, :, 2] * hk + 3 * c[:, :, 3] * hk**2
+    zero = np.zeros((n, 1, 3))
+    want = np.linalg.norm(np.concatenate([c[:, :, 1], zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
+    assert jumps.tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(4))
 def test_rows_sampled_compiled_or_in_numpy_are_the_same(monkeypatch, seed):
     """sample_rows through the numba kernel (:mod:`formation4d._rows_kernels`) and through positions_at and
     uav_waypoints: the same rows bit for bit, with UAVs at rest (rows thinned away), cruising at constant

@@ -80,6 +80,21 @@ def _max_norm_quadratic_moving(c0, c1, c2, h):
     return vals[np.arange(len(h)), k], cand[np.arange(len(h)), k] * h
 
 
+COMPILED_DYNAMICS_MIN_ROWS = 1 << 15
+"""From this many (UAV, piece) rows :func:`check_dynamics` takes the numba kernel
+(:mod:`._dynamics_kernels`, numba installed): the same arrays bit for bit, one pass over the pieces on both
+cores instead of numpy's temporaries (0.4 s CPU at 16,000 UAVs and 32 pieces, ``16000:479:11``)."""
+
+
+def _compiled_extremes():
+    """:func:`._dynamics_kernels.piece_extremes`, or None without numba."""
+    try:
+        from ._dynamics_kernels import piece_extremes
+    except ImportError:
+        return None
+    return piece_extremes
+
+
 def check_dynamics(
     traj: Trajectory,
     speed_mps=None,
@@ -101,19 +116,29 @@ def check_dynamics(
     h = np.broadcast_to(traj.durations_s, (n, K)).reshape(-1)
     c = traj.coeffs.reshape(n * K, DEGREE + 1, 3)
     v0, v1, v2 = c[:, 1], 2 * c[:, 2], 3 * c[:, 3]  # velocity = v0 + v1 tau + v2 tau^2
-    vh, vh_t = _max_norm_quadratic(v0[:, :2], v1[:, :2], v2[:, :2], h)
-    vz, vz_t = _max_norm_quadratic(v0[:, 2:], v1[:, 2:], v2[:, 2:], h)
-    a_start, a_end = 2 * c[:, 2], 2 * c[:, 2] + 6 * c[:, 3] * h[:, None]  # acceleration is linear in tau
-    ah = np.maximum(np.linalg.norm(a_start[:, :2], axis=1), np.linalg.norm(a_end[:, :2], axis=1))
-    az = np.maximum(np.abs(a_start[:, 2]), np.abs(a_end[:, 2]))
-    jerk = np.linalg.norm(6 * c[:, 3], axis=1)
-    # velocity at every breakpoint, from the left and from the right (at rest outside the trajectory)
-    hk = traj.durations_s[None, :, None]
-    cc = traj.coeffs
-    v_left = cc[:, :, 1] + 2 * cc[:, :, 2] * hk + 3 * cc[:, :, 3] * hk**2  # end of each piece
-    v_right = cc[:, :, 1]
-    zero = np.zeros((n, 1, 3))
-    jumps = np.linalg.norm(np.concatenate([v_right, zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
+    kernel = _compiled_extremes() if n * K >= COMPILED_DYNAMICS_MIN_ROWS else None
+    if kernel is not None:  # the same arrays; the quadratic speeds (roots of a cubic) in numpy below
+        vh, vh_t, vz, vz_t, ah, az, jerk, jumps, curved_h, curved_z = kernel(
+            np.ascontiguousarray(traj.coeffs, dtype=float), np.ascontiguousarray(traj.durations_s, dtype=float)
+        )
+        for best, at, cols, curved in ((vh, vh_t, slice(0, 2), curved_h), (vz, vz_t, slice(2, 3), curved_z)):
+            sel = np.flatnonzero(curved)
+            if len(sel):
+                best[sel], at[sel] = _max_norm_quadratic_moving(v0[sel, cols], v1[sel, cols], v2[sel, cols], h[sel])
+    else:
+        vh, vh_t = _max_norm_quadratic(v0[:, :2], v1[:, :2], v2[:, :2], h)
+        vz, vz_t = _max_norm_quadratic(v0[:, 2:], v1[:, 2:], v2[:, 2:], h)
+        a_start, a_end = 2 * c[:, 2], 2 * c[:, 2] + 6 * c[:, 3] * h[:, None]  # acceleration is linear in tau
+        ah = np.maximum(np.linalg.norm(a_start[:, :2], axis=1), np.linalg.norm(a_end[:, :2], axis=1))
+        az = np.maximum(np.abs(a_start[:, 2]), np.abs(a_end[:, 2]))
+        jerk = np.linalg.norm(6 * c[:, 3], axis=1)
+        # velocity at every breakpoint, from the left and from the right (at rest outside the trajectory)
+        hk = traj.durations_s[None, :, None]
+        cc = traj.coeffs
+        v_left = cc[:, :, 1] + 2 * cc[:, :, 2] * hk + 3 * cc[:, :, 3] * hk**2  # end of each piece
+        v_right = cc[:, :, 1]
+        zero = np.zeros((n, 1, 3))
+        jumps = np.linalg.norm(np.concatenate([v_right, zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
     smooth_needed = any(v is not None and math.isfinite(v) for v in (accel_mps2, climb_accel_mps2))
     ok, worst, ratio_best = True, "", 0.0
     piece_of = lambda m: divmod(int(m), K)  # noqa: E731
