@@ -469,6 +469,30 @@ def test_shared_runs_split_where_the_motion_is_not_shared(monkeypatch):
     assert fast.violations == poly.violations
 
 
+@pytest.mark.parametrize("off_m", [0.0, 2e-10, 5e-10, 2e-9])
+def test_shared_runs_fitted_compiled_or_in_numpy_are_the_same(monkeypatch, off_m):
+    """The shared runs' residual bound through the numba kernel (:mod:`formation4d.verify._shared_kernels`) and
+    in numpy: the same runs and fitted forms bit for bit, with one UAV off the shared law by less than, about and
+    more than ``SHARED_TOL_M`` (the residual is compared with it either way)."""
+    import importlib
+
+    from formation4d.trajectory import join
+
+    v = importlib.import_module("formation4d.verify.polynomial")
+    rng = np.random.default_rng(7)
+    a, b = _shared_trajectory(rng, 40, 3), _shared_trajectory(rng, 40, 2)
+    bc = b.coeffs.copy()
+    bc[:, :, 0] += (a.positions_at([a.times_s[-1]])[:, 0] - bc[:, 0, 0])[:, None, :]
+    bc[3, 1, 2] += off_m * np.array([1.0, -0.5, 0.25])  # UAV 4 off the law in the second piece
+    traj = join([a, Trajectory(b.times_s, bc)])
+
+    def runs(threshold):
+        monkeypatch.setattr(v, "COMPILED_FIT_MIN_UAVS", threshold)
+        return [(r.k0, r.k1, r.P.tobytes(), r.D.tobytes(), r.S.tobytes()) for r in v._shared_runs(traj)]
+
+    assert runs(1) == runs(10**18)
+
+
 def test_plans_verify_the_same_through_shared_runs(monkeypatch):
     """A planned show (shared time law per phase) verifies to the same figures either way."""
     import importlib

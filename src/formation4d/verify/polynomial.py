@@ -225,6 +225,21 @@ class _SharedRun:
         return out
 
 
+COMPILED_FIT_MIN_UAVS = 1000
+"""From this many UAVs :func:`_fit_run` bounds each piece's residual with the numba kernel
+(:mod:`._shared_kernels`, numba installed): the same figure bit for bit (0.38 s of 0.56 s CPU of the shared runs'
+search at 16,000 UAVs, ``16000:479:11``, was that residual's numpy temporaries)."""
+
+
+def _compiled_fit_error():
+    """:func:`._shared_kernels.fit_error`, or None without numba."""
+    try:
+        from ._shared_kernels import fit_error
+    except ImportError:
+        return None
+    return fit_error
+
+
 def _fit_run(traj: Trajectory, k0: int, k1: int, X, x0: int = 0) -> _SharedRun | None:
     """The shared form of pieces k0 .. k1 - 1 if it reproduces them within ``SHARED_TOL_M``, else None. ``X``
     holds the positions at the breakpoints from ``x0`` on."""
@@ -235,13 +250,19 @@ def _fit_run(traj: Trajectory, k0: int, k1: int, X, x0: int = 0) -> _SharedRun |
     dd = float((D * D).sum())
     dmax = float(np.linalg.norm(D, axis=1).max())
     S = np.zeros((k1 - k0, DEGREE + 1))
+    kernel = _compiled_fit_error() if traj.n_uavs >= COMPILED_FIT_MIN_UAVS else None
     for q, k in enumerate(range(k0, k1)):
         c = traj.coeffs[:, k].copy()  # (N, 4, 3)
         c[:, 0] -= P
         if dd > 0:
             S[q] = np.einsum("nmd,nd->m", c, D) / dd
-        err = np.linalg.norm(c - S[q][None, :, None] * D[:, None, :], axis=2)  # (N, 4)
-        if float((err * (h[k] ** np.arange(DEGREE + 1))[None, :]).sum(axis=1).max()) > SHARED_TOL_M:
+        h_powers = h[k] ** np.arange(DEGREE + 1)
+        if kernel is not None:  # the same bound, without the (N, 4, 3) temporaries
+            worst = kernel(traj.coeffs[:, k], P, S[q], D, h_powers)
+        else:
+            err = np.linalg.norm(c - S[q][None, :, None] * D[:, None, :], axis=2)  # (N, 4)
+            worst = float((err * h_powers[None, :]).sum(axis=1).max())
+        if worst > SHARED_TOL_M:
             return None
         # S continuous from piece to piece (a jump would skip part of the segment checked below)
         if q and abs(S[q][0] - float(np.polyval(S[q - 1][::-1], h[k - 1]))) * dmax > SHARED_TOL_M:
