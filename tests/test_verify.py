@@ -114,3 +114,33 @@ def test_check_formations_matches_brute_force(rng):
         assert fc.max_error_m == pytest.approx(err_ref, rel=1e-12, abs=1e-15)
         checked += fc.formed
     assert 20 < checked < 60  # both outcomes exercised
+
+
+@pytest.mark.parametrize("kind", ["cloud", "grid", "rotated grid", "line", "duplicates", "two points apart"])
+def test_the_closest_gap_bounded_query_is_the_full_querys(rng, kind):
+    """_closest_gap's query bounded by a sample's nearest neighbours gives the unbounded query's figure bit for
+    bit: a cloud, a grid (every gap a tie), a rotated one, points on a line, two at one spot, and a set whose
+    closest pair is far from every sampled point."""
+    import importlib
+
+    from scipy.spatial import cKDTree
+
+    lin = importlib.import_module("formation4d.verify.linear")
+    n = 3000
+    if kind == "cloud":
+        p = rng.uniform(0, 60, (n, 3))
+    elif kind in ("grid", "rotated grid"):
+        g = np.array(np.meshgrid(np.arange(60), np.arange(50)), float).reshape(2, -1).T * 1.7
+        a = 0.3 if kind == "rotated grid" else 0.0
+        p = np.column_stack([g @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]]), np.full(len(g), 5.0)])
+    elif kind == "line":
+        p = np.column_stack([np.zeros(n), np.sort(rng.uniform(0, 900, n)), np.zeros(n)])
+    elif kind == "duplicates":
+        p = rng.uniform(0, 60, (n, 3))
+        p[1234] = p[17]
+    else:
+        p = np.column_stack([np.arange(n) * 3.0, np.zeros(n), np.zeros(n)])
+        p[1001, 1] = 0.0
+        p[1001, 0] = p[1000, 0] + 0.25  # the one close pair, between sampled points
+    d, _ = cKDTree(p).query(p, k=2)
+    assert lin._closest_gap(p) == float(d[:, 1].min())

@@ -32,9 +32,27 @@ def _static_min(points, safe):
     return float(d[i, 1]), (min(i, int(j[i, 1])), max(i, int(j[i, 1]))), pairs
 
 
+_GAP_SAMPLE = 64
+"""Points whose nearest neighbour :func:`_closest_gap` looks up first, for an upper bound of the smallest gap."""
+
+
 def _closest_gap(points) -> float:
-    """The smallest distance between two of ``points`` (N >= 2)."""
-    d, _ = cKDTree(points).query(points, k=2, workers=-1)  # per point the same query on either core
+    """The smallest distance between two of ``points`` (N >= 2): the smallest nearest-neighbour distance (a
+    cKDTree's). From ``8 _GAP_SAMPLE`` points the query of every point is bounded by an upper bound of it (the
+    nearest-neighbour distance of ``_GAP_SAMPLE`` points spread over the set, a distance between two of them,
+    grown by 1e-6 relative): a point whose neighbour lies beyond gets inf, the two points of the closest pair
+    still their exact distance, so the minimum is the same figure; the search prunes what lies beyond
+    (16,000 UAVs: 23-29 -> 11-16 ms a call, a dozen per verification, ``16000:479:11``)."""
+    points = np.asarray(points, dtype=float)
+    tree = cKDTree(points)
+    bound = np.inf
+    if len(points) >= 8 * _GAP_SAMPLE:
+        pick = np.unique(np.linspace(0, len(points) - 1, _GAP_SAMPLE).astype(np.int64))
+        near, _ = tree.query(points[pick], k=2)
+        bound = float(near[:, 1].min()) * (1 + 1e-6)
+        if bound == 0.0:  # two points at one spot: the gap is 0 (the query takes only distances below its bound)
+            return 0.0
+    d, _ = tree.query(points, k=2, distance_upper_bound=bound, workers=-1)  # per point the same query either core
     return float(d[:, 1].min())
 
 
