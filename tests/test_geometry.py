@@ -281,6 +281,26 @@ def test_the_compiled_kd_tree_is_the_numpy_tree(rng, monkeypatch, kind):
             assert g.tobytes() == w.tobytes(), (kind, n)
 
 
+def test_the_radix_argsort_is_numpys_stable_argsort(rng):
+    """The compiled tree's column sort (:func:`._kinetic_kernels.stable_argsort_columns`) against numpy's stable
+    argsort, index for index: ties (rounded values, a constant column), -0.0 among 0.0 (equal to a comparison
+    sort), infinities, tiny and huge magnitudes, one row."""
+    from formation4d._kinetic_kernels import stable_argsort_columns
+
+    for trial in range(24):
+        n = int(rng.integers(1, 5000)) if trial else 1
+        x = rng.normal(size=(n, 6)) * 10.0 ** rng.uniform(-300, 300, 6)
+        if trial % 3 == 0:
+            x = np.round(x / 10.0 ** np.floor(np.log10(np.abs(x) + 1e-300)))
+        if trial % 4 == 0:
+            x[:, 2] = 0.0
+            x[::2, 2] = -0.0
+        if trial % 5 == 0:
+            x[::7, 1] = np.inf
+            x[::5, 1] = -np.inf
+        assert np.array_equal(stable_argsort_columns(x), np.argsort(x, axis=0, kind="stable")), trial
+
+
 def test_sliced_candidates_estimate_the_sliced_search(rng):
     """The estimate that sets the kinetic budget against the candidates the sliced search really tests (each
     sub-interval's k-d tree pairs at its search radius, counted): on a uniform cloud crossing another, 2.66 M

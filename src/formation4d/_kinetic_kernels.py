@@ -12,7 +12,49 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["dual_traversal", "kd_tree"]
+__all__ = ["dual_traversal", "kd_tree", "stable_argsort_columns"]
+
+
+@njit(cache=True, nogil=True)
+def stable_argsort_columns(x):
+    """(N, K) each column's stable argsort -- ``np.argsort(x, axis=0, kind="stable")``, index for index -- by a
+    least-significant-digit radix sort (6 passes of 11 bits, each stable) of the float64 values mapped to
+    order-preserving unsigned keys (-0.0 as 0.0, the two being equal to a comparison sort; no NaN)."""
+    n, kdim = x.shape
+    out = np.empty((n, kdim), dtype=np.int64)
+    col = np.empty(n)
+    key_a = np.empty(n, dtype=np.uint64)
+    key_b = np.empty(n, dtype=np.uint64)
+    idx_a = np.empty(n, dtype=np.int64)
+    idx_b = np.empty(n, dtype=np.int64)
+    count = np.zeros(2049, dtype=np.int64)
+    sign = np.uint64(1) << np.uint64(63)
+    mask = np.uint64(2047)
+    for c in range(kdim):
+        for i in range(n):
+            col[i] = x[i, c] + 0.0  # -0.0 -> 0.0
+        bits = col.view(np.uint64)
+        for i in range(n):
+            b = bits[i]
+            key_a[i] = ~b if b & sign else b | sign
+            idx_a[i] = i
+        for p in range(6):
+            shift = np.uint64(11 * p)
+            count[:] = 0
+            for t in range(n):
+                count[np.int64((key_a[t] >> shift) & mask) + 1] += 1
+            for d in range(2048):
+                count[d + 1] += count[d]
+            for t in range(n):
+                digit = np.int64((key_a[t] >> shift) & mask)
+                key_b[count[digit]] = key_a[t]
+                idx_b[count[digit]] = idx_a[t]
+                count[digit] += 1
+            key_a, key_b = key_b, key_a
+            idx_a, idx_b = idx_b, idx_a
+        for t in range(n):
+            out[t, c] = idx_a[t]
+    return out
 
 
 @njit(cache=True, nogil=True)
