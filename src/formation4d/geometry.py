@@ -505,7 +505,7 @@ def _sliced_candidates(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> i
     search = radius + float(np.linalg.norm(d, axis=1).max()) / max(1, m)
     mid = a + 0.5 * d
     pick = np.unique(np.linspace(0, n - 1, min(n, _SAMPLE)).astype(np.int64))
-    counts = cKDTree(mid).query_ball_point(mid[pick], search, return_length=True)
+    counts = cKDTree(mid).query_ball_point(mid[pick], search, return_length=True, workers=-1)
     return int((float(np.mean(counts)) - 1.0) * n * m / 2.0)
 
 
