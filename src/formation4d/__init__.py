@@ -6,7 +6,7 @@ Core -- pure computation, no files, no CLI, no plotting:
 
 * ``formations``  -- formation generators (line, circle, triangle, grid, sphere), CSV reading and checks
 * ``geometry``    -- collision judgement: segment and closest-approach distances, the spatial broad phase
-  (its kinetic traversal, leaf pairs and the rows' box tests compiled in ``_kinetic_kernels``, numba)
+  (its kinetic k-d tree, traversal, leaf pairs and the rows' box tests compiled in ``_kinetic_kernels``, numba)
 * ``timeline``    -- every UAV's motion on one shared time grid; positions at any instant
 * ``settings``    -- what a plan is asked, each setting defined once (default, bounds, unit, help, CLI flag, TOML
   key, ``plan.json`` echo): ``Limits``, ``Margins``, ``Show``, ``Planner``; ``resolve`` puts flat overrides onto them
@@ -41,11 +41,14 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``departures`` -- the mission profile's per-UAV departures: where what firmware flies is unsafe, a UAV waits
       at its leg's start (min-conflicts over the failing pairs, judged exactly)
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints (``RaggedTrajectory``:
-  each UAV on its own, for per-UAV work such as a mission flight's timing envelope)
+  each UAV on its own, for per-UAV work such as a mission flight's timing envelope; the rows sampled in
+  ``_rows_kernels``, numba)
 * ``verify/``     -- the independent exact check of a plan (from its waypoints or its exact motion)
     * ``report`` -- the result types; ``zone`` -- the safety zone's vertical scaling (downwash)
-    * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs)
-    * ``dynamics`` -- speeds, accelerations, jerk; ``margins`` -- stated position and timing errors
+    * ``linear`` -- timelines and waypoints; ``polynomial`` -- exact trajectories (shared straight runs; their
+      residual bound compiled in ``_shared_kernels``)
+    * ``dynamics`` -- speeds, accelerations, jerk (compiled in ``_dynamics_kernels``); ``margins`` -- stated
+      position and timing errors
     * ``envelope`` -- timing envelopes (start jitter, families of flights): separation proven for every timing in
       them by a windowed segment-to-segment bound
 * ``missions/``   -- PX4 and ArduPilot waypoint missions, pure (no files)
