@@ -158,7 +158,7 @@ def _may_meet(lo, hi, qa, qb, dim, r):
     return s_min <= s_max + 1e-9
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dual_traversal(tree, dim, r, budget):
     """(leaf_a, leaf_b, ok): the pairs of leaves :func:`.geometry._kinetic`'s traversal keeps over ``tree`` =
     (left, right, span, lo, hi) (root 0), or ``ok`` False once more than ``budget`` node pairs were tested
@@ -210,7 +210,7 @@ def dual_traversal(tree, dim, r, budget):
     return out_a[:found], out_b[:found], True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def leaf_points(leaves, nodes, motion, radius):
     """(i, j), i < j: the point pairs of the leaf pairs ``leaves`` = (leaf_a, leaf_b) (a leaf with itself: its
     pairs once), ``nodes`` = (perm, start, end), whose relative motion ``a + s d`` (``motion`` = (a, d)) comes

@@ -79,8 +79,9 @@ __all__ = [
 PARALLEL_CHECKS_MIN_CELLS = 200_000
 """From this many (UAV, piece) cells :func:`verify_trajectory` checks the formations and the dynamics on a second
 thread while the separation is checked (the three are independent and only read the trajectory; numpy's array
-loops release the GIL). The dynamics and formations checks are about a third of the verification at 16,000 UAVs
-(0.4 s of 1.3 s, ``16000:479:11``); below this a thread costs more than it saves."""
+loops, cKDTree's queries and the kinetic broad phase's kernels, ``nogil``, release the GIL). At 16,000 UAVs the
+two were a third of the verification's CPU (0.4 s of 1.3 s, ``16000:479:11``), the formations ~0.2 s and the
+dynamics, compiled since, ~0.06 s; below this a thread costs more than it saves."""
 
 
 def verify_trajectory(
@@ -101,7 +102,9 @@ def verify_trajectory(
     if traj.n_uavs * traj.n_pieces < PARALLEL_CHECKS_MIN_CELLS:
         forms, dyn = others()
         sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
-    else:  # on a second thread: numpy's array loops release the GIL, so the two checks share the cores
+    else:  # on a second thread: numpy's array loops and the compiled kernels release the GIL, so the checks share
+        # the cores (the side thread's dynamics kernel is the only parallel numba launch meanwhile: the separation's
+        # kernels are serial, so even numba's workqueue layer, not thread-safe, is never entered twice at once)
         with ThreadPoolExecutor(1) as ex:
             side = ex.submit(others)
             sep = min_separation_trajectory(scaled_trajectory(traj, k), safe_distance_m)
