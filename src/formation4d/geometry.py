@@ -532,8 +532,18 @@ def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float
     steps = min(MAX_SUBINTERVALS, int(math.ceil(float(np.linalg.norm(d, axis=1).max()) / step)))
     r = radius * (1 + 1e-9) + 1e-9  # round-off of the boxes' differences only ever adds candidates
 
-    budget = max(int(_BUDGET * steps * n), _sliced_candidates(a, d, radius, steps) // 6)
-    got = _kinetic(a, b, r, budget, radius) if steps > 2 else None
+    # the budget is the larger of _BUDGET per point and sub-interval and a sixth of the sliced search's estimated
+    # candidates; the estimate (a k-d tree, ~10 ms at 16,000) only where the first does not suffice: a traversal
+    # within it is within the larger, and one over it is run again only where the estimate is larger still (the
+    # same search either way, and the same choice of search as with the larger budget from the start)
+    got = None
+    if steps > 2:
+        budget = int(_BUDGET * steps * n)
+        got = _kinetic(a, b, r, budget, radius)
+        if got is None:
+            wide = _sliced_candidates(a, d, radius, steps) // 6
+            if wide > budget:
+                got = _kinetic(a, b, r, wide, radius)
     if got is None:
         key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
     else:
