@@ -315,6 +315,25 @@ def test_sliced_candidates_estimate_the_sliced_search(rng):
     assert real == 1996115 and geometry._sliced_candidates(a, d, 2.0, m) == 2659312
 
 
+def test_the_sliced_estimate_is_only_taken_where_the_first_budget_fails(rng, monkeypatch):
+    """moving_candidates estimates the sliced search (a k-d tree) only where the kinetic traversal goes over its
+    first budget: a fleet moving together never asks for it; random crossings (every budget spent) do. The pairs
+    are brute force's either way."""
+    from formation4d import geometry
+
+    asked = []
+    real = geometry._sliced_candidates
+    monkeypatch.setattr(geometry, "_sliced_candidates", lambda *args: asked.append(1) or real(*args))
+    a = rng.uniform(0, 60, (3000, 2))
+    for b, want_asked in ((a * 1.05 + [0.0, 200.0], 0), (rng.uniform(0, 60, (3000, 2)), 1)):
+        asked.clear()
+        pairs = geometry.moving_candidates(a, b, 2.0)
+        i, j, _ = _all_pairs_closest(a, b)
+        want = geometry.within_on(a[i] - a[j], (b - a)[i] - (b - a)[j], (0.0, 1.0), 2.0)
+        assert np.array_equal(pairs, np.column_stack([i[want], j[want]]))
+        assert len(asked) == want_asked
+
+
 def test_a_dense_wide_broad_phase_takes_the_kinetic_search(rng, monkeypatch):
     """A lattice 2 m apart shifting coherently, searched at 10 m (as offsets' broad phase at d_safe + 4 dh):
     0.5 or 2 node tests per point and sub-interval are not enough for the kinetic traversal, a sixth of the
