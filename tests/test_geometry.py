@@ -252,6 +252,55 @@ def test_the_compiled_traversal_tests_the_numpy_traversals_node_pairs(rng, monke
     assert np.array_equal(run(True, hi), want) and np.array_equal(run(True, None), want) and len(want) > 1000
 
 
+@pytest.mark.parametrize("kind", ["normal", "ties", "equal columns", "coherent"])
+def test_the_compiled_kd_tree_is_the_numpy_tree(rng, monkeypatch, kind):
+    """The kinetic broad phase's k-d tree built by the numba kernel (:func:`._kinetic_kernels.kd_tree`) and by
+    numpy level by level: the same nodes, numbering, boxes, children and order of rows, bit for bit (so the
+    traversal, its budget and its candidates are the same), on clouds with ties, equal columns (every split
+    choosing among equal widths) and a fleet moving together."""
+    from formation4d import geometry
+
+    for n, dims in ((257, 2), (1500, 3), (4000, 3)):
+        x = rng.normal(size=(n, 2 * dims))
+        if kind == "ties":
+            x = np.round(x * 3) / 3
+        elif kind == "equal columns":
+            x[:, 1:] = x[:, :1]
+        elif kind == "coherent":
+            x[:, dims:] = x[:, :dims] * 1.05 + 20.0
+        monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 10**18)
+        want = geometry._kd_tree(x)
+        monkeypatch.setattr(geometry, "_COMPILED_KINETIC_MIN", 1)
+        got = geometry._kd_tree(x)
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype and g.shape == w.shape and np.array_equal(g, w), (kind, n)
+            if g.dtype == float:  # bit for bit but for the sign of a zero bound (-0.0 and 0.0 in a box tie: the
+                # differences _may_meet takes are then equal values, and a zero compares equal either way)
+                g, w = g + 0.0, w + 0.0
+            assert g.tobytes() == w.tobytes(), (kind, n)
+
+
+def test_the_radix_argsort_is_numpys_stable_argsort(rng):
+    """The compiled tree's column sort (:func:`._kinetic_kernels.stable_argsort_columns`) against numpy's stable
+    argsort, index for index: ties (rounded values, a constant column), -0.0 among 0.0 (equal to a comparison
+    sort), infinities, tiny and huge magnitudes, one row."""
+    from formation4d._kinetic_kernels import stable_argsort_columns
+
+    for trial in range(24):
+        n = int(rng.integers(1, 5000)) if trial else 1
+        x = rng.normal(size=(n, 6)) * 10.0 ** rng.uniform(-300, 300, 6)
+        if trial % 3 == 0:
+            x = np.round(x / 10.0 ** np.floor(np.log10(np.abs(x) + 1e-300)))
+        if trial % 4 == 0:
+            x[:, 2] = 0.0
+            x[::2, 2] = -0.0
+        if trial % 5 == 0:
+            x[::7, 1] = np.inf
+            x[::5, 1] = -np.inf
+        assert np.array_equal(stable_argsort_columns(x), np.argsort(x, axis=0, kind="stable")), trial
+
+
 def test_sliced_candidates_estimate_the_sliced_search(rng):
     """The estimate that sets the kinetic budget against the candidates the sliced search really tests (each
     sub-interval's k-d tree pairs at its search radius, counted): on a uniform cloud crossing another, 2.66 M
@@ -264,6 +313,25 @@ def test_sliced_candidates_estimate_the_sliced_search(rng):
     search = 2.0 + float(np.linalg.norm(d, axis=1).max()) / m
     real = sum(len(geometry.candidate_pairs(a + ((q + 0.5) / m) * d, search)) for q in range(m))
     assert real == 1996115 and geometry._sliced_candidates(a, d, 2.0, m) == 2659312
+
+
+def test_the_sliced_estimate_is_only_taken_where_the_first_budget_fails(rng, monkeypatch):
+    """moving_candidates estimates the sliced search (a k-d tree) only where the kinetic traversal goes over its
+    first budget: a fleet moving together never asks for it; random crossings (every budget spent) do. The pairs
+    are brute force's either way."""
+    from formation4d import geometry
+
+    asked = []
+    real = geometry._sliced_candidates
+    monkeypatch.setattr(geometry, "_sliced_candidates", lambda *args: asked.append(1) or real(*args))
+    a = rng.uniform(0, 60, (3000, 2))
+    for b, want_asked in ((a * 1.05 + [0.0, 200.0], 0), (rng.uniform(0, 60, (3000, 2)), 1)):
+        asked.clear()
+        pairs = geometry.moving_candidates(a, b, 2.0)
+        i, j, _ = _all_pairs_closest(a, b)
+        want = geometry.within_on(a[i] - a[j], (b - a)[i] - (b - a)[j], (0.0, 1.0), 2.0)
+        assert np.array_equal(pairs, np.column_stack([i[want], j[want]]))
+        assert len(asked) == want_asked
 
 
 def test_a_dense_wide_broad_phase_takes_the_kinetic_search(rng, monkeypatch):

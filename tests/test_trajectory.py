@@ -198,6 +198,93 @@ def test_derivatives_gathered_or_walked_piece_by_piece_are_the_same(monkeypatch)
     assert all(np.array_equal(a, b) for a, b in zip(gathered, walked))  # bit for bit
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_dynamics_checked_compiled_or_in_numpy_are_the_same(monkeypatch, seed):
+    """check_dynamics through the numba kernel (:mod:`formation4d.verify._dynamics_kernels`) and in numpy: the
+    same figures and the same worst violation, on pieces that are cubic (the speed quadratic: roots in numpy
+    either way), quadratic (speed linear), linear, at rest, and moving only horizontally or only vertically;
+    and the kernel's arrays are the numpy expressions' bit for bit."""
+    import importlib
+
+    from formation4d.verify._dynamics_kernels import piece_extremes
+
+    dmod = importlib.import_module("formation4d.verify.dynamics")
+
+    rng = np.random.default_rng(20 + seed)
+    traj = _random_trajectory(rng, 30, 6)
+    c = traj.coeffs.copy()
+    c[:6, :, 3] = 0.0  # quadratic position: trapezoidal speed
+    c[6:10, :, 2:] = 0.0  # linear
+    c[10:13, :, 1:] = 0.0  # at rest
+    c[13:16, :, 1:, 2] = 0.0  # horizontal only
+    c[16:19, :, 1:, :2] = 0.0  # vertical only
+    c[19:22, 2:4, 3, :2] = 0.0  # cubic vertically, quadratic horizontally
+    traj = Trajectory(traj.times_s, c)
+    for limits in ((100.0, 100.0, 100.0, 100.0, 1000.0), (0.5, 100.0, None, None, None), (None, 0.2, 1.0, 0.5, 0.5)):
+        monkeypatch.setattr(dmod, "COMPILED_DYNAMICS_MIN_ROWS", 1)
+        fast = dmod.check_dynamics(traj, *limits)
+        monkeypatch.setattr(dmod, "COMPILED_DYNAMICS_MIN_ROWS", 10**18)
+        slow = dmod.check_dynamics(traj, *limits)
+        assert fast == slow and not slow.ok
+    n, k = traj.n_uavs, traj.n_pieces
+    vh, vh_at, vz, vz_at, ah, az, jerk, jumps, curved_h, curved_z = piece_extremes(c, traj.durations_s)
+    h = np.broadcast_to(traj.durations_s, (n, k)).reshape(-1)
+    cc = c.reshape(n * k, 4, 3)
+    a_end = 2 * cc[:, 2] + 6 * cc[:, 3] * h[:, None]
+    assert (
+        ah.tobytes()
+        == np.maximum(np.linalg.norm(2 * cc[:, 2, :2], axis=1), np.linalg.norm(a_end[:, :2], axis=1)).tobytes()
+    )
+    assert az.tobytes() == np.maximum(np.abs(2 * cc[:, 2, 2]), np.abs(a_end[:, 2])).tobytes()
+    assert jerk.tobytes() == np.linalg.norm(6 * cc[:, 3], axis=1).tobytes()
+    assert np.array_equal(curved_h, (cc[:, 3, :2] != 0).any(axis=1)) and np.array_equal(curved_z, cc[:, 3, 2] != 0)
+    assert curved_h.any() and (~curved_h).any() and curved_z.any() and (~curved_z).any()
+    straight = np.flatnonzero(~curved_h)
+    want, want_at = dmod._max_norm_quadratic(
+        cc[straight, 1, :2], 2 * cc[straight, 2, :2], 3 * cc[straight, 3, :2], h[straight]
+    )
+    assert vh[straight].tobytes() == want.tobytes() and vh_at[straight].tobytes() == want_at.tobytes()
+    straight = np.flatnonzero(~curved_z)
+    want, want_at = dmod._max_norm_quadratic(
+        cc[straight, 1, 2:], 2 * cc[straight, 2, 2:], 3 * cc[straight, 3, 2:], h[straight]
+    )
+    assert vz[straight].tobytes() == want.tobytes() and vz_at[straight].tobytes() == want_at.tobytes()
+    hk = traj.durations_s[None, :, None]
+    v_left = c[:, :, 1] + 2 * c[:, :, 2] * hk + 3 * c[:, :, 3] * hk**2
+    zero = np.zeros((n, 1, 3))
+    want = np.linalg.norm(np.concatenate([c[:, :, 1], zero], axis=1) - np.concatenate([zero, v_left], axis=1), axis=2)
+    assert jumps.tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rows_sampled_compiled_or_in_numpy_are_the_same(monkeypatch, seed):
+    """sample_rows through the numba kernel (:mod:`formation4d._rows_kernels`) and through positions_at and
+    uav_waypoints: the same rows bit for bit, with UAVs at rest (rows thinned away), cruising at constant
+    speed, a zero-length piece (a 0 s hold), kept instants and instants past the last breakpoint's round-off."""
+    import formation4d.trajectory as tmod
+
+    rng = np.random.default_rng(seed)
+    traj = _random_trajectory(rng, 40, 7)
+    c = traj.coeffs.copy()
+    c[:5, :, 1:] = 0.0  # at rest
+    c[5:10, :, 2:] = 0.0  # constant speed (continuous in position: each piece from where the last ended)
+    for k in range(1, traj.n_pieces):
+        c[5:10, k, 0] = c[5:10, k - 1, 0] + c[5:10, k - 1, 1] * (traj.times_s[k] - traj.times_s[k - 1])
+        c[5:10, k, 1] = c[5:10, 0, 1]
+    times = traj.times_s.copy()
+    times[4:] -= times[4] - times[3]  # piece 3 of length zero
+    traj = Trajectory(times, c)
+    keep = [float(times[2]), float(times[5]) + 0.01, float(times[-1])]
+    monkeypatch.setattr(tmod, "COMPILED_ROWS_MIN_CELLS", 1)
+    fast = tmod.sample_rows(traj, 0.01, keep_times=keep)
+    monkeypatch.setattr(tmod, "COMPILED_ROWS_MIN_CELLS", 10**18)
+    slow = tmod.sample_rows(traj, 0.01, keep_times=keep)
+    assert len(fast) == len(slow) == traj.n_uavs
+    assert any(len(a[0]) < len(b[0]) for a, b in zip(slow[:5], slow[20:]))  # some rows are thinned
+    for (ft, fp), (st, sp) in zip(fast, slow):
+        assert ft.tobytes() == st.tobytes() and fp.tobytes() == sp.tobytes() and fp.shape == sp.shape
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -380,6 +467,30 @@ def test_shared_runs_split_where_the_motion_is_not_shared(monkeypatch):
     poly = v.min_separation_trajectory(traj, 1.5, margins_m=np.zeros((traj.n_uavs, traj.n_pieces)))
     assert abs(fast.min_distance_m - poly.min_distance_m) < 1e-9 and fast.pair == poly.pair
     assert fast.violations == poly.violations
+
+
+@pytest.mark.parametrize("off_m", [0.0, 2e-10, 5e-10, 2e-9])
+def test_shared_runs_fitted_compiled_or_in_numpy_are_the_same(monkeypatch, off_m):
+    """The shared runs' residual bound through the numba kernel (:mod:`formation4d.verify._shared_kernels`) and
+    in numpy: the same runs and fitted forms bit for bit, with one UAV off the shared law by less than, about and
+    more than ``SHARED_TOL_M`` (the residual is compared with it either way)."""
+    import importlib
+
+    from formation4d.trajectory import join
+
+    v = importlib.import_module("formation4d.verify.polynomial")
+    rng = np.random.default_rng(7)
+    a, b = _shared_trajectory(rng, 40, 3), _shared_trajectory(rng, 40, 2)
+    bc = b.coeffs.copy()
+    bc[:, :, 0] += (a.positions_at([a.times_s[-1]])[:, 0] - bc[:, 0, 0])[:, None, :]
+    bc[3, 1, 2] += off_m * np.array([1.0, -0.5, 0.25])  # UAV 4 off the law in the second piece
+    traj = join([a, Trajectory(b.times_s, bc)])
+
+    def runs(threshold):
+        monkeypatch.setattr(v, "COMPILED_FIT_MIN_UAVS", threshold)
+        return [(r.k0, r.k1, r.P.tobytes(), r.D.tobytes(), r.S.tobytes()) for r in v._shared_runs(traj)]
+
+    assert runs(1) == runs(10**18)
 
 
 def test_plans_verify_the_same_through_shared_runs(monkeypatch):

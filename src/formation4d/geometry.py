@@ -330,8 +330,14 @@ def _kd_tree(x: np.ndarray):
     point whose motion is unlike its neighbours' is soon alone in a node), its smaller side holding at least a
     sixteenth of it (so the tree stays about log N deep)."""
     n = len(x)
+    compiled = _compiled_tree() if n >= _COMPILED_KINETIC_MIN else None
+    if compiled is not None:  # the same tree, without numpy's per-level temporaries nor its merge sort
+        tree, argsort_columns = compiled
+        xc = np.ascontiguousarray(x, dtype=float)
+        return tree(xc, argsort_columns(xc), _LEAF)
+    sorted_rows = np.argsort(x, axis=0, kind="stable")
     rank = np.empty(x.shape, dtype=np.int64)  # rank[i, c]: row i's place in the order of column c
-    rank[np.argsort(x, axis=0, kind="stable"), np.arange(x.shape[1])] = np.arange(n)[:, None]
+    rank[sorted_rows, np.arange(x.shape[1])] = np.arange(n)[:, None]
     perm = np.arange(n)
     starts, ends, lefts, rights, los, his = [], [], [], [], [], []
     start, end = np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64)
@@ -379,6 +385,17 @@ def _compiled_traversal():
     except ImportError:
         return None
     return dual_traversal
+
+
+def _compiled_tree():
+    """(:func:`._kinetic_kernels.kd_tree`, :func:`._kinetic_kernels.stable_argsort_columns`), or None without
+    numba. The radix sort gives numpy's stable argsort index for index (its merge sort of floats took ~12 ms
+    of a 16,000-point tree's ~25 ms, the radix sort ~4 ms)."""
+    try:
+        from ._kinetic_kernels import kd_tree, stable_argsort_columns
+    except ImportError:
+        return None
+    return kd_tree, stable_argsort_columns
 
 
 def _compiled_points():
@@ -488,7 +505,7 @@ def _sliced_candidates(a: np.ndarray, d: np.ndarray, radius: float, m: int) -> i
     search = radius + float(np.linalg.norm(d, axis=1).max()) / max(1, m)
     mid = a + 0.5 * d
     pick = np.unique(np.linspace(0, n - 1, min(n, _SAMPLE)).astype(np.int64))
-    counts = cKDTree(mid).query_ball_point(mid[pick], search, return_length=True)
+    counts = cKDTree(mid).query_ball_point(mid[pick], search, return_length=True, workers=-1)
     return int((float(np.mean(counts)) - 1.0) * n * m / 2.0)
 
 
@@ -515,8 +532,18 @@ def moving_candidates(a: np.ndarray, b: np.ndarray, radius: float, step_m: float
     steps = min(MAX_SUBINTERVALS, int(math.ceil(float(np.linalg.norm(d, axis=1).max()) / step)))
     r = radius * (1 + 1e-9) + 1e-9  # round-off of the boxes' differences only ever adds candidates
 
-    budget = max(int(_BUDGET * steps * n), _sliced_candidates(a, d, radius, steps) // 6)
-    got = _kinetic(a, b, r, budget, radius) if steps > 2 else None
+    # the budget is the larger of _BUDGET per point and sub-interval and a sixth of the sliced search's estimated
+    # candidates; the estimate (a k-d tree, ~10 ms at 16,000) only where the first does not suffice: a traversal
+    # within it is within the larger, and one over it is run again only where the estimate is larger still (the
+    # same search either way, and the same choice of search as with the larger budget from the start)
+    got = None
+    if steps > 2:
+        budget = int(_BUDGET * steps * n)
+        got = _kinetic(a, b, r, budget, radius)
+        if got is None:
+            wide = _sliced_candidates(a, d, radius, steps) // 6
+            if wide > budget:
+                got = _kinetic(a, b, r, wide, radius)
     if got is None:
         key = np.unique(_sliced(a, d, radius, steps))  # sorted; a pair near in two sub-intervals once
     else:
