@@ -13,7 +13,6 @@ per-slot smallest flight times, with a cKDTree giving a provable floor for slots
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,12 +96,6 @@ def _matchable(allowed: np.ndarray) -> bool:
     return int(flow.optimal_flow()) == min(n, m)
 
 
-PARALLEL_SIDES_MIN = 4000
-"""From this many UAVs (as many as slots) :func:`_relaxed` bounds its two sides on two threads (cKDTree queries
-and numpy's array loops release the GIL; each side is ~0.13 s at 16,000 UAVs, CPU, and the bound the larger of
-the two, the same whichever finishes first)."""
-
-
 def _relaxed(starts, slots, limits, k: int = 16) -> float:
     """max over UAVs (and over slots) of a floor on its smallest flight time to any slot (from any UAV).
 
@@ -110,14 +103,13 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
     farther candidate needs (>= r_k away, so >= r_k / sqrt(2) horizontally or vertically); the flight time of
     the smallest vertical offset to any candidate (sorted z); and of the smallest horizontal offset (a 2D
     cKDTree). Each is a valid lower bound because the flight time grows with both offsets."""
+    out = 0.0
     sides = ([(starts, slots)] if len(starts) <= len(slots) else []) + (
         [(slots, starts)] if len(slots) <= len(starts) else []
     )  # only the side that must all be matched
-
-    def floor_of(side) -> float:
-        a, b = side
+    for a, b in sides:
         kk = min(k, len(b))
-        dist, idx = cKDTree(b).query(a, k=kk, workers=-1)  # both cores, the same answer
+        dist, idx = cKDTree(b).query(a, k=kk)
         dist, idx = dist.reshape(len(a), kk), idx.reshape(len(a), kk)
         d = b[idx] - a[:, None, :]
         near = rest_to_rest_times(np.linalg.norm(d[..., :2], axis=2), d[..., 2], limits).min(axis=1)
@@ -132,14 +124,10 @@ def _relaxed(starts, slots, limits, k: int = 16) -> float:
             if len(zs) > 1
             else np.abs(zs[0] - a[:, 2])
         )
-        dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1, workers=-1)
+        dh, _ = cKDTree(b[:, :2]).query(a[:, :2], k=1)
         floor = np.maximum(near, np.maximum(rest_to_rest_times(0.0, dz, limits), rest_to_rest_times(dh, 0.0, limits)))
-        return float(floor.max())
-
-    if len(sides) == 2 and len(starts) >= PARALLEL_SIDES_MIN:  # as many UAVs as slots: both sides at once
-        with ThreadPoolExecutor(2) as ex:
-            return max(0.0, *ex.map(floor_of, sides))
-    return max([0.0] + [floor_of(side) for side in sides])
+        out = max(out, float(floor.max()))
+    return out
 
 
 def makespan_bound(starts, slots, limits: Limits, upper_s: float = math.inf) -> MakespanBound:
