@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["best_columns"]
+__all__ = ["best_columns", "row_min_memo"]
 
 
 @njit(cache=True, inline="always")
@@ -157,3 +157,117 @@ def best_columns(A, A32, b64, b32, boxes, order, conf, out):
                     continue
                 span = (b * block, min(m, b * block + block))
                 cnt, tl = _block(span, row, b64, b32, col, bconf, (bv, bi, cnt, tl))
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def row_min_memo(A, A32, b64, b32, boxes, order, conf, memo, out):
+    """For every row i of A (n, 3): the column j minimising ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when
+    ``squared``), the lowest original index on ties -- :func:`best_columns`' answer for k = 1, bit for bit -- into
+    ``out`` = (idx (n,), val (n,)), with every block's lower bound remembered for the next call on the same points.
+
+    ``memo`` (n, nb): on entry a lower bound of every row's least ``|a_i - b| + p_b`` over every block under the
+    prices of the call that wrote it (-inf: none), to which the block's least price change since (``boxes[7]``) is
+    added; on return the same for this call's prices: a screened block's float32 least value less ``margin``, a skipped block's bound.
+    A block is skipped when its bound -- the larger of the box bound (as in :func:`best_columns`) and the memo --
+    is above the row's best so far plus ``margin``: its columns cannot win. ``order`` = (rows, col, pos, hint):
+    ``hint`` (n,) a likely minimiser per row (original index; the row's own slot), evaluated first with its
+    neighbour's answer for a tight start. ``conf`` = (chunk, block, shift, margin, tiny, squared); the rest as in
+    :func:`best_columns`."""
+    rows, col, pos, hint = order
+    chunk, block, shift, margin, step, tiny, squared, fresh = conf
+    idx, val = out
+    n = A.shape[0]
+    m = b64[0].shape[0]
+    nb = (m + block - 1) // block
+    lox, loy, loz, hix, hiy, hiz, pmin = boxes[0], boxes[1], boxes[2], boxes[3], boxes[4], boxes[5], boxes[6]
+    fall = boxes[7]
+    for c0 in prange((n + chunk - 1) // chunk):
+        lbm = np.empty(nb)
+        for ii in range(c0 * chunk, min(n, c0 * chunk + chunk)):
+            i = rows[ii]
+            row = (A[i, 0], A[i, 1], A[i, 2], A32[i, 0], A32[i, 1], A32[i, 2])
+            mi = memo[i]
+            if fresh:  # nothing remembered: the box bounds
+                for b in range(nb):  # vectorised
+                    gx = max(lox[b] - row[0], row[0] - hix[b], 0.0)
+                    gy = max(loy[b] - row[1], row[1] - hiy[b], 0.0)
+                    gz = max(loz[b] - row[2], row[2] - hiz[b], 0.0)
+                    g2 = gx * gx + gy * gy + gz * gz
+                    lbm[b] = (g2 if squared else np.sqrt(g2)) + pmin[b] - margin
+            else:  # the memo: no square roots
+                for b in range(nb):  # vectorised
+                    lbm[b] = mi[b] + fall[b] - tiny
+            j = pos[hint[i]]
+            bv = _exact(row, b64, j, squared)
+            bi = hint[i]
+            if ii > c0 * chunk:  # the neighbour's answer
+                c = idx[rows[ii - 1]]
+                v = _exact(row, b64, pos[c], squared)
+                if v < bv or (v == bv and c < bi):
+                    bv = v
+                    bi = c
+            tl = np.float32(bv - shift + margin)
+            first = pos[bi] // block
+            qx, qy, qz = row[3], row[4], row[5]
+            for t in range(nb + 1):
+                b = first if t == 0 else t - 1
+                if t > 0 and b == first:
+                    continue
+                if lbm[b] >= bv + margin:  # no column in the block can win
+                    mi[b] = lbm[b]
+                    continue
+                s = b * block
+                e = min(m, s + block)
+                xs = b32[0][s:e]
+                ys = b32[1][s:e]
+                zs = b32[2][s:e]
+                ps = b32[3][s:e]
+                h0 = False  # OR reductions, vectorised (see _block): a column below bv, bv + step, bv + 8 step
+                h1 = False
+                h2 = False
+                t0 = tl
+                t1 = np.float32(bv - shift + margin + step)
+                t2 = np.float32(bv - shift + margin + 8.0 * step)
+                for q in range(e - s):
+                    dx = qx - xs[q]
+                    dy = qy - ys[q]
+                    dz = qz - zs[q]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    r0 = t0 - ps[q]
+                    r1 = t1 - ps[q]
+                    r2 = t2 - ps[q]
+                    if squared:
+                        h0 |= d2 < r0
+                        h1 |= d2 < r1
+                        h2 |= d2 < r2
+                    else:
+                        h0 |= (r0 > np.float32(0.0)) & (d2 < r0 * r0)
+                        h1 |= (r1 > np.float32(0.0)) & (d2 < r1 * r1)
+                        h2 |= (r2 > np.float32(0.0)) & (d2 < r2 * r2)
+                if not h2:
+                    mi[b] = max(lbm[b], bv + 8.0 * step)
+                    continue
+                if not h1:
+                    mi[b] = max(lbm[b], bv + step)
+                    continue
+                if not h0:
+                    mi[b] = max(lbm[b], bv)
+                    continue
+                for q in range(e - s):
+                    dx = qx - xs[q]
+                    dy = qy - ys[q]
+                    dz = qz - zs[q]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    r = tl - ps[q]
+                    if not (d2 < r if squared else (r > np.float32(0.0) and d2 < r * r)):
+                        continue
+                    j = s + q
+                    v = _exact(row, b64, j, squared)
+                    c = col[j]
+                    if v < bv or (v == bv and c < bi):
+                        bv = v
+                        bi = c
+                        tl = np.float32(bv - shift + margin)
+                mi[b] = max(lbm[b], bv)
+            idx[i] = bi
+            val[i] = bv

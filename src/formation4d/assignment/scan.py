@@ -47,6 +47,7 @@ __all__ = [
     "row_best",
     "row_best_compiled",
     "row_best_numpy",
+    "RowMinima",
     "have_numba",
     "compiled_applies",
     "chunks",
@@ -74,6 +75,9 @@ prices' conversion, the differences, the sum of squares, the threshold's convers
 is at most about (15 R + 7 S) 2^-24, and the float64 values' about 1e-16 (R + S), so 64 (R + S) 2^-24 screens
 out no column that could enter. For the squared cost R stands for 12 R^2 (the largest squared distance; the
 squared distances' rounding is below about 6 x 12 R^2 2^-24)."""
+
+_MEMO_STEP = 8.0
+"""The memo's finer rung above a row's best, in screen margins (the coarser is 8 times it): see :class:`RowMinima`."""
 
 
 def chunks(n_rows, n_cols):
@@ -193,3 +197,82 @@ def row_best_compiled(A, B, p, k, squared=False):
     conf = (_CHUNK_ROWS, k, stride, _BLOCK, shift, margin, bool(squared))
     best_columns(A3, A32, b64, b32, boxes, (rows, order, pos), conf, (idx, val))
     return idx, val
+
+
+class RowMinima:
+    """Every row's least ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when ``squared``) over ALL columns and its
+    argmin, for the same points ``A``, ``B`` under prices that change from call to call (the certificate rounds of
+    a column generation): :func:`row_best`'s answer for k = 1, bit for bit, by the compiled scan
+    (:func:`._scan_kernels.row_min_memo`; the caller checks :func:`compiled_applies`), with every (row, block)
+    pair's lower bound kept from the call before.
+
+    The distance cost with a compact fleet flown to a wide formation leaves the block bound of :func:`row_best`
+    nothing to skip: the prices fall about 1 m per metre away from the fleet, so ``|a - b| + p_b`` is nearly flat
+    over every block (16000:479:11 stage 2, a 60 m cloud to a 1,367 m text: 243 of 250 blocks screened per row,
+    12 % of the columns within 1 m of the row's minimum), and a k = 1 scan is a full 16,000 x 16,000 screen,
+    0.14 s of CPU. The blocks' least values are far apart though (5 % within 0.1 m of the minimum) and the prices
+    move little from one round to the next, so a block's least value in the call before, plus its least price
+    change since, is a lower bound that skips all but about 1 % of the blocks from the second call on (the same
+    variant's rounds 2-4: 0.6-1.1 % of the (row, block) pairs screened). The first call screens as
+    :func:`row_best` does, and records every screened block's float32 least value (less the screen's margin)."""
+
+    def __init__(self, A, B, squared=False):
+        A = np.asarray(A, float)
+        B = np.asarray(B, float)
+        n, m = len(A), len(B)
+        d = A.shape[1]
+        self.squared = bool(squared)
+        self.order = order = _morton(B)
+        A3 = np.zeros((n, 3))
+        A3[:, :d] = A
+        B3 = np.zeros((m, 3))
+        B3[:, :d] = B[order]
+        lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
+        hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
+        centre = 0.5 * (lo + hi)
+        radius = float(np.max(hi - centre))
+        reach = 2.0 * np.sqrt(3.0) * radius
+        if squared:
+            radius, reach = 12.0 * radius * radius, reach * reach
+        self.radius, self.reach = radius, reach
+        self.A3 = A3
+        self.A32 = (A3 - centre).astype(np.float32)
+        B32 = (B3 - centre).astype(np.float32)
+        self.xyz64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3))
+        self.xyz32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3))
+        self.pos = np.empty(m, dtype=np.int64)
+        self.pos[order] = np.arange(m)
+        nb = -(-m // _BLOCK)
+        self.pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)
+        self.box = np.column_stack([B3[self.pad].min(axis=1), B3[self.pad].max(axis=1)]).T
+        self.rows = _morton(A3)
+        self.memo = np.full((n, nb), -np.inf)
+        self.p_prev = None
+
+    def __call__(self, p, hint):
+        """``(val (n,), idx (n,))`` under the prices ``p``; ``hint`` (n,) a likely minimiser per row (its slot)."""
+        from ._scan_kernels import row_min_memo
+
+        p = np.asarray(p, float)
+        po = np.ascontiguousarray(p[self.order])
+        shift = 0.5 * float(po.max() + po.min())
+        spread = self.reach + 0.5 * float(po.max() - po.min())
+        if not self.radius + spread < 1e15:  # as row_best_compiled: the numpy path, and nothing remembered
+            self.memo[:] = -np.inf
+            self.p_prev = None
+            idx, val = row_best_numpy(self.A3, np.column_stack(self.xyz64), po, 1, self.squared)
+            return val[:, 0], self.order[idx[:, 0]]
+        margin = _SCREEN_ULPS * 2.0**-24 * (self.radius + spread)
+        tiny = 1e-12 * (self.radius + spread)  # above the float64 rounding of a memo plus a price change
+        fall = np.zeros(len(self.pad)) if self.p_prev is None else (p - self.p_prev)[self.order][self.pad].min(axis=1)
+        boxes = np.ascontiguousarray(np.vstack([self.box, po[self.pad].min(axis=1), fall]))
+        b64 = self.xyz64 + (po,)
+        b32 = self.xyz32 + ((po - shift).astype(np.float32),)
+        n = len(self.A3)
+        idx = np.empty(n, dtype=np.int64)
+        val = np.empty(n)
+        order = (self.rows, self.order, self.pos, np.asarray(hint, dtype=np.int64))
+        conf = (_CHUNK_ROWS, _BLOCK, shift, margin, _MEMO_STEP * margin, tiny, self.squared, self.p_prev is None)
+        row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, self.memo, (idx, val))
+        self.p_prev = p.copy()
+        return val, idx

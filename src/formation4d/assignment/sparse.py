@@ -96,7 +96,7 @@ from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
 from .scan import chunks as _chunks
-from .scan import compiled_applies, have_numba, row_best
+from .scan import RowMinima, compiled_applies, have_numba, row_best
 
 __all__ = [
     "FastAssignment",
@@ -751,6 +751,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
     ar = np.arange(n)
     twins = _candidate_twins(A, B, cost)
     key = _first_candidates(A, B, p, k, cost, twins)
+    row_minima = RowMinima(A, B, cost == "squared") if compiled_applies(A, B, 1) else None
     best = warm = None
     it = 0
     while True:
@@ -765,7 +766,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         p = p_new
         csig = _pair_cost(A, B, ar, sig, cost)
         total = float(csig.sum())
-        u, _ = _row_min(A, B, p, cost)
+        u = row_minima(p, sig)[0] if row_minima is not None else _row_min(A, B, p, cost)[0]
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
