@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["dual_sweep", "augment", "largest_below"]
+__all__ = ["dual_sweep", "augment", "augment_forest", "largest_below"]
 
 
 @njit(cache=True)
@@ -436,6 +436,144 @@ def augment(by_row, cap, own, p, budget):
             dist[t] = np.inf
             done[t] = False
             pos[t] = -1
+    return 0, work
+
+
+@njit(cache=True, nogil=True)
+def augment_forest(by_row, own, p, budget):
+    """Complete the partial assignment ``own`` of a square problem (every node capacity 1, no dummy edges; the
+    arguments as :func:`augment`'s, the same entry condition) by shortest augmenting paths found many at a time: one
+    Dijkstra search from ALL the free rows at once (each from its least edge, at 0), every node labelled with the
+    free row whose tree reached it, run until every free row has reached a free node or nothing is left; every tree
+    that reached a free node gives the path to the first it reached, and the trees are disjoint, so the paths are.
+    With ``D`` the longest path taken, every node settled at ``d < D`` rises by ``D - d``: the labels cut at ``D``
+    are a feasible potential shift (every reduced cost stays non-negative) under which every path taken is tight,
+    so the augmented assignment keeps the entry condition. Repeated until no row is free.
+
+    The single-source searches of :func:`augment` grow long once the free nodes near the free rows are gone: the
+    coarse level's prices leave whole regions short of nodes, and each of the last free rows settles most of the
+    graph to reach one (16000:479:11 stage 2, distance cost, 16,000 rows, 317,747 candidate edges: the last 100
+    searches relaxed 45 % of the 33.4 million edges of the augmentation from nothing, the largest all of them).
+    One search from all of them settles the graph once for as many paths as trees reach a free node: after
+    :func:`augment`'s first 5 edge-count multiples of work (3,548 rows left free), 36 such searches finished it
+    with 29 multiples (0.28 s, where the single-source searches took 0.61-0.68 s; the same assignment). Returns
+    (status, work): 0 done, 1 more than ``budget`` edge relaxations (checked after each search: the partial
+    assignment and prices are then valid for :func:`augment`), 2 no free row reaches a free node."""
+    row_ptr, row_nodes, row_costs = by_row[0], by_row[1], by_row[2]
+    n = len(own)
+    m1 = len(p)
+    owner = np.full(m1, -1, dtype=np.int64)
+    ocost = np.zeros(n)
+    for i in range(n):
+        t = own[i]
+        if t >= 0:
+            owner[t] = i
+            for e in range(row_ptr[i], row_ptr[i + 1]):
+                if row_nodes[e] == t:
+                    ocost[i] = row_costs[e]
+                    break
+    free = np.empty(n, dtype=np.int64)
+    nf = 0
+    for i in range(n):
+        if own[i] < 0:
+            free[nf] = i
+            nf += 1
+    dist = np.full(m1, np.inf)
+    done = np.zeros(m1, dtype=np.bool_)
+    src = np.full(m1, -1, dtype=np.int64)
+    pred_row = np.full(m1, -1, dtype=np.int64)
+    pred_cost = np.zeros(m1)
+    heap = np.empty(m1, dtype=np.int64)
+    pos = np.full(m1, -1, dtype=np.int64)
+    touched = np.empty(m1, dtype=np.int64)
+    used = np.zeros(n, dtype=np.int64)
+    ends = np.empty(n, dtype=np.int64)
+    work = 0
+    phase = 0  # the search's stamp on the free rows whose tree has a path
+    while nf > 0:
+        phase += 1
+        size = 0
+        ntouch = 0
+        for q in range(nf):
+            s = free[q]
+            us = np.inf
+            for e in range(row_ptr[s], row_ptr[s + 1]):
+                v = row_costs[e] + p[row_nodes[e]]
+                if v < us:
+                    us = v
+            work += row_ptr[s + 1] - row_ptr[s]
+            for e in range(row_ptr[s], row_ptr[s + 1]):
+                t = row_nodes[e]
+                nd = max(row_costs[e] + p[t] - us, 0.0)
+                if nd < dist[t]:
+                    if dist[t] == np.inf:
+                        touched[ntouch] = t
+                        ntouch += 1
+                    dist[t] = nd
+                    src[t] = s
+                    pred_row[t] = s
+                    pred_cost[t] = row_costs[e]
+                    size = _heap_push(heap, pos, dist, size, t)
+        ne = 0
+        dstar = 0.0
+        while size > 0 and ne < nf:
+            t, size = _heap_pop(heap, pos, dist, size)
+            done[t] = True
+            dt = dist[t]
+            if owner[t] < 0:
+                if used[src[t]] != phase:
+                    used[src[t]] = phase
+                    ends[ne] = t
+                    ne += 1
+                    dstar = dt
+                continue
+            i = owner[t]
+            ui = ocost[i] + p[t]
+            work += row_ptr[i + 1] - row_ptr[i]
+            for e in range(row_ptr[i], row_ptr[i + 1]):
+                t2 = row_nodes[e]
+                if done[t2]:
+                    continue
+                nd = max(dt + row_costs[e] + p[t2] - ui, dt)
+                if nd < dist[t2]:
+                    if dist[t2] == np.inf:
+                        touched[ntouch] = t2
+                        ntouch += 1
+                    dist[t2] = nd
+                    src[t2] = src[t]
+                    pred_row[t2] = i
+                    pred_cost[t2] = row_costs[e]
+                    size = _heap_push(heap, pos, dist, size, t2)
+        if ne == 0:
+            return 2, work
+        for q in range(ntouch):
+            t = touched[q]
+            if done[t] and dist[t] < dstar:
+                p[t] += dstar - dist[t]
+        for q in range(ne):
+            t = ends[q]
+            while True:
+                i = pred_row[t]
+                old = own[i]
+                own[i] = t
+                owner[t] = i
+                ocost[i] = pred_cost[t]
+                if old < 0:
+                    break
+                t = old
+        for q in range(ntouch):
+            t = touched[q]
+            dist[t] = np.inf
+            done[t] = False
+            pos[t] = -1
+        nf2 = 0
+        for q in range(nf):
+            if own[free[q]] < 0:
+                free[nf2] = free[q]
+                nf2 += 1
+        nf = nf2
+        if work > budget:
+            return 1, work
     return 0, work
 
 

@@ -1002,7 +1002,7 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     a negative cycle per near-tie the integer rounding merged (hundreds at 16,000 rows, ~2 ms each, every one a
     restart of the search) and re-lowers long chains of prices many times over: 1-2.3 s at 16,000 rows
     (16000:283:6 stage 2), where the augmentation and the one search take a few tens of milliseconds."""
-    from ._sweep_kernels import augment, largest_below
+    from ._sweep_kernels import augment, augment_forest, largest_below
 
     n, m = g.n, g.m
     p = np.append(np.asarray(p0, dtype=float), float(pD0))
@@ -1021,7 +1021,13 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     budget = work * (len(g.rows) + n)
     if budget <= 0:
         return None
-    status, _ = augment(edges, cap, own, p, budget)
+    forest = not g.capacity and not np.isfinite(g.dD).any() and np.all(cap[:m] == 1) and cap[m] == 0
+    if warm is None and forest:  # from nothing: the cheap searches one by one, the long tail many at a time
+        status, done = augment(edges, cap, own, p, min(budget, _FOREST_AFTER * (len(g.rows) + n)))
+        if status == 1:
+            status, _ = augment_forest(edges, own, p, budget - done)
+    else:
+        status, _ = augment(edges, cap, own, p, budget)
     if status != 0:
         return None
     sig = np.where(own < m, own, -1)
@@ -1036,6 +1042,12 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
 _AUGMENT_WORK = 50
 """Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
 edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
+_FOREST_AFTER = 5
+"""From nothing on a square problem (no dummy, no merged columns), :func:`_augmented` gives the one-by-one searches of
+:func:`._sweep_kernels.augment` this many multiples of the candidate edges (and rows) of work, while most rows find a
+free column at once or nearly, and then searches from all the free rows at once (:func:`._sweep_kernels.augment_forest`)
+finish it. 16000:479:11 stage 2 (first round at 16,000): 5 and 10 both 0.28 s, 20 0.39 s, 40 0.55 s, the searches one
+by one throughout 0.61-0.68 s, all at once throughout 0.40-0.49 s (62 searches)."""
 _AUGMENT_COLD_WORK = 400
 """The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`), square or
 with a dummy or merged columns: past it the searches are long -- the prices still far off, or the distance cost's
