@@ -960,6 +960,52 @@ def test_augment_completes_to_the_restricted_optimum(seed, spares):
     assert np.all(mine - least <= 1e-12 * c.max())
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_augment_forest_finishes_at_the_restricted_optimum(seed):
+    """The one-by-one searches stopped with a quarter of the rows free (status 3), then the searches from all free
+    rows at once (``augment_forest``) end at scipy's optimum on the candidate edges, every row's own edge its least
+    under the prices returned; and from nothing throughout too."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    from formation4d.assignment import _sweep_kernels as sk
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    c, rows, cols = _knn_edges(rng, n, n, 6)
+    row_ptr = np.searchsorted(rows, np.arange(n + 1))
+    dD = np.full(n, np.inf)
+    edges = (row_ptr, cols.astype(np.int64), c[rows, cols], np.zeros(n, bool), dD)
+    best = _sparse_optimum(c, rows, cols, n, n)
+    for stop in (n // 4, n):
+        own = np.full(n, -1, dtype=np.int64)
+        p = np.append(np.zeros(n), np.inf)
+        status, _ = sk.augment(edges, np.append(np.ones(n, np.int64), 0), own, p, 10**12, stop)
+        assert status == 3 and np.count_nonzero(own < 0) == stop
+        status, _ = sk.augment_forest(edges, own, p, 10**12)
+        assert status == 0
+        assert np.array_equal(np.sort(own), np.arange(n))
+        assert c[np.arange(n), own].sum() == pytest.approx(best, rel=1e-12)
+        val = c[rows, cols] + p[cols]
+        least = np.minimum.reduceat(val, row_ptr[:-1])
+        assert np.all(c[np.arange(n), own] + p[own] - least <= 1e-12 * c.max())
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_distance_cost_first_rounds_by_the_forest_are_the_dense_optimum(seed):
+    """A compact cloud flown to a wide planar formation with the distance cost (the landscape of the worst
+    16,000-UAV shows, where the first rounds from nothing hand over to ``augment_forest`` and the certificate
+    rounds to ``RowMinima``): certified, at scipy's dense optimum."""
+    if not have_numba():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(seed)
+    n = 3000
+    a = rng.normal(0, 8, (n, 3)) + [0, 0, 20]
+    b = np.column_stack([rng.uniform(-300, 300, n), np.zeros(n), rng.uniform(0, 80, n)])
+    r = assign_fast(a, b, "distance")
+    assert r.optimal and r.method == "column-generation"
+    assert r.total_cost == pytest.approx(lsa_optimum(a, b, "distance"), rel=1e-12)
+
+
 def test_augment_stops_at_its_budget():
     """Past its budget of edge relaxations the augmentation says so (the caller then solves afresh)."""
     if not have_numba():

@@ -142,3 +142,34 @@ def test_assign_fast_on_the_compiled_scan_is_the_dense_optimum(monkeypatch, cost
     p = rng.normal(0, 20, n)
     brute = (cdist(A, B[:n], metric) + p[None, :]).min(axis=1).sum() - p.sum()
     assert lower_bound(A, B[:n], p, cost) == pytest.approx(brute, rel=1e-12)
+
+
+@pytest.mark.parametrize("squared", [False, True])
+@pytest.mark.parametrize("seed", range(3))
+def test_row_minima_across_rounds_are_the_scans_bit_for_bit(squared, seed):
+    """RowMinima over a sequence of prices on the same points -- the certificate rounds' pattern: small moves
+    everywhere, a few large ones up and down, a constant shift, the same prices twice, a far jump (which the memo's
+    bounds must survive) -- gives row_best_compiled's k = 1 answer bit for bit: the same values, the same
+    (lowest-index) argmin, whatever the hint (the own slot, a random column)."""
+    rng = np.random.default_rng(seed)
+    n, m = 1500, 1500
+    A = rng.uniform(-30, 30, (n, 3))
+    B = rng.uniform(-200, 200, (m, 3)) * [1, 0, 0.3] + [0, 0, 40]  # a wide planar formation: flat landscapes
+    p = -(np.linalg.norm(B - A.mean(axis=0), axis=1) ** (2 if squared else 1))
+    sig = rng.permutation(n)
+    memo = scan.RowMinima(A, B, squared)
+    steps = [
+        np.zeros(m),
+        rng.normal(0, 1e-3, m),
+        np.where(rng.random(m) < 0.02, rng.normal(0, 5, m), 0.0),
+        np.full(m, 3.0),
+        np.zeros(m),
+        rng.normal(0, 50, m),
+        rng.normal(0, 1e-4, m),
+    ]
+    for t, step in enumerate(steps):
+        p = p + step
+        hint = sig if t % 2 == 0 else rng.integers(0, m, n)
+        val, idx = memo(p, hint)
+        i0, v0 = scan.row_best_compiled(A, B, p, 1, squared)
+        assert np.array_equal(val, v0[:, 0]) and np.array_equal(idx, i0[:, 0]), t

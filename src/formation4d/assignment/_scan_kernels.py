@@ -163,15 +163,20 @@ def best_columns(A, A32, b64, b32, boxes, order, conf, out):
 def row_min_memo(A, A32, b64, b32, boxes, order, conf, memo, out):
     """For every row i of A (n, 3): the column j minimising ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when
     ``squared``), the lowest original index on ties -- :func:`best_columns`' answer for k = 1, bit for bit -- into
-    ``out`` = (idx (n,), val (n,)), with every block's lower bound remembered for the next call on the same points.
+    ``out`` = (idx (n,), val (n,)), with every block's lower bound remembered for the next call on the same points
+    (:class:`.scan.RowMinima`).
 
     ``memo`` (n, nb): on entry a lower bound of every row's least ``|a_i - b| + p_b`` over every block under the
-    prices of the call that wrote it (-inf: none), to which the block's least price change since (``boxes[7]``) is
-    added; on return the same for this call's prices: a screened block's float32 least value less ``margin``, a skipped block's bound.
-    A block is skipped when its bound -- the larger of the box bound (as in :func:`best_columns`) and the memo --
-    is above the row's best so far plus ``margin``: its columns cannot win. ``order`` = (rows, col, pos, hint):
-    ``hint`` (n,) a likely minimiser per row (original index; the row's own slot), evaluated first with its
-    neighbour's answer for a tight start. ``conf`` = (chunk, block, shift, margin, tiny, squared); the rest as in
+    prices of the call that wrote it, to which the block's least price change since (``boxes[7]``) is added; on
+    return the same for this call's prices. A block is skipped when that bound (with ``fresh``, nothing
+    remembered: the box bound of :func:`best_columns`) is at or above the row's best so far plus ``margin``: no
+    column in it can win; it keeps the bound. A screened block keeps the highest rung of (best, best + ``step``,
+    best + 8 ``step``) that no column's float32 screen value fell below -- the screen's guarantee (see
+    :mod:`.scan`): a column whose value is at most ``t`` passes the screen against ``t`` loosened by ``margin`` --
+    or, when a column fell below the best, the best after the block's exact evaluations. ``order`` = (rows, col,
+    pos, hint): ``hint`` (n,) a likely minimiser per row (original index; the row's own slot), evaluated first with
+    the row's neighbour's answer for a tight start. ``conf`` = (chunk, block, shift, margin, step, tiny, squared,
+    fresh), ``tiny`` above the float64 rounding of a bound plus a price change; the rest as in
     :func:`best_columns`."""
     rows, col, pos, hint = order
     chunk, block, shift, margin, step, tiny, squared, fresh = conf

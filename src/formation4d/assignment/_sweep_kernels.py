@@ -302,7 +302,7 @@ def _own_edge_costs(by_row, own):
 
 
 @njit(cache=True)
-def augment(by_row, cap, own, p, budget):
+def augment(by_row, cap, own, p, budget, stop_free=-1):
     """Complete the partial assignment ``own`` (n: each row's node -- a column, or the dummy node m -- or -1 for
     free) to an optimum of the candidate-restricted problem by successive shortest augmenting paths (Dijkstra on
     the reduced costs ``c_it + p_t - u_i``, the Hungarian method's augmentation step), ``p`` (m + 1) the node
@@ -315,7 +315,8 @@ def augment(by_row, cap, own, p, budget):
     reduced cost a few units negative; it is read as 0 (the caller proves the answer). Returns (status, work):
     0 done, 1 more than ``budget`` edge relaxations (or, once an eighth of the free rows are searched, on course
     for more: the searches grow longer as the columns with room run out, so a failing budget fails early), 2 no
-    augmenting path (no perfect assignment on the candidates)."""
+    augmenting path (no perfect assignment on the candidates), 3 at most ``stop_free`` rows left free (a valid partial
+    assignment: :func:`augment_forest` takes them)."""
     row_ptr, row_nodes, row_costs, has_dummy, dD = by_row
     n = len(own)
     m1 = len(p)
@@ -351,6 +352,8 @@ def augment(by_row, cap, own, p, budget):
             continue
         if 8 * searched >= free and work * free > budget * searched:
             return 1, work  # at this rate past the budget (and the later searches are the longer ones)
+        if free - searched <= stop_free:
+            return 3, work  # the caller takes the rest (a valid partial assignment)
         searched += 1
         size = 0
         ntouch = 0
@@ -454,9 +457,9 @@ def augment_forest(by_row, own, p, budget):
     coarse level's prices leave whole regions short of nodes, and each of the last free rows settles most of the
     graph to reach one (16000:479:11 stage 2, distance cost, 16,000 rows, 317,747 candidate edges: the last 100
     searches relaxed 45 % of the 33.4 million edges of the augmentation from nothing, the largest all of them).
-    One search from all of them settles the graph once for as many paths as trees reach a free node: after
-    :func:`augment`'s first 5 edge-count multiples of work (3,548 rows left free), 36 such searches finished it
-    with 29 multiples (0.28 s, where the single-source searches took 0.61-0.68 s; the same assignment). Returns
+    One search from all of them settles the graph once for as many paths as trees reach a free node: with 4,000 rows
+    left free by :func:`augment` (2.1 million relaxations), these searches finished it with 9.8 million (0.29 s in
+    all, where the one-by-one searches took 0.61-0.81 s; the same assignment). Returns
     (status, work): 0 done, 1 more than ``budget`` edge relaxations (checked after each search: the partial
     assignment and prices are then valid for :func:`augment`), 2 no free row reaches a free node."""
     row_ptr, row_nodes, row_costs = by_row[0], by_row[1], by_row[2]

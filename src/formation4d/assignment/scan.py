@@ -210,11 +210,16 @@ class RowMinima:
     nothing to skip: the prices fall about 1 m per metre away from the fleet, so ``|a - b| + p_b`` is nearly flat
     over every block (16000:479:11 stage 2, a 60 m cloud to a 1,367 m text: 243 of 250 blocks screened per row,
     12 % of the columns within 1 m of the row's minimum), and a k = 1 scan is a full 16,000 x 16,000 screen,
-    0.14 s of CPU. The blocks' least values are far apart though (5 % within 0.1 m of the minimum) and the prices
-    move little from one round to the next, so a block's least value in the call before, plus its least price
-    change since, is a lower bound that skips all but about 1 % of the blocks from the second call on (the same
-    variant's rounds 2-4: 0.6-1.1 % of the (row, block) pairs screened). The first call screens as
-    :func:`row_best` does, and records every screened block's float32 least value (less the screen's margin)."""
+    0.13-0.14 s of CPU. The blocks' least values are far apart though (5 % of the blocks within 0.1 m of the
+    minimum) and the prices move little from one round to the next, so what a block was worth in the call before,
+    plus its least price change since, is a lower bound that skips most blocks. Each screened block is recorded on
+    a ladder of three rungs -- a column below the row's best so far, below it plus ``s``, plus ``8 s`` (``s`` =
+    :data:`_MEMO_STEP` screen margins), three OR reductions in the one float32 pass, vectorised as the screen is;
+    a float32 minimum, a reduction LLVM does not vectorise here, made the first call 4 times the plain scan's cost --
+    and the memo keeps the highest rung the block cleared. There: 0.19-0.21 s for the first call, 0.04-0.05 s for
+    each later one (the plain scan 0.13-0.14 s each); over a level's 4 rounds 0.34 s instead of 0.64 s, over 3
+    rounds (16000:461:11 stage 4) 0.21 instead of 0.32 s; a level certified in its first round pays the first call's
+    extra 0.05 s."""
 
     def __init__(self, A, B, squared=False):
         A = np.asarray(A, float)

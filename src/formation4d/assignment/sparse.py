@@ -95,8 +95,8 @@ from scipy.spatial.distance import cdist
 from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
-from .scan import chunks as _chunks
 from .scan import RowMinima, compiled_applies, have_numba, row_best
+from .scan import chunks as _chunks
 
 __all__ = [
     "FastAssignment",
@@ -1023,8 +1023,8 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
         return None
     forest = not g.capacity and not np.isfinite(g.dD).any() and np.all(cap[:m] == 1) and cap[m] == 0
     if warm is None and forest:  # from nothing: the cheap searches one by one, the long tail many at a time
-        status, done = augment(edges, cap, own, p, min(budget, _FOREST_AFTER * (len(g.rows) + n)))
-        if status == 1:
+        status, done = augment(edges, cap, own, p, budget, n // _FOREST_FREE)
+        if status == 3:
             status, _ = augment_forest(edges, own, p, budget - done)
     else:
         status, _ = augment(edges, cap, own, p, budget)
@@ -1042,12 +1042,16 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
 _AUGMENT_WORK = 50
 """Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
 edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
-_FOREST_AFTER = 5
-"""From nothing on a square problem (no dummy, no merged columns), :func:`_augmented` gives the one-by-one searches of
-:func:`._sweep_kernels.augment` this many multiples of the candidate edges (and rows) of work, while most rows find a
-free column at once or nearly, and then searches from all the free rows at once (:func:`._sweep_kernels.augment_forest`)
-finish it. 16000:479:11 stage 2 (first round at 16,000): 5 and 10 both 0.28 s, 20 0.39 s, 40 0.55 s, the searches one
-by one throughout 0.61-0.68 s, all at once throughout 0.40-0.49 s (62 searches)."""
+_FOREST_FREE = 4
+"""From nothing on a square problem (no dummy, no merged columns), :func:`_augmented` runs the one-by-one searches of
+:func:`._sweep_kernels.augment` while more than 1 / this of the rows are free -- most of them find a free column at
+once or nearly -- and the searches from all the free rows at once (:func:`._sweep_kernels.augment_forest`) finish it.
+CPU of the rounds from nothing, one by one throughout / handing over at 1/4 / at 1/8 of the rows free: 16000:283:6
+stage 2 at 16,000 rows 0.78 / 0.54 / 0.61 s, its second round from nothing (too many rows off for :func:`_warm`)
+1.21 / 1.20 / 1.41 s, at 8,000 rows 0.50 / 0.41 / 0.44 s and 0.99 / 0.75 / 0.85 s; 16000:479:11 stage 2 at 16,000
+0.61-0.81 / 0.29 / 0.41 s. Handing over after a fixed work instead (5 multiples of the edges) let
+:func:`._sweep_kernels.augment`'s early stop hand over 7,000 of 8,000 rows in 16000:283:6's second round, which
+the searches all at once took 1.69 s over."""
 _AUGMENT_COLD_WORK = 400
 """The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`), square or
 with a dummy or merged columns: past it the searches are long -- the prices still far off, or the distance cost's
