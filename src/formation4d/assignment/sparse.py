@@ -16,15 +16,15 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    numba the squared cost's large queries take the same compiled scan.
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
-   amount). With numba, first by successive shortest augmenting paths in float (:func:`_augmented`, Dijkstra
-   on the reduced costs from the prices ``p``): from the previous round's optimum, only the rows whose own edge
-   is no longer their least searched for, or from nothing, each search ending at the first column with room --
-   within a work budget, past which (prices still far off, the distance cost's near-ties) the next solver
-   takes over: OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
-   installed, and else -- or when its rounded-integer answer is not optimal in float -- lapx's sparse
+   amount). With numba, first by successive shortest augmenting paths in float (:func:`_augmented`, Dijkstra on the
+   reduced costs from the prices ``p``): from the previous round's optimum, only the rows whose own edge is no longer
+   their least searched for, or from nothing, each search ending at the first column with room (from nothing on a
+   square problem, once a quarter of the rows are left free, the searches from all of them at once instead:
+   :data:`_FOREST_FREE`) -- within a work budget, past which (prices still far off, the distance cost's near-ties)
+   the next solver takes over: OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it
+   is installed, and else -- or when its rounded-integer answer is not optimal in float -- lapx's sparse
    Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s; the
-   augmenting paths 0.01-0.05 s from the previous round's optimum, 0.03-0.3 s from nothing with the squared
-   cost.
+   augmenting paths 0.01-0.05 s from the previous round's optimum, 0.03-0.3 s from nothing with the squared cost.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
@@ -38,7 +38,8 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    feasible potential, so every edge's reduced weight is non-negative.
 5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
    the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
-   nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
+   nearest-neighbour query or dense scan; from one round to the next the compiled scan remembers a lower bound
+   per block of columns, :class:`.scan.RowMinima`). If every UAV's slot attains its row minimum, the assignment is
    optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
 
 With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on the ground --
