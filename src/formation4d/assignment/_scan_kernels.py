@@ -160,10 +160,10 @@ def best_columns(A, A32, b64, b32, boxes, order, conf, out):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def row_min_memo(A, A32, b64, b32, boxes, order, conf, memo, out):
+def row_min_memo(A, A32, b64, b32, boxes, order, conf, out):
     """For every row i of A (n, 3): the column j minimising ``|a_i - b_j| + p_j`` (``|a_i - b_j|^2 + p_j`` when
     ``squared``), the lowest original index on ties -- :func:`best_columns`' answer for k = 1, bit for bit -- into
-    ``out`` = (idx (n,), val (n,)), with every block's lower bound remembered for the next call on the same points
+    ``out`` = (idx (n,), val (n,), memo), with every block's lower bound remembered for the next call on the same points
     (:class:`.scan.RowMinima`).
 
     ``memo`` (n, nb): on entry a lower bound of every row's least ``|a_i - b| + p_b`` over every block under the
@@ -180,7 +180,7 @@ def row_min_memo(A, A32, b64, b32, boxes, order, conf, memo, out):
     :func:`best_columns`."""
     rows, col, pos, hint = order
     chunk, block, shift, margin, step, tiny, squared, fresh = conf
-    idx, val = out
+    idx, val, memo = out
     n = A.shape[0]
     m = b64[0].shape[0]
     nb = (m + block - 1) // block

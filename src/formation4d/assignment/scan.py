@@ -278,6 +278,6 @@ class RowMinima:
         val = np.empty(n)
         order = (self.rows, self.order, self.pos, np.asarray(hint, dtype=np.int64))
         conf = (_CHUNK_ROWS, _BLOCK, shift, margin, _MEMO_STEP * margin, tiny, self.squared, self.p_prev is None)
-        row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, self.memo, (idx, val))
+        row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, (idx, val, self.memo))
         self.p_prev = p.copy()
         return val, idx
