@@ -455,7 +455,7 @@ def augment_forest(by_row, own, p, budget):
 
     The single-source searches of :func:`augment` grow long once the free nodes near the free rows are gone: the
     coarse level's prices leave whole regions short of nodes, and each of the last free rows settles most of the
-    graph to reach one (16000:479:11 stage 2, distance cost, 16,000 rows, 317,747 candidate edges: the last 100
+    graph to reach one (16000:479:11 stage 2, distance cost, 16,000 rows, 317,747 candidate edges: the 100 longest
     searches relaxed 45 % of the 33.4 million edges of the augmentation from nothing, the largest all of them).
     One search from all of them settles the graph once for as many paths as trees reach a free node: with 4,000 rows
     left free by :func:`augment` (2.1 million relaxations), these searches finished it with 9.8 million (0.29 s in
