@@ -16,15 +16,15 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    numba the squared cost's large queries take the same compiled scan.
 3. **Sparse exact solve.** The assignment problem restricted to the candidate edges is solved on reduced costs
    ``c_ij + p_j - u_i`` (the same optimum: row and column constants change every perfect matching by the same
-   amount). With numba, first by successive shortest augmenting paths in float (:func:`_augmented`, Dijkstra
-   on the reduced costs from the prices ``p``): from the previous round's optimum, only the rows whose own edge
-   is no longer their least searched for, or from nothing, each search ending at the first column with room --
-   within a work budget, past which (prices still far off, the distance cost's near-ties) the next solver
-   takes over: OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it is
-   installed, and else -- or when its rounded-integer answer is not optimal in float -- lapx's sparse
+   amount). With numba, first by successive shortest augmenting paths in float (:func:`_augmented`, Dijkstra on the
+   reduced costs from the prices ``p``): from the previous round's optimum, only the rows whose own edge is no longer
+   their least searched for, or from nothing, each search ending at the first column with room (from nothing on a
+   square problem, once a quarter of the rows are left free, the searches from all of them at once instead:
+   :data:`_FOREST_FREE`) -- within a work budget, past which (prices still far off, the distance cost's near-ties)
+   the next solver takes over: OR-tools' cost-scaling push-relabel solver (Goldberg-Kennedy, integer costs) when it
+   is installed, and else -- or when its rounded-integer answer is not optimal in float -- lapx's sparse
    Jonker-Volgenant (``lap.lapmod``). At 16,000 UAVs OR-tools takes about 0.3 s where lapmod takes 5 s; the
-   augmenting paths 0.01-0.05 s from the previous round's optimum, 0.03-0.3 s from nothing with the squared
-   cost.
+   augmenting paths 0.01-0.05 s from the previous round's optimum, 0.03-0.3 s from nothing with the squared cost.
 4. **Duals.** Prices for which the sparse optimum is complementary-slack on every candidate edge are the
    shortest-path potentials of the difference constraints ``p[sigma(i)] - p[j] <= c_ij - c_i,sigma(i)``
    (no negative cycle because ``sigma`` is optimal on the candidate set); a label-correcting search warm-started
@@ -38,7 +38,8 @@ candidate edges is solved exactly and the answer is then *proved* optimal agains
    feasible potential, so every edge's reduced weight is non-negative.
 5. **Certificate.** For ANY prices ``p``, ``LB = sum_i min_j (c_ij + p_j) - sum_j p_j`` is a lower bound on
    the optimum over all N! permutations (LP duality); the row minima are exact over all N columns (exact
-   nearest-neighbour query or dense scan). If every UAV's slot attains its row minimum, the assignment is
+   nearest-neighbour query or dense scan; from one round to the next the compiled scan remembers a lower bound
+   per block of columns, :class:`.scan.RowMinima`). If every UAV's slot attains its row minimum, the assignment is
    optimal over the full problem; otherwise the violating edges join the candidate set and steps 3-5 repeat.
 
 With the squared cost, an axis on which every start (or every goal) has the same coordinate -- all UAVs on the ground --
@@ -95,8 +96,8 @@ from scipy.spatial.distance import cdist
 from ..errors import InputError
 from ..progress import emit
 from .costs import COSTS, cost_matrix
+from .scan import RowMinima, compiled_applies, have_numba, row_best
 from .scan import chunks as _chunks
-from .scan import compiled_applies, have_numba, row_best
 
 __all__ = [
     "FastAssignment",
@@ -751,6 +752,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
     ar = np.arange(n)
     twins = _candidate_twins(A, B, cost)
     key = _first_candidates(A, B, p, k, cost, twins)
+    row_minima = RowMinima(A, B, cost == "squared") if compiled_applies(A, B, 1) else None
     best = warm = None
     it = 0
     while True:
@@ -765,7 +767,7 @@ def _member_column_generation(A, B, cost, p, run: _Run):
         p = p_new
         csig = _pair_cost(A, B, ar, sig, cost)
         total = float(csig.sum())
-        u, _ = _row_min(A, B, p, cost)
+        u = row_minima(p, sig)[0] if row_minima is not None else _row_min(A, B, p, cost)[0]
         lb = float(u.sum() - p.sum())
         slack = csig + p[sig] - u
         certified = bool(np.all(slack <= 1e-12 * scale))
@@ -1001,7 +1003,7 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     a negative cycle per near-tie the integer rounding merged (hundreds at 16,000 rows, ~2 ms each, every one a
     restart of the search) and re-lowers long chains of prices many times over: 1-2.3 s at 16,000 rows
     (16000:283:6 stage 2), where the augmentation and the one search take a few tens of milliseconds."""
-    from ._sweep_kernels import augment, largest_below
+    from ._sweep_kernels import augment, augment_forest, largest_below
 
     n, m = g.n, g.m
     p = np.append(np.asarray(p0, dtype=float), float(pD0))
@@ -1020,7 +1022,13 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
     budget = work * (len(g.rows) + n)
     if budget <= 0:
         return None
-    status, _ = augment(edges, cap, own, p, budget)
+    forest = not g.capacity and not np.isfinite(g.dD).any() and np.all(cap[:m] == 1) and cap[m] == 0
+    if warm is None and forest:  # from nothing: the cheap searches one by one, the long tail many at a time
+        status, done = augment(edges, cap, own, p, budget, n // _FOREST_FREE)
+        if status == 3:
+            status, _ = augment_forest(edges, own, p, budget - done)
+    else:
+        status, _ = augment(edges, cap, own, p, budget)
     if status != 0:
         return None
     sig = np.where(own < m, own, -1)
@@ -1035,6 +1043,16 @@ def _augmented(g: _Edges, cap, warm, p0, pD0, u_edge, scale):
 _AUGMENT_WORK = 50
 """Edge relaxations granted to :func:`_augmented` from the previous round's optimum, in multiples of the candidate
 edges (and rows). At 8,000-16,000 rows the repairs took 0.1-42 (16000:283:6 stage 2, 16000:443:4 stage 2)."""
+_FOREST_FREE = 4
+"""From nothing on a square problem (no dummy, no merged columns), :func:`_augmented` runs the one-by-one searches of
+:func:`._sweep_kernels.augment` while more than 1 / this of the rows are free -- most of them find a free column at
+once or nearly -- and the searches from all the free rows at once (:func:`._sweep_kernels.augment_forest`) finish it.
+CPU of the rounds from nothing, one by one throughout / handing over at 1/4 / at 1/8 of the rows free: 16000:283:6
+stage 2 at 16,000 rows 0.78 / 0.54 / 0.61 s, its second round from nothing (too many rows off for :func:`_warm`)
+1.21 / 1.20 / 1.41 s, at 8,000 rows 0.50 / 0.41 / 0.44 s and 0.99 / 0.75 / 0.85 s; 16000:479:11 stage 2 at 16,000
+0.61-0.81 / 0.29 / 0.41 s. Handing over after a fixed work instead (5 multiples of the edges) let
+:func:`._sweep_kernels.augment`'s early stop hand over 7,000 of 8,000 rows in 16000:283:6's second round, which
+the searches all at once took 1.69 s over."""
 _AUGMENT_COLD_WORK = 400
 """The same from nothing (a level's first round, or a round with too many rows off for :func:`_warm`), square or
 with a dummy or merged columns: past it the searches are long -- the prices still far off, or the distance cost's
