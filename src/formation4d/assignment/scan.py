@@ -40,6 +40,8 @@ Points of more than three coordinates use the numpy path; fewer are padded with 
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from scipy.spatial.distance import cdist
 
@@ -62,6 +64,11 @@ _CHUNK_ROWS = 64
 parallel task."""
 _SAMPLE = 64
 """Columns (evenly strided) evaluated exactly first, to start the threshold near its final value."""
+PARALLEL_LAUNCH = threading.Lock()
+"""Held while a parallel kernel runs: a large plan's assignments run in a thread of their own while the avoidance
+may assign too (the relay's spots), and numba's one threading layer sure to be present, ``workqueue``, is not
+thread-safe -- two parallel launches at once abort the process ("The Threading Layers", numba's docs). With
+``omp`` or ``tbb`` (thread-safe) the second waits for the first, which has both cores anyway."""
 COMPILED_MIN_PAIRS = 1 << 21
 """Calls with fewer pairs (about 1,450 x 1,450; below about 0.02 s of numpy scanning) take the numpy path: the
 compiled scan's first call in a process loads numba and its cached machine code, 0.3-0.8 s of CPU, which pays
@@ -195,7 +202,8 @@ def row_best_compiled(A, B, p, k, squared=False):
     rows = _morton(A3)
     stride = max(1, m // _SAMPLE)
     conf = (_CHUNK_ROWS, k, stride, _BLOCK, shift, margin, bool(squared))
-    best_columns(A3, A32, b64, b32, boxes, (rows, order, pos), conf, (idx, val))
+    with PARALLEL_LAUNCH:
+        best_columns(A3, A32, b64, b32, boxes, (rows, order, pos), conf, (idx, val))
     return idx, val
 
 
@@ -278,6 +286,7 @@ class RowMinima:
         val = np.empty(n)
         order = (self.rows, self.order, self.pos, np.asarray(hint, dtype=np.int64))
         conf = (_CHUNK_ROWS, _BLOCK, shift, margin, _MEMO_STEP * margin, tiny, self.squared, self.p_prev is None)
-        row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, (idx, val, self.memo))
+        with PARALLEL_LAUNCH:
+            row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, (idx, val, self.memo))
         self.p_prev = p.copy()
         return val, idx
