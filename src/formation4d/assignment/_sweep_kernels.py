@@ -301,6 +301,17 @@ def _own_edge_costs(by_row, own):
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _untouch(touched, ntouch, dist, done, pos):
+    """Reset the search state of the ``ntouch`` nodes a Dijkstra search reached (``touched``) for the next search:
+    unreached, unsettled, off the heap."""
+    for q in range(ntouch):
+        t = touched[q]
+        dist[t] = np.inf
+        done[t] = False
+        pos[t] = -1
+
+
 @njit(cache=True, nogil=True)
 def augment(by_row, cap, own, p, budget, stop_free=-1):
     """Complete the partial assignment ``own`` (n: each row's node -- a column, or the dummy node m -- or -1 for
@@ -434,11 +445,7 @@ def augment(by_row, cap, own, p, budget, stop_free=-1):
             if old < 0:
                 break
             t = old
-        for q in range(ntouch):
-            t = touched[q]
-            dist[t] = np.inf
-            done[t] = False
-            pos[t] = -1
+        _untouch(touched, ntouch, dist, done, pos)
     return 0, work
 
 
@@ -564,11 +571,7 @@ def augment_forest(by_row, own, p, budget):
                 if old < 0:
                     break
                 t = old
-        for q in range(ntouch):
-            t = touched[q]
-            dist[t] = np.inf
-            done[t] = False
-            pos[t] = -1
+        _untouch(touched, ntouch, dist, done, pos)
         nf2 = 0
         for q in range(nf):
             if own[free[q]] < 0:
