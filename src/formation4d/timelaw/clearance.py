@@ -251,6 +251,15 @@ DELAY_GRAIN = 8
 """Delays are multiples of J / DELAY_GRAIN, the smallest one that clears the pair (sampled) is taken."""
 
 
+def _compiled_first_clear_step():
+    """:func:`._delay_kernels.first_clear_step`, or None without numba."""
+    try:
+        from ._delay_kernels import first_clear_step
+    except ImportError:
+        return None
+    return first_clear_step
+
+
 def _delay_choice(traj: Trajectory, span, pair, shifts: dict, J: float, safe_m: float, room_s):
     """Which UAV of a failing ``pair`` (0-based) to delay in the interval ``span`` (a, b) (plan instants, every
     UAV at rest at both ends), and by how much: the smallest extra delay (a multiple of J / DELAY_GRAIN, at
@@ -293,15 +302,25 @@ def _delay_choice(traj: Trajectory, span, pair, shifts: dict, J: float, safe_m: 
         steps = np.arange(1, int(round(room_s[uu] / h)) + 1)
         if not len(steps):
             continue
-        pv = X[v][np.clip(ar[None, :] - base[v] - lags[:, None], 0, G - 1)]  # (L, G, 3) the partner at every lag
-        mine = X[u][np.clip(ar[None, :] - base[u] - steps[:, None], 0, G - 1)]  # (E, G, 3) u at every delay
-        dist = np.linalg.norm(mine[:, None] - pv[None], axis=3).min(axis=(1, 2))  # (E,)
-        ok = np.flatnonzero(dist >= need)
-        if not len(ok):
-            continue
+        kernel = _compiled_first_clear_step()
+        if kernel is not None:  # the same first step, without the (E, L, G, 3) distances
+            first = int(kernel(X[u], X[v], int(base[u]), int(base[v]), steps.astype(np.int64), lags, need))
+            if first < 0:
+                continue
+            ok = [first]
+            mine = X[u][np.clip(ar[None, :] - base[u] - steps[first : first + 1, None], 0, G - 1)]
+            ok_row = 0
+        else:
+            pv = X[v][np.clip(ar[None, :] - base[v] - lags[:, None], 0, G - 1)]  # (L, G, 3) the partner at every lag
+            mine = X[u][np.clip(ar[None, :] - base[u] - steps[:, None], 0, G - 1)]  # (E, G, 3) u at every delay
+            dist = np.linalg.norm(mine[:, None] - pv[None], axis=3).min(axis=(1, 2))  # (E,)
+            ok = np.flatnonzero(dist >= need)
+            if not len(ok):
+                continue
+            ok_row = int(ok[0])
         e = int(steps[ok[0]])
         others = np.array([m for m in range(len(sub)) if m not in (u, v)], dtype=np.int64)
-        me = mine[ok[0]]
+        me = mine[ok_row]
         rest = math.inf
         if len(others):  # the tie-break: how close u then comes to anyone else near, at the extreme lags and 0
             few = lags[:: g // 2] if g >= 2 else lags

@@ -511,6 +511,15 @@ def _positions(traj, uav: np.ndarray, t: np.ndarray) -> np.ndarray:
     return c[:, 0] + tau * (c[:, 1] + tau * (c[:, 2] + tau * c[:, 3]))
 
 
+def _compiled_window_corners():
+    """:func:`._window_kernels.window_corners`, or None without numba."""
+    try:
+        from ._window_kernels import window_corners
+    except ImportError:
+        return None
+    return window_corners
+
+
 def reachable_polylines(traj, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray:
     """(P, V, 3) vertices of p_uav([lo, hi]) for every item: the window's ends and the corners between, padded
     with the last vertex (a point of the set, so padding changes no distance). ``legs`` from :func:`_legs`
@@ -520,14 +529,24 @@ def reachable_polylines(traj, legs: _Legs | None, uav, lo_s, hi_s) -> np.ndarray
     lo = np.asarray(lo_s, dtype=float)
     hi = np.asarray(hi_s, dtype=float)
     P = len(uav)
-    first = np.empty(P, np.int64)
-    count = np.empty(P, np.int64)
-    for u, idx in _by_uav(uav):
-        cs = legs.corners_s[legs.ptr[u] : legs.ptr[u + 1]]
-        f = np.searchsorted(cs, lo[idx], side="right")
-        g = np.searchsorted(cs, hi[idx], side="left")
-        first[idx] = legs.ptr[u] + f
-        count[idx] = np.maximum(g - f, 0)
+    kernel = _compiled_window_corners() if P else None
+    if kernel is not None:  # the same indices, without a Python loop over the items' UAVs
+        first, count = kernel(
+            np.ascontiguousarray(legs.corners_s, dtype=float),
+            np.ascontiguousarray(legs.ptr, dtype=np.int64),
+            np.ascontiguousarray(uav.reshape(-1)),
+            np.ascontiguousarray(np.broadcast_to(lo, uav.shape).reshape(-1)),
+            np.ascontiguousarray(np.broadcast_to(hi, uav.shape).reshape(-1)),
+        )
+    else:
+        first = np.empty(P, np.int64)
+        count = np.empty(P, np.int64)
+        for u, idx in _by_uav(uav):
+            cs = legs.corners_s[legs.ptr[u] : legs.ptr[u + 1]]
+            f = np.searchsorted(cs, lo[idx], side="right")
+            g = np.searchsorted(cs, hi[idx], side="left")
+            first[idx] = legs.ptr[u] + f
+            count[idx] = np.maximum(g - f, 0)
     V = 2 + (int(count.max()) if P else 0)
     times = np.repeat(hi[:, None], V, axis=1)
     times[:, 0] = lo
