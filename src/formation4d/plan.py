@@ -1186,6 +1186,44 @@ class _Law:
     merge_phases: bool
     profile: str
     departures: list | None = None
+    built: dict = field(default_factory=dict, compare=False, hash=False, repr=False)
+    """Per planned stage its last timed trajectory (:func:`_timed_stage`), by its exact inputs: a clearing round
+    changes the guards, delays or stretch of the stages it touches only, and the rest are rebuilt identically."""
+
+
+def _stage_key(slow, guards: dict, delays: dict) -> tuple:
+    """A stage's timing inputs (stretch, guard holds, per-UAV delays) as an exact, hashable key: bytes, not
+    rounded values."""
+    g = tuple(sorted((int(q), float(h)) for q, h in guards.items()))
+    d = tuple(sorted((int(q), np.asarray(x, dtype=float).tobytes()) for q, x in delays.items()))
+    return (None if slow is None else np.asarray(slow, dtype=float).tobytes(), g, d)
+
+
+def _timed_stage(law: _Law, q: int, motion, limits, slow, guards: dict, delays: dict):
+    """Stage ``q``'s smooth trajectory with its guard holds and delays: ``(trajectory, rest instants, phase_of,
+    per-UAV instants)`` from the stage's start. Deterministic in its inputs, so kept per stage in ``law.built``
+    (the motion by identity, held there, the timing by :func:`_stage_key`): the clearing rounds rebuild every stage
+    each round, and at 300 UAVs (set 9714 of ``benchmarks/missions_jitter.py``) the smooth law and the delays were
+    12 % of the planning CPU, most of it for stages the round had not touched."""
+    key = _stage_key(slow, guards, delays)
+    hit = law.built.get(q)
+    if hit is not None and hit[0] is motion and hit[1] is limits and hit[2] == key:
+        return hit[3]
+    deps = law.departures
+    tr, rest = smooth_stage(
+        motion.times_s,
+        motion.positions_m,
+        limits,
+        motion.phase_breaks if law.merge_phases else None,
+        law.profile,
+        slow,
+        None if deps is None else deps[q].waits_s,
+    )
+    tr, rest, phase_of = hold_at_rests(tr, rest, guards)
+    tr, rest, own = delay_phases(tr, rest, phase_of, delays)
+    out = (tr, rest, phase_of, own)
+    law.built[q] = (motion, limits, key, out)
+    return out
 
 
 def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, delays=None, focus=None):
@@ -1197,7 +1235,7 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
     and no waypoints, only its trajectory, and is never the result
     (:func:`formation4d.timelaw.clearance.clear_timing` certifies with a full check). Returns ``(plan,
     per-stage timings, margin check or None)``."""
-    merge_phases, profile, deps = law.merge_phases, law.profile, law.departures
+    profile = law.profile
     limits, holds, margins = ctx.limits, ctx.holds, ctx.settings.margins.as_tuple()
     trajs, stages, rests, t0 = _start(ctx, st.solved)  # the start's hold, or the kept prefix
     timings, own_rests = [], []
@@ -1206,17 +1244,9 @@ def _smooth_once(ctx: _Context, st: _Stages, law: _Law, stretch, guards=None, de
         set_stage(None)
         emit("time law", q, len(st.solved))
         c0 = time.perf_counter()
-        tr, rest = smooth_stage(
-            motion.times_s,
-            motion.positions_m,
-            limits,
-            motion.phase_breaks if merge_phases else None,
-            profile,
-            slow,
-            None if deps is None else deps[q].waits_s,
+        tr, rest, phase_of, own = _timed_stage(
+            law, q, motion, limits, slow, guards[q] if guards else {}, delays[q] if delays else {}
         )
-        tr, rest, phase_of = hold_at_rests(tr, rest, guards[q] if guards else {})
-        tr, rest, own = delay_phases(tr, rest, phase_of, delays[q] if delays else {})
         timings.append(StageTiming(t0, t0 + rest, phase_of, tuple(t0 + x for x in own)))
         own_rests.append(timings[-1].uav_instants)
         tv = s.avoidance_time_s + time.perf_counter() - c0
