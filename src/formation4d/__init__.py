@@ -37,7 +37,8 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``smooth`` -- a stage's motion phase by phase, one shared profile per phase
     * ``bound`` -- the acceleration-aware makespan lower bound
     * ``brake`` -- braking the fleet to rest along its paths from a moving state (drones lost mid-transition)
-    * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last
+    * ``clearance`` -- timing margins in the time law: guard holds where phases meet, slowing last (a delay's
+      first clearing step compiled in ``_delay_kernels``)
     * ``departures`` -- the mission profile's per-UAV departures: where what firmware flies is unsafe, a UAV waits
       at its leg's start (min-conflicts over the failing pairs, judged exactly)
 * ``trajectory``  -- piecewise-polynomial trajectories of the whole fleet on shared breakpoints (``RaggedTrajectory``:
@@ -50,7 +51,7 @@ Core -- pure computation, no files, no CLI, no plotting:
     * ``dynamics`` -- speeds, accelerations, jerk (compiled in ``_dynamics_kernels``); ``margins`` -- stated
       position and timing errors
     * ``envelope`` -- timing envelopes (start jitter, families of flights): separation proven for every timing in
-      them by a windowed segment-to-segment bound
+      them by a windowed segment-to-segment bound (the windows' corners found in ``_window_kernels``)
 * ``missions/``   -- PX4 and ArduPilot waypoint missions, pure (no files)
     * ``facts`` -- the firmware facts as one table, each rule cited once (docs/firmware.md for readers)
     * ``geodetic`` -- the local frame placed on the Earth; ``model`` -- how a firmware flies a mission
