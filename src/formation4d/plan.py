@@ -680,8 +680,9 @@ def _plan_stages(ctx: _Context, kept: int, current, avoid, plain=False) -> _Stag
             ctx.checked[s.index][s.assignment.slot_of_uav[s.assignment.slot_of_uav >= 0]] for s in ctx.prefix.stages
         ]
         bounds += [s.bound for s in ctx.prefix.stages]
-    ahead = _assigned_ahead if n >= PIPELINE_MIN_UAVS and len(ctx.checked) - kept > 2 else _assigned_in_turn
-    for k, a, goals, assignment_s, bound in ahead(lambda: _assignments(ctx, kept, current)):
+    produce = functools.partial(_assignments, ctx, kept, current)
+    ahead = n >= PIPELINE_MIN_UAVS and len(ctx.checked) - kept > 2  # two stages or more
+    for k, a, goals, assignment_s, bound in _assigned_ahead(produce) if ahead else produce():
         set_stage(k, len(ctx.checked) - 1)
         c1 = time.perf_counter()
         emit("avoidance")
@@ -763,11 +764,6 @@ PIPELINE_MIN_UAVS = 2000
 """From this many UAVs on, the stages' assignments run ahead of the avoidance in a second thread
 (:func:`_assigned_ahead`): at 16,000 a stage's assignment takes 1-2.6 s, its avoidance 0.1-3.9 s, and the second core
 is otherwise mostly idle. Below it an assignment takes milliseconds, and the progress events come in stage order."""
-
-
-def _assigned_in_turn(produce):
-    """``produce()``'s items, each computed when asked for."""
-    yield from produce()
 
 
 def _assigned_ahead(produce):

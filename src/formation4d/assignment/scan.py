@@ -169,42 +169,65 @@ def row_best_compiled(A, B, p, k, squared=False):
         return row_best_numpy(A, B, p, k, squared)
     from ._scan_kernels import best_columns
 
-    order = _morton(B)  # contiguous blocks of columns compact in space: the near-minimal ones fall in few blocks
-    A3 = np.zeros((n, 3))
-    A3[:, :d] = A
-    B3 = np.zeros((m, 3))
-    B3[:, :d] = B[order]
-    po = np.ascontiguousarray(p[order])
-    # the float32 screen: coordinates about the common centre, prices about their mid-range
-    lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
-    hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
-    centre = 0.5 * (lo + hi)
-    radius = float(np.max(hi - centre))  # every coordinate within it of the centre
-    reach = 2.0 * np.sqrt(3.0) * radius  # bounds every distance
-    if squared:  # the magnitudes in play are squared distances
-        radius, reach = 12.0 * radius * radius, reach * reach
-    shift = 0.5 * float(po.max() + po.min())
-    spread = reach + 0.5 * float(po.max() - po.min())  # bounds |threshold - shift|, |p - shift|
-    if not radius + spread < 1e15:  # far outside any show: the numpy path (float32 squares could overflow)
+    f = _Frame(A, B, squared)
+    po = np.ascontiguousarray(p[f.order])
+    screen = f.screen(po)
+    if screen is None:
         return row_best_numpy(A, B, p, k, squared)
-    margin = _SCREEN_ULPS * 2.0**-24 * (radius + spread)
-    A32 = (A3 - centre).astype(np.float32)
-    B32 = (B3 - centre).astype(np.float32)
-    b64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3)) + (po,)
-    b32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3)) + ((po - shift).astype(np.float32),)
-    pos = np.empty(m, dtype=np.int64)
-    pos[order] = np.arange(m)
-    nb = -(-m // _BLOCK)
-    pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)  # repeat the last
-    boxes = np.ascontiguousarray(np.column_stack([B3[pad].min(axis=1), B3[pad].max(axis=1), po[pad].min(axis=1)]).T)
+    shift, spread = screen
+    margin = _SCREEN_ULPS * 2.0**-24 * (f.radius + spread)
+    b64 = f.xyz64 + (po,)
+    b32 = f.xyz32 + ((po - shift).astype(np.float32),)
+    boxes = np.ascontiguousarray(np.vstack([f.box, po[f.pad].min(axis=1)]))
     idx = np.empty((n, k), dtype=np.int64)
     val = np.empty((n, k))
-    rows = _morton(A3)
     stride = max(1, m // _SAMPLE)
     conf = (_CHUNK_ROWS, k, stride, _BLOCK, shift, margin, bool(squared))
     with PARALLEL_LAUNCH:
-        best_columns(A3, A32, b64, b32, boxes, (rows, order, pos), conf, (idx, val))
+        best_columns(f.A3, f.A32, b64, b32, boxes, (f.rows, f.order, f.pos), conf, (idx, val))
     return idx, val
+
+
+class _Frame:
+    """What the compiled scans (:func:`row_best_compiled`, :class:`RowMinima`) read of the points alone: the
+    columns in Morton order (contiguous blocks compact in space: the near-minimal ones fall in few blocks), both
+    sides padded to three coordinates, the float32 screen's coordinates about the common centre, the blocks'
+    boxes, the rows in Morton order."""
+
+    def __init__(self, A, B, squared):
+        n, m = len(A), len(B)
+        d = A.shape[1]
+        self.order = order = _morton(B)
+        self.A3 = A3 = np.zeros((n, 3))
+        A3[:, :d] = A
+        B3 = np.zeros((m, 3))
+        B3[:, :d] = B[order]
+        lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
+        hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
+        centre = 0.5 * (lo + hi)
+        radius = float(np.max(hi - centre))  # every coordinate within it of the centre
+        reach = 2.0 * np.sqrt(3.0) * radius  # bounds every distance
+        if squared:  # the magnitudes in play are squared distances
+            radius, reach = 12.0 * radius * radius, reach * reach
+        self.radius, self.reach = radius, reach
+        self.A32 = (A3 - centre).astype(np.float32)
+        B32 = (B3 - centre).astype(np.float32)
+        self.xyz64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3))
+        self.xyz32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3))
+        self.pos = np.empty(m, dtype=np.int64)
+        self.pos[order] = np.arange(m)
+        nb = -(-m // _BLOCK)
+        self.pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)  # the last again
+        self.box = np.column_stack([B3[self.pad].min(axis=1), B3[self.pad].max(axis=1)]).T  # (6, blocks)
+        self.rows = _morton(A3)
+
+    def screen(self, po):
+        """``(shift, spread)`` of the float32 screen for the prices ``po`` (in column order): prices about their
+        mid-range, ``spread`` bounding |threshold - shift| and |p - shift|; None far outside any show (float32
+        squares could overflow: the numpy path)."""
+        shift = 0.5 * float(po.max() + po.min())
+        spread = self.reach + 0.5 * float(po.max() - po.min())
+        return (shift, spread) if self.radius + spread < 1e15 else None
 
 
 class RowMinima:
@@ -232,61 +255,37 @@ class RowMinima:
     def __init__(self, A, B, squared=False):
         A = np.asarray(A, float)
         B = np.asarray(B, float)
-        n, m = len(A), len(B)
-        d = A.shape[1]
         self.squared = bool(squared)
-        self.order = order = _morton(B)
-        A3 = np.zeros((n, 3))
-        A3[:, :d] = A
-        B3 = np.zeros((m, 3))
-        B3[:, :d] = B[order]
-        lo = np.minimum(A3.min(axis=0), B3.min(axis=0))
-        hi = np.maximum(A3.max(axis=0), B3.max(axis=0))
-        centre = 0.5 * (lo + hi)
-        radius = float(np.max(hi - centre))
-        reach = 2.0 * np.sqrt(3.0) * radius
-        if squared:
-            radius, reach = 12.0 * radius * radius, reach * reach
-        self.radius, self.reach = radius, reach
-        self.A3 = A3
-        self.A32 = (A3 - centre).astype(np.float32)
-        B32 = (B3 - centre).astype(np.float32)
-        self.xyz64 = tuple(np.ascontiguousarray(B3[:, c]) for c in range(3))
-        self.xyz32 = tuple(np.ascontiguousarray(B32[:, c]) for c in range(3))
-        self.pos = np.empty(m, dtype=np.int64)
-        self.pos[order] = np.arange(m)
-        nb = -(-m // _BLOCK)
-        self.pad = np.concatenate([np.arange(m), np.full(nb * _BLOCK - m, m - 1)]).reshape(nb, _BLOCK)
-        self.box = np.column_stack([B3[self.pad].min(axis=1), B3[self.pad].max(axis=1)]).T
-        self.rows = _morton(A3)
-        self.memo = np.full((n, nb), -np.inf)
+        self.frame = _Frame(A, B, self.squared)
+        self.memo = np.full((len(A), len(self.frame.pad)), -np.inf)
         self.p_prev = None
 
     def __call__(self, p, hint):
         """``(val (n,), idx (n,))`` under the prices ``p``; ``hint`` (n,) a likely minimiser per row (its slot)."""
         from ._scan_kernels import row_min_memo
 
+        f = self.frame
         p = np.asarray(p, float)
-        po = np.ascontiguousarray(p[self.order])
-        shift = 0.5 * float(po.max() + po.min())
-        spread = self.reach + 0.5 * float(po.max() - po.min())
-        if not self.radius + spread < 1e15:  # as row_best_compiled: the numpy path, and nothing remembered
+        po = np.ascontiguousarray(p[f.order])
+        screen = f.screen(po)
+        if screen is None:  # as row_best_compiled: the numpy path, and nothing remembered
             self.memo[:] = -np.inf
             self.p_prev = None
-            idx, val = row_best_numpy(self.A3, np.column_stack(self.xyz64), po, 1, self.squared)
-            return val[:, 0], self.order[idx[:, 0]]
-        margin = _SCREEN_ULPS * 2.0**-24 * (self.radius + spread)
-        tiny = 1e-12 * (self.radius + spread)  # above the float64 rounding of a memo plus a price change
-        fall = np.zeros(len(self.pad)) if self.p_prev is None else (p - self.p_prev)[self.order][self.pad].min(axis=1)
-        boxes = np.ascontiguousarray(np.vstack([self.box, po[self.pad].min(axis=1), fall]))
-        b64 = self.xyz64 + (po,)
-        b32 = self.xyz32 + ((po - shift).astype(np.float32),)
-        n = len(self.A3)
+            idx, val = row_best_numpy(f.A3, np.column_stack(f.xyz64), po, 1, self.squared)
+            return val[:, 0], f.order[idx[:, 0]]
+        shift, spread = screen
+        margin = _SCREEN_ULPS * 2.0**-24 * (f.radius + spread)
+        tiny = 1e-12 * (f.radius + spread)  # above the float64 rounding of a memo plus a price change
+        fall = np.zeros(len(f.pad)) if self.p_prev is None else (p - self.p_prev)[f.order][f.pad].min(axis=1)
+        boxes = np.ascontiguousarray(np.vstack([f.box, po[f.pad].min(axis=1), fall]))
+        b64 = f.xyz64 + (po,)
+        b32 = f.xyz32 + ((po - shift).astype(np.float32),)
+        n = len(f.A3)
         idx = np.empty(n, dtype=np.int64)
         val = np.empty(n)
-        order = (self.rows, self.order, self.pos, np.asarray(hint, dtype=np.int64))
+        order = (f.rows, f.order, f.pos, np.asarray(hint, dtype=np.int64))
         conf = (_CHUNK_ROWS, _BLOCK, shift, margin, _MEMO_STEP * margin, tiny, self.squared, self.p_prev is None)
         with PARALLEL_LAUNCH:
-            row_min_memo(self.A3, self.A32, b64, b32, boxes, order, conf, (idx, val, self.memo))
+            row_min_memo(f.A3, f.A32, b64, b32, boxes, order, conf, (idx, val, self.memo))
         self.p_prev = p.copy()
         return val, idx
